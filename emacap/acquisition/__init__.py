@@ -1,0 +1,1 @@
+"""Acquisition: the session manager and crash-safe trial storage."""

@@ -1,0 +1,1 @@
+"""Calibration: filtering, head correction, occlusal (biteplate) frame, palate trace and sensor QA."""

@@ -1,0 +1,1 @@
+"""The emacap command line: one module per subcommand; main.py wires them."""

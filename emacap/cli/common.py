@@ -1,0 +1,65 @@
+"""Helpers shared by the subcommands: JSON output, progress bars, option parsing."""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+from collections.abc import Iterable, Iterator
+from typing import Any, TypeVar
+
+import numpy as np
+
+from ..errors import UsageError
+
+T = TypeVar("T")
+
+
+def to_jsonable(obj: Any) -> Any:
+    """Plain JSON values from numpy scalars/arrays, paths, enums and NaN (→ null)."""
+    if isinstance(obj, dict):
+        return {str(k): to_jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [to_jsonable(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return to_jsonable(obj.tolist())
+    if isinstance(obj, np.generic):
+        return to_jsonable(obj.item())
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    if isinstance(obj, (str, int, bool)) or obj is None:
+        return obj
+    if hasattr(obj, "value") and isinstance(obj.value, (str, int)):
+        return obj.value
+    return str(obj)
+
+
+def print_json(obj: Any) -> None:
+    json.dump(to_jsonable(obj), sys.stdout, indent=2)
+    sys.stdout.write("\n")
+
+
+def progress(
+    iterable: Iterable[T], total: int | None = None, desc: str = "", enabled: bool = True
+) -> Iterator[T]:
+    """A tqdm progress bar on stderr, shown only when stderr is a terminal."""
+    if not enabled or not sys.stderr.isatty():
+        yield from iterable
+        return
+    from tqdm import tqdm
+
+    yield from tqdm(iterable, total=total, desc=desc, unit="", leave=False, file=sys.stderr)
+
+
+def parse_channels(text: str, n_channels: int, option: str) -> list[int]:
+    """``"11,12,13"`` (1-based, as AG501 ``Ch11``) → 0-based indices, checked."""
+    out = []
+    for part in text.split(","):
+        part = part.strip()
+        if not part.isdigit():
+            raise UsageError(f"{option}: {part!r} is not a channel number (1-based, e.g. 11,12,13)")
+        c = int(part)
+        if not 1 <= c <= n_channels:
+            raise UsageError(f"{option}: channel {c} out of range 1..{n_channels}")
+        out.append(c - 1)
+    return out

@@ -1,0 +1,1 @@
+"""Export: training corpora and interchange formats."""

@@ -1,0 +1,1 @@
+"""Simulators: a deterministic software articulograph with ground truth, fault injection and servers."""

@@ -1,0 +1,1 @@
+"""Viewer: live and replay plots with pyqtgraph."""

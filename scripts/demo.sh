@@ -1,0 +1,12 @@
+#!/usr/bin/env bash
+# The main job on the built-in simulator: record a short simulated AG501 session,
+# then show what it holds.
+set -eu
+BIN=${1:-.venv/bin}
+cd "$(dirname "$0")/.."
+out=demo-session
+rm -rf "$out"
+"$BIN/emacap" simulate --out "$out" --trials 3 --seconds 5 --seed 1
+"$BIN/emacap" info "$out/0001.pos"
+echo
+echo "Session written to $out/ (AG501-style NNNN.pos + NNNN.wav)."

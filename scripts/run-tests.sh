@@ -1,0 +1,35 @@
+#!/usr/bin/env bash
+# The whole test suite: ruff, mypy, then pytest with a JACK dummy server running
+# (PortAudio's real-time device for the audio tests). JACK is stopped afterwards.
+set -u
+BIN=${1:-.venv/bin}
+cd "$(dirname "$0")/.."
+export QT_QPA_PLATFORM=offscreen
+export PYTHONDONTWRITEBYTECODE=1
+
+echo "== ruff"; "$BIN/ruff" check emacap tests benchmarks || exit 1
+echo "== mypy"; "$BIN/mypy" || exit 1
+
+jack_pid=""
+cleanup() { [ -n "$jack_pid" ] && kill "$jack_pid" 2>/dev/null && wait "$jack_pid" 2>/dev/null; }
+trap cleanup EXIT
+if command -v jackd >/dev/null; then
+  if ! jack_wait -c >/dev/null 2>&1; then
+    echo "== starting JACK (dummy driver, 48 kHz)"
+    JACK_NO_AUDIO_RESERVATION=1 jackd --no-realtime -d dummy -r 48000 -p 480 -C 2 -P 2 \
+      >"${TMPDIR:-/tmp}/emacap-jackd.log" 2>&1 &
+    jack_pid=$!
+    if ! timeout 15 jack_wait -w >/dev/null 2>&1; then
+      echo "JACK did not start; audio tests will be skipped (log: ${TMPDIR:-/tmp}/emacap-jackd.log)"
+    else
+      export EMACAP_JACK=1
+    fi
+  else
+    export EMACAP_JACK=1
+  fi
+else
+  echo "jackd not installed: audio tests will be skipped (make sysdeps installs it)"
+fi
+
+echo "== pytest"
+"$BIN/python" -m pytest -q -p no:cacheprovider "${@:2}"
