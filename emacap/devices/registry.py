@@ -1,0 +1,132 @@
+"""Choosing a backend by URL (after python-can's lazy ``BACKENDS`` table).
+
+======================================  ==========================================
+URL                                     backend
+======================================  ==========================================
+``sim://?seed=1&rate=250``              the simulator, in process
+``serial:///dev/ttyUSB0?baud=3000000``  EMA1 over a serial line (pyserial)
+``socket://host:port``, ``loop://``     any other pyserial URL, EMA1 framing
+``tcp://host:7501``                     EMA1 over TCP
+``usb://1209:0001?serial=…``            EMA1 over USB bulk endpoints (pyusb)
+``ndiwave://host:3030``                 NDI Wave real-time server (RTC3D)
+``replay://path/to/0001.pos``           a recorded file played as if live
+``lsl://stream-name``                   an EMA stream from a Lab Streaming Layer outlet
+======================================  ==========================================
+
+Only the module of the chosen backend is imported, so a missing vendor library
+breaks only that backend, with :class:`~emacap.errors.DeviceNotAvailableError`.
+Other packages add backends through the ``emacap.devices`` entry-point group
+(name = URL scheme, value = ``module:Class``).
+"""
+
+from __future__ import annotations
+
+import importlib
+from dataclasses import dataclass
+from importlib.metadata import entry_points
+from typing import Any
+from urllib.parse import parse_qsl, unquote, urlsplit
+
+from ..errors import DeviceNotAvailableError, UsageError
+from .base import Device
+
+__all__ = ["BACKENDS", "DeviceURL", "parse_device_url", "open_device", "backend_class"]
+
+#: scheme → (module, class). Pyserial's own URL schemes map to the serial backend.
+BACKENDS: dict[str, tuple[str, str]] = {
+    "sim": ("emacap.devices.sim", "SimDevice"),
+    "serial": ("emacap.devices.serial", "SerialDevice"),
+    "socket": ("emacap.devices.serial", "SerialDevice"),
+    "loop": ("emacap.devices.serial", "SerialDevice"),
+    "rfc2217": ("emacap.devices.serial", "SerialDevice"),
+    "spy": ("emacap.devices.serial", "SerialDevice"),
+    "tcp": ("emacap.devices.tcp", "TcpDevice"),
+    "usb": ("emacap.devices.usb", "UsbDevice"),
+    "ndiwave": ("emacap.devices.ndiwave", "NdiWaveDevice"),
+    "replay": ("emacap.devices.replay", "ReplayDevice"),
+    "lsl": ("emacap.devices.lsl", "LslDevice"),
+}
+
+
+@dataclass(frozen=True)
+class DeviceURL:
+    """A parsed device URL: ``scheme://host:port/path?key=value``."""
+
+    url: str
+    scheme: str
+    host: str
+    port: int | None
+    path: str
+    query: dict[str, str]
+
+    def option(self, key: str, default: Any = None, kind: type = str) -> Any:
+        """Query option ``key`` converted to ``kind``; a bad value names the option."""
+        if key not in self.query:
+            return default
+        raw = self.query[key]
+        try:
+            if kind is bool:
+                return raw.lower() in ("1", "true", "yes", "on")
+            return kind(raw)
+        except ValueError:
+            raise UsageError(
+                f"{self.url}: option {key}={raw!r} is not a valid {kind.__name__}"
+            ) from None
+
+
+def parse_device_url(url: str) -> DeviceURL:
+    if "://" not in url:
+        raise UsageError(
+            f"device URL {url!r} has no scheme (expected e.g. sim://, tcp://host:7501, "
+            f"serial:///dev/ttyUSB0; known: {', '.join(sorted(BACKENDS))})"
+        )
+    parts = urlsplit(url)
+    try:
+        port = parts.port
+    except ValueError:
+        raise UsageError(f"device URL {url!r}: bad port") from None
+    return DeviceURL(
+        url=url,
+        scheme=parts.scheme.lower(),
+        host=unquote(parts.hostname or ""),
+        port=port,
+        path=unquote(parts.path),
+        query=dict(parse_qsl(parts.query, keep_blank_values=True)),
+    )
+
+
+def _plugin_backends() -> dict[str, str]:
+    try:
+        return {ep.name: ep.value for ep in entry_points(group="emacap.devices")}
+    except Exception:  # noqa: BLE001 - a broken plugin must not break built-in backends
+        return {}
+
+
+def backend_class(scheme: str) -> type[Device]:
+    """The Device subclass for a URL scheme, importing its module only now."""
+    if scheme in BACKENDS:
+        module_name, class_name = BACKENDS[scheme]
+    else:
+        plugins = _plugin_backends()
+        if scheme not in plugins:
+            known = sorted(set(BACKENDS) | set(plugins))
+            raise UsageError(f"unknown device scheme {scheme!r}:// (known: {', '.join(known)})")
+        module_name, _, class_name = plugins[scheme].partition(":")
+    try:
+        module = importlib.import_module(module_name)
+    except ImportError as e:
+        raise DeviceNotAvailableError(
+            f"{scheme}:// backend is not available: {e} (install the library it needs)"
+        ) from None
+    cls = getattr(module, class_name, None)
+    if not (isinstance(cls, type) and issubclass(cls, Device)):
+        raise DeviceNotAvailableError(f"{scheme}:// backend {module_name}.{class_name} not found")
+    return cls
+
+
+def open_device(url: str, **options: Any) -> Device:
+    """Create the backend for ``url`` and open it. Keyword options override URL options."""
+    parsed = parse_device_url(url)
+    cls = backend_class(parsed.scheme)
+    device = cls(url, **options)
+    return device.open()

@@ -1,0 +1,61 @@
+import numpy as np
+import pytest
+
+from emacap.devices import Device, open_device, parse_device_url
+from emacap.devices.registry import backend_class
+from emacap.errors import DeviceError, UsageError
+from emacap.model import FrameBlock, FrameFlag
+
+
+class ListDevice(Device):
+    """A finite in-memory source: exercises the base class's accounting."""
+
+    def __init__(self, blocks, **kw):
+        super().__init__("list://", **kw)
+        self._blocks = list(blocks)
+
+    def _open(self):
+        pass
+
+    def _close(self):
+        pass
+
+    def _read_internal(self, timeout):
+        if not self._blocks:
+            self._end_of_stream()
+            return None
+        return self._blocks.pop(0)
+
+
+def _block(seqs):
+    fb = FrameBlock.from_pos_array(np.zeros((len(seqs), 2, 7), np.float32))
+    fb.seq = np.asarray(seqs, np.int64)
+    return fb
+
+
+def test_gap_accounting_within_and_across_blocks():
+    dev = ListDevice([_block([0, 1, 2]), _block([5, 6, 8]), _block([9])])
+    with dev:
+        blocks = list(dev)
+    assert [len(b) for b in blocks] == [3, 3, 1]
+    assert dev.stats.frames == 7 and dev.stats.gaps == 2 and dev.stats.frames_lost == 3
+    assert blocks[1].flags[0] & FrameFlag.GAP_BEFORE and blocks[1].flags[2] & FrameFlag.GAP_BEFORE
+    assert not blocks[1].flags[1] & FrameFlag.GAP_BEFORE
+    assert (blocks[0].host_time_ns > 0).all()
+
+
+def test_read_requires_open():
+    with pytest.raises(DeviceError, match="not open"):
+        ListDevice([]).read()
+
+
+def test_url_parsing_and_unknown_schemes():
+    u = parse_device_url("tcp://127.0.0.1:7501?reconnect=0&x=2.5")
+    assert (u.scheme, u.host, u.port) == ("tcp", "127.0.0.1", 7501)
+    assert u.option("x", kind=float) == 2.5 and u.option("reconnect", kind=bool) is False
+    with pytest.raises(UsageError, match="option x"):
+        u.option("x", kind=int)
+    with pytest.raises(UsageError, match="no scheme"):
+        open_device("/dev/ttyUSB0")
+    with pytest.raises(UsageError, match="unknown device scheme 'foo'"):
+        backend_class("foo")
