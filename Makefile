@@ -13,7 +13,7 @@ $(STAMP): pyproject.toml
 	@bash scripts/sysdeps.sh $(SYSPKGS)
 	$(PY) -m venv $(VENV)
 	$(BIN)/pip install --quiet --upgrade pip
-	$(BIN)/pip install --quiet -e '.[gui,dev]'
+	$(BIN)/pip install --quiet --disable-pip-version-check -e '.[gui,dev]'
 	@touch $(STAMP)
 
 venv: $(STAMP)

@@ -14,12 +14,12 @@ jack_pid=""
 cleanup() { [ -n "$jack_pid" ] && kill "$jack_pid" 2>/dev/null && wait "$jack_pid" 2>/dev/null; }
 trap cleanup EXIT
 if command -v jackd >/dev/null; then
-  if ! jack_wait -c >/dev/null 2>&1; then
+  if ! jack_wait -c 2>/dev/null | grep -qx running; then
     echo "== starting JACK (dummy driver, 48 kHz)"
     JACK_NO_AUDIO_RESERVATION=1 jackd --no-realtime -d dummy -r 48000 -p 480 -C 2 -P 2 \
       >"${TMPDIR:-/tmp}/emacap-jackd.log" 2>&1 &
     jack_pid=$!
-    if ! timeout 15 jack_wait -w >/dev/null 2>&1; then
+    if ! timeout 15 jack_wait -w -t 15 >/dev/null 2>&1; then
       echo "JACK did not start; audio tests will be skipped (log: ${TMPDIR:-/tmp}/emacap-jackd.log)"
     else
       export EMACAP_JACK=1
