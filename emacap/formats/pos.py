@@ -1,0 +1,484 @@
+"""Carstens AG50x ``.pos`` files (AG500 V001, AG501 V002 and V003).
+
+Layout (see ``docs/formats.md``)::
+
+    V002/V003:  b"AG50xDATA_V00y\\n"            15 bytes, the magic and version
+                b"00000070\\n"                   8 ASCII digits: total header size in bytes
+                b"NumberOfChannels=16\\n"        key=value lines, in order; V003 adds more
+                b"SamplingFrequencyHz=250\\n"
+                b"\\x00\\x1a"                      padding up to the header size
+                data                             little-endian float32, (n, ch, 7)
+    V001:       data only, 12 channels at 200 Hz
+
+Each sample holds, for each channel in turn (channel-major), the seven values
+x, y, z (mm), phi, theta (degrees), rms and an extra value (AG501: unused or a
+status word), as :data:`emacap.model.POS_FIELDS` names them.
+
+The header parser is shared with :mod:`emacap.formats.amp` (same header, nine
+values per channel). Header text is decoded as Latin-1 so that every byte
+round-trips and ``PosHeader.fields`` keeps every line verbatim.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import re
+import warnings
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Union
+
+import numpy as np
+
+from ..errors import FormatError, UsageError
+from ..model import FrameBlock, Recording, SensorLayout
+from ._io import IncrementalWriter, atomic_output
+
+__all__ = [
+    "PosHeader",
+    "PosFile",
+    "PosWriter",
+    "read_pos",
+    "read_header",
+    "write_pos",
+    "build_header",
+    "resolve_layout",
+    "MAX_CHANNELS",
+    "POS_VALUES",
+]
+
+PathLike = Union[str, "os.PathLike[str]"]
+LayoutSpec = Union[SensorLayout, str, "os.PathLike[str]", None]
+
+MAGIC = b"AG50xDATA_V"
+MAGIC_LEN = 15  # b"AG50xDATA_V002\n"
+SIZE_FIELD_LEN = 9  # b"00000070\n"
+FIXED_LEN = MAGIC_LEN + SIZE_FIELD_LEN
+HEADER_VERSIONS = ("V002", "V003")
+VERSIONS = ("V001", *HEADER_VERSIONS)
+V001_CHANNELS = 12
+V001_RATE_HZ = 200.0
+MAX_CHANNELS = 64
+POS_VALUES = 7  # x y z phi theta rms extra
+KEY_CHANNELS = "NumberOfChannels"
+KEY_RATE = "SamplingFrequencyHz"
+_PADDING = b"\x00\x1a"  # what the AG501 software writes after the last line
+_PAD_BYTES = frozenset(_PADDING)
+_VALUE_FORBIDDEN = frozenset("\n\x00\x1a")
+_KEY_FORBIDDEN = _VALUE_FORBIDDEN | {"="}
+_FLOAT = np.dtype("<f4")
+_INT_RE = re.compile(r"\s*[0-9]+\s*")
+_RATE_RE = re.compile(r"\s*[0-9]+(\.[0-9]*)?([eE][+-]?[0-9]+)?\s*")
+_KEY_LINE_RE = re.compile(rb"[A-Za-z_][A-Za-z0-9_]*=")
+
+
+@dataclass(frozen=True)
+class PosHeader:
+    """The parsed header of an AG50x ``.pos``/``.amp`` file.
+
+    Attributes
+    ----------
+    version : str
+        ``"V001"`` (no header), ``"V002"`` or ``"V003"``.
+    n_channels : int
+        Sensor channels per sample, 1..64.
+    rate_hz : float
+        Sampling rate, Hz.
+    header_size : int
+        Bytes before the first sample (0 for V001).
+    fields : dict[str, str]
+        Every ``key=value`` line verbatim, in file order (V003 extras included).
+    """
+
+    version: str
+    n_channels: int
+    rate_hz: float
+    header_size: int
+    fields: dict[str, str] = field(default_factory=dict)
+
+
+def _rate_text(rate_hz: float) -> str:
+    r = float(rate_hz)
+    return str(int(r)) if r.is_integer() else repr(r)
+
+
+def build_header(version: str, fields: Mapping[str, str]) -> bytes:
+    """The bytes of a V002/V003 header holding ``fields`` verbatim, in order.
+
+    The total size written into the header counts the magic, the size line,
+    the ``key=value`` lines and the two padding bytes ``NUL 0x1A`` that the
+    AG501 software writes.
+    """
+    if version not in HEADER_VERSIONS:
+        raise UsageError(
+            f"--version: {version!r} has no header (choose {', '.join(HEADER_VERSIONS)})"
+        )
+    body = bytearray()
+    for key, value in fields.items():
+        if not key or set(key) & _KEY_FORBIDDEN or set(value) & _VALUE_FORBIDDEN:
+            raise UsageError(
+                f"pos header line {key!r}={value!r} cannot be written: keys must be non-empty "
+                "without '=', and neither may hold newline, NUL or 0x1A"
+            )
+        try:
+            body += f"{key}={value}\n".encode("latin-1")
+        except UnicodeEncodeError:
+            raise UsageError(f"pos header line {key}={value!r} is not Latin-1 text") from None
+    size = FIXED_LEN + len(body) + len(_PADDING)
+    if size > 99_999_999:
+        raise UsageError("pos header too large for its 8-digit size field")
+    return MAGIC + version[1:].encode() + b"\n" + b"%08d\n" % size + bytes(body) + _PADDING
+
+
+def _looks_like_text(head: bytes) -> bool:
+    """True if ``head`` is plainly text, not float32 samples (V001 has no magic to check)."""
+    return len(head) >= 8 and all(32 <= b < 127 or b in (9, 10, 13) for b in head[:16])
+
+
+def read_header(path: PathLike, head: bytes, file_size: int) -> PosHeader:
+    """Parse the header of an AG50x file.
+
+    Parameters
+    ----------
+    path:
+        The file, for error messages only.
+    head:
+        The file's first bytes: at least the whole header (reading ``min(file_size,
+        header_size)`` bytes is enough; pass more if unknown).
+    file_size:
+        Size of the whole file in bytes.
+
+    Raises
+    ------
+    FormatError
+        Truncated header, wrong magic, header size past the end of the file or
+        smaller than its own lines, missing/invalid channel count or rate.
+    """
+    if file_size == 0:
+        raise FormatError("truncated: empty file", path, 0)
+    if not head.startswith(MAGIC):
+        if MAGIC.startswith(head):
+            raise FormatError("truncated: file ends inside the magic", path, len(head))
+        if _looks_like_text(head) or head[:2] == b"AG":
+            raise FormatError(
+                f"wrong magic {head[:MAGIC_LEN]!r} (expected b'AG50xDATA_V002' or V003)", path, 0
+            )
+        return PosHeader("V001", V001_CHANNELS, V001_RATE_HZ, 0, {})
+    if len(head) < FIXED_LEN:
+        raise FormatError("truncated: file ends inside the header", path, len(head))
+    version = head[len(MAGIC) - 1 : MAGIC_LEN - 1].decode("latin-1")
+    if version not in HEADER_VERSIONS or head[MAGIC_LEN - 1] != 0x0A:
+        raise FormatError(
+            f"wrong magic {head[:MAGIC_LEN]!r} (supported versions: {', '.join(HEADER_VERSIONS)})",
+            path,
+            0,
+        )
+    size_text = head[MAGIC_LEN : FIXED_LEN - 1]
+    if not size_text.isdigit() or head[FIXED_LEN - 1] != 0x0A:
+        raise FormatError(f"header size {size_text!r} is not 8 digits", path, MAGIC_LEN)
+    header_size = int(size_text)
+    if header_size > file_size:
+        raise FormatError(
+            f"header size {header_size} past end of file ({file_size} bytes)", path, MAGIC_LEN
+        )
+    if header_size < FIXED_LEN:
+        raise FormatError(
+            f"header size {header_size} smaller than its own lines ({FIXED_LEN} bytes at least)",
+            path,
+            MAGIC_LEN,
+        )
+    if len(head) < header_size:
+        raise FormatError("truncated: file ends inside the header", path, len(head))
+    region = head[FIXED_LEN:header_size]
+    pad_at = next((i for i, b in enumerate(region) if b in _PAD_BYTES), len(region))
+    text = region[:pad_at]
+    if pad_at == len(region):
+        # No padding: the header must end with a whole line and the data must not
+        # continue a key=value line (a size field that cuts the header short).
+        follow = head[header_size : header_size + 64]
+        if (text and not text.endswith(b"\n")) or _KEY_LINE_RE.match(follow):
+            raise FormatError(
+                f"header size {header_size} smaller than its own lines", path, header_size
+            )
+    fields: dict[str, str] = {}
+    offsets: dict[str, int] = {}
+    pos = FIXED_LEN
+    for raw in text.split(b"\n"):
+        if raw:
+            line = raw.decode("latin-1")
+            key, eq, value = line.partition("=")
+            if not eq or not key:
+                raise FormatError(f"header line {line[:40]!r} is not key=value", path, pos)
+            if key in fields:
+                raise FormatError(f"header key {key!r} repeated", path, pos)
+            fields[key] = value
+            offsets[key] = pos + len(key) + 1
+        pos += len(raw) + 1
+    for key in (KEY_CHANNELS, KEY_RATE):
+        if key not in fields:
+            raise FormatError(f"header has no {key}= line", path, FIXED_LEN)
+    n_text, r_text = fields[KEY_CHANNELS], fields[KEY_RATE]
+    if not _INT_RE.fullmatch(n_text) or not 1 <= int(n_text) <= MAX_CHANNELS:
+        raise FormatError(
+            f"{KEY_CHANNELS}={n_text!r}: expected a whole number 1..{MAX_CHANNELS}",
+            path,
+            offsets[KEY_CHANNELS],
+        )
+    rate = float(r_text) if _RATE_RE.fullmatch(r_text) else math.nan
+    if not (math.isfinite(rate) and rate > 0):
+        raise FormatError(
+            f"{KEY_RATE}={r_text!r}: expected a positive number", path, offsets[KEY_RATE]
+        )
+    return PosHeader(version, int(n_text), rate, header_size, fields)
+
+
+def _probe(path: PathLike) -> tuple[bytes, int]:
+    """The header bytes (whole header if present) and the size of the file."""
+    with open(path, "rb") as f:
+        size = os.fstat(f.fileno()).st_size
+        head = f.read(min(size, 4096))
+        if (
+            head.startswith(MAGIC)
+            and len(head) >= FIXED_LEN
+            and head[MAGIC_LEN : FIXED_LEN - 1].isdigit()
+        ):
+            want = min(int(head[MAGIC_LEN : FIXED_LEN - 1]) + 64, size)
+            if want > len(head):
+                head += f.read(want - len(head))
+    return head, size
+
+
+def map_samples(
+    path: PathLike, header: PosHeader, file_size: int, values: int, lenient: bool
+) -> np.ndarray:
+    """Memory-map the samples after ``header`` as ``(n, ch, values)`` little-endian float32.
+
+    A trailing partial sample raises :class:`FormatError`, or with ``lenient``
+    gives a warning and is left out.
+    """
+    sample_bytes = header.n_channels * values * _FLOAT.itemsize
+    data_bytes = file_size - header.header_size
+    n, rest = divmod(data_bytes, sample_bytes)
+    if rest:
+        where = header.header_size + n * sample_bytes
+        msg = (
+            f"data is {data_bytes} bytes, not a whole number of {sample_bytes}-byte samples "
+            f"({header.n_channels} channels x {values} float32); {rest} bytes left over"
+        )
+        if not lenient:
+            raise FormatError(msg, path, where)
+        warnings.warn(f"{FormatError(msg, path, where)}; dropping the partial sample", stacklevel=3)
+    shape = (n, header.n_channels, values)
+    if n == 0:
+        return np.zeros(shape, _FLOAT)
+    return np.memmap(path, dtype=_FLOAT, mode="r", offset=header.header_size, shape=shape)
+
+
+def resolve_layout(layout: LayoutSpec, n_channels: int) -> SensorLayout:
+    """A :class:`SensorLayout` for ``n_channels`` from a layout, a built-in name or a file.
+
+    ``None`` gives ``Ch1 … ChN``. A layout with another channel count is an error.
+    """
+    if layout is None:
+        return SensorLayout.generic(n_channels)
+    lay = layout if isinstance(layout, SensorLayout) else SensorLayout.load(layout)
+    if lay.n_channels != n_channels:
+        raise UsageError(
+            f"--layout: {lay.name!r} has {lay.n_channels} channels, the data has {n_channels}"
+        )
+    return lay
+
+
+@dataclass(eq=False)
+class PosFile:
+    """An opened ``.pos`` file.
+
+    Attributes
+    ----------
+    path : Path
+    header : PosHeader
+    data : (n, ch, 7) little-endian float32
+        A read-only memory map of the samples (no copy), values in
+        :data:`emacap.model.POS_FIELDS` order.
+    layout : SensorLayout or None
+        The layout given to :func:`read_pos`, if any.
+    """
+
+    path: Path
+    header: PosHeader
+    data: np.ndarray
+    layout: SensorLayout | None = None
+
+    @property
+    def n_samples(self) -> int:
+        return int(self.data.shape[0])
+
+    @property
+    def n_channels(self) -> int:
+        return self.header.n_channels
+
+    @property
+    def rate_hz(self) -> float:
+        return self.header.rate_hz
+
+    @property
+    def duration_s(self) -> float:
+        return self.n_samples / self.rate_hz
+
+    def frames(self) -> FrameBlock:
+        """All samples as a :class:`FrameBlock` of views into the map; ``seq`` = sample index."""
+        return FrameBlock.from_pos_array(self.data, rate_hz=self.rate_hz)
+
+    def to_recording(self, layout: LayoutSpec = None) -> Recording:
+        """A :class:`Recording` without audio; the header goes to ``metadata['pos_header']``."""
+        lay = resolve_layout(layout if layout is not None else self.layout, self.n_channels)
+        return Recording(
+            layout=lay,
+            frames=self.frames(),
+            rate_hz=self.rate_hz,
+            metadata={
+                "format": "pos",
+                "pos_version": self.header.version,
+                "pos_header": dict(self.header.fields),
+            },
+            source=str(self.path),
+        )
+
+
+def read_pos(path: PathLike, *, lenient: bool = False, layout: LayoutSpec = None) -> PosFile:
+    """Open an AG50x ``.pos`` file and memory-map its samples.
+
+    Parameters
+    ----------
+    path:
+        The file. Without the ``AG50xDATA_V`` magic it is read as V001 (AG500:
+        12 channels, 200 Hz, no header).
+    lenient:
+        Warn and drop a trailing partial sample instead of raising.
+    layout:
+        Layout (or built-in name, or ``.toml``/``.json`` file) for
+        :meth:`PosFile.to_recording`; it must have the file's channel count.
+
+    Raises
+    ------
+    FormatError
+        A malformed file, naming the file and the byte offset.
+    """
+    p = Path(path)
+    try:
+        head, size = _probe(p)
+    except OSError as e:
+        raise FormatError(f"cannot read: {e.strerror}", p) from None
+    header = read_header(p, head, size)
+    data = map_samples(p, header, size, POS_VALUES, lenient)
+    lay = None if layout is None else resolve_layout(layout, header.n_channels)
+    return PosFile(p, header, data, lay)
+
+
+def _as_samples(data: np.ndarray | FrameBlock, n_channels: int | None = None) -> np.ndarray:
+    arr = data.to_pos_array() if isinstance(data, FrameBlock) else np.asarray(data)
+    if arr.ndim != 3 or arr.shape[2] != POS_VALUES:
+        raise UsageError(f"pos data: shape {arr.shape}, expected (n, ch, {POS_VALUES})")
+    if n_channels is not None and arr.shape[1] != n_channels:
+        raise UsageError(f"pos data: {arr.shape[1]} channels, the file has {n_channels}")
+    return np.ascontiguousarray(arr, dtype=_FLOAT)
+
+
+def _header_bytes(
+    version: str, n_channels: int, rate_hz: float, extra_fields: Mapping[str, str] | None
+) -> bytes:
+    if version not in VERSIONS:
+        raise UsageError(f"--version: {version!r} is not one of {', '.join(VERSIONS)}")
+    if not 1 <= n_channels <= MAX_CHANNELS:
+        raise UsageError(f"pos: {n_channels} channels, expected 1..{MAX_CHANNELS}")
+    if not (math.isfinite(rate_hz) and rate_hz > 0):
+        raise UsageError(f"pos: rate {rate_hz} Hz is not a positive number")
+    if version == "V001":
+        if n_channels != V001_CHANNELS or float(rate_hz) != V001_RATE_HZ or extra_fields:
+            raise UsageError(
+                f"--version V001 (AG500) has no header: it holds exactly {V001_CHANNELS} "
+                f"channels at {V001_RATE_HZ:g} Hz and no extra fields "
+                f"(got {n_channels} channels at {rate_hz:g} Hz)"
+            )
+        return b""
+    extra = dict(extra_fields or {})
+    for key in (KEY_CHANNELS, KEY_RATE):
+        if key in extra:
+            raise UsageError(f"pos extra_fields: {key} is set from the data, not from extra fields")
+    return build_header(
+        version, {KEY_CHANNELS: str(n_channels), KEY_RATE: _rate_text(rate_hz), **extra}
+    )
+
+
+def write_pos(
+    path: PathLike,
+    data: np.ndarray | FrameBlock,
+    rate_hz: float,
+    *,
+    version: str = "V002",
+    extra_fields: Mapping[str, str] | None = None,
+) -> None:
+    """Write a whole ``.pos`` file atomically (temporary file, then rename).
+
+    Parameters
+    ----------
+    data:
+        ``(n, ch, 7)`` float32 in :data:`~emacap.model.POS_FIELDS` order, or a
+        :class:`FrameBlock` (its positions mm, angles degrees, rms and extra).
+    rate_hz:
+        Sampling rate, Hz, written as ``SamplingFrequencyHz``.
+    version:
+        ``"V002"`` (default), ``"V003"`` or ``"V001"`` (12 channels, 200 Hz only).
+    extra_fields:
+        More ``key=value`` header lines, written verbatim after the two required ones.
+    """
+    arr = _as_samples(data)
+    header = _header_bytes(version, arr.shape[1], rate_hz, extra_fields)
+    with atomic_output(path) as f:
+        f.write(header)
+        f.write(arr.reshape(-1).view(np.uint8).data)
+
+
+class PosWriter(IncrementalWriter):
+    """Append samples to a ``.pos`` file as they arrive.
+
+    The header has a fixed size, so the file is valid after every
+    :meth:`write` that reached the disk: a crash loses at most the last
+    partial sample (read it back with ``read_pos(..., lenient=True)``).
+
+    Parameters
+    ----------
+    path, n_channels, rate_hz, version, extra_fields:
+        As for :func:`write_pos`.
+
+    Examples
+    --------
+    >>> with PosWriter("0001.pos", 16, 250.0) as w:   # doctest: +SKIP
+    ...     for block in device:
+    ...         w.write(block)
+    """
+
+    def __init__(
+        self,
+        path: PathLike,
+        n_channels: int,
+        rate_hz: float,
+        version: str = "V002",
+        extra_fields: Mapping[str, str] | None = None,
+    ) -> None:
+        header = _header_bytes(version, n_channels, rate_hz, extra_fields)
+        self.path = Path(path)
+        self.n_channels = n_channels
+        self.rate_hz = float(rate_hz)
+        self.version = version
+        self.n_samples = 0
+        self._file = open(self.path, "wb")  # noqa: SIM115 - closed by close()
+        self._file.write(header)
+
+    def _write(self, data: np.ndarray | FrameBlock) -> int:
+        """Append ``(n, ch, 7)`` samples or a :class:`FrameBlock` of this file's channel count."""
+        arr = _as_samples(data, self.n_channels)
+        self._file.write(arr.reshape(-1).view(np.uint8).data)
+        return int(arr.shape[0])

@@ -1,0 +1,149 @@
+"""WAV audio through soundfile (libsndfile).
+
+Samples are float32 with full scale ±1.0, shaped ``(n, channels)``; channel 0
+is speech and channel 1 the articulograph's sync pulse in AG501 sessions.
+Writing an integer subtype (``PCM_16``, ``PCM_24``, ``PCM_32``) clips to ±1.0
+first, as libsndfile would otherwise wrap around.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Any, Union
+
+import numpy as np
+
+from ..errors import FormatError, UsageError
+from ..model import AudioBlock
+from ._io import IncrementalWriter, atomic_path
+
+__all__ = ["read_wav", "write_wav", "WavWriter", "wav_info"]
+
+PathLike = Union[str, "os.PathLike[str]"]
+_INT_SUBTYPES = ("PCM_U8", "PCM_S8", "PCM_16", "PCM_24", "PCM_32")
+
+
+def _soundfile() -> Any:
+    import soundfile
+
+    return soundfile
+
+
+def _rate(rate_hz: float) -> int:
+    r = float(rate_hz)
+    if not r.is_integer() or r <= 0:
+        raise UsageError(f"WAV rate must be a positive whole number of Hz, got {rate_hz}")
+    return int(r)
+
+
+def _as_audio(samples: np.ndarray | AudioBlock, subtype: str) -> np.ndarray:
+    arr = samples.samples if isinstance(samples, AudioBlock) else np.asarray(samples, np.float32)
+    if arr.ndim == 1:
+        arr = arr[:, None]
+    if arr.ndim != 2:
+        raise UsageError(f"audio samples: shape {arr.shape}, expected (n, channels)")
+    arr = arr.astype(np.float32, copy=False)
+    if subtype.upper() in _INT_SUBTYPES:
+        arr = np.clip(arr, -1.0, 1.0)
+    return arr
+
+
+def read_wav(path: PathLike) -> tuple[np.ndarray, float]:
+    """Read a WAV (or any libsndfile format) file.
+
+    Returns
+    -------
+    samples : (n, channels) float32
+        Full scale ±1.0.
+    rate_hz : float
+        Sample rate, Hz.
+    """
+    sf = _soundfile()
+    try:
+        data, rate = sf.read(os.fspath(path), dtype="float32", always_2d=True)
+    except (sf.LibsndfileError, RuntimeError, OSError) as e:
+        raise FormatError(f"cannot read audio: {e}", path) from None
+    return data, float(rate)
+
+
+def wav_info(path: PathLike) -> tuple[int, int, float, str]:
+    """``(n_frames, channels, rate_hz, subtype)`` without reading the samples."""
+    sf = _soundfile()
+    try:
+        i = sf.info(os.fspath(path))
+    except (sf.LibsndfileError, RuntimeError, OSError) as e:
+        raise FormatError(f"cannot read audio: {e}", path) from None
+    return int(i.frames), int(i.channels), float(i.samplerate), str(i.subtype)
+
+
+def write_wav(
+    path: PathLike, samples: np.ndarray | AudioBlock, rate_hz: float, subtype: str = "PCM_16"
+) -> None:
+    """Write a whole WAV file atomically (temporary file, then rename).
+
+    Parameters
+    ----------
+    samples:
+        ``(n, channels)`` or ``(n,)`` float32, full scale ±1.0.
+    rate_hz:
+        Sample rate, Hz (a whole number).
+    subtype:
+        libsndfile subtype: ``PCM_16`` (default), ``PCM_24``, ``FLOAT`` …
+    """
+    sf = _soundfile()
+    arr = _as_audio(samples, subtype)
+    rate = _rate(rate_hz)
+    try:
+        with atomic_path(path) as tmp:
+            sf.write(tmp, arr, rate, subtype=subtype, format="WAV")
+    except (sf.LibsndfileError, RuntimeError, ValueError) as e:
+        raise FormatError(f"cannot write audio: {e}", path) from None
+
+
+class WavWriter(IncrementalWriter):
+    """Append audio blocks to a WAV file as they arrive.
+
+    libsndfile rewrites the header's sizes on :meth:`flush` and :meth:`close`,
+    so a flushed file reads back up to the last flush.
+
+    Parameters
+    ----------
+    path:
+        Output file.
+    rate_hz:
+        Sample rate, Hz (whole number).
+    n_channels:
+        Channels per sample.
+    subtype:
+        libsndfile subtype, ``PCM_16`` by default.
+    """
+
+    def __init__(
+        self, path: PathLike, rate_hz: float, n_channels: int, subtype: str = "PCM_16"
+    ) -> None:
+        sf = _soundfile()
+        self.path = Path(path)
+        self.rate_hz = float(_rate(rate_hz))
+        self.n_channels = int(n_channels)
+        self.subtype = subtype
+        self.n_samples = 0
+        try:
+            self._file = sf.SoundFile(
+                os.fspath(self.path),
+                "w",
+                samplerate=int(self.rate_hz),
+                channels=self.n_channels,
+                subtype=subtype,
+                format="WAV",
+            )
+        except (sf.LibsndfileError, RuntimeError, ValueError) as e:
+            raise FormatError(f"cannot write audio: {e}", self.path) from None
+
+    def _write(self, samples: np.ndarray | AudioBlock) -> int:
+        """Append ``(n, channels)`` float32 samples or an :class:`AudioBlock`."""
+        arr = _as_audio(samples, self.subtype)
+        if arr.shape[1] != self.n_channels:
+            raise UsageError(f"audio block has {arr.shape[1]} channels, the file {self.n_channels}")
+        self._file.write(arr)
+        return int(arr.shape[0])
