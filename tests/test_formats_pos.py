@@ -86,7 +86,7 @@ def test_write_reproduces_golden_bytes(tmp_path: Path, stem: str, version: str) 
 
 def test_v003_extras_round_trip(tmp_path: Path) -> None:
     data = np.random.default_rng(1).normal(size=(5, 3, 7)).astype(np.float32)
-    extra = {"Comment": " lab 2 = booth A ", "Calf_Channel_1": "[1.0, 2.5]"}
+    extra = {"Comment": " lab 2 = booth A ", "Subject": "[F01, session 2]"}
     write_pos(tmp_path / "a.pos", data, 1250.0, version="V003", extra_fields=extra)
     f = read_pos(tmp_path / "a.pos")
     assert f.header.version == "V003" and f.rate_hz == 1250.0

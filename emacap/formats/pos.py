@@ -28,7 +28,7 @@ import warnings
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Union
+from typing import IO, Union
 
 import numpy as np
 
@@ -42,6 +42,7 @@ __all__ = [
     "PosWriter",
     "read_pos",
     "read_header",
+    "probe",
     "write_pos",
     "build_header",
     "resolve_layout",
@@ -64,6 +65,7 @@ MAX_CHANNELS = 64
 POS_VALUES = 7  # x y z phi theta rms extra
 KEY_CHANNELS = "NumberOfChannels"
 KEY_RATE = "SamplingFrequencyHz"
+AMP_KEY_PREFIX = "Calf_Channel_"  # calibration lines: only .amp headers have them
 _PADDING = b"\x00\x1a"  # what the AG501 software writes after the last line
 _PAD_BYTES = frozenset(_PADDING)
 _VALUE_FORBIDDEN = frozenset("\n\x00\x1a")
@@ -234,19 +236,19 @@ def read_header(path: PathLike, head: bytes, file_size: int) -> PosHeader:
     return PosHeader(version, int(n_text), rate, header_size, fields)
 
 
-def _probe(path: PathLike) -> tuple[bytes, int]:
-    """The header bytes (whole header if present) and the size of the file."""
-    with open(path, "rb") as f:
-        size = os.fstat(f.fileno()).st_size
-        head = f.read(min(size, 4096))
-        if (
-            head.startswith(MAGIC)
-            and len(head) >= FIXED_LEN
-            and head[MAGIC_LEN : FIXED_LEN - 1].isdigit()
-        ):
-            want = min(int(head[MAGIC_LEN : FIXED_LEN - 1]) + 64, size)
-            if want > len(head):
-                head += f.read(want - len(head))
+def probe(path: Path) -> tuple[bytes, int]:
+    """The file's first bytes (the whole header, if it has one) and its size."""
+    try:
+        with open(path, "rb") as f:
+            size = os.fstat(f.fileno()).st_size
+            head = f.read(min(size, 4096))
+            size_text = head[MAGIC_LEN : FIXED_LEN - 1]
+            if head.startswith(MAGIC) and len(head) >= FIXED_LEN and size_text.isdigit():
+                want = min(int(size_text) + 64, size)  # + 64: what follows, for read_header
+                if want > len(head):
+                    head += f.read(want - len(head))
+    except OSError as e:
+        raise FormatError(f"cannot read: {e.strerror}", path) from None
     return head, size
 
 
@@ -367,28 +369,40 @@ def read_pos(path: PathLike, *, lenient: bool = False, layout: LayoutSpec = None
         A malformed file, naming the file and the byte offset.
     """
     p = Path(path)
-    try:
-        head, size = _probe(p)
-    except OSError as e:
-        raise FormatError(f"cannot read: {e.strerror}", p) from None
+    head, size = probe(p)
     header = read_header(p, head, size)
+    if AMP_KEY_PREFIX + "0" in header.fields or AMP_KEY_PREFIX + "1" in header.fields:
+        raise FormatError(
+            "an AG501 .amp file (it has Calf_Channel_ lines): read it with read_amp",
+            p,
+            head.find(AMP_KEY_PREFIX.encode()),
+        )
     data = map_samples(p, header, size, POS_VALUES, lenient)
     lay = None if layout is None else resolve_layout(layout, header.n_channels)
     return PosFile(p, header, data, lay)
 
 
-def _as_samples(data: np.ndarray | FrameBlock, n_channels: int | None = None) -> np.ndarray:
+def as_samples(
+    data: np.ndarray | FrameBlock, values: int = POS_VALUES, n_channels: int | None = None
+) -> np.ndarray:
+    """``(n, ch, values)`` C-contiguous little-endian float32, checked, ready to write."""
     arr = data.to_pos_array() if isinstance(data, FrameBlock) else np.asarray(data)
-    if arr.ndim != 3 or arr.shape[2] != POS_VALUES:
-        raise UsageError(f"pos data: shape {arr.shape}, expected (n, ch, {POS_VALUES})")
+    if arr.ndim != 3 or arr.shape[2] != values:
+        raise UsageError(f"AG50x data: shape {arr.shape}, expected (n, ch, {values})")
     if n_channels is not None and arr.shape[1] != n_channels:
-        raise UsageError(f"pos data: {arr.shape[1]} channels, the file has {n_channels}")
+        raise UsageError(f"AG50x data: {arr.shape[1]} channels, the file has {n_channels}")
     return np.ascontiguousarray(arr, dtype=_FLOAT)
 
 
-def _header_bytes(
+def write_samples(f: IO[bytes], arr: np.ndarray) -> None:
+    """Write what :func:`as_samples` returned, without another copy."""
+    f.write(arr.reshape(-1).view(np.uint8).data)
+
+
+def header_bytes(
     version: str, n_channels: int, rate_hz: float, extra_fields: Mapping[str, str] | None
 ) -> bytes:
+    """The header of a new file (``b""`` for V001), with the options checked."""
     if version not in VERSIONS:
         raise UsageError(f"--version: {version!r} is not one of {', '.join(VERSIONS)}")
     if not 1 <= n_channels <= MAX_CHANNELS:
@@ -434,11 +448,11 @@ def write_pos(
     extra_fields:
         More ``key=value`` header lines, written verbatim after the two required ones.
     """
-    arr = _as_samples(data)
-    header = _header_bytes(version, arr.shape[1], rate_hz, extra_fields)
+    arr = as_samples(data)
+    header = header_bytes(version, arr.shape[1], rate_hz, extra_fields)
     with atomic_output(path) as f:
         f.write(header)
-        f.write(arr.reshape(-1).view(np.uint8).data)
+        write_samples(f, arr)
 
 
 class PosWriter(IncrementalWriter):
@@ -468,7 +482,7 @@ class PosWriter(IncrementalWriter):
         version: str = "V002",
         extra_fields: Mapping[str, str] | None = None,
     ) -> None:
-        header = _header_bytes(version, n_channels, rate_hz, extra_fields)
+        header = header_bytes(version, n_channels, rate_hz, extra_fields)
         self.path = Path(path)
         self.n_channels = n_channels
         self.rate_hz = float(rate_hz)
@@ -479,6 +493,6 @@ class PosWriter(IncrementalWriter):
 
     def _write(self, data: np.ndarray | FrameBlock) -> int:
         """Append ``(n, ch, 7)`` samples or a :class:`FrameBlock` of this file's channel count."""
-        arr = _as_samples(data, self.n_channels)
-        self._file.write(arr.reshape(-1).view(np.uint8).data)
+        arr = as_samples(data, POS_VALUES, self.n_channels)
+        write_samples(self._file, arr)
         return int(arr.shape[0])
