@@ -1,1 +1,33 @@
-"""Sync: map EMA frames (seq) onto audio sample positions, from sync pulses or host timestamps."""
+"""Sync: map EMA frames (seq) onto audio sample positions, from sync pulses or host timestamps.
+
+* :mod:`.clock` — :class:`ClockModel`, the piecewise-linear seq ↔ audio-sample map;
+* :mod:`.pulses` — sub-sample leading-edge detection and edge ↔ pulse-frame matching;
+* :mod:`.hosttime` — the fallback through host monotonic time (dejittered);
+* :mod:`.robust` — Huber line fits;
+* :mod:`.quality` — figures and QA flags;
+* :mod:`.align` — :func:`synchronize`, which puts these together;
+* :mod:`.resample` — EMA onto audio-aligned frame grids, audio 48 → 16 kHz.
+
+The sync-pulse convention is in ``docs/sync.md``.
+"""
+
+from .align import SyncResult, sync_channel_samples, synchronize, synchronize_recording
+from .clock import ClockModel, ClockSegment
+from .hosttime import HostStamps, dejitter_ns
+from .pulses import EdgeSet, SyncChannelError, detect_edges
+from .quality import SyncQuality
+
+__all__ = [
+    "ClockModel",
+    "ClockSegment",
+    "EdgeSet",
+    "HostStamps",
+    "SyncChannelError",
+    "SyncQuality",
+    "SyncResult",
+    "dejitter_ns",
+    "detect_edges",
+    "sync_channel_samples",
+    "synchronize",
+    "synchronize_recording",
+]

@@ -1,0 +1,355 @@
+"""``synchronize``: fit a clock model from pulses, falling back on host time.
+
+Per clock segment (split where frames are flagged ``CLOCK_JUMP`` or
+``GAP_BEFORE``, and where the audio overflowed):
+
+1. a coarse line from host time if both streams carry host stamps, otherwise
+   the assumption that audio sample 0 and the first frame coincide (within
+   half a pulse period), or the previous segment's line carried on;
+2. pulse edges matched to pulse frames and fitted robustly (``pulses``);
+3. one pulse only: offset from that pulse, rate from host time
+   (``pulse+host-time``) or nominal (``nominal``), flagged ``single-pulse``;
+4. no pulses: the host-time line itself (``host-time``), or a
+   :class:`~emacap.errors.SyncError` when there are no host stamps either.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..errors import SyncError, UsageError
+from ..model import AudioBlock, FrameBlock, FrameFlag, Recording
+from .clock import ClockModel, ClockSegment, segment_ranges, split_points
+from .hosttime import HostStamps, HostTimeFit, fit_host_time
+from .pulses import EdgeSet, PulseMatch, SyncChannelError, detect_edges, match_edges
+from .quality import SegmentQuality, SyncQuality, qa_flags
+
+__all__ = ["SyncResult", "synchronize", "synchronize_recording", "sync_channel_samples"]
+
+#: Frame flags that start a new clock segment by default.
+DEFAULT_SPLIT = FrameFlag.CLOCK_JUMP | FrameFlag.GAP_BEFORE
+
+
+@dataclass(frozen=True)
+class SyncResult:
+    """The fitted model, its quality and the edges it came from.
+
+    Attributes
+    ----------
+    model : ClockModel
+    quality : SyncQuality
+    edges : EdgeSet or None
+        ``None`` when the sync channel was missing or unusable.
+    """
+
+    model: ClockModel
+    quality: SyncQuality
+    edges: EdgeSet | None
+
+    def to_dict(self) -> dict:
+        """``{"model": ..., "quality": ...}``, for ``Recording.metadata["sync"]``."""
+        return {"model": self.model.to_dict(), "quality": self.quality.to_dict()}
+
+
+def sync_channel_samples(audio: np.ndarray, sync_channel: int) -> np.ndarray:
+    """Column ``sync_channel`` (0-based) of ``(n, channels)`` audio, checked.
+
+    Raises
+    ------
+    UsageError
+        The index does not name a channel; the message names ``--sync-channel``.
+    """
+    a = np.asarray(audio)
+    if a.ndim == 1:
+        a = a[:, None]
+    n_ch = a.shape[1]
+    if not 0 <= sync_channel < n_ch:
+        raise UsageError(
+            f"--sync-channel {sync_channel}: the audio has {n_ch} channel(s), "
+            f"so the 0-based index must be 0..{n_ch - 1}"
+        )
+    return a[:, sync_channel]
+
+
+def _concat_blocks(blocks: Sequence[AudioBlock]) -> np.ndarray:
+    if not blocks:
+        raise UsageError("synchronize: no audio blocks")
+    return np.concatenate([b.samples for b in blocks], axis=0)
+
+
+def _pulse_segment(
+    m: PulseMatch, lo: int, hi: int, audio_rate_hz: float
+) -> tuple[ClockSegment, SegmentQuality]:
+    f = m.fit
+    assert f is not None
+    grid = np.linspace(lo, hi - 1, 65)
+    se = f.se_at(grid) / audio_rate_hz * 1e6
+    res = f.residuals[f.inliers] / audio_rate_hz * 1e6
+    seg = ClockSegment(lo, hi, float(f(lo)), float(f.slope), "pulses")
+    q = SegmentQuality(
+        lo,
+        hi,
+        "pulses",
+        0.0,
+        expected_rms_us=float(np.sqrt(np.mean(se**2))),
+        expected_max_us=float(se.max()),
+        residual_rms_us=float(np.sqrt(np.mean(res**2))),
+        residual_max_us=float(np.abs(res).max()),
+    )
+    return seg, q
+
+
+def _single_pulse_segment(
+    pos: float,
+    pseq: int,
+    lo: int,
+    hi: int,
+    host: HostTimeFit | None,
+    nominal_ratio: float,
+    audio_rate_hz: float,
+) -> tuple[ClockSegment, SegmentQuality]:
+    ratio = host.segment.ratio if host is not None else nominal_ratio
+    rel = host.ratio_rel_se if host is not None else float("nan")
+    method = "pulse+host-time" if host is not None else "nominal"
+    far = max(abs(pseq - lo), abs(hi - 1 - pseq))
+    # the offset is pinned at the pulse; the rate's error grows linearly away from it
+    err_max = far * ratio * rel / audio_rate_hz * 1e6
+    seg = ClockSegment(lo, hi, pos - (pseq - lo) * ratio, ratio, method)
+    return seg, SegmentQuality(lo, hi, method, 0.0, err_max / np.sqrt(3.0), err_max)
+
+
+def _host_segment(h: HostTimeFit) -> tuple[ClockSegment, SegmentQuality]:
+    s = h.segment
+    return s, SegmentQuality(
+        s.seq_start, s.seq_end, "host-time", 0.0, h.expected_rms_us, h.expected_max_us
+    )
+
+
+def synchronize(
+    frames: FrameBlock,
+    audio: np.ndarray | Sequence[AudioBlock],
+    *,
+    frame_rate_hz: float,
+    audio_rate_hz: float = 48000.0,
+    sync_channel: int | None = 1,
+    pulse_period: int | None = None,
+    pulse_width_s: float = 0.001,
+    audio_stamps: HostStamps | None = None,
+    split_flags: int = DEFAULT_SPLIT,
+    coarse: ClockModel | None = None,
+) -> SyncResult:
+    """Fit the map from EMA ``seq`` to audio sample position.
+
+    Parameters
+    ----------
+    frames : FrameBlock
+        The trial's frames; ``seq`` strictly increasing. ``host_time_ns`` (all
+        zero for files) enables the host-time coarse alignment and fallback;
+        ``flags`` mark pulse frames (SYNC) and segment splits.
+    audio : (n, channels) float array, or sequence of AudioBlock
+        The trial's audio, full scale ±1. Blocks also provide host stamps
+        (unless ``audio_stamps`` is given). Position 0 is the first sample.
+    frame_rate_hz, audio_rate_hz : float
+        Nominal rates, Hz.
+    sync_channel : int or None
+        0-based audio channel carrying the pulses (default 1, the second);
+        ``None``: no sync channel, host time only.
+    pulse_period : int, optional
+        Frames per pulse ``P``; default ``round(frame_rate_hz)`` (one per second).
+    pulse_width_s : float
+        Nominal pulse width, s.
+    audio_stamps : HostStamps, optional
+        Host reception times of the audio (samples received vs ``monotonic_ns``).
+    split_flags : int
+        Frame flags that start a new clock segment.
+    coarse : ClockModel, optional
+        A known approximate alignment, used instead of host time / start-together
+        to decide which edge belongs to which pulse.
+
+    Returns
+    -------
+    SyncResult
+
+    Raises
+    ------
+    UsageError
+        Bad ``sync_channel`` or ``pulse_period``.
+    SyncError
+        Neither pulses nor host time give a map.
+    """
+    if len(frames) < 2:
+        raise SyncError(f"synchronize: need at least 2 frames, have {len(frames)}")
+    if isinstance(audio, np.ndarray):
+        samples = audio if audio.ndim == 2 else audio[:, None]
+    else:
+        blocks = list(audio)
+        samples = _concat_blocks(blocks)
+        if audio_stamps is None:
+            audio_stamps = HostStamps.from_audio_blocks(blocks)
+    period = int(pulse_period) if pulse_period is not None else int(round(frame_rate_hz))
+    if period < 1:
+        raise UsageError(f"--pulse-period {pulse_period}: must be a positive number of frames")
+    nominal_ratio = audio_rate_hz / frame_rate_hz
+    seq = frames.seq
+    ranges = segment_ranges(seq, split_points(seq, frames.flags, int(split_flags)))
+    notes: list[str] = []
+
+    # host time: coarse alignment and fallback, per segment (may split at overflows)
+    frame_stamps = HostStamps.from_frames(frames)
+    host_fits: dict[tuple[int, int], HostTimeFit] = {}
+    if frame_stamps is not None and audio_stamps is not None:
+        planned: list[tuple[int, int]] = []
+        for lo, hi in ranges:
+            sel = (seq >= lo) & (seq < hi)
+            sub = HostStamps(frame_stamps.counter[sel], frame_stamps.host_ns[sel], np.zeros(0, np.int64))
+            try:
+                fits = fit_host_time(sub, audio_stamps, (lo, hi))
+            except SyncError as e:
+                notes.append(f"host time unusable for seq {lo}..{hi}: {e}")
+                planned.append((lo, hi))
+                continue
+            for h in fits:
+                key = (h.segment.seq_start, h.segment.seq_end)
+                host_fits[key] = h
+                planned.append(key)
+        ranges = planned
+    elif frame_stamps is None:
+        notes.append("frames carry no host timestamps")
+    else:
+        notes.append("audio carries no host timestamps")
+
+    # pulses
+    edges: EdgeSet | None = None
+    channel_problem: str | None = None
+    if sync_channel is not None:
+        sig = sync_channel_samples(samples, sync_channel)
+        try:
+            edges = detect_edges(
+                sig,
+                audio_rate_hz,
+                pulse_width_s=pulse_width_s,
+                pulse_period_s=period / frame_rate_hz,
+            )
+        except SyncChannelError as e:
+            channel_problem = f"sync-channel-{e.kind}"
+            notes.append(f"channel {sync_channel}: {e}")
+    flagged = seq[(frames.flags & FrameFlag.SYNC) != 0]
+    pulse_seqs = flagged if flagged.size else None
+
+    segs: list[ClockSegment] = []
+    quals: list[SegmentQuality] = []
+    n_in_span = 0
+    prev: ClockSegment | None = None
+    for lo, hi in ranges:
+        host = host_fits.get((lo, hi))
+        if coarse is not None:
+            guess = ClockSegment(
+                lo, hi, float(coarse.position(lo)), float(coarse.segments[0].ratio)
+            )
+        elif host is not None:
+            guess = host.segment
+        elif prev is not None:
+            guess = ClockSegment(
+                lo, hi, prev.end_position + (lo - prev.seq_end) * prev.ratio, prev.ratio
+            )
+        else:
+            guess = ClockSegment(lo, hi, 0.0, nominal_ratio, "nominal")
+        m = (
+            match_edges(
+                edges, guess, period, (lo, hi), pulse_seqs=pulse_seqs, audio_len=len(samples)
+            )
+            if edges is not None and len(edges)
+            else None
+        )
+        if m is not None and m.fit is not None:
+            seg, q = _pulse_segment(m, lo, hi, audio_rate_hz)
+        elif m is not None and len(m.seq) == 1:
+            assert edges is not None
+            pos = float(edges.positions[m.edge_index[0]])
+            seg, q = _single_pulse_segment(
+                pos, int(m.seq[0]), lo, hi, host, nominal_ratio, audio_rate_hz
+            )
+            notes.append(
+                f"seq {lo}..{hi}: one pulse; rate from "
+                + ("host time" if host is not None else "the nominal rates (no host time)")
+            )
+        elif host is not None:
+            seg, q = _host_segment(host)
+            if edges is not None and channel_problem is None:
+                channel_problem = "no-pulses"
+                notes.append(f"seq {lo}..{hi}: no sync pulse matched a pulse frame")
+        else:
+            why = "; ".join(notes) if notes else "no sync pulse matched a pulse frame"
+            raise SyncError(
+                f"cannot align seq {lo}..{hi}: no usable sync pulses and no host time ({why})"
+            )
+        q.drift_ppm = (seg.ratio / nominal_ratio - 1.0) * 1e6
+        if m is not None:
+            q.pulses_expected = m.n_expected
+            q.pulses_used = m.n_used
+            q.pulses_rejected = m.n_rejected
+            q.pulses_missing = max(m.n_expected - len(m.seq), 0)
+            q.pulses_outside = m.n_outside
+            n_in_span += len(m.seq) + m.n_unmatched + m.n_duplicate
+        segs.append(seg)
+        quals.append(q)
+        prev = seg
+
+    model = ClockModel(tuple(segs), frame_rate_hz, audio_rate_hz)
+    expected = sum(q.pulses_expected for q in quals)
+    mismatch = edges is not None and len(edges) > 0 and n_in_span != expected
+    if pulse_seqs is not None:
+        lo_all, hi_all = int(seq[0]), int(seq[-1]) + 1
+        n_mult = len(range(-(-lo_all // period) * period, hi_all, period))
+        seen = np.isin(np.arange(-(-lo_all // period) * period, hi_all, period), seq).sum()
+        if flagged.size != seen or np.any(flagged % period):
+            mismatch = True
+            notes.append(
+                f"{flagged.size} frames flagged SYNC; {seen} of {n_mult} pulse frames received"
+            )
+    res = [q for q in quals if q.residual_rms_us is not None]
+    longest = max(quals, key=lambda q: q.seq_end - q.seq_start)
+    quality = SyncQuality(
+        method=model.method,
+        offset_s=model.offset_s,
+        drift_ppm=longest.drift_ppm,
+        residual_rms_us=_pooled_rms(res),
+        residual_max_us=max((q.residual_max_us or 0.0) for q in res) if res else None,
+        expected_rms_us=max(q.expected_rms_us for q in quals),
+        expected_max_us=max(q.expected_max_us for q in quals),
+        pulses_found=len(edges) if edges is not None else 0,
+        pulses_expected=expected,
+        pulses_used=sum(q.pulses_used for q in quals),
+        pulses_rejected=sum(q.pulses_rejected for q in quals),
+        notes=notes,
+        segments=quals,
+    )
+    quality.flags = qa_flags(quals, pulse_count_mismatch=mismatch, channel_problem=channel_problem)
+    return SyncResult(model, quality, edges)
+
+
+def _pooled_rms(quals: list[SegmentQuality]) -> float | None:
+    """RMS residual over all pulses of the pulse segments (``None`` if there are none)."""
+    n = sum(q.pulses_used for q in quals)
+    if not quals or n == 0:
+        return None
+    return float(np.sqrt(sum((q.residual_rms_us or 0.0) ** 2 * q.pulses_used for q in quals) / n))
+
+
+def synchronize_recording(
+    rec: Recording, *, sync_channel: int | None = 1, pulse_period: int | None = None
+) -> SyncResult:
+    """:func:`synchronize` a :class:`~emacap.model.Recording` with attached audio."""
+    if rec.audio is None or rec.audio_rate_hz is None:
+        raise SyncError(f"{rec.source or 'recording'}: no audio attached")
+    return synchronize(
+        rec.frames,
+        rec.audio,
+        frame_rate_hz=rec.rate_hz,
+        audio_rate_hz=rec.audio_rate_hz,
+        sync_channel=sync_channel,
+        pulse_period=pulse_period,
+    )

@@ -1,0 +1,361 @@
+"""Sync pulses: leading-edge detection in the audio and matching edges to frames.
+
+Convention (``docs/sync.md``): the device's sync output rises at the sampling
+instant of every frame whose ``seq % P == 0``, stays high for about 1 ms at
+≥ 0.5 of full scale, and is recorded on one audio channel. The recorded
+polarity may be inverted (an inverting input stage); the *leading* edge — the
+transition away from the resting level — marks the frame either way.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..errors import SyncError
+from .clock import ClockSegment
+from .robust import LineFit, huber_line
+
+__all__ = ["EdgeSet", "SyncChannelError", "detect_edges", "match_edges", "PulseMatch"]
+
+#: Schmitt-trigger levels, as fractions of the pulse amplitude.
+_LOW, _HIGH = 0.35, 0.65
+#: A channel whose pulse amplitude is below this (full scale = 1) is silent.
+MIN_AMPLITUDE = 0.05
+#: ... or whose amplitude is below this many noise sigmas.
+MIN_SNR = 10.0
+#: A sample at or beyond this magnitude sits on the converter's rail.
+RAIL = 0.999
+
+
+class SyncChannelError(SyncError):
+    """The sync channel carries no usable pulses; ``kind`` is ``silent`` or ``clipped``."""
+
+    def __init__(self, message: str, kind: str) -> None:
+        super().__init__(message)
+        self.kind = kind
+
+
+@dataclass(frozen=True)
+class EdgeSet:
+    """Leading edges found on a sync channel.
+
+    Attributes
+    ----------
+    positions : (k,) float64
+        Sub-sample audio positions of the edges' mid-level crossings, samples
+        (0 = first sample of the channel).
+    widths : (k,) float64
+        Pulse durations (leading to trailing edge), samples; NaN if the pulse is
+        cut off by the end of the recording.
+    polarity : int
+        +1 if pulses go up from the resting level, -1 if they go down.
+    baseline : float
+        Resting level, full-scale units.
+    amplitude : float
+        Pulse height above (or below) the resting level, full-scale units.
+    noise : float
+        Robust standard deviation of the resting level, full-scale units.
+    glitches : int
+        Candidate pulses rejected for their width (spikes, dropouts).
+    """
+
+    positions: np.ndarray
+    widths: np.ndarray
+    polarity: int
+    baseline: float
+    amplitude: float
+    noise: float
+    glitches: int
+
+    def __len__(self) -> int:
+        return len(self.positions)
+
+
+def _levels(x: np.ndarray) -> tuple[float, int, float, float]:
+    """Resting level, polarity, pulse amplitude and noise sigma of a pulse train."""
+    # Pulses are high a small fraction of the time, so the median is the resting level.
+    base = float(np.median(x))
+    d = x - base
+    up, down = float(d.max()), float(-d.min())
+    sign = 1 if up >= down else -1
+    s = d * sign
+    peak = max(up, down)
+    plateau = s[s > 0.5 * peak]
+    amp = float(np.median(plateau)) if plateau.size else 0.0
+    quiet = np.abs(d) < 0.25 * peak if peak > 0 else np.ones(len(d), bool)
+    noise = 1.4826 * float(np.median(np.abs(d[quiet]))) if quiet.any() else 0.0
+    return base, sign, amp, noise
+
+
+def _schmitt_transitions(u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Indices of the first sample above ``_HIGH`` after one below ``_LOW`` (rises) and vice versa."""
+    marks = np.zeros(len(u), np.int8)
+    marks[u > _HIGH] = 1
+    marks[u < _LOW] = -1
+    idx = np.flatnonzero(marks)
+    if idx.size < 2:
+        return np.zeros(0, np.int64), np.zeros(0, np.int64)
+    vals = marks[idx]
+    change = np.flatnonzero(vals[1:] != vals[:-1]) + 1
+    at = idx[change]
+    return at[vals[change] == 1], at[vals[change] == -1]
+
+
+def _gather(u: np.ndarray, start: np.ndarray, length: int) -> np.ndarray:
+    """``u[start[i] : start[i] + length]`` for every ``i``, clipped to the array, as (k, length)."""
+    ix = np.clip(start[:, None] + np.arange(length)[None, :], 0, len(u) - 1)
+    return u[ix]
+
+
+def _subsample_crossing(u: np.ndarray, rise: np.ndarray, rate_hz: float) -> np.ndarray:
+    """Fractional positions where each edge crosses its local mid level.
+
+    The mid level is halfway between the resting level just before the edge and
+    the plateau just after it (robust to slow DC drift and AC coupling droop).
+    The crossing is located on the cubic through the four samples around it,
+    which follows a band-limited edge more closely than the chord does.
+    """
+    n = len(u)
+    w = max(int(round(2.5e-4 * rate_hz)), 3)  # 0.25 ms of level estimate either side
+    guard = 3
+    before = np.median(_gather(u, rise - guard - w, w), axis=1)
+    after = np.median(_gather(u, rise + guard, w), axis=1)
+    thr = 0.5 * (before + after)
+    # last sample below the threshold at or before the Schmitt point
+    back = 2 * guard + 2
+    seg = _gather(u, rise - back, back + 1) - thr[:, None]
+    below = seg < 0
+    has = below.any(axis=1)
+    last_below = back - np.argmax(below[:, ::-1], axis=1)  # index within seg
+    i = np.where(has, rise - back + last_below, rise - 1)
+    i = np.clip(i, 1, n - 3)
+    p = np.stack([u[i - 1], u[i], u[i + 1], u[i + 2]], axis=1) - thr[:, None]
+    # linear start, then Newton on the Lagrange cubic through t = -1, 0, 1, 2
+    denom = p[:, 2] - p[:, 1]
+    t = np.where(denom != 0, -p[:, 1] / np.where(denom != 0, denom, 1.0), 0.5)
+    t = np.clip(t, 0.0, 1.0)
+    for _ in range(4):
+        l0 = -t * (t - 1) * (t - 2) / 6
+        l1 = (t + 1) * (t - 1) * (t - 2) / 2
+        l2 = -(t + 1) * t * (t - 2) / 2
+        l3 = (t + 1) * t * (t - 1) / 6
+        f = l0 * p[:, 0] + l1 * p[:, 1] + l2 * p[:, 2] + l3 * p[:, 3]
+        d0 = -(3 * t * t - 6 * t + 2) / 6
+        d1 = (3 * t * t - 4 * t - 1) / 2
+        d2 = -(3 * t * t - 2 * t - 2) / 2
+        d3 = (3 * t * t - 1) / 6
+        df = d0 * p[:, 0] + d1 * p[:, 1] + d2 * p[:, 2] + d3 * p[:, 3]
+        step = np.where(df > 0, f / np.where(df > 0, df, 1.0), 0.0)
+        t = np.clip(t - step, 0.0, 1.0)
+    return i + t
+
+
+def detect_edges(
+    signal: np.ndarray,
+    rate_hz: float,
+    *,
+    pulse_width_s: float = 0.001,
+    pulse_period_s: float | None = 1.0,
+) -> EdgeSet:
+    """Find the sync pulses' leading edges at sub-sample precision.
+
+    Parameters
+    ----------
+    signal : (n,) array_like of float
+        One audio channel, full scale ±1.
+    rate_hz : float
+        Audio sample rate, Hz.
+    pulse_width_s : float
+        Nominal pulse duration, s; pulses shorter than a quarter or longer than
+        four times this are rejected as glitches.
+    pulse_period_s : float or None
+        Nominal pulse spacing, s, used only to judge clipping (how much time
+        the pulses may spend on the rail).
+
+    Returns
+    -------
+    EdgeSet
+
+    Raises
+    ------
+    SyncError
+        The channel is silent (no pulse stands clear of the noise) or clipped
+        (it sits on the converter's rail more than the pulses alone could).
+    """
+    x = np.asarray(signal, dtype=np.float64)
+    if x.ndim != 1:
+        raise SyncError(f"sync channel: shape {x.shape}, expected one channel (n,)")
+    if x.size < 16:
+        raise SyncError(f"sync channel: only {x.size} samples")
+    if not np.isfinite(x).all():
+        raise SyncError("sync channel: contains NaN or infinite samples")
+    duty = pulse_width_s / pulse_period_s if pulse_period_s else 0.5
+    rail = float(np.mean(np.abs(x) >= RAIL))
+    if rail > 1.5 * duty + 0.002:
+        raise SyncChannelError(
+            f"sync channel is clipped: {rail:.1%} of samples on the rail "
+            f"(pulses alone account for {duty:.1%}); lower the input gain",
+            "clipped",
+        )
+    base, sign, amp, noise = _levels(x)
+    if amp < MIN_AMPLITUDE or amp < MIN_SNR * noise:
+        raise SyncChannelError(
+            f"sync channel is silent: pulse amplitude {amp:.3g} of full scale, "
+            f"noise {noise:.2g} (need >= {MIN_AMPLITUDE} and {MIN_SNR:g}x the noise)",
+            "silent",
+        )
+    u = (x - base) * (sign / amp)
+    rises, falls = _schmitt_transitions(u)
+    if rises.size == 0:
+        return EdgeSet(np.zeros(0), np.zeros(0), sign, base, amp, noise, 0)
+    nxt = np.searchsorted(falls, rises)
+    widths = np.full(rises.size, np.nan)
+    ok = nxt < falls.size
+    widths[ok] = falls[nxt[ok]] - rises[ok]
+    wn = pulse_width_s * rate_hz
+    good = np.isnan(widths) | ((widths >= 0.25 * wn) & (widths <= 4.0 * wn))
+    pos = _subsample_crossing(u, rises[good], rate_hz)
+    return EdgeSet(pos, widths[good], sign, base, amp, noise, int((~good).sum()))
+
+
+@dataclass(frozen=True)
+class PulseMatch:
+    """Edges paired with pulse frames, and the robust line through them.
+
+    Attributes
+    ----------
+    edge_index : (m,) int64
+        Index into the :class:`EdgeSet` of each matched edge.
+    seq : (m,) int64
+        Seq of the pulse frame each edge belongs to.
+    fit : LineFit or None
+        Audio position against seq (``None`` with fewer than two matches).
+    n_expected : int
+        Pulse frames in the segment's seq range.
+    n_outside : int
+        Edges that fell outside the segment's seq range (audio recorded before
+        or after the EMA stream).
+    n_unmatched : int
+        Edges inside the range that matched no pulse frame.
+    n_duplicate : int
+        Extra edges on a pulse frame that already had a closer one.
+    """
+
+    edge_index: np.ndarray
+    seq: np.ndarray
+    fit: LineFit | None
+    n_expected: int
+    n_outside: int
+    n_unmatched: int
+    n_duplicate: int
+
+    @property
+    def n_used(self) -> int:
+        return self.fit.n_used if self.fit is not None else len(self.seq)
+
+    @property
+    def n_rejected(self) -> int:
+        """Edges that were not used: unmatched, duplicates and fit outliers."""
+        out = self.n_unmatched + self.n_duplicate
+        if self.fit is not None:
+            out += int((~self.fit.inliers).sum())
+        return out
+
+
+def _assign(
+    positions: np.ndarray, line: ClockSegment, period: int, tol: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """Nearest pulse seq of each edge by ``line``; keep those within ``tol`` periods."""
+    q = line.seq_at(positions) / period
+    k = np.round(q)
+    ok = np.abs(q - k) <= tol
+    return np.flatnonzero(ok), (k[ok] * period).astype(np.int64)
+
+
+def match_edges(
+    edges: EdgeSet,
+    coarse: ClockSegment,
+    period: int,
+    seq_range: tuple[int, int],
+    *,
+    pulse_seqs: np.ndarray | None = None,
+    audio_len: int | None = None,
+) -> PulseMatch:
+    """Pair edges with the pulse frames of one clock segment and fit a line.
+
+    The coarse line (host-time fit, or "audio and EMA started together") must
+    place the first pulses within half a pulse period; it only decides which
+    pulse is which. Matching then bootstraps: fit the first few pulses, use
+    that line to match twice as many, refit, and so on, so drift of any
+    plausible size cannot slip a pulse over a long trial.
+
+    Parameters
+    ----------
+    edges : EdgeSet
+        Leading edges of the whole audio recording.
+    coarse : ClockSegment
+        Approximate seq → audio position line for this segment.
+    period : int
+        Pulse period ``P`` in frames: pulses are at ``seq % P == 0``.
+    seq_range : (int, int)
+        ``[seq_start, seq_end)`` of the segment.
+    pulse_seqs : (p,) int64, optional
+        Seqs that carry a pulse if known (frames flagged SYNC); default: every
+        multiple of ``period`` in the range.
+    audio_len : int, optional
+        Audio length, samples: pulse frames the fitted line puts outside the
+        audio are not expected (``PulseMatch.n_expected``).
+
+    Returns
+    -------
+    PulseMatch
+    """
+    lo, hi = seq_range
+    pos_all = edges.positions
+    # edges the coarse line puts inside the segment (half a period of slack each side)
+    s_coarse = coarse.seq_at(pos_all)
+    inside = np.flatnonzero((s_coarse >= lo - period / 2) & (s_coarse < hi + period / 2))
+    n_out = len(pos_all) - inside.size
+    pos = pos_all[inside]
+    order = np.argsort(pos)
+    pos, inside = pos[order], inside[order]
+    line = coarse
+    n_take = min(8, pos.size)
+    idx = np.zeros(0, np.int64)
+    seqs = np.zeros(0, np.int64)
+    while True:
+        idx, seqs = _assign(pos[:n_take], line, period, tol=0.35 if line is coarse else 0.25)
+        if len(np.unique(seqs)) >= 2:
+            f = huber_line(seqs.astype(np.float64), pos[idx], min_scale=1e-3)
+            line = ClockSegment(lo, hi, float(f(lo)), float(f.slope), "pulses")
+        if n_take >= pos.size:
+            break
+        n_take = min(2 * n_take, pos.size)
+    # final assignment over all edges with the refined line
+    idx, seqs = _assign(pos, line, period, tol=0.25)
+    known = np.arange(-(-lo // period) * period, hi, period, dtype=np.int64)
+    if pulse_seqs is not None:
+        known = np.intersect1d(known, np.asarray(pulse_seqs, np.int64))
+    in_range = np.isin(seqs, known)
+    n_out += int((~in_range & ((seqs < lo) | (seqs >= hi))).sum())
+    n_unmatched = pos.size - idx.size + int((~in_range & (seqs >= lo) & (seqs < hi)).sum())
+    idx, seqs = idx[in_range], seqs[in_range]
+    # one edge per pulse: keep the one closest to the line
+    resid = np.abs(pos[idx] - line.position(seqs))
+    by = np.lexsort((resid, seqs))
+    idx, seqs = idx[by], seqs[by]
+    first = np.ones(seqs.size, bool)
+    first[1:] = seqs[1:] != seqs[:-1]
+    n_dup = int((~first).sum())
+    idx, seqs = idx[first], seqs[first]
+    fit = (
+        huber_line(seqs.astype(np.float64), pos[idx], min_scale=1e-3)
+        if len(np.unique(seqs)) >= 2
+        else None
+    )
+    if audio_len is not None:
+        p_known = line.position(known) if fit is None else fit(known.astype(np.float64))
+        known = known[(p_known >= 0) & (p_known < audio_len)]
+    return PulseMatch(inside[idx], seqs, fit, known.size, n_out, n_unmatched, n_dup)

@@ -1,0 +1,151 @@
+"""How good a clock model is: figures and QA flags.
+
+The flags are short strings so a trial's metadata, the command line and a QA
+report can all show them verbatim:
+
+``sync: pulses`` / ``sync: pulse+host-time`` / ``sync: host-time`` / ``sync: nominal``
+    how the map was obtained (always present);
+``missing-pulses``
+    pulse frames inside the audio without a matching edge;
+``residual>0.1ms``
+    an edge used in the fit lies more than 0.1 ms from the line;
+``drift>500ppm``
+    a segment's rate differs from nominal by more than ±500 ppm;
+``pulse-count-mismatch``
+    the edges found in the EMA span, or the frames flagged SYNC, do not number
+    what the frame count implies;
+``single-pulse``
+    a segment had one pulse: offset from it, drift from host time (or none);
+``sync-channel-silent`` / ``sync-channel-clipped`` / ``no-pulses``
+    why pulses could not be used, when the fallback was;
+``expected-error>1ms``
+    the statistical error of the map exceeds 1 ms.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+__all__ = ["SyncQuality", "SegmentQuality", "RESIDUAL_LIMIT_US", "DRIFT_LIMIT_PPM"]
+
+RESIDUAL_LIMIT_US = 100.0
+DRIFT_LIMIT_PPM = 500.0
+EXPECTED_LIMIT_US = 1000.0
+
+
+@dataclass
+class SegmentQuality:
+    """Figures for one clock segment.
+
+    Attributes
+    ----------
+    seq_start, seq_end : int
+        The segment's seq range (end exclusive).
+    method : str
+        How its line was obtained.
+    drift_ppm : float
+        Rate difference from nominal, ppm.
+    expected_rms_us, expected_max_us : float
+        Statistical standard error of the map over the segment, µs.
+    residual_rms_us, residual_max_us : float or None
+        Pulse edges' distance from the line, µs (``None`` without pulses).
+    pulses_expected, pulses_used, pulses_rejected : int
+        Pulse frames within the audio; edges in the fit; edges left out.
+    pulses_missing : int
+        Pulse frames within the audio that no edge matched.
+    pulses_outside : int
+        Edges outside the segment's seq range.
+    """
+
+    seq_start: int
+    seq_end: int
+    method: str
+    drift_ppm: float
+    expected_rms_us: float
+    expected_max_us: float
+    residual_rms_us: float | None = None
+    residual_max_us: float | None = None
+    pulses_expected: int = 0
+    pulses_used: int = 0
+    pulses_rejected: int = 0
+    pulses_missing: int = 0
+    pulses_outside: int = 0
+
+
+@dataclass
+class SyncQuality:
+    """Overall figures of a fit and its QA flags (see the module docstring).
+
+    Attributes
+    ----------
+    method : str
+        Weakest segment method.
+    offset_s : float
+        Audio time of the first frame's seq, s.
+    drift_ppm : float
+        Drift of the longest segment, ppm.
+    residual_rms_us, residual_max_us : float or None
+        Over all pulse segments, µs.
+    expected_rms_us, expected_max_us : float
+        Worst segment's statistical map error, µs.
+    pulses_found : int
+        Leading edges detected on the sync channel (0 without a channel).
+    pulses_expected, pulses_used, pulses_rejected : int
+        Sums over segments.
+    flags : list of str
+    notes : list of str
+        Human-readable explanations (why pulses were unusable, ...).
+    segments : list of SegmentQuality
+    """
+
+    method: str
+    offset_s: float
+    drift_ppm: float
+    residual_rms_us: float | None
+    residual_max_us: float | None
+    expected_rms_us: float
+    expected_max_us: float
+    pulses_found: int
+    pulses_expected: int
+    pulses_used: int
+    pulses_rejected: int
+    flags: list[str] = field(default_factory=list)
+    notes: list[str] = field(default_factory=list)
+    segments: list[SegmentQuality] = field(default_factory=list)
+
+    @property
+    def ok(self) -> bool:
+        """No flag beyond the method."""
+        return all(f.startswith("sync: ") for f in self.flags)
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+def qa_flags(
+    segments: list[SegmentQuality],
+    *,
+    pulse_count_mismatch: bool,
+    channel_problem: str | None,
+) -> list[str]:
+    """The QA flags of a fit, most important first (the method always first)."""
+    from .clock import METHODS
+
+    method = max((s.method for s in segments), key=METHODS.index)
+    flags = [f"sync: {method}"]
+    if channel_problem:
+        flags.append(channel_problem)
+    if any(s.pulses_missing > 0 for s in segments):
+        flags.append("missing-pulses")
+    if any((s.residual_max_us or 0.0) > RESIDUAL_LIMIT_US for s in segments):
+        flags.append("residual>0.1ms")
+    if any(abs(s.drift_ppm) > DRIFT_LIMIT_PPM for s in segments):
+        flags.append("drift>500ppm")
+    if pulse_count_mismatch:
+        flags.append("pulse-count-mismatch")
+    if any(s.method in ("pulse+host-time", "nominal") and s.pulses_used == 1 for s in segments):
+        flags.append("single-pulse")
+    if any(s.expected_max_us > EXPECTED_LIMIT_US for s in segments):
+        flags.append("expected-error>1ms")
+    return flags
