@@ -342,6 +342,7 @@ class PosFile:
             rate_hz=self.rate_hz,
             metadata={
                 "format": "pos",
+                "frame": "device",
                 "pos_version": self.header.version,
                 "pos_header": dict(self.header.fields),
             },

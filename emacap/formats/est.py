@@ -1,0 +1,320 @@
+"""Edinburgh Speech Tools (EST) track files, as used by mngu0 and MOCHA-TIMIT.
+
+::
+
+    EST_File Track                 magic line
+    DataType ascii | binary
+    ByteOrder 01 | 10              binary only: 01 little-endian, 10 big-endian
+    NumFrames 10
+    NumChannels 84
+    NumAuxChannels 0
+    EqualSpace 1
+    BreaksPresent true
+    Channel_0 Ch1_X                one name per channel
+    ...
+    EST_Header_End
+    data: per frame the time (s), the break flag if BreaksPresent (1 = value,
+          0 = break, i.e. missing), then the channels; ascii is one line per
+          frame, binary float32 in that order.
+
+As a :class:`~emacap.model.Recording`, channels named ``<sensor>_<value>`` are
+grouped into sensors; ``<value>`` is one of X Y Z phi theta RMS Extra (any case;
+mngu0's ``px py pz`` also count as x y z). Frames with a break have NaN x, y, z.
+The rate is taken from the frame times. Written tracks name their channels
+``<sensor>_X … <sensor>_Extra`` and time frame ``i`` at ``offset + i / rate``,
+where ``offset`` is the source track's first time, or ``1 / rate`` as the artk
+toolkit writes it.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Union
+
+import numpy as np
+
+from ..errors import FormatError, UsageError
+from ..model import POS_FIELDS, Channel, FrameBlock, Recording, SensorLayout
+from ._io import atomic_output
+from .pos import LayoutSpec, resolve_layout
+
+__all__ = [
+    "EstTrack",
+    "read_est",
+    "write_est",
+    "track_to_recording",
+    "recording_to_track",
+    "read_est_recording",
+    "is_est",
+]
+
+PathLike = Union[str, "os.PathLike[str]"]
+MAGIC = b"EST_File Track"
+HEADER_END = b"EST_Header_End\n"
+#: Channel-name suffix → index in :data:`~emacap.model.POS_FIELDS`.
+SUFFIXES = {
+    "x": 0, "px": 0, "y": 1, "py": 1, "z": 2, "pz": 2,
+    "phi": 3, "theta": 4, "rms": 5, "extra": 6,
+}  # fmt: skip
+#: The names written, artk style.
+WRITE_SUFFIXES = ("X", "Y", "Z", "phi", "theta", "RMS", "Extra")
+_CHANNEL_KEY = re.compile(r"Channel_(\d+)")
+
+
+@dataclass(eq=False)
+class EstTrack:
+    """An EST track.
+
+    Attributes
+    ----------
+    times : (n,) float64
+        Frame times, seconds.
+    values : (n, c) float32
+        Channel values.
+    breaks : (n,) bool
+        True where the frame is a break (no value).
+    channel_names : list[str]
+        ``c`` names, in column order.
+    fields : dict[str, str]
+        Every other header line (``DataType``, ``EqualSpace`` …) verbatim, in order.
+    """
+
+    times: np.ndarray
+    values: np.ndarray
+    breaks: np.ndarray
+    channel_names: list[str]
+    fields: dict[str, str] = field(default_factory=dict)
+
+    @property
+    def n_frames(self) -> int:
+        return int(self.values.shape[0])
+
+
+def is_est(head: bytes) -> bool:
+    """Whether a file's first bytes are an EST track's magic."""
+    return head.startswith(MAGIC)
+
+
+def _parse_header(path: Path, blob: bytes) -> tuple[dict[str, str], list[str], int]:
+    if not blob.startswith(MAGIC + b"\n"):
+        if MAGIC.startswith(blob[: len(MAGIC)]):
+            raise FormatError("truncated: file ends inside the magic", path, len(blob))
+        raise FormatError(f"wrong magic {blob[:14]!r} (expected b'EST_File Track')", path, 0)
+    end = blob.find(HEADER_END)
+    if end < 0:
+        raise FormatError("truncated: no EST_Header_End line", path, len(blob))
+    fields: dict[str, str] = {}
+    names: dict[int, str] = {}
+    pos = len(MAGIC) + 1
+    for raw in blob[pos:end].split(b"\n"):
+        line = raw.decode("latin-1").strip()
+        if line:
+            key, _, value = line.partition(" ")
+            m = _CHANNEL_KEY.fullmatch(key)
+            if m:
+                names[int(m.group(1))] = value.strip()
+            else:
+                fields[key] = value.strip()
+        pos += len(raw) + 1
+    n_ch = _int_field(path, fields, "NumChannels", blob)
+    if sorted(names) != list(range(len(names))) or (names and len(names) != n_ch):
+        raise FormatError(f"Channel_N lines do not number 0..{n_ch - 1}", path, len(MAGIC) + 1)
+    return fields, [names.get(i, f"ch{i}") for i in range(n_ch)], end + len(HEADER_END)
+
+
+def _int_field(path: Path, fields: dict[str, str], key: str, blob: bytes) -> int:
+    text = fields.get(key)
+    if text is None or not text.isdigit():
+        at = blob.find(key.encode())
+        raise FormatError(f"{key} {text!r}: expected a whole number", path, max(at, 0))
+    return int(text)
+
+
+def read_est(path: PathLike) -> EstTrack:
+    """Read an ascii or binary EST track.
+
+    Raises
+    ------
+    FormatError
+        Wrong magic, missing header end, bad counts, aux channels, or data that
+        does not hold ``NumFrames`` whole frames.
+    """
+    p = Path(path)
+    try:
+        blob = p.read_bytes()
+    except OSError as e:
+        raise FormatError(f"cannot read: {e.strerror}", p) from None
+    fields, names, data_at = _parse_header(p, blob)
+    n = _int_field(p, fields, "NumFrames", blob)
+    if fields.get("NumAuxChannels", "0") != "0":
+        raise FormatError("aux channels are not supported", p, blob.find(b"NumAuxChannels"))
+    breaks_col = fields.get("BreaksPresent", "false").lower() == "true"
+    cols = 1 + int(breaks_col) + len(names)
+    kind = fields.get("DataType", "ascii")
+    if kind == "binary":
+        order = {"01": "<", "10": ">"}.get(fields.get("ByteOrder", ""))
+        if order is None:
+            raise FormatError(
+                f"ByteOrder {fields.get('ByteOrder')!r}: expected 01 or 10",
+                p,
+                blob.find(b"ByteOrder"),
+            )
+        want = n * cols * 4
+        have = len(blob) - data_at
+        if have != want:
+            raise FormatError(
+                f"binary data is {have} bytes, {n} frames x {cols} float32 need {want}",
+                p,
+                data_at + min(have, want),
+            )
+        table = np.frombuffer(blob, f"{order}f4", n * cols, data_at).reshape(n, cols)
+    elif kind == "ascii":
+        table = _ascii_table(p, blob, data_at, n, cols)
+    else:
+        raise FormatError(f"DataType {kind!r}: expected ascii or binary", p, blob.find(b"DataType"))
+    times = table[:, 0].astype(np.float64)
+    breaks = table[:, 1] == 0 if breaks_col else np.zeros(n, bool)
+    values = np.ascontiguousarray(table[:, 1 + int(breaks_col) :], dtype=np.float32)
+    return EstTrack(times, values, breaks, names, fields)
+
+
+def _ascii_table(path: Path, blob: bytes, at: int, n: int, cols: int) -> np.ndarray:
+    lines = blob[at:].split(b"\n")
+    if lines and lines[-1].strip() == b"":
+        lines.pop()
+    if len(lines) != n:
+        raise FormatError(f"{len(lines)} data lines, NumFrames says {n}", path, len(blob))
+    out = np.empty((n, cols), np.float64)
+    pos = at
+    for i, line in enumerate(lines):
+        parts = line.split()
+        try:
+            if len(parts) != cols:
+                raise ValueError
+            out[i] = [float(t) for t in parts]
+        except ValueError:
+            raise FormatError(
+                f"frame {i}: expected {cols} numbers, got {line[:60]!r}", path, pos
+            ) from None
+        pos += len(line) + 1
+    return out
+
+
+def _fmt(values: np.ndarray) -> str:
+    return " ".join(f"{v:.9g}" for v in values)
+
+
+def write_est(
+    path: PathLike, track: EstTrack, *, binary: bool = False, byte_order: str = "01"
+) -> None:
+    """Write an EST track atomically, ascii (default) or binary float32.
+
+    ``byte_order`` (binary only): ``"01"`` little-endian, ``"10"`` big-endian.
+    Header lines in ``track.fields`` other than the ones this writer sets are
+    kept, in order.
+    """
+    if byte_order not in ("01", "10"):
+        raise UsageError(f"byte_order: {byte_order!r}, expected '01' or '10'")
+    n, c = track.values.shape
+    own = {
+        "DataType": "binary" if binary else "ascii",
+        **({"ByteOrder": byte_order} if binary else {}),
+        "NumFrames": str(n),
+        "NumChannels": str(c),
+        "NumAuxChannels": "0",
+        "EqualSpace": track.fields.get("EqualSpace", "1"),
+        "BreaksPresent": "true",
+    }
+    kept = {k: v for k, v in track.fields.items() if k not in own and k != "ByteOrder"}
+    lines = ["EST_File Track", *(f"{k} {v}" for k, v in own.items())]
+    lines += [f"Channel_{i} {name}" for i, name in enumerate(track.channel_names)]
+    lines += [f"{k} {v}".rstrip() for k, v in kept.items()]
+    flags = np.where(track.breaks, 0.0, 1.0)
+    with atomic_output(path) as f:
+        f.write(("\n".join(lines) + "\n").encode("latin-1") + HEADER_END)
+        if binary:
+            table = np.column_stack([track.times, flags, track.values])
+            f.write(table.astype("<f4" if byte_order == "01" else ">f4").tobytes())
+        else:
+            for t, b, row in zip(track.times, flags, track.values, strict=True):
+                f.write(f"{t:.6f}\t{int(b)} \t{_fmt(row)}\n".encode())
+
+
+def _sensor_groups(track: EstTrack, source: str | None) -> tuple[list[str], np.ndarray]:
+    """Sensor names and a ``(c,)`` map: column → (sensor index * 7 + value index)."""
+    sensors: list[str] = []
+    where = np.empty(len(track.channel_names), np.int64)
+    for i, name in enumerate(track.channel_names):
+        sensor, _, suffix = name.rpartition("_")
+        if not sensor or suffix.lower() not in SUFFIXES:
+            raise FormatError(
+                f"channel {name!r} is not <sensor>_<{'|'.join(WRITE_SUFFIXES)}>: "
+                "this track holds no sensor positions",
+                source,
+            )
+        if sensor not in sensors:
+            sensors.append(sensor)
+        where[i] = sensors.index(sensor) * len(POS_FIELDS) + SUFFIXES[suffix.lower()]
+    if len(set(where.tolist())) != len(where):
+        raise FormatError("a sensor value appears in two channels", source)
+    return sensors, where
+
+
+def _rate(times: np.ndarray, source: str | None) -> float:
+    if len(times) < 2:
+        raise FormatError("fewer than 2 frames: the rate is unknown", source)
+    dt = float(np.median(np.diff(times)))
+    if not dt > 0:
+        raise FormatError("frame times do not increase", source)
+    return round(1.0 / dt, 3)
+
+
+def track_to_recording(
+    track: EstTrack, layout: LayoutSpec = None, source: str | None = None
+) -> Recording:
+    """A :class:`Recording` from a track of ``<sensor>_<value>`` channels.
+
+    Values a track lacks are NaN (positions, angles, rms) or 0 (extra).
+    ``layout`` defaults to the sensor names found in the channel names.
+    """
+    sensors, where = _sensor_groups(track, source)
+    rate = _rate(track.times, source)
+    n = track.n_frames
+    flat = np.full((n, len(sensors) * len(POS_FIELDS)), np.nan, np.float32)
+    flat[:, len(POS_FIELDS) - 1 :: len(POS_FIELDS)] = 0.0
+    flat[:, where] = track.values
+    data = flat.reshape(n, len(sensors), len(POS_FIELDS))
+    data[track.breaks, :, :3] = np.nan
+    if layout is None:
+        lay = SensorLayout("est", tuple(Channel(s) for s in sensors), "sensors of an EST track")
+    else:
+        lay = resolve_layout(layout, len(sensors))
+    fb = FrameBlock.from_pos_array(data, rate_hz=rate)
+    meta = {
+        "format": "est",
+        "est_header": dict(track.fields),
+        "est_time_offset_s": float(track.times[0]) if n else 1.0 / rate,
+    }
+    return Recording(lay, fb, rate, metadata=meta, source=source)
+
+
+def recording_to_track(rec: Recording) -> EstTrack:
+    """An EST track of ``<name>_X … <name>_Extra`` channels for each sensor.
+
+    Frames where no sensor is tracked are written as breaks.
+    """
+    data = rec.frames.to_pos_array()
+    n, ch, _ = data.shape
+    offset = float(rec.metadata.get("est_time_offset_s", 1.0 / rec.rate_hz))
+    names = [f"{c.name}_{s}" for c in rec.layout.channels for s in WRITE_SUFFIXES]
+    breaks = np.asarray(~rec.frames.valid().any(axis=1)) if ch else np.ones(n, bool)
+    keep = {"EqualSpace": "1", **dict(rec.metadata.get("est_header", {}))}
+    return EstTrack(offset + np.arange(n) / rec.rate_hz, data.reshape(n, -1), breaks, names, keep)
+
+
+def read_est_recording(path: PathLike, layout: LayoutSpec = None) -> Recording:
+    """:func:`read_est` then :func:`track_to_recording`."""
+    return track_to_recording(read_est(path), layout, source=str(path))

@@ -1,0 +1,98 @@
+"""AG501 trials: ``NNNN.pos`` with its ``NNNN.wav``.
+
+A session folder holds one ``.pos`` per trial and, when audio was recorded, a
+``.wav`` of the same stem: either beside it (``0001.pos``, ``0001.wav``) or in
+the AG501 software's sibling folders (``pos/0001.pos``, ``wav/0001.wav``).
+A ``layout.toml`` or ``layout.json`` in the session folder (or in the parent of
+``pos/``) names the sensors; without one the channels are ``Ch1 … ChN``.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+from pathlib import Path
+from typing import Union
+
+from ..errors import FormatError
+from ..model import Recording, SensorLayout
+from .pos import LayoutSpec, read_pos
+from .wav import read_wav
+
+__all__ = ["read_trial", "list_trials", "find_wav", "find_session_layout"]
+
+PathLike = Union[str, "os.PathLike[str]"]
+LAYOUT_FILES = ("layout.toml", "layout.json")
+
+
+def _trial_order(p: Path) -> tuple[int, str]:
+    m = re.fullmatch(r"\d+", p.stem)
+    return (int(p.stem) if m else -1, p.name)
+
+
+def _pos_folder(folder: Path) -> Path:
+    sub = folder / "pos"
+    return sub if sub.is_dir() and not any(folder.glob("*.pos")) else folder
+
+
+def list_trials(folder: PathLike) -> list[Path]:
+    """The ``.pos`` files of a session folder (or of its ``pos/``), numerically ordered.
+
+    Raises
+    ------
+    FormatError
+        ``folder`` is not a directory.
+    """
+    f = Path(folder)
+    if not f.is_dir():
+        raise FormatError("not a session folder", f)
+    return sorted(_pos_folder(f).glob("*.pos"), key=_trial_order)
+
+
+def find_wav(pos_path: PathLike) -> Path | None:
+    """The ``.wav`` belonging to a ``.pos``: same stem beside it, or in ``../wav/``."""
+    p = Path(pos_path)
+    candidates = [p.with_suffix(".wav"), p.parent.parent / "wav" / f"{p.stem}.wav"]
+    return next((c for c in candidates if c.is_file()), None)
+
+
+def find_session_layout(pos_path: PathLike) -> SensorLayout | None:
+    """The layout file of the session a ``.pos`` belongs to, if there is one."""
+    p = Path(pos_path)
+    for folder in (p.parent, p.parent.parent):
+        for name in LAYOUT_FILES:
+            if (folder / name).is_file():
+                return SensorLayout.load(folder / name)
+    return None
+
+
+def read_trial(path: PathLike, *, layout: LayoutSpec = None, lenient: bool = False) -> Recording:
+    """Read one trial: its ``.pos`` as frames and, if present, its ``.wav`` as audio.
+
+    Parameters
+    ----------
+    path:
+        The ``.pos`` file, or the trial's path without suffix (``session/0003``).
+    layout:
+        Sensor layout (object, built-in name or file); default: the session's
+        ``layout.toml``/``layout.json``, else ``Ch1 … ChN``.
+    lenient:
+        Passed to :func:`~emacap.formats.pos.read_pos`.
+
+    Returns
+    -------
+    Recording
+        ``frames`` from the ``.pos`` (memory-mapped); ``audio`` ``(n, channels)``
+        float32 at ``audio_rate_hz`` or None; ``metadata['audio_path']``.
+    """
+    p = Path(path)
+    if p.suffix.lower() != ".pos":
+        p = p.with_name(p.name + ".pos") if p.suffix == "" else p.with_suffix(".pos")
+    lay = layout if layout is not None else find_session_layout(p)
+    rec = read_pos(p, lenient=lenient).to_recording(lay)
+    wav = find_wav(p)
+    if wav is not None:
+        rec.audio, rec.audio_rate_hz = read_wav(wav)
+        rec.metadata["audio_path"] = str(wav)
+    rec.metadata["trial"] = p.stem
+    return rec

@@ -1,0 +1,92 @@
+"""EST track files: the artk ascii and binary vectors, round trips, errors."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from emacap.errors import FormatError
+from emacap.formats.est import (
+    EstTrack,
+    read_est,
+    read_est_recording,
+    recording_to_track,
+    track_to_recording,
+    write_est,
+)
+from emacap.formats.pos import read_pos
+
+DATA = Path(__file__).parent / "data"
+AG500 = DATA / "ag50x" / "artk_ag500.pos"
+
+
+@pytest.mark.parametrize("name", ["artk_esttrack.txt", "artk_esttrack.bin"])
+def test_artk_tracks_hold_the_ag500_values(name: str) -> None:
+    t = read_est(DATA / "est" / name)
+    assert t.values.shape == (10, 84) and t.channel_names[:2] == ["Ch1_X", "Ch1_Y"]
+    np.testing.assert_allclose(t.times, 0.005 * np.arange(1, 11), rtol=1e-6)
+    assert not t.breaks.any()
+    rec = track_to_recording(t)
+    assert rec.rate_hz == 200.0 and rec.layout.names[-1] == "Ch12"
+    np.testing.assert_array_equal(rec.frames.to_pos_array(), read_pos(AG500).data)
+
+
+@pytest.mark.parametrize("binary,order", [(False, "01"), (True, "01"), (True, "10")])
+def test_pos_to_est_round_trip(tmp_path: Path, binary: bool, order: str) -> None:
+    rec = read_pos(AG500).to_recording()
+    out = tmp_path / "t.est"
+    write_est(out, recording_to_track(rec), binary=binary, byte_order=order)
+    t = read_est(out)
+    ref = read_est(DATA / "est" / "artk_esttrack.txt")
+    np.testing.assert_array_equal(t.values, ref.values)
+    np.testing.assert_allclose(t.times, ref.times, rtol=1e-6)
+    assert t.channel_names == ref.channel_names
+    assert read_est_recording(out).rate_hz == 200.0
+
+
+def test_breaks_become_nan_and_back(tmp_path: Path) -> None:
+    vals = np.arange(2 * 14, dtype=np.float32).reshape(2, 14)
+    names = [
+        f"{s}_{v}" for s in ("TT", "UL") for v in ("px", "py", "pz", "phi", "theta", "rms", "extra")
+    ]
+    t = EstTrack(np.array([0.0, 0.01]), vals, np.array([False, True]), names, {"EqualSpace": "1"})
+    write_est(tmp_path / "b.est", t)
+    rec = read_est_recording(tmp_path / "b.est")
+    assert rec.layout.names == ["TT", "UL"] and rec.rate_hz == 100.0
+    assert np.isnan(rec.frames.positions[1]).all() and not np.isnan(rec.frames.positions[0]).any()
+    assert recording_to_track(rec).breaks.tolist() == [False, True]
+
+
+def test_partial_channels_fill_nan(tmp_path: Path) -> None:
+    t = EstTrack(
+        np.arange(3) / 50, np.ones((3, 2), np.float32), np.zeros(3, bool), ["ui_x", "ui_y"]
+    )
+    rec = track_to_recording(t)
+    assert rec.frames.positions.shape == (3, 1, 3) and np.isnan(rec.frames.positions[:, 0, 2]).all()
+    with pytest.raises(FormatError, match="f0"):
+        track_to_recording(EstTrack(t.times, t.values, t.breaks, ["f0", "energy"]))
+
+
+def _cut(tmp_path: Path, blob: bytes) -> FormatError:
+    p = tmp_path / "bad.est"
+    p.write_bytes(blob)
+    with pytest.raises(FormatError) as ei:
+        read_est(p)
+    assert ei.value.path == str(p) and ei.value.offset is not None
+    return ei.value
+
+
+def test_bad_input(tmp_path: Path) -> None:
+    txt = (DATA / "est" / "artk_esttrack.txt").read_bytes()
+    binary = (DATA / "est" / "artk_esttrack.bin").read_bytes()
+    assert "wrong magic" in _cut(tmp_path, b"EST_File Wave\n" + txt[15:]).message
+    assert "EST_Header_End" in _cut(tmp_path, txt[:500]).message
+    e = _cut(tmp_path, binary[:-6])
+    assert "binary data" in e.message and e.offset == len(binary) - 6
+    e = _cut(tmp_path, txt.replace(b"NumFrames 10", b"NumFrames 11"))
+    assert "NumFrames says 11" in e.message
+    e = _cut(tmp_path, txt.replace(b" 17.000000 ", b" x17 "))
+    assert "frame 0" in e.message and txt[e.offset : e.offset + 8] == b"0.005000"
+    assert "ByteOrder" in _cut(tmp_path, binary.replace(b"ByteOrder 01", b"ByteOrder 99")).message
