@@ -1,0 +1,808 @@
+"""Head-movement correction: a rigid fit of the reference sensors in every frame.
+
+Frames
+------
+*Device frame*: the articulograph's coordinates, mm. *Reference frame*: the
+device frame at the moment the :class:`ReferencePose` was taken (a biteplate or
+rest recording). Head correction maps every frame's sensors through the rigid
+motion that carries that frame's reference sensors back onto the reference pose,
+so the output is in the reference frame: the head is "frozen" where it was
+during the reference recording. An optional ``output_transform`` (the occlusal
+frame of :mod:`emacap.calibration.occlusal`) is applied on top, in the same pass.
+
+Method
+------
+For each frame the best rotation in the least-squares sense (Kabsch's problem)
+is found with Horn's unit-quaternion formulation, evaluated for whole blocks of
+frames at once: the largest eigenvalue of Horn's 4×4 key matrix comes from
+Newton's method on its characteristic polynomial (Theobald's QCP), the
+eigenvector from the adjugate of ``K - λI``. Its optimum is the one the SVD
+solution reaches with the reflection fix (``R = V diag(1, 1, sign det(VUᵀ)) Uᵀ``):
+a unit quaternion always yields a proper rotation, so no reflection can come
+out. :func:`kabsch_svd` is the plain SVD solution, kept as the reference the
+tests and benchmarks check the fast path against.
+
+A frame is *invalid* (NaN output, :attr:`~emacap.model.FrameFlag.HEAD_INVALID`)
+when fewer than 3 references are tracked, when the tracked references are
+collinear in the reference pose, when their rigid-fit residual exceeds
+``max_residual_mm`` (a sensor is loose or mistracked, or the references are
+degenerate in this frame), or when the optimal rotation is not unique.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from ..errors import CalibrationError, UsageError
+from ..model import FrameBlock, FrameFlag, Recording
+from .filters import FilterSettings, lowpass
+
+if TYPE_CHECKING:
+    from .occlusal import OcclusalFrame
+
+__all__ = [
+    "RigidTransform",
+    "RigidFit",
+    "ReferencePose",
+    "fit_rigid",
+    "kabsch_svd",
+    "reference_pose",
+    "head_correct",
+    "correct_recording",
+    "check_spread",
+    "DEFAULT_MIN_SPREAD_MM",
+    "DEFAULT_MAX_RESIDUAL_MM",
+]
+
+#: References closer than this (rms distance from their common line, mm) are degenerate.
+DEFAULT_MIN_SPREAD_MM = 2.0
+#: A frame whose references fit the pose worse than this (rms, mm) is flagged invalid.
+DEFAULT_MAX_RESIDUAL_MM = 1.5
+_CHUNK = 8192
+
+
+@dataclass(frozen=True)
+class RigidTransform:
+    """``x_out = rotation @ x_in + translation``, positions in mm.
+
+    Attributes
+    ----------
+    rotation : (3, 3) float64
+        Proper rotation matrix.
+    translation : (3,) float64
+        mm.
+    """
+
+    rotation: np.ndarray
+    translation: np.ndarray
+
+    def __post_init__(self) -> None:
+        r = np.asarray(self.rotation, np.float64)
+        t = np.asarray(self.translation, np.float64)
+        if r.shape != (3, 3) or t.shape != (3,):
+            raise UsageError(f"RigidTransform: shapes {r.shape}, {t.shape}, expected (3, 3), (3,)")
+        if not (np.isfinite(r).all() and np.isfinite(t).all()):
+            raise CalibrationError("rigid transform has NaN or infinite values")
+        if not np.allclose(r @ r.T, np.eye(3), atol=1e-6) or np.linalg.det(r) < 0:
+            raise CalibrationError("rigid transform: matrix is not a proper rotation")
+        object.__setattr__(self, "rotation", r)
+        object.__setattr__(self, "translation", t)
+
+    @classmethod
+    def identity(cls) -> RigidTransform:
+        return cls(np.eye(3), np.zeros(3))
+
+    def apply(self, points: np.ndarray) -> np.ndarray:
+        """Transform ``(..., 3)`` points (mm); returns float64."""
+        return np.asarray(points, np.float64) @ self.rotation.T + self.translation
+
+    def inverse(self) -> RigidTransform:
+        return RigidTransform(self.rotation.T, -self.rotation.T @ self.translation)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"rotation": self.rotation.tolist(), "translation_mm": self.translation.tolist()}
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> RigidTransform:
+        return cls(np.array(d["rotation"], np.float64), np.array(d["translation_mm"], np.float64))
+
+
+@dataclass(eq=False)
+class RigidFit:
+    """Per-frame rigid fits ``dst ≈ rotation @ src + translation``.
+
+    Attributes
+    ----------
+    rotation : (n, 3, 3) float64
+        Identity where ``ok`` is False.
+    translation : (n, 3) float64
+        mm; zero where ``ok`` is False.
+    residual_mm : (n,) float64
+        Weighted rms distance of the fitted points, mm (NaN where fewer than 3).
+    ok : (n,) bool
+        The fit is unique and trustworthy (see the module docstring).
+    """
+
+    rotation: np.ndarray
+    translation: np.ndarray
+    residual_mm: np.ndarray
+    ok: np.ndarray
+
+
+# --------------------------------------------------------------------------
+# geometry checks
+
+
+def check_spread(
+    points: np.ndarray, what: str, min_spread_mm: float = DEFAULT_MIN_SPREAD_MM
+) -> None:
+    """Raise :class:`CalibrationError` unless ``points`` (m, 3) span a plane.
+
+    The spread is the rms distance of the points from their best-fit line, mm:
+    zero for coincident or collinear points, which leave a rotation undefined.
+    """
+    p = np.asarray(points, np.float64)
+    if not np.isfinite(p).all():
+        raise CalibrationError(f"{what}: positions contain NaN")
+    if len(p) < 3:
+        raise CalibrationError(f"{what}: {len(p)} points, at least 3 needed for a rigid frame")
+    s = np.linalg.svd(p - p.mean(axis=0), compute_uv=False) / np.sqrt(len(p))
+    if s[0] < min_spread_mm:
+        raise CalibrationError(
+            f"{what}: sensors are coincident (spread {s[0]:.3g} mm < {min_spread_mm} mm); "
+            "no rotation can be fitted"
+        )
+    off_line = float(np.sqrt(np.sum(s[1:] ** 2)))
+    if off_line < min_spread_mm:
+        raise CalibrationError(
+            f"{what}: sensors are collinear ({off_line:.3g} mm off their common line "
+            f"< {min_spread_mm} mm); the rotation about that line is undefined"
+        )
+
+
+def _degenerate_patterns(dst: np.ndarray, mask: np.ndarray, min_spread_mm: float) -> np.ndarray:
+    """(n,) bool: the frame's tracked subset of ``dst`` is collinear or too small."""
+    k = dst.shape[0]
+    code = mask.astype(np.int64) @ (np.int64(1) << np.arange(k, dtype=np.int64))
+    bad = np.zeros(len(mask), bool)
+    for c in np.unique(code):
+        sub = dst[[(int(c) >> i) & 1 == 1 for i in range(k)]]
+        try:
+            check_spread(sub, "references", min_spread_mm)
+        except CalibrationError:
+            bad[code == c] = True
+    return bad
+
+
+# --------------------------------------------------------------------------
+# rigid fits
+
+
+def kabsch_svd(
+    src: np.ndarray, dst: np.ndarray, weights: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray]:
+    """Reference solution of ``dst ≈ R @ src + t`` by SVD, with the reflection fix.
+
+    Parameters
+    ----------
+    src, dst : (n, k, 3) float
+        Corresponding points, mm (``dst`` may be ``(k, 3)``, shared by all frames).
+    weights : (n, k) float, optional
+        Per-point weights (0 drops a point). Default: all ones.
+
+    Returns
+    -------
+    rotation : (n, 3, 3) float64
+    translation : (n, 3) float64
+        mm.
+    """
+    src = np.asarray(src, np.float64)
+    dst = np.broadcast_to(np.asarray(dst, np.float64), src.shape)
+    w = np.ones(src.shape[:2]) if weights is None else np.asarray(weights, np.float64)
+    wn = w / w.sum(axis=1, keepdims=True)
+    cs = np.einsum("nk,nkd->nd", wn, src)
+    cd = np.einsum("nk,nkd->nd", wn, dst)
+    h = np.einsum("nk,nka,nkb->nab", w, src - cs[:, None], dst - cd[:, None])
+    u, _, vt = np.linalg.svd(h)
+    v = vt.transpose(0, 2, 1)
+    d = np.sign(np.linalg.det(v @ u.transpose(0, 2, 1)))
+    d[d == 0] = 1.0
+    fix = np.ones((len(src), 3))
+    fix[:, 2] = d
+    rot = (v * fix[:, None, :]) @ u.transpose(0, 2, 1)
+    trans = cd - np.einsum("nab,nb->na", rot, cs)
+    return rot, trans
+
+
+Mat = list[list[np.ndarray]]  # a small matrix of (n,) arrays: one entry per frame
+
+
+def _det3(m: Mat) -> np.ndarray:
+    return (
+        m[0][0] * (m[1][1] * m[2][2] - m[1][2] * m[2][1])
+        - m[0][1] * (m[1][0] * m[2][2] - m[1][2] * m[2][0])
+        + m[0][2] * (m[1][0] * m[2][1] - m[1][1] * m[2][0])
+    )
+
+
+def _horn_key(s: Mat) -> Mat:
+    """Horn's symmetric 4×4 key matrix from the cross-covariance ``s[a][b] = Σ src_a dst_b``."""
+    (sxx, sxy, sxz), (syx, syy, syz), (szx, szy, szz) = s
+    k01, k02, k03 = syz - szy, szx - sxz, sxy - syx
+    k12, k13, k23 = sxy + syx, szx + sxz, syz + szy
+    return [
+        [sxx + syy + szz, k01, k02, k03],
+        [k01, sxx - syy - szz, k12, k13],
+        [k02, k12, syy - sxx - szz, k23],
+        [k03, k13, k23, szz - sxx - syy],
+    ]
+
+
+def _adjugate_and_det(r: Mat) -> tuple[Mat, np.ndarray]:
+    """Adjugate and determinant of a symmetric 4×4 matrix, by 2×2 minors."""
+    s0 = r[0][0] * r[1][1] - r[1][0] * r[0][1]
+    s1 = r[0][0] * r[1][2] - r[1][0] * r[0][2]
+    s2 = r[0][0] * r[1][3] - r[1][0] * r[0][3]
+    s3 = r[0][1] * r[1][2] - r[1][1] * r[0][2]
+    s4 = r[0][1] * r[1][3] - r[1][1] * r[0][3]
+    s5 = r[0][2] * r[1][3] - r[1][2] * r[0][3]
+    c5 = r[2][2] * r[3][3] - r[3][2] * r[2][3]
+    c4 = r[2][1] * r[3][3] - r[3][1] * r[2][3]
+    c3 = r[2][1] * r[3][2] - r[3][1] * r[2][2]
+    c2 = r[2][0] * r[3][3] - r[3][0] * r[2][3]
+    c1 = r[2][0] * r[3][2] - r[3][0] * r[2][2]
+    c0 = r[2][0] * r[3][1] - r[3][0] * r[2][1]
+    det = s0 * c5 - s1 * c4 + s2 * c3 + s3 * c2 - s4 * c1 + s5 * c0
+    # Only the lower triangle is computed; the adjugate of a symmetric matrix is symmetric.
+    a00 = r[1][1] * c5 - r[1][2] * c4 + r[1][3] * c3
+    a10 = -r[1][0] * c5 + r[1][2] * c2 - r[1][3] * c1
+    a20 = r[1][0] * c4 - r[1][1] * c2 + r[1][3] * c0
+    a30 = -r[1][0] * c3 + r[1][1] * c1 - r[1][2] * c0
+    a11 = r[0][0] * c5 - r[0][2] * c2 + r[0][3] * c1
+    a21 = -r[0][0] * c4 + r[0][1] * c2 - r[0][3] * c0
+    a31 = r[0][0] * c3 - r[0][1] * c1 + r[0][2] * c0
+    a22 = r[3][0] * s4 - r[3][1] * s2 + r[3][3] * s0
+    a32 = -r[3][0] * s3 + r[3][1] * s1 - r[3][2] * s0
+    a33 = r[2][0] * s3 - r[2][1] * s1 + r[2][2] * s0
+    adj = [
+        [a00, a10, a20, a30],
+        [a10, a11, a21, a31],
+        [a20, a21, a22, a32],
+        [a30, a31, a32, a33],
+    ]
+    return adj, det
+
+
+def _quat_to_matrix(w: np.ndarray, x: np.ndarray, y: np.ndarray, z: np.ndarray) -> np.ndarray:
+    """(n, 3, 3) rotation matrices of unit quaternions ``w + xi + yj + zk``."""
+    r = np.empty((3, 3, len(w)))
+    r[0, 0] = w * w + x * x - y * y - z * z
+    r[0, 1] = 2 * (x * y - w * z)
+    r[0, 2] = 2 * (x * z + w * y)
+    r[1, 0] = 2 * (y * x + w * z)
+    r[1, 1] = w * w - x * x + y * y - z * z
+    r[1, 2] = 2 * (y * z - w * x)
+    r[2, 0] = 2 * (z * x - w * y)
+    r[2, 1] = 2 * (z * y + w * x)
+    r[2, 2] = w * w - x * x - y * y + z * z
+    return np.ascontiguousarray(r.transpose(2, 0, 1))
+
+
+def _largest_root(c2: np.ndarray, c1: np.ndarray, c0: np.ndarray, lam: np.ndarray) -> np.ndarray:
+    """Largest root of λ⁴ + c2 λ² + c1 λ + c0 by Newton's method from the upper bound ``lam``."""
+    tol = 1e-13 * max(float(lam.max(initial=0.0)), 1e-300)
+    for _ in range(60):
+        l2 = lam * lam
+        p = (l2 + c2) * l2 + c1 * lam + c0
+        dp = (4.0 * l2 + 2.0 * c2) * lam + c1
+        step = np.divide(p, dp, out=np.zeros_like(lam), where=dp != 0)
+        lam -= step
+        if np.abs(step).max(initial=0.0) <= tol:
+            break
+    return lam
+
+
+def _fit_chunk(
+    src: np.ndarray, dst: np.ndarray, w: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """QCP fit of one chunk: src (n, k, 3) with zeros where w == 0, dst (k, 3), w (n, k) of 0/1.
+
+    Works on coordinate-major (3, k, n) arrays so that every step is a
+    contiguous element-wise operation over the frames.
+    """
+    sc = np.ascontiguousarray(src.transpose(2, 1, 0))
+    wt = np.ascontiguousarray(w.T)
+    wsum = wt.sum(axis=0)
+    safe = np.where(wsum > 0, wsum, 1.0)
+    cs = (sc * wt).sum(axis=1) / safe
+    dcol = dst.T[:, :, None]
+    cd = (dcol * wt).sum(axis=1) / safe
+    a = (sc - cs[:, None]) * wt
+    b = (dcol - cd[:, None]) * wt  # w is 0/1, so w² = w in the sums below
+    s = [[(a[i] * b[j]).sum(axis=0) for j in range(3)] for i in range(3)]
+    g = (a * a).sum(axis=(0, 1)) + (b * b).sum(axis=(0, 1))
+    key = _horn_key(s)
+    # Characteristic polynomial of the traceless key matrix: λ⁴ + c2 λ² + c1 λ + c0.
+    c2 = -2.0 * sum(s[i][j] * s[i][j] for i in range(3) for j in range(3))
+    c1 = -8.0 * _det3(s)
+    _, c0 = _adjugate_and_det(key)
+    # Half the summed squared norms bounds the largest eigenvalue from above.
+    lam = _largest_root(c2, c1, c0, 0.5 * g)
+    shifted = [[key[i][j] - lam if i == j else key[i][j] for j in range(4)] for i in range(4)]
+    adj, _ = _adjugate_and_det(shifted)
+    # adj(K - λ₁I) = Π(λⱼ - λ₁) v vᵀ: the column with the largest diagonal entry is the
+    # best-conditioned multiple of the eigenvector v (the optimal quaternion).
+    diag = np.abs(np.stack([adj[i][i] for i in range(4)]))
+    col = diag.argmax(axis=0)
+    q = [np.choose(col, adj[i]) for i in range(4)]
+    qn = np.sqrt(q[0] ** 2 + q[1] ** 2 + q[2] ** 2 + q[3] ** 2)
+    unique = diag.max(axis=0) > 1e-10 * np.maximum(lam, 1e-300) ** 3
+    qn[qn == 0] = 1.0
+    rot = _quat_to_matrix(*(qi / qn for qi in q))
+    trans = cd.T - np.einsum("nab,nb->na", rot, cs.T)
+    resid = np.sqrt(np.maximum(g - 2.0 * lam, 0.0) / safe)
+    return rot, trans, resid, unique
+
+
+def fit_rigid(
+    src: np.ndarray,
+    dst: np.ndarray,
+    *,
+    max_residual_mm: float | None = DEFAULT_MAX_RESIDUAL_MM,
+    min_spread_mm: float = DEFAULT_MIN_SPREAD_MM,
+    chunk: int = _CHUNK,
+) -> RigidFit:
+    """Best rigid motion carrying each frame's ``src`` points onto ``dst``.
+
+    Parameters
+    ----------
+    src : (n, k, 3) float
+        Points per frame, mm, any frame; NaN marks an untracked point, which is
+        left out of that frame's fit.
+    dst : (k, 3) float
+        Target points (the reference pose), mm. Must be finite and span a plane.
+    max_residual_mm : float or None
+        Frames fitting worse than this (rms, mm) are not ``ok``. ``None``: no limit.
+    min_spread_mm : float
+        Tracked subsets of ``dst`` closer than this to a line are not ``ok``.
+    chunk : int
+        Frames per vectorized block (keeps the work in cache).
+
+    Returns
+    -------
+    RigidFit
+        ``dst ≈ rotation @ src + translation`` per frame.
+    """
+    src = np.asarray(src)
+    dst = np.asarray(dst, np.float64)
+    if src.ndim != 3 or src.shape[2] != 3 or dst.shape != (src.shape[1], 3):
+        raise UsageError(f"fit_rigid: shapes {src.shape}, {dst.shape}; expected (n, k, 3), (k, 3)")
+    check_spread(dst, "reference pose", min_spread_mm)
+    n, k, _ = src.shape
+    mask = np.isfinite(src).all(axis=2)
+    rot = np.empty((n, 3, 3))
+    trans = np.empty((n, 3))
+    resid = np.empty(n)
+    ok = np.empty(n, bool)
+    for a in range(0, n, chunk):
+        b = min(a + chunk, n)
+        m = mask[a:b]
+        w = m.astype(np.float64)
+        s = np.where(m[..., None], src[a:b], 0.0).astype(np.float64)
+        rot[a:b], trans[a:b], resid[a:b], ok[a:b] = _fit_chunk(s, dst, w)
+    enough = mask.sum(axis=1) >= 3
+    ok &= enough
+    if n and not mask.all():
+        ok &= ~_degenerate_patterns(dst, mask, min_spread_mm)
+    resid[~enough] = np.nan
+    if max_residual_mm is not None:
+        ok &= resid <= max_residual_mm
+    rot[~ok] = np.eye(3)
+    trans[~ok] = 0.0
+    return RigidFit(rot, trans, resid, ok)
+
+
+# --------------------------------------------------------------------------
+# reference pose
+
+
+@dataclass(eq=False)
+class ReferencePose:
+    """Where the reference sensors sit relative to each other and to the device.
+
+    Attributes
+    ----------
+    positions : (k, 3) float64
+        Reference sensor positions, mm, in the device frame of the reference
+        recording. Must be finite and span a plane (checked on construction).
+    channels : tuple of int
+        0-based channels of the references in the reference recording, in the
+        order of ``positions``.
+    n_used, n_dropped : int
+        Frames of the segment that went into the median / were dropped as outliers.
+    residual_mm : float
+        Median rigid-fit residual of the used frames, mm: how rigid the references were.
+    segment_s : (float, float)
+        Start and end of the segment in the reference recording, seconds.
+    source : str or None
+        The reference recording's file, if known.
+    """
+
+    positions: np.ndarray
+    channels: tuple[int, ...]
+    n_used: int = 0
+    n_dropped: int = 0
+    residual_mm: float = 0.0
+    segment_s: tuple[float, float] = (0.0, 0.0)
+    source: str | None = None
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        p = np.asarray(self.positions, np.float64)
+        if p.ndim != 2 or p.shape[1] != 3:
+            raise UsageError(f"ReferencePose.positions: shape {p.shape}, expected (k, 3)")
+        if len(self.channels) != len(p):
+            raise UsageError(f"ReferencePose: {len(self.channels)} channels for {len(p)} positions")
+        if not np.isfinite(p).all():
+            bad = sorted(
+                {int(self.channels[i]) + 1 for i in np.flatnonzero(~np.isfinite(p).all(1))}
+            )
+            raise CalibrationError(
+                f"reference pose has NaN positions (channels {', '.join(map(str, bad))}): "
+                "a reference sensor was not tracked in the reference segment"
+            )
+        check_spread(p, "reference pose")
+        self.positions = p
+        self.channels = tuple(int(c) for c in self.channels)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "positions_mm": self.positions.tolist(),
+            "channels": [c + 1 for c in self.channels],  # 1-based, as AG501 Ch numbers
+            "n_used": self.n_used,
+            "n_dropped": self.n_dropped,
+            "residual_mm": self.residual_mm,
+            "segment_s": list(self.segment_s),
+            "source": self.source,
+        }
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> ReferencePose:
+        return cls(
+            np.array(d["positions_mm"], np.float64),
+            tuple(int(c) - 1 for c in d["channels"]),
+            int(d.get("n_used", 0)),
+            int(d.get("n_dropped", 0)),
+            float(d.get("residual_mm", 0.0)),
+            tuple(d.get("segment_s", (0.0, 0.0))),  # type: ignore[arg-type]
+            d.get("source"),
+        )
+
+
+def _segment(n: int, rate_hz: float, start_s: float | None, duration_s: float) -> tuple[int, int]:
+    if duration_s <= 0:
+        raise UsageError(f"duration_s: must be positive, got {duration_s}")
+    length = min(n, max(1, int(round(duration_s * rate_hz))))
+    if start_s is None:
+        # The middle of the recording: operators start and stop recordings while still moving.
+        a = (n - length) // 2
+    else:
+        a = int(round(start_s * rate_hz))
+        if not 0 <= a < n:
+            raise UsageError(
+                f"start_s: {start_s} s is outside the recording (0..{n / rate_hz:.3f} s)"
+            )
+    return a, min(n, a + length)
+
+
+def _robust_upper(x: np.ndarray, k: float, floor: float) -> float:
+    """median + k·(scaled MAD), at least median + floor: the outlier cut-off."""
+    med = float(np.median(x))
+    mad = 1.4826 * float(np.median(np.abs(x - med)))
+    return med + max(k * mad, floor)
+
+
+def reference_pose(
+    frames: FrameBlock,
+    ref_channels: Sequence[int],
+    rate_hz: float,
+    *,
+    start_s: float | None = None,
+    duration_s: float = 10.0,
+    min_frames: int = 25,
+    outlier_k: float = 3.5,
+    source: str | None = None,
+) -> ReferencePose:
+    """Robust median pose of the reference sensors over a segment of a recording.
+
+    Every frame of the segment with all references tracked is rigidly aligned to
+    a first per-coordinate median, frames whose references do not fit rigidly
+    (residual above ``median + outlier_k`` scaled MADs, at least 0.1 mm above
+    the median) are dropped, and the pose is the median of the aligned kept
+    frames; this is done twice. Aligning first means a slowly drifting head does
+    not blur the pose.
+
+    Parameters
+    ----------
+    frames : FrameBlock
+        The reference recording (a biteplate or rest trial), device frame.
+    ref_channels : sequence of int
+        0-based reference channels.
+    rate_hz : float
+        Frame rate, Hz.
+    start_s : float, optional
+        Segment start, s. Default: the segment is centred in the recording.
+    duration_s : float
+        Segment length, s (the whole recording if shorter).
+    min_frames : int
+        Fewest usable frames, else :class:`CalibrationError`.
+    outlier_k : float
+        Outlier cut-off in scaled MADs of the fit residual.
+    source : str, optional
+        Recorded in the pose.
+
+    Returns
+    -------
+    ReferencePose
+        Positions in the device frame of this recording.
+    """
+    refs = list(ref_channels)
+    if len(refs) < 3:
+        raise UsageError(f"--refs: {len(refs)} reference channels given, at least 3 needed")
+    if len(set(refs)) != len(refs):
+        raise UsageError(f"--refs: channels repeat ({', '.join(str(c + 1) for c in refs)})")
+    for c in refs:
+        if not 0 <= c < frames.n_channels:
+            raise UsageError(f"--refs: channel {c + 1} out of range 1..{frames.n_channels}")
+    a, b = _segment(len(frames), rate_hz, start_s, duration_s)
+    q = np.asarray(frames.positions[a:b, refs], np.float64)
+    q = q[np.isfinite(q).all(axis=(1, 2))]
+    where = f"reference segment {a / rate_hz:.2f}-{b / rate_hz:.2f} s"
+    if len(q) < min_frames:
+        raise CalibrationError(
+            f"{where}: only {len(q)} frames with all references tracked (need {min_frames})"
+        )
+    pose = np.median(q, axis=0)
+    check_spread(pose, f"{where}: references")
+    keep = np.ones(len(q), bool)
+    resid = np.zeros(len(q))
+    for _ in range(2):
+        fit = fit_rigid(q, pose, max_residual_mm=None)
+        resid = fit.residual_mm
+        keep = fit.ok & (resid <= _robust_upper(resid[fit.ok], outlier_k, 0.1))
+        if keep.sum() < min_frames:
+            raise CalibrationError(
+                f"{where}: only {int(keep.sum())} frames with rigid references (need {min_frames})"
+            )
+        aligned = np.matmul(q[keep], fit.rotation[keep].transpose(0, 2, 1))
+        pose = np.median(aligned + fit.translation[keep, None], axis=0)
+    return ReferencePose(
+        pose,
+        tuple(refs),
+        n_used=int(keep.sum()),
+        n_dropped=int((~keep).sum()),
+        residual_mm=float(np.median(resid[keep])),
+        segment_s=(a / rate_hz, b / rate_hz),
+        source=source,
+    )
+
+
+# --------------------------------------------------------------------------
+# applying the correction
+
+
+def _rotate_angles(angles: np.ndarray, rot: np.ndarray) -> np.ndarray:
+    """Rotate coil axes given as (phi azimuth, theta elevation) degrees, (n, ch, 2)."""
+    phi = np.deg2rad(angles[..., 0])
+    theta = np.deg2rad(angles[..., 1])
+    ct = np.cos(theta)
+    u = np.stack([ct * np.cos(phi), ct * np.sin(phi), np.sin(theta)], axis=-1)
+    v = np.matmul(u, rot.transpose(0, 2, 1).astype(u.dtype))
+    out = np.empty_like(angles)
+    out[..., 0] = np.rad2deg(np.arctan2(v[..., 1], v[..., 0]))
+    out[..., 1] = np.rad2deg(np.arcsin(np.clip(v[..., 2], -1.0, 1.0)))
+    return out
+
+
+def head_correct(
+    frames: FrameBlock,
+    ref_channels: Sequence[int],
+    reference_pose: ReferencePose,
+    *,
+    output_transform: RigidTransform | None = None,
+    fit_positions: np.ndarray | None = None,
+    max_residual_mm: float | None = DEFAULT_MAX_RESIDUAL_MM,
+    rotate_angles: bool = True,
+    chunk: int = _CHUNK,
+) -> FrameBlock:
+    """Remove head motion from every frame.
+
+    Parameters
+    ----------
+    frames : FrameBlock
+        Device-frame positions, mm; any number of channels.
+    ref_channels : sequence of int
+        0-based channels of the reference sensors in ``frames``, in the order of
+        ``reference_pose.positions``.
+    reference_pose : ReferencePose
+        Target pose of the references (device frame of the reference recording).
+    output_transform : RigidTransform, optional
+        Applied after the correction, e.g. the occlusal frame
+        (:func:`emacap.calibration.occlusal.occlusal_frame`). Default: output in
+        the reference frame (the device frame of the reference pose).
+    fit_positions : (n, k, 3) float, optional
+        Reference positions to fit instead of ``frames.positions[:, ref_channels]``
+        (e.g. low-passed ones); mm, device frame.
+    max_residual_mm : float or None
+        Frames whose references fit the pose worse than this (rms, mm) are invalid.
+    rotate_angles : bool
+        Also rotate the coil orientation (phi, theta). Off saves about a third of the time.
+    chunk : int
+        Frames per vectorized block.
+
+    Returns
+    -------
+    FrameBlock
+        Same frames; positions (mm) and angles (degrees) in the output frame.
+        Invalid frames (see the module docstring) have NaN positions and angles
+        and the :attr:`FrameFlag.HEAD_INVALID` bit.
+    """
+    refs = list(ref_channels)
+    if len(refs) != len(reference_pose.positions):
+        raise UsageError(
+            f"--refs: {len(refs)} channels, but the reference pose has "
+            f"{len(reference_pose.positions)} references"
+        )
+    for c in refs:
+        if not 0 <= c < frames.n_channels:
+            raise UsageError(f"--refs: channel {c + 1} out of range 1..{frames.n_channels}")
+    src = frames.positions[:, refs] if fit_positions is None else np.asarray(fit_positions)
+    if src.shape != (len(frames), len(refs), 3):
+        raise UsageError(
+            f"fit_positions: shape {src.shape}, expected {(len(frames), len(refs), 3)}"
+        )
+    out_r = np.eye(3) if output_transform is None else output_transform.rotation
+    out_t = np.zeros(3) if output_transform is None else output_transform.translation
+    n = len(frames)
+    pos = np.empty_like(frames.positions)
+    ang = frames.angles.copy()
+    flags = frames.flags.copy()
+    for a in range(0, n, chunk):
+        b = min(a + chunk, n)
+        fit = fit_rigid(
+            src[a:b], reference_pose.positions, max_residual_mm=max_residual_mm, chunk=chunk
+        )
+        rot = np.matmul(out_r, fit.rotation)
+        trans = fit.translation @ out_r.T + out_t
+        rot32 = rot.astype(np.float32)
+        np.matmul(frames.positions[a:b], rot32.transpose(0, 2, 1), out=pos[a:b])
+        pos[a:b] += trans.astype(np.float32)[:, None, :]
+        if rotate_angles:
+            ang[a:b] = _rotate_angles(frames.angles[a:b], rot32)
+        bad = ~fit.ok
+        if bad.any():
+            idx = np.flatnonzero(bad) + a
+            pos[idx] = np.nan
+            ang[idx] = np.nan
+            flags[idx] |= np.uint16(FrameFlag.HEAD_INVALID)
+    return FrameBlock(
+        frames.seq,
+        frames.device_time_ns,
+        frames.host_time_ns,
+        pos,
+        ang,
+        frames.rms,
+        flags,
+        frames.extra,
+    )
+
+
+def _lowpass_channels(
+    pos: np.ndarray, chans: list[int], rate_hz: float, cutoff: float | None, fs: FilterSettings
+) -> np.ndarray:
+    """Low-pass ``pos[:, chans]`` in place; returns the (n,) rows with filled-in samples."""
+    if cutoff is None or not chans:
+        return np.zeros(len(pos), bool)
+    filt, interp = lowpass(pos[:, chans], rate_hz, cutoff, order=fs.order, max_gap_s=fs.max_gap_s)
+    pos[:, chans] = filt
+    return np.asarray(interp.any(axis=1))
+
+
+def correct_recording(
+    recording: Recording,
+    ref_channels: Sequence[int],
+    reference_pose: ReferencePose,
+    *,
+    occlusal: OcclusalFrame | None = None,
+    filters: FilterSettings | None = None,
+    max_residual_mm: float | None = DEFAULT_MAX_RESIDUAL_MM,
+    rotate_angles: bool = True,
+) -> Recording:
+    """Filter and head-correct a whole trial; what the CLI and the session manager run.
+
+    Steps: the references are low-passed (``filters.reference_cutoff_hz``, short
+    gaps spline-filled) and fitted frame by frame onto ``reference_pose``; every
+    channel is mapped through that motion (and ``occlusal``, if given); then the
+    corrected articulators are low-passed at ``filters.articulator_cutoff_hz``
+    and the corrected references at ``filters.reference_cutoff_hz``. Filtering
+    after the correction keeps the filter from smearing head motion into the
+    articulators. Frames that could not be corrected stay NaN with
+    :attr:`FrameFlag.HEAD_INVALID`; frames with filled-in samples get
+    :attr:`FrameFlag.INTERPOLATED`.
+
+    Parameters
+    ----------
+    recording : Recording
+        Device-frame trial.
+    ref_channels : sequence of int
+        0-based reference channels, in the order of ``reference_pose``.
+    reference_pose : ReferencePose
+    occlusal : OcclusalFrame, optional
+        Output in this occlusal frame instead of the head (reference) frame.
+    filters : FilterSettings, optional
+        Default: 5 Hz references, 20 Hz articulators, 50 ms gap fill.
+    max_residual_mm, rotate_angles
+        As for :func:`head_correct`.
+
+    Returns
+    -------
+    Recording
+        A new recording (audio shared). ``metadata["frame"]`` is ``"head"``,
+        ``"occlusal"`` or ``"normpos"``; ``metadata["calibration"]`` records the
+        pose, the occlusal transform, the filters and the count of invalid frames.
+
+    Raises
+    ------
+    CalibrationError
+        Not a single frame could be corrected.
+    """
+    fs = filters or FilterSettings()
+    rate = recording.rate_hz
+    refs = list(ref_channels)
+    frames = recording.frames
+    fit_pos = np.array(frames.positions[:, refs], np.float32)
+    ref_filled = _lowpass_channels(
+        fit_pos, list(range(len(refs))), rate, fs.reference_cutoff_hz, fs
+    )
+    out = head_correct(
+        frames,
+        refs,
+        reference_pose,
+        output_transform=None if occlusal is None else occlusal.transform,
+        fit_positions=fit_pos,
+        max_residual_mm=max_residual_mm,
+        rotate_angles=rotate_angles,
+    )
+    invalid = (out.flags & np.uint16(FrameFlag.HEAD_INVALID)) != 0
+    if len(out) and invalid.all():
+        n_ok = int(np.isfinite(fit_pos).all(axis=2).sum(axis=1).max(initial=0))
+        raise CalibrationError(
+            f"no frame could be head-corrected (at most {n_ok} of {len(refs)} references tracked "
+            f"together, or their fit residual always exceeded {max_residual_mm} mm): "
+            "check --refs and the reference recording"
+        )
+    others = [c for c in range(frames.n_channels) if c not in refs]
+    filled = _lowpass_channels(out.positions, others, rate, fs.articulator_cutoff_hz, fs)
+    filled |= _lowpass_channels(out.positions, refs, rate, fs.reference_cutoff_hz, fs)
+    # Gap filling must not resurrect frames the head correction refused.
+    out.positions[invalid] = np.nan
+    out.flags[(filled | ref_filled) & ~invalid] |= np.uint16(FrameFlag.INTERPOLATED)
+    frame_name = "head" if occlusal is None else occlusal.mode
+    meta = dict(recording.metadata)
+    meta["frame"] = frame_name
+    meta["calibration"] = {
+        "frame": frame_name,
+        "ref_channels": [c + 1 for c in refs],
+        "reference_pose": reference_pose.to_dict(),
+        "occlusal": None if occlusal is None else occlusal.to_dict(),
+        "filters": fs.to_dict(),
+        "max_residual_mm": max_residual_mm,
+        "head_invalid_frames": int(invalid.sum()),
+        "interpolated_frames": int(((filled | ref_filled) & ~invalid).sum()),
+    }
+    return dataclasses.replace(recording, frames=out, metadata=meta)
