@@ -46,12 +46,13 @@ from __future__ import annotations
 
 import os
 import struct
-from collections.abc import Iterable, Iterator
+from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from ..errors import FormatError
+from ..model import FrameBlock
 
 __all__ = [
     "PacketType",
@@ -67,6 +68,9 @@ __all__ = [
     "read_capture",
     "quaternion_to_angles",
     "angles_to_quaternion",
+    "iter_frames",
+    "frames_to_block",
+    "block_to_frames",
 ]
 
 
@@ -523,3 +527,58 @@ def iter_frames(packets: Iterable[Packet]) -> Iterator[Frame6D]:
     """The 6D frames of a packet sequence, in order."""
     for p in packets:
         yield from p.frames
+
+
+# --- mapping to and from frame blocks ----------------------------------------
+def frames_to_block(frames: Sequence[Frame6D], seq: np.ndarray) -> tuple[FrameBlock, np.ndarray]:
+    """Frame block and quaternions of consecutive 6D frames of the same tools.
+
+    Parameters
+    ----------
+    frames:
+        ``n`` frames, all with ``ch`` tools.
+    seq : (n,) int64
+        The frame counters, already unwrapped by the caller.
+
+    Returns
+    -------
+    block : FrameBlock
+        positions (mm, Wave frame), angles from :func:`quaternion_to_angles`,
+        ``rms`` = the Wave's error word, ``extra`` = 0, ``device_time_ns`` =
+        timestamp µs × 1000, ``host_time_ns`` = 0 (stamped by the device).
+    quaternions : (n, ch, 4) float32
+        q0, qx, qy, qz; NaN for tools not tracked.
+    """
+    tools = {f.n_tools for f in frames}
+    if len(tools) != 1:
+        raise FormatError(f"RTC3D: tool count changed within a block ({sorted(tools)})")
+    quats = np.stack([f.quaternions for f in frames])
+    block = FrameBlock(
+        seq=seq,
+        device_time_ns=np.array([f.timestamp_us for f in frames], np.int64) * 1000,
+        host_time_ns=np.zeros(len(frames), np.int64),
+        positions=np.stack([f.positions for f in frames]),
+        angles=quaternion_to_angles(quats),
+        rms=np.stack([f.error for f in frames]),
+        flags=np.zeros(len(frames), np.uint16),
+    )
+    return block, quats
+
+
+def block_to_frames(block: FrameBlock, rate_hz: float) -> list[Frame6D]:
+    """6D frames carrying a frame block, as a simulated Wave sends it.
+
+    The frame counter is ``seq`` (mod 2³²), the timestamp ``seq / rate_hz`` in
+    µs, the quaternion the shortest-arc rotation onto the (phi, theta) axis and
+    the error word ``round(rms)``. Untracked sensors (NaN x) are sent as missing.
+    """
+    quats = angles_to_quaternion(block.angles)
+    tracked = block.valid()
+    quats[~tracked] = np.nan
+    err = np.where(tracked, np.round(np.nan_to_num(block.rms)), np.nan).astype(np.float32)
+    out = []
+    for i in range(len(block)):
+        seq = int(block.seq[i])
+        out.append(Frame6D(seq & 0xFFFFFFFF, round(seq * 1e6 / rate_hz), quats[i],
+                           block.positions[i], err[i]))
+    return out

@@ -1,0 +1,234 @@
+"""NDI Wave real-time server client: ``ndiwave://host[:3030]?frequency=100``.
+
+The client speaks RTC3D (:mod:`emacap.devices.rtc3d`) over TCP:
+
+1. ``Version 1.0``, answered with a command/ok packet (an error packet fails);
+2. ``sendparameters``, answered with the ``RT_Parameters`` XML; the 6D
+   frequency and tool labels become :attr:`Device.info` (``Ch1 …`` without labels);
+3. ``streamframes frequency:N``; the first data frame fixes the channel count;
+4. on close ``streamframes stop`` and ``BYE``.
+
+Each 6D data frame becomes one frame of a :class:`~emacap.model.FrameBlock`:
+``seq`` = the Wave's frame counter (u32, unwrapped), ``device_time_ns`` = its
+µs timestamp × 1000, positions in mm in the Wave's frame, ``angles`` = phi,
+theta of the sensor axis (the tool's local z axis rotated by its quaternion,
+see :func:`~emacap.devices.rtc3d.quaternion_to_angles`), ``rms`` = the Wave's
+error word, ``extra`` = 0. Tools not tracked are NaN. The quaternions of the
+block just read are :attr:`NdiWaveDevice.last_quaternions`.
+
+Options (keyword arguments win over URL query options):
+
+``frequency``
+    frames per second to ask the Wave for (default: the rate its parameters
+    report, else 100).
+``timeout``
+    seconds to wait for each handshake answer and the first frame (default 2).
+
+Data frames that fail validation are dropped and counted in
+``stats.crc_errors`` (RTC3D has no CRC; this is its integrity check); bytes
+skipped to find the next packet go to ``stats.bytes_skipped``; text packets
+(errors, "no data") to ``stats.messages``. A closed connection raises
+:class:`~emacap.errors.DeviceDisconnectedError` (no reconnect: a Wave session
+is restarted by its operator).
+"""
+
+from __future__ import annotations
+
+import logging
+import select
+import socket
+import time
+import xml.etree.ElementTree as ET
+from typing import Any
+
+import numpy as np
+
+from ..errors import DeviceDisconnectedError, DeviceError, DeviceTimeoutError, UsageError
+from ..model import FrameBlock
+from .base import Device
+from .registry import parse_device_url
+from .rtc3d import Frame6D, Packet, PacketType, Rtc3dDecoder, encode_command, frames_to_block
+
+__all__ = ["NdiWaveDevice", "DEFAULT_PORT", "parse_parameters"]
+
+log = logging.getLogger(__name__)
+
+DEFAULT_PORT = 3030
+_RECV_BYTES = 1 << 16
+
+
+def parse_parameters(xml_text: str) -> tuple[float | None, list[str]]:
+    """(6D frequency in Hz or None, tool labels) from an ``RT_Parameters`` XML.
+
+    Missing or unparsable parts give ``None`` / an empty list: the parameters
+    are informative, the data frames are authoritative.
+    """
+    try:
+        root = ET.fromstring(xml_text.strip("\x00 \r\n"))
+    except ET.ParseError as e:
+        log.warning("NDI Wave parameters are not XML (%s); using defaults", e)
+        return None, []
+    six_d = root.find("The_6D")
+    if six_d is None:
+        return None, []
+    rate = None
+    freq = six_d.findtext("Frequency")
+    if freq:
+        try:
+            rate = float(freq.split()[0])
+        except ValueError:
+            rate = None
+    names = [(t.findtext("Label") or "").strip() for t in six_d.iterfind("Tools/Tool")]
+    return rate, names
+
+
+class NdiWaveDevice(Device):
+    """The NDI Wave's RTC3D real-time server as a :class:`Device`."""
+
+    def __init__(self, url: str, **options: Any) -> None:
+        super().__init__(url, **options)
+        parsed = parse_device_url(url)
+        if not parsed.host:
+            raise UsageError(f"{url}: no host (expected ndiwave://host[:{DEFAULT_PORT}])")
+        self._address = (parsed.host, parsed.port or DEFAULT_PORT)
+        self._timeout = float(options.get("timeout", parsed.option("timeout", 2.0, float)))
+        freq = options.get("frequency", parsed.option("frequency", None, float))
+        if freq is not None and not 0 < float(freq) <= 10000:
+            raise UsageError(f"{url}: option frequency={freq} must be in (0, 10000] Hz")
+        self._frequency = None if freq is None else float(freq)
+        self._sock: socket.socket | None = None
+        self._decoder = Rtc3dDecoder(url)
+        self._pending: list[Frame6D] = []
+        self._texts: list[Packet] = []  # text packets not yet consumed by the handshake
+        self._wraps = 0
+        self._last_frame: int | None = None
+        self.last_quaternions = np.zeros((0, 0, 4), np.float32)
+        """(n, ch, 4) float32 q0 qx qy qz of the block :meth:`read` returned last."""
+
+    # --- connection --------------------------------------------------------
+    def _open(self) -> None:
+        try:
+            self._sock = socket.create_connection(self._address, timeout=self._timeout)
+        except OSError as e:
+            raise DeviceError(f"{self.url}: cannot connect to {self._address[0]}:"
+                              f"{self._address[1]}: {e}") from None
+        self._sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        try:
+            self._command("Version 1.0")
+            self._await(PacketType.COMMAND, "the answer to 'Version 1.0'")
+            self._command("sendparameters")
+            xml = self._await(PacketType.XML, "the parameters (sendparameters)")
+            rate, names = parse_parameters(xml.text)
+            rate_hz = self._frequency or rate or 100.0
+            self._command(f"streamframes frequency:{rate_hz:g}")
+            deadline = time.monotonic() + self._timeout
+            while not self._pending:
+                if not self._receive(deadline - time.monotonic()):
+                    raise DeviceTimeoutError(f"{self.url}: no data frame within "
+                                             f"{self._timeout:g} s of streamframes")
+        except BaseException:
+            self._drop_socket()
+            raise
+        n = self._pending[0].n_tools
+        if len(names) != n or not all(names):
+            names = [f"Ch{i + 1}" for i in range(n)]
+        self._info.model = "NDI Wave"
+        self._info.n_channels = n
+        self._info.rate_hz = rate_hz
+        self._info.sensor_names = names
+        self._info.protocol = "RTC3D"
+
+    def _close(self) -> None:
+        if self._sock is None:
+            return
+        for cmd in ("streamframes stop", "BYE"):
+            try:
+                self._command(cmd)
+            except DeviceError:
+                break
+        self._drop_socket()
+
+    def _drop_socket(self) -> None:
+        if self._sock is not None:
+            self._sock.close()
+            self._sock = None
+
+    def _command(self, text: str) -> None:
+        assert self._sock is not None
+        try:
+            self._sock.sendall(encode_command(text))
+        except OSError as e:
+            raise DeviceDisconnectedError(f"{self.url}: sending {text!r} failed: {e}") from None
+
+    def _await(self, ptype: int, what: str) -> Packet:
+        """The next packet of type ``ptype`` (data frames meanwhile are kept)."""
+        deadline = time.monotonic() + self._timeout
+        while True:
+            for i, p in enumerate(self._texts):
+                if p.type == PacketType.ERROR:
+                    raise DeviceError(f"{self.url}: the Wave refused: {p.text}")
+                if p.type == ptype:
+                    del self._texts[: i + 1]
+                    return p
+            self._texts.clear()
+            if not self._receive(deadline - time.monotonic()):
+                raise DeviceTimeoutError(f"{self.url}: no {what} within {self._timeout:g} s")
+
+    def _receive(self, timeout: float | None) -> bool:
+        """Wait up to ``timeout`` s for bytes and decode them; False on timeout."""
+        assert self._sock is not None
+        ready, _, _ = select.select([self._sock], [], [], None if timeout is None
+                                    else max(0.0, timeout))
+        if not ready:
+            return False
+        try:
+            data = self._sock.recv(_RECV_BYTES)
+        except OSError as e:
+            raise DeviceDisconnectedError(f"{self.url}: connection lost: {e}") from None
+        if not data:
+            raise DeviceDisconnectedError(f"{self.url}: the Wave closed the connection")
+        for p in self._decoder.feed(data):
+            if p.type == PacketType.DATA:
+                self._pending.extend(p.frames)
+            else:
+                self.stats.messages += 1
+                if p.type == PacketType.ERROR:
+                    log.warning("%s: Wave error: %s", self.url, p.text)
+                self._texts.append(p)
+        self.stats.bytes_skipped = self._decoder.bytes_skipped
+        self.stats.crc_errors = self._decoder.rejected
+        return True
+
+    # --- reading -----------------------------------------------------------
+    def _read_internal(self, timeout: float | None) -> FrameBlock | None:
+        if not self._pending:
+            deadline = None if timeout is None else time.monotonic() + timeout
+            while not self._pending:
+                left = None if deadline is None else deadline - time.monotonic()
+                if left is not None and left <= 0:
+                    return None
+                self._receive(left)
+                self._texts.clear()  # text packets while streaming are only counted
+        # drain whatever else has already arrived, without waiting
+        while self._receive(0):
+            self._texts.clear()
+        frames = self._take_same_tools()
+        block, self.last_quaternions = frames_to_block(frames, self._unwrap(frames))
+        return block
+
+    def _take_same_tools(self) -> list[Frame6D]:
+        """The pending frames up to the first change of tool count (rare: reconfiguration)."""
+        n = self._pending[0].n_tools
+        k = next((i for i, f in enumerate(self._pending) if f.n_tools != n), len(self._pending))
+        frames, self._pending = self._pending[:k], self._pending[k:]
+        return frames
+
+    def _unwrap(self, frames: list[Frame6D]) -> np.ndarray:
+        """Unwrap the u32 frame counters to int64, continuing across blocks."""
+        out = np.empty(len(frames), np.int64)
+        for i, f in enumerate(frames):
+            if self._last_frame is not None and f.frame < self._last_frame - (1 << 31):
+                self._wraps += 1
+            self._last_frame = f.frame
+            out[i] = f.frame + (self._wraps << 32)
+        return out

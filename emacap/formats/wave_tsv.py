@@ -1,0 +1,185 @@
+"""NDI Wave TSV exports (``Example3.tsv``): tab-separated, one row per frame.
+
+Columns::
+
+    AudioTime[s]  MeasId  WavId                       time (s), Wave frame counter, audio sample
+    then per sensor:
+    Sensor N Id  Sensor N Status  X[mm] Y[mm] Z[mm]  Q0 Qx Qy Qz
+
+Status 55 rows carry data; status 119 (and any row with empty cells) means the
+sensor was not tracked: its x, y, z and quaternion become NaN.
+
+The result is a :class:`~emacap.model.Recording`:
+
+* channels are named ``S{N}`` after the header's ``Sensor N``;
+* ``seq`` = MeasId (gaps in it are lost frames), ``device_time_ns`` =
+  AudioTime in ns, rate = the mean frame rate rounded to whole Hz;
+* positions in mm in the Wave's frame; angles phi, theta of the sensor axis
+  from the quaternion (:func:`emacap.devices.rtc3d.quaternion_to_angles`);
+  ``rms`` NaN (the export has none), ``extra`` 0;
+* ``metadata["ndi_wave"]``: ``quaternions`` (n, ch, 4) float32 q0 qx qy qz,
+  ``status`` (n, ch) int32, ``sensor_ids`` (the Id column of the first row),
+  ``wav_id`` (n,) int64 audio sample index of each frame.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+from pathlib import Path
+from typing import Union
+
+import numpy as np
+
+from ..devices.rtc3d import quaternion_to_angles
+from ..errors import FormatError
+from ..model import Channel, FrameBlock, Recording, SensorLayout
+
+__all__ = ["read_wave_tsv", "STATUS_OK", "STATUS_NOT_TRACKED"]
+
+PathLike = Union[str, "os.PathLike[str]"]
+
+STATUS_OK = 55
+STATUS_NOT_TRACKED = 119
+_LEAD = ("AudioTime[s]", "MeasId", "WavId")
+_SENSOR_FIELDS = ("Id", "Status", "X[mm]", "Y[mm]", "Z[mm]", "Q0", "Qx", "Qy", "Qz")
+_SENSOR_RE = re.compile(r"Sensor (\d+) (Id|Status)")
+
+
+def _parse_header(cols: list[str], path: Path) -> list[str]:
+    """Sensor numbers from the header row, which must follow the Wave's pattern."""
+    if tuple(cols[:3]) != _LEAD:
+        raise FormatError(
+            f"not an NDI Wave TSV export: header starts {cols[:3]}, expected {list(_LEAD)}", path, 0
+        )
+    rest = cols[3:]
+    if len(rest) % len(_SENSOR_FIELDS):
+        raise FormatError(f"header has {len(cols)} columns: not 3 + 9 per sensor", path, 0)
+    numbers = []
+    for k in range(0, len(rest), len(_SENSOR_FIELDS)):
+        group = rest[k : k + len(_SENSOR_FIELDS)]
+        m0, m1 = _SENSOR_RE.fullmatch(group[0]), _SENSOR_RE.fullmatch(group[1])
+        if not (
+            m0
+            and m1
+            and m0.group(1) == m1.group(1)
+            and m0.group(2) == "Id"
+            and m1.group(2) == "Status"
+            and tuple(group[2:]) == _SENSOR_FIELDS[2:]
+        ):
+            raise FormatError(
+                f"header column {k + 4}: expected 'Sensor N Id', 'Sensor N "
+                f"Status', {', '.join(_SENSOR_FIELDS[2:])}; got {group}",
+                path,
+                0,
+            )
+        numbers.append(m0.group(1))
+    if not numbers:
+        raise FormatError("header names no sensors", path, 0)
+    return numbers
+
+
+def _to_float(
+    cells: np.ndarray, line_offsets: list[int], names: list[str], path: Path
+) -> np.ndarray:
+    """Cells → float64, empty → NaN; a bad cell is reported by line, column and offset."""
+    filled = np.where(cells == "", "nan", cells)
+    try:
+        return filled.astype(np.float64)
+    except ValueError:
+        pass
+    for r in range(cells.shape[0]):
+        for c in range(cells.shape[1]):
+            try:
+                float(filled[r, c])
+            except ValueError:
+                raise FormatError(
+                    f"line {r + 2}, column {c + 1} ({names[c]}): {str(cells[r, c])!r} "
+                    "is not a number",
+                    path,
+                    line_offsets[r],
+                ) from None
+    raise AssertionError("unreachable: astype failed but every cell converts")
+
+
+def read_wave_tsv(path: PathLike) -> Recording:
+    """Read an NDI Wave TSV export; see the module docstring for the mapping.
+
+    Raises
+    ------
+    FormatError
+        The header is not the Wave's, a row has the wrong number of cells, a
+        cell is not a number, or MeasId does not increase (names line and byte offset).
+    """
+    p = Path(path)
+    try:
+        raw = p.read_bytes()
+    except OSError as e:
+        raise FormatError(f"cannot read: {e.strerror}", p) from None
+    text = raw.decode("latin-1")  # one byte per character, so offsets stay byte offsets
+    lines = text.split("\n")
+    offsets = [0]
+    for line in lines[:-1]:
+        offsets.append(offsets[-1] + len(line) + 1)
+    rows = [(off, ln.rstrip("\r")) for off, ln in zip(offsets, lines, strict=True) if ln.strip()]
+    if not rows:
+        raise FormatError("empty file: no header row", p, 0)
+    header = rows[0][1].split("\t")
+    numbers = _parse_header(header, p)
+    body = rows[1:]
+    if not body:
+        raise FormatError("no data rows after the header", p, len(raw))
+    split = []
+    for i, (off, ln) in enumerate(body):
+        cells = ln.split("\t")
+        if len(cells) != len(header):
+            raise FormatError(f"line {i + 2}: {len(cells)} cells, header has {len(header)}", p, off)
+        split.append(cells)
+    qualified = list(_LEAD) + [f"Sensor {k} {f}" for k in numbers for f in _SENSOR_FIELDS]
+    values = _to_float(np.array(split, dtype=str), [off for off, _ in body], qualified, p)
+    n, ch = len(body), len(numbers)
+
+    meas = values[:, 1]
+    if not np.isfinite(meas).all() or (np.diff(meas) <= 0).any():
+        bad = int(np.flatnonzero(~np.isfinite(meas) | np.r_[False, np.diff(meas) <= 0])[0])
+        raise FormatError(f"line {bad + 2}: MeasId {meas[bad]} does not increase", p, body[bad][0])
+    sensors = values[:, 3:].reshape(n, ch, len(_SENSOR_FIELDS))
+    status = np.nan_to_num(sensors[:, :, 1], nan=-1).astype(np.int32)
+    pose = sensors[:, :, 2:].astype(np.float32)  # x y z q0 qx qy qz
+    lost = (status != STATUS_OK) | ~np.isfinite(pose).all(axis=2)
+    pose[lost] = np.nan
+    quats = pose[:, :, 3:].copy()
+    seq = meas.astype(np.int64)
+    times = values[:, 0]
+    rate = 0.0
+    if n > 1 and seq[-1] > seq[0]:
+        rate = float(round((seq[-1] - seq[0]) / (times[-1] - times[0])))
+    frames = FrameBlock(
+        seq=seq,
+        device_time_ns=np.round(times * 1e9).astype(np.int64),
+        host_time_ns=np.zeros(n, np.int64),
+        positions=pose[:, :, :3],
+        angles=quaternion_to_angles(quats),
+        rms=np.full((n, ch), np.nan, np.float32),
+        flags=np.zeros(n, np.uint16),
+    )
+    layout = SensorLayout(
+        p.stem, tuple(Channel(f"S{k}", description=f"NDI Wave Sensor {k}") for k in numbers)
+    )
+    ids = np.nan_to_num(sensors[0, :, 0], nan=-1).astype(int).tolist()
+    return Recording(
+        layout=layout,
+        frames=frames,
+        rate_hz=rate,
+        metadata={
+            "format": "ndi_wave_tsv",
+            "frame": "device",
+            "ndi_wave": {
+                "quaternions": quats,
+                "status": status,
+                "sensor_ids": ids,
+                "wav_id": np.nan_to_num(values[:, 2], nan=-1).astype(np.int64),
+            },
+        },
+        source=str(p),
+    )

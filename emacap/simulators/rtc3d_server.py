@@ -1,0 +1,258 @@
+"""A simulated NDI Wave real-time server (RTC3D over loopback TCP).
+
+It answers the commands a client sends (``Version 1.0``, ``sendparameters``,
+``sendcurrentframe``, ``streamframes frequency:N``, ``streamframes stop``,
+``BYE``) and streams frames taken from any frame source: the software
+articulograph (:func:`simulator_source`) or a function that builds blocks
+directly. Faults reproduce what real captures show: the legacy layout with a
+size field 4 short, garbage bytes between packets, dropped frames (seq gaps) and
+a disconnect.
+
+Example::
+
+    with Rtc3dServer(simulator_source(seed=1, rate_hz=100)) as server:
+        with open_device(f"ndiwave://127.0.0.1:{server.port}") as dev:
+            block = dev.read(timeout=1)
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import socket
+import struct
+import threading
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from xml.sax.saxutils import escape
+
+import numpy as np
+
+from ..devices.rtc3d import (
+    PacketType,
+    Rtc3dDecoder,
+    block_to_frames,
+    encode_command,
+    encode_data_frame,
+    encode_packet,
+)
+from ..errors import UsageError
+from ..model import FrameBlock
+
+__all__ = ["Rtc3dFaults", "Rtc3dServer", "simulator_source", "parameters_xml"]
+
+log = logging.getLogger(__name__)
+
+#: A frame source: ``source(n)`` returns the next ``n`` frames.
+FrameSource = Callable[[int], FrameBlock]
+
+
+@dataclass(frozen=True)
+class Rtc3dFaults:
+    """Faults the simulated server injects while streaming.
+
+    Attributes
+    ----------
+    legacy_layout:
+        Send data frames in the legacy layout with a size field 4 short
+        (as ``rtc3d_df.bin``).
+    garbage_every:
+        Every this many frames, send ``garbage`` before the frame (0 = never).
+    drop_every:
+        Every this many frames, skip one frame number: a seq gap (0 = never).
+    disconnect_after:
+        Close the connection after this many streamed frames (0 = never).
+    """
+
+    legacy_layout: bool = False
+    garbage_every: int = 0
+    garbage: bytes = b"\x00\x00\x01\x00\x00\x00\x00\x07garbage\xff\xfe"
+    drop_every: int = 0
+    disconnect_after: int = 0
+
+
+def simulator_source(seed: int = 0, rate_hz: float = 100.0) -> FrameSource:
+    """Frames from the software articulograph (:class:`emacap.simulators.EmaSimulator`)."""
+    from . import EmaSimulator, SimConfig  # type: ignore[attr-defined]
+
+    sim = EmaSimulator(SimConfig(seed=seed, rate_hz=rate_hz))
+    return sim.next_frames  # type: ignore[no-any-return]
+
+
+def parameters_xml(sensor_names: Sequence[str], rate_hz: float) -> str:
+    """The ``RT_Parameters`` XML a Wave answers ``sendparameters`` with (6D section)."""
+    tools = "".join(
+        f"<Tool id='{i + 1}'><Label>{escape(n)}</Label></Tool>" for i, n in enumerate(sensor_names)
+    )
+    return (
+        "<?xml version=\"1.0\"?><RT_Parameters Ver='1.00'><General><Server>"
+        "<Name>emacap simulated Wave</Name><Port>3030</Port></Server></General>"
+        f"<The_6D><Frequency>{rate_hz:.2f}</Frequency><Tools>{tools}</Tools></The_6D>"
+        "</RT_Parameters>"
+    )
+
+
+def _legacy_data_frame(frame: bytes) -> bytes:
+    """Rewrite a standard one-component data frame into the legacy layout."""
+    # standard: size type | count | comp size, comp type, frame, ts, n_tools, tools
+    body = frame[16:]  # from the component type on
+    return struct.pack(">II", len(body) + 8 - 4, PacketType.DATA) + body
+
+
+class Rtc3dServer:
+    """An RTC3D server on ``host:port`` (port 0 picks a free one), one client at a time.
+
+    Parameters
+    ----------
+    source:
+        ``source(n) -> FrameBlock`` of the next ``n`` frames (positions mm,
+        angles degrees, rms as the error word).
+    rate_hz:
+        The frame rate the server reports and streams at unless the client
+        asks for another with ``streamframes frequency:N``.
+    sensor_names:
+        Tool labels for ``sendparameters``; ``Ch1 …`` by default.
+    faults:
+        :class:`Rtc3dFaults` to inject.
+    speed:
+        Stream this many times faster than real time (tests use > 1).
+    """
+
+    def __init__(
+        self,
+        source: FrameSource,
+        rate_hz: float = 100.0,
+        sensor_names: Sequence[str] | None = None,
+        host: str = "127.0.0.1",
+        port: int = 0,
+        faults: Rtc3dFaults | None = None,
+        speed: float = 1.0,
+    ) -> None:
+        if rate_hz <= 0 or speed <= 0:
+            raise UsageError(f"Rtc3dServer: rate_hz {rate_hz} and speed {speed} must be > 0")
+        self.source = source
+        self.rate_hz = rate_hz
+        self.faults = faults or Rtc3dFaults()
+        self.speed = speed
+        self._first: FrameBlock | None = source(1)
+        self.sensor_names = list(sensor_names or
+                                 [f"Ch{i + 1}" for i in range(self._first.n_channels)])
+        self._listener = socket.create_server((host, port))
+        self._listener.settimeout(0.1)
+        self.host, self.port = self._listener.getsockname()[:2]
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self.frames_sent = 0
+        self.commands: list[str] = []
+        self.connections = 0
+
+    # --- lifecycle ---------------------------------------------------------
+    def start(self) -> Rtc3dServer:
+        self._thread = threading.Thread(target=self._serve, name="rtc3d-server", daemon=True)
+        self._thread.start()
+        return self
+
+    def stop(self) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(5)
+        self._listener.close()
+
+    def __enter__(self) -> Rtc3dServer:
+        return self.start()
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+
+    @property
+    def url(self) -> str:
+        return f"ndiwave://{self.host}:{self.port}"
+
+    # --- serving -----------------------------------------------------------
+    def _serve(self) -> None:
+        while not self._stop.is_set():
+            try:
+                conn, _ = self._listener.accept()
+            except TimeoutError:
+                continue
+            except OSError:
+                return
+            self.connections += 1
+            with conn:
+                try:
+                    self._session(conn)
+                except OSError as e:  # the client went away
+                    log.info("rtc3d server: connection ended: %s", e)
+
+    def _next_frame_bytes(self, seq: int) -> bytes:
+        if self._first is not None:
+            block, self._first = self._first, None
+        else:
+            block = self.source(1)
+        block = dataclasses.replace(block, seq=np.array([seq], np.int64))
+        frame = encode_data_frame(block_to_frames(block, self.rate_hz))
+        return _legacy_data_frame(frame) if self.faults.legacy_layout else frame
+
+    def _session(self, conn: socket.socket) -> None:
+        dec = Rtc3dDecoder("rtc3d-server")
+        streaming_hz = 0.0
+        seq = 0
+        next_t = time.monotonic()
+        sent_here = 0
+        f = self.faults
+        while not self._stop.is_set():
+            wait = max(0.0, next_t - time.monotonic()) if streaming_hz > 0 else 0.05
+            conn.settimeout(min(wait, 0.05) or 1e-4)
+            try:
+                data = conn.recv(4096)
+                if not data:
+                    return
+            except TimeoutError:
+                data = b""
+            for packet in dec.feed(data):
+                cmd = packet.text.strip()
+                self.commands.append(cmd)
+                words = cmd.lower().split()
+                if not words:
+                    continue
+                if words[0] == "bye":
+                    return
+                if words[0] == "version":
+                    conn.sendall(encode_command("AoK"))
+                elif words[0] == "sendparameters":
+                    xml = parameters_xml(self.sensor_names, self.rate_hz)
+                    conn.sendall(encode_packet(PacketType.XML, xml.encode("ascii")))
+                elif words[0] == "sendcurrentframe":
+                    conn.sendall(self._next_frame_bytes(seq))
+                    seq += 1
+                elif words[0] == "streamframes":
+                    if "stop" in words[1:]:
+                        streaming_hz = 0.0
+                        conn.sendall(encode_command("AoK"))
+                        continue
+                    streaming_hz = self.rate_hz
+                    for w in words[1:]:
+                        if w.startswith("frequency:"):
+                            try:
+                                streaming_hz = float(w.split(":", 1)[1])
+                            except ValueError:
+                                conn.sendall(encode_command(f"Error-bad frequency {w}",
+                                                            PacketType.ERROR))
+                    next_t = time.monotonic()
+                else:
+                    conn.sendall(encode_command(f"Error-unknown command {cmd}", PacketType.ERROR))
+            while streaming_hz > 0 and time.monotonic() >= next_t:
+                out = b""
+                if f.garbage_every and sent_here and sent_here % f.garbage_every == 0:
+                    out += f.garbage
+                if f.drop_every and sent_here and sent_here % f.drop_every == 0:
+                    seq += 1
+                out += self._next_frame_bytes(seq)
+                conn.sendall(out)
+                seq += 1
+                sent_here += 1
+                self.frames_sent += 1
+                next_t += 1.0 / (streaming_hz * self.speed)
+                if f.disconnect_after and sent_here >= f.disconnect_after:
+                    return
