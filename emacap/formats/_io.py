@@ -11,7 +11,7 @@ from pathlib import Path
 from types import TracebackType
 from typing import IO, Any, Union
 
-from ..errors import UsageError
+from ..errors import FormatError, UsageError
 
 PathLike = Union[str, "os.PathLike[str]"]
 
@@ -87,3 +87,15 @@ class IncrementalWriter:
         tb: TracebackType | None,
     ) -> None:
         self.close()
+
+
+def parse_floats(
+    tokens: list[str] | list[bytes], count: int, what: str, path: PathLike, offset: int
+) -> list[float]:
+    """Exactly ``count`` numbers from text tokens, or a :class:`FormatError` saying ``what``."""
+    try:
+        if len(tokens) != count:
+            raise ValueError
+        return [float(t) for t in tokens]
+    except ValueError:
+        raise FormatError(f"{what}: expected {count} numbers", path, offset) from None

@@ -24,7 +24,7 @@ from typing import Union
 import numpy as np
 
 from ..errors import FormatError, UsageError
-from ._io import atomic_output
+from ._io import atomic_output, parse_floats
 from .pos import (
     AMP_KEY_PREFIX,
     PosHeader,
@@ -93,15 +93,10 @@ def _calibration(path: Path, head: bytes, header: PosHeader) -> np.ndarray:
                 header.header_size,
             )
         text = header.fields[key].strip()
+        if not (text.startswith("[") and text.endswith("]")):
+            raise FormatError(f"{key}={text[:60]!r}: expected [ numbers ]", path, at)
         parts = [t for t in _NUMBER_SPLIT.split(text.strip("[]")) if t]
-        try:
-            if not (text.startswith("[") and text.endswith("]")) or len(parts) != AMP_VALUES:
-                raise ValueError
-            cal[ch] = [float(t) for t in parts]
-        except ValueError:
-            raise FormatError(
-                f"{key}={text[:60]!r}: expected [ {AMP_VALUES} numbers ]", path, at
-            ) from None
+        cal[ch] = parse_floats(parts, AMP_VALUES, f"{key}={text[:60]!r}", path, at)
     return cal
 
 

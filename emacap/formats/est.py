@@ -38,7 +38,7 @@ import numpy as np
 
 from ..errors import FormatError, UsageError
 from ..model import POS_FIELDS, Channel, FrameBlock, Recording, SensorLayout
-from ._io import atomic_output
+from ._io import atomic_output, parse_floats
 from .pos import LayoutSpec, resolve_layout
 
 __all__ = [
@@ -190,15 +190,7 @@ def _ascii_table(path: Path, blob: bytes, at: int, n: int, cols: int) -> np.ndar
     out = np.empty((n, cols), np.float64)
     pos = at
     for i, line in enumerate(lines):
-        parts = line.split()
-        try:
-            if len(parts) != cols:
-                raise ValueError
-            out[i] = [float(t) for t in parts]
-        except ValueError:
-            raise FormatError(
-                f"frame {i}: expected {cols} numbers, got {line[:60]!r}", path, pos
-            ) from None
+        out[i] = parse_floats(line.split(), cols, f"frame {i} {line[:40]!r}", path, pos)
         pos += len(line) + 1
     return out
 
