@@ -51,8 +51,11 @@ class DeviceStats:
     """What a connection has delivered and lost so far.
 
     ``gaps`` counts places where seq jumped; ``frames_lost`` the frames missing
-    at those places. ``crc_errors`` and ``bytes_skipped`` come from the stream
-    decoder; ``reconnects`` from transports that reconnect after a disconnect.
+    at those places. ``crc_errors``, ``bad_headers`` (frame headers claiming an
+    impossible channel count) and ``bytes_skipped`` come from the stream decoder;
+    ``frames_rejected`` counts frames dropped because their channel count differs
+    from the device's info; ``reconnects`` comes from transports that reconnect
+    after a disconnect.
     """
 
     frames: int = 0
@@ -60,7 +63,9 @@ class DeviceStats:
     gaps: int = 0
     frames_lost: int = 0
     crc_errors: int = 0
+    bad_headers: int = 0
     bytes_skipped: int = 0
+    frames_rejected: int = 0
     messages: int = 0
     reconnects: int = 0
 

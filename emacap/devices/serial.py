@@ -1,0 +1,90 @@
+"""``EMA1`` over a serial line, through pyserial's ``serial_for_url``.
+
+URLs:
+
+* ``serial:///dev/ttyUSB0?baud=3000000`` — a local port (``baud`` defaults to
+  3000000; a pty or a USB-serial adapter);
+* any other pyserial URL: ``socket://host:port``, ``rfc2217://host:port``,
+  ``loop://``, ``spy://...``. Options pyserial understands stay in the URL;
+  emacap's own options (``baud`` and those of
+  :class:`~emacap.devices.stream.StreamDevice`) are taken out first.
+
+``loop://`` echoes what is written, so it only makes sense with
+``handshake=0`` and frames written into it by the caller.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+from urllib.parse import urlencode, urlsplit, urlunsplit
+
+from ..errors import DeviceDisconnectedError, DeviceNotAvailableError, UsageError
+from .stream import StreamDevice
+
+__all__ = ["SerialDevice"]
+
+_OWN_OPTIONS = {"baud", "timeout", "reconnect", "reconnect_timeout", "stall_timeout",
+                "handshake", "rate"}
+_CHUNK = 1 << 16
+
+
+class SerialDevice(StreamDevice):
+    """An ``EMA1`` device on a serial port; reopens the port with backoff after a disconnect."""
+
+    def __init__(self, url: str, **options: Any) -> None:
+        super().__init__(url, **options)
+        self.baud = int(self._option("baud", 3_000_000, int))
+        self.port_url = _pyserial_url(self.parsed.scheme, url, self.parsed.query)
+        self._port: Any = None
+
+    def _connect(self) -> None:
+        try:
+            import serial
+        except ImportError as e:  # pragma: no cover - pyserial is a dependency
+            raise DeviceNotAvailableError(f"serial backend needs pyserial: {e}") from None
+        try:
+            self._port = serial.serial_for_url(self.port_url, baudrate=self.baud,
+                                               timeout=self.timeout, write_timeout=self.timeout)
+        except (serial.SerialException, OSError, ValueError) as e:
+            raise DeviceNotAvailableError(f"{self.url}: cannot open {self.port_url}: {e}") from None
+
+    def _disconnect(self) -> None:
+        if self._port is not None:
+            try:
+                self._port.close()
+            except Exception:  # noqa: BLE001 - closing a vanished port may fail any way
+                pass
+            self._port = None
+
+    def _send(self, data: bytes) -> None:
+        import serial
+
+        port = self._live(self._port)
+        try:
+            port.write(data)
+            port.flush()
+        except (serial.SerialException, OSError) as e:
+            raise DeviceDisconnectedError(f"write failed: {e}") from None
+
+    def _recv(self, timeout: float) -> bytes:
+        import serial
+
+        port = self._live(self._port)
+        try:
+            port.timeout = max(timeout, 0.0)
+            waiting = port.in_waiting
+            return bytes(port.read(min(max(waiting, 1), _CHUNK)))
+        except (serial.SerialException, OSError) as e:
+            raise DeviceDisconnectedError(f"read failed: {e}") from None
+
+
+def _pyserial_url(scheme: str, url: str, query: dict[str, str]) -> str:
+    """What to hand to ``serial_for_url``: a device path, or the URL minus emacap's options."""
+    parts = urlsplit(url)
+    if scheme == "serial":
+        path = parts.netloc + parts.path if parts.netloc else parts.path
+        if not path:
+            raise UsageError(f"{url}: no port (expected serial:///dev/ttyUSB0)")
+        return path
+    rest = {k: v for k, v in query.items() if k not in _OWN_OPTIONS}
+    return urlunsplit((parts.scheme, parts.netloc, parts.path, urlencode(rest), parts.fragment))

@@ -1,0 +1,103 @@
+"""The simulator as a device, in process: ``sim://?seed=…&rate=…``.
+
+Options (URL query or keyword):
+
+``seed``
+    simulator seed (default 0);
+``rate``
+    frame rate in Hz (default 250);
+``layout``
+    a built-in layout name or a layout file (default ``medina2022``);
+``realtime``
+    1 (default): frames arrive at their real rate; 0: as fast as they are read;
+``block``
+    frames per block when ``realtime=0`` (default 25);
+``frames``
+    stop after this many frames (default: never), making the source finite.
+
+A ``simulator`` keyword passes a ready :class:`~emacap.simulators.EmaSimulator`
+(with its own faults) instead of building one from the options.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Any
+
+from ..errors import UsageError
+from ..model import FrameBlock
+from .base import Device, DeviceInfo
+from .registry import parse_device_url
+
+__all__ = ["SimDevice"]
+
+
+class SimDevice(Device):
+    """:class:`~emacap.simulators.EmaSimulator` frames, paced in real time by default."""
+
+    def __init__(self, url: str = "sim://", **options: Any) -> None:
+        super().__init__(url, **options)
+        q = parse_device_url(url)
+
+        def opt(key: str, default: Any, kind: type) -> Any:
+            if key in options:
+                return kind(options[key])
+            return q.option(key, default, kind)
+
+        self.seed = int(opt("seed", 0, int))
+        self.rate_hz = float(opt("rate", 250.0, float))
+        self.layout_name = str(opt("layout", "medina2022", str))
+        self.realtime = bool(opt("realtime", True, bool))
+        self.block = int(opt("block", 25, int))
+        limit = opt("frames", None, int)
+        self.limit: int | None = None if limit is None else int(limit)
+        if self.block < 1 or (self.limit is not None and self.limit < 0):
+            raise UsageError(f"{url}: block must be >= 1 and frames >= 0")
+        self.simulator: Any = options.get("simulator")
+        self._made = 0
+        self._t0 = 0.0
+
+    def _open(self) -> None:
+        if self.simulator is None:
+            from ..model import SensorLayout
+            from ..simulators import EmaSimulator
+            from ..simulators.config import SimConfig
+
+            config = SimConfig(seed=self.seed, rate_hz=self.rate_hz,
+                               layout=SensorLayout.load(self.layout_name))
+            self.simulator = EmaSimulator(config)
+        sim = self.simulator
+        self.rate_hz = float(sim.rate_hz)
+        self._info = DeviceInfo(model="emacap-sim", serial=f"SIM-{self.seed:04d}",
+                                n_channels=sim.layout.n_channels, rate_hz=self.rate_hz,
+                                sensor_names=sim.layout.names, protocol="sim", url=self.url)
+        self._t0 = time.monotonic()
+
+    def _close(self) -> None:
+        pass
+
+    def _read_internal(self, timeout: float | None) -> FrameBlock | None:
+        n = self._due(timeout)
+        if self.limit is not None:
+            n = min(n, self.limit - self._made)
+            if self._made >= self.limit:
+                self._end_of_stream()
+                return None
+        if n <= 0:
+            return None
+        self._made += n
+        return self.simulator.next_frames(n)
+
+    def _due(self, timeout: float | None) -> int:
+        """Frames to deliver now, waiting up to ``timeout`` s for the next one if paced."""
+        if not self.realtime:
+            return self.block
+        due = int((time.monotonic() - self._t0) * self.rate_hz) - self._made
+        if due > 0:
+            return due
+        wait = (self._made + 1) / self.rate_hz - (time.monotonic() - self._t0)
+        if timeout is not None and wait > timeout:
+            time.sleep(max(0.0, timeout))
+            return 0
+        time.sleep(max(0.0, wait))
+        return max(1, int((time.monotonic() - self._t0) * self.rate_hz) - self._made)

@@ -1,0 +1,253 @@
+"""The EMA1 codec: round trips, resync after corruption, bounded buffers, seq unwrapping."""
+
+import struct
+import zlib
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from emacap.devices.ema1 import (
+    FRAME_MAGIC,
+    MAX_MESSAGE,
+    CommandReader,
+    Ema1Decoder,
+    encode_command,
+    encode_frames,
+    encode_message,
+    frame_size,
+)
+from emacap.errors import UsageError
+from emacap.model import FrameBlock, FrameFlag
+
+
+def make_block(n, ch=16, first_seq=0, seed=0):
+    rng = np.random.default_rng(seed)
+    data = rng.normal(0, 30, size=(n, ch, 7)).astype(np.float32)
+    data[rng.random((n, ch)) < 0.05, 0:3] = np.nan  # untracked sensors
+    fb = FrameBlock.from_pos_array(data, rate_hz=250.0, first_seq=first_seq)
+    fb.flags = np.where(np.arange(n) % 250 == 0, FrameFlag.SYNC, 0).astype(np.uint16)
+    return fb
+
+
+def same_frames(a: FrameBlock, b: FrameBlock) -> bool:
+    return (
+        np.array_equal(a.seq, b.seq)
+        and np.array_equal(a.device_time_ns, b.device_time_ns)
+        and np.array_equal(a.flags, b.flags)
+        and np.array_equal(a.to_pos_array(), b.to_pos_array(), equal_nan=True)
+    )
+
+
+def decode_all(chunks, decoder=None):
+    dec = decoder or Ema1Decoder()
+    frames, messages = [], []
+    for c in chunks:
+        got = dec.feed(c)
+        frames += got.frames
+        messages += got.messages
+    return dec, (FrameBlock.concat(frames) if frames else None), messages
+
+
+def test_frame_layout_is_the_documented_one():
+    fb = make_block(1, ch=2, first_seq=7)
+    fb.flags[:] = FrameFlag.SYNC | FrameFlag.CALIB
+    raw = encode_frames(fb)
+    assert len(raw) == frame_size(2) == 24 + 28 * 2
+    magic, n, flags, seq, t = struct.unpack_from("<4sHHIQ", raw)
+    assert (magic, n, flags, seq, t) == (b"EMA1", 2, 3, 7, 28_000_000)
+    vals = np.frombuffer(raw, "<f4", count=14, offset=20).reshape(2, 7)
+    assert np.array_equal(vals, fb.to_pos_array()[0], equal_nan=True)
+    assert struct.unpack_from("<I", raw, len(raw) - 4)[0] == zlib.crc32(raw[:-4])
+
+
+def test_message_layout_and_commands():
+    raw = encode_message({"type": "ok", "cmd": "START"})
+    body = b'{"type":"ok","cmd":"START"}'
+    assert raw[:4] == b"EMAJ" and struct.unpack_from("<H", raw, 4)[0] == len(body)
+    assert raw[6:-4] == body and struct.unpack("<I", raw[-4:])[0] == zlib.crc32(raw[:-4])
+    assert encode_command("INFO") == b"INFO\n"
+    with pytest.raises(UsageError, match="unknown EMA1 command"):
+        encode_command("RESET")
+    with pytest.raises(UsageError, match="exceeds"):
+        encode_message({"x": "a" * MAX_MESSAGE})
+
+
+def test_round_trip_in_one_feed_and_byte_by_byte():
+    fb = make_block(40, ch=3)
+    msg = {"type": "event", "what": "button", "ü": [1, 2]}
+    raw = encode_frames(fb[:20]) + encode_message(msg) + encode_frames(fb[20:])
+    for chunks in ([raw], [raw[i : i + 1] for i in range(len(raw))]):
+        dec, got, messages = decode_all(chunks)
+        assert same_frames(got, fb) and messages == [msg]
+        assert dec.bytes_skipped == dec.crc_errors == 0 and dec.pending == 0
+
+
+def test_bad_crc_frame_is_skipped_and_counted():
+    fb = make_block(10, ch=4)
+    raw = bytearray(encode_frames(fb))
+    size = frame_size(4)
+    raw[3 * size + 30] ^= 0x01  # a payload bit of frame 3
+    dec, got, _ = decode_all([bytes(raw)])
+    assert list(got.seq) == [0, 1, 2, 4, 5, 6, 7, 8, 9]
+    assert dec.crc_errors == 1 and dec.bytes_skipped == size
+    assert same_frames(got, fb[np.r_[0:3, 4:10]])
+
+
+def test_garbage_between_frames_is_skipped():
+    fb = make_block(6, ch=2)
+    a, b = encode_frames(fb[:3]), encode_frames(fb[3:])
+    junk = b"\x00EMA\xffEMAJ\x05\x00xyz" + b"EMA1" + b"\x00" * 7
+    dec, got, msgs = decode_all([a + junk + b])
+    assert same_frames(got, fb) and msgs == []
+    assert dec.bytes_skipped == len(junk)
+
+
+def test_impossible_channel_count_rejected_without_waiting():
+    # A header claiming 60000 channels would need 1.7 MB: it is rejected at once.
+    bogus = FRAME_MAGIC + struct.pack("<HHIQ", 60000, 0, 0, 0) + b"\x00" * 100
+    fb = make_block(3, ch=2)
+    dec, got, _ = decode_all([bogus + encode_frames(fb)])
+    assert same_frames(got, fb)
+    assert dec.bad_headers == 1 and dec.pending == 0
+
+
+def test_buffer_stays_bounded_on_endless_noise():
+    dec = Ema1Decoder()
+    rng = np.random.default_rng(1)
+    for _ in range(50):
+        noise = rng.integers(0, 256, 65536, dtype=np.uint8).tobytes()
+        got = dec.feed(noise.replace(b"EMA", b"AME"))
+        assert not got.frames
+        assert dec.pending <= 3  # at most a possible partial magic
+    assert dec.bytes_skipped + dec.pending == dec.bytes_in
+
+
+def test_message_with_bogus_length_does_not_stall_frames():
+    # EMAJ + length 60000 followed by binary frames: not JSON text, rejected early.
+    fb = make_block(5, ch=2)
+    dec, got, _ = decode_all([b"EMAJ" + struct.pack("<H", 60000) + encode_frames(fb)])
+    assert same_frames(got, fb) and dec.pending == 0
+
+
+def test_message_that_is_not_an_object_is_counted():
+    payload = b"[1,2,3]"
+    head = b"EMAJ" + struct.pack("<H", len(payload)) + payload
+    dec, _, msgs = decode_all([head + struct.pack("<I", zlib.crc32(head))])
+    assert msgs == [] and dec.bad_messages == 1
+
+
+def test_seq_unwraps_across_2_32_and_across_feeds():
+    fb = make_block(10, ch=1, first_seq=2**32 - 4)
+    raw = encode_frames(fb)
+    size = frame_size(1)
+    dec, got, _ = decode_all([raw[: 5 * size + 3], raw[5 * size + 3 :]])
+    assert list(got.seq) == list(range(2**32 - 4, 2**32 + 6))
+
+
+def test_device_restart_is_a_backward_jump_not_a_huge_gap():
+    a = make_block(3, ch=1, first_seq=1000)
+    b = make_block(3, ch=1, first_seq=0)
+    _, got, _ = decode_all([encode_frames(a) + encode_frames(b)])
+    assert list(got.seq) == [1000, 1001, 1002, 0, 1, 2]
+
+
+def test_reset_drops_partial_record():
+    raw = encode_frames(make_block(2, ch=2))
+    dec = Ema1Decoder()
+    dec.feed(raw[:-10])
+    assert dec.pending == frame_size(2) - 10
+    dec.reset()
+    assert dec.pending == 0 and dec.bytes_skipped == frame_size(2) - 10
+    got = dec.feed(raw[-10:] + raw)
+    assert got.n_frames == 2
+
+
+def test_command_reader_splits_lines():
+    r = CommandReader(max_line=8)
+    assert r.feed(b"INF") == []
+    assert r.feed(b"O\r\nSTART\nST") == ["INFO", "START"]
+    assert r.feed(b"OP\n" + b"x" * 20 + b"\nINFO\n") == ["STOP", "INFO"]
+
+
+# --- corruption: hypothesis and scale ---------------------------------------------
+def corrupt(raw: bytes, positions, kinds, values):
+    """Apply flips/insertions/deletions at sorted positions; return bytes and touched offsets.
+
+    The touched offsets are in the original stream; an insertion at p sits before byte p.
+    """
+    out = bytearray()
+    last = 0
+    for p, kind, v in zip(positions, kinds, values, strict=True):
+        out += raw[last:p]
+        if kind == 0:  # flip
+            out.append(raw[p] ^ (v or 1))
+            last = p + 1
+        elif kind == 1:  # insertion
+            out.append(v)
+            last = p
+        else:  # deletion
+            last = p + 1
+    out += raw[last:]
+    return bytes(out)
+
+
+def touched_frames(positions, size):
+    return set(int(p) // size for p in positions)
+
+
+def check_only_touched_lost(fb, raw, positions, kinds, values, chunk):
+    size = frame_size(fb.n_channels)
+    bad = corrupt(raw, positions, kinds, values)
+    chunks = [bad[i : i + chunk] for i in range(0, len(bad), chunk)]
+    dec, got, _ = decode_all(chunks)
+    touched = touched_frames(positions, size)
+    # An insertion at a frame boundary sits between two frames: count both as touched.
+    touched |= {
+        int(p) // size - 1 for p, k in zip(positions, kinds, strict=True) if k == 1 and p % size == 0
+    }
+    got_seq = set() if got is None else set(got.seq.tolist())
+    # Every decoded frame is exactly the original frame with that seq.
+    if got is not None:
+        assert len(got_seq) == len(got)
+        assert same_frames(got, fb[got.seq - fb.seq[0]])
+    lost = set(fb.seq.tolist()) - got_seq
+    assert lost <= touched
+    # Every byte is accounted for: delivered in a frame, skipped, or held as pending.
+    assert dec.bytes_skipped + len(got_seq) * size + dec.pending == len(bad) == dec.bytes_in
+    return dec, lost, touched
+
+
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(
+    n=st.integers(1, 40),
+    ch=st.integers(1, 8),
+    faults=st.lists(st.tuples(st.floats(0, 1, exclude_max=True), st.integers(0, 2),
+                              st.integers(0, 255)), max_size=6),
+    chunk=st.sampled_from([1, 7, 64, 1000, 10**6]),
+)
+def test_faults_lose_only_the_frames_they_touch(n, ch, faults, chunk):
+    fb = make_block(n, ch=ch, seed=n)
+    raw = encode_frames(fb)
+    faults = sorted((int(f * len(raw)), k, v) for f, k, v in faults)
+    # at most one fault per byte position, as the corrupt() helper assumes
+    faults = [f for i, f in enumerate(faults) if i == 0 or f[0] != faults[i - 1][0]]
+    positions = [f[0] for f in faults]
+    check_only_touched_lost(fb, raw, positions, [f[1] for f in faults],
+                            [f[2] for f in faults], chunk)
+
+
+def test_faults_at_rate_1e4_over_100k_frames():
+    n, ch = 100_000, 16
+    fb = make_block(n, ch=ch, seed=3)
+    raw = encode_frames(fb)
+    rng = np.random.default_rng(4)
+    positions = np.unique(np.flatnonzero(rng.random(len(raw)) < 1e-4))
+    kinds = rng.integers(0, 3, positions.size)
+    values = rng.integers(0, 256, positions.size)
+    dec, lost, touched = check_only_touched_lost(fb, raw, positions, kinds, values, 65536)
+    # ~4700 faults over 47 MB; nearly every touched frame is lost, none other.
+    assert len(touched) > 4000
+    assert len(lost) >= 0.99 * len(touched)
+    assert dec.crc_errors + dec.bad_headers >= 0.9 * len(lost)  # the rest hit a magic
