@@ -1,0 +1,274 @@
+"""Head correction: rigid fits, reference pose, applying the correction, whole recordings."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from scipy.spatial.transform import Rotation
+from test_calibration_helpers import REFS, axes_from_angles, synth
+
+from emacap.calibration import (
+    FilterSettings,
+    ReferencePose,
+    RigidTransform,
+    correct_recording,
+    fit_rigid,
+    head_correct,
+    kabsch_svd,
+    reference_pose,
+)
+from emacap.errors import CalibrationError, UsageError
+from emacap.model import FrameBlock, FrameFlag
+
+TRIANGLE = np.array([[2.0, 0.0, 6.0], [-88.0, 55.0, 12.0], [-88.0, -55.0, 12.0]])
+
+
+def _pose_of(s, a: int = 0) -> ReferencePose:
+    """The exact device-frame reference pose at frame ``a`` of a synthetic trial."""
+    return ReferencePose(s.recording.frames.positions[a, REFS].astype(np.float64), tuple(REFS))
+
+
+def _head_to_pose_frame(s, a: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """The truth's head frame → the output frame of a pose taken at frame ``a``."""
+    return s.rotation[a], s.translation[a]
+
+
+# ---------------------------------------------------------------- rigid fits
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    seed=st.integers(0, 2**31 - 1),
+    k=st.integers(3, 6),
+    noise=st.sampled_from([0.0, 0.05, 2.0]),
+    drop=st.booleans(),
+)
+def test_fit_matches_svd_reference(seed: int, k: int, noise: float, drop: bool) -> None:
+    rng = np.random.default_rng(seed)
+    n = 50
+    dst = rng.normal(0, 40, (k, 3))
+    rot = Rotation.random(n, random_state=seed % 1000).as_matrix()
+    trans = rng.uniform(-100, 100, (n, 3))
+    src = np.einsum("nab,kb->nka", rot, dst) + trans[:, None] + rng.normal(0, noise, (n, k, 3))
+    if drop and k > 3:
+        src[rng.random((n, k)) < 0.2] = np.nan
+    fit = fit_rigid(src, dst, max_residual_mm=None, min_spread_mm=0.01)
+    w = np.isfinite(src).all(axis=2)
+    use = w.sum(axis=1) >= 3
+    r_ref, t_ref = kabsch_svd(np.nan_to_num(src[use]), dst, w[use].astype(float))
+    assert np.allclose(fit.rotation[use], r_ref, atol=1e-8)
+    assert np.allclose(fit.translation[use], t_ref, atol=1e-6)
+    assert np.allclose(np.linalg.det(fit.rotation), 1.0)
+    assert not fit.ok[~use].any()
+
+
+def test_fit_never_reflects() -> None:
+    # A mirror image has no rigid fit; SVD without the fix would return det = -1.
+    dst = np.array([[0.0, 0, 0], [50, 0, 0], [0, 40, 0], [0, 0, 30]])
+    src = (dst * [1, 1, -1])[None]
+    fit = fit_rigid(src, dst, max_residual_mm=None)
+    r_ref, _ = kabsch_svd(src, dst)
+    assert np.linalg.det(fit.rotation[0]) == pytest.approx(1.0)
+    assert np.allclose(fit.rotation, r_ref, atol=1e-9)
+    assert fit.residual_mm[0] > 5
+
+
+def test_fewer_than_three_references_give_nan_and_flag() -> None:
+    s = synth(0.4)
+    fb = s.recording.frames.copy()
+    fb.positions[10:20, REFS[1]] = np.nan
+    out = head_correct(fb, REFS, _pose_of(s))
+    bad = (out.flags & FrameFlag.HEAD_INVALID) != 0
+    assert bad[10:20].all() and bad.sum() == 10
+    assert np.isnan(out.positions[10:20]).all()
+    assert np.isfinite(out.positions[~bad]).all()
+
+
+def test_collinear_references_in_a_frame_are_invalid_not_wild() -> None:
+    s = synth(0.4)
+    fb = s.recording.frames.copy()
+    p = fb.positions
+    p[5, REFS[1]] = 0.5 * (p[5, REFS[0]] + p[5, REFS[2]])  # collapse the triangle
+    p[6, REFS[1]] = p[6, REFS[0]]  # coincident sensors
+    out = head_correct(fb, REFS, _pose_of(s))
+    assert (out.flags[5:7] & FrameFlag.HEAD_INVALID).all()
+    assert np.isnan(out.positions[5:7]).all()
+
+
+@pytest.mark.parametrize(
+    "points, word",
+    [
+        (np.array([[0.0, 0, 0], [40, 0, 0], [80, 0.1, 0]]), "collinear"),
+        (np.array([[1.0, 2, 3], [1.0, 2, 3.2], [1.1, 2, 3]]), "coincident"),
+    ],
+)
+def test_degenerate_reference_pose_is_an_error(points: np.ndarray, word: str) -> None:
+    with pytest.raises(CalibrationError, match=word):
+        ReferencePose(points, (10, 11, 12))
+
+
+def test_reference_pose_with_nan_is_an_error() -> None:
+    pts = TRIANGLE.copy()
+    pts[1, 2] = np.nan
+    with pytest.raises(CalibrationError, match=r"NaN.*channels 12"):
+        ReferencePose(pts, (10, 11, 12))
+
+
+def test_reference_pose_is_robust_to_outlier_frames() -> None:
+    s = synth(8.0, head_deg=3, head_mm=3, noise_mm=0.1)
+    fb = s.recording.frames.copy()
+    rng = np.random.default_rng(1)
+    bad = rng.random(len(fb)) < 0.1
+    fb.positions[bad, REFS[2]] += np.float32(8.0)  # mistracked frames
+    pose = reference_pose(fb, REFS, 250.0)
+    assert pose.n_dropped >= 0.9 * bad.sum()
+    # The pose's shape must be the true triangle's: compare all pairwise distances.
+    true_pose = s.head[0, REFS]
+    d = lambda p: np.linalg.norm(p[:, None] - p[None], axis=2)  # noqa: E731
+    assert np.abs(d(pose.positions) - d(true_pose)).max() < 0.05
+    assert pose.residual_mm < 0.2
+
+
+def test_reference_pose_needs_enough_tracked_frames() -> None:
+    s = synth(1.0)
+    fb = s.recording.frames.copy()
+    fb.positions[:, REFS[0]] = np.nan
+    with pytest.raises(CalibrationError, match="only 0 frames"):
+        reference_pose(fb, REFS, 250.0)
+
+
+@pytest.mark.parametrize(
+    "refs, match",
+    [([10, 11], "at least 3"), ([10, 11, 11], "repeat"), ([10, 11, 16], "out of range 1..16")],
+)
+def test_reference_channels_are_checked(refs: list[int], match: str) -> None:
+    s = synth(0.2)
+    with pytest.raises(UsageError, match=match):
+        reference_pose(s.recording.frames, refs, 250.0)
+
+
+def test_reference_pose_round_trips_through_dict() -> None:
+    pose = ReferencePose(TRIANGLE, (10, 11, 12), 5, 1, 0.1, (0.0, 2.0), "x.pos")
+    back = ReferencePose.from_dict(pose.to_dict())
+    assert np.array_equal(back.positions, pose.positions) and back.channels == (10, 11, 12)
+
+
+# ---------------------------------------------------------------- correction
+
+
+def test_head_correct_recovers_head_frame_motion_exactly() -> None:
+    s = synth(2.0, head_deg=30, head_mm=30)
+    out = head_correct(s.recording.frames, REFS, _pose_of(s))
+    r0, t0 = _head_to_pose_frame(s)
+    expected = s.head @ r0.T + t0
+    assert not (out.flags & FrameFlag.HEAD_INVALID).any()
+    assert np.abs(out.positions - expected).max() < 2e-3  # float32 positions
+    # Coil axes follow the head too.
+    got = axes_from_angles(out.angles.astype(np.float64))
+    assert np.abs(got - s.axes_head @ r0.T).max() < 1e-4
+
+
+def test_output_transform_is_applied_in_the_same_pass() -> None:
+    s = synth(0.5)
+    r0, t0 = _head_to_pose_frame(s)
+    to_head = RigidTransform(r0, t0).inverse()  # reference frame → truth head frame
+    out = head_correct(s.recording.frames, REFS, _pose_of(s), output_transform=to_head)
+    assert np.abs(out.positions - s.head).max() < 2e-3
+
+
+def test_four_references_tolerate_one_missing() -> None:
+    s = synth(0.5)
+    refs = REFS + [13]  # the biteplate front sensor as a fourth rigid point
+    pose = ReferencePose(s.recording.frames.positions[0, refs].astype(float), tuple(refs))
+    fb = s.recording.frames.copy()
+    fb.positions[::3, 13] = np.nan
+    out = head_correct(fb, refs, pose)
+    r0, t0 = _head_to_pose_frame(s)
+    ok = np.arange(len(fb)) % 3 != 0
+    assert not (out.flags & FrameFlag.HEAD_INVALID).any()
+    assert np.abs(out.positions[ok, :10] - (s.head[ok, :10] @ r0.T + t0)).max() < 2e-3
+
+
+def test_loose_reference_beyond_residual_limit_is_flagged() -> None:
+    s = synth(0.5)
+    fb = s.recording.frames.copy()
+    fb.positions[50:, REFS[2]] += np.float32(6.0)
+    out = head_correct(fb, REFS, _pose_of(s), max_residual_mm=1.5)
+    assert (out.flags[50:] & FrameFlag.HEAD_INVALID).all()
+    assert not (out.flags[:50] & FrameFlag.HEAD_INVALID).any()
+
+
+def test_head_correct_checks_its_arguments() -> None:
+    s = synth(0.2)
+    with pytest.raises(UsageError, match="3 references"):
+        head_correct(s.recording.frames, REFS[:2], _pose_of(s))
+    with pytest.raises(UsageError, match="out of range"):
+        head_correct(s.recording.frames, [10, 11, 20], _pose_of(s))
+
+
+def test_empty_block() -> None:
+    out = head_correct(FrameBlock.empty(16), REFS, ReferencePose(TRIANGLE, tuple(REFS)))
+    assert len(out) == 0
+
+
+# ---------------------------------------------------------------- whole recordings
+
+
+def test_correct_recording_filters_and_records_metadata() -> None:
+    s = synth(4.0, head_deg=30, head_mm=30, noise_mm=0.1)
+    rest = synth(4.0, head_deg=0, head_mm=0, noise_mm=0.1, seed=5)
+    pose = reference_pose(rest.recording.frames, REFS, 250.0)
+    out = correct_recording(s.recording, REFS, pose)
+    r0, t0 = rest.rotation[0], rest.translation[0]
+    err = np.linalg.norm(out.frames.positions[:, :10] - (s.head[:, :10] @ r0.T + t0), axis=2)
+    inner = slice(50, -50)  # filter start-up transients at the ends
+    assert np.sqrt(np.mean(err[inner] ** 2)) < 0.2
+    cal = out.metadata["calibration"]
+    assert out.metadata["frame"] == cal["frame"] == "head"
+    assert cal["filters"]["articulator_cutoff_hz"] == 20.0
+    assert cal["filters"]["reference_cutoff_hz"] == 5.0
+    assert cal["ref_channels"] == [11, 12, 13]
+    assert s.recording.metadata["frame"] == "device"  # the input is untouched
+
+
+def test_correct_recording_fills_short_gaps_and_keeps_long_ones() -> None:
+    s = synth(3.0)
+    fb = s.recording.frames.copy()
+    fb.positions[100:110, 4] = np.nan  # 40 ms: filled
+    fb.positions[300:340, 4] = np.nan  # 160 ms: stays NaN
+    fb.positions[500:505, REFS[0]] = np.nan  # 20 ms in a reference: filled before the fit
+    rec = dataclasses.replace(s.recording, frames=fb)
+    out = correct_recording(rec, REFS, _pose_of(s))
+    pos, flags = out.frames.positions, out.frames.flags
+    assert np.isfinite(pos[100:110, 4]).all()
+    assert np.isnan(pos[300:340, 4]).all()
+    assert (flags[100:110] & FrameFlag.INTERPOLATED).all()
+    assert (flags[500:505] & FrameFlag.INTERPOLATED).all()
+    assert not (flags & FrameFlag.HEAD_INVALID).any()
+    r0, t0 = _head_to_pose_frame(s)
+    assert np.abs(pos[100:110, 4] - (s.head[100:110, 4] @ r0.T + t0)).max() < 0.3
+
+
+def test_correct_recording_without_filters_and_with_invalid_frames() -> None:
+    s = synth(1.0)
+    fb = s.recording.frames.copy()
+    fb.positions[40:60, REFS] = np.nan  # 80 ms: too long to fill, frames stay invalid
+    rec = dataclasses.replace(s.recording, frames=fb)
+    out = correct_recording(rec, REFS, _pose_of(s), filters=FilterSettings(max_gap_s=0.05))
+    assert np.isnan(out.frames.positions[40:60]).all()
+    assert out.metadata["calibration"]["head_invalid_frames"] == 20
+    raw = correct_recording(rec, REFS, _pose_of(s), filters=FilterSettings.none())
+    r0, t0 = _head_to_pose_frame(s)
+    ok = np.ones(len(fb), bool)
+    ok[40:60] = False
+    assert np.abs(raw.frames.positions[ok] - (s.head[ok] @ r0.T + t0)).max() < 2e-3
+
+
+def test_correct_recording_with_wrong_references_is_an_error() -> None:
+    s = synth(0.5)
+    with pytest.raises(CalibrationError, match="no frame could be head-corrected"):
+        correct_recording(s.recording, [0, 1, 2], _pose_of(s))  # tongue sensors as refs
