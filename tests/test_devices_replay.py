@@ -1,0 +1,112 @@
+"""replay://: recorded files played as if live, through the Device interface."""
+
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+import pytest
+
+from emacap.devices import open_device
+from emacap.devices.replay import replay_path
+from emacap.errors import FormatError, UsageError
+from emacap.formats.pos import write_pos
+from emacap.formats.wav import write_wav
+from emacap.model import FrameBlock, Recording, SensorLayout
+from emacap.simulators.replay import Replayer
+
+
+@pytest.fixture
+def trial(tmp_path):
+    """A 250 Hz, 3-channel trial of 100 frames with 48 kHz stereo audio (0.4 s)."""
+    rng = np.random.default_rng(7)
+    data = rng.normal(0, 20, (100, 3, 7)).astype(np.float32)
+    audio = (rng.uniform(-0.5, 0.5, (19200, 2)) * 32767).round() / 32767
+    write_pos(tmp_path / "0001.pos", data, 250)
+    write_wav(tmp_path / "0001.wav", audio.astype(np.float32), 48000, subtype="PCM_16")
+    return tmp_path / "0001.pos", data, audio.astype(np.float32)
+
+
+def test_pos_trial_plays_at_its_rate_with_its_audio(trial):
+    path, data, audio = trial
+    with open_device(f"replay://{path}?speed=4") as dev:
+        assert (dev.info.n_channels, dev.info.rate_hz) == (3, 250)
+        blocks = []
+        audio_blocks = []
+        while not dev.ended:
+            b = dev.read(timeout=1.0)
+            if b is not None:
+                # never delivered before it was due on the replay clock
+                assert time.monotonic_ns() >= b.host_time_ns[-1]
+                blocks.append(b)
+            a = dev.read_audio(timeout=0)
+            if a is not None:
+                audio_blocks.append(a)
+        while (a := dev.read_audio(timeout=1.0)) is not None:
+            audio_blocks.append(a)
+    fb = FrameBlock.concat(blocks)
+    np.testing.assert_array_equal(fb.to_pos_array(), data)
+    np.testing.assert_array_equal(fb.seq, np.arange(100))
+    # frames are stamped on the recorded schedule, scaled by speed: 1 / (250 Hz × 4) = 1 ms
+    np.testing.assert_array_equal(np.diff(fb.host_time_ns), 1_000_000)
+    assert dev.stats.frames == 100 and dev.stats.gaps == 0
+    starts = [a.first_sample for a in audio_blocks]
+    assert starts == [i * 480 for i in range(len(starts))]  # no holes, 10 ms blocks
+    np.testing.assert_allclose(np.concatenate([a.samples for a in audio_blocks]), audio,
+                               atol=1 / 32767)
+
+
+def test_as_fast_as_possible_in_fixed_blocks(trial):
+    path, data, _ = trial
+    with open_device(f"replay://{path}", speed="max", block=32) as dev:
+        blocks = list(dev)
+        assert dev.ended
+    assert [len(b) for b in blocks] == [32, 32, 32, 4]
+    np.testing.assert_array_equal(FrameBlock.concat(blocks).to_pos_array(), data)
+
+
+def test_mview_replay_keeps_audio(data_dir):
+    with open_device(f"replay://{data_dir}/mview/F01_B01_S01_R01_N.mat?speed=inf&block=100") as dev:
+        assert dev.info.n_channels == 8 and dev.info.rate_hz == 100
+        assert dev.info.sensor_names[:3] == ["TR", "TB", "TT"]
+        frames = sum(len(b) for b in dev)
+        assert dev.replayer is not None and dev.replayer.has_audio
+        first = dev.read_audio()
+        assert first is not None and first.rate_hz == 44100 and first.first_sample == 0
+    assert frames == 262
+
+
+def test_gaps_in_the_file_stay_gaps_and_pauses(data_dir):
+    with open_device(f"replay://{data_dir}/ndi_wave/Example3.tsv", speed=50) as dev:
+        fb = FrameBlock.concat(list(dev))
+    assert dev.stats.gaps == 1 and dev.stats.frames_lost == 1
+    # MeasId 105 → 107: the missing frame is a 2-frame pause on the replay clock
+    assert np.diff(fb.host_time_ns)[-1] == 2 * np.diff(fb.host_time_ns)[0]
+
+
+def test_read_times_out_before_a_frame_is_due():
+    slow = Recording(SensorLayout.generic(1), FrameBlock.from_pos_array(np.zeros((3, 1, 7))), 2.0)
+    rep = Replayer(slow).start()
+    assert rep.read_frames(timeout=0.5) is not None  # frame 0 is due at once
+    assert rep.read_frames(timeout=0.02) is None and not rep.frames_done  # frame 1 in 0.5 s
+    assert rep.read_audio() is None and rep.audio_done
+
+
+def test_bad_replay_urls(tmp_path):
+    with pytest.raises(FormatError, match="no such file"):
+        open_device(f"replay://{tmp_path}/missing.pos")
+    (tmp_path / "notes.txt").write_text("x")
+    with pytest.raises(FormatError, match=r"known: \.pos, \.mat, \.tsv"):
+        open_device(f"replay://{tmp_path}/notes.txt")
+    for bad in ("0", "-1", "fast-ish"):
+        with pytest.raises(UsageError, match="option speed"):
+            open_device(f"replay://{tmp_path}/notes.txt?speed={bad}")
+    with pytest.raises(UsageError, match="no file"):
+        open_device("replay://")
+    with pytest.raises(UsageError, match="block"):
+        open_device(f"replay://{tmp_path}/x.pos?block=0")
+    assert replay_path("replay://Rel/Dir/T1.pos?speed=2") == "Rel/Dir/T1.pos"
+    assert replay_path("replay:///abs/My%20Trial.pos") == "/abs/My Trial.pos"
+    assert math.isinf(Replayer(Recording(SensorLayout.generic(1), FrameBlock.empty(1), 250),
+                               speed=math.inf).speed)
