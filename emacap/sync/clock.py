@@ -221,8 +221,11 @@ class ClockModel:
     def seq_at(self, position: npt.ArrayLike) -> np.ndarray:
         """Inverse of :meth:`position`: fractional seq (float64) at audio sample positions.
 
-        A position that falls in the audio between the end of one segment and the
-        start of the next (frames lost at a reconnect) maps by the later segment.
+        Audio between the end of one segment and the start of the next (the
+        EMA clock jumped forward, or frames were lost at a reconnect) belongs to
+        no frame: NaN. Where segments overlap in audio (a backward jump), the
+        later segment wins. Before the first and after the last segment the
+        lines are extrapolated.
         """
         p = np.asarray(position, dtype=np.float64)
         if len(self.segments) == 1:
@@ -230,9 +233,12 @@ class ClockModel:
         starts = np.array([s.offset for s in self.segments[1:]], dtype=np.float64)
         idx = np.searchsorted(starts, p, side="right")
         out = np.empty(p.shape, np.float64)
+        last = len(self.segments) - 1
         for i, seg in enumerate(self.segments):
             m = idx == i
             out[m] = seg.seq_at(p[m])
+            if i < last:
+                out[m & (p >= seg.end_position)] = np.nan
         return out
 
     def time_s(self, seq: npt.ArrayLike) -> np.ndarray:

@@ -84,8 +84,8 @@ def _levels(x: np.ndarray) -> tuple[float, int, float, float]:
     peak = max(up, down)
     plateau = s[s > 0.5 * peak]
     amp = float(np.median(plateau)) if plateau.size else 0.0
-    quiet = np.abs(d) < 0.25 * peak if peak > 0 else np.ones(len(d), bool)
-    noise = 1.4826 * float(np.median(np.abs(d[quiet]))) if quiet.any() else 0.0
+    # from sample-to-sample differences, so slow baseline wander does not count as noise
+    noise = 1.4826 * float(np.median(np.abs(np.diff(x)))) / np.sqrt(2.0)
     return base, sign, amp, noise
 
 
@@ -109,46 +109,58 @@ def _gather(u: np.ndarray, start: np.ndarray, length: int) -> np.ndarray:
     return u[ix]
 
 
+#: Half-width (taps) of the Lanczos kernel that interpolates between samples.
+_LANCZOS_A = 6
+
+
+def _interpolate(win: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """Band-limited (Lanczos) value of each window row at fractional offset ``t[i]``.
+
+    ``win`` is (k, 2a): samples at offsets ``-a+1 … a`` around the crossing interval.
+    """
+    taps = np.arange(-_LANCZOS_A + 1, _LANCZOS_A + 1)
+    x = t[:, None] - taps[None, :]
+    return (win * np.sinc(x) * np.sinc(x / _LANCZOS_A)).sum(axis=1)
+
+
 def _subsample_crossing(u: np.ndarray, rise: np.ndarray, rate_hz: float) -> np.ndarray:
     """Fractional positions where each edge crosses its local mid level.
 
     The mid level is halfway between the resting level just before the edge and
-    the plateau just after it (robust to slow DC drift and AC coupling droop).
-    The crossing is located on the cubic through the four samples around it,
-    which follows a band-limited edge more closely than the chord does.
+    the plateau just after it (robust to slow DC drift and AC-coupling droop).
+    The crossing is located on the band-limited (Lanczos-windowed sinc)
+    interpolant of the samples: a sound card's anti-aliasing filter makes the
+    recorded edge band-limited, and sinc interpolation follows it where a
+    chord between two samples would be off by several hundredths of a sample.
     """
     n = len(u)
     w = max(int(round(2.5e-4 * rate_hz)), 3)  # 0.25 ms of level estimate either side
-    guard = 3
+    guard = _LANCZOS_A
     before = np.median(_gather(u, rise - guard - w, w), axis=1)
     after = np.median(_gather(u, rise + guard, w), axis=1)
-    thr = 0.5 * (before + after)
-    # last sample below the threshold at or before the Schmitt point
-    back = 2 * guard + 2
-    seg = _gather(u, rise - back, back + 1) - thr[:, None]
-    below = seg < 0
-    has = below.any(axis=1)
-    last_below = back - np.argmax(below[:, ::-1], axis=1)  # index within seg
-    i = np.where(has, rise - back + last_below, rise - 1)
-    i = np.clip(i, 1, n - 3)
-    p = np.stack([u[i - 1], u[i], u[i + 1], u[i + 2]], axis=1) - thr[:, None]
-    # linear start, then Newton on the Lagrange cubic through t = -1, 0, 1, 2
-    denom = p[:, 2] - p[:, 1]
-    t = np.where(denom != 0, -p[:, 1] / np.where(denom != 0, denom, 1.0), 0.5)
-    t = np.clip(t, 0.0, 1.0)
-    for _ in range(4):
-        l0 = -t * (t - 1) * (t - 2) / 6
-        l1 = (t + 1) * (t - 1) * (t - 2) / 2
-        l2 = -(t + 1) * t * (t - 2) / 2
-        l3 = (t + 1) * t * (t - 1) / 6
-        f = l0 * p[:, 0] + l1 * p[:, 1] + l2 * p[:, 2] + l3 * p[:, 3]
-        d0 = -(3 * t * t - 6 * t + 2) / 6
-        d1 = (3 * t * t - 4 * t - 1) / 2
-        d2 = -(3 * t * t - 2 * t - 2) / 2
-        d3 = (3 * t * t - 1) / 6
-        df = d0 * p[:, 0] + d1 * p[:, 1] + d2 * p[:, 2] + d3 * p[:, 3]
-        step = np.where(df > 0, f / np.where(df > 0, df, 1.0), 0.0)
-        t = np.clip(t - step, 0.0, 1.0)
+    thr = (0.5 * (before + after))[:, None]
+    # the last sample below the mid level at or before the Schmitt point
+    back = 8
+    below = (_gather(u, rise - back, back + 1) - thr) < 0
+    last_below = back - np.argmax(below[:, ::-1], axis=1)
+    i = np.where(below.any(axis=1), rise - back + last_below, rise - 1)
+    i = np.clip(i, _LANCZOS_A - 1, n - _LANCZOS_A - 1)
+    win = _gather(u, i - _LANCZOS_A + 1, 2 * _LANCZOS_A) - thr
+    # bracket on a coarse grid of the interval [i, i + 1], then refine by regula falsi
+    grid = np.linspace(0.0, 1.0, 9)
+    vals = np.stack([_interpolate(win, np.full(len(i), g)) for g in grid], axis=1)
+    up = (vals[:, :-1] < 0) & (vals[:, 1:] >= 0)
+    j = np.where(up.any(axis=1), np.argmax(up, axis=1), 0)
+    rows = np.arange(len(i))
+    ta, tb = grid[j], grid[j + 1]
+    fa, fb = vals[rows, j], vals[rows, j + 1]
+    for _ in range(6):
+        tm = np.where(fb != fa, ta - fa * (tb - ta) / np.where(fb != fa, fb - fa, 1.0), ta)
+        fm = _interpolate(win, tm)
+        left = fm < 0
+        ta, fa = np.where(left, tm, ta), np.where(left, fm, fa)
+        tb, fb = np.where(left, tb, tm), np.where(left, fb, fm)
+    t = np.where(fb != fa, ta - fa * (tb - ta) / np.where(fb != fa, fb - fa, 1.0), ta)
     return i + t
 
 
