@@ -16,7 +16,7 @@ URLs:
 from __future__ import annotations
 
 from typing import Any
-from urllib.parse import urlencode, urlsplit, urlunsplit
+from urllib.parse import urlencode, urlsplit
 
 from ..errors import DeviceDisconnectedError, DeviceNotAvailableError, UsageError
 from .stream import StreamDevice
@@ -86,5 +86,6 @@ def _pyserial_url(scheme: str, url: str, query: dict[str, str]) -> str:
         if not path:
             raise UsageError(f"{url}: no port (expected serial:///dev/ttyUSB0)")
         return path
-    rest = {k: v for k, v in query.items() if k not in _OWN_OPTIONS}
-    return urlunsplit((parts.scheme, parts.netloc, parts.path, urlencode(rest), parts.fragment))
+    rest = urlencode({k: v for k, v in query.items() if k not in _OWN_OPTIONS})
+    # Not urlunsplit: it drops the "//" of an empty netloc, and pyserial needs "loop://".
+    return f"{parts.scheme}://{parts.netloc}{parts.path}" + (f"?{rest}" if rest else "")
