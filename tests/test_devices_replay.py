@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from emacap.devices import open_device
-from emacap.devices.replay import replay_path
+from emacap.devices.replay import ReplayDevice, replay_path
 from emacap.errors import FormatError, UsageError
 from emacap.formats.pos import write_pos
 from emacap.formats.wav import write_wav
@@ -30,7 +30,8 @@ def trial(tmp_path):
 
 def test_pos_trial_plays_at_its_rate_with_its_audio(trial):
     path, data, audio = trial
-    with open_device(f"replay://{path}?speed=4") as dev:
+    dev = ReplayDevice(f"replay://{path}?speed=4")
+    with dev:
         assert (dev.info.n_channels, dev.info.rate_hz) == (3, 250)
         blocks = []
         audio_blocks = []
@@ -67,7 +68,8 @@ def test_as_fast_as_possible_in_fixed_blocks(trial):
 
 
 def test_mview_replay_keeps_audio(data_dir):
-    with open_device(f"replay://{data_dir}/mview/F01_B01_S01_R01_N.mat?speed=inf&block=100") as dev:
+    dev = ReplayDevice(f"replay://{data_dir}/mview/F01_B01_S01_R01_N.mat?speed=inf&block=100")
+    with dev:
         assert dev.info.n_channels == 8 and dev.info.rate_hz == 100
         assert dev.info.sensor_names[:3] == ["TR", "TB", "TT"]
         frames = sum(len(b) for b in dev)
