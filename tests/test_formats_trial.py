@@ -69,7 +69,7 @@ def test_detect_and_read_recording_dispatch(tmp_path: Path) -> None:
     shutil.copy(DATA / "ag50x" / "artk_ag500.pos", v1)
     with pytest.raises(FormatError, match="unknown file format"):
         read_recording(v1)
-    with pytest.raises(FormatError, match="unknown file format"):
+    with pytest.raises(FormatError, match="wrong magic"):
         read_recording(DATA / "ag50x" / "artk_ag501.txt")  # a table, not an EST track
     with pytest.raises(FormatError, match="session folder"):
         read_recording(tmp_path)

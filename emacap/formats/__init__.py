@@ -93,6 +93,11 @@ def detect_format(path: PathLike) -> str:
     suffix = p.suffix.lower()
     if suffix in (".pos", ".amp", ".wav"):
         return suffix[1:]  # V001 has no magic; a bad .amp/.wav gets its reader's error
+    expected = {".est": b"EST_File Track", ".txt": b"EST_File Track", ".mat": _MAT_MAGIC}
+    if suffix in expected:
+        raise FormatError(
+            f"wrong magic {head[:16]!r} for {suffix} (expected {expected[suffix]!r})", p, 0
+        )
     raise FormatError(
         f"unknown file format (suffix {suffix or 'none'!r}; known: .pos .amp .wav .mat .est .txt)",
         p,

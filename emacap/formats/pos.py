@@ -344,6 +344,7 @@ class PosFile:
                 "format": "pos",
                 "frame": "device",
                 "pos_version": self.header.version,
+                "pos_header_size": self.header.header_size,
                 "pos_header": dict(self.header.fields),
             },
             source=str(self.path),

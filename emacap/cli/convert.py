@@ -1,0 +1,61 @@
+"""``emacap convert IN OUT``: between .pos (V001–V003), mview .mat and EST tracks.
+
+The input format comes from the file's magic bytes (or ``.pos`` suffix for
+header-less V001), the output format from OUT's extension: ``.pos`` (with a
+same-stem ``.wav`` when the input has audio), ``.mat``, ``.est``/``.txt``.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+from typing import Any
+
+from .info import add_input_options
+
+NAME = "convert"
+
+
+def register(subparsers: Any) -> None:
+    p = subparsers.add_parser(
+        NAME,
+        help="convert between .pos, mview .mat and EST track files",
+        description="Convert a recording between AG50x .pos (V001/V002/V003, with its "
+        "paired .wav), Haskins mview .mat and Edinburgh Speech Tools track files "
+        "(.est/.txt). The output format is chosen by OUT's extension.",
+    )
+    p.add_argument("input", metavar="IN", help="input file (.pos, .mat, EST track)")
+    p.add_argument("output", metavar="OUT", help="output file: .pos, .mat, .est or .txt")
+    p.add_argument(
+        "--version",
+        choices=("V001", "V002", "V003"),
+        help=".pos output version (default: the input's V002/V003, else V002); "
+        "V001 needs 12 channels at 200 Hz",
+    )
+    p.add_argument("--est-binary", action="store_true", help="write an EST track as binary float32")
+    add_input_options(p)
+    p.add_argument("--force", action="store_true", help="overwrite OUT if it exists")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from ..errors import UsageError
+    from ..formats import RECORDING_SUFFIXES, read_recording, write_recording
+
+    src, dst = Path(args.input), Path(args.output)
+    if dst.suffix.lower() not in RECORDING_SUFFIXES:
+        raise UsageError(
+            f"OUT: unknown extension {dst.suffix or '(none)'!r} "
+            f"(use one of {', '.join(RECORDING_SUFFIXES)})"
+        )
+    if dst.exists() and not args.force:
+        raise UsageError(f"OUT: {dst} exists (use --force to overwrite)")
+    if not dst.parent.is_dir():
+        raise UsageError(f"OUT: folder {dst.parent} does not exist")
+    rec = read_recording(src, layout=args.layout, lenient=args.lenient)
+    written = write_recording(dst, rec, version=args.version, est_binary=args.est_binary)
+    print(
+        f"wrote {', '.join(map(str, written))}: {len(rec.frames)} frames, "
+        f"{rec.layout.n_channels} channels at {rec.rate_hz:g} Hz"
+    )
+    return 0

@@ -1,0 +1,391 @@
+"""``emacap info``: header, channels, duration and per-sensor statistics of a file.
+
+Works on ``.pos`` (with its paired ``.wav``), ``.amp``, ``.wav``, mview ``.mat``,
+EST tracks and session folders (one summary line per trial). Statistics are
+computed in blocks of frames, so a 1-hour memory-mapped file is never loaded
+whole.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+NAME = "info"
+BLOCK_FRAMES = 65536
+
+
+def register(subparsers: Any) -> None:
+    p = subparsers.add_parser(
+        NAME,
+        help="show header, channels, duration and sensor statistics of a file",
+        description="Show the header, channels, duration and per-sensor statistics "
+        "(mean/min/max/std of x, y, z in mm, %% NaN dropout, rms, peak speed) of a "
+        ".pos, .amp, .wav, mview .mat or EST file, or summarise each trial of a session folder.",
+    )
+    p.add_argument("path", metavar="PATH", help="file or session folder")
+    p.add_argument("--json", action="store_true", help="print JSON instead of tables")
+    add_input_options(p)
+    p.set_defaults(func=run)
+
+
+def add_input_options(p: argparse.ArgumentParser) -> None:
+    """``--layout`` and ``--lenient``: how a positions file is read (info, convert)."""
+    p.add_argument(
+        "--layout",
+        metavar="LAYOUT",
+        help="sensor layout for the channel names and roles: built-in name or .toml/.json file",
+    )
+    p.add_argument(
+        "--lenient",
+        action="store_true",
+        help="drop a partial last sample of a .pos instead of failing",
+    )
+
+
+# --- statistics ---------------------------------------------------------------
+
+
+def _finite(v: float) -> float | None:
+    return float(v) if math.isfinite(v) else None
+
+
+@dataclass
+class _Accumulator:
+    """Streaming per-channel statistics over blocks of frames (float64 sums)."""
+
+    n_channels: int
+    rate_hz: float
+    frames: int = 0
+    valid: np.ndarray = field(init=False)
+    total: np.ndarray = field(init=False)
+    total_sq: np.ndarray = field(init=False)
+    low: np.ndarray = field(init=False)
+    high: np.ndarray = field(init=False)
+    rms_sum: np.ndarray = field(init=False)
+    rms_n: np.ndarray = field(init=False)
+    rms_max: np.ndarray = field(init=False)
+    speed_max: np.ndarray = field(init=False)
+    last: np.ndarray | None = None
+
+    def __post_init__(self) -> None:
+        c = self.n_channels
+        self.valid = np.zeros(c, np.int64)
+        self.total = np.zeros((c, 3))
+        self.total_sq = np.zeros((c, 3))
+        self.low = np.full((c, 3), np.inf)
+        self.high = np.full((c, 3), -np.inf)
+        self.rms_sum = np.zeros(c)
+        self.rms_n = np.zeros(c, np.int64)
+        self.rms_max = np.full(c, -np.inf)
+        self.speed_max = np.full(c, -np.inf)
+
+    def add(self, pos: np.ndarray, rms: np.ndarray) -> None:
+        """``pos`` (n, ch, 3) mm and ``rms`` (n, ch) of consecutive frames."""
+        p = np.asarray(pos, np.float64)
+        ok = np.asarray(np.isfinite(p).all(axis=2))
+        self.frames += p.shape[0]
+        self.valid += ok.sum(axis=0)
+        masked = np.where(ok[:, :, None], p, 0.0)
+        self.total += masked.sum(axis=0)
+        self.total_sq += (masked * masked).sum(axis=0)
+        self.low = np.minimum(
+            self.low, np.where(ok[:, :, None], p, np.inf).min(axis=0, initial=np.inf)
+        )
+        self.high = np.maximum(
+            self.high, np.where(ok[:, :, None], p, -np.inf).max(axis=0, initial=-np.inf)
+        )
+        r = np.asarray(rms, np.float64)
+        rok = np.isfinite(r)
+        self.rms_sum += np.where(rok, r, 0.0).sum(axis=0)
+        self.rms_n += rok.sum(axis=0)
+        self.rms_max = np.maximum(
+            self.rms_max, np.where(rok, r, -np.inf).max(axis=0, initial=-np.inf)
+        )
+        # Speed across the block boundary too: prepend the previous block's last frame.
+        seq = p if self.last is None else np.concatenate([self.last[None], p])
+        if seq.shape[0] > 1:
+            step = np.linalg.norm(np.diff(seq, axis=0), axis=2) * self.rate_hz
+            self.speed_max = np.maximum(
+                self.speed_max, np.where(np.isfinite(step), step, -np.inf).max(axis=0)
+            )
+        if p.shape[0]:
+            self.last = p[-1]
+
+    def channel(self, i: int) -> dict[str, Any]:
+        n = int(self.valid[i])
+
+        def vec(a: np.ndarray) -> list[float | None]:
+            return [_finite(v) if n else None for v in a]
+
+        mean = self.total[i] / n if n else np.full(3, np.nan)
+        var = np.maximum(self.total_sq[i] / n - mean * mean, 0.0) if n else np.full(3, np.nan)
+        return {
+            "mean_mm": vec(mean),
+            "min_mm": vec(self.low[i]),
+            "max_mm": vec(self.high[i]),
+            "std_mm": vec(np.sqrt(var)),
+            "nan_percent": 100.0 * (1 - n / self.frames) if self.frames else None,
+            "rms_mean": float(self.rms_sum[i] / self.rms_n[i]) if self.rms_n[i] else None,
+            "rms_max": _finite(self.rms_max[i]),
+            "peak_speed_mm_s": _finite(self.speed_max[i]),
+        }
+
+
+def sensor_stats(
+    positions: np.ndarray,
+    rms: np.ndarray,
+    rate_hz: float,
+    wrap: Callable[[Iterable[int], int], Iterable[int]] | None = None,
+) -> list[dict[str, Any]]:
+    """Per-channel statistics of ``positions`` (n, ch, 3) mm and ``rms`` (n, ch).
+
+    Returns one dict per channel: ``mean_mm``, ``min_mm``, ``max_mm``, ``std_mm``
+    (each [x, y, z], over tracked frames), ``nan_percent`` (frames with NaN
+    x, y or z), ``rms_mean``, ``rms_max`` and ``peak_speed_mm_s`` (largest
+    frame-to-frame 3-D speed). ``None`` where nothing was tracked.
+    """
+    n, ch = positions.shape[:2]
+    acc = _Accumulator(ch, rate_hz)
+    starts: Iterable[int] = range(0, n, BLOCK_FRAMES)
+    if wrap is not None:
+        starts = wrap(starts, math.ceil(n / BLOCK_FRAMES))
+    for s in starts:
+        acc.add(positions[s : s + BLOCK_FRAMES], rms[s : s + BLOCK_FRAMES])
+    return [acc.channel(i) for i in range(ch)]
+
+
+# --- per-format reports ---------------------------------------------------------
+
+
+def _progress(desc: str) -> Callable[[Iterable[int], int], Iterable[int]]:
+    from .common import progress
+
+    return lambda it, total: progress(it, total=total, desc=desc)
+
+
+def _audio_summary(samples: np.ndarray, rate: float, path: Path) -> dict[str, Any]:
+    peak = np.max(np.abs(samples), axis=0) if len(samples) else np.zeros(samples.shape[1])
+    rms = np.sqrt(np.mean(np.square(samples, dtype=np.float64), axis=0)) if len(samples) else peak
+    return {
+        "path": str(path),
+        "channels": int(samples.shape[1]),
+        "rate_hz": rate,
+        "n_samples": int(samples.shape[0]),
+        "duration_s": samples.shape[0] / rate,
+        "peak": [float(v) for v in peak],
+        "rms_dbfs": [20 * math.log10(v) if v > 0 else None for v in rms],
+    }
+
+
+def _recording_report(rec: Any, extra: dict[str, Any]) -> dict[str, Any]:
+    fb = rec.frames
+    stats = sensor_stats(fb.positions, fb.rms, rec.rate_hz, _progress("statistics"))
+    chans = [
+        {"channel": i + 1, "name": c.name, "role": c.role.value, "description": c.description, **s}
+        for i, (c, s) in enumerate(zip(rec.layout.channels, stats, strict=True))
+    ]
+    rep: dict[str, Any] = {
+        **extra,
+        "layout": rec.layout.name,
+        "n_channels": rec.layout.n_channels,
+        "rate_hz": rec.rate_hz,
+        "n_samples": len(fb),
+        "duration_s": rec.duration_s,
+        "frame": rec.metadata.get("frame"),
+        "channels": chans,
+    }
+    if rec.audio is not None and rec.audio_rate_hz:
+        src = Path(rec.metadata.get("audio_path", rec.source or ""))
+        rep["audio"] = _audio_summary(rec.audio, rec.audio_rate_hz, src)
+    for key in ("sentence", "words"):
+        if rec.metadata.get(key):
+            rep[key] = rec.metadata[key]
+    return rep
+
+
+def _report(path: Path, kind: str, layout: str | None, lenient: bool) -> dict[str, Any]:
+    from ..formats import read_amp, read_wav
+    from ..formats.est import read_est_recording
+    from ..formats.mview import read_mview
+    from ..formats.pos import resolve_layout
+    from ..formats.trial import read_trial
+
+    base: dict[str, Any] = {"path": str(path), "format": kind}
+    if kind == "pos":
+        rec = read_trial(path, layout=layout, lenient=lenient)
+        meta = rec.metadata
+        base.update(
+            version=meta["pos_version"],
+            header=meta["pos_header"],
+            header_size=meta["pos_header_size"],
+        )
+        return _recording_report(rec, base)
+    if kind == "mview":
+        rec = read_mview(path)
+        if layout:
+            rec.layout = resolve_layout(layout, rec.layout.n_channels)
+        return _recording_report(rec, base)
+    if kind == "est":
+        rec = read_est_recording(path, layout)
+        return _recording_report(rec, {**base, "header": rec.metadata["est_header"]})
+    if kind == "amp":
+        a = read_amp(path, lenient=lenient)
+        lay = resolve_layout(layout, a.n_channels)
+        amp = np.asarray(a.data)
+        return {
+            **base,
+            "version": a.header.version,
+            "header": {k: v for k, v in a.header.fields.items() if not k.startswith("Calf_")},
+            "layout": lay.name,
+            "n_channels": a.n_channels,
+            "rate_hz": a.rate_hz,
+            "n_samples": a.n_samples,
+            "duration_s": a.duration_s,
+            "channels": [
+                {
+                    "channel": i + 1,
+                    "name": c.name,
+                    "role": c.role.value,
+                    "calibration": a.calibration[i].tolist(),
+                    "amp_min": float(np.nanmin(amp[:, i])) if a.n_samples else None,
+                    "amp_max": float(np.nanmax(amp[:, i])) if a.n_samples else None,
+                    "nan_percent": 100 * float(np.isnan(amp[:, i]).any(axis=1).mean())
+                    if a.n_samples
+                    else None,
+                }
+                for i, c in enumerate(lay.channels)
+            ],
+        }
+    if kind == "wav":
+        samples, rate = read_wav(path)
+        return {**base, "audio": _audio_summary(samples, rate, path)}
+    raise AssertionError(kind)
+
+
+def _session_report(folder: Path, layout: str | None, lenient: bool) -> dict[str, Any]:
+    from ..formats.trial import list_trials
+    from .common import progress
+
+    trials = []
+    for t in progress(list_trials(folder), desc="trials"):
+        rep = _report(t, "pos", layout, lenient)
+        nan = [c["nan_percent"] for c in rep["channels"] if c["nan_percent"] is not None]
+        trials.append(
+            {
+                "trial": t.stem,
+                "path": str(t),
+                "n_channels": rep["n_channels"],
+                "rate_hz": rep["rate_hz"],
+                "n_samples": rep["n_samples"],
+                "duration_s": rep["duration_s"],
+                "audio_duration_s": rep["audio"]["duration_s"] if "audio" in rep else None,
+                "nan_percent": sum(nan) / len(nan) if nan else None,
+                "layout": rep["layout"],
+            }
+        )
+    return {
+        "path": str(folder),
+        "format": "session",
+        "n_trials": len(trials),
+        "duration_s": sum(t["duration_s"] for t in trials),
+        "trials": trials,
+    }
+
+
+# --- text output ----------------------------------------------------------------
+
+
+def _f(v: Any, spec: str = ".1f") -> str:
+    return "-" if v is None else format(v, spec)
+
+
+def _table(rows: list[list[str]], header: list[str]) -> list[str]:
+    """Aligned columns: the first three (ch, name, role) left, numbers right."""
+    widths = [max(len(r[i]) for r in [header, *rows]) for i in range(len(header))]
+
+    def line(r: list[str]) -> str:
+        cells = zip(r, widths, strict=True)
+        return "  ".join(c.rjust(w) if i > 2 else c.ljust(w) for i, (c, w) in enumerate(cells))
+
+    return [line(header), *(line(r) for r in rows)]
+
+
+def _text(rep: dict[str, Any]) -> str:
+    out = [f"file      {rep['path']}"]
+    if rep["format"] == "session":
+        out.append(f"session   {rep['n_trials']} trials, {rep['duration_s']:.3f} s of EMA")
+        rows = [
+            [t["trial"], f"{t['n_channels']}", f"{t['rate_hz']:g}", f"{t['n_samples']}",
+             f"{t['duration_s']:.3f}", _f(t["audio_duration_s"], ".3f"), _f(t["nan_percent"])]
+            for t in rep["trials"]
+        ]  # fmt: skip
+        out += _table(rows, ["trial", "ch", "Hz", "samples", "seconds", "audio s", "NaN%"])
+        return "\n".join(out)
+    version = f" {rep['version']}" if "version" in rep else ""
+    out.append(f"format    {rep['format']}{version}")
+    sep = " " if rep["format"] == "est" else "="  # as the file writes its header lines
+    for i, (k, v) in enumerate(rep.get("header", {}).items()):
+        out.append(f"{'header' if i == 0 else '':10}{k}{sep}{v}")
+    if "n_channels" in rep:
+        out.append(
+            f"channels  {rep['n_channels']} at {rep['rate_hz']:g} Hz, layout {rep['layout']}"
+            + (f", {rep['frame']} frame" if rep.get("frame") else "")
+        )
+        out.append(f"duration  {rep['duration_s']:.3f} s ({rep['n_samples']} samples)")
+    if "sentence" in rep:
+        out.append(f"sentence  {rep['sentence']}")
+    a = rep.get("audio")
+    if a:
+        levels = ", ".join(_f(v, ".1f") for v in a["rms_dbfs"])
+        out.append(
+            f"audio     {a['channels']} ch at {a['rate_hz']:g} Hz, {a['duration_s']:.3f} s, "
+            f"rms {levels} dBFS ({a['path']})"
+        )
+    chans = rep.get("channels", [])
+    if chans and "mean_mm" in chans[0]:
+        hdr = ["ch", "name", "role", "mean x", "y", "z", "std x", "y", "z", "min x", "y", "z",
+               "max x", "y", "z", "NaN%", "rms mean", "rms max", "peak mm/s"]  # fmt: skip
+        rows = [
+            [str(c["channel"]), c["name"], c["role"],
+             *(_f(v) for key in ("mean_mm", "std_mm", "min_mm", "max_mm") for v in c[key]),
+             _f(c["nan_percent"]), _f(c["rms_mean"], ".2f"), _f(c["rms_max"], ".2f"),
+             _f(c["peak_speed_mm_s"], ".0f")]
+            for c in chans
+        ]  # fmt: skip
+        out += ["", *_table(rows, hdr)]
+    elif chans:
+        rows = [
+            [str(c["channel"]), c["name"], c["role"], _f(c["amp_min"], ".4g"),
+             _f(c["amp_max"], ".4g"), _f(c["nan_percent"]),
+             " ".join(f"{v:.4g}" for v in c["calibration"])]
+            for c in chans
+        ]  # fmt: skip
+        out += [
+            "",
+            *_table(rows, ["ch", "name", "role", "amp min", "amp max", "NaN%", "calibration"]),
+        ]
+    return "\n".join(out)
+
+
+def run(args: argparse.Namespace) -> int:
+    from ..formats import detect_format
+    from .common import print_json
+
+    path = Path(args.path)
+    kind = detect_format(path)
+    if kind == "trials":
+        rep = _session_report(path, args.layout, args.lenient)
+    else:
+        rep = _report(path, kind, args.layout, args.lenient)
+    if args.json:
+        print_json(rep)
+    else:
+        print(_text(rep))
+    return 0

@@ -1,0 +1,162 @@
+"""``emacap info`` and ``emacap convert`` through the real entry point."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from emacap.cli.info import sensor_stats
+from emacap.cli.main import main
+from emacap.formats import read_recording, write_recording
+from emacap.formats.amp import write_amp
+from emacap.formats.pos import read_pos, write_pos
+from emacap.formats.wav import write_wav
+
+DATA = Path(__file__).parent / "data"
+AG501 = DATA / "ag50x" / "artk_ag501.pos"
+MAT = DATA / "mview" / "F01_B01_S01_R01_N.mat"
+
+
+def _run(capsys: pytest.CaptureFixture[str], *argv: str) -> tuple[int, str, str]:
+    code = main(list(argv))
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+def test_sensor_stats_against_numpy() -> None:
+    rng = np.random.default_rng(5)
+    pos = rng.normal(10, 3, (1000, 2, 3)).astype(np.float32)
+    pos[100:150, 1] = np.nan
+    rms = rng.uniform(0, 5, (1000, 2)).astype(np.float32)
+    from emacap.cli import info
+
+    info_block = info.BLOCK_FRAMES
+    try:
+        info.BLOCK_FRAMES = 64  # several blocks: the speed must be right across boundaries
+        s = sensor_stats(pos, rms, 250.0)
+    finally:
+        info.BLOCK_FRAMES = info_block
+    ok = pos[:, 1][np.isfinite(pos[:, 1]).all(axis=1)].astype(np.float64)
+    np.testing.assert_allclose(s[1]["mean_mm"], ok.mean(axis=0), rtol=1e-9)
+    np.testing.assert_allclose(s[1]["std_mm"], ok.std(axis=0), rtol=1e-6)
+    np.testing.assert_allclose(s[1]["min_mm"], ok.min(axis=0))
+    assert s[1]["nan_percent"] == pytest.approx(5.0) and s[0]["nan_percent"] == 0.0
+    speed = np.linalg.norm(np.diff(pos[:, 0].astype(np.float64), axis=0), axis=1) * 250
+    assert s[0]["peak_speed_mm_s"] == pytest.approx(speed.max())
+    assert s[0]["rms_max"] == pytest.approx(float(rms[:, 0].max()))
+
+
+def test_info_pos_text_and_json(capsys: pytest.CaptureFixture[str]) -> None:
+    code, out, err = _run(capsys, "info", str(AG501), "--layout", "medina2022")
+    assert code == 0 and err == ""
+    assert "V002" in out and "SamplingFrequencyHz=250" in out and "0.040 s" in out
+    assert "TT" in out and "reference" in out  # names and roles from the layout
+    code, out, _ = _run(capsys, "info", "--json", str(AG501))
+    rep = json.loads(out)
+    assert rep["n_channels"] == 16 and rep["n_samples"] == 10 and rep["header_size"] == 70
+    ch1 = rep["channels"][0]
+    assert ch1["min_mm"] == [1.0, 2.0, 3.0] and ch1["max_mm"] == [1009.0, 1010.0, 1011.0]
+    assert ch1["rms_max"] == 1014.0 and ch1["nan_percent"] == 0.0
+
+
+def test_info_mview_and_wav_and_amp(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    code, out, _ = _run(capsys, "info", "--json", str(MAT))
+    rep = json.loads(out)
+    assert code == 0 and rep["rate_hz"] == 100.0 and rep["audio"]["rate_hz"] == 44100.0
+    assert [c["name"] for c in rep["channels"]][:3] == ["TR", "TB", "TT"]
+    assert 50 < rep["channels"][2]["peak_speed_mm_s"] < 1000  # tongue tip, real speech
+    write_wav(tmp_path / "a.wav", np.full((480, 2), 0.5, np.float32), 48000)
+    code, out, _ = _run(capsys, "info", str(tmp_path / "a.wav"))
+    assert code == 0 and "2 ch at 48000 Hz" in out and "-6.0" in out  # 0.5 full scale
+    write_amp(tmp_path / "a.amp", np.ones((5, 2, 9)), 250, np.full((2, 9), 1.5))
+    code, out, _ = _run(capsys, "info", "--json", str(tmp_path / "a.amp"))
+    rep = json.loads(out)
+    assert rep["format"] == "amp" and rep["channels"][1]["calibration"] == [1.5] * 9
+
+
+def test_info_session_folder(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    data = np.zeros((50, 4, 7), np.float32)
+    data[:10, 0, :3] = np.nan
+    for i in (1, 2):
+        write_pos(tmp_path / f"{i:04d}.pos", data, 250)
+    write_wav(tmp_path / "0001.wav", np.zeros((9600, 2)), 48000)
+    code, out, _ = _run(capsys, "info", str(tmp_path))
+    assert code == 0 and "2 trials" in out and "0002" in out
+    code, out, _ = _run(capsys, "info", "--json", str(tmp_path))
+    rep = json.loads(out)
+    assert [t["audio_duration_s"] for t in rep["trials"]] == [0.2, None]
+    assert rep["trials"][0]["nan_percent"] == pytest.approx(5.0)  # 20% of one of 4 sensors
+
+
+def test_info_bad_input_is_one_line(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    bad = tmp_path / "bad.pos"
+    bad.write_bytes(AG501.read_bytes()[:-3])
+    code, out, err = _run(capsys, "info", str(bad))
+    assert code == 1 and out == ""
+    assert err.count("\n") == 1 and "Traceback" not in err
+    assert str(bad) in err and f"byte {70 + 9 * 448}" in err
+
+
+@pytest.mark.parametrize("version", ["V002", "V003"])
+def test_convert_round_trip_via_mview_and_est(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], version: str
+) -> None:
+    mat, est, back = tmp_path / "a.mat", tmp_path / "a.est", tmp_path / "a.pos"
+    assert _run(capsys, "convert", str(AG501), str(mat))[0] == 0
+    assert _run(capsys, "convert", str(mat), str(est), "--est-binary")[0] == 0
+    code, out, _ = _run(capsys, "convert", str(est), str(back), "--version", version)
+    assert code == 0 and "10 frames, 16 channels at 250 Hz" in out
+    got, ref = read_pos(back), read_pos(AG501)
+    assert got.header.version == version
+    # mview drops rms; everything else survives the trip.
+    np.testing.assert_array_equal(
+        got.data[:, :, [0, 1, 2, 3, 4, 6]], ref.data[:, :, [0, 1, 2, 3, 4, 6]]
+    )
+
+
+def test_convert_mview_to_pos_writes_wav_and_layout(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    code, out, _ = _run(capsys, "convert", str(MAT), str(tmp_path / "0001.pos"))
+    assert code == 0 and "0001.wav" in out
+    rec = read_recording(tmp_path / "0001.pos")
+    assert rec.audio is not None and rec.audio.shape == (114881, 1) and rec.rate_hz == 100.0
+    v1 = tmp_path / "v1.pos"
+    assert (
+        _run(
+            capsys, "convert", str(DATA / "ag50x" / "artk_ag500.pos"), str(v1), "--version", "V001"
+        )[0]
+        == 0
+    )
+    assert v1.read_bytes() == (DATA / "ag50x" / "artk_ag500.pos").read_bytes()
+
+
+@pytest.mark.parametrize(
+    "argv,code,match",
+    [
+        (["{AG501}", "{tmp}/x.xyz"], 2, "OUT: unknown extension '.xyz'"),
+        (["{AG501}", "{tmp}/x.pos", "--layout", "nosuch"], 2, "no built-in layout"),
+        (["{MAT}", "{tmp}/x.pos", "--version", "V001"], 2, "V001"),
+        (["{AG501}", "{tmp}/x.mat", "--version", "V002"], 2, "--version"),
+        (["{tmp}/missing.pos", "{tmp}/x.mat"], 1, "cannot read"),
+        (["{AG501}", "{AG501}"], 2, "--force"),
+    ],
+)
+def test_convert_errors_are_one_line(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], argv: list[str], code: int, match: str
+) -> None:
+    args = [a.format(AG501=AG501, MAT=MAT, tmp=tmp_path) for a in argv]
+    got, out, err = _run(capsys, "convert", *args)
+    assert got == code and match in err and err.count("\n") == 1 and "Traceback" not in err
+    assert not (tmp_path / "x.pos").exists() and not (tmp_path / "x.mat").exists()
+
+
+def test_write_recording_then_info_of_written_file(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    write_recording(tmp_path / "m.est", read_recording(MAT))
+    code, out, _ = _run(capsys, "info", str(tmp_path / "m.est"))
+    assert code == 0 and "8 at 100 Hz" in out and "JAWL" in out
