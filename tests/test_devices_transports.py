@@ -372,3 +372,20 @@ def test_decoder_counts_show_in_device_stats():
     dec = Ema1Decoder()
     dec.feed(b"garbage")
     assert dec.bytes_skipped == 4 and dec.pending == 3
+
+
+def test_sim_as_fast_as_possible_and_finite():
+    with open_device("sim://?seed=2&realtime=0&frames=130&block=50") as dev:
+        blocks = list(dev)
+        assert dev.ended
+    assert [len(b) for b in blocks] == [50, 50, 30]
+    assert dev.info.sensor_names[:2] == ["TD", "TB"] and dev.info.serial == "SIM-0002"
+
+
+def test_sim_is_paced_in_real_time():
+    with open_device("sim://?rate=200") as dev:
+        t = time.monotonic()
+        fb = read_frames(dev, 40)
+        elapsed = time.monotonic() - t
+    # 40 frames at 200 Hz need ~0.2 s; pacing means they cannot come much sooner.
+    assert elapsed >= 0.15 and len(fb) >= 40

@@ -1,0 +1,112 @@
+"""The simulator serving EMA1: the responder's protocol, byte faults, serve() for the CLI."""
+
+from __future__ import annotations
+
+import socket
+import time
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from emacap.devices import open_device
+from emacap.devices.ema1 import Ema1Decoder
+from emacap.errors import UsageError
+from emacap.model import FrameBlock
+from emacap.simulators import EmaSimulator, FaultConfig, SimConfig
+from emacap.simulators.servers import Ema1Responder, TcpServer, UsbServer, make_server, serve
+
+
+def sim(seed=5, **faults):
+    return EmaSimulator(SimConfig(seed=seed, keep_truth=False, faults=FaultConfig(**faults)))
+
+
+def test_responder_answers_commands_and_streams_only_after_start():
+    r = Ema1Responder(sim(), serial="X1")
+    dec = Ema1Decoder()
+    out, n = r.handle(b"INFO\nSTART")
+    assert n == 1
+    (info,) = dec.feed(out).messages
+    assert info == {"type": "info", "model": "emacap-sim", "serial": "X1", "n_channels": 16,
+                    "rate_hz": 250.0, "sensor_names": r.sim.layout.names, "protocol": "EMA1"}
+    time.sleep(0.02)
+    assert r.due() == (b"", 0) and r.made > 0  # the device clock runs while not streaming
+    out, n = r.handle(b"\nbogus\n")
+    assert n == 2
+    assert dec.feed(out).messages == [
+        {"type": "ok", "cmd": "START"},
+        {"type": "error", "cmd": "bogus", "message": "unknown command"},
+    ]
+    time.sleep(0.02)
+    data, k = r.due()
+    got = dec.feed(data)
+    assert k > 0 and got.n_frames == k
+    out, _ = r.handle(b"STOP\n")
+    assert dec.feed(out).messages == [{"type": "ok", "cmd": "STOP"}] and not r.streaming
+
+
+def test_frames_over_tcp_equal_the_simulator_output():
+    config = SimConfig(seed=9, keep_truth=False)
+    with TcpServer(EmaSimulator(config), port=0) as server, open_device(server.url) as dev:
+        blocks = []
+        while sum(map(len, blocks)) < 100:
+            b = dev.read(1.0)
+            if b is not None:
+                blocks.append(b)
+    fb = FrameBlock.concat(blocks)
+    ref = EmaSimulator(config).next_frames(int(fb.seq[-1]) + 1)
+    idx = fb.seq - ref.seq[0]
+    assert np.array_equal(fb.to_pos_array(), ref.to_pos_array()[idx], equal_nan=True)
+    assert np.array_equal(fb.device_time_ns, ref.device_time_ns[idx])
+    assert np.array_equal(fb.flags, ref.flags[idx])
+
+
+@pytest.mark.parametrize("cls", [TcpServer, UsbServer])
+def test_corrupted_wire_loses_frames_but_never_delivers_a_bad_one(cls):
+    config = SimConfig(seed=4, keep_truth=False, faults=FaultConfig(corrupt_byte_rate=2e-4))
+    kw = {"port": 0} if cls is TcpServer else {}
+    with cls(EmaSimulator(config), **kw) as server:
+        opts = {"backend": server.backend} if cls is UsbServer else {}
+        with open_device(server.url, **opts) as dev:
+            blocks = []
+            end = time.monotonic() + 1.5
+            while time.monotonic() < end:
+                b = dev.read(0.2)
+                if b is not None:
+                    blocks.append(b)
+    fb = FrameBlock.concat(blocks)
+    ref = EmaSimulator(config).next_frames(int(fb.seq[-1]) + 1)
+    assert np.array_equal(fb.to_pos_array(), ref.to_pos_array()[fb.seq], equal_nan=True)
+    st = dev.stats
+    assert st.crc_errors + st.bad_headers > 0 and st.bytes_skipped > 0
+    assert st.gaps > 0 and st.frames + st.frames_lost == fb.seq[-1] - fb.seq[0] + 1
+
+
+def test_make_server_parses_urls():
+    s = sim()
+    tcp = make_server("tcp://127.0.0.1:0", s)
+    assert isinstance(tcp, TcpServer) and tcp.port == 0
+    usb = make_server("usb://1209:00ff", s)
+    assert usb.url == "usb://1209:00ff"
+    with pytest.raises(UsageError, match="expected tcp://127.0.0.1:7501, pty or usb"):
+        make_server("udp://x", s)
+
+
+def test_port_in_use_is_a_usage_error():
+    taken = socket.create_server(("127.0.0.1", 0))
+    port = taken.getsockname()[1]
+    with pytest.raises(UsageError, match="cannot listen"):
+        TcpServer(sim(), port=port).start()
+    taken.close()
+
+
+@pytest.mark.parametrize("url", ["tcp://127.0.0.1:0", "pty", "usb"])
+def test_serve_runs_for_the_given_seconds(url, capsys):
+    assert serve(url, sim(), SimpleNamespace(seconds=1.2)) == 0
+    out, err = capsys.readouterr()
+    assert "serving EMA1 (16 channels, 250 Hz) on" in out
+    if url == "pty":
+        assert "open /dev/pts/" in out
+    if url == "usb":
+        assert "host: {'frames':" in out  # the in-process pyusb host received frames
+    assert "served" in err
