@@ -112,7 +112,7 @@ def make_trial(
     audio = np.stack([np.zeros(n_audio), sync], axis=1).astype(np.float32)
     flags = np.zeros(n_frames, np.uint16)
     if sync_flags:
-        flags[seq % period == 0] |= FrameFlag.SYNC
+        flags[seq % period == 0] |= np.uint16(FrameFlag.SYNC)
     host_ns = np.zeros(n_frames, np.int64)
     blocks = None
     if host_jitter_s is not None:

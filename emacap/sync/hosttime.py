@@ -168,8 +168,9 @@ def fit_host_time(
     pieces = [(sl, _fit(audio.counter[sl], audio.host_ns[sl], t0)) for sl in audio.pieces()]
     if not pieces:
         raise SyncError("host time: fewer than 2 stamped audio blocks")
-    # a piece owns host time from its first stamp on; seq where each piece takes over
-    starts_t = [float((audio.host_ns[sl.start] - t0) * _NS) for sl, _ in pieces]
+    # a piece owns the stored samples after the previous piece's last stamp; the host
+    # time of its first sample, by its own line, is where it takes over
+    starts_t = [float(af(audio.counter[sl.start - 1])) if sl.start else 0.0 for sl, af in pieces]
     cut_seqs = [lo] + [int(np.ceil(ff.inverse(t))) for t in starts_t[1:]] + [hi]
     out: list[HostTimeFit] = []
     for k, (_sl, af) in enumerate(pieces):

@@ -1,0 +1,183 @@
+"""synchronize(): pulses first, host time as fallback, QA flags, and the bad inputs of the issue."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from test_sync_synth import AUDIO_RATE, RATE, Trial, make_trial
+
+from emacap.errors import SyncError, UsageError
+from emacap.model import FrameBlock, FrameFlag, Recording, SensorLayout
+from emacap.sync import ClockModel, synchronize, synchronize_recording
+
+
+def err_samples(tr: Trial, model: ClockModel) -> np.ndarray:
+    return model.position(tr.frames.seq) - tr.truth
+
+
+def run(tr: Trial, live: bool = False, **kw):
+    audio = tr.blocks if live else tr.audio
+    return synchronize(tr.frames, audio, frame_rate_hz=RATE, audio_rate_hz=AUDIO_RATE, **kw)
+
+
+@pytest.mark.parametrize(("drift", "polarity"), [(200.0, 1), (-200.0, -1)])
+def test_pulses_give_sample_accurate_alignment(drift, polarity):
+    tr = make_trial(40.0, offset_s=0.23, drift_ppm=drift, polarity=polarity, dc=0.05, noise=0.02)
+    r = run(tr)
+    e = err_samples(tr, r.model)
+    assert np.sqrt(np.mean(e**2)) <= 0.1 and np.abs(e).max() <= 0.5
+    q = r.quality
+    assert q.method == "pulses" and q.flags == ["sync: pulses"] and q.ok
+    assert q.drift_ppm == pytest.approx(drift, abs=0.5)
+    assert q.offset_s == pytest.approx(0.23, abs=1e-5)
+    assert q.pulses_expected == q.pulses_used == 40 and q.pulses_rejected == 0
+    assert q.residual_rms_us is not None and q.residual_rms_us < 5
+    assert 0 < q.expected_rms_us < 1
+    assert r.edges is not None and r.edges.polarity == polarity
+
+
+def test_model_and_quality_serialize_into_metadata():
+    tr = make_trial(10.0)
+    r = run(tr)
+    text = json.dumps(r.to_dict())
+    back = json.loads(text)
+    assert ClockModel.from_dict(back["model"]) == r.model
+    assert back["quality"]["flags"] == ["sync: pulses"]
+
+
+def test_recording_starts_mid_stream_with_host_alignment():
+    # the device has been running for an hour; audio starts 0.7 s before the first frame
+    tr = make_trial(30.0, first_seq=900_017, offset_s=0.7, drift_ppm=80.0, host_jitter_s=0.002)
+    r = run(tr, live=True)
+    assert r.quality.method == "pulses"
+    assert np.abs(err_samples(tr, r.model)).max() < 0.5
+    assert r.quality.pulses_used == r.quality.pulses_expected
+
+
+def test_silent_sync_channel_falls_back_to_host_time_and_says_so():
+    tr = make_trial(30.0, offset_s=0.2, drift_ppm=120.0, amplitude=0.0, host_jitter_s=0.002)
+    r = run(tr, live=True)
+    q = r.quality
+    assert q.method == "host-time"
+    assert q.flags[:2] == ["sync: host-time", "sync-channel-silent"]
+    assert any("silent" in n for n in q.notes)
+    e_s = err_samples(tr, r.model) / AUDIO_RATE
+    assert np.sqrt(np.mean(e_s**2)) < 1e-3
+    assert q.residual_rms_us is None and q.expected_rms_us > 0
+
+
+def test_silent_sync_channel_in_a_file_is_an_error():
+    tr = make_trial(5.0, amplitude=0.0)
+    with pytest.raises(SyncError, match="silent.*no host time|no usable sync pulses.*silent"):
+        run(tr)
+
+
+def test_clipped_sync_channel_is_flagged():
+    tr = make_trial(10.0, host_jitter_s=0.002)
+    tr.audio[:, 1] = np.clip(tr.audio[:, 1] * 5 + 0.9, -1, 1)
+    blocks = tr.blocks
+    assert blocks is not None
+    for b in blocks:
+        b.samples[:, 1] = np.clip(b.samples[:, 1] * 5 + 0.9, -1, 1)
+    r = run(tr, live=True)
+    assert "sync-channel-clipped" in r.quality.flags and r.quality.method == "host-time"
+
+
+def test_wrong_sync_channel_names_the_option():
+    tr = make_trial(2.0)
+    with pytest.raises(UsageError, match=r"--sync-channel 2: .*2 channel.*0\.\.1"):
+        run(tr, sync_channel=2)
+
+
+def test_one_pulse_gives_offset_with_host_drift():
+    tr = make_trial(3.0, offset_s=0.5, drift_ppm=300.0, host_jitter_s=0.001, audio_s=1.6)
+    # the audio holds only the pulse of frame 250 (frame 0's is at 0.5 s but cut below)
+    tr_audio = tr.blocks
+    assert tr_audio is not None
+    for b in tr_audio:
+        if b.first_sample < int(0.75 * AUDIO_RATE):
+            b.samples[:, 1] = 0.0
+    r = run(tr, live=True)
+    q = r.quality
+    assert q.method == "pulse+host-time" and "single-pulse" in q.flags
+    assert q.pulses_used == 1
+    # exact at the pulse, within the host-time drift error elsewhere
+    assert abs(r.model.position(250) - tr.truth[250]) < 0.05
+    assert np.abs(err_samples(tr, r.model)).max() / AUDIO_RATE < 1e-3
+
+
+def test_missing_pulses_and_large_drift_are_flagged():
+    tr = make_trial(20.0, drift_ppm=800.0, drop_pulses=(5, 6))
+    r = run(tr)
+    q = r.quality
+    assert "missing-pulses" in q.flags and "drift>500ppm" in q.flags
+    assert "pulse-count-mismatch" in q.flags
+    assert q.segments[0].pulses_missing == 2
+    assert np.abs(err_samples(tr, r.model)).max() < 0.5
+
+
+def test_jittery_edges_raise_the_residual_flag():
+    tr = make_trial(20.0)
+    # shift every other pulse 0.15 ms late (a flaky trigger)
+    rng = np.random.default_rng(0)
+    x = tr.audio[:, 1].copy()
+    for k in range(0, 20, 2):
+        p = int(tr.truth[k * 250])
+        d = 7 + int(rng.integers(0, 2))
+        x[p - 30 + d : p + 100 + d] = tr.audio[p - 30 : p + 100, 1]
+    tr.audio[:, 1] = x
+    r = run(tr)
+    assert "residual>0.1ms" in r.quality.flags
+
+
+def test_sync_flags_that_disagree_with_the_period_are_a_mismatch():
+    tr = make_trial(10.0, sync_flags=True)
+    assert run(tr).quality.ok
+    tr.frames.flags[np.flatnonzero(tr.frames.flags)[3]] = 0
+    tr.frames.flags[1234] |= FrameFlag.SYNC
+    q = run(tr).quality
+    assert "pulse-count-mismatch" in q.flags
+    assert any("flagged SYNC" in n for n in q.notes)
+
+
+def test_clock_jump_splits_the_model():
+    a = make_trial(20.0, offset_s=0.1, drift_ppm=50.0)
+    n = len(a.truth)
+    half = n // 2
+    # the EMA clock slips 37.3 ms at frame `half` and keeps counting
+    truth = a.truth.copy()
+    truth[half:] += 0.0373 * AUDIO_RATE
+    from test_sync_synth import pulse_train
+
+    rises = truth[a.frames.seq % 250 == 0]
+    sync = pulse_train(len(a.audio), rises, 48.0, noise=0.01)
+    audio = np.stack([np.zeros(len(sync)), sync], 1)
+    frames = a.frames.copy()
+    frames.flags[half] |= FrameFlag.CLOCK_JUMP
+    r = synchronize(frames, audio, frame_rate_hz=RATE)
+    assert len(r.model.segments) == 2 and r.model.segments[1].seq_start == half
+    assert np.abs(r.model.position(frames.seq) - truth).max() < 0.5
+    assert r.quality.method == "pulses"
+
+
+def test_synchronize_recording_uses_attached_audio():
+    tr = make_trial(5.0)
+    rec = Recording(SensorLayout.generic(2), tr.frames, RATE, tr.audio, AUDIO_RATE)
+    assert synchronize_recording(rec).quality.method == "pulses"
+    bare = Recording(SensorLayout.generic(2), tr.frames, RATE)
+    with pytest.raises(SyncError, match="no audio"):
+        synchronize_recording(bare)
+
+
+def test_too_few_frames_and_bad_period():
+    tr = make_trial(2.0)
+    with pytest.raises(SyncError, match="at least 2 frames"):
+        synchronize(tr.frames[0:1], tr.audio, frame_rate_hz=RATE)
+    with pytest.raises(UsageError, match="--pulse-period"):
+        run(tr, pulse_period=0)
+    frames = FrameBlock.from_pos_array(np.zeros((10, 1, 7), np.float32), RATE)
+    frames.seq[5] = 3
+    with pytest.raises(SyncError, match="strictly increasing"):
+        synchronize(frames, tr.audio, frame_rate_hz=RATE)

@@ -1,0 +1,64 @@
+"""The host-time fallback: regress both counters on host monotonic time, then compose."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from test_sync_synth import make_trial
+
+from emacap.errors import SyncError
+from emacap.model import AudioBlock
+from emacap.sync.hosttime import HostStamps, dejitter_ns, fit_host_time
+
+
+def test_host_time_map_is_within_a_millisecond_with_2ms_jitter():
+    tr = make_trial(60.0, offset_s=0.3, drift_ppm=-150.0, host_jitter_s=0.002, seed=5)
+    fs = HostStamps.from_frames(tr.frames)
+    au = HostStamps.from_audio_blocks(tr.blocks)
+    assert fs is not None and au is not None
+    (h,) = fit_host_time(fs, au, (0, len(tr.truth)))
+    err_s = (h.segment.position(tr.frames.seq) - tr.truth) / 48000.0
+    assert np.sqrt(np.mean(err_s**2)) < 1e-3
+    # the drift is seen to within tens of ppm from one minute of stamps
+    assert (h.segment.ratio / 192.0 - 1) * 1e6 == pytest.approx(-150.0, abs=30.0)
+    # jitter of an exponential(2 ms) delay: its standard deviation, about 2 ms
+    assert 1000 < h.frame_jitter_us < 3000 and 1000 < h.audio_jitter_us < 3000
+    # statistical error: small against the jitter, larger at the ends than on average
+    assert 0 < h.expected_rms_us < h.expected_max_us < 200
+    assert h.n_frame_stamps > 0.9 * len(tr.truth)
+
+
+def test_dejitter_straightens_stamps():
+    tr = make_trial(20.0, host_jitter_s=0.002, seed=2)
+    fs = HostStamps.from_frames(tr.frames)
+    assert fs is not None
+    d = dejitter_ns(fs)
+    step = np.diff(d) * 1e-9
+    assert np.ptp(step) < 1e-6  # a straight line, up to ns rounding
+    assert abs(np.median(step) - 1 / 250 * (1 + 30e-6)) < 1e-8  # the host clock's own drift
+
+
+def test_audio_overflow_splits_the_segment():
+    tr = make_trial(20.0, host_jitter_s=0.001, seed=3)
+    blocks = list(tr.blocks)
+    # 0.1 s of audio is lost at block 1000 (10 s): later stored samples are 4800 early
+    lost = 10
+    kept = blocks[:1000] + blocks[1000 + lost :]
+    kept[1000] = AudioBlock(kept[1000].first_sample, kept[1000].samples, 48000.0,
+                            host_time_ns=kept[1000].host_time_ns, overflow=True)  # fmt: skip
+    fs = HostStamps.from_frames(tr.frames)
+    au = HostStamps.from_audio_blocks(kept)
+    fits = fit_host_time(fs, au, (0, len(tr.truth)))
+    assert len(fits) == 2
+    a, b = fits[0].segment, fits[1].segment
+    assert a.seq_end == b.seq_start == pytest.approx(2500, abs=1)
+    # after the overflow, stored position = true position - 4800 samples
+    k = np.arange(b.seq_start + 10, b.seq_end, 500)
+    np.testing.assert_allclose(b.position(k), tr.truth[k] - lost * 480, atol=0.002 * 48000)
+
+
+def test_files_have_no_host_stamps():
+    tr = make_trial(2.0)
+    assert HostStamps.from_frames(tr.frames) is None
+    with pytest.raises(SyncError, match="differ"):
+        HostStamps(np.arange(3.0), np.arange(4), np.zeros(0))
