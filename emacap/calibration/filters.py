@@ -2,8 +2,8 @@
 
 EMA trajectories have holes: a sensor that the device cannot track in a frame
 has NaN coordinates. :func:`lowpass` first bridges short holes (up to
-``max_gap_s``, 50 ms by default) with a cubic spline through the neighbouring
-samples, then runs a zero-phase Butterworth filter (``scipy.signal.sosfiltfilt``)
+``max_gap_s``, 50 ms by default) with a cubic smoothing spline through the
+neighbouring samples, then runs a zero-phase Butterworth filter (``scipy.signal.sosfiltfilt``)
 over every finite stretch on its own. Longer holes stay NaN, so the filter never
 invents a trajectory across a real tracking loss, and nothing leaks across them.
 """
@@ -14,7 +14,7 @@ from dataclasses import asdict, dataclass
 from typing import Any
 
 import numpy as np
-from scipy.interpolate import CubicSpline
+from scipy.interpolate import make_smoothing_spline
 from scipy.signal import butter, sosfiltfilt
 
 from ..errors import UsageError
@@ -49,7 +49,7 @@ class FilterSettings:
 
     def to_dict(self) -> dict[str, Any]:
         d = asdict(self)
-        d["method"] = "butterworth sosfiltfilt (zero-phase), cubic-spline gap fill"
+        d["method"] = "butterworth sosfiltfilt (zero-phase), cubic smoothing-spline gap fill"
         return d
 
     @classmethod
@@ -71,18 +71,27 @@ def finite_runs(mask: np.ndarray) -> np.ndarray:
     return edges.reshape(-1, 2).astype(np.int64)
 
 
-def fill_short_gaps(x: np.ndarray, max_gap: int) -> tuple[np.ndarray, np.ndarray]:
-    """Bridge interior NaN holes of at most ``max_gap`` samples by cubic spline.
+def fill_short_gaps(
+    x: np.ndarray, max_gap: int, context: int = 25
+) -> tuple[np.ndarray, np.ndarray]:
+    """Bridge interior NaN holes of at most ``max_gap`` samples by a smoothing spline.
+
+    Each hole is bridged by a cubic smoothing spline (``make_smoothing_spline``,
+    smoothness by generalized cross-validation) through up to ``context`` tracked
+    samples on either side. An interpolating spline would follow the sensor noise
+    at the hole's edges and overshoot inside it; the smoothing spline follows the
+    motion.
 
     Parameters
     ----------
     x : (n, m) float
-        Samples along axis 0; each column is treated on its own, but all columns
-        of one row are NaN together in EMA data (x, y, z of one sensor), so pass
-        the three coordinates of a sensor as the columns.
+        Samples along axis 0; a row is one frame (pass the x, y, z of one sensor
+        as the columns: they go missing together).
     max_gap : int
         Longest hole to fill, samples. Holes at the start or end are never filled
         (that would be extrapolation).
+    context : int
+        Tracked samples used on each side of a hole.
 
     Returns
     -------
@@ -99,13 +108,17 @@ def fill_short_gaps(x: np.ndarray, max_gap: int) -> tuple[np.ndarray, np.ndarray
         return out, filled
     holes = finite_runs(~ok)
     short = holes[(holes[:, 0] > 0) & (holes[:, 1] < n) & (holes[:, 1] - holes[:, 0] <= max_gap)]
-    if len(short) == 0:
-        return out, filled
     t = np.flatnonzero(ok)
-    spline = CubicSpline(t, out[ok], axis=0)
-    idx = np.concatenate([np.arange(a, b) for a, b in short])
-    out[idx] = spline(idx)
-    filled[idx] = True
+    for a, b in short:
+        i = int(np.searchsorted(t, a))  # t[i - 1] == a - 1, t[i] == b
+        near = t[max(0, i - context) : i + context]
+        gap = np.arange(a, b)
+        if len(near) >= 5:
+            out[gap] = make_smoothing_spline(near, out[near], axis=0)(gap)
+        else:
+            for col in range(out.shape[1]):
+                out[gap, col] = np.interp(gap, near, out[near, col])
+        filled[gap] = True
     return out, filled
 
 

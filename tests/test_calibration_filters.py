@@ -1,0 +1,135 @@
+"""NaN-aware zero-phase low-pass filtering."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from emacap.calibration.filters import FilterSettings, fill_short_gaps, finite_runs, lowpass
+from emacap.errors import UsageError
+
+RATE = 250.0
+
+
+def _signal(
+    n: int = 1000, f_keep: float = 2.0, f_kill: float = 60.0
+) -> tuple[np.ndarray, np.ndarray]:
+    t = np.arange(n) / RATE
+    clean = 10 * np.sin(2 * np.pi * f_keep * t)
+    noisy = clean + 2 * np.sin(2 * np.pi * f_kill * t)
+    pos = np.zeros((n, 2, 3))
+    pos[:, 0, 0] = noisy
+    pos[:, 1, 2] = noisy
+    return pos, clean
+
+
+def test_lowpass_removes_high_frequencies_without_lag() -> None:
+    pos, clean = _signal()
+    out, interp = lowpass(pos, RATE, 20.0)
+    inner = slice(50, -50)
+    assert np.abs(out[inner, 0, 0] - clean[inner]).max() < 0.05
+    assert np.abs(out[inner, 1, 2] - clean[inner]).max() < 0.05
+    assert out.dtype == np.float32 and not interp.any()
+    # Zero phase: the filtered peak is where the clean one is.
+    assert np.argmax(out[100:225, 0, 0]) == np.argmax(clean[100:225])
+
+
+def test_short_gap_is_spline_filled_long_gap_stays_nan() -> None:
+    # Realistic: slow motion plus white sensor noise (a strong 60 Hz tone would make
+    # any interpolating spline ring inside the hole).
+    n = 1000
+    clean = 10 * np.sin(2 * np.pi * 2.0 * np.arange(n) / RATE)
+    pos = np.zeros((n, 2, 3))
+    pos[:, :, 0] = clean[:, None] + np.random.default_rng(0).normal(0, 0.1, (n, 2))
+    pos[200:212, 0] = np.nan  # 48 ms
+    pos[500:520, 0] = np.nan  # 80 ms
+    out, interp = lowpass(pos, RATE, 20.0, max_gap_s=0.05)
+    assert np.isfinite(out[200:212, 0]).all()
+    assert np.abs(out[200:212, 0, 0] - clean[200:212]).max() < 0.3
+    assert np.isnan(out[500:520, 0]).all()
+    assert interp[200:212, 0].all() and interp.sum() == 12
+    # The untouched channel is filtered as one piece.
+    assert np.isfinite(out[:, 1]).all()
+
+
+def test_no_leakage_across_a_long_gap() -> None:
+    pos = np.zeros((600, 1, 3))
+    pos[300:, 0, 0] = 100.0  # a step hidden in a long gap
+    pos[280:320] = np.nan
+    out, _ = lowpass(pos, RATE, 5.0)
+    assert np.abs(out[:280, 0, 0]).max() < 1e-6
+    assert np.abs(out[320:, 0, 0] - 100.0).max() < 1e-4
+
+
+def test_edges_are_never_extrapolated() -> None:
+    pos, _ = _signal(300)
+    pos[:5, 0] = np.nan
+    pos[-3:, 0] = np.nan
+    out, interp = lowpass(pos, RATE, 20.0)
+    assert np.isnan(out[:5, 0]).all() and np.isnan(out[-3:, 0]).all()
+    assert not interp.any()
+
+
+def test_short_and_tiny_inputs() -> None:
+    pos = np.arange(3 * 1 * 3, dtype=float).reshape(3, 1, 3)
+    out, _ = lowpass(pos, RATE, 20.0)
+    assert out.shape == (3, 1, 3) and np.isfinite(out).all()
+    empty, _ = lowpass(np.zeros((0, 4, 3)), RATE, 20.0)
+    assert empty.shape == (0, 4, 3)
+    lone = np.full((5, 1, 3), np.nan)
+    lone[2] = 1.0
+    out, _ = lowpass(lone, RATE, 20.0, max_gap_s=0)
+    assert out[2, 0, 0] == 1.0 and np.isnan(out[[0, 1, 3, 4]]).all()
+
+
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        ({"cutoff_hz": 200.0}, "Nyquist"),
+        ({"cutoff_hz": 0.0}, "Nyquist"),
+        ({"cutoff_hz": 5.0, "rate_hz": 0.0}, "rate_hz"),
+        ({"cutoff_hz": 5.0, "order": 0}, "order"),
+        ({"cutoff_hz": 5.0, "max_gap_s": -1.0}, "max_gap_s"),
+    ],
+)
+def test_bad_settings_are_usage_errors(kwargs: dict, match: str) -> None:
+    args = {"rate_hz": RATE, **kwargs}
+    with pytest.raises(UsageError, match=match):
+        lowpass(np.zeros((100, 1, 3)), **args)
+
+
+def test_settings_record_their_method() -> None:
+    d = FilterSettings().to_dict()
+    assert d["articulator_cutoff_hz"] == 20.0 and d["reference_cutoff_hz"] == 5.0
+    assert d["max_gap_s"] == 0.05 and "sosfiltfilt" in d["method"]
+    assert FilterSettings.none().articulator_cutoff_hz is None
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.lists(st.booleans(), max_size=60))
+def test_finite_runs_cover_exactly_the_true_samples(mask: list[bool]) -> None:
+    runs = finite_runs(np.array(mask, bool))
+    covered = np.zeros(len(mask), bool)
+    for a, b in runs:
+        assert a < b and not covered[a:b].any()
+        covered[a:b] = True
+    assert covered.tolist() == mask
+    assert all(runs[i][1] < runs[i + 1][0] for i in range(len(runs) - 1))  # runs are maximal
+
+
+@settings(max_examples=100, deadline=None)
+@given(st.lists(st.booleans(), min_size=2, max_size=80), st.integers(0, 6))
+def test_fill_short_gaps_fills_only_interior_short_holes(missing: list[bool], max_gap: int) -> None:
+    n = len(missing)
+    x = np.column_stack([np.arange(n, dtype=float)] * 3)
+    x[np.array(missing)] = np.nan
+    out, filled = fill_short_gaps(x, max_gap)
+    ok = ~np.array(missing)
+    assert np.array_equal(out[ok], x[ok])  # known samples never change
+    for a, b in finite_runs(~ok):
+        expect = ok.sum() >= 2 and a > 0 and b < n and b - a <= max_gap
+        assert filled[a:b].all() == expect and filled[a:b].any() == expect
+        if expect:
+            assert np.allclose(out[a:b, 0], np.arange(a, b))  # a spline through a line is a line
