@@ -95,6 +95,10 @@ def _polyphase(
     fc = 0.5 * base  # the grid's Nyquist frequency (or the frames', when upsampling)
     half = 10 * int(np.ceil(fs_up / (2 * fc)))
     h = signal.firwin(2 * half + 1, fc, window=("kaiser", 5.0), fs=fs_up)
+    # each polyphase branch sums to exactly 1/up (resample_poly scales by up), so a
+    # constant stays exactly constant: a sensor at rest must not ripple on the grid
+    for k in range(up):
+        h[k::up] /= h[k::up].sum() * up
     step = down / up  # frames per intermediate sample
     flat = v.reshape(len(v), -1).astype(np.float64)
     out = np.full((len(s), flat.shape[1]), np.nan)
