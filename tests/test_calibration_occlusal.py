@@ -1,0 +1,102 @@
+"""The occlusal frame from a biteplate recording."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from test_calibration_helpers import BP, HEAD_POINTS, REFS, synth
+
+from emacap.calibration import (
+    OcclusalFrame,
+    head_correct,
+    occlusal_frame,
+    occlusal_from_biteplate,
+    reference_pose,
+)
+from emacap.errors import CalibrationError, UsageError
+
+UI_HEAD = HEAD_POINTS[10]
+
+
+def _session(noise: float = 0.0):
+    """Reference pose from a rest trial, and a biteplate trial with head motion."""
+    rest = synth(6.0, head_deg=2, head_mm=2, noise_mm=noise, seed=3)
+    bite = synth(6.0, head_deg=15, head_mm=15, noise_mm=noise, seed=4)
+    pose = reference_pose(rest.recording.frames, REFS, 250.0)
+    return pose, bite
+
+
+@pytest.mark.parametrize(
+    "mode, ui, origin_head",
+    [
+        ("occlusal", True, [UI_HEAD[0], 0.0, 0.0]),  # the incisor dropped onto the biteplane
+        ("occlusal", False, HEAD_POINTS[13]),  # the biteplate front sensor
+        ("normpos", True, UI_HEAD),  # the incisor sensor itself
+    ],
+)
+def test_biteplate_frame_matches_the_head_frame(mode: str, ui: bool, origin_head) -> None:
+    pose, bite = _session()
+    occ = occlusal_from_biteplate(
+        bite.recording.frames, BP, REFS, pose, ui_channel=REFS[0] if ui else None, mode=mode
+    )
+    trial = synth(2.0, head_deg=30, head_mm=30, seed=9)
+    out = head_correct(trial.recording.frames, REFS, pose, output_transform=occ.transform)
+    # The synthetic head frame has its biteplane at z = 0 and x along the midline.
+    expected = trial.head - np.asarray(origin_head)
+    assert np.abs(out.positions - expected).max() < 5e-3
+    assert occ.mode == mode
+    assert np.allclose(occ.points["left"][1], -occ.points["right"][1], atol=1e-3)  # y left
+
+
+def test_noisy_biteplate_frame_is_accurate() -> None:
+    pose, bite = _session(noise=0.15)
+    occ = occlusal_from_biteplate(bite.recording.frames, BP, REFS, pose, ui_channel=REFS[0])
+    assert np.abs(occ.points["front"] - (HEAD_POINTS[13] - [UI_HEAD[0], 0, 0])).max() < 0.1
+    z_axis_head = occ.transform.rotation[2]
+    assert np.isfinite(z_axis_head).all()
+
+
+def test_frame_axes_and_dict_round_trip() -> None:
+    occ = occlusal_frame([10.0, 0, 0], [-30.0, 20, 0], [-30.0, -20, 0])
+    assert np.allclose(occ.transform.rotation, np.eye(3))
+    assert np.allclose(occ.points["front"], 0)
+    # Swapping left and right flips the frame upside down (still right-handed), never mirrors it.
+    flipped = occlusal_frame([10.0, 0, 0], [-30.0, -20, 0], [-30.0, 20, 0])
+    assert np.linalg.det(flipped.transform.rotation) == pytest.approx(1.0)
+    back = OcclusalFrame.from_dict(occ.to_dict())
+    assert np.allclose(back.transform.rotation, occ.transform.rotation) and back.mode == "occlusal"
+
+
+def test_collinear_biteplate_is_an_error() -> None:
+    with pytest.raises(CalibrationError, match="biteplate: sensors are collinear"):
+        occlusal_frame([10.0, 0, 0], [0.0, 0, 0], [-10.0, 0, 0])
+
+
+def test_normpos_needs_the_incisor() -> None:
+    with pytest.raises(UsageError, match="normpos"):
+        occlusal_frame([10.0, 0, 0], [-30.0, 20, 0], [-30.0, -20, 0], mode="normpos")
+    with pytest.raises(UsageError, match="--mode"):
+        occlusal_frame([10.0, 0, 0], [-30.0, 20, 0], [-30.0, -20, 0], mode="frankfort")
+
+
+def test_biteplate_without_the_named_channels_is_an_error() -> None:
+    pose, bite = _session()
+    fb = bite.recording.frames.copy()
+    fb.positions[:, BP[1]] = np.nan  # the left biteplate sensor was never plugged in
+    with pytest.raises(CalibrationError, match=r"left sensor \(channel 15\).*0 frames"):
+        occlusal_from_biteplate(fb, BP, REFS, pose)
+
+
+@pytest.mark.parametrize(
+    "bp, ui, match",
+    [
+        ([13, 14, 16], None, "--bp: channel 17 out of range 1..16"),
+        ([13, 14], None, "--bp: 2 channels"),
+        ([13, 13, 14], None, "--bp: channels repeat"),
+        (BP, 4, "--origin: channel 5 is not one of the --refs"),
+    ],
+)
+def test_biteplate_channel_options_are_checked(bp: list[int], ui, match: str) -> None:
+    pose, bite = _session()
+    with pytest.raises(UsageError, match=match):
+        occlusal_from_biteplate(bite.recording.frames, bp, REFS, pose, ui_channel=ui)
