@@ -24,7 +24,7 @@ def two_segments() -> ClockModel:
 @given(
     offset=st.floats(-1e6, 1e7),
     drift=st.floats(-1000, 1000),
-    seqs=st.lists(st.integers(-10**6, 10**7), min_size=1, max_size=20),
+    seqs=st.lists(st.integers(-(10**6), 10**7), min_size=1, max_size=20),
 )
 def test_linear_map_and_inverse_round_trip(offset, drift, seqs):
     m = ClockModel.linear(offset, 192.0 * (1 + drift * 1e-6), 250.0, 48000.0)

@@ -97,7 +97,9 @@ def make_trial(
     scale = 1.0 + drift_ppm * 1e-6
     t = offset_s + (seq - first_seq) / RATE * scale
     truth = t * AUDIO_RATE
-    n_audio = int(round((audio_s if audio_s is not None else seconds + offset_s + 0.5) * AUDIO_RATE))
+    n_audio = int(
+        round((audio_s if audio_s is not None else seconds + offset_s + 0.5) * AUDIO_RATE)
+    )
     # pulses the device emits, also for frames before/after the EMA span that the audio covers
     k_lo = -int(np.ceil(offset_s * RATE / scale)) - period
     k_hi = n_frames + int(1.0 * RATE) + period

@@ -1,0 +1,125 @@
+"""``emacap sync check``: fit and report the EMA ↔ audio clock model of a trial.
+
+Reads a ``.pos`` file and its ``.wav``, finds the device's sync pulses on the
+chosen audio channel (0-based ``--sync-channel``, default 1 = the second
+channel), matches them to the frames with ``seq % P == 0`` (``P`` =
+``--pulse-period``, default the frame rate) and prints the fitted model and its
+QA flags. A ``.pos`` file has no host timestamps, so the coarse alignment
+assumes audio and EMA started within half a pulse period of each other unless
+``--start-offset`` says where the first frame lies in the audio.
+"""
+
+from __future__ import annotations
+
+import argparse
+from typing import Any
+
+NAME = "sync"
+
+
+def register(subparsers: Any) -> None:
+    p = subparsers.add_parser(
+        NAME,
+        help="align EMA frames with audio through the sync pulses",
+        description="Sync tools. 'check' fits the clock model (EMA seq → audio sample) "
+        "of a .pos/.wav pair from the device's sync pulses and reports its quality.",
+    )
+    sub = p.add_subparsers(dest="sync_command", metavar="ACTION")
+    c = sub.add_parser(
+        "check",
+        help="fit and report the clock model of a .pos/.wav pair",
+        description="Find the sync pulses in the WAV, match them to the pulse frames of "
+        "the .pos file, fit offset and drift robustly and print the model with its "
+        "residuals and QA flags (exit status 1 with --strict if any flag is raised).",
+    )
+    c.add_argument("--pos", required=True, metavar="FILE", help="AG50x .pos file")
+    c.add_argument("--wav", required=True, metavar="FILE", help="the trial's audio")
+    c.add_argument(
+        "--sync-channel",
+        type=int,
+        default=1,
+        metavar="N",
+        help="0-based audio channel carrying the sync pulses (default 1: the second channel)",
+    )
+    c.add_argument(
+        "--pulse-period",
+        type=int,
+        default=None,
+        metavar="FRAMES",
+        help="frames between pulses; pulses mark seq %% P == 0 (default: the frame rate)",
+    )
+    c.add_argument(
+        "--start-offset",
+        type=float,
+        default=None,
+        metavar="SECONDS",
+        help="approximate audio time of the first frame, if audio and EMA did not start "
+        "within half a pulse period of each other",
+    )
+    c.add_argument("--strict", action="store_true", help="exit with status 1 if any QA flag is set")
+    c.add_argument("--json", action="store_true", help="print JSON instead of text")
+    p.set_defaults(func=run, _sync_parser=p)
+
+
+def run(args: argparse.Namespace) -> int:
+    if getattr(args, "sync_command", None) != "check":
+        args._sync_parser.print_help()
+        return 2
+    return _check(args)
+
+
+def _check(args: argparse.Namespace) -> int:
+    from ..formats import read_pos, read_wav
+    from ..sync import ClockModel, synchronize
+    from .common import print_json
+
+    pos = read_pos(args.pos)
+    samples, audio_rate = read_wav(args.wav)
+    frames = pos.frames()
+    coarse = None
+    if args.start_offset is not None:
+        coarse = ClockModel.nominal(
+            pos.rate_hz, audio_rate, int(frames.seq[0]), args.start_offset * audio_rate
+        )
+    result = synchronize(
+        frames,
+        samples,
+        frame_rate_hz=pos.rate_hz,
+        audio_rate_hz=audio_rate,
+        sync_channel=args.sync_channel,
+        pulse_period=args.pulse_period,
+        coarse=coarse,
+    )
+    if args.json:
+        print_json({"pos": str(args.pos), "wav": str(args.wav), **result.to_dict()})
+    else:
+        print(_report(args.pos, args.wav, result))
+    return 1 if args.strict and not result.quality.ok else 0
+
+
+def _us(v: float | None) -> str:
+    return "n/a" if v is None else f"{v:.2f} µs"
+
+
+def _report(pos: str, wav: str, result: Any) -> str:
+    q, m = result.quality, result.model
+    lines = [
+        f"{pos} ↔ {wav}: sync by {q.method}",
+        f"  offset          {q.offset_s:.6f} s (frame {m.seq_start} at audio sample "
+        f"{m.segments[0].offset:.3f})",
+        f"  drift           {q.drift_ppm:+.3f} ppm",
+        f"  residual        RMS {_us(q.residual_rms_us)}, max {_us(q.residual_max_us)}",
+        f"  expected error  RMS {_us(q.expected_rms_us)}, max {_us(q.expected_max_us)}",
+        f"  pulses          {q.pulses_expected} expected, {q.pulses_found} found, "
+        f"{q.pulses_used} used, {q.pulses_rejected} rejected, "
+        f"{sum(s.pulses_outside for s in q.segments)} outside the EMA span",
+    ]
+    if len(m.segments) > 1:
+        for s in q.segments:
+            lines.append(
+                f"  segment         seq {s.seq_start}..{s.seq_end}: {s.method}, "
+                f"{s.drift_ppm:+.3f} ppm"
+            )
+    lines.append(f"  flags           {', '.join(q.flags)}")
+    lines += [f"  note            {n}" for n in q.notes]
+    return "\n".join(lines)

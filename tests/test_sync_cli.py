@@ -1,0 +1,90 @@
+"""``emacap sync check`` on real .pos/.wav files written by emacap.formats."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from test_sync_synth import AUDIO_RATE, RATE, make_trial
+
+from emacap.cli.main import main
+from emacap.formats import write_pos, write_wav
+
+
+@pytest.fixture
+def trial_files(tmp_path):
+    def write(name="t", **kw):
+        tr = make_trial(12.0, **kw)
+        pos, wav = tmp_path / f"{name}.pos", tmp_path / f"{name}.wav"
+        write_pos(pos, tr.frames, RATE)
+        write_wav(wav, tr.audio, AUDIO_RATE, subtype="PCM_24")
+        return tr, str(pos), str(wav)
+
+    return write
+
+
+def test_check_prints_the_model(trial_files, capsys):
+    _tr, pos, wav = trial_files(offset_s=0.31, drift_ppm=-120.0, polarity=-1)
+    assert main(["sync", "check", "--pos", pos, "--wav", wav]) == 0
+    out = capsys.readouterr().out
+    assert "sync by pulses" in out
+    assert "0.31000" in out and "-120.0" in out
+    assert "12 expected, 13 found, 12 used, 0 rejected, 1 outside the EMA span" in out
+    assert "flags           sync: pulses" in out
+
+
+def test_check_json_matches_ground_truth(trial_files, capsys):
+    tr, pos, wav = trial_files(offset_s=0.05, drift_ppm=150.0, noise=0.02)
+    assert main(["sync", "check", "--pos", pos, "--wav", wav, "--json"]) == 0
+    d = json.loads(capsys.readouterr().out)
+    from emacap.sync import ClockModel
+
+    m = ClockModel.from_dict(d["model"])
+    err = m.position(tr.frames.seq) - tr.truth
+    assert np.abs(err).max() < 0.5  # samples, through a 24-bit WAV
+    assert d["quality"]["method"] == "pulses" and d["quality"]["flags"] == ["sync: pulses"]
+    assert abs(d["quality"]["drift_ppm"] - 150.0) < 0.5
+
+
+def test_start_offset_resolves_a_late_start(trial_files, capsys):
+    # audio starts 2.6 s before the EMA: the start-together guess is 2.6 pulses off
+    tr, pos, wav = trial_files(offset_s=2.6)
+    assert main(["sync", "check", "--pos", pos, "--wav", wav, "--start-offset", "2.5",
+                 "--json"]) == 0  # fmt: skip
+    d = json.loads(capsys.readouterr().out)
+    assert abs(d["quality"]["offset_s"] - 2.6) < 1e-5
+
+
+def test_strict_fails_on_flags(trial_files, capsys):
+    _tr, pos, wav = trial_files(drop_pulses=(3,))
+    assert main(["sync", "check", "--pos", pos, "--wav", wav]) == 0
+    assert main(["sync", "check", "--pos", pos, "--wav", wav, "--strict"]) == 1
+    assert "missing-pulses" in capsys.readouterr().out
+
+
+def test_wrong_sync_channel_is_a_one_line_usage_error(trial_files, capsys):
+    _tr, pos, wav = trial_files()
+    assert main(["sync", "check", "--pos", pos, "--wav", wav, "--sync-channel", "5"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("emacap sync: error: --sync-channel 5:")
+    assert len(err.strip().splitlines()) == 1 and "Traceback" not in err
+
+
+def test_silent_channel_is_a_one_line_error(trial_files, capsys):
+    _tr, pos, wav = trial_files(amplitude=0.0)
+    assert main(["sync", "check", "--pos", pos, "--wav", wav]) == 1
+    err = capsys.readouterr().err
+    assert "sync channel is silent" in err and len(err.strip().splitlines()) == 1
+
+
+def test_speech_channel_is_not_mistaken_for_pulses(trial_files, capsys):
+    _tr, pos, wav = trial_files()
+    # channel 0 holds silence here; it must not produce a model
+    assert main(["sync", "check", "--pos", pos, "--wav", wav, "--sync-channel", "0"]) == 1
+    assert "silent" in capsys.readouterr().err
+
+
+def test_sync_without_action_prints_help(capsys):
+    assert main(["sync"]) == 2
+    assert "check" in capsys.readouterr().out
