@@ -147,8 +147,8 @@ def read_header(path: PathLike, head: bytes, file_size: int) -> PosHeader:
     path:
         The file, for error messages only.
     head:
-        The file's first bytes: at least the whole header (reading ``min(file_size,
-        header_size)`` bytes is enough; pass more if unknown).
+        The file's first bytes: the whole header and, to check that the size
+        field does not cut a line short, up to 64 bytes after it (:func:`probe`).
     file_size:
         Size of the whole file in bytes.
 
@@ -168,6 +168,28 @@ def read_header(path: PathLike, head: bytes, file_size: int) -> PosHeader:
                 f"wrong magic {head[:MAGIC_LEN]!r} (expected b'AG50xDATA_V002' or V003)", path, 0
             )
         return PosHeader("V001", V001_CHANNELS, V001_RATE_HZ, 0, {})
+    version, header_size = _fixed_part(path, head, file_size)
+    fields, offsets = _header_lines(path, head, header_size)
+    for key in (KEY_CHANNELS, KEY_RATE):
+        if key not in fields:
+            raise FormatError(f"header has no {key}= line", path, FIXED_LEN)
+    n_text, r_text = fields[KEY_CHANNELS], fields[KEY_RATE]
+    if not _INT_RE.fullmatch(n_text) or not 1 <= int(n_text) <= MAX_CHANNELS:
+        raise FormatError(
+            f"{KEY_CHANNELS}={n_text!r}: expected a whole number 1..{MAX_CHANNELS}",
+            path,
+            offsets[KEY_CHANNELS],
+        )
+    rate = float(r_text) if _RATE_RE.fullmatch(r_text) else math.nan
+    if not (math.isfinite(rate) and rate > 0):
+        raise FormatError(
+            f"{KEY_RATE}={r_text!r}: expected a positive number", path, offsets[KEY_RATE]
+        )
+    return PosHeader(version, int(n_text), rate, header_size, fields)
+
+
+def _fixed_part(path: PathLike, head: bytes, file_size: int) -> tuple[str, int]:
+    """Version and header size from the first 24 bytes, checked against the file."""
     if len(head) < FIXED_LEN:
         raise FormatError("truncated: file ends inside the header", path, len(head))
     version = head[len(MAGIC) - 1 : MAGIC_LEN - 1].decode("latin-1")
@@ -193,6 +215,13 @@ def read_header(path: PathLike, head: bytes, file_size: int) -> PosHeader:
         )
     if len(head) < header_size:
         raise FormatError("truncated: file ends inside the header", path, len(head))
+    return version, header_size
+
+
+def _header_lines(
+    path: PathLike, head: bytes, header_size: int
+) -> tuple[dict[str, str], dict[str, int]]:
+    """The ``key=value`` lines verbatim, and the byte offset of each value."""
     region = head[FIXED_LEN:header_size]
     pad_at = next((i for i, b in enumerate(region) if b in _PAD_BYTES), len(region))
     text = region[:pad_at]
@@ -218,22 +247,7 @@ def read_header(path: PathLike, head: bytes, file_size: int) -> PosHeader:
             fields[key] = value
             offsets[key] = pos + len(key) + 1
         pos += len(raw) + 1
-    for key in (KEY_CHANNELS, KEY_RATE):
-        if key not in fields:
-            raise FormatError(f"header has no {key}= line", path, FIXED_LEN)
-    n_text, r_text = fields[KEY_CHANNELS], fields[KEY_RATE]
-    if not _INT_RE.fullmatch(n_text) or not 1 <= int(n_text) <= MAX_CHANNELS:
-        raise FormatError(
-            f"{KEY_CHANNELS}={n_text!r}: expected a whole number 1..{MAX_CHANNELS}",
-            path,
-            offsets[KEY_CHANNELS],
-        )
-    rate = float(r_text) if _RATE_RE.fullmatch(r_text) else math.nan
-    if not (math.isfinite(rate) and rate > 0):
-        raise FormatError(
-            f"{KEY_RATE}={r_text!r}: expected a positive number", path, offsets[KEY_RATE]
-        )
-    return PosHeader(version, int(n_text), rate, header_size, fields)
+    return fields, offsets
 
 
 def probe(path: Path) -> tuple[bytes, int]:
