@@ -1,0 +1,136 @@
+"""Per-trial sensor QA."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+
+import numpy as np
+import pytest
+from test_calibration_helpers import synth
+
+from emacap.calibration import QaSettings, qa_report
+from emacap.calibration.qa import best_step
+from emacap.cli.common import to_jsonable
+from emacap.errors import UsageError
+from emacap.model import Recording, SensorLayout
+
+TD, TB, BR, BL, TT, UL, LC, LL = range(8)
+UI, LMA, RMA = 10, 11, 12
+
+
+def _trial(seconds: float = 4.0, **kw) -> tuple[Recording, object]:
+    s = synth(seconds, head_deg=20, head_mm=20, noise_mm=0.1, **kw)
+    rec = dataclasses.replace(s.recording, frames=s.recording.frames.copy())
+    return rec, s
+
+
+def _levels(report) -> dict[str, str]:
+    return {m: lvl for lvl, m in report.issues}
+
+
+def test_clean_trial_passes() -> None:
+    rec, _ = _trial()
+    rep = qa_report(rec)
+    assert rep.status == "ok", rep.to_text()
+    assert [c.status for c in rep.anatomy] == ["ok"] * 4
+    assert len(rep.rigidity) == 3 and not any(p.flagged for p in rep.rigidity)
+    assert rep.head_valid_pct == 100.0 and rep.loose_sensor is None
+    assert {s.name for s in rep.sensors} == set("TD TB BR BL TT UL LC LL LI LJ UI LMA RMA".split())
+
+
+def test_loose_reference_is_flagged_and_located() -> None:
+    rec, s = _trial(6.0)
+    # LMA slips 1.5 mm backwards and 1.5 mm outwards at 3.2 s. (A slip at right
+    # angles to the references' plane would change their distances only to second order:
+    # three sensors cannot see it.)
+    shift = np.array([-1.5, 1.5, 0.0])
+    at = int(3.2 * 250)
+    rec.frames.positions[at:, LMA] += (s.rotation[at:] @ shift).astype(np.float32)
+    rep = qa_report(rec)
+    assert rep.status == "fail"
+    flagged = {(p.a, p.b) for p in rep.rigidity if p.flagged}
+    assert flagged == {("UI", "LMA"), ("LMA", "RMA")}
+    assert rep.loose_sensor == "LMA"
+    assert rep.loose_at_s == pytest.approx(3.2, abs=0.02)
+    assert any("LMA came loose at 3.20 s" in m for m in _levels(rep))
+
+
+@pytest.mark.parametrize(
+    "a, b, rule",
+    [(TT, TD, "TT anterior of TB"), (UL, LL, "UL above LL"), (BL, BR, "BL left of BR")],
+)
+def test_swapped_sensors_fail_the_anatomy_check(a: int, b: int, rule: str) -> None:
+    rec, _ = _trial()
+    p = rec.frames.positions
+    p[:, [a, b]] = p[:, [b, a]]
+    rep = qa_report(rec)
+    check = next(c for c in rep.anatomy if c.rule == rule)
+    assert check.status == "fail" and check.fraction < 0.1
+    assert any(rule in m and "swapped" in m for m in _levels(rep))
+
+
+def test_dropout_rms_and_spikes_are_reported() -> None:
+    rec, _ = _trial()
+    f = rec.frames
+    f.positions[100:300, TB] = np.nan  # 20% dropout
+    f.rms[:, UL] = 40.0
+    f.positions[500, LL] += np.float32(10.0)  # one-frame glitch: out and back
+    rep = qa_report(rec)
+    by = {s.name: s for s in rep.sensors}
+    assert by["TB"].dropout_pct == pytest.approx(20.0)
+    assert by["UL"].rms_over_pct == 100.0 and by["UL"].rms_median == 40.0
+    assert by["LL"].spikes == 2 and by["LL"].spike_times_s[0] == pytest.approx(2.0)
+    msgs = _levels(rep)
+    assert msgs["TB (Ch2) missing in 20.0% of frames"] == "warn"
+    assert any(m.startswith("UL (Ch6) rms above 25") for m in msgs)
+    assert any(m.startswith("LL (Ch8) 2 velocity spikes") for m in msgs)
+    assert rep.status == "warn"
+
+
+def test_settings_change_the_verdict() -> None:
+    rec, _ = _trial()
+    rec.frames.rms[:, UL] = 40.0
+    assert qa_report(rec, settings=QaSettings(rms_threshold=50.0)).status == "ok"
+
+
+def test_report_as_json_and_text() -> None:
+    rec, _ = _trial()
+    rec.frames.positions[:, UI] = np.nan
+    rep = qa_report(rec)
+    d = json.loads(json.dumps(to_jsonable(rep.to_dict())))
+    assert d["status"] == "fail" and d["head_valid_pct"] == 0.0
+    assert d["settings"]["rigidity_max_std_mm"] == 0.5
+    assert {"level": "fail", "message": "UI (Ch11) missing in 100.0% of frames"} in d["issues"]
+    text = rep.to_text()
+    assert text.splitlines()[0].startswith("QA synthetic: FAIL")
+    assert "LMA-RMA" in text and "UI (Ch11) missing" in text
+
+
+def test_occlusal_recording_is_checked_in_its_own_frame() -> None:
+    rec, s = _trial()
+    rec.frames.positions[:] = s.head.astype(np.float32)  # already anatomical axes
+    rec.frames.positions[:, [UI, LMA, RMA]] = np.nan
+    rec.metadata["frame"] = "occlusal"
+    rep = qa_report(rec)
+    assert rep.anatomy_frame == "occlusal" and len(rep.anatomy) == 4
+    assert all(c.status == "ok" for c in rep.anatomy)
+
+
+def test_generic_layout_skips_anatomy_and_checks_channel_counts() -> None:
+    rec, _ = _trial(1.0)
+    generic = dataclasses.replace(rec, layout=SensorLayout.generic(16))
+    rep = qa_report(generic, ref_channels=[UI, LMA, RMA])
+    assert rep.anatomy == [] and rep.anatomy_frame.startswith("none")
+    assert len(rep.rigidity) == 3
+    with pytest.raises(UsageError, match="--layout: 12 channels"):
+        qa_report(dataclasses.replace(rec, layout=SensorLayout.generic(12)))
+    with pytest.raises(UsageError, match="--refs: channel 20"):
+        qa_report(rec, ref_channels=[10, 11, 19])
+
+
+def test_best_step_finds_the_step() -> None:
+    rng = np.random.default_rng(0)
+    v = np.r_[np.zeros(300), np.full(200, 1.5)] + rng.normal(0, 0.2, 500)
+    i, step = best_step(v)
+    assert abs(i - 300) <= 3 and step == pytest.approx(1.5, abs=0.1)
