@@ -1,0 +1,96 @@
+"""``emacap capture`` and ``emacap devices`` through the real CLI entry point."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+
+from emacap.cli.devices import usb_devices
+from emacap.cli.main import main
+from emacap.formats.pos import read_pos
+from emacap.simulators import EmaSimulator, FaultConfig, SimConfig
+from emacap.simulators.servers import TcpServer
+from emacap.simulators.usb_backend import SimUsbBackend
+
+
+def test_capture_sim_writes_the_simulator_frames(tmp_path, capsys):
+    out = tmp_path / "0001.pos"
+    rc = main(["capture", "--device", "sim://?seed=4&realtime=0", "--frames", "300",
+               "--out", str(out)])
+    assert rc == 0
+    stdout = capsys.readouterr().out
+    assert "wrote" in stdout and "300 samples" in stdout and "stats     frames 300" in stdout
+    pos = read_pos(out)
+    assert (pos.n_samples, pos.n_channels, pos.rate_hz) == (300, 16, 250.0)
+    ref = EmaSimulator(SimConfig(seed=4)).next_frames(300)
+    assert np.array_equal(np.asarray(pos.frames().to_pos_array()), ref.to_pos_array(),
+                          equal_nan=True)
+
+
+def test_capture_over_tcp_with_drops_fills_lost_frames_with_nan(tmp_path, capsys):
+    out = tmp_path / "drops.pos"
+    config = SimConfig(seed=6, keep_truth=False, faults=FaultConfig(disconnect_every_s=0.4))
+    with TcpServer(EmaSimulator(config), port=0) as server:
+        rc = main(["capture", "--device", server.url, "--seconds", "1.5", "--out", str(out),
+                   "--json"])
+    assert rc == 0
+    summary = json.loads(capsys.readouterr().out)
+    st = summary["stats"]
+    assert st["reconnects"] >= 1 and st["frames_lost"] > 0
+    assert summary["filled_nan"] == st["frames_lost"]
+    assert summary["samples"] == st["frames"] + st["frames_lost"]
+    data = np.asarray(read_pos(out).frames().to_pos_array())
+    ref = EmaSimulator(config).next_frames(summary["first_seq"] + len(data)).to_pos_array()
+    ref = ref[summary["first_seq"] :]
+    hole = np.isnan(data).all(axis=(1, 2))
+    assert hole.sum() == st["frames_lost"]
+    # Every sample is the device frame with that index, or a NaN stand-in for a lost one.
+    assert np.array_equal(data[~hole], ref[~hole], equal_nan=True)
+
+
+def test_capture_unknown_scheme_is_one_line(tmp_path, capsys):
+    rc = main(["capture", "--device", "foo://x", "--frames", "3", "--out",
+               str(tmp_path / "x.pos")])
+    err = capsys.readouterr().err
+    assert rc == 2 and err.count("\n") == 1
+    assert "unknown device scheme 'foo'" in err and "tcp" in err and "Traceback" not in err
+
+
+def test_capture_bad_frames_option_names_it(tmp_path, capsys):
+    rc = main(["capture", "--device", "sim://", "--frames", "0", "--out", str(tmp_path / "x.pos")])
+    assert rc == 2 and "--frames" in capsys.readouterr().err
+
+
+def test_capture_audio_without_wav_is_a_usage_error(tmp_path, capsys):
+    rc = main(["capture", "--device", "sim://", "--frames", "5", "--out", str(tmp_path / "x.pos"),
+               "--audio", "0"])
+    assert rc == 2 and "--audio: give --wav" in capsys.readouterr().err
+
+
+def test_capture_unreachable_device_is_one_line(tmp_path, capsys):
+    rc = main(["capture", "--device", "tcp://127.0.0.1:1?timeout=0.5", "--frames", "5",
+               "--out", str(tmp_path / "x.pos")])
+    err = capsys.readouterr().err
+    assert rc == 1 and err.count("\n") == 1 and "cannot connect" in err
+
+
+def test_devices_lists_every_section_and_never_crashes(capsys):
+    assert main(["devices", "--json"]) == 0
+    listing = json.loads(capsys.readouterr().out)
+    assert set(listing) == {"audio", "serial", "usb"}
+    for section in listing.values():
+        assert "error" in section or "devices" in section or "ports" in section
+    assert main(["devices"]) == 0
+    text = capsys.readouterr().out
+    assert "audio devices:" in text and "serial ports:" in text and "USB devices" in text
+
+
+def test_usb_listing_finds_the_simulated_device():
+    listing = usb_devices(backend=SimUsbBackend(serial="AB12"))
+    (dev,) = listing["devices"]
+    assert dev["usb"] == "1209:0001" and dev["url"] == "usb://1209:0001?serial=AB12"
+    assert dev["product"] == "emacap EMA1 simulator"
+    assert usb_devices(backend=SimUsbBackend(vid=0x1234))["devices"] == []
+
+
