@@ -74,6 +74,8 @@ def test_detect_and_read_recording_dispatch(tmp_path: Path) -> None:
     with pytest.raises(FormatError, match="session folder"):
         read_recording(tmp_path)
     assert read_recording(DATA / "est" / "artk_esttrack.txt").rate_hz == 200.0
+    wave = read_recording(DATA / "ndi_wave" / "Example3.tsv")  # by suffix: plain text
+    assert wave.rate_hz == 100.0 and len(wave.frames) == 100
     rec = read_recording(DATA / "ag50x" / "artk_ag501.pos", layout="medina2022")
     assert rec.layout.name == "medina2022"
 

@@ -211,9 +211,7 @@ def _recording_report(rec: Any, extra: dict[str, Any]) -> dict[str, Any]:
 
 
 def _report(path: Path, kind: str, layout: str | None, lenient: bool) -> dict[str, Any]:
-    from ..formats import read_amp, read_wav
-    from ..formats.est import read_est_recording
-    from ..formats.mview import read_mview
+    from ..formats import read_amp, read_recording, read_wav
     from ..formats.pos import resolve_layout
     from ..formats.trial import read_trial
 
@@ -227,13 +225,10 @@ def _report(path: Path, kind: str, layout: str | None, lenient: bool) -> dict[st
             header_size=meta["pos_header_size"],
         )
         return _recording_report(rec, base)
-    if kind == "mview":
-        rec = read_mview(path)
-        if layout:
-            rec.layout = resolve_layout(layout, rec.layout.n_channels)
-        return _recording_report(rec, base)
+    if kind in ("mview", "wave_tsv"):
+        return _recording_report(read_recording(path, layout=layout), base)
     if kind == "est":
-        rec = read_est_recording(path, layout)
+        rec = read_recording(path, layout=layout)
         return _recording_report(rec, {**base, "header": rec.metadata["est_header"]})
     if kind == "amp":
         a = read_amp(path, lenient=lenient)

@@ -64,7 +64,7 @@ _MAT_MAGIC = b"MATLAB 5.0 MAT-file"
 
 
 def detect_format(path: PathLike) -> str:
-    """``"pos"``, ``"amp"``, ``"mview"``, ``"est"``, ``"wav"`` or ``"trials"`` (a folder).
+    """``"pos"``, ``"amp"``, ``"mview"``, ``"est"``, ``"wav"``, ``"wave_tsv"`` or ``"trials"`` (a folder).
 
     The magic bytes decide; a file without any (AG500 V001 ``.pos``) goes by
     its extension.
@@ -91,6 +91,8 @@ def detect_format(path: PathLike) -> str:
     if head[:4] in (b"RIFF", b"RF64") and head[8:12] == b"WAVE":
         return "wav"
     suffix = p.suffix.lower()
+    if suffix == ".tsv":
+        return "wave_tsv"  # NDI Wave export: plain text, no magic
     if suffix in (".pos", ".amp", ".wav"):
         return suffix[1:]  # V001 has no magic; a bad .amp/.wav gets its reader's error
     expected = {".est": b"EST_File Track", ".txt": b"EST_File Track", ".mat": _MAT_MAGIC}
@@ -99,7 +101,7 @@ def detect_format(path: PathLike) -> str:
             f"wrong magic {head[:16]!r} for {suffix} (expected {expected[suffix]!r})", p, 0
         )
     raise FormatError(
-        f"unknown file format (suffix {suffix or 'none'!r}; known: .pos .amp .wav .mat .est .txt)",
+        f"unknown file format (suffix {suffix or 'none'!r}; known: .pos .amp .wav .mat .est .txt .tsv)",
         p,
         0,
     )
@@ -111,7 +113,7 @@ def read_recording(
     """Read any positions file as a :class:`~emacap.model.Recording`.
 
     ``.pos`` (with its paired ``.wav``, see :func:`~emacap.formats.trial.read_trial`),
-    mview ``.mat`` and EST tracks. ``layout`` overrides the file's sensor names
+    mview ``.mat``, EST tracks and NDI Wave ``.tsv`` exports. ``layout`` overrides the file's sensor names
     (it must have the same channel count); ``lenient`` applies to ``.pos``.
 
     Raises
@@ -126,8 +128,8 @@ def read_recording(
         return read_trial(p, layout=layout, lenient=lenient)
     if kind == "est":
         return read_est_recording(p, layout)
-    if kind == "mview":
-        rec = read_mview(p)
+    if kind in ("mview", "wave_tsv"):
+        rec = read_mview(p) if kind == "mview" else _read_wave_tsv(p)
         if layout is not None:
             rec.layout = resolve_layout(layout, rec.layout.n_channels)
         return rec
@@ -137,6 +139,12 @@ def read_recording(
         "trials": "a session folder, not one recording (read its trials one by one)",
     }[kind]
     raise FormatError(what, p)
+
+
+def _read_wave_tsv(path: Path) -> Recording:
+    from .wave_tsv import read_wave_tsv  # imports the devices layer: only when needed
+
+    return read_wave_tsv(path)
 
 
 def _pos_extra_fields(rec: Recording) -> dict[str, str]:
