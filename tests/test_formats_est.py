@@ -6,6 +6,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
 from emacap.errors import FormatError
 from emacap.formats.est import (
@@ -90,3 +92,30 @@ def test_bad_input(tmp_path: Path) -> None:
     e = _cut(tmp_path, txt.replace(b" 17.000000 ", b" x17 "))
     assert "frame 0" in e.message and txt[e.offset : e.offset + 8] == b"0.005000"
     assert "ByteOrder" in _cut(tmp_path, binary.replace(b"ByteOrder 01", b"ByteOrder 99")).message
+    assert (
+        "whole number"
+        in _cut(tmp_path, txt.replace(b"NumFrames 10", "NumFrames ²".encode("latin-1"))).message
+    )
+    assert (
+        "can hold"
+        in _cut(tmp_path, txt.replace(b"NumChannels 84", b"NumChannels 999999999999")).message
+    )
+
+
+_HEAD = (DATA / "est" / "artk_esttrack.txt").read_bytes()[:200]
+
+
+@settings(max_examples=200, suppress_health_check=[HealthCheck.too_slow])
+@given(
+    prefix=st.sampled_from([b"", b"EST_File Track\n", _HEAD, _HEAD.replace(b"ascii", b"binary")]),
+    body=st.binary(max_size=400),
+)
+def test_random_bytes_raise_only_format_error(tmp_path_factory, prefix: bytes, body: bytes) -> None:
+    p = tmp_path_factory.mktemp("fuzz") / "f.est"
+    p.write_bytes(prefix + body)
+    try:
+        track = read_est(p)
+    except FormatError as e:
+        assert e.path == str(p)
+        return
+    assert track.values.shape == (track.n_frames, len(track.channel_names))

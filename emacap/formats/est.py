@@ -120,6 +120,10 @@ def _parse_header(path: Path, blob: bytes) -> tuple[dict[str, str], list[str], i
                 fields[key] = value.strip()
         pos += len(raw) + 1
     n_ch = _int_field(path, fields, "NumChannels", blob)
+    if n_ch > len(blob):  # every channel takes bytes in every frame; stop absurd counts early
+        raise FormatError(
+            f"NumChannels {n_ch} is more than the file can hold", path, blob.find(b"NumChannels")
+        )
     if sorted(names) != list(range(len(names))) or (names and len(names) != n_ch):
         raise FormatError(f"Channel_N lines do not number 0..{n_ch - 1}", path, len(MAGIC) + 1)
     return fields, [names.get(i, f"ch{i}") for i in range(n_ch)], end + len(HEADER_END)
@@ -127,7 +131,7 @@ def _parse_header(path: Path, blob: bytes) -> tuple[dict[str, str], list[str], i
 
 def _int_field(path: Path, fields: dict[str, str], key: str, blob: bytes) -> int:
     text = fields.get(key)
-    if text is None or not text.isdigit():
+    if text is None or not (text.isascii() and text.isdigit()):
         at = blob.find(key.encode())
         raise FormatError(f"{key} {text!r}: expected a whole number", path, max(at, 0))
     return int(text)
