@@ -77,30 +77,41 @@ def _levels(x: np.ndarray) -> tuple[float, int, float, float]:
     """Resting level, polarity, pulse amplitude and noise sigma of a pulse train."""
     # Pulses are high a small fraction of the time, so the median is the resting level.
     base = float(np.median(x))
-    d = x - base
-    up, down = float(d.max()), float(-d.min())
+    up, down = float(x.max()) - base, base - float(x.min())
     sign = 1 if up >= down else -1
-    s = d * sign
     peak = max(up, down)
-    plateau = s[s > 0.5 * peak]
-    amp = float(np.median(plateau)) if plateau.size else 0.0
-    # from sample-to-sample differences, so slow baseline wander does not count as noise
-    noise = 1.4826 * float(np.median(np.abs(np.diff(x)))) / np.sqrt(2.0)
+    plateau = x[x > base + 0.5 * peak] if sign > 0 else x[x < base - 0.5 * peak]
+    amp = float(np.median(np.abs(plateau - base))) if plateau.size else 0.0
+    # From sample-to-sample differences, so slow baseline wander does not count as
+    # noise; a stride keeps the temporary small on long recordings.
+    stride = max(1, len(x) // 4_000_000)
+    dx = x[1::stride] - x[:-1:stride]  # both ceil((n - 1) / stride) long
+    noise = 1.4826 * float(np.median(np.abs(dx))) / np.sqrt(2.0)
     return base, sign, amp, noise
 
 
+def _crossings(u: np.ndarray, level: float, upward: bool) -> np.ndarray:
+    """Indices ``i`` where ``u`` goes above (below) ``level`` between ``i-1`` and ``i``."""
+    above = u > level if upward else u < level
+    return np.flatnonzero(above[1:] & ~above[:-1]) + 1
+
+
 def _schmitt_transitions(u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Indices of the first sample above ``_HIGH`` after one below ``_LOW`` (rises) and vice versa."""
-    marks = np.zeros(len(u), np.int8)
-    marks[u > _HIGH] = 1
-    marks[u < _LOW] = -1
-    idx = np.flatnonzero(marks)
-    if idx.size < 2:
-        return np.zeros(0, np.int64), np.zeros(0, np.int64)
-    vals = marks[idx]
-    change = np.flatnonzero(vals[1:] != vals[:-1]) + 1
-    at = idx[change]
-    return at[vals[change] == 1], at[vals[change] == -1]
+    """Rises (first sample above ``_HIGH`` after being below ``_LOW``) and falls (vice versa).
+
+    Works on the sparse threshold crossings only, so a long recording needs no
+    per-sample state array.
+    """
+    ups = _crossings(u, _HIGH, upward=True)
+    downs = _crossings(u, _LOW, upward=False)
+    at = np.concatenate([ups, downs])
+    kind = np.concatenate([np.ones(ups.size, np.int8), -np.ones(downs.size, np.int8)])
+    order = np.argsort(at, kind="stable")
+    at, kind = at[order], kind[order]
+    start = np.int8(1 if u[0] > _HIGH else -1)
+    prev = np.concatenate([[start], kind[:-1]])
+    change = kind != prev  # a crossing that flips the trigger's state
+    return at[change & (kind == 1)], at[change & (kind == -1)]
 
 
 def _gather(u: np.ndarray, start: np.ndarray, length: int) -> np.ndarray:
@@ -196,7 +207,9 @@ def detect_edges(
         The channel is silent (no pulse stands clear of the noise) or clipped
         (it sits on the converter's rail more than the pulses alone could).
     """
-    x = np.asarray(signal, dtype=np.float64)
+    x = np.asarray(signal)
+    if not np.issubdtype(x.dtype, np.floating):
+        x = x.astype(np.float64)
     if x.ndim != 1:
         raise SyncError(f"sync channel: shape {x.shape}, expected one channel (n,)")
     if x.size < 16:
@@ -204,7 +217,7 @@ def detect_edges(
     if not np.isfinite(x).all():
         raise SyncError("sync channel: contains NaN or infinite samples")
     duty = pulse_width_s / pulse_period_s if pulse_period_s else 0.5
-    rail = float(np.mean(np.abs(x) >= RAIL))
+    rail = (np.count_nonzero(x >= RAIL) + np.count_nonzero(x <= -RAIL)) / x.size
     if rail > 1.5 * duty + 0.002:
         raise SyncChannelError(
             f"sync channel is clipped: {rail:.1%} of samples on the rail "
