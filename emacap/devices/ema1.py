@@ -74,6 +74,8 @@ _DEVICE_FLAGS = np.uint16(FrameFlag.SYNC | FrameFlag.CALIB)
 _RUN = 4096
 #: bytes that may appear in JSON text (everything but ASCII controls other than \t \n \r)
 _JSON_BYTES = bytes([9, 10, 13]) + bytes(range(0x20, 0x100))
+_MAGIC_U32 = int.from_bytes(FRAME_MAGIC, "little")
+_HEAD_MASK = np.uint64(0xFFFF_FFFF_FFFF)  # magic and n_channels; not the flags
 
 
 def frame_size(n_channels: int) -> int:
@@ -92,6 +94,14 @@ def frame_dtype(n_channels: int) -> np.dtype:
             "itemsize": frame_size(n_channels),
         }
     )
+
+
+@lru_cache(maxsize=MAX_CHANNELS)
+def _check_dtype(n_channels: int) -> np.dtype:
+    """The fields the decoder checks first: bytes 0-7 as one u64, and the CRC."""
+    size = frame_size(n_channels)
+    return np.dtype({"names": ["head", "crc"], "formats": ["<u8", "<u4"],
+                     "offsets": [0, size - 4], "itemsize": size})
 
 
 def _crc_rows(raw: np.ndarray) -> list[int]:
@@ -219,7 +229,7 @@ class Ema1Decoder:
         buf = self._tail + bytes(data) if self._tail else bytes(data)
         end = len(buf)
         pos = 0
-        runs: list[np.ndarray] = []
+        runs: list[tuple[int, np.ndarray]] = []
         out = Decoded()
         while end - pos >= 4:
             if buf.startswith(FRAME_MAGIC, pos):
@@ -244,7 +254,7 @@ class Ema1Decoder:
         self.bytes_skipped += 1
         return 1
 
-    def _frames_at(self, buf: bytes, pos: int, runs: list[np.ndarray]) -> int:
+    def _frames_at(self, buf: bytes, pos: int, runs: list[tuple[int, np.ndarray]]) -> int:
         """Decode a run of equal-size frames at ``pos``; bytes consumed (0: incomplete)."""
         avail = len(buf) - pos
         if avail < 6:
@@ -257,16 +267,17 @@ class Ema1Decoder:
         k = min(avail // size, _RUN)
         if k == 0:
             return 0
-        rec = np.frombuffer(buf, frame_dtype(n), count=k, offset=pos)
-        aligned = (rec["magic"] == FRAME_MAGIC) & (rec["n_channels"] == n)
+        head = np.frombuffer(buf, _check_dtype(n), count=k, offset=pos)
+        aligned = (head["head"] & _HEAD_MASK) == (_MAGIC_U32 | (n << 32))
         m = k if aligned.all() else int(np.argmin(aligned))  # aligned[0] is True
         mv = memoryview(buf)
         crc = zlib.crc32
-        want = rec["crc"][:m].tolist()
+        want = head["crc"][:m].tolist()
         starts = range(pos, pos + m * size, size)
         ok = [crc(mv[o : o + size - 4]) == w for o, w in zip(starts, want, strict=True)]
+        rows = np.frombuffer(buf, np.uint8, count=m * size, offset=pos).reshape(m, size)
         if all(ok):
-            runs.append(rec[:m])
+            runs.append((n, rows))
             return m * size
         good = np.array(ok)
         # A bad frame followed by an aligned frame is skipped whole, unless a magic
@@ -279,7 +290,7 @@ class Ema1Decoder:
                 break
         n_bad = int(cut - good[:cut].sum())
         if cut:
-            runs.append(rec[:cut][good[:cut]])
+            runs.append((n, rows[:cut][good[:cut]]))
         self.crc_errors += n_bad
         self.bytes_skipped += n_bad * size
         if cut == m:
@@ -318,18 +329,22 @@ class Ema1Decoder:
         messages.append(obj)
         return total
 
-    def _blocks(self, runs: list[np.ndarray]) -> list[FrameBlock]:
-        """One FrameBlock per stretch of runs with the same channel count."""
+    def _blocks(self, runs: list[tuple[int, np.ndarray]]) -> list[FrameBlock]:
+        """One FrameBlock per stretch of runs with the same channel count.
+
+        Each run is ``(n_channels, (k, frame_size) uint8 rows)``.
+        """
         blocks: list[FrameBlock] = []
         i = 0
         while i < len(runs):
+            n = runs[i][0]
             j = i + 1
-            while j < len(runs) and runs[j].dtype == runs[i].dtype:
+            while j < len(runs) and runs[j][0] == n:
                 j += 1
-            rec = np.concatenate(runs[i:j])  # a copy: frees the input buffer
+            rows = np.concatenate([r for _, r in runs[i:j]])  # a copy: frees the input buffer
             i = j
-            if len(rec):
-                blocks.append(self._to_block(rec))
+            if len(rows):
+                blocks.append(self._to_block(rows.reshape(-1).view(frame_dtype(n))))
         return blocks
 
     def _to_block(self, rec: np.ndarray) -> FrameBlock:
