@@ -134,14 +134,13 @@ def _design(rate_hz: float, cutoff_hz: float, order: int) -> np.ndarray:
     return np.asarray(butter(order, cutoff_hz, btype="low", fs=rate_hz, output="sos"))
 
 
-def _filter_runs(x: np.ndarray, sos: np.ndarray) -> np.ndarray:
+def _filter_runs(x: np.ndarray, sos: np.ndarray, pad: int) -> np.ndarray:
     """sosfiltfilt over each finite run of rows of ``x`` (n, m), in place."""
     ok = np.isfinite(x).all(axis=1)
-    default_pad = 3 * (2 * len(sos) + 1)
     for a, b in finite_runs(ok):
         if b - a < 2:
             continue  # a lone sample has no spectrum to filter
-        x[a:b] = sosfiltfilt(sos, x[a:b], axis=0, padlen=min(default_pad, b - a - 1))
+        x[a:b] = sosfiltfilt(sos, x[a:b], axis=0, padlen=min(pad, b - a - 1))
     return x
 
 
@@ -189,13 +188,16 @@ def lowpass(
     valid = np.isfinite(pos).all(axis=2)
     complete = valid.all(axis=0)
     out = np.empty((n, ch, 3), np.float32)
+    # scipy's default edge padding (3·(2·sections+1) samples) is far shorter than a
+    # low cut-off's impulse response; three periods of the cut-off keep the ends clean.
+    pad = max(3 * (2 * len(sos) + 1), int(3 * rate_hz / cutoff_hz))
     if complete.any():
         # The usual case: no holes. One call over all complete channels at once.
         flat = pos[:, complete].reshape(n, -1).astype(np.float64)
-        out[:, complete] = _filter_runs(flat, sos).reshape(n, -1, 3)
+        out[:, complete] = _filter_runs(flat, sos, pad).reshape(n, -1, 3)
     max_gap = int(round(max_gap_s * rate_hz))
     for c in np.flatnonzero(~complete):
         filled, rows = fill_short_gaps(pos[:, c], max_gap)
-        out[:, c] = _filter_runs(filled, sos)
+        out[:, c] = _filter_runs(filled, sos, pad)
         interp[:, c] = rows
     return out, interp

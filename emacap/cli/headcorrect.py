@@ -1,0 +1,191 @@
+"""``emacap headcorrect``: remove head motion from a ``.pos`` trial.
+
+The reference pose comes from ``--reference`` (a biteplate or rest trial): the
+robust median of the ``--refs`` sensors over a segment. With ``--biteplate`` and
+``--bp`` the output is in the occlusal frame (x anterior, y left, z up; see
+``docs/calibration.md``), otherwise in the device frame of the reference pose.
+The full calibration record (pose, occlusal transform, filters) is written next
+to the output as ``OUT.calibration.json``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+from typing import Any
+
+NAME = "headcorrect"
+
+
+def register(subparsers: Any) -> None:
+    p = subparsers.add_parser(
+        NAME,
+        help="head-correct a .pos trial (optionally into the biteplate occlusal frame)",
+        description="Fit the reference sensors of every frame onto a reference pose, map all "
+        "sensors through the inverse head motion, low-pass them, and write a .pos in the "
+        "reference (or occlusal) frame. Channels are 1-based, as AG501's Ch1..Ch16.",
+    )
+    p.add_argument("input", metavar="IN.pos", help="the trial to correct")
+    p.add_argument("-o", "--output", metavar="OUT.pos", required=True, help="corrected .pos")
+    p.add_argument(
+        "--refs",
+        metavar="CH,CH,CH",
+        required=True,
+        help="reference sensor channels (>= 3, e.g. 11,12,13); with --biteplate the first is "
+        "taken as the upper incisor unless --origin front",
+    )
+    p.add_argument(
+        "--reference",
+        metavar="REF.pos",
+        required=True,
+        help="biteplate or rest recording whose median reference pose defines the output frame",
+    )
+    p.add_argument(
+        "--ref-start",
+        type=float,
+        metavar="S",
+        help="reference segment start, s (default: the segment is centred in the recording)",
+    )
+    p.add_argument(
+        "--ref-duration",
+        type=float,
+        default=10.0,
+        metavar="S",
+        help="reference segment length, s (default 10)",
+    )
+    p.add_argument(
+        "--biteplate", metavar="BP.pos", help="biteplate recording for the occlusal frame"
+    )
+    p.add_argument(
+        "--bp",
+        metavar="F,L,R",
+        help="biteplate front, left and right channels in BP.pos (e.g. 14,15,16)",
+    )
+    p.add_argument(
+        "--mode",
+        choices=("occlusal", "normpos"),
+        default="occlusal",
+        help="occlusal frame origin: 'occlusal' = incisor dropped onto the biteplane "
+        "(default); 'normpos' = Carstens NormPos, the incisor sensor itself",
+    )
+    p.add_argument(
+        "--origin",
+        choices=("ui", "front"),
+        default="ui",
+        help="occlusal mode: origin from the upper incisor (first --refs channel, "
+        "default) or the biteplate front sensor",
+    )
+    p.add_argument(
+        "--art-cutoff",
+        type=float,
+        default=20.0,
+        metavar="HZ",
+        help="articulator low-pass cut-off, Hz (default 20)",
+    )
+    p.add_argument(
+        "--ref-cutoff",
+        type=float,
+        default=5.0,
+        metavar="HZ",
+        help="reference low-pass cut-off before the fit, Hz (default 5)",
+    )
+    p.add_argument("--no-filter", action="store_true", help="no low-pass and no gap filling")
+    p.add_argument(
+        "--max-gap-ms",
+        type=float,
+        default=50.0,
+        metavar="MS",
+        help="longest dropout bridged by spline, ms (default 50)",
+    )
+    p.add_argument(
+        "--max-residual",
+        type=float,
+        default=1.5,
+        metavar="MM",
+        help="frames whose references fit worse than this (rms, mm) are marked invalid",
+    )
+    p.add_argument("--layout", metavar="LAYOUT", help="sensor layout of IN.pos (name or file)")
+    p.add_argument("--json", action="store_true", help="print the calibration record as JSON")
+    p.set_defaults(func=run)
+
+
+def _check_options(args: argparse.Namespace) -> None:
+    from ..errors import UsageError
+
+    if (args.biteplate is None) != (args.bp is None):
+        raise UsageError("--biteplate and --bp go together: give both or neither")
+    if args.mode == "normpos" and args.origin == "front":
+        raise UsageError("--origin front: NormPos mode always puts the upper incisor at the origin")
+    if args.max_gap_ms < 0:
+        raise UsageError(f"--max-gap-ms: must be >= 0, got {args.max_gap_ms}")
+    if args.max_residual <= 0:
+        raise UsageError(f"--max-residual: must be positive, got {args.max_residual}")
+    if Path(args.output).resolve() == Path(args.input).resolve():
+        raise UsageError("-o: the output would overwrite IN.pos")
+
+
+def run(args: argparse.Namespace) -> int:
+    from ..calibration import (
+        FilterSettings,
+        correct_recording,
+        occlusal_from_biteplate,
+        reference_pose,
+    )
+    from ..formats import read_pos, write_pos
+    from .common import parse_channels, print_json, to_jsonable
+
+    _check_options(args)
+    trial = read_pos(args.input, layout=args.layout)
+    refs = parse_channels(args.refs, trial.n_channels, "--refs")
+    ref_file = read_pos(args.reference)
+    pose = reference_pose(
+        ref_file.frames(),
+        refs,
+        ref_file.rate_hz,
+        start_s=args.ref_start,
+        duration_s=args.ref_duration,
+        source=str(args.reference),
+    )
+    occ = None
+    if args.biteplate is not None:
+        bp_file = read_pos(args.biteplate)
+        bp = parse_channels(args.bp, bp_file.n_channels, "--bp")
+        ui = refs[0] if args.origin == "ui" else None
+        occ = occlusal_from_biteplate(
+            bp_file.frames(), bp, refs, pose, ui_channel=ui, mode=args.mode
+        )
+    filters = (
+        FilterSettings.none()
+        if args.no_filter
+        else FilterSettings(args.art_cutoff, args.ref_cutoff, max_gap_s=args.max_gap_ms / 1000.0)
+    )
+    out = correct_recording(
+        trial.to_recording(),
+        refs,
+        pose,
+        occlusal=occ,
+        filters=filters,
+        max_residual_mm=args.max_residual,
+    )
+    cal = out.metadata["calibration"]
+    cal["input"] = str(args.input)
+    fields = {
+        "CoordinateFrame": cal["frame"],
+        "HeadCorrectionRefs": ",".join(str(c) for c in cal["ref_channels"]),
+        "HeadCorrectionReference": Path(args.reference).name,
+    }
+    write_pos(args.output, out.frames, trial.rate_hz, extra_fields=fields)
+    sidecar = Path(args.output).with_suffix(".calibration.json")
+    sidecar.write_text(json.dumps(to_jsonable(cal), indent=2) + "\n", "utf-8")
+    if args.json:
+        print_json(cal)
+    else:
+        print(
+            f"{args.output}: {len(out.frames)} frames in the {cal['frame']} frame; "
+            f"{cal['head_invalid_frames']} frames not correctable, "
+            f"{cal['interpolated_frames']} with filled gaps; "
+            f"reference pose from {pose.n_used} frames ({pose.n_dropped} dropped, "
+            f"residual {pose.residual_mm:.3f} mm); record in {sidecar}"
+        )
+    return 0

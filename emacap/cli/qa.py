@@ -1,0 +1,96 @@
+"""``emacap qa``: the sensor quality report of one or more trials.
+
+Prints, per trial, the verdict (OK / WARN / FAIL), the issues found and a
+per-sensor table: dropout, device rms, peak speed and velocity spikes, the
+rigidity of the reference sensors (with the moment one came loose) and the
+anatomical ordering checks that catch swapped or mislabelled sensors. The same
+code (:func:`emacap.calibration.qa_report`) runs on every trial a session records.
+"""
+
+from __future__ import annotations
+
+import argparse
+from typing import Any
+
+NAME = "qa"
+
+
+def register(subparsers: Any) -> None:
+    p = subparsers.add_parser(
+        NAME,
+        help="check sensor tracking quality of trials (dropout, rms, loose or swapped sensors)",
+        description="Report per-sensor dropout, rms, velocity spikes, reference-sensor rigidity "
+        "(flags > 0.5 mm std and locates a sensor coming loose) and anatomical ordering "
+        "(TT anterior of TB anterior of TD, UL above LL, BL left of BR) for each trial.",
+    )
+    p.add_argument("trials", nargs="+", metavar="TRIAL", help=".pos file or trial path")
+    p.add_argument("--json", action="store_true", help="print JSON (a list for several trials)")
+    p.add_argument(
+        "--layout",
+        metavar="LAYOUT",
+        help="sensor layout (built-in name or file); default: the session's layout, else Ch1..ChN",
+    )
+    p.add_argument(
+        "--refs",
+        metavar="CH,CH,CH",
+        help="reference channels, 1-based (default: the layout's reference sensors)",
+    )
+    p.add_argument(
+        "--rms-threshold",
+        type=float,
+        default=25.0,
+        metavar="X",
+        help="device rms above which a sample is badly tracked (default 25)",
+    )
+    p.add_argument(
+        "--max-speed",
+        type=float,
+        default=1000.0,
+        metavar="MM_S",
+        help="speed counted as a spike, mm/s (default 1000)",
+    )
+    p.add_argument(
+        "--rigidity",
+        type=float,
+        default=0.5,
+        metavar="MM",
+        help="flag reference distances varying more than this (std, mm; default 0.5)",
+    )
+    p.add_argument("--strict", action="store_true", help="exit with status 1 if any trial FAILs")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from ..calibration import QaSettings, qa_report
+    from ..errors import UsageError
+    from ..formats import read_trial
+    from .common import parse_channels, print_json
+
+    for opt, v in (
+        ("--rms-threshold", args.rms_threshold),
+        ("--max-speed", args.max_speed),
+        ("--rigidity", args.rigidity),
+    ):
+        if not v > 0:
+            raise UsageError(f"{opt}: must be positive, got {v}")
+    settings = QaSettings(
+        rms_threshold=args.rms_threshold,
+        max_speed_mm_s=args.max_speed,
+        rigidity_max_std_mm=args.rigidity,
+    )
+    reports = []
+    for path in args.trials:
+        rec = read_trial(path, layout=args.layout)
+        refs = (
+            None
+            if args.refs is None
+            else parse_channels(args.refs, rec.frames.n_channels, "--refs")
+        )
+        reports.append(qa_report(rec, ref_channels=refs, settings=settings))
+    if args.json:
+        dicts = [r.to_dict() for r in reports]
+        print_json(dicts[0] if len(dicts) == 1 else dicts)
+    else:
+        print("\n\n".join(r.to_text() for r in reports))
+    failed = any(r.status == "fail" for r in reports)
+    return 1 if args.strict and failed else 0

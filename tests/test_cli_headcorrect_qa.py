@@ -1,0 +1,210 @@
+"""``emacap headcorrect`` and ``emacap qa`` on real .pos files."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+from test_calibration_helpers import HEAD_POINTS, synth
+
+from emacap.cli.main import main
+from emacap.formats import read_pos, write_pos
+
+
+def _write(path: Path, s, mutate=None) -> Path:
+    data = s.recording.frames.to_pos_array()
+    if mutate is not None:
+        mutate(data)
+    write_pos(path, data, 250.0)
+    return path
+
+
+@pytest.fixture(scope="module")
+def files(tmp_path_factory) -> dict:
+    d = tmp_path_factory.mktemp("hc")
+    rest = synth(4.0, head_deg=0, head_mm=0, seed=1)
+    bite = synth(4.0, head_deg=10, head_mm=10, seed=2)
+    trial = synth(3.0, head_deg=30, head_mm=30, seed=3)
+    return {
+        "dir": d,
+        "rest": rest,
+        "trial": trial,
+        "ref": _write(d / "rest.pos", rest),
+        "bp": _write(d / "bite.pos", bite),
+        "in": _write(d / "trial.pos", trial),
+    }
+
+
+def _headcorrect(files: dict, out: Path, *extra: str) -> int:
+    """``emacap headcorrect`` of the moving trial against the rest reference."""
+    argv = ["headcorrect", str(files["in"]), "--refs", "11,12,13", "--reference"]
+    return main([*argv, str(files["ref"]), *extra, "-o", str(out)])
+
+
+def _one_line_error(capsys, code: int, argv: list[str], expected: int, match: str) -> None:
+    assert code == expected
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "Traceback" not in err, err
+    assert err.startswith(f"emacap {argv[0]}: error: ") and match in err, err
+
+
+def test_headcorrect_into_the_reference_frame(files, capsys) -> None:
+    out = files["dir"] / "out_head.pos"
+    code = _headcorrect(files, out)
+    assert code == 0
+    msg = capsys.readouterr().out
+    assert "in the head frame; 0 frames not correctable" in msg
+    pos = read_pos(out)
+    assert pos.header.fields["CoordinateFrame"] == "head"
+    assert pos.header.fields["HeadCorrectionRefs"] == "11,12,13"
+    rest, trial = files["rest"], files["trial"]
+    expected = trial.head @ rest.rotation[0].T + rest.translation[0]
+    got = np.asarray(pos.data[:, :, :3])
+    assert np.abs(got[75:-75, :13] - expected[75:-75, :13]).max() < 0.05
+    record = json.loads(out.with_suffix(".calibration.json").read_text())
+    assert record["filters"]["articulator_cutoff_hz"] == 20.0 and record["occlusal"] is None
+
+
+@pytest.mark.parametrize(
+    "mode, origin", [("occlusal", [HEAD_POINTS[10][0], 0, 0]), ("normpos", HEAD_POINTS[10])]
+)
+def test_headcorrect_into_the_occlusal_frame(files, capsys, mode: str, origin) -> None:
+    out = files["dir"] / f"out_{mode}.pos"
+    bp = ["--biteplate", str(files["bp"]), "--bp", "14,15,16"]
+    code = _headcorrect(files, out, *bp, "--mode", mode, "--json")
+    assert code == 0
+    record = json.loads(capsys.readouterr().out)
+    assert record["frame"] == mode and record["occlusal"]["mode"] == mode
+    got = np.asarray(read_pos(out).data[:, :13, :3])
+    expected = files["trial"].head[:, :13] - np.asarray(origin)
+    assert np.abs(got[75:-75] - expected[75:-75]).max() < 0.05  # past the filters' edge transients
+
+
+def test_headcorrect_unfiltered_is_exact(files, capsys) -> None:
+    out = files["dir"] / "raw.pos"
+    assert _headcorrect(files, out, "--no-filter") == 0
+    capsys.readouterr()
+    rest, trial = files["rest"], files["trial"]
+    expected = trial.head @ rest.rotation[0].T + rest.translation[0]
+    assert np.abs(np.asarray(read_pos(out).data[:, :, :3]) - expected).max() < 2e-3
+
+
+@pytest.mark.parametrize(
+    "extra, expected, match",
+    [
+        (["--refs", "11,12,17"], 2, "--refs: channel 17 out of range 1..16"),
+        (["--refs", "11,12"], 2, "--refs: 2 reference channels given, at least 3 needed"),
+        (["--refs", "11,x,13"], 2, "--refs: 'x' is not a channel number"),
+        (["--refs", "11,12,13", "--biteplate", "BP"], 2, "--biteplate and --bp go together"),
+        (["--refs", "11,12,13", "--bp", "14,15,16"], 2, "--biteplate and --bp go together"),
+        (
+            ["--refs", "11,12,13", "--biteplate", "BP", "--bp", "14,15,99"],
+            2,
+            "--bp: channel 99 out of range 1..16",
+        ),
+    ],
+)
+def test_headcorrect_bad_options(files, capsys, extra, expected: int, match: str) -> None:
+    extra = [str(files["bp"]) if a == "BP" else a for a in extra]
+    argv = [
+        "headcorrect",
+        str(files["in"]),
+        "--reference",
+        str(files["ref"]),
+        *extra,
+        "-o",
+        str(files["dir"] / "bad.pos"),
+    ]
+    _one_line_error(capsys, main(argv), argv, expected, match)
+
+
+def test_headcorrect_bad_reference_and_biteplate_files(files, capsys) -> None:
+    d = files["dir"]
+
+    def collinear(data: np.ndarray) -> None:
+        data[:, 11, :3] = 0.5 * (data[:, 10, :3] + data[:, 12, :3])
+
+    def untracked(c: int):
+        def f(data: np.ndarray) -> None:
+            data[:, c, :3] = np.nan
+
+        return f
+
+    cases = [
+        (["--reference", str(_write(d / "col.pos", files["rest"], collinear))], "collinear"),
+        (
+            ["--reference", str(_write(d / "nan.pos", files["rest"], untracked(11)))],
+            "only 0 frames with all references tracked",
+        ),
+        (
+            [
+                "--reference",
+                str(files["ref"]),
+                "--biteplate",
+                str(_write(d / "bpnan.pos", files["rest"], untracked(14))),
+                "--bp",
+                "14,15,16",
+            ],
+            "biteplate left sensor (channel 15): tracked in only 0 frames",
+        ),
+    ]
+    for extra, match in cases:
+        argv = [
+            "headcorrect",
+            str(files["in"]),
+            "--refs",
+            "11,12,13",
+            *extra,
+            "-o",
+            str(d / "bad.pos"),
+        ]
+        _one_line_error(capsys, main(argv), argv, 1, match)
+    argv = [
+        "headcorrect",
+        str(d / "missing.pos"),
+        "--refs",
+        "11,12,13",
+        "--reference",
+        str(files["ref"]),
+        "-o",
+        str(d / "bad.pos"),
+    ]
+    _one_line_error(capsys, main(argv), argv, 1, "missing.pos")
+
+
+def test_qa_text_json_and_strict(files, capsys) -> None:
+    assert main(["qa", str(files["in"]), "--layout", "medina2022"]) == 0
+    text = capsys.readouterr().out
+    assert text.startswith(f"QA {files['in']}: OK") and "TT anterior of TB" in text
+    swapped = _write(
+        files["dir"] / "swapped.pos",
+        files["trial"],
+        lambda a: a.__setitem__((slice(None), [0, 4]), a[:, [4, 0]]),
+    )
+    argv = ["qa", str(files["in"]), str(swapped), "--layout", "medina2022", "--json"]
+    assert main(argv) == 0
+    reports = json.loads(capsys.readouterr().out)
+    assert [r["status"] for r in reports] == ["ok", "fail"]
+    assert main([*argv, "--strict"]) == 1
+    capsys.readouterr()
+
+
+def test_qa_without_layout_uses_given_refs(files, capsys) -> None:
+    assert main(["qa", str(files["in"]), "--refs", "11,12,13", "--json"]) == 0
+    rep = json.loads(capsys.readouterr().out)
+    assert [p["a"] for p in rep["rigidity"]] == ["Ch11", "Ch11", "Ch12"] and rep["anatomy"] == []
+
+
+@pytest.mark.parametrize(
+    "extra, expected, match",
+    [
+        (["--refs", "11,12,40"], 2, "--refs: channel 40 out of range 1..16"),
+        (["--rigidity", "0"], 2, "--rigidity: must be positive"),
+        (["--layout", "nosuchlayout"], 2, "no built-in layout 'nosuchlayout'"),
+    ],
+)
+def test_qa_bad_options(files, capsys, extra, expected: int, match: str) -> None:
+    argv = ["qa", str(files["in"]), *extra]
+    _one_line_error(capsys, main(argv), argv, expected, match)
