@@ -50,8 +50,9 @@ def test_check_json_matches_ground_truth(trial_files, capsys):
 def test_start_offset_resolves_a_late_start(trial_files, capsys):
     # audio starts 2.6 s before the EMA: the start-together guess is 2.6 pulses off
     tr, pos, wav = trial_files(offset_s=2.6)
-    assert main(["sync", "check", "--pos", pos, "--wav", wav, "--start-offset", "2.5",
-                 "--json"]) == 0  # fmt: skip
+    assert (
+        main(["sync", "check", "--pos", pos, "--wav", wav, "--start-offset", "2.5", "--json"]) == 0
+    )
     d = json.loads(capsys.readouterr().out)
     assert abs(d["quality"]["offset_s"] - 2.6) < 1e-5
 

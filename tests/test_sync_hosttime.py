@@ -44,8 +44,13 @@ def test_audio_overflow_splits_the_segment():
     # 0.1 s of audio is lost at block 1000 (10 s): later stored samples are 4800 early
     lost = 10
     kept = blocks[:1000] + blocks[1000 + lost :]
-    kept[1000] = AudioBlock(kept[1000].first_sample, kept[1000].samples, 48000.0,
-                            host_time_ns=kept[1000].host_time_ns, overflow=True)  # fmt: skip
+    kept[1000] = AudioBlock(
+        kept[1000].first_sample,
+        kept[1000].samples,
+        48000.0,
+        host_time_ns=kept[1000].host_time_ns,
+        overflow=True,
+    )
     fs = HostStamps.from_frames(tr.frames)
     au = HostStamps.from_audio_blocks(kept)
     fits = fit_host_time(fs, au, (0, len(tr.truth)))

@@ -108,9 +108,15 @@ def make_trial(
     rises = (offset_s + ks / RATE * scale) * AUDIO_RATE
     keep = ~np.isin((ks + first_seq) // period, drop_pulses)
     sync = pulse_train(
-        n_audio, rises[keep], 0.001 * AUDIO_RATE, amplitude=amplitude, noise=noise, dc=dc,
-        polarity=polarity, seed=seed,
-    )  # fmt: skip
+        n_audio,
+        rises[keep],
+        0.001 * AUDIO_RATE,
+        amplitude=amplitude,
+        noise=noise,
+        dc=dc,
+        polarity=polarity,
+        seed=seed,
+    )
     audio = np.stack([np.zeros(n_audio), sync], axis=1).astype(np.float32)
     flags = np.zeros(n_frames, np.uint16)
     if sync_flags:

@@ -204,7 +204,9 @@ def synchronize(
         planned: list[tuple[int, int]] = []
         for lo, hi in ranges:
             sel = (seq >= lo) & (seq < hi)
-            sub = HostStamps(frame_stamps.counter[sel], frame_stamps.host_ns[sel], np.zeros(0, np.int64))
+            sub = HostStamps(
+                frame_stamps.counter[sel], frame_stamps.host_ns[sel], np.zeros(0, np.int64)
+            )
             try:
                 fits = fit_host_time(sub, audio_stamps, (lo, hi))
             except SyncError as e:

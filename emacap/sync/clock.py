@@ -154,9 +154,13 @@ class ClockModel:
     ) -> ClockModel:
         """No drift; frame ``seq_start`` at audio position ``offset`` (the "start together" guess)."""
         return cls.linear(
-            offset, audio_rate_hz / frame_rate_hz, frame_rate_hz, audio_rate_hz, seq_start,
+            offset,
+            audio_rate_hz / frame_rate_hz,
+            frame_rate_hz,
+            audio_rate_hz,
+            seq_start,
             method="nominal",
-        )  # fmt: skip
+        )
 
     # --- properties -----------------------------------------------------
     @property
