@@ -16,6 +16,7 @@ import numpy as np
 import pytest
 
 from emacap.errors import DeviceNotAvailableError, UsageError
+from emacap.model import AudioBlock
 
 pytestmark = pytest.mark.skipif(not os.environ.get("EMACAP_JACK"),
                                 reason="needs a JACK server (EMACAP_JACK=1, see run-tests.sh)")
@@ -59,8 +60,8 @@ def _jack_ports() -> tuple[list[str], list[str]]:
     return sorted(p for p in mine if ":out_" in p), sorted(p for p in mine if ":in_" in p)
 
 
-def _collect(cap, n_samples: int):
-    blocks = []
+def _collect(cap, n_samples: int) -> list[AudioBlock]:
+    blocks: list[AudioBlock] = []
     while sum(len(b) for b in blocks) < n_samples:
         b = cap.read(timeout=2.0)
         assert b is not None, "no audio from JACK"
