@@ -67,7 +67,7 @@ class P:
 #: Time constant (s) of the critically damped dynamics per parameter: the tongue
 #: tip and lips are quicker than the tongue body, which is quicker than the jaw.
 TIME_CONSTANTS_S: tuple[float, ...] = (
-    0.026, 0.024, 0.024, 0.02, 0.02, 0.02, 0.016, 0.02, 0.03, 0.03, 0.03,
+    0.026, 0.024, 0.024, 0.024, 0.024, 0.02, 0.013, 0.016, 0.022, 0.022, 0.03,
     0.006, 0.006, 0.01, 0.012, 0.04, 0.05,
 )  # fmt: skip
 
@@ -118,21 +118,21 @@ PHONES: tuple[Phone, ...] = (
     _v("U", 0.08, 2, jaw=3.0, tdx=-3, tdz=3, pro=3, spr=-2),
     _v("@", 0.06, 10, jaw=4.0),
     _v("3", 0.11, 3, jaw=4.0, tdx=-2, tdz=2, ttx=-6, ttz=6, pro=2),
-    _c("p", 0.09, 4, 0.0, jaw=3.0, llz=9, ulz=-3),
-    _c("b", 0.07, 4, 0.6, jaw=3.0, llz=9, ulz=-3),
-    _c("m", 0.07, 5, 1.0, jaw=3.0, llz=9, ulz=-3, nasal=1.0),
+    _c("p", 0.09, 4, 0.0, jaw=3.0, llz=10, ulz=-4),
+    _c("b", 0.07, 4, 0.6, jaw=3.0, llz=10, ulz=-4),
+    _c("m", 0.07, 5, 1.0, jaw=3.0, llz=10, ulz=-4, nasal=1.0),
     _c("f", 0.10, 3, 0.0, jaw=2.5, llz=6, pro=-2, ulz=1.5, fric=0.5, ffreq=7.0),
     _c("v", 0.07, 3, 1.0, jaw=2.5, llz=6, pro=-2, ulz=1.5, fric=0.3, ffreq=7.0),
     _c("T", 0.09, 1, 0.0, jaw=3.0, ttx=11, ttz=4, fric=0.35, ffreq=7.5),
     _c("D", 0.05, 5, 1.0, jaw=3.0, ttx=10, ttz=4, fric=0.2, ffreq=7.5),
-    _c("t", 0.07, 10, 0.0, jaw=2.0, ttx=6, ttz=13),
-    _c("d", 0.06, 6, 0.6, jaw=2.0, ttx=6, ttz=13),
-    _c("n", 0.06, 9, 1.0, jaw=2.5, ttx=6, ttz=13, nasal=1.0),
-    _c("s", 0.11, 9, 0.0, jaw=1.5, ttx=7, ttz=10, lat=3, fric=1.0, ffreq=6.0),
-    _c("z", 0.08, 4, 1.0, jaw=1.5, ttx=7, ttz=10, lat=3, fric=0.7, ffreq=6.0),
+    _c("t", 0.07, 10, 0.0, jaw=2.0, ttx=6, ttz=10),
+    _c("d", 0.06, 6, 0.6, jaw=2.0, ttx=6, ttz=10),
+    _c("n", 0.06, 9, 1.0, jaw=2.5, ttx=6, ttz=10, nasal=1.0),
+    _c("s", 0.11, 9, 0.0, jaw=1.5, ttx=7, ttz=8, lat=3, fric=1.0, ffreq=6.0),
+    _c("z", 0.08, 4, 1.0, jaw=1.5, ttx=7, ttz=8, lat=3, fric=0.7, ffreq=6.0),
     _c("S", 0.11, 2, 0.0, jaw=2.0, ttx=2, ttz=9, pro=4, fric=1.0, ffreq=3.2),
-    _c("tS", 0.12, 1, 0.0, jaw=2.0, ttx=3, ttz=13, pro=4, fric=0.8, ffreq=3.5),
-    _c("l", 0.07, 6, 1.0, jaw=3.0, ttx=6, ttz=12, lat=-3),
+    _c("tS", 0.12, 1, 0.0, jaw=2.0, ttx=3, ttz=10, pro=4, fric=0.8, ffreq=3.5),
+    _c("l", 0.07, 6, 1.0, jaw=3.0, ttx=6, ttz=9, lat=-3),
     _c("r", 0.07, 6, 1.0, jaw=3.0, tdx=-3, ttx=-4, ttz=6, pro=3),
     _c("w", 0.07, 3, 1.0, tdx=-4, tdz=5, llz=3, pro=7, spr=-5),
     _c("j", 0.06, 2, 1.0, tdx=7, tdz=9, ttx=2, ttz=4),
@@ -306,7 +306,7 @@ ALIASES: dict[str, str] = {
 _BITEPLATE = ("BPF", "BPL", "BPR")
 
 _JAW_PIVOT = np.array([-80.0, 0.0, 18.0])  # temporomandibular joint (midline projection)
-_JAW_PROTRUSION = 0.35  # mm of jaw protrusion per mm of lip protrusion (rounding, /S/)
+_JAW_PROTRUSION = 0.6  # mm of jaw protrusion per mm of lip protrusion (rounding, /S/)
 _TONGUE = ("TD", "TB", "BR", "BL", "TT")
 # Share of the jaw's displacement each soft-tissue sensor is carried along with.
 _JAW_COUPLING = {"TD": 0.5, "TB": 0.65, "BR": 0.65, "BL": 0.65, "TT": 0.8, "LL": 0.85}

@@ -235,7 +235,10 @@ class SimConfig:
                 f"(must be > {-1000.0 / self.rate_hz:g})",
             )
         if self.faults.loose_sensor is not None:
-            self.layout.index(self.faults.loose_sensor.channel)  # raises UsageError if unknown
+            try:
+                self.layout.index(self.faults.loose_sensor.channel)
+            except UsageError as e:
+                raise UsageError(f"loose_sensor.channel: {e}") from None
 
     @property
     def period_frames(self) -> int:

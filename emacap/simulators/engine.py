@@ -177,6 +177,18 @@ class EmaSimulator:
     config:
         The simulation; see :class:`SimConfig`.
 
+    Attributes
+    ----------
+    config : SimConfig
+    layout : SensorLayout
+        ``config.layout``.
+    rate_hz, audio_rate_hz : float
+        Frame and audio rates, Hz.
+    clock : DeviceClock
+        Frame ↔ audio-time map (:mod:`emacap.simulators.clock`).
+    rest_rotation, rest_translation
+        The head's rest pose in the device (``(3, 3)``, ``(3,)`` mm).
+
     Notes
     -----
     ``next_frames`` and ``next_audio`` are independent streams on the same
@@ -188,6 +200,9 @@ class EmaSimulator:
     def __init__(self, config: SimConfig | None = None) -> None:
         self.config = config if config is not None else SimConfig()
         cfg = self.config
+        self.layout: SensorLayout = cfg.layout
+        self.rate_hz = float(cfg.rate_hz)
+        self.audio_rate_hz = float(cfg.audio_rate_hz)
         self.clock = DeviceClock(cfg)
         self._channels = _Channels(cfg)
         self._motion = MotionStream(cfg)
@@ -208,18 +223,6 @@ class EmaSimulator:
         self._truth_cache: GroundTruth | None = None
 
     # --- public ----------------------------------------------------------
-    @property
-    def layout(self) -> SensorLayout:
-        return self.config.layout
-
-    @property
-    def rate_hz(self) -> float:
-        return float(self.config.rate_hz)
-
-    @property
-    def audio_rate_hz(self) -> float:
-        return float(self.config.audio_rate_hz)
-
     def next_frames(self, n: int) -> FrameBlock:
         """The next ``n`` delivered frames (dropped frames are skipped, so seq may jump)."""
         if n < 0:

@@ -1,0 +1,277 @@
+"""``emacap simulate``: write a simulated AG501-style session, or serve a live simulator.
+
+Files (``--out DIR``), per trial ``NNNN`` (from 0001):
+
+* ``NNNN.pos``: AG501 V003 positions (device frame), with the header extras
+  ``ChannelNames``, ``Generator`` and ``Seed``; sample index = seq (frames lost
+  by ``--drop-frames`` are NaN rows);
+* ``NNNN.wav``: 2-channel 16-bit audio, speech on channel 1, sync pulses on 2;
+* ``NNNN.truth.npz``: the ground truth (:class:`emacap.simulators.GroundTruth`);
+
+plus ``layout.toml`` and ``session.json`` (layout, simulator configuration,
+per-trial ground-truth summary). Trial ``i`` (0-based) uses seed ``SEED + i``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+from pathlib import Path
+from typing import Any
+
+from .. import __version__
+from ..errors import DeviceNotAvailableError, UsageError
+
+NAME = "simulate"
+DEFAULT_SECONDS = 10.0
+
+
+def register(subparsers: Any) -> None:
+    p = subparsers.add_parser(
+        NAME,
+        help="write a simulated session (.pos + .wav + ground truth) or serve a simulator",
+        description="Simulate an AG501-style articulograph with speech-like articulation, "
+        "head motion, 48 kHz audio with sync pulses, a drifting device clock and injected "
+        "faults. Writes NNNN.pos, NNNN.wav and NNNN.truth.npz per trial plus session.json "
+        "to --out, or streams live frames with --serve.",
+    )
+    out = p.add_argument_group("output")
+    out.add_argument("--out", metavar="DIR", help="session folder to write")
+    out.add_argument("--trials", type=int, default=1, metavar="N", help="trials (default 1)")
+    out.add_argument(
+        "--seconds",
+        type=float,
+        metavar="S",
+        help=f"seconds per trial (default {DEFAULT_SECONDS:g}); with --serve: serve this long",
+    )
+    out.add_argument("--force", action="store_true", help="overwrite trials already in --out")
+    out.add_argument("--json", action="store_true", help="print the session manifest as JSON")
+    out.add_argument(
+        "--serve",
+        metavar="URL",
+        help="serve live frames instead: tcp://HOST:PORT, pty or usb (EMA1 protocol)",
+    )
+
+    sim = p.add_argument_group("simulated device")
+    sim.add_argument("--seed", type=int, default=0, metavar="K", help="random seed (default 0)")
+    sim.add_argument("--rate", type=float, default=250.0, metavar="HZ", help="frame rate, 100-1250")
+    sim.add_argument(
+        "--layout", default="medina2022", metavar="LAYOUT", help="built-in name or .toml/.json"
+    )
+    sim.add_argument("--noise-mm", type=float, default=0.15, metavar="X", help="sensor noise σ, mm")
+    sim.add_argument("--no-head-motion", action="store_true", help="keep the head still")
+    sim.add_argument("--head-max-deg", type=float, default=10.0, metavar="X", help="nod bound, °")
+    sim.add_argument("--head-max-mm", type=float, default=10.0, metavar="X", help="nod bound, mm")
+    sim.add_argument("--no-speech", action="store_true", help="rest posture, silent audio")
+    sim.add_argument(
+        "--biteplate", action="store_true", help="biteplate sensors on the unused channels"
+    )
+
+    clk = p.add_argument_group("clock and sync")
+    clk.add_argument("--drift-ppm", type=float, default=0.0, metavar="X", help="clock drift, ppm")
+    clk.add_argument(
+        "--offset-ms", type=float, default=0.0, metavar="X", help="audio time of frame 0, ms"
+    )
+    clk.add_argument(
+        "--pulse-period", type=int, metavar="FRAMES", help="frames per sync pulse (default: rate)"
+    )
+    clk.add_argument(
+        "--sync-noise", type=float, default=0.0, metavar="X", help="noise σ on the sync channel"
+    )
+
+    flt = p.add_argument_group("faults")
+    flt.add_argument(
+        "--dropout-rate", type=float, default=0.0, metavar="X", help="per sensor-frame burst start"
+    )
+    flt.add_argument(
+        "--dropout-mode", choices=("nan", "rms"), default="nan", help="NaN or high-rms dropouts"
+    )
+    flt.add_argument(
+        "--drop-frames", type=float, default=0.0, metavar="X", help="per-frame chance of loss"
+    )
+    flt.add_argument(
+        "--loose", metavar="SENSOR:AT_S:MM", help="a sensor comes loose at AT_S s, moving MM mm"
+    )
+    flt.add_argument(
+        "--clock-jump", metavar="AT_S:MS", help="the device clock slips MS ms at AT_S s"
+    )
+    flt.add_argument(
+        "--corrupt-bytes", type=float, default=0.0, metavar="X", help="(--serve) per-byte faults"
+    )
+    flt.add_argument(
+        "--disconnect-every", type=float, metavar="S", help="(--serve) drop the link every S s"
+    )
+    p.set_defaults(func=run)
+
+
+def _fields(text: str, option: str, kinds: tuple[type, ...], usage: str) -> list[Any]:
+    parts = text.split(":")
+    if len(parts) != len(kinds):
+        raise UsageError(f"{option}: {text!r} is not {usage}")
+    try:
+        return [k(v) for k, v in zip(kinds, parts, strict=True)]
+    except ValueError:
+        raise UsageError(f"{option}: {text!r} is not {usage}") from None
+
+
+def build_config(args: argparse.Namespace, seed: int | None = None) -> Any:
+    """The :class:`~emacap.simulators.SimConfig` the options describe."""
+    from ..model import SensorLayout
+    from ..simulators.config import ClockJump, FaultConfig, LooseSensor, SimConfig
+
+    loose = None
+    if args.loose:
+        name, at_s, mm = _fields(args.loose, "--loose", (str, float, float), "SENSOR:AT_S:MM")
+        loose = LooseSensor(name, at_s, mm)
+    jump = None
+    if args.clock_jump:
+        at_s, ms = _fields(args.clock_jump, "--clock-jump", (float, float), "AT_S:MS")
+        jump = ClockJump(at_s, ms)
+    faults = FaultConfig(
+        dropout_rate=args.dropout_rate,
+        dropout_mode=args.dropout_mode,
+        loose_sensor=loose,
+        dropped_frame_rate=args.drop_frames,
+        corrupt_byte_rate=args.corrupt_bytes,
+        disconnect_every_s=args.disconnect_every,
+        clock_jump=jump,
+    )
+    return SimConfig(
+        seed=args.seed if seed is None else seed,
+        rate_hz=args.rate,
+        layout=SensorLayout.load(args.layout),
+        noise_mm=args.noise_mm,
+        head_motion=not args.no_head_motion,
+        head_max_deg=args.head_max_deg,
+        head_max_mm=args.head_max_mm,
+        clock_offset_s=args.offset_ms * 1e-3,
+        clock_drift_ppm=args.drift_ppm,
+        pulse_period=args.pulse_period,
+        sync_noise=args.sync_noise,
+        speech=not args.no_speech,
+        biteplate=args.biteplate,
+        faults=faults,
+    )
+
+
+def _option_error(e: UsageError) -> UsageError:
+    """Name the command-line option for a SimConfig field error."""
+    names = {
+        "rate_hz": "--rate", "noise_mm": "--noise-mm", "head_max_deg": "--head-max-deg",
+        "head_max_mm": "--head-max-mm", "clock_offset_s": "--offset-ms",
+        "clock_drift_ppm": "--drift-ppm", "pulse_period": "--pulse-period",
+        "sync_noise": "--sync-noise", "seed": "--seed", "faults.dropout_rate": "--dropout-rate",
+        "faults.dropped_frame_rate": "--drop-frames", "faults.corrupt_byte_rate": "--corrupt-bytes",
+        "faults.disconnect_every_s": "--disconnect-every", "loose_sensor": "--loose",
+        "clock_jump": "--clock-jump",
+    }  # fmt: skip
+    msg = str(e)
+    field_name = msg.split(":", 1)[0]
+    for key in sorted(names, key=len, reverse=True):
+        if field_name == key or field_name.startswith(key + "."):
+            return UsageError(f"{names[key]} ({field_name}):{msg.split(':', 1)[1]}")
+    return e
+
+
+def run(args: argparse.Namespace) -> int:
+    try:
+        config = build_config(args)
+    except UsageError as e:
+        raise _option_error(e) from None
+    if args.serve:
+        return _serve(args, config)
+    if not args.out:
+        raise UsageError("--out: a session folder is required (or --serve URL)")
+    if args.trials < 1:
+        raise UsageError(f"--trials: {args.trials} is not a number of trials >= 1")
+    seconds = DEFAULT_SECONDS if args.seconds is None else args.seconds
+    if not seconds > 0:
+        raise UsageError(f"--seconds: {seconds:g} is not a positive duration")
+    manifest = write_session(Path(args.out), config, args.trials, seconds, force=args.force)
+    if args.json:
+        from .common import print_json
+
+        print_json(manifest)
+    else:
+        n = manifest["trials"]
+        print(f"wrote {len(n)} trial(s) of {seconds:g} s to {args.out}")
+    return 0
+
+
+def _serve(args: argparse.Namespace, config: Any) -> int:
+    try:
+        from ..simulators import servers
+    except ImportError:
+        raise DeviceNotAvailableError("serving needs emacap.simulators.servers") from None
+    from ..simulators import EmaSimulator
+
+    return int(servers.serve(args.serve, EmaSimulator(config), args))
+
+
+def write_session(
+    out: Path, config: Any, trials: int, seconds: float, *, force: bool = False
+) -> dict[str, Any]:
+    """Simulate ``trials`` trials into ``out``; returns the manifest (also ``session.json``).
+
+    Trial ``i`` uses ``config`` with seed ``config.seed + i``.
+    """
+    from ..formats.pos import write_pos
+    from ..formats.wav import write_wav
+    from ..simulators import simulate_trial
+    from .common import progress, to_jsonable
+
+    out.mkdir(parents=True, exist_ok=True)
+    stems = [f"{i + 1:04d}" for i in range(trials)]
+    existing = [s for s in stems if (out / f"{s}.pos").exists()]
+    if existing and not force:
+        raise UsageError(f"--out: {out} already has trial {existing[0]}.pos (use --force)")
+    config.layout.save(out / "layout.toml")
+    entries = []
+    for i, stem in enumerate(progress(stems, total=trials, desc="trials")):
+        cfg = config.replace(seed=config.seed + i)
+        rec, truth = simulate_trial(cfg, seconds)
+        assert rec.audio is not None  # simulate_trial always makes audio
+        extra = {
+            "ChannelNames": ",".join(cfg.layout.names),
+            "Generator": f"emacap {__version__} simulate",
+            "Seed": str(cfg.seed),
+        }
+        write_pos(out / f"{stem}.pos", _seq_indexed(rec.frames), cfg.rate_hz, version="V003",
+                  extra_fields=extra)  # fmt: skip
+        write_wav(out / f"{stem}.wav", rec.audio, cfg.audio_rate_hz)
+        truth.save(out / f"{stem}.truth.npz")
+        entries.append(
+            {
+                "trial": stem,
+                "pos": f"{stem}.pos",
+                "wav": f"{stem}.wav",
+                "truth": f"{stem}.truth.npz",
+                "seed": cfg.seed,
+                "seconds": seconds,
+                "truth_summary": truth.summary(),
+            }
+        )
+    manifest = {
+        "generator": f"emacap {__version__} simulate",
+        "layout": config.layout.to_dict(),
+        "config": {k: v for k, v in config.to_dict().items() if k != "layout"},
+        "sync_channel": 2,
+        "trials": entries,
+    }
+    tmp = out / "session.json.tmp"
+    tmp.write_text(json.dumps(to_jsonable(manifest), indent=2) + "\n", "utf-8")
+    os.replace(tmp, out / "session.json")
+    return manifest
+
+
+def _seq_indexed(frames: Any) -> Any:
+    """``.pos`` samples (n, ch, 7) with sample index = seq: lost frames become NaN rows."""
+    import numpy as np
+
+    data = frames.to_pos_array()
+    if len(frames) == 0 or (frames.seq[0] == 0 and frames.seq[-1] + 1 == len(frames)):
+        return data
+    full = np.full((int(frames.seq[-1]) + 1, data.shape[1], 7), np.nan, np.float32)
+    full[frames.seq] = data
+    return full

@@ -1,0 +1,105 @@
+"""``emacap simulate``: session folders, manifest, truth files, options and errors."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from emacap.cli.main import main
+from emacap.formats.pos import read_pos
+from emacap.formats.trial import list_trials, read_trial
+from emacap.simulators import GroundTruth
+
+
+def test_writes_a_session(tmp_path, capsys) -> None:
+    out = tmp_path / "sess"
+    rc = main(
+        ["simulate", "--out", str(out), "--trials", "2", "--seconds", "1.5", "--seed", "4",
+         "--rate", "200", "--drift-ppm", "120", "--offset-ms", "12.5", "--json"]
+    )  # fmt: skip
+    assert rc == 0
+    manifest = json.loads(capsys.readouterr().out)
+    assert json.loads((out / "session.json").read_text()) == manifest
+    assert [t["trial"] for t in manifest["trials"]] == ["0001", "0002"]
+    assert [t["seed"] for t in manifest["trials"]] == [4, 5]
+    assert manifest["config"]["clock_drift_ppm"] == 120.0
+    assert manifest["layout"]["name"] == "medina2022"
+    assert [p.name for p in list_trials(out)] == ["0001.pos", "0002.pos"]
+
+    pos = read_pos(out / "0001.pos")
+    assert (pos.header.version, pos.rate_hz, pos.n_samples) == ("V003", 200.0, 300)
+    assert pos.header.fields["ChannelNames"].split(",")[:3] == ["TD", "TB", "BR"]
+    rec = read_trial(out / "0001")
+    assert rec.layout.names[10:13] == ["UI", "LMA", "RMA"]  # from layout.toml
+    assert rec.audio is not None and rec.audio.shape == (72000, 2) and rec.audio_rate_hz == 48000
+    truth = GroundTruth.load(out / "0001.truth.npz")
+    assert len(truth) == 300
+    expected = (0.0125 + np.arange(300) / 200 * (1 + 120e-6)) * 48000
+    assert np.allclose(truth.audio_position, expected, atol=1e-6)
+    # The files hold what the truth says, up to noise (and 16-bit audio).
+    err = np.asarray(rec.frames.positions) - truth.positions_device()
+    worn = rec.layout.articulators + rec.layout.references
+    assert np.nanstd(err[:, worn]) == pytest.approx(0.15, rel=0.1)
+    sync = rec.audio[:, 1].astype(np.float64)
+    i = np.flatnonzero((sync[:-1] < 0.4) & (sync[1:] >= 0.4))
+    edges = i + (0.4 - sync[i]) / (sync[i + 1] - sync[i])
+    assert np.abs(edges - truth.audio_position[[0, 200]]).max() < 0.01
+    assert manifest["trials"][0]["truth_summary"]["frames"] == 300
+
+
+def test_dropped_frames_become_nan_rows(tmp_path, capsys) -> None:
+    out = tmp_path / "s"
+    rc = main(["simulate", "--out", str(out), "--seconds", "2", "--drop-frames", "0.05",
+               "--loose", "LMA:0.5:3", "--clock-jump", "1:2"])  # fmt: skip
+    assert rc == 0
+    assert "wrote 1 trial(s)" in capsys.readouterr().out
+    truth = GroundTruth.load(out / "0001.truth.npz")
+    frames = read_pos(out / "0001.pos").frames()
+    assert len(frames) == truth.seq[-1] + 1
+    lost = np.setdiff1d(np.arange(len(frames)), truth.seq)
+    assert len(lost) > 0 and np.isnan(np.asarray(frames.positions)[lost]).all()
+    kinds = {e.kind for e in truth.events}
+    assert {"dropped_frame", "loose_sensor", "clock_jump"} <= kinds
+
+
+def test_refuses_to_overwrite(tmp_path, capsys) -> None:
+    args = ["simulate", "--out", str(tmp_path), "--seconds", "0.5"]
+    assert main(args) == 0
+    capsys.readouterr()
+    assert main(args) == 2
+    err = capsys.readouterr().err
+    assert "--force" in err and "Traceback" not in err
+    assert main([*args, "--force"]) == 0
+
+
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (["--rate", "2000"], "--rate"),
+        (["--loose", "LMA:x:3"], "--loose"),
+        (["--loose", "XX:1:3"], "--loose"),
+        (["--clock-jump", "1"], "--clock-jump"),
+        (["--drop-frames", "2"], "--drop-frames"),
+        (["--trials", "0"], "--trials"),
+        (["--seconds", "-1"], "--seconds"),
+    ],
+)
+def test_bad_options_are_one_line_errors(tmp_path, capsys, argv, message) -> None:
+    rc = main(["simulate", "--out", str(tmp_path / "o"), *argv])
+    assert rc == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("emacap simulate: error:") and message in err
+    assert len(err.splitlines()) == 1
+
+
+def test_out_is_required(capsys) -> None:
+    assert main(["simulate"]) == 2
+    assert "--out" in capsys.readouterr().err
+
+
+def test_serve_runs_the_servers_module(capsys) -> None:
+    rc = main(["simulate", "--serve", "tcp://127.0.0.1:0", "--seconds", "0.3", "--seed", "1"])
+    assert rc == 0
+    assert "serving EMA1 (16 channels, 250 Hz)" in capsys.readouterr().out
