@@ -6,6 +6,7 @@ from __future__ import annotations
 import socket
 import struct
 import threading
+import time
 
 import numpy as np
 import pytest
@@ -184,7 +185,15 @@ class Ramp:
         d[:, :, 3], d[:, :, 4], d[:, :, 5] = 30.0, 10.0, 2.0
         d[:, 1, :3] = np.nan
         self.i += n
-        return FrameBlock.from_pos_array(d)
+        return FrameBlock.from_pos_array(d, first_seq=self.i - n)
+
+
+def _wait_for(condition, seconds: float = 5.0) -> None:
+    """Poll ``condition`` (a server thread's progress) until true; fail after ``seconds``."""
+    deadline = time.monotonic() + seconds
+    while not condition():
+        assert time.monotonic() < deadline, "condition not reached"
+        time.sleep(0.01)
 
 
 def _read_frames(dev, n: int) -> tuple[FrameBlock, np.ndarray]:
@@ -205,6 +214,7 @@ def test_device_streams_simulated_frames():
             assert dev.info.model == "NDI Wave" and dev.info.n_channels == 4
             assert dev.info.rate_hz == 200 and dev.info.sensor_names == names
             fb, quats = _read_frames(dev, 60)
+        _wait_for(lambda: "BYE" in srv.commands)
         assert srv.commands == ["Version 1.0", "sendparameters", "streamframes frequency:200",
                                 "streamframes stop", "BYE"]
     x = fb.positions[:, 0, 0]
@@ -231,6 +241,34 @@ def test_device_copes_with_legacy_layout_garbage_and_drops():
     assert stats.bytes_skipped > 0 and stats.crc_errors == 0
     # positions are exact despite the damage around them
     np.testing.assert_array_equal(fb.positions[:, 0, 0], np.arange(len(fb), dtype=np.float32))
+
+
+def test_device_streams_the_software_articulograph():
+    from emacap.simulators import EmaSimulator, SimConfig
+
+    truth = EmaSimulator(SimConfig(seed=3, rate_hz=100)).next_frames(40)
+    with Rtc3dServer.from_simulator(seed=3, rate_hz=100, speed=5) as srv:
+        with open_device(srv.url) as dev:
+            assert dev.info.sensor_names == truth_names(truth.n_channels)
+            fb, quats = _read_frames(dev, 40)
+    fb = fb[:40]
+    np.testing.assert_array_equal(fb.seq, truth.seq)
+    np.testing.assert_array_equal(fb.positions, truth.positions)  # float32 travels exactly
+    tracked = truth.valid()
+    diff = np.abs(fb.angles - truth.angles)[tracked]
+    diff[:, 0] = np.minimum(diff[:, 0], 360 - diff[:, 0])
+    polar = np.abs(truth.angles[tracked][:, 1]) > 89  # azimuth undefined at the poles
+    assert diff[~polar].max() < 2e-3 and diff[:, 1].max() < 2e-3
+    np.testing.assert_array_equal(fb.rms[tracked], np.round(truth.rms[tracked]))
+    assert np.isnan(quats[~tracked]).all()
+
+
+def truth_names(n: int) -> list[str]:
+    from emacap.model import SensorLayout
+
+    names = SensorLayout.builtin("medina2022").names
+    assert len(names) == n
+    return names
 
 
 def test_device_reports_a_disconnect():

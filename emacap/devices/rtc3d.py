@@ -498,7 +498,8 @@ def quaternion_to_angles(q: np.ndarray) -> np.ndarray:
     uy = 2 * (y * z - w * x)
     uz = 1 - 2 * (x * x + y * y)
     phi = np.degrees(np.arctan2(uy, ux))
-    theta = np.degrees(np.arcsin(np.clip(uz, -1.0, 1.0)))
+    # atan2 rather than asin(u_z): well conditioned near the poles
+    theta = np.degrees(np.arctan2(uz, np.hypot(ux, uy)))
     return np.stack([phi, theta], axis=-1).astype(np.float32)
 
 

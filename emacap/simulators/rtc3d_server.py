@@ -3,14 +3,14 @@
 It answers the commands a client sends (``Version 1.0``, ``sendparameters``,
 ``sendcurrentframe``, ``streamframes frequency:N``, ``streamframes stop``,
 ``BYE``) and streams frames taken from any frame source: the software
-articulograph (:func:`simulator_source`) or a function that builds blocks
+articulograph (:meth:`Rtc3dServer.from_simulator`) or a function that builds blocks
 directly. Faults reproduce what real captures show: the legacy layout with a
 size field 4 short, garbage bytes between packets, dropped frames (seq gaps) and
 a disconnect.
 
 Example::
 
-    with Rtc3dServer(simulator_source(seed=1, rate_hz=100)) as server:
+    with Rtc3dServer.from_simulator(seed=1, rate_hz=100) as server:
         with open_device(f"ndiwave://127.0.0.1:{server.port}") as dev:
             block = dev.read(timeout=1)
 """
@@ -25,9 +25,8 @@ import threading
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from typing import Any
 from xml.sax.saxutils import escape
-
-import numpy as np
 
 from ..devices.rtc3d import (
     PacketType,
@@ -40,7 +39,7 @@ from ..devices.rtc3d import (
 from ..errors import UsageError
 from ..model import FrameBlock
 
-__all__ = ["Rtc3dFaults", "Rtc3dServer", "simulator_source", "parameters_xml"]
+__all__ = ["Rtc3dFaults", "Rtc3dServer", "parameters_xml"]
 
 log = logging.getLogger(__name__)
 
@@ -70,14 +69,6 @@ class Rtc3dFaults:
     garbage: bytes = b"\x00\x00\x01\x00\x00\x00\x00\x07garbage\xff\xfe"
     drop_every: int = 0
     disconnect_after: int = 0
-
-
-def simulator_source(seed: int = 0, rate_hz: float = 100.0) -> FrameSource:
-    """Frames from the software articulograph (:class:`emacap.simulators.EmaSimulator`)."""
-    from . import EmaSimulator, SimConfig  # type: ignore[attr-defined]
-
-    sim = EmaSimulator(SimConfig(seed=seed, rate_hz=rate_hz))
-    return sim.next_frames  # type: ignore[no-any-return]
 
 
 def parameters_xml(sensor_names: Sequence[str], rate_hz: float) -> str:
@@ -147,6 +138,17 @@ class Rtc3dServer:
         self.commands: list[str] = []
         self.connections = 0
 
+    @classmethod
+    def from_simulator(cls, seed: int = 0, rate_hz: float = 100.0, **kwargs: Any) -> Rtc3dServer:
+        """A server streaming the software articulograph, with its layout's sensor names.
+
+        The simulator's seq (with its own dropped frames) becomes the Wave's frame number.
+        """
+        from . import EmaSimulator, SimConfig
+
+        sim = EmaSimulator(SimConfig(seed=seed, rate_hz=rate_hz))
+        return cls(sim.next_frames, rate_hz=rate_hz, sensor_names=sim.layout.names, **kwargs)
+
     # --- lifecycle ---------------------------------------------------------
     def start(self) -> Rtc3dServer:
         self._thread = threading.Thread(target=self._serve, name="rtc3d-server", daemon=True)
@@ -185,19 +187,20 @@ class Rtc3dServer:
                 except OSError as e:  # the client went away
                     log.info("rtc3d server: connection ended: %s", e)
 
-    def _next_frame_bytes(self, seq: int) -> bytes:
+    def _next_frame_bytes(self, skipped: int) -> bytes:
+        """The next source frame, its seq moved on by the ``skipped`` frames dropped so far."""
         if self._first is not None:
             block, self._first = self._first, None
         else:
             block = self.source(1)
-        block = dataclasses.replace(block, seq=np.array([seq], np.int64))
+        block = dataclasses.replace(block, seq=block.seq + skipped)
         frame = encode_data_frame(block_to_frames(block, self.rate_hz))
         return _legacy_data_frame(frame) if self.faults.legacy_layout else frame
 
     def _session(self, conn: socket.socket) -> None:
         dec = Rtc3dDecoder("rtc3d-server")
         streaming_hz = 0.0
-        seq = 0
+        skipped = 0  # frame numbers left out by the drop fault
         next_t = time.monotonic()
         sent_here = 0
         f = self.faults
@@ -224,8 +227,7 @@ class Rtc3dServer:
                     xml = parameters_xml(self.sensor_names, self.rate_hz)
                     conn.sendall(encode_packet(PacketType.XML, xml.encode("ascii")))
                 elif words[0] == "sendcurrentframe":
-                    conn.sendall(self._next_frame_bytes(seq))
-                    seq += 1
+                    conn.sendall(self._next_frame_bytes(skipped))
                 elif words[0] == "streamframes":
                     if "stop" in words[1:]:
                         streaming_hz = 0.0
@@ -247,10 +249,9 @@ class Rtc3dServer:
                 if f.garbage_every and sent_here and sent_here % f.garbage_every == 0:
                     out += f.garbage
                 if f.drop_every and sent_here and sent_here % f.drop_every == 0:
-                    seq += 1
-                out += self._next_frame_bytes(seq)
+                    skipped += 1
+                out += self._next_frame_bytes(skipped)
                 conn.sendall(out)
-                seq += 1
                 sent_here += 1
                 self.frames_sent += 1
                 next_t += 1.0 / (streaming_hz * self.speed)
