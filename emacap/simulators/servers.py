@@ -46,6 +46,7 @@ log = logging.getLogger(__name__)
 
 _OUTAGE_S = 0.3  # how long a dropped link stays down
 _MAX_TICK_S = 0.004
+_AHEAD_S = 0.25  # keep at least this much rendered ahead of time
 
 
 class Simulator(Protocol):
@@ -89,6 +90,8 @@ class Ema1Responder:
         self.start_ns = time.monotonic_ns()
         self.made = 0
         self._commands = CommandReader()
+        self._ahead: list[FrameBlock] = []  # rendered, not yet due
+        self._ahead_n = 0
 
     def info(self) -> dict[str, Any]:
         layout = self.sim.layout
@@ -126,11 +129,31 @@ class Ema1Responder:
         n = int(elapsed * self.sim.rate_hz // 1e9) - self.made
         if n <= 0:
             return b"", 0
-        block = self.sim.next_frames(n)
+        block = self._take(n)
         self.made += n
         if not self.streaming:
             return b"", 0
         return encode_frames(block), len(block)
+
+    def prefetch(self) -> None:
+        """Render frames ahead, so rendering happens between frames, not when one is due.
+
+        Call right after sending: the simulator renders in blocks (several ms
+        each), which would otherwise delay the frame that triggered it.
+        """
+        low = max(1, round(self.sim.rate_hz * _AHEAD_S))
+        if self._ahead_n < low:
+            self._ahead.append(self.sim.next_frames(2 * low))
+            self._ahead_n += 2 * low
+
+    def _take(self, n: int) -> FrameBlock:
+        if self._ahead_n < n:
+            self._ahead.append(self.sim.next_frames(n - self._ahead_n))
+            self._ahead_n = n
+        block = self._ahead[0] if len(self._ahead) == 1 else FrameBlock.concat(self._ahead)
+        self._ahead = [block[n:]] if n < len(block) else []
+        self._ahead_n = len(block) - n
+        return block[:n]
 
 
 class _Link(ABC):
@@ -189,6 +212,7 @@ class Ema1Server(ABC):
 
     def start(self) -> Ema1Server:
         self._bind()
+        self.responder.prefetch()  # the first render is the slowest: not on the clock
         self.responder.start_ns = time.monotonic_ns()
         self._thread = threading.Thread(target=self._run, name=type(self).__name__, daemon=True)
         self._thread.start()
@@ -242,6 +266,7 @@ class Ema1Server(ABC):
             if frames:
                 self.stats.frames_sent += n
                 self._send(link, frames)
+            r.prefetch()
             if self.disconnect_every_s and time.monotonic() - since >= self.disconnect_every_s:
                 self.stats.drops += 1
                 log.info("%s: dropping the connection (fault injection)", self.url)
