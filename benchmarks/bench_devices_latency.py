@@ -28,16 +28,16 @@ RATE_HZ = 250.0
 GOAL_P99_MS = 5.0
 
 
-_SERVER = """
+_SERVER = f"""
 import sys
 from emacap.simulators import EmaSimulator, SimConfig
 from emacap.simulators.servers import make_server
-server = make_server(sys.argv[1], EmaSimulator(SimConfig(seed=1, rate_hz=%r, keep_truth=False)))
+server = make_server(sys.argv[1], EmaSimulator(SimConfig(seed=1, rate_hz={RATE_HZ!r}, keep_truth=False)))
 server.start()
 print(server.url, server.responder.start_ns, flush=True)
 sys.stdin.read()
 server.stop()
-""" % RATE_HZ
+"""
 
 
 def _emacap_latencies(serve: str) -> np.ndarray:
