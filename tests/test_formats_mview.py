@@ -66,3 +66,60 @@ def test_not_mview(tmp_path: Path) -> None:
     (tmp_path / "junk.mat").write_bytes(b"MATLAB 5.0 MAT-file" + b"\x00" * 20)
     with pytest.raises(FormatError, match="junk.mat"):
         read_mview(tmp_path / "junk.mat")
+
+
+def _small_mat(compress: bool = False) -> bytes:
+    """``x = [0 1 2 3]`` as scipy writes it: matrix tag at 128, flags 136, dims 152,
+    name 168 (small element), real part tag 176 (miDOUBLE, 32 bytes)."""
+    import io
+    import struct
+
+    buf = io.BytesIO()
+    scipy.io.savemat(buf, {"x": np.arange(4.0)}, do_compression=compress)
+    blob = buf.getvalue()
+    if not compress:
+        assert struct.unpack_from("<II", blob, 176) == (9, 32)
+    return blob
+
+
+def _patch(blob: bytes, offset: int, value: int) -> bytes:
+    import struct
+
+    return blob[:offset] + struct.pack("<I", value) + blob[offset + 4 :]
+
+
+@pytest.mark.parametrize(
+    "make,offset,match",
+    [
+        # Type codes scipy indexes a table with unchecked: these crashed the interpreter.
+        (lambda b: _patch(b, 176, 8), 176, "type 8 in a numeric matrix"),
+        (lambda b: _patch(b, 176, 20752), 176, "numeric matrix"),
+        (lambda b: _patch(b, 176, 14), 176, "numeric matrix"),
+        (lambda b: _patch(b, 160, 0xFFFFFFFF), 152, "negative dimension"),
+        (lambda b: _patch(b, 136, 7), 136, "flags"),
+        (lambda b: _patch(b, 128, 3), 128, "expected a matrix"),
+        (lambda b: _patch(b, 132, 4000), 128, "runs past the end"),
+        (lambda b: b[:-3], 128, "runs past the end"),
+        (lambda b: b[:100], 100, "128-byte"),
+        (lambda b: b[:126] + b"XX" + b[128:], 126, "endian marker"),
+    ],
+)
+def test_corrupt_mat_is_format_error_not_a_crash(
+    tmp_path: Path, make: object, offset: int, match: str
+) -> None:
+    p = tmp_path / "bad.mat"
+    p.write_bytes(make(_small_mat()))  # type: ignore[operator]
+    with pytest.raises(FormatError, match=match) as ei:
+        read_mview(p)
+    assert ei.value.path == str(p) and ei.value.offset == offset
+
+
+def test_corrupt_compressed_element_is_reported_at_its_tag(tmp_path: Path) -> None:
+    blob = bytearray(_small_mat(compress=True))
+    blob[140:150] = b"\xff" * 10  # inside the zlib stream that starts at 136
+    p = tmp_path / "z.mat"
+    p.write_bytes(bytes(blob))
+    with pytest.raises(FormatError, match="corrupt MATLAB file") as ei:
+        read_mview(p)
+    assert ei.value.offset == 128
+    assert read_mview(MAT).layout.n_channels == 8  # the sound file passes the check

@@ -25,6 +25,7 @@ recording exported to mview keeps all but rms; the audio written is channel 0
 
 from __future__ import annotations
 
+import io
 import os
 import re
 from pathlib import Path
@@ -35,6 +36,7 @@ import numpy as np
 from ..errors import FormatError, UsageError
 from ..model import Channel, ChannelRole, FrameBlock, Recording, SensorLayout
 from ._io import atomic_output
+from ._mat5 import check_mat5
 
 __all__ = ["read_mview", "write_mview", "MVIEW_FIELDS"]
 
@@ -119,7 +121,12 @@ def _struct(path: Path) -> tuple[str, np.ndarray]:
     import scipy.io
 
     try:
-        mat = scipy.io.loadmat(os.fspath(path))
+        blob = path.read_bytes()
+    except OSError as e:
+        raise FormatError(f"cannot read: {e.strerror}", path) from None
+    check_mat5(path, blob)  # scipy's reader can crash the interpreter on corrupt files
+    try:
+        mat = scipy.io.loadmat(io.BytesIO(blob))
     except Exception as e:  # noqa: BLE001 - scipy raises anything from IndexError to MatReadError on corrupt files
         raise FormatError(f"not a readable MATLAB file ({type(e).__name__}: {e})", path) from None
     for key, val in mat.items():
