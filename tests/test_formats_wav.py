@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from emacap.errors import FormatError, UsageError
-from emacap.formats.wav import WavWriter, read_wav, wav_info, write_wav
+from emacap.formats.wav import WavWriter, read_wav, wav_info, wav_levels, write_wav
 from emacap.model import AudioBlock
 
 
@@ -56,3 +56,15 @@ def test_errors_name_the_file(tmp_path: Path) -> None:
     with pytest.raises(UsageError, match="whole number"):
         write_wav(tmp_path / "r.wav", np.zeros(3), 44100.5)
     assert not (tmp_path / "r.wav").exists()
+
+
+def test_wav_levels_streams_blocks(tmp_path: Path) -> None:
+    x = np.random.default_rng(2).uniform(-0.8, 0.8, (10_001, 2)).astype(np.float32)
+    x[5000, 1] = -0.95
+    write_wav(tmp_path / "l.wav", x, 48000, subtype="FLOAT")
+    peak, rms, n = wav_levels(tmp_path / "l.wav", block_frames=1024)
+    assert n == 10_001
+    np.testing.assert_allclose(peak, np.abs(x).max(axis=0))
+    np.testing.assert_allclose(rms, np.sqrt(np.mean(x.astype(np.float64) ** 2, axis=0)))
+    with pytest.raises(FormatError, match="nope"):
+        wav_levels(tmp_path / "nope.wav")

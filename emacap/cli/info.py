@@ -170,18 +170,32 @@ def _progress(desc: str) -> Callable[[Iterable[int], int], Iterable[int]]:
     return lambda it, total: progress(it, total=total, desc=desc)
 
 
-def _audio_summary(samples: np.ndarray, rate: float, path: Path) -> dict[str, Any]:
-    peak = np.max(np.abs(samples), axis=0) if len(samples) else np.zeros(samples.shape[1])
-    rms = np.sqrt(np.mean(np.square(samples, dtype=np.float64), axis=0)) if len(samples) else peak
+def _levels(path: Path, rate: float, n: int, peak: np.ndarray, rms: np.ndarray) -> dict[str, Any]:
     return {
         "path": str(path),
-        "channels": int(samples.shape[1]),
+        "channels": int(peak.shape[0]),
         "rate_hz": rate,
-        "n_samples": int(samples.shape[0]),
-        "duration_s": samples.shape[0] / rate,
+        "n_samples": n,
+        "duration_s": n / rate,
         "peak": [float(v) for v in peak],
         "rms_dbfs": [20 * math.log10(v) if v > 0 else None for v in rms],
     }
+
+
+def _audio_summary(samples: np.ndarray, rate: float, path: Path) -> dict[str, Any]:
+    """Levels of audio already in memory (mview's AUDIO element)."""
+    peak = np.abs(samples).max(axis=0, initial=0.0).astype(np.float64)
+    rms = np.sqrt(np.mean(np.square(samples, dtype=np.float64), axis=0)) if len(samples) else peak
+    return _levels(path, rate, int(samples.shape[0]), peak, rms)
+
+
+def _wav_summary(path: Path) -> dict[str, Any]:
+    """Levels of a sound file, read block by block (a 1-hour WAV is ~700 MB)."""
+    from ..formats.wav import wav_info, wav_levels
+
+    rate = wav_info(path)[2]
+    peak, rms, n = wav_levels(path)
+    return _levels(path, rate, n, peak, rms)
 
 
 def _recording_report(rec: Any, extra: dict[str, Any]) -> dict[str, Any]:
@@ -202,8 +216,9 @@ def _recording_report(rec: Any, extra: dict[str, Any]) -> dict[str, Any]:
         "channels": chans,
     }
     if rec.audio is not None and rec.audio_rate_hz:
-        src = Path(rec.metadata.get("audio_path", rec.source or ""))
-        rep["audio"] = _audio_summary(rec.audio, rec.audio_rate_hz, src)
+        rep["audio"] = _audio_summary(rec.audio, rec.audio_rate_hz, Path(rec.source or ""))
+    elif rec.metadata.get("audio_path"):
+        rep["audio"] = _wav_summary(Path(rec.metadata["audio_path"]))
     for key in ("sentence", "words"):
         if rec.metadata.get(key):
             rep[key] = rec.metadata[key]
@@ -211,13 +226,17 @@ def _recording_report(rec: Any, extra: dict[str, Any]) -> dict[str, Any]:
 
 
 def _report(path: Path, kind: str, layout: str | None, lenient: bool) -> dict[str, Any]:
-    from ..formats import read_amp, read_recording, read_wav
+    from ..formats import read_amp, read_pos, read_recording
     from ..formats.pos import resolve_layout
-    from ..formats.trial import read_trial
+    from ..formats.trial import find_session_layout, find_wav
 
     base: dict[str, Any] = {"path": str(path), "format": kind}
     if kind == "pos":
-        rec = read_trial(path, layout=layout, lenient=lenient)
+        lay = layout if layout is not None else find_session_layout(path)
+        rec = read_pos(path, lenient=lenient).to_recording(lay)
+        wav = find_wav(path)  # summarised from the file, not loaded whole
+        if wav is not None:
+            rec.metadata["audio_path"] = str(wav)
         meta = rec.metadata
         base.update(
             version=meta["pos_version"],
@@ -259,8 +278,7 @@ def _report(path: Path, kind: str, layout: str | None, lenient: bool) -> dict[st
             ],
         }
     if kind == "wav":
-        samples, rate = read_wav(path)
-        return {**base, "audio": _audio_summary(samples, rate, path)}
+        return {**base, "audio": _wav_summary(path)}
     raise AssertionError(kind)
 
 

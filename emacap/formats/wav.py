@@ -18,7 +18,7 @@ from ..errors import FormatError, UsageError
 from ..model import AudioBlock
 from ._io import IncrementalWriter, atomic_path
 
-__all__ = ["read_wav", "write_wav", "WavWriter", "wav_info"]
+__all__ = ["read_wav", "write_wav", "WavWriter", "wav_info", "wav_levels"]
 
 PathLike = Union[str, "os.PathLike[str]"]
 _INT_SUBTYPES = ("PCM_U8", "PCM_S8", "PCM_16", "PCM_24", "PCM_32")
@@ -75,6 +75,30 @@ def wav_info(path: PathLike) -> tuple[int, int, float, str]:
     except (sf.LibsndfileError, RuntimeError, OSError) as e:
         raise FormatError(f"cannot read audio: {e}", path) from None
     return int(i.frames), int(i.channels), float(i.samplerate), str(i.subtype)
+
+
+def wav_levels(path: PathLike, block_frames: int = 1 << 16) -> tuple[np.ndarray, np.ndarray, int]:
+    """Per-channel peak and rms (full scale 1.0) of a sound file, read block by block.
+
+    Returns
+    -------
+    peak, rms : (channels,) float64
+    n_frames : int
+        Frames actually read (a truncated file may hold fewer than its header says).
+    """
+    sf = _soundfile()
+    try:
+        with sf.SoundFile(os.fspath(path)) as f:
+            peak = np.zeros(f.channels)
+            total = np.zeros(f.channels)
+            n = 0
+            for block in f.blocks(block_frames, dtype="float32", always_2d=True):
+                peak = np.maximum(peak, np.abs(block).max(axis=0, initial=0.0))
+                total += np.square(block, dtype=np.float64).sum(axis=0)
+                n += block.shape[0]
+    except (sf.LibsndfileError, RuntimeError, OSError) as e:
+        raise FormatError(f"cannot read audio: {e}", path) from None
+    return peak, np.sqrt(total / n) if n else total, n
 
 
 def write_wav(
