@@ -289,7 +289,9 @@ def _session_report(folder: Path, layout: str | None, lenient: bool) -> dict[str
     trials = []
     for t in progress(list_trials(folder), desc="trials"):
         rep = _report(t, "pos", layout, lenient)
-        nan = [c["nan_percent"] for c in rep["channels"] if c["nan_percent"] is not None]
+        # Dropout of the sensors in use: unused channels are NaN by design.
+        used = [c for c in rep["channels"] if c["role"] != "unused"]
+        nan = [c["nan_percent"] for c in used if c["nan_percent"] is not None]
         trials.append(
             {
                 "trial": t.stem,
