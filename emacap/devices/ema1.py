@@ -269,7 +269,7 @@ class Ema1Decoder:
             return 0
         head = np.frombuffer(buf, _check_dtype(n), count=k, offset=pos)
         aligned = (head["head"] & _HEAD_MASK) == (_MAGIC_U32 | (n << 32))
-        m = k if aligned.all() else int(np.argmin(aligned))  # aligned[0] is True
+        m = int(aligned.argmin()) or k  # aligned[0] is True, so 0 means all are
         mv = memoryview(buf)
         crc = zlib.crc32
         want = head["crc"][:m].tolist()
@@ -279,20 +279,26 @@ class Ema1Decoder:
         if all(ok):
             runs.append((n, rows))
             return m * size
-        good = np.array(ok)
         # A bad frame followed by an aligned frame is skipped whole, unless a magic
         # hides inside it (bytes were lost and another record starts early).
+        bad = [i for i, g in enumerate(ok) if not g]
         cut = m
-        for i in np.flatnonzero(~good).tolist():
+        for i in bad:
             start = pos + i * size
             if i == m - 1 or _next_magic(buf, start + 1, start + size) >= 0:
                 cut = i
                 break
-        n_bad = int(cut - good[:cut].sum())
-        if cut:
-            runs.append((n, rows[:cut][good[:cut]]))
-        self.crc_errors += n_bad
-        self.bytes_skipped += n_bad * size
+        lo = 0
+        for i in bad:
+            if i >= cut:
+                break
+            if i > lo:
+                runs.append((n, rows[lo:i]))
+            lo = i + 1
+            self.crc_errors += 1
+            self.bytes_skipped += size
+        if cut > lo:
+            runs.append((n, rows[lo:cut]))
         if cut == m:
             return m * size
         self.crc_errors += 1
