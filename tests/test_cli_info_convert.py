@@ -14,6 +14,7 @@ from emacap.formats import read_recording, write_recording
 from emacap.formats.amp import write_amp
 from emacap.formats.pos import read_pos, write_pos
 from emacap.formats.wav import write_wav
+from emacap.model import SensorLayout
 
 DATA = Path(__file__).parent / "data"
 AG501 = DATA / "ag50x" / "artk_ag501.pos"
@@ -77,18 +78,23 @@ def test_info_mview_and_wav_and_amp(tmp_path: Path, capsys: pytest.CaptureFixtur
     assert rep["format"] == "amp" and rep["channels"][1]["calibration"] == [1.5] * 9
 
 
-def test_info_session_folder(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    data = np.zeros((50, 4, 7), np.float32)
-    data[:10, 0, :3] = np.nan
+def test_info_session_folder(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], medina_layout: SensorLayout
+) -> None:
+    data = np.zeros((50, 16, 7), np.float32)
+    data[:, 13:, :3] = np.nan  # Ch14-16 are unused in medina2022: not dropout
+    data[:10, 0, :3] = np.nan  # TD lost for 20 % of the trial
     for i in (1, 2):
         write_pos(tmp_path / f"{i:04d}.pos", data, 250)
     write_wav(tmp_path / "0001.wav", np.zeros((9600, 2)), 48000)
+    medina_layout.save(tmp_path / "layout.toml")
     code, out, _ = _run(capsys, "info", str(tmp_path))
     assert code == 0 and "2 trials" in out and "0002" in out
     code, out, _ = _run(capsys, "info", "--json", str(tmp_path))
     rep = json.loads(out)
     assert [t["audio_duration_s"] for t in rep["trials"]] == [0.2, None]
-    assert rep["trials"][0]["nan_percent"] == pytest.approx(5.0)  # 20% of one of 4 sensors
+    assert rep["trials"][0]["layout"] == "medina2022"
+    assert rep["trials"][0]["nan_percent"] == pytest.approx(20 / 13)  # one of 13 sensors in use
 
 
 def test_info_bad_input_is_one_line(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:

@@ -14,7 +14,8 @@ from typing import Union
 from ..errors import FormatError, UsageError
 from ..model import Recording
 from .amp import AmpFile, read_amp, write_amp
-from .est import EstTrack, read_est, read_est_recording, recording_to_track, write_est
+from .est import MAGIC as EST_MAGIC
+from .est import EstTrack, is_est, read_est, read_est_recording, recording_to_track, write_est
 from .mview import read_mview, write_mview
 from .pos import (
     KEY_CHANNELS,
@@ -84,7 +85,7 @@ def detect_format(path: PathLike) -> str:
         raise FormatError(f"cannot read: {e.strerror}", p) from None
     if head.startswith(MAGIC):
         return "amp" if b"Calf_Channel_" in head else "pos"
-    if head.startswith(b"EST_File Track"):
+    if is_est(head):
         return "est"
     if head.startswith(_MAT_MAGIC):
         return "mview"
@@ -95,7 +96,7 @@ def detect_format(path: PathLike) -> str:
         return "wave_tsv"  # NDI Wave export: plain text, no magic
     if suffix in (".pos", ".amp", ".wav"):
         return suffix[1:]  # V001 has no magic; a bad .amp/.wav gets its reader's error
-    expected = {".est": b"EST_File Track", ".txt": b"EST_File Track", ".mat": _MAT_MAGIC}
+    expected = {".est": EST_MAGIC, ".txt": EST_MAGIC, ".mat": _MAT_MAGIC}
     if suffix in expected:
         raise FormatError(
             f"wrong magic {head[:16]!r} for {suffix} (expected {expected[suffix]!r})", p, 0
