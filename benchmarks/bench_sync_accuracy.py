@@ -153,7 +153,7 @@ def main(argv: list[str]) -> int:
                 f"{row.label:60s} {row.rms:8.4f} ms  {row.max:8.4f} ms  "
                 f"{row.drift_err_ppm:7.3f} ppm {dt:5.2f}   "
                 f"(raw stamps: RMS {rms_b:.3f} ms, {rms_b / row.rms:.0f}x worse; "
-                f"expected {res_h.quality.expected_rms_us / 1e3:.4f} ms)"
+                f"reported expected error {res_h.quality.expected_rms_us / 1e3:.2f} ms)"
             )
 
     pr = [r for r in rows if "pulses" in r.label]

@@ -65,7 +65,14 @@ def test_silent_sync_channel_falls_back_to_host_time_and_says_so():
     assert any("silent" in n for n in q.notes)
     e_s = err_samples(tr, r.model) / AUDIO_RATE
     assert np.sqrt(np.mean(e_s**2)) < 1e-3
-    assert q.residual_rms_us is None and q.expected_rms_us > 0
+    assert q.residual_rms_us is None
+    # honest: the expected error includes an unobservable latency asymmetry ~ the jitter
+    assert 1000 < q.expected_rms_us < 4000 and "expected-error>1ms" in q.flags
+    assert any("latency asymmetry" in n for n in q.notes)
+    measured = synchronize(
+        tr.frames, tr.blocks, frame_rate_hz=RATE, sync_channel=None, latency_uncertainty_s=1e-4
+    ).quality
+    assert measured.expected_rms_us < 200 and "expected-error>1ms" not in measured.flags
 
 
 def test_silent_sync_channel_in_a_file_is_an_error():
@@ -181,3 +188,23 @@ def test_too_few_frames_and_bad_period():
     frames.seq[5] = 3
     with pytest.raises(SyncError, match="strictly increasing"):
         synchronize(frames, tr.audio, frame_rate_hz=RATE)
+
+
+def test_speech_on_the_sync_channel_is_not_taken_for_pulses():
+    tr = make_trial(20.0, host_jitter_s=0.002)
+    rng = np.random.default_rng(9)
+    n = len(tr.audio)
+    x = np.zeros(n)
+    t = np.arange(int(0.03 * AUDIO_RATE)) / AUDIO_RATE
+    for start in rng.integers(0, n - len(t), 300):  # 30 ms bursts of a 200 Hz "voice"
+        x[start : start + len(t)] += 0.5 * np.sin(2 * np.pi * 200 * t)
+    tr.audio[:, 1] = x
+    with pytest.raises(SyncError, match="do not line up.*--sync-channel"):
+        run(tr)
+    assert tr.blocks is not None
+    pos = 0
+    for b in tr.blocks:
+        b.samples[:, 1] = x[pos : pos + len(b)]
+        pos += len(b)
+    q = run(tr, live=True).quality
+    assert q.method == "host-time" and "no-pulses" in q.flags

@@ -121,11 +121,36 @@ def _single_pulse_segment(
     return seg, SegmentQuality(lo, hi, method, 0.0, err_max / np.sqrt(3.0), err_max)
 
 
-def _host_segment(h: HostTimeFit) -> tuple[ClockSegment, SegmentQuality]:
+def _host_segment(
+    h: HostTimeFit, latency_uncertainty_s: float | None
+) -> tuple[ClockSegment, SegmentQuality, str]:
+    """A host-time segment; its expected error adds the latency term to the statistical one.
+
+    A constant difference between the streams' transport latencies is invisible
+    to the fits. Unless it was measured (``latency_uncertainty_s``), assume it
+    is as large as the larger stream's jitter: both come from the same queues.
+    """
     s = h.segment
-    return s, SegmentQuality(
-        s.seq_start, s.seq_end, "host-time", 0.0, h.expected_rms_us, h.expected_max_us
+    lat_us = (
+        max(h.frame_jitter_us, h.audio_jitter_us)
+        if latency_uncertainty_s is None
+        else latency_uncertainty_s * 1e6
     )
+    q = SegmentQuality(
+        s.seq_start,
+        s.seq_end,
+        "host-time",
+        0.0,
+        float(np.hypot(h.expected_rms_us, lat_us)),
+        float(np.hypot(h.expected_max_us, lat_us)),
+    )
+    note = (
+        f"seq {s.seq_start}..{s.seq_end} by host time: statistical error "
+        f"{h.expected_rms_us:.1f} µs RMS (jitter {h.frame_jitter_us:.0f} µs EMA, "
+        f"{h.audio_jitter_us:.0f} µs audio), plus an unobservable latency asymmetry "
+        f"taken as ±{lat_us:.0f} µs"
+    )
+    return s, q, note
 
 
 def synchronize(
@@ -140,6 +165,7 @@ def synchronize(
     audio_stamps: HostStamps | None = None,
     split_flags: int = DEFAULT_SPLIT,
     coarse: ClockModel | None = None,
+    latency_uncertainty_s: float | None = None,
 ) -> SyncResult:
     """Fit the map from EMA ``seq`` to audio sample position.
 
@@ -168,6 +194,10 @@ def synchronize(
     coarse : ClockModel, optional
         A known approximate alignment, used instead of host time / start-together
         to decide which edge belongs to which pulse.
+    latency_uncertainty_s : float, optional
+        Bound on the constant difference of the two streams' transport
+        latencies, s, if measured (e.g. by a loopback); it enters the expected
+        error of host-time segments. Default: the larger stream's jitter.
 
     Returns
     -------
@@ -266,6 +296,12 @@ def synchronize(
             if edges is not None and len(edges)
             else None
         )
+        if m is not None and not _plausible(m, nominal_ratio, audio_rate_hz):
+            notes.append(
+                f"seq {lo}..{hi}: the edges on channel {sync_channel} do not line up with the "
+                "pulse frames (is --sync-channel the sync channel?)"
+            )
+            m = None
         if m is not None and m.fit is not None:
             seg, q = _pulse_segment(m, lo, hi, audio_rate_hz)
         elif m is not None and len(m.seq) == 1:
@@ -279,7 +315,8 @@ def synchronize(
                 + ("host time" if host is not None else "the nominal rates (no host time)")
             )
         elif host is not None:
-            seg, q = _host_segment(host)
+            seg, q, note = _host_segment(host, latency_uncertainty_s)
+            notes.append(note)
             if edges is not None and channel_problem is None:
                 channel_problem = "no-pulses"
                 notes.append(f"seq {lo}..{hi}: no sync pulse matched a pulse frame")
@@ -331,6 +368,26 @@ def synchronize(
     )
     quality.flags = qa_flags(quals, pulse_count_mismatch=mismatch, channel_problem=channel_problem)
     return SyncResult(model, quality, edges)
+
+
+#: Pulses are believed only if the line through them is a plausible clock ...
+_MAX_DRIFT_PPM = 20_000.0
+#: ... with edges this close to it (s) ...
+_MAX_SIGMA_S = 5e-4
+#: ... and at least this fraction of the edges in the span on it.
+_MIN_ON_LINE = 0.5
+
+
+def _plausible(m: PulseMatch, nominal_ratio: float, audio_rate_hz: float) -> bool:
+    """Whether matched edges look like sync pulses rather than speech or hum."""
+    in_span = len(m.seq) + m.n_unmatched + m.n_duplicate
+    if m.fit is None:
+        return len(m.seq) == 1 and in_span == 1
+    return (
+        abs(m.fit.slope / nominal_ratio - 1.0) * 1e6 <= _MAX_DRIFT_PPM
+        and m.fit.sigma <= _MAX_SIGMA_S * audio_rate_hz
+        and m.n_used >= _MIN_ON_LINE * in_span
+    )
 
 
 def _pooled_rms(quals: list[SegmentQuality]) -> float | None:
