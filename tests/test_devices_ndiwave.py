@@ -271,6 +271,23 @@ def truth_names(n: int) -> list[str]:
     return names
 
 
+def test_frames_of_a_reconfigured_wave_are_rejected_and_counted():
+    ramp = Ramp(4)
+
+    def source(n: int) -> FrameBlock:
+        block = ramp(n)  # after frame 10 the Wave reports one tool fewer
+        return block.select_channels([0, 1, 2]) if block.seq[0] >= 10 else block
+
+    with Rtc3dServer(source, speed=5) as srv:
+        with open_device(srv.url) as dev:
+            got = []
+            while dev.stats.frames_rejected < 5:
+                b = dev.read(timeout=2.0)
+                if b is not None:
+                    got.append(b)
+    assert sum(len(b) for b in got) == 10 and all(b.n_channels == 4 for b in got)
+
+
 def test_device_reports_a_disconnect():
     with Rtc3dServer(Ramp(), faults=Rtc3dFaults(disconnect_after=5), speed=5) as srv:
         with open_device(srv.url) as dev:

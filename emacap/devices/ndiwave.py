@@ -27,7 +27,8 @@ Options (keyword arguments win over URL query options):
 Data frames that fail validation are dropped and counted in
 ``stats.crc_errors`` (RTC3D has no CRC; this is its integrity check); bytes
 skipped to find the next packet go to ``stats.bytes_skipped``; text packets
-(errors, "no data") to ``stats.messages``. A closed connection raises
+(errors, "no data") to ``stats.messages``; frames whose tool count differs from
+the first frame's (a Wave reconfigured mid-stream) to ``stats.frames_rejected``. A closed connection raises
 :class:`~emacap.errors.DeviceDisconnectedError` (no reconnect: a Wave session
 is restarted by its operator).
 """
@@ -212,16 +213,14 @@ class NdiWaveDevice(Device):
         # drain whatever else has already arrived, without waiting
         while self._receive(0):
             self._texts.clear()
-        frames = self._take_same_tools()
+        frames = [f for f in self._pending if f.n_tools == self._info.n_channels]
+        # a Wave reconfigured mid-stream: its frames do not fit this device's channels
+        self.stats.frames_rejected += len(self._pending) - len(frames)
+        self._pending = []
+        if not frames:
+            return None
         block, self.last_quaternions = frames_to_block(frames, self._unwrap(frames))
         return block
-
-    def _take_same_tools(self) -> list[Frame6D]:
-        """The pending frames up to the first change of tool count (rare: reconfiguration)."""
-        n = self._pending[0].n_tools
-        k = next((i for i, f in enumerate(self._pending) if f.n_tools != n), len(self._pending))
-        frames, self._pending = self._pending[:k], self._pending[k:]
-        return frames
 
     def _unwrap(self, frames: list[Frame6D]) -> np.ndarray:
         """Unwrap the u32 frame counters to int64, continuing across blocks."""

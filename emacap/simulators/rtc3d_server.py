@@ -244,7 +244,9 @@ class Rtc3dServer:
                     next_t = time.monotonic()
                 else:
                     conn.sendall(encode_command(f"Error-unknown command {cmd}", PacketType.ERROR))
-            while streaming_hz > 0 and time.monotonic() >= next_t:
+            # one frame per pass, so commands (stop, BYE) are read between frames even
+            # when the server runs late and catches up
+            if streaming_hz > 0 and time.monotonic() >= next_t:
                 out = b""
                 if f.garbage_every and sent_here and sent_here % f.garbage_every == 0:
                     out += f.garbage
