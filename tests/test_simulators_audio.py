@@ -70,6 +70,13 @@ def test_no_speech_is_silent_but_pulses_stay() -> None:
     assert (a[:, 1] > 0.5).sum() > 3 * 40
 
 
+def test_speech_channel_can_be_skipped() -> None:
+    full = EmaSimulator(SimConfig(seed=5)).next_audio(48000).samples
+    fast = EmaSimulator(SimConfig(seed=5, audio_speech=False)).next_audio(48000).samples
+    assert not fast[:, 0].any()
+    assert np.array_equal(full[:, 1], fast[:, 1])
+
+
 def test_sync_noise_is_added_and_deterministic() -> None:
     cfg = SimConfig(seed=6, sync_noise=0.01)
     a = EmaSimulator(cfg).next_audio(100_000).samples[:, 1].astype(np.float64)

@@ -91,7 +91,8 @@ class SpeechSynth:
         self._omega = 2 * np.pi * freq[None, : self.nb_voiced] / self.fs
         self._next_hop = -1
         self._acc = np.zeros(self.nfft)  # overlap-add accumulator from sample next_hop*hop
-        self._out = np.zeros(0, np.float32)  # final samples from out_start on
+        self._out: list[np.ndarray] = []  # final samples from out_start on, in pieces
+        self._n_out = 0
         self._out_start = 0
 
     def render(self, start: int, stop: int) -> np.ndarray:
@@ -100,12 +101,17 @@ class SpeechSynth:
             raise RuntimeError(
                 f"speech must be rendered in order (asked {start}, at {self._out_start})"
             )
-        while self._out_start + len(self._out) < stop:
+        if stop <= start:
+            return np.zeros(0, np.float32)
+        while self._out_start + self._n_out < stop:
             self._step()
+        # Joining once keeps long renders linear in time.
+        whole = np.concatenate(self._out) if len(self._out) > 1 else self._out[0]
         n = stop - start
-        out, self._out = self._out[:n], self._out[n:]
+        self._out = [whole[n:]]
+        self._n_out -= n
         self._out_start = stop
-        return out
+        return whole[:n]
 
     def _step(self) -> None:
         c = self._next_chunk
@@ -133,7 +139,8 @@ class SpeechSynth:
         final = acc[:done]
         first = self._next_hop * self.hop
         keep = final[max(0, -first) :]  # drop the priming hop's output before sample 0
-        self._out = np.concatenate([self._out, (_LEVEL * keep).astype(np.float32)])
+        self._out.append((_LEVEL * keep).astype(np.float32))
+        self._n_out += len(keep)
         self._acc = acc[done:]
         self._next_hop = int(hops[-1]) + 1
         cut = self._next_hop * self.hop - self._src_start
@@ -285,14 +292,15 @@ class AudioGenerator:
     """Both channels, pulled in order: ``take(n)`` → (n, 2) float32 from the current sample."""
 
     def __init__(self, config: SimConfig, clock: DeviceClock) -> None:
-        self.speech = SpeechSynth(config, MotionStream(config))
+        self.speech = SpeechSynth(config, MotionStream(config)) if config.audio_speech else None
         self.sync = SyncChannel(config, clock)
         self.position = 0
 
     def take(self, n: int) -> np.ndarray:
         start, stop = self.position, self.position + n
-        out = np.empty((n, 2), np.float32)
-        out[:, 0] = np.clip(self.speech.render(start, stop), -1.0, 1.0)
+        out = np.zeros((n, 2), np.float32)
+        if self.speech is not None:
+            out[:, 0] = np.clip(self.speech.render(start, stop), -1.0, 1.0)
         out[:, 1] = np.clip(self.sync.render(start, stop), -1.0, 1.0)
         self.position = stop
         return out

@@ -176,6 +176,9 @@ class SimConfig:
         Standard deviation of Gaussian noise on the sync channel, full scale.
     speech:
         Talk (True) or hold the rest posture and stay silent (False).
+    audio_speech:
+        Synthesize the speech audio channel. False leaves it silent while the
+        articulation still talks: about 10x faster audio for sync work.
     biteplate:
         Put biteplate sensors (front, left, right; in the occlusal plane z = 0 of
         the head frame, moving with the head) on the first three unused channels.
@@ -200,6 +203,7 @@ class SimConfig:
     pulse_amplitude: float = 0.8
     sync_noise: float = 0.0
     speech: bool = True
+    audio_speech: bool = True
     biteplate: bool = False
     keep_truth: bool = True
     faults: FaultConfig = field(default_factory=FaultConfig)
