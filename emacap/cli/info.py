@@ -226,8 +226,7 @@ def _recording_report(rec: Any, extra: dict[str, Any]) -> dict[str, Any]:
 
 
 def _report(path: Path, kind: str, layout: str | None, lenient: bool) -> dict[str, Any]:
-    from ..formats import read_amp, read_pos, read_recording
-    from ..formats.pos import resolve_layout
+    from ..formats import read_pos, read_recording
     from ..formats.trial import find_session_layout, find_wav
 
     base: dict[str, Any] = {"path": str(path), "format": kind}
@@ -250,36 +249,46 @@ def _report(path: Path, kind: str, layout: str | None, lenient: bool) -> dict[st
         rec = read_recording(path, layout=layout)
         return _recording_report(rec, {**base, "header": rec.metadata["est_header"]})
     if kind == "amp":
-        a = read_amp(path, lenient=lenient)
-        lay = resolve_layout(layout, a.n_channels)
-        amp = np.asarray(a.data)
-        return {
-            **base,
-            "version": a.header.version,
-            "header": {k: v for k, v in a.header.fields.items() if not k.startswith("Calf_")},
-            "layout": lay.name,
-            "n_channels": a.n_channels,
-            "rate_hz": a.rate_hz,
-            "n_samples": a.n_samples,
-            "duration_s": a.duration_s,
-            "channels": [
-                {
-                    "channel": i + 1,
-                    "name": c.name,
-                    "role": c.role.value,
-                    "calibration": a.calibration[i].tolist(),
-                    "amp_min": float(np.nanmin(amp[:, i])) if a.n_samples else None,
-                    "amp_max": float(np.nanmax(amp[:, i])) if a.n_samples else None,
-                    "nan_percent": 100 * float(np.isnan(amp[:, i]).any(axis=1).mean())
-                    if a.n_samples
-                    else None,
-                }
-                for i, c in enumerate(lay.channels)
-            ],
-        }
+        return _amp_report(path, base, layout, lenient)
     if kind == "wav":
         return {**base, "audio": _wav_summary(path)}
     raise AssertionError(kind)
+
+
+def _amp_report(
+    path: Path, base: dict[str, Any], layout: str | None, lenient: bool
+) -> dict[str, Any]:
+    """Header, calibration and amplitude range per channel of an ``.amp`` file."""
+    from ..formats import read_amp
+    from ..formats.pos import resolve_layout
+
+    a = read_amp(path, lenient=lenient)
+    lay = resolve_layout(layout, a.n_channels)
+    amp = np.asarray(a.data)
+    return {
+        **base,
+        "version": a.header.version,
+        "header": {k: v for k, v in a.header.fields.items() if not k.startswith("Calf_")},
+        "layout": lay.name,
+        "n_channels": a.n_channels,
+        "rate_hz": a.rate_hz,
+        "n_samples": a.n_samples,
+        "duration_s": a.duration_s,
+        "channels": [
+            {
+                "channel": i + 1,
+                "name": c.name,
+                "role": c.role.value,
+                "calibration": a.calibration[i].tolist(),
+                "amp_min": float(np.nanmin(amp[:, i])) if a.n_samples else None,
+                "amp_max": float(np.nanmax(amp[:, i])) if a.n_samples else None,
+                "nan_percent": 100 * float(np.isnan(amp[:, i]).any(axis=1).mean())
+                if a.n_samples
+                else None,
+            }
+            for i, c in enumerate(lay.channels)
+        ],
+    }
 
 
 def _session_report(folder: Path, layout: str | None, lenient: bool) -> dict[str, Any]:
