@@ -666,30 +666,32 @@ def head_correct(
         raise UsageError(
             f"fit_positions: shape {src.shape}, expected {(len(frames), len(refs), 3)}"
         )
-    out_r = np.eye(3) if output_transform is None else output_transform.rotation
-    out_t = np.zeros(3) if output_transform is None else output_transform.translation
+    # Fitting onto the pose as seen in the output frame yields the composed motion
+    # directly (the least-squares fit is equivariant under rigid maps of its target).
+    target = reference_pose.positions
+    if output_transform is not None:
+        target = output_transform.apply(target)
     n = len(frames)
     pos = np.empty_like(frames.positions)
-    ang = frames.angles.copy()
+    ang = np.empty_like(frames.angles) if rotate_angles else frames.angles
     flags = frames.flags.copy()
+    bad_rows = []
     for a in range(0, n, chunk):
         b = min(a + chunk, n)
-        fit = fit_rigid(
-            src[a:b], reference_pose.positions, max_residual_mm=max_residual_mm, chunk=chunk
-        )
-        rot = np.matmul(out_r, fit.rotation)
-        trans = fit.translation @ out_r.T + out_t
-        rot32 = rot.astype(np.float32)
+        fit = fit_rigid(src[a:b], target, max_residual_mm=max_residual_mm, chunk=chunk)
+        rot32 = fit.rotation.astype(np.float32)
         np.matmul(frames.positions[a:b], rot32.transpose(0, 2, 1), out=pos[a:b])
-        pos[a:b] += trans.astype(np.float32)[:, None, :]
+        pos[a:b] += fit.translation.astype(np.float32)[:, None, :]
         if rotate_angles:
             ang[a:b] = _rotate_angles(frames.angles[a:b], rot32)
-        bad = ~fit.ok
-        if bad.any():
-            idx = np.flatnonzero(bad) + a
-            pos[idx] = np.nan
-            ang[idx] = np.nan
-            flags[idx] |= np.uint16(FrameFlag.HEAD_INVALID)
+        bad_rows.append(np.flatnonzero(~fit.ok) + a)
+    bad = np.concatenate(bad_rows) if bad_rows else np.zeros(0, np.int64)
+    if len(bad):
+        if ang is frames.angles:
+            ang = ang.copy()  # never write NaN into the caller's (maybe memory-mapped) input
+        pos[bad] = np.nan
+        ang[bad] = np.nan
+        flags[bad] |= np.uint16(FrameFlag.HEAD_INVALID)
     return FrameBlock(
         frames.seq,
         frames.device_time_ns,

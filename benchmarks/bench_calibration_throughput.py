@@ -1,0 +1,130 @@
+"""Head-correction throughput, 16 channels, one core.
+
+``python -m benchmarks bench_calibration_throughput`` (or ``python -m
+benchmarks.bench_calibration_throughput [--frames 300000]``) builds a block of
+16-channel frames whose three reference sensors move rigidly (random rotations
+up to ±30°, translations up to ±30 mm) and times, best of three:
+
+* :func:`emacap.calibration.head_correct` on positions only
+  (``rotate_angles=False``) — the issue's figure — and with the coil
+  orientations rotated too (the default, and what ``emacap headcorrect`` does);
+* the same fit with numpy's batched SVD (:func:`emacap.calibration.kabsch_svd`)
+  plus the same application to all channels;
+* the naive baseline: a Python loop over frames with one ``np.linalg.svd`` each
+  (timed on a slice, it is slow).
+
+It prints frames/s, the ratio to the naive loop, and the time a 2.5-hour corpus
+(2.25 M frames at 250 Hz) would take. Run it with ``taskset -c 0`` to pin it to
+one core (numpy here is single-threaded for these small operations either way).
+Goal from the issue: ≥ 500 000 frames/s. Exit status 1 if it is missed.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import time
+from collections.abc import Callable
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from emacap.calibration import ReferencePose, head_correct, kabsch_svd
+from emacap.model import FrameBlock
+
+GOAL_FPS = 500_000
+CORPUS_FRAMES = 2_250_000
+REFS = [10, 11, 12]
+POSE = np.array([[2.0, 0.0, 6.0], [-88.0, 55.0, 12.0], [-88.0, -55.0, 12.0]])
+
+
+def _frames(n: int) -> FrameBlock:
+    rng = np.random.default_rng(0)
+    rot = Rotation.from_rotvec(rng.uniform(-30, 30, (n, 3)), degrees=True).as_matrix()
+    trans = rng.uniform(-30, 30, (n, 3))
+    data = np.empty((n, 16, 7), np.float32)
+    data[:] = rng.normal(0, 30, (1, 16, 7))
+    data[:, REFS, :3] = np.einsum("nab,kb->nka", rot, POSE) + trans[:, None]
+    data[:, :, :3] += rng.normal(0, 0.1, (n, 16, 3)).astype(np.float32)
+    return FrameBlock.from_pos_array(data, 250.0)
+
+
+def _naive(fb: FrameBlock, pose: np.ndarray) -> np.ndarray:
+    """One SVD per frame in a Python loop, reflection fix included."""
+    out = np.empty_like(fb.positions)
+    cd = pose.mean(axis=0)
+    for i in range(len(fb)):
+        src = fb.positions[i, REFS].astype(np.float64)
+        cs = src.mean(axis=0)
+        u, _, vt = np.linalg.svd((src - cs).T @ (pose - cd))
+        d = np.sign(np.linalg.det(vt.T @ u.T))
+        r = vt.T @ np.diag([1.0, 1.0, d]) @ u.T
+        out[i] = fb.positions[i] @ r.T.astype(np.float32) + (cd - r @ cs).astype(np.float32)
+    return out
+
+
+def _batched_svd(fb: FrameBlock, pose: np.ndarray) -> np.ndarray:
+    rot, trans = kabsch_svd(fb.positions[:, REFS], pose)
+    return np.matmul(fb.positions, rot.transpose(0, 2, 1).astype(np.float32)) + trans[
+        :, None
+    ].astype(np.float32)
+
+
+def _best_fps(fn: Callable[[], object], n: int, repeats: int = 5) -> tuple[float, float]:
+    """Best-of-``repeats`` frames/s by wall clock and by this process's CPU time."""
+    wall = cpu = float("inf")
+    for _ in range(repeats):
+        t0, c0 = time.perf_counter(), time.process_time()
+        fn()
+        wall = min(wall, time.perf_counter() - t0)
+        cpu = min(cpu, time.process_time() - c0)
+    return n / wall, n / max(cpu, 1e-9)
+
+
+def main(argv: list[str]) -> int:
+    ap = argparse.ArgumentParser(prog="bench_calibration_throughput")
+    ap.add_argument("--frames", type=int, default=300_000)
+    ap.add_argument("--naive-frames", type=int, default=20_000)
+    args = ap.parse_args(argv)
+    fb = _frames(args.frames)
+    pose = ReferencePose(POSE, tuple(REFS))
+    small = fb[: args.naive_frames]
+    # The fast path must agree with the naive one before its speed means anything.
+    fast = head_correct(small, REFS, pose, rotate_angles=False).positions
+    err = float(np.abs(fast - _naive(small, POSE)).max())
+    results = [
+        (
+            "head_correct, positions",
+            _best_fps(lambda: head_correct(fb, REFS, pose, rotate_angles=False), args.frames),
+        ),
+        (
+            "head_correct, + coil angles",
+            _best_fps(lambda: head_correct(fb, REFS, pose), args.frames),
+        ),
+        ("batched np.linalg.svd", _best_fps(lambda: _batched_svd(fb, POSE), args.frames)),
+        ("naive per-frame svd loop", _best_fps(lambda: _naive(small, POSE), args.naive_frames, 2)),
+    ]
+    naive_wall, naive_cpu = results[-1][1]
+    print(
+        f"{args.frames} frames × 16 channels; fast vs naive max difference {err:.2e} mm; "
+        f"load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores"
+    )
+    print(
+        f"  {'method':<30} {'frames/s wall':>14} {'frames/s cpu':>13} {'vs naive':>9} "
+        f"{'2.25 M frames':>14}"
+    )
+    for name, (wall, cpu) in results:
+        print(
+            f"  {name:<30} {wall:>14,.0f} {cpu:>13,.0f} {cpu / naive_cpu:>8.1f}x "
+            f"{CORPUS_FRAMES / cpu:>12.2f} s"
+        )
+    # On a shared machine the wall clock counts other processes' turns on the core;
+    # the CPU time of this process is what one dedicated core would take.
+    print(f"  goal: positions >= {GOAL_FPS:,} frames/s of CPU time (ratio and corpus time: cpu)")
+    return 0 if results[0][1][1] >= GOAL_FPS and err < 1e-2 else 1
+
+
+if __name__ == "__main__":
+    import sys
+
+    sys.exit(main(sys.argv[1:]))
