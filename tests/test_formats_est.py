@@ -119,3 +119,33 @@ def test_random_bytes_raise_only_format_error(tmp_path_factory, prefix: bytes, b
         assert e.path == str(p)
         return
     assert track.values.shape == (track.n_frames, len(track.channel_names))
+
+
+@settings(max_examples=60, suppress_health_check=[HealthCheck.too_slow])
+@given(
+    n=st.integers(0, 6),
+    c=st.integers(1, 5),
+    binary=st.booleans(),
+    order=st.sampled_from(["01", "10"]),
+    seed=st.integers(0, 2**32 - 1),
+)
+def test_write_read_round_trip(
+    tmp_path_factory, n: int, c: int, binary: bool, order: str, seed: int
+) -> None:
+    rng = np.random.default_rng(seed)
+    values = rng.normal(0, 100, (n, c)).astype(np.float32)
+    values[rng.random((n, c)) < 0.1] = np.nan
+    track = EstTrack(
+        np.round(np.arange(n) * 0.004 + 0.004, 6),
+        values,
+        rng.random(n) < 0.3,
+        [f"S{i}_{'XYZ'[i % 3]}" for i in range(c)],
+        {"EqualSpace": "1", "name": "x y"},
+    )
+    p = tmp_path_factory.mktemp("rt") / "t.est"
+    write_est(p, track, binary=binary, byte_order=order)
+    back = read_est(p)
+    np.testing.assert_array_equal(back.values, track.values)  # NaN == NaN here
+    np.testing.assert_array_equal(back.breaks, track.breaks)
+    np.testing.assert_allclose(back.times, track.times, rtol=1e-6)
+    assert back.channel_names == track.channel_names and back.fields["name"] == "x y"
