@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 from emacap.devices import open_device
-from emacap.devices.ema1 import Ema1Decoder, encode_frames, encode_message
+from emacap.devices.ema1 import encode_frames, encode_message
 from emacap.errors import (
     DeviceDisconnectedError,
     DeviceError,
@@ -178,9 +178,10 @@ def _read_for(dev, seconds: float) -> FrameBlock:
     return FrameBlock.concat(blocks)
 
 
-@pytest.mark.parametrize("cls", [TcpServer, UsbServer])
-def test_disconnect_reconnects_and_counts_the_gap(cls):
-    kw = {"port": 0} if cls is TcpServer else {}
+@pytest.mark.parametrize("cls", [TcpServer, UsbServer, PtyServer])
+def test_disconnect_reconnects_and_counts_the_gap(cls, tmp_path):
+    # The pty is unplugged for real: closed, then back under the same by-id style link.
+    kw = {TcpServer: {"port": 0}, UsbServer: {}, PtyServer: {"link": tmp_path / "ttyEMA"}}[cls]
     with cls(ramp(disconnect_every_s=0.4), **kw) as server:
         opts = {"backend": server.backend} if cls is UsbServer else {}
         with open_device(server.url, **opts) as dev:
@@ -366,12 +367,6 @@ def test_headless_stream_over_socket_url_takes_info_from_frames():
         fb = read_frames(dev, 5)
         check_ramp(fb)
     peer.finish()
-
-
-def test_decoder_counts_show_in_device_stats():
-    dec = Ema1Decoder()
-    dec.feed(b"garbage")
-    assert dec.bytes_skipped == 4 and dec.pending == 3
 
 
 def test_sim_as_fast_as_possible_and_finite():

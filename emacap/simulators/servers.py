@@ -386,10 +386,20 @@ class _PtyLink(_Link):
 
 
 class PtyServer(Ema1Server):
-    """``EMA1`` on a real pseudo-terminal; :attr:`path` is the port a host opens."""
+    """``EMA1`` on a real pseudo-terminal; :attr:`path` is the port a host opens.
 
-    def __init__(self, simulator: Simulator, serial: str | None = None) -> None:
+    With ``link`` (a file path), the server also keeps a symlink there to the
+    current pty, like the stable ``/dev/serial/by-id/...`` name of a USB-serial
+    adapter. Then a ``disconnect_every_s`` fault really unplugs the line: the
+    pty is closed (the host's reads fail), and after a moment a new one appears
+    under the same link, so a host reopening the link reconnects. Without a link
+    a pty cannot be unplugged, and the fault only makes the line go quiet.
+    """
+
+    def __init__(self, simulator: Simulator, serial: str | None = None,
+                 link: str | os.PathLike[str] | None = None) -> None:
         super().__init__(simulator, serial)
+        self.link = None if link is None else os.fspath(link)
         self._master = -1
         self._slave = -1
         self.path = ""
@@ -397,16 +407,31 @@ class PtyServer(Ema1Server):
 
     @property
     def url(self) -> str:
-        return f"serial://{self.path}"
+        return f"serial://{self.link or self.path}"
 
     def _bind(self) -> None:
+        self._plug()
+
+    def _unbind(self) -> None:
+        self._unplug()
+        if self.link is not None:
+            with contextlib.suppress(FileNotFoundError):
+                os.remove(self.link)
+
+    def _plug(self) -> None:
         self._master, self._slave = os.openpty()
         tty.setraw(self._slave)  # no echo, no newline translation: binary bytes pass as sent
         os.set_blocking(self._master, False)
         self.path = os.ttyname(self._slave)
         self._link = _PtyLink(self._master)
+        if self.link is not None:
+            tmp = f"{self.link}.new"
+            with contextlib.suppress(FileNotFoundError):
+                os.remove(tmp)
+            os.symlink(self.path, tmp)
+            os.replace(tmp, self.link)  # atomic: the link always names some pty
 
-    def _unbind(self) -> None:
+    def _unplug(self) -> None:
         for fd in (self._master, self._slave):
             if fd >= 0:
                 os.close(fd)
@@ -414,6 +439,14 @@ class PtyServer(Ema1Server):
 
     def _accept(self, timeout: float) -> _Link | None:
         return self._link  # the line is always there; the host may or may not be listening
+
+    def _outage(self) -> None:
+        if self.link is None:
+            super()._outage()
+            return
+        self._unplug()
+        super()._outage()
+        self._plug()
 
 
 # --- USB ---------------------------------------------------------------------------
