@@ -208,3 +208,21 @@ def test_speech_on_the_sync_channel_is_not_taken_for_pulses():
         pos += len(b)
     q = run(tr, live=True).quality
     assert q.method == "host-time" and "no-pulses" in q.flags
+
+
+def test_simulator_trial_with_dropped_frames_and_a_clock_jump():
+    from emacap.simulators.config import ClockJump, FaultConfig, SimConfig
+    from emacap.simulators.engine import simulate_trial
+
+    faults = FaultConfig(dropped_frame_rate=0.01, clock_jump=ClockJump(at_s=8.0, jump_ms=25.0))
+    cfg = SimConfig(
+        seed=7, clock_offset_s=0.2, clock_drift_ppm=150.0, sync_noise=0.02, faults=faults
+    )
+    rec, truth = simulate_trial(cfg, 16.0)
+    r = synchronize_recording(rec)
+    assert [s.seq_start for s in r.model.segments] == [int(truth.seq[0]), 2000]
+    err = r.model.position(truth.seq) - truth.audio_position
+    assert np.sqrt(np.mean(err**2)) < 0.1 and np.abs(err).max() < 0.5
+    assert r.quality.method == "pulses"
+    assert r.quality.drift_ppm == pytest.approx(150.0, abs=0.5)
+    assert "pulse-count-mismatch" not in r.quality.flags

@@ -22,7 +22,7 @@ import numpy as np
 
 from ..errors import SyncError, UsageError
 from ..model import AudioBlock, FrameBlock, FrameFlag, Recording
-from .clock import ClockModel, ClockSegment, segment_ranges, split_points
+from .clock import ClockModel, ClockSegment, device_time_jumps, segment_ranges, split_points
 from .hosttime import HostStamps, HostTimeFit, fit_host_time
 from .pulses import EdgeSet, PulseMatch, SyncChannelError, detect_edges, match_edges
 from .quality import SegmentQuality, SyncQuality, qa_flags
@@ -190,7 +190,8 @@ def synchronize(
     audio_stamps : HostStamps, optional
         Host reception times of the audio (samples received vs ``monotonic_ns``).
     split_flags : int
-        Frame flags that start a new clock segment.
+        Frame flags that start a new clock segment. With ``CLOCK_JUMP`` in it,
+        frames whose ``device_time_ns`` jumps against their seq also do.
     coarse : ClockModel, optional
         A known approximate alignment, used instead of host time / start-together
         to decide which edge belongs to which pulse.
@@ -224,7 +225,11 @@ def synchronize(
         raise UsageError(f"--pulse-period {pulse_period}: must be a positive number of frames")
     nominal_ratio = audio_rate_hz / frame_rate_hz
     seq = frames.seq
-    ranges = segment_ranges(seq, split_points(seq, frames.flags, int(split_flags)))
+    starts = split_points(seq, frames.flags, int(split_flags))
+    if split_flags & FrameFlag.CLOCK_JUMP:
+        jumps = device_time_jumps(seq, frames.device_time_ns, frame_rate_hz)
+        starts = sorted({*starts, *jumps})
+    ranges = segment_ranges(seq, starts)
     notes: list[str] = []
 
     # host time: coarse alignment and fallback, per segment (may split at overflows)

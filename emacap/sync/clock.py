@@ -314,6 +314,24 @@ def split_points(seq: np.ndarray, flags: np.ndarray | None, split_mask: int) -> 
     return sorted({0, *(int(c) for c in cuts if c > 0)})
 
 
+def device_time_jumps(
+    seq: np.ndarray, device_time_ns: np.ndarray, frame_rate_hz: float, tolerance_s: float = 1e-3
+) -> list[int]:
+    """Indices of frames whose device clock jumped relative to their seq.
+
+    Between consecutive frames the device clock should advance by
+    ``Δseq / frame_rate_hz``; a frame where it is off by more than
+    ``tolerance_s`` starts a new clock segment (for streams whose backend did
+    not flag ``CLOCK_JUMP`` itself). Device times derived from seq (``.pos``
+    files) never jump.
+    """
+    if len(seq) < 2:
+        return []
+    expected = np.diff(seq).astype(np.float64) * (1e9 / frame_rate_hz)
+    off = np.abs(np.diff(device_time_ns).astype(np.float64) - expected)
+    return [int(i) + 1 for i in np.flatnonzero(off > tolerance_s * 1e9)]
+
+
 def segment_ranges(seq: np.ndarray, starts: Sequence[int]) -> list[tuple[int, int]]:
     """``(seq_start, seq_end)`` per segment from frame indices where segments start.
 
