@@ -3,12 +3,15 @@
 from __future__ import annotations
 
 import json
+import os
 
 import numpy as np
+import pytest
 
 from emacap.cli.devices import usb_devices
 from emacap.cli.main import main
 from emacap.formats.pos import read_pos
+from emacap.formats.wav import read_wav
 from emacap.simulators import EmaSimulator, FaultConfig, SimConfig
 from emacap.simulators.servers import TcpServer
 from emacap.simulators.usb_backend import SimUsbBackend
@@ -94,3 +97,18 @@ def test_usb_listing_finds_the_simulated_device():
     assert usb_devices(backend=SimUsbBackend(vid=0x1234))["devices"] == []
 
 
+
+
+@pytest.mark.skipif(not os.environ.get("EMACAP_JACK"),
+                    reason="needs a JACK server (EMACAP_JACK=1, see scripts/run-tests.sh)")
+def test_capture_with_audio_through_jack(tmp_path, capsys):
+    pos, wav = tmp_path / "0001.pos", tmp_path / "0001.wav"
+    rc = main(["capture", "--device", "sim://?seed=1", "--seconds", "1", "--out", str(pos),
+               "--wav", str(wav), "--json"])
+    assert rc == 0
+    summary = json.loads(capsys.readouterr().out)
+    samples, rate = read_wav(wav)
+    assert rate == 48000 and samples.shape[1] == 2
+    assert len(samples) == summary["wav"]["samples"]
+    # One second of frames and of audio, give or take the start-up of each stream.
+    assert abs(summary["samples"] / 250 - len(samples) / 48000) < 0.25

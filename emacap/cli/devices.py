@@ -91,7 +91,8 @@ def run(args: argparse.Namespace) -> int:
     if args.json:
         print_json(listing)
         return 0
-    _print_section("audio devices", listing["audio"], "devices", _audio_line)
+    _print_section("audio devices (* = default input; --audio takes the index or name)",
+                   listing["audio"], "devices", _audio_line)
     _print_section("serial ports", listing["serial"], "ports",
                    lambda p: f"{p['url']:<28} {p['usb'] or '-':<10} {p['description'] or ''}")
     _print_section(f"USB devices (vendor {listing['usb'].get('vendor_id', '1209')})",
@@ -101,10 +102,10 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _audio_line(d: dict[str, Any]) -> str:
-    name = d.get("name", "?")
-    index = d.get("index", "")
-    ins = d.get("max_input_channels", d.get("channels", ""))
-    return f"{index!s:>3}  {name}  ({ins} input channels)"
+    mark = "*" if d.get("default_input") else " "
+    api = f" [{d['hostapi']}]" if d.get("hostapi") else ""
+    return (f"{mark}{d.get('index', '')!s:>3}  {d.get('name', '?')}{api}  "
+            f"({d.get('max_input_channels', 0)} in, {d.get('max_output_channels', 0)} out)")
 
 
 def _print_section(title: str, section: dict[str, Any], key: str, line: Any) -> None:
