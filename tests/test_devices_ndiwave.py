@@ -10,7 +10,7 @@ import time
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from emacap.devices import open_device
@@ -147,6 +147,33 @@ def test_every_frame_survives_garbage_and_any_chunking(tools, garbage, chunk, se
         np.testing.assert_array_equal(g.positions, f.positions)
         np.testing.assert_array_equal(g.quaternions, f.quaternions)
     assert dec.bytes_skipped <= sum(len(g) for g in garbage)
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.lists(st.tuples(st.integers(0, 10**9), st.integers(1, 255)),
+                                          min_size=1, max_size=4))
+# a flip in a component count once let a false C3D header (type 5) swallow the stream
+@example(2756967702, [(379079072, 136), (819686902, 249), (564616178, 9), (122756878, 73)])
+def test_corruption_loses_only_the_frames_it_touches(seed, flips):
+    """Byte flips anywhere (headers, sizes, payload): every untouched frame still decodes exactly."""
+    rng = np.random.default_rng(seed)
+    frames = [_frame(int(rng.integers(1, 17)), i, rng) for i in range(12)]
+    packets = [encode_data_frame([f]) for f in frames]
+    bounds = np.cumsum([0] + [len(p) for p in packets])
+    stream = bytearray(b"".join(packets))
+    touched = set()
+    for pos, xor in flips:
+        pos %= len(stream)
+        stream[pos] ^= xor
+        touched.add(int(np.searchsorted(bounds, pos, side="right")) - 1)
+    got = [fr for p in Rtc3dDecoder().feed(bytes(stream)) for fr in p.frames]
+    for i, f in enumerate(frames):
+        if i in touched:
+            continue
+        match = [g for g in got if g.frame == f.frame and g.n_tools == f.n_tools
+                 and np.array_equal(g.positions, f.positions)
+                 and np.array_equal(g.quaternions, f.quaternions)]
+        assert match, f"untouched frame {i} was lost (touched: {sorted(touched)})"
 
 
 @settings(max_examples=100, deadline=None)

@@ -30,6 +30,10 @@ decoder copes with, content before header:
   misaligned. Every tracked tool must carry a unit quaternion and finite,
   in-range values, so such a frame is rejected, never returned.
 
+Type-5 packets (C3D files) are not accepted: they are binary, so a false header
+inside garbage could not be told from a real one, and the Wave sends them only
+on request.
+
 A data frame's true length is computed from its content (tool counts,
 component sizes). The size field is only accepted when it agrees with that, or
 is 4 short (the legacy quirk). After a header that does not validate, the
@@ -86,7 +90,9 @@ class PacketType:
 
 
 _TEXT_TYPES = (PacketType.ERROR, PacketType.COMMAND, PacketType.XML, PacketType.NO_DATA)
-_KNOWN_TYPES = (*_TEXT_TYPES, PacketType.DATA, PacketType.C3D)
+# C3D files (type 5) are binary and cannot be validated; a client only gets one when
+# it asks (emacap never does), so in a stream a type-5 header is taken for garbage
+_KNOWN_TYPES = (*_TEXT_TYPES, PacketType.DATA)
 COMPONENT_6D = 4
 _COMPONENT_TYPES = range(1, 6)
 
