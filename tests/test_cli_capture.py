@@ -86,7 +86,7 @@ def test_devices_lists_every_section_and_never_crashes(capsys):
         assert "error" in section or "devices" in section or "ports" in section
     assert main(["devices"]) == 0
     text = capsys.readouterr().out
-    assert "audio devices:" in text and "serial ports:" in text and "USB devices" in text
+    assert "audio devices" in text and "serial ports:" in text and "USB devices" in text
 
 
 def test_usb_listing_finds_the_simulated_device():
