@@ -199,20 +199,22 @@ def encode_data_frame(frames: Iterable[Frame6D]) -> bytes:
 def _tools(buf: _Buf, start: int, n: int, frame: int, ts: int,
            where: tuple[str | None, int]) -> Frame6D:
     raw = np.frombuffer(buf, _TOOL, count=n, offset=start)
-    with np.errstate(all="ignore"):
-        vals = raw["f"].astype(np.float32)
-        err = raw["error"].astype(np.float32)
-        marker = ~np.isfinite(vals) | (np.abs(vals) > _SENTINEL)
-        # a tool that is not tracked is marked as a whole; a marker in only some
-        # of its values is corruption
-        missing = marker.all(axis=1) | (vals == 0).all(axis=1)
-        norm = np.linalg.norm(vals[:, :4].astype(np.float64), axis=1)
-    partial = ~missing & marker.any(axis=1)
-    bad_q = ~missing & ~partial & (np.abs(norm - 1.0) > _QUAT_TOLERANCE)
-    bad_p = ~missing & ~partial & (np.abs(vals[:, 4:]) > _MAX_POSITION_MM).any(axis=1)
-    bad = np.flatnonzero(partial | bad_q | bad_p)
-    if bad.size:
-        i = int(bad[0])
+    vals = raw["f"].astype(np.float32)
+    err = raw["error"].astype(np.float32)
+    absv = np.abs(vals)
+    marker = ~(absv <= _SENTINEL)  # NaN, inf and sentinels; no FP warnings on NaN
+    # a tool that is not tracked is marked as a whole; a marker in only some
+    # of its values is corruption
+    missing = marker.all(axis=1) | (absv == 0).all(axis=1)
+    checked = ~marker.any(axis=1)
+    q = np.where(checked[:, None], vals[:, :4], 0).astype(np.float64)
+    norm = np.sqrt(np.einsum("ij,ij->i", q, q))
+    partial = ~missing & ~checked
+    bad_q = checked & ~missing & (np.abs(norm - 1.0) > _QUAT_TOLERANCE)
+    bad_p = checked & ~missing & (absv[:, 4:] > _MAX_POSITION_MM).any(axis=1)
+    bad = partial | bad_q | bad_p
+    if bad.any():
+        i = int(np.flatnonzero(bad)[0])
         if partial[i]:
             what = f"values {vals[i].tolist()} mix measurements with not-tracked markers"
         elif bad_q[i]:
@@ -223,8 +225,9 @@ def _tools(buf: _Buf, start: int, n: int, frame: int, ts: int,
             f"RTC3D 6D frame {frame}: tool {i}: {what} (corrupt or misaligned data)",
             where[0], where[1] + start + i * _TOOL.itemsize,
         )
-    vals[missing] = np.nan
-    err[missing] = np.nan
+    if missing.any():
+        vals[missing] = np.nan
+        err[missing] = np.nan
     return Frame6D(frame, ts, vals[:, :4].copy(), vals[:, 4:].copy(), err)
 
 
