@@ -134,3 +134,25 @@ def test_best_step_finds_the_step() -> None:
     v = np.r_[np.zeros(300), np.full(200, 1.5)] + rng.normal(0, 0.2, 500)
     i, step = best_step(v)
     assert abs(i - 300) <= 3 and step == pytest.approx(1.5, abs=0.1)
+
+
+def test_real_haskins_speech_passes(data_dir) -> None:
+    # Real articulation (Haskins IEEE corpus, already head-corrected, x anterior, z up):
+    # its speeds stay below the spike threshold and its sensors are in anatomical order.
+    from emacap.formats import read_mview
+
+    rec = read_mview(data_dir / "mview" / "F01_B01_S01_R01_N.mat")
+    rec.metadata["frame"] = "occlusal"  # its axes are anatomical: check them as they are
+    rep = qa_report(rec)
+    assert rep.status == "ok", rep.to_text()
+    assert {c.rule: c.status for c in rep.anatomy} == {
+        "TT anterior of TB": "ok",
+        "UL above LL": "ok",
+    }
+    assert 100 < max(s.max_speed_mm_s for s in rep.sensors) < QaSettings().max_speed_mm_s
+    assert rep.head_valid_pct is None and "no reference sensors" in rep.to_text()
+    tt, tb = rec.layout.index("TT"), rec.layout.index("TB")
+    p = rec.frames.positions.copy()
+    p[:, [tt, tb]] = p[:, [tb, tt]]
+    swapped = dataclasses.replace(rec, frames=dataclasses.replace(rec.frames, positions=p))
+    assert qa_report(swapped).status == "fail"

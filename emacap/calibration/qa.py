@@ -136,7 +136,7 @@ class QaReport:
     loose_at_s: float | None
     anatomy: list[AnatomyCheck]
     anatomy_frame: str
-    head_valid_pct: float
+    head_valid_pct: float | None  #: None: no reference sensors to correct with
     issues: list[tuple[str, str]]  #: (level "warn" | "fail", message)
     settings: QaSettings
 
@@ -155,10 +155,14 @@ class QaReport:
     def to_text(self) -> str:
         """A readable report: verdict, issues, then the per-sensor table."""
         name = self.source or "trial"
+        correctable = (
+            "no reference sensors"
+            if self.head_valid_pct is None
+            else f"head-correctable {self.head_valid_pct:.1f}% of frames"
+        )
         lines = [
             f"QA {name}: {self.status.upper()}  ({self.n_frames} frames, "
-            f"{self.duration_s:.2f} s at {self.rate_hz:g} Hz; head-correctable "
-            f"{self.head_valid_pct:.1f}% of frames)"
+            f"{self.duration_s:.2f} s at {self.rate_hz:g} Hz; {correctable})"
         ]
         lines += [f"  {lvl.upper():4} {msg}" for lvl, msg in self.issues]
         lines.append("")
@@ -421,8 +425,10 @@ def qa_report(
     if head is not None:
         anatomy, an_issues = _anatomy(head, named, st)
         issues += an_issues
-    n_refs_ok = frames.valid()[:, refs].sum(axis=1) if refs else np.zeros(len(frames))
-    head_valid = 100.0 * float((n_refs_ok >= 3).mean()) if len(frames) else 0.0
+    head_valid = None
+    if refs:
+        n_refs_ok = frames.valid()[:, refs].sum(axis=1)
+        head_valid = 100.0 * float((n_refs_ok >= 3).mean()) if len(frames) else 0.0
     return QaReport(
         source=recording.source,
         n_frames=len(frames),
