@@ -206,7 +206,7 @@ def _tools(buf: _Buf, start: int, n: int, frame: int, ts: int,
     # a tool that is not tracked is marked as a whole; a marker in only some
     # of its values is corruption
     missing = marker.all(axis=1) | (absv == 0).all(axis=1)
-    checked: np.ndarray = ~marker.any(axis=1)
+    checked = np.asarray(~marker.any(axis=1))
     q = np.where(checked[:, None], vals[:, :4], 0).astype(np.float64)
     norm = np.sqrt(np.einsum("ij,ij->i", q, q))
     partial = ~missing & ~checked
