@@ -272,3 +272,20 @@ def test_correct_recording_with_wrong_references_is_an_error() -> None:
     s = synth(0.5)
     with pytest.raises(CalibrationError, match="no frame could be head-corrected"):
         correct_recording(s.recording, [0, 1, 2], _pose_of(s))  # tongue sensors as refs
+
+
+def test_simulated_trial_is_corrected_to_its_ground_truth() -> None:
+    from emacap.simulators.config import SimConfig
+    from emacap.simulators.engine import simulate_trial
+
+    rest, rest_truth = simulate_trial(SimConfig(seed=7, head_motion=False, noise_mm=0.1), 6.0)
+    refs = rest.layout.references
+    pose = reference_pose(rest.frames, refs, rest.rate_hz)
+    cfg = SimConfig(seed=8, head_max_deg=30.0, head_max_mm=30.0, noise_mm=0.1)
+    rec, truth = simulate_trial(cfg, 6.0)
+    out = correct_recording(rec, refs, pose)
+    r0, t0 = rest_truth.head_rotation[0], rest_truth.head_translation[0]
+    arts = rec.layout.articulators
+    expected = truth.positions_head[:, arts] @ r0.T + t0
+    err = np.linalg.norm(out.frames.positions[125:-125, arts] - expected[125:-125], axis=2)
+    assert np.sqrt(np.mean(err**2)) < 0.15

@@ -156,3 +156,16 @@ def test_real_haskins_speech_passes(data_dir) -> None:
     p[:, [tt, tb]] = p[:, [tb, tt]]
     swapped = dataclasses.replace(rec, frames=dataclasses.replace(rec.frames, positions=p))
     assert qa_report(swapped).status == "fail"
+
+
+def test_simulated_loose_reference_is_located() -> None:
+    from emacap.simulators.config import FaultConfig, LooseSensor, SimConfig
+    from emacap.simulators.engine import simulate_trial
+
+    faults = FaultConfig(loose_sensor=LooseSensor("LMA", at_s=3.0, shift_mm=2.0))
+    rec, truth = simulate_trial(SimConfig(seed=4, faults=faults), 6.0)
+    rep = qa_report(rec)
+    assert rep.loose_sensor == "LMA", rep.to_text()
+    assert 3.0 <= rep.loose_at_s <= 3.25  # the simulated slide takes 0.2 s
+    clean = qa_report(simulate_trial(SimConfig(seed=4), 6.0)[0])
+    assert clean.loose_sensor is None and not any(p.flagged for p in clean.rigidity)
