@@ -14,7 +14,14 @@ from emacap.devices.ema1 import Ema1Decoder
 from emacap.errors import UsageError
 from emacap.model import FrameBlock
 from emacap.simulators import EmaSimulator, FaultConfig, SimConfig
-from emacap.simulators.servers import Ema1Responder, TcpServer, UsbServer, make_server, serve
+from emacap.simulators.servers import (
+    Ema1Responder,
+    PtyServer,
+    TcpServer,
+    UsbServer,
+    make_server,
+    serve,
+)
 
 
 def sim(seed=5, **faults):
@@ -88,7 +95,9 @@ def test_make_server_parses_urls():
     assert isinstance(tcp, TcpServer) and tcp.port == 0
     usb = make_server("usb://1209:00ff", s)
     assert usb.url == "usb://1209:00ff"
-    with pytest.raises(UsageError, match="expected tcp://127.0.0.1:7501, pty or usb"):
+    pty = make_server("pty:///tmp/ttyEMA", s)
+    assert isinstance(pty, PtyServer) and pty.url == "serial:///tmp/ttyEMA"
+    with pytest.raises(UsageError, match="expected tcp://127.0.0.1:7501, pty, pty://LINK or usb"):
         make_server("udp://x", s)
 
 

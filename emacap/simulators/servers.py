@@ -502,9 +502,13 @@ class UsbServer(Ema1Server):
 
 # --- command line ------------------------------------------------------------------
 def make_server(url: str, simulator: Simulator) -> Ema1Server:
-    """The server for ``--serve URL``: ``tcp://HOST:PORT``, ``pty`` or ``usb[://VID:PID]``."""
-    if url == "pty":
-        return PtyServer(simulator)
+    """The server for ``--serve URL``: ``tcp://HOST:PORT``, ``pty[://LINK]`` or ``usb[://VID:PID]``.
+
+    ``pty:///tmp/ttyEMA`` also keeps a symlink at ``/tmp/ttyEMA`` to the pty
+    (see :class:`PtyServer`).
+    """
+    if url == "pty" or url.startswith("pty://"):
+        return PtyServer(simulator, link=url[len("pty://"):] or None)
     if url == "usb" or url.startswith("usb://"):
         from ..devices.usb import parse_vid_pid
 
@@ -515,7 +519,7 @@ def make_server(url: str, simulator: Simulator) -> Ema1Server:
 
         u = parse_device_url(url)
         return TcpServer(simulator, u.host or "127.0.0.1", TCP_PORT if u.port is None else u.port)
-    raise UsageError(f"--serve {url!r}: expected tcp://127.0.0.1:{TCP_PORT}, pty or usb")
+    raise UsageError(f"--serve {url!r}: expected tcp://127.0.0.1:{TCP_PORT}, pty, pty://LINK or usb")
 
 
 def serve(url: str, simulator: Simulator, args: Any = None) -> int:
