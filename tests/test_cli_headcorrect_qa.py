@@ -208,3 +208,13 @@ def test_qa_without_layout_uses_given_refs(files, capsys) -> None:
 def test_qa_bad_options(files, capsys, extra, expected: int, match: str) -> None:
     argv = ["qa", str(files["in"]), *extra]
     _one_line_error(capsys, main(argv), argv, expected, match)
+
+
+def test_qa_reads_other_formats_and_trial_paths(files, capsys, data_dir) -> None:
+    assert main(["qa", str(data_dir / "mview" / "F01_B01_S01_R01_N.mat"), "--json"]) == 0
+    rep = json.loads(capsys.readouterr().out)
+    assert [s["name"] for s in rep["sensors"]][:3] == ["TR", "TB", "TT"]
+    assert rep["head_valid_pct"] is None and rep["status"] == "ok"
+    trial_path = str(files["in"].with_suffix(""))  # session/0003 style, no suffix
+    assert main(["qa", trial_path, "--layout", "medina2022"]) == 0
+    assert capsys.readouterr().out.startswith("QA ")

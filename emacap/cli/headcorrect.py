@@ -105,7 +105,6 @@ def register(subparsers: Any) -> None:
         metavar="MM",
         help="frames whose references fit worse than this (rms, mm) are marked invalid",
     )
-    p.add_argument("--layout", metavar="LAYOUT", help="sensor layout of IN.pos (name or file)")
     p.add_argument("--json", action="store_true", help="print the calibration record as JSON")
     p.set_defaults(func=run)
 
@@ -136,7 +135,7 @@ def run(args: argparse.Namespace) -> int:
     from .common import parse_channels, print_json, to_jsonable
 
     _check_options(args)
-    trial = read_pos(args.input, layout=args.layout)
+    trial = read_pos(args.input)
     refs = parse_channels(args.refs, trial.n_channels, "--refs")
     ref_file = read_pos(args.reference)
     pose = reference_pose(

@@ -10,6 +10,7 @@ code (:func:`emacap.calibration.qa_report`) runs on every trial a session record
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
 from typing import Any
 
 NAME = "qa"
@@ -23,7 +24,12 @@ def register(subparsers: Any) -> None:
         "(flags > 0.5 mm std and locates a sensor coming loose) and anatomical ordering "
         "(TT anterior of TB anterior of TD, UL above LL, BL left of BR) for each trial.",
     )
-    p.add_argument("trials", nargs="+", metavar="TRIAL", help=".pos file or trial path")
+    p.add_argument(
+        "trials",
+        nargs="+",
+        metavar="TRIAL",
+        help=".pos file (with its .wav), trial path without suffix, mview .mat, EST or Wave .tsv",
+    )
     p.add_argument("--json", action="store_true", help="print JSON (a list for several trials)")
     p.add_argument(
         "--layout",
@@ -63,7 +69,7 @@ def register(subparsers: Any) -> None:
 def run(args: argparse.Namespace) -> int:
     from ..calibration import QaSettings, qa_report
     from ..errors import UsageError
-    from ..formats import read_trial
+    from ..formats import read_recording, read_trial
     from .common import parse_channels, print_json
 
     for opt, v in (
@@ -80,7 +86,8 @@ def run(args: argparse.Namespace) -> int:
     )
     reports = []
     for path in args.trials:
-        rec = read_trial(path, layout=args.layout)
+        read = read_trial if Path(path).suffix == "" else read_recording
+        rec = read(path, layout=args.layout)
         refs = (
             None
             if args.refs is None
