@@ -321,6 +321,7 @@ def test_device_reports_a_disconnect():
             with pytest.raises(DeviceDisconnectedError, match="closed the connection"):
                 for _ in range(100):
                     dev.read(timeout=2.0)
+            assert dev.stats.frames == 5  # every frame sent before the close was delivered
 
 
 def _silent_server(reply: bytes = b""):

@@ -101,6 +101,7 @@ class NdiWaveDevice(Device):
         self._decoder = Rtc3dDecoder(url)
         self._pending: list[Frame6D] = []
         self._texts: list[Packet] = []  # text packets not yet consumed by the handshake
+        self._lost: DeviceDisconnectedError | None = None
         self._wraps = 0
         self._last_frame: int | None = None
         self.last_quaternions = np.zeros((0, 0, 4), np.float32)
@@ -202,6 +203,8 @@ class NdiWaveDevice(Device):
 
     # --- reading -----------------------------------------------------------
     def _read_internal(self, timeout: float | None) -> FrameBlock | None:
+        if not self._pending and self._lost is not None:
+            raise self._lost
         if not self._pending:
             deadline = None if timeout is None else time.monotonic() + timeout
             while not self._pending:
@@ -211,8 +214,11 @@ class NdiWaveDevice(Device):
                 self._receive(left)
                 self._texts.clear()  # text packets while streaming are only counted
         # drain whatever else has already arrived, without waiting
-        while self._receive(0):
-            self._texts.clear()
+        try:
+            while self._receive(0):
+                self._texts.clear()
+        except DeviceDisconnectedError as e:
+            self._lost = e  # deliver the frames that came first; raise on the next read
         frames = [f for f in self._pending if f.n_tools == self._info.n_channels]
         # a Wave reconfigured mid-stream: its frames do not fit this device's channels
         self.stats.frames_rejected += len(self._pending) - len(frames)
