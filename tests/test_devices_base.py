@@ -59,3 +59,15 @@ def test_url_parsing_and_unknown_schemes():
         open_device("/dev/ttyUSB0")
     with pytest.raises(UsageError, match="unknown device scheme 'foo'"):
         backend_class("foo")
+
+
+def test_options_keyword_then_url_then_default():
+    dev = ListDevice([])
+    dev.url = "list://?rate=200&fast=yes"
+    dev.options = {"rate": "250"}
+    assert dev._option("rate", 1.0, float) == 250.0  # the keyword wins
+    assert dev._option("fast", False, bool) is True  # from the URL
+    assert dev._option("seed", 7, int) == 7  # the default
+    dev.options = {"rate": "fast"}
+    with pytest.raises(UsageError, match="option rate='fast'"):
+        dev._option("rate", 1.0, float)

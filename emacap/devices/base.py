@@ -18,7 +18,7 @@ from typing import Any
 
 import numpy as np
 
-from ..errors import DeviceError
+from ..errors import DeviceError, UsageError
 from ..model import FrameBlock, FrameFlag
 
 __all__ = ["Device", "DeviceInfo", "DeviceStats"]
@@ -162,6 +162,24 @@ class Device(ABC):
         return f"<{type(self).__name__} {self.url!r} {state}>"
 
     # --- helpers for backends ---------------------------------------------
+    def _option(self, key: str, default: Any = None, kind: type = str) -> Any:
+        """Option ``key``: the keyword argument, else the URL query, else ``default``.
+
+        Converted to ``kind``; a bad value raises UsageError naming the option.
+        """
+        if key not in self.options:
+            from .registry import parse_device_url
+
+            return parse_device_url(self.url).option(key, default, kind) if self.url else default
+        value = self.options[key]
+        if kind is bool and isinstance(value, str):
+            return value.lower() in ("1", "true", "yes", "on")
+        try:
+            return kind(value)
+        except (TypeError, ValueError):
+            raise UsageError(f"{self.url}: option {key}={value!r} is not a valid "
+                             f"{kind.__name__}") from None
+
     def _end_of_stream(self) -> None:
         self._ended = True
 

@@ -27,7 +27,6 @@ from typing import Any
 from ..errors import UsageError
 from ..model import FrameBlock
 from .base import Device, DeviceInfo
-from .registry import parse_device_url
 
 __all__ = ["SimDevice"]
 
@@ -37,19 +36,12 @@ class SimDevice(Device):
 
     def __init__(self, url: str = "sim://", **options: Any) -> None:
         super().__init__(url, **options)
-        q = parse_device_url(url)
-
-        def opt(key: str, default: Any, kind: type) -> Any:
-            if key in options:
-                return kind(options[key])
-            return q.option(key, default, kind)
-
-        self.seed = int(opt("seed", 0, int))
-        self.rate_hz = float(opt("rate", 250.0, float))
-        self.layout_name = str(opt("layout", "medina2022", str))
-        self.realtime = bool(opt("realtime", True, bool))
-        self.block = int(opt("block", 25, int))
-        limit = opt("frames", None, int)
+        self.seed = int(self._option("seed", 0, int))
+        self.rate_hz = float(self._option("rate", 250.0, float))
+        self.layout_name = str(self._option("layout", "medina2022", str))
+        self.realtime = bool(self._option("realtime", True, bool))
+        self.block = int(self._option("block", 25, int))
+        limit = self._option("frames", None, int)
         self.limit: int | None = None if limit is None else int(limit)
         if self.block < 1 or (self.limit is not None and self.limit < 0):
             raise UsageError(f"{url}: block must be >= 1 and frames >= 0")

@@ -103,16 +103,6 @@ class StreamDevice(Device):
             raise DeviceDisconnectedError(f"{self.url}: not connected")
         return handle
 
-    # --- options ----------------------------------------------------------------
-    def _option(self, key: str, default: Any, kind: type = str) -> Any:
-        """Keyword option, else URL query option, else ``default``."""
-        if key in self.options:
-            value = self.options[key]
-            if kind is bool and isinstance(value, str):
-                return value.lower() in ("1", "true", "yes", "on")
-            return kind(value)
-        return self.parsed.option(key, default, kind)
-
     # --- Device ----------------------------------------------------------------
     def _open(self) -> None:
         self._connect()
