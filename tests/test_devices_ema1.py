@@ -251,3 +251,27 @@ def test_faults_at_rate_1e4_over_100k_frames():
     assert len(touched) > 4000
     assert len(lost) >= 0.99 * len(touched)
     assert dec.crc_errors + dec.bad_headers >= 0.9 * len(lost)  # the rest hit a magic
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    texts=st.lists(st.text(max_size=40), min_size=1, max_size=6),
+    flips=st.lists(st.floats(0, 1, exclude_max=True), max_size=3),
+    chunk=st.sampled_from([1, 13, 10**6]),
+)
+def test_messages_between_frames_survive_or_vanish_whole(texts, flips, chunk):
+    fb = make_block(len(texts) * 3, ch=2)
+    msgs = [{"type": "event", "i": i, "text": t} for i, t in enumerate(texts)]
+    raw = b"".join(encode_frames(fb[3 * i : 3 * i + 3]) + encode_message(m)
+                   for i, m in enumerate(msgs))
+    bad = bytearray(raw)
+    for f in flips:
+        bad[int(f * len(bad))] ^= 0x10
+    dec, got, messages = decode_all([bytes(bad[i : i + chunk]) for i in range(0, len(bad), chunk)])
+    # Whatever arrives is exact and in order; nothing is invented.
+    assert all(m in msgs for m in messages)
+    assert [m["i"] for m in messages] == sorted(m["i"] for m in messages)
+    if got is not None:
+        assert same_frames(got, fb[got.seq])
+    if not flips:
+        assert messages == msgs and len(got) == len(fb)
