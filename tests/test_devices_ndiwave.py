@@ -32,7 +32,7 @@ from emacap.errors import (
     FormatError,
     UsageError,
 )
-from emacap.formats.wave_tsv import read_wave_tsv
+from emacap.formats.wave_tsv import read_wave_tsv, write_wave_tsv
 from emacap.model import FrameBlock, FrameFlag
 from emacap.simulators.rtc3d_server import Rtc3dFaults, Rtc3dServer
 
@@ -405,3 +405,45 @@ def test_wave_tsv_errors_name_file_and_line(tmp_path, data_dir):
     other.write_text("time\tx\ty\n1\t2\t3\n")
     with pytest.raises(FormatError, match="not an NDI Wave TSV export"):
         read_wave_tsv(other)
+
+
+def test_wave_tsv_round_trip_of_the_real_export(tmp_path, data_dir):
+    rec = read_wave_tsv(data_dir / WAVE / "Example3.tsv")
+    write_wave_tsv(tmp_path / "again.tsv", rec)
+    back = read_wave_tsv(tmp_path / "again.tsv")
+    assert back.layout.names == rec.layout.names and back.rate_hz == rec.rate_hz
+    np.testing.assert_array_equal(back.frames.seq, rec.frames.seq)
+    np.testing.assert_array_equal(back.frames.positions, rec.frames.positions)
+    np.testing.assert_array_equal(back.metadata["ndi_wave"]["quaternions"],
+                                  rec.metadata["ndi_wave"]["quaternions"])
+    np.testing.assert_array_equal(back.metadata["ndi_wave"]["wav_id"], rec.metadata["ndi_wave"]["wav_id"])
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.integers(1, 30), st.integers(1, 5), st.integers(0, 2**32 - 1))
+def test_wave_tsv_round_trip(tmp_path_factory, n, ch, seed):
+    rng = np.random.default_rng(seed)
+    seq = 7 + np.cumsum(rng.integers(1, 3, n))
+    pos = np.round(rng.uniform(-300, 300, (n, ch, 3)), 3).astype(np.float32)
+    pos[rng.random((n, ch)) < 0.2] = np.nan
+    q = rng.normal(size=(n, ch, 4))
+    q /= np.linalg.norm(q, axis=2, keepdims=True)
+    fb = FrameBlock(seq, seq * 10_000_000, np.zeros(n, np.int64), pos,
+                    quaternion_to_angles(q), np.zeros((n, ch)), np.zeros(n, np.uint16))
+    from emacap.model import Recording, SensorLayout
+
+    rec = Recording(SensorLayout.generic(ch), fb, 100.0,
+                    metadata={"ndi_wave": {"quaternions": q.astype(np.float32)}})
+    path = tmp_path_factory.mktemp("tsv") / "t.tsv"
+    write_wave_tsv(path, rec)
+    back = read_wave_tsv(path)
+    assert back.layout.names == [f"S{i + 1}" for i in range(ch)]
+    np.testing.assert_array_equal(back.frames.seq, seq)
+    np.testing.assert_array_equal(back.frames.device_time_ns, seq * 10_000_000)
+    np.testing.assert_allclose(back.frames.positions, pos, atol=1e-4)
+    tracked = ~np.isnan(pos[:, :, 0])
+    np.testing.assert_allclose(back.metadata["ndi_wave"]["quaternions"][tracked], q[tracked],
+                               atol=1e-6)
+    assert np.isnan(back.metadata["ndi_wave"]["quaternions"][~tracked]).all()
+    if n > 1:
+        assert back.rate_hz == 100

@@ -31,11 +31,12 @@ from typing import Union
 
 import numpy as np
 
-from ..devices.rtc3d import quaternion_to_angles
+from ..devices.rtc3d import angles_to_quaternion, quaternion_to_angles
 from ..errors import FormatError
 from ..model import Channel, FrameBlock, Recording, SensorLayout
+from ._io import atomic_output
 
-__all__ = ["read_wave_tsv", "STATUS_OK", "STATUS_NOT_TRACKED"]
+__all__ = ["read_wave_tsv", "write_wave_tsv", "STATUS_OK", "STATUS_NOT_TRACKED"]
 
 PathLike = Union[str, "os.PathLike[str]"]
 
@@ -183,3 +184,45 @@ def read_wave_tsv(path: PathLike) -> Recording:
         },
         source=str(p),
     )
+
+
+def _sensor_number(name: str, i: int) -> str:
+    """``S7`` → ``7`` (as read); any other name gets its 1-based position."""
+    m = re.fullmatch(r"S(\d+)", name)
+    return m.group(1) if m else str(i + 1)
+
+
+def write_wave_tsv(path: PathLike, recording: Recording) -> None:
+    """Write a recording as an NDI Wave TSV export (atomically).
+
+    Quaternions come from ``metadata["ndi_wave"]["quaternions"]`` when present
+    (a recording read by :func:`read_wave_tsv`), else from the angles
+    (:func:`~emacap.devices.rtc3d.angles_to_quaternion`). Untracked sensors
+    (NaN x) are written with status 119 and empty cells; ``WavId`` comes from
+    ``metadata["ndi_wave"]["wav_id"]`` or is 0. Values are written with 6
+    decimals, as the Wave does.
+    """
+    fb = recording.frames
+    n, ch = len(fb), fb.n_channels
+    meta = recording.metadata.get("ndi_wave", {})
+    quats = np.asarray(meta.get("quaternions", angles_to_quaternion(fb.angles)), np.float32)
+    wav_id = np.asarray(meta.get("wav_id", np.zeros(n, np.int64)))
+    ids = list(meta.get("sensor_ids", range(ch)))
+    numbers = [_sensor_number(c, i) for i, c in enumerate(recording.layout.names)]
+    header = list(_LEAD)
+    for k in numbers:
+        header += [f"Sensor {k} Id", f"Sensor {k} Status", *_SENSOR_FIELDS[2:]]
+    tracked = fb.valid()
+    lines = ["\t".join(header)]
+    for r in range(n):
+        cells = [f"{fb.device_time_ns[r] / 1e9:.6f}", f"{float(fb.seq[r]):.6f}",
+                 f"{float(wav_id[r]):.6f}"]
+        for c in range(ch):
+            if tracked[r, c]:
+                pose = [*fb.positions[r, c], *quats[r, c]]
+                cells += [f"{float(ids[c]):.6f}", f"{STATUS_OK:.6f}", *(f"{v:.6f}" for v in pose)]
+            else:
+                cells += [f"{float(ids[c]):.6f}", f"{STATUS_NOT_TRACKED:.6f}"] + [""] * 7
+        lines.append("\t".join(cells))
+    with atomic_output(path) as f:
+        f.write(("\n".join(lines) + "\n").encode("ascii"))
