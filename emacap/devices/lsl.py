@@ -193,6 +193,7 @@ class LslDevice(Device):
                                      f"{self._timeout:g} s") from None
         self._inlet = inlet
         self._buf = np.zeros((_PULL_MAX, n), np.float32)
+        self._t_first, self._prev_seq, self._correction_at = None, -1, 0.0
         # local_clock() and time.monotonic() are both CLOCK_MONOTONIC on Linux; measure anyway
         self._clock_offset_ns = time.monotonic_ns() - round(pylsl.local_clock() * 1e9)
         self._refresh_correction()

@@ -109,6 +109,8 @@ class NdiWaveDevice(Device):
 
     # --- connection --------------------------------------------------------
     def _open(self) -> None:
+        self._decoder = Rtc3dDecoder(self.url)  # a reopened device starts a fresh stream
+        self._pending, self._texts, self._lost = [], [], None
         try:
             self._sock = socket.create_connection(self._address, timeout=self._timeout)
         except OSError as e:
