@@ -6,15 +6,18 @@ import numpy as np
 import pytest
 
 from emacap.simulators import EmaSimulator, SimConfig
+from emacap.simulators.articulation import P
 from emacap.simulators.audio import render_sync
 from emacap.simulators.clock import DeviceClock
+from emacap.simulators.motion import MotionStream
 
 WIN = 480  # 10 ms at 48 kHz
 
 
 @pytest.fixture(scope="module")
 def talk() -> dict[str, np.ndarray]:
-    sim = EmaSimulator(SimConfig(seed=5))
+    cfg = SimConfig(seed=5)
+    sim = EmaSimulator(cfg)
     sim.next_frames(250 * 30)
     audio = sim.next_audio(48000 * 30).samples[:, 0].astype(np.float64)
     truth = sim.truth
@@ -23,22 +26,31 @@ def talk() -> dict[str, np.ndarray]:
     seg = np.stack([audio[p - WIN // 2 : p + WIN // 2] for p in pos[ok]])
     head = truth.positions_head[ok].astype(np.float64)
     lay = sim.layout
+    par = MotionStream(cfg).sample(truth.audio_position[ok] / 48000)
     return {
+        "vowel": (par[:, P.VOICE] > 0.9) & (par[:, P.FRIC] < 0.05) & (par[:, P.NASAL] < 0.05),
         "audio": audio,
         "energy_db": 10 * np.log10((seg**2).mean(axis=1) + 1e-12),
-        "spectra": np.abs(np.fft.rfft(seg * np.hanning(WIN), axis=1)) ** 2,
+        "segments": seg,
         "lip_gap": head[:, lay.index("UL"), 2] - head[:, lay.index("LL"), 2],
         "jaw_drop": -head[:, lay.index("LI"), 2],
         "tongue_front": head[:, lay.index("TD"), 0],
     }
 
 
-def _centroid(spectra: np.ndarray, lo: float, hi: float) -> np.ndarray:
-    f = np.fft.rfftfreq(WIN, 1 / 48000)
-    band = (f > lo) & (f < hi)
-    return (spectra[:, band] * f[band]).sum(axis=1) / np.maximum(
-        spectra[:, band].sum(axis=1), 1e-30
-    )
+def _formant_peaks(segments: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """F1 and F2 (Hz) as the peaks of the cepstrally smoothed spectral envelope."""
+    nfft = 4096
+    log_spec = np.log(np.abs(np.fft.rfft(segments * np.hanning(WIN), nfft, axis=1)) + 1e-9)
+    cep = np.fft.irfft(log_spec, nfft, axis=1)
+    cep[:, 100:-100] = 0.0  # keep quefrencies below 2 ms: the envelope, not the harmonics
+    env = np.fft.rfft(cep, nfft, axis=1).real
+    f = np.fft.rfftfreq(nfft, 1 / 48000)
+    b1 = (f > 200) & (f < 1000)
+    f1 = f[b1][np.argmax(env[:, b1], axis=1)]
+    b2 = (f > 800) & (f < 2700)
+    masked = np.where(f[b2][None, :] > f1[:, None] + 200, env[:, b2], -np.inf)
+    return f1, f[b2][np.argmax(masked, axis=1)]
 
 
 def test_level_is_speech_like(talk) -> None:
@@ -55,12 +67,10 @@ def test_energy_follows_lip_opening(talk) -> None:
 
 
 def test_formants_follow_jaw_and_tongue(talk) -> None:
-    loud = talk["energy_db"] > np.percentile(talk["energy_db"], 60)
-    s = talk["spectra"][loud]
-    f1 = _centroid(s, 150, 1100)
-    f2 = _centroid(s, 900, 2700)
-    assert np.corrcoef(f1, talk["jaw_drop"][loud])[0, 1] > 0.15  # open jaw: higher F1
-    assert np.corrcoef(f2, talk["tongue_front"][loud])[0, 1] > 0.3  # front tongue: higher F2
+    loud = talk["vowel"] & (talk["energy_db"] > np.percentile(talk["energy_db"], 50))
+    f1, f2 = _formant_peaks(talk["segments"][loud])
+    assert np.corrcoef(f1, talk["jaw_drop"][loud])[0, 1] > 0.6  # open jaw: higher F1
+    assert np.corrcoef(f2, talk["tongue_front"][loud])[0, 1] > 0.4  # front tongue: higher F2
 
 
 def test_no_speech_is_silent_but_pulses_stay() -> None:
@@ -92,3 +102,39 @@ def test_every_pulse_period_frame_gets_a_pulse() -> None:
     x = render_sync(0, 4800, DeviceClock(cfg), 1, 0.0005, 0.8)
     edges = np.flatnonzero((x[:-1] < 0.4) & (x[1:] >= 0.4))
     assert len(edges) == 124  # frames 1..124 rise within the first 0.1 s
+
+
+def test_other_audio_rates() -> None:
+    cfg = SimConfig(seed=2, audio_rate_hz=44100.0, clock_offset_s=0.01)
+    sim = EmaSimulator(cfg)
+    sim.next_frames(600)
+    a = sim.next_audio(44100 * 2).samples
+    assert np.abs(a[:, 0]).max() > 0.05
+    sync = a[:, 1].astype(np.float64)
+    i = np.flatnonzero((sync[:-1] < 0.4) & (sync[1:] >= 0.4))
+    edges = i + (0.4 - sync[i]) / (sync[i + 1] - sync[i])
+    pulses = sim.truth.audio_position[sim.truth.seq % 250 == 0]
+    assert np.allclose(edges, pulses[: len(edges)], atol=1e-4) and len(edges) == 2
+    again = EmaSimulator(cfg)
+    b = np.concatenate([again.next_audio(n).samples for n in (30_000, 58_200)])
+    assert np.array_equal(a, b)
+
+
+def test_voice_pitch_is_the_f0_of_the_articulation() -> None:
+    cfg = SimConfig(seed=9)
+    audio = EmaSimulator(cfg).next_audio(48000 * 10).samples[:, 0].astype(np.float64)
+    win = 1920  # 40 ms
+    frames = audio[: len(audio) // win * win].reshape(-1, win)
+    centre = (np.arange(len(frames)) * win + win / 2) / 48000
+    par = MotionStream(cfg).sample(centre)
+    vowel = (par[:, P.VOICE] > 0.95) & (par[:, P.FRIC] < 0.02) & (par[:, P.NASAL] < 0.02)
+    energy = np.where(vowel, (frames**2).sum(axis=1), 0.0)
+    loud = np.argsort(energy)[-5:]
+    f0_true = par[loud, P.F0]
+    for seg, f0 in zip(frames[loud], f0_true, strict=True):
+        # Real cepstrum: the voice's period stands out from the formant envelope.
+        spectrum = np.abs(np.fft.rfft(seg * np.hanning(win), 4 * win))
+        cep = np.fft.irfft(np.log(spectrum + 1e-9))
+        lo, hi = int(48000 / 320), int(48000 / 60)
+        lag = lo + int(np.argmax(cep[lo:hi]))
+        assert 48000 / lag == pytest.approx(f0, rel=0.05)

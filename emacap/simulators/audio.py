@@ -3,8 +3,9 @@
 Speech (channel 0) is a source-filter synthesis by short-time Fourier
 overlap-add (5 ms hop, 10 ms periodic Hann windows, which sum to one):
 
-* sources: a glottal impulse train at the F0 of the control stream, and white
-  noise for frication and breathiness;
+* sources: glottal pulses at the F0 of the control stream (at fractional sample
+  positions, their windowed spectra computed analytically), shaped to -12 dB/octave
+  with +6 dB/octave lip radiation, and white noise for frication and breathiness;
 * filters, one per hop from the articulation at the hop's centre: five causal
   formant resonators with F1 from jaw opening and tongue height, F2 from tongue
   frontness and lip rounding, F3 lowered by a retroflexed tip; a nasal murmur
@@ -33,6 +34,10 @@ __all__ = ["SpeechSynth", "render_sync", "SyncChannel", "AudioGenerator"]
 
 _HOP_S = 0.005
 _LEVEL = 0.8  # overall gain: loud vowels peak near 0.5 full scale
+# Relative levels: open vowels about 12 dB above voiceless fricatives, as in speech.
+_VOICE_LEVEL = 7.0
+_FRIC_LEVEL = 0.05
+_BREATH_LEVEL = 0.03
 _RAMP = 2.0  # sync edge width, samples
 _VOICED_MAX_HZ = 6000.0
 _NOISE_MAX_HZ = 11000.0
@@ -73,10 +78,15 @@ class SpeechSynth:
         self._freq = freq[None, : self.nb_noise]
         self._z1 = np.exp(-2j * np.pi * self._freq / self.fs)
         zv = self._z1[:, : self.nb_voiced]
-        # One-pole glottal tilt (about -6 dB/octave above 150 Hz, net of lip radiation),
-        # times the fixed upper formants F4 and F5.
+        # Glottal pulse shape (two poles at 150 Hz: -12 dB/octave) and lip radiation
+        # (a differentiator: +6 dB/octave, nothing at DC), times the fixed F4 and F5.
         a = np.exp(-2 * np.pi * 150.0 / self.fs)
-        fixed = (1 - a) / (1 - a * zv)
+
+        def source(z: np.ndarray) -> np.ndarray:
+            return ((1 - a) / (1 - a * z)) ** 2 * (1 - z)
+
+        # Normalised to unit gain at 300 Hz, where the voice's energy is.
+        fixed = source(zv) / abs(source(np.exp(-2j * np.pi * 300.0 / self.fs)))
         for f in (3500.0, 4500.0):
             fixed = fixed * _resonator(np.array([f]), np.array([_MIN_BW_HZ + f / 20]), zv, self.fs)
         self._fixed = fixed
@@ -155,13 +165,14 @@ class SpeechSynth:
         falls where it crosses a whole number, found by linear interpolation.
         """
         step = max(1, int(self.fs) // 1000)
-        grid = c * self._chunk + np.arange(0, self._chunk + 1, step)
+        grid = c * self._chunk + np.append(np.arange(0, self._chunk, step), self._chunk)
+        width = np.diff(grid)
         f0 = np.maximum(self.motion.sample(grid / self.fs, slice(P.F0, P.F0 + 1))[:, 0], 40.0)
-        d_phase = 0.5 * (f0[1:] + f0[:-1]) * step / self.fs
+        d_phase = 0.5 * (f0[1:] + f0[:-1]) * width / self.fs
         phase = self._phase + np.concatenate([[0.0], np.cumsum(d_phase)])
         whole = np.arange(np.floor(phase[0]) + 1, np.floor(phase[-1]) + 1)
         i = np.clip(np.searchsorted(phase, whole) - 1, 0, len(d_phase) - 1)
-        positions = grid[i] + (whole - phase[i]) / d_phase[i] * step
+        positions = grid[i] + (whole - phase[i]) / d_phase[i] * width[i]
         self._phase = float(phase[-1] - np.floor(phase[-1]))  # whole periods move nothing
         return positions
 
@@ -202,8 +213,8 @@ class SpeechSynth:
         nasal = np.clip(par[:, P.NASAL], 0, 1)
         gain = np.clip(par[:, P.GAIN], 0, 1)
         ap = geo.lip_aperture
-        f1 = np.clip(250 + 55 * jaw - 12 * tdz + 8 * np.minimum(ap, 10), 200, 1000)
-        f2 = np.clip(1450 + 75 * tdx - 40 * pro + 15 * spr, 650, 2600)
+        f1 = np.clip(250 + 40 * jaw - 10 * tdz + 5 * np.minimum(ap, 10), 200, 950)
+        f2 = np.maximum(np.clip(1500 + 60 * tdx - 30 * pro + 15 * spr, 650, 2600), f1 + 300)
         f3 = np.clip(2600 - 70 * np.maximum(-ttx, 0) - 20 * pro, 1700, 3300)
         fs = self.fs
         zv = self._z1[:, : self.nb_voiced]
@@ -212,15 +223,13 @@ class SpeechSynth:
             oral = oral * _resonator(f, _MIN_BW_HZ + f / 20.0, zv, fs)
         openness = np.clip(geo.constriction / 6.0, 0.0, 1.0) ** 0.7
         oral_gain = voice * np.maximum(openness, 0.03) * (1 - nasal)
-        hv = (oral_gain[:, None] * oral + (voice * nasal * 0.6)[:, None] * self._murmur) * gain[
-            :, None
-        ]
+        hv = oral_gain[:, None] * oral + (voice * nasal * 0.6)[:, None] * self._murmur
+        hv *= (_VOICE_LEVEL * gain)[:, None]
         ff = np.clip(par[:, P.FFREQ], 1.0, 0.45 * fs / 1000.0) * 1000.0
         fric_tf = _resonator(ff, ff / 3.0, self._z1, fs) * (self._freq / ff[:, None])
-        breath = 0.004 * voice * openness
-        hn = (0.12 * fric * (gain > 0.05))[:, None] * fric_tf
-        hn[:, : self.nb_voiced] += breath[:, None] * oral
-        hn *= np.maximum(gain, 0.3 * (fric > 0.05))[:, None]
+        hn = (_FRIC_LEVEL * fric)[:, None] * fric_tf
+        hn[:, : self.nb_voiced] += (_BREATH_LEVEL * voice * openness)[:, None] * oral
+        hn *= gain[:, None]
         return hv, hn
 
 
