@@ -10,10 +10,11 @@ The client speaks RTC3D (:mod:`emacap.devices.rtc3d`) over TCP:
 
 Each 6D data frame becomes one frame of a :class:`~emacap.model.FrameBlock`:
 ``seq`` = the Wave's frame counter (u32, unwrapped), ``device_time_ns`` = its
-µs timestamp × 1000, positions in mm in the Wave's frame, ``angles`` = phi,
-theta of the sensor axis (the tool's local z axis rotated by its quaternion,
-see :func:`~emacap.devices.rtc3d.quaternion_to_angles`), ``rms`` = the Wave's
-error word, ``extra`` = 0. Tools not tracked are NaN. The quaternions of the
+µs timestamp × 1000, ``host_time_ns`` = when its bytes arrived, positions in mm
+in the Wave's frame, ``angles`` = phi, theta of the sensor axis (the tool's
+local z axis rotated by its quaternion, see
+:func:`~emacap.devices.rtc3d.quaternion_to_angles`), ``rms`` = the Wave's error
+word, ``extra`` = 0. Tools not tracked are NaN. The quaternions of the
 block just read are :attr:`NdiWaveDevice.last_quaternions`.
 
 Options (keyword arguments win over URL query options):
@@ -100,6 +101,7 @@ class NdiWaveDevice(Device):
         self._sock: socket.socket | None = None
         self._decoder = Rtc3dDecoder(url)
         self._pending: list[Frame6D] = []
+        self._arrived: list[int] = []  # time.monotonic_ns() at which each pending frame arrived
         self._texts: list[Packet] = []  # text packets not yet consumed by the handshake
         self._lost: DeviceDisconnectedError | None = None
         self._wraps = 0
@@ -110,7 +112,7 @@ class NdiWaveDevice(Device):
     # --- connection --------------------------------------------------------
     def _open(self) -> None:
         self._decoder = Rtc3dDecoder(self.url)  # a reopened device starts a fresh stream
-        self._pending, self._texts, self._lost = [], [], None
+        self._pending, self._arrived, self._texts, self._lost = [], [], [], None
         try:
             self._sock = socket.create_connection(self._address, timeout=self._timeout)
         except OSError as e:
@@ -187,6 +189,7 @@ class NdiWaveDevice(Device):
             return False
         try:
             data = self._sock.recv(_RECV_BYTES)
+            now = time.monotonic_ns()
         except OSError as e:
             raise DeviceDisconnectedError(f"{self.url}: connection lost: {e}") from None
         if not data:
@@ -194,6 +197,7 @@ class NdiWaveDevice(Device):
         for p in self._decoder.feed(data):
             if p.type == PacketType.DATA:
                 self._pending.extend(p.frames)
+                self._arrived.extend([now] * len(p.frames))
             else:
                 self.stats.messages += 1
                 if p.type == PacketType.ERROR:
@@ -221,13 +225,16 @@ class NdiWaveDevice(Device):
                 self._texts.clear()
         except DeviceDisconnectedError as e:
             self._lost = e  # deliver the frames that came first; raise on the next read
-        frames = [f for f in self._pending if f.n_tools == self._info.n_channels]
+        fits = [i for i, f in enumerate(self._pending) if f.n_tools == self._info.n_channels]
         # a Wave reconfigured mid-stream: its frames do not fit this device's channels
-        self.stats.frames_rejected += len(self._pending) - len(frames)
-        self._pending = []
+        self.stats.frames_rejected += len(self._pending) - len(fits)
+        frames = [self._pending[i] for i in fits]
+        arrived = np.array([self._arrived[i] for i in fits], np.int64)
+        self._pending, self._arrived = [], []
         if not frames:
             return None
         block, self.last_quaternions = frames_to_block(frames, self._unwrap(frames))
+        block.host_time_ns = arrived
         return block
 
     def _unwrap(self, frames: list[Frame6D]) -> np.ndarray:
