@@ -15,6 +15,7 @@ URLs:
 
 from __future__ import annotations
 
+import math
 from typing import Any
 from urllib.parse import urlencode, urlsplit
 
@@ -71,7 +72,11 @@ class SerialDevice(StreamDevice):
 
         port = self._live(self._port)
         try:
-            port.timeout = max(timeout, 0.0)
+            # Setting pyserial's timeout reconfigures the port (tcsetattr): round it to
+            # 10 ms steps and set it only when it changes.
+            wanted = math.ceil(max(timeout, 0.0) * 100) / 100
+            if port.timeout != wanted:
+                port.timeout = wanted
             waiting = port.in_waiting
             return bytes(port.read(min(max(waiting, 1), _CHUNK)))
         except (serial.SerialException, OSError) as e:
