@@ -145,3 +145,22 @@ def test_a_stalled_reader_loses_whole_blocks_and_says_so():
     assert holes, "dropped blocks must show as a jump in first_sample"
     assert all(blocks[i].overflow for i in holes)
     assert blocks[0].n_channels == 1
+
+
+def test_stopped_capture_drains_then_reports_the_end():
+    from emacap.devices.audio import AudioCapture
+    from emacap.errors import DeviceError, DeviceTimeoutError
+
+    cap = AudioCapture(None, RATE, channels=2, blocksize=BLOCK)  # None: the default input
+    with cap:
+        assert cap.device_info["default_input"] and cap.latency_s >= 0
+        first = cap.read(timeout=2.0)
+    assert first is not None and first.first_sample == 0 and first.n_channels == 2
+    queued = 0
+    while cap.read(timeout=0) is not None:  # what was queued before stop stays readable
+        queued += 1
+    with pytest.raises(DeviceTimeoutError, match="stopped"):
+        cap.read(timeout=None)
+    with pytest.raises(DeviceError, match="not running"):
+        _ = cap.latency_s
+    assert cap.stats.blocks == 1 + queued
