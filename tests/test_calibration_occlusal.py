@@ -100,3 +100,45 @@ def test_biteplate_channel_options_are_checked(bp: list[int], ui, match: str) ->
     pose, bite = _session()
     with pytest.raises(UsageError, match=match):
         occlusal_from_biteplate(bite.recording.frames, bp, REFS, pose, ui_channel=ui)
+
+
+def test_session_calibration_round_trips_and_corrects(tmp_path) -> None:
+    import json
+
+    from emacap.calibration import SessionCalibration, calibrate_session
+
+    rest = synth(6.0, head_deg=2, head_mm=2, seed=3)
+    bite = synth(6.0, head_deg=15, head_mm=15, seed=4)
+    calib = calibrate_session(rest.recording, REFS, biteplate=bite.recording, bp_channels=BP)
+    back = SessionCalibration.from_dict(json.loads(json.dumps(calib.to_dict())))
+    assert back.ref_channels == tuple(REFS) and back.occlusal is not None
+    trial = synth(2.0, head_deg=30, head_mm=30, seed=9)
+    out = back.correct(trial.recording)
+    assert out.metadata["frame"] == "occlusal"
+    expected = trial.head - [UI_HEAD[0], 0.0, 0.0]
+    assert np.abs(out.frames.positions[75:-75] - expected[75:-75]).max() < 0.05
+    head_only = calibrate_session(rest.recording, REFS)
+    assert (
+        head_only.occlusal is None
+        and head_only.correct(trial.recording).metadata["frame"] == "head"
+    )
+
+
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        ({"bp_channels": BP}, "--biteplate and --bp go together"),
+        ({"biteplate": "BITE", "bp_channels": BP, "origin": "nose"}, "--origin"),
+        (
+            {"biteplate": "BITE", "bp_channels": BP, "mode": "normpos", "origin": "front"},
+            "NormPos mode always",
+        ),
+    ],
+)
+def test_session_calibration_options_are_checked(kwargs: dict, match: str) -> None:
+    from emacap.calibration import calibrate_session
+
+    rest = synth(1.0)
+    kwargs = {k: rest.recording if v == "BITE" else v for k, v in kwargs.items()}
+    with pytest.raises(UsageError, match=match):
+        calibrate_session(rest.recording, REFS, **kwargs)

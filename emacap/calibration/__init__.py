@@ -2,10 +2,12 @@
 
 Typical use, per session and per trial (``docs/calibration.md``)::
 
-    pose = reference_pose(bp.frames, refs, bp.rate_hz)          # biteplate or rest trial
-    occ = occlusal_from_biteplate(bp.frames, bp_chans, refs, pose, ui_channel=refs[0])
-    out = correct_recording(trial, refs, pose, occlusal=occ)   # filtered, head-corrected
-    report = qa_report(trial)                                  # report.to_text()
+    calib = calibrate_session(rest, refs, biteplate=bp, bp_channels=(13, 14, 15))
+    out = calib.correct(trial)        # filtered, head-corrected, in the occlusal frame
+    report = qa_report(trial)         # report.to_text(), report.to_dict()
+
+or step by step: :func:`reference_pose`, :func:`occlusal_from_biteplate`,
+:func:`correct_recording` (or :func:`head_correct` on bare frame blocks, live).
 """
 
 from __future__ import annotations
@@ -21,7 +23,13 @@ from .headcorr import (
     kabsch_svd,
     reference_pose,
 )
-from .occlusal import OcclusalFrame, occlusal_frame, occlusal_from_biteplate
+from .occlusal import (
+    OcclusalFrame,
+    SessionCalibration,
+    calibrate_session,
+    occlusal_frame,
+    occlusal_from_biteplate,
+)
 from .palate import PalateTrace, midsagittal_contour, trace_palate
 from .qa import QaReport, QaSettings, qa_report
 
@@ -38,6 +46,8 @@ __all__ = [
     "head_correct",
     "correct_recording",
     "OcclusalFrame",
+    "SessionCalibration",
+    "calibrate_session",
     "occlusal_frame",
     "occlusal_from_biteplate",
     "PalateTrace",

@@ -11,6 +11,10 @@ frame of :mod:`emacap.calibration.headcorr` they define a right-handed frame:
 * ``z`` up, the normal of the biteplane;
 * the midsagittal plane is x–z, the occlusal plane x–y.
 
+:func:`calibrate_session` runs the whole calibration of a session (reference
+pose, then occlusal frame) and returns a :class:`SessionCalibration` that the
+session manager stores (``to_dict``) and applies to every trial (``correct``).
+
 Origins (``mode``):
 
 ``"occlusal"`` (default)
@@ -32,10 +36,26 @@ from typing import Any
 import numpy as np
 
 from ..errors import CalibrationError, UsageError
-from ..model import FrameBlock
-from .headcorr import ReferencePose, RigidTransform, check_spread, head_correct
+from ..model import FrameBlock, Recording
+from .filters import FilterSettings
+from .headcorr import (
+    ReferencePose,
+    RigidTransform,
+    check_spread,
+    correct_recording,
+    head_correct,
+    reference_pose,
+)
 
-__all__ = ["OcclusalFrame", "occlusal_frame", "occlusal_from_biteplate", "robust_point", "MODES"]
+__all__ = [
+    "OcclusalFrame",
+    "SessionCalibration",
+    "calibrate_session",
+    "occlusal_frame",
+    "occlusal_from_biteplate",
+    "robust_point",
+    "MODES",
+]
 
 MODES = ("occlusal", "normpos")
 
@@ -208,3 +228,108 @@ def occlusal_from_biteplate(
     ]
     ui = None if ui_index is None else reference_pose.positions[ui_index]
     return occlusal_frame(pts[0], pts[1], pts[2], ui=ui, mode=mode)
+
+
+@dataclass(eq=False)
+class SessionCalibration:
+    """What a session's calibration recordings yield, to apply to every trial.
+
+    Attributes
+    ----------
+    reference_pose : ReferencePose
+        Defines the head (reference) frame.
+    ref_channels : tuple of int
+        0-based reference channels of the trials, in the order of the pose.
+    occlusal : OcclusalFrame or None
+        Output in this occlusal frame; ``None``: the head frame.
+    """
+
+    reference_pose: ReferencePose
+    ref_channels: tuple[int, ...]
+    occlusal: OcclusalFrame | None = None
+
+    def correct(
+        self, recording: Recording, filters: FilterSettings | None = None, **options: Any
+    ) -> Recording:
+        """Filter and head-correct one trial.
+
+        ``options`` (``max_residual_mm``, ``rotate_angles``) go to
+        :func:`~.headcorr.correct_recording`.
+        """
+        return correct_recording(
+            recording,
+            self.ref_channels,
+            self.reference_pose,
+            occlusal=self.occlusal,
+            filters=filters,
+            **options,
+        )
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "ref_channels": [c + 1 for c in self.ref_channels],
+            "reference_pose": self.reference_pose.to_dict(),
+            "occlusal": None if self.occlusal is None else self.occlusal.to_dict(),
+        }
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> SessionCalibration:
+        occ = d.get("occlusal")
+        return cls(
+            ReferencePose.from_dict(d["reference_pose"]),
+            tuple(int(c) - 1 for c in d["ref_channels"]),
+            None if occ is None else OcclusalFrame.from_dict(occ),
+        )
+
+
+def calibrate_session(
+    reference: Recording,
+    ref_channels: Sequence[int],
+    *,
+    biteplate: Recording | None = None,
+    bp_channels: Sequence[int] | None = None,
+    mode: str = "occlusal",
+    origin: str = "ui",
+    start_s: float | None = None,
+    duration_s: float = 10.0,
+) -> SessionCalibration:
+    """Reference pose (and occlusal frame) from a session's calibration recordings.
+
+    Parameters
+    ----------
+    reference : Recording
+        Biteplate or rest recording for the reference pose (device frame).
+    ref_channels : sequence of int
+        0-based reference channels; the first is the upper incisor.
+    biteplate : Recording, optional
+        Biteplate recording for the occlusal frame (may be ``reference`` itself).
+    bp_channels : sequence of 3 int, optional
+        0-based front, left, right biteplate channels; required with ``biteplate``.
+    mode : {"occlusal", "normpos"}
+    origin : {"ui", "front"}
+        Occlusal-mode origin: the upper incisor (first reference) or the biteplate front.
+    start_s, duration_s : float
+        Reference segment (:func:`~.headcorr.reference_pose`).
+    """
+    if (biteplate is None) != (bp_channels is None):
+        raise UsageError("--biteplate and --bp go together: give both or neither")
+    if origin not in ("ui", "front"):
+        raise UsageError(f"--origin: {origin!r} is not one of ui, front")
+    if mode == "normpos" and origin == "front":
+        raise UsageError("--origin front: NormPos mode always puts the upper incisor at the origin")
+    refs = list(ref_channels)
+    pose = reference_pose(
+        reference.frames,
+        refs,
+        reference.rate_hz,
+        start_s=start_s,
+        duration_s=duration_s,
+        source=reference.source,
+    )
+    occ = None
+    if biteplate is not None and bp_channels is not None:
+        ui = refs[0] if origin == "ui" else None
+        occ = occlusal_from_biteplate(
+            biteplate.frames, bp_channels, refs, pose, ui_channel=ui, mode=mode
+        )
+    return SessionCalibration(pose, tuple(refs), occ)

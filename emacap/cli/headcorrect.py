@@ -112,10 +112,6 @@ def register(subparsers: Any) -> None:
 def _check_options(args: argparse.Namespace) -> None:
     from ..errors import UsageError
 
-    if (args.biteplate is None) != (args.bp is None):
-        raise UsageError("--biteplate and --bp go together: give both or neither")
-    if args.mode == "normpos" and args.origin == "front":
-        raise UsageError("--origin front: NormPos mode always puts the upper incisor at the origin")
     if args.max_gap_ms < 0:
         raise UsageError(f"--max-gap-ms: must be >= 0, got {args.max_gap_ms}")
     if args.max_residual <= 0:
@@ -125,48 +121,32 @@ def _check_options(args: argparse.Namespace) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ..calibration import (
-        FilterSettings,
-        correct_recording,
-        occlusal_from_biteplate,
-        reference_pose,
-    )
+    from ..calibration import FilterSettings, calibrate_session
     from ..formats import read_pos, write_pos
     from .common import parse_channels, print_json, to_jsonable
 
     _check_options(args)
     trial = read_pos(args.input)
     refs = parse_channels(args.refs, trial.n_channels, "--refs")
-    ref_file = read_pos(args.reference)
-    pose = reference_pose(
-        ref_file.frames(),
+    biteplate = None if args.biteplate is None else read_pos(args.biteplate).to_recording()
+    n_bp = trial.n_channels if biteplate is None else biteplate.frames.n_channels
+    bp = None if args.bp is None else parse_channels(args.bp, n_bp, "--bp")
+    calib = calibrate_session(
+        read_pos(args.reference).to_recording(),
         refs,
-        ref_file.rate_hz,
+        biteplate=biteplate,
+        bp_channels=bp,
+        mode=args.mode,
+        origin=args.origin,
         start_s=args.ref_start,
         duration_s=args.ref_duration,
-        source=str(args.reference),
     )
-    occ = None
-    if args.biteplate is not None:
-        bp_file = read_pos(args.biteplate)
-        bp = parse_channels(args.bp, bp_file.n_channels, "--bp")
-        ui = refs[0] if args.origin == "ui" else None
-        occ = occlusal_from_biteplate(
-            bp_file.frames(), bp, refs, pose, ui_channel=ui, mode=args.mode
-        )
     filters = (
         FilterSettings.none()
         if args.no_filter
         else FilterSettings(args.art_cutoff, args.ref_cutoff, max_gap_s=args.max_gap_ms / 1000.0)
     )
-    out = correct_recording(
-        trial.to_recording(),
-        refs,
-        pose,
-        occlusal=occ,
-        filters=filters,
-        max_residual_mm=args.max_residual,
-    )
+    out = calib.correct(trial.to_recording(), filters, max_residual_mm=args.max_residual)
     cal = out.metadata["calibration"]
     cal["input"] = str(args.input)
     fields = {
@@ -180,6 +160,7 @@ def run(args: argparse.Namespace) -> int:
     if args.json:
         print_json(cal)
     else:
+        pose = calib.reference_pose
         print(
             f"{args.output}: {len(out.frames)} frames in the {cal['frame']} frame; "
             f"{cal['head_invalid_frames']} frames not correctable, "
