@@ -84,6 +84,7 @@ def test_refuses_to_overwrite(tmp_path, capsys) -> None:
         (["--drop-frames", "2"], "--drop-frames"),
         (["--trials", "0"], "--trials"),
         (["--seconds", "-1"], "--seconds"),
+        (["--layout", "no-such-layout"], "no-such-layout"),
     ],
 )
 def test_bad_options_are_one_line_errors(tmp_path, capsys, argv, message) -> None:
@@ -92,6 +93,14 @@ def test_bad_options_are_one_line_errors(tmp_path, capsys, argv, message) -> Non
     err = capsys.readouterr().err.strip()
     assert err.startswith("emacap simulate: error:") and message in err
     assert len(err.splitlines()) == 1
+
+
+def test_layout_the_simulator_cannot_place(tmp_path, capsys) -> None:
+    layout = tmp_path / "l.json"
+    layout.write_text('{"name": "x", "channels": [{"name": "UI"}, {"name": "Nose2"}]}')
+    assert main(["simulate", "--out", str(tmp_path / "o"), "--layout", str(layout)]) == 2
+    err = capsys.readouterr().err
+    assert "--layout" in err and "'Nose2'" in err
 
 
 def test_out_is_required(capsys) -> None:

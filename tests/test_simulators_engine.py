@@ -169,8 +169,8 @@ def test_unused_channels_untracked_unless_biteplate() -> None:
 
 def test_unknown_sensor_name_is_a_usage_error() -> None:
     layout = SensorLayout.generic(4)
-    with pytest.raises(UsageError, match="cannot place sensor 'Ch1'"):
-        EmaSimulator(SimConfig(layout=layout))
+    with pytest.raises(UsageError, match="layout: the simulator cannot place sensor 'Ch1'"):
+        SimConfig(layout=layout)
 
 
 def test_mview_names_are_accepted() -> None:

@@ -164,7 +164,7 @@ def _option_error(e: UsageError) -> UsageError:
         "sync_noise": "--sync-noise", "seed": "--seed", "faults.dropout_rate": "--dropout-rate",
         "faults.dropped_frame_rate": "--drop-frames", "faults.corrupt_byte_rate": "--corrupt-bytes",
         "faults.disconnect_every_s": "--disconnect-every", "loose_sensor": "--loose",
-        "clock_jump": "--clock-jump",
+        "clock_jump": "--clock-jump", "layout": "--layout",
     }  # fmt: skip
     msg = str(e)
     field_name = msg.split(":", 1)[0]

@@ -13,7 +13,8 @@ from dataclasses import asdict, dataclass, field, fields
 from typing import Any
 
 from ..errors import UsageError
-from ..model import SensorLayout
+from ..model import ChannelRole, SensorLayout
+from .articulation import check_layout_names
 
 __all__ = ["SimConfig", "FaultConfig", "LooseSensor", "ClockJump", "MIN_RATE_HZ", "MAX_RATE_HZ"]
 
@@ -228,6 +229,8 @@ class SimConfig:
         _finite(self.pulse_amplitude, "pulse_amplitude", 0.0, 1.0)
         _finite(self.sync_noise, "sync_noise", 0.0, 1.0)
         _check(isinstance(self.layout, SensorLayout), "layout", "must be a SensorLayout")
+        worn = [c.name for c in self.layout if c.role is not ChannelRole.UNUSED]
+        check_layout_names(worn, "layout")
         _check(isinstance(self.faults, FaultConfig), "faults", "must be a FaultConfig")
         jump = self.faults.clock_jump
         if jump is not None:
