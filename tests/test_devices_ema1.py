@@ -275,3 +275,19 @@ def test_messages_between_frames_survive_or_vanish_whole(texts, flips, chunk):
         assert same_frames(got, fb[got.seq])
     if not flips:
         assert messages == msgs and len(got) == len(fb)
+
+
+@settings(max_examples=50, deadline=None)
+@given(
+    start=st.integers(0, 2**32 - 1),
+    steps=st.lists(st.integers(-5, 2**20), min_size=1, max_size=60),
+    cut=st.integers(0, 60),
+)
+def test_seq_unwrap_small_and_large_blocks_agree(start, steps, cut):
+    true = np.cumsum([start, *steps]).astype(np.int64)
+    fb = make_block(len(true), ch=1)
+    fb.seq = true
+    raw = encode_frames(fb)  # sends seq mod 2**32
+    cut = min(cut, len(true)) * frame_size(1)
+    _, got, _ = decode_all([raw[:cut], raw[cut:]])
+    assert np.array_equal(got.seq, true)

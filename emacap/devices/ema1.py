@@ -72,6 +72,7 @@ _MSG_HEADER = 6  # magic + u16 length
 _DEVICE_FLAGS = np.uint16(FrameFlag.SYNC | FrameFlag.CALIB)
 #: frames checked per vectorized pass; bounds the work redone after a resync
 _RUN = 4096
+_SMALL = 16  # blocks up to this many frames unwrap seq in plain Python
 #: bytes that may appear in JSON text (everything but ASCII controls other than \t \n \r)
 _JSON_BYTES = bytes([9, 10, 13]) + bytes(range(0x20, 0x100))
 _MAGIC_U32 = int.from_bytes(FRAME_MAGIC, "little")
@@ -369,15 +370,23 @@ class Ema1Decoder:
         )
 
     def _unwrap(self, raw: np.ndarray) -> np.ndarray:
-        r = raw.astype(np.int64)
-        first = self._last_raw_seq
-        prev = np.empty_like(r)
-        prev[1:] = r[:-1]
-        prev[0] = r[0] if first is None else first
-        step = (r - prev + (1 << 31)) % (1 << 32) - (1 << 31)
-        base = int(r[0]) if first is None else self._last_seq
-        seq = base + np.cumsum(step)
-        self._last_raw_seq = int(r[-1])
+        """u32 seq → int64, continuing from the previous frame (signed 32-bit steps)."""
+        if self._last_raw_seq is None:
+            self._last_raw_seq = self._last_seq = int(raw[0])
+        if len(raw) <= _SMALL:
+            # A live stream brings a frame or two per read: plain ints beat numpy here.
+            out = []
+            last_raw, last = self._last_raw_seq, self._last_seq
+            for v in raw.tolist():
+                last += (v - last_raw + (1 << 31)) % (1 << 32) - (1 << 31)
+                last_raw = v
+                out.append(last)
+            seq = np.array(out, np.int64)
+        else:
+            r = raw.astype(np.int64)
+            step = np.diff(r, prepend=self._last_raw_seq)
+            seq = self._last_seq + np.cumsum((step + (1 << 31)) % (1 << 32) - (1 << 31))
+        self._last_raw_seq = int(raw[-1])
         self._last_seq = int(seq[-1])
         return seq
 
