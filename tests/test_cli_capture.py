@@ -52,6 +52,19 @@ def test_capture_over_tcp_with_drops_fills_lost_frames_with_nan(tmp_path, capsys
     assert np.array_equal(data[~hole], ref[~hole], equal_nan=True)
 
 
+def test_capture_from_a_finite_replay_stops_at_its_end(tmp_path, capsys):
+    first = tmp_path / "a.pos"
+    assert main(["capture", "--device", "sim://?realtime=0", "--frames", "120",
+                 "--out", str(first)]) == 0
+    again = tmp_path / "b.pos"
+    capsys.readouterr()
+    assert main(["capture", "--device", f"replay://{first}?speed=max", "--frames", "1000",
+                 "--out", str(again), "--json"]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["samples"] == 120 and summary["source_ended"]
+    assert again.read_bytes() == first.read_bytes()
+
+
 def test_capture_unknown_scheme_is_one_line(tmp_path, capsys):
     rc = main(["capture", "--device", "foo://x", "--frames", "3", "--out",
                str(tmp_path / "x.pos")])

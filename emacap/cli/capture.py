@@ -62,6 +62,7 @@ class CaptureResult:
     audio_overflows: int = 0
     seconds: float = 0.0
     interrupted: bool = False
+    ended: bool = False  #: a finite source (replay) ran out first
 
 
 def _check_args(args: argparse.Namespace) -> None:
@@ -138,6 +139,7 @@ def _record(dev: Any, pos: Any, audio: Any, wav: Any, args: argparse.Namespace,
             if args.seconds is not None and now - start >= args.seconds:
                 return
             if dev.ended:
+                result.ended = True
                 return
             block = dev.read(timeout=0.1)
             if audio is not None:
@@ -205,6 +207,7 @@ def _report(args: argparse.Namespace, dev: Any, result: CaptureResult) -> None:
         "first_seq": result.first_seq,
         "seconds": round(result.seconds, 3),
         "interrupted": result.interrupted,
+        "source_ended": result.ended,
         "stats": stats,
     }
     if args.wav:
@@ -217,7 +220,8 @@ def _report(args: argparse.Namespace, dev: Any, result: CaptureResult) -> None:
     print(f"device    {args.device}: {info.model} {info.serial}".rstrip())
     print(f"          {info.n_channels} channels at {info.rate_hz:g} Hz")
     print(f"wrote     {args.out}: {result.samples} samples "
-          f"({result.filled} lost frames written as NaN) in {result.seconds:.2f} s")
+          f"({result.filled} lost frames written as NaN) in {result.seconds:.2f} s"
+          + ("; the source ended" if result.ended else ""))
     if args.wav:
         print(f"wrote     {args.wav}: {result.audio_samples} audio samples, "
               f"{result.audio_overflows} overflow(s)")
