@@ -128,6 +128,10 @@ def test_pulses_through_jack_and_tcp_match_ground_truth():
     truth = DeviceClock(cfg).audio_position(fb.seq) + delay
     err = result.model.position(fb.seq) - truth
     q = result.quality
+    print(  # shown with pytest -s; docs/sync.md quotes it
+        f"e2e JACK: {q.pulses_used} pulses, error RMS {np.sqrt(np.mean(err**2)):.4f} max "
+        f"{np.abs(err).max():.4f} samples, drift {q.drift_ppm:+.3f} ppm, flags {q.flags}"
+    )
     assert q.method == "pulses", q.notes
     assert q.pulses_used >= 5
     assert np.sqrt(np.mean(err**2)) <= 0.1 and np.abs(err).max() <= 0.5
