@@ -3,11 +3,19 @@
 from __future__ import annotations
 
 import os
+import tempfile
 from pathlib import Path
 
 import pytest
 
 os.environ.setdefault("QT_QPA_PLATFORM", "offscreen")
+
+# liblsl reads its config once, when first used, by whichever test comes first:
+# keep every LSL stream of the suite on this machine.
+if "LSLAPICFG" not in os.environ:
+    _lsl_cfg = Path(tempfile.mkdtemp(prefix="emacap-lsl-")) / "lsl_api.cfg"
+    _lsl_cfg.write_text("[ports]\nIPv6 = disable\n[multicast]\nResolveScope = machine\n")
+    os.environ["LSLAPICFG"] = str(_lsl_cfg)
 
 DATA = Path(__file__).parent / "data"
 

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import os
 import uuid
 
 import numpy as np
@@ -14,20 +13,6 @@ from emacap.errors import DeviceError, DeviceTimeoutError, UsageError
 from emacap.model import FrameBlock, FrameFlag
 
 pylsl = pytest.importorskip("pylsl")
-
-
-@pytest.fixture(scope="module", autouse=True)
-def lsl_machine_scope(tmp_path_factory):
-    """Keep LSL on this machine: liblsl reads LSLAPICFG when first used."""
-    cfg = tmp_path_factory.mktemp("lsl") / "lsl_api.cfg"
-    cfg.write_text("[ports]\nIPv6 = disable\n[multicast]\nResolveScope = machine\n")
-    old = os.environ.get("LSLAPICFG")
-    os.environ["LSLAPICFG"] = str(cfg)
-    yield
-    if old is None:
-        os.environ.pop("LSLAPICFG", None)
-    else:
-        os.environ["LSLAPICFG"] = old
 
 
 def _name() -> str:
