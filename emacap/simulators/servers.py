@@ -238,25 +238,29 @@ class Ema1Server(ABC):
             if link is None:
                 continue
             self.stats.connections += 1
+            dropped = False
             try:
-                self._serve(link)
+                dropped = self._serve(link)
             except OSError as e:
                 log.info("%s: host went away (%s)", self.url, e)
             finally:
                 link.close()
                 self.responder.streaming = False
+            if dropped:
+                self._outage()
 
     def _tick_idle(self) -> None:
         """Keep the device clock running while no host is connected."""
         self.stats.frames_made += self.responder.due()[1]
 
-    def _serve(self, link: _Link) -> None:
+    def _serve(self, link: _Link) -> bool:
+        """Serve one host until it leaves (False) or a scheduled drop (True)."""
         r = self.responder
         since = time.monotonic()
         while not self._stop.is_set():
             data = link.recv(min(_MAX_TICK_S, max(0.0, r.next_due_s())))
             if data is None:
-                return
+                return False
             if data:
                 answer, n = r.handle(data)
                 self.stats.commands += n
@@ -270,8 +274,8 @@ class Ema1Server(ABC):
             if self.disconnect_every_s and time.monotonic() - since >= self.disconnect_every_s:
                 self.stats.drops += 1
                 log.info("%s: dropping the connection (fault injection)", self.url)
-                self._outage()
-                return
+                return True
+        return False
 
     def _send(self, link: _Link, data: bytes) -> None:
         if not data:
