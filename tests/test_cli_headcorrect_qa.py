@@ -218,3 +218,28 @@ def test_qa_reads_other_formats_and_trial_paths(files, capsys, data_dir) -> None
     trial_path = str(files["in"].with_suffix(""))  # session/0003 style, no suffix
     assert main(["qa", trial_path, "--layout", "medina2022"]) == 0
     assert capsys.readouterr().out.startswith("QA ")
+
+
+def test_headcorrect_reuses_a_calibration_record(files, capsys) -> None:
+    d = files["dir"]
+    first = d / "first.pos"
+    bp = ["--biteplate", str(files["bp"]), "--bp", "14,15,16"]
+    assert _headcorrect(files, first, *bp) == 0
+    again = d / "again.pos"
+    record = str(first.with_suffix(".calibration.json"))
+    argv = ["headcorrect", str(files["in"]), "--calibration", record, "-o", str(again)]
+    assert main(argv) == 0
+    assert "in the occlusal frame" in capsys.readouterr().out
+    assert np.array_equal(read_pos(again).data, read_pos(first).data)
+    bad = d / "notcal.json"
+    bad.write_text('{"ref_channels": [11, 12, 13]}', "utf-8")
+    cases = [
+        (["--calibration", record, "--reference", str(files["ref"])], 2, "give one of"),
+        (["--calibration", record, *bp], 2, "--biteplate: the --calibration record"),
+        (["--calibration", record, "--refs", "1,2,3"], 2, "made with --refs 11,12,13"),
+        (["--calibration", str(bad)], 1, "notcal.json: not a calibration record"),
+        ([], 2, "give one of --reference"),
+    ]
+    for extra, code, match in cases:
+        argv = ["headcorrect", str(files["in"]), *extra, "-o", str(d / "bad.pos")]
+        _one_line_error(capsys, main(argv), argv, code, match)

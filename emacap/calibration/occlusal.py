@@ -29,13 +29,16 @@ Origins (``mode``):
 
 from __future__ import annotations
 
+import json
+import os
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from ..errors import CalibrationError, UsageError
+from ..errors import CalibrationError, FormatError, UsageError
 from ..model import FrameBlock, Recording
 from .filters import FilterSettings
 from .headcorr import (
@@ -54,10 +57,24 @@ __all__ = [
     "occlusal_frame",
     "occlusal_from_biteplate",
     "robust_point",
+    "read_json",
     "MODES",
 ]
 
 MODES = ("occlusal", "normpos")
+
+
+def read_json(path: str | os.PathLike[str], what: str) -> Any:
+    """The parsed JSON of a calibration file; :class:`FormatError` names the file."""
+    p = Path(path)
+    try:
+        return json.loads(p.read_text("utf-8"))
+    except OSError as e:
+        raise FormatError(f"cannot read {what}: {e.strerror}", p) from None
+    except json.JSONDecodeError as e:
+        raise FormatError(f"invalid JSON: {e.msg}", p, e.pos) from None
+    except UnicodeDecodeError as e:
+        raise FormatError(f"{what}: not UTF-8 text", p, e.start) from None
 
 
 @dataclass(eq=False)
@@ -273,13 +290,29 @@ class SessionCalibration:
         }
 
     @classmethod
-    def from_dict(cls, d: dict[str, Any]) -> SessionCalibration:
-        occ = d.get("occlusal")
-        return cls(
-            ReferencePose.from_dict(d["reference_pose"]),
-            tuple(int(c) - 1 for c in d["ref_channels"]),
-            None if occ is None else OcclusalFrame.from_dict(occ),
-        )
+    def from_dict(cls, d: dict[str, Any], source: str = "<dict>") -> SessionCalibration:
+        """Also reads the ``calibration`` record of a corrected trial (the same keys)."""
+        try:
+            occ = d.get("occlusal")
+            return cls(
+                ReferencePose.from_dict(d["reference_pose"]),
+                tuple(int(c) - 1 for c in d["ref_channels"]),
+                None if occ is None else OcclusalFrame.from_dict(occ),
+            )
+        except (KeyError, TypeError, ValueError, AttributeError) as e:
+            if isinstance(e, UsageError):
+                raise
+            msg = f"not a calibration record ({type(e).__name__}: {e})"
+            raise FormatError(msg, source) from None
+
+    def save(self, path: str | os.PathLike[str]) -> None:
+        """Write as JSON."""
+        Path(path).write_text(json.dumps(self.to_dict(), indent=2) + "\n", "utf-8")
+
+    @classmethod
+    def load(cls, path: str | os.PathLike[str]) -> SessionCalibration:
+        """Read :meth:`save` output, or the ``OUT.calibration.json`` of ``emacap headcorrect``."""
+        return cls.from_dict(read_json(path, "calibration"), str(path))
 
 
 def calibrate_session(

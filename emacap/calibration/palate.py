@@ -24,6 +24,7 @@ from scipy.ndimage import gaussian_filter1d
 from ..errors import CalibrationError, FormatError, UsageError
 from ..model import FrameBlock
 from .headcorr import ReferencePose, RigidTransform, head_correct
+from .occlusal import read_json
 
 __all__ = ["PalateTrace", "midsagittal_contour", "trace_palate"]
 
@@ -64,7 +65,7 @@ class PalateTrace:
             pts = np.asarray(d["points_mm"], np.float64).reshape(-1, 3)
             con = np.asarray(d["contour_xz_mm"], np.float64).reshape(-1, 2)
             return cls(pts, con, int(d.get("channel", 0)) - 1, dict(d.get("params", {})))
-        except (KeyError, TypeError, ValueError) as e:
+        except (KeyError, TypeError, ValueError, AttributeError) as e:
             raise FormatError(f"not a palate trace ({type(e).__name__}: {e})", source) from None
 
     def save(self, path: str | os.PathLike[str]) -> None:
@@ -73,14 +74,7 @@ class PalateTrace:
 
     @classmethod
     def load(cls, path: str | os.PathLike[str]) -> PalateTrace:
-        p = Path(path)
-        try:
-            d = json.loads(p.read_text("utf-8"))
-        except OSError as e:
-            raise FormatError(f"cannot read palate trace: {e.strerror}", p) from None
-        except json.JSONDecodeError as e:
-            raise FormatError(f"invalid JSON: {e.msg}", p, e.pos) from None
-        return cls.from_dict(d, str(p))
+        return cls.from_dict(read_json(path, "palate trace"), str(path))
 
 
 def midsagittal_contour(

@@ -5,7 +5,8 @@ robust median of the ``--refs`` sensors over a segment. With ``--biteplate`` and
 ``--bp`` the output is in the occlusal frame (x anterior, y left, z up; see
 ``docs/calibration.md``), otherwise in the device frame of the reference pose.
 The full calibration record (pose, occlusal transform, filters) is written next
-to the output as ``OUT.calibration.json``.
+to the output as ``OUT.calibration.json``; ``--calibration`` applies such a
+record to more trials of the session without recomputing it.
 """
 
 from __future__ import annotations
@@ -13,7 +14,10 @@ from __future__ import annotations
 import argparse
 import json
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from ..calibration import SessionCalibration
 
 NAME = "headcorrect"
 
@@ -31,15 +35,19 @@ def register(subparsers: Any) -> None:
     p.add_argument(
         "--refs",
         metavar="CH,CH,CH",
-        required=True,
         help="reference sensor channels (>= 3, e.g. 11,12,13); with --biteplate the first is "
-        "taken as the upper incisor unless --origin front",
+        "taken as the upper incisor unless --origin front. Default with --calibration: its refs",
     )
     p.add_argument(
         "--reference",
         metavar="REF.pos",
-        required=True,
         help="biteplate or rest recording whose median reference pose defines the output frame",
+    )
+    p.add_argument(
+        "--calibration",
+        metavar="CAL.json",
+        help="instead of --reference/--biteplate: a calibration record written by an earlier "
+        "run (OUT.calibration.json)",
     )
     p.add_argument(
         "--ref-start",
@@ -112,6 +120,13 @@ def register(subparsers: Any) -> None:
 def _check_options(args: argparse.Namespace) -> None:
     from ..errors import UsageError
 
+    if (args.reference is None) == (args.calibration is None):
+        raise UsageError("give one of --reference REF.pos or --calibration CAL.json")
+    if args.calibration is not None and args.biteplate is not None:
+        raise UsageError("--biteplate: the --calibration record already fixes the output frame")
+    if args.calibration is None and args.refs is None:
+        raise UsageError("--refs: required with --reference (e.g. --refs 11,12,13)")
+
     if args.max_gap_ms < 0:
         raise UsageError(f"--max-gap-ms: must be >= 0, got {args.max_gap_ms}")
     if args.max_residual <= 0:
@@ -120,27 +135,48 @@ def _check_options(args: argparse.Namespace) -> None:
         raise UsageError("-o: the output would overwrite IN.pos")
 
 
+def _calibration(args: argparse.Namespace, n_channels: int) -> tuple[SessionCalibration, str]:
+    """The session calibration (loaded or computed) and the file it came from."""
+    from ..calibration import SessionCalibration, calibrate_session
+    from ..errors import UsageError
+    from ..formats import read_pos
+    from .common import parse_channels
+
+    if args.calibration is not None:
+        calib = SessionCalibration.load(args.calibration)
+        if args.refs is not None:
+            refs = parse_channels(args.refs, n_channels, "--refs")
+            if tuple(refs) != calib.ref_channels:
+                have = ",".join(str(c + 1) for c in calib.ref_channels)
+                raise UsageError(f"--refs: the calibration was made with --refs {have}")
+        source = str(args.calibration)
+    else:
+        refs = parse_channels(args.refs, n_channels, "--refs")
+        biteplate = None if args.biteplate is None else read_pos(args.biteplate).to_recording()
+        n_bp = n_channels if biteplate is None else biteplate.frames.n_channels
+        bp = None if args.bp is None else parse_channels(args.bp, n_bp, "--bp")
+        calib = calibrate_session(
+            read_pos(args.reference).to_recording(),
+            refs,
+            biteplate=biteplate,
+            bp_channels=bp,
+            mode=args.mode,
+            origin=args.origin,
+            start_s=args.ref_start,
+            duration_s=args.ref_duration,
+        )
+        source = str(args.reference)
+    return calib, source
+
+
 def run(args: argparse.Namespace) -> int:
-    from ..calibration import FilterSettings, calibrate_session
+    from ..calibration import FilterSettings
     from ..formats import read_pos, write_pos
-    from .common import parse_channels, print_json, to_jsonable
+    from .common import print_json, to_jsonable
 
     _check_options(args)
     trial = read_pos(args.input)
-    refs = parse_channels(args.refs, trial.n_channels, "--refs")
-    biteplate = None if args.biteplate is None else read_pos(args.biteplate).to_recording()
-    n_bp = trial.n_channels if biteplate is None else biteplate.frames.n_channels
-    bp = None if args.bp is None else parse_channels(args.bp, n_bp, "--bp")
-    calib = calibrate_session(
-        read_pos(args.reference).to_recording(),
-        refs,
-        biteplate=biteplate,
-        bp_channels=bp,
-        mode=args.mode,
-        origin=args.origin,
-        start_s=args.ref_start,
-        duration_s=args.ref_duration,
-    )
+    calib, source = _calibration(args, trial.n_channels)
     filters = (
         FilterSettings.none()
         if args.no_filter
@@ -152,7 +188,7 @@ def run(args: argparse.Namespace) -> int:
     fields = {
         "CoordinateFrame": cal["frame"],
         "HeadCorrectionRefs": ",".join(str(c) for c in cal["ref_channels"]),
-        "HeadCorrectionReference": Path(args.reference).name,
+        "HeadCorrectionReference": Path(source).name,
     }
     write_pos(args.output, out.frames, trial.rate_hz, extra_fields=fields)
     sidecar = Path(args.output).with_suffix(".calibration.json")
