@@ -203,8 +203,9 @@ def test_without_reconnect_a_drop_raises():
                 _read_for(dev, 3.0)
 
 
-def test_vanished_pty_gives_up_after_reconnect_timeout():
-    server = PtyServer(ramp()).start()
+def test_vanished_pty_gives_up_after_reconnect_timeout(tmp_path):
+    # Through a link, so that a reused /dev/pts number can never be reopened by mistake.
+    server = PtyServer(ramp(), link=tmp_path / "ttyEMA").start()
     dev = open_device(server.url + "?reconnect_timeout=0.3")
     read_frames(dev, 5)
     server.stop()
