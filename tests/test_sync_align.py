@@ -226,3 +226,13 @@ def test_simulator_trial_with_dropped_frames_and_a_clock_jump():
     assert r.quality.method == "pulses"
     assert r.quality.drift_ppm == pytest.approx(150.0, abs=0.5)
     assert "pulse-count-mismatch" not in r.quality.flags
+
+
+def test_one_pulse_in_a_file_assumes_nominal_rate_and_says_so():
+    tr = make_trial(3.0, offset_s=0.3, drift_ppm=50.0, audio_s=1.6)
+    tr.audio[: int(0.75 * AUDIO_RATE), 1] = 0.0  # only frame 250's pulse remains
+    q = run(tr).quality
+    assert q.method == "nominal" and "single-pulse" in q.flags
+    assert any("nominal rates" in n for n in q.notes)
+    # 100 ppm assumed over the 2 s from the pulse to the far end: ~200 µs
+    assert 100 < q.expected_max_us < 300 and np.isfinite(q.expected_rms_us)

@@ -16,6 +16,7 @@ from .clock import ClockModel, ClockSegment
 from .hosttime import HostStamps, dejitter_ns
 from .pulses import EdgeSet, SyncChannelError, detect_edges
 from .quality import SyncQuality
+from .resample import frame_grid, resample_audio, resample_frames
 
 __all__ = [
     "ClockModel",
@@ -27,6 +28,9 @@ __all__ = [
     "SyncResult",
     "dejitter_ns",
     "detect_edges",
+    "frame_grid",
+    "resample_audio",
+    "resample_frames",
     "sync_channel_samples",
     "synchronize",
     "synchronize_recording",

@@ -32,6 +32,15 @@ __all__ = ["SyncResult", "synchronize", "synchronize_recording", "sync_channel_s
 #: Frame flags that start a new clock segment by default.
 DEFAULT_SPLIT = FrameFlag.CLOCK_JUMP | FrameFlag.GAP_BEFORE
 
+#: Relative rate uncertainty assumed when nothing measured the drift.
+_UNKNOWN_DRIFT = 1e-4
+#: Pulses are believed only if the line through them is a plausible clock ...
+_MAX_DRIFT_PPM = 20_000.0
+#: ... with edges this close to it (s) ...
+_MAX_SIGMA_S = 5e-4
+#: ... and at least this fraction of the edges in the span on it.
+_MIN_ON_LINE = 0.5
+
 
 @dataclass(frozen=True)
 class SyncResult:
@@ -112,7 +121,8 @@ def _single_pulse_segment(
     audio_rate_hz: float,
 ) -> tuple[ClockSegment, SegmentQuality]:
     ratio = host.segment.ratio if host is not None else nominal_ratio
-    rel = host.ratio_rel_se if host is not None else float("nan")
+    # without host time the drift is unknown: assume a sound card's typical 100 ppm
+    rel = host.ratio_rel_se if host is not None else _UNKNOWN_DRIFT
     method = "pulse+host-time" if host is not None else "nominal"
     far = max(abs(pseq - lo), abs(hi - 1 - pseq))
     # the offset is pinned at the pulse; the rate's error grows linearly away from it
@@ -373,14 +383,6 @@ def synchronize(
     )
     quality.flags = qa_flags(quals, pulse_count_mismatch=mismatch, channel_problem=channel_problem)
     return SyncResult(model, quality, edges)
-
-
-#: Pulses are believed only if the line through them is a plausible clock ...
-_MAX_DRIFT_PPM = 20_000.0
-#: ... with edges this close to it (s) ...
-_MAX_SIGMA_S = 5e-4
-#: ... and at least this fraction of the edges in the span on it.
-_MIN_ON_LINE = 0.5
 
 
 def _plausible(m: PulseMatch, nominal_ratio: float, audio_rate_hz: float) -> bool:

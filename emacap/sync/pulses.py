@@ -359,7 +359,8 @@ def match_edges(
             break
         n_take = min(2 * n_take, pos.size)
     # final assignment over all edges with the refined line
-    idx, seqs = _assign(pos, line, period, tol=0.25)
+    # (still the coarse line if fewer than two pulses: keep its wider tolerance)
+    idx, seqs = _assign(pos, line, period, tol=0.35 if line is coarse else 0.25)
     known = np.arange(-(-lo // period) * period, hi, period, dtype=np.int64)
     if pulse_seqs is not None:
         known = np.intersect1d(known, np.asarray(pulse_seqs, np.int64))
