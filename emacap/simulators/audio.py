@@ -70,6 +70,7 @@ class SpeechSynth:
         self.win = 2 * self.hop
         self.nfft = 1 << int(np.ceil(np.log2(2 * self.win)))
         self.window = 0.5 - 0.5 * np.cos(2 * np.pi * np.arange(self.win) / self.win)
+        self._window32 = self.window.astype(np.float32)
         # Filters are evaluated only where speech has energy: voicing up to
         # _VOICED_MAX_HZ, frication up to _NOISE_MAX_HZ; higher bins stay zero.
         freq = np.fft.rfftfreq(self.nfft, 1.0 / self.fs)
@@ -138,11 +139,11 @@ class SpeechSynth:
         idx = (hops * self.hop - self._src_start)[:, None] + np.arange(self.win)[None, :]
         nv, nn = self.nb_voiced, self.nb_noise
         sv = self._pulse_spectrum(hops)
-        window = self.window.astype(np.float32)
-        sn = np.fft.rfft(self._noise[idx] * window, self.nfft)[:, :nn]
+        # Single precision is plenty for audio and halves the FFT work.
+        sn = np.fft.rfft(self._noise[idx] * self._window32, self.nfft)[:, :nn]
         hv, hn = self._filters((hops * self.hop + self.win / 2) / self.fs)
-        spec = sn * hn
-        spec[:, :nv] += sv * hv
+        spec = sn * hn.astype(np.complex64)
+        spec[:, :nv] += (sv * hv).astype(np.complex64)
         frames = np.fft.irfft(spec, self.nfft)
         acc = self._overlap_add(frames)
         done = len(hops) * self.hop  # samples before the next hop's start are final

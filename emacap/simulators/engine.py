@@ -89,7 +89,7 @@ class GroundTruth:
     def positions_device(self) -> np.ndarray:
         """(n, ch, 3) float64 noise-free device-frame positions, mm."""
         return (
-            np.einsum("nij,ncj->nci", self.head_rotation, self.positions_head)
+            self.positions_head.astype(np.float64) @ self.head_rotation.transpose(0, 2, 1)
             + (self.head_translation[:, None, :])
         )
 
@@ -339,8 +339,9 @@ class EmaSimulator:
 
         rot = self.rest_rotation[None] @ rotvec_to_matrix(motion[:, HEAD][:, :3])
         trans = self.rest_translation[None] + motion[:, HEAD][:, 3:]
-        device = np.einsum("nij,ncj->nci", rot, head) + trans[:, None, :]
-        axis = np.einsum("nij,ncj->nci", rot, axis_head)
+        rot_t = rot.transpose(0, 2, 1)  # row vectors: p @ R.T is R @ p
+        device = head @ rot_t + trans[:, None, :]
+        axis = axis_head @ rot_t
 
         rng = np.random.default_rng([cfg.seed, 10, b])
         device += rng.normal(0.0, cfg.noise_mm, device.shape) if cfg.noise_mm else 0.0

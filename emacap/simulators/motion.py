@@ -57,15 +57,18 @@ class MotionStream:
             config.head_max_mm,
             config.head_motion,
         )
-        a = np.exp(-1.0 / (np.asarray(TIME_CONSTANTS_S) * CONTROL_RATE_HZ))
-        self._pole = a
         state = REST.copy()
         state[P.F0] = self._seq.f0_base
-        # Start in the steady state of the rest posture.
-        self._zi = [
-            state[j] * lfilter_zi([(1 - a[j]) ** 2], [1.0, -2 * a[j], a[j] * a[j]])
-            for j in range(P.N)
-        ]
+        # Parameters with equal time constants are filtered together; each group
+        # starts in the steady state of the rest posture.
+        self._groups: list[tuple[np.ndarray, list[float], list[float], np.ndarray]] = []
+        taus = np.asarray(TIME_CONSTANTS_S)
+        for tau in np.unique(taus):
+            cols = np.flatnonzero(taus == tau)
+            a = float(np.exp(-1.0 / (tau * CONTROL_RATE_HZ)))
+            b, den = [(1 - a) ** 2], [1.0, -2 * a, a * a]
+            zi = lfilter_zi(b, den)[:, None] * state[cols][None, :]
+            self._groups.append((cols, b, den, zi))
         self._seg_end = np.zeros(0)
         self._seg_targets = np.zeros((0, P.N))
         self._seg_origin = self.t_origin
@@ -113,11 +116,9 @@ class MotionStream:
         t = self.t_origin + (c * _CHUNK + np.arange(_CHUNK)) / CONTROL_RATE_HZ
         targets = self._targets(t)
         out = np.empty((_CHUNK, N_MOTION))
-        for j in range(P.N):
-            a = self._pole[j]
-            out[:, j], self._zi[j] = lfilter(
-                [(1 - a) ** 2], [1.0, -2 * a, a * a], targets[:, j], zi=self._zi[j]
-            )
+        for g, (cols, b, den, zi) in enumerate(self._groups):
+            out[:, cols], zi = lfilter(b, den, targets[:, cols], axis=0, zi=zi)
+            self._groups[g] = (cols, b, den, zi)
         out[:, HEAD] = self._head.render(c, _CHUNK)
         self._chunks[c] = out
         self._next_chunk += 1
