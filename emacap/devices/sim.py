@@ -16,7 +16,8 @@ Options (URL query or keyword):
     stop after this many frames (default: never), making the source finite.
 
 A ``simulator`` keyword passes a ready :class:`~emacap.simulators.EmaSimulator`
-(with its own faults) instead of building one from the options.
+(with its own faults, or keeping ground truth) instead of building one from the
+options; the one built here keeps no ground truth.
 """
 
 from __future__ import annotations
@@ -55,8 +56,9 @@ class SimDevice(Device):
             from ..simulators import EmaSimulator
             from ..simulators.config import SimConfig
 
+            # No ground truth: a live source may run for hours (truth grows ~50 kB/s).
             config = SimConfig(seed=self.seed, rate_hz=self.rate_hz,
-                               layout=SensorLayout.load(self.layout_name))
+                               layout=SensorLayout.load(self.layout_name), keep_truth=False)
             self.simulator = EmaSimulator(config)
         sim = self.simulator
         self.rate_hz = float(sim.rate_hz)
