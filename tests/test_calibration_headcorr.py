@@ -6,7 +6,7 @@ import dataclasses
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import assume, example, given, settings
 from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 from test_calibration_helpers import REFS, axes_from_angles, synth
@@ -21,6 +21,7 @@ from emacap.calibration import (
     kabsch_svd,
     reference_pose,
 )
+from emacap.calibration.headcorr import DEFAULT_MIN_SPREAD_MM
 from emacap.errors import CalibrationError, UsageError
 from emacap.model import FrameBlock, FrameFlag
 
@@ -40,13 +41,14 @@ def _head_to_pose_frame(s, a: int = 0) -> tuple[np.ndarray, np.ndarray]:
 # ---------------------------------------------------------------- rigid fits
 
 
-@settings(max_examples=60, deadline=None)
+@settings(max_examples=150, deadline=None)
 @given(
     seed=st.integers(0, 2**31 - 1),
     k=st.integers(3, 6),
     noise=st.sampled_from([0.0, 0.05, 2.0]),
     drop=st.booleans(),
 )
+@example(seed=16052, k=4, noise=0.0, drop=True)  # a tracked subset 0.04 mm off a line
 def test_fit_matches_svd_reference(seed: int, k: int, noise: float, drop: bool) -> None:
     rng = np.random.default_rng(seed)
     n = 50
@@ -56,14 +58,19 @@ def test_fit_matches_svd_reference(seed: int, k: int, noise: float, drop: bool) 
     src = np.einsum("nab,kb->nka", rot, dst) + trans[:, None] + rng.normal(0, noise, (n, k, 3))
     if drop and k > 3:
         src[rng.random((n, k)) < 0.2] = np.nan
-    fit = fit_rigid(src, dst, max_residual_mm=None, min_spread_mm=0.01)
     w = np.isfinite(src).all(axis=2)
-    use = w.sum(axis=1) >= 3
-    r_ref, t_ref = kabsch_svd(np.nan_to_num(src[use]), dst, w[use].astype(float))
-    assert np.allclose(fit.rotation[use], r_ref, atol=1e-8)
-    assert np.allclose(fit.translation[use], t_ref, atol=1e-6)
+    # Which frames must be fitted: >= 3 tracked points, at least 2 mm off their common line.
+    expect_ok = np.zeros(n, bool)
+    for i in np.flatnonzero(w.sum(axis=1) >= 3):
+        sv = np.linalg.svd(dst[w[i]] - dst[w[i]].mean(axis=0), compute_uv=False)
+        expect_ok[i] = np.sqrt(np.sum(sv[1:] ** 2) / w[i].sum()) >= DEFAULT_MIN_SPREAD_MM
+    assume(expect_ok.any() and expect_ok[w.all(axis=1)].all())  # the full pose is valid
+    fit = fit_rigid(src, dst, max_residual_mm=None)
+    assert np.array_equal(fit.ok, expect_ok)
+    r_ref, t_ref = kabsch_svd(np.nan_to_num(src[expect_ok]), dst, w[expect_ok].astype(float))
+    assert np.allclose(fit.rotation[expect_ok], r_ref, atol=1e-8)
+    assert np.allclose(fit.translation[expect_ok], t_ref, atol=1e-6)
     assert np.allclose(np.linalg.det(fit.rotation), 1.0)
-    assert not fit.ok[~use].any()
 
 
 def test_fit_never_reflects() -> None:
