@@ -243,3 +243,20 @@ def test_headcorrect_reuses_a_calibration_record(files, capsys) -> None:
     for extra, code, match in cases:
         argv = ["headcorrect", str(files["in"]), *extra, "-o", str(d / "bad.pos")]
         _one_line_error(capsys, main(argv), argv, code, match)
+
+
+def test_headcorrect_real_ag501_file_with_collinear_references(data_dir, tmp_path, capsys) -> None:
+    # artk's AG501 test file counts 1, 2, 3, ...: every sensor lies on one line.
+    pos = str(data_dir / "ag50x" / "artk_ag501.pos")
+    argv = [
+        "headcorrect",
+        pos,
+        "--refs",
+        "11,12,13",
+        "--reference",
+        pos,
+        "-o",
+        str(tmp_path / "o.pos"),
+    ]
+    _one_line_error(capsys, main(argv), argv, 1, "sensors are collinear")
+    assert not (tmp_path / "o.pos").exists()

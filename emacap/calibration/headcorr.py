@@ -384,6 +384,8 @@ def fit_rigid(
         raise UsageError(f"fit_rigid: shapes {src.shape}, {dst.shape}; expected (n, k, 3), (k, 3)")
     check_spread(dst, "reference pose", min_spread_mm)
     n, k, _ = src.shape
+    if k > 62:
+        raise UsageError(f"fit_rigid: {k} points per frame, at most 62")
     mask = np.isfinite(src).all(axis=2)
     rot = np.empty((n, 3, 3))
     trans = np.empty((n, 3))
@@ -563,12 +565,13 @@ def reference_pose(
     q = np.asarray(frames.positions[a:b, refs], np.float64)
     q = q[np.isfinite(q).all(axis=(1, 2))]
     where = f"reference segment {a / rate_hz:.2f}-{b / rate_hz:.2f} s"
+    if len(q):  # degenerate geometry is the more basic fault: report it first
+        check_spread(np.median(q, axis=0), f"{where}: references")
     if len(q) < min_frames:
         raise CalibrationError(
             f"{where}: only {len(q)} frames with all references tracked (need {min_frames})"
         )
     pose = np.median(q, axis=0)
-    check_spread(pose, f"{where}: references")
     keep = np.ones(len(q), bool)
     resid = np.zeros(len(q))
     for _ in range(2):
