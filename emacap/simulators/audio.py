@@ -279,6 +279,15 @@ class SyncChannel:
         self.config = config
         self.clock = clock
         self.block = int(config.audio_rate_hz)
+        self._noise_cache: dict[int, np.ndarray] = {}
+
+    def _noise(self, b: int) -> np.ndarray:
+        """Noise of block ``b``; the last two blocks are cached (renders move forward)."""
+        if b not in self._noise_cache:
+            rng = np.random.default_rng([self.config.seed, 31, b])
+            self._noise_cache = {k: v for k, v in self._noise_cache.items() if k == b - 1}
+            self._noise_cache[b] = rng.standard_normal(self.block)
+        return self._noise_cache[b]
 
     def render(self, start: int, stop: int) -> np.ndarray:
         cfg = self.config
@@ -287,12 +296,7 @@ class SyncChannel:
         )
         if cfg.sync_noise > 0:
             b0, b1 = start // self.block, (stop - 1) // self.block
-            noise = np.concatenate(
-                [
-                    np.random.default_rng([cfg.seed, 31, b]).standard_normal(self.block)
-                    for b in range(b0, b1 + 1)
-                ]
-            )
+            noise = np.concatenate([self._noise(b) for b in range(b0, b1 + 1)])
             off = start - b0 * self.block
             out += cfg.sync_noise * noise[off : off + (stop - start)]
         return out
@@ -307,10 +311,13 @@ class AudioGenerator:
         self.position = 0
 
     def take(self, n: int) -> np.ndarray:
-        start, stop = self.position, self.position + n
         out = np.zeros((n, 2), np.float32)
-        if self.speech is not None:
-            out[:, 0] = np.clip(self.speech.render(start, stop), -1.0, 1.0)
-        out[:, 1] = np.clip(self.sync.render(start, stop), -1.0, 1.0)
-        self.position = stop
+        piece = self.sync.block  # one second at a time keeps temporaries small
+        for i in range(0, n, piece):
+            start = self.position + i
+            stop = start + min(piece, n - i)
+            if self.speech is not None:
+                out[i : i + stop - start, 0] = np.clip(self.speech.render(start, stop), -1, 1)
+            out[i : i + stop - start, 1] = np.clip(self.sync.render(start, stop), -1, 1)
+        self.position += n
         return out
