@@ -8,6 +8,8 @@ up to ±30°, translations up to ±30 mm) and times, best of three:
 * :func:`emacap.calibration.head_correct` on positions only
   (``rotate_angles=False``) — the issue's figure — and with the coil
   orientations rotated too (the default, and what ``emacap headcorrect`` does);
+* the whole per-trial pipeline, :func:`emacap.calibration.correct_recording`
+  (5 Hz reference and 20 Hz articulator filters, angles rotated), for scale;
 * the same fit with numpy's batched SVD (:func:`emacap.calibration.kabsch_svd`)
   plus the same application to all channels;
 * the naive baseline: a Python loop over frames with one ``np.linalg.svd`` each
@@ -29,8 +31,8 @@ from collections.abc import Callable
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from emacap.calibration import ReferencePose, head_correct, kabsch_svd
-from emacap.model import FrameBlock
+from emacap.calibration import ReferencePose, correct_recording, head_correct, kabsch_svd
+from emacap.model import FrameBlock, Recording, SensorLayout
 
 GOAL_FPS = 500_000
 CORPUS_FRAMES = 2_250_000
@@ -88,6 +90,7 @@ def main(argv: list[str]) -> int:
     args = ap.parse_args(argv)
     fb = _frames(args.frames)
     pose = ReferencePose(POSE, tuple(REFS))
+    rec = Recording(SensorLayout.generic(16), fb, 250.0)
     small = fb[: args.naive_frames]
     # The fast path must agree with the naive one before its speed means anything.
     fast = head_correct(small, REFS, pose, rotate_angles=False).positions
@@ -100,6 +103,10 @@ def main(argv: list[str]) -> int:
         (
             "head_correct, + coil angles",
             _best_fps(lambda: head_correct(fb, REFS, pose), args.frames),
+        ),
+        (
+            "correct_recording (filters)",
+            _best_fps(lambda: correct_recording(rec, REFS, pose), args.frames, 2),
         ),
         ("batched np.linalg.svd", _best_fps(lambda: _batched_svd(fb, POSE), args.frames)),
         ("naive per-frame svd loop", _best_fps(lambda: _naive(small, POSE), args.naive_frames, 2)),
