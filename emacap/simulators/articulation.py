@@ -161,6 +161,7 @@ _CONS_ROWS = np.array([_target_row(p) for p in _CONSONANTS])
 _VOWEL_P = np.array([p.weight for p in _VOWELS]) / sum(p.weight for p in _VOWELS)
 _CONS_P = np.array([p.weight for p in _CONSONANTS]) / sum(p.weight for p in _CONSONANTS)
 _VOWEL_DUR = np.array([p.duration_s for p in _VOWELS])
+_SCHWA_ROW = _VOWEL_ROWS[[p.symbol for p in _VOWELS].index("@")]
 _CONS_DUR = np.array([p.duration_s for p in _CONSONANTS])
 
 
@@ -228,7 +229,7 @@ class PhoneSequencer:
         art = P.ARTICULATORY
         row[art] += rng.normal(0.0, 0.8, 11)
         if not stress:  # reduction: unstressed vowels are nearer schwa and shorter
-            row[art] = 0.6 * row[art] + 0.4 * _VOWEL_ROWS[_VOWELS.index(_SCHWA)][art]
+            row[art] = 0.6 * row[art] + 0.4 * _SCHWA_ROW[art]
         dur = _VOWEL_DUR[i] * (1.35 if stress else 0.8)
         durs.append(float(dur * rng.lognormal(0.0, 0.25)))
         return row
@@ -255,8 +256,6 @@ class PhoneSequencer:
         targets[0, P.F0] = self.f0_base
         targets[0, P.GAIN] = 0.0
 
-
-_SCHWA = next(p for p in _VOWELS if p.symbol == "@")
 
 
 def _fill_free(targets: np.ndarray) -> None:
@@ -431,7 +430,8 @@ def sensor_geometry(params: np.ndarray, names: tuple[str, ...] | list[str]) -> G
             p = p + 0.55 * td + 0.45 * tt
             side = {"TB": 0.0, "BL": 1.0, "BR": -1.0}[name]
             # Grooving (lat > 0, /s/) lifts the blade's edges and lowers its midline.
-            p = p + np.stack([np.zeros(n), 0.2 * side * lat, np.where(side, lat, -0.4 * lat)], -1)
+            lift = lat if side else -0.4 * lat
+            p = p + np.stack([np.zeros(n), 0.2 * side * lat, lift], -1)
         elif name == "UL":
             p = p + np.stack([pro, -0.7 * params[:, P.TLY], params[:, P.ULZ]], axis=-1)
         elif name == "LL":

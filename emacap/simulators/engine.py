@@ -166,7 +166,6 @@ class _Channels:
                 self.model.append(check_layout_names([ch.name], "layout")[0])
         self.worn = np.array([m is not None for m in self.model])
         self.names = tuple(m for m in self.model if m is not None)
-        self.rigid = np.array([m in RIGID for m in self.names])
 
 
 class EmaSimulator:
@@ -217,7 +216,6 @@ class EmaSimulator:
         self._pending: list[FrameBlock] = []
         self._n_pending = 0
         self._truth_parts: dict[str, list[np.ndarray]] = {k: [] for k in _TRUTH_ARRAYS}
-        self._truth_rows = 0  # truth rows rendered (delivered or pending)
         self._delivered = 0
         self._events: list[FaultEvent] = []
         self._truth_cache: GroundTruth | None = None
