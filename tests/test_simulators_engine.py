@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from emacap.errors import UsageError
 from emacap.model import ChannelRole, FrameBlock, FrameFlag, SensorLayout
@@ -36,6 +38,20 @@ def test_same_data_whatever_the_block_sizes() -> None:
     b = np.concatenate([many.next_audio(n).samples for n in (7, 48_000, 51_993)])
     assert np.array_equal(a, b)
     assert np.array_equal(one.truth.positions_head, many.truth.positions_head, equal_nan=True)
+
+
+_SPLIT_CFG = SimConfig(seed=17, rate_hz=500.0)
+_REFERENCE = EmaSimulator(_SPLIT_CFG).next_frames(3000)
+
+
+@settings(max_examples=15, deadline=None)
+@given(st.lists(st.integers(0, 1500), min_size=1, max_size=8))
+def test_any_split_gives_the_same_frames(sizes: list[int]) -> None:
+    sim = EmaSimulator(_SPLIT_CFG)
+    got = _pull(sim, sizes)
+    n = min(len(got), len(_REFERENCE))
+    assert _same_frames(got[:n], _REFERENCE[:n])
+    assert len(sim.truth) == sum(sizes)
 
 
 def test_audio_does_not_depend_on_frames_pulled() -> None:
