@@ -21,7 +21,7 @@ from pathlib import Path
 from typing import Any
 
 from .. import __version__
-from ..errors import DeviceNotAvailableError, UsageError
+from ..errors import UsageError
 
 NAME = "simulate"
 DEFAULT_SECONDS = 10.0
@@ -200,13 +200,13 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _serve(args: argparse.Namespace, config: Any) -> int:
-    try:
-        from ..simulators import servers
-    except ImportError:
-        raise DeviceNotAvailableError("serving needs emacap.simulators.servers") from None
-    from ..simulators import EmaSimulator
+    import dataclasses
 
-    return int(servers.serve(args.serve, EmaSimulator(config), args))
+    from ..simulators import EmaSimulator, servers
+
+    # A server may run for hours: ground truth would grow without bound.
+    live = dataclasses.replace(config, keep_truth=False)
+    return int(servers.serve(args.serve, EmaSimulator(live), args))
 
 
 def write_session(
