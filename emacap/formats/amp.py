@@ -28,6 +28,7 @@ from ._io import atomic_output, parse_floats
 from .pos import (
     AMP_KEY_PREFIX,
     PosHeader,
+    SampledFile,
     as_samples,
     header_bytes,
     map_samples,
@@ -44,7 +45,7 @@ _NUMBER_SPLIT = re.compile(r"[\s,;]+")
 
 
 @dataclass(eq=False)
-class AmpFile:
+class AmpFile(SampledFile):
     """An opened ``.amp`` file.
 
     Attributes
@@ -62,22 +63,6 @@ class AmpFile:
     header: PosHeader
     data: np.ndarray
     calibration: np.ndarray
-
-    @property
-    def n_samples(self) -> int:
-        return int(self.data.shape[0])
-
-    @property
-    def n_channels(self) -> int:
-        return self.header.n_channels
-
-    @property
-    def rate_hz(self) -> float:
-        return self.header.rate_hz
-
-    @property
-    def duration_s(self) -> float:
-        return self.n_samples / self.rate_hz
 
 
 def _calibration(path: Path, head: bytes, header: PosHeader) -> np.ndarray:

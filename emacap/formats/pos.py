@@ -307,8 +307,31 @@ def resolve_layout(layout: LayoutSpec, n_channels: int) -> SensorLayout:
     return lay
 
 
+class SampledFile:
+    """Shape and timing of a file with an AG50x header and an ``(n, ch, k)`` sample map."""
+
+    header: PosHeader
+    data: np.ndarray
+
+    @property
+    def n_samples(self) -> int:
+        return int(self.data.shape[0])
+
+    @property
+    def n_channels(self) -> int:
+        return self.header.n_channels
+
+    @property
+    def rate_hz(self) -> float:
+        return self.header.rate_hz
+
+    @property
+    def duration_s(self) -> float:
+        return self.n_samples / self.rate_hz
+
+
 @dataclass(eq=False)
-class PosFile:
+class PosFile(SampledFile):
     """An opened ``.pos`` file.
 
     Attributes
@@ -326,22 +349,6 @@ class PosFile:
     header: PosHeader
     data: np.ndarray
     layout: SensorLayout | None = None
-
-    @property
-    def n_samples(self) -> int:
-        return int(self.data.shape[0])
-
-    @property
-    def n_channels(self) -> int:
-        return self.header.n_channels
-
-    @property
-    def rate_hz(self) -> float:
-        return self.header.rate_hz
-
-    @property
-    def duration_s(self) -> float:
-        return self.n_samples / self.rate_hz
 
     def frames(self) -> FrameBlock:
         """All samples as a :class:`FrameBlock` of views into the map; ``seq`` = sample index."""
