@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import os
+import stat
 import warnings
 from pathlib import Path
 
@@ -82,6 +84,19 @@ def test_write_reproduces_golden_bytes(tmp_path: Path, stem: str, version: str) 
     write_pos(out, src.frames(), src.rate_hz, version=version)
     assert out.read_bytes() == (AG50X / f"{stem}.pos").read_bytes()
     assert not [p for p in tmp_path.iterdir() if p.name != "out.pos"]  # no temp file left
+
+
+def test_written_files_get_umask_permissions_not_0600(tmp_path: Path) -> None:
+    from emacap.formats.wav import write_wav
+
+    old = os.umask(0o022)
+    try:
+        write_pos(tmp_path / "a.pos", np.zeros((2, 2, 7), np.float32), 250.0)
+        write_wav(tmp_path / "a.wav", np.zeros((10, 2), np.float32), 48000)
+    finally:
+        os.umask(old)
+    for name in ("a.pos", "a.wav"):
+        assert stat.S_IMODE((tmp_path / name).stat().st_mode) == 0o644, name
 
 
 def test_v003_extras_round_trip(tmp_path: Path) -> None:

@@ -4,7 +4,7 @@ life cycle (flush, close, context manager) of the incremental writers."""
 from __future__ import annotations
 
 import os
-import tempfile
+import secrets
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
@@ -16,6 +16,23 @@ from ..errors import FormatError, UsageError
 PathLike = Union[str, "os.PathLike[str]"]
 
 
+def _new_temp_file(p: Path) -> str:
+    """Create an empty file beside ``p`` with the permissions a plain ``open`` would give.
+
+    ``tempfile.mkstemp`` makes files 0600, and ``os.replace`` keeps that: the
+    session files would be unreadable to the rest of the lab group. Mode 0666
+    here is narrowed by the user's umask, as for any new file.
+    """
+    for _ in range(100):
+        tmp = str(p.parent / f".{p.name}.{secrets.token_hex(4)}.tmp")
+        try:
+            os.close(os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666))
+        except FileExistsError:
+            continue
+        return tmp
+    raise FileExistsError(f"no free temporary name beside {p}")
+
+
 @contextmanager
 def atomic_path(path: PathLike) -> Iterator[Path]:
     """A temporary path beside ``path`` that replaces it once the block succeeds.
@@ -24,8 +41,7 @@ def atomic_path(path: PathLike) -> Iterator[Path]:
     file (if any) untouched.
     """
     p = Path(path)
-    fd, tmp = tempfile.mkstemp(prefix=f".{p.name}.", suffix=".tmp", dir=p.parent)
-    os.close(fd)
+    tmp = _new_temp_file(p)
     try:
         yield Path(tmp)
         os.replace(tmp, p)
