@@ -45,7 +45,8 @@ def test_sensor_stats_against_numpy() -> None:
     np.testing.assert_allclose(s[1]["std_mm"], ok.std(axis=0), rtol=1e-6)
     np.testing.assert_allclose(s[1]["min_mm"], ok.min(axis=0))
     assert s[1]["nan_percent"] == pytest.approx(5.0) and s[0]["nan_percent"] == 0.0
-    speed = np.linalg.norm(np.diff(pos[:, 0].astype(np.float64), axis=0), axis=1) * 250
+    p0 = pos[:, 0].astype(np.float64)
+    speed = np.linalg.norm(p0[4:] - p0[:-4], axis=1) * 250 / 4  # 250 Hz: 16 ms central difference
     assert s[0]["peak_speed_mm_s"] == pytest.approx(speed.max())
     assert s[0]["rms_max"] == pytest.approx(float(rms[:, 0].max()))
 

@@ -19,6 +19,10 @@ import numpy as np
 
 NAME = "info"
 BLOCK_FRAMES = 65536
+#: Speeds are central differences over this span (s): frame-to-frame differences
+#: would show sensor noise (σ 0.15 mm at 250 Hz alone gives ~50 mm/s, at 1250 Hz
+#: ~250 mm/s) instead of movement; 20 ms keeps speech movements (< 15 Hz) intact.
+SPEED_SPAN_S = 0.02
 
 
 def register(subparsers: Any) -> None:
@@ -26,7 +30,7 @@ def register(subparsers: Any) -> None:
         NAME,
         help="show header, channels, duration and sensor statistics of a file",
         description="Show the header, channels, duration and per-sensor statistics "
-        "(mean/min/max/std of x, y, z in mm, %% NaN dropout, rms, peak speed) of a "
+        "(mean/min/max/std of x, y, z in mm, %% NaN dropout, rms, peak speed over 20 ms) of a "
         ".pos, .amp, .wav, mview .mat or EST file, or summarise each trial of a session folder.",
     )
     p.add_argument("path", metavar="PATH", help="file or session folder")
@@ -72,7 +76,8 @@ class _Accumulator:
     rms_n: np.ndarray = field(init=False)
     rms_max: np.ndarray = field(init=False)
     speed_max: np.ndarray = field(init=False)
-    last: np.ndarray | None = None
+    half_span: int = field(init=False)
+    tail: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         c = self.n_channels
@@ -85,6 +90,7 @@ class _Accumulator:
         self.rms_n = np.zeros(c, np.int64)
         self.rms_max = np.full(c, -np.inf)
         self.speed_max = np.full(c, -np.inf)
+        self.half_span = max(1, round(SPEED_SPAN_S * self.rate_hz / 2))
 
     def add(self, pos: np.ndarray, rms: np.ndarray) -> None:
         """``pos`` (n, ch, 3) mm and ``rms`` (n, ch) of consecutive frames."""
@@ -108,15 +114,15 @@ class _Accumulator:
         self.rms_max = np.maximum(
             self.rms_max, np.where(rok, r, -np.inf).max(axis=0, initial=-np.inf)
         )
-        # Speed across the block boundary too: prepend the previous block's last frame.
-        seq = p if self.last is None else np.concatenate([self.last[None], p])
-        if seq.shape[0] > 1:
-            step = np.linalg.norm(np.diff(seq, axis=0), axis=2) * self.rate_hz
+        # Speed across block boundaries too: prepend the previous block's last frames.
+        span = 2 * self.half_span
+        seq = p if self.tail is None else np.concatenate([self.tail, p])
+        if seq.shape[0] > span:
+            step = np.linalg.norm(seq[span:] - seq[:-span], axis=2) * (self.rate_hz / span)
             self.speed_max = np.maximum(
                 self.speed_max, np.where(np.isfinite(step), step, -np.inf).max(axis=0)
             )
-        if p.shape[0]:
-            self.last = p[-1]
+        self.tail = seq[-span:]
 
     def channel(self, i: int) -> dict[str, Any]:
         n = int(self.valid[i])
@@ -149,7 +155,9 @@ def sensor_stats(
     Returns one dict per channel: ``mean_mm``, ``min_mm``, ``max_mm``, ``std_mm``
     (each [x, y, z], over tracked frames), ``nan_percent`` (frames with NaN
     x, y or z), ``rms_mean``, ``rms_max`` and ``peak_speed_mm_s`` (largest
-    frame-to-frame 3-D speed). ``None`` where nothing was tracked.
+    3-D speed, mm/s, as the central difference over :data:`SPEED_SPAN_S`, so
+    that sensor noise does not pass for movement). ``None`` where nothing was
+    tracked.
     """
     n, ch = positions.shape[:2]
     acc = _Accumulator(ch, rate_hz)
