@@ -99,3 +99,21 @@ def test_audio_48k_to_16k_keeps_speech_band_and_timing():
     assert m16.position(250) == pytest.approx(MODEL.position(250) / 3)
     with pytest.raises(UsageError, match="NaN"):
         resample_audio(np.array([0.0, np.nan]), AR, 16000.0)
+
+
+@pytest.mark.parametrize("method", ["nearest", "linear", "polyphase"])
+def test_audio_inside_a_clock_jump_gets_no_frame(method):
+    # the EMA clock jumped 40 ms forward at seq 500: no frame was sampled in between
+    a = ClockModel.linear(0.0, 192.0, FR, AR, 0, 500)
+    jump = 0.040 * AR
+    b = ClockModel.linear(a.segments[0].end_position + jump, 192.0, FR, AR, 500, 1000)
+    model = ClockModel((a.segments[0], b.segments[0]), FR, AR)
+    seq = np.arange(1000)
+    v = np.full((1000, 3), 2.0)
+    grid = frame_grid(int(model.position(999)), AR, 250.0)
+    out = resample_frames(v, seq, model, grid, method=method)
+    end0 = a.segments[0].end_position
+    in_jump = (grid >= end0) & (grid < end0 + jump)
+    assert in_jump.sum() >= 9 and np.isnan(out[in_jump]).all()
+    clean = (grid > 20 * 192) & (grid < end0 - 20 * 192)
+    np.testing.assert_allclose(out[clean], 2.0, atol=1e-9)

@@ -67,7 +67,8 @@ def _nearest(v: np.ndarray, seq: np.ndarray, s: np.ndarray) -> np.ndarray:
     i = np.clip(np.searchsorted(seq, s), 1, len(seq) - 1)
     i = np.where(np.abs(seq[i - 1] - s) <= np.abs(seq[i] - s), i - 1, i)
     out = v[i].astype(np.float64)
-    out[np.abs(seq[i] - s) > 0.5] = np.nan
+    # written so that a NaN seq (audio inside a clock jump) also gives NaN
+    out[~(np.abs(seq[i] - s) <= 0.5)] = np.nan
     return out
 
 
