@@ -291,3 +291,54 @@ def test_seq_unwrap_small_and_large_blocks_agree(start, steps, cut):
     cut = min(cut, len(true)) * frame_size(1)
     _, got, _ = decode_all([raw[:cut], raw[cut:]])
     assert np.array_equal(got.seq, true)
+
+
+# --- the spec, independently of the encoder ------------------------------------------
+def spec_frame(seq, flags, t_ns, values):
+    """One data frame built field by field from docs/protocol.md with struct.pack."""
+    n = len(values)
+    body = b"EMA1" + struct.pack("<HHIQ", n, flags, seq, t_ns)
+    for x, y, z, phi, theta, rms, extra in values:
+        body += struct.pack("<7f", x, y, z, phi, theta, rms, extra)
+    return body + struct.pack("<I", zlib.crc32(body))
+
+
+def spec_message(obj_text: bytes):
+    head = b"EMAJ" + struct.pack("<H", len(obj_text)) + obj_text
+    return head + struct.pack("<I", zlib.crc32(head))
+
+
+def test_hand_built_frames_and_message_decode_as_the_spec_says():
+    nan = float("nan")
+    a = spec_frame(2**32 - 1, 0b01, 123_456_789_012, [(1.5, -2.25, 3.0, 45.0, -10.0, 7.0, 0.5),
+                                                      (nan, nan, nan, 0.0, 0.0, 0.0, 0.0)])
+    b = spec_frame(0, 0b10, 123_460_789_012, [(4.0, 5.0, 6.0, -90.0, 89.5, 1.0, -1.0),
+                                             (7.0, 8.0, 9.0, 180.0, 0.0, 2.0, 3.0)])
+    # a device-side reserved flag bit (bit 5) must not leak into the host's flags
+    c = spec_frame(1, 0b100000, 123_464_789_012, [(0.0,) * 7, (1.0,) * 7])
+    msg = spec_message('{"type":"event","what":"tr\xe4ger"}'.encode())
+    assert len(a) == 24 + 28 * 2
+    dec = Ema1Decoder()
+    got = dec.feed(a + msg + b + c)
+    assert got.messages == [{"type": "event", "what": "tr\xe4ger"}]
+    (fb,) = got.frames
+    assert list(fb.seq) == [2**32 - 1, 2**32, 2**32 + 1]  # the wrap continues the count
+    assert list(fb.device_time_ns) == [123_456_789_012, 123_460_789_012, 123_464_789_012]
+    assert list(fb.flags) == [FrameFlag.SYNC, FrameFlag.CALIB, 0]
+    np.testing.assert_array_equal(fb.positions[0, 0], [1.5, -2.25, 3.0])
+    np.testing.assert_array_equal(fb.angles[0, 0], [45.0, -10.0])
+    assert fb.rms[0, 0] == 7.0 and fb.extra[0, 0] == 0.5
+    assert np.isnan(fb.positions[0, 1]).all() and not fb.valid()[0, 1]
+    np.testing.assert_array_equal(fb.to_pos_array()[1, 1], [7, 8, 9, 180, 0, 2, 3])
+    assert dec.bytes_skipped == dec.crc_errors == dec.pending == 0
+    # ... and the encoder produces exactly these bytes (bar the reserved bit)
+    assert encode_frames(fb[:2]) == a + b
+
+
+def test_hand_built_frame_with_a_wrong_crc_is_never_yielded():
+    good = spec_frame(5, 0, 0, [(1.0,) * 7])
+    bad = good[:-4] + struct.pack("<I", zlib.crc32(good[:-4]) ^ 1)
+    dec = Ema1Decoder()
+    got = dec.feed(bad + good)
+    assert [list(b.seq) for b in got.frames] == [[5]] and dec.crc_errors == 1
+    assert dec.bytes_skipped == len(bad)

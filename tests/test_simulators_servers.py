@@ -119,3 +119,65 @@ def test_serve_runs_for_the_given_seconds(url, capsys):
     if url == "usb":
         assert "host: {'frames':" in out  # the in-process pyusb host received frames
     assert "served" in err
+
+
+def _recv_exactly(sock, n):
+    out = b""
+    while len(out) < n:
+        chunk = sock.recv(n - len(out))
+        assert chunk, "the server closed the connection"
+        out += chunk
+    return out
+
+
+def _read_record(sock):
+    """One EMA1 record read off the socket by the spec alone (docs/protocol.md)."""
+    import json
+    import struct
+    import zlib
+
+    magic = _recv_exactly(sock, 4)
+    if magic == b"EMAJ":
+        head = magic + _recv_exactly(sock, 2)
+        (length,) = struct.unpack("<H", head[4:])
+        body = _recv_exactly(sock, length)
+        (crc,) = struct.unpack("<I", _recv_exactly(sock, 4))
+        assert crc == zlib.crc32(head + body)
+        return "json", json.loads(body.decode("utf-8"))
+    assert magic == b"EMA1", magic
+    head = magic + _recv_exactly(sock, 16)
+    n, flags, seq, t_ns = struct.unpack("<HHIQ", head[4:])
+    assert 1 <= n <= 64 and flags & ~0b11 == 0
+    data = _recv_exactly(sock, 28 * n)
+    (crc,) = struct.unpack("<I", _recv_exactly(sock, 4))
+    assert crc == zlib.crc32(head + data)
+    return "frame", (seq, t_ns, np.frombuffer(data, "<f4").reshape(n, 7))
+
+
+def test_tcp_server_speaks_the_documented_protocol_to_a_raw_socket():
+    # A host written from docs/protocol.md alone, without emacap's decoder.
+    s = sim()
+    with TcpServer(s, port=0) as server:
+        sock = socket.create_connection((server.host, server.port), timeout=5)
+        with sock:
+            sock.sendall(b"INFO\n")
+            kind, info = _read_record(sock)
+            assert kind == "json" and info == {
+                "type": "info", "model": "emacap-sim", "serial": "SIM-0005", "n_channels": 16,
+                "rate_hz": 250.0, "sensor_names": s.layout.names, "protocol": "EMA1"}
+            time.sleep(0.05)  # no frames before START: the next record is START's answer
+            sock.sendall(b"START\n")
+            assert _read_record(sock) == ("json", {"type": "ok", "cmd": "START"})
+            frames = [_read_record(sock) for _ in range(20)]
+            assert all(kind == "frame" for kind, _ in frames)
+            seqs = [seq for _, (seq, _, _) in frames]
+            assert seqs == list(range(seqs[0], seqs[0] + 20))
+            times = np.array([t for _, (_, t, _) in frames])
+            np.testing.assert_allclose(np.diff(times), 4e6, atol=1e3)  # 250 Hz device clock
+            sock.sendall(b"STOP\n")
+            while (rec := _read_record(sock))[0] == "frame":  # frames already in flight
+                pass
+            assert rec == ("json", {"type": "ok", "cmd": "STOP"})
+            sock.settimeout(0.2)
+            with pytest.raises(TimeoutError):  # nothing more after STOP
+                sock.recv(1)
