@@ -107,6 +107,58 @@ def test_info_bad_input_is_one_line(tmp_path: Path, capsys: pytest.CaptureFixtur
     assert str(bad) in err and f"byte {70 + 9 * 448}" in err
 
 
+def _v002(lines: bytes) -> bytes:
+    return b"AG50xDATA_V002\n" + b"%08d\n" % (24 + len(lines) + 2) + lines + b"\x00\x1a"
+
+
+_GOLD = AG501.read_bytes()
+
+
+# The bad-input list of the foundation issue, each at the command line.
+@pytest.mark.parametrize(
+    ("content", "offset"),
+    [
+        pytest.param(_GOLD[:9], 9, id="truncated-in-magic"),
+        pytest.param(_GOLD[:3000], 70 + 6 * 448, id="truncated-data"),
+        pytest.param(b"AG50xDATA_V00X\n" + _GOLD[15:], 0, id="wrong-magic"),
+        pytest.param(_GOLD[:15] + b"00009999\n" + _GOLD[24:], 15, id="header-size-past-end"),
+        pytest.param(_GOLD[:15] + b"00000050\n" + _GOLD[24:], 50, id="header-size-too-small"),
+        pytest.param(_GOLD[:-5], 70 + 9 * 448, id="partial-sample"),
+        pytest.param(_v002(b"NumberOfChannels=0\nSamplingFrequencyHz=250\n"), 41, id="0-channels"),
+        pytest.param(_v002(b"NumberOfChannels=99\nSamplingFrequencyHz=250\n"), 41, id="99-chans"),
+        pytest.param(_v002(b"NumberOfChannels=2\nSamplingFrequencyHz=2S0\n"), 63, id="rate-text"),
+    ],
+)
+@pytest.mark.parametrize("command", ["info", "convert"])
+def test_bad_pos_is_one_line_naming_file_and_byte(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], command: str, content: bytes, offset: int
+) -> None:
+    bad = tmp_path / "bad.pos"
+    bad.write_bytes(content)
+    argv = [str(bad)] if command == "info" else [str(bad), str(tmp_path / "out.mat")]
+    code, out, err = _run(capsys, command, *argv)
+    assert code == 1 and out == "" and "Traceback" not in err
+    assert err.startswith(f"emacap {command}: error: {bad}: byte {offset}: ")
+    assert err.count("\n") == 1
+    assert not (tmp_path / "out.mat").exists()
+
+
+@pytest.mark.parametrize("command", ["info", "convert"])
+def test_lenient_warns_in_one_line_and_drops_the_partial_sample(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], command: str
+) -> None:
+    cut = tmp_path / "cut.pos"
+    cut.write_bytes(_GOLD[:-5])
+    out_pos = tmp_path / "out.pos"
+    argv = [str(cut)] if command == "info" else [str(cut), str(out_pos)]
+    code, out, err = _run(capsys, command, "--lenient", *argv)
+    assert code == 0 and ("9 samples" if command == "info" else "9 frames") in out
+    assert err.startswith(f"emacap {command}: warning: {cut}: byte {70 + 9 * 448}: ")
+    assert "dropping the partial sample" in err and err.count("\n") == 1
+    if command == "convert":
+        assert read_pos(out_pos).n_samples == 9
+
+
 @pytest.mark.parametrize("version", ["V002", "V003"])
 def test_convert_round_trip_via_mview_and_est(
     tmp_path: Path, capsys: pytest.CaptureFixture[str], version: str

@@ -5,7 +5,9 @@ from __future__ import annotations
 import json
 import math
 import sys
+import warnings
 from collections.abc import Iterable, Iterator
+from contextlib import contextmanager
 from typing import Any, TypeVar
 
 import numpy as np
@@ -49,6 +51,23 @@ def progress(
     from tqdm import tqdm
 
     yield from tqdm(iterable, total=total, desc=desc, unit="", leave=False, file=sys.stderr)
+
+
+@contextmanager
+def warnings_as_lines(command: str) -> Iterator[None]:
+    """Show Python warnings as ``emacap COMMAND: warning: ...`` lines on stderr.
+
+    The default format adds the source file and line, which mean nothing to an
+    operator (e.g. ``--lenient`` dropping a partial sample).
+    """
+
+    def show(message: Warning | str, category: type[Warning], *_: Any, **__: Any) -> None:
+        print(f"emacap {command}: warning: {message}", file=sys.stderr)
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("default")
+        warnings.showwarning = show
+        yield
 
 
 def parse_channels(text: str, n_channels: int, option: str) -> list[int]:

@@ -52,7 +52,10 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError(f"OUT: {dst} exists (use --force to overwrite)")
     if not dst.parent.is_dir():
         raise UsageError(f"OUT: folder {dst.parent} does not exist")
-    rec = read_recording(src, layout=args.layout, lenient=args.lenient)
+    from .common import warnings_as_lines
+
+    with warnings_as_lines(NAME):
+        rec = read_recording(src, layout=args.layout, lenient=args.lenient)
     written = write_recording(dst, rec, version=args.version, est_binary=args.est_binary)
     print(
         f"wrote {', '.join(map(str, written))}: {len(rec.frames)} frames, "

@@ -408,14 +408,15 @@ def _text(rep: dict[str, Any]) -> str:
 
 def run(args: argparse.Namespace) -> int:
     from ..formats import detect_format
-    from .common import print_json
+    from .common import print_json, warnings_as_lines
 
     path = Path(args.path)
     kind = detect_format(path)
-    if kind == "trials":
-        rep = _session_report(path, args.layout, args.lenient)
-    else:
-        rep = _report(path, kind, args.layout, args.lenient)
+    with warnings_as_lines(NAME):
+        if kind == "trials":
+            rep = _session_report(path, args.layout, args.lenient)
+        else:
+            rep = _report(path, kind, args.layout, args.lenient)
     if args.json:
         print_json(rep)
     else:
