@@ -41,7 +41,7 @@ class SerialDevice(StreamDevice):
     def _connect(self) -> None:
         try:
             import serial
-        except ImportError as e:  # pragma: no cover - pyserial is a dependency
+        except ImportError as e:
             raise DeviceNotAvailableError(f"serial backend needs pyserial: {e}") from None
         try:
             self._port = serial.serial_for_url(self.port_url, baudrate=self.baud,

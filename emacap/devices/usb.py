@@ -50,7 +50,7 @@ class UsbDevice(StreamDevice):
     def _connect(self) -> None:
         try:
             import usb.core
-        except ImportError as e:  # pragma: no cover - pyusb is a dependency
+        except ImportError as e:
             raise DeviceNotAvailableError(f"usb backend needs pyusb: {e}") from None
         want = self.serial_number
 
