@@ -115,6 +115,18 @@ def test_one_pulse_gives_offset_with_host_drift():
     assert np.abs(err_samples(tr, r.model)).max() / AUDIO_RATE < 1e-3
 
 
+def test_a_pulse_at_the_first_audio_sample_is_not_expected():
+    # audio and EMA start together (the simulator's default): frame 0's pulse rises at
+    # sample 0, with no resting level before it to measure the edge against
+    tr = make_trial(10.0, offset_s=0.0)
+    q = run(tr).quality
+    assert q.flags == ["sync: pulses"]
+    assert q.pulses_expected == q.pulses_used == 9 and q.pulses_rejected == 0
+    # audio holding nothing but that pulse: no edge to use, and the error says so
+    with pytest.raises(SyncError, match="no measurable pulse edge in 0.0125 s"):
+        synchronize(tr.frames, tr.audio[:600], frame_rate_hz=RATE)
+
+
 def test_missing_pulses_and_large_drift_are_flagged():
     tr = make_trial(20.0, drift_ppm=800.0, drop_pulses=(5, 6))
     r = run(tr)

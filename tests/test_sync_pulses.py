@@ -7,7 +7,7 @@ import pytest
 from test_sync_synth import AUDIO_RATE, pulse_train
 
 from emacap.sync.clock import ClockSegment
-from emacap.sync.pulses import SyncChannelError, detect_edges, match_edges
+from emacap.sync.pulses import SyncChannelError, detect_edges, edge_margin, match_edges
 
 RISES = 1000.0 + np.arange(20) * 4800.5 + np.linspace(0, 0.9, 20)  # every 0.1 s, all phases
 N = int(RISES[-1] + 2000)
@@ -46,6 +46,15 @@ def test_glitches_are_rejected_by_width():
     x[30000:30004] = 0.8
     e = detect_edges(x, AUDIO_RATE, pulse_period_s=0.1)
     assert len(e) == len(RISES) and e.glitches == 2
+
+
+def test_edges_cut_off_by_the_recording_ends_are_left_out():
+    # the recording starts 0.3 samples before one rise and ends 5 samples after another
+    rises = np.array([0.3, 3000.25, 6000.5, 9995.0])
+    x = pulse_train(10000, rises, W)
+    e = detect_edges(x, AUDIO_RATE, pulse_period_s=0.0625)
+    assert e.margin == edge_margin(AUDIO_RATE) > 5
+    np.testing.assert_allclose(e.positions, rises[1:3], atol=0.01)
 
 
 def test_silent_channel_is_a_clear_error():

@@ -283,6 +283,12 @@ def synchronize(
         except SyncChannelError as e:
             channel_problem = f"sync-channel-{e.kind}"
             notes.append(f"channel {sync_channel}: {e}")
+        else:
+            if not len(edges):
+                notes.append(
+                    f"channel {sync_channel}: no measurable pulse edge in "
+                    f"{len(sig) / audio_rate_hz:.3g} s of audio"
+                )
     flagged = seq[(frames.flags & FrameFlag.SYNC) != 0]
     pulse_seqs = flagged if flagged.size else None
 
@@ -314,7 +320,7 @@ def synchronize(
         if m is not None and not _plausible(m, nominal_ratio, audio_rate_hz):
             notes.append(
                 f"seq {lo}..{hi}: the edges on channel {sync_channel} do not line up with the "
-                "pulse frames (is --sync-channel the sync channel?)"
+                "pulse frames (is --sync-channel the sync channel, is --pulse-period right?)"
             )
             m = None
         if m is not None and m.fit is not None:

@@ -59,6 +59,10 @@ class EdgeSet:
         Robust standard deviation of the resting level, full-scale units.
     glitches : int
         Candidate pulses rejected for their width (spikes, dropouts).
+    margin : float
+        Samples at either end of the recording in which an edge cannot be
+        measured (its resting level or plateau lies outside the audio); edges
+        there are left out, and pulses there are not expected.
     """
 
     positions: np.ndarray
@@ -68,6 +72,7 @@ class EdgeSet:
     amplitude: float
     noise: float
     glitches: int
+    margin: float = 0.0
 
     def __len__(self) -> int:
         return len(self.positions)
@@ -134,6 +139,16 @@ def _interpolate(win: np.ndarray, t: np.ndarray) -> np.ndarray:
     return (win * np.sinc(x) * np.sinc(x / _LANCZOS_A)).sum(axis=1)
 
 
+def _level_window(rate_hz: float) -> int:
+    """Samples of resting level (before) and plateau (after) an edge's mid level comes from."""
+    return max(int(round(2.5e-4 * rate_hz)), 3)  # 0.25 ms
+
+
+def edge_margin(rate_hz: float) -> int:
+    """Samples an edge needs on either side to be measured (level windows and guard)."""
+    return _LANCZOS_A + _level_window(rate_hz)
+
+
 def _subsample_crossing(u: np.ndarray, rise: np.ndarray, rate_hz: float) -> np.ndarray:
     """Fractional positions where each edge crosses its local mid level.
 
@@ -145,7 +160,7 @@ def _subsample_crossing(u: np.ndarray, rise: np.ndarray, rate_hz: float) -> np.n
     chord between two samples would be off by several hundredths of a sample.
     """
     n = len(u)
-    w = max(int(round(2.5e-4 * rate_hz)), 3)  # 0.25 ms of level estimate either side
+    w = _level_window(rate_hz)
     guard = _LANCZOS_A
     before = np.median(_gather(u, rise - guard - w, w), axis=1)
     after = np.median(_gather(u, rise + guard, w), axis=1)
@@ -233,8 +248,13 @@ def detect_edges(
         )
     u = (x - base) * (sign / amp)
     rises, falls = _schmitt_transitions(u)
+    margin = edge_margin(rate_hz)
+    # an edge at the very start or end of the recording has no resting level or no
+    # plateau inside it: its crossing cannot be located, so it is not reported
+    measurable = (rises >= margin) & (rises <= x.size - margin)
+    rises = rises[measurable]
     if rises.size == 0:
-        return EdgeSet(np.zeros(0), np.zeros(0), sign, base, amp, noise, 0)
+        return EdgeSet(np.zeros(0), np.zeros(0), sign, base, amp, noise, 0, float(margin))
     nxt = np.searchsorted(falls, rises)
     widths = np.full(rises.size, np.nan)
     ok = nxt < falls.size
@@ -242,7 +262,7 @@ def detect_edges(
     wn = pulse_width_s * rate_hz
     good = np.isnan(widths) | ((widths >= 0.25 * wn) & (widths <= 4.0 * wn))
     pos = _subsample_crossing(u, rises[good], rate_hz)
-    return EdgeSet(pos, widths[good], sign, base, amp, noise, int((~good).sum()))
+    return EdgeSet(pos, widths[good], sign, base, amp, noise, int((~good).sum()), float(margin))
 
 
 @dataclass(frozen=True)
@@ -331,7 +351,8 @@ def match_edges(
         multiple of ``period`` in the range.
     audio_len : int, optional
         Audio length, samples: pulse frames the fitted line puts outside the
-        audio are not expected (``PulseMatch.n_expected``).
+        audio, or within ``edges.margin`` of its ends, are not expected
+        (``PulseMatch.n_expected``).
 
     Returns
     -------
@@ -383,5 +404,7 @@ def match_edges(
     )
     if audio_len is not None:
         p_known = line.position(known) if fit is None else fit(known.astype(np.float64))
-        known = known[(p_known >= 0) & (p_known < audio_len)]
+        measurable = (p_known >= edges.margin) & (p_known <= audio_len - edges.margin)
+        # a pulse right at the margin may still have been measured: then it counts
+        known = known[measurable | np.isin(known, seqs)]
     return PulseMatch(inside[idx], seqs, fit, known.size, n_out, n_unmatched, n_dup)
