@@ -89,3 +89,54 @@ def test_speech_channel_is_not_mistaken_for_pulses(trial_files, capsys):
 def test_sync_without_action_prints_help(capsys):
     assert main(["sync"]) == 2
     assert "check" in capsys.readouterr().out
+
+
+@pytest.fixture(scope="module")
+def simulated_session(tmp_path_factory):
+    """The operator's check: a trial from ``emacap simulate`` with 80 ppm drift."""
+    out = tmp_path_factory.mktemp("sim") / "s"
+    args = ["simulate", "--out", str(out), "--trials", "1", "--seconds", "20"]
+    assert main([*args, "--drift-ppm", "80"]) == 0
+    return out
+
+
+def test_check_a_simulated_session_in_text_and_json(simulated_session, capsys):
+    from emacap.simulators import GroundTruth
+    from emacap.sync import ClockModel
+
+    capsys.readouterr()
+    pos, wav = simulated_session / "0001.pos", simulated_session / "0001.wav"
+    files = ["--pos", str(pos), "--wav", str(wav)]
+    assert main(["sync", "check", *files]) == 0
+    text = capsys.readouterr().out
+    drift = float(text.split("drift", 1)[1].split()[0])
+    assert drift == pytest.approx(80.0, abs=0.5)
+    # frame 0's pulse rises on the first audio sample: not measurable, not expected
+    assert "19 expected, 19 found, 19 used, 0 rejected" in text
+    assert "flags           sync: pulses\n" in text
+
+    assert main(["sync", "check", *files, "--json", "--strict"]) == 0
+    d = json.loads(capsys.readouterr().out)
+    assert d["quality"]["drift_ppm"] == pytest.approx(80.0, abs=0.5)
+    assert d["quality"]["flags"] == ["sync: pulses"]
+    truth = GroundTruth.load(simulated_session / "0001.truth.npz")
+    err = ClockModel.from_dict(d["model"]).position(truth.seq) - truth.audio_position
+    assert np.sqrt(np.mean(err**2)) <= 0.1 and np.abs(err).max() <= 0.5
+
+
+@pytest.mark.parametrize("value", ["nan", "inf"])
+def test_non_finite_start_offset_is_a_one_line_usage_error(trial_files, capsys, value):
+    _tr, pos, wav = trial_files()
+    assert main(["sync", "check", "--pos", pos, "--wav", wav, "--start-offset", value]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith(f"emacap sync: error: --start-offset {value}:")
+    assert len(err.strip().splitlines()) == 1
+
+
+def test_clipped_channel_in_a_file_is_a_one_line_error(trial_files, capsys):
+    # the sync input's gain far too high: the channel rests on the rail
+    _tr, pos, wav = trial_files(amplitude=-0.8, dc=1.5)
+    assert main(["sync", "check", "--pos", pos, "--wav", wav]) == 1
+    err = capsys.readouterr().err
+    assert "sync channel is clipped" in err and "no host time" in err
+    assert len(err.strip().splitlines()) == 1 and "Traceback" not in err

@@ -12,6 +12,7 @@ assumes audio and EMA started within half a pulse period of each other unless
 from __future__ import annotations
 
 import argparse
+import math
 from typing import Any
 
 NAME = "sync"
@@ -69,10 +70,13 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _check(args: argparse.Namespace) -> int:
+    from ..errors import UsageError
     from ..formats import read_pos, read_wav
     from ..sync import ClockModel, synchronize
     from .common import print_json
 
+    if args.start_offset is not None and not math.isfinite(args.start_offset):
+        raise UsageError(f"--start-offset {args.start_offset}: must be a finite number of seconds")
     pos = read_pos(args.pos)
     samples, audio_rate = read_wav(args.wav)
     frames = pos.frames()
