@@ -64,6 +64,15 @@ def test_dropped_frames_become_nan_rows(tmp_path, capsys) -> None:
     assert {"dropped_frame", "loose_sensor", "clock_jump"} <= kinds
 
 
+def test_progress_bar_on_a_terminal(tmp_path, capsys, monkeypatch) -> None:
+    import sys
+
+    monkeypatch.setattr(sys.stderr, "isatty", lambda: True)
+    assert main(["simulate", "--out", str(tmp_path), "--trials", "2", "--seconds", "0.5"]) == 0
+    err = capsys.readouterr().err
+    assert "simulating" in err and "/1.0" in err  # 2 trials x 0.5 s, counted in seconds
+
+
 def test_refuses_to_overwrite(tmp_path, capsys) -> None:
     args = ["simulate", "--out", str(tmp_path), "--seconds", "0.5"]
     assert main(args) == 0

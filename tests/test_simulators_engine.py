@@ -211,6 +211,22 @@ def test_truth_round_trip(tmp_path) -> None:
     assert back.summary() == truth.summary()
 
 
+def test_trial_in_progress_chunks_is_the_same_trial(monkeypatch) -> None:
+    from emacap.simulators import engine
+
+    cfg = SimConfig(seed=2, rate_hz=333.0)  # frames per chunk are not whole numbers
+    whole, whole_truth = simulate_trial(cfg, 2.05)
+    monkeypatch.setattr(engine, "PROGRESS_CHUNK_S", 0.7)
+    steps: list[float] = []
+    parts, parts_truth = simulate_trial(cfg, 2.05, on_progress=steps.append)
+    assert steps == pytest.approx([0.7, 0.7, 0.65])
+    assert len(parts.frames) == round(2.05 * 333.0) and _same_frames(parts.frames, whole.frames)
+    assert parts.audio is not None and whole.audio is not None
+    assert parts.audio.shape == (round(2.05 * 48000), 2)
+    assert np.array_equal(parts.audio, whole.audio)
+    assert np.array_equal(parts_truth.audio_position, whole_truth.audio_position)
+
+
 def test_rotvec_to_matrix() -> None:
     r = rotvec_to_matrix(np.array([[0.0, 0.0, 90.0], [0.0, 0.0, 0.0]]))
     assert np.allclose(r[0] @ [1, 0, 0], [0, 1, 0])

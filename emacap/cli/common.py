@@ -6,7 +6,7 @@ import json
 import math
 import sys
 import warnings
-from collections.abc import Iterable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from contextlib import contextmanager
 from typing import Any, TypeVar
 
@@ -51,6 +51,21 @@ def progress(
     from tqdm import tqdm
 
     yield from tqdm(iterable, total=total, desc=desc, unit="", leave=False, file=sys.stderr)
+
+
+@contextmanager
+def progress_amount(
+    total: float, desc: str = "", unit: str = "", enabled: bool = True
+) -> Iterator[Callable[[float], object]]:
+    """A tqdm bar over an amount (e.g. seconds simulated), advanced by calling what
+    it yields; shown only when stderr is a terminal, else the call does nothing."""
+    if not enabled or not sys.stderr.isatty():
+        yield lambda amount: None
+        return
+    from tqdm import tqdm
+
+    with tqdm(total=total, desc=desc, unit=unit, leave=False, file=sys.stderr) as bar:
+        yield bar.update
 
 
 @contextmanager

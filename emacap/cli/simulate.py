@@ -216,10 +216,8 @@ def write_session(
 
     Trial ``i`` uses ``config`` with seed ``config.seed + i``.
     """
-    from ..formats.pos import write_pos
-    from ..formats.wav import write_wav
     from ..simulators import simulate_trial
-    from .common import progress, to_jsonable
+    from .common import progress_amount, to_jsonable
 
     out.mkdir(parents=True, exist_ok=True)
     stems = [f"{i + 1:04d}" for i in range(trials)]
@@ -228,30 +226,11 @@ def write_session(
         raise UsageError(f"--out: {out} already has trial {existing[0]}.pos (use --force)")
     config.layout.save(out / "layout.toml")
     entries = []
-    for i, stem in enumerate(progress(stems, total=trials, desc="trials")):
-        cfg = config.replace(seed=config.seed + i)
-        rec, truth = simulate_trial(cfg, seconds)
-        assert rec.audio is not None  # simulate_trial always makes audio
-        extra = {
-            "ChannelNames": ",".join(cfg.layout.names),
-            "Generator": f"emacap {__version__} simulate",
-            "Seed": str(cfg.seed),
-        }
-        write_pos(out / f"{stem}.pos", _seq_indexed(rec.frames), cfg.rate_hz, version="V003",
-                  extra_fields=extra)  # fmt: skip
-        write_wav(out / f"{stem}.wav", rec.audio, cfg.audio_rate_hz)
-        truth.save(out / f"{stem}.truth.npz")
-        entries.append(
-            {
-                "trial": stem,
-                "pos": f"{stem}.pos",
-                "wav": f"{stem}.wav",
-                "truth": f"{stem}.truth.npz",
-                "seed": cfg.seed,
-                "seconds": seconds,
-                "truth_summary": truth.summary(),
-            }
-        )
+    with progress_amount(trials * seconds, desc="simulating", unit="s") as advance:
+        for i, stem in enumerate(stems):
+            cfg = config.replace(seed=config.seed + i)
+            rec, truth = simulate_trial(cfg, seconds, on_progress=advance)
+            entries.append(_write_trial(out, stem, cfg, seconds, rec, truth))
     manifest = {
         "generator": f"emacap {__version__} simulate",
         "layout": config.layout.to_dict(),
@@ -263,6 +242,34 @@ def write_session(
     tmp.write_text(json.dumps(to_jsonable(manifest), indent=2) + "\n", "utf-8")
     os.replace(tmp, out / "session.json")
     return manifest
+
+
+def _write_trial(
+    out: Path, stem: str, cfg: Any, seconds: float, rec: Any, truth: Any
+) -> dict[str, Any]:
+    """Write one simulated trial's ``.pos``, ``.wav`` and truth; its manifest entry."""
+    from ..formats.pos import write_pos
+    from ..formats.wav import write_wav
+
+    assert rec.audio is not None  # simulate_trial always makes audio
+    extra = {
+        "ChannelNames": ",".join(cfg.layout.names),
+        "Generator": f"emacap {__version__} simulate",
+        "Seed": str(cfg.seed),
+    }
+    write_pos(out / f"{stem}.pos", _seq_indexed(rec.frames), cfg.rate_hz, version="V003",
+              extra_fields=extra)  # fmt: skip
+    write_wav(out / f"{stem}.wav", rec.audio, cfg.audio_rate_hz)
+    truth.save(out / f"{stem}.truth.npz")
+    return {
+        "trial": stem,
+        "pos": f"{stem}.pos",
+        "wav": f"{stem}.wav",
+        "truth": f"{stem}.truth.npz",
+        "seed": cfg.seed,
+        "seconds": seconds,
+        "truth_summary": truth.summary(),
+    }
 
 
 def _seq_indexed(frames: Any) -> Any:

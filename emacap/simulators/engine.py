@@ -13,6 +13,7 @@ from __future__ import annotations
 import json
 import math
 import os
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -34,7 +35,7 @@ from .faults import FaultEvent, dropout_mask, loose_offset
 from .head import rest_pose, rotvec_to_matrix
 from .motion import HEAD, MotionStream
 
-__all__ = ["EmaSimulator", "GroundTruth", "simulate_trial", "FRAME_BLOCK"]
+__all__ = ["EmaSimulator", "GroundTruth", "simulate_trial", "FRAME_BLOCK", "PROGRESS_CHUNK_S"]
 
 FRAME_BLOCK = 1024  # frames rendered per internal block
 _ANGLE_NOISE_DEG = 0.2
@@ -414,9 +415,29 @@ def _empty_truth(name: str, n_channels: int) -> np.ndarray:
     return np.zeros(shape, dtype)
 
 
-def simulate_trial(config: SimConfig, seconds: float) -> tuple[Recording, GroundTruth]:
+#: Seconds rendered between two ``on_progress`` calls of :func:`simulate_trial`.
+PROGRESS_CHUNK_S = 10.0
+
+
+def simulate_trial(
+    config: SimConfig,
+    seconds: float,
+    *,
+    on_progress: Callable[[float], object] | None = None,
+) -> tuple[Recording, GroundTruth]:
     """Simulate one trial: ``round(seconds * rate_hz)`` delivered frames and
     ``round(seconds * audio_rate_hz)`` audio samples, both from the start.
+
+    Parameters
+    ----------
+    config:
+        The simulation.
+    seconds:
+        Trial length, s.
+    on_progress:
+        Called with the seconds just rendered (frames and audio) after each
+        :data:`PROGRESS_CHUNK_S` chunk; the calls add up to ``seconds``. The data
+        do not depend on the chunking (see :class:`EmaSimulator`).
 
     Returns
     -------
@@ -429,15 +450,29 @@ def simulate_trial(config: SimConfig, seconds: float) -> tuple[Recording, Ground
     if not (math.isfinite(seconds) and seconds > 0):
         raise UsageError(f"--seconds: {seconds!r} is not a positive duration")
     sim = EmaSimulator(config)
-    frames = sim.next_frames(int(round(seconds * config.rate_hz)))
-    audio = sim.next_audio(int(round(seconds * config.audio_rate_hz)))
+    blocks: list[FrameBlock] = []
+    sounds: list[np.ndarray] = []
+    done_s = 0.0
+    while done_s < seconds:
+        end_s = min(done_s + PROGRESS_CHUNK_S, seconds)
+        blocks.append(sim.next_frames(_count(done_s, end_s, config.rate_hz)))
+        sounds.append(sim.next_audio(_count(done_s, end_s, config.audio_rate_hz)).samples)
+        if on_progress is not None:
+            on_progress(end_s - done_s)
+        done_s = end_s
     rec = Recording(
         layout=config.layout,
-        frames=frames,
+        frames=FrameBlock.concat(blocks),
         rate_hz=float(config.rate_hz),
-        audio=audio.samples,
+        audio=sounds[0] if len(sounds) == 1 else np.concatenate(sounds),
         audio_rate_hz=float(config.audio_rate_hz),
         metadata={"simulator": config.to_dict(), "frame": "device", "sync_channel": 1},
         source="sim",
     )
     return rec, sim.truth
+
+
+def _count(start_s: float, end_s: float, rate_hz: float) -> int:
+    """Samples from ``start_s`` to ``end_s``, rounded at each end as from time 0, so
+    the chunks of a trial add up to ``round(seconds * rate_hz)`` exactly."""
+    return int(round(end_s * rate_hz)) - int(round(start_s * rate_hz))
