@@ -213,6 +213,23 @@ def test_convert_errors_are_one_line(
     assert not (tmp_path / "x.pos").exists() and not (tmp_path / "x.mat").exists()
 
 
+def test_convert_json_and_the_wav_beside_out(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import sys
+
+    out = tmp_path / "0001.pos"
+    (tmp_path / "0001.wav").write_bytes(b"someone's audio")
+    code, _, err = _run(capsys, "convert", str(MAT), str(out))
+    assert code == 2 and "0001.wav exists" in err and "--force" in err and not out.exists()
+    monkeypatch.setattr(sys.stderr, "isatty", lambda: True)  # the terminal shows the write
+    code, stdout, err = _run(capsys, "convert", "--json", "--force", str(MAT), str(out))
+    assert code == 0 and "writing 0001.pos" in err
+    rep = json.loads(stdout)
+    assert rep["written"] == [str(out), str(tmp_path / "0001.wav")]
+    assert (rep["n_samples"], rep["n_channels"], rep["rate_hz"]) == (262, 8, 100.0)
+
+
 def test_write_recording_then_info_of_written_file(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:

@@ -69,6 +69,33 @@ def progress_amount(
 
 
 @contextmanager
+def busy(desc: str, enabled: bool = True) -> Iterator[None]:
+    """Elapsed time on a terminal's stderr while one long call runs (a write that
+    cannot report its progress, e.g. compressing a MATLAB file); nothing elsewhere."""
+    if not enabled or not sys.stderr.isatty():
+        yield
+        return
+    import threading
+
+    from tqdm import tqdm
+
+    done = threading.Event()
+    with tqdm(desc=desc, bar_format="{desc}: {elapsed}", leave=False, file=sys.stderr) as bar:
+
+        def tick() -> None:
+            while not done.wait(0.5):
+                bar.refresh()
+
+        ticker = threading.Thread(target=tick, daemon=True)
+        ticker.start()
+        try:
+            yield
+        finally:
+            done.set()
+            ticker.join()
+
+
+@contextmanager
 def warnings_as_lines(command: str) -> Iterator[None]:
     """Show Python warnings as ``emacap COMMAND: warning: ...`` lines on stderr.
 

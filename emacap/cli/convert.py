@@ -34,7 +34,8 @@ def register(subparsers: Any) -> None:
     )
     p.add_argument("--est-binary", action="store_true", help="write an EST track as binary float32")
     add_input_options(p)
-    p.add_argument("--force", action="store_true", help="overwrite OUT if it exists")
+    p.add_argument("--force", action="store_true", help="overwrite OUT (and its .wav) if it exists")
+    p.add_argument("--json", action="store_true", help="print what was written as JSON")
     p.set_defaults(func=run)
 
 
@@ -52,13 +53,28 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError(f"OUT: {dst} exists (use --force to overwrite)")
     if not dst.parent.is_dir():
         raise UsageError(f"OUT: folder {dst.parent} does not exist")
-    from .common import warnings_as_lines
+    from .common import busy, print_json, warnings_as_lines
 
     with warnings_as_lines(NAME):
         rec = read_recording(src, layout=args.layout, lenient=args.lenient)
-    written = write_recording(dst, rec, version=args.version, est_binary=args.est_binary)
-    print(
-        f"wrote {', '.join(map(str, written))}: {len(rec.frames)} frames, "
-        f"{rec.layout.n_channels} channels at {rec.rate_hz:g} Hz"
-    )
+    wav = dst.with_suffix(".wav")
+    if dst.suffix.lower() == ".pos" and rec.audio is not None and wav.exists() and not args.force:
+        raise UsageError(f"OUT: {wav} exists and would get the audio (use --force to overwrite)")
+    with busy(f"writing {dst.name}"):
+        written = write_recording(dst, rec, version=args.version, est_binary=args.est_binary)
+    if args.json:
+        print_json(
+            {
+                "input": str(src),
+                "written": [str(w) for w in written],
+                "n_samples": len(rec.frames),
+                "n_channels": rec.layout.n_channels,
+                "rate_hz": rec.rate_hz,
+            }
+        )
+    else:
+        print(
+            f"wrote {', '.join(map(str, written))}: {len(rec.frames)} frames, "
+            f"{rec.layout.n_channels} channels at {rec.rate_hz:g} Hz"
+        )
     return 0
