@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 from test_sync_synth import AUDIO_RATE, RATE, Trial, make_trial
 
-from emacap.errors import SyncError, UsageError
+from emacap.errors import FormatError, SyncError, UsageError
 from emacap.model import FrameBlock, FrameFlag, Recording, SensorLayout
-from emacap.sync import ClockModel, synchronize, synchronize_recording
+from emacap.sync import ClockModel, SyncResult, synchronize, synchronize_recording
 
 
 def err_samples(tr: Trial, model: ClockModel) -> np.ndarray:
@@ -38,13 +38,65 @@ def test_pulses_give_sample_accurate_alignment(drift, polarity):
     assert r.edges is not None and r.edges.polarity == polarity
 
 
-def test_model_and_quality_serialize_into_metadata():
-    tr = make_trial(10.0)
-    r = run(tr)
-    text = json.dumps(r.to_dict())
-    back = json.loads(text)
-    assert ClockModel.from_dict(back["model"]) == r.model
-    assert back["quality"]["flags"] == ["sync: pulses"]
+def _results_of_every_method() -> list[SyncResult]:
+    live = make_trial(10.0, drift_ppm=60.0, host_jitter_s=0.002)
+    one = make_trial(3.0, offset_s=0.3, audio_s=1.6)
+    one.audio[: int(0.75 * AUDIO_RATE), 1] = 0.0
+    jump = make_trial(10.0)
+    jump.frames.flags[1200] |= FrameFlag.GAP_BEFORE
+    return [
+        run(live),
+        run(live, live=True, sync_channel=None),
+        run(one),
+        synchronize(jump.frames, jump.audio, frame_rate_hz=RATE),
+    ]
+
+
+def test_model_and_quality_round_trip_through_json_and_hdf5(tmp_path):
+    import h5py
+
+    results = _results_of_every_method()
+    methods = [r.quality.method for r in results]
+    assert methods == ["pulses", "host-time", "nominal", "pulses"]
+    assert len(results[-1].model.segments) == 2
+    with h5py.File(tmp_path / "trials.h5", "w") as f:
+        for i, r in enumerate(results):
+            # strict JSON (no NaN), as the trial recorder stores it
+            f.create_group(str(i)).attrs["sync"] = json.dumps(r.to_dict(), allow_nan=False)
+    with h5py.File(tmp_path / "trials.h5", "r") as f:
+        back = [SyncResult.from_dict(json.loads(f[str(i)].attrs["sync"])) for i in range(4)]
+    for r, b in zip(results, back, strict=True):
+        assert b.model == r.model and b.quality == r.quality and b.edges is None
+        assert b.quality.flags == r.quality.flags and b.quality.notes == r.quality.notes
+
+
+@pytest.mark.parametrize(
+    "bad",
+    [
+        [],
+        {"model": {}},
+        {"model": {"frame_rate_hz": 250}, "quality": {}},
+        {"model": "x", "quality": {}},
+        {"quality": {"method": "pulses"}, "model": None},
+    ],
+)
+def test_malformed_sync_metadata_is_a_format_error(bad):
+    with pytest.raises(FormatError, match="0001.h5"):
+        SyncResult.from_dict(bad, "0001.h5")
+
+
+def test_malformed_quality_is_a_format_error():
+    good = run(make_trial(4.0)).to_dict()
+    del good["quality"]["drift_ppm"]
+    with pytest.raises(FormatError, match="t.json.*drift_ppm"):
+        SyncResult.from_dict(good, "t.json")
+    good = run(make_trial(4.0)).to_dict()
+    good["quality"]["flags"] = "sync: pulses"
+    with pytest.raises(FormatError, match="flags"):
+        SyncResult.from_dict(good, "t.json")
+    good["quality"]["flags"] = ["sync: pulses"]
+    good["quality"]["added_later"] = 1  # newer metadata still loads
+    assert SyncResult.from_dict(good).quality.flags == ["sync: pulses"]
 
 
 def test_recording_starts_mid_stream_with_host_alignment():

@@ -20,7 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..errors import SyncError, UsageError
+from ..errors import FormatError, SyncError, UsageError
 from ..model import AudioBlock, FrameBlock, FrameFlag, Recording
 from .clock import ClockModel, ClockSegment, device_time_jumps, segment_ranges, split_points
 from .hosttime import HostStamps, HostTimeFit, fit_host_time
@@ -61,6 +61,25 @@ class SyncResult:
     def to_dict(self) -> dict:
         """``{"model": ..., "quality": ...}``, for ``Recording.metadata["sync"]``."""
         return {"model": self.model.to_dict(), "quality": self.quality.to_dict()}
+
+    @classmethod
+    def from_dict(cls, d: dict, source: str = "<sync metadata>") -> SyncResult:
+        """Inverse of :meth:`to_dict` (without the edges, which are not stored).
+
+        Raises
+        ------
+        FormatError
+            ``d`` is not a stored sync result; the message names ``source``.
+        """
+        if not isinstance(d, dict) or "model" not in d or "quality" not in d:
+            raise FormatError("sync metadata needs 'model' and 'quality'", source)
+        if not isinstance(d["quality"], dict):
+            raise FormatError("sync metadata: 'quality' is not a record", source)
+        return cls(
+            ClockModel.from_dict(d["model"], source),
+            SyncQuality.from_dict(d["quality"], source),
+            None,
+        )
 
 
 def sync_channel_samples(audio: np.ndarray, sync_channel: int) -> np.ndarray:

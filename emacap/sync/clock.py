@@ -288,7 +288,7 @@ class ClockModel:
                 for s in d["segments"]
             )
             return cls(segs, float(d["frame_rate_hz"]), float(d["audio_rate_hz"]))
-        except (KeyError, TypeError, ValueError, SyncError) as e:
+        except (AttributeError, KeyError, TypeError, ValueError, SyncError) as e:
             if isinstance(e, FormatError):
                 raise
             raise FormatError(f"not a clock model ({type(e).__name__}: {e})", source) from None

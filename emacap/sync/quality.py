@@ -24,8 +24,10 @@ report can all show them verbatim:
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, fields
 from typing import Any
+
+from ..errors import FormatError
 
 __all__ = ["SyncQuality", "SegmentQuality", "RESIDUAL_LIMIT_US", "DRIFT_LIMIT_PPM"]
 
@@ -120,7 +122,30 @@ class SyncQuality:
         return all(f.startswith("sync: ") for f in self.flags)
 
     def to_dict(self) -> dict[str, Any]:
+        """Plain JSON-able values (segments as a list of dicts)."""
         return asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any], source: str = "<sync metadata>") -> SyncQuality:
+        """Inverse of :meth:`to_dict`; a malformed dict raises :class:`FormatError`.
+
+        Keys this version does not know are ignored, so newer metadata still loads.
+        """
+        try:
+            segs = [_known(SegmentQuality, s) for s in d.get("segments", [])]
+            top = _known(cls, {k: v for k, v in d.items() if k != "segments"})
+            q = cls(**top, segments=[SegmentQuality(**s) for s in segs])
+        except (AttributeError, TypeError) as e:
+            raise FormatError(f"not a sync quality record ({e})", source) from None
+        if not isinstance(q.flags, list) or not all(isinstance(f, str) for f in q.flags):
+            raise FormatError("sync quality: flags must be a list of strings", source)
+        return q
+
+
+def _known(cls: type, d: dict[str, Any]) -> dict[str, Any]:
+    """The entries of ``d`` that are fields of dataclass ``cls``."""
+    names = {f.name for f in fields(cls)}
+    return {k: v for k, v in d.items() if k in names}
 
 
 def qa_flags(
