@@ -189,6 +189,20 @@ def test_missing_pulses_and_large_drift_are_flagged():
     assert np.abs(err_samples(tr, r.model)).max() < 0.5
 
 
+def test_an_extra_pulse_is_a_count_mismatch_and_negative_drift_is_flagged():
+    tr = make_trial(12.0, drift_ppm=-700.0)
+    # one well-formed pulse halfway between two pulse frames (a stray trigger)
+    from test_sync_synth import pulse_train
+
+    stray = pulse_train(len(tr.audio), np.array([tr.truth[5 * 250 + 125]]), 48.0)
+    tr.audio[:, 1] += stray.astype(np.float32)
+    r = run(tr)
+    q = r.quality
+    assert q.flags == ["sync: pulses", "drift>500ppm", "pulse-count-mismatch"]
+    assert q.pulses_used == q.pulses_expected == 12 and q.pulses_rejected == 1
+    assert np.abs(err_samples(tr, r.model)).max() < 0.5
+
+
 def test_jittery_edges_raise_the_residual_flag():
     tr = make_trial(20.0)
     # shift every other pulse 0.15 ms late (a flaky trigger)
