@@ -170,6 +170,17 @@ def test_noise_level_and_rms() -> None:
     assert np.ptp(per_sensor) > 1.0  # each sensor has its own rms level
 
 
+def test_clean_rms_passes_qa_threshold() -> None:
+    from emacap.calibration.qa import QaSettings
+
+    limit = QaSettings().rms_threshold
+    for seed in range(20):
+        sim = EmaSimulator(SimConfig(seed=seed))
+        worn = sim.layout.articulators + sim.layout.references
+        rms = sim.next_frames(2000).rms[:, worn]
+        assert (rms > 1.0).all() and (rms < limit).all(), seed
+
+
 def test_unused_channels_untracked_unless_biteplate() -> None:
     layout = SensorLayout.builtin("medina2022")
     unused = layout.indices(ChannelRole.UNUSED)

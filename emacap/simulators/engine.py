@@ -39,6 +39,9 @@ __all__ = ["EmaSimulator", "GroundTruth", "simulate_trial", "FRAME_BLOCK", "PROG
 
 FRAME_BLOCK = 1024  # frames rendered per internal block
 _ANGLE_NOISE_DEG = 0.2
+# Per-sensor rms level of a well-tracked sensor; times 1 + 0.15|N| per frame it stays
+# below 25 (emacap.calibration.qa's default threshold), so a clean session passes QA.
+_CLEAN_RMS = (3.0, 15.0)
 _BAD_RMS = (150.0, 400.0)  # rms of a badly tracked sensor ("rms" dropout mode)
 _BAD_POS_MM = 4.0  # position error of a badly tracked sensor
 
@@ -210,7 +213,7 @@ class EmaSimulator:
         self.rest_rotation, self.rest_translation = rest_pose(np.random.default_rng([cfg.seed, 2]))
         ch = cfg.layout.n_channels
         base_rng = np.random.default_rng([cfg.seed, 3])
-        self._rms_base = base_rng.uniform(4.0, 20.0, ch)
+        self._rms_base = base_rng.uniform(*_CLEAN_RMS, ch)
         self._dropout_carry = np.zeros(ch, np.int64)
         self._loose = self._loose_setup(base_rng)
         self._block = 0
