@@ -21,7 +21,7 @@ from emacap.calibration import (
     kabsch_svd,
     reference_pose,
 )
-from emacap.calibration.headcorr import DEFAULT_MIN_SPREAD_MM
+from emacap.calibration.headcorr import DEFAULT_MIN_SPREAD_MM, _rotate_angles
 from emacap.errors import CalibrationError, UsageError
 from emacap.model import FrameBlock, FrameFlag
 
@@ -177,6 +177,47 @@ def test_head_correct_recovers_head_frame_motion_exactly() -> None:
     # Coil axes follow the head too.
     got = axes_from_angles(out.angles.astype(np.float64))
     assert np.abs(got - s.axes_head @ r0.T).max() < 1e-4
+
+
+def _rotate_angles_numpy(angles: np.ndarray, rot: np.ndarray) -> np.ndarray:
+    """The straightforward rotation (np.arctan2 / np.arcsin), in float64."""
+    v = axes_from_angles(angles.astype(np.float64)) @ rot.astype(np.float64).transpose(0, 2, 1)
+    v /= np.linalg.norm(v, axis=-1, keepdims=True)  # float32 rotations are not exactly orthogonal
+    phi = np.degrees(np.arctan2(v[..., 1], v[..., 0]))
+    return np.stack([phi, np.degrees(np.arcsin(np.clip(v[..., 2], -1, 1)))], axis=-1)
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    seed=st.integers(0, 2**31 - 1),
+    n=st.integers(1, 2100),  # crosses the 1024-frame blocks
+    nan_frac=st.sampled_from([0.0, 0.1]),
+    pole=st.booleans(),
+)
+def test_rotated_coil_angles_match_the_plain_numpy_rotation(
+    seed: int, n: int, nan_frac: float, pole: bool
+) -> None:
+    rng = np.random.default_rng(seed)
+    rot = Rotation.random(n, random_state=seed).as_matrix().astype(np.float32)
+    phi = rng.uniform(-400, 400, (n, 5))
+    theta = rng.uniform(-90, 90, (n, 5))
+    if pole:  # coil axes at and right next to the poles, and exact zeros
+        theta[:, :3] = [90.0, -89.999, 0.0]
+        phi[:, 2] = 0.0
+    angles = np.stack([phi, theta], axis=-1).astype(np.float32)
+    angles[rng.random((n, 5, 2)) < nan_frac] = np.nan
+    out = np.empty_like(angles)
+    _rotate_angles(angles, rot, out)
+    want = _rotate_angles_numpy(angles, rot)
+    # NaN in either angle of a coil makes both rotated angles NaN, and nothing else.
+    nan = np.isnan(angles).any(axis=-1)
+    np.testing.assert_array_equal(np.isnan(out), np.repeat(nan[..., None], 2, axis=-1))
+    # Compare directions (phi is meaningless at the poles), well below 0.01°.
+    got_axes, want_axes = axes_from_angles(out[~nan]), axes_from_angles(want[~nan])
+    sep = np.linalg.norm(np.cross(got_axes, want_axes), axis=-1)
+    assert np.degrees(np.arcsin(np.minimum(sep, 1.0))).max(initial=0.0) < 1e-4
+    assert np.abs(out[~nan][:, 1] - want[~nan][:, 1]).max(initial=0.0) < 1e-4
+    assert (np.abs(out[~nan][:, 0]) <= 180).all()
 
 
 def test_output_transform_is_applied_in_the_same_pass() -> None:

@@ -40,6 +40,7 @@ import numpy as np
 
 from ..errors import CalibrationError, UsageError
 from ..model import FrameBlock, FrameFlag, Recording
+from .fastmath import atan2_f32
 from .filters import FilterSettings, lowpass
 
 if TYPE_CHECKING:
@@ -599,17 +600,57 @@ def reference_pose(
 # applying the correction
 
 
-def _rotate_angles(angles: np.ndarray, rot: np.ndarray) -> np.ndarray:
-    """Rotate coil axes given as (phi azimuth, theta elevation) degrees, (n, ch, 2)."""
-    phi = np.deg2rad(angles[..., 0])
-    theta = np.deg2rad(angles[..., 1])
+_DEG = np.float32(np.pi / 180)
+_RAD = np.float32(180 / np.pi)
+#: Frames per block of the coil-angle rotation: its float32 temporaries stay in L2 cache.
+_ANGLE_BLOCK = 1024
+
+
+def _rotate_angles(angles: np.ndarray, rot: np.ndarray, out: np.ndarray) -> None:
+    """Rotate coil axes given as (phi azimuth, theta elevation) degrees.
+
+    Parameters
+    ----------
+    angles : (n, ch, 2) float32
+        Degrees, in the input frame.
+    rot : (n, 3, 3) float32
+        Per-frame rotation into the output frame.
+    out : (n, ch, 2) float32
+        Receives the rotated (phi, theta), degrees; phi in [-180, 180],
+        theta in [-90, 90]. NaN in, NaN out.
+    """
+    for a in range(0, len(angles), _ANGLE_BLOCK):
+        b = min(a + _ANGLE_BLOCK, len(angles))
+        _rotate_angle_block(angles[a:b], rot[a:b], out[a:b])
+
+
+def _rotate_angle_block(angles: np.ndarray, rot: np.ndarray, out: np.ndarray) -> None:
+    phi = np.multiply(angles[..., 0], _DEG)
+    theta = np.multiply(angles[..., 1], _DEG)
     ct = np.cos(theta)
-    u = np.stack([ct * np.cos(phi), ct * np.sin(phi), np.sin(theta)], axis=-1)
-    v = np.matmul(u, rot.transpose(0, 2, 1).astype(u.dtype))
-    out = np.empty_like(angles)
-    out[..., 0] = np.rad2deg(np.arctan2(v[..., 1], v[..., 0]))
-    out[..., 1] = np.rad2deg(np.arcsin(np.clip(v[..., 2], -1.0, 1.0)))
-    return out
+    uz = np.sin(theta, out=theta)
+    ux = np.cos(phi)
+    ux *= ct
+    uy = np.sin(phi, out=phi)
+    uy *= ct
+    tmp = ct
+    # v = R u as explicit products with per-frame (n, 1) coefficients: cheaper
+    # than a batched matmul of (ch, 3) by (3, 3) and no stacking of u.
+    v = []
+    for i in range(3):
+        vi = np.multiply(ux, rot[:, i, 0, None])
+        vi += np.multiply(uy, rot[:, i, 1, None], out=tmp)
+        vi += np.multiply(uz, rot[:, i, 2, None], out=tmp)
+        v.append(vi)
+    vx, vy, vz = v
+    horiz = np.multiply(vx, vx, out=ux)
+    horiz += np.multiply(vy, vy, out=tmp)
+    np.sqrt(horiz, out=horiz)
+    # Elevation as atan2(vz, |(vx, vy)|): unlike arcsin(vz) it keeps its
+    # precision near ±90°, and it needs only the one fast inverse function.
+    out[..., 0] = atan2_f32(vy, vx, out=vx)
+    out[..., 1] = atan2_f32(vz, horiz, out=vz)
+    out *= _RAD
 
 
 def head_correct(
@@ -686,7 +727,7 @@ def head_correct(
         np.matmul(frames.positions[a:b], rot32.transpose(0, 2, 1), out=pos[a:b])
         pos[a:b] += fit.translation.astype(np.float32)[:, None, :]
         if rotate_angles:
-            ang[a:b] = _rotate_angles(frames.angles[a:b], rot32)
+            _rotate_angles(frames.angles[a:b], rot32, ang[a:b])
         bad_rows.append(np.flatnonzero(~fit.ok) + a)
     bad = np.concatenate(bad_rows) if bad_rows else np.zeros(0, np.int64)
     if len(bad):
