@@ -121,8 +121,8 @@ def test_conformance_info(endpoint):
 
 def test_conformance_frames_are_contiguous_and_stamped(endpoint):
     url, opts, server = endpoint
+    t0 = time.monotonic_ns()  # frames may arrive with START's answer, inside open_device
     with open_device(url, **opts) as dev:
-        t0 = time.monotonic_ns()
         fb = read_frames(dev, 60)
         assert fb.n_channels == dev.info.n_channels
         assert np.array_equal(np.diff(fb.seq), np.ones(len(fb) - 1))

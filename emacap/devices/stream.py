@@ -43,6 +43,7 @@ from ..errors import (
     FormatError,
 )
 from ..model import FrameBlock
+from .backoff import Backoff
 from .base import Device, DeviceInfo
 from .ema1 import MAX_CHANNELS, Decoded, Ema1Decoder, encode_command
 from .registry import DeviceURL, parse_device_url
@@ -52,10 +53,6 @@ __all__ = ["StreamDevice"]
 T = TypeVar("T")
 
 log = logging.getLogger(__name__)
-
-_BACKOFF_FIRST_S = 0.05
-_BACKOFF_MAX_S = 2.0
-
 
 class StreamDevice(Device):
     """An ``EMA1`` device behind a byte transport; see the module doc for options."""
@@ -75,9 +72,7 @@ class StreamDevice(Device):
         self._pending: list[FrameBlock] = []
         self._connected = False
         self._last_byte = 0.0
-        self._down_since: float | None = None
-        self._next_attempt = 0.0
-        self._backoff = _BACKOFF_FIRST_S
+        self._backoff = Backoff(url, self.reconnect_timeout)
 
     # --- what a transport implements -----------------------------------------
     @abstractmethod
@@ -137,7 +132,7 @@ class StreamDevice(Device):
                 continue
             self._try_reconnect()
             if not self._connected:
-                time.sleep(max(0.0, min(left, self._next_attempt - time.monotonic())))
+                time.sleep(max(0.0, min(left, self._backoff.wait_s())))
         return self._pop_block()
 
     def _receive(self, timeout: float) -> None:
@@ -247,32 +242,23 @@ class StreamDevice(Device):
         if not self.reconnect:
             raise DeviceDisconnectedError(f"{self.url}: connection lost ({why})")
         log.warning("%s: connection lost (%s); reconnecting", self.url, why)
-        self._down_since = time.monotonic()
-        self._next_attempt = self._down_since
-        self._backoff = _BACKOFF_FIRST_S
+        self._backoff.lost()
 
     def _try_reconnect(self) -> None:
-        now = time.monotonic()
-        assert self._down_since is not None
-        if now - self._down_since > self.reconnect_timeout:
-            raise DeviceDisconnectedError(
-                f"{self.url}: connection lost and not back after {self.reconnect_timeout:g} s "
-                f"({self.stats.reconnects} reconnect(s) before)")
-        if now < self._next_attempt:
+        if not self._backoff.due():
             return
         try:
             self._connect()
             self._start()
         except DeviceError as e:
             self._disconnect()
-            log.info("%s: reconnect failed (%s); next try in %.2f s", self.url, e, self._backoff)
-            self._next_attempt = time.monotonic() + self._backoff
-            self._backoff = min(self._backoff * 2, _BACKOFF_MAX_S)
+            delay = self._backoff.failed()
+            log.info("%s: reconnect failed (%s); next try in %.2f s", self.url, e, delay)
             return
         self._connected = True
         self._last_byte = time.monotonic()
-        self._down_since = None
-        self.stats.reconnects += 1
+        self._backoff.succeeded()
+        self.stats.reconnects = self._backoff.reconnects
         log.warning("%s: reconnected", self.url)
 
 
