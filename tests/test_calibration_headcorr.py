@@ -73,6 +73,23 @@ def test_fit_matches_svd_reference(seed: int, k: int, noise: float, drop: bool) 
     assert np.allclose(np.linalg.det(fit.rotation), 1.0)
 
 
+def test_fit_handles_half_turns() -> None:
+    # Rotations by ~180° have a zero scalar quaternion part (and half turns about a
+    # coordinate axis two more zero parts): the eigenvector must come from another
+    # column of the adjugate. An occlusal frame can put any such turn into the fit.
+    rng = np.random.default_rng(5)
+    axes = np.concatenate([np.eye(3), rng.normal(size=(20, 3))])
+    axes /= np.linalg.norm(axes, axis=1, keepdims=True)
+    angles = np.concatenate([np.full(len(axes), np.pi), np.full(len(axes), np.pi - 1e-3)])
+    rot = Rotation.from_rotvec(np.tile(axes, (2, 1)) * angles[:, None]).as_matrix()
+    dst = rng.normal(0, 40, (4, 3))
+    src = np.einsum("nab,kb->nka", rot.transpose(0, 2, 1), dst)
+    fit = fit_rigid(src, dst, max_residual_mm=None)
+    assert fit.ok.all()
+    assert np.allclose(fit.rotation, rot, atol=1e-8)
+    assert fit.residual_mm.max() < 1e-5
+
+
 def test_fit_never_reflects() -> None:
     # A mirror image has no rigid fit; SVD without the fix would return det = -1.
     dst = np.array([[0.0, 0, 0], [50, 0, 0], [0, 40, 0], [0, 0, 30]])

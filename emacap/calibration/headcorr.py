@@ -244,54 +244,80 @@ def _horn_key(s: Mat) -> Mat:
     ]
 
 
-def _adjugate_and_det(r: Mat) -> tuple[Mat, np.ndarray]:
-    """Adjugate and determinant of a symmetric 4×4 matrix, by 2×2 minors."""
-    s0 = r[0][0] * r[1][1] - r[1][0] * r[0][1]
-    s1 = r[0][0] * r[1][2] - r[1][0] * r[0][2]
-    s2 = r[0][0] * r[1][3] - r[1][0] * r[0][3]
-    s3 = r[0][1] * r[1][2] - r[1][1] * r[0][2]
-    s4 = r[0][1] * r[1][3] - r[1][1] * r[0][3]
-    s5 = r[0][2] * r[1][3] - r[1][2] * r[0][3]
-    c5 = r[2][2] * r[3][3] - r[3][2] * r[2][3]
-    c4 = r[2][1] * r[3][3] - r[3][1] * r[2][3]
-    c3 = r[2][1] * r[3][2] - r[3][1] * r[2][2]
-    c2 = r[2][0] * r[3][3] - r[3][0] * r[2][3]
-    c1 = r[2][0] * r[3][2] - r[3][0] * r[2][2]
-    c0 = r[2][0] * r[3][1] - r[3][0] * r[2][1]
-    det = s0 * c5 - s1 * c4 + s2 * c3 + s3 * c2 - s4 * c1 + s5 * c0
-    # Only the lower triangle is computed; the adjugate of a symmetric matrix is symmetric.
-    a00 = r[1][1] * c5 - r[1][2] * c4 + r[1][3] * c3
-    a10 = -r[1][0] * c5 + r[1][2] * c2 - r[1][3] * c1
-    a20 = r[1][0] * c4 - r[1][1] * c2 + r[1][3] * c0
-    a30 = -r[1][0] * c3 + r[1][1] * c1 - r[1][2] * c0
-    a11 = r[0][0] * c5 - r[0][2] * c2 + r[0][3] * c1
-    a21 = -r[0][0] * c4 + r[0][1] * c2 - r[0][3] * c0
-    a31 = r[0][0] * c3 - r[0][1] * c1 + r[0][2] * c0
-    a22 = r[3][0] * s4 - r[3][1] * s2 + r[3][3] * s0
-    a32 = -r[3][0] * s3 + r[3][1] * s1 - r[3][2] * s0
-    a33 = r[2][0] * s3 - r[2][1] * s1 + r[2][2] * s0
-    adj = [
+def _minors(r: Mat) -> tuple[list[np.ndarray], list[np.ndarray]]:
+    """2×2 minors of rows 0–1 (``s``) and of rows 2–3 (``c``) of a 4×4 matrix."""
+    s = [
+        r[0][0] * r[1][1] - r[1][0] * r[0][1],
+        r[0][0] * r[1][2] - r[1][0] * r[0][2],
+        r[0][0] * r[1][3] - r[1][0] * r[0][3],
+        r[0][1] * r[1][2] - r[1][1] * r[0][2],
+        r[0][1] * r[1][3] - r[1][1] * r[0][3],
+        r[0][2] * r[1][3] - r[1][2] * r[0][3],
+    ]
+    c = [
+        r[2][0] * r[3][1] - r[3][0] * r[2][1],
+        r[2][0] * r[3][2] - r[3][0] * r[2][2],
+        r[2][0] * r[3][3] - r[3][0] * r[2][3],
+        r[2][1] * r[3][2] - r[3][1] * r[2][2],
+        r[2][1] * r[3][3] - r[3][1] * r[2][3],
+        r[2][2] * r[3][3] - r[3][2] * r[2][3],
+    ]
+    return s, c
+
+
+def _det4(r: Mat) -> np.ndarray:
+    """Determinant of a 4×4 matrix by Laplace expansion along rows 0–1."""
+    s, c = _minors(r)
+    return s[0] * c[5] - s[1] * c[4] + s[2] * c[3] + s[3] * c[2] - s[4] * c[1] + s[5] * c[0]
+
+
+def _adjugate(r: Mat) -> Mat:
+    """Adjugate of a symmetric 4×4 matrix (itself symmetric: only 10 entries are computed)."""
+    s, c = _minors(r)
+    a00 = r[1][1] * c[5] - r[1][2] * c[4] + r[1][3] * c[3]
+    a10 = -r[1][0] * c[5] + r[1][2] * c[2] - r[1][3] * c[1]
+    a20 = r[1][0] * c[4] - r[1][1] * c[2] + r[1][3] * c[0]
+    a30 = -r[1][0] * c[3] + r[1][1] * c[1] - r[1][2] * c[0]
+    a11 = r[0][0] * c[5] - r[0][2] * c[2] + r[0][3] * c[1]
+    a21 = -r[0][0] * c[4] + r[0][1] * c[2] - r[0][3] * c[0]
+    a31 = r[0][0] * c[3] - r[0][1] * c[1] + r[0][2] * c[0]
+    a22 = r[3][0] * s[4] - r[3][1] * s[2] + r[3][3] * s[0]
+    a32 = -r[3][0] * s[3] + r[3][1] * s[1] - r[3][2] * s[0]
+    a33 = r[2][0] * s[3] - r[2][1] * s[1] + r[2][2] * s[0]
+    return [
         [a00, a10, a20, a30],
         [a10, a11, a21, a31],
         [a20, a21, a22, a32],
         [a30, a31, a32, a33],
     ]
-    return adj, det
 
 
-def _quat_to_matrix(w: np.ndarray, x: np.ndarray, y: np.ndarray, z: np.ndarray) -> np.ndarray:
-    """(n, 3, 3) rotation matrices of unit quaternions ``w + xi + yj + zk``."""
-    r = np.empty((3, 3, len(w)))
-    r[0, 0] = w * w + x * x - y * y - z * z
-    r[0, 1] = 2 * (x * y - w * z)
-    r[0, 2] = 2 * (x * z + w * y)
-    r[1, 0] = 2 * (y * x + w * z)
-    r[1, 1] = w * w - x * x + y * y - z * z
-    r[1, 2] = 2 * (y * z - w * x)
-    r[2, 0] = 2 * (z * x - w * y)
-    r[2, 1] = 2 * (z * y + w * x)
-    r[2, 2] = w * w - x * x - y * y + z * z
-    return np.ascontiguousarray(r.transpose(2, 0, 1))
+def _largest_diagonal_column(m: Mat) -> tuple[list[np.ndarray], np.ndarray]:
+    """Per frame, the column of ``m`` whose diagonal entry is largest in magnitude, and that magnitude.
+
+    Selected by arithmetic (``q + take·(col - q)``): masked selections of
+    per-frame arrays cost several times more.
+    """
+    q = [m[i][0] for i in range(4)]
+    best = np.abs(m[0][0])
+    for c in range(1, 4):
+        d = np.abs(m[c][c])
+        take = (d > best).astype(np.float64)
+        q = [qi + take * (m[i][c] - qi) for i, qi in enumerate(q)]
+        np.maximum(best, d, out=best)
+    return q, best
+
+
+def _quat_to_matrix(w: np.ndarray, x: np.ndarray, y: np.ndarray, z: np.ndarray) -> Mat:
+    """Rotation matrices of unit quaternions ``w + xi + yj + zk``, entry by entry."""
+    ww, xx, yy, zz = w * w, x * x, y * y, z * z
+    xy, xz, yz = 2 * x * y, 2 * x * z, 2 * y * z
+    wx, wy, wz = 2 * w * x, 2 * w * y, 2 * w * z
+    return [
+        [ww + xx - yy - zz, xy - wz, xz + wy],
+        [xy + wz, ww - xx + yy - zz, yz - wx],
+        [xz - wy, yz + wx, ww - xx - yy + zz],
+    ]
 
 
 def _largest_root(c2: np.ndarray, c1: np.ndarray, c0: np.ndarray, lam: np.ndarray) -> np.ndarray:
@@ -309,15 +335,27 @@ def _largest_root(c2: np.ndarray, c1: np.ndarray, c0: np.ndarray, lam: np.ndarra
 
 
 def _fit_chunk(
-    src: np.ndarray, dst: np.ndarray, w: np.ndarray
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """QCP fit of one chunk: src (n, k, 3) with zeros where w == 0, dst (k, 3), w (n, k) of 0/1.
-
-    Works on coordinate-major (3, k, n) arrays so that every step is a
+    sc: np.ndarray, wt: np.ndarray, dst: np.ndarray
+) -> tuple[Mat, list[np.ndarray], np.ndarray, np.ndarray]:
+    """QCP fit of one chunk in coordinate-major layout, so every step is a
     contiguous element-wise operation over the frames.
+
+    Parameters
+    ----------
+    sc : (3, k, n) float64
+        Source points, zero where untracked.
+    wt : (k, n) float64
+        1 where tracked, 0 where not.
+    dst : (k, 3) float64
+        Target points.
+
+    Returns
+    -------
+    rotation : 3×3 list of (n,) arrays
+    translation : 3 (n,) arrays
+    residual : (n,)
+    unique : (n,) bool
     """
-    sc = np.ascontiguousarray(src.transpose(2, 1, 0))
-    wt = np.ascontiguousarray(w.T)
     wsum = wt.sum(axis=0)
     safe = np.where(wsum > 0, wsum, 1.0)
     cs = (sc * wt).sum(axis=1) / safe
@@ -331,21 +369,18 @@ def _fit_chunk(
     # Characteristic polynomial of the traceless key matrix: λ⁴ + c2 λ² + c1 λ + c0.
     c2 = -2.0 * sum(s[i][j] * s[i][j] for i in range(3) for j in range(3))
     c1 = -8.0 * _det3(s)
-    _, c0 = _adjugate_and_det(key)
+    c0 = _det4(key)
     # Half the summed squared norms bounds the largest eigenvalue from above.
     lam = _largest_root(c2, c1, c0, 0.5 * g)
     shifted = [[key[i][j] - lam if i == j else key[i][j] for j in range(4)] for i in range(4)]
-    adj, _ = _adjugate_and_det(shifted)
     # adj(K - λ₁I) = Π(λⱼ - λ₁) v vᵀ: the column with the largest diagonal entry is the
     # best-conditioned multiple of the eigenvector v (the optimal quaternion).
-    diag = np.abs(np.stack([adj[i][i] for i in range(4)]))
-    col = diag.argmax(axis=0)
-    q = [np.choose(col, adj[i]) for i in range(4)]
+    q, diag = _largest_diagonal_column(_adjugate(shifted))
     qn = np.sqrt(q[0] ** 2 + q[1] ** 2 + q[2] ** 2 + q[3] ** 2)
-    unique = diag.max(axis=0) > 1e-10 * np.maximum(lam, 1e-300) ** 3
+    unique = diag > 1e-10 * np.maximum(lam, 1e-300) ** 3
     qn[qn == 0] = 1.0
     rot = _quat_to_matrix(*(qi / qn for qi in q))
-    trans = cd.T - np.einsum("nab,nb->na", rot, cs.T)
+    trans = [cd[i] - (rot[i][0] * cs[0] + rot[i][1] * cs[1] + rot[i][2] * cs[2]) for i in range(3)]
     resid = np.sqrt(np.maximum(g - 2.0 * lam, 0.0) / safe)
     return rot, trans, resid, unique
 
@@ -387,17 +422,23 @@ def fit_rigid(
     n, k, _ = src.shape
     if k > 62:
         raise UsageError(f"fit_rigid: {k} points per frame, at most 62")
-    mask = np.isfinite(src).all(axis=2)
+    mask = np.empty((n, k), bool)
     rot = np.empty((n, 3, 3))
     trans = np.empty((n, 3))
     resid = np.empty(n)
     ok = np.empty(n, bool)
     for a in range(0, n, chunk):
         b = min(a + chunk, n)
-        m = mask[a:b]
-        w = m.astype(np.float64)
-        s = np.where(m[..., None], src[a:b], 0.0).astype(np.float64)
-        rot[a:b], trans[a:b], resid[a:b], ok[a:b] = _fit_chunk(s, dst, w)
+        sc = np.ascontiguousarray(src[a:b].transpose(2, 1, 0), dtype=np.float64)
+        m = np.isfinite(sc).all(axis=0)
+        if not m.all():
+            sc[:, ~m] = 0.0
+        mask[a:b] = m.T
+        r, t, resid[a:b], ok[a:b] = _fit_chunk(sc, m.astype(np.float64), dst)
+        for i in range(3):
+            trans[a:b, i] = t[i]
+            for j in range(3):
+                rot[a:b, i, j] = r[i][j]
     enough = mask.sum(axis=1) >= 3
     ok &= enough
     if n and not mask.all():
