@@ -290,3 +290,50 @@ def test_random_bytes_raise_only_format_error(tmp_path_factory, prefix: bytes, b
         assert 1 <= f.n_channels <= MAX_CHANNELS and f.rate_hz > 0
         assert f.header.header_size + f.n_samples * f.n_channels * 28 <= p.stat().st_size
         f.frames()
+
+
+@settings(max_examples=200, suppress_health_check=[HealthCheck.too_slow])
+@given(
+    n_channels=st.integers(1, MAX_CHANNELS),
+    extra=_extra,
+    n_samples=st.integers(0, 2),
+    cut=st.floats(0.0, 1.0, exclude_max=True),
+)
+def test_any_cut_inside_header_or_sample_is_a_format_error_within_the_file(
+    n_channels: int, extra: dict[str, str], n_samples: int, cut: float
+) -> None:
+    """A file cut short anywhere before its end (not on a sample boundary) never parses."""
+    head = build_header("V003", {"NumberOfChannels": str(n_channels),
+                                 "SamplingFrequencyHz": "250", **extra})  # fmt: skip
+    sample = n_channels * 28
+    blob = head + bytes(n_samples * sample)
+    size = int(cut * len(blob))
+    if size >= len(head) and (size - len(head)) % sample == 0:
+        return  # a whole number of samples: a valid, shorter file
+    try:
+        read_header("cut.pos", blob[:size], size)
+    except FormatError as e:
+        assert e.path == "cut.pos" and e.offset is not None and 0 <= e.offset <= size
+        return
+    # The header survived: the data must then be a partial sample, caught when mapped.
+    assert size > len(head) and (size - len(head)) % sample
+
+
+@settings(max_examples=150, suppress_health_check=[HealthCheck.too_slow])
+@given(where=st.integers(0, 69), byte=st.integers(0, 255))
+def test_one_changed_header_byte_parses_to_the_same_or_fails_cleanly(
+    tmp_path_factory, where: int, byte: int
+) -> None:
+    blob = bytearray(GOLD)
+    blob[where] = byte
+    p = tmp_path_factory.mktemp("flip") / "f.pos"
+    p.write_bytes(bytes(blob))
+    try:
+        f = read_pos(p)
+    except FormatError as e:
+        assert e.path == str(p) and e.offset is not None and 0 <= e.offset <= len(blob)
+        return
+    # Accepted (e.g. another rate digit): the header and whole samples fill the file.
+    # (Without the magic it would be V001, but 4550 bytes are not whole 12-channel samples.)
+    assert f.header.version in ("V002", "V003")
+    assert f.header.header_size + f.n_samples * f.n_channels * 28 == len(blob)
