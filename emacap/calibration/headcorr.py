@@ -430,7 +430,7 @@ def fit_rigid(
     for a in range(0, n, chunk):
         b = min(a + chunk, n)
         sc = np.ascontiguousarray(src[a:b].transpose(2, 1, 0), dtype=np.float64)
-        m = np.isfinite(sc).all(axis=0)
+        m = np.asarray(np.isfinite(sc).all(axis=0))
         if not m.all():
             sc[:, ~m] = 0.0
         mask[a:b] = m.T
