@@ -197,7 +197,7 @@ def test_convert_mview_to_pos_writes_wav_and_layout(
     "argv,code,match",
     [
         (["{AG501}", "{tmp}/x.xyz"], 2, "OUT: unknown extension '.xyz'"),
-        (["{AG501}", "{tmp}/x.pos", "--layout", "nosuch"], 2, "no built-in layout"),
+        (["{AG501}", "{tmp}/x.pos", "--layout", "nosuch"], 2, "--layout: no built-in layout"),
         (["{MAT}", "{tmp}/x.pos", "--version", "V001"], 2, "V001"),
         (["{AG501}", "{tmp}/x.mat", "--version", "V002"], 2, "--version"),
         (["{tmp}/missing.pos", "{tmp}/x.mat"], 1, "cannot read"),
@@ -211,6 +211,27 @@ def test_convert_errors_are_one_line(
     got, out, err = _run(capsys, "convert", *args)
     assert got == code and match in err and err.count("\n") == 1 and "Traceback" not in err
     assert not (tmp_path / "x.pos").exists() and not (tmp_path / "x.mat").exists()
+
+
+def test_info_warns_of_a_cut_wav_and_refuses_an_empty_folder(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    write_wav(tmp_path / "0001.wav", np.full((4800, 2), 0.25, np.float32), 48000)
+    write_pos(tmp_path / "0001.pos", np.zeros((25, 16, 7), np.float32), 250)
+    whole = (tmp_path / "0001.wav").read_bytes()
+    code, _, err = _run(capsys, "info", str(tmp_path / "0001.pos"))
+    assert code == 0 and err == ""
+    (tmp_path / "0001.wav").write_bytes(whole[:10_000])  # a recording cut off by a crash
+    code, out, err = _run(capsys, "info", str(tmp_path / "0001.pos"))
+    assert code == 0 and "2 ch at 48000 Hz, 0.052 s" in out  # (10000 - 44) / 4 frames
+    assert err.startswith(f"emacap info: warning: {tmp_path / '0001.wav'}: byte 10000: truncated")
+    assert "declares 19200 bytes" in err and err.count("\n") == 1
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    code, out, err = _run(capsys, "info", str(empty))
+    assert code == 1 and out == "" and "no trials" in err and err.count("\n") == 1
+    code, _, err = _run(capsys, "info", "--layout", "nosuch", str(tmp_path / "0001.pos"))
+    assert code == 2 and err.startswith("emacap info: error: --layout: no built-in layout")
 
 
 def test_convert_json_and_the_wav_beside_out(

@@ -11,7 +11,7 @@ import argparse
 from pathlib import Path
 from typing import Any
 
-from .info import add_input_options
+from .info import add_input_options, layout_option
 
 NAME = "convert"
 
@@ -56,7 +56,7 @@ def run(args: argparse.Namespace) -> int:
     from .common import busy, print_json, warnings_as_lines
 
     with warnings_as_lines(NAME):
-        rec = read_recording(src, layout=args.layout, lenient=args.lenient)
+        rec = read_recording(src, layout=layout_option(args.layout), lenient=args.lenient)
     wav = dst.with_suffix(".wav")
     if dst.suffix.lower() == ".pos" and rec.audio is not None and wav.exists() and not args.force:
         raise UsageError(f"OUT: {wav} exists and would get the audio (use --force to overwrite)")

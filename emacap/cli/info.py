@@ -53,6 +53,19 @@ def add_input_options(p: argparse.ArgumentParser) -> None:
     )
 
 
+def layout_option(text: str | None) -> Any:
+    """The :class:`~emacap.model.SensorLayout` ``--layout`` names (``None`` if not given)."""
+    from ..errors import UsageError
+    from ..model import SensorLayout
+
+    if text is None:
+        return None
+    try:
+        return SensorLayout.load(text)
+    except UsageError as e:
+        raise UsageError(f"--layout: {e}") from None
+
+
 # --- statistics ---------------------------------------------------------------
 
 
@@ -199,9 +212,14 @@ def _audio_summary(samples: np.ndarray, rate: float, path: Path) -> dict[str, An
 
 def _wav_summary(path: Path) -> dict[str, Any]:
     """Levels of a sound file, read block by block (a 1-hour WAV is ~700 MB)."""
-    from ..formats.wav import wav_info, wav_levels
+    import warnings
+
+    from ..formats.wav import riff_shortfall, wav_info, wav_levels
 
     rate = wav_info(path)[2]
+    short = riff_shortfall(path)
+    if short is not None:
+        warnings.warn(f"{short}; the levels are of what is there", stacklevel=2)
     peak, rms, n = wav_levels(path)
     return _levels(path, rate, n, peak, rms)
 
@@ -233,7 +251,7 @@ def _recording_report(rec: Any, extra: dict[str, Any]) -> dict[str, Any]:
     return rep
 
 
-def _report(path: Path, kind: str, layout: str | None, lenient: bool) -> dict[str, Any]:
+def _report(path: Path, kind: str, layout: Any, lenient: bool) -> dict[str, Any]:
     from ..formats import read_pos, read_recording
     from ..formats.trial import find_session_layout, find_wav
 
@@ -263,9 +281,7 @@ def _report(path: Path, kind: str, layout: str | None, lenient: bool) -> dict[st
     raise AssertionError(kind)
 
 
-def _amp_report(
-    path: Path, base: dict[str, Any], layout: str | None, lenient: bool
-) -> dict[str, Any]:
+def _amp_report(path: Path, base: dict[str, Any], layout: Any, lenient: bool) -> dict[str, Any]:
     """Header, calibration and amplitude range per channel of an ``.amp`` file."""
     from ..formats import read_amp
     from ..formats.pos import resolve_layout
@@ -299,12 +315,16 @@ def _amp_report(
     }
 
 
-def _session_report(folder: Path, layout: str | None, lenient: bool) -> dict[str, Any]:
+def _session_report(folder: Path, layout: Any, lenient: bool) -> dict[str, Any]:
+    from ..errors import FormatError
     from ..formats.trial import list_trials
     from .common import progress
 
+    found = list_trials(folder)
+    if not found:
+        raise FormatError("no trials (NNNN.pos files) in this folder", folder)
     trials = []
-    for t in progress(list_trials(folder), desc="trials"):
+    for t in progress(found, desc="trials"):
         rep = _report(t, "pos", layout, lenient)
         # Dropout of the sensors in use: unused channels are NaN by design.
         used = [c for c in rep["channels"] if c["role"] != "unused"]
@@ -411,12 +431,13 @@ def run(args: argparse.Namespace) -> int:
     from .common import print_json, warnings_as_lines
 
     path = Path(args.path)
+    layout = layout_option(args.layout)
     kind = detect_format(path)
     with warnings_as_lines(NAME):
         if kind == "trials":
-            rep = _session_report(path, args.layout, args.lenient)
+            rep = _session_report(path, layout, args.lenient)
         else:
-            rep = _report(path, kind, args.layout, args.lenient)
+            rep = _report(path, kind, layout, args.lenient)
     if args.json:
         print_json(rep)
     else:

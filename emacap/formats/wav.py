@@ -18,7 +18,7 @@ from ..errors import FormatError, UsageError
 from ..model import AudioBlock
 from ._io import IncrementalWriter, atomic_path
 
-__all__ = ["read_wav", "write_wav", "WavWriter", "wav_info", "wav_levels"]
+__all__ = ["read_wav", "write_wav", "WavWriter", "wav_info", "wav_levels", "riff_shortfall"]
 
 PathLike = Union[str, "os.PathLike[str]"]
 _INT_SUBTYPES = ("PCM_U8", "PCM_S8", "PCM_16", "PCM_24", "PCM_32")
@@ -75,6 +75,41 @@ def wav_info(path: PathLike) -> tuple[int, int, float, str]:
     except (sf.LibsndfileError, RuntimeError, OSError) as e:
         raise FormatError(f"cannot read audio: {e}", path) from None
     return int(i.frames), int(i.channels), float(i.samplerate), str(i.subtype)
+
+
+def riff_shortfall(path: PathLike) -> FormatError | None:
+    """The problem if a RIFF/WAVE file's ``data`` chunk claims more bytes than it has.
+
+    libsndfile reads such a file quietly up to its end (a recording cut off by
+    a crash or a full disk), so the missing audio would go unnoticed. ``None``
+    for complete files, non-RIFF files and streaming headers (size 0 or
+    0xFFFFFFFF).
+    """
+    import struct
+
+    try:
+        with open(path, "rb") as f:
+            size = os.fstat(f.fileno()).st_size
+            head = f.read(12)
+            if len(head) < 12 or head[:4] != b"RIFF" or head[8:12] != b"WAVE":
+                return None
+            pos = 12
+            while pos + 8 <= size:
+                f.seek(pos)
+                chunk, length = struct.unpack("<4sI", f.read(8))
+                if chunk == b"data":
+                    have = size - pos - 8
+                    if length in (0, 0xFFFFFFFF) or length <= have:
+                        return None
+                    return FormatError(
+                        f"truncated: the data chunk declares {length} bytes, the file holds {have}",
+                        path,
+                        size,
+                    )
+                pos += 8 + length + (length & 1)
+    except OSError as e:
+        return FormatError(f"cannot read audio: {e.strerror}", path)
+    return None
 
 
 def wav_levels(path: PathLike, block_frames: int = 1 << 16) -> tuple[np.ndarray, np.ndarray, int]:
