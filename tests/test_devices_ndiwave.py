@@ -315,13 +315,54 @@ def test_frames_of_a_reconfigured_wave_are_rejected_and_counted():
     assert sum(len(b) for b in got) == 10 and all(b.n_channels == 4 for b in got)
 
 
-def test_device_reports_a_disconnect():
+def test_without_reconnect_a_disconnect_is_reported():
     with Rtc3dServer(Ramp(), faults=Rtc3dFaults(disconnect_after=5), speed=5) as srv:
-        with open_device(srv.url) as dev:
+        with open_device(srv.url, reconnect=0) as dev:
             with pytest.raises(DeviceDisconnectedError, match="closed the connection"):
                 for _ in range(100):
                     dev.read(timeout=2.0)
             assert dev.stats.frames == 5  # every frame sent before the close was delivered
+
+
+def test_device_reconnects_and_records_the_gap():
+    # The server closes every 15 frames and stays away 0.1 s; its counter runs on.
+    faults = Rtc3dFaults(disconnect_after=15, outage_s=0.1)
+    with Rtc3dServer(Ramp(), rate_hz=100, faults=faults, speed=2) as srv:
+        with open_device(srv.url) as dev:
+            blocks = []
+            while dev.stats.reconnects < 2:
+                b = dev.read(timeout=2.0)
+                assert b is not None, "no frames after a reconnect"
+                blocks.append(b)
+            blocks.append(_read_frames(dev, 5)[0])
+        st = dev.stats
+    fb = FrameBlock.concat(blocks)
+    assert srv.connections >= 3 and st.gaps >= 2
+    # x is the server's frame index, seq = x + the frame numbers that passed unsent
+    unsent = fb.seq - fb.positions[:, 0, 0].astype(np.int64)
+    assert st.frames_lost == unsent[-1] - unsent[0] > 0.1 * 100 * 2
+    assert st.frames == len(fb) and st.frames + st.frames_lost == fb.seq[-1] - fb.seq[0] + 1
+    gap_at = np.flatnonzero(fb.flags & FrameFlag.GAP_BEFORE)
+    assert np.array_equal(gap_at, fb.gaps())
+
+
+def test_a_wave_that_goes_silent_mid_stream_times_out():
+    ramp, release = Ramp(), threading.Event()
+
+    def source(n: int) -> FrameBlock:
+        if ramp.i >= 10:
+            release.wait(10)  # the server hangs with the connection open
+        return ramp(n)
+
+    with Rtc3dServer(source, speed=5) as srv:
+        try:
+            with open_device(srv.url, reconnect=0, stall_timeout=0.3) as dev:
+                _read_frames(dev, 9)
+                with pytest.raises(DeviceTimeoutError, match="no data for 0.3 s"):
+                    for _ in range(50):
+                        dev.read(timeout=0.1)
+        finally:
+            release.set()
 
 
 def _silent_server(reply: bytes = b""):

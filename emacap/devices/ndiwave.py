@@ -24,14 +24,30 @@ Options (keyword arguments win over URL query options):
     report, else 100).
 ``timeout``
     seconds to wait for each handshake answer and the first frame (default 2).
+``reconnect``
+    reconnect after a disconnect (default 1; 0 raises
+    :class:`~emacap.errors.DeviceDisconnectedError` once the frames that came
+    before it are delivered).
+``reconnect_timeout``
+    give up reconnecting after this many seconds (default 30).
+``stall_timeout``
+    seconds without a byte while streaming before the connection counts as
+    dead (default 5): reconnect if allowed, else raise
+    :class:`~emacap.errors.DeviceTimeoutError`.
 
 Data frames that fail validation are dropped and counted in
 ``stats.crc_errors`` (RTC3D has no CRC; this is its integrity check); bytes
 skipped to find the next packet go to ``stats.bytes_skipped``; text packets
 (errors, "no data") to ``stats.messages``; frames whose tool count differs from
-the first frame's (a Wave reconfigured mid-stream) to ``stats.frames_rejected``. A closed connection raises
-:class:`~emacap.errors.DeviceDisconnectedError` (no reconnect: a Wave session
-is restarted by its operator).
+the first frame's (a Wave reconfigured mid-stream) to ``stats.frames_rejected``.
+
+After a disconnect (the Wave closes the connection, or sends nothing for
+``stall_timeout``) the client reconnects with exponential backoff
+(:class:`~emacap.devices.backoff.Backoff`), repeats the handshake and counts
+``stats.reconnects``. The Wave's frame counter keeps running meanwhile, so the
+frames missed show up as a seq gap (``stats.gaps``, ``stats.frames_lost``),
+never papered over; the partial packet in hand is dropped and counted in
+``stats.bytes_skipped``.
 """
 
 from __future__ import annotations
@@ -45,8 +61,15 @@ from typing import Any
 
 import numpy as np
 
-from ..errors import DeviceDisconnectedError, DeviceError, DeviceTimeoutError, UsageError
+from ..errors import (
+    DeviceDisconnectedError,
+    DeviceError,
+    DeviceNotAvailableError,
+    DeviceTimeoutError,
+    UsageError,
+)
 from ..model import FrameBlock
+from .backoff import Backoff
 from .base import Device
 from .registry import parse_device_url
 from .rtc3d import Frame6D, Packet, PacketType, Rtc3dDecoder, encode_command, frames_to_block
@@ -93,11 +116,15 @@ class NdiWaveDevice(Device):
         if not parsed.host:
             raise UsageError(f"{url}: no host (expected ndiwave://host[:{DEFAULT_PORT}])")
         self._address = (parsed.host, parsed.port or DEFAULT_PORT)
-        self._timeout = float(options.get("timeout", parsed.option("timeout", 2.0, float)))
-        freq = options.get("frequency", parsed.option("frequency", None, float))
-        if freq is not None and not 0 < float(freq) <= 10000:
-            raise UsageError(f"{url}: option frequency={freq} must be in (0, 10000] Hz")
-        self._frequency = None if freq is None else float(freq)
+        self._timeout = float(self._option("timeout", 2.0, float))
+        freq = self._option("frequency", None, float)
+        if freq is not None and not 0 < freq <= 10000:
+            raise UsageError(f"{url}: option frequency={freq:g} must be in (0, 10000] Hz")
+        self._frequency: float | None = freq
+        self._reconnect = bool(self._option("reconnect", True, bool))
+        self._stall_timeout = float(self._option("stall_timeout", 5.0, float))
+        self._backoff = Backoff(url, float(self._option("reconnect_timeout", 30.0, float)))
+        self._last_byte = 0.0
         self._sock: socket.socket | None = None
         self._decoder = Rtc3dDecoder(url)
         self._pending: list[Frame6D] = []
@@ -113,11 +140,23 @@ class NdiWaveDevice(Device):
     def _open(self) -> None:
         self._decoder = Rtc3dDecoder(self.url)  # a reopened device starts a fresh stream
         self._pending, self._arrived, self._texts, self._lost = [], [], [], None
+        rate_hz, names = self._connect()
+        n = self._pending[0].n_tools
+        if len(names) != n or not all(names):
+            names = [f"Ch{i + 1}" for i in range(n)]
+        self._info.model = "NDI Wave"
+        self._info.n_channels = n
+        self._info.rate_hz = rate_hz
+        self._info.sensor_names = names
+        self._info.protocol = "RTC3D"
+
+    def _connect(self) -> tuple[float, list[str]]:
+        """Connect and run the handshake up to the first data frame; (rate Hz, tool labels)."""
         try:
             self._sock = socket.create_connection(self._address, timeout=self._timeout)
         except OSError as e:
-            raise DeviceError(f"{self.url}: cannot connect to {self._address[0]}:"
-                              f"{self._address[1]}: {e}") from None
+            raise DeviceNotAvailableError(f"{self.url}: cannot connect to {self._address[0]}:"
+                                          f"{self._address[1]}: {e.strerror or e}") from None
         self._sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
         try:
             self._command("Version 1.0")
@@ -135,14 +174,8 @@ class NdiWaveDevice(Device):
         except BaseException:
             self._drop_socket()
             raise
-        n = self._pending[0].n_tools
-        if len(names) != n or not all(names):
-            names = [f"Ch{i + 1}" for i in range(n)]
-        self._info.model = "NDI Wave"
-        self._info.n_channels = n
-        self._info.rate_hz = rate_hz
-        self._info.sensor_names = names
-        self._info.protocol = "RTC3D"
+        self._last_byte = time.monotonic()
+        return rate_hz, names
 
     def _close(self) -> None:
         if self._sock is None:
@@ -194,6 +227,7 @@ class NdiWaveDevice(Device):
             raise DeviceDisconnectedError(f"{self.url}: connection lost: {e}") from None
         if not data:
             raise DeviceDisconnectedError(f"{self.url}: the Wave closed the connection")
+        self._last_byte = time.monotonic()
         for p in self._decoder.feed(data):
             if p.type == PacketType.DATA:
                 self._pending.extend(p.frames)
@@ -209,22 +243,24 @@ class NdiWaveDevice(Device):
 
     # --- reading -----------------------------------------------------------
     def _read_internal(self, timeout: float | None) -> FrameBlock | None:
-        if not self._pending and self._lost is not None:
-            raise self._lost
-        if not self._pending:
-            deadline = None if timeout is None else time.monotonic() + timeout
-            while not self._pending:
-                left = None if deadline is None else deadline - time.monotonic()
-                if left is not None and left <= 0:
-                    return None
-                self._receive(left)
-                self._texts.clear()  # text packets while streaming are only counted
+        deadline = None if timeout is None else time.monotonic() + timeout
+        tried = False
+        while not self._pending:
+            if self._lost is not None:
+                raise self._lost
+            left = 0.5 if deadline is None else deadline - time.monotonic()
+            if tried and left <= 0:
+                return None
+            tried = True
+            if self._sock is None:
+                self._try_reconnect()
+                if self._sock is None:
+                    time.sleep(max(0.0, min(left, self._backoff.wait_s())))
+                continue
+            self._stream(max(0.0, min(left, 0.5)))
         # drain whatever else has already arrived, without waiting
-        try:
-            while self._receive(0):
-                self._texts.clear()
-        except DeviceDisconnectedError as e:
-            self._lost = e  # deliver the frames that came first; raise on the next read
+        while self._sock is not None and self._stream(0):
+            pass
         fits = [i for i, f in enumerate(self._pending) if f.n_tools == self._info.n_channels]
         # a Wave reconfigured mid-stream: its frames do not fit this device's channels
         self.stats.frames_rejected += len(self._pending) - len(fits)
@@ -236,6 +272,45 @@ class NdiWaveDevice(Device):
         block, self.last_quaternions = frames_to_block(frames, self._unwrap(frames))
         block.host_time_ns = arrived
         return block
+
+    def _stream(self, timeout: float) -> bool:
+        """One wait for streamed bytes; False if none came. Notices dead or stalled links."""
+        try:
+            got = self._receive(timeout)
+        except DeviceDisconnectedError as e:
+            self._link_lost(e)
+            return False
+        self._texts.clear()  # text packets while streaming are only counted
+        if not got and time.monotonic() - self._last_byte > self._stall_timeout:
+            msg = f"{self.url}: no data for {self._stall_timeout:g} s"
+            if not self._reconnect:
+                raise DeviceTimeoutError(msg)
+            self._link_lost(DeviceDisconnectedError(msg))
+        return got
+
+    def _link_lost(self, why: DeviceDisconnectedError) -> None:
+        """Drop the dead link; schedule reconnecting, or raise once pending frames are read."""
+        self._drop_socket()
+        self._decoder.reset()
+        self.stats.bytes_skipped = self._decoder.bytes_skipped
+        if not self._reconnect:
+            self._lost = why  # deliver the frames that came first; raise on the next read
+            return
+        log.warning("%s: connection lost (%s); reconnecting", self.url, why)
+        self._backoff.lost()
+
+    def _try_reconnect(self) -> None:
+        if not self._backoff.due():
+            return
+        try:
+            self._connect()
+        except DeviceError as e:
+            delay = self._backoff.failed()
+            log.info("%s: reconnect failed (%s); next try in %.2f s", self.url, e, delay)
+            return
+        self._backoff.succeeded()
+        self.stats.reconnects = self._backoff.reconnects
+        log.warning("%s: reconnected", self.url)
 
     def _unwrap(self, frames: list[Frame6D]) -> np.ndarray:
         """Unwrap the u32 frame counters to int64, continuing across blocks."""

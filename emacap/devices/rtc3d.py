@@ -370,6 +370,12 @@ class Rtc3dDecoder:
     def buffered(self) -> int:
         return len(self._buf)
 
+    def reset(self) -> None:
+        """Drop the incomplete packet (the connection it came on is gone); count it as skipped."""
+        self.bytes_skipped += len(self._buf)
+        self._pos += len(self._buf)
+        self._buf.clear()
+
     def feed(self, data: bytes) -> list[Packet]:
         """Append bytes and return every packet now complete."""
         self._buf += data

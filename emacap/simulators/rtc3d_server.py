@@ -6,7 +6,8 @@ It answers the commands a client sends (``Version 1.0``, ``sendparameters``,
 articulograph (:meth:`Rtc3dServer.from_simulator`) or a function that builds blocks
 directly. Faults reproduce what real captures show: the legacy layout with a
 size field 4 short, garbage bytes between packets, dropped frames (seq gaps) and
-a disconnect.
+a disconnect. The frame counter keeps running while no client streams, as a
+real Wave's does, so a client that reconnects sees the frames it missed as a gap.
 
 Example::
 
@@ -62,6 +63,9 @@ class Rtc3dFaults:
         Every this many frames, skip one frame number: a seq gap (0 = never).
     disconnect_after:
         Close the connection after this many streamed frames (0 = never).
+    outage_s:
+        After such a close, accept no connection for this many seconds (the
+        frame counter keeps running, so the reconnecting client sees a gap).
     """
 
     legacy_layout: bool = False
@@ -69,6 +73,7 @@ class Rtc3dFaults:
     garbage: bytes = b"\x00\x00\x01\x00\x00\x00\x00\x07garbage\xff\xfe"
     drop_every: int = 0
     disconnect_after: int = 0
+    outage_s: float = 0.0
 
 
 def parameters_xml(sensor_names: Sequence[str], rate_hz: float) -> str:
@@ -137,6 +142,8 @@ class Rtc3dServer:
         self.frames_sent = 0
         self.commands: list[str] = []
         self.connections = 0
+        self._skipped = 0  # frame numbers not sent: drop fault, and time nobody streamed
+        self._last_sent: float | None = None  # monotonic time of the last frame sent
 
     @classmethod
     def from_simulator(cls, seed: int = 0, rate_hz: float = 100.0, **kwargs: Any) -> Rtc3dServer:
@@ -181,26 +188,29 @@ class Rtc3dServer:
             except OSError:
                 return
             self.connections += 1
+            dropped = False
             with conn:
                 try:
-                    self._session(conn)
+                    dropped = self._session(conn)
                 except OSError as e:  # the client went away
                     log.info("rtc3d server: connection ended: %s", e)
+            if dropped:
+                self._stop.wait(self.faults.outage_s)
 
-    def _next_frame_bytes(self, skipped: int) -> bytes:
-        """The next source frame, its seq moved on by the ``skipped`` frames dropped so far."""
+    def _next_frame_bytes(self) -> bytes:
+        """The next source frame, its seq moved on by the frame numbers skipped so far."""
         if self._first is not None:
             block, self._first = self._first, None
         else:
             block = self.source(1)
-        block = dataclasses.replace(block, seq=block.seq + skipped)
+        block = dataclasses.replace(block, seq=block.seq + self._skipped)
         frame = encode_data_frame(block_to_frames(block, self.rate_hz))
         return _legacy_data_frame(frame) if self.faults.legacy_layout else frame
 
-    def _session(self, conn: socket.socket) -> None:
+    def _session(self, conn: socket.socket) -> bool:
+        """Serve one client until it leaves (False) or the disconnect fault (True)."""
         dec = Rtc3dDecoder("rtc3d-server")
         streaming_hz = 0.0
-        skipped = 0  # frame numbers left out by the drop fault
         next_t = time.monotonic()
         sent_here = 0
         f = self.faults
@@ -210,7 +220,7 @@ class Rtc3dServer:
             try:
                 data = conn.recv(4096)
                 if not data:
-                    return
+                    return False
             except TimeoutError:
                 data = b""
             for packet in dec.feed(data):
@@ -220,14 +230,14 @@ class Rtc3dServer:
                 if not words:
                     continue
                 if words[0] == "bye":
-                    return
+                    return False
                 if words[0] == "version":
                     conn.sendall(encode_command("AoK"))
                 elif words[0] == "sendparameters":
                     xml = parameters_xml(self.sensor_names, self.rate_hz)
                     conn.sendall(encode_packet(PacketType.XML, xml.encode("ascii")))
                 elif words[0] == "sendcurrentframe":
-                    conn.sendall(self._next_frame_bytes(skipped))
+                    conn.sendall(self._next_frame_bytes())
                 elif words[0] == "streamframes":
                     if "stop" in words[1:]:
                         streaming_hz = 0.0
@@ -242,6 +252,9 @@ class Rtc3dServer:
                                 conn.sendall(encode_command(f"Error-bad frequency {w}",
                                                             PacketType.ERROR))
                     next_t = time.monotonic()
+                    if self._last_sent is not None:  # the counter ran while nobody streamed
+                        idle = (next_t - self._last_sent) * streaming_hz * self.speed
+                        self._skipped += max(0, round(idle) - 1)
                 else:
                     conn.sendall(encode_command(f"Error-unknown command {cmd}", PacketType.ERROR))
             # one frame per pass, so commands (stop, BYE) are read between frames even
@@ -251,11 +264,13 @@ class Rtc3dServer:
                 if f.garbage_every and sent_here and sent_here % f.garbage_every == 0:
                     out += f.garbage
                 if f.drop_every and sent_here and sent_here % f.drop_every == 0:
-                    skipped += 1
-                out += self._next_frame_bytes(skipped)
+                    self._skipped += 1
+                out += self._next_frame_bytes()
                 conn.sendall(out)
                 sent_here += 1
                 self.frames_sent += 1
+                self._last_sent = time.monotonic()
                 next_t += 1.0 / (streaming_hz * self.speed)
                 if f.disconnect_after and sent_here >= f.disconnect_after:
-                    return
+                    return True
+        return False
