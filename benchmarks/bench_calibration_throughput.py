@@ -6,8 +6,8 @@ benchmarks.bench_calibration_throughput [--frames 300000]``) builds a block of
 up to ±30°, translations up to ±30 mm) and times, best of three:
 
 * :func:`emacap.calibration.head_correct` on positions only
-  (``rotate_angles=False``) — the issue's figure — and with the coil
-  orientations rotated too (the default, and what ``emacap headcorrect`` does);
+  (``rotate_angles=False``) and with the coil orientations rotated too (the
+  default, and what ``emacap headcorrect`` does);
 * the whole per-trial pipeline, :func:`emacap.calibration.correct_recording`
   (5 Hz reference and 20 Hz articulator filters, angles rotated), for scale;
 * the same fit with numpy's batched SVD (:func:`emacap.calibration.kabsch_svd`)
@@ -18,7 +18,11 @@ up to ±30°, translations up to ±30 mm) and times, best of three:
 It prints frames/s, the ratio to the naive loop, and the time a 2.5-hour corpus
 (2.25 M frames at 250 Hz) would take. Run it with ``taskset -c 0`` to pin it to
 one core (numpy here is single-threaded for these small operations either way).
-Goal from the issue: ≥ 500 000 frames/s. Exit status 1 if it is missed.
+Goal from the issue: ≥ 500 000 frames/s, checked on the default path (coil
+angles rotated). Before timing, the fast path is checked against the naive loop
+(positions) and against float64 numpy trigonometry on kabsch_svd rotations (coil
+axes, as the angle between the directions). Exit status 1 if the goal is missed
+or either check fails.
 """
 
 from __future__ import annotations
@@ -72,6 +76,20 @@ def _batched_svd(fb: FrameBlock, pose: np.ndarray) -> np.ndarray:
     ].astype(np.float32)
 
 
+def _axes(angles: np.ndarray) -> np.ndarray:
+    phi, theta = np.radians(angles[..., 0]), np.radians(angles[..., 1])
+    return np.stack([np.cos(theta) * np.cos(phi), np.cos(theta) * np.sin(phi), np.sin(theta)], -1)
+
+
+def _axis_error_deg(fb: FrameBlock, pose: ReferencePose) -> float:
+    """Largest angle (degrees) between head_correct's coil axes and float64 numpy's."""
+    rot, _ = kabsch_svd(fb.positions[:, REFS], POSE)
+    want = np.einsum("nab,nkb->nka", rot, _axes(fb.angles.astype(np.float64)))
+    got = _axes(head_correct(fb, REFS, pose).angles.astype(np.float64))
+    sep = np.linalg.norm(np.cross(got, want), axis=-1)
+    return float(np.degrees(np.arcsin(np.minimum(sep, 1.0))).max())
+
+
 def _best_fps(fn: Callable[[], object], n: int, repeats: int = 5) -> tuple[float, float]:
     """Best-of-``repeats`` frames/s by wall clock and by this process's CPU time."""
     wall = cpu = float("inf")
@@ -95,6 +113,7 @@ def main(argv: list[str]) -> int:
     # The fast path must agree with the naive one before its speed means anything.
     fast = head_correct(small, REFS, pose, rotate_angles=False).positions
     err = float(np.abs(fast - _naive(small, POSE)).max())
+    axis_err = _axis_error_deg(small, pose)
     results = [
         (
             "head_correct, positions",
@@ -113,7 +132,8 @@ def main(argv: list[str]) -> int:
     ]
     naive_wall, naive_cpu = results[-1][1]
     print(
-        f"{args.frames} frames × 16 channels; fast vs naive max difference {err:.2e} mm; "
+        f"{args.frames} frames × 16 channels; fast vs naive max difference {err:.2e} mm, "
+        f"coil axes vs float64 numpy {axis_err:.1e}°; "
         f"load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores"
     )
     print(
@@ -127,8 +147,12 @@ def main(argv: list[str]) -> int:
         )
     # On a shared machine the wall clock counts other processes' turns on the core;
     # the CPU time of this process is what one dedicated core would take.
-    print(f"  goal: positions >= {GOAL_FPS:,} frames/s of CPU time (ratio and corpus time: cpu)")
-    return 0 if results[0][1][1] >= GOAL_FPS and err < 1e-2 else 1
+    print(
+        f"  goal: default path (coil angles) >= {GOAL_FPS:,} frames/s of CPU time "
+        "(ratio and corpus time: cpu)"
+    )
+    ok = results[1][1][1] >= GOAL_FPS and err < 1e-2 and axis_err < 1e-3
+    return 0 if ok else 1
 
 
 if __name__ == "__main__":

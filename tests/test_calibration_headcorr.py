@@ -207,7 +207,7 @@ def _rotate_angles_numpy(angles: np.ndarray, rot: np.ndarray) -> np.ndarray:
 @settings(max_examples=60, deadline=None)
 @given(
     seed=st.integers(0, 2**31 - 1),
-    n=st.integers(1, 2100),  # crosses the 1024-frame blocks
+    n=st.integers(1, 4200),  # crosses the 2048-frame blocks
     nan_frac=st.sampled_from([0.0, 0.1]),
     pole=st.booleans(),
 )

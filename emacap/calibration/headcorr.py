@@ -643,8 +643,8 @@ def reference_pose(
 
 _DEG = np.float32(np.pi / 180)
 _RAD = np.float32(180 / np.pi)
-#: Frames per block of the coil-angle rotation: its float32 temporaries stay in L2 cache.
-_ANGLE_BLOCK = 1024
+#: Frames per block of the coil-angle rotation: its ~10 float32 temporaries (128 KiB each) stay in L2 cache.
+_ANGLE_BLOCK = 2048
 
 
 def _rotate_angles(angles: np.ndarray, rot: np.ndarray, out: np.ndarray) -> None:
