@@ -1,0 +1,196 @@
+"""``emacap plot``: static PNG figures of a trial, its sync fit or its sensor QA.
+
+* ``plot trial PATH -o OUT.png`` — speech waveform and spectrogram, per-sensor
+  x and z over time (untracked frames shaded), midsagittal x–z traces with the
+  reference sensors marked;
+* ``plot sync --pos X.pos --wav X.wav -o OUT.png`` — the pulse-fit residuals,
+  the drift line and one detected edge up close (same fit as ``emacap sync check``);
+* ``plot qa TRIAL -o OUT.png`` — per-sensor dropout and rms against the QA
+  thresholds, reference distances over time with the moment one came loose.
+
+The figures are drawn by :mod:`emacap.viewer.plots` (``docs/plots.md``).
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+from typing import Any
+
+NAME = "plot"
+
+
+def _output_options(p: argparse.ArgumentParser) -> None:
+    p.add_argument("-o", "--out", required=True, metavar="OUT.png", help="PNG file to write")
+    p.add_argument(
+        "--dpi",
+        type=int,
+        default=100,
+        metavar="N",
+        help="pixels per inch (default 100: about 1280 px wide, a laptop screen)",
+    )
+
+
+def _layout_option(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--layout",
+        metavar="LAYOUT",
+        help="sensor layout (built-in name or file); default: the session's layout, else Ch1..ChN",
+    )
+
+
+def register(subparsers: Any) -> None:
+    p = subparsers.add_parser(
+        NAME,
+        help="draw PNG figures of a trial, its sync fit or its sensor QA",
+        description="Draw a static PNG figure: 'trial' (audio, spectrogram, sensor "
+        "trajectories, midsagittal view), 'sync' (pulse-fit residuals, drift, one edge "
+        "close up) or 'qa' (dropout, rms, reference rigidity).",
+    )
+    sub = p.add_subparsers(dest="plot_command", metavar="KIND")
+
+    t = sub.add_parser(
+        "trial",
+        help="audio, spectrogram, per-sensor x/z over time and the midsagittal view",
+        description="Plot one trial: the speech waveform and spectrogram (when audio is "
+        "attached), each sensor's x and z position over time in mm (untracked frames "
+        "shaded red) and the midsagittal x-z traces with the reference sensors marked.",
+    )
+    t.add_argument(
+        "path",
+        metavar="PATH",
+        help=".pos (with its .wav), trial path without suffix, mview .mat, EST or Wave .tsv",
+    )
+    t.add_argument(
+        "--sensors",
+        metavar="NAME,...",
+        help="sensors to draw, by name, ChN or 1-based number (default: the tracked articulators)",
+    )
+    t.add_argument("--start", type=float, metavar="S", help="start time, s from the first frame")
+    t.add_argument("--end", type=float, metavar="S", help="end time, s from the first frame")
+    _layout_option(t)
+    _output_options(t)
+    t.set_defaults(func=run)
+
+    s = sub.add_parser(
+        "sync",
+        help="pulse-fit residuals, clock drift and one edge close up",
+        description="Fit the EMA/audio clock model from the sync pulses (as 'emacap sync "
+        "check' does) and plot the residual of every pulse over time, the drift against "
+        "the nominal rates and one detected leading edge with its sub-sample crossing.",
+    )
+    s.add_argument("--pos", required=True, metavar="FILE", help="AG50x .pos file")
+    s.add_argument("--wav", required=True, metavar="FILE", help="the trial's audio")
+    s.add_argument(
+        "--sync-channel",
+        type=int,
+        default=1,
+        metavar="N",
+        help="0-based audio channel carrying the sync pulses (default 1: the second channel), "
+        "as in 'emacap sync check'",
+    )
+    s.add_argument(
+        "--pulse-period",
+        type=int,
+        default=None,
+        metavar="FRAMES",
+        help="frames between pulses; pulses mark seq %% P == 0 (default: the frame rate)",
+    )
+    s.add_argument(
+        "--start-offset",
+        type=float,
+        default=None,
+        metavar="SECONDS",
+        help="approximate audio time of the first frame, if audio and EMA did not start "
+        "within half a pulse period of each other",
+    )
+    _output_options(s)
+    s.set_defaults(func=run)
+
+    q = sub.add_parser(
+        "qa",
+        help="per-sensor dropout and rms bars, reference rigidity over time",
+        description="Run the sensor QA of one trial (as 'emacap qa' does) and plot dropout "
+        "and rms per sensor against the thresholds, and the reference sensors' pairwise "
+        "distances over time with the moment one came loose.",
+    )
+    q.add_argument("trial", metavar="TRIAL", help="as for 'emacap qa'")
+    _layout_option(q)
+    q.add_argument(
+        "--refs",
+        metavar="CH,CH,CH",
+        help="reference channels, 1-based (default: the layout's reference sensors)",
+    )
+    _output_options(q)
+    q.set_defaults(func=run)
+    p.set_defaults(func=run, _plot_parser=p)
+
+
+def run(args: argparse.Namespace) -> int:
+    kind = getattr(args, "plot_command", None)
+    if kind is None:
+        args._plot_parser.print_help()
+        return 2
+    from ..viewer.plots import check_dpi, check_png_path, save_png
+
+    # fail on a bad output before reading (and maybe synchronising) anything
+    out = check_png_path(args.out)
+    check_dpi(args.dpi)
+    fig = {"trial": _trial, "sync": _sync, "qa": _qa}[kind](args)
+    save_png(fig, out, args.dpi)
+    w, h = fig.get_size_inches() * args.dpi
+    print(f"wrote {out} ({round(w)}×{round(h)} px)")
+    return 0
+
+
+def _read(path: str, layout: str | None) -> Any:
+    from ..formats import read_recording, read_trial
+
+    read = read_trial if Path(path).suffix == "" else read_recording
+    return read(path, layout=layout)
+
+
+def _trial(args: argparse.Namespace) -> Any:
+    from ..viewer.plots import resolve_sensors, trial_figure
+
+    rec = _read(args.path, args.layout)
+    sensors = None if args.sensors is None else resolve_sensors(rec.layout, args.sensors)
+    return trial_figure(rec, sensors=sensors, start_s=args.start, end_s=args.end)
+
+
+def _sync(args: argparse.Namespace) -> Any:
+    from ..formats import read_pos, read_wav
+    from ..sync import ClockModel, sync_channel_samples, synchronize
+    from ..viewer.plots import sync_figure
+
+    pos = read_pos(args.pos)
+    samples, audio_rate = read_wav(args.wav)
+    signal = sync_channel_samples(samples, args.sync_channel)
+    frames = pos.frames()
+    coarse = None
+    if args.start_offset is not None:
+        coarse = ClockModel.nominal(
+            pos.rate_hz, audio_rate, int(frames.seq[0]), args.start_offset * audio_rate
+        )
+    result = synchronize(
+        frames,
+        samples,
+        frame_rate_hz=pos.rate_hz,
+        audio_rate_hz=audio_rate,
+        sync_channel=args.sync_channel,
+        pulse_period=args.pulse_period,
+        coarse=coarse,
+    )
+    period = args.pulse_period or int(round(pos.rate_hz))
+    title = f"{Path(args.pos).name} ↔ {Path(args.wav).name}"
+    return sync_figure(result, signal, pulse_period=period, title=title)
+
+
+def _qa(args: argparse.Namespace) -> Any:
+    from ..calibration import qa_report
+    from ..viewer.plots import qa_figure
+    from .common import parse_channels
+
+    rec = _read(args.trial, args.layout)
+    refs = None if args.refs is None else parse_channels(args.refs, rec.frames.n_channels, "--refs")
+    return qa_figure(rec, qa_report(rec, ref_channels=refs))

@@ -1,0 +1,145 @@
+"""Plumbing shared by the static figures: style, figure creation, atomic PNG output.
+
+Figures are built with matplotlib's object-oriented API (``Figure`` +
+``FigureCanvasAgg``): no pyplot, no global backend, nothing drawn on a screen,
+so the same code runs on a headless lab server and in the tests.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Iterator
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Any, Union, cast
+
+import matplotlib
+import numpy as np
+from matplotlib.axes import Axes
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
+
+from ..errors import UsageError
+from ..formats._io import atomic_output
+
+PathLike = Union[str, "os.PathLike[str]"]
+
+#: Inches; 1280 × 800 pixels at :data:`DEFAULT_DPI`, which fits a laptop screen.
+DEFAULT_SIZE_IN = (12.8, 8.0)
+DEFAULT_DPI = 100
+#: Below this a 12.8-inch figure's 9-point labels blur; above it one PNG gets huge.
+DPI_RANGE = (40, 400)
+
+#: Readable at 100 dpi on a laptop: nothing below 9 points.
+STYLE: dict[str, Any] = {
+    "font.size": 10,
+    "axes.titlesize": 11,
+    "axes.labelsize": 10,
+    "xtick.labelsize": 9,
+    "ytick.labelsize": 9,
+    "legend.fontsize": 9,
+    "figure.titlesize": 13,
+    "axes.grid": True,
+    "grid.alpha": 0.3,
+    "axes.spines.top": False,
+    "axes.spines.right": False,
+    "legend.framealpha": 0.85,
+}
+
+#: Colours of the problem markers, the same in every figure.
+DROPOUT_COLOR = "#d62728"
+THRESHOLD_COLOR = "#d62728"
+OK_COLOR = "#4c72b0"
+
+
+@contextmanager
+def style() -> Iterator[None]:
+    """Apply :data:`STYLE` while a figure is built (matplotlib reads it when artists are made)."""
+    with matplotlib.rc_context(cast(Any, STYLE)):  # matplotlib types rc keys as Literals
+        yield
+
+
+def new_figure(size_in: tuple[float, float] = DEFAULT_SIZE_IN) -> Figure:
+    """An Agg-backed figure with constrained layout; call inside :func:`style`."""
+    fig = Figure(figsize=size_in, layout="constrained")
+    FigureCanvasAgg(fig)
+    return fig
+
+
+def note(ax: Axes, text: str) -> None:
+    """Centre a grey message in an axes that has nothing to show (and drop its ticks)."""
+    ax.text(0.5, 0.5, text, transform=ax.transAxes, ha="center", va="center", color="0.4")
+    ax.set_xticks([])
+    ax.set_yticks([])
+    ax.grid(False)
+    ax.set_frame_on(False)
+
+
+def shade_where(ax: Axes, t: np.ndarray, mask: np.ndarray, **kw: Any) -> None:
+    """Shade the full height of ``ax`` over the runs of ``t`` where ``mask`` is true.
+
+    One ``fill_between`` collection however many runs there are, so a sensor
+    that drops out a thousand times costs no more than one that drops out once.
+    Each run is widened by half a sample on both sides, so a single lost frame
+    still shows.
+    """
+    m = np.asarray(mask, bool)
+    if not m.any() or len(t) == 0:
+        return
+    half = 0.5 * float(np.median(np.diff(t))) if len(t) > 1 else 0.5
+    edges = np.repeat(t, 2).astype(np.float64)
+    edges[0::2] -= half
+    edges[1::2] += half
+    ax.fill_between(
+        edges, 0, 1, where=np.repeat(m, 2), transform=ax.get_xaxis_transform(), lw=0, **kw
+    )
+
+
+def check_dpi(dpi: int) -> int:
+    """``dpi`` if it lies in :data:`DPI_RANGE`, else a :class:`UsageError` naming ``--dpi``."""
+    lo, hi = DPI_RANGE
+    if not lo <= dpi <= hi:
+        raise UsageError(f"--dpi {dpi}: must be {lo}..{hi}")
+    return dpi
+
+
+def check_png_path(path: PathLike) -> Path:
+    """The output path, checked before any work is done.
+
+    Raises
+    ------
+    UsageError
+        Not a ``.png`` name, or its folder does not exist (names ``-o``).
+    """
+    p = Path(path)
+    if p.suffix.lower() != ".png":
+        raise UsageError(f"-o {p}: the output is a PNG image; name it *.png")
+    folder = p.parent if str(p.parent) else Path(".")
+    if not folder.is_dir():
+        raise UsageError(f"-o {p}: folder {folder} does not exist")
+    if p.is_dir():
+        raise UsageError(f"-o {p}: is a folder")
+    return p
+
+
+def save_png(fig: Figure, path: PathLike, dpi: int = DEFAULT_DPI) -> Path:
+    """Write ``fig`` as a PNG atomically: a reader never sees half an image.
+
+    Parameters
+    ----------
+    fig : Figure
+    path : path-like
+        Output ``*.png``; its folder must exist.
+    dpi : int
+        Pixels per inch; the image is ``figsize × dpi`` pixels.
+
+    Returns
+    -------
+    Path
+        The written file.
+    """
+    p = check_png_path(path)
+    check_dpi(dpi)
+    with style(), atomic_output(p) as f:
+        fig.savefig(f, format="png", dpi=dpi, metadata={"Software": "emacap"})
+    return p

@@ -1,0 +1,237 @@
+"""emacap.viewer.plots: the figures drawn from real (simulated and mview) recordings.
+
+Every figure is rendered to a PNG, decoded again and checked for its pixel size
+and for not being blank; the artists are checked for what each figure promises
+(dropouts shaded, references marked, the loose moment drawn, residuals right).
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from matplotlib.collections import PolyCollection
+from matplotlib.image import imread
+
+from emacap.calibration import qa_report
+from emacap.cli.main import main
+from emacap.errors import UsageError
+from emacap.formats import read_pos, read_recording, read_wav
+from emacap.sync import synchronize
+from emacap.viewer.plot_trial import envelope, spectrogram_db
+from emacap.viewer.plots import (
+    pulse_residuals,
+    qa_figure,
+    reference_distances,
+    resolve_sensors,
+    save_png,
+    sync_figure,
+    trial_figure,
+)
+
+MVIEW = Path(__file__).parent / "data" / "mview" / "F01_B01_S01_R01_N.mat"
+DPI = 50  # small images keep the tests fast; the layout is the same at any dpi
+
+
+@pytest.fixture(scope="module")
+def session(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A 4 s simulated trial with dropouts, 40 ppm drift and the left mastoid coming loose."""
+    out = tmp_path_factory.mktemp("sim")
+    rc = main(
+        ["simulate", "--out", str(out), "--trials", "1", "--seconds", "4", "--seed", "2",
+         "--dropout-rate", "0.002", "--loose", "LMA:2.5:3", "--drift-ppm", "40",
+         "--pulse-period", "50"]
+    )  # fmt: skip
+    assert rc == 0
+    return out
+
+
+def _suptitle(fig) -> str:  # noqa: ANN001
+    # Figure.get_suptitle is matplotlib >= 3.8; the dependency allows 3.7
+    get = getattr(fig, "get_suptitle", None)
+    return get() if get else fig._suptitle.get_text()
+
+
+def _check_png(path: Path, size_in: tuple[float, float], dpi: int = DPI) -> np.ndarray:
+    img = imread(str(path))
+    h, w = img.shape[:2]
+    assert (w, h) == (round(size_in[0] * dpi), round(size_in[1] * dpi))
+    rgb = img[:, :, :3]
+    assert rgb.std() > 0.05, "blank image"
+    return rgb
+
+
+def test_trial_figure_sim(session: Path, tmp_path: Path) -> None:
+    rec = read_recording(session / "0001.pos")
+    fig = trial_figure(rec)
+    out = save_png(fig, tmp_path / "trial.png", dpi=DPI)
+    _check_png(out, tuple(fig.get_size_inches()))
+    axes = fig.get_axes()
+    # waveform + spectrogram + legend box + 10 articulators × (x, z) + two midsagittal views
+    assert len(axes) == 3 + 2 * 10 + 2
+    labels = {ax.get_ylabel().split("\n")[0] for ax in axes}
+    assert {"TD", "TT", "LJ"} <= labels and "UI" not in labels  # references are not strips
+    assert any(ax.get_title(loc="left") == "x (mm, device frame)" for ax in axes)
+    assert any(ax.get_title(loc="left") == "z (mm, device frame)" for ax in axes)
+    # dropout spans are shaded: the strip of every sensor that lost frames has a fill
+    lost = ~rec.frames.valid()
+    for ax in axes:
+        name = ax.get_ylabel().split("\n")[0]
+        if name in rec.layout.names:  # a strip (the midsagittal views' ylabel is "z (mm)")
+            ch = rec.layout.index(name)
+            fills = [c for c in ax.collections if isinstance(c, PolyCollection)]
+            assert bool(fills) == bool(lost[:, ch].any()), name
+    # the three references are marked ▲ in the full midsagittal view
+    mid = next(ax for ax in axes if ax.get_title() == "midsagittal plane (x–z)")
+    triangles = [ln for ln in mid.get_lines() if ln.get_marker() == "^"]
+    assert len(triangles) == len(rec.layout.references) == 3
+
+
+def test_trial_figure_mview_window_and_sensors(tmp_path: Path) -> None:
+    rec = read_recording(MVIEW)
+    sensors = resolve_sensors(rec.layout, "TT,tb,3")  # TT twice (name and number): once
+    assert sensors == [2, 1]
+    fig = trial_figure(rec, sensors=sensors, start_s=0.5, end_s=1.5)
+    out = save_png(fig, tmp_path / "m.png", dpi=DPI)
+    _check_png(out, tuple(fig.get_size_inches()))
+    strip = next(ax for ax in fig.get_axes() if ax.get_ylabel() == "TT")
+    assert strip.get_xlim() == pytest.approx((0.5, 1.5))
+    assert any(ax.get_title(loc="left") == "x (mm, head frame)" for ax in fig.get_axes())
+    words = [t.get_text() for ax in fig.get_axes() for t in ax.texts]
+    assert "canoe" in words  # mview word labels inside the window are drawn
+    assert "planks" not in words  # … and those outside are not
+
+
+@pytest.mark.parametrize(
+    ("kw", "match"),
+    [
+        ({"start_s": 2.0, "end_s": 2.0}, "empty time range"),
+        ({"start_s": 9.0}, "outside the trial"),
+        ({"end_s": -1.0}, "outside the trial"),
+        ({"sensors": [99]}, "--sensors: channel 100 out of range"),
+        ({"sensors": []}, "no tracked sensor"),
+    ],
+)
+def test_trial_figure_bad_input(kw: dict, match: str) -> None:
+    rec = read_recording(MVIEW)
+    with pytest.raises(UsageError, match=match):
+        trial_figure(rec, **kw)
+
+
+def test_resolve_sensors_names_the_option() -> None:
+    rec = read_recording(MVIEW)
+    with pytest.raises(UsageError, match=r"^--sensors: no channel 'XX'"):
+        resolve_sensors(rec.layout, "TT,XX")
+
+
+def test_sync_figure_and_residuals(session: Path, tmp_path: Path) -> None:
+    pos = read_pos(session / "0001.pos")
+    audio, sr = read_wav(session / "0001.wav")
+    result = synchronize(pos.frames(), audio, frame_rate_hz=pos.rate_hz, audio_rate_hz=sr,
+                         pulse_period=50)  # fmt: skip
+    pr = pulse_residuals(result, 50)
+    q = result.quality
+    # 20 pulse frames in 4 s; the one at the very first audio sample may show no rising edge
+    assert int(pr.matched.sum()) == q.pulses_used >= 19
+    assert np.all(pr.seq[pr.matched] % 50 == 0)
+    # the residuals are those of the fit the quality figures summarise
+    rms = float(np.sqrt(np.mean(pr.residual_us[pr.matched] ** 2)))
+    assert rms == pytest.approx(q.residual_rms_us, rel=1e-6, abs=1e-6)
+    assert np.abs(pr.residual_us[pr.matched]).max() == pytest.approx(q.residual_max_us, rel=1e-6)
+    fig = sync_figure(result, audio[:, 1], pulse_period=50, title="0001.pos ↔ 0001.wav")
+    title = _suptitle(fig)
+    assert abs(q.drift_ppm - 40.0) < 0.5
+    assert f"sync by pulses, drift {q.drift_ppm:+.2f} ppm" in title
+    assert f"residual RMS {q.residual_rms_us:.2f} µs, max {q.residual_max_us:.2f} µs" in title
+    out = save_png(fig, tmp_path / "sync.png", dpi=DPI)
+    _check_png(out, (12.8, 8.0))
+    zoom = next(ax for ax in fig.get_axes() if ax.get_title(loc="left").startswith("one leading"))
+    legend = [t.get_text() for t in zoom.get_legend().get_texts()]
+    assert any("sub-sample crossing" in t for t in legend)
+
+
+def test_qa_figure_marks_the_loose_reference(session: Path, tmp_path: Path) -> None:
+    rec = read_recording(session / "0001.pos")
+    report = qa_report(rec)
+    assert report.loose_sensor == "LMA"
+    fig = qa_figure(rec, report)
+    out = save_png(fig, tmp_path / "qa.png", dpi=DPI)
+    _check_png(out, (12.8, 8.0))
+    rig = next(ax for ax in fig.get_axes() if ax.get_title(loc="left").startswith("reference"))
+    xs = [ln.get_xdata()[0] for ln in rig.get_lines() if len(ln.get_xdata()) == 2]
+    assert any(x == pytest.approx(report.loose_at_s) for x in xs)  # the axvline
+    assert any("LMA came loose" in t.get_text() for t in rig.texts)
+    # distances drawn are the report's pairs, with the report's means
+    for (a, b, d), p in zip(reference_distances(rec, report), report.rigidity, strict=True):
+        assert (a, b) == (p.a, p.b)
+        assert np.nanmean(d) == pytest.approx(p.mean_mm, abs=1e-6)
+
+
+def test_qa_figure_without_rms_or_references(tmp_path: Path) -> None:
+    rec = read_recording(MVIEW)  # mview: no rms, no reference sensors
+    fig = qa_figure(rec, qa_report(rec))
+    texts = [t.get_text() for ax in fig.get_axes() for t in ax.texts]
+    assert any("stores no rms" in t for t in texts)
+    assert any("no reference sensor pairs" in t for t in texts)
+    _check_png(save_png(fig, tmp_path / "q.png", dpi=DPI), (12.8, 8.0))
+
+
+def test_save_png_is_atomic(tmp_path: Path) -> None:
+    """A figure that fails to draw leaves the previous image and no temporary file."""
+    from matplotlib.artist import Artist
+
+    class Broken(Artist):
+        def draw(self, renderer):  # noqa: ANN001 - matplotlib's signature
+            raise RuntimeError("injected draw failure")
+
+    target = tmp_path / "keep.png"
+    target.write_bytes(b"old image")
+    fig = trial_figure(read_recording(MVIEW), sensors=[0])
+    fig.add_artist(Broken())
+    with pytest.raises(RuntimeError, match="injected"):
+        save_png(fig, target, dpi=DPI)
+    assert target.read_bytes() == b"old image"
+    assert os.listdir(tmp_path) == ["keep.png"]
+
+
+@pytest.mark.parametrize(("name", "match"), [("x.jpg", "PNG"), ("missing/x.png", "does not exist")])
+def test_save_png_checks_the_path(tmp_path: Path, name: str, match: str) -> None:
+    fig = trial_figure(read_recording(MVIEW), sensors=[0])
+    with pytest.raises(UsageError, match=match):
+        save_png(fig, tmp_path / name)
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    st.lists(st.floats(-1, 1, width=32), min_size=1, max_size=300),
+    st.integers(1, 50),
+)
+def test_envelope_bounds_every_sample(values: list[float], cols: int) -> None:
+    x = np.asarray(values, np.float32)
+    centre, lo, hi = envelope(x, cols)
+    assert len(centre) == len(lo) == len(hi) == min(len(x), cols)
+    assert lo.min() == x.min() and hi.max() == x.max()
+    assert np.all(lo <= hi)
+    # each sample lies inside the envelope of the chunk containing it
+    # chunks are [floor(i n / k), floor((i + 1) n / k)): contiguous, sizes within one
+    bounds = np.linspace(0, len(x), len(lo) + 1).astype(np.int64)
+    assert np.ptp(np.diff(bounds)) <= 1
+    chunk = np.searchsorted(bounds[1:-1], np.arange(len(x)), side="right")
+    assert np.all((lo[chunk] <= x) & (x <= hi[chunk]))
+
+
+def test_spectrogram_finds_a_tone_and_bounds_its_columns() -> None:
+    sr = 16000.0
+    t = np.arange(int(30 * sr)) / sr  # 30 s: far more frames than columns
+    x = 0.5 * np.sin(2 * np.pi * 1000.0 * t)
+    times, freqs, db = spectrogram_db(x, sr, max_columns=500)
+    assert db.shape == (len(freqs), len(times)) and len(times) == 500
+    peak = freqs[np.argmax(db.mean(axis=1))]
+    assert abs(peak - 1000.0) <= freqs[1]
+    assert times[0] >= 0 and times[-1] <= 30.0
+    with pytest.raises(UsageError, match="too short"):
+        spectrogram_db(x[:10], sr)
