@@ -93,6 +93,7 @@ def test_refuses_to_overwrite(tmp_path, capsys) -> None:
         (["--drop-frames", "2"], "--drop-frames"),
         (["--trials", "0"], "--trials"),
         (["--seconds", "-1"], "--seconds"),
+        (["--seconds", "inf"], "--seconds"),
         (["--layout", "no-such-layout"], "no-such-layout"),
     ],
 )
@@ -102,6 +103,18 @@ def test_bad_options_are_one_line_errors(tmp_path, capsys, argv, message) -> Non
     err = capsys.readouterr().err.strip()
     assert err.startswith("emacap simulate: error:") and message in err
     assert len(err.splitlines()) == 1
+    assert not (tmp_path / "o").exists()  # nothing written before the options are checked
+
+
+def test_fault_after_the_end_is_a_warning(tmp_path, capsys) -> None:
+    rc = main(["simulate", "--out", str(tmp_path / "o"), "--seconds", "1", "--loose", "TT:5:3",
+               "--clock-jump", "0.5:2"])  # fmt: skip
+    assert rc == 0
+    err = capsys.readouterr().err
+    assert err == (
+        "emacap simulate: warning: --loose at 5 s is after the end of each 1 s trial: "
+        "it will not happen\n"
+    )
 
 
 def test_layout_the_simulator_cannot_place(tmp_path, capsys) -> None:

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 from pathlib import Path
 from typing import Any
@@ -186,8 +187,9 @@ def run(args: argparse.Namespace) -> int:
     if args.trials < 1:
         raise UsageError(f"--trials: {args.trials} is not a number of trials >= 1")
     seconds = DEFAULT_SECONDS if args.seconds is None else args.seconds
-    if not seconds > 0:
+    if not (math.isfinite(seconds) and seconds > 0):
         raise UsageError(f"--seconds: {seconds:g} is not a positive duration")
+    _warn_events_after_end(config, seconds)
     manifest = write_session(Path(args.out), config, args.trials, seconds, force=args.force)
     if args.json:
         from .common import print_json
@@ -197,6 +199,20 @@ def run(args: argparse.Namespace) -> int:
         n = manifest["trials"]
         print(f"wrote {len(n)} trial(s) of {seconds:g} s to {args.out}")
     return 0
+
+
+def _warn_events_after_end(config: Any, seconds: float) -> None:
+    """A fault scheduled after the end of every trial would silently not happen."""
+    import sys
+
+    f = config.faults
+    for option, event in (("--loose", f.loose_sensor), ("--clock-jump", f.clock_jump)):
+        if event is not None and event.at_s >= seconds:
+            print(
+                f"emacap simulate: warning: {option} at {event.at_s:g} s is after the end of "
+                f"each {seconds:g} s trial: it will not happen",
+                file=sys.stderr,
+            )
 
 
 def _serve(args: argparse.Namespace, config: Any) -> int:
