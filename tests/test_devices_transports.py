@@ -218,13 +218,15 @@ def test_vanished_pty_gives_up_after_reconnect_timeout(tmp_path):
 class ScriptedPeer:
     """A one-connection TCP device that follows a script of (expected bytes, reply bytes).
 
-    After the script it sends ``tail`` once and then stays silent. :meth:`finish`
-    fails if a step was left unused or the host sent something unexpected.
+    After the script it sends ``tail`` once (``tail_after_s`` later) and then stays
+    silent. :meth:`finish` fails if a step was left unused or the host sent
+    something unexpected.
     """
 
-    def __init__(self, script, tail=b""):
+    def __init__(self, script, tail=b"", tail_after_s=0.0):
         self.script = list(script)
         self.tail = tail
+        self.tail_after_s = tail_after_s
         self.errors: list[str] = []
         self.listener = socket.create_server(("127.0.0.1", 0))
         self.url = f"tcp://127.0.0.1:{self.listener.getsockname()[1]}"
@@ -249,6 +251,7 @@ class ScriptedPeer:
                     return
                 conn.sendall(reply)
             self.script = []
+            time.sleep(self.tail_after_s)
             conn.sendall(self.tail)
             self.done.set()
             try:
@@ -361,7 +364,9 @@ def test_pyserial_loop_url_handshake_times_out_cleanly():
 def test_headless_stream_over_socket_url_takes_info_from_frames():
     # A device that streams unprompted (handshake=0), through pyserial's socket:// URL.
     frames = ramp().next_frames(5).select_channels([0, 1, 2])
-    peer = ScriptedPeer([], tail=encode_frames(frames))
+    # pyserial's socket:// discards what arrived before its open() finished: a real
+    # device streams on, this peer sends once, so it waits until the port is open
+    peer = ScriptedPeer([], tail=encode_frames(frames), tail_after_s=0.3)
     port = peer.url.rsplit(":", 1)[1]
     with open_device(f"socket://127.0.0.1:{port}?handshake=0&rate=250") as dev:
         assert dev.info.n_channels == 3 and dev.info.rate_hz == 250

@@ -2,17 +2,22 @@
 
 Shared by every backend that reconnects (EMA1 over serial, TCP and USB in
 :mod:`emacap.devices.stream`; the NDI Wave client in :mod:`emacap.devices.ndiwave`).
-The schedule knows nothing about sockets: the backend asks :meth:`Backoff.due`,
-tries, and reports :meth:`Backoff.failed` or :meth:`Backoff.succeeded`.
+The schedule knows nothing about sockets: the backend hands
+:meth:`Backoff.attempt` its connect function (or asks :meth:`Backoff.due`, tries,
+and reports :meth:`Backoff.failed` or :meth:`Backoff.succeeded`).
 """
 
 from __future__ import annotations
 
+import logging
 import time
+from collections.abc import Callable
 
-from ..errors import DeviceDisconnectedError
+from ..errors import DeviceDisconnectedError, DeviceError
 
 __all__ = ["Backoff"]
+
+log = logging.getLogger(__name__)
 
 FIRST_S = 0.05  #: delay after the first failed attempt
 MAX_S = 2.0  #: the delay doubles up to this
@@ -73,3 +78,21 @@ class Backoff:
         """An attempt worked: count it."""
         self._down_since = None
         self.reconnects += 1
+
+    def attempt(self, connect: Callable[[], object]) -> bool:
+        """Call ``connect`` if an attempt is due; True if it reconnected.
+
+        ``connect`` raises :class:`~emacap.errors.DeviceError` on failure and
+        must leave nothing half open; the next attempt is then scheduled.
+        """
+        if not self.due():
+            return False
+        try:
+            connect()
+        except DeviceError as e:
+            delay = self.failed()
+            log.info("%s: reconnect failed (%s); next try in %.2f s", self.url, e, delay)
+            return False
+        self.succeeded()
+        log.warning("%s: reconnected", self.url)
+        return True

@@ -300,17 +300,8 @@ class NdiWaveDevice(Device):
         self._backoff.lost()
 
     def _try_reconnect(self) -> None:
-        if not self._backoff.due():
-            return
-        try:
-            self._connect()
-        except DeviceError as e:
-            delay = self._backoff.failed()
-            log.info("%s: reconnect failed (%s); next try in %.2f s", self.url, e, delay)
-            return
-        self._backoff.succeeded()
-        self.stats.reconnects = self._backoff.reconnects
-        log.warning("%s: reconnected", self.url)
+        if self._backoff.attempt(self._connect):
+            self.stats.reconnects = self._backoff.reconnects
 
     def _unwrap(self, frames: list[Frame6D]) -> np.ndarray:
         """Unwrap the u32 frame counters to int64, continuing across blocks."""

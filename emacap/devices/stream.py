@@ -245,21 +245,18 @@ class StreamDevice(Device):
         self._backoff.lost()
 
     def _try_reconnect(self) -> None:
-        if not self._backoff.due():
-            return
+        if self._backoff.attempt(self._reopen):
+            self._connected = True
+            self._last_byte = time.monotonic()
+            self.stats.reconnects = self._backoff.reconnects
+
+    def _reopen(self) -> None:
+        self._connect()
         try:
-            self._connect()
             self._start()
-        except DeviceError as e:
+        except DeviceError:
             self._disconnect()
-            delay = self._backoff.failed()
-            log.info("%s: reconnect failed (%s); next try in %.2f s", self.url, e, delay)
-            return
-        self._connected = True
-        self._last_byte = time.monotonic()
-        self._backoff.succeeded()
-        self.stats.reconnects = self._backoff.reconnects
-        log.warning("%s: reconnected", self.url)
+            raise
 
 
 def _parse_info(m: dict[str, Any], url: str) -> DeviceInfo:
