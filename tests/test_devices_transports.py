@@ -251,8 +251,9 @@ class ScriptedPeer:
                     return
                 conn.sendall(reply)
             self.script = []
-            time.sleep(self.tail_after_s)
-            conn.sendall(self.tail)
+            if self.tail:  # the host may have closed already after the last step
+                time.sleep(self.tail_after_s)
+                conn.sendall(self.tail)
             self.done.set()
             try:
                 while conn.recv(100):
