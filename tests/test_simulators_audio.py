@@ -29,6 +29,9 @@ def talk() -> dict[str, np.ndarray]:
     par = MotionStream(cfg).sample(truth.audio_position[ok] / 48000)
     return {
         "vowel": (par[:, P.VOICE] > 0.9) & (par[:, P.FRIC] < 0.05) & (par[:, P.NASAL] < 0.05),
+        "open_vowel": (par[:, P.JAW] > 7) & (par[:, P.VOICE] > 0.9) & (par[:, P.NASAL] < 0.05),
+        "voiceless_fricative": (par[:, P.FRIC] > 0.9) & (par[:, P.VOICE] < 0.1),
+        "nasal": par[:, P.NASAL] > 0.9,
         "audio": audio,
         "energy_db": 10 * np.log10((seg**2).mean(axis=1) + 1e-12),
         "segments": seg,
@@ -60,6 +63,18 @@ def test_level_is_speech_like(talk) -> None:
     assert -45 < rms_db < -15
     e = talk["energy_db"]
     assert np.percentile(e, 90) - np.percentile(e, 10) > 25  # pauses and closures vs vowels
+
+
+def test_open_vowels_are_louder_than_fricatives_and_nasals(talk) -> None:
+    """docs/simulator.md: median 10 ms levels -18 (open vowels), -31 (voiceless
+    fricatives), -30 dBFS (nasals) on seed 5; real speech differs by 10-20 dB."""
+    e = talk["energy_db"]
+    level = {
+        k: float(np.median(e[talk[k]])) for k in ("open_vowel", "voiceless_fricative", "nasal")
+    }
+    assert -24 < level["open_vowel"] < -12, level
+    assert level["open_vowel"] - level["voiceless_fricative"] > 8, level
+    assert level["open_vowel"] - level["nasal"] > 8, level
 
 
 def test_energy_follows_lip_opening(talk) -> None:
