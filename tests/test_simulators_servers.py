@@ -181,3 +181,13 @@ def test_tcp_server_speaks_the_documented_protocol_to_a_raw_socket():
             sock.settimeout(0.2)
             with pytest.raises(TimeoutError):  # nothing more after STOP
                 sock.recv(1)
+
+
+def test_serve_pty_link_in_a_missing_folder_is_one_line(tmp_path, capsys):
+    from emacap.cli.main import main
+
+    link = tmp_path / "no-such-dir" / "ttyEMA"
+    rc = main(["simulate", "--serve", f"pty://{link}", "--seconds", "0.1"])
+    err = capsys.readouterr().err
+    assert rc == 2 and err.count("\n") == 1 and "Traceback" not in err
+    assert f"--serve pty://{link}: cannot make the link" in err

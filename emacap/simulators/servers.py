@@ -430,10 +430,15 @@ class PtyServer(Ema1Server):
         self._link = _PtyLink(self._master)
         if self.link is not None:
             tmp = f"{self.link}.new"
-            with contextlib.suppress(FileNotFoundError):
-                os.remove(tmp)
-            os.symlink(self.path, tmp)
-            os.replace(tmp, self.link)  # atomic: the link always names some pty
+            try:
+                with contextlib.suppress(FileNotFoundError):
+                    os.remove(tmp)
+                os.symlink(self.path, tmp)
+                os.replace(tmp, self.link)  # atomic: the link always names some pty
+            except OSError as e:
+                self._unplug()
+                raise UsageError(f"--serve pty://{self.link}: cannot make the link to "
+                                 f"{self.path}: {e.strerror or e}") from None
 
     def _unplug(self) -> None:
         for fd in (self._master, self._slave):
