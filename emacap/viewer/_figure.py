@@ -75,6 +75,22 @@ def note(ax: Axes, text: str) -> None:
     ax.set_frame_on(False)
 
 
+def text_block(ax: Axes, lines: list[str], *, monospace: bool = False) -> None:
+    """Lines of text from the top left of an axes used as a text panel (no frame, no ticks)."""
+    ax.axis("off")
+    ax.text(
+        0.0,
+        1.0,
+        "\n".join(lines),
+        transform=ax.transAxes,
+        va="top",
+        ha="left",
+        family="monospace" if monospace else None,
+        fontsize=9,
+        linespacing=1.5,
+    )
+
+
 def shade_where(ax: Axes, t: np.ndarray, mask: np.ndarray, **kw: Any) -> None:
     """Shade the full height of ``ax`` over the runs of ``t`` where ``mask`` is true.
 

@@ -181,35 +181,18 @@ def qa_figure(rec: Recording, report: QaReport, *, title: str | None = None) -> 
     with style():
         fig = new_figure(DEFAULT_SIZE_IN)
         gs = fig.add_gridspec(3, 3, height_ratios=[1.3, 1.45, 0.45])
-        _bars(
-            fig.add_subplot(gs[0, 0]),
-            report,
-            [x.dropout_pct for x in s],
-            st.dropout_max_pct,
-            title="dropout",
-            ylabel="% of frames untracked",
-            threshold_label=f"limit {st.dropout_max_pct:g}%",
-        )
-        _bars(
-            fig.add_subplot(gs[0, 1]),
-            report,
-            [x.rms_median for x in s],
-            st.rms_threshold,
-            title="median rms",
-            ylabel="device rms",
-            threshold_label=f"bad-sample rms {st.rms_threshold:g}",
-            missing=no_rms,
-        )
-        _bars(
-            fig.add_subplot(gs[0, 2]),
-            report,
-            [x.rms_over_pct for x in s],
-            st.rms_max_pct,
-            title=f"frames with rms > {st.rms_threshold:g}",
-            ylabel="% of tracked frames",
-            threshold_label=f"limit {st.rms_max_pct:g}%",
-            missing=no_rms,
-        )
+        panels = [
+            # values, threshold, title, y label, threshold label, why nothing to show
+            ([x.dropout_pct for x in s], st.dropout_max_pct, "dropout", "% of frames untracked",
+             f"limit {st.dropout_max_pct:g}%", None),
+            ([x.rms_median for x in s], st.rms_threshold, "median rms", "device rms",
+             f"bad-sample rms {st.rms_threshold:g}", no_rms),
+            ([x.rms_over_pct for x in s], st.rms_max_pct, f"frames with rms > {st.rms_threshold:g}",
+             "% of tracked frames", f"limit {st.rms_max_pct:g}%", no_rms),
+        ]  # fmt: skip
+        for col, (values, limit, name, ylabel, label, missing) in enumerate(panels):
+            _bars(fig.add_subplot(gs[0, col]), report, values, limit, title=name,
+                  ylabel=ylabel, threshold_label=label, missing=missing)  # fmt: skip
         _draw_rigidity(fig.add_subplot(gs[1, :]), rec, report)
         _draw_issues(fig.add_subplot(gs[2, :]), report)
         name = Path(report.source).name if report.source else "trial"

@@ -17,7 +17,15 @@ from matplotlib.figure import Figure
 from scipy.signal import resample_poly
 
 from ..sync import SyncResult
-from ._figure import DEFAULT_SIZE_IN, OK_COLOR, THRESHOLD_COLOR, new_figure, note, style
+from ._figure import (
+    DEFAULT_SIZE_IN,
+    OK_COLOR,
+    THRESHOLD_COLOR,
+    new_figure,
+    note,
+    style,
+    text_block,
+)
 
 __all__ = ["PulseResiduals", "pulse_residuals", "sync_figure"]
 
@@ -217,18 +225,7 @@ def _summary(ax: Axes, result: SyncResult) -> None:
         f"segments        {len(m.segments)}",
         f"flags           {', '.join(q.flags) or 'none'}",
     ]
-    ax.axis("off")
-    ax.text(
-        0.0,
-        1.0,
-        "\n".join(lines),
-        transform=ax.transAxes,
-        va="top",
-        ha="left",
-        family="monospace",
-        fontsize=9,
-        linespacing=1.5,
-    )
+    text_block(ax, lines, monospace=True)
 
 
 def sync_figure(

@@ -20,7 +20,15 @@ from matplotlib.ticker import MaxNLocator
 
 from ..errors import UsageError
 from ..model import Recording, SensorLayout
-from ._figure import DEFAULT_SIZE_IN, DROPOUT_COLOR, new_figure, note, shade_where, style
+from ._figure import (
+    DEFAULT_SIZE_IN,
+    DROPOUT_COLOR,
+    new_figure,
+    note,
+    shade_where,
+    style,
+    text_block,
+)
 
 __all__ = ["trial_figure", "resolve_sensors", "default_sensors", "envelope", "spectrogram_db"]
 
@@ -454,7 +462,6 @@ def trial_figure(
 
 def _draw_legend_box(ax: Axes, rec: Recording, sel: np.ndarray, chans: Sequence[int]) -> None:
     """What the shading means, and the drawn sensors' dropout in the drawn range."""
-    ax.axis("off")
     lost = 100 * float((~rec.frames[sel].valid()[:, list(chans)]).mean())
     lines = [
         f"audio {rec.audio_rate_hz:g} Hz, {rec.audio.shape[1] if rec.audio is not None else 0} ch",
@@ -464,13 +471,4 @@ def _draw_legend_box(ax: Axes, rec: Recording, sel: np.ndarray, chans: Sequence[
         "grey shading: frames lost",
         "time: nominal (before sync)",
     ]
-    ax.text(
-        0.0,
-        1.0,
-        "\n".join(lines),
-        transform=ax.transAxes,
-        va="top",
-        ha="left",
-        fontsize=9,
-        linespacing=1.5,
-    )
+    text_block(ax, lines)
