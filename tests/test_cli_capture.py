@@ -125,3 +125,18 @@ def test_capture_with_audio_through_jack(tmp_path, capsys):
     assert len(samples) == summary["wav"]["samples"]
     # One second of frames and of audio, give or take the start-up of each stream.
     assert abs(summary["samples"] / 250 - len(samples) / 48000) < 0.25
+
+
+def test_capture_from_a_missing_lsl_stream_is_one_line(tmp_path):
+    # A fresh process with no liblsl configuration: liblsl's INFO chatter stays off stderr.
+    import subprocess
+    import sys
+
+    env = {k: v for k, v in os.environ.items() if k != "LSLAPICFG"}
+    env["HOME"] = str(tmp_path)
+    out = subprocess.run([sys.executable, "-m", "emacap", "capture", "--device",
+                          "lsl://emacap-no-such-stream?timeout=0.3", "--frames", "3",
+                          "--out", str(tmp_path / "x.pos")],
+                         capture_output=True, text=True, cwd=tmp_path, env=env, timeout=60)
+    assert out.returncode == 1
+    assert out.stderr.count("\n") == 1 and "no LSL stream with name=" in out.stderr

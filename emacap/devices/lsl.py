@@ -36,6 +36,7 @@ URL forms and options (keyword arguments win over the query):
 from __future__ import annotations
 
 import logging
+import os
 import time
 import xml.etree.ElementTree as ET
 from collections.abc import Sequence
@@ -81,7 +82,31 @@ def require_pylsl() -> Any:
         import pylsl
     except (ImportError, RuntimeError, OSError) as e:
         raise DeviceNotAvailableError(f"lsl:// needs pylsl with liblsl: {e}") from None
+    _quiet_default_config(pylsl)
     return pylsl
+
+
+#: where liblsl looks for its configuration, besides $LSLAPICFG
+_LSL_CONFIGS = ("lsl_api.cfg", "~/lsl_api/lsl_api.cfg", "/etc/lsl_api/lsl_api.cfg")
+
+
+def _quiet_default_config(pylsl: Any) -> None:
+    """Without any liblsl configuration, log only warnings and errors.
+
+    liblsl's default configuration prints an INFO line to stderr when it loads,
+    which would turn the CLI's one-line error messages into two lines. A user's
+    own configuration file (or ``$LSLAPICFG``) is left alone. This only takes
+    effect before liblsl's first use in the process.
+    """
+    if os.environ.get("LSLAPICFG") or any(os.path.exists(os.path.expanduser(p))
+                                          for p in _LSL_CONFIGS):
+        return
+    setter = getattr(pylsl, "set_config_content", None)
+    if setter is not None:
+        try:
+            setter("[log]\nlevel = -1\n")
+        except Exception:  # noqa: BLE001 - an older liblsl without it: keep its default
+            pass
 
 
 def channel_labels(sensor_names: Sequence[str]) -> list[str]:
@@ -154,9 +179,8 @@ class LslDevice(Device):
             self._prop = (key, parsed.query[key])
         else:
             raise UsageError(f"{url}: no stream (expected lsl://stream-name or lsl://?type=EMA)")
-        self._timeout = float(options.get("timeout", parsed.option("timeout", 5.0, float)))
-        self._buffer_s = float(options.get("max_buffered",
-                                           parsed.option("max_buffered", 30.0, float)))
+        self._timeout = float(self._option("timeout", 5.0, float))
+        self._buffer_s = float(self._option("max_buffered", 30.0, float))
         if self._timeout <= 0 or self._buffer_s <= 0:
             raise UsageError(f"{url}: options timeout and max_buffered must be > 0 s")
         self._inlet: Any = None
