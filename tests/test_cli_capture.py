@@ -26,6 +26,8 @@ def test_capture_sim_writes_the_simulator_frames(tmp_path, capsys):
     assert "wrote" in stdout and "300 samples" in stdout and "stats     frames 300" in stdout
     pos = read_pos(out)
     assert (pos.n_samples, pos.n_channels, pos.rate_hz) == (300, 16, 250.0)
+    assert pos.header.version == "V002" and set(pos.header.fields) == {
+        "NumberOfChannels", "SamplingFrequencyHz"}  # as the AG501 writes it
     ref = EmaSimulator(SimConfig(seed=4)).next_frames(300)
     assert np.array_equal(np.asarray(pos.frames().to_pos_array()), ref.to_pos_array(),
                           equal_nan=True)
@@ -140,3 +142,13 @@ def test_capture_from_a_missing_lsl_stream_is_one_line(tmp_path):
                          capture_output=True, text=True, cwd=tmp_path, env=env, timeout=60)
     assert out.returncode == 1
     assert out.stderr.count("\n") == 1 and "no LSL stream with name=" in out.stderr
+
+
+def test_capture_v003_names_the_sensors_and_the_device(tmp_path, capsys):
+    out = tmp_path / "0001.pos"
+    assert main(["capture", "--device", "sim://?seed=2&realtime=0", "--frames", "5",
+                 "--out", str(out), "--pos-version", "V003"]) == 0
+    fields = read_pos(out).header.fields
+    names = SimConfig(seed=2).layout.names
+    assert fields["ChannelNames"] == ",".join(names) and fields["Device"] == "emacap-sim SIM-0002"
+    assert fields["Generator"].startswith("emacap ")

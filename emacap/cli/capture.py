@@ -44,7 +44,8 @@ def register(subparsers: Any) -> None:
     p.add_argument("--audio-channels", type=int, default=2, metavar="N",
                    help="audio channels for --wav: 1 (speech) or 2 (speech and sync; default)")
     p.add_argument("--pos-version", default="V002", choices=["V002", "V003"],
-                   help=".pos header version (default V002)")
+                   help=".pos header version (default V002, as the AG501 writes it; V003 "
+                   "adds ChannelNames, Device and Generator)")
     p.add_argument("--timeout", type=float, default=5.0, metavar="S",
                    help="fail if the device sends no frames for S seconds (default 5)")
     p.add_argument("--json", action="store_true", help="print the statistics as JSON")
@@ -110,7 +111,8 @@ def run(args: argparse.Namespace) -> int:
             from ..errors import DeviceError
 
             raise DeviceError(f"{args.device}: the device does not say its frame rate")
-        with PosWriter(args.out, info.n_channels, rate, version=args.pos_version) as pos:
+        with PosWriter(args.out, info.n_channels, rate, version=args.pos_version,
+                       extra_fields=_header_extras(args, info)) as pos:
             if audio is None:
                 _record(dev, pos, None, None, args, result)
             else:
@@ -120,6 +122,17 @@ def run(args: argparse.Namespace) -> int:
                     _record(dev, pos, audio, wav, args, result)
     _report(args, dev, result)
     return 130 if result.interrupted else 0
+
+
+def _header_extras(args: argparse.Namespace, info: Any) -> dict[str, str] | None:
+    """V003 header extras naming the sensors and the device; V002 stays as the AG501 writes it."""
+    if args.pos_version != "V003":
+        return None
+    from .. import __version__
+
+    device = " ".join(x for x in (info.model, info.serial) if x)
+    return {"ChannelNames": ",".join(info.sensor_names), "Device": device or args.device,
+            "Generator": f"emacap {__version__} capture"}
 
 
 def _record(dev: Any, pos: Any, audio: Any, wav: Any, args: argparse.Namespace,
