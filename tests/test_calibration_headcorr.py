@@ -128,6 +128,7 @@ def test_collinear_references_in_a_frame_are_invalid_not_wild() -> None:
     [
         (np.array([[0.0, 0, 0], [40, 0, 0], [80, 0.1, 0]]), "collinear"),
         (np.array([[1.0, 2, 3], [1.0, 2, 3.2], [1.1, 2, 3]]), "coincident"),
+        (np.array([[0.0, 0, 0], [90, 50, 6], [0.3, 0, 0]]), r"Ch11 and Ch13 coincide \(0.3 mm"),
     ],
 )
 def test_degenerate_reference_pose_is_an_error(points: np.ndarray, word: str) -> None:

@@ -104,6 +104,19 @@ def test_headcorrect_unfiltered_is_exact(files, capsys) -> None:
             2,
             "--bp: channel 99 out of range 1..16",
         ),
+        (["--refs", "11,12,13", "--ref-duration", "-1"], 2, "--ref-duration: must be positive"),
+        (["--refs", "11,12,13", "--ref-start", "-2"], 2, "--ref-start: must be >= 0 s"),
+        (
+            ["--refs", "11,12,13", "--ref-start", "99"],
+            2,
+            "--ref-start: 99.0 s is outside the reference recording (0..4.000 s)",
+        ),
+        (
+            ["--refs", "11,12,13", "--art-cutoff", "200"],
+            2,
+            "--art-cutoff: 200 Hz must lie between 0 and the Nyquist frequency 125 Hz",
+        ),
+        (["--refs", "11,12,13", "--ref-cutoff", "0"], 2, "--ref-cutoff: 0 Hz must lie between"),
     ],
 )
 def test_headcorrect_bad_options(files, capsys, extra, expected: int, match: str) -> None:
@@ -126,6 +139,9 @@ def test_headcorrect_bad_reference_and_biteplate_files(files, capsys) -> None:
     def collinear(data: np.ndarray) -> None:
         data[:, 11, :3] = 0.5 * (data[:, 10, :3] + data[:, 12, :3])
 
+    def coincident(data: np.ndarray) -> None:
+        data[:, 12, :3] = data[:, 10, :3]
+
     def untracked(c: int):
         def f(data: np.ndarray) -> None:
             data[:, c, :3] = np.nan
@@ -134,6 +150,10 @@ def test_headcorrect_bad_reference_and_biteplate_files(files, capsys) -> None:
 
     cases = [
         (["--reference", str(_write(d / "col.pos", files["rest"], collinear))], "collinear"),
+        (
+            ["--reference", str(_write(d / "coinc.pos", files["rest"], coincident))],
+            "references: sensors Ch11 and Ch13 coincide (0 mm apart)",
+        ),
         (
             ["--reference", str(_write(d / "nan.pos", files["rest"], untracked(11)))],
             "only 0 frames with all references tracked",
@@ -172,6 +192,8 @@ def test_headcorrect_bad_reference_and_biteplate_files(files, capsys) -> None:
         str(d / "bad.pos"),
     ]
     _one_line_error(capsys, main(argv), argv, 1, "missing.pos")
+    argv[-1] = str(d / "no" / "such" / "dir" / "o.pos")
+    _one_line_error(capsys, main(argv), argv, 2, "-o: directory")
 
 
 def test_qa_text_json_and_strict(files, capsys) -> None:
@@ -201,6 +223,8 @@ def test_qa_without_layout_uses_given_refs(files, capsys) -> None:
     "extra, expected, match",
     [
         (["--refs", "11,12,40"], 2, "--refs: channel 40 out of range 1..16"),
+        (["--refs", "11,12"], 2, "--refs: 2 reference channels given, at least 3 needed"),
+        (["--refs", "11,12,11"], 2, "--refs: channels repeat (11, 12, 11)"),
         (["--rigidity", "0"], 2, "--rigidity: must be positive"),
         (["--layout", "nosuchlayout"], 2, "no built-in layout 'nosuchlayout'"),
     ],

@@ -140,12 +140,17 @@ class RigidFit:
 
 
 def check_spread(
-    points: np.ndarray, what: str, min_spread_mm: float = DEFAULT_MIN_SPREAD_MM
+    points: np.ndarray,
+    what: str,
+    min_spread_mm: float = DEFAULT_MIN_SPREAD_MM,
+    names: Sequence[str] | None = None,
 ) -> None:
     """Raise :class:`CalibrationError` unless ``points`` (m, 3) span a plane.
 
     The spread is the rms distance of the points from their best-fit line, mm:
     zero for coincident or collinear points, which leave a rotation undefined.
+    ``names`` (one per point, e.g. ``"Ch11"``) name the sensors in the message,
+    e.g. which two coincide.
     """
     p = np.asarray(points, np.float64)
     if not np.isfinite(p).all():
@@ -160,10 +165,21 @@ def check_spread(
         )
     off_line = float(np.sqrt(np.sum(s[1:] ** 2)))
     if off_line < min_spread_mm:
-        raise CalibrationError(
-            f"{what}: sensors are collinear ({off_line:.3g} mm off their common line "
-            f"< {min_spread_mm} mm); the rotation about that line is undefined"
+        i, j = np.triu_indices(len(p), 1)
+        dist = np.linalg.norm(p[i] - p[j], axis=1)
+        k = int(np.argmin(dist))
+        pair = f"{names[i[k]]} and {names[j[k]]}" if names else f"{i[k] + 1} and {j[k] + 1}"
+        why = (
+            f"sensors {pair} coincide ({dist[k]:.3g} mm apart), so all lie on one line"
+            if dist[k] < min_spread_mm
+            else f"sensors are collinear ({off_line:.3g} mm off their common line "
+            f"< {min_spread_mm} mm)"
         )
+        raise CalibrationError(f"{what}: {why}; the rotation about that line is undefined")
+
+
+def _channel_names(channels: Sequence[int]) -> list[str]:
+    return [f"Ch{int(c) + 1}" for c in channels]
 
 
 def _degenerate_patterns(dst: np.ndarray, mask: np.ndarray, min_spread_mm: float) -> np.ndarray:
@@ -500,7 +516,7 @@ class ReferencePose:
                 f"reference pose has NaN positions (channels {', '.join(map(str, bad))}): "
                 "a reference sensor was not tracked in the reference segment"
             )
-        check_spread(p, "reference pose")
+        check_spread(p, "reference pose", names=_channel_names(self.channels))
         self.positions = p
         self.channels = tuple(int(c) for c in self.channels)
 
@@ -530,7 +546,7 @@ class ReferencePose:
 
 def _segment(n: int, rate_hz: float, start_s: float | None, duration_s: float) -> tuple[int, int]:
     if duration_s <= 0:
-        raise UsageError(f"duration_s: must be positive, got {duration_s}")
+        raise UsageError(f"--ref-duration: must be positive, got {duration_s} s")
     length = min(n, max(1, int(round(duration_s * rate_hz))))
     if start_s is None:
         # The middle of the recording: operators start and stop recordings while still moving.
@@ -539,7 +555,8 @@ def _segment(n: int, rate_hz: float, start_s: float | None, duration_s: float) -
         a = int(round(start_s * rate_hz))
         if not 0 <= a < n:
             raise UsageError(
-                f"start_s: {start_s} s is outside the recording (0..{n / rate_hz:.3f} s)"
+                f"--ref-start: {start_s} s is outside the reference recording "
+                f"(0..{n / rate_hz:.3f} s)"
             )
     return a, min(n, a + length)
 
@@ -608,7 +625,7 @@ def reference_pose(
     q = q[np.isfinite(q).all(axis=(1, 2))]
     where = f"reference segment {a / rate_hz:.2f}-{b / rate_hz:.2f} s"
     if len(q):  # degenerate geometry is the more basic fault: report it first
-        check_spread(np.median(q, axis=0), f"{where}: references")
+        check_spread(np.median(q, axis=0), f"{where}: references", names=_channel_names(refs))
     if len(q) < min_frames:
         raise CalibrationError(
             f"{where}: only {len(q)} frames with all references tracked (need {min_frames})"

@@ -139,7 +139,7 @@ def occlusal_frame(
     if mode not in MODES:
         raise UsageError(f"--mode: {mode!r} is not one of {', '.join(MODES)}")
     f, lft, rgt = (np.asarray(p, np.float64) for p in (front, left, right))
-    check_spread(np.stack([f, lft, rgt]), "biteplate")
+    check_spread(np.stack([f, lft, rgt]), "biteplate", names=("front", "left", "right"))
     lateral = lft - rgt
     anterior = f - 0.5 * (lft + rgt)
     z = np.cross(anterior, lateral)

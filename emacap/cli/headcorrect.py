@@ -127,12 +127,31 @@ def _check_options(args: argparse.Namespace) -> None:
     if args.calibration is None and args.refs is None:
         raise UsageError("--refs: required with --reference (e.g. --refs 11,12,13)")
 
-    if args.max_gap_ms < 0:
+    if not args.max_gap_ms >= 0:
         raise UsageError(f"--max-gap-ms: must be >= 0, got {args.max_gap_ms}")
-    if args.max_residual <= 0:
-        raise UsageError(f"--max-residual: must be positive, got {args.max_residual}")
+    for opt, v in (("--max-residual", args.max_residual), ("--ref-duration", args.ref_duration)):
+        if not v > 0:
+            raise UsageError(f"{opt}: must be positive, got {v}")
+    if args.ref_start is not None and not args.ref_start >= 0:
+        raise UsageError(f"--ref-start: must be >= 0 s, got {args.ref_start}")
     if Path(args.output).resolve() == Path(args.input).resolve():
         raise UsageError("-o: the output would overwrite IN.pos")
+    if not Path(args.output).resolve().parent.is_dir():
+        raise UsageError(f"-o: directory {Path(args.output).parent} does not exist")
+
+
+def _check_cutoffs(args: argparse.Namespace, rate_hz: float) -> None:
+    """Both cut-offs must lie strictly between 0 and the trial's Nyquist frequency."""
+    from ..errors import UsageError
+
+    if args.no_filter:
+        return
+    for opt, v in (("--art-cutoff", args.art_cutoff), ("--ref-cutoff", args.ref_cutoff)):
+        if not 0 < v < rate_hz / 2:
+            raise UsageError(
+                f"{opt}: {v:g} Hz must lie between 0 and the Nyquist frequency "
+                f"{rate_hz / 2:g} Hz of the {rate_hz:g} Hz trial"
+            )
 
 
 def _calibration(args: argparse.Namespace, n_channels: int) -> tuple[SessionCalibration, str]:
@@ -176,6 +195,7 @@ def run(args: argparse.Namespace) -> int:
 
     _check_options(args)
     trial = read_pos(args.input)
+    _check_cutoffs(args, trial.rate_hz)
     calib, source = _calibration(args, trial.n_channels)
     filters = (
         FilterSettings.none()
