@@ -127,6 +127,24 @@ def test_generic_layout_skips_anatomy_and_checks_channel_counts() -> None:
         qa_report(dataclasses.replace(rec, layout=SensorLayout.generic(12)))
     with pytest.raises(UsageError, match="--refs: channel 20"):
         qa_report(rec, ref_channels=[10, 11, 19])
+    with pytest.raises(UsageError, match="--refs: channels repeat"):
+        qa_report(rec, ref_channels=[10, 11, 10])
+    with pytest.raises(UsageError, match="--refs: 2 reference channels given"):
+        qa_report(rec, ref_channels=[10, 11])
+
+
+@pytest.mark.filterwarnings("error")  # no numpy warnings from the degenerate head frame
+@pytest.mark.parametrize("collapse", ["coincident", "collinear"])
+def test_degenerate_references_fail_without_warnings(collapse: str) -> None:
+    rec, _ = _trial(1.0)
+    p = rec.frames.positions
+    p[:, RMA] = p[:, UI] if collapse == "coincident" else 0.5 * (p[:, UI] + p[:, LMA])
+    rep = qa_report(rec)
+    want = "sensors UI and RMA coincide" if collapse == "coincident" else "sensors are collinear"
+    geometry = [m for lvl, m in rep.issues if lvl == "fail" and m.startswith("references: ")]
+    assert len(geometry) == 1 and want in geometry[0], rep.issues
+    assert geometry[0].endswith("head correction is impossible")
+    assert rep.status == "fail" and rep.head_valid_pct == 0.0
 
 
 def test_best_step_finds_the_step() -> None:

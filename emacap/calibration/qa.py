@@ -31,8 +31,9 @@ from typing import Any
 
 import numpy as np
 
-from ..errors import UsageError
+from ..errors import CalibrationError, UsageError
 from ..model import ChannelRole, FrameBlock, Recording, SensorLayout
+from .headcorr import check_spread
 
 __all__ = [
     "QaSettings",
@@ -299,6 +300,25 @@ def _rigidity(
     return pairs, suspects[0], float(np.median(times)) if times else None
 
 
+def _reference_geometry(frames: FrameBlock, layout: SensorLayout, refs: list[int]) -> str | None:
+    """Why the references cannot define a head frame (coincident, collinear), or None."""
+    if len(refs) < 3:
+        return None
+    pos = frames.positions[:, refs]
+    both = np.isfinite(pos).all(axis=(1, 2))
+    if not both.any():
+        return None  # the dropout check already reports untracked references
+    try:
+        check_spread(
+            np.median(pos[both], axis=0),
+            "references",
+            names=[layout.channels[c].name for c in refs],
+        )
+    except CalibrationError as e:
+        return f"{e}: head correction is impossible"
+    return None
+
+
 def _head_frame_positions(rec: Recording, named: dict[str, int]) -> tuple[np.ndarray | None, str]:
     """(n, ch, 3) positions in an anatomical frame, or None, and the frame's name."""
     frame = str(rec.metadata.get("frame", ""))
@@ -310,11 +330,14 @@ def _head_frame_positions(rec: Recording, named: dict[str, int]) -> tuple[np.nda
     ui = pos[:, named["UI"]].astype(np.float64)
     lm = pos[:, named["LMA"]].astype(np.float64)
     rm = pos[:, named["RMA"]].astype(np.float64)
-    y = lm - rm
-    y /= np.linalg.norm(y, axis=1, keepdims=True)
-    x = ui - 0.5 * (lm + rm)
-    x -= np.sum(x * y, axis=1, keepdims=True) * y
-    x /= np.linalg.norm(x, axis=1, keepdims=True)
+    # Frames whose references coincide or line up have no axes: they come out
+    # NaN and the anatomy checks leave them out (the geometry check reports them).
+    with np.errstate(invalid="ignore", divide="ignore"):
+        y = lm - rm
+        y /= np.linalg.norm(y, axis=1, keepdims=True)
+        x = ui - 0.5 * (lm + rm)
+        x -= np.sum(x * y, axis=1, keepdims=True) * y
+        x /= np.linalg.norm(x, axis=1, keepdims=True)
     z = np.cross(x, y)
     axes = np.stack([x, y, z], axis=1)  # (n, 3, 3): rows are the head axes
     return np.einsum("nab,ncb->nca", axes, pos - ui[:, None]), "reference (UI/LMA/RMA)"
@@ -386,6 +409,11 @@ def qa_report(
     for c in refs:
         if not 0 <= c < frames.n_channels:
             raise UsageError(f"--refs: channel {c + 1} out of range 1..{frames.n_channels}")
+    if ref_channels is not None:
+        if len(set(refs)) != len(refs):
+            raise UsageError(f"--refs: channels repeat ({', '.join(str(c + 1) for c in refs)})")
+        if len(refs) < 3:
+            raise UsageError(f"--refs: {len(refs)} reference channels given, at least 3 needed")
     chans = [i for i, c in enumerate(layout) if c.role is not ChannelRole.UNUSED or i in refs]
     sensors = _sensor_qa(frames, layout, chans, rate, st)
     issues: list[tuple[str, str]] = []
@@ -419,6 +447,9 @@ def qa_report(
     if loose is not None:
         at = f" at {loose_at:.2f} s" if loose_at is not None else ""
         issues.append(("fail", f"reference sensor {loose} came loose{at}"))
+    geometry = _reference_geometry(frames, layout, refs)
+    if geometry is not None:
+        issues.append(("fail", geometry))
     named = {c.name.upper(): i for i, c in enumerate(layout)}
     head, head_name = _head_frame_positions(recording, named)
     anatomy: list[AnatomyCheck] = []
@@ -429,6 +460,8 @@ def qa_report(
     if refs:
         n_refs_ok = frames.valid()[:, refs].sum(axis=1)
         head_valid = 100.0 * float((n_refs_ok >= 3).mean()) if len(frames) else 0.0
+        if geometry is not None:
+            head_valid = 0.0
     return QaReport(
         source=recording.source,
         n_frames=len(frames),
