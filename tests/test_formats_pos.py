@@ -110,6 +110,33 @@ def test_v003_extras_round_trip(tmp_path: Path) -> None:
     np.testing.assert_array_equal(f.data, data)
 
 
+@pytest.mark.parametrize(
+    ("names", "expected"),
+    [
+        (None, "generic"),
+        (",".join(SensorLayout.builtin("medina2022").names), "medina2022"),
+        ("TT,TB,TD", "ChannelNames"),
+        ("TT,TB", "generic"),  # wrong count: ignored
+        ("TT,TT,TD", "generic"),  # repeated: ignored
+    ],
+)
+def test_channel_names_header_names_the_layout(
+    tmp_path: Path, names: str | None, expected: str
+) -> None:
+    n = 16 if expected == "medina2022" else 3
+    extra = {} if names is None else {"ChannelNames": names}
+    write_pos(tmp_path / "a.pos", np.zeros((2, n, 7), np.float32), 250.0, version="V003",
+              extra_fields=extra)  # fmt: skip
+    lay = read_pos(tmp_path / "a.pos").to_recording().layout
+    assert lay.name == expected
+    if expected == "medina2022":
+        assert lay == SensorLayout.builtin("medina2022")  # roles too: UI is a reference
+    elif expected == "ChannelNames":
+        assert lay.names == ["TT", "TB", "TD"]
+    given = SensorLayout.generic(n)
+    assert read_pos(tmp_path / "a.pos").to_recording(given).layout is given  # a layout wins
+
+
 def test_fractional_rate_round_trips(tmp_path: Path) -> None:
     write_pos(tmp_path / "a.pos", np.zeros((1, 2, 7), np.float32), 199.97)
     assert read_pos(tmp_path / "a.pos").rate_hz == 199.97

@@ -33,7 +33,7 @@ from typing import IO, Union
 import numpy as np
 
 from ..errors import FormatError, UsageError
-from ..model import FrameBlock, Recording, SensorLayout
+from ..model import Channel, FrameBlock, Recording, SensorLayout, builtin_layouts
 from ._io import IncrementalWriter, atomic_output
 
 __all__ = [
@@ -46,6 +46,7 @@ __all__ = [
     "write_pos",
     "build_header",
     "resolve_layout",
+    "header_layout",
     "MAX_CHANNELS",
     "POS_VALUES",
 ]
@@ -65,6 +66,7 @@ MAX_CHANNELS = 64
 POS_VALUES = 7  # x y z phi theta rms extra
 KEY_CHANNELS = "NumberOfChannels"
 KEY_RATE = "SamplingFrequencyHz"
+KEY_NAMES = "ChannelNames"  # emacap's V003 extra: the layout's channel names, comma-separated
 AMP_KEY_PREFIX = "Calf_Channel_"  # calibration lines: only .amp headers have them
 _PADDING = b"\x00\x1a"  # what the AG501 software writes after the last line
 _PAD_BYTES = frozenset(_PADDING)
@@ -292,6 +294,27 @@ def map_samples(
     return np.memmap(path, dtype=_FLOAT, mode="r", offset=header.header_size, shape=shape)
 
 
+def header_layout(header: PosHeader) -> SensorLayout | None:
+    """The layout a ``ChannelNames=`` header line describes, if it names every channel once.
+
+    emacap writes that V003 extra (``simulate``, ``capture``) so a trial copied
+    out of its session keeps its sensor names. A built-in layout with exactly
+    these names is returned as such (with its roles); other names become
+    articulators, as in :meth:`SensorLayout.generic`.
+    """
+    text = header.fields.get(KEY_NAMES)
+    if text is None:
+        return None
+    names = [n.strip() for n in text.split(",")]
+    if len(names) != header.n_channels or not all(names) or len(set(names)) != len(names):
+        return None
+    for name in builtin_layouts():
+        lay = SensorLayout.builtin(name)
+        if lay.names == names:
+            return lay
+    return SensorLayout(KEY_NAMES, tuple(Channel(n) for n in names))
+
+
 def resolve_layout(layout: LayoutSpec, n_channels: int) -> SensorLayout:
     """A :class:`SensorLayout` for ``n_channels`` from a layout, a built-in name or a file.
 
@@ -355,8 +378,14 @@ class PosFile(SampledFile):
         return FrameBlock.from_pos_array(self.data, rate_hz=self.rate_hz)
 
     def to_recording(self, layout: LayoutSpec = None) -> Recording:
-        """A :class:`Recording` without audio; the header goes to ``metadata['pos_header']``."""
-        lay = resolve_layout(layout if layout is not None else self.layout, self.n_channels)
+        """A :class:`Recording` without audio; the header goes to ``metadata['pos_header']``.
+
+        The layout is ``layout``, else the one given to :func:`read_pos`, else the
+        header's ``ChannelNames`` (:func:`header_layout`), else ``Ch1 … ChN``.
+        """
+        given = layout if layout is not None else self.layout
+        lay = resolve_layout(given if given is not None else header_layout(self.header),
+                             self.n_channels)  # fmt: skip
         return Recording(
             layout=lay,
             frames=self.frames(),
