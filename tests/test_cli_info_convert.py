@@ -234,6 +234,21 @@ def test_info_warns_of_a_cut_wav_and_refuses_an_empty_folder(
     assert code == 2 and err.startswith("emacap info: error: --layout: no built-in layout")
 
 
+def test_info_progress_on_a_terminal(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import sys
+
+    write_wav(tmp_path / "0001.wav", np.zeros((3 * 48000, 2), np.float32), 48000)
+    write_pos(tmp_path / "0001.pos", np.zeros((750, 16, 7), np.float32), 250)
+    monkeypatch.setattr(sys.stderr, "isatty", lambda: True)
+    code, out, err = _run(capsys, "info", str(tmp_path / "0001.pos"))
+    assert code == 0 and "3.000 s (750 samples)" in out
+    assert "statistics" in err and "levels of 0001.wav" in err and "/3" in err  # 3 audio blocks
+    monkeypatch.setattr(sys.stderr, "isatty", lambda: False)
+    assert _run(capsys, "info", str(tmp_path / "0001.pos"))[2] == ""  # no bar in a pipe
+
+
 def test_convert_json_and_the_wav_beside_out(
     tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
 ) -> None:

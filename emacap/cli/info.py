@@ -185,7 +185,7 @@ def sensor_stats(
 # --- per-format reports ---------------------------------------------------------
 
 
-def _progress(desc: str) -> Callable[[Iterable[int], int], Iterable[int]]:
+def _progress(desc: str) -> Callable[[Iterable[Any], int], Iterable[Any]]:
     from .common import progress
 
     return lambda it, total: progress(it, total=total, desc=desc)
@@ -220,7 +220,7 @@ def _wav_summary(path: Path) -> dict[str, Any]:
     short = riff_shortfall(path)
     if short is not None:
         warnings.warn(f"{short}; the levels are of what is there", stacklevel=2)
-    peak, rms, n = wav_levels(path)
+    peak, rms, n = wav_levels(path, wrap=_progress(f"levels of {path.name}"))
     return _levels(path, rate, n, peak, rms)
 
 

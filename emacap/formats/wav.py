@@ -9,6 +9,7 @@ first, as libsndfile would otherwise wrap around.
 from __future__ import annotations
 
 import os
+from collections.abc import Callable, Iterable
 from pathlib import Path
 from typing import Any, Union
 
@@ -112,8 +113,14 @@ def riff_shortfall(path: PathLike) -> FormatError | None:
     return None
 
 
-def wav_levels(path: PathLike, block_frames: int = 1 << 16) -> tuple[np.ndarray, np.ndarray, int]:
+def wav_levels(
+    path: PathLike,
+    block_frames: int = 1 << 16,
+    wrap: Callable[[Iterable[np.ndarray], int], Iterable[np.ndarray]] | None = None,
+) -> tuple[np.ndarray, np.ndarray, int]:
     """Per-channel peak and rms (full scale 1.0) of a sound file, read block by block.
+
+    ``wrap(blocks, n_blocks)``, if given, wraps the block iterator (a progress bar).
 
     Returns
     -------
@@ -127,7 +134,10 @@ def wav_levels(path: PathLike, block_frames: int = 1 << 16) -> tuple[np.ndarray,
             peak = np.zeros(f.channels)
             total = np.zeros(f.channels)
             n = 0
-            for block in f.blocks(block_frames, dtype="float32", always_2d=True):
+            blocks: Iterable[np.ndarray] = f.blocks(block_frames, dtype="float32", always_2d=True)
+            if wrap is not None:
+                blocks = wrap(blocks, -(-f.frames // block_frames))
+            for block in blocks:
                 peak = np.maximum(peak, np.abs(block).max(axis=0, initial=0.0))
                 total += np.square(block, dtype=np.float64).sum(axis=0)
                 n += block.shape[0]
