@@ -342,3 +342,48 @@ def test_hand_built_frame_with_a_wrong_crc_is_never_yielded():
     got = dec.feed(bad + good)
     assert [list(b.seq) for b in got.frames] == [[5]] and dec.crc_errors == 1
     assert dec.bytes_skipped == len(bad)
+
+
+_PIECE = st.one_of(
+    st.binary(max_size=200).map(lambda b: ("noise", b)),
+    st.tuples(st.integers(0, 0xFFFF), st.binary(max_size=100)).map(  # any channel count
+        lambda t: ("noise", FRAME_MAGIC + struct.pack("<H", t[0]) + t[1])),
+    st.tuples(st.integers(0, 0xFFFF), st.text(max_size=300)).map(  # any claimed length
+        lambda t: ("noise", b"EMAJ" + struct.pack("<H", t[0]) + t[1].encode())),
+    st.tuples(st.integers(1, 64), st.integers(0, 2**32 - 1)).map(lambda t: ("frame", t)),
+)
+
+
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(pieces=st.lists(_PIECE, max_size=25), chunk=st.sampled_from([1, 5, 100, 4096, 10**7]))
+def test_adversarial_streams_yield_only_sent_frames_with_bounded_buffers(pieces, chunk):
+    sent, raw = {}, b""
+    for kind, val in pieces:
+        if kind == "frame":
+            ch, seq = val
+            frame = spec_frame(seq, 0, seq * 7, [(float(seq % 1000), 1.0, 2.0, 3.0, 4.0, 5.0, 6.0)]
+                               * ch)
+            sent[(ch, seq)] = frame
+            raw += frame
+        else:
+            raw += val
+    # A bogus header holds back what follows until its claimed length has arrived (at
+    # most one record); bytes that cannot be JSON (NUL) end a bogus message at once.
+    raw += bytes(frame_size(64))
+    dec = Ema1Decoder()
+    got = []
+    for i in range(0, len(raw), chunk):
+        for block in dec.feed(raw[i : i + chunk]).frames:
+            got.append(block)
+        assert dec.pending <= 10 + MAX_MESSAGE  # at most one incomplete record
+    delivered = []
+    for block in got:
+        for k, s in enumerate((block.seq & 0xFFFFFFFF).tolist()):
+            # every frame yielded is byte for byte one that was sent whole
+            assert encode_frames(block[k : k + 1]) == sent[(block.n_channels, s)]
+            delivered.append((block.n_channels, s))
+    # ... and every frame sent whole comes through, whatever noise surrounds it
+    assert delivered == [val for kind, val in pieces if kind == "frame"]
+    assert dec.messages == 0
+    size = sum(frame_size(ch) for ch, _ in delivered)
+    assert dec.bytes_skipped + size + dec.pending == len(raw)
