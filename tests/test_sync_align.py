@@ -314,3 +314,64 @@ def test_one_pulse_in_a_file_assumes_nominal_rate_and_says_so():
     assert any("nominal rates" in n for n in q.notes)
     # 100 ppm assumed over the 2 s from the pulse to the far end: ~200 µs
     assert 100 < q.expected_max_us < 300 and np.isfinite(q.expected_rms_us)
+
+
+def _overflow_at(
+    tr: Trial, block: int, lost: int, blocks: list | None = None, truth: np.ndarray | None = None
+) -> tuple[list, np.ndarray]:
+    """Blocks with an overflow flagged at ``block`` that lost ``lost`` samples there,
+    and the frames' true positions in the stored (concatenated) audio."""
+    from emacap.model import AudioBlock
+
+    assert tr.blocks is not None
+    blocks = list(tr.blocks if blocks is None else blocks)
+    truth = tr.truth if truth is None else truth
+    b = blocks[block]
+    blocks[block] = AudioBlock(
+        b.first_sample + lost, b.samples[lost:], AUDIO_RATE, b.host_time_ns, overflow=True
+    )
+    cut = b.first_sample
+    return blocks, truth - lost * (tr.truth >= cut)
+
+
+def test_an_overflow_that_lost_nothing_does_not_split_the_pulse_fit():
+    # PortAudio flags overflows that dropped nothing (seen with JACK): the pulses show it
+    tr = make_trial(20.0, drift_ppm=90.0, host_jitter_s=0.002)
+    blocks, truth = _overflow_at(tr, 1000, 0)
+    r = synchronize(tr.frames, blocks, frame_rate_hz=RATE)
+    assert len(r.model.segments) == 1 and r.quality.flags == ["sync: pulses"]
+    assert any("lost no samples" in n for n in r.quality.notes)
+    assert np.abs(r.model.position(tr.frames.seq) - truth).max() < 0.5
+
+
+@pytest.mark.parametrize("lost", [1, 480])
+def test_an_overflow_that_lost_samples_splits_the_pulse_fit(lost):
+    tr = make_trial(20.0, drift_ppm=90.0, host_jitter_s=0.002)
+    blocks, truth = _overflow_at(tr, 1000, lost)
+    r = synchronize(tr.frames, blocks, frame_rate_hz=RATE)
+    assert len(r.model.segments) == 2 and r.quality.method == "pulses"
+    # away from the cut (which host time places to within its jitter) the map is exact
+    far = np.abs(tr.truth - 1000 * 480) > 0.01 * AUDIO_RATE
+    err = r.model.position(tr.frames.seq) - truth
+    assert np.abs(err[far]).max() < 0.5
+
+
+@pytest.mark.parametrize("lost", [0, 2])
+def test_overflows_around_a_stretch_without_pulses(lost):
+    # a stalled callback flags two overflows 80 ms apart, between two pulses (seen with
+    # JACK); pulses on both sides tell whether any sample was lost in between
+    tr = make_trial(20.0, drift_ppm=-60.0, host_jitter_s=0.002)
+    blocks, truth = _overflow_at(tr, 1020, lost)
+    blocks, truth = _overflow_at(tr, 1028, 0, blocks, truth)
+    r = synchronize(tr.frames, blocks, frame_rate_hz=RATE)
+    far = np.min(np.abs(tr.truth[:, None] - np.array([1020, 1028]) * 480), axis=1) > 480
+    err = r.model.position(tr.frames.seq) - truth
+    if lost:
+        # undecidable where in the pulse-free stretch: it stays split, mapped by host time
+        assert len(r.model.segments) == 3 and r.model.segments[1].method == "host-time"
+        pulsed = far & ((tr.truth < 1020 * 480) | (tr.truth > 1028 * 480))
+        assert np.abs(err[pulsed]).max() < 0.5
+    else:
+        assert len(r.model.segments) == 1 and r.quality.flags == ["sync: pulses"]
+        assert any("2 audio overflow(s) lost no samples" in n for n in r.quality.notes)
+        assert np.abs(err).max() < 0.5

@@ -15,7 +15,7 @@ Per clock segment (split where frames are flagged ``CLOCK_JUMP`` or
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -259,6 +259,7 @@ def synchronize(
         jumps = device_time_jumps(seq, frames.device_time_ns, frame_rate_hz)
         starts = sorted({*starts, *jumps})
     ranges = segment_ranges(seq, starts)
+    ema_starts = {lo for lo, _ in ranges}
     notes: list[str] = []
 
     # host time: coarse alignment and fallback, per segment (may split at overflows)
@@ -311,31 +312,38 @@ def synchronize(
     flagged = seq[(frames.flags & FrameFlag.SYNC) != 0]
     pulse_seqs = flagged if flagged.size else None
 
+    def match(lo: int, hi: int, guess: ClockSegment) -> PulseMatch | None:
+        if edges is None or not len(edges):
+            return None
+        return match_edges(
+            edges, guess, period, (lo, hi), pulse_seqs=pulse_seqs, audio_len=len(samples)
+        )
+
+    # host-time lines for the coarse guess only, of ranges merged across an overflow
+    guess_fits: dict[tuple[int, int], HostTimeFit] = {}
+    if edges is not None and len(edges) and len(ranges) > len(ema_starts):
+        n_split = len(ranges)
+        ranges, guess_fits = _merge_lossless_overflows(
+            ranges,
+            ema_starts,
+            host_fits,
+            lambda lo, hi, h: match(lo, hi, _coarse_guess(lo, hi, coarse, h, None, nominal_ratio)),
+            lambda m: _plausible(m, nominal_ratio, audio_rate_hz),
+        )
+        if len(ranges) < n_split:
+            notes.append(
+                f"{n_split - len(ranges)} audio overflow(s) lost no samples by the pulses: "
+                "not split there"
+            )
+
     segs: list[ClockSegment] = []
     quals: list[SegmentQuality] = []
     n_in_span = 0
     prev: ClockSegment | None = None
     for lo, hi in ranges:
         host = host_fits.get((lo, hi))
-        if coarse is not None:
-            guess = ClockSegment(
-                lo, hi, float(coarse.position(lo)), float(coarse.segments[0].ratio)
-            )
-        elif host is not None:
-            guess = host.segment
-        elif prev is not None:
-            guess = ClockSegment(
-                lo, hi, prev.end_position + (lo - prev.seq_end) * prev.ratio, prev.ratio
-            )
-        else:
-            guess = ClockSegment(lo, hi, 0.0, nominal_ratio, "nominal")
-        m = (
-            match_edges(
-                edges, guess, period, (lo, hi), pulse_seqs=pulse_seqs, audio_len=len(samples)
-            )
-            if edges is not None and len(edges)
-            else None
-        )
+        guess_host = host if host is not None else guess_fits.get((lo, hi))
+        m = match(lo, hi, _coarse_guess(lo, hi, coarse, guess_host, prev, nominal_ratio))
         if m is not None and not _plausible(m, nominal_ratio, audio_rate_hz):
             notes.append(
                 f"seq {lo}..{hi}: the edges on channel {sync_channel} do not line up with the "
@@ -408,6 +416,106 @@ def synchronize(
     )
     quality.flags = qa_flags(quals, pulse_count_mismatch=mismatch, channel_problem=channel_problem)
     return SyncResult(model, quality, edges)
+
+
+def _coarse_guess(
+    lo: int,
+    hi: int,
+    coarse: ClockModel | None,
+    host: HostTimeFit | None,
+    prev: ClockSegment | None,
+    nominal_ratio: float,
+) -> ClockSegment:
+    """The line that decides which edge is which pulse, for seq ``lo..hi``.
+
+    In order: the caller's ``coarse`` model, the host-time fit, the previous
+    segment carried on, or "audio sample 0 is the first frame".
+    """
+    if coarse is not None:
+        return ClockSegment(lo, hi, float(coarse.position(lo)), float(coarse.segments[0].ratio))
+    if host is not None:
+        return host.segment
+    if prev is not None:
+        return ClockSegment(
+            lo, hi, prev.end_position + (lo - prev.seq_end) * prev.ratio, prev.ratio
+        )
+    return ClockSegment(lo, hi, 0.0, nominal_ratio, "nominal")
+
+
+#: An overflow loses whole samples, so pulses that stay this close (samples) to one
+#: line across it show that it lost none ...
+_LOSSLESS_TOL = 0.25
+#: ... unless the edges themselves scatter more: then this many of their sigmas.
+_LOSSLESS_SIGMAS = 6.0
+
+
+def _edge_scatter(m: PulseMatch, res: np.ndarray) -> float:
+    """Robust sigma of the edges, samples, from successive residual differences.
+
+    A step (lost samples) changes one difference only, so it does not inflate this.
+    """
+    d = np.diff(res[np.argsort(m.seq)])
+    if d.size < 2:
+        return 0.0
+    return float(1.4826 * np.median(np.abs(d - np.median(d))) / np.sqrt(2.0))
+
+
+def _merge_lossless_overflows(
+    ranges: list[tuple[int, int]],
+    ema_starts: set[int],
+    host_fits: dict[tuple[int, int], HostTimeFit],
+    match: Callable[[int, int, HostTimeFit | None], PulseMatch | None],
+    plausible: Callable[[PulseMatch], bool],
+) -> tuple[list[tuple[int, int]], dict[tuple[int, int], HostTimeFit]]:
+    """Undo the splits at audio overflows that the pulses show lost no samples.
+
+    Host time must split at an overflow (the stored samples may have lost
+    time there), but PortAudio also flags overflows that dropped nothing (a
+    late callback). A run of ranges split by overflows (not by the EMA stream)
+    is merged when its first and last range each hold a matched pulse and one
+    line through all its pulses leaves none farther than
+    ``max(0.25 sample, 6 sigma)`` from it: a loss of one whole sample would
+    leave about half a sample. Ranges in between may hold no pulse: an
+    overflow never adds samples, so no net loss means none lost at any of them.
+
+    Returns the ranges and, for each merged range, the host-time fit of its
+    first part (for the coarse guess).
+    """
+    out: list[tuple[int, int]] = []
+    guess: dict[tuple[int, int], HostTimeFit] = {}
+    run: tuple[int, int] | None = None  # the range being grown
+    run_host: HostTimeFit | None = None
+    pending: list[tuple[int, int]] = []  # pulse-free ranges after it
+
+    def pulses_in(lo: int, hi: int, h: HostTimeFit | None) -> PulseMatch | None:
+        m = match(lo, hi, h)
+        return m if m is not None and len(m.seq) and plausible(m) else None
+
+    def lossless(m: PulseMatch | None) -> bool:
+        if m is None or m.fit is None:
+            return False
+        res = m.fit.residuals
+        tol = max(_LOSSLESS_TOL, _LOSSLESS_SIGMAS * _edge_scatter(m, res))
+        return bool(np.all(np.abs(res) <= tol))
+
+    for lo, hi in ranges:
+        host = host_fits.get((lo, hi))
+        if run is not None and lo not in ema_starts:
+            if pulses_in(lo, hi, host) is None:
+                pending.append((lo, hi))
+                continue
+            a, b = run
+            if pulses_in(a, b, run_host) is not None and lossless(pulses_in(a, hi, run_host)):
+                run, pending = (a, hi), []
+                if run_host is not None:
+                    guess[run] = run_host
+                continue
+        if run is not None:
+            out += [run, *pending]
+        run, run_host, pending = (lo, hi), host, []
+    if run is not None:
+        out += [run, *pending]
+    return out, {r: h for r, h in guess.items() if r in out}
 
 
 def _plausible(m: PulseMatch, nominal_ratio: float, audio_rate_hz: float) -> bool:
