@@ -19,7 +19,7 @@ import time
 import numpy as np
 import pytest
 
-from emacap.model import AudioBlock, FrameBlock
+from emacap.model import AudioBlock, FrameBlock, FrameFlag
 
 pytestmark = pytest.mark.skipif(
     not os.environ.get("EMACAP_JACK"),
@@ -116,6 +116,9 @@ def test_pulses_through_jack_and_tcp_match_ground_truth():
         blocks.append(blk)
     fb = FrameBlock.concat(frames)
     assert fb.seq[0] > 100 and len(fb) > 5 * 250
+    # the convention: over EMA1, exactly the frames with seq % P == 0 carry SYNC
+    flagged = fb.seq[(fb.flags & FrameFlag.SYNC) != 0]
+    np.testing.assert_array_equal(flagged, fb.seq[fb.seq % 250 == 0])
 
     result = synchronize(fb, blocks, frame_rate_hz=cfg.rate_hz, audio_rate_hz=RATE)
 
@@ -133,6 +136,7 @@ def test_pulses_through_jack_and_tcp_match_ground_truth():
         f"{np.abs(err).max():.4f} samples, drift {q.drift_ppm:+.3f} ppm, flags {q.flags}"
     )
     assert q.method == "pulses", q.notes
+    assert q.flags == ["sync: pulses"], q.notes
     assert q.pulses_used >= 5
     assert np.sqrt(np.mean(err**2)) <= 0.1 and np.abs(err).max() <= 0.5
     assert q.drift_ppm == pytest.approx(-150.0, abs=0.5)
