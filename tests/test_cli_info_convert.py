@@ -98,6 +98,23 @@ def test_info_session_folder(
     assert rep["trials"][0]["nan_percent"] == pytest.approx(20 / 13)  # one of 13 sensors in use
 
 
+def test_info_session_lists_every_trial_and_fails_for_an_unreadable_one(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    for i in (1, 2, 3):
+        write_pos(tmp_path / f"{i:04d}.pos", np.zeros((50, 4, 7), np.float32), 250)
+    cut = tmp_path / "0002.pos"
+    cut.write_bytes(cut.read_bytes()[:-10])
+    code, out, err = _run(capsys, "info", str(tmp_path))
+    assert code == 1 and "0001" in out and "0003" in out
+    assert f"0002  unreadable: {cut}: byte " in out
+    assert err == f"emacap info: error: {tmp_path}: 1 of 3 trials unreadable\n"
+    code, out, _ = _run(capsys, "info", "--json", str(tmp_path))
+    rep = json.loads(out)
+    assert code == 1 and rep["n_unreadable"] == 1 and rep["duration_s"] == pytest.approx(0.4)
+    assert "not a whole number" in rep["trials"][1]["error"]
+
+
 def test_info_bad_input_is_one_line(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     bad = tmp_path / "bad.pos"
     bad.write_bytes(AG501.read_bytes()[:-3])

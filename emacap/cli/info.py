@@ -316,16 +316,20 @@ def _amp_report(path: Path, base: dict[str, Any], layout: Any, lenient: bool) ->
 
 
 def _session_report(folder: Path, layout: Any, lenient: bool) -> dict[str, Any]:
-    from ..errors import FormatError
+    from ..errors import EmaError, FormatError
     from ..formats.trial import list_trials
     from .common import progress
 
     found = list_trials(folder)
     if not found:
         raise FormatError("no trials (NNNN.pos files) in this folder", folder)
-    trials = []
+    trials: list[dict[str, Any]] = []
     for t in progress(found, desc="trials"):
-        rep = _report(t, "pos", layout, lenient)
+        try:
+            rep = _report(t, "pos", layout, lenient)
+        except EmaError as e:  # one bad trial must not hide the others
+            trials.append({"trial": t.stem, "path": str(t), "error": str(e)})
+            continue
         # Dropout of the sensors in use: unused channels are NaN by design.
         used = [c for c in rep["channels"] if c["role"] != "unused"]
         nan = [c["nan_percent"] for c in used if c["nan_percent"] is not None]
@@ -346,7 +350,8 @@ def _session_report(folder: Path, layout: Any, lenient: bool) -> dict[str, Any]:
         "path": str(folder),
         "format": "session",
         "n_trials": len(trials),
-        "duration_s": sum(t["duration_s"] for t in trials),
+        "n_unreadable": sum("error" in t for t in trials),
+        "duration_s": sum(t.get("duration_s", 0.0) for t in trials),
         "trials": trials,
     }
 
@@ -376,9 +381,11 @@ def _text(rep: dict[str, Any]) -> str:
         rows = [
             [t["trial"], f"{t['n_channels']}", f"{t['rate_hz']:g}", f"{t['n_samples']}",
              f"{t['duration_s']:.3f}", _f(t["audio_duration_s"], ".3f"), _f(t["nan_percent"])]
+            if "error" not in t else [t["trial"], *["-"] * 6]
             for t in rep["trials"]
         ]  # fmt: skip
         out += _table(rows, ["trial", "ch", "Hz", "samples", "seconds", "audio s", "NaN%"])
+        out += [f"{t['trial']}  unreadable: {t['error']}" for t in rep["trials"] if "error" in t]
         return "\n".join(out)
     version = f" {rep['version']}" if "version" in rep else ""
     out.append(f"format    {rep['format']}{version}")
@@ -442,4 +449,8 @@ def run(args: argparse.Namespace) -> int:
         print_json(rep)
     else:
         print(_text(rep))
+    if rep.get("n_unreadable"):
+        from ..errors import FormatError
+
+        raise FormatError(f"{rep['n_unreadable']} of {rep['n_trials']} trials unreadable", path)
     return 0
