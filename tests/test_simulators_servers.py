@@ -97,7 +97,10 @@ def test_make_server_parses_urls():
     assert usb.url == "usb://1209:00ff"
     pty = make_server("pty:///tmp/ttyEMA", s)
     assert isinstance(pty, PtyServer) and pty.url == "serial:///tmp/ttyEMA"
-    with pytest.raises(UsageError, match="expected tcp://127.0.0.1:7501, pty, pty://LINK or usb"):
+    wave = make_server("ndiwave://127.0.0.1:0", s)
+    assert wave.url.startswith("ndiwave://127.0.0.1:") and wave.port > 0
+    wave.stop()
+    with pytest.raises(UsageError, match="expected tcp://127.0.0.1:7501, pty, pty://LINK, usb or"):
         make_server("udp://x", s)
 
 
@@ -191,3 +194,20 @@ def test_serve_pty_link_in_a_missing_folder_is_one_line(tmp_path, capsys):
     err = capsys.readouterr().err
     assert rc == 2 and err.count("\n") == 1 and "Traceback" not in err
     assert f"--serve pty://{link}: cannot make the link" in err
+
+
+def test_simulated_wave_carries_the_wire_faults_over():
+    wave = make_server("ndiwave://127.0.0.1:0", sim(corrupt_byte_rate=2e-4, disconnect_every_s=0.5))
+    assert wave.faults.disconnect_after == 125 and wave.faults.outage_s > 0
+    with wave, open_device(wave.url) as dev:
+        blocks = []
+        end = time.monotonic() + 1.5
+        while time.monotonic() < end:
+            b = dev.read(0.2)
+            if b is not None:
+                blocks.append(b)
+    fb = FrameBlock.concat(blocks)
+    st = dev.stats
+    assert st.reconnects >= 1 and wave.connections >= 2
+    assert st.crc_errors + st.bytes_skipped > 0  # damaged frames were found and dropped
+    assert st.gaps >= 1 and st.frames + st.frames_lost == fb.seq[-1] - fb.seq[0] + 1

@@ -29,6 +29,8 @@ from dataclasses import dataclass
 from typing import Any
 from xml.sax.saxutils import escape
 
+import numpy as np
+
 from ..devices.rtc3d import (
     PacketType,
     Rtc3dDecoder,
@@ -39,6 +41,7 @@ from ..devices.rtc3d import (
 )
 from ..errors import UsageError
 from ..model import FrameBlock
+from .faults import corrupt_bytes
 
 __all__ = ["Rtc3dFaults", "Rtc3dServer", "parameters_xml"]
 
@@ -66,6 +69,12 @@ class Rtc3dFaults:
     outage_s:
         After such a close, accept no connection for this many seconds (the
         frame counter keeps running, so the reconnecting client sees a gap).
+    corrupt_byte_rate:
+        Per byte of streamed data frames, the chance of a flip, insertion or
+        deletion (:func:`emacap.simulators.faults.corrupt_bytes`); handshake
+        answers are sent intact.
+    seed:
+        Seeds the corruption.
     """
 
     legacy_layout: bool = False
@@ -74,6 +83,8 @@ class Rtc3dFaults:
     drop_every: int = 0
     disconnect_after: int = 0
     outage_s: float = 0.0
+    corrupt_byte_rate: float = 0.0
+    seed: int = 0
 
 
 def parameters_xml(sensor_names: Sequence[str], rate_hz: float) -> str:
@@ -134,7 +145,12 @@ class Rtc3dServer:
         self._first: FrameBlock | None = source(1)
         self.sensor_names = list(sensor_names or
                                  [f"Ch{i + 1}" for i in range(self._first.n_channels)])
-        self._listener = socket.create_server((host, port))
+        try:
+            self._listener = socket.create_server((host, port))
+        except OSError as e:
+            raise UsageError(f"--serve ndiwave://{host}:{port}: cannot listen: "
+                             f"{e.strerror or e}") from None
+        self._rng = np.random.default_rng([self.faults.seed, 0x3D])
         self._listener.settimeout(0.1)
         self.host, self.port = self._listener.getsockname()[:2]
         self._stop = threading.Event()
@@ -266,7 +282,7 @@ class Rtc3dServer:
                 if f.drop_every and sent_here and sent_here % f.drop_every == 0:
                     self._skipped += 1
                 out += self._next_frame_bytes()
-                conn.sendall(out)
+                conn.sendall(corrupt_bytes(out, f.corrupt_byte_rate, self._rng))
                 sent_here += 1
                 self.frames_sent += 1
                 self._last_sent = time.monotonic()

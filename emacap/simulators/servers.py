@@ -11,8 +11,9 @@ inserts or deletes bytes on the wire; ``disconnect_every_s`` drops the
 connection that often (TCP: the socket is closed; USB: the device detaches for
 a moment; a pty cannot be unplugged, so there it stops sending for a moment).
 
-Use :func:`serve` from the command line (``emacap simulate --serve URL``), or a
-server class from code::
+Use :func:`serve` from the command line (``emacap simulate --serve URL``; it
+also serves a simulated NDI Wave on ``ndiwave://HOST:PORT``, see
+:func:`wave_server`), or a server class from code::
 
     with TcpServer(simulator, port=0) as server:
         dev = open_device(server.url)
@@ -32,13 +33,16 @@ import tty
 from abc import ABC, abstractmethod
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any, Protocol
+from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
 
 from ..devices.ema1 import TCP_PORT, CommandReader, encode_frames, encode_message
 from ..errors import UsageError
 from ..model import FrameBlock, SensorLayout
+
+if TYPE_CHECKING:
+    from .rtc3d_server import Rtc3dServer
 
 __all__ = ["Ema1Responder", "Ema1Server", "TcpServer", "PtyServer", "UsbServer", "serve"]
 
@@ -510,12 +514,16 @@ class UsbServer(Ema1Server):
 
 
 # --- command line ------------------------------------------------------------------
-def make_server(url: str, simulator: Simulator) -> Ema1Server:
-    """The server for ``--serve URL``: ``tcp://HOST:PORT``, ``pty[://LINK]`` or ``usb[://VID:PID]``.
+def make_server(url: str, simulator: Simulator) -> Ema1Server | Rtc3dServer:
+    """The server for ``--serve URL``: ``tcp://HOST:PORT``, ``pty[://LINK]``,
+    ``usb[://VID:PID]`` (all ``EMA1``) or ``ndiwave://HOST:PORT`` (a simulated
+    NDI Wave, RTC3D; see :func:`wave_server`).
 
     ``pty:///tmp/ttyEMA`` also keeps a symlink at ``/tmp/ttyEMA`` to the pty
     (see :class:`PtyServer`).
     """
+    if url.startswith("ndiwave://"):
+        return wave_server(url, simulator)
     if url == "pty" or url.startswith("pty://"):
         return PtyServer(simulator, link=url[len("pty://"):] or None)
     if url == "usb" or url.startswith("usb://"):
@@ -528,7 +536,34 @@ def make_server(url: str, simulator: Simulator) -> Ema1Server:
 
         u = parse_device_url(url)
         return TcpServer(simulator, u.host or "127.0.0.1", TCP_PORT if u.port is None else u.port)
-    raise UsageError(f"--serve {url!r}: expected tcp://127.0.0.1:{TCP_PORT}, pty, pty://LINK or usb")
+    raise UsageError(f"--serve {url!r}: expected tcp://127.0.0.1:{TCP_PORT}, pty, pty://LINK, usb "
+                     "or ndiwave://127.0.0.1:3030")
+
+
+def wave_server(url: str, simulator: Simulator) -> Rtc3dServer:
+    """A simulated NDI Wave real-time server streaming ``simulator`` on ``ndiwave://HOST:PORT``.
+
+    The simulator's wire faults carry over: ``disconnect_every_s`` closes the
+    connection that often (and refuses connections for 0.3 s), and
+    ``corrupt_byte_rate`` corrupts the streamed data frames.
+    """
+    from ..devices.ndiwave import DEFAULT_PORT
+    from ..devices.registry import parse_device_url
+    from .rtc3d_server import Rtc3dFaults, Rtc3dServer
+
+    u = parse_device_url(url)
+    config = getattr(simulator, "config", None)
+    faults = getattr(config, "faults", None)
+    every = getattr(faults, "disconnect_every_s", None)
+    wave_faults = Rtc3dFaults(
+        disconnect_after=max(1, round(every * simulator.rate_hz)) if every else 0,
+        outage_s=_OUTAGE_S if every else 0.0,
+        corrupt_byte_rate=float(getattr(faults, "corrupt_byte_rate", 0.0) or 0.0),
+        seed=int(getattr(config, "seed", 0)),
+    )
+    return Rtc3dServer(simulator.next_frames, rate_hz=simulator.rate_hz,
+                       sensor_names=simulator.layout.names, host=u.host or "127.0.0.1",
+                       port=DEFAULT_PORT if u.port is None else u.port, faults=wave_faults)
 
 
 def serve(url: str, simulator: Simulator, args: Any = None) -> int:
@@ -540,9 +575,10 @@ def serve(url: str, simulator: Simulator, args: Any = None) -> int:
     """
     seconds = getattr(args, "seconds", None)
     server = make_server(url, simulator)
+    protocol = "EMA1" if isinstance(server, Ema1Server) else "RTC3D (simulated NDI Wave)"
     with server:
-        print(f"serving EMA1 ({simulator.layout.n_channels} channels, {simulator.rate_hz:g} Hz) "
-              f"on {server.url}", flush=True)
+        print(f"serving {protocol} ({simulator.layout.n_channels} channels, "
+              f"{simulator.rate_hz:g} Hz) on {server.url}", flush=True)
         if isinstance(server, PtyServer):
             print(f"open {server.path}  (emacap capture --device {server.url} ...)", flush=True)
         deadline = None if seconds is None else time.monotonic() + float(seconds)
@@ -554,10 +590,14 @@ def serve(url: str, simulator: Simulator, args: Any = None) -> int:
                     time.sleep(0.1 if deadline is None else min(0.1, deadline - time.monotonic()))
         except KeyboardInterrupt:
             pass
-    s = server.stats
-    print(f"served {s.frames_sent} frames ({s.bytes_sent} bytes, {s.bytes_dropped} dropped) "
-          f"over {s.connections} connection(s), {s.drops} dropped by fault injection",
-          file=sys.stderr)
+    if isinstance(server, Ema1Server):
+        s = server.stats
+        print(f"served {s.frames_sent} frames ({s.bytes_sent} bytes, {s.bytes_dropped} dropped) "
+              f"over {s.connections} connection(s), {s.drops} dropped by fault injection",
+              file=sys.stderr)
+    else:
+        print(f"served {server.frames_sent} frames over {server.connections} connection(s)",
+              file=sys.stderr)
     return 0
 
 
