@@ -369,6 +369,8 @@ def test_overflows_around_a_stretch_without_pulses(lost):
     if lost:
         # undecidable where in the pulse-free stretch: it stays split, mapped by host time
         assert len(r.model.segments) == 3 and r.model.segments[1].method == "host-time"
+        # no edge in that stretch is not a channel that fails to line up
+        assert not any("line up" in n for n in r.quality.notes), r.quality.notes
         pulsed = far & ((tr.truth < 1020 * 480) | (tr.truth > 1028 * 480))
         assert np.abs(err[pulsed]).max() < 0.5
     else:

@@ -344,7 +344,9 @@ def synchronize(
         host = host_fits.get((lo, hi))
         guess_host = host if host is not None else guess_fits.get((lo, hi))
         m = match(lo, hi, _coarse_guess(lo, hi, coarse, guess_host, prev, nominal_ratio))
-        if m is not None and not _plausible(m, nominal_ratio, audio_rate_hz):
+        # a range without any edge has nothing to judge (its missing pulses still count)
+        edgeless = m is not None and not len(m.seq) + m.n_unmatched + m.n_duplicate
+        if m is not None and not edgeless and not _plausible(m, nominal_ratio, audio_rate_hz):
             notes.append(
                 f"seq {lo}..{hi}: the edges on channel {sync_channel} do not line up with the "
                 "pulse frames (is --sync-channel the sync channel, is --pulse-period right?)"
