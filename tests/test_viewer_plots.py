@@ -59,7 +59,8 @@ def _suptitle(fig) -> str:  # noqa: ANN001
 def _check_png(path: Path, size_in: tuple[float, float], dpi: int = DPI) -> np.ndarray:
     img = imread(str(path))
     h, w = img.shape[:2]
-    assert (w, h) == (round(size_in[0] * dpi), round(size_in[1] * dpi))
+    # Agg truncates figsize × dpi to whole pixels
+    assert abs(w - size_in[0] * dpi) < 1 and abs(h - size_in[1] * dpi) < 1, (w, h)
     rgb = img[:, :, :3]
     assert rgb.std() > 0.05, "blank image"
     return rgb
@@ -235,3 +236,39 @@ def test_spectrogram_finds_a_tone_and_bounds_its_columns() -> None:
     assert times[0] >= 0 and times[-1] <= 30.0
     with pytest.raises(UsageError, match="too short"):
         spectrogram_db(x[:10], sr)
+
+
+def test_png_palette_keeps_the_picture(tmp_path: Path) -> None:
+    """The 256-colour PNG differs from the true-colour render by little more than rounding."""
+    from PIL import Image
+
+    from emacap.viewer._figure import render_rgb
+
+    rec = read_recording(MVIEW)
+    # two identical figures: drawing one twice moves constrained layout by a pixel here and there
+    rgb = render_rgb(trial_figure(rec, sensors=[2, 3]), DPI).astype(np.int16)
+    with Image.open(save_png(trial_figure(rec, sensors=[2, 3]), tmp_path / "p.png", dpi=DPI)) as im:
+        assert im.mode == "P"
+        assert im.info.get("Software") == "emacap"
+        back = np.asarray(im.convert("RGB"), np.int16)
+    assert back.shape == rgb.shape
+    err = np.abs(back - rgb).max(axis=2)
+    assert err.mean() < 0.5 and np.percentile(err, 99.9) < 32
+    white = (rgb == 255).all(axis=2)
+    assert (back[white] == 255).all()  # the background stays exactly white
+
+
+def test_lost_frames_break_the_lines_and_are_shaded() -> None:
+    rec = read_recording(MVIEW)
+    keep = np.ones(len(rec.frames), bool)
+    keep[100:120] = False  # 0.2 s of frames never arrived: seq jumps from 99 to 120
+    rec.frames = rec.frames[np.flatnonzero(keep)]
+    assert rec.frames.gaps().tolist() == [100]
+    fig = trial_figure(rec, sensors=[2])
+    strip = next(ax for ax in fig.get_axes() if ax.get_ylabel() == "TT")
+    x = strip.get_lines()[0].get_xdata()
+    assert np.isnan(x).sum() == 1  # one break, at the gap
+    fills = [c for c in strip.collections if isinstance(c, PolyCollection)]
+    assert len(fills) == 1  # the grey lost-frames span (no NaN dropouts in this file)
+    (x0, _), (x1, _) = fills[0].get_paths()[0].get_extents().get_points()
+    assert x0 < 1.20 and x1 > 1.19 and x1 - x0 < 0.05  # it sits at the gap, t = 1.20 s

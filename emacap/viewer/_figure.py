@@ -138,8 +138,37 @@ def check_png_path(path: PathLike) -> Path:
     return p
 
 
+def render_rgb(fig: Figure, dpi: int = DEFAULT_DPI) -> np.ndarray:
+    """Draw ``fig`` at ``dpi`` on its Agg canvas.
+
+    One draw pass computes the constrained layout and paints; for a fresh
+    figure the pixels are those ``savefig`` writes, which paints twice (a dry
+    run for the layout, then the image). The figure's own dpi is left as it was.
+
+    Returns
+    -------
+    (h, w, 3) uint8
+        The image, ``w × h ≈ figsize × dpi`` pixels (truncated, as Agg does).
+    """
+    canvas = fig.canvas if isinstance(fig.canvas, FigureCanvasAgg) else FigureCanvasAgg(fig)
+    old = fig.dpi
+    try:
+        fig.set_dpi(dpi)
+        with style():
+            canvas.draw()
+        return np.asarray(canvas.buffer_rgba())[:, :, :3].copy()
+    finally:
+        fig.set_dpi(old)
+
+
 def save_png(fig: Figure, path: PathLike, dpi: int = DEFAULT_DPI) -> Path:
     """Write ``fig`` as a PNG atomically: a reader never sees half an image.
+
+    The image is stored with a palette of at most 256 colours (median cut, no
+    dithering): a line plot has fewer distinct colours than that apart from
+    anti-aliasing shades, and the file is 3–4 times smaller than true colour
+    (a full trial figure ~125 kB instead of ~380 kB), small enough to mail or
+    commit.
 
     Parameters
     ----------
@@ -154,8 +183,15 @@ def save_png(fig: Figure, path: PathLike, dpi: int = DEFAULT_DPI) -> Path:
     Path
         The written file.
     """
+    from PIL import Image, PngImagePlugin  # matplotlib depends on Pillow
+
     p = check_png_path(path)
     check_dpi(dpi)
-    with style(), atomic_output(p) as f:
-        fig.savefig(f, format="png", dpi=dpi, metadata={"Software": "emacap"})
+    img = Image.fromarray(render_rgb(fig, dpi)).quantize(
+        256, method=Image.Quantize.MEDIANCUT, dither=Image.Dither.NONE
+    )
+    info = PngImagePlugin.PngInfo()
+    info.add_text("Software", "emacap")
+    with atomic_output(p) as f:
+        img.save(f, format="PNG", optimize=True, pnginfo=info, dpi=(dpi, dpi))
     return p

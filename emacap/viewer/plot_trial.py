@@ -270,6 +270,7 @@ def _draw_strips(
             ax.yaxis.set_major_locator(MaxNLocator(3))
             if lost.all():
                 ax.text(0.5, 0.5, "not tracked", transform=ax.transAxes, ha="center", va="center")
+                ax.set_yticks([])
         axes_x[row].set_ylabel(label, rotation=0, ha="right", va="center", labelpad=8)
 
 
