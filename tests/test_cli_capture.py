@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 
 import numpy as np
 import pytest
@@ -101,7 +102,7 @@ def test_devices_lists_every_section_and_never_crashes(capsys):
         assert "error" in section or "devices" in section or "ports" in section
     assert main(["devices"]) == 0
     text = capsys.readouterr().out
-    assert "audio devices" in text and "serial ports:" in text and "USB devices" in text
+    assert "audio devices" in text and "serial ports" in text and "USB devices" in text
 
 
 def test_usb_listing_finds_the_simulated_device():
@@ -152,3 +153,23 @@ def test_capture_v003_names_the_sensors_and_the_device(tmp_path, capsys):
     names = SimConfig(seed=2).layout.names
     assert fields["ChannelNames"] == ",".join(names) and fields["Device"] == "emacap-sim SIM-0002"
     assert fields["Generator"].startswith("emacap ")
+
+
+def test_devices_shows_the_usb_vid_pid_of_serial_ports(monkeypatch, capsys):
+    # No USB-serial adapter exists here: pyserial's enumeration is the one thing faked.
+    from serial.tools import list_ports, list_ports_common
+
+    adapter = list_ports_common.ListPortInfo("/dev/ttyUSB0", skip_link_detection=True)
+    adapter.vid, adapter.pid, adapter.serial_number = 0x0403, 0x6001, "FT1234"
+    adapter.description = "FT232R USB UART"
+    plain = list_ports_common.ListPortInfo("/dev/ttyS0", skip_link_detection=True)
+    monkeypatch.setattr(list_ports, "comports", lambda: [plain, adapter])
+    assert main(["devices", "--json"]) == 0
+    ports = json.loads(capsys.readouterr().out)["serial"]["ports"]
+    assert ports[1] == {"device": "/dev/ttyUSB0", "url": "serial:///dev/ttyUSB0",
+                        "usb": "0403:6001", "serial_number": "FT1234",
+                        "description": "FT232R USB UART"}
+    assert ports[0]["usb"] is None
+    assert main(["devices"]) == 0
+    text = capsys.readouterr().out
+    assert re.search(r"serial:///dev/ttyUSB0 +0403:6001 +FT232R USB UART, serial FT1234\n", text)

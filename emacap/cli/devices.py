@@ -93,12 +93,17 @@ def run(args: argparse.Namespace) -> int:
         return 0
     _print_section("audio devices (* = default input; --audio takes the index or name)",
                    listing["audio"], "devices", _audio_line)
-    _print_section("serial ports", listing["serial"], "ports",
-                   lambda p: f"{p['url']:<28} {p['usb'] or '-':<10} {p['description'] or ''}")
+    _print_section("serial ports (URL, USB VID:PID, description)", listing["serial"], "ports",
+                   _serial_line)
     _print_section(f"USB devices (vendor {listing['usb'].get('vendor_id', '1209')})",
                    listing["usb"], "devices",
                    lambda d: f"{d['url']:<36} {d['product'] or ''}")
     return 0
+
+
+def _serial_line(p: dict[str, Any]) -> str:
+    serial = f", serial {p['serial_number']}" if p.get("serial_number") else ""
+    return f"{p['url']:<28} {p['usb'] or '-':<10} {p['description'] or ''}{serial}"
 
 
 def _audio_line(d: dict[str, Any]) -> str:
