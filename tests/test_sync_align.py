@@ -377,3 +377,17 @@ def test_overflows_around_a_stretch_without_pulses(lost):
         assert len(r.model.segments) == 1 and r.quality.flags == ["sync: pulses"]
         assert any("2 audio overflow(s) lost no samples" in n for n in r.quality.notes)
         assert np.abs(err).max() < 0.5
+
+
+def test_host_time_across_a_stall_keeps_the_sound_cards_rate():
+    # without pulses, 80 ms of audio between two overflows has 8 stamps of 2 ms jitter:
+    # alone they would give a rate off by percent; the longest piece's rate serves all
+    tr = make_trial(20.0, drift_ppm=-60.0, host_jitter_s=0.002)
+    blocks, truth = _overflow_at(tr, 1020, 0)
+    blocks, truth = _overflow_at(tr, 1028, 0, blocks, truth)
+    r = synchronize(tr.frames, blocks, frame_rate_hz=RATE, sync_channel=None)
+    q = r.quality
+    assert len(q.segments) == 3 and "drift>500ppm" not in q.flags
+    assert all(abs(s.drift_ppm + 60.0) < 50 for s in q.segments)
+    err_s = (r.model.position(tr.frames.seq) - truth) / AUDIO_RATE
+    assert np.sqrt(np.mean(err_s**2)) < 1e-3

@@ -12,7 +12,7 @@ from hypothesis import strategies as st
 from emacap.errors import FormatError, SyncError
 from emacap.model import FrameFlag
 from emacap.sync.clock import ClockModel, ClockSegment, segment_ranges, split_points
-from emacap.sync.robust import huber_line
+from emacap.sync.robust import huber_line, huber_offset
 
 
 def two_segments() -> ClockModel:
@@ -127,3 +127,18 @@ def test_huber_line_ignores_gross_outliers():
     assert f.sigma == pytest.approx(0.01, rel=0.3)
     with pytest.raises(SyncError, match="two distinct"):
         huber_line(np.ones(5), np.arange(5.0))
+
+
+def test_huber_offset_keeps_the_given_slope_and_ignores_outliers():
+    rng = np.random.default_rng(4)
+    x = np.arange(400.0)
+    long = huber_line(x, 2.0 + 0.25 * x + rng.normal(0, 0.01, 400))
+    xs = np.arange(1000.0, 1006.0)
+    ys = -3.0 + 0.25 * xs + rng.normal(0, 0.01, 6)
+    ys[2] += 40.0  # a stalled stamp
+    f = huber_offset(xs, ys, long)
+    assert f.slope == long.slope and f.se_slope == long.se_slope
+    assert f(1003.0) == pytest.approx(-3.0 + 0.25 * 1003, abs=0.03)
+    assert f.inliers.tolist() == [True, True, False, True, True, True]
+    one = huber_offset(xs[:1], ys[:1], long)
+    assert one.sigma == long.sigma and one(1000.0) == pytest.approx(ys[0])

@@ -3,7 +3,8 @@
 Each stream's counter (EMA ``seq``; the audio sample count at the end of each
 captured block) is regressed against the host's reception time, robustly and
 piecewise between breaks, like pyxdf's jitter removal (``_jitter_removal``: a
-least-squares line of time stamps against sample index per segment). The two
+least-squares line of time stamps against sample index per segment). The audio
+pieces between overflows share one rate, fitted on the longest of them. The two
 lines are then composed: seq → host time → audio sample.
 
 What this cannot see: a *constant* difference between the two streams'
@@ -23,7 +24,7 @@ import numpy as np
 from ..errors import SyncError
 from ..model import AudioBlock, FrameBlock
 from .clock import ClockSegment
-from .robust import LineFit, huber_line
+from .robust import LineFit, huber_line, huber_offset
 
 __all__ = ["HostStamps", "HostTimeFit", "fit_host_time", "dejitter_ns"]
 
@@ -89,9 +90,14 @@ class HostStamps:
         return [slice(a, b) for a, b in pairwise(bounds) if b - a >= 2]
 
 
-def _fit(counter: np.ndarray, host_ns: np.ndarray, t0_ns: int) -> LineFit:
+def _fit(
+    counter: np.ndarray, host_ns: np.ndarray, t0_ns: int, like: LineFit | None = None
+) -> LineFit:
+    """Host time (s from ``t0_ns``) against the counter; with ``like``, only its offset."""
     # host time relative to t0 keeps float64 resolution at a few ns
     t = (host_ns - t0_ns).astype(np.float64) * _NS
+    if like is not None:
+        return huber_offset(counter, t, like, min_scale=1e-7)
     return huber_line(counter, t, min_scale=1e-7)
 
 
@@ -165,9 +171,17 @@ def fit_host_time(
         raise SyncError(f"host time: fewer than 2 stamped frames in seq {lo}..{hi}")
     t0 = int(frames.host_ns[0])
     ff = _fit(frames.counter, frames.host_ns, t0)
-    pieces = [(sl, _fit(audio.counter[sl], audio.host_ns[sl], t0)) for sl in audio.pieces()]
-    if not pieces:
+    slices = audio.pieces()
+    if not slices:
         raise SyncError("host time: fewer than 2 stamped audio blocks")
+    # an overflow loses samples, not the sound card's rate: the longest piece gives the
+    # rate of all, so a piece of a few blocks between two overflows gets a sane line
+    longest = max(slices, key=lambda sl: sl.stop - sl.start)
+    rate = _fit(audio.counter[longest], audio.host_ns[longest], t0)
+    pieces = [
+        (sl, rate if sl == longest else _fit(audio.counter[sl], audio.host_ns[sl], t0, rate))
+        for sl in slices
+    ]
     # a piece owns the stored samples after the previous piece's last stamp; the host
     # time of its first sample, by its own line, is where it takes over
     starts_t = [float(af(audio.counter[sl.start - 1])) if sl.start else 0.0 for sl, af in pieces]

@@ -15,7 +15,7 @@ import numpy as np
 
 from ..errors import SyncError
 
-__all__ = ["LineFit", "huber_line"]
+__all__ = ["LineFit", "huber_line", "huber_offset"]
 
 #: Huber's tuning constant: 95 % efficiency on Gaussian noise.
 HUBER_K = 1.345
@@ -142,4 +142,63 @@ def huber_line(
         sigma=sigma,
         se_intercept=sigma / np.sqrt(n),
         se_slope=sigma / np.sqrt(sxx) if sxx > 0 else float("inf"),
+    )
+
+
+def huber_offset(
+    x: np.ndarray, y: np.ndarray, like: LineFit, *, min_scale: float = 0.0, max_iter: int = 50
+) -> LineFit:
+    """Fit ``y = a + b x`` robustly with the slope ``b`` of ``like``: the intercept only.
+
+    For pieces of one clock that share its rate but not its origin (audio
+    stored around an overflow): a short piece alone would give a poor slope.
+
+    Parameters
+    ----------
+    x, y : (n,) array_like
+        Abscissae and ordinates (``n >= 1``).
+    like : LineFit
+        The fit whose slope (and slope error) is taken.
+    min_scale, max_iter
+        As for :func:`huber_line`.
+
+    Returns
+    -------
+    LineFit
+        ``slope`` and ``se_slope`` of ``like``; intercept at the median ``x``.
+    """
+    x = np.asarray(x, dtype=np.float64)
+    y = np.asarray(y, dtype=np.float64)
+    if x.shape != y.shape or x.ndim != 1 or len(x) < 1:
+        raise SyncError(f"offset fit: shapes {x.shape} and {y.shape} unusable")
+    x0 = float(np.median(x))
+    z = y - like.slope * (x - x0)
+    loc = float(np.median(z))
+    scale = min_scale
+    for _ in range(max_iter):
+        r = z - loc
+        scale = max(1.4826 * float(np.median(np.abs(r))), min_scale, 1e-300)
+        u = np.abs(r) / (HUBER_K * scale)
+        w = np.where(u <= 1.0, 1.0, 1.0 / np.maximum(u, 1e-300))
+        new = float((w * z).sum() / w.sum())
+        done = abs(new - loc) <= 1e-12 * max(abs(loc), 1.0)
+        loc = new
+        if done:
+            break
+    inl = np.abs(z - loc) <= REJECT_SIGMAS * scale
+    loc = float(z[inl].mean())
+    r = z - loc
+    n = int(inl.sum())
+    s = float(np.sqrt((r[inl] ** 2).sum() / (n - 1))) if n > 1 else 0.0
+    # one stamp says nothing about its own scatter: take the clock's from `like`
+    sigma = max(s if n > 2 else like.sigma, min_scale)
+    return LineFit(
+        slope=like.slope,
+        intercept=loc,
+        x_ref=x0,
+        residuals=r,
+        inliers=inl,
+        sigma=sigma,
+        se_intercept=sigma / np.sqrt(n),
+        se_slope=like.se_slope,
     )
