@@ -71,3 +71,28 @@ def test_options_keyword_then_url_then_default():
     dev.options = {"rate": "fast"}
     with pytest.raises(UsageError, match="option rate='fast'"):
         dev._option("rate", 1.0, float)
+
+
+def test_entry_point_plugins_add_backends(tmp_path, monkeypatch):
+    # A real (if tiny) installed distribution: dist-info with an entry point, on sys.path.
+    (tmp_path / "emacap_plugin_demo.py").write_text(
+        "import numpy as np\n"
+        "from emacap.devices import Device\n"
+        "from emacap.model import FrameBlock\n"
+        "class DemoDevice(Device):\n"
+        "    def _open(self):\n"
+        "        self._info.n_channels, self._info.rate_hz = 1, 100.0\n"
+        "    def _close(self):\n"
+        "        pass\n"
+        "    def _read_internal(self, timeout):\n"
+        "        return FrameBlock.from_pos_array(np.zeros((2, 1, 7), np.float32))\n"
+    )
+    info = tmp_path / "emacap_plugin_demo-0.1.dist-info"
+    info.mkdir()
+    (info / "METADATA").write_text("Metadata-Version: 2.1\nName: emacap-plugin-demo\nVersion: 0.1\n")
+    (info / "entry_points.txt").write_text("[emacap.devices]\ndemo = emacap_plugin_demo:DemoDevice\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    with open_device("demo://anything") as dev:
+        assert type(dev).__name__ == "DemoDevice" and len(dev.read(0.1)) == 2
+    with pytest.raises(UsageError, match=r"known: .*demo"):
+        backend_class("nope")
