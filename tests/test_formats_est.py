@@ -149,3 +149,28 @@ def test_write_read_round_trip(
     np.testing.assert_array_equal(back.breaks, track.breaks)
     np.testing.assert_allclose(back.times, track.times, rtol=1e-6)
     assert back.channel_names == track.channel_names and back.fields["name"] == "x y"
+
+
+def test_ascii_is_written_in_blocks_with_a_progress_hook(tmp_path: Path, monkeypatch) -> None:
+    from emacap.formats import est
+
+    monkeypatch.setattr(est, "ASCII_BLOCK", 3)  # 10 frames: blocks of 3, 3, 3, 1
+    rng = np.random.default_rng(4)
+    values = rng.normal(0, 50, (10, 4)).astype(np.float32)
+    values[2, 1] = np.nan
+    track = EstTrack(np.arange(10) * 0.004 + 0.004, values, np.arange(10) == 5, list("ABCD"), {})
+    calls: list[int] = []
+
+    def wrap(starts, total):
+        calls.append(total)
+        for s in starts:
+            calls.append(s)
+            yield s
+
+    write_est(tmp_path / "b.est", track, wrap=wrap)
+    assert calls == [4, 0, 3, 6, 9]
+    back = read_est(tmp_path / "b.est")
+    np.testing.assert_array_equal(back.values, values)
+    np.testing.assert_array_equal(back.breaks, track.breaks)
+    body = (tmp_path / "b.est").read_bytes().split(b"EST_Header_End\n")[1].decode()
+    assert body.splitlines()[0] == "0.004000\t1 \t" + " ".join(f"{v:.9g}" for v in values[0])

@@ -53,15 +53,22 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError(f"OUT: {dst} exists (use --force to overwrite)")
     if not dst.parent.is_dir():
         raise UsageError(f"OUT: folder {dst.parent} does not exist")
-    from .common import busy, print_json, warnings_as_lines
+    from .common import busy, print_json, progress, warnings_as_lines
 
     with warnings_as_lines(NAME):
         rec = read_recording(src, layout=layout_option(args.layout), lenient=args.lenient)
     wav = dst.with_suffix(".wav")
     if dst.suffix.lower() == ".pos" and rec.audio is not None and wav.exists() and not args.force:
         raise UsageError(f"OUT: {wav} exists and would get the audio (use --force to overwrite)")
-    with busy(f"writing {dst.name}"):
-        written = write_recording(dst, rec, version=args.version, est_binary=args.est_binary)
+
+    def wrap(blocks: Any, total: int) -> Any:
+        return progress(blocks, total=total, desc=f"writing {dst.name}")
+
+    ascii_est = RECORDING_SUFFIXES[dst.suffix.lower()] == "est" and not args.est_binary
+    with busy(f"writing {dst.name}", enabled=not ascii_est):  # ascii EST has its own bar
+        written = write_recording(
+            dst, rec, version=args.version, est_binary=args.est_binary, wrap=wrap
+        )
     if args.json:
         print_json(
             {

@@ -8,6 +8,7 @@ file's magic bytes and extension; the per-format modules hold the details
 from __future__ import annotations
 
 import os
+from collections.abc import Callable, Iterable
 from pathlib import Path
 from typing import Union
 
@@ -159,6 +160,7 @@ def write_recording(
     *,
     version: str | None = None,
     est_binary: bool = False,
+    wrap: Callable[[Iterable[int], int], Iterable[int]] | None = None,
 ) -> list[Path]:
     """Write a :class:`~emacap.model.Recording` in the format its extension names.
 
@@ -172,6 +174,9 @@ def write_recording(
         V002/V003, else V002. Header lines of a ``.pos`` source are kept.
     est_binary:
         EST only: write binary float32 instead of ascii.
+    wrap:
+        EST ascii only (the one slow writer): wraps its loop over blocks, see
+        :func:`~emacap.formats.est.write_est`.
 
     Returns
     -------
@@ -193,7 +198,7 @@ def write_recording(
         write_mview(p, recording)
         return [p]
     if kind == "est":
-        write_est(p, recording_to_track(recording), binary=est_binary)
+        write_est(p, recording_to_track(recording), binary=est_binary, wrap=wrap)
         return [p]
     src_version = recording.metadata.get("pos_version")
     ver = version or (src_version if src_version in ("V002", "V003") else "V002")

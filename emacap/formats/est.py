@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import os
 import re
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Union
@@ -199,18 +200,31 @@ def _ascii_table(path: Path, blob: bytes, at: int, n: int, cols: int) -> np.ndar
     return out
 
 
-def _fmt(values: np.ndarray) -> str:
-    return " ".join(f"{v:.9g}" for v in values)
+ASCII_BLOCK = 8192  # frames formatted per write (and per progress step)
+
+
+def _ascii_rows(times: np.ndarray, flags: np.ndarray, values: np.ndarray) -> str:
+    """``time<TAB>flag <TAB>v v v …`` lines: times to 1 µs, values to 9 significant digits."""
+    row = "%.6f\t%d \t" + " ".join(["%.9g"] * values.shape[1]) + "\n"
+    table = np.column_stack([times, flags, values.astype(np.float64)])
+    return "".join(row % tuple(r) for r in table.tolist())
 
 
 def write_est(
-    path: PathLike, track: EstTrack, *, binary: bool = False, byte_order: str = "01"
+    path: PathLike,
+    track: EstTrack,
+    *,
+    binary: bool = False,
+    byte_order: str = "01",
+    wrap: Callable[[Iterable[int], int], Iterable[int]] | None = None,
 ) -> None:
     """Write an EST track atomically, ascii (default) or binary float32.
 
     ``byte_order`` (binary only): ``"01"`` little-endian, ``"10"`` big-endian.
     Header lines in ``track.fields`` other than the ones this writer sets are
-    kept, in order.
+    kept, in order. ``wrap(starts, n_blocks)``, if given, wraps the loop over
+    :data:`ASCII_BLOCK`-frame blocks of an ascii track (a progress bar: an hour
+    of 16 sensors is ~1.2 GB of text).
     """
     if byte_order not in ("01", "10"):
         raise UsageError(f"byte_order: {byte_order!r}, expected '01' or '10'")
@@ -235,8 +249,12 @@ def write_est(
             table = np.column_stack([track.times, flags, track.values])
             f.write(table.astype("<f4" if byte_order == "01" else ">f4").tobytes())
         else:
-            for t, b, row in zip(track.times, flags, track.values, strict=True):
-                f.write(f"{t:.6f}\t{int(b)} \t{_fmt(row)}\n".encode())
+            starts: Iterable[int] = range(0, n, ASCII_BLOCK)
+            if wrap is not None:
+                starts = wrap(starts, -(-n // ASCII_BLOCK))
+            for i in starts:
+                end = i + ASCII_BLOCK
+                f.write(_ascii_rows(track.times[i:end], flags[i:end], track.values[i:end]).encode())
 
 
 def _sensor_groups(track: EstTrack, source: str | None) -> tuple[list[str], np.ndarray]:
