@@ -173,3 +173,17 @@ def test_devices_shows_the_usb_vid_pid_of_serial_ports(monkeypatch, capsys):
     assert main(["devices"]) == 0
     text = capsys.readouterr().out
     assert re.search(r"serial:///dev/ttyUSB0 +0403:6001 +FT232R USB UART, serial FT1234\n", text)
+
+
+def test_capture_that_loses_its_device_reports_what_it_got_then_fails(tmp_path, capsys):
+    out = tmp_path / "lost.pos"
+    config = SimConfig(seed=2, keep_truth=False, faults=FaultConfig(disconnect_every_s=0.3))
+    with TcpServer(EmaSimulator(config), port=0) as server:
+        rc = main(["capture", "--device", server.url + "?reconnect=0", "--seconds", "5",
+                   "--out", str(out), "--json"])
+    captured = capsys.readouterr()
+    assert rc == 1 and captured.err.count("\n") == 1 and "connection lost" in captured.err
+    summary = json.loads(captured.out)
+    assert "connection lost" in summary["error"] and summary["samples"] > 0
+    assert summary["stats"]["frames"] == summary["samples"]
+    assert read_pos(out).n_samples == summary["samples"]  # what came before is on disk

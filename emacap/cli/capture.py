@@ -14,7 +14,7 @@ from __future__ import annotations
 import argparse
 import sys
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -64,6 +64,8 @@ class CaptureResult:
     seconds: float = 0.0
     interrupted: bool = False
     ended: bool = False  #: a finite source (replay) ran out first
+    #: the device error that stopped the capture early (reported, then raised)
+    failure: Exception | None = field(default=None, repr=False)
 
 
 def _check_args(args: argparse.Namespace) -> None:
@@ -121,6 +123,8 @@ def run(args: argparse.Namespace) -> int:
                 with WavWriter(args.wav, 48000, args.audio_channels) as wav, audio:
                     _record(dev, pos, audio, wav, args, result)
     _report(args, dev, result)
+    if result.failure is not None:
+        raise result.failure  # after the report: what was recorded up to it is on disk
     return 130 if result.interrupted else 0
 
 
@@ -138,7 +142,7 @@ def _header_extras(args: argparse.Namespace, info: Any) -> dict[str, str] | None
 def _record(dev: Any, pos: Any, audio: Any, wav: Any, args: argparse.Namespace,
             result: CaptureResult) -> None:
     """The capture loop: frames to ``pos`` (gaps filled with NaN), audio to ``wav``."""
-    from ..errors import DeviceTimeoutError
+    from ..errors import DeviceError, DeviceTimeoutError
     from .common import progress
 
     start = time.monotonic()
@@ -170,6 +174,8 @@ def _record(dev: Any, pos: Any, audio: Any, wav: Any, args: argparse.Namespace,
             pos.flush()
     except KeyboardInterrupt:
         result.interrupted = True
+    except DeviceError as e:  # a lost link that did not come back, a silent device
+        result.failure = e
     if audio is not None:
         _drain_audio(audio, wav, result)
     result.seconds = time.monotonic() - start
@@ -220,6 +226,7 @@ def _report(args: argparse.Namespace, dev: Any, result: CaptureResult) -> None:
         "first_seq": result.first_seq,
         "seconds": round(result.seconds, 3),
         "interrupted": result.interrupted,
+        "error": None if result.failure is None else str(result.failure),
         "source_ended": result.ended,
         "stats": stats,
     }
