@@ -50,6 +50,15 @@ def session(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return out
 
 
+def _small_figure():  # noqa: ANN202
+    """A one-line figure, for tests of the file handling rather than the drawing."""
+    from emacap.viewer._figure import new_figure
+
+    fig = new_figure((4.0, 3.0))
+    fig.add_subplot().plot([0, 1], [1, 0])
+    return fig
+
+
 def _suptitle(fig) -> str:  # noqa: ANN001
     # Figure.get_suptitle is matplotlib >= 3.8; the dependency allows 3.7
     get = getattr(fig, "get_suptitle", None)
@@ -191,7 +200,7 @@ def test_save_png_is_atomic(tmp_path: Path) -> None:
 
     target = tmp_path / "keep.png"
     target.write_bytes(b"old image")
-    fig = trial_figure(read_recording(MVIEW), sensors=[0])
+    fig = _small_figure()
     fig.add_artist(Broken())
     with pytest.raises(RuntimeError, match="injected"):
         save_png(fig, target, dpi=DPI)
@@ -201,9 +210,8 @@ def test_save_png_is_atomic(tmp_path: Path) -> None:
 
 @pytest.mark.parametrize(("name", "match"), [("x.jpg", "PNG"), ("missing/x.png", "does not exist")])
 def test_save_png_checks_the_path(tmp_path: Path, name: str, match: str) -> None:
-    fig = trial_figure(read_recording(MVIEW), sensors=[0])
     with pytest.raises(UsageError, match=match):
-        save_png(fig, tmp_path / name)
+        save_png(_small_figure(), tmp_path / name)
 
 
 @settings(max_examples=60, deadline=None)
@@ -245,9 +253,10 @@ def test_png_palette_keeps_the_picture(tmp_path: Path) -> None:
     from emacap.viewer._figure import render_rgb
 
     rec = read_recording(MVIEW)
+    rec.audio = None  # strips and midsagittal view only: a quicker figure
     # two identical figures: drawing one twice moves constrained layout by a pixel here and there
-    rgb = render_rgb(trial_figure(rec, sensors=[2, 3]), DPI).astype(np.int16)
-    with Image.open(save_png(trial_figure(rec, sensors=[2, 3]), tmp_path / "p.png", dpi=DPI)) as im:
+    rgb = render_rgb(trial_figure(rec, sensors=[2]), DPI).astype(np.int16)
+    with Image.open(save_png(trial_figure(rec, sensors=[2]), tmp_path / "p.png", dpi=DPI)) as im:
         assert im.mode == "P"
         assert im.info.get("Software") == "emacap"
         back = np.asarray(im.convert("RGB"), np.int16)
