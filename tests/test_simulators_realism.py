@@ -63,3 +63,27 @@ def test_tongue_coarticulates_across_bilabials(seed: int) -> None:
     assert 0.2 < np.median(covered[moving]) < 0.8
     # Without coarticulation the tongue would sit still (~0) or jump ahead (~1).
     assert np.mean((covered[moving] > 0.05) & (covered[moving] < 0.95)) > 0.7
+
+
+def _octave_levels(x: np.ndarray, rate_hz: float) -> np.ndarray:
+    """Long-term average spectrum in octave bands from 125 Hz to 16 kHz, dB re the loudest."""
+    from scipy.signal import welch
+
+    f, p = welch(x, rate_hz, nperseg=2048)
+    lows = 125.0 * 2.0 ** np.arange(7)
+    db = np.array([10 * np.log10(p[(f >= lo) & (f < 2 * lo)].mean()) for lo in lows])
+    return db - db.max()
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_speech_spectrum_matches_real_speech(data_dir, seed: int) -> None:
+    """The simulated speech's long-term spectrum against F01's recorded audio (44.1 kHz)."""
+    from emacap.formats.mview import read_mview
+    from emacap.simulators import EmaSimulator
+
+    real = read_mview(data_dir / "mview" / "F01_B01_S01_R01_N.mat")
+    assert real.audio is not None and real.audio_rate_hz
+    ref = _octave_levels(real.audio[:, 0].astype(np.float64), real.audio_rate_hz)
+    sim = EmaSimulator(SimConfig(seed=seed)).next_audio(20 * 48000).samples[:, 0]
+    got = _octave_levels(sim.astype(np.float64), 48000.0)
+    assert np.abs(got - ref).max() < 8.0, np.round(got - ref, 1)
