@@ -202,11 +202,9 @@ def check_only_touched_lost(fb, raw, positions, kinds, values, chunk):
     bad = corrupt(raw, positions, kinds, values)
     chunks = [bad[i : i + chunk] for i in range(0, len(bad), chunk)]
     dec, got, _ = decode_all(chunks)
+    # An insertion at a frame boundary (before the frame's first byte) counts as touching
+    # that frame only: the frame before it ends intact and must come through.
     touched = touched_frames(positions, size)
-    # An insertion at a frame boundary sits between two frames: count both as touched.
-    touched |= {
-        int(p) // size - 1 for p, k in zip(positions, kinds, strict=True) if k == 1 and p % size == 0
-    }
     got_seq = set() if got is None else set(got.seq.tolist())
     # Every decoded frame is exactly the original frame with that seq.
     if got is not None:
