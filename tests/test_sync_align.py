@@ -6,7 +6,7 @@ import json
 
 import numpy as np
 import pytest
-from test_sync_synth import AUDIO_RATE, RATE, Trial, make_trial
+from test_sync_synth import AUDIO_RATE, RATE, Trial, delay_pulses, make_trial
 
 from emacap.errors import FormatError, SyncError, UsageError
 from emacap.model import FrameBlock, FrameFlag, Recording, SensorLayout
@@ -36,6 +36,10 @@ def test_pulses_give_sample_accurate_alignment(drift, polarity):
     assert q.residual_rms_us is not None and q.residual_rms_us < 5
     assert 0 < q.expected_rms_us < 1
     assert r.edges is not None and r.edges.polarity == polarity
+    # the pulses the fit used, for plots: every second's frame, all within a few µs
+    assert r.pulses is not None and r.pulses.used.all()
+    np.testing.assert_array_equal(r.pulses.seq, np.arange(40) * 250)
+    assert np.abs(r.pulses.residual_us(r.model)).max() < 10
 
 
 def _results_of_every_method() -> list[SyncResult]:
@@ -207,14 +211,12 @@ def test_jittery_edges_raise_the_residual_flag():
     tr = make_trial(20.0)
     # shift every other pulse 0.15 ms late (a flaky trigger)
     rng = np.random.default_rng(0)
-    x = tr.audio[:, 1].copy()
-    for k in range(0, 20, 2):
-        p = int(tr.truth[k * 250])
-        d = 7 + int(rng.integers(0, 2))
-        x[p - 30 + d : p + 100 + d] = tr.audio[p - 30 : p + 100, 1]
-    tr.audio[:, 1] = x
+    delay_pulses(tr, {k * 250: 7 + int(rng.integers(0, 2)) for k in range(0, 20, 2)})
     r = run(tr)
     assert "residual>0.1ms" in r.quality.flags
+    assert r.pulses is not None
+    res = r.pulses.residual_us(r.model)
+    assert np.abs(res[r.pulses.used]).max() == pytest.approx(r.quality.residual_max_us)
 
 
 def test_sync_flags_that_disagree_with_the_period_are_a_mismatch():
@@ -391,3 +393,15 @@ def test_host_time_across_a_stall_keeps_the_sound_cards_rate():
     assert all(abs(s.drift_ppm + 60.0) < 50 for s in q.segments)
     err_s = (r.model.position(tr.frames.seq) - truth) / AUDIO_RATE
     assert np.sqrt(np.mean(err_s**2)) < 1e-3
+
+
+def test_an_outlying_edge_is_rejected_and_marked_unused():
+    tr = make_trial(12.0, drift_ppm=40.0)
+    delay_pulses(tr, {1000: 20})  # 0.42 ms late
+    r = run(tr)
+    q = r.quality
+    assert q.pulses_used == 11 and q.pulses_rejected == 1 and q.flags == ["sync: pulses"]
+    assert r.pulses is not None
+    assert r.pulses.seq[~r.pulses.used].tolist() == [1000]
+    assert r.pulses.residual_us(r.model)[~r.pulses.used] == pytest.approx([20 / 0.048], rel=0.01)
+    assert np.abs(err_samples(tr, r.model)).max() < 0.1

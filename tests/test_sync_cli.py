@@ -6,7 +6,7 @@ import json
 
 import numpy as np
 import pytest
-from test_sync_synth import AUDIO_RATE, RATE, make_trial
+from test_sync_synth import AUDIO_RATE, RATE, delay_pulses, make_trial
 
 from emacap.cli.main import main
 from emacap.formats import write_pos, write_wav
@@ -140,3 +140,18 @@ def test_clipped_channel_in_a_file_is_a_one_line_error(trial_files, capsys):
     err = capsys.readouterr().err
     assert "sync channel is clipped" in err and "no host time" in err
     assert len(err.strip().splitlines()) == 1 and "Traceback" not in err
+
+
+def test_check_names_outlying_edges_and_lists_pulses_in_json(tmp_path, capsys):
+    tr = make_trial(12.0)
+    delay_pulses(tr, {1000: 20})  # 0.42 ms late
+    pos, wav = tmp_path / "o.pos", tmp_path / "o.wav"
+    write_pos(pos, tr.frames, RATE)
+    write_wav(wav, tr.audio, AUDIO_RATE, subtype="PCM_24")
+    assert main(["sync", "check", "--pos", str(pos), "--wav", str(wav)]) == 0
+    assert "outliers        seq 1000 (+41" in capsys.readouterr().out
+    assert main(["sync", "check", "--pos", str(pos), "--wav", str(wav), "--json"]) == 0
+    pulses = json.loads(capsys.readouterr().out)["pulses"]
+    assert pulses["seq"] == [k * 250 for k in range(12)]
+    assert [k for k, u in zip(pulses["seq"], pulses["used"], strict=True) if not u] == [1000]
+    assert pulses["residual_us"][4] == pytest.approx(20 / 0.048, rel=0.01)

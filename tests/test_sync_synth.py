@@ -154,6 +154,19 @@ def make_trial(
     return Trial(frames, audio, blocks, truth)
 
 
+def delay_pulses(tr: Trial, frames: dict[int, int]) -> None:
+    """Move the pulse of each frame ``k`` (a pulse frame) ``frames[k]`` samples late, in place.
+
+    The samples around the edge are copied later; those they leave behind keep
+    the resting level, so the pulse keeps its shape (a flaky trigger).
+    """
+    x = tr.audio[:, 1].copy()
+    for k, d in frames.items():
+        p = int(tr.truth[k])
+        x[p - 30 + d : p + 100 + d] = tr.audio[p - 30 : p + 100, 1]
+    tr.audio[:, 1] = x
+
+
 # --- the generator's own checks -------------------------------------------------
 
 

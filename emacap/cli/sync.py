@@ -95,7 +95,19 @@ def _check(args: argparse.Namespace) -> int:
         coarse=coarse,
     )
     if args.json:
-        print_json({"pos": str(args.pos), "wav": str(args.wav), **result.to_dict()})
+        pulses = result.pulses
+        per_pulse = (
+            None
+            if pulses is None
+            else {
+                "seq": pulses.seq,
+                "residual_us": pulses.residual_us(result.model),
+                "used": pulses.used,
+            }
+        )
+        print_json(
+            {"pos": str(args.pos), "wav": str(args.wav), **result.to_dict(), "pulses": per_pulse}
+        )
     else:
         print(_report(args.pos, args.wav, result))
     return 1 if args.strict and not result.quality.ok else 0
@@ -124,6 +136,12 @@ def _report(pos: str, wav: str, result: Any) -> str:
                 f"  segment         seq {s.seq_start}..{s.seq_end}: {s.method}, "
                 f"{s.drift_ppm:+.3f} ppm"
             )
+    p = result.pulses
+    if p is not None and not p.used.all():
+        res = p.residual_us(m)[~p.used]
+        out = [f"seq {k} ({r:+.1f} µs)" for k, r in zip(p.seq[~p.used], res, strict=True)]
+        more = f", and {len(out) - 5} more" if len(out) > 5 else ""
+        lines.append(f"  outliers        {', '.join(out[:5])}{more}")
     lines.append(f"  flags           {', '.join(q.flags)}")
     lines += [f"  note            {n}" for n in q.notes]
     return "\n".join(lines)

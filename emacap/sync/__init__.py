@@ -11,7 +11,13 @@
 The sync-pulse convention is in ``docs/sync.md``.
 """
 
-from .align import SyncResult, sync_channel_samples, synchronize, synchronize_recording
+from .align import (
+    MatchedPulses,
+    SyncResult,
+    sync_channel_samples,
+    synchronize,
+    synchronize_recording,
+)
 from .clock import ClockModel, ClockSegment
 from .hosttime import HostStamps, dejitter_ns
 from .pulses import EdgeSet, SyncChannelError, detect_edges
@@ -23,6 +29,7 @@ __all__ = [
     "ClockSegment",
     "EdgeSet",
     "HostStamps",
+    "MatchedPulses",
     "SyncChannelError",
     "SyncQuality",
     "SyncResult",

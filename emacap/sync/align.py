@@ -27,7 +27,13 @@ from .hosttime import HostStamps, HostTimeFit, fit_host_time
 from .pulses import EdgeSet, PulseMatch, SyncChannelError, detect_edges, match_edges
 from .quality import SegmentQuality, SyncQuality, qa_flags
 
-__all__ = ["SyncResult", "synchronize", "synchronize_recording", "sync_channel_samples"]
+__all__ = [
+    "MatchedPulses",
+    "SyncResult",
+    "synchronize",
+    "synchronize_recording",
+    "sync_channel_samples",
+]
 
 #: Frame flags that start a new clock segment by default.
 DEFAULT_SPLIT = FrameFlag.CLOCK_JUMP | FrameFlag.GAP_BEFORE
@@ -43,6 +49,29 @@ _MIN_ON_LINE = 0.5
 
 
 @dataclass(frozen=True)
+class MatchedPulses:
+    """The edges the fit paired with pulse frames, in seq order.
+
+    Attributes
+    ----------
+    seq : (m,) int64
+        Pulse frame of each edge.
+    position : (m,) float64
+        The edge's sub-sample audio position, samples.
+    used : (m,) bool
+        In the fit; ``False``: rejected as an outlier.
+    """
+
+    seq: np.ndarray
+    position: np.ndarray
+    used: np.ndarray
+
+    def residual_us(self, model: ClockModel) -> np.ndarray:
+        """Edge position minus the model's position of its frame, (m,) float64 µs."""
+        return (self.position - model.position(self.seq)) / model.audio_rate_hz * 1e6
+
+
+@dataclass(frozen=True)
 class SyncResult:
     """The fitted model, its quality and the edges it came from.
 
@@ -52,11 +81,15 @@ class SyncResult:
     quality : SyncQuality
     edges : EdgeSet or None
         ``None`` when the sync channel was missing or unusable.
+    pulses : MatchedPulses or None
+        The edges the pulse segments were fitted to (``None`` when read back
+        from metadata, which does not store them).
     """
 
     model: ClockModel
     quality: SyncQuality
     edges: EdgeSet | None
+    pulses: MatchedPulses | None = None
 
     def to_dict(self) -> dict:
         """``{"model": ..., "quality": ...}``, for ``Recording.metadata["sync"]``."""
@@ -339,6 +372,7 @@ def synchronize(
     segs: list[ClockSegment] = []
     quals: list[SegmentQuality] = []
     n_in_span = 0
+    matched: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
     prev: ClockSegment | None = None
     for lo, hi in ranges:
         host = host_fits.get((lo, hi))
@@ -383,6 +417,14 @@ def synchronize(
             q.pulses_missing = max(m.n_expected - len(m.seq), 0)
             q.pulses_outside = m.n_outside
             n_in_span += len(m.seq) + m.n_unmatched + m.n_duplicate
+            if edges is not None and len(m.seq):
+                matched.append(
+                    (
+                        m.seq,
+                        edges.positions[m.edge_index],
+                        m.fit.inliers if m.fit is not None else np.ones(len(m.seq), bool),
+                    )
+                )
         segs.append(seg)
         quals.append(q)
         prev = seg
@@ -417,7 +459,12 @@ def synchronize(
         segments=quals,
     )
     quality.flags = qa_flags(quals, pulse_count_mismatch=mismatch, channel_problem=channel_problem)
-    return SyncResult(model, quality, edges)
+    pulses = (
+        MatchedPulses(*(np.concatenate(parts) for parts in zip(*matched, strict=True)))
+        if matched
+        else None
+    )
+    return SyncResult(model, quality, edges, pulses)
 
 
 def _coarse_guess(
