@@ -112,3 +112,11 @@ def test_bad_replay_urls(tmp_path):
     assert replay_path("replay:///abs/My%20Trial.pos") == "/abs/My Trial.pos"
     assert math.isinf(Replayer(Recording(SensorLayout.generic(1), FrameBlock.empty(1), 250),
                                speed=math.inf).speed)
+
+
+def test_bad_keyword_options_name_the_option(trial):
+    path = trial[0]
+    with pytest.raises(UsageError, match="option block='abc'"):
+        open_device(f"replay://{path}", block="abc")
+    with pytest.raises(UsageError, match="option speed='slow'"):
+        open_device(f"replay://{path}", speed="slow")

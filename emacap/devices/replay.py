@@ -27,7 +27,6 @@ from ..errors import UsageError
 from ..model import AudioBlock, FrameBlock
 from ..simulators.replay import Replayer, load_recording
 from .base import Device
-from .registry import parse_device_url
 
 __all__ = ["ReplayDevice", "replay_path"]
 
@@ -59,12 +58,11 @@ class ReplayDevice(Device):
     def __init__(self, url: str, **options: Any) -> None:
         super().__init__(url, **options)
         self.path = replay_path(url)
-        parsed = parse_device_url(url)
-        self._speed = _speed(options.get("speed", parsed.query.get("speed", "1")), url)
-        block = options.get("block", parsed.option("block", None, int))
-        if block is not None and int(block) < 1:
+        self._speed = _speed(self._option("speed", "1", str), url)
+        block = self._option("block", None, int)
+        if block is not None and block < 1:
             raise UsageError(f"{url}: option block={block} must be ≥ 1")
-        self._block = None if block is None else int(block)
+        self._block: int | None = block
         self.replayer: Replayer | None = None
 
     def _open(self) -> None:
