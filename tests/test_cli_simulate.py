@@ -125,6 +125,14 @@ def test_layout_the_simulator_cannot_place(tmp_path, capsys) -> None:
     assert "--layout" in err and "'Nose2'" in err
 
 
+def test_out_must_be_a_folder(tmp_path, capsys) -> None:
+    (tmp_path / "f").write_text("")
+    assert main(["simulate", "--out", str(tmp_path / "f"), "--seconds", "0.2"]) == 2
+    assert capsys.readouterr().err == (
+        f"emacap simulate: error: --out: {tmp_path / 'f'} is a file, not a session folder\n"
+    )
+
+
 def test_out_is_required(capsys) -> None:
     assert main(["simulate"]) == 2
     assert "--out" in capsys.readouterr().err

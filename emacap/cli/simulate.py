@@ -235,6 +235,8 @@ def write_session(
     from ..simulators import simulate_trial
     from .common import progress_amount, to_jsonable
 
+    if out.exists() and not out.is_dir():
+        raise UsageError(f"--out: {out} is a file, not a session folder")
     out.mkdir(parents=True, exist_ok=True)
     stems = [f"{i + 1:04d}" for i in range(trials)]
     existing = [s for s in stems if (out / f"{s}.pos").exists()]
