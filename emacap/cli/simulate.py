@@ -51,7 +51,8 @@ def register(subparsers: Any) -> None:
     out.add_argument(
         "--serve",
         metavar="URL",
-        help="serve live frames instead: tcp://HOST:PORT, pty or usb (EMA1 protocol)",
+        help="serve live frames instead: tcp://HOST:PORT, pty, pty://LINK or usb (EMA1 "
+        "protocol), or ndiwave://HOST:PORT (a simulated NDI Wave)",
     )
 
     sim = p.add_argument_group("simulated device")
