@@ -113,6 +113,8 @@ def test_info_session_lists_every_trial_and_fails_for_an_unreadable_one(
     rep = json.loads(out)
     assert code == 1 and rep["n_unreadable"] == 1 and rep["duration_s"] == pytest.approx(0.4)
     assert "not a whole number" in rep["trials"][1]["error"]
+    code, out, err = _run(capsys, "info", "--layout", "medina2022", str(tmp_path))
+    assert code == 2 and out == "" and "--layout: 'medina2022' has 16 channels" in err
 
 
 def test_info_bad_input_is_one_line(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:

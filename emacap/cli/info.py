@@ -316,7 +316,7 @@ def _amp_report(path: Path, base: dict[str, Any], layout: Any, lenient: bool) ->
 
 
 def _session_report(folder: Path, layout: Any, lenient: bool) -> dict[str, Any]:
-    from ..errors import EmaError, FormatError
+    from ..errors import FormatError
     from ..formats.trial import list_trials
     from .common import progress
 
@@ -327,7 +327,7 @@ def _session_report(folder: Path, layout: Any, lenient: bool) -> dict[str, Any]:
     for t in progress(found, desc="trials"):
         try:
             rep = _report(t, "pos", layout, lenient)
-        except EmaError as e:  # one bad trial must not hide the others
+        except FormatError as e:  # one bad file must not hide the others (a bad option does)
             trials.append({"trial": t.stem, "path": str(t), "error": str(e)})
             continue
         # Dropout of the sensors in use: unused channels are NaN by design.
