@@ -6,8 +6,15 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from hypothesis.extra import numpy as hnp
 
-from emacap.calibration.filters import FilterSettings, fill_short_gaps, finite_runs, lowpass
+from emacap.calibration.filters import (
+    FilterSettings,
+    fill_short_gaps,
+    finite_runs,
+    lowpass,
+    tracked,
+)
 from emacap.errors import UsageError
 
 RATE = 250.0
@@ -133,3 +140,20 @@ def test_fill_short_gaps_fills_only_interior_short_holes(missing: list[bool], ma
         assert filled[a:b].all() == expect and filled[a:b].any() == expect
         if expect:
             assert np.allclose(out[a:b, 0], np.arange(a, b))  # a spline through a line is a line
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    hnp.arrays(
+        np.float32,
+        st.tuples(st.integers(0, 20), st.integers(1, 4), st.just(3)),
+        elements=st.one_of(
+            st.floats(width=32),  # NaN, ±inf and huge finite values whose sum overflows
+            st.sampled_from([3e38, -3e38, np.inf, -np.inf, np.nan]),
+        ),
+    )
+)
+def test_tracked_is_all_coordinates_finite(pos: np.ndarray) -> None:
+    want = np.isfinite(pos).all(axis=2)
+    np.testing.assert_array_equal(tracked(pos), want)
+    np.testing.assert_array_equal(tracked(pos[:, ::-1]), want[:, ::-1])  # strided views too

@@ -19,7 +19,7 @@ from scipy.signal import butter, sosfiltfilt
 
 from ..errors import UsageError
 
-__all__ = ["FilterSettings", "lowpass", "fill_short_gaps", "finite_runs"]
+__all__ = ["FilterSettings", "lowpass", "fill_short_gaps", "finite_runs", "tracked"]
 
 
 @dataclass(frozen=True)
@@ -56,6 +56,22 @@ class FilterSettings:
     def none(cls) -> FilterSettings:
         """No filtering at all (gaps are not filled either)."""
         return cls(articulator_cutoff_hz=None, reference_cutoff_hz=None, max_gap_s=0.0)
+
+
+def tracked(positions: np.ndarray) -> np.ndarray:
+    """(n, ch) bool: x, y and z all finite, for (n, ch, 3) positions.
+
+    The same as ``np.isfinite(positions).all(axis=2)``, several times faster: a
+    sum of the three coordinates is finite exactly when all three are, unless
+    huge finite values overflow, and those rows are checked one by one.
+    """
+    p = np.asarray(positions)
+    with np.errstate(over="ignore", invalid="ignore"):
+        ok = np.isfinite(p[..., 0] + p[..., 1] + p[..., 2])
+    doubt = ~ok
+    if doubt.any():
+        ok[doubt] = np.isfinite(p[doubt]).all(axis=-1)
+    return ok
 
 
 def finite_runs(mask: np.ndarray) -> np.ndarray:
@@ -134,9 +150,15 @@ def _design(rate_hz: float, cutoff_hz: float, order: int) -> np.ndarray:
     return np.asarray(butter(order, cutoff_hz, btype="low", fs=rate_hz, output="sos"))
 
 
-def _filter_runs(x: np.ndarray, sos: np.ndarray, pad: int) -> np.ndarray:
-    """sosfiltfilt over each finite run of rows of ``x`` (n, m), in place."""
-    ok = np.isfinite(x).all(axis=1)
+def _filter_runs(
+    x: np.ndarray, sos: np.ndarray, pad: int, ok: np.ndarray | None = None
+) -> np.ndarray:
+    """sosfiltfilt over each finite run of rows of ``x`` (n, m), in place.
+
+    ``ok`` (n,) bool: the rows known to be finite (default: checked here).
+    """
+    if ok is None:
+        ok = np.isfinite(x).all(axis=1)
     for a, b in finite_runs(ok):
         if b - a < 2:
             continue  # a lone sample has no spectrum to filter
@@ -185,16 +207,21 @@ def lowpass(
     interp = np.zeros((n, ch), bool)
     if n == 0:
         return pos.astype(np.float32), interp
-    valid = np.isfinite(pos).all(axis=2)
+    valid = tracked(pos)
     complete = valid.all(axis=0)
     out = np.empty((n, ch, 3), np.float32)
     # scipy's default edge padding (3·(2·sections+1) samples) is far shorter than a
     # low cut-off's impulse response; three periods of the cut-off keep the ends clean.
     pad = max(3 * (2 * len(sos) + 1), int(3 * rate_hz / cutoff_hz))
     if complete.any():
-        # The usual case: no holes. One call over all complete channels at once.
-        flat = pos[:, complete].reshape(n, -1).astype(np.float64)
-        out[:, complete] = _filter_runs(flat, sos, pad).reshape(n, -1, 3)
+        # The usual case: no holes. One call over all complete channels at once
+        # (without a masked copy in and out when that is every channel).
+        whole = bool(complete.all())
+        flat = (pos if whole else pos[:, complete]).reshape(n, -1).astype(np.float64)
+        filt = _filter_runs(flat, sos, pad, np.ones(n, bool)).reshape(n, -1, 3)
+        if whole:
+            return filt.astype(np.float32), interp
+        out[:, complete] = filt
     max_gap = int(round(max_gap_s * rate_hz))
     for c in np.flatnonzero(~complete):
         filled, rows = fill_short_gaps(pos[:, c], max_gap)

@@ -812,7 +812,9 @@ def _lowpass_channels(
     """Low-pass ``pos[:, chans]`` in place; returns the (n,) rows with filled-in samples."""
     if cutoff is None or not chans:
         return np.zeros(len(pos), bool)
-    filt, interp = lowpass(pos[:, chans], rate_hz, cutoff, order=fs.order, max_gap_s=fs.max_gap_s)
+    # np.take keeps frames outermost; pos[:, chans] would lay the copy out channel-major.
+    sel = np.take(pos, chans, axis=1)
+    filt, interp = lowpass(sel, rate_hz, cutoff, order=fs.order, max_gap_s=fs.max_gap_s)
     pos[:, chans] = filt
     return np.asarray(interp.any(axis=1))
 
