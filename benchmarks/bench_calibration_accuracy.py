@@ -47,7 +47,7 @@ def _unit(v: np.ndarray) -> np.ndarray:
     return v / np.linalg.norm(v, axis=1, keepdims=True)
 
 
-def _sweep(n: int, rate_hz: float) -> tuple[np.ndarray, np.ndarray]:
+def head_sweep(n: int, rate_hz: float) -> tuple[np.ndarray, np.ndarray]:
     """Head-frame motion (n, 3, 3) rotations and (n, 3) translations, mm, that
     reach exactly ±30° and ±30 mm."""
     t = 2 * np.pi * np.arange(n) / rate_hz
@@ -61,8 +61,8 @@ def _sweep(n: int, rate_hz: float) -> tuple[np.ndarray, np.ndarray]:
 def _swept_trial(
     rec: Recording, truth: GroundTruth, r0: np.ndarray, t0: np.ndarray, seed: int
 ) -> Recording:
-    """``rec``'s articulation at rest pose (r0, t0) moved by :func:`_sweep`, plus noise."""
-    rm, tm = _sweep(len(truth), rec.rate_hz)
+    """``rec``'s articulation at rest pose (r0, t0) moved by :func:`head_sweep`, plus noise."""
+    rm, tm = head_sweep(len(truth), rec.rate_hz)
     rot = r0[None] @ rm  # as the simulator: R = R0 Rm, t = t0 + tm (rotation about the incisors)
     dev = np.einsum("nab,nkb->nka", rot, truth.positions_head.astype(np.float64))
     dev += (t0 + tm)[:, None]
@@ -97,7 +97,7 @@ def _errors(
     r0, t0 = rest_truth.head_rotation[0], rest_truth.head_translation[0]
     if motion == "sweep":
         rec = _swept_trial(rec, truth, r0, t0, seed)
-        rm, tm = _sweep(len(truth), rec.rate_hz)
+        rm, tm = head_sweep(len(truth), rec.rate_hz)
         deg = float(np.degrees(Rotation.from_matrix(rm).magnitude()).max())
         mm = float(np.linalg.norm(tm, axis=1).max())
     else:

@@ -9,7 +9,8 @@ up to ±30°, translations up to ±30 mm) and times, best of three:
   (``rotate_angles=False``) and with the coil orientations rotated too (the
   default, and what ``emacap headcorrect`` does);
 * the whole per-trial pipeline, :func:`emacap.calibration.correct_recording`
-  (5 Hz reference and 20 Hz articulator filters, angles rotated), for scale;
+  (5 Hz reference and 20 Hz articulator filters, angles rotated), for scale
+  (it must correct every frame: the head motion is smooth, as a real one);
 * the same fit with numpy's batched SVD (:func:`emacap.calibration.kabsch_svd`)
   plus the same application to all channels;
 * the naive baseline: a Python loop over frames with one ``np.linalg.svd`` each
@@ -33,10 +34,11 @@ import time
 from collections.abc import Callable
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from emacap.calibration import ReferencePose, correct_recording, head_correct, kabsch_svd
 from emacap.model import FrameBlock, Recording, SensorLayout
+
+from .bench_calibration_accuracy import head_sweep
 
 GOAL_FPS = 500_000
 CORPUS_FRAMES = 2_250_000
@@ -45,9 +47,10 @@ POSE = np.array([[2.0, 0.0, 6.0], [-88.0, 55.0, 12.0], [-88.0, -55.0, 12.0]])
 
 
 def _frames(n: int) -> FrameBlock:
+    """16 channels; the references move rigidly with a smooth head motion (a
+    noisy filtered pipeline needs one) of up to 30° and 30 mm."""
     rng = np.random.default_rng(0)
-    rot = Rotation.from_rotvec(rng.uniform(-30, 30, (n, 3)), degrees=True).as_matrix()
-    trans = rng.uniform(-30, 30, (n, 3))
+    rot, trans = head_sweep(n, 250.0)
     data = np.empty((n, 16, 7), np.float32)
     data[:] = rng.normal(0, 30, (1, 16, 7))
     data[:, REFS, :3] = np.einsum("nab,kb->nka", rot, POSE) + trans[:, None]
@@ -114,6 +117,11 @@ def main(argv: list[str]) -> int:
     fast = head_correct(small, REFS, pose, rotate_angles=False).positions
     err = float(np.abs(fast - _naive(small, POSE)).max())
     axis_err = _axis_error_deg(small, pose)
+    # The pipeline's figure only counts if it corrected the frames rather than refusing them.
+    small_rec = Recording(SensorLayout.generic(16), small, 250.0)
+    invalid = correct_recording(small_rec, REFS, pose).metadata["calibration"][
+        "head_invalid_frames"
+    ]
     results = [
         (
             "head_correct, positions",
@@ -133,7 +141,7 @@ def main(argv: list[str]) -> int:
     naive_wall, naive_cpu = results[-1][1]
     print(
         f"{args.frames} frames × 16 channels; fast vs naive max difference {err:.2e} mm, "
-        f"coil axes vs float64 numpy {axis_err:.1e}°; "
+        f"coil axes vs float64 numpy {axis_err:.1e}°; pipeline left {invalid} frames invalid; "
         f"load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores"
     )
     print(
@@ -151,7 +159,7 @@ def main(argv: list[str]) -> int:
         f"  goal: default path (coil angles) >= {GOAL_FPS:,} frames/s of CPU time "
         "(ratio and corpus time: cpu)"
     )
-    ok = results[1][1][1] >= GOAL_FPS and err < 1e-2 and axis_err < 1e-3
+    ok = results[1][1][1] >= GOAL_FPS and err < 1e-2 and axis_err < 1e-3 and invalid == 0
     return 0 if ok else 1
 
 
