@@ -55,6 +55,20 @@ def test_start_offset_resolves_a_late_start(trial_files, capsys):
     )
     d = json.loads(capsys.readouterr().out)
     assert abs(d["quality"]["offset_s"] - 2.6) < 1e-5
+    assert not any("--start-offset" in n for n in d["quality"]["notes"])
+    # without it the edges lie 0.4 periods off every pulse frame: the error names the option
+    assert main(["sync", "check", "--pos", pos, "--wav", wav]) == 1
+    assert "or give --start-offset" in capsys.readouterr().err
+
+
+def test_the_start_together_assumption_is_stated(trial_files, capsys):
+    # audio 1.2 s before the EMA: the pulses are taken one period off, and nothing in
+    # a .pos/.wav pair can tell; the note says what the match assumed
+    _tr, pos, wav = trial_files(offset_s=1.2)
+    assert main(["sync", "check", "--pos", pos, "--wav", wav]) == 0
+    out = capsys.readouterr().out
+    assert "offset          0.200000 s" in out
+    assert "within 0.5 s of frame 0 (no host time); if the audio started earlier" in out
 
 
 def test_strict_fails_on_flags(trial_files, capsys):

@@ -378,12 +378,21 @@ def synchronize(
         host = host_fits.get((lo, hi))
         guess_host = host if host is not None else guess_fits.get((lo, hi))
         m = match(lo, hi, _coarse_guess(lo, hi, coarse, guess_host, prev, nominal_ratio))
+        start_guess = coarse is None and guess_host is None and prev is None
+        if m is not None and len(m.seq) and start_guess:
+            # pulses are one period apart: which is which rests on this assumption alone
+            notes.append(
+                f"which pulse is which assumes audio sample 0 is within "
+                f"{period / frame_rate_hz / 2:g} s of frame {lo} (no host time); "
+                "if the audio started earlier or later, give --start-offset"
+            )
         # a range without any edge has nothing to judge (its missing pulses still count)
         edgeless = m is not None and not len(m.seq) + m.n_unmatched + m.n_duplicate
         if m is not None and not edgeless and not _plausible(m, nominal_ratio, audio_rate_hz):
             notes.append(
                 f"seq {lo}..{hi}: the edges on channel {sync_channel} do not line up with the "
-                "pulse frames (is --sync-channel the sync channel, is --pulse-period right?)"
+                "pulse frames (is --sync-channel the sync channel, is --pulse-period right"
+                + ("? or give --start-offset)" if start_guess else "?)")
             )
             m = None
         if m is not None and m.fit is not None:
