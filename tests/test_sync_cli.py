@@ -90,6 +90,7 @@ def test_silent_channel_is_a_one_line_error(trial_files, capsys):
     _tr, pos, wav = trial_files(amplitude=0.0)
     assert main(["sync", "check", "--pos", pos, "--wav", wav]) == 1
     err = capsys.readouterr().err
+    assert err.startswith(f"emacap sync: error: {pos} + {wav}: ")
     assert "sync channel is silent" in err and len(err.strip().splitlines()) == 1
 
 

@@ -70,7 +70,7 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _check(args: argparse.Namespace) -> int:
-    from ..errors import UsageError
+    from ..errors import SyncError, UsageError
     from ..formats import read_pos, read_wav
     from ..sync import ClockModel, synchronize
     from .common import print_json
@@ -85,15 +85,19 @@ def _check(args: argparse.Namespace) -> int:
         coarse = ClockModel.nominal(
             pos.rate_hz, audio_rate, int(frames.seq[0]), args.start_offset * audio_rate
         )
-    result = synchronize(
-        frames,
-        samples,
-        frame_rate_hz=pos.rate_hz,
-        audio_rate_hz=audio_rate,
-        sync_channel=args.sync_channel,
-        pulse_period=args.pulse_period,
-        coarse=coarse,
-    )
+    try:
+        result = synchronize(
+            frames,
+            samples,
+            frame_rate_hz=pos.rate_hz,
+            audio_rate_hz=audio_rate,
+            sync_channel=args.sync_channel,
+            pulse_period=args.pulse_period,
+            coarse=coarse,
+        )
+    except SyncError as e:
+        # the message says what is wrong; the operator also needs to know with which pair
+        raise SyncError(f"{args.pos} + {args.wav}: {e}") from None
     if args.json:
         pulses = result.pulses
         per_pulse = (
