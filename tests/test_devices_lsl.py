@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import time
 import uuid
 
 import numpy as np
@@ -105,3 +106,42 @@ def test_sensor_names_from_labels_or_defaults():
     assert sensor_names_from_xml("not xml", 1) == ["Ch1"]
     assert channel_labels(["TT"]) == ["TT_x", "TT_y", "TT_z", "TT_phi", "TT_theta", "TT_rms",
                                       "TT_extra"]
+
+
+def test_inlet_recovers_when_the_outlet_comes_back_and_counts_the_gap():
+    # liblsl re-resolves a lost stream by source_id; the samples missed meanwhile
+    # show as a seq gap, because seq comes from the sampling instants.
+    from emacap.simulators.lsl_outlet import EmaOutlet
+
+    name, source = _name(), _name()
+    ramp, rate = Ramp(2), 100.0
+
+    def push(outlet, t0, n):
+        block = ramp(n)
+        outlet.push(block, t0 + block.seq / rate)  # sampling instants at the nominal rate
+
+    outlet = EmaOutlet(name, ["A", "B"], rate, source_id=source)
+    with open_device(f"lsl://{name}", timeout=5) as dev:
+        t0 = outlet.clock()
+        push(outlet, t0, 30)
+        first = _read_until(dev, 30)
+        outlet.close()
+        del outlet  # the stream goes away: the inlet's connection breaks
+        ramp.i += 20  # frames the device made while its outlet was gone
+        again = EmaOutlet(name, ["A", "B"], rate, source_id=source)
+        blocks = []
+        deadline = time.monotonic() + 20
+        while time.monotonic() < deadline:  # until liblsl has reconnected (1-5 s here)
+            push(again, t0, 1)
+            b = dev.read(timeout=0.01)
+            if b is not None:
+                blocks.append(b)
+                if sum(len(b) for b in blocks) >= 5:
+                    break
+        assert blocks, "the inlet did not recover"
+        later = FrameBlock.concat(blocks)
+        stats = dev.stats
+    assert list(first.seq) == list(range(30))
+    np.testing.assert_array_equal(later.positions[:, 0, 0], later.seq * 100)  # x = 100 × index
+    assert stats.gaps == 1 and stats.frames_lost == later.seq[0] - 30 >= 20
+    assert later.flags[0] & FrameFlag.GAP_BEFORE
