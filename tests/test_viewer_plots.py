@@ -22,7 +22,8 @@ from emacap.cli.main import main
 from emacap.errors import UsageError
 from emacap.formats import read_pos, read_recording, read_wav
 from emacap.sync import synchronize
-from emacap.viewer.plot_trial import envelope, spectrogram_db
+from emacap.viewer._figure import decimate_line, envelope
+from emacap.viewer.plot_trial import spectrogram_db
 from emacap.viewer.plots import (
     pulse_residuals,
     qa_figure,
@@ -281,3 +282,37 @@ def test_lost_frames_break_the_lines_and_are_shaded() -> None:
     assert len(fills) == 1  # the grey lost-frames span (no NaN dropouts in this file)
     (x0, _), (x1, _) = fills[0].get_paths()[0].get_extents().get_points()
     assert x0 < 1.20 and x1 > 1.19 and x1 - x0 < 0.05  # it sits at the gap, t = 1.20 s
+
+
+def test_long_spectrogram_columns_average_their_span() -> None:
+    """A tone switched on for 1 s of 60 s lights the columns over that second, and only them."""
+    sr = 8000.0
+    x = np.zeros(int(60 * sr))
+    on = slice(int(30 * sr), int(31 * sr))
+    x[on] = 0.5 * np.sin(2 * np.pi * 1000.0 * np.arange(on.stop - on.start) / sr)
+    times, freqs, db = spectrogram_db(x, sr, max_columns=120)  # columns 0.5 s apart
+    row = db[np.argmin(np.abs(freqs - 1000.0))]
+    lit = times[row > row.max() - 20]
+    assert lit.min() > 29.4 and lit.max() < 31.6 and len(lit) >= 2
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    st.lists(st.floats(-1e3, 1e3) | st.just(float("nan")), min_size=1, max_size=400),
+    st.integers(2, 60),
+)
+def test_decimate_line_keeps_peaks_and_gaps(values: list[float], max_points: int) -> None:
+    v = np.asarray(values)
+    t = np.arange(len(v), dtype=np.float64)
+    td, vd = decimate_line(t, v, max_points)
+    if len(v) <= max_points:
+        assert td is t and vd is v
+        return
+    assert len(td) == len(vd) <= max_points and np.all(np.diff(td) >= 0)
+    finite = np.isfinite(v)
+    if finite.all():
+        assert vd.max() == v.max() and vd.min() == v.min()  # peaks survive
+    else:
+        assert np.isnan(vd).any()  # a dropout still breaks the line
+    # every drawn value is one of the chunk's own samples
+    assert np.all(np.isin(vd[np.isfinite(vd)], v[finite]))

@@ -15,7 +15,15 @@ from matplotlib.figure import Figure
 
 from ..calibration import QaReport
 from ..model import Recording
-from ._figure import DEFAULT_SIZE_IN, OK_COLOR, THRESHOLD_COLOR, new_figure, note, style
+from ._figure import (
+    DEFAULT_SIZE_IN,
+    OK_COLOR,
+    THRESHOLD_COLOR,
+    decimate_line,
+    new_figure,
+    note,
+    style,
+)
 
 __all__ = ["qa_figure", "reference_distances"]
 
@@ -91,8 +99,7 @@ def _draw_rigidity(ax: Axes, rec: Recording, report: QaReport) -> None:
     )
     for (a, b, d), p in zip(pairs, report.rigidity, strict=True):
         ax.plot(
-            t,
-            d - p.mean_mm,
+            *decimate_line(t, d - p.mean_mm),
             lw=1.4 if p.flagged else 0.8,
             label=f"{a}–{b}: {p.mean_mm:.1f} mm ± {p.std_mm:.2f}"
             + (" (not rigid)" if p.flagged else ""),

@@ -216,7 +216,7 @@ def _summary(ax: Axes, result: SyncResult) -> None:
 
     lines = [
         f"method          {q.method}",
-        f"offset          {q.offset_s * 1e3:+.3f} ms (frame {m.seq_start})",
+        f"offset          {q.offset_s * 1e6:+.2f} µs (frame {m.seq_start})",
         f"drift           {q.drift_ppm:+.3f} ppm",
         f"residual        RMS {us(q.residual_rms_us)}, max {us(q.residual_max_us)}",
         f"expected error  RMS {us(q.expected_rms_us)}, max {us(q.expected_max_us)}",

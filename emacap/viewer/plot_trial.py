@@ -23,6 +23,9 @@ from ..model import Recording, SensorLayout
 from ._figure import (
     DEFAULT_SIZE_IN,
     DROPOUT_COLOR,
+    LINE_POINTS,
+    decimate_line,
+    envelope,
     new_figure,
     note,
     shade_where,
@@ -30,7 +33,7 @@ from ._figure import (
     text_block,
 )
 
-__all__ = ["trial_figure", "resolve_sensors", "default_sensors", "envelope", "spectrogram_db"]
+__all__ = ["trial_figure", "resolve_sensors", "default_sensors", "spectrogram_db"]
 
 #: What each frame name means for the two axes drawn (``docs/units.md``).
 _FRAME_AXES = {
@@ -44,6 +47,8 @@ _MAX_COLUMNS = 2000
 #: Spectrogram window (s): wide-band, so formant transitions and bursts show.
 _STFT_WINDOW_S = 0.008
 _SPEC_MAX_HZ = 8000.0
+#: Windows averaged per spectrogram column at most, when there are more windows than columns.
+_SUBFRAMES = 8
 _SPEC_RANGE_DB = 70.0
 
 
@@ -79,36 +84,16 @@ def default_sensors(rec: Recording) -> list[int]:
     ]
 
 
-def envelope(x: np.ndarray, n_columns: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Min/max envelope of a long signal in ``n_columns`` equal chunks.
-
-    Parameters
-    ----------
-    x : (n,) float
-    n_columns : int
-
-    Returns
-    -------
-    centre, low, high : (k,) float64
-        Chunk centres as fractional sample indices, and each chunk's minimum and
-        maximum; ``k = min(n, n_columns)``.
-    """
-    n = len(x)
-    k = max(1, min(n, n_columns))
-    bounds = np.linspace(0, n, k + 1).astype(np.int64)
-    starts = bounds[:-1]
-    lo = np.minimum.reduceat(x, starts).astype(np.float64)
-    hi = np.maximum.reduceat(x, starts).astype(np.float64)
-    return 0.5 * (bounds[:-1] + bounds[1:] - 1), lo, hi
-
-
 def spectrogram_db(
     x: np.ndarray, rate_hz: float, max_columns: int = _MAX_COLUMNS
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Power spectrogram in dB at no more than ``max_columns`` evenly spaced instants.
+    """Power spectrogram in dB with no more than ``max_columns`` columns.
 
-    Frames are gathered at the chosen instants only, so a ten-minute trial costs
-    no more memory than a short one.
+    When the audio holds more windows than columns (a long trial), each
+    column averages the power of up to :data:`_SUBFRAMES` windows spread over
+    its span, so a column stands for its stretch of audio rather than for one
+    8 ms glimpse of it. Windows are gathered at the chosen instants only, so a
+    ten-minute trial costs no more memory than a short one.
 
     Parameters
     ----------
@@ -120,23 +105,26 @@ def spectrogram_db(
     Returns
     -------
     times : (c,) float64
-        Frame centres, s from the first sample.
+        Column centres, s from the first sample.
     freqs : (f,) float64
         Hz.
     power_db : (f, c) float64
-        10·log10 of the windowed power; the floor is 1e-12 (−120 dB).
+        10·log10 of the mean windowed power; the floor is 1e-12 (−120 dB).
     """
     nper = max(16, int(round(_STFT_WINDOW_S * rate_hz)))
     n = len(x)
     if n < nper:
         raise UsageError(f"audio too short for a spectrogram ({n} samples < {nper})")
-    n_cols = min(max_columns, max(1, (n - nper) // max(1, nper // 4) + 1))
-    starts = np.linspace(0, n - nper, n_cols).astype(np.int64)
+    n_windows = max(1, (n - nper) // max(1, nper // 4) + 1)  # at a quarter-window hop
+    n_cols = min(max_columns, n_windows)
+    sub = int(np.clip(n_windows // n_cols, 1, _SUBFRAMES))
+    starts = np.linspace(0, n - nper, n_cols * sub).astype(np.int64)
     frames = x[starts[:, None] + np.arange(nper)[None, :]].astype(np.float64)
     frames -= frames.mean(axis=1, keepdims=True)
     spec = np.abs(np.fft.rfft(frames * np.hanning(nper), axis=1)) ** 2
+    spec = spec.reshape(n_cols, sub, -1).mean(axis=1)
     freqs = np.fft.rfftfreq(nper, 1.0 / rate_hz)
-    times = (starts + nper / 2) / rate_hz
+    times = (starts.reshape(n_cols, sub).mean(axis=1) + nper / 2) / rate_hz
     return times, freqs, 10.0 * np.log10(np.maximum(spec.T, 1e-12))
 
 
@@ -174,7 +162,7 @@ def _draw_audio(ax_wave: Axes, ax_spec: Axes, rec: Recording, a: float, b: float
     assert rec.audio is not None and rec.audio_rate_hz
     sr = float(rec.audio_rate_hz)
     j0, j1 = int(math.floor(a * sr)), int(math.ceil(b * sr))
-    x = np.asarray(rec.audio[j0:j1, 0], np.float64)
+    x = rec.audio[j0:j1, 0]  # a view: a long trial's audio is not copied
     if len(x) < 2:
         note(ax_wave, "no audio in this time range")
         note(ax_spec, "no audio in this time range")
@@ -260,8 +248,9 @@ def _draw_strips(
         pct = 100 * float(lost.mean()) if len(lost) else 0.0
         label = name if not lost.any() else f"{name}\n{pct:.{1 if pct < 10 else 0}f}% lost"
         for ax, dim in ((axes_x[row], 0), (axes_z[row], 2)):
-            tt, vv = _with_breaks(t, pos[:, dim], breaks)
-            ax.plot(tt, vv, lw=1.0, color=colors[row])
+            ax.plot(
+                *decimate_line(*_with_breaks(t, pos[:, dim], breaks)), lw=1.0, color=colors[row]
+            )
             shade_where(ax, t, lost, color=DROPOUT_COLOR, alpha=0.35)
             if breaks.size:
                 gap = np.zeros(len(t), bool)
@@ -290,6 +279,9 @@ def _draw_midsagittal(
     references lie 5–10 cm behind the tongue and would shrink it to a smudge.
     """
     pos = rec.frames.positions[sel]
+    # every k-th frame for the traces (a cloud of 150 000 points shows no more than 8000);
+    # the medians are taken over all frames
+    trace = pos[:: max(1, len(pos) // LINE_POINTS)]
     refs = [r for r in rec.layout.references if np.isfinite(pos[:, r, 0]).any()]
     arts = [
         (ch, color)
@@ -300,9 +292,8 @@ def _draw_midsagittal(
         note(ax, "no tracked sensor")
         return
     for ch, color in arts:
-        x, z = pos[:, ch, 0], pos[:, ch, 2]
-        ax.plot(x, z, lw=0.5, alpha=0.45, color=color)
-        mx, mz = float(np.nanmedian(x)), float(np.nanmedian(z))
+        ax.plot(trace[:, ch, 0], trace[:, ch, 2], lw=0.5, alpha=0.45, color=color)
+        mx, mz = float(np.nanmedian(pos[:, ch, 0])), float(np.nanmedian(pos[:, ch, 2]))
         ax.plot(mx, mz, "o", ms=6, color=color, mec="white", mew=0.8)
         ax.annotate(
             rec.layout.channels[ch].name,
@@ -315,9 +306,8 @@ def _draw_midsagittal(
             annotation_clip=True,
         )
     for r in refs:
-        x, z = pos[:, r, 0], pos[:, r, 2]
-        ax.plot(x, z, lw=0.5, color="0.5")
-        mx, mz = float(np.nanmedian(x)), float(np.nanmedian(z))
+        ax.plot(trace[:, r, 0], trace[:, r, 2], lw=0.5, color="0.5")
+        mx, mz = float(np.nanmedian(pos[:, r, 0])), float(np.nanmedian(pos[:, r, 2]))
         ax.plot(mx, mz, "^", ms=9, color="black", label="reference" if r == refs[0] else None)
         ax.annotate(
             rec.layout.channels[r].name,
