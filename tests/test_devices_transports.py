@@ -22,6 +22,7 @@ from emacap.errors import (
     DeviceError,
     DeviceNotAvailableError,
     DeviceTimeoutError,
+    UsageError,
 )
 from emacap.model import FrameBlock, FrameFlag
 from emacap.simulators.config import FaultConfig, SimConfig
@@ -391,3 +392,10 @@ def test_sim_is_paced_in_real_time():
         elapsed = time.monotonic() - t
     # 40 frames at 200 Hz need ~0.2 s; pacing means they cannot come much sooner.
     assert elapsed >= 0.15 and len(fb) >= 40
+
+
+def test_sim_bad_options_name_the_url():
+    with pytest.raises(UsageError, match=r"sim://\?rate=50: rate_hz: 50.0 is not a number"):
+        open_device("sim://?rate=50")
+    with pytest.raises(UsageError, match=r"sim://\?layout=nosuch: no built-in layout"):
+        open_device("sim://?layout=nosuch")

@@ -57,8 +57,11 @@ class SimDevice(Device):
             from ..simulators.config import SimConfig
 
             # No ground truth: a live source may run for hours (truth grows ~50 kB/s).
-            config = SimConfig(seed=self.seed, rate_hz=self.rate_hz,
-                               layout=SensorLayout.load(self.layout_name), keep_truth=False)
+            try:
+                config = SimConfig(seed=self.seed, rate_hz=self.rate_hz,
+                                   layout=SensorLayout.load(self.layout_name), keep_truth=False)
+            except UsageError as e:  # name the URL whose option (rate=, layout=) is wrong
+                raise UsageError(f"{self.url}: {e}") from None
             self.simulator = EmaSimulator(config)
         sim = self.simulator
         self.rate_hz = float(sim.rate_hz)
