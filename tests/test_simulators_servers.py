@@ -28,6 +28,17 @@ def sim(seed=5, **faults):
     return EmaSimulator(SimConfig(seed=seed, keep_truth=False, faults=FaultConfig(**faults)))
 
 
+def read_for(dev, seconds: float) -> FrameBlock:
+    """Every frame ``dev`` delivers within ``seconds``."""
+    blocks = []
+    end = time.monotonic() + seconds
+    while time.monotonic() < end:
+        b = dev.read(0.2)
+        if b is not None:
+            blocks.append(b)
+    return FrameBlock.concat(blocks)
+
+
 def test_responder_answers_commands_and_streams_only_after_start():
     r = Ema1Responder(sim(), serial="X1")
     dec = Ema1Decoder()
@@ -75,13 +86,7 @@ def test_corrupted_wire_loses_frames_but_never_delivers_a_bad_one(cls):
     with cls(EmaSimulator(config), **kw) as server:
         opts = {"backend": server.backend} if cls is UsbServer else {}
         with open_device(server.url, **opts) as dev:
-            blocks = []
-            end = time.monotonic() + 1.5
-            while time.monotonic() < end:
-                b = dev.read(0.2)
-                if b is not None:
-                    blocks.append(b)
-    fb = FrameBlock.concat(blocks)
+            fb = read_for(dev, 1.5)
     ref = EmaSimulator(config).next_frames(int(fb.seq[-1]) + 1)
     assert np.array_equal(fb.to_pos_array(), ref.to_pos_array()[fb.seq], equal_nan=True)
     st = dev.stats
@@ -200,13 +205,7 @@ def test_simulated_wave_carries_the_wire_faults_over():
     wave = make_server("ndiwave://127.0.0.1:0", sim(corrupt_byte_rate=2e-4, disconnect_every_s=0.5))
     assert wave.faults.disconnect_after == 125 and wave.faults.outage_s > 0
     with wave, open_device(wave.url) as dev:
-        blocks = []
-        end = time.monotonic() + 1.5
-        while time.monotonic() < end:
-            b = dev.read(0.2)
-            if b is not None:
-                blocks.append(b)
-    fb = FrameBlock.concat(blocks)
+        fb = read_for(dev, 1.5)
     st = dev.stats
     assert st.reconnects >= 1 and wave.connections >= 2
     assert st.crc_errors + st.bytes_skipped > 0  # damaged frames were found and dropped

@@ -24,16 +24,10 @@ Options (keyword arguments win over URL query options):
     report, else 100).
 ``timeout``
     seconds to wait for each handshake answer and the first frame (default 2).
-``reconnect``
-    reconnect after a disconnect (default 1; 0 raises
-    :class:`~emacap.errors.DeviceDisconnectedError` once the frames that came
-    before it are delivered).
-``reconnect_timeout``
-    give up reconnecting after this many seconds (default 30).
-``stall_timeout``
-    seconds without a byte while streaming before the connection counts as
-    dead (default 5): reconnect if allowed, else raise
-    :class:`~emacap.errors.DeviceTimeoutError`.
+``reconnect``, ``reconnect_timeout``, ``stall_timeout``
+    as for the ``EMA1`` transports (:mod:`emacap.devices.stream`; defaults 1,
+    30 s, 5 s), except that with ``reconnect=0`` the frames that came before a
+    disconnect are delivered first and the next read raises.
 
 Data frames that fail validation are dropped and counted in
 ``stats.crc_errors`` (RTC3D has no CRC; this is its integrity check); bytes
