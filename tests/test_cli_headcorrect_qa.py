@@ -59,6 +59,9 @@ def test_headcorrect_into_the_reference_frame(files, capsys) -> None:
     pos = read_pos(out)
     assert pos.header.fields["CoordinateFrame"] == "head"
     assert pos.header.fields["HeadCorrectionRefs"] == "11,12,13"
+    assert pos.header.fields["Lowpass"] == (
+        "articulators 20 Hz, references 5 Hz, Butterworth order 4 zero-phase, gaps <= 50 ms filled"
+    )
     rest, trial = files["rest"], files["trial"]
     expected = trial.head @ rest.rotation[0].T + rest.translation[0]
     got = np.asarray(pos.data[:, :, :3])
@@ -86,6 +89,7 @@ def test_headcorrect_unfiltered_is_exact(files, capsys) -> None:
     out = files["dir"] / "raw.pos"
     assert _headcorrect(files, out, "--no-filter") == 0
     capsys.readouterr()
+    assert read_pos(out).header.fields["Lowpass"].startswith("articulators none, references none")
     rest, trial = files["rest"], files["trial"]
     expected = trial.head @ rest.rotation[0].T + rest.translation[0]
     assert np.abs(np.asarray(read_pos(out).data[:, :, :3]) - expected).max() < 2e-3

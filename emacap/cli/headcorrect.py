@@ -17,7 +17,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
-    from ..calibration import SessionCalibration
+    from ..calibration import FilterSettings, SessionCalibration
 
 NAME = "headcorrect"
 
@@ -188,6 +188,18 @@ def _calibration(args: argparse.Namespace, n_channels: int) -> tuple[SessionCali
     return calib, source
 
 
+def _lowpass_field(fs: FilterSettings) -> str:
+    """The filter settings as one .pos header value (the JSON record has them all)."""
+
+    def hz(v: float | None) -> str:
+        return "none" if v is None else f"{v:g} Hz"
+
+    return (
+        f"articulators {hz(fs.articulator_cutoff_hz)}, references {hz(fs.reference_cutoff_hz)}, "
+        f"Butterworth order {fs.order} zero-phase, gaps <= {1000 * fs.max_gap_s:g} ms filled"
+    )
+
+
 def run(args: argparse.Namespace) -> int:
     from ..calibration import FilterSettings
     from ..formats import read_pos, write_pos
@@ -209,6 +221,7 @@ def run(args: argparse.Namespace) -> int:
         "CoordinateFrame": cal["frame"],
         "HeadCorrectionRefs": ",".join(str(c) for c in cal["ref_channels"]),
         "HeadCorrectionReference": Path(source).name,
+        "Lowpass": _lowpass_field(filters),
     }
     write_pos(args.output, out.frames, trial.rate_hz, extra_fields=fields)
     sidecar = Path(args.output).with_suffix(".calibration.json")
