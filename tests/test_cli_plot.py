@@ -94,6 +94,7 @@ def test_plot_without_kind_prints_help(capsys: pytest.CaptureFixture[str]) -> No
         (["sync", "--pos", "{pos}", "--wav", "{wav}", "--pulse-period", "0"], 2, "--pulse-period"),
         (["qa", "{pos}", "--refs", "11,12,99"], 2, "--refs: channel 99 out of range"),
         (["qa", "{missing}"], 1, "cannot read"),
+        (["qa", "{session}"], 1, "a session folder, not one recording"),
     ],
 )
 def test_plot_bad_input_is_one_line(
@@ -109,6 +110,7 @@ def test_plot_bad_input_is_one_line(
     truncated.write_bytes(pos.read_bytes()[:-10])  # a partial last sample
     names = {
         "missing": str(tmp_path / "nope.pos"),
+        "session": str(session),
         "pos": str(pos),
         "wav": str(session / "0001.wav"),
         "truncated": str(truncated),

@@ -18,6 +18,7 @@ from pathlib import Path
 from typing import Any
 
 NAME = "plot"
+_TRIAL_HELP = ".pos (with its .wav), trial path without suffix, mview .mat, EST or Wave .tsv"
 
 
 def _output_options(p: argparse.ArgumentParser) -> None:
@@ -56,11 +57,7 @@ def register(subparsers: Any) -> None:
         "attached), each sensor's x and z position over time in mm (untracked frames "
         "shaded red) and the midsagittal x-z traces with the reference sensors marked.",
     )
-    t.add_argument(
-        "path",
-        metavar="PATH",
-        help=".pos (with its .wav), trial path without suffix, mview .mat, EST or Wave .tsv",
-    )
+    t.add_argument("path", metavar="PATH", help=_TRIAL_HELP)
     t.add_argument(
         "--sensors",
         metavar="NAME,...",
@@ -114,7 +111,7 @@ def register(subparsers: Any) -> None:
         "and rms per sensor against the thresholds, and the reference sensors' pairwise "
         "distances over time with the moment one came loose.",
     )
-    q.add_argument("trial", metavar="TRIAL", help="as for 'emacap qa'")
+    q.add_argument("trial", metavar="TRIAL", help=_TRIAL_HELP)
     _layout_option(q)
     q.add_argument(
         "--refs",
@@ -146,8 +143,10 @@ def run(args: argparse.Namespace) -> int:
 def _read(path: str, layout: str | None) -> Any:
     from ..formats import read_recording, read_trial
 
-    read = read_trial if Path(path).suffix == "" else read_recording
-    return read(path, layout=layout)
+    p = Path(path)
+    # "session/0003" names a trial; a folder gets read_recording's "a session folder" error
+    read = read_trial if p.suffix == "" and not p.is_dir() else read_recording
+    return read(p, layout=layout)
 
 
 def _trial(args: argparse.Namespace) -> Any:
