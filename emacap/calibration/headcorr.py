@@ -32,7 +32,7 @@ degenerate in this frame), or when the optimal rotation is not unique.
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
@@ -660,8 +660,41 @@ def reference_pose(
 
 _DEG = np.float32(np.pi / 180)
 _RAD = np.float32(180 / np.pi)
-#: Frames per block of the coil-angle rotation: its ~10 float32 temporaries (128 KiB each) stay in L2 cache.
-_ANGLE_BLOCK = 2048
+#: Frames per block when applying the motion: the ~10 float32 temporaries of the
+#: coil-angle rotation (128 KiB each for 16 channels) stay in L2 cache.
+_BLOCK = 2048
+
+
+def _in_blocks(fn: Callable[..., None], *arrays: np.ndarray) -> None:
+    """``fn(*blocks)`` over consecutive :data:`_BLOCK`-frame slices of ``arrays``."""
+    n = len(arrays[0])
+    for a in range(0, n, _BLOCK):
+        fn(*(x[a : a + _BLOCK] for x in arrays))
+
+
+def _rotate_rows(
+    x: np.ndarray, y: np.ndarray, z: np.ndarray, rot: np.ndarray, tmp: np.ndarray
+) -> list[np.ndarray]:
+    """``rot @ (x, y, z)`` for (m, ch) coordinate arrays and (m, 3, 3) rotations.
+
+    Explicit products with per-frame (m, 1) coefficients: cheaper than a batched
+    matmul of (ch, 3) by (3, 3), and no stacking or strided broadcasting.
+    """
+    out = []
+    for i in range(3):
+        vi = np.multiply(x, rot[:, i, 0, None])
+        vi += np.multiply(y, rot[:, i, 1, None], out=tmp)
+        vi += np.multiply(z, rot[:, i, 2, None], out=tmp)
+        out.append(vi)
+    return out
+
+
+def _transform_block(pos: np.ndarray, rot: np.ndarray, trans: np.ndarray, out: np.ndarray) -> None:
+    """``out = rot @ pos + trans`` per frame: (m, ch, 3) float32 mm, (m, 3, 3), (m, 3)."""
+    x, y, z = (np.ascontiguousarray(pos[..., i]) for i in range(3))
+    for i, vi in enumerate(_rotate_rows(x, y, z, rot, np.empty_like(x))):
+        vi += trans[:, i, None]
+        out[..., i] = vi
 
 
 def _rotate_angles(angles: np.ndarray, rot: np.ndarray, out: np.ndarray) -> None:
@@ -677,9 +710,7 @@ def _rotate_angles(angles: np.ndarray, rot: np.ndarray, out: np.ndarray) -> None
         Receives the rotated (phi, theta), degrees; phi in [-180, 180],
         theta in [-90, 90]. NaN in, NaN out.
     """
-    for a in range(0, len(angles), _ANGLE_BLOCK):
-        b = min(a + _ANGLE_BLOCK, len(angles))
-        _rotate_angle_block(angles[a:b], rot[a:b], out[a:b])
+    _in_blocks(_rotate_angle_block, angles, rot, out)
 
 
 def _rotate_angle_block(angles: np.ndarray, rot: np.ndarray, out: np.ndarray) -> None:
@@ -692,15 +723,7 @@ def _rotate_angle_block(angles: np.ndarray, rot: np.ndarray, out: np.ndarray) ->
     uy = np.sin(phi, out=phi)
     uy *= ct
     tmp = ct
-    # v = R u as explicit products with per-frame (n, 1) coefficients: cheaper
-    # than a batched matmul of (ch, 3) by (3, 3) and no stacking of u.
-    v = []
-    for i in range(3):
-        vi = np.multiply(ux, rot[:, i, 0, None])
-        vi += np.multiply(uy, rot[:, i, 1, None], out=tmp)
-        vi += np.multiply(uz, rot[:, i, 2, None], out=tmp)
-        v.append(vi)
-    vx, vy, vz = v
+    vx, vy, vz = _rotate_rows(ux, uy, uz, rot, tmp)
     horiz = np.multiply(vx, vx, out=ux)
     horiz += np.multiply(vy, vy, out=tmp)
     np.sqrt(horiz, out=horiz)
@@ -782,8 +805,8 @@ def head_correct(
         b = min(a + chunk, n)
         fit = fit_rigid(src[a:b], target, max_residual_mm=max_residual_mm, chunk=chunk)
         rot32 = fit.rotation.astype(np.float32)
-        np.matmul(frames.positions[a:b], rot32.transpose(0, 2, 1), out=pos[a:b])
-        pos[a:b] += fit.translation.astype(np.float32)[:, None, :]
+        trans32 = fit.translation.astype(np.float32)
+        _in_blocks(_transform_block, frames.positions[a:b], rot32, trans32, pos[a:b])
         if rotate_angles:
             _rotate_angles(frames.angles[a:b], rot32, ang[a:b])
         bad_rows.append(np.flatnonzero(~fit.ok) + a)
