@@ -160,7 +160,7 @@ def test_headcorrect_bad_reference_and_biteplate_files(files, capsys) -> None:
         ),
         (
             ["--reference", str(_write(d / "nan.pos", files["rest"], untracked(11)))],
-            "only 0 frames with all references tracked",
+            "only 0 frames with all references tracked (need 25); Ch12 is tracked in 0 of 1000",
         ),
         (
             [

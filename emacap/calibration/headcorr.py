@@ -622,13 +622,17 @@ def reference_pose(
             raise UsageError(f"--refs: channel {c + 1} out of range 1..{frames.n_channels}")
     a, b = _segment(len(frames), rate_hz, start_s, duration_s)
     q = np.asarray(frames.positions[a:b, refs], np.float64)
-    q = q[np.isfinite(q).all(axis=(1, 2))]
+    seen = np.isfinite(q).all(axis=2)
+    q = q[seen.all(axis=1)]
     where = f"reference segment {a / rate_hz:.2f}-{b / rate_hz:.2f} s"
     if len(q):  # degenerate geometry is the more basic fault: report it first
         check_spread(np.median(q, axis=0), f"{where}: references", names=_channel_names(refs))
     if len(q) < min_frames:
+        counts = seen.sum(axis=0)
+        worst = int(np.argmin(counts))
         raise CalibrationError(
-            f"{where}: only {len(q)} frames with all references tracked (need {min_frames})"
+            f"{where}: only {len(q)} frames with all references tracked (need {min_frames}); "
+            f"Ch{refs[worst] + 1} is tracked in {int(counts[worst])} of {b - a}"
         )
     pose = np.median(q, axis=0)
     keep = np.ones(len(q), bool)
