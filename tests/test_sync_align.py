@@ -229,24 +229,60 @@ def test_sync_flags_that_disagree_with_the_period_are_a_mismatch():
     assert any("flagged SYNC" in n for n in q.notes)
 
 
-def test_clock_jump_splits_the_model():
-    a = make_trial(20.0, offset_s=0.1, drift_ppm=50.0)
-    n = len(a.truth)
-    half = n // 2
-    # the EMA clock slips 37.3 ms at frame `half` and keeps counting
-    truth = a.truth.copy()
-    truth[half:] += 0.0373 * AUDIO_RATE
+def _slipped(at: int, ms: float) -> tuple[Trial, np.ndarray]:
+    """A 20 s trial whose EMA clock slips ``ms`` at frame ``at`` and keeps counting."""
     from test_sync_synth import pulse_train
 
+    a = make_trial(20.0, offset_s=0.1, drift_ppm=50.0)
+    truth = a.truth.copy()
+    truth[at:] += ms * 1e-3 * AUDIO_RATE
     rises = truth[a.frames.seq % 250 == 0]
-    sync = pulse_train(len(a.audio), rises, 48.0, noise=0.01)
-    audio = np.stack([np.zeros(len(sync)), sync], 1)
+    a.audio[:, 1] = pulse_train(len(a.audio), rises, 48.0, noise=0.01)
+    return a, truth
+
+
+def test_clock_jump_splits_the_model():
+    a, truth = _slipped(2500, 37.3)
     frames = a.frames.copy()
-    frames.flags[half] |= FrameFlag.CLOCK_JUMP
-    r = synchronize(frames, audio, frame_rate_hz=RATE)
-    assert len(r.model.segments) == 2 and r.model.segments[1].seq_start == half
+    frames.flags[2500] |= FrameFlag.CLOCK_JUMP
+    r = synchronize(frames, a.audio, frame_rate_hz=RATE)
+    assert len(r.model.segments) == 2 and r.model.segments[1].seq_start == 2500
     assert np.abs(r.model.position(frames.seq) - truth).max() < 0.5
-    assert r.quality.method == "pulses"
+    assert r.quality.method == "pulses" and r.quality.flags == ["sync: pulses"]
+
+
+@pytest.mark.parametrize("ms", [37.3, -12.0, 0.05])
+def test_an_unflagged_clock_jump_splits_where_the_pulses_step(ms):
+    # a .pos file flags nothing: the pulses alone show the slip, between two of them
+    a, truth = _slipped(2600, ms)
+    r = run(a)
+    q = r.quality
+    assert [s.seq_start for s in r.model.segments] == [0, 2625]
+    assert q.flags == ["sync: pulses", "pulse-step"] + (
+        ["expected-error>1ms"] if abs(ms) > 1 else []
+    )
+    (note,) = [n for n in q.notes if "between seq 2500 and 2750" in n]
+    assert float(note.split("step by ")[1].split()[0]) == pytest.approx(ms, abs=0.01)
+    # exact away from the two pulses around the slip; within the slip between them
+    err = r.model.position(a.frames.seq) - truth
+    near = (a.frames.seq > 2500) & (a.frames.seq < 2750)
+    assert np.abs(err[~near]).max() < 0.5
+    assert np.abs(err[near]).max() <= abs(ms) * 48 + 0.5
+    assert q.expected_max_us == pytest.approx(abs(ms) * 1e3, rel=0.01)
+
+
+def test_no_step_is_found_in_scattered_or_straight_edges():
+    from emacap.sync.steps import find_step
+
+    seq = np.arange(20) * 250
+    line = 1000.0 + seq * 192.01
+    assert find_step(seq, line + np.r_[np.zeros(10), np.full(10, 3.0)]).index == 10
+    alternate = line + np.tile([0.0, 1.0], 10)  # a flaky trigger, not a step
+    assert find_step(seq, alternate) is None
+    outlier = line.copy()
+    outlier[7] += 20.0
+    assert find_step(seq, outlier) is None
+    assert find_step(seq[:3], line[:3]) is None
 
 
 def test_synchronize_recording_uses_attached_audio():
@@ -405,3 +441,15 @@ def test_an_outlying_edge_is_rejected_and_marked_unused():
     assert r.pulses.seq[~r.pulses.used].tolist() == [1000]
     assert r.pulses.residual_us(r.model)[~r.pulses.used] == pytest.approx([20 / 0.048], rel=0.01)
     assert np.abs(err_samples(tr, r.model)).max() < 0.1
+
+
+def test_one_sample_lost_in_a_recorded_file_is_a_pulse_step():
+    tr = make_trial(20.0, drift_ppm=-30.0, noise=0.02)
+    cut = int(10.3 * AUDIO_RATE)
+    audio = np.delete(tr.audio, cut, axis=0)
+    stored = tr.truth - (tr.truth >= cut)
+    r = synchronize(tr.frames, audio, frame_rate_hz=RATE)
+    assert "pulse-step" in r.quality.flags and len(r.model.segments) == 2
+    err = r.model.position(tr.frames.seq) - stored
+    near = (tr.frames.seq > 2500) & (tr.frames.seq < 2750)
+    assert np.abs(err[~near]).max() < 0.1 and np.abs(err[near]).max() < 1.1

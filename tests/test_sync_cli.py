@@ -170,3 +170,23 @@ def test_check_names_outlying_edges_and_lists_pulses_in_json(tmp_path, capsys):
     assert pulses["seq"] == [k * 250 for k in range(12)]
     assert [k for k, u in zip(pulses["seq"], pulses["used"], strict=True) if not u] == [1000]
     assert pulses["residual_us"][4] == pytest.approx(20 / 0.048, rel=0.01)
+
+
+def test_check_a_simulated_session_with_a_clock_jump(tmp_path, capsys):
+    from emacap.simulators import GroundTruth
+    from emacap.sync import ClockModel
+
+    out = tmp_path / "jump"
+    args = ["simulate", "--out", str(out), "--seconds", "20", "--drift-ppm", "120"]
+    assert main([*args, "--clock-jump", "8:30", "--seed", "4"]) == 0
+    capsys.readouterr()
+    files = ["--pos", str(out / "0001.pos"), "--wav", str(out / "0001.wav")]
+    assert main(["sync", "check", *files, "--json"]) == 0
+    d = json.loads(capsys.readouterr().out)
+    assert d["quality"]["flags"] == ["sync: pulses", "pulse-step", "expected-error>1ms"]
+    truth = GroundTruth.load(out / "0001.truth.npz")
+    err = ClockModel.from_dict(d["model"]).position(truth.seq) - truth.audio_position
+    # the jump is at frame 2000, between the pulses of frames 1750 and 2000
+    away = (truth.seq <= 1750) | (truth.seq >= 2000)
+    assert np.abs(err[away]).max() < 0.5
+    assert np.abs(err[~away]).max() <= 30e-3 * 48000 + 0.5

@@ -132,7 +132,7 @@ def _report(pos: str, wav: str, result: Any) -> str:
         f"  expected error  RMS {_us(q.expected_rms_us)}, max {_us(q.expected_max_us)}",
         f"  pulses          {q.pulses_expected} expected, {q.pulses_found} found, "
         f"{q.pulses_used} used, {q.pulses_rejected} rejected, "
-        f"{sum(s.pulses_outside for s in q.segments)} outside the EMA span",
+        f"{q.pulses_outside} outside the EMA span",
     ]
     if len(m.segments) > 1:
         for s in q.segments:

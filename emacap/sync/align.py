@@ -15,6 +15,7 @@ Per clock segment (split where frames are flagged ``CLOCK_JUMP`` or
 
 from __future__ import annotations
 
+from collections import deque
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
@@ -26,6 +27,7 @@ from .clock import ClockModel, ClockSegment, device_time_jumps, segment_ranges, 
 from .hosttime import HostStamps, HostTimeFit, fit_host_time
 from .pulses import EdgeSet, PulseMatch, SyncChannelError, detect_edges, match_edges
 from .quality import SegmentQuality, SyncQuality, qa_flags
+from .steps import Step, find_step, on_one_line
 
 __all__ = [
     "MatchedPulses",
@@ -374,10 +376,25 @@ def synchronize(
     n_in_span = 0
     matched: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
     prev: ClockSegment | None = None
-    for lo, hi in ranges:
+    steps: dict[int, Step] = {}  # seq where the model splits at a step in the pulses
+    queue = deque(ranges)
+    while queue:
+        lo, hi = queue.popleft()
         host = host_fits.get((lo, hi))
         guess_host = host if host is not None else guess_fits.get((lo, hi))
-        m = match(lo, hi, _coarse_guess(lo, hi, coarse, guess_host, prev, nominal_ratio))
+        guess = _coarse_guess(lo, hi, coarse, guess_host, prev, nominal_ratio)
+        m = match(lo, hi, guess)
+        if m is not None and m.fit is not None and not on_one_line(m.fit):
+            assert edges is not None
+            step = find_step(m.seq, edges.positions[m.edge_index])
+            if step is not None:
+                # no flag marked it (a .pos file has none): split where the pulses step;
+                # the frames between the two pulses may be on either side
+                cut = (step.before + step.after + 1) // 2
+                steps[cut] = step
+                queue.appendleft((cut, hi))
+                hi, host = cut, None
+                m = match(lo, hi, guess)
         start_guess = coarse is None and guess_host is None and prev is None
         if m is not None and len(m.seq) and start_guess:
             # pulses are one period apart: which is which rests on this assumption alone
@@ -419,6 +436,11 @@ def synchronize(
                 f"cannot align seq {lo}..{hi}: no usable sync pulses and no host time ({why})"
             )
         q.drift_ppm = (seg.ratio / nominal_ratio - 1.0) * 1e6
+        for cut in (lo, hi):
+            if cut in steps:
+                q.expected_max_us = max(
+                    q.expected_max_us, abs(steps[cut].size) / audio_rate_hz * 1e6
+                )
         if m is not None:
             q.pulses_expected = m.n_expected
             q.pulses_used = m.n_used
@@ -464,10 +486,22 @@ def synchronize(
         pulses_expected=expected,
         pulses_used=sum(q.pulses_used for q in quals),
         pulses_rejected=sum(q.pulses_rejected for q in quals),
+        pulses_outside=len(edges) - n_in_span if edges is not None else 0,
         notes=notes,
         segments=quals,
     )
-    quality.flags = qa_flags(quals, pulse_count_mismatch=mismatch, channel_problem=channel_problem)
+    for cut, st in steps.items():
+        notes.append(
+            f"the pulses step by {st.size / audio_rate_hz * 1e3:+.3f} ms between seq "
+            f"{st.before} and {st.after} (a clock jump, or audio lost there): split at seq "
+            f"{cut}; the frames in between may be off by that much"
+        )
+    quality.flags = qa_flags(
+        quals,
+        pulse_count_mismatch=mismatch,
+        channel_problem=channel_problem,
+        pulse_step=bool(steps),
+    )
     pulses = (
         MatchedPulses(*(np.concatenate(parts) for parts in zip(*matched, strict=True)))
         if matched
@@ -498,24 +532,6 @@ def _coarse_guess(
             lo, hi, prev.end_position + (lo - prev.seq_end) * prev.ratio, prev.ratio
         )
     return ClockSegment(lo, hi, 0.0, nominal_ratio, "nominal")
-
-
-#: An overflow loses whole samples, so pulses that stay this close (samples) to one
-#: line across it show that it lost none ...
-_LOSSLESS_TOL = 0.25
-#: ... unless the edges themselves scatter more: then this many of their sigmas.
-_LOSSLESS_SIGMAS = 6.0
-
-
-def _edge_scatter(m: PulseMatch, res: np.ndarray) -> float:
-    """Robust sigma of the edges, samples, from successive residual differences.
-
-    A step (lost samples) changes one difference only, so it does not inflate this.
-    """
-    d = np.diff(res[np.argsort(m.seq)])
-    if d.size < 2:
-        return 0.0
-    return float(1.4826 * np.median(np.abs(d - np.median(d))) / np.sqrt(2.0))
 
 
 def _merge_lossless_overflows(
@@ -550,11 +566,7 @@ def _merge_lossless_overflows(
         return m if m is not None and len(m.seq) and plausible(m) else None
 
     def lossless(m: PulseMatch | None) -> bool:
-        if m is None or m.fit is None:
-            return False
-        res = m.fit.residuals
-        tol = max(_LOSSLESS_TOL, _LOSSLESS_SIGMAS * _edge_scatter(m, res))
-        return bool(np.all(np.abs(res) <= tol))
+        return m is not None and m.fit is not None and on_one_line(m.fit)
 
     for lo, hi in ranges:
         host = host_fits.get((lo, hi))

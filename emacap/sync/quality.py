@@ -14,6 +14,9 @@ report can all show them verbatim:
 ``pulse-count-mismatch``
     the edges found in the EMA span, or the frames flagged SYNC, do not number
     what the frame count implies;
+``pulse-step``
+    the pulses stepped off their line where no flag marked a break (a clock
+    jump, or lost audio): the model splits there;
 ``single-pulse``
     a segment had one pulse: offset from it, drift from host time (or none);
 ``sync-channel-silent`` / ``sync-channel-clipped`` / ``no-pulses``
@@ -95,6 +98,8 @@ class SyncQuality:
         Leading edges detected on the sync channel (0 without a channel).
     pulses_expected, pulses_used, pulses_rejected : int
         Sums over segments.
+    pulses_outside : int
+        Edges outside the EMA span (audio recorded before or after the frames).
     flags : list of str
     notes : list of str
         Human-readable explanations (why pulses were unusable, ...).
@@ -112,6 +117,7 @@ class SyncQuality:
     pulses_expected: int
     pulses_used: int
     pulses_rejected: int
+    pulses_outside: int = 0
     flags: list[str] = field(default_factory=list)
     notes: list[str] = field(default_factory=list)
     segments: list[SegmentQuality] = field(default_factory=list)
@@ -153,6 +159,7 @@ def qa_flags(
     *,
     pulse_count_mismatch: bool,
     channel_problem: str | None,
+    pulse_step: bool = False,
 ) -> list[str]:
     """The QA flags of a fit, most important first (the method always first)."""
     from .clock import METHODS
@@ -169,6 +176,8 @@ def qa_flags(
         flags.append("drift>500ppm")
     if pulse_count_mismatch:
         flags.append("pulse-count-mismatch")
+    if pulse_step:
+        flags.append("pulse-step")
     if any(s.method in ("pulse+host-time", "nominal") and s.pulses_used == 1 for s in segments):
         flags.append("single-pulse")
     if any(s.expected_max_us > EXPECTED_LIMIT_US for s in segments):
