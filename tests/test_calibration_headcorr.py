@@ -162,8 +162,10 @@ def test_reference_pose_needs_enough_tracked_frames() -> None:
     s = synth(1.0)
     fb = s.recording.frames.copy()
     fb.positions[:, REFS[0]] = np.nan
-    with pytest.raises(CalibrationError, match="only 0 frames"):
+    with pytest.raises(CalibrationError, match="only 0 frames.*Ch11 is tracked in 0 of 250"):
         reference_pose(fb, REFS, 250.0)
+    with pytest.raises(CalibrationError, match="reference recording has no frames"):
+        reference_pose(fb[:0], REFS, 250.0)
 
 
 @pytest.mark.parametrize(

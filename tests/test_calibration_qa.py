@@ -133,6 +133,12 @@ def test_generic_layout_skips_anatomy_and_checks_channel_counts() -> None:
         qa_report(rec, ref_channels=[10, 11])
 
 
+def test_empty_trial_fails() -> None:
+    rec, _ = _trial(0.2)
+    rep = qa_report(dataclasses.replace(rec, frames=rec.frames[:0]))
+    assert rep.status == "fail" and ("fail", "the trial has no frames") in rep.issues
+
+
 @pytest.mark.filterwarnings("error")  # no numpy warnings from the degenerate head frame
 @pytest.mark.parametrize("collapse", ["coincident", "collinear"])
 def test_degenerate_references_fail_without_warnings(collapse: str) -> None:

@@ -620,6 +620,8 @@ def reference_pose(
     for c in refs:
         if not 0 <= c < frames.n_channels:
             raise UsageError(f"--refs: channel {c + 1} out of range 1..{frames.n_channels}")
+    if len(frames) == 0:
+        raise CalibrationError("the reference recording has no frames")
     a, b = _segment(len(frames), rate_hz, start_s, duration_s)
     q = np.asarray(frames.positions[a:b, refs], np.float64)
     seen = np.isfinite(q).all(axis=2)

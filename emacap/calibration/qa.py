@@ -417,6 +417,8 @@ def qa_report(
     chans = [i for i, c in enumerate(layout) if c.role is not ChannelRole.UNUSED or i in refs]
     sensors = _sensor_qa(frames, layout, chans, rate, st)
     issues: list[tuple[str, str]] = []
+    if len(frames) == 0:
+        issues.append(("fail", "the trial has no frames"))
     for s in sensors:
         tag = f"{s.name} (Ch{s.channel})"
         if s.dropout_pct > st.dropout_max_pct:
