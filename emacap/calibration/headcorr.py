@@ -624,7 +624,7 @@ def reference_pose(
         raise CalibrationError("the reference recording has no frames")
     a, b = _segment(len(frames), rate_hz, start_s, duration_s)
     q = np.asarray(frames.positions[a:b, refs], np.float64)
-    seen = np.isfinite(q).all(axis=2)
+    seen = np.asarray(np.isfinite(q).all(axis=2))
     q = q[seen.all(axis=1)]
     where = f"reference segment {a / rate_hz:.2f}-{b / rate_hz:.2f} s"
     if len(q):  # degenerate geometry is the more basic fault: report it first
