@@ -288,3 +288,34 @@ def test_headcorrect_real_ag501_file_with_collinear_references(data_dir, tmp_pat
     ]
     _one_line_error(capsys, main(argv), argv, 1, "sensors are collinear")
     assert not (tmp_path / "o.pos").exists()
+
+
+def test_simulated_session_end_to_end(tmp_path, capsys) -> None:
+    """``emacap simulate`` → ``headcorrect`` → ``qa``, checked against the ground truth."""
+    from emacap.calibration import kabsch_svd
+    from emacap.simulators import GroundTruth
+
+    d = tmp_path / "s"
+    assert main(["simulate", "--out", str(d), "--trials", "2", "--seconds", "4"]) == 0
+    out = tmp_path / "c.pos"
+    argv = ["headcorrect", str(d / "0002.pos"), "--refs", "11,12,13"]
+    assert main([*argv, "--reference", str(d / "0001.pos"), "-o", str(out)]) == 0
+    truth = GroundTruth.load(d / "0002.truth.npz")
+    edge = 125  # the zero-phase filters' edge transients
+    want = truth.positions_head[edge:-edge, :10].astype(np.float64)
+
+    def rigid_misfit(pos: np.ndarray) -> float:
+        """rms (mm) left after the best single rigid map of the truth onto ``pos``."""
+        got = pos[edge:-edge, :10].astype(np.float64)
+        r, t = kabsch_svd(want.reshape(1, -1, 3), got.reshape(1, -1, 3))
+        return float(np.sqrt(np.mean((got - (want @ r[0].T + t[0])) ** 2) * 3))
+
+    # Head motion removed: one rigid map relates the output to the head-frame truth.
+    assert rigid_misfit(np.asarray(read_pos(d / "0002.pos").data[:, :, :3])) > 2.0
+    assert rigid_misfit(np.asarray(read_pos(out).data[:, :, :3])) < 0.2
+    capsys.readouterr()
+    assert main(["qa", str(d / "0002"), "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["status"] == "ok"
+    assert main(["qa", str(out), "--layout", str(d / "layout.toml")]) == 0
+    text = capsys.readouterr().out
+    assert text.startswith(f"QA {out}: OK") and "UL above LL" in text
