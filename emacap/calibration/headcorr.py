@@ -772,7 +772,7 @@ def head_correct(
     max_residual_mm : float or None
         Frames whose references fit the pose worse than this (rms, mm) are invalid.
     rotate_angles : bool
-        Also rotate the coil orientation (phi, theta). Off saves about a third of the time.
+        Also rotate the coil orientation (phi, theta). Off saves about half the time.
     chunk : int
         Frames per vectorized block.
 
