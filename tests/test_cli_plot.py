@@ -127,3 +127,24 @@ def test_plot_bad_input_is_one_line(
     assert message in lines[0]
     assert "Traceback" not in err and stdout == ""
     assert not (tmp_path / "out.png").exists()
+
+
+def test_plot_trial_warns_of_cut_off_audio_and_partial_samples(
+    session: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """A WAV cut off by a crash and a .pos with a partial last sample still plot, with one
+    warning line each, instead of quietly drawing less audio or failing."""
+    pos = tmp_path / "0001.pos"
+    pos.write_bytes((session / "0001.pos").read_bytes()[:-10])
+    (tmp_path / "0001.wav").write_bytes((session / "0001.wav").read_bytes()[:50_000])
+    out = tmp_path / "t.png"
+    argv = ["plot", "trial", str(pos), "-o", str(out), "--dpi", "40", "--sensors", "TT"]
+    rc, _, err = _run(capsys, argv + ["--lenient"])
+    assert rc == 0, err
+    lines = err.strip().splitlines()
+    assert len(lines) == 2 and all(ln.startswith("emacap plot: warning: ") for ln in lines)
+    assert "dropping the partial sample" in lines[0]
+    assert (
+        "0001.wav" in lines[1] and "truncated" in lines[1] and "plotted what is there" in lines[1]
+    )
+    _assert_png(out, 512)

@@ -17,6 +17,8 @@ import argparse
 from pathlib import Path
 from typing import Any
 
+from .info import add_input_options
+
 NAME = "plot"
 _TRIAL_HELP = ".pos (with its .wav), trial path without suffix, mview .mat, EST or Wave .tsv"
 
@@ -29,14 +31,6 @@ def _output_options(p: argparse.ArgumentParser) -> None:
         default=100,
         metavar="N",
         help="pixels per inch (default 100: about 1280 px wide, a laptop screen)",
-    )
-
-
-def _layout_option(p: argparse.ArgumentParser) -> None:
-    p.add_argument(
-        "--layout",
-        metavar="LAYOUT",
-        help="sensor layout (built-in name or file); default: the session's layout, else Ch1..ChN",
     )
 
 
@@ -65,7 +59,7 @@ def register(subparsers: Any) -> None:
     )
     t.add_argument("--start", type=float, metavar="S", help="start time, s from the first frame")
     t.add_argument("--end", type=float, metavar="S", help="end time, s from the first frame")
-    _layout_option(t)
+    add_input_options(t)
     _output_options(t)
     t.set_defaults(func=run)
 
@@ -112,7 +106,7 @@ def register(subparsers: Any) -> None:
         "distances over time with the moment one came loose.",
     )
     q.add_argument("trial", metavar="TRIAL", help=_TRIAL_HELP)
-    _layout_option(q)
+    add_input_options(q)
     q.add_argument(
         "--refs",
         metavar="CH,CH,CH",
@@ -129,30 +123,45 @@ def run(args: argparse.Namespace) -> int:
         args._plot_parser.print_help()
         return 2
     from ..viewer.plots import check_dpi, check_png_path, save_png
+    from .common import warnings_as_lines
 
     # fail on a bad output before reading (and maybe synchronising) anything
     out = check_png_path(args.out)
     check_dpi(args.dpi)
-    fig = {"trial": _trial, "sync": _sync, "qa": _qa}[kind](args)
+    with warnings_as_lines(NAME):
+        fig = {"trial": _trial, "sync": _sync, "qa": _qa}[kind](args)
     save_png(fig, out, args.dpi)
     w, h = fig.get_size_inches() * args.dpi
-    print(f"wrote {out} ({round(w)}×{round(h)} px)")
+    print(f"wrote {out} ({int(w)}×{int(h)} px)")
     return 0
 
 
-def _read(path: str, layout: str | None) -> Any:
+def _warn_if_truncated(wav: str | Path | None) -> None:
+    """libsndfile reads a cut-off WAV quietly: say that the audio drawn is not all of it."""
+    import warnings
+
+    from ..formats.wav import riff_shortfall
+
+    short = None if wav is None else riff_shortfall(wav)
+    if short is not None:
+        warnings.warn(f"{short}; plotted what is there", stacklevel=2)
+
+
+def _read(args: argparse.Namespace, path: str) -> Any:
     from ..formats import read_recording, read_trial
 
     p = Path(path)
     # "session/0003" names a trial; a folder gets read_recording's "a session folder" error
     read = read_trial if p.suffix == "" and not p.is_dir() else read_recording
-    return read(p, layout=layout)
+    rec = read(p, layout=args.layout, lenient=args.lenient)
+    _warn_if_truncated(rec.metadata.get("audio_path"))
+    return rec
 
 
 def _trial(args: argparse.Namespace) -> Any:
     from ..viewer.plots import resolve_sensors, trial_figure
 
-    rec = _read(args.path, args.layout)
+    rec = _read(args, args.path)
     sensors = None if args.sensors is None else resolve_sensors(rec.layout, args.sensors)
     return trial_figure(rec, sensors=sensors, start_s=args.start, end_s=args.end)
 
@@ -164,6 +173,7 @@ def _sync(args: argparse.Namespace) -> Any:
 
     pos = read_pos(args.pos)
     samples, audio_rate = read_wav(args.wav)
+    _warn_if_truncated(args.wav)
     signal = sync_channel_samples(samples, args.sync_channel)
     frames = pos.frames()
     coarse = None
@@ -190,6 +200,6 @@ def _qa(args: argparse.Namespace) -> Any:
     from ..viewer.plots import qa_figure
     from .common import parse_channels
 
-    rec = _read(args.trial, args.layout)
+    rec = _read(args, args.trial)
     refs = None if args.refs is None else parse_channels(args.refs, rec.frames.n_channels, "--refs")
     return qa_figure(rec, qa_report(rec, ref_channels=refs))
