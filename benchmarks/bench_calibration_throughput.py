@@ -2,8 +2,9 @@
 
 ``python -m benchmarks bench_calibration_throughput`` (or ``python -m
 benchmarks.bench_calibration_throughput [--frames 300000]``) builds a block of
-16-channel frames whose three reference sensors move rigidly (random rotations
-up to ±30°, translations up to ±30 mm) and times, best of three:
+16-channel frames whose three reference sensors move rigidly (the accuracy
+benchmark's head sweep: rotations up to 30°, translations up to 30 mm) with
+σ = 0.1 mm noise, and times (best of five, two for the slow rows):
 
 * :func:`emacap.calibration.head_correct` on positions only
   (``rotate_angles=False``) and with the coil orientations rotated too (the
