@@ -281,7 +281,8 @@ def test_lost_frames_break_the_lines_and_are_shaded() -> None:
     fills = [c for c in strip.collections if isinstance(c, PolyCollection)]
     assert len(fills) == 1  # the grey lost-frames span (no NaN dropouts in this file)
     (x0, _), (x1, _) = fills[0].get_paths()[0].get_extents().get_points()
-    assert x0 < 1.20 and x1 > 1.19 and x1 - x0 < 0.05  # it sits at the gap, t = 1.20 s
+    # it covers the slots of frames 100..119 (1.00..1.19 s at 100 Hz), and no more
+    assert (x0, x1) == pytest.approx((0.995, 1.195))
 
 
 def test_long_spectrogram_columns_average_their_span() -> None:

@@ -17,6 +17,7 @@ import matplotlib
 import numpy as np
 from matplotlib.axes import Axes
 from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.collections import PolyCollection
 from matplotlib.figure import Figure
 
 from ..errors import UsageError
@@ -153,24 +154,38 @@ def text_block(ax: Axes, lines: list[str], *, monospace: bool = False) -> None:
     )
 
 
-def shade_where(ax: Axes, t: np.ndarray, mask: np.ndarray, **kw: Any) -> None:
-    """Shade the full height of ``ax`` over the runs of ``t`` where ``mask`` is true.
+def shade_spans(ax: Axes, starts: np.ndarray, ends: np.ndarray, **kw: Any) -> None:
+    """Shade the full height of ``ax`` over ``[starts[i], ends[i]]`` (data x units).
 
-    One ``fill_between`` collection however many runs there are, so a sensor
-    that drops out a thousand times costs no more than one that drops out once.
-    Each run is widened by half a sample on both sides, so a single lost frame
-    still shows.
+    One collection however many spans there are, so a sensor that drops out a
+    thousand times costs no more than one that drops out once; it does not
+    change the axes' data limits.
+    """
+    if len(starts) == 0:
+        return
+    x0, x1 = np.asarray(starts, np.float64), np.asarray(ends, np.float64)
+    verts = np.stack(
+        [np.column_stack([x0, np.zeros_like(x0)]), np.column_stack([x0, np.ones_like(x0)]),
+         np.column_stack([x1, np.ones_like(x1)]), np.column_stack([x1, np.zeros_like(x1)])],
+        axis=1,
+    )  # fmt: skip
+    coll = PolyCollection(list(verts), transform=ax.get_xaxis_transform(), lw=0, **kw)
+    ax.add_collection(coll, autolim=False)
+
+
+def shade_where(ax: Axes, t: np.ndarray, mask: np.ndarray, **kw: Any) -> None:
+    """Shade the runs of samples ``t`` where ``mask`` is true.
+
+    Each run covers its samples' slots (half a sample period either side), so
+    a single lost frame still shows.
     """
     m = np.asarray(mask, bool)
-    if not m.any() or len(t) == 0:
+    if not m.any():
         return
     half = 0.5 * float(np.median(np.diff(t))) if len(t) > 1 else 0.5
-    edges = np.repeat(t, 2).astype(np.float64)
-    edges[0::2] -= half
-    edges[1::2] += half
-    ax.fill_between(
-        edges, 0, 1, where=np.repeat(m, 2), transform=ax.get_xaxis_transform(), lw=0, **kw
-    )
+    step = np.diff(np.concatenate([[0], m.view(np.int8), [0]]))
+    first, last = np.flatnonzero(step == 1), np.flatnonzero(step == -1) - 1
+    shade_spans(ax, t[first] - half, t[last] + half, **kw)
 
 
 def check_dpi(dpi: int) -> int:

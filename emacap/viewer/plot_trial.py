@@ -28,6 +28,7 @@ from ._figure import (
     envelope,
     new_figure,
     note,
+    shade_spans,
     shade_where,
     style,
     text_block,
@@ -240,6 +241,7 @@ def _draw_strips(
     frames = rec.frames[sel]
     t = (frames.seq - rec.frames.seq[0]) / rec.rate_hz
     breaks = frames.gaps()
+    half = 0.5 / rec.rate_hz
     valid = frames.valid()
     for row, ch in enumerate(sensors):
         pos = frames.positions[:, ch]
@@ -252,10 +254,8 @@ def _draw_strips(
                 *decimate_line(*_with_breaks(t, pos[:, dim], breaks)), lw=1.0, color=colors[row]
             )
             shade_where(ax, t, lost, color=DROPOUT_COLOR, alpha=0.35)
-            if breaks.size:
-                gap = np.zeros(len(t), bool)
-                gap[breaks] = True
-                shade_where(ax, t, gap, color="0.5", alpha=0.4)
+            # the slots of the frames that never arrived, between the frames either side
+            shade_spans(ax, t[breaks - 1] + half, t[breaks] - half, color="0.5", alpha=0.4)
             ax.yaxis.set_major_locator(MaxNLocator(3))
             if lost.all():
                 ax.text(0.5, 0.5, "not tracked", transform=ax.transAxes, ha="center", va="center")
