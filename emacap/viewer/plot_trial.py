@@ -168,12 +168,11 @@ def _draw_audio(ax_wave: Axes, ax_spec: Axes, rec: Recording, a: float, b: float
         note(ax_wave, "no audio in this time range")
         note(ax_spec, "no audio in this time range")
         return
-    centre, lo, hi = envelope(x, _MAX_COLUMNS)
-    t = (j0 + centre) / sr
     if len(x) <= 2 * _MAX_COLUMNS:
         ax_wave.plot((j0 + np.arange(len(x))) / sr, x, lw=0.6, color="0.2")
     else:
-        ax_wave.fill_between(t, lo, hi, color="0.2", lw=0.3)
+        centre, lo, hi = envelope(x, _MAX_COLUMNS)
+        ax_wave.fill_between((j0 + centre) / sr, lo, hi, color="0.2", lw=0.3)
     peak = float(np.max(np.abs(x))) or 1.0
     ax_wave.set_ylim(-1.1 * peak, 1.1 * peak)
     ax_wave.set_ylabel("speech\n(full scale)")
@@ -412,11 +411,9 @@ def trial_figure(
             spec.tick_params(labelbottom=False)
         r0 = len(audio_rows)
         for row in range(n):
-            ax_x = fig.add_subplot(
-                gs[r0 + row, 0], sharex=first or (strips_x[0] if strips_x else None)
-            )
+            ax_x = fig.add_subplot(gs[r0 + row, 0], sharex=first)
             ax_z = fig.add_subplot(gs[r0 + row, 1], sharex=ax_x)
-            first = first or ax_x
+            first = first or ax_x  # without audio the first strip leads the time axis
             strips_x.append(ax_x)
             strips_z.append(ax_z)
             if row < n - 1:
