@@ -193,3 +193,19 @@ def test_simulated_loose_reference_is_located() -> None:
     assert 3.0 <= rep.loose_at_s <= 3.25  # the simulated slide takes 0.2 s
     clean = qa_report(simulate_trial(SimConfig(seed=4), 6.0)[0])
     assert clean.loose_sensor is None and not any(p.flagged for p in clean.rigidity)
+
+
+@pytest.mark.parametrize("rate", [250.0, 1250.0])
+def test_spikes_judged_in_time_not_frames(rate: float) -> None:
+    """Noise at 1250 Hz is no spike; a 5 mm one-frame glitch is one at any rate."""
+    from emacap.simulators.config import SimConfig
+    from emacap.simulators.engine import simulate_trial
+
+    rec, _ = simulate_trial(SimConfig(seed=2, rate_hz=rate), 3.0)
+    assert all(s.spikes == 0 for s in qa_report(rec).sensors)
+    frames = rec.frames.copy()
+    frames.positions[int(1.5 * rate), LL] += np.float32(5.0)
+    glitched = qa_report(dataclasses.replace(rec, frames=frames))
+    by = {s.name: s for s in glitched.sensors}
+    assert by["LL"].spikes >= 1
+    assert by["LL"].spike_times_s[0] == pytest.approx(1.5, abs=0.01)

@@ -46,7 +46,7 @@ def test_sensor_stats_against_numpy() -> None:
     np.testing.assert_allclose(s[1]["min_mm"], ok.min(axis=0))
     assert s[1]["nan_percent"] == pytest.approx(5.0) and s[0]["nan_percent"] == 0.0
     p0 = pos[:, 0].astype(np.float64)
-    speed = np.linalg.norm(p0[4:] - p0[:-4], axis=1) * 250 / 4  # 250 Hz: 16 ms central difference
+    speed = np.linalg.norm(p0[5:] - p0[:-5], axis=1) * 250 / 5  # 250 Hz: 20 ms difference
     assert s[0]["peak_speed_mm_s"] == pytest.approx(speed.max())
     assert s[0]["rms_max"] == pytest.approx(float(rms[:, 0].max()))
 

@@ -32,6 +32,7 @@ from typing import Any
 import numpy as np
 
 from ..errors import CalibrationError, UsageError
+from ..kinematics import span_frames, speed
 from ..model import ChannelRole, FrameBlock, Recording, SensorLayout
 from .headcorr import check_spread
 
@@ -226,9 +227,9 @@ def best_step(values: np.ndarray) -> tuple[int, float]:
     return k + 1, float(after[k] - before[k])
 
 
-def _speeds(pos: np.ndarray, rate_hz: float) -> np.ndarray:
-    """(n-1,) speed between consecutive frames, mm/s; NaN where either is untracked."""
-    return np.linalg.norm(np.diff(pos.astype(np.float64), axis=0), axis=1) * rate_hz
+#: Velocity spikes are judged over one AG501 frame (4 ms) at any rate, so noise
+#: does not look like spikes at high rates and a one-frame glitch still does.
+SPIKE_SPAN_S = 0.004
 
 
 def _sensor_qa(
@@ -239,7 +240,8 @@ def _sensor_qa(
     for c in chans:
         v = valid[:, c]
         rms = frames.rms[v, c].astype(np.float64)
-        sp = _speeds(frames.positions[:, c], rate_hz)
+        span = span_frames(rate_hz, SPIKE_SPAN_S)
+        sp = speed(frames.positions[:, c], rate_hz, span)
         spikes = np.flatnonzero(sp > st.max_speed_mm_s)
         finite = sp[np.isfinite(sp)]
         out.append(
@@ -252,7 +254,7 @@ def _sensor_qa(
                 rms_over_pct=100.0 * float((rms > st.rms_threshold).mean()) if len(rms) else 0.0,
                 max_speed_mm_s=float(finite.max()) if len(finite) else float("nan"),
                 spikes=int(len(spikes)),
-                spike_times_s=[round((i + 1) / rate_hz, 4) for i in spikes[:10]],
+                spike_times_s=[round((i + span) / rate_hz, 4) for i in spikes[:10]],
             )
         )
     return out

@@ -17,6 +17,8 @@ from typing import Any
 
 import numpy as np
 
+from ..kinematics import span_frames, speed
+
 NAME = "info"
 BLOCK_FRAMES = 65536
 #: Speeds are central differences over this span (s): frame-to-frame differences
@@ -89,7 +91,7 @@ class _Accumulator:
     rms_n: np.ndarray = field(init=False)
     rms_max: np.ndarray = field(init=False)
     speed_max: np.ndarray = field(init=False)
-    half_span: int = field(init=False)
+    span: int = field(init=False)
     tail: np.ndarray | None = None
 
     def __post_init__(self) -> None:
@@ -103,7 +105,7 @@ class _Accumulator:
         self.rms_n = np.zeros(c, np.int64)
         self.rms_max = np.full(c, -np.inf)
         self.speed_max = np.full(c, -np.inf)
-        self.half_span = max(1, round(SPEED_SPAN_S * self.rate_hz / 2))
+        self.span = span_frames(self.rate_hz, SPEED_SPAN_S)
 
     def add(self, pos: np.ndarray, rms: np.ndarray) -> None:
         """``pos`` (n, ch, 3) mm and ``rms`` (n, ch) of consecutive frames."""
@@ -128,10 +130,10 @@ class _Accumulator:
             self.rms_max, np.where(rok, r, -np.inf).max(axis=0, initial=-np.inf)
         )
         # Speed across block boundaries too: prepend the previous block's last frames.
-        span = 2 * self.half_span
+        span = self.span
         seq = p if self.tail is None else np.concatenate([self.tail, p])
         if seq.shape[0] > span:
-            step = np.linalg.norm(seq[span:] - seq[:-span], axis=2) * (self.rate_hz / span)
+            step = speed(seq, self.rate_hz, span)
             self.speed_max = np.maximum(
                 self.speed_max, np.where(np.isfinite(step), step, -np.inf).max(axis=0)
             )
