@@ -317,3 +317,26 @@ def test_decimate_line_keeps_peaks_and_gaps(values: list[float], max_points: int
         assert np.isnan(vd).any()  # a dropout still breaks the line
     # every drawn value is one of the chunk's own samples
     assert np.all(np.isin(vd[np.isfinite(vd)], v[finite]))
+
+
+def test_sync_figure_without_pulses(session: Path, tmp_path: Path) -> None:
+    """Host-time sync (no sync channel): the pulse panels say so, the drift line is drawn."""
+    from emacap.model import AudioBlock
+
+    pos = read_pos(session / "0001.pos")
+    audio, sr = read_wav(session / "0001.wav")
+    frames = pos.frames().copy()
+    frames.host_time_ns = (frames.seq * 4_000_000 + 2_000_000).astype(np.int64)  # 250 Hz
+    blocks = [
+        AudioBlock(i, audio[i : i + 480], sr, host_time_ns=int((i + 480) / sr * 1e9) + 2_000_000)
+        for i in range(0, len(audio) - 479, 480)
+    ]
+    result = synchronize(frames, blocks, frame_rate_hz=pos.rate_hz, audio_rate_hz=sr,
+                         sync_channel=None)  # fmt: skip
+    assert result.edges is None and result.quality.method == "host-time"
+    fig = sync_figure(result, audio[:, 1], pulse_period=250, title="host time")
+    texts = [t.get_text() for ax in fig.get_axes() for t in ax.texts]
+    assert "no sync pulse matched a pulse frame" in texts and "no detected edge to show" in texts
+    drift = next(ax for ax in fig.get_axes() if ax.get_title(loc="left").startswith("drift"))
+    assert len(drift.get_lines()) == 1  # the model line alone
+    _check_png(save_png(fig, tmp_path / "h.png", dpi=DPI), (12.8, 8.0))
