@@ -54,6 +54,19 @@ def test_session_layout_file_is_used(tmp_path: Path, medina_layout: SensorLayout
     )
 
 
+
+def test_session_layout_that_does_not_fit_is_named_not_blamed_on_option(
+    tmp_path: Path, medina_layout: SensorLayout
+) -> None:
+    medina_layout.save(tmp_path / "layout.toml")
+    write_pos(tmp_path / "0001.pos", np.zeros((5, 13, 7), np.float32), 250)
+    with pytest.warns(UserWarning, match="session layout 'medina2022' has 16 channels"):
+        rec = read_trial(tmp_path / "0001.pos")
+    assert rec.layout.names[:2] == ["Ch1", "Ch2"]
+    with pytest.raises(UsageError, match="--layout"):
+        read_trial(tmp_path / "0001.pos", layout=medina_layout)
+
+
 def test_list_trials_needs_a_folder(tmp_path: Path) -> None:
     with pytest.raises(FormatError, match="not a session folder"):
         list_trials(tmp_path / "nope")

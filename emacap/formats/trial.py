@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import os
 import re
+import warnings
 from pathlib import Path
 from typing import Union
 
@@ -88,8 +89,20 @@ def read_trial(path: PathLike, *, layout: LayoutSpec = None, lenient: bool = Fal
     p = Path(path)
     if p.suffix.lower() != ".pos":
         p = p.with_name(p.name + ".pos") if p.suffix == "" else p.with_suffix(".pos")
-    lay = layout if layout is not None else find_session_layout(p)
-    rec = read_pos(p, lenient=lenient).to_recording(lay)
+    pos = read_pos(p, lenient=lenient)
+    lay = layout
+    if lay is None:
+        lay = find_session_layout(p)
+        if lay is not None and lay.n_channels != pos.n_channels:
+            # Not the user's --layout: a derived file (a subset of channels, say)
+            # in the session folder. Name the mismatch, use the file's own names.
+            warnings.warn(
+                f"{p}: session layout {lay.name!r} has {lay.n_channels} channels, "
+                f"the file {pos.n_channels}; using the file's channel names",
+                stacklevel=2,
+            )
+            lay = None
+    rec = pos.to_recording(lay)
     wav = find_wav(p)
     if wav is not None:
         rec.audio, rec.audio_rate_hz = read_wav(wav)
