@@ -100,7 +100,8 @@ def warnings_as_lines(command: str) -> Iterator[None]:
     """Show Python warnings as ``emacap COMMAND: warning: ...`` lines on stderr.
 
     The default format adds the source file and line, which mean nothing to an
-    operator (e.g. ``--lenient`` dropping a partial sample).
+    operator (e.g. ``--lenient`` dropping a partial sample). ``main`` wraps
+    every subcommand in it.
     """
 
     def show(message: Warning | str, category: type[Warning], *_: Any, **__: Any) -> None:

@@ -53,10 +53,9 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError(f"OUT: {dst} exists (use --force to overwrite)")
     if not dst.parent.is_dir():
         raise UsageError(f"OUT: folder {dst.parent} does not exist")
-    from .common import busy, print_json, progress, warnings_as_lines
+    from .common import busy, print_json, progress
 
-    with warnings_as_lines(NAME):
-        rec = read_recording(src, layout=layout_option(args.layout), lenient=args.lenient)
+    rec = read_recording(src, layout=layout_option(args.layout), lenient=args.lenient)
     wav = dst.with_suffix(".wav")
     if dst.suffix.lower() == ".pos" and rec.audio is not None and wav.exists() and not args.force:
         raise UsageError(f"OUT: {wav} exists and would get the audio (use --force to overwrite)")

@@ -58,8 +58,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     if not getattr(args, "func", None):
         parser.print_help()
         return 2
+    from .common import warnings_as_lines
+
     try:
-        return int(args.func(args) or 0)
+        with warnings_as_lines(args.command):
+            return int(args.func(args) or 0)
     except KeyboardInterrupt:
         print("emacap: interrupted", file=sys.stderr)
         return 130
