@@ -214,9 +214,10 @@ def _summary(ax: Axes, result: SyncResult) -> None:
     def us(v: float | None) -> str:
         return "n/a" if v is None else f"{v:.2f} µs"
 
+    # offset rounded before +0.0 (which turns -0.0 into +0.0): no "-0.0000 ms"
     lines = [
         f"method          {q.method}",
-        f"offset          {q.offset_s * 1e6:+.2f} µs (frame {m.seq_start})",
+        f"offset          {round(q.offset_s * 1e3, 4) + 0.0:+.4f} ms (frame {m.seq_start})",
         f"drift           {q.drift_ppm:+.3f} ppm",
         f"residual        RMS {us(q.residual_rms_us)}, max {us(q.residual_max_us)}",
         f"expected error  RMS {us(q.expected_rms_us)}, max {us(q.expected_max_us)}",
