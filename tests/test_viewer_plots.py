@@ -25,7 +25,6 @@ from emacap.sync import synchronize
 from emacap.viewer._figure import decimate_line, envelope
 from emacap.viewer.plot_trial import spectrogram_db
 from emacap.viewer.plots import (
-    pulse_residuals,
     qa_figure,
     reference_distances,
     resolve_sensors,
@@ -139,30 +138,53 @@ def test_resolve_sensors_names_the_option() -> None:
         resolve_sensors(rec.layout, "TT,XX")
 
 
+def _residual_axes(fig):  # noqa: ANN001, ANN202
+    return next(ax for ax in fig.get_axes() if ax.get_title(loc="left") == "pulse-fit residuals")
+
+
 def test_sync_figure_and_residuals(session: Path, tmp_path: Path) -> None:
     pos = read_pos(session / "0001.pos")
     audio, sr = read_wav(session / "0001.wav")
     result = synchronize(pos.frames(), audio, frame_rate_hz=pos.rate_hz, audio_rate_hz=sr,
                          pulse_period=50)  # fmt: skip
-    pr = pulse_residuals(result, 50)
-    q = result.quality
-    # 20 pulse frames in 4 s; the one at the very first audio sample may show no rising edge
-    assert int(pr.matched.sum()) == q.pulses_used >= 19
-    assert np.all(pr.seq[pr.matched] % 50 == 0)
-    # the residuals are those of the fit the quality figures summarise
-    rms = float(np.sqrt(np.mean(pr.residual_us[pr.matched] ** 2)))
-    assert rms == pytest.approx(q.residual_rms_us, rel=1e-6, abs=1e-6)
-    assert np.abs(pr.residual_us[pr.matched]).max() == pytest.approx(q.residual_max_us, rel=1e-6)
-    fig = sync_figure(result, audio[:, 1], pulse_period=50, title="0001.pos ↔ 0001.wav")
+    q, p = result.quality, result.pulses
+    assert p is not None and p.used.all() and int(p.used.sum()) == q.pulses_used >= 19
+    fig = sync_figure(result, audio[:, 1], title="0001.pos ↔ 0001.wav")
     title = _suptitle(fig)
     assert abs(q.drift_ppm - 40.0) < 0.5
     assert f"sync by pulses, drift {q.drift_ppm:+.2f} ppm" in title
     assert f"residual RMS {q.residual_rms_us:.2f} µs, max {q.residual_max_us:.2f} µs" in title
+    # the points drawn are the fit's residuals, at their frames' times
+    line = next(ln for ln in _residual_axes(fig).get_lines() if ln.get_marker() == "o")
+    assert np.allclose(line.get_xdata(), p.seq / pos.rate_hz)
+    assert np.allclose(line.get_ydata(), p.residual_us(result.model))
     out = save_png(fig, tmp_path / "sync.png", dpi=DPI)
     _check_png(out, (12.8, 8.0))
     zoom = next(ax for ax in fig.get_axes() if ax.get_title(loc="left").startswith("one leading"))
     legend = [t.get_text() for t in zoom.get_legend().get_texts()]
     assert any("sub-sample crossing" in t for t in legend)
+
+
+def test_sync_figure_marks_a_rejected_edge(session: Path) -> None:
+    """A pulse delayed by 10 samples (a glitch in the sync line) is drawn apart, as rejected."""
+    pos = read_pos(session / "0001.pos")
+    audio, sr = read_wav(session / "0001.wav")
+    sync = audio[:, 1].copy()
+    edge = int(round(2.0 * sr))  # the pulse of frame 500 (seq % 50 == 0), 2 s in
+    sync[edge - 30 : edge + 200] = np.roll(sync[edge - 30 : edge + 200], 10)
+    faulty = np.column_stack([audio[:, 0], sync])
+    result = synchronize(pos.frames(), faulty, frame_rate_hz=pos.rate_hz, audio_rate_hz=sr,
+                         pulse_period=50)  # fmt: skip
+    p = result.pulses
+    assert p is not None and p.seq[~p.used].tolist() == [500]
+    ax = _residual_axes(sync_figure(result, sync))
+    # ≈ 208 µs late: far off the scale of the others, so drawn ▲ at the top at 2.0 s, with its value
+    (mark,) = [ln for ln in ax.get_lines() if ln.get_marker() == "^"]
+    assert mark.get_xdata()[0] == 2.0 and mark.get_ydata()[0] > 0.9 * ax.get_ylim()[1]
+    late = 10 / sr * 1e6
+    (label,) = [t for t in ax.texts if t.get_text().endswith(" µs")]
+    assert float(label.get_text().split()[0]) == pytest.approx(late, rel=0.05)
+    assert any("1 rejected edge(s) off the scale" in t.get_text() for t in ax.texts)
 
 
 def test_qa_figure_marks_the_loose_reference(session: Path, tmp_path: Path) -> None:
@@ -334,7 +356,7 @@ def test_sync_figure_without_pulses(session: Path, tmp_path: Path) -> None:
     result = synchronize(frames, blocks, frame_rate_hz=pos.rate_hz, audio_rate_hz=sr,
                          sync_channel=None)  # fmt: skip
     assert result.edges is None and result.quality.method == "host-time"
-    fig = sync_figure(result, audio[:, 1], pulse_period=250, title="host time")
+    fig = sync_figure(result, audio[:, 1], title="host time")
     texts = [t.get_text() for ax in fig.get_axes() for t in ax.texts]
     assert "no sync pulse matched a pulse frame" in texts and "no detected edge to show" in texts
     drift = next(ax for ax in fig.get_axes() if ax.get_title(loc="left").startswith("drift"))

@@ -190,9 +190,8 @@ def _sync(args: argparse.Namespace) -> Any:
         pulse_period=args.pulse_period,
         coarse=coarse,
     )
-    period = args.pulse_period or int(round(pos.rate_hz))
     title = f"{Path(args.pos).name} ↔ {Path(args.wav).name}"
-    return sync_figure(result, signal, pulse_period=period, title=title)
+    return sync_figure(result, signal, title=title)
 
 
 def _qa(args: argparse.Namespace) -> Any:

@@ -1,22 +1,22 @@
 """The sync figure: pulse-fit residuals, clock drift and one edge up close.
 
-It draws a :class:`~emacap.sync.SyncResult` (``docs/sync.md``): each detected
-leading edge is paired with the pulse frame (``seq % P == 0``) the fitted
-clock model puts nearest to it, as :func:`emacap.sync.synchronize` did when it
-matched them, and its residual is the edge's audio position minus the model's
-position of that frame.
+It draws a :class:`~emacap.sync.SyncResult` (``docs/sync.md``) from the edges
+:func:`emacap.sync.synchronize` paired with pulse frames
+(``SyncResult.pulses``): each residual is the edge's audio position minus the
+fitted model's position of its frame; edges the fit rejected as outliers are
+marked apart.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from matplotlib.axes import Axes
 from matplotlib.figure import Figure
 from scipy.signal import resample_poly
 
-from ..sync import SyncResult
+from ..sync import MatchedPulses, SyncResult
 from ._figure import (
     DEFAULT_SIZE_IN,
     OK_COLOR,
@@ -27,59 +27,12 @@ from ._figure import (
     text_block,
 )
 
-__all__ = ["PulseResiduals", "pulse_residuals", "sync_figure"]
+__all__ = ["sync_figure"]
 
-#: An edge further than this (pulse periods) from its nearest pulse frame is unmatched;
-#: the same tolerance :func:`emacap.sync.pulses.match_edges` applies after its first fit.
-_MATCH_TOL = 0.25
 #: Edge close-up: samples shown either side of the crossing, and the upsampling of the
 #: band-limited curve drawn through them.
 _ZOOM_HALF = 6
 _ZOOM_UP = 16
-
-
-@dataclass(frozen=True)
-class PulseResiduals:
-    """Detected edges against the fitted clock model.
-
-    Attributes
-    ----------
-    positions : (k,) float64
-        Edge positions, audio samples (sub-sample).
-    seq : (k,) int64
-        The pulse frame each edge is paired with (nearest multiple of the period).
-    residual_us : (k,) float64
-        Edge position minus model position of ``seq``, µs.
-    matched : (k,) bool
-        The edge lies within a quarter period of a pulse frame inside the model's
-        seq range (unmatched edges: audio recorded before/after the EMA, glitches).
-    """
-
-    positions: np.ndarray
-    seq: np.ndarray
-    residual_us: np.ndarray
-    matched: np.ndarray
-
-
-def pulse_residuals(result: SyncResult, pulse_period: int) -> PulseResiduals:
-    """Pair each detected edge with its nearest pulse frame under ``result.model``.
-
-    Parameters
-    ----------
-    result : SyncResult
-    pulse_period : int
-        Frames between pulses ``P``.
-    """
-    m = result.model
-    pos = np.zeros(0) if result.edges is None else np.asarray(result.edges.positions, np.float64)
-    q = m.seq_at(pos) / pulse_period
-    k = np.round(np.nan_to_num(q))
-    seq = (k * pulse_period).astype(np.int64)
-    matched = (
-        np.isfinite(q) & (np.abs(q - k) <= _MATCH_TOL) & (seq >= m.seq_start) & (seq < m.seq_end)
-    )
-    resid = (pos - m.position(seq)) / m.audio_rate_hz * 1e6
-    return PulseResiduals(pos, seq, resid, matched)
 
 
 def _frame_time(result: SyncResult, seq: np.ndarray) -> np.ndarray:
@@ -87,41 +40,53 @@ def _frame_time(result: SyncResult, seq: np.ndarray) -> np.ndarray:
     return (seq - result.model.seq_start) / result.model.frame_rate_hz
 
 
-def _draw_residuals(ax: Axes, result: SyncResult, pr: PulseResiduals) -> None:
+def _draw_residuals(ax: Axes, result: SyncResult, p: MatchedPulses, resid: np.ndarray) -> None:
     q = result.quality
-    ok = pr.matched
-    if not ok.any():
+    used = p.used
+    if not used.any():
         note(ax, "no sync pulse matched a pulse frame")
         return
-    t = _frame_time(result, pr.seq[ok])
-    y = pr.residual_us[ok]
+    y = resid[used]
     ax.axhline(0.0, color="0.3", lw=0.8)
     if q.residual_rms_us is not None:
         r = q.residual_rms_us
         ax.axhspan(-r, r, color=OK_COLOR, alpha=0.12, lw=0, label=f"±RMS {r:.2f} µs")
-    ax.plot(t, y, "o-", ms=4, lw=0.6, color=OK_COLOR, label="edge − model")
-    # head room above the points for the legend
+    ax.plot(_frame_time(result, p.seq[used]), y, "o-", ms=4, lw=0.6, color=OK_COLOR,
+            label="edge − model")  # fmt: skip
+    # the scale is the fitted edges'; an outlier off it is drawn at the edge, with its value
     top = max(float(np.abs(y).max()), q.residual_rms_us or 0.0, 1e-3)
-    ax.set_ylim(-1.15 * top, 1.9 * top)
+    lo_lim, hi_lim = -1.15 * top, 1.9 * top  # head room above the points for the legend
+    ax.set_ylim(lo_lim, hi_lim)
+    rej = ~used
+    if rej.any():
+        t_rej, r_rej = _frame_time(result, p.seq[rej]), resid[rej]
+        inside = (r_rej >= lo_lim) & (r_rej <= hi_lim)
+        if inside.any():
+            ax.plot(t_rej[inside], r_rej[inside], "x", ms=7, mew=1.5, color=THRESHOLD_COLOR,
+                    label="rejected by the fit")  # fmt: skip
+        for k, (t, r) in enumerate(zip(t_rej[~inside], r_rej[~inside], strict=True)):
+            edge = 0.92 * (hi_lim if r > 0 else lo_lim)
+            ax.plot(t, edge, "^" if r > 0 else "v", ms=7, color=THRESHOLD_COLOR,
+                    label="rejected, off the scale" if k == 0 else None)  # fmt: skip
+            ax.annotate(f"{r:+.1f} µs", (t, edge), xytext=(5, 0), textcoords="offset points",
+                        va="center", fontsize=8, color=THRESHOLD_COLOR)  # fmt: skip
     ax.set_ylabel("residual (µs)")
     ax.set_xlabel("EMA time (s from the first frame)")
     ax.set_title("pulse-fit residuals", loc="left")
-    n_un = int((~ok).sum())
-    if n_un:
-        ax.text(
-            0.99,
-            0.02,
-            f"{n_un} edge(s) outside the EMA span or unmatched (not shown)",
-            transform=ax.transAxes,
-            ha="right",
-            va="bottom",
-            fontsize=9,
-            color="0.4",
-        )
-    ax.legend(loc="upper right", ncols=2)
+    off_scale = int(((resid[rej] < lo_lim) | (resid[rej] > hi_lim)).sum())
+    unpaired = (0 if result.edges is None else len(result.edges)) - len(p.seq)
+    remarks = []
+    if off_scale:
+        remarks.append(f"{off_scale} rejected edge(s) off the scale")
+    if unpaired > 0:
+        remarks.append(f"{unpaired} edge(s) paired with no pulse frame (outside the EMA span)")
+    if remarks:
+        ax.text(0.01, 0.97, "; ".join(remarks), transform=ax.transAxes, ha="left",
+                va="top", fontsize=9, color="0.4")  # fmt: skip
+    ax.legend(loc="upper right", ncols=3)
 
 
-def _draw_drift(ax: Axes, result: SyncResult, pr: PulseResiduals) -> None:
+def _draw_drift(ax: Axes, result: SyncResult, p: MatchedPulses | None) -> None:
     """Audio clock against the EMA clock, relative to the nominal rates from the first frame."""
     m = result.model
     s0 = m.seq_start
@@ -132,7 +97,7 @@ def _draw_drift(ax: Axes, result: SyncResult, pr: PulseResiduals) -> None:
 
     last = max(m.segments[-1].seq_end - 1, s0 + 1)
     if m.segments[-1].seq_end > 2**61:  # an open-ended segment: stop at the last edge
-        last = int(pr.seq[pr.matched].max()) if pr.matched.any() else s0 + int(m.frame_rate_hz)
+        last = int(p.seq.max()) if p is not None and len(p.seq) else s0 + int(m.frame_rate_hz)
     grid = np.linspace(s0, last, 400)
     ax.plot(
         _frame_time(result, grid),
@@ -141,16 +106,16 @@ def _draw_drift(ax: Axes, result: SyncResult, pr: PulseResiduals) -> None:
         lw=1.5,
         label=f"clock model ({result.quality.method}, {result.quality.drift_ppm:+.2f} ppm)",
     )
-    ok = pr.matched
-    if ok.any():
-        ax.plot(
-            _frame_time(result, pr.seq[ok]),
-            rel_us(pr.seq[ok], pr.positions[ok]),
-            "o",
-            ms=4,
-            color=OK_COLOR,
-            label="detected edges",
-        )
+    if p is not None and len(p.seq):
+        groups: list[tuple[np.ndarray, dict[str, Any]]] = [
+            (p.used, {"marker": "o", "ms": 4, "color": OK_COLOR, "label": "fitted edges"}),
+            (~p.used, {"marker": "x", "ms": 7, "mew": 1.5, "color": THRESHOLD_COLOR,
+                       "label": "rejected edges"}),
+        ]  # fmt: skip
+        for sel, style_kw in groups:
+            if sel.any():
+                ax.plot(_frame_time(result, p.seq[sel]), rel_us(p.seq[sel], p.position[sel]),
+                        ls="none", **style_kw)  # fmt: skip
     for seg in m.segments[1:]:
         ax.axvline(
             _frame_time(result, np.array([seg.seq_start]))[0],
@@ -168,16 +133,18 @@ def _draw_drift(ax: Axes, result: SyncResult, pr: PulseResiduals) -> None:
     ax.legend(loc="best")
 
 
-def _draw_edge(ax: Axes, result: SyncResult, pr: PulseResiduals, signal: np.ndarray) -> None:
-    """The matched edge nearest the middle of the trial, sample by sample."""
+def _draw_edge(
+    ax: Axes, result: SyncResult, p: MatchedPulses, resid: np.ndarray, signal: np.ndarray
+) -> None:
+    """The fitted edge nearest the middle of the trial, sample by sample."""
     edges = result.edges
-    if edges is None or not pr.matched.any():
+    if edges is None or not p.used.any():
         note(ax, "no detected edge to show")
         return
-    idx = np.flatnonzero(pr.matched)
-    pick = int(idx[np.argmin(np.abs(pr.positions[idx] - np.median(pr.positions[idx])))])
-    p = float(pr.positions[pick])
-    i0 = int(np.floor(p))
+    idx = np.flatnonzero(p.used)
+    pick = int(idx[np.argmin(np.abs(p.position[idx] - np.median(p.position[idx])))])
+    pos = float(p.position[pick])
+    i0 = int(np.floor(pos))
     # a wide window for the band-limited curve, so its filter's edge effects stay off view
     lo, hi = max(i0 - 8 * _ZOOM_HALF, 0), min(i0 + 8 * _ZOOM_HALF + 1, len(signal))
     win = np.asarray(signal[lo:hi], np.float64)
@@ -190,16 +157,19 @@ def _draw_edge(ax: Axes, result: SyncResult, pr: PulseResiduals, signal: np.ndar
     mid = edges.baseline + edges.polarity * edges.amplitude / 2
     ax.axhline(mid, color="0.4", ls=":", lw=1, label="mid level")
     ax.axvline(
-        p - i0, color=THRESHOLD_COLOR, lw=1.5, label=f"edge at {p - i0:.3f} (sub-sample crossing)"
+        pos - i0,
+        color=THRESHOLD_COLOR,
+        lw=1.5,
+        label=f"edge at {pos - i0:.3f} (sub-sample crossing)",
     )
-    ax.plot(p - i0, mid, "o", ms=8, mfc="none", mec=THRESHOLD_COLOR, mew=1.5)
-    model_p = float(result.model.position(pr.seq[pick]))
+    ax.plot(pos - i0, mid, "o", ms=8, mfc="none", mec=THRESHOLD_COLOR, mew=1.5)
+    model_p = float(result.model.position(p.seq[pick]))
     ax.axvline(
         model_p - i0,
         color=OK_COLOR,
         ls="--",
         lw=1.2,
-        label=f"model: frame {int(pr.seq[pick])} ({pr.residual_us[pick]:+.2f} µs)",
+        label=f"model: frame {int(p.seq[pick])} ({resid[pick]:+.2f} µs)",
     )
     ax.set_xlim(-_ZOOM_HALF, _ZOOM_HALF + 1)
     ax.set_xlabel(f"audio samples from sample {i0} ({i0 / result.model.audio_rate_hz:.4f} s)")
@@ -229,23 +199,15 @@ def _summary(ax: Axes, result: SyncResult) -> None:
     text_block(ax, lines, monospace=True)
 
 
-def sync_figure(
-    result: SyncResult,
-    sync_signal: np.ndarray,
-    *,
-    pulse_period: int,
-    title: str = "sync",
-) -> Figure:
+def sync_figure(result: SyncResult, sync_signal: np.ndarray, *, title: str = "sync") -> Figure:
     """Residuals over time, the drift line and one edge up close.
 
     Parameters
     ----------
     result : SyncResult
-        From :func:`emacap.sync.synchronize`.
+        From :func:`emacap.sync.synchronize` (``result.pulses`` holds the fitted edges).
     sync_signal : (n,) float
         The sync channel the edges were detected on, full scale ±1.
-    pulse_period : int
-        Frames between pulses ``P`` (the one ``synchronize`` used).
     title : str
         What is being aligned (file names); the method, drift and residuals are appended.
 
@@ -254,13 +216,19 @@ def sync_figure(
     Figure
     """
     q = result.quality
-    pr = pulse_residuals(result, pulse_period)
+    p = result.pulses
+    resid = p.residual_us(result.model) if p is not None else np.zeros(0)
     with style():
         fig = new_figure(DEFAULT_SIZE_IN)
         gs = fig.add_gridspec(3, 2, height_ratios=[1.0, 1.0, 1.2], width_ratios=[1.6, 1.0])
-        _draw_residuals(fig.add_subplot(gs[0, :]), result, pr)
-        _draw_drift(fig.add_subplot(gs[1, :]), result, pr)
-        _draw_edge(fig.add_subplot(gs[2, 0]), result, pr, np.asarray(sync_signal))
+        ax_res, ax_edge = fig.add_subplot(gs[0, :]), fig.add_subplot(gs[2, 0])
+        if p is None:
+            note(ax_res, "no sync pulse matched a pulse frame")
+            note(ax_edge, "no detected edge to show")
+        else:
+            _draw_residuals(ax_res, result, p, resid)
+            _draw_edge(ax_edge, result, p, resid, np.asarray(sync_signal))
+        _draw_drift(fig.add_subplot(gs[1, :]), result, p)
         _summary(fig.add_subplot(gs[2, 1]), result)
         rms = "n/a" if q.residual_rms_us is None else f"{q.residual_rms_us:.2f}"
         mx = "n/a" if q.residual_max_us is None else f"{q.residual_max_us:.2f}"

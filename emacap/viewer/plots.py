@@ -14,17 +14,15 @@ from __future__ import annotations
 
 from ._figure import DEFAULT_DPI, DEFAULT_SIZE_IN, check_dpi, check_png_path, save_png
 from .plot_qa import qa_figure, reference_distances
-from .plot_sync import PulseResiduals, pulse_residuals, sync_figure
+from .plot_sync import sync_figure
 from .plot_trial import default_sensors, resolve_sensors, trial_figure
 
 __all__ = [
     "DEFAULT_DPI",
     "DEFAULT_SIZE_IN",
-    "PulseResiduals",
     "check_dpi",
     "check_png_path",
     "default_sensors",
-    "pulse_residuals",
     "qa_figure",
     "reference_distances",
     "resolve_sensors",
