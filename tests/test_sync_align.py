@@ -405,12 +405,16 @@ def test_overflows_around_a_stretch_without_pulses(lost):
     far = np.min(np.abs(tr.truth[:, None] - np.array([1020, 1028]) * 480), axis=1) > 480
     err = r.model.position(tr.frames.seq) - truth
     if lost:
-        # undecidable where in the pulse-free stretch: it stays split, mapped by host time
-        assert len(r.model.segments) == 3 and r.model.segments[1].method == "host-time"
-        # no edge in that stretch is not a channel that fails to line up
+        # the pulses show a loss but not at which overflow; host time (2 ms jitter) puts
+        # one within its error of none: the stretch joins that side, and the expected
+        # error says how far that can be off
+        assert len(r.model.segments) == 2 and r.quality.method == "pulses"
+        assert "expected-error>1ms" in r.quality.flags
+        assert any("taken as none" in n for n in r.quality.notes)
         assert not any("line up" in n for n in r.quality.notes), r.quality.notes
         pulsed = far & ((tr.truth < 1020 * 480) | (tr.truth > 1028 * 480))
         assert np.abs(err[pulsed]).max() < 0.5
+        assert np.abs(err[far]).max() <= lost + 0.5
     else:
         assert len(r.model.segments) == 1 and r.quality.flags == ["sync: pulses"]
         assert any("2 audio overflow(s) lost no samples" in n for n in r.quality.notes)
@@ -453,3 +457,24 @@ def test_one_sample_lost_in_a_recorded_file_is_a_pulse_step():
     err = r.model.position(tr.frames.seq) - stored
     near = (tr.frames.seq > 2500) & (tr.frames.seq < 2750)
     assert np.abs(err[~near]).max() < 0.1 and np.abs(err[near]).max() < 1.1
+
+
+@pytest.mark.parametrize("lost", [0, 480])
+def test_an_overflow_after_the_last_pulse_is_judged_by_host_time(lost):
+    # the e2e JACK failure: a late callback 0.4 s after the last pulse in the EMA span
+    tr = make_trial(20.0, drift_ppm=70.0, host_jitter_s=0.002)
+    blocks, truth = _overflow_at(tr, 1950, lost)
+    r = synchronize(tr.frames, blocks, frame_rate_hz=RATE)
+    methods = [s.method for s in r.model.segments]
+    err = r.model.position(tr.frames.seq) - truth
+    far = np.abs(tr.truth - 1950 * 480) > 480
+    if lost:
+        # 10 ms is far outside host time's error: the piece keeps its host-time map
+        assert methods == ["pulses", "host-time"]
+        assert np.abs(err[far & (tr.truth < 1950 * 480)]).max() < 0.5
+        assert np.abs(err[far]).max() / AUDIO_RATE < 2e-3
+    else:
+        assert methods == ["pulses"] and r.quality.method == "pulses"
+        (note,) = [n for n in r.quality.notes if "taken as none" in n]
+        assert "overflow at seq 4850" in note or "overflow at seq 4851" in note
+        assert np.abs(err).max() < 0.5

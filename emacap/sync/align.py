@@ -17,7 +17,7 @@ from __future__ import annotations
 
 from collections import deque
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -354,22 +354,36 @@ def synchronize(
             edges, guess, period, (lo, hi), pulse_seqs=pulse_seqs, audio_len=len(samples)
         )
 
-    # host-time lines for the coarse guess only, of ranges merged across an overflow
+    # host-time lines for the coarse guess only, of ranges merged across an overflow,
+    # and the host-time error of the losses taken as none there (s)
     guess_fits: dict[tuple[int, int], HostTimeFit] = {}
+    loss_se: dict[tuple[int, int], float] = {}
     if edges is not None and len(edges) and len(ranges) > len(ema_starts):
         n_split = len(ranges)
-        ranges, guess_fits = _merge_lossless_overflows(
+        runs = _merge_lossless_overflows(
             ranges,
             ema_starts,
             host_fits,
             lambda lo, hi, h: match(lo, hi, _coarse_guess(lo, hi, coarse, h, None, nominal_ratio)),
             lambda m: _plausible(m, nominal_ratio, audio_rate_hz),
+            audio_rate_hz,
         )
-        if len(ranges) < n_split:
+        ranges = [(r.lo, r.hi) for r in runs]
+        guess_fits = {(r.lo, r.hi): r.first for r in runs if r.first is not None}
+        by_host = sum(len(r.losses) for r in runs)
+        if len(ranges) < n_split - by_host:
             notes.append(
-                f"{n_split - len(ranges)} audio overflow(s) lost no samples by the pulses: "
-                "not split there"
+                f"{n_split - by_host - len(ranges)} audio overflow(s) lost no samples by the "
+                "pulses: not split there"
             )
+        for r in runs:
+            for cut, loss, se in r.losses:
+                notes.append(
+                    f"no pulse on one side of the audio overflow at seq {cut}: host time puts "
+                    f"its loss at {loss:+.1f} ± {se * audio_rate_hz:.1f} samples, taken as none"
+                )
+            if r.losses:
+                loss_se[(r.lo, r.hi)] = float(np.sqrt(sum(se**2 for _c, _l, se in r.losses)))
 
     segs: list[ClockSegment] = []
     quals: list[SegmentQuality] = []
@@ -417,12 +431,14 @@ def synchronize(
         elif m is not None and len(m.seq) == 1:
             assert edges is not None
             pos = float(edges.positions[m.edge_index[0]])
+            # a merged range's host-time rate holds for all of it (one sound card rate)
+            rate_host = host if host is not None else guess_host
             seg, q = _single_pulse_segment(
-                pos, int(m.seq[0]), lo, hi, host, nominal_ratio, audio_rate_hz
+                pos, int(m.seq[0]), lo, hi, rate_host, nominal_ratio, audio_rate_hz
             )
             notes.append(
                 f"seq {lo}..{hi}: one pulse; rate from "
-                + ("host time" if host is not None else "the nominal rates (no host time)")
+                + ("host time" if rate_host is not None else "the nominal rates (no host time)")
             )
         elif host is not None:
             seg, q, note = _host_segment(host, latency_uncertainty_s)
@@ -436,6 +452,9 @@ def synchronize(
                 f"cannot align seq {lo}..{hi}: no usable sync pulses and no host time ({why})"
             )
         q.drift_ppm = (seg.ratio / nominal_ratio - 1.0) * 1e6
+        if (lo, hi) in loss_se:
+            # a loss within three standard errors of none was taken as none
+            q.expected_max_us = max(q.expected_max_us, 3e6 * loss_se[(lo, hi)])
         for cut in (lo, hi):
             if cut in steps:
                 q.expected_max_us = max(
@@ -534,58 +553,106 @@ def _coarse_guess(
     return ClockSegment(lo, hi, 0.0, nominal_ratio, "nominal")
 
 
+@dataclass
+class _Run:
+    """Neighbouring ranges merged across overflows, while deciding which to merge."""
+
+    lo: int
+    hi: int
+    first: HostTimeFit | None  # host-time fit of the first range (coarse guess)
+    last: HostTimeFit | None  # ... and of the last (loss at the next overflow)
+    pulses: bool
+    losses: list[tuple[int, float, float]] = field(default_factory=list)  # by host time
+
+    def take(self, other: _Run, loss: tuple[int, float, float] | None = None) -> None:
+        """Absorb the run just after this one."""
+        self.hi, self.last = other.hi, other.last
+        self.pulses |= other.pulses
+        self.losses += other.losses + ([loss] if loss else [])
+
+
+def _host_loss(before: HostTimeFit, after: HostTimeFit) -> tuple[int, float, float]:
+    """Samples lost at the overflow between two host-time pieces: (seq, loss, standard error).
+
+    Both pieces share the frame line and the audio rate, so their maps differ
+    by the samples lost, at any seq; each offset is known to its audio
+    jitter over the square root of its stamps.
+    """
+    cut = after.segment.seq_start
+    loss = float(before.segment.position(cut) - after.segment.position(cut))
+    se_s = 1e-6 * float(
+        np.hypot(
+            before.audio_jitter_us / np.sqrt(max(before.n_audio_stamps, 1)),
+            after.audio_jitter_us / np.sqrt(max(after.n_audio_stamps, 1)),
+        )
+    )
+    return cut, loss, se_s
+
+
 def _merge_lossless_overflows(
     ranges: list[tuple[int, int]],
     ema_starts: set[int],
     host_fits: dict[tuple[int, int], HostTimeFit],
     match: Callable[[int, int, HostTimeFit | None], PulseMatch | None],
     plausible: Callable[[PulseMatch], bool],
-) -> tuple[list[tuple[int, int]], dict[tuple[int, int], HostTimeFit]]:
-    """Undo the splits at audio overflows that the pulses show lost no samples.
+    audio_rate_hz: float,
+) -> list[_Run]:
+    """Undo the splits at audio overflows that lost no samples.
 
     Host time must split at an overflow (the stored samples may have lost
     time there), but PortAudio also flags overflows that dropped nothing (a
-    late callback). A run of ranges split by overflows (not by the EMA stream)
-    is merged when its first and last range each hold a matched pulse and one
-    line through all its pulses leaves none farther than
-    ``max(0.25 sample, 6 sigma)`` from it: a loss of one whole sample would
-    leave about half a sample. Ranges in between may hold no pulse: an
-    overflow never adds samples, so no net loss means none lost at any of them.
+    late callback). Only ranges split by overflows (not by the EMA stream) merge:
 
-    Returns the ranges and, for each merged range, the host-time fit of its
-    first part (for the coarse guess).
+    1. By the pulses: a run of ranges whose first and last hold a matched
+       pulse merges when one line through all its pulses leaves none farther
+       than ``max(0.25 sample, 6 sigma)`` from it: a loss of one whole sample
+       would leave about half a sample. Ranges in between may hold no pulse:
+       an overflow never adds samples, so no net loss means none at any of them.
+    2. By host time, for a pulse-free range next to one with pulses (the
+       recording's first or last moments, or where the pulses showed a loss):
+       it joins its neighbour when the loss host time puts at the overflow
+       between them is within three standard errors (or half a sample) of
+       none. That error is kept (``_Run.losses``) for the expected error.
     """
-    out: list[tuple[int, int]] = []
-    guess: dict[tuple[int, int], HostTimeFit] = {}
-    run: tuple[int, int] | None = None  # the range being grown
-    run_host: HostTimeFit | None = None
-    pending: list[tuple[int, int]] = []  # pulse-free ranges after it
+    runs: list[_Run] = []
+    pending: list[_Run] = []  # pulse-free ranges after the last run
 
     def pulses_in(lo: int, hi: int, h: HostTimeFit | None) -> PulseMatch | None:
         m = match(lo, hi, h)
         return m if m is not None and len(m.seq) and plausible(m) else None
 
-    def lossless(m: PulseMatch | None) -> bool:
-        return m is not None and m.fit is not None and on_one_line(m.fit)
-
     for lo, hi in ranges:
-        host = host_fits.get((lo, hi))
-        if run is not None and lo not in ema_starts:
-            if pulses_in(lo, hi, host) is None:
-                pending.append((lo, hi))
+        h = host_fits.get((lo, hi))
+        cur = _Run(lo, hi, h, h, pulses_in(lo, hi, h) is not None)
+        if runs and lo not in ema_starts and runs[-1].pulses and cur.pulses:
+            m = pulses_in(runs[-1].lo, hi, runs[-1].first)
+            if m is not None and m.fit is not None and on_one_line(m.fit):
+                for r in [*pending, cur]:
+                    runs[-1].take(r)
+                pending = []
                 continue
-            a, b = run
-            if pulses_in(a, b, run_host) is not None and lossless(pulses_in(a, hi, run_host)):
-                run, pending = (a, hi), []
-                if run_host is not None:
-                    guess[run] = run_host
+        if cur.pulses or not runs or lo in ema_starts:
+            runs += pending
+            runs.append(cur)
+            pending = []
+        else:
+            pending.append(cur)
+    runs += pending
+
+    changed = True
+    while changed:
+        changed = False
+        for k in range(len(runs) - 1):
+            a, b = runs[k], runs[k + 1]
+            if b.lo in ema_starts or a.pulses == b.pulses or a.last is None or b.first is None:
                 continue
-        if run is not None:
-            out += [run, *pending]
-        run, run_host, pending = (lo, hi), host, []
-    if run is not None:
-        out += [run, *pending]
-    return out, {r: h for r, h in guess.items() if r in out}
+            loss = _host_loss(a.last, b.first)
+            if abs(loss[1]) <= max(3.0 * loss[2] * audio_rate_hz, 0.5):
+                a.take(b, loss)
+                del runs[k + 1]
+                changed = True
+                break
+    return runs
 
 
 def _plausible(m: PulseMatch, nominal_ratio: float, audio_rate_hz: float) -> bool:
