@@ -92,6 +92,16 @@ def test_plot_without_kind_prints_help(capsys: pytest.CaptureFixture[str]) -> No
         ),
         (["sync", "--pos", "{pos}", "--wav", "{pos}"], 1, "cannot read audio"),
         (["sync", "--pos", "{pos}", "--wav", "{wav}", "--pulse-period", "0"], 2, "--pulse-period"),
+        (
+            ["sync", "--pos", "{pos}", "--wav", "{wav}", "--start-offset", "nan"],
+            2,
+            "--start-offset",
+        ),
+        (
+            ["sync", "--pos", "{pos}", "--wav", "{wav}", "--sync-channel", "0"],
+            1,
+            "0001.wav: cannot",
+        ),
         (["qa", "{pos}", "--refs", "11,12,99"], 2, "--refs: channel 99 out of range"),
         (["qa", "{missing}"], 1, "cannot read"),
         (["qa", "{session}"], 1, "a session folder, not one recording"),

@@ -14,6 +14,7 @@ The figures are drawn by :mod:`emacap.viewer.plots` (``docs/plots.md``).
 from __future__ import annotations
 
 import argparse
+import math
 from pathlib import Path
 from typing import Any
 
@@ -167,10 +168,13 @@ def _trial(args: argparse.Namespace) -> Any:
 
 
 def _sync(args: argparse.Namespace) -> Any:
+    from ..errors import SyncError, UsageError
     from ..formats import read_pos, read_wav
     from ..sync import ClockModel, sync_channel_samples, synchronize
     from ..viewer.plots import sync_figure
 
+    if args.start_offset is not None and not math.isfinite(args.start_offset):
+        raise UsageError(f"--start-offset {args.start_offset}: must be a finite number of seconds")
     pos = read_pos(args.pos)
     samples, audio_rate = read_wav(args.wav)
     _warn_if_truncated(args.wav)
@@ -181,15 +185,18 @@ def _sync(args: argparse.Namespace) -> Any:
         coarse = ClockModel.nominal(
             pos.rate_hz, audio_rate, int(frames.seq[0]), args.start_offset * audio_rate
         )
-    result = synchronize(
-        frames,
-        samples,
-        frame_rate_hz=pos.rate_hz,
-        audio_rate_hz=audio_rate,
-        sync_channel=args.sync_channel,
-        pulse_period=args.pulse_period,
-        coarse=coarse,
-    )
+    try:
+        result = synchronize(
+            frames,
+            samples,
+            frame_rate_hz=pos.rate_hz,
+            audio_rate_hz=audio_rate,
+            sync_channel=args.sync_channel,
+            pulse_period=args.pulse_period,
+            coarse=coarse,
+        )
+    except SyncError as e:
+        raise SyncError(f"{args.pos} + {args.wav}: {e}") from None  # which pair, as sync check
     title = f"{Path(args.pos).name} ↔ {Path(args.wav).name}"
     return sync_figure(result, signal, title=title)
 
