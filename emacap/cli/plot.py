@@ -16,9 +16,14 @@ from __future__ import annotations
 import argparse
 import math
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from .info import add_input_options
+
+if TYPE_CHECKING:  # matplotlib is imported only when a figure is drawn
+    from matplotlib.figure import Figure
+
+    from ..model import Recording
 
 NAME = "plot"
 _TRIAL_HELP = ".pos (with its .wav), trial path without suffix, mview .mat, EST or Wave .tsv"
@@ -148,7 +153,7 @@ def _warn_if_truncated(wav: str | Path | None) -> None:
         warnings.warn(f"{short}; plotted what is there", stacklevel=2)
 
 
-def _read(args: argparse.Namespace, path: str) -> Any:
+def _read(args: argparse.Namespace, path: str) -> Recording:
     from ..formats import read_recording, read_trial
 
     p = Path(path)
@@ -159,7 +164,7 @@ def _read(args: argparse.Namespace, path: str) -> Any:
     return rec
 
 
-def _trial(args: argparse.Namespace) -> Any:
+def _trial(args: argparse.Namespace) -> Figure:
     from ..viewer.plots import resolve_sensors, trial_figure
 
     rec = _read(args, args.path)
@@ -167,7 +172,7 @@ def _trial(args: argparse.Namespace) -> Any:
     return trial_figure(rec, sensors=sensors, start_s=args.start, end_s=args.end)
 
 
-def _sync(args: argparse.Namespace) -> Any:
+def _sync(args: argparse.Namespace) -> Figure:
     from ..errors import SyncError, UsageError
     from ..formats import read_pos, read_wav
     from ..sync import ClockModel, sync_channel_samples, synchronize
@@ -201,7 +206,7 @@ def _sync(args: argparse.Namespace) -> Any:
     return sync_figure(result, signal, title=title)
 
 
-def _qa(args: argparse.Namespace) -> Any:
+def _qa(args: argparse.Namespace) -> Figure:
     from ..calibration import qa_report
     from ..viewer.plots import qa_figure
     from .common import parse_channels
