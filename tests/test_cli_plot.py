@@ -158,3 +158,16 @@ def test_plot_trial_warns_of_cut_off_audio_and_partial_samples(
         "0001.wav" in lines[1] and "truncated" in lines[1] and "plotted what is there" in lines[1]
     )
     _assert_png(out, 512)
+
+
+def test_building_the_parser_does_not_import_matplotlib() -> None:
+    """``emacap --help`` stays fast: matplotlib is imported only when a figure is drawn."""
+    import subprocess
+    import sys
+
+    code = (
+        "import sys; from emacap.cli.main import build_parser; build_parser(); "
+        "print('matplotlib' in sys.modules)"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "False"
