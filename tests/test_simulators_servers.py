@@ -210,3 +210,18 @@ def test_simulated_wave_carries_the_wire_faults_over():
     assert st.reconnects >= 1 and wave.connections >= 2
     assert st.crc_errors + st.bytes_skipped > 0  # damaged frames were found and dropped
     assert st.gaps >= 1 and st.frames + st.frames_lost == fb.seq[-1] - fb.seq[0] + 1
+
+
+def test_render_ahead_thread_keeps_the_frame_order():
+    from emacap.simulators.servers import _RenderAhead
+
+    ahead = _RenderAhead(sim(seed=8), low=50)
+    ahead.start()
+    got = [ahead.take(k) for k in (1, 7, 120, 3, 300)]
+    ahead.stop()
+    got.append(ahead.take(5))  # no renderer any more: rendered in the caller
+    fb = FrameBlock.concat(got)
+    ref = sim(seed=8).next_frames(len(fb))
+    assert [len(b) for b in got] == [1, 7, 120, 3, 300, 5]
+    assert np.array_equal(fb.seq, ref.seq)
+    assert np.array_equal(fb.to_pos_array(), ref.to_pos_array(), equal_nan=True)

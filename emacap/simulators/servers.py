@@ -50,7 +50,7 @@ log = logging.getLogger(__name__)
 
 _OUTAGE_S = 0.3  # how long a dropped link stays down
 _MAX_TICK_S = 0.004
-_AHEAD_S = 0.25  # keep at least this much rendered ahead of time
+_AHEAD_S = 1.0  # keep at least this much rendered ahead of time
 
 
 class Simulator(Protocol):
@@ -94,8 +94,7 @@ class Ema1Responder:
         self.start_ns = time.monotonic_ns()
         self.made = 0
         self._commands = CommandReader()
-        self._ahead: list[FrameBlock] = []  # rendered, not yet due
-        self._ahead_n = 0
+        self._ahead = _RenderAhead(simulator, max(1, round(simulator.rate_hz * _AHEAD_S)))
 
     def info(self) -> dict[str, Any]:
         layout = self.sim.layout
@@ -142,21 +141,95 @@ class Ema1Responder:
     def prefetch(self) -> None:
         """Render frames ahead, so rendering happens between frames, not when one is due.
 
-        Call right after sending: the simulator renders in blocks (several ms
-        each), which would otherwise delay the frame that triggered it.
+        Call right after sending (a no-op while :meth:`start_rendering` runs).
         """
-        low = max(1, round(self.sim.rate_hz * _AHEAD_S))
-        if self._ahead_n < low:
-            self._ahead.append(self.sim.next_frames(2 * low))
-            self._ahead_n += 2 * low
+        self._ahead.prefetch()
+
+    def start_rendering(self) -> None:
+        """Render ahead in a background thread from now on (servers do this).
+
+        The simulator renders 1024 frames at a time, 10–30 ms of work; done in the
+        serving thread it would hold up every frame due meanwhile.
+        """
+        self._ahead.start()
+
+    def stop_rendering(self) -> None:
+        self._ahead.stop()
 
     def _take(self, n: int) -> FrameBlock:
-        if self._ahead_n < n:
-            self._ahead.append(self.sim.next_frames(n - self._ahead_n))
-            self._ahead_n = n
-        block = self._ahead[0] if len(self._ahead) == 1 else FrameBlock.concat(self._ahead)
-        self._ahead = [block[n:]] if n < len(block) else []
-        self._ahead_n = len(block) - n
+        return self._ahead.take(n)
+
+
+class _RenderAhead:
+    """Simulator frames rendered ahead of when they are due.
+
+    Without :meth:`start`, :meth:`prefetch` and :meth:`take` render in the
+    caller's thread. After it, a background thread keeps at least ``low``
+    frames ready (more while a :meth:`take` waits for more), and :meth:`take`
+    only waits if it fell behind.
+    """
+
+    def __init__(self, sim: Simulator, low: int) -> None:
+        self._sim = sim
+        self._low = low
+        self._blocks: list[FrameBlock] = []
+        self._n = 0
+        self._want = 0  # frames a waiting take() needs
+        self._cond = threading.Condition()
+        self._thread: threading.Thread | None = None
+        self._stopping = False
+
+    def prefetch(self) -> None:
+        if self._thread is None and self._n < self._low:
+            self._add(self._sim.next_frames(self._low))
+
+    def start(self) -> None:
+        if self._thread is None:
+            self._stopping = False
+            self._thread = threading.Thread(target=self._run, name="sim-render", daemon=True)
+            self._thread.start()
+
+    def stop(self) -> None:
+        """End the background thread (from the thread that calls :meth:`take`)."""
+        with self._cond:
+            self._stopping = True
+            self._cond.notify_all()
+        if self._thread is not None:
+            self._thread.join()  # it finishes its render: only then may others render
+            self._thread = None
+
+    def _add(self, block: FrameBlock) -> None:
+        with self._cond:
+            self._blocks.append(block)
+            self._n += len(block)
+            self._cond.notify_all()
+
+    def _run(self) -> None:
+        while True:
+            with self._cond:
+                self._cond.wait_for(
+                    lambda: self._stopping or self._n < max(self._low, self._want))
+                if self._stopping:
+                    return
+                n = max(self._low, self._want - self._n)
+            self._add(self._sim.next_frames(n))  # outside the lock: the slow part
+
+    def take(self, n: int) -> FrameBlock:
+        """The next ``n`` frames."""
+        with self._cond:
+            # the renderer only adds frames, so once there are n they stay
+            self._want = n
+            self._cond.notify_all()
+            while self._n < n and self._thread is not None and self._thread.is_alive():
+                self._cond.wait(0.05)  # woken by each block the renderer adds
+            self._want = 0
+            if self._n < n:  # no renderer (any more): render here
+                self._blocks.append(self._sim.next_frames(n - self._n))
+                self._n = n
+            block = self._blocks[0] if len(self._blocks) == 1 else FrameBlock.concat(self._blocks)
+            self._blocks = [block[n:]] if n < len(block) else []
+            self._n = len(block) - n
+            self._cond.notify_all()
         return block[:n]
 
 
@@ -217,6 +290,7 @@ class Ema1Server(ABC):
     def start(self) -> Ema1Server:
         self._bind()
         self.responder.prefetch()  # the first render is the slowest: not on the clock
+        self.responder.start_rendering()
         self.responder.start_ns = time.monotonic_ns()
         self._thread = threading.Thread(target=self._run, name=type(self).__name__, daemon=True)
         self._thread.start()
@@ -227,6 +301,7 @@ class Ema1Server(ABC):
         if self._thread is not None:
             self._thread.join(5.0)
             self._thread = None
+        self.responder.stop_rendering()
         self._unbind()
 
     def __enter__(self) -> Ema1Server:
