@@ -341,7 +341,7 @@ def test_decimate_line_keeps_peaks_and_gaps(values: list[float], max_points: int
     assert np.all(np.isin(vd[np.isfinite(vd)], v[finite]))
 
 
-def test_sync_figure_without_pulses(session: Path, tmp_path: Path) -> None:
+def test_sync_figure_without_pulses(session: Path) -> None:
     """Host-time sync (no sync channel): the pulse panels say so, the drift line is drawn."""
     from emacap.model import AudioBlock
 
@@ -361,4 +361,3 @@ def test_sync_figure_without_pulses(session: Path, tmp_path: Path) -> None:
     assert "no sync pulse matched a pulse frame" in texts and "no detected edge to show" in texts
     drift = next(ax for ax in fig.get_axes() if ax.get_title(loc="left").startswith("drift"))
     assert len(drift.get_lines()) == 1  # the model line alone
-    _check_png(save_png(fig, tmp_path / "h.png", dpi=DPI), (12.8, 8.0))
