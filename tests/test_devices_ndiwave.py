@@ -488,3 +488,16 @@ def test_wave_tsv_round_trip(tmp_path_factory, n, ch, seed):
     assert np.isnan(back.metadata["ndi_wave"]["quaternions"][~tracked]).all()
     if n > 1:
         assert back.rate_hz == 100
+
+
+def test_a_wave_that_does_not_come_back_gives_up_after_reconnect_timeout():
+    srv = Rtc3dServer(Ramp(), faults=Rtc3dFaults(disconnect_after=5), speed=5).start()
+    try:
+        dev = open_device(srv.url, reconnect_timeout=0.3)
+        _read_frames(dev, 5)
+    finally:
+        srv.stop()  # the listener closes: every reconnect attempt is refused
+    with pytest.raises(DeviceDisconnectedError, match="not back after 0.3 s"):
+        for _ in range(100):
+            dev.read(timeout=0.1)
+    dev.close()
