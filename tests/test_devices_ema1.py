@@ -385,3 +385,10 @@ def test_adversarial_streams_yield_only_sent_frames_with_bounded_buffers(pieces,
     assert dec.messages == 0
     size = sum(frame_size(ch) for ch, _ in delivered)
     assert dec.bytes_skipped + size + dec.pending == len(raw)
+
+
+def test_a_false_message_header_is_a_bad_header_not_a_crc_error():
+    fb = make_block(2, ch=2)
+    dec, got, msgs = decode_all([b"EMAJ\x05\x00\x00\x01" + encode_frames(fb)])
+    assert same_frames(got, fb) and msgs == []
+    assert dec.bad_headers == 1 and dec.crc_errors == 0 and dec.bytes_skipped == 8

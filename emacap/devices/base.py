@@ -52,7 +52,7 @@ class DeviceStats:
 
     ``gaps`` counts places where seq jumped; ``frames_lost`` the frames missing
     at those places. ``crc_errors``, ``bad_headers`` (frame headers claiming an
-    impossible channel count) and ``bytes_skipped`` come from the stream decoder;
+    impossible channel count, message headers not followed by JSON text) and ``bytes_skipped`` come from the stream decoder;
     ``frames_rejected`` counts frames dropped because their channel count differs
     from the device's info; ``reconnects`` comes from transports that reconnect
     after a disconnect.

@@ -175,7 +175,8 @@ class Ema1Decoder:
 
     Counters (cumulative): ``frames``, ``messages``, ``crc_errors`` (candidate
     records whose CRC failed), ``bad_headers`` (a frame magic with a channel count
-    outside 1..``max_channels``, rejected before anything is allocated for it),
+    outside 1..``max_channels``, rejected before anything is allocated for it,
+    or a message magic followed by bytes that cannot be JSON text),
     ``bad_messages`` (CRC-valid messages that are not a JSON object),
     ``bytes_skipped`` (bytes not delivered in any record) and ``bytes_in``.
 
@@ -316,7 +317,7 @@ class Ema1Decoder:
         body = buf[pos + _MSG_HEADER : pos + min(avail, _MSG_HEADER + length)]
         if body.translate(None, _JSON_BYTES):
             # Not JSON text: reject now rather than wait for up to 64 KiB of a bogus length.
-            self.crc_errors += 1
+            self.bad_headers += 1
             return self._skip_candidate()
         if avail < total:
             return 0
