@@ -319,3 +319,22 @@ def test_simulated_session_end_to_end(tmp_path, capsys) -> None:
     assert main(["qa", str(out), "--layout", str(d / "layout.toml")]) == 0
     text = capsys.readouterr().out
     assert text.startswith(f"QA {out}: OK") and "UL above LL" in text
+
+
+def test_qa_of_a_session_folder_reports_every_trial(tmp_path, capsys) -> None:
+    d = tmp_path / "s"
+    assert main(["simulate", "--out", str(d), "--trials", "2", "--seconds", "2"]) == 0
+    capsys.readouterr()
+    assert main(["qa", str(d), "--json"]) == 0
+    assert [r["source"].rsplit("/", 1)[-1] for r in json.loads(capsys.readouterr().out)] == [
+        "0001.pos", "0002.pos"]
+    # A broken trial is named on one line; the others are still checked; exit 1.
+    (d / "0003.pos").write_bytes((d / "0001.pos").read_bytes()[:1000])
+    assert main(["qa", str(d)]) == 1
+    cap = capsys.readouterr()
+    assert cap.out.count("QA ") == 2
+    assert cap.err.count("\n") == 1 and "0003.pos: byte" in cap.err
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    assert main(["qa", str(empty)]) == 2
+    assert "no NNNN.pos trials" in capsys.readouterr().err

@@ -154,12 +154,9 @@ def _warn_if_truncated(wav: str | Path | None) -> None:
 
 
 def _read(args: argparse.Namespace, path: str) -> Recording:
-    from ..formats import read_recording, read_trial
+    from ..formats import read_recording
 
-    p = Path(path)
-    # "session/0003" names a trial; a folder gets read_recording's "a session folder" error
-    read = read_trial if p.suffix == "" and not p.is_dir() else read_recording
-    rec = read(p, layout=args.layout, lenient=args.lenient)
+    rec = read_recording(path, layout=args.layout, lenient=args.lenient)
     _warn_if_truncated(rec.metadata.get("audio_path"))
     return rec
 

@@ -10,6 +10,7 @@ code (:func:`emacap.calibration.qa_report`) runs on every trial a session record
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -28,7 +29,8 @@ def register(subparsers: Any) -> None:
         "trials",
         nargs="+",
         metavar="TRIAL",
-        help=".pos file (with its .wav), trial path without suffix, mview .mat, EST or Wave .tsv",
+        help=".pos file (with its .wav), trial path without suffix, session folder (every "
+        "trial), mview .mat, EST or Wave .tsv",
     )
     p.add_argument("--json", action="store_true", help="print JSON (a list for several trials)")
     p.add_argument(
@@ -68,8 +70,8 @@ def register(subparsers: Any) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from ..calibration import QaSettings, qa_report
-    from ..errors import UsageError
-    from ..formats import read_recording, read_trial
+    from ..errors import EmaError, UsageError
+    from ..formats import list_trials, read_recording
     from .common import parse_channels, print_json
 
     for opt, v in (
@@ -84,10 +86,27 @@ def run(args: argparse.Namespace) -> int:
         max_speed_mm_s=args.max_speed,
         rigidity_max_std_mm=args.rigidity,
     )
+    paths: list[Path] = []
+    for path in map(Path, args.trials):
+        if path.is_dir():  # a session: every trial in it
+            trials = list_trials(path)
+            if not trials:
+                raise UsageError(f"TRIAL: no NNNN.pos trials in folder {path}")
+            paths.extend(trials)
+        else:
+            paths.append(path)
     reports = []
-    for path in args.trials:
-        read = read_trial if Path(path).suffix == "" else read_recording
-        rec = read(path, layout=args.layout)
+    unreadable = 0
+    for path in paths:
+        try:
+            rec = read_recording(path, layout=args.layout)
+        except EmaError as e:
+            if len(paths) == 1:
+                raise
+            # One bad file must not hide the QA of the others.
+            print(f"emacap qa: error: {e}", file=sys.stderr)
+            unreadable += 1
+            continue
         refs = (
             None
             if args.refs is None
@@ -100,4 +119,4 @@ def run(args: argparse.Namespace) -> int:
     else:
         print("\n\n".join(r.to_text() for r in reports))
     failed = any(r.status == "fail" for r in reports)
-    return 1 if args.strict and failed else 0
+    return 1 if unreadable or (args.strict and failed) else 0

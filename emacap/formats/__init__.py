@@ -115,7 +115,8 @@ def read_recording(
     """Read any positions file as a :class:`~emacap.model.Recording`.
 
     ``.pos`` (with its paired ``.wav``, see :func:`~emacap.formats.trial.read_trial`),
-    mview ``.mat``, EST tracks and NDI Wave ``.tsv`` exports. ``layout`` overrides the file's sensor names
+    mview ``.mat``, EST tracks and NDI Wave ``.tsv`` exports; a path without
+    suffix names a trial (``session/0003``). ``layout`` overrides the file's sensor names
     (it must have the same channel count); ``lenient`` applies to ``.pos``.
 
     Raises
@@ -125,6 +126,8 @@ def read_recording(
         malformed file.
     """
     p = Path(path)
+    if p.suffix == "" and not p.exists() and p.with_name(p.name + ".pos").is_file():
+        return read_trial(p, layout=layout, lenient=lenient)  # a trial named by its stem
     kind = detect_format(p)
     if kind == "pos":
         return read_trial(p, layout=layout, lenient=lenient)
