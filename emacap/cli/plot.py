@@ -129,13 +129,11 @@ def run(args: argparse.Namespace) -> int:
         args._plot_parser.print_help()
         return 2
     from ..viewer.plots import check_dpi, check_png_path, save_png
-    from .common import warnings_as_lines
 
     # fail on a bad output before reading (and maybe synchronising) anything
     out = check_png_path(args.out)
     check_dpi(args.dpi)
-    with warnings_as_lines(NAME):
-        fig = {"trial": _trial, "sync": _sync, "qa": _qa}[kind](args)
+    fig = {"trial": _trial, "sync": _sync, "qa": _qa}[kind](args)
     save_png(fig, out, args.dpi)
     w, h = fig.get_size_inches() * args.dpi
     print(f"wrote {out} ({int(w)}×{int(h)} px)")
