@@ -225,3 +225,14 @@ def test_render_ahead_thread_keeps_the_frame_order():
     assert [len(b) for b in got] == [1, 7, 120, 3, 300, 5]
     assert np.array_equal(fb.seq, ref.seq)
     assert np.array_equal(fb.to_pos_array(), ref.to_pos_array(), equal_nan=True)
+
+
+def test_simulated_wave_quirks_are_url_options():
+    wave = make_server("ndiwave://127.0.0.1:0?legacy=1&garbage_every=5", sim())
+    assert wave.faults.legacy_layout and wave.faults.garbage_every == 5
+    with wave, open_device(wave.url) as dev:
+        fb = read_for(dev, 0.5)
+        assert dev._decoder.size_quirks == dev.stats.frames == len(fb) > 20
+    assert dev.stats.bytes_skipped > 0 and dev.stats.gaps == 0
+    with pytest.raises(UsageError, match="unknown option 'x'"):
+        make_server("ndiwave://127.0.0.1:0?x=1", sim())

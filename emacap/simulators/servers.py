@@ -620,13 +620,23 @@ def wave_server(url: str, simulator: Simulator) -> Rtc3dServer:
 
     The simulator's wire faults carry over: ``disconnect_every_s`` closes the
     connection that often (and refuses connections for 0.3 s), and
-    ``corrupt_byte_rate`` corrupts the streamed data frames.
+    ``corrupt_byte_rate`` corrupts the streamed data frames. The Wave's own
+    quirks are URL options: ``legacy=1`` (the legacy layout with a size field 4
+    short) and ``garbage_every=N`` (garbage bytes before every N-th frame), e.g.
+    ``ndiwave://127.0.0.1:3030?legacy=1&garbage_every=50``.
     """
     from ..devices.ndiwave import DEFAULT_PORT
     from ..devices.registry import parse_device_url
     from .rtc3d_server import Rtc3dFaults, Rtc3dServer
 
     u = parse_device_url(url)
+    unknown = sorted(set(u.query) - {"legacy", "garbage_every"})
+    if unknown:
+        raise UsageError(f"--serve {url}: unknown option {unknown[0]!r} "
+                         "(known: legacy, garbage_every)")
+    garbage_every = u.option("garbage_every", 0, int)
+    if garbage_every < 0:
+        raise UsageError(f"--serve {url}: garbage_every={garbage_every} must be >= 0")
     config = getattr(simulator, "config", None)
     faults = getattr(config, "faults", None)
     every = getattr(faults, "disconnect_every_s", None)
@@ -635,6 +645,8 @@ def wave_server(url: str, simulator: Simulator) -> Rtc3dServer:
         outage_s=_OUTAGE_S if every else 0.0,
         corrupt_byte_rate=float(getattr(faults, "corrupt_byte_rate", 0.0) or 0.0),
         seed=int(getattr(config, "seed", 0)),
+        legacy_layout=u.option("legacy", False, bool),
+        garbage_every=garbage_every,
     )
     return Rtc3dServer(simulator.next_frames, rate_hz=simulator.rate_hz,
                        sensor_names=simulator.layout.names, host=u.host or "127.0.0.1",
