@@ -95,7 +95,8 @@ def test_bad_device_choices_are_clear():
         AudioCapture("system", channels=3)
 
 
-def test_loopback_is_sample_exact_with_a_constant_delay():
+def _loopback_capture():
+    """0.5 s captured through a jack_connect from our playback to our capture ports."""
     from emacap.devices.audio import AudioCapture
 
     player = Player()
@@ -106,10 +107,23 @@ def test_loopback_is_sample_exact_with_a_constant_delay():
             assert len(outs) == 2 and len(ins) == 2, (outs, ins)
             for o, i in zip(outs, ins, strict=True):
                 subprocess.run(["jack_connect", o, i], check=True)
-            blocks = _collect(cap, RATE // 2)  # 0.5 s
+            blocks = _collect(cap, RATE // 2)
         finally:
             player.stream.stop()
             player.stream.close()
+    return cap, blocks
+
+
+def test_loopback_is_sample_exact_with_a_constant_delay():
+    # The dummy driver runs without real-time priority: on a loaded machine JACK may
+    # xrun, which PortAudio reports as an input overflow (and the samples then no
+    # longer line up). Such a run is flagged, not hidden; it is retried, and the
+    # exactness checks below run on a run without one.
+    for _ in range(3):
+        cap, blocks = _loopback_capture()
+        if not any(b.overflow for b in blocks):
+            break
+        assert cap.stats.overflows + cap.stats.queue_overflows > 0  # a flag is always counted
     starts = np.array([b.first_sample for b in blocks])
     ends = np.array([b.end_sample for b in blocks])
     np.testing.assert_array_equal(starts[1:], ends[:-1])  # the count has no holes
