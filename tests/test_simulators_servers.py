@@ -236,3 +236,20 @@ def test_simulated_wave_quirks_are_url_options():
     assert dev.stats.bytes_skipped > 0 and dev.stats.gaps == 0
     with pytest.raises(UsageError, match="unknown option 'x'"):
         make_server("ndiwave://127.0.0.1:0?x=1", sim())
+
+
+def test_sigterm_ends_serving_cleanly_with_the_summary():
+    import signal
+    import subprocess
+    import sys
+
+    proc = subprocess.Popen([sys.executable, "-m", "emacap", "simulate", "--serve",
+                             "tcp://127.0.0.1:0"], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    try:
+        assert "serving EMA1" in proc.stdout.readline()
+        proc.send_signal(signal.SIGTERM)
+        _, err = proc.communicate(timeout=30)
+    finally:
+        proc.kill()
+    assert proc.returncode == 0 and "served" in err and "Traceback" not in err

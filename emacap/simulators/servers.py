@@ -654,7 +654,7 @@ def wave_server(url: str, simulator: Simulator) -> Rtc3dServer:
 
 
 def serve(url: str, simulator: Simulator, args: Any = None) -> int:
-    """Serve ``simulator`` on ``url`` until Ctrl-C (or ``args.seconds`` s); exit status.
+    """Serve ``simulator`` on ``url`` until Ctrl-C or SIGTERM (or ``args.seconds`` s); exit status.
 
     ``pty`` prints the path of the pseudo-terminal to open. A simulated USB
     device exists only inside this process, so ``usb`` also runs a pyusb host
@@ -662,6 +662,32 @@ def serve(url: str, simulator: Simulator, args: Any = None) -> int:
     """
     seconds = getattr(args, "seconds", None)
     server = make_server(url, simulator)
+    with _sigterm_as_interrupt():
+        _serve_until_stopped(server, simulator, seconds)
+    return 0
+
+
+@contextlib.contextmanager
+def _sigterm_as_interrupt() -> Any:
+    """SIGTERM (``timeout``, ``kill``) ends serving like Ctrl-C: cleanly, with the summary."""
+    import signal
+
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def interrupt(signum: int, frame: Any) -> None:
+        raise KeyboardInterrupt
+
+    previous = signal.signal(signal.SIGTERM, interrupt)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
+def _serve_until_stopped(server: Ema1Server | Rtc3dServer, simulator: Simulator,
+                         seconds: float | None) -> None:
     protocol = "EMA1" if isinstance(server, Ema1Server) else "RTC3D (simulated NDI Wave)"
     with server:
         print(f"serving {protocol} ({simulator.layout.n_channels} channels, "
@@ -674,7 +700,8 @@ def serve(url: str, simulator: Simulator, args: Any = None) -> int:
                 _usb_host(server, deadline)
             else:
                 while deadline is None or time.monotonic() < deadline:
-                    time.sleep(0.1 if deadline is None else min(0.1, deadline - time.monotonic()))
+                    left = 0.1 if deadline is None else deadline - time.monotonic()
+                    time.sleep(max(0.0, min(0.1, left)))
         except KeyboardInterrupt:
             pass
     if isinstance(server, Ema1Server):
@@ -685,7 +712,6 @@ def serve(url: str, simulator: Simulator, args: Any = None) -> int:
     else:
         print(f"served {server.frames_sent} frames over {server.connections} connection(s)",
               file=sys.stderr)
-    return 0
 
 
 def _usb_host(server: UsbServer, deadline: float | None) -> None:
