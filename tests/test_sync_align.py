@@ -469,8 +469,12 @@ def test_an_overflow_after_the_last_pulse_is_judged_by_host_time(lost):
     err = r.model.position(tr.frames.seq) - truth
     far = np.abs(tr.truth - 1950 * 480) > 480
     if lost:
-        # 10 ms is far outside host time's error: the piece keeps its host-time map
-        assert methods == ["pulses", "host-time"]
+        # 10 ms is far outside host time's error: the pulse line is carried on, shifted by
+        # the loss host time sees; as that could be a grown latency instead, it is flagged
+        assert methods == ["pulses", "pulse+host-time"]
+        assert r.quality.flags[0] == "sync: pulse+host-time"
+        assert "expected-error>1ms" in r.quality.flags
+        assert any("no pulse; the pulse line before it, shifted by" in n for n in r.quality.notes)
         assert np.abs(err[far & (tr.truth < 1950 * 480)]).max() < 0.5
         assert np.abs(err[far]).max() / AUDIO_RATE < 2e-3
     else:
@@ -478,3 +482,17 @@ def test_an_overflow_after_the_last_pulse_is_judged_by_host_time(lost):
         (note,) = [n for n in r.quality.notes if "taken as none" in n]
         assert "overflow at seq 4850" in note or "overflow at seq 4851" in note
         assert np.abs(err).max() < 0.5
+
+
+def test_an_overflow_before_the_first_pulse_anchors_to_the_pulses_after_it():
+    # audio starts 0.9 s before the first pulse; 10 ms are lost 0.3 s into the EMA
+    tr = make_trial(8.0, offset_s=0.05, first_seq=100, drift_ppm=-90.0, host_jitter_s=0.002)
+    blocks, truth = _overflow_at(tr, 35, 480)
+    r = synchronize(tr.frames, blocks, frame_rate_hz=RATE)
+    assert [s.method for s in r.model.segments] == ["pulse+host-time", "pulses"]
+    assert any("the pulse line after it, shifted by" in n for n in r.quality.notes)
+    assert not any("by host time: statistical error" in n for n in r.quality.notes)
+    err = r.model.position(tr.frames.seq) - truth
+    far = np.abs(tr.truth - 35 * 480) > 480
+    assert np.abs(err[far & (tr.truth > 35 * 480)]).max() < 0.5
+    assert np.abs(err[far]).max() / AUDIO_RATE < 2e-3

@@ -357,6 +357,7 @@ def synchronize(
     # host-time lines for the coarse guess only, of ranges merged across an overflow,
     # and the host-time error of the losses taken as none there (s)
     guess_fits: dict[tuple[int, int], HostTimeFit] = {}
+    last_fits: dict[tuple[int, int], HostTimeFit] = {}  # of a merged range's last part
     loss_se: dict[tuple[int, int], float] = {}
     if edges is not None and len(edges) and len(ranges) > len(ema_starts):
         n_split = len(ranges)
@@ -370,6 +371,7 @@ def synchronize(
         )
         ranges = [(r.lo, r.hi) for r in runs]
         guess_fits = {(r.lo, r.hi): r.first for r in runs if r.first is not None}
+        last_fits = {(r.lo, r.hi): r.last for r in runs if r.last is not None}
         by_host = sum(len(r.losses) for r in runs)
         if len(ranges) < n_split - by_host:
             notes.append(
@@ -391,6 +393,8 @@ def synchronize(
     matched: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
     prev: ClockSegment | None = None
     steps: dict[int, Step] = {}  # seq where the model splits at a step in the pulses
+    host_note: dict[int, int] = {}  # segment index -> index of its host-time note
+    seg_hosts: list[tuple[HostTimeFit | None, HostTimeFit | None]] = []  # first, last piece
     queue = deque(ranges)
     while queue:
         lo, hi = queue.popleft()
@@ -441,7 +445,17 @@ def synchronize(
                 + ("host time" if rate_host is not None else "the nominal rates (no host time)")
             )
         elif host is not None:
-            seg, q, note = _host_segment(host, latency_uncertainty_s)
+            before = seg_hosts[-1][1] if segs else None
+            anchored = (
+                _anchored(segs[-1], lo, hi, _host_loss(before, host), audio_rate_hz, after=True)
+                if before is not None and lo not in ema_starts and segs[-1].method == "pulses"
+                else None
+            )
+            if anchored is not None:
+                seg, q, note = anchored
+            else:
+                seg, q, note = _host_segment(host, latency_uncertainty_s)
+                host_note[len(segs)] = len(notes)
             notes.append(note)
             if edges is not None and channel_problem is None:
                 channel_problem = "no-pulses"
@@ -477,7 +491,35 @@ def synchronize(
                 )
         segs.append(seg)
         quals.append(q)
+        seg_hosts.append(
+            (guess_host, host if host is not None else last_fits.get((lo, hi), guess_host))
+        )
         prev = seg
+
+    # a pulse-free first stretch: anchor it to the pulse line after it, as above (only to
+    # a fit of pulses: the shifts' errors would add up along a chain)
+    for k in sorted(host_note, reverse=True):
+        nxt, last_k = k + 1, seg_hosts[k][1]
+        after_fit = seg_hosts[nxt][0] if nxt < len(segs) else None
+        if (
+            after_fit is None
+            or last_k is None
+            or segs[nxt].method != "pulses"
+            or segs[nxt].seq_start in ema_starts
+        ):
+            continue
+        lo, hi = segs[k].seq_start, segs[k].seq_end
+        anchored = _anchored(
+            segs[nxt], lo, hi, _host_loss(last_k, after_fit), audio_rate_hz, after=False
+        )
+        if anchored is None:
+            continue
+        seg, q, note = anchored
+        old_q = quals[k]
+        for name in ("pulses_expected", "pulses_missing", "pulses_outside"):
+            setattr(q, name, getattr(old_q, name))
+        q.drift_ppm = (seg.ratio / nominal_ratio - 1.0) * 1e6
+        segs[k], quals[k], notes[host_note[k]] = seg, q, note
 
     model = ClockModel(tuple(segs), frame_rate_hz, audio_rate_hz)
     expected = sum(q.pulses_expected for q in quals)
@@ -587,6 +629,41 @@ def _host_loss(before: HostTimeFit, after: HostTimeFit) -> tuple[int, float, flo
         )
     )
     return cut, loss, se_s
+
+
+def _anchored(
+    line: ClockSegment,
+    lo: int,
+    hi: int,
+    loss: tuple[int, float, float],
+    audio_rate_hz: float,
+    *,
+    after: bool,
+) -> tuple[ClockSegment, SegmentQuality, str] | None:
+    """A pulse-free range beside a pulse line, across an overflow: that line, shifted.
+
+    The shift is the loss host time puts at the overflow (``_host_loss``):
+    a difference of two host-time maps, so the streams' unobservable latency
+    asymmetry cancels. Host time cannot tell lost samples from a latency that
+    grew in a stall, so the shift itself may be all wrong: it bounds the
+    expected error. ``after``: the range follows ``line``'s (else precedes it).
+    ``None`` if the shifted line would not advance past its neighbour.
+    """
+    _cut, lost, se = loss
+    offset = float(line.position(lo)) + (-lost if after else lost)
+    lo_line = line.offset if after else offset
+    hi_line = offset if after else line.offset
+    if hi_line <= lo_line:
+        return None
+    err_us = (abs(lost) / audio_rate_hz + 3.0 * se) * 1e6
+    seg = ClockSegment(lo, hi, offset, line.ratio, "pulse+host-time")
+    q = SegmentQuality(lo, hi, "pulse+host-time", 0.0, err_us / np.sqrt(3.0), err_us)
+    note = (
+        f"seq {lo}..{hi}: no pulse; the pulse line {'before' if after else 'after'} it, "
+        f"shifted by the {lost:+.1f} ± {se * audio_rate_hz:.1f} samples that host time puts "
+        "lost at the overflow between (or a latency that grew there)"
+    )
+    return seg, q, note
 
 
 def _merge_lossless_overflows(
