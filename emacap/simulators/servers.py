@@ -719,8 +719,11 @@ def _usb_host(server: UsbServer, deadline: float | None) -> None:
 
     with UsbDevice(server.url, backend=server.backend) as dev:
         last = time.monotonic()
-        while deadline is None or time.monotonic() < deadline:
-            dev.read(timeout=0.1)
-            if time.monotonic() - last >= 1.0:
-                last = time.monotonic()
-                print(f"host: {dev.stats.to_dict()}", flush=True)
+        try:
+            while deadline is None or time.monotonic() < deadline:
+                dev.read(timeout=0.1)
+                if time.monotonic() - last >= 1.0:
+                    last = time.monotonic()
+                    print(f"host: {dev.stats.to_dict()}", flush=True)
+        finally:  # what the host got in the end, however serving stopped
+            print(f"host: {dev.stats.to_dict()}", flush=True)
