@@ -366,7 +366,11 @@ def _overflow_at(
     truth = tr.truth if truth is None else truth
     b = blocks[block]
     blocks[block] = AudioBlock(
-        b.first_sample + lost, b.samples[lost:], AUDIO_RATE, b.host_time_ns, overflow=True
+        b.first_sample + lost,
+        b.samples[lost:],
+        AUDIO_RATE,
+        host_time_ns=b.host_time_ns,
+        overflow=True,
     )
     cut = b.first_sample
     return blocks, truth - lost * (tr.truth >= cut)

@@ -67,3 +67,17 @@ def test_files_have_no_host_stamps():
     assert HostStamps.from_frames(tr.frames) is None
     with pytest.raises(SyncError, match="differ"):
         HostStamps(np.arange(3.0), np.arange(4), np.zeros(0))
+
+
+def test_unstamped_blocks_count_samples_but_give_no_stamp():
+    tr = make_trial(4.0, host_jitter_s=0.001, seed=6)
+    assert tr.blocks is not None
+    blocks = list(tr.blocks)
+    for k in (0, 50, 51, 200):  # e.g. blocks read back from a file, or a stamp missed
+        b = blocks[k]
+        blocks[k] = AudioBlock(b.first_sample, b.samples, 48000.0, overflow=(k == 51))
+    st = HostStamps.from_audio_blocks(blocks)
+    assert st is not None and len(st.counter) == len(blocks) - 4 and (st.host_ns != 0).all()
+    assert st.counter[0] == 2 * 480  # block 1's end: block 0's samples still count
+    assert st.breaks.tolist() == [49]  # the overflow at block 51 starts at block 52's stamp
+    assert HostStamps.from_audio_blocks(blocks[:1] + [blocks[50]]) is None

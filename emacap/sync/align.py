@@ -613,6 +613,23 @@ class _Run:
         self.losses += other.losses + ([loss] if loss else [])
 
 
+#: Pulse and host-time rates agree to this (a sound card's drift is far smaller than
+#: the rate a loss at every pulse would fake), beyond host time's own error.
+_RATE_TOL = 100e-6
+
+
+def _same_rate(m: PulseMatch, host: HostTimeFit | None) -> bool:
+    """Whether a line through pulses across overflows has the rate host time sees.
+
+    Losses at regular intervals make a staircase that a line fits perfectly,
+    with a rate off by their average; host time measures the rate across them.
+    """
+    if host is None or m.fit is None:
+        return True
+    rel = abs(m.fit.slope / host.segment.ratio - 1.0)
+    return bool(rel <= 3.0 * host.ratio_rel_se + _RATE_TOL)
+
+
 def _host_loss(before: HostTimeFit, after: HostTimeFit) -> tuple[int, float, float]:
     """Samples lost at the overflow between two host-time pieces: (seq, loss, standard error).
 
@@ -683,8 +700,10 @@ def _merge_lossless_overflows(
     1. By the pulses: a run of ranges whose first and last hold a matched
        pulse merges when one line through all its pulses leaves none farther
        than ``max(0.25 sample, 6 sigma)`` from it: a loss of one whole sample
-       would leave about half a sample. Ranges in between may hold no pulse:
-       an overflow never adds samples, so no net loss means none at any of them.
+       would leave about half a sample, and its rate agrees with host time's
+       (losses at every pulse would fake a straight line of another rate).
+       Ranges in between may hold no pulse: an overflow never adds samples, so
+       no net loss means none at any of them.
     2. By host time, for a pulse-free range next to one with pulses (the
        recording's first or last moments, or where the pulses showed a loss):
        it joins its neighbour when the loss host time puts at the overflow
@@ -703,7 +722,12 @@ def _merge_lossless_overflows(
         cur = _Run(lo, hi, h, h, pulses_in(lo, hi, h) is not None)
         if runs and lo not in ema_starts and runs[-1].pulses and cur.pulses:
             m = pulses_in(runs[-1].lo, hi, runs[-1].first)
-            if m is not None and m.fit is not None and on_one_line(m.fit):
+            if (
+                m is not None
+                and m.fit is not None
+                and on_one_line(m.fit)
+                and _same_rate(m, runs[-1].first)
+            ):
                 for r in [*pending, cur]:
                     runs[-1].take(r)
                 pending = []

@@ -76,14 +76,18 @@ class HostStamps:
         stores), not ``first_sample``, so it stays meaningful across overflows.
         A block reaches the host after its last sample was converted, so its
         stamp belongs to its end. Blocks flagged ``overflow`` start a new piece.
-        ``None`` if no block has a host time.
+        Blocks without a host time (0) count their samples but give no stamp.
+        ``None`` if fewer than two blocks have a host time.
         """
-        if len(blocks) < 2 or not any(b.host_time_ns for b in blocks):
+        stamped = np.flatnonzero([b.host_time_ns != 0 for b in blocks])
+        if stamped.size < 2:
             return None
-        ends = np.cumsum([len(b) for b in blocks]).astype(np.float64)
-        host = np.array([b.host_time_ns for b in blocks], np.int64)
-        brk = np.array([i for i, b in enumerate(blocks) if b.overflow and i > 0], np.int64)
-        return cls(ends, host, brk)
+        ends = np.cumsum([len(b) for b in blocks]).astype(np.float64)[stamped]
+        host = np.array([blocks[i].host_time_ns for i in stamped], np.int64)
+        # a piece starts at the first stamped block at or after each overflow
+        over = [i for i, b in enumerate(blocks) if b.overflow and i > 0]
+        brk = np.unique(np.searchsorted(stamped, over))
+        return cls(ends, host, brk[(brk > 0) & (brk < stamped.size)])
 
     def pieces(self) -> list[slice]:
         bounds = [0, *(int(b) for b in self.breaks), len(self.counter)]
