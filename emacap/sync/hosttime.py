@@ -83,7 +83,7 @@ class HostStamps:
         if stamped.size < 2:
             return None
         ends = np.cumsum([len(b) for b in blocks]).astype(np.float64)[stamped]
-        host = np.array([blocks[i].host_time_ns for i in stamped], np.int64)
+        host = np.array([blocks[int(i)].host_time_ns for i in stamped], np.int64)
         # a piece starts at the first stamped block at or after each overflow
         over = [i for i, b in enumerate(blocks) if b.overflow and i > 0]
         brk = np.unique(np.searchsorted(stamped, over))
