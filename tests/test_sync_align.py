@@ -392,10 +392,11 @@ def test_an_overflow_that_lost_samples_splits_the_pulse_fit(lost):
     blocks, truth = _overflow_at(tr, 1000, lost)
     r = synchronize(tr.frames, blocks, frame_rate_hz=RATE)
     assert len(r.model.segments) == 2 and r.quality.method == "pulses"
-    # away from the cut (which host time places to within its jitter) the map is exact
-    far = np.abs(tr.truth - 1000 * 480) > 0.01 * AUDIO_RATE
+    # the cut sits where the pulse line reaches the overflow's (exact) stored position,
+    # not where host time put it: every frame with audio maps exactly
+    heard = ~((tr.truth >= 1000 * 480) & (tr.truth < 1000 * 480 + lost))
     err = r.model.position(tr.frames.seq) - truth
-    assert np.abs(err[far]).max() < 0.5
+    assert np.abs(err[heard]).max() < 0.5
 
 
 @pytest.mark.parametrize("lost", [0, 2])
@@ -500,3 +501,22 @@ def test_an_overflow_before_the_first_pulse_anchors_to_the_pulses_after_it():
     far = np.abs(tr.truth - 35 * 480) > 480
     assert np.abs(err[far & (tr.truth > 35 * 480)]).max() < 0.5
     assert np.abs(err[far]).max() / AUDIO_RATE < 2e-3
+
+
+def test_a_lossy_overflow_is_cut_where_the_audio_broke_not_where_host_time_says():
+    from emacap.model import AudioBlock
+
+    tr = make_trial(20.0, drift_ppm=90.0, host_jitter_s=0.002)
+    blocks, truth = _overflow_at(tr, 1000, 480)
+    # the stall that lost the samples also left a 30 ms backlog: host time alone would
+    # cut about 7 frames late, and map them 480 samples off
+    blocks[1000:] = [
+        AudioBlock(b.first_sample, b.samples, AUDIO_RATE, host_time_ns=b.host_time_ns + 30_000_000)
+        for b in blocks[1000:]
+    ]
+    blocks[1000].overflow = True
+    r = synchronize(tr.frames, blocks, frame_rate_hz=RATE)
+    assert [s.method for s in r.model.segments] == ["pulses", "pulses"]
+    heard = ~((tr.truth >= 1000 * 480) & (tr.truth < 1000 * 480 + 480))
+    err = r.model.position(tr.frames.seq) - truth
+    assert np.abs(err[heard]).max() < 0.5

@@ -17,7 +17,7 @@ from __future__ import annotations
 
 from collections import deque
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -521,6 +521,7 @@ def synchronize(
         q.drift_ppm = (seg.ratio / nominal_ratio - 1.0) * 1e6
         segs[k], quals[k], notes[host_note[k]] = seg, q, note
 
+    _place_overflow_cuts(segs, quals, seg_hosts, ema_starts | set(steps))
     model = ClockModel(tuple(segs), frame_rate_hz, audio_rate_hz)
     expected = sum(q.pulses_expected for q in quals)
     mismatch = edges is not None and len(edges) > 0 and n_in_span != expected
@@ -646,6 +647,35 @@ def _host_loss(before: HostTimeFit, after: HostTimeFit) -> tuple[int, float, flo
         )
     )
     return cut, loss, se_s
+
+
+def _place_overflow_cuts(
+    segs: list[ClockSegment],
+    quals: list[SegmentQuality],
+    hosts: list[tuple[HostTimeFit | None, HostTimeFit | None]],
+    fixed: set[int],
+) -> None:
+    """Move each cut at an audio overflow to the frame a pulse line puts there, in place.
+
+    Host time places the cut only to within its jitter, so frames near it
+    would be mapped by the wrong line, off by the samples lost. The overflow's
+    stored-sample position is exact: the frames a pulse line (the one before,
+    else the one after) puts at or after it belong to the later segment.
+    """
+    for k in range(1, len(segs)):
+        a, b = segs[k - 1], segs[k]
+        first = hosts[k][0]
+        if b.seq_start in fixed or first is None or first.audio_start is None:
+            continue
+        line = a if a.method == "pulses" else b if b.method == "pulses" else None
+        if line is None:
+            continue
+        cut = int(np.ceil(float(line.seq_at(first.audio_start))))
+        if not a.seq_start < cut < b.seq_end or cut == b.seq_start:
+            continue
+        segs[k - 1] = replace(a, seq_end=cut)
+        segs[k] = replace(b, seq_start=cut, offset=float(b.position(cut)))
+        quals[k - 1].seq_end = quals[k].seq_start = cut
 
 
 def _anchored(

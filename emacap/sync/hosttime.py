@@ -136,6 +136,9 @@ class HostTimeFit:
         ``± ratio_rel_se * 1e6`` ppm).
     n_frame_stamps, n_audio_stamps : int
         Stamps used by the two fits.
+    audio_start : float or None
+        Stored-sample position where this piece's audio starts, if an overflow
+        began it (exact, unlike ``segment.seq_start``, which host time places).
     """
 
     segment: ClockSegment
@@ -146,6 +149,7 @@ class HostTimeFit:
     ratio_rel_se: float
     n_frame_stamps: int
     n_audio_stamps: int
+    audio_start: float | None = None
 
 
 def fit_host_time(
@@ -191,7 +195,7 @@ def fit_host_time(
     starts_t = [float(af(audio.counter[sl.start - 1])) if sl.start else 0.0 for sl, af in pieces]
     cut_seqs = [lo] + [int(np.ceil(ff.inverse(t))) for t in starts_t[1:]] + [hi]
     out: list[HostTimeFit] = []
-    for k, (_sl, af) in enumerate(pieces):
+    for k, (sl, af) in enumerate(pieces):
         a, b = max(cut_seqs[k], lo), min(cut_seqs[k + 1], hi)
         if b <= a:
             continue
@@ -212,6 +216,7 @@ def fit_host_time(
                 ratio_rel_se=rel,
                 n_frame_stamps=ff.n_used,
                 n_audio_stamps=af.n_used,
+                audio_start=float(audio.counter[sl.start - 1]) if sl.start else None,
             )
         )
     if not out:
