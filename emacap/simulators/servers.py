@@ -689,21 +689,22 @@ def _sigterm_as_interrupt() -> Any:
 def _serve_until_stopped(server: Ema1Server | Rtc3dServer, simulator: Simulator,
                          seconds: float | None) -> None:
     protocol = "EMA1" if isinstance(server, Ema1Server) else "RTC3D (simulated NDI Wave)"
-    with server:
-        print(f"serving {protocol} ({simulator.layout.n_channels} channels, "
-              f"{simulator.rate_hz:g} Hz) on {server.url}", flush=True)
-        if isinstance(server, PtyServer):
-            print(f"open {server.path}  (emacap capture --device {server.url} ...)", flush=True)
-        deadline = None if seconds is None else time.monotonic() + float(seconds)
-        try:
+    try:
+        with server:
+            print(f"serving {protocol} ({simulator.layout.n_channels} channels, "
+                  f"{simulator.rate_hz:g} Hz) on {server.url}", flush=True)
+            if isinstance(server, PtyServer):
+                print(f"open {server.path}  (emacap capture --device {server.url} ...)",
+                      flush=True)
+            deadline = None if seconds is None else time.monotonic() + float(seconds)
             if isinstance(server, UsbServer):
                 _usb_host(server, deadline)
             else:
                 while deadline is None or time.monotonic() < deadline:
                     left = 0.1 if deadline is None else deadline - time.monotonic()
                     time.sleep(max(0.0, min(0.1, left)))
-        except KeyboardInterrupt:
-            pass
+    except KeyboardInterrupt:
+        pass  # Ctrl-C or SIGTERM, whenever it came: leaving the with block stopped the server
     if isinstance(server, Ema1Server):
         s = server.stats
         print(f"served {s.frames_sent} frames ({s.bytes_sent} bytes, {s.bytes_dropped} dropped) "
