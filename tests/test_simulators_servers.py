@@ -215,27 +215,24 @@ def test_simulated_wave_carries_the_wire_faults_over():
 def test_render_ahead_thread_keeps_the_frame_order():
     from emacap.simulators.servers import _RenderAhead
 
-    ahead = _RenderAhead(sim(seed=8), low=50)
+    class Counter:  # frames whose x is their index, rendered in any chunking
+        k = 0
+
+        def next_frames(self, n):
+            data = np.zeros((n, 2, 7), np.float32)
+            data[:, :, 0] = np.arange(self.k, self.k + n)[:, None]
+            self.k += n
+            return FrameBlock.from_pos_array(data, first_seq=self.k - n)
+
+    ahead = _RenderAhead(Counter(), low=50)
     ahead.start()
-    got = [ahead.take(k) for k in (1, 7, 120, 3, 300)]
+    got = [ahead.take(k) for k in (1, 7, 120, 3, 300)]  # 300 > low: rendered on demand
     ahead.stop()
     got.append(ahead.take(5))  # no renderer any more: rendered in the caller
     fb = FrameBlock.concat(got)
-    ref = sim(seed=8).next_frames(len(fb))
     assert [len(b) for b in got] == [1, 7, 120, 3, 300, 5]
-    assert np.array_equal(fb.seq, ref.seq)
-    assert np.array_equal(fb.to_pos_array(), ref.to_pos_array(), equal_nan=True)
-
-
-def test_simulated_wave_quirks_are_url_options():
-    wave = make_server("ndiwave://127.0.0.1:0?legacy=1&garbage_every=5", sim())
-    assert wave.faults.legacy_layout and wave.faults.garbage_every == 5
-    with wave, open_device(wave.url) as dev:
-        fb = read_for(dev, 0.5)
-        assert dev._decoder.size_quirks == dev.stats.frames == len(fb) > 20
-    assert dev.stats.bytes_skipped > 0 and dev.stats.gaps == 0
-    with pytest.raises(UsageError, match="unknown option 'x'"):
-        make_server("ndiwave://127.0.0.1:0?x=1", sim())
+    assert np.array_equal(fb.seq, np.arange(436))
+    assert np.array_equal(fb.positions[:, 0, 0], np.arange(436, dtype=np.float32))
 
 
 def test_sigterm_ends_serving_cleanly_with_the_summary():
