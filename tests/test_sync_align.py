@@ -520,3 +520,22 @@ def test_a_lossy_overflow_is_cut_where_the_audio_broke_not_where_host_time_says(
     heard = ~((tr.truth >= 1000 * 480) & (tr.truth < 1000 * 480 + 480))
     err = r.model.position(tr.frames.seq) - truth
     assert np.abs(err[heard]).max() < 0.5
+
+
+def test_losses_at_every_pulse_are_not_taken_for_drift():
+    # 10 ms lost between every two pulses: one line fits all pulses perfectly, at a
+    # rate 1 % off; the pulses on either side of each overflow alone say otherwise
+    tr = make_trial(12.0, drift_ppm=40.0, host_jitter_s=0.002)
+    blocks, truth = list(tr.blocks or []), tr.truth
+    for k in range(2, 11):
+        blocks, truth = _overflow_at(tr, 100 * k + 60, 480, blocks, truth)
+    r = synchronize(tr.frames, blocks, frame_rate_hz=RATE)
+    q = r.quality
+    assert len(r.model.segments) >= 9 and "drift>500ppm" not in q.flags
+    assert all(abs(s.drift_ppm - 40.0) < 1 for s in q.segments)  # the first fit's rate
+    assert q.flags == ["sync: pulses"]
+    lost = np.zeros(len(truth), bool)
+    for k in range(2, 11):
+        lost |= (tr.truth >= (100 * k + 60) * 480) & (tr.truth < (100 * k + 60) * 480 + 480)
+    err = r.model.position(tr.frames.seq) - truth
+    assert np.abs(err[~lost]).max() < 0.5

@@ -26,7 +26,7 @@ from ..model import AudioBlock, FrameBlock, FrameFlag, Recording
 from .clock import ClockModel, ClockSegment, device_time_jumps, segment_ranges, split_points
 from .hosttime import HostStamps, HostTimeFit, fit_host_time
 from .pulses import EdgeSet, PulseMatch, SyncChannelError, detect_edges, match_edges
-from .quality import SegmentQuality, SyncQuality, qa_flags
+from .quality import DRIFT_LIMIT_PPM, SegmentQuality, SyncQuality, qa_flags
 from .steps import Step, find_step, on_one_line
 
 __all__ = [
@@ -42,6 +42,8 @@ DEFAULT_SPLIT = FrameFlag.CLOCK_JUMP | FrameFlag.GAP_BEFORE
 
 #: Relative rate uncertainty assumed when nothing measured the drift.
 _UNKNOWN_DRIFT = 1e-4
+#: ... and of a rate taken from a neighbouring pulse fit (they give it to < 0.1 ppm).
+_PULSE_RATE_SE = 1e-6
 #: Pulses are believed only if the line through them is a plausible clock ...
 _MAX_DRIFT_PPM = 20_000.0
 #: ... with edges this close to it (s) ...
@@ -173,11 +175,17 @@ def _single_pulse_segment(
     host: HostTimeFit | None,
     nominal_ratio: float,
     audio_rate_hz: float,
+    pulse_rate: float | None = None,
 ) -> tuple[ClockSegment, SegmentQuality]:
-    ratio = host.segment.ratio if host is not None else nominal_ratio
-    # without host time the drift is unknown: assume a sound card's typical 100 ppm
-    rel = host.ratio_rel_se if host is not None else _UNKNOWN_DRIFT
-    method = "pulse+host-time" if host is not None else "nominal"
+    """One pulse: the offset from it, the rate from the pulse fit before it (across an
+    overflow: one sound card, one rate), else from host time, else nominal."""
+    if pulse_rate is not None:
+        ratio, rel, method = pulse_rate, _PULSE_RATE_SE, "pulses"
+    elif host is not None:
+        ratio, rel, method = host.segment.ratio, host.ratio_rel_se, "pulse+host-time"
+    else:
+        # without host time the drift is unknown: assume a sound card's typical 100 ppm
+        ratio, rel, method = nominal_ratio, _UNKNOWN_DRIFT, "nominal"
     far = max(abs(pseq - lo), abs(hi - 1 - pseq))
     # the offset is pinned at the pulse; the rate's error grows linearly away from it
     err_max = far * ratio * rel / audio_rate_hz * 1e6
@@ -368,6 +376,7 @@ def synchronize(
             lambda lo, hi, h: match(lo, hi, _coarse_guess(lo, hi, coarse, h, None, nominal_ratio)),
             lambda m: _plausible(m, nominal_ratio, audio_rate_hz),
             audio_rate_hz,
+            nominal_ratio,
         )
         ranges = [(r.lo, r.hi) for r in runs]
         guess_fits = {(r.lo, r.hi): r.first for r in runs if r.first is not None}
@@ -437,13 +446,19 @@ def synchronize(
             pos = float(edges.positions[m.edge_index[0]])
             # a merged range's host-time rate holds for all of it (one sound card rate)
             rate_host = host if host is not None else guess_host
+            beside = segs and lo not in ema_starts and segs[-1].method == "pulses"
+            pulse_rate = segs[-1].ratio if beside else None
             seg, q = _single_pulse_segment(
-                pos, int(m.seq[0]), lo, hi, rate_host, nominal_ratio, audio_rate_hz
+                pos, int(m.seq[0]), lo, hi, rate_host, nominal_ratio, audio_rate_hz, pulse_rate
             )
-            notes.append(
-                f"seq {lo}..{hi}: one pulse; rate from "
-                + ("host time" if rate_host is not None else "the nominal rates (no host time)")
+            source = (
+                "the pulse fit before it (across an overflow)"
+                if pulse_rate is not None
+                else "host time"
+                if rate_host is not None
+                else "the nominal rates (no host time)"
             )
+            notes.append(f"seq {lo}..{hi}: one pulse; rate from {source}")
         elif host is not None:
             before = seg_hosts[-1][1] if segs else None
             anchored = (
@@ -614,21 +629,27 @@ class _Run:
         self.losses += other.losses + ([loss] if loss else [])
 
 
-#: Pulse and host-time rates agree to this (a sound card's drift is far smaller than
-#: the rate a loss at every pulse would fake), beyond host time's own error.
-_RATE_TOL = 100e-6
+#: A line through pulses across overflows keeps the rate of the pulses on one side to
+#: this, beyond their statistical error ...
+_RATE_TOL = 50e-6
 
 
-def _same_rate(m: PulseMatch, host: HostTimeFit | None) -> bool:
-    """Whether a line through pulses across overflows has the rate host time sees.
+def _same_rate(merged: PulseMatch, sides: Sequence[PulseMatch], nominal_ratio: float) -> bool:
+    """Whether a line through pulses across overflows has the rate of its parts.
 
-    Losses at regular intervals make a staircase that a line fits perfectly,
-    with a rate off by their average; host time measures the rate across them.
+    Losses at regular intervals make a staircase that one line fits perfectly,
+    at a rate off by their average. The reference is the first side whose own
+    pulses give a rate; without one, a sound card's plausible drift (±500 ppm).
+    Host time is no reference: a stall's backlog bends it.
     """
-    if host is None or m.fit is None:
-        return True
-    rel = abs(m.fit.slope / host.segment.ratio - 1.0)
-    return bool(rel <= 3.0 * host.ratio_rel_se + _RATE_TOL)
+    f = merged.fit
+    if f is None:
+        return False
+    ref = next((s.fit for s in sides if s.fit is not None), None)
+    if ref is None:
+        return abs(f.slope / nominal_ratio - 1.0) <= DRIFT_LIMIT_PPM * 1e-6
+    tol = 3.0 * float(np.hypot(ref.se_slope, f.se_slope)) / ref.slope + _RATE_TOL
+    return abs(f.slope / ref.slope - 1.0) <= tol
 
 
 def _host_loss(before: HostTimeFit, after: HostTimeFit) -> tuple[int, float, float]:
@@ -720,6 +741,7 @@ def _merge_lossless_overflows(
     match: Callable[[int, int, HostTimeFit | None], PulseMatch | None],
     plausible: Callable[[PulseMatch], bool],
     audio_rate_hz: float,
+    nominal_ratio: float,
 ) -> list[_Run]:
     """Undo the splits at audio overflows that lost no samples.
 
@@ -730,8 +752,9 @@ def _merge_lossless_overflows(
     1. By the pulses: a run of ranges whose first and last hold a matched
        pulse merges when one line through all its pulses leaves none farther
        than ``max(0.25 sample, 6 sigma)`` from it: a loss of one whole sample
-       would leave about half a sample, and its rate agrees with host time's
-       (losses at every pulse would fake a straight line of another rate).
+       would leave about half a sample, and its rate agrees with the rate of
+       the pulses on either side alone (losses at every pulse would fake a
+       straight line of another rate).
        Ranges in between may hold no pulse: an overflow never adds samples, so
        no net loss means none at any of them.
     2. By host time, for a pulse-free range next to one with pulses (the
@@ -749,14 +772,17 @@ def _merge_lossless_overflows(
 
     for lo, hi in ranges:
         h = host_fits.get((lo, hi))
-        cur = _Run(lo, hi, h, h, pulses_in(lo, hi, h) is not None)
-        if runs and lo not in ema_starts and runs[-1].pulses and cur.pulses:
+        own = pulses_in(lo, hi, h)
+        cur = _Run(lo, hi, h, h, own is not None)
+        if runs and lo not in ema_starts and runs[-1].pulses and own is not None:
             m = pulses_in(runs[-1].lo, hi, runs[-1].first)
+            left = pulses_in(runs[-1].lo, runs[-1].hi, runs[-1].first)
+            sides = [x for x in (left, own) if x is not None]
             if (
                 m is not None
                 and m.fit is not None
                 and on_one_line(m.fit)
-                and _same_rate(m, runs[-1].first)
+                and _same_rate(m, sides, nominal_ratio)
             ):
                 for r in [*pending, cur]:
                     runs[-1].take(r)
