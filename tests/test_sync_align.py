@@ -503,21 +503,28 @@ def test_an_overflow_before_the_first_pulse_anchors_to_the_pulses_after_it():
     assert np.abs(err[far]).max() / AUDIO_RATE < 2e-3
 
 
-def test_a_lossy_overflow_is_cut_where_the_audio_broke_not_where_host_time_says():
+@pytest.mark.parametrize(
+    ("block", "lost", "drift"),
+    [
+        (1000, 480, 90.0),  # 10 ms lost between two pulses
+        (1008, 240, -50.0),  # 5 ms lost 20 ms before frame 2500's pulse
+    ],
+)
+def test_a_lossy_overflow_is_cut_where_the_audio_broke_not_where_host_time_says(block, lost, drift):
     from emacap.model import AudioBlock
 
-    tr = make_trial(20.0, drift_ppm=90.0, host_jitter_s=0.002)
-    blocks, truth = _overflow_at(tr, 1000, 480)
+    tr = make_trial(20.0, drift_ppm=drift, host_jitter_s=0.002)
+    blocks, truth = _overflow_at(tr, block, lost)
     # the stall that lost the samples also left a 30 ms backlog: host time alone would
-    # cut about 7 frames late, and map them 480 samples off
-    blocks[1000:] = [
+    # cut about 7 frames late (after the next pulse, in the second case)
+    blocks[block:] = [
         AudioBlock(b.first_sample, b.samples, AUDIO_RATE, host_time_ns=b.host_time_ns + 30_000_000)
-        for b in blocks[1000:]
+        for b in blocks[block:]
     ]
-    blocks[1000].overflow = True
+    blocks[block].overflow = True
     r = synchronize(tr.frames, blocks, frame_rate_hz=RATE)
     assert [s.method for s in r.model.segments] == ["pulses", "pulses"]
-    heard = ~((tr.truth >= 1000 * 480) & (tr.truth < 1000 * 480 + 480))
+    heard = ~((tr.truth >= block * 480) & (tr.truth < block * 480 + lost))
     err = r.model.position(tr.frames.seq) - truth
     assert np.abs(err[heard]).max() < 0.5
 

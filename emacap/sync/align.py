@@ -194,15 +194,18 @@ def _single_pulse_segment(
 
 
 def _host_segment(
-    h: HostTimeFit, latency_uncertainty_s: float | None
+    h: HostTimeFit, latency_uncertainty_s: float | None, span: tuple[int, int]
 ) -> tuple[ClockSegment, SegmentQuality, str]:
-    """A host-time segment; its expected error adds the latency term to the statistical one.
+    """A host-time segment over ``span``; its expected error adds the latency term to the
+    statistical one.
 
     A constant difference between the streams' transport latencies is invisible
     to the fits. Unless it was measured (``latency_uncertainty_s``), assume it
     is as large as the larger stream's jitter: both come from the same queues.
+    ``span`` may differ from ``h``'s range (a range merged across overflows).
     """
-    s = h.segment
+    lo, hi = span
+    s = ClockSegment(lo, hi, float(h.segment.position(lo)), h.segment.ratio, "host-time")
     lat_us = (
         max(h.frame_jitter_us, h.audio_jitter_us)
         if latency_uncertainty_s is None
@@ -355,11 +358,19 @@ def synchronize(
     flagged = seq[(frames.flags & FrameFlag.SYNC) != 0]
     pulse_seqs = flagged if flagged.size else None
 
+    windows: dict[tuple[int, int], tuple[float, float]] = {}
+
     def match(lo: int, hi: int, guess: ClockSegment) -> PulseMatch | None:
         if edges is None or not len(edges):
             return None
         return match_edges(
-            edges, guess, period, (lo, hi), pulse_seqs=pulse_seqs, audio_len=len(samples)
+            edges,
+            guess,
+            period,
+            (lo, hi),
+            pulse_seqs=pulse_seqs,
+            audio_len=len(samples),
+            window=windows.get((lo, hi), (-np.inf, np.inf)),
         )
 
     # host-time lines for the coarse guess only, of ranges merged across an overflow,
@@ -396,6 +407,14 @@ def synchronize(
             if r.losses:
                 loss_se[(r.lo, r.hi)] = float(np.sqrt(sum(se**2 for _c, _l, se in r.losses)))
 
+    # the stored audio each range spans, from the overflows that bound it (exact; host
+    # time places the matching seq only to within its jitter)
+    starts_at = [_audio_start(host_fits.get(rg) or guess_fits.get(rg)) for rg in ranges]
+    for i, rg in enumerate(ranges):
+        follows = i + 1 < len(ranges) and ranges[i + 1][0] not in ema_starts
+        w0, w1 = starts_at[i], starts_at[i + 1] if follows else None
+        windows[rg] = (-np.inf if w0 is None else w0, np.inf if w1 is None else w1)
+
     segs: list[ClockSegment] = []
     quals: list[SegmentQuality] = []
     n_in_span = 0
@@ -420,6 +439,7 @@ def synchronize(
                 cut = (step.before + step.after + 1) // 2
                 steps[cut] = step
                 queue.appendleft((cut, hi))
+                windows[(lo, cut)] = windows[(cut, hi)] = windows.get((lo, hi), (-np.inf, np.inf))
                 hi, host = cut, None
                 m = match(lo, hi, guess)
         start_guess = coarse is None and guess_host is None and prev is None
@@ -459,17 +479,20 @@ def synchronize(
                 else "the nominal rates (no host time)"
             )
             notes.append(f"seq {lo}..{hi}: one pulse; rate from {source}")
-        elif host is not None:
+        elif guess_host is not None:
+            # a merged range has no host fit of its own: its first part's line holds
             before = seg_hosts[-1][1] if segs else None
             anchored = (
-                _anchored(segs[-1], lo, hi, _host_loss(before, host), audio_rate_hz, after=True)
+                _anchored(
+                    segs[-1], lo, hi, _host_loss(before, guess_host), audio_rate_hz, after=True
+                )
                 if before is not None and lo not in ema_starts and segs[-1].method == "pulses"
                 else None
             )
             if anchored is not None:
                 seg, q, note = anchored
             else:
-                seg, q, note = _host_segment(host, latency_uncertainty_s)
+                seg, q, note = _host_segment(guess_host, latency_uncertainty_s, (lo, hi))
                 host_note[len(segs)] = len(notes)
             notes.append(note)
             if edges is not None and channel_problem is None:
@@ -668,6 +691,11 @@ def _host_loss(before: HostTimeFit, after: HostTimeFit) -> tuple[int, float, flo
         )
     )
     return cut, loss, se_s
+
+
+def _audio_start(h: HostTimeFit | None) -> float | None:
+    """Stored-audio position where a host-time piece begins at an overflow, if it does."""
+    return None if h is None else h.audio_start
 
 
 def _place_overflow_cuts(

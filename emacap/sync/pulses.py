@@ -327,6 +327,7 @@ def match_edges(
     *,
     pulse_seqs: np.ndarray | None = None,
     audio_len: int | None = None,
+    window: tuple[float, float] = (-np.inf, np.inf),
 ) -> PulseMatch:
     """Pair edges with the pulse frames of one clock segment and fit a line.
 
@@ -353,6 +354,10 @@ def match_edges(
         Audio length, samples: pulse frames the fitted line puts outside the
         audio, or within ``edges.margin`` of its ends, are not expected
         (``PulseMatch.n_expected``).
+    window : (float, float)
+        Stored-audio positions ``[start, end)`` this segment's audio spans
+        (between two overflows, which are exact where host time is not):
+        edges outside belong to another segment, and pulses there are not expected.
 
     Returns
     -------
@@ -362,7 +367,10 @@ def match_edges(
     pos_all = edges.positions
     # edges the coarse line puts inside the segment (half a period of slack each side)
     s_coarse = coarse.seq_at(pos_all)
-    inside = np.flatnonzero((s_coarse >= lo - period / 2) & (s_coarse < hi + period / 2))
+    in_window = (pos_all >= window[0]) & (pos_all < window[1])
+    inside = np.flatnonzero(
+        (s_coarse >= lo - period / 2) & (s_coarse < hi + period / 2) & in_window
+    )
     n_out = len(pos_all) - inside.size
     pos = pos_all[inside]
     order = np.argsort(pos)
@@ -405,6 +413,7 @@ def match_edges(
     if audio_len is not None:
         p_known = line.position(known) if fit is None else fit(known.astype(np.float64))
         measurable = (p_known >= edges.margin) & (p_known <= audio_len - edges.margin)
+        measurable &= (p_known >= window[0]) & (p_known < window[1])
         # a pulse right at the margin may still have been measured: then it counts
         known = known[measurable | np.isin(known, seqs)]
     return PulseMatch(inside[idx], seqs, fit, known.size, n_out, n_unmatched, n_dup)

@@ -104,4 +104,6 @@ def find_step(seq: np.ndarray, pos: np.ndarray, *, min_side: int = 3) -> Step | 
     if not (on_one_line(left) and on_one_line(right)):
         return None
     size = float(right(s[k]) - left(s[k]))
+    if abs(size) <= TOL_SAMPLES:
+        return None  # two lines that meet: no step (an outlier bent the whole)
     return Step(k, int(seq[k - 1]), int(seq[k]), size)
