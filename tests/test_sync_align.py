@@ -546,3 +546,35 @@ def test_losses_at_every_pulse_are_not_taken_for_drift():
         lost |= (tr.truth >= (100 * k + 60) * 480) & (tr.truth < (100 * k + 60) * 480 + 480)
     err = r.model.position(tr.frames.seq) - truth
     assert np.abs(err[~lost]).max() < 0.5
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2, 13, 25, 39])
+def test_random_stalls_and_losses_never_give_silent_garbage(seed):
+    # 2-30 overflows in 8 s, a quarter losing 10 ms; odd seeds add a 38 ms backlog that
+    # host time cannot tell from a loss (seeds that once broke the fit)
+    from emacap.model import AudioBlock
+
+    rng = np.random.default_rng(seed)
+    tr = make_trial(8.0, offset_s=0.05, drift_ppm=-150.0, host_jitter_s=0.002, seed=seed)
+    assert tr.blocks is not None
+    blocks, truth = list(tr.blocks), tr.truth
+    unheard = np.zeros(len(truth), bool)
+    for b in sorted(rng.choice(np.arange(5, len(blocks) - 2), rng.integers(2, 30), False)):
+        lost = int(rng.choice([0, 0, 0, 480]))
+        unheard |= (tr.truth >= b * 480) & (tr.truth < b * 480 + lost)
+        blocks, truth = _overflow_at(tr, int(b), lost, blocks, truth)
+    if seed % 2:
+        k0 = int(rng.integers(100, len(blocks) - 20))
+        late = [b.host_time_ns + 38_000_000 for b in blocks[k0:]]
+        blocks[k0:] = [
+            AudioBlock(b.first_sample, b.samples, AUDIO_RATE, host_time_ns=t, overflow=b.overflow)
+            for b, t in zip(blocks[k0:], late, strict=True)
+        ]
+        blocks[k0].overflow = True
+    r = synchronize(tr.frames, blocks, frame_rate_hz=RATE)
+    err = np.abs(r.model.position(tr.frames.seq) - truth)
+    for seg in r.model.segments:
+        inside = (tr.frames.seq >= seg.seq_start) & (tr.frames.seq < seg.seq_end) & ~unheard
+        if seg.method == "pulses" and inside.any():
+            assert err[inside].max() < 0.5, (seg, r.quality.notes)
+    assert not (r.quality.ok and err[~unheard].max() > 0.5)

@@ -357,7 +357,9 @@ def match_edges(
     window : (float, float)
         Stored-audio positions ``[start, end)`` this segment's audio spans
         (between two overflows, which are exact where host time is not):
-        edges outside belong to another segment, and pulses there are not expected.
+        edges outside belong to another segment, and pulses there are not
+        expected. Within ``edges.margin`` of a bound the audio jumps: no edge
+        there is believed or expected either.
 
     Returns
     -------
@@ -367,7 +369,9 @@ def match_edges(
     pos_all = edges.positions
     # edges the coarse line puts inside the segment (half a period of slack each side)
     s_coarse = coarse.seq_at(pos_all)
-    in_window = (pos_all >= window[0]) & (pos_all < window[1])
+    # the audio breaks at a window's bounds: an edge there is the break's, not a pulse's
+    w0, w1 = window[0] + edges.margin, window[1] - edges.margin
+    in_window = (pos_all >= w0) & (pos_all < w1)
     inside = np.flatnonzero(
         (s_coarse >= lo - period / 2) & (s_coarse < hi + period / 2) & in_window
     )
@@ -413,7 +417,7 @@ def match_edges(
     if audio_len is not None:
         p_known = line.position(known) if fit is None else fit(known.astype(np.float64))
         measurable = (p_known >= edges.margin) & (p_known <= audio_len - edges.margin)
-        measurable &= (p_known >= window[0]) & (p_known < window[1])
+        measurable &= (p_known >= w0) & (p_known < w1)
         # a pulse right at the margin may still have been measured: then it counts
         known = known[measurable | np.isin(known, seqs)]
     return PulseMatch(inside[idx], seqs, fit, known.size, n_out, n_unmatched, n_dup)
