@@ -1,16 +1,21 @@
 #!/usr/bin/env bash
 # The main job on the built-in simulator: record a short simulated AG501 session,
-# then show what it holds (the session's trials, then the first trial in detail).
+# then show what it holds (the session's trials, the first trial in detail, its
+# EMA-audio sync and a picture of it).
 set -eu
 BIN=${1:-.venv/bin}
 cd "$(dirname "$0")/.."
 out=demo-session
 rm -rf "$out"
-"$BIN/emacap" simulate --out "$out" --trials 3 --seconds 5 --seed 1
+"$BIN/emacap" simulate --out "$out" --trials 3 --seconds 5 --seed 1 --drift-ppm 40 --offset-ms 12 --dropout-rate 0.0005
 echo
 "$BIN/emacap" info "$out"
 echo
 "$BIN/emacap" info "$out/0001.pos"
 echo
+"$BIN/emacap" sync check --pos "$out/0001.pos" --wav "$out/0001.wav"
+"$BIN/emacap" plot trial "$out/0001.pos" -o "$out/0001.png"
+echo
 echo "Session written to $out/ (AG501-style NNNN.pos + NNNN.wav, ground truth in NNNN.truth.npz)."
-echo "Next: $BIN/emacap sync check --pos $out/0001.pos --wav $out/0001.wav"
+echo "Picture of trial 1: $out/0001.png"
+echo "Next: $BIN/emacap qa $out   (sensor quality of every trial)"
