@@ -578,3 +578,24 @@ def test_random_stalls_and_losses_never_give_silent_garbage(seed):
         if seg.method == "pulses" and inside.any():
             assert err[inside].max() < 0.5, (seg, r.quality.notes)
     assert not (r.quality.ok and err[~unheard].max() > 0.5)
+
+
+def test_a_host_time_line_that_starts_too_early_is_replaced_and_flagged():
+    from emacap.sync.align import _untangle
+    from emacap.sync.clock import ClockSegment
+    from emacap.sync.quality import SegmentQuality
+
+    good = ClockSegment(0, 100, 1000.0, 192.0, "pulses")
+    # a backlog put this host-time line 30 ms before the pulse line's end
+    early = ClockSegment(100, 110, 1000.0 + 100 * 192.0 - 1440.0 - 20000.0, 192.1, "host-time")
+    segs = [good, early]
+    quals = [
+        SegmentQuality(0, 100, "pulses", 0, 1, 1),
+        SegmentQuality(100, 110, "host-time", 0, 1, 2),
+    ]
+    (note,) = _untangle(segs, quals, 48000.0)
+    assert segs[0] == good and segs[1].offset == pytest.approx(good.position(100))
+    assert segs[1].ratio == good.ratio and segs[1].method == "host-time"
+    assert quals[1].expected_max_us == pytest.approx(21440 / 0.048)
+    assert "seq 100..110" in note and "446.7 ms off" in note
+    ClockModel(tuple(segs), 250.0, 48000.0)  # a valid model now

@@ -23,7 +23,14 @@ import numpy as np
 
 from ..errors import FormatError, SyncError, UsageError
 from ..model import AudioBlock, FrameBlock, FrameFlag, Recording
-from .clock import ClockModel, ClockSegment, device_time_jumps, segment_ranges, split_points
+from .clock import (
+    METHODS,
+    ClockModel,
+    ClockSegment,
+    device_time_jumps,
+    segment_ranges,
+    split_points,
+)
 from .hosttime import HostStamps, HostTimeFit, fit_host_time
 from .pulses import EdgeSet, PulseMatch, SyncChannelError, detect_edges, match_edges
 from .quality import DRIFT_LIMIT_PPM, SegmentQuality, SyncQuality, qa_flags
@@ -560,6 +567,7 @@ def synchronize(
         segs[k], quals[k], notes[host_note[k]] = seg, q, note
 
     _place_overflow_cuts(segs, quals, seg_hosts, ema_starts | set(steps))
+    notes += _untangle(segs, quals, audio_rate_hz)
     model = ClockModel(tuple(segs), frame_rate_hz, audio_rate_hz)
     expected = sum(q.pulses_expected for q in quals)
     mismatch = edges is not None and len(edges) > 0 and n_in_span != expected
@@ -691,6 +699,40 @@ def _host_loss(before: HostTimeFit, after: HostTimeFit) -> tuple[int, float, flo
         )
     )
     return cut, loss, se_s
+
+
+def _untangle(
+    segs: list[ClockSegment], quals: list[SegmentQuality], audio_rate_hz: float
+) -> list[str]:
+    """Make segment starts advance in audio, in place, and say where that took a guess.
+
+    Host-time lines can start before the segment they follow (a stall's backlog,
+    many overflows close together). The weaker of the two segments (by method)
+    then carries the other's line over its range instead, and its expected
+    maximum error becomes the jump it would have made.
+    """
+    notes = []
+    for k in range(1, len(segs)):
+        a, b = segs[k - 1], segs[k]
+        if b.offset > a.offset:
+            continue
+        if METHODS.index(a.method) > METHODS.index(b.method):
+            # a is weaker: b's line, carried back over a's range
+            fixed = replace(a, offset=float(b.position(a.seq_start)), ratio=b.ratio)
+            jump, i = abs(fixed.offset - a.offset), k - 1
+            segs[i] = fixed
+        else:
+            fixed = replace(b, offset=float(a.position(b.seq_start)), ratio=a.ratio)
+            jump, i = abs(fixed.offset - b.offset), k
+            segs[i] = fixed
+        err_us = jump / audio_rate_hz * 1e6
+        quals[i].expected_max_us = max(quals[i].expected_max_us, err_us)
+        notes.append(
+            f"seq {segs[i].seq_start}..{segs[i].seq_end}: its {segs[i].method} line would "
+            f"not advance past its neighbour's; the neighbour's line is carried over it "
+            f"(it may be {err_us / 1e3:.1f} ms off)"
+        )
+    return notes
 
 
 def _audio_start(h: HostTimeFit | None) -> float | None:
