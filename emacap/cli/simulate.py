@@ -254,7 +254,8 @@ def write_session(
         "generator": f"emacap {__version__} simulate",
         "layout": config.layout.to_dict(),
         "config": {k: v for k, v in config.to_dict().items() if k != "layout"},
-        "sync_channel": 2,
+        # 0-based, like `emacap sync check --sync-channel` and Recording.metadata
+        "sync_channel": 1,
         "trials": entries,
     }
     tmp = out / "session.json.tmp"
