@@ -14,11 +14,11 @@ The figures are drawn by :mod:`emacap.viewer.plots` (``docs/plots.md``).
 from __future__ import annotations
 
 import argparse
-import math
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from .info import add_input_options
+from .sync import add_pair_options, fit_pair
 
 if TYPE_CHECKING:  # matplotlib is imported only when a figure is drawn
     from matplotlib.figure import Figure
@@ -76,31 +76,7 @@ def register(subparsers: Any) -> None:
         "check' does) and plot the residual of every pulse over time, the drift against "
         "the nominal rates and one detected leading edge with its sub-sample crossing.",
     )
-    s.add_argument("--pos", required=True, metavar="FILE", help="AG50x .pos file")
-    s.add_argument("--wav", required=True, metavar="FILE", help="the trial's audio")
-    s.add_argument(
-        "--sync-channel",
-        type=int,
-        default=1,
-        metavar="N",
-        help="0-based audio channel carrying the sync pulses (default 1: the second channel), "
-        "as in 'emacap sync check'",
-    )
-    s.add_argument(
-        "--pulse-period",
-        type=int,
-        default=None,
-        metavar="FRAMES",
-        help="frames between pulses; pulses mark seq %% P == 0 (default: the frame rate)",
-    )
-    s.add_argument(
-        "--start-offset",
-        type=float,
-        default=None,
-        metavar="SECONDS",
-        help="approximate audio time of the first frame, if audio and EMA did not start "
-        "within half a pulse period of each other",
-    )
+    add_pair_options(s)
     _output_options(s)
     s.set_defaults(func=run)
 
@@ -168,35 +144,12 @@ def _trial(args: argparse.Namespace) -> Figure:
 
 
 def _sync(args: argparse.Namespace) -> Figure:
-    from ..errors import SyncError, UsageError
-    from ..formats import read_pos, read_wav
-    from ..sync import ClockModel, sync_channel_samples, synchronize
+    from ..sync import sync_channel_samples
     from ..viewer.plots import sync_figure
 
-    if args.start_offset is not None and not math.isfinite(args.start_offset):
-        raise UsageError(f"--start-offset {args.start_offset}: must be a finite number of seconds")
-    pos = read_pos(args.pos)
-    samples, audio_rate = read_wav(args.wav)
     _warn_if_truncated(args.wav)
+    result, samples, _ = fit_pair(args)
     signal = sync_channel_samples(samples, args.sync_channel)
-    frames = pos.frames()
-    coarse = None
-    if args.start_offset is not None:
-        coarse = ClockModel.nominal(
-            pos.rate_hz, audio_rate, int(frames.seq[0]), args.start_offset * audio_rate
-        )
-    try:
-        result = synchronize(
-            frames,
-            samples,
-            frame_rate_hz=pos.rate_hz,
-            audio_rate_hz=audio_rate,
-            sync_channel=args.sync_channel,
-            pulse_period=args.pulse_period,
-            coarse=coarse,
-        )
-    except SyncError as e:
-        raise SyncError(f"{args.pos} + {args.wav}: {e}") from None  # which pair, as sync check
     title = f"{Path(args.pos).name} ↔ {Path(args.wav).name}"
     return sync_figure(result, signal, title=title)
 

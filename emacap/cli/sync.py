@@ -15,6 +15,8 @@ import argparse
 import math
 from typing import Any
 
+import numpy as np
+
 NAME = "sync"
 
 
@@ -33,23 +35,31 @@ def register(subparsers: Any) -> None:
         "the .pos file, fit offset and drift robustly and print the model with its "
         "residuals and QA flags (exit status 1 with --strict if any flag is raised).",
     )
-    c.add_argument("--pos", required=True, metavar="FILE", help="AG50x .pos file")
-    c.add_argument("--wav", required=True, metavar="FILE", help="the trial's audio")
-    c.add_argument(
+    add_pair_options(c)
+    c.add_argument("--strict", action="store_true", help="exit with status 1 if any QA flag is set")
+    c.add_argument("--json", action="store_true", help="print JSON instead of text")
+    p.set_defaults(func=run, _sync_parser=p)
+
+
+def add_pair_options(parser: argparse.ArgumentParser) -> None:
+    """The options naming a .pos/.wav pair and its sync channel (``sync check``, ``plot sync``)."""
+    parser.add_argument("--pos", required=True, metavar="FILE", help="AG50x .pos file")
+    parser.add_argument("--wav", required=True, metavar="FILE", help="the trial's audio")
+    parser.add_argument(
         "--sync-channel",
         type=int,
         default=1,
         metavar="N",
         help="0-based audio channel carrying the sync pulses (default 1: the second channel)",
     )
-    c.add_argument(
+    parser.add_argument(
         "--pulse-period",
         type=int,
         default=None,
         metavar="FRAMES",
         help="frames between pulses; pulses mark seq %% P == 0 (default: the frame rate)",
     )
-    c.add_argument(
+    parser.add_argument(
         "--start-offset",
         type=float,
         default=None,
@@ -57,23 +67,17 @@ def register(subparsers: Any) -> None:
         help="approximate audio time of the first frame, if audio and EMA did not start "
         "within half a pulse period of each other",
     )
-    c.add_argument("--strict", action="store_true", help="exit with status 1 if any QA flag is set")
-    c.add_argument("--json", action="store_true", help="print JSON instead of text")
-    p.set_defaults(func=run, _sync_parser=p)
 
 
-def run(args: argparse.Namespace) -> int:
-    if getattr(args, "sync_command", None) != "check":
-        args._sync_parser.print_help()
-        return 2
-    return _check(args)
+def fit_pair(args: argparse.Namespace) -> tuple[Any, np.ndarray, float]:
+    """Read the pair named by :func:`add_pair_options` and fit its clock model.
 
-
-def _check(args: argparse.Namespace) -> int:
+    Returns the :class:`~emacap.sync.SyncResult`, the audio ``(n, channels)``
+    float32 and its rate in Hz.
+    """
     from ..errors import SyncError, UsageError
     from ..formats import read_pos, read_wav
     from ..sync import ClockModel, synchronize
-    from .common import print_json
 
     if args.start_offset is not None and not math.isfinite(args.start_offset):
         raise UsageError(f"--start-offset {args.start_offset}: must be a finite number of seconds")
@@ -98,6 +102,20 @@ def _check(args: argparse.Namespace) -> int:
     except SyncError as e:
         # the message says what is wrong; the operator also needs to know with which pair
         raise SyncError(f"{args.pos} + {args.wav}: {e}") from None
+    return result, samples, audio_rate
+
+
+def run(args: argparse.Namespace) -> int:
+    if getattr(args, "sync_command", None) != "check":
+        args._sync_parser.print_help()
+        return 2
+    return _check(args)
+
+
+def _check(args: argparse.Namespace) -> int:
+    from .common import print_json
+
+    result, _, _ = fit_pair(args)
     if args.json:
         pulses = result.pulses
         per_pulse = (
