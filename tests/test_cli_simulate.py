@@ -11,6 +11,7 @@ from emacap.cli.main import main
 from emacap.formats.pos import read_pos
 from emacap.formats.trial import list_trials, read_trial
 from emacap.simulators import GroundTruth
+from emacap.sync.pulses import detect_edges
 
 
 def test_writes_a_session(tmp_path, capsys) -> None:
@@ -42,9 +43,7 @@ def test_writes_a_session(tmp_path, capsys) -> None:
     err = np.asarray(rec.frames.positions) - truth.positions_device()
     worn = rec.layout.articulators + rec.layout.references
     assert np.nanstd(err[:, worn]) == pytest.approx(0.15, rel=0.1)
-    sync = rec.audio[:, 1].astype(np.float64)
-    i = np.flatnonzero((sync[:-1] < 0.4) & (sync[1:] >= 0.4))
-    edges = i + (0.4 - sync[i]) / (sync[i + 1] - sync[i])
+    edges = detect_edges(rec.audio[:, 1], 48000.0).positions
     assert np.abs(edges - truth.audio_position[[0, 200]]).max() < 0.01
     assert manifest["trials"][0]["truth_summary"]["frames"] == 300
 

@@ -10,6 +10,7 @@ from emacap.simulators.articulation import P
 from emacap.simulators.audio import render_sync
 from emacap.simulators.clock import DeviceClock
 from emacap.simulators.motion import MotionStream
+from emacap.sync.pulses import detect_edges
 
 WIN = 480  # 10 ms at 48 kHz
 
@@ -115,7 +116,8 @@ def test_sync_noise_is_added_and_deterministic() -> None:
 def test_every_pulse_period_frame_gets_a_pulse() -> None:
     cfg = SimConfig(rate_hz=1250.0, pulse_period=1)  # a pulse every 0.8 ms, 1 ms wide
     x = render_sync(0, 4800, DeviceClock(cfg), 1, 0.0005, 0.8)
-    edges = np.flatnonzero((x[:-1] < 0.4) & (x[1:] >= 0.4))
+    # Frame 0 rises exactly at sample 0, on the half level itself: count from sample 1.
+    edges = np.flatnonzero((x[1:-1] < 0.4) & (x[2:] >= 0.4))
     assert len(edges) == 124  # frames 1..124 rise within the first 0.1 s
 
 
@@ -125,11 +127,9 @@ def test_other_audio_rates() -> None:
     sim.next_frames(600)
     a = sim.next_audio(44100 * 2).samples
     assert np.abs(a[:, 0]).max() > 0.05
-    sync = a[:, 1].astype(np.float64)
-    i = np.flatnonzero((sync[:-1] < 0.4) & (sync[1:] >= 0.4))
-    edges = i + (0.4 - sync[i]) / (sync[i + 1] - sync[i])
+    edges = detect_edges(a[:, 1], 44100.0).positions
     pulses = sim.truth.audio_position[sim.truth.seq % 250 == 0]
-    assert np.allclose(edges, pulses[: len(edges)], atol=1e-4) and len(edges) == 2
+    assert len(edges) == 2 and np.allclose(edges, pulses[:2], atol=0.01)
     again = EmaSimulator(cfg)
     b = np.concatenate([again.next_audio(n).samples for n in (30_000, 58_200)])
     assert np.array_equal(a, b)

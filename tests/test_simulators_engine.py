@@ -11,6 +11,7 @@ from emacap.errors import UsageError
 from emacap.model import ChannelRole, FrameBlock, FrameFlag, SensorLayout
 from emacap.simulators import EmaSimulator, GroundTruth, SimConfig, simulate_trial
 from emacap.simulators.head import rotvec_to_matrix
+from emacap.sync.pulses import detect_edges
 
 
 def _pull(sim: EmaSimulator, sizes: list[int]) -> FrameBlock:
@@ -22,11 +23,6 @@ def _same_frames(a: FrameBlock, b: FrameBlock) -> bool:
         np.array_equal(getattr(a, f), getattr(b, f), equal_nan=True)
         for f in ("seq", "device_time_ns", "positions", "angles", "rms", "flags")
     )
-
-
-def _rising_edges(x: np.ndarray, level: float) -> np.ndarray:
-    i = np.flatnonzero((x[:-1] < level) & (x[1:] >= level))
-    return i + (level - x[i]) / (x[i + 1] - x[i])
 
 
 def test_same_data_whatever_the_block_sizes() -> None:
@@ -102,15 +98,15 @@ def test_clock_convention_and_sync_pulses() -> None:
     assert np.array_equal(frames.flags & FrameFlag.SYNC > 0, k % 50 == 0)
 
     sync = audio.samples[:, 1].astype(np.float64)
-    assert sync.max() == pytest.approx(0.8, abs=1e-6)
     pulses = truth.audio_position[k % 50 == 0]
-    for level in (0.4, 0.2, 0.6):  # a 2-sample linear ramp: exact at its midpoint only
-        edges = _rising_edges(sync, level)
-        assert len(edges) == len(pulses)
-        tol = 1e-4 if level == 0.4 else 1.0
-        assert np.abs(edges - pulses).max() < tol
-    falls = _rising_edges(-sync, -0.4)
-    assert np.allclose(falls - pulses, 48.0 * (1 - 180e-6), atol=0.01)  # 1 ms high
+    # Band-limited edges: the plateau is the amplitude, the Gibbs overshoot about 9 %.
+    mid = np.round(pulses + 24).astype(int)
+    assert np.allclose(sync[mid], 0.8, atol=0.01)
+    assert 0.8 < sync.max() < 0.8 * 1.1
+    edges = detect_edges(sync, 48000.0)
+    assert len(edges.positions) == len(pulses)
+    assert np.abs(edges.positions - pulses).max() < 0.01  # half-level crossing = a_k
+    assert np.allclose(edges.widths, 48.0 * (1 - 180e-6), atol=0.02)  # 1 ms high
 
 
 def test_negative_offset_starts_mid_stream() -> None:
@@ -118,10 +114,10 @@ def test_negative_offset_starts_mid_stream() -> None:
     sim = EmaSimulator(cfg)
     sim.next_frames(500)
     audio = sim.next_audio(48000).samples[:, 1].astype(np.float64)
-    edges = _rising_edges(audio, 0.4)
+    edges = detect_edges(audio, 48000.0).positions
     # Frame 0 (a pulse) was before the audio started; frame 250 is at audio 0.5 s.
     assert len(edges) == 1
-    assert edges[0] == pytest.approx(0.5 * 48000 * 1.0, abs=1e-3)
+    assert edges[0] == pytest.approx(0.5 * 48000 * 1.0, abs=0.01)
     assert sim.truth.audio_position[0] == pytest.approx(-0.5 * 48000)
 
 

@@ -15,15 +15,20 @@ overlap-add (5 ms hop, 10 ms periodic Hann windows, which sum to one):
   :func:`~emacap.simulators.articulation.sensor_geometry`).
 
 Sync (channel 1): the pulse of frame ``k`` (every ``k % pulse_period == 0``)
-rises at audio sample position ``a_k`` (see :mod:`emacap.simulators.clock`) as
-a linear ramp two samples wide centred on ``a_k``, so the linearly
-interpolated half-amplitude crossing is exactly ``a_k``; it falls the same way
-``pulse_width_s`` later. Gaussian noise of ``sync_noise`` is added.
+rises at audio sample position ``a_k`` (see :mod:`emacap.simulators.clock`) and
+falls ``pulse_width_s`` later. Each edge is a *band-limited* step, as a sound
+card's anti-alias filter makes of the device's TTL edge: the ideal step through
+a low-pass at 0.45 of the sample rate (sine integral, Gibbs ringing tapered off
+over ±32 samples), whose half-amplitude crossing is exactly ``a_k``. (A linear
+ramp sampled at fractional positions is not band-limited: a band-limited edge
+detector reads it with a ±0.04-sample bias that follows the fractional position.)
+Pulses that overlap merge. Gaussian noise of ``sync_noise`` is added.
 """
 
 from __future__ import annotations
 
 import numpy as np
+from scipy.special import sici
 
 from .articulation import P, sensor_geometry
 from .clock import DeviceClock
@@ -38,7 +43,8 @@ _LEVEL = 0.8  # overall gain: loud vowels peak near 0.5 full scale
 _VOICE_LEVEL = 7.0
 _FRIC_LEVEL = 0.05
 _BREATH_LEVEL = 0.03
-_RAMP = 2.0  # sync edge width, samples
+_EDGE_HALF = 32  # samples each side of a sync edge over which its ringing is tapered off
+_EDGE_CUTOFF = 0.45  # anti-alias low-pass of the simulated sound card, fraction of the rate
 _VOICED_MAX_HZ = 6000.0
 _NOISE_MAX_HZ = 11000.0
 _MIN_BW_HZ = 70.0  # keeps resonator tails shorter than the FFT's zero padding
@@ -257,19 +263,32 @@ def render_sync(
     out = np.zeros(n)
     fs = clock.audio_rate_hz
     width = width_s * fs
-    margin = (width + 2 * _RAMP) / fs
+    margin = (width + _EDGE_HALF + 1) / fs
     k = clock.frames_in(start / fs - margin, stop / fs + margin)
     k = k[k % period == 0]
     if len(k) == 0:
         return out
-    a = clock.audio_position(k)[:, None]
-    j = np.floor(a - _RAMP).astype(np.int64) + np.arange(int(np.ceil(width + 2 * _RAMP)) + 2)
-    rise = (j - a) / _RAMP + 0.5
-    fall = (a + width - j) / _RAMP + 0.5
-    v = np.clip(np.minimum(rise, fall), 0.0, 1.0) * amplitude
-    inside = (j >= start) & (j < stop)
-    np.maximum.at(out, j[inside] - start, v[inside])
-    return out
+    a = np.sort(clock.audio_position(k))
+    end = a + width
+    # Overlapping pulses merge: a rise inside the previous pulse, or a fall inside
+    # the next, is no edge.
+    rises = a[np.r_[True, a[1:] >= end[:-1]]]
+    falls = end[np.r_[end[:-1] <= a[1:], True]]
+    # The ideal (unfiltered) pulse train, sample by sample: +1 from each rise, -1 from each fall.
+    delta = np.zeros(n + 1)
+    for edges, sign in ((rises, 1.0), (falls, -1.0)):
+        first = np.clip(np.ceil(edges).astype(np.int64) - start, 0, n)
+        np.add.at(delta, first, sign)
+    out = np.cumsum(delta[:n])
+    # Plus each edge's ringing: band-limited step minus ideal step, tapered.
+    for edges, sign in ((rises, 1.0), (falls, -1.0)):
+        j = np.floor(edges)[:, None].astype(np.int64) + np.arange(-_EDGE_HALF, _EDGE_HALF + 1)
+        t = j - edges[:, None]
+        ring = 0.5 + sici(2 * np.pi * _EDGE_CUTOFF * t)[0] / np.pi - (t >= 0)
+        ring *= 0.5 * (1 + np.cos(np.pi * np.clip(t / _EDGE_HALF, -1, 1)))
+        inside = (j >= start) & (j < stop)
+        np.add.at(out, j[inside] - start, sign * ring[inside])
+    return out * amplitude
 
 
 class SyncChannel:
