@@ -149,7 +149,9 @@ def test_fill_short_gaps_fills_only_interior_short_holes(missing: list[bool], ma
         st.tuples(st.integers(0, 20), st.integers(1, 4), st.just(3)),
         elements=st.one_of(
             st.floats(width=32),  # NaN, ±inf and huge finite values whose sum overflows
-            st.sampled_from([3e38, -3e38, np.inf, -np.inf, np.nan]),
+            # float32-exact values: hypothesis refuses 3e38, which float32 cannot hold exactly
+            st.sampled_from([float(np.float32(v)) for v in (3e38, -3e38, np.inf, -np.inf)]),
+            st.just(np.nan),
         ),
     )
 )

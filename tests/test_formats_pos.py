@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
 from emacap.errors import FormatError, UsageError
@@ -348,6 +348,8 @@ def test_any_cut_inside_header_or_sample_is_a_format_error_within_the_file(
 
 @settings(max_examples=150, suppress_health_check=[HealthCheck.too_slow])
 @given(where=st.integers(0, 69), byte=st.integers(0, 255))
+@example(where=41, byte=0x1C)  # NumberOfChannels="\x1c6": re's \s matched it, int() did not
+@example(where=64, byte=0x1F)  # SamplingFrequencyHz="\x1f50"
 def test_one_changed_header_byte_parses_to_the_same_or_fails_cleanly(
     tmp_path_factory, where: int, byte: int
 ) -> None:

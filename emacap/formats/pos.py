@@ -73,8 +73,10 @@ _PAD_BYTES = frozenset(_PADDING)
 _VALUE_FORBIDDEN = frozenset("\n\x00\x1a")
 _KEY_FORBIDDEN = _VALUE_FORBIDDEN | {"="}
 _FLOAT = np.dtype("<f4")
-_INT_RE = re.compile(r"\s*[0-9]+\s*")
-_RATE_RE = re.compile(r"\s*[0-9]+(\.[0-9]*)?([eE][+-]?[0-9]+)?\s*")
+# ASCII blanks only: re's \s also matches 0x1c-0x1f, which int() and float() reject.
+_WS = r"[ \t\r\f\v]*"
+_INT_RE = re.compile(rf"{_WS}[0-9]+{_WS}")
+_RATE_RE = re.compile(rf"{_WS}[0-9]+(\.[0-9]*)?([eE][+-]?[0-9]+)?{_WS}")
 _KEY_LINE_RE = re.compile(rb"[A-Za-z_][A-Za-z0-9_]*=")
 
 
