@@ -33,6 +33,7 @@ import numpy as np
 import numpy.typing as npt
 
 from .errors import FormatError, UsageError
+from .recording_info import CoordinateFrame, RecordingInfo
 
 __all__ = [
     "ChannelRole",
@@ -475,8 +476,11 @@ class Recording:
     """One continuous EMA recording (a trial) with optional audio.
 
     ``frames`` are at ``rate_hz``; ``audio`` is ``(n, channels)`` float32 at
-    ``audio_rate_hz``. ``metadata`` holds file headers and processing history
-    (filters, head-correction frame, sync model) as plain JSON-able values.
+    ``audio_rate_hz``. What the numbers mean (coordinate frame, provenance, labels,
+    sync and calibration records) is ``info``, a
+    :class:`~emacap.recording_info.RecordingInfo`; the sensor names and roles are
+    ``layout``. ``metadata`` keeps only format-specific values verbatim (file
+    headers, NDI quaternions), as plain JSON-able values.
     """
 
     layout: SensorLayout
@@ -486,6 +490,21 @@ class Recording:
     audio_rate_hz: float | None = None
     metadata: dict[str, Any] = field(default_factory=dict)
     source: str | None = None
+    info: RecordingInfo = field(default_factory=RecordingInfo)
+
+    def __post_init__(self) -> None:
+        if self.layout.n_channels != self.frames.n_channels:
+            raise UsageError(
+                f"Recording: layout {self.layout.name!r} has {self.layout.n_channels} channels, "
+                f"the frames have {self.frames.n_channels}"
+            )
+        if not isinstance(self.info, RecordingInfo):
+            raise UsageError("Recording.info: expected a RecordingInfo")
+
+    @property
+    def frame(self) -> CoordinateFrame:
+        """The coordinate frame of ``frames.positions`` (``info.frame``)."""
+        return self.info.frame
 
     @property
     def duration_s(self) -> float:

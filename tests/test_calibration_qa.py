@@ -123,7 +123,7 @@ def test_generic_layout_skips_anatomy_and_checks_channel_counts() -> None:
     rep = qa_report(generic, ref_channels=[UI, LMA, RMA])
     assert rep.anatomy == [] and rep.anatomy_frame.startswith("none")
     assert len(rep.rigidity) == 3
-    with pytest.raises(UsageError, match="--layout: 12 channels"):
+    with pytest.raises(UsageError, match="layout .generic. has 12 channels, the frames have 16"):
         qa_report(dataclasses.replace(rec, layout=SensorLayout.generic(12)))
     with pytest.raises(UsageError, match="--refs: channel 20"):
         qa_report(rec, ref_channels=[10, 11, 19])
