@@ -105,27 +105,44 @@ class SensorLayout:
     def names(self) -> list[str]:
         return [c.name for c in self.channels]
 
-    def index(self, name_or_number: str | int) -> int:
-        """0-based index of a channel given by name, ``ChN`` or 1-based number."""
-        if isinstance(name_or_number, int):
-            if not 1 <= name_or_number <= len(self.channels):
+    def index(self, channel: str | int) -> int:
+        """0-based index of ``channel``: a name (case-insensitive), an AG501 label
+        ``ChN`` (N 1-based, as the device names them), or a 0-based index.
+
+        Raises ``UsageError`` naming ``channel`` for an unknown name or an index out
+        of range. Command-line text, where numbers are 1-based, goes through
+        :meth:`parse_channel` instead.
+        """
+        if isinstance(channel, (int, np.integer)) and not isinstance(channel, bool):
+            if not 0 <= int(channel) < len(self.channels):
                 raise UsageError(
-                    f"channel {name_or_number} out of range 1..{len(self.channels)} "
+                    f"channel: index {int(channel)} out of range 0..{len(self.channels) - 1} "
                     f"for layout {self.name!r}"
                 )
-            return name_or_number - 1
-        key = name_or_number.strip()
-        for i, c in enumerate(self.channels):
-            if c.name.lower() == key.lower():
-                return i
+            return int(channel)
+        key = str(channel).strip()
         low = key.lower()
-        if low.startswith("ch") and low[2:].isdigit():
-            return self.index(int(low[2:]))
-        if key.isdigit():
-            return self.index(int(key))
+        for i, c in enumerate(self.channels):
+            if c.name.lower() == low:
+                return i
+        if low.startswith("ch") and low[2:].isdigit() and 1 <= int(low[2:]) <= len(self):
+            return int(low[2:]) - 1
         raise UsageError(
-            f"no channel {name_or_number!r} in layout {self.name!r} (has {', '.join(self.names)})"
+            f"channel: no channel {channel!r} in layout {self.name!r} (has {', '.join(self.names)})"
         )
+
+    def parse_channel(self, text: str) -> int:
+        """0-based index of a channel typed by a person: a name, ``ChN`` or a 1-based
+        number (``11`` is ``Ch11``), as every channel option of ``emacap`` takes them."""
+        key = str(text).strip()
+        if key.isdigit():
+            n = int(key)
+            if not 1 <= n <= len(self.channels):
+                raise UsageError(
+                    f"channel {n} out of range 1..{len(self.channels)} for layout {self.name!r}"
+                )
+            return n - 1
+        return self.index(key)
 
     def indices(self, role: ChannelRole) -> list[int]:
         return [i for i, c in enumerate(self.channels) if c.role is role]

@@ -15,9 +15,17 @@ def test_medina_layout(medina_layout):
     assert [lay.channels[i].name for i in lay.articulators] == [
         "TD", "TB", "BR", "BL", "TT", "UL", "LC", "LL", "LI", "LJ"]
     assert [lay.channels[i].name for i in lay.references] == ["UI", "LMA", "RMA"]
-    assert lay.index("tt") == 4 and lay.index("Ch11") == 10 and lay.index(11) == 10
-    with pytest.raises(UsageError, match="out of range"):
-        lay.index(17)
+    # One base in the API: integers are 0-based; "Ch11" is the device's own (1-based) label.
+    assert lay.index("tt") == 4 and lay.index("Ch11") == 10 and lay.index(10) == 10
+    assert lay.index(np.int64(0)) == 0
+    with pytest.raises(UsageError, match="out of range 0..15"):
+        lay.index(16)
+    with pytest.raises(UsageError, match="no channel '11'"):
+        lay.index("11")  # a digit string is command-line text, not an index
+    # Command-line text: 1-based numbers, names, ChN.
+    assert lay.parse_channel("11") == 10 and lay.parse_channel("TT") == 4
+    with pytest.raises(UsageError, match="out of range 1..16"):
+        lay.parse_channel("17")
     with pytest.raises(UsageError, match="no channel"):
         lay.index("XX")
 

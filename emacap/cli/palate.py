@@ -66,7 +66,7 @@ def run(args: argparse.Namespace) -> int:
         )
     rec = read_recording(args.trial)
     try:
-        channel = rec.layout.index(args.channel)
+        channel = rec.layout.parse_channel(args.channel)
     except UsageError as e:
         raise UsageError(f"--channel: {e}") from None
     if max(calib.ref_channels) >= rec.frames.n_channels:

@@ -66,7 +66,7 @@ def resolve_sensors(layout: SensorLayout, text: str) -> list[int]:
         if not part.strip():
             raise UsageError(f"--sensors {text!r}: empty sensor name")
         try:
-            idx = layout.index(part)
+            idx = layout.parse_channel(part)
         except UsageError as e:
             raise UsageError(f"--sensors: {e}") from None
         if idx not in out:
