@@ -23,8 +23,9 @@ from scipy.ndimage import gaussian_filter1d
 
 from ..errors import CalibrationError, FormatError, UsageError
 from ..model import FrameBlock
-from .headcorr import ReferencePose, RigidTransform, head_correct
+from .headcorr import ReferencePose, head_correct
 from .occlusal import read_json
+from .rigid import RigidTransform
 
 __all__ = ["PalateTrace", "midsagittal_contour", "trace_palate"]
 

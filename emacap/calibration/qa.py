@@ -34,7 +34,7 @@ import numpy as np
 from ..errors import CalibrationError, UsageError
 from ..kinematics import span_frames, speed
 from ..model import ChannelRole, FrameBlock, Recording, SensorLayout
-from .headcorr import check_spread
+from .rigid import check_spread
 
 __all__ = [
     "QaSettings",
