@@ -32,6 +32,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+from scipy.stats import median_abs_deviation
 
 from ..errors import CalibrationError, UsageError
 from ..model import FrameBlock, FrameFlag, Recording
@@ -164,9 +165,8 @@ def _segment(n: int, rate_hz: float, start_s: float | None, duration_s: float) -
 
 def _robust_upper(x: np.ndarray, k: float, floor: float) -> float:
     """median + k·(scaled MAD), at least median + floor: the outlier cut-off."""
-    med = float(np.median(x))
-    mad = 1.4826 * float(np.median(np.abs(x - med)))
-    return med + max(k * mad, floor)
+    mad = float(median_abs_deviation(x, scale="normal"))
+    return float(np.median(x)) + max(k * mad, floor)
 
 
 def reference_pose(

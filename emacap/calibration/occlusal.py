@@ -36,6 +36,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from scipy.stats import median_abs_deviation
 
 from ..errors import CalibrationError, FormatError, UsageError
 from .rigid import RigidTransform, check_spread
@@ -172,5 +173,5 @@ def robust_point(points: np.ndarray, what: str, min_points: int = 25, k: float =
         raise CalibrationError(f"{what}: tracked in only {len(p)} frames (need {min_points})")
     med = np.median(p, axis=0)
     d = np.linalg.norm(p - med, axis=1)
-    cut = np.median(d) + max(k * 1.4826 * np.median(np.abs(d - np.median(d))), 0.1)
+    cut = np.median(d) + max(k * median_abs_deviation(d, scale="normal"), 0.1)
     return np.asarray(np.median(p[d <= cut], axis=0))
