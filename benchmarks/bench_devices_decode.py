@@ -1,7 +1,7 @@
 """EMA1 decode throughput (16 channels) against ``np.frombuffer`` of the same bytes.
 
 ``python -m benchmarks bench_devices_decode`` — prints frames/s of
-:class:`emacap.devices.ema1.Ema1Decoder` on a clean stream fed whole and in 64 KiB
+:class:`emacap.protocols.ema1.Ema1Decoder` on a clean stream fed whole and in 64 KiB
 chunks, and on a stream corrupted at 1e-4 per byte; the baseline is
 ``np.frombuffer(raw, frame_dtype(16)).copy()`` (reading every record without
 checking anything). Goal: >= 200,000 frames/s on one core.
@@ -14,8 +14,8 @@ from collections.abc import Callable
 
 import numpy as np
 
-from emacap.devices.ema1 import Ema1Decoder, encode_frames, frame_dtype
 from emacap.model import FrameBlock
+from emacap.protocols.ema1 import Ema1Decoder, encode_frames, frame_dtype
 from emacap.simulators.faults import corrupt_bytes
 
 N_FRAMES = 100_000

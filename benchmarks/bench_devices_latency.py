@@ -20,7 +20,7 @@ import time
 import numpy as np
 
 from emacap.devices import open_device
-from emacap.devices.ema1 import frame_size
+from emacap.protocols.ema1 import frame_size
 
 SECONDS = 4.0
 WARMUP_NS = 500_000_000  # connecting and the first INFO/START are not steady state

@@ -8,7 +8,9 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from emacap.devices.ema1 import (
+from emacap.errors import UsageError
+from emacap.model import FrameBlock, FrameFlag
+from emacap.protocols.ema1 import (
     FRAME_MAGIC,
     MAX_MESSAGE,
     CommandReader,
@@ -18,8 +20,6 @@ from emacap.devices.ema1 import (
     encode_message,
     frame_size,
 )
-from emacap.errors import UsageError
-from emacap.model import FrameBlock, FrameFlag
 
 
 def make_block(n, ch=16, first_seq=0, seed=0):

@@ -14,7 +14,16 @@ from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from emacap.devices import open_device
-from emacap.devices.rtc3d import (
+from emacap.errors import (
+    DeviceDisconnectedError,
+    DeviceError,
+    DeviceTimeoutError,
+    FormatError,
+    UsageError,
+)
+from emacap.formats.wave_tsv import read_wave_tsv, write_wave_tsv
+from emacap.model import FrameBlock, FrameFlag
+from emacap.protocols.rtc3d import (
     Frame6D,
     PacketType,
     Rtc3dDecoder,
@@ -25,15 +34,6 @@ from emacap.devices.rtc3d import (
     quaternion_to_angles,
     read_capture,
 )
-from emacap.errors import (
-    DeviceDisconnectedError,
-    DeviceError,
-    DeviceTimeoutError,
-    FormatError,
-    UsageError,
-)
-from emacap.formats.wave_tsv import read_wave_tsv, write_wave_tsv
-from emacap.model import FrameBlock, FrameFlag
 from emacap.simulators.rtc3d_server import Rtc3dFaults, Rtc3dServer
 
 WAVE = "ndi_wave"

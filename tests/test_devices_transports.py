@@ -16,7 +16,6 @@ import numpy as np
 import pytest
 
 from emacap.devices import open_device
-from emacap.devices.ema1 import encode_frames, encode_message
 from emacap.errors import (
     DeviceDisconnectedError,
     DeviceError,
@@ -25,6 +24,7 @@ from emacap.errors import (
     UsageError,
 )
 from emacap.model import FrameBlock, FrameFlag
+from emacap.protocols.ema1 import encode_frames, encode_message
 from emacap.simulators.config import FaultConfig, SimConfig
 from emacap.simulators.servers import PtyServer, TcpServer, UsbServer
 

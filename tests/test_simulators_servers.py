@@ -10,9 +10,9 @@ import numpy as np
 import pytest
 
 from emacap.devices import open_device
-from emacap.devices.ema1 import Ema1Decoder
 from emacap.errors import UsageError
 from emacap.model import FrameBlock
+from emacap.protocols.ema1 import Ema1Decoder
 from emacap.simulators import EmaSimulator, FaultConfig, SimConfig
 from emacap.simulators.servers import (
     Ema1Responder,

@@ -54,7 +54,7 @@ def serial_ports() -> dict[str, Any]:
 
 def usb_devices(backend: Any = None, vid: int | None = None) -> dict[str, Any]:
     """USB devices with vendor ID ``vid`` (default 0x1209) and their ``usb://`` URLs."""
-    from ..devices.ema1 import USB_VID
+    from ..protocols.ema1 import USB_VID
 
     vid = USB_VID if vid is None else vid
     try:

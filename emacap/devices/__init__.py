@@ -7,7 +7,8 @@ for the URL formats.
 """
 
 from .base import Device, DeviceInfo, DeviceStats
-from .registry import BACKENDS, DeviceURL, open_device, parse_device_url
+from .registry import BACKENDS, open_device
+from .url import DeviceURL, parse_device_url
 
 __all__ = ["BACKENDS", "Device", "DeviceInfo", "DeviceStats", "DeviceURL", "open_device",
            "parse_device_url"]

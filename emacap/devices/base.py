@@ -168,7 +168,7 @@ class Device(ABC):
         Converted to ``kind``; a bad value raises UsageError naming the option.
         """
         if key not in self.options:
-            from .registry import parse_device_url
+            from .url import parse_device_url
 
             return parse_device_url(self.url).option(key, default, kind) if self.url else default
         value = self.options[key]

@@ -53,7 +53,7 @@ from ..errors import (
 )
 from ..model import POS_FIELDS, FrameBlock
 from .base import Device
-from .registry import parse_device_url
+from .url import parse_device_url
 
 __all__ = [
     "LslDevice",

@@ -1,6 +1,6 @@
 """NDI Wave real-time server client: ``ndiwave://host[:3030]?frequency=100``.
 
-The client speaks RTC3D (:mod:`emacap.devices.rtc3d`) over TCP:
+The client speaks RTC3D (:mod:`emacap.protocols.rtc3d`) over TCP:
 
 1. ``Version 1.0``, answered with a command/ok packet (an error packet fails);
 2. ``sendparameters``, answered with the ``RT_Parameters`` XML; the 6D
@@ -13,7 +13,7 @@ Each 6D data frame becomes one frame of a :class:`~emacap.model.FrameBlock`:
 µs timestamp × 1000, ``host_time_ns`` = when its bytes arrived, positions in mm
 in the Wave's frame, ``angles`` = phi, theta of the sensor axis (the tool's
 local z axis rotated by its quaternion, see
-:func:`~emacap.devices.rtc3d.quaternion_to_angles`), ``rms`` = the Wave's error
+:func:`~emacap.protocols.rtc3d.quaternion_to_angles`), ``rms`` = the Wave's error
 word, ``extra`` = 0. Tools not tracked are NaN. The quaternions of the
 block just read are :attr:`NdiWaveDevice.last_quaternions`.
 
@@ -63,16 +63,23 @@ from ..errors import (
     UsageError,
 )
 from ..model import FrameBlock
+from ..protocols.rtc3d import (
+    DEFAULT_PORT,
+    Frame6D,
+    Packet,
+    PacketType,
+    Rtc3dDecoder,
+    encode_command,
+    frames_to_block,
+)
 from .backoff import Backoff
 from .base import Device
-from .registry import parse_device_url
-from .rtc3d import Frame6D, Packet, PacketType, Rtc3dDecoder, encode_command, frames_to_block
+from .url import parse_device_url
 
-__all__ = ["NdiWaveDevice", "DEFAULT_PORT", "parse_parameters"]
+__all__ = ["NdiWaveDevice", "parse_parameters"]
 
 log = logging.getLogger(__name__)
 
-DEFAULT_PORT = 3030
 _RECV_BYTES = 1 << 16
 
 

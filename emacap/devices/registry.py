@@ -22,15 +22,14 @@ Other packages add backends through the ``emacap.devices`` entry-point group
 from __future__ import annotations
 
 import importlib
-from dataclasses import dataclass
 from importlib.metadata import entry_points
 from typing import Any
-from urllib.parse import parse_qsl, unquote, urlsplit
 
 from ..errors import DeviceNotAvailableError, UsageError
 from .base import Device
+from .url import parse_device_url
 
-__all__ = ["BACKENDS", "DeviceURL", "parse_device_url", "open_device", "backend_class"]
+__all__ = ["BACKENDS", "open_device", "backend_class"]
 
 #: scheme → (module, class). Pyserial's own URL schemes map to the serial backend.
 BACKENDS: dict[str, tuple[str, str]] = {
@@ -46,53 +45,6 @@ BACKENDS: dict[str, tuple[str, str]] = {
     "replay": ("emacap.devices.replay", "ReplayDevice"),
     "lsl": ("emacap.devices.lsl", "LslDevice"),
 }
-
-
-@dataclass(frozen=True)
-class DeviceURL:
-    """A parsed device URL: ``scheme://host:port/path?key=value``."""
-
-    url: str
-    scheme: str
-    host: str
-    port: int | None
-    path: str
-    query: dict[str, str]
-
-    def option(self, key: str, default: Any = None, kind: type = str) -> Any:
-        """Query option ``key`` converted to ``kind``; a bad value names the option."""
-        if key not in self.query:
-            return default
-        raw = self.query[key]
-        try:
-            if kind is bool:
-                return raw.lower() in ("1", "true", "yes", "on")
-            return kind(raw)
-        except ValueError:
-            raise UsageError(
-                f"{self.url}: option {key}={raw!r} is not a valid {kind.__name__}"
-            ) from None
-
-
-def parse_device_url(url: str) -> DeviceURL:
-    if "://" not in url:
-        raise UsageError(
-            f"device URL {url!r} has no scheme (expected e.g. sim://, tcp://host:7501, "
-            f"serial:///dev/ttyUSB0; known: {', '.join(sorted(BACKENDS))})"
-        )
-    parts = urlsplit(url)
-    try:
-        port = parts.port
-    except ValueError:
-        raise UsageError(f"device URL {url!r}: bad port") from None
-    return DeviceURL(
-        url=url,
-        scheme=parts.scheme.lower(),
-        host=unquote(parts.hostname or ""),
-        port=port,
-        path=unquote(parts.path),
-        query=dict(parse_qsl(parts.query, keep_blank_values=True)),
-    )
 
 
 def _plugin_backends() -> dict[str, str]:

@@ -21,20 +21,19 @@ from __future__ import annotations
 
 import math
 from typing import Any
-from urllib.parse import unquote
 
 from ..errors import UsageError
 from ..model import AudioBlock, FrameBlock
 from ..simulators.replay import Replayer, load_recording
 from .base import Device
+from .url import parse_device_url
 
 __all__ = ["ReplayDevice", "replay_path"]
 
 
 def replay_path(url: str) -> str:
     """The file path of a ``replay://`` URL, case and slashes kept."""
-    rest = url.split("://", 1)[1] if "://" in url else url
-    path = unquote(rest.split("?", 1)[0])
+    path = parse_device_url(url).location
     if not path:
         raise UsageError(f"{url}: no file (expected replay://path/to/trial.pos)")
     return path

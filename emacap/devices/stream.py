@@ -43,10 +43,10 @@ from ..errors import (
     FormatError,
 )
 from ..model import FrameBlock
+from ..protocols.ema1 import MAX_CHANNELS, Decoded, Ema1Decoder, encode_command
 from .backoff import Backoff
 from .base import Device, DeviceInfo
-from .ema1 import MAX_CHANNELS, Decoded, Ema1Decoder, encode_command
-from .registry import DeviceURL, parse_device_url
+from .url import DeviceURL, parse_device_url
 
 __all__ = ["StreamDevice"]
 

@@ -12,7 +12,7 @@ import socket
 from typing import Any
 
 from ..errors import DeviceDisconnectedError, DeviceNotAvailableError, UsageError
-from .ema1 import TCP_PORT
+from ..protocols.ema1 import TCP_PORT
 from .stream import StreamDevice
 
 __all__ = ["TcpDevice"]

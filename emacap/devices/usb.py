@@ -13,27 +13,14 @@ from __future__ import annotations
 
 from typing import Any
 
-from ..errors import DeviceDisconnectedError, DeviceNotAvailableError, UsageError
-from .ema1 import USB_EP_IN, USB_EP_OUT, USB_PID, USB_VID
+from ..errors import DeviceDisconnectedError, DeviceNotAvailableError
+from ..protocols.ema1 import USB_EP_IN, USB_EP_OUT
 from .stream import StreamDevice
+from .url import parse_device_url, parse_vid_pid
 
-__all__ = ["UsbDevice", "parse_vid_pid"]
+__all__ = ["UsbDevice"]
 
 _CHUNK = 1 << 14
-
-
-def parse_vid_pid(text: str) -> tuple[int, int]:
-    """``"1209:0001"`` → ``(0x1209, 0x0001)``; empty text gives the EMA1 default."""
-    if not text:
-        return USB_VID, USB_PID
-    vid, sep, pid = text.partition(":")
-    try:
-        if not sep:
-            raise ValueError
-        return int(vid, 16), int(pid, 16)
-    except ValueError:
-        raise UsageError(f"usb://{text}: expected usb://VID:PID in hex, e.g. usb://1209:0001") \
-            from None
 
 
 class UsbDevice(StreamDevice):
@@ -41,8 +28,7 @@ class UsbDevice(StreamDevice):
 
     def __init__(self, url: str, **options: Any) -> None:
         super().__init__(url, **options)
-        netloc = url.split("://", 1)[1].split("?", 1)[0].split("/", 1)[0]
-        self.vid, self.pid = parse_vid_pid(netloc)
+        self.vid, self.pid = parse_vid_pid(parse_device_url(url).location.split("/", 1)[0])
         self.serial_number: str | None = self._option("serial", None, str)
         self.backend = options.get("backend")
         self._dev: Any = None

@@ -15,7 +15,7 @@ The result is a :class:`~emacap.model.Recording`:
 * ``seq`` = MeasId (gaps in it are lost frames), ``device_time_ns`` =
   AudioTime in ns, rate = the mean frame rate rounded to whole Hz;
 * positions in mm in the Wave's frame; angles phi, theta of the sensor axis
-  from the quaternion (:func:`emacap.devices.rtc3d.quaternion_to_angles`);
+  from the quaternion (:func:`emacap.protocols.rtc3d.quaternion_to_angles`);
   ``rms`` NaN (the export has none), ``extra`` 0;
 * ``metadata["ndi_wave"]``: ``quaternions`` (n, ch, 4) float32 q0 qx qy qz,
   ``status`` (n, ch) int32, ``sensor_ids`` (the Id column of the first row),
@@ -31,9 +31,9 @@ from typing import Union
 
 import numpy as np
 
-from ..devices.rtc3d import angles_to_quaternion, quaternion_to_angles
 from ..errors import FormatError
 from ..model import Channel, FrameBlock, Recording, SensorLayout
+from ..protocols.rtc3d import angles_to_quaternion, quaternion_to_angles
 from ._io import atomic_output
 
 __all__ = ["read_wave_tsv", "write_wave_tsv", "STATUS_OK", "STATUS_NOT_TRACKED"]
@@ -197,7 +197,7 @@ def write_wave_tsv(path: PathLike, recording: Recording) -> None:
 
     Quaternions come from ``metadata["ndi_wave"]["quaternions"]`` when present
     (a recording read by :func:`read_wave_tsv`), else from the angles
-    (:func:`~emacap.devices.rtc3d.angles_to_quaternion`). Untracked sensors
+    (:func:`~emacap.protocols.rtc3d.angles_to_quaternion`). Untracked sensors
     (NaN x) are written with status 119 and empty cells; ``WavId`` comes from
     ``metadata["ndi_wave"]["wav_id"]`` or is 0. Values are written with 6
     decimals, as the Wave does.

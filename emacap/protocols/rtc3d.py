@@ -59,6 +59,7 @@ from ..errors import FormatError
 from ..model import FrameBlock
 
 __all__ = [
+    "DEFAULT_PORT",
     "PacketType",
     "COMPONENT_6D",
     "MAX_PACKET",
@@ -95,6 +96,9 @@ _TEXT_TYPES = (PacketType.ERROR, PacketType.COMMAND, PacketType.XML, PacketType.
 _KNOWN_TYPES = (*_TEXT_TYPES, PacketType.DATA)
 COMPONENT_6D = 4
 _COMPONENT_TYPES = range(1, 6)
+
+#: The TCP port the Wave's real-time server listens on.
+DEFAULT_PORT = 3030
 
 #: No packet may be longer than this; a size field above it is corruption.
 MAX_PACKET = 1 << 20

@@ -31,7 +31,9 @@ from xml.sax.saxutils import escape
 
 import numpy as np
 
-from ..devices.rtc3d import (
+from ..errors import UsageError
+from ..model import FrameBlock
+from ..protocols.rtc3d import (
     PacketType,
     Rtc3dDecoder,
     block_to_frames,
@@ -39,8 +41,6 @@ from ..devices.rtc3d import (
     encode_data_frame,
     encode_packet,
 )
-from ..errors import UsageError
-from ..model import FrameBlock
 from .faults import corrupt_bytes
 
 __all__ = ["Rtc3dFaults", "Rtc3dServer", "parameters_xml"]

@@ -37,9 +37,9 @@ from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
 
-from ..devices.ema1 import TCP_PORT, CommandReader, encode_frames, encode_message
 from ..errors import UsageError
 from ..model import FrameBlock, SensorLayout
+from ..protocols.ema1 import TCP_PORT, CommandReader, encode_frames, encode_message
 
 if TYPE_CHECKING:
     from .rtc3d_server import Rtc3dServer
@@ -562,7 +562,7 @@ class UsbServer(Ema1Server):
     def __init__(self, simulator: Simulator, vid: int | None = None, pid: int | None = None,
                  serial: str | None = None) -> None:
         super().__init__(simulator, serial)
-        from ..devices.ema1 import USB_PID, USB_VID
+        from ..protocols.ema1 import USB_PID, USB_VID
         from .usb_backend import SimUsbBackend
 
         self.backend = SimUsbBackend(vid or USB_VID, pid or USB_PID, serial=self.responder.serial)
@@ -602,12 +602,12 @@ def make_server(url: str, simulator: Simulator) -> Ema1Server | Rtc3dServer:
     if url == "pty" or url.startswith("pty://"):
         return PtyServer(simulator, link=url[len("pty://"):] or None)
     if url == "usb" or url.startswith("usb://"):
-        from ..devices.usb import parse_vid_pid
+        from ..devices.url import parse_vid_pid
 
         vid, pid = parse_vid_pid(url[len("usb://"):] if url.startswith("usb://") else "")
         return UsbServer(simulator, vid, pid)
     if url.startswith("tcp://"):
-        from ..devices.registry import parse_device_url
+        from ..devices.url import parse_device_url
 
         u = parse_device_url(url)
         return TcpServer(simulator, u.host or "127.0.0.1", TCP_PORT if u.port is None else u.port)
@@ -625,8 +625,8 @@ def wave_server(url: str, simulator: Simulator) -> Rtc3dServer:
     short) and ``garbage_every=N`` (garbage bytes before every N-th frame), e.g.
     ``ndiwave://127.0.0.1:3030?legacy=1&garbage_every=50``.
     """
-    from ..devices.ndiwave import DEFAULT_PORT
-    from ..devices.registry import parse_device_url
+    from ..devices.url import parse_device_url
+    from ..protocols.rtc3d import DEFAULT_PORT
     from .rtc3d_server import Rtc3dFaults, Rtc3dServer
 
     u = parse_device_url(url)

@@ -24,7 +24,7 @@ from typing import Any
 import usb.backend
 import usb.core
 
-from ..devices.ema1 import USB_EP_IN, USB_EP_OUT, USB_PID, USB_VID
+from ..protocols.ema1 import USB_EP_IN, USB_EP_OUT, USB_PID, USB_VID
 
 __all__ = ["SimUsbBackend"]
 
