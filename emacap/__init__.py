@@ -2,9 +2,25 @@
 
 Data flows devices → sync → calibration → acquisition → export, with the viewer
 and the simulators beside them. The public data model lives in
-:mod:`emacap.model`; every deliberate error derives from
-:class:`emacap.errors.EmaError`.
+:mod:`emacap.model` and :mod:`emacap.recording_info`; every deliberate error
+derives from :class:`emacap.errors.EmaError`.
+
+The four calls most scripts need are here, imported on first use so that
+``import emacap`` stays cheap::
+
+    rec = emacap.read_recording("session/0003.pos")      # .pos+.wav, .mat, EST, TSV
+    result = emacap.synchronize(rec)                      # EMA seq -> audio sample
+    corrected = emacap.head_correct(rec, ref_channels=[10, 11, 12])
+    with emacap.open_device("sim://?seed=1") as dev:      # any device URL
+        block = dev.read(timeout=1.0)
+
+``emacap.synchronize`` is :func:`emacap.sync.align.synchronize_recording` and
+``emacap.head_correct`` is :func:`emacap.calibration.headcorr.correct_recording`:
+they take and give whole recordings. The array-level functions of the same
+names live in their packages.
 """
+
+from typing import TYPE_CHECKING, Any
 
 from .errors import (
     CalibrationError,
@@ -19,6 +35,33 @@ from .errors import (
     UsageError,
 )
 from .model import AudioBlock, Channel, ChannelRole, FrameBlock, FrameFlag, Recording, SensorLayout
+from .recording_info import CoordinateFrame, RecordingInfo
+
+if TYPE_CHECKING:
+    from .calibration.headcorr import correct_recording as head_correct
+    from .devices.registry import open_device
+    from .formats import read_recording, write_recording
+    from .sync.align import synchronize_recording as synchronize
+
+#: name -> (module, attribute), imported when first used.
+_FACADE = {
+    "open_device": ("emacap.devices.registry", "open_device"),
+    "read_recording": ("emacap.formats", "read_recording"),
+    "write_recording": ("emacap.formats", "write_recording"),
+    "synchronize": ("emacap.sync.align", "synchronize_recording"),
+    "head_correct": ("emacap.calibration.headcorr", "correct_recording"),
+}
+
+
+def __getattr__(name: str) -> Any:
+    if name in _FACADE:
+        import importlib
+
+        module, attr = _FACADE[name]
+        value = getattr(importlib.import_module(module), attr)
+        globals()[name] = value
+        return value
+    raise AttributeError(f"module 'emacap' has no attribute {name!r}")
 
 __version__ = "0.1.0"
 
@@ -27,6 +70,7 @@ __all__ = [
     "CalibrationError",
     "Channel",
     "ChannelRole",
+    "CoordinateFrame",
     "DeviceDisconnectedError",
     "DeviceError",
     "DeviceNotAvailableError",
@@ -36,9 +80,15 @@ __all__ = [
     "FrameBlock",
     "FrameFlag",
     "Recording",
+    "RecordingInfo",
     "SensorLayout",
     "SessionError",
     "SyncError",
     "UsageError",
     "__version__",
+    "head_correct",
+    "open_device",
+    "read_recording",
+    "synchronize",
+    "write_recording",
 ]

@@ -116,7 +116,7 @@ class SensorLayout:
         if isinstance(channel, (int, np.integer)) and not isinstance(channel, bool):
             if not 0 <= int(channel) < len(self.channels):
                 raise UsageError(
-                    f"channel: index {int(channel)} out of range 0..{len(self.channels) - 1} "
+                    f"channel index {int(channel)} out of range 0..{len(self.channels) - 1} "
                     f"for layout {self.name!r}"
                 )
             return int(channel)
@@ -128,7 +128,7 @@ class SensorLayout:
         if low.startswith("ch") and low[2:].isdigit() and 1 <= int(low[2:]) <= len(self):
             return int(low[2:]) - 1
         raise UsageError(
-            f"channel: no channel {channel!r} in layout {self.name!r} (has {', '.join(self.names)})"
+            f"no channel {channel!r} in layout {self.name!r} (has {', '.join(self.names)})"
         )
 
     def parse_channel(self, text: str) -> int:

@@ -99,6 +99,18 @@ def test_trial_figure_sim(session: Path, tmp_path: Path) -> None:
     mid = next(ax for ax in axes if ax.get_title() == "midsagittal plane (x–z)")
     triangles = [ln for ln in mid.get_lines() if ln.get_marker() == "^"]
     assert len(triangles) == len(rec.layout.references) == 3
+    # no two sensor labels overlap in either midsagittal view, as drawn
+    renderer = fig.canvas.get_renderer()  # type: ignore[attr-defined]
+    for ax in axes:
+        if not ax.get_title().startswith(("midsagittal", "articulators")):
+            continue
+        boxes = [(t.get_text(), t.get_window_extent(renderer)) for t in ax.texts
+                 if t.get_text() in rec.layout.names]  # fmt: skip
+        boxes = [(a, b) for a, b in boxes if b.width > 1]  # clipped ones (off the close-up) are not drawn
+        assert len(boxes) >= 10
+        for i, (a, ba) in enumerate(boxes):
+            for b, bb in boxes[i + 1 :]:
+                assert not ba.overlaps(bb), f"{ax.get_title()}: labels {a} and {b} overlap"
 
 
 def test_trial_figure_mview_window_and_sensors(tmp_path: Path) -> None:
@@ -361,3 +373,19 @@ def test_sync_figure_without_pulses(session: Path) -> None:
     assert "no sync pulse matched a pulse frame" in texts and "no detected edge to show" in texts
     drift = next(ax for ax in fig.get_axes() if ax.get_title(loc="left").startswith("drift"))
     assert len(drift.get_lines()) == 1  # the model line alone
+
+
+def test_sync_figure_without_drift_draws_no_noise_steps(tmp_path: Path) -> None:
+    """No drift: the drift panel spans at least one audio sample, so float noise stays flat."""
+    rc = main(["simulate", "--out", str(tmp_path), "--trials", "1", "--seconds", "2",
+               "--seed", "3", "--drift-ppm", "0", "--offset-ms", "0"])  # fmt: skip
+    assert rc == 0
+    pos = read_pos(tmp_path / "0001.pos")
+    audio, sr = read_wav(tmp_path / "0001.wav")
+    result = synchronize(pos.frames(), audio, frame_rate_hz=pos.rate_hz, audio_rate_hz=sr)
+    fig = sync_figure(result, audio[:, 1])
+    drift = next(ax for ax in fig.get_axes() if ax.get_title(loc="left").startswith("drift"))
+    lo, hi = drift.get_ylim()
+    model_line = drift.get_lines()[0].get_ydata()
+    assert np.ptp(model_line) < 1e-3  # the data really is flat
+    assert hi - lo >= 1e6 / sr * 0.999

@@ -86,6 +86,18 @@ def _draw_residuals(ax: Axes, result: SyncResult, p: MatchedPulses, resid: np.nd
     ax.legend(loc="upper right", ncols=3)
 
 
+def _keep_span_above_noise(ax: Axes, min_span: float) -> None:
+    """Widen the y axis to at least ``min_span`` (one audio sample, µs) around the data.
+
+    Without drift the curve varies by floating-point noise only (1e-9 µs), which
+    autoscaling would blow up into staircase steps that look like clock jumps.
+    """
+    lo, hi = ax.get_ylim()
+    if hi - lo < min_span:
+        mid = 0.5 * (lo + hi)
+        ax.set_ylim(mid - min_span / 2, mid + min_span / 2)
+
+
 def _draw_drift(ax: Axes, result: SyncResult, p: MatchedPulses | None) -> None:
     """Audio clock against the EMA clock, relative to the nominal rates from the first frame."""
     m = result.model
@@ -124,6 +136,7 @@ def _draw_drift(ax: Axes, result: SyncResult, p: MatchedPulses | None) -> None:
             lw=1,
             label="new clock segment" if seg is m.segments[1] else None,
         )
+    _keep_span_above_noise(ax, 1e6 / m.audio_rate_hz)
     ax.set_ylabel("audio − EMA clock (µs)")
     ax.set_xlabel("EMA time (s from the first frame)")
     ax.set_title(

@@ -12,6 +12,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from matplotlib.axes import Axes
@@ -262,6 +263,55 @@ def _draw_strips(
         axes_x[row].set_ylabel(label, rotation=0, ha="right", va="center", labelpad=8)
 
 
+#: Where a label may sit beside its point, in points from it (dx, dy of the text's
+#: lower-left corner; "w" is replaced by minus the text width), nearest first.
+_LABEL_SPOTS: tuple[tuple[float | str, float], ...] = (
+    (4, 4), (4, -13), ("w", 4), ("w", -13), (4, 14), ("w", 14), (4, -23), ("w", -23),
+    (14, -4), ("w", -4), (4, 24), ("w", 24),
+)  # fmt: skip
+LABEL_FONT_PT = 9.0
+
+
+def place_labels(ax: Axes, labels: Sequence[tuple[float, float, str, dict[str, Any]]]) -> None:
+    """Label points (x, z, text, text style) so that no two labels overlap.
+
+    Each label takes the first spot of :data:`_LABEL_SPOTS` whose box is clear of
+    the labels placed before it and of every marked point; where none is clear,
+    the spot with the least overlap. Sensors that sit close in the midsagittal
+    plane (the lateral BL/BR beside TB, LC beside UL) otherwise print on top of
+    each other.
+    """
+    if not labels:
+        return
+    ax.apply_aspect()  # the data→pixel map is final only once the equal aspect is applied
+    px = ax.figure.dpi / 72.0
+    xy = ax.transData.transform([(x, z) for x, z, _, _ in labels])
+    marker = 4.0 * px
+    taken = [(x - marker, y - marker, x + marker, y + marker) for x, y in xy]
+    h = (1.2 * LABEL_FONT_PT + 2.0) * px
+    for (x, y), (mx, mz, text, text_style) in zip(xy, labels, strict=True):
+        w = (0.75 * LABEL_FONT_PT * len(text) + 2.0) * px  # bold capitals, 1 pt clear each side
+        best, best_cost = (4.0, 4.0), math.inf
+        for sx, sy in _LABEL_SPOTS:
+            dx = -(w / px) - 4.0 if sx == "w" else float(sx)
+            box = (x + dx * px, y + sy * px, x + dx * px + w, y + sy * px + h)
+            cost = sum(_overlap(box, t) for t in taken)
+            if cost < best_cost:
+                best, best_cost = (dx, float(sy)), cost
+                if cost == 0:
+                    break
+        dx, dy = best
+        taken.append((x + dx * px, y + dy * px, x + dx * px + w, y + dy * px + h))
+        ax.annotate(text, (mx, mz), xytext=(dx, dy), textcoords="offset points",
+                    ha="left", va="bottom", fontsize=LABEL_FONT_PT, annotation_clip=True,
+                    **text_style)  # fmt: skip
+
+
+def _overlap(a: tuple[float, ...], b: tuple[float, ...]) -> float:
+    """Area shared by two (x0, y0, x1, y1) boxes."""
+    return max(0.0, min(a[2], b[2]) - max(a[0], b[0])) * max(0.0, min(a[3], b[3]) - max(a[1], b[1]))
+
+
 def _draw_midsagittal(
     ax: Axes,
     rec: Recording,
@@ -290,32 +340,17 @@ def _draw_midsagittal(
     if not arts and not refs:
         note(ax, "no tracked sensor")
         return
+    labels: list[tuple[float, float, str, dict[str, Any]]] = []
     for ch, color in arts:
         ax.plot(trace[:, ch, 0], trace[:, ch, 2], lw=0.5, alpha=0.45, color=color)
         mx, mz = float(np.nanmedian(pos[:, ch, 0])), float(np.nanmedian(pos[:, ch, 2]))
         ax.plot(mx, mz, "o", ms=6, color=color, mec="white", mew=0.8)
-        ax.annotate(
-            rec.layout.channels[ch].name,
-            (mx, mz),
-            xytext=(4, 4),
-            textcoords="offset points",
-            fontsize=9,
-            color=color,
-            weight="bold",
-            annotation_clip=True,
-        )
+        labels.append((mx, mz, rec.layout.channels[ch].name, {"color": color, "weight": "bold"}))
     for r in refs:
         ax.plot(trace[:, r, 0], trace[:, r, 2], lw=0.5, color="0.5")
         mx, mz = float(np.nanmedian(pos[:, r, 0])), float(np.nanmedian(pos[:, r, 2]))
         ax.plot(mx, mz, "^", ms=9, color="black", label="reference" if r == refs[0] else None)
-        ax.annotate(
-            rec.layout.channels[r].name,
-            (mx, mz),
-            xytext=(5, -11),
-            textcoords="offset points",
-            fontsize=9,
-            annotation_clip=True,
-        )
+        labels.append((mx, mz, rec.layout.channels[r].name, {}))
     if close_up and arts:
         xz = pos[:, [ch for ch, _ in arts]][:, :, [0, 2]].reshape(-1, 2)
         lo, hi = np.nanpercentile(xz, 0.5, axis=0), np.nanpercentile(xz, 99.5, axis=0)
@@ -326,6 +361,7 @@ def _draw_midsagittal(
         ax.margins(0.08)
     # equal mm on both axes; the box shrinks to the data and sits at the top of its cell
     ax.set_aspect("equal", adjustable="box", anchor="N")
+    place_labels(ax, labels)
     ax.set_xlabel(f"x (mm, {frame_name})")
     ax.set_ylabel("z (mm)")
     ax.set_title("articulators, close-up (x–z)" if close_up else "midsagittal plane (x–z)")
