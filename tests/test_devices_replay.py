@@ -9,12 +9,11 @@ import numpy as np
 import pytest
 
 from emacap.devices import open_device
-from emacap.devices.replay import ReplayDevice, replay_path
+from emacap.devices.replay import ReplayDevice, Replayer, replay_path
 from emacap.errors import FormatError, UsageError
 from emacap.formats.pos import write_pos
 from emacap.formats.wav import write_wav
 from emacap.model import FrameBlock, Recording, SensorLayout
-from emacap.simulators.replay import Replayer
 
 
 @pytest.fixture
@@ -120,3 +119,21 @@ def test_bad_keyword_options_name_the_option(trial):
         open_device(f"replay://{path}", block="abc")
     with pytest.raises(UsageError, match="option speed='slow'"):
         open_device(f"replay://{path}", speed="slow")
+
+
+def test_opening_a_replay_does_not_import_the_simulator(trial):
+    """replay:// is a file player: the engine (and scipy.signal, ~1 s) stays unloaded."""
+    import subprocess
+    import sys
+
+    path, _, _ = trial
+    code = (
+        "import sys\n"
+        "from emacap.devices import open_device\n"
+        f"with open_device({'replay://' + str(path)!r}, speed='max') as dev:\n"
+        "    n = sum(len(b) for b in dev)\n"
+        "print(n, sorted(m for m in sys.modules if m.startswith('emacap.simulators')))\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True).stdout.split(None, 1)
+    assert out == ["100", "[]\n"]
