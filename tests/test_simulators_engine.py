@@ -10,7 +10,7 @@ from hypothesis import strategies as st
 from emacap.errors import UsageError
 from emacap.model import ChannelRole, FrameBlock, FrameFlag, SensorLayout
 from emacap.simulators import EmaSimulator, GroundTruth, SimConfig, simulate_trial
-from emacap.simulators.head import rotvec_to_matrix
+from emacap.simulators.head import rest_pose
 from emacap.sync.pulses import detect_edges
 
 
@@ -234,10 +234,16 @@ def test_trial_in_progress_chunks_is_the_same_trial(monkeypatch) -> None:
     assert np.array_equal(parts_truth.audio_position, whole_truth.audio_position)
 
 
-def test_rotvec_to_matrix() -> None:
-    r = rotvec_to_matrix(np.array([[0.0, 0.0, 90.0], [0.0, 0.0, 0.0]]))
-    assert np.allclose(r[0] @ [1, 0, 0], [0, 1, 0])
-    assert np.allclose(r[1], np.eye(3))
+@given(st.integers(0, 2**32 - 1))
+@settings(max_examples=30, deadline=None)
+def test_rest_pose_is_the_drawn_rotation_in_degrees(seed: int) -> None:
+    """The rest rotation is scipy's rotation of the drawn ±15° vector (degrees, not radians)."""
+    from scipy.spatial.transform import Rotation
+
+    r0, _ = rest_pose(np.random.default_rng(seed))
+    rv = np.random.default_rng(seed).uniform(-15.0, 15.0, 3)
+    assert np.allclose(r0.T @ r0, np.eye(3)) and np.isclose(np.linalg.det(r0), 1.0)
+    assert np.allclose(Rotation.from_matrix(r0).as_rotvec(degrees=True), rv)
 
 
 def test_keep_truth_off() -> None:

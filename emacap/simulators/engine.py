@@ -32,7 +32,7 @@ from .audio import AudioGenerator
 from .clock import DeviceClock
 from .config import SimConfig
 from .faults import FaultEvent, dropout_mask, loose_offset
-from .head import rest_pose, rotvec_to_matrix
+from .head import rest_pose, rotation_matrices
 from .motion import HEAD, MotionStream
 
 __all__ = ["EmaSimulator", "GroundTruth", "simulate_trial", "FRAME_BLOCK", "PROGRESS_CHUNK_S"]
@@ -339,7 +339,7 @@ class EmaSimulator:
             details = {"jump_ms": jump_ms}
             events.append(FaultEvent("clock_jump", jump_k, jump_k / self.rate_hz, None, details))
 
-        rot = self.rest_rotation[None] @ rotvec_to_matrix(motion[:, HEAD][:, :3])
+        rot = self.rest_rotation[None] @ rotation_matrices(motion[:, HEAD][:, :3])
         trans = self.rest_translation[None] + motion[:, HEAD][:, 3:]
         rot_t = rot.transpose(0, 2, 1)  # row vectors: p @ R.T is R @ p
         device = head @ rot_t + trans[:, None, :]

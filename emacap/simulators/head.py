@@ -15,40 +15,25 @@ from __future__ import annotations
 
 import numpy as np
 from scipy.signal import lfilter
+from scipy.spatial.transform import Rotation
 
-__all__ = ["rotvec_to_matrix", "rest_pose", "HeadMotion"]
+__all__ = ["rotation_matrices", "rest_pose", "HeadMotion"]
 
 _DRIFT_TAU_S = 1.5
 _DRIFT_SHARE = 0.25  # drift std as a share of the bounds; nods make up the rest
 _NOD_MEAN_GAP_S = 6.0
 
 
-def rotvec_to_matrix(rotvec_deg: np.ndarray) -> np.ndarray:
-    """Rotation matrices (n, 3, 3) from rotation vectors (n, 3) in degrees (Rodrigues)."""
-    v = np.radians(np.atleast_2d(rotvec_deg))
-    th = np.linalg.norm(v, axis=1)
-    safe = np.where(th > 1e-12, th, 1.0)
-    k = v / safe[:, None]
-    kx, ky, kz = k[:, 0], k[:, 1], k[:, 2]
-    zero = np.zeros_like(kx)
-    K = np.stack(
-        [
-            np.stack([zero, -kz, ky], -1),
-            np.stack([kz, zero, -kx], -1),
-            np.stack([-ky, kx, zero], -1),
-        ],
-        axis=1,
-    )
-    s = np.sin(th)[:, None, None]
-    c = (1.0 - np.cos(th))[:, None, None]
-    return np.eye(3)[None] + s * K + c * (K @ K)
+def rotation_matrices(rotvec_deg: np.ndarray) -> np.ndarray:
+    """Rotation matrices (n, 3, 3) from rotation vectors (n, 3) or (3,) in degrees."""
+    return Rotation.from_rotvec(np.atleast_2d(rotvec_deg), degrees=True).as_matrix()
 
 
 def rest_pose(rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
     """A seeded rest pose: ``R0`` (3, 3) and ``t0`` (3,) mm."""
     rv = rng.uniform(-15.0, 15.0, 3)
     t0 = np.array([rng.uniform(-20, 20), rng.uniform(-20, 20), rng.uniform(-10, 30)])
-    return rotvec_to_matrix(rv)[0], t0
+    return rotation_matrices(rv)[0], t0
 
 
 def _soft_clip(v: np.ndarray, bound: float) -> np.ndarray:
