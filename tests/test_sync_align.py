@@ -581,9 +581,9 @@ def test_random_stalls_and_losses_never_give_silent_garbage(seed):
 
 
 def test_a_host_time_line_that_starts_too_early_is_replaced_and_flagged():
-    from emacap.sync.align import _untangle
     from emacap.sync.clock import ClockSegment
     from emacap.sync.quality import SegmentQuality
+    from emacap.sync.segments import untangle as _untangle
 
     good = ClockSegment(0, 100, 1000.0, 192.0, "pulses")
     # a backlog put this host-time line 30 ms before the pulse line's end

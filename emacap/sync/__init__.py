@@ -5,24 +5,23 @@
 * :mod:`.hosttime` — the fallback through host monotonic time (dejittered);
 * :mod:`.robust` — Huber line fits;
 * :mod:`.quality` — figures and QA flags;
-* :mod:`.align` — :func:`synchronize`, which puts these together;
+* :mod:`.align` — :func:`synchronize`, which puts these together, phase by phase;
+* :mod:`.overflow` — audio overflows: which lost nothing, where to cut at the others;
+* :mod:`.segments` — one clock segment per method (pulses, one pulse, host time);
+* :mod:`.result` — :class:`SyncResult`, what :func:`synchronize` returns;
+* :mod:`.steps` — where pulses step off their line (an unflagged clock jump);
 * :mod:`.resample` — EMA onto audio-aligned frame grids, audio 48 → 16 kHz.
 
 The sync-pulse convention is in ``docs/sync.md``.
 """
 
-from .align import (
-    MatchedPulses,
-    SyncResult,
-    sync_channel_samples,
-    synchronize,
-    synchronize_recording,
-)
+from .align import sync_channel_samples, synchronize, synchronize_recording
 from .clock import ClockModel, ClockSegment
 from .hosttime import HostStamps, dejitter_ns
 from .pulses import EdgeSet, SyncChannelError, detect_edges
 from .quality import SyncQuality
 from .resample import frame_grid, resample_audio, resample_frames
+from .result import MatchedPulses, SyncResult
 
 __all__ = [
     "ClockModel",

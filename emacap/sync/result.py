@@ -1,0 +1,81 @@
+"""What :func:`~emacap.sync.synchronize` returns: :class:`SyncResult`, :class:`MatchedPulses`."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..errors import FormatError
+from .clock import ClockModel
+from .pulses import EdgeSet
+from .quality import SyncQuality
+
+__all__ = ["MatchedPulses", "SyncResult"]
+
+
+@dataclass(frozen=True)
+class MatchedPulses:
+    """The edges the fit paired with pulse frames, in seq order.
+
+    Attributes
+    ----------
+    seq : (m,) int64
+        Pulse frame of each edge.
+    position : (m,) float64
+        The edge's sub-sample audio position, samples.
+    used : (m,) bool
+        In the fit; ``False``: rejected as an outlier.
+    """
+
+    seq: np.ndarray
+    position: np.ndarray
+    used: np.ndarray
+
+    def residual_us(self, model: ClockModel) -> np.ndarray:
+        """Edge position minus the model's position of its frame, (m,) float64 µs."""
+        return (self.position - model.position(self.seq)) / model.audio_rate_hz * 1e6
+
+
+@dataclass(frozen=True)
+class SyncResult:
+    """The fitted model, its quality and the edges it came from.
+
+    Attributes
+    ----------
+    model : ClockModel
+    quality : SyncQuality
+    edges : EdgeSet or None
+        ``None`` when the sync channel was missing or unusable.
+    pulses : MatchedPulses or None
+        The edges the pulse segments were fitted to (``None`` when read back
+        from metadata, which does not store them).
+    """
+
+    model: ClockModel
+    quality: SyncQuality
+    edges: EdgeSet | None
+    pulses: MatchedPulses | None = None
+
+    def to_dict(self) -> dict:
+        """``{"model": ..., "quality": ...}``, for ``Recording.metadata["sync"]``."""
+        return {"model": self.model.to_dict(), "quality": self.quality.to_dict()}
+
+    @classmethod
+    def from_dict(cls, d: dict, source: str = "<sync metadata>") -> SyncResult:
+        """Inverse of :meth:`to_dict` (without the edges, which are not stored).
+
+        Raises
+        ------
+        FormatError
+            ``d`` is not a stored sync result; the message names ``source``.
+        """
+        if not isinstance(d, dict) or "model" not in d or "quality" not in d:
+            raise FormatError("sync metadata needs 'model' and 'quality'", source)
+        if not isinstance(d["quality"], dict):
+            raise FormatError("sync metadata: 'quality' is not a record", source)
+        return cls(
+            ClockModel.from_dict(d["model"], source),
+            SyncQuality.from_dict(d["quality"], source),
+            None,
+        )
