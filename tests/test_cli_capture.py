@@ -49,7 +49,7 @@ def test_capture_over_tcp_with_drops_fills_lost_frames_with_nan(tmp_path, capsys
     data = np.asarray(read_pos(out).frames().to_pos_array())
     ref = EmaSimulator(config).next_frames(summary["first_seq"] + len(data)).to_pos_array()
     ref = ref[summary["first_seq"] :]
-    hole = np.isnan(data).all(axis=(1, 2))
+    hole = np.isnan(data[:, :, :6]).all(axis=(1, 2))  # GapFiller: NaN x..rms, extra 0
     assert hole.sum() == st["frames_lost"]
     # Every sample is the device frame with that index, or a NaN stand-in for a lost one.
     assert np.array_equal(data[~hole], ref[~hole], equal_nan=True)
@@ -187,3 +187,107 @@ def test_capture_that_loses_its_device_reports_what_it_got_then_fails(tmp_path, 
     assert "connection lost" in summary["error"] and summary["samples"] > 0
     assert summary["stats"]["frames"] == summary["samples"]
     assert read_pos(out).n_samples == summary["samples"]  # what came before is on disk
+
+
+@pytest.mark.parametrize("seconds", [0.4, 1.0, 4.0])
+def test_capture_seconds_stores_seconds_times_rate_samples(tmp_path, capsys, seconds):
+    # realtime=0 delivers as fast as it can: the length is counted on the device's clock.
+    out = tmp_path / "t.pos"
+    assert main(["capture", "--device", "sim://?seed=3&realtime=0", "--seconds", str(seconds),
+                 "--out", str(out)]) == 0
+    assert read_pos(out).n_samples == round(seconds * 250)
+
+
+def test_capture_seconds_in_real_time_stores_exactly_seconds_times_rate(tmp_path, capsys):
+    out = tmp_path / "t.pos"
+    assert main(["capture", "--device", "sim://?seed=3", "--seconds", "0.5", "--out",
+                 str(out)]) == 0
+    assert read_pos(out).n_samples == 125  # not 126: the block that crossed the limit is cut
+
+
+def test_capture_of_a_wave_tsv_replay_puts_a_nan_frame_at_the_lost_meas_id(tmp_path, capsys,
+                                                                          data_dir):
+    from emacap.formats.wave_tsv import read_wave_tsv
+
+    tsv = data_dir / "ndi_wave" / "Example3.tsv"
+    out = tmp_path / "wave.pos"
+    assert main(["capture", "--device", f"replay://{tsv}?speed=max", "--frames", "100000",
+                 "--out", str(out), "--json"]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    src = read_wave_tsv(tsv).frames
+    first = int(src.seq[0])
+    assert summary["first_seq"] == first and summary["filled_nan"] == 1
+    data = np.asarray(read_pos(out).frames().to_pos_array())
+    assert len(data) == src.seq[-1] - first + 1
+    lost = 106 - first  # MeasId 105 -> 107
+    assert np.isnan(data[lost, :, :6]).all()
+    # every delivered frame sits at its own MeasId: none moved earlier
+    np.testing.assert_array_equal(data[src.seq - first], src.to_pos_array())
+
+
+def test_capture_refuses_to_overwrite_without_force(tmp_path, capsys):
+    out = tmp_path / "0001.pos"
+    args = ["capture", "--device", "sim://?realtime=0", "--frames", "5", "--out", str(out)]
+    assert main(args) == 0
+    before = out.read_bytes()
+    capsys.readouterr()
+    assert main(args) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "--out" in err and "exists" in err and "--force" in err
+    assert out.read_bytes() == before
+    assert main([*args, "--force", "--pos-version", "V003"]) == 0
+    assert out.read_bytes() != before
+
+
+def test_capture_refuses_an_existing_wav_before_touching_anything(tmp_path, capsys):
+    out, wav = tmp_path / "0001.pos", tmp_path / "0001.wav"
+    wav.write_bytes(b"old audio")
+    rc = main(["capture", "--device", "sim://?realtime=0", "--frames", "5", "--out", str(out),
+               "--wav", str(wav)])
+    err = capsys.readouterr().err
+    assert rc == 2 and "--wav" in err and "exists" in err
+    assert not out.exists() and wav.read_bytes() == b"old audio"
+
+
+@pytest.mark.parametrize("layout", ["beside", "sibling"])
+def test_an_old_wav_never_pairs_with_a_new_pos(tmp_path, capsys, layout):
+    from emacap.formats.trial import find_wav
+
+    if layout == "beside":
+        out, old = tmp_path / "0001.pos", tmp_path / "0001.wav"
+    else:  # the AG501 software's pos/ and wav/ folders
+        (tmp_path / "pos").mkdir()
+        (tmp_path / "wav").mkdir()
+        out, old = tmp_path / "pos" / "0001.pos", tmp_path / "wav" / "0001.wav"
+    old.write_bytes(b"audio of another take")
+    args = ["capture", "--device", "sim://?realtime=0", "--frames", "5", "--out", str(out)]
+    assert main(args) == 2  # no audio device, no --force: refused, nothing written
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and str(old) in err and "--force" in err
+    assert not out.exists() and old.exists()
+    assert main([*args, "--force"]) == 0  # --force: the stale .wav goes, the new .pos stands alone
+    assert out.exists() and not old.exists() and find_wav(out) is None
+
+
+def test_a_stale_wav_stays_when_the_device_cannot_be_opened(tmp_path, capsys):
+    out, old = tmp_path / "0001.pos", tmp_path / "0001.wav"
+    old.write_bytes(b"keep me")
+    rc = main(["capture", "--device", "tcp://127.0.0.1:1?timeout=0.3", "--frames", "5",
+               "--out", str(out), "--force"])
+    assert rc == 1 and old.read_bytes() == b"keep me"
+
+
+@pytest.mark.parametrize("name", ["c.mat", "c.POS.txt", "c", "c.wav"])
+def test_capture_refuses_an_out_suffix_it_does_not_write(tmp_path, capsys, name):
+    out = tmp_path / name
+    rc = main(["capture", "--device", "sim://?realtime=0", "--frames", "5", "--out", str(out)])
+    err = capsys.readouterr().err
+    assert rc == 2 and err.count("\n") == 1 and "--out" in err and ".pos" in err
+    assert not out.exists()
+
+
+def test_capture_refuses_a_wav_suffix_it_does_not_write(tmp_path, capsys):
+    rc = main(["capture", "--device", "sim://?realtime=0", "--frames", "5", "--out",
+               str(tmp_path / "a.pos"), "--wav", str(tmp_path / "a.flac")])
+    err = capsys.readouterr().err
+    assert rc == 2 and "--wav" in err and ".wav" in err

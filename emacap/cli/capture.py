@@ -4,9 +4,18 @@ Reads frames from any device URL (see :mod:`emacap.devices.registry`) into a
 ``.pos`` file, optionally with audio from a sound card into a ``.wav`` file, and
 prints the device's statistics at the end.
 
-Frames the device lost (seq gaps) are written as NaN samples, so that sample
-``i`` of the file is always device frame ``first_seq + i``, as in a file the
-AG501 software writes; the statistics say how many were filled in.
+Frames the device lost (seq gaps) are written as NaN samples (through
+:class:`emacap.gaps.GapFiller`), so that sample ``i`` of the file is always
+device frame ``first_seq + i``, as in a file the AG501 software writes; the
+statistics say how many were filled in. ``--seconds S`` stores exactly
+``round(S × rate)`` samples: the length is counted on the device's time base,
+not the host's clock.
+
+Existing files are protected: an existing ``--out`` or ``--wav`` is refused
+without ``--force``, and so is a ``.wav`` that would pair with the new ``.pos``
+(same stem, see :func:`emacap.formats.trial.find_wav`) without being written
+by this capture; ``--force`` removes that stale ``.wav`` once the device is
+open, so old audio never sits beside new frames.
 """
 
 from __future__ import annotations
@@ -15,6 +24,7 @@ import argparse
 import sys
 import time
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -36,9 +46,14 @@ def register(subparsers: Any) -> None:
     length = p.add_mutually_exclusive_group(required=True)
     length.add_argument("--frames", type=int, metavar="N",
                         help="stop when the file holds N samples")
-    length.add_argument("--seconds", type=float, metavar="S", help="record for S seconds")
-    p.add_argument("--out", required=True, metavar="FILE.pos", help="output .pos file")
+    length.add_argument("--seconds", type=float, metavar="S",
+                        help="record S seconds of device time: round(S x rate) samples")
+    p.add_argument("--out", required=True, metavar="FILE.pos",
+                   help="output .pos file (the suffix must be .pos)")
     p.add_argument("--wav", metavar="FILE.wav", help="also record audio to this file")
+    p.add_argument("--force", action="store_true",
+                   help="overwrite an existing --out/--wav, and remove an old FILE.wav that "
+                   "would pair with the new --out")
     p.add_argument("--audio", metavar="DEVICE",
                    help="sound card for --wav, by name or index (default: the system default)")
     p.add_argument("--audio-channels", type=int, default=2, metavar="N",
@@ -83,6 +98,32 @@ def _check_args(args: argparse.Namespace) -> None:
         raise UsageError(f"--audio-channels: {args.audio_channels} is not 1 or 2")
 
 
+def _stale_wav(args: argparse.Namespace) -> Path | None:
+    """Check the output paths; the old ``.wav`` that ``--force`` must remove, if any."""
+    from ..errors import UsageError
+    from ..formats.trial import find_wav
+
+    out = Path(args.out)
+    for option, path, suffix in (("--out", out, ".pos"), ("--wav", args.wav, ".wav")):
+        if path is None:
+            continue
+        path = Path(path)
+        if path.suffix.lower() != suffix:
+            raise UsageError(f"{option}: {path} does not end in {suffix}; capture writes "
+                             f"{suffix} (convert it afterwards with emacap convert)")
+        if path.is_dir():
+            raise UsageError(f"{option}: {path} is a folder, not a {suffix} file")
+        if path.exists() and not args.force:
+            raise UsageError(f"{option}: {path} exists (use --force to overwrite it)")
+    paired = find_wav(out)
+    if paired is None or (args.wav and paired.resolve() == Path(args.wav).resolve()):
+        return None
+    if not args.force:
+        raise UsageError(f"--out: {paired} would pair with the new {out.name} although it "
+                         f"holds other audio (use --force to remove it, or --wav {paired})")
+    return paired
+
+
 def _audio_capture(args: argparse.Namespace) -> Any:
     """An AudioCapture for ``--audio`` (a name, or an index when it is a number)."""
     from ..errors import DeviceNotAvailableError
@@ -104,6 +145,7 @@ def run(args: argparse.Namespace) -> int:
     from ..formats.pos import PosWriter
 
     _check_args(args)
+    stale = _stale_wav(args)
     audio = _audio_capture(args) if args.wav else None
     result = CaptureResult()
     with open_device(args.device) as dev:
@@ -113,6 +155,8 @@ def run(args: argparse.Namespace) -> int:
             from ..errors import DeviceError
 
             raise DeviceError(f"{args.device}: the device does not say its frame rate")
+        if stale is not None:
+            stale.unlink(missing_ok=True)
         with PosWriter(args.out, info.n_channels, rate, version=args.pos_version,
                        extra_fields=_header_extras(args, info)) as pos:
             if audio is None:
@@ -143,18 +187,18 @@ def _record(dev: Any, pos: Any, audio: Any, wav: Any, args: argparse.Namespace,
             result: CaptureResult) -> None:
     """The capture loop: frames to ``pos`` (gaps filled with NaN), audio to ``wav``."""
     from ..errors import DeviceError, DeviceTimeoutError
+    from ..gaps import GapFiller
     from .common import progress
 
     start = time.monotonic()
     last_data = start
-    limit = args.frames
+    # Seconds count on the device's time base: S seconds are round(S × rate) samples.
+    limit = args.frames if args.seconds is None else max(1, round(args.seconds * dev.info.rate_hz))
+    filler = GapFiller()
 
     def blocks() -> Any:
         nonlocal last_data
-        while limit is None or result.samples < limit:
-            now = time.monotonic()
-            if args.seconds is not None and now - start >= args.seconds:
-                return
+        while result.samples < limit:
             if dev.ended:
                 result.ended = True
                 return
@@ -170,7 +214,7 @@ def _record(dev: Any, pos: Any, audio: Any, wav: Any, args: argparse.Namespace,
 
     try:
         for block in progress(blocks(), desc="capture"):
-            _write_block(pos, block, result, limit)
+            _write_block(pos, filler(block), block, result, limit)
             pos.flush()
     except KeyboardInterrupt:
         result.interrupted = True
@@ -181,30 +225,14 @@ def _record(dev: Any, pos: Any, audio: Any, wav: Any, args: argparse.Namespace,
     result.seconds = time.monotonic() - start
 
 
-def _write_block(pos: Any, block: Any, result: CaptureResult, limit: int | None) -> None:
-    """Append ``block``, with NaN samples for the frames missing before each of its frames."""
-    seq = block.seq
+def _write_block(pos: Any, filled: Any, block: Any, result: CaptureResult, limit: int) -> None:
+    """Append ``filled`` (``block`` with its seq holes as NaN frames), up to ``limit`` samples."""
     if result.first_seq is None:
-        result.first_seq = int(seq[0])
-    # Sample index each frame belongs at; a device restart (seq going back) is appended as is.
-    at = np.maximum(seq - result.first_seq, 0)
-    data = block.to_pos_array()
-    out: list[np.ndarray] = []
-    cursor = result.samples
-    for i in range(len(block)):
-        missing = int(at[i]) - cursor
-        if missing > 0:
-            hole = np.full((missing, block.n_channels, 7), np.nan, np.float32)
-            out.append(hole)
-            result.filled += missing
-            cursor += missing
-        out.append(data[i : i + 1])
-        cursor += 1
-    arr = np.concatenate(out) if len(out) > 1 else data
-    if limit is not None:
-        arr = arr[: max(0, limit - result.samples)]
-    pos.write(arr)
-    result.samples += len(arr)
+        result.first_seq = int(block.seq[0])
+    kept = filled[: max(0, limit - result.samples)]
+    pos.write(kept.to_pos_array())
+    result.samples += len(kept)
+    result.filled += len(kept) - int(np.isin(kept.seq, block.seq).sum())
 
 
 def _drain_audio(audio: Any, wav: Any, result: CaptureResult) -> None:
