@@ -9,7 +9,7 @@ import pytest
 from hypothesis import assume, example, given, settings
 from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
-from test_calibration_helpers import REFS, axes_from_angles, synth
+from synthetic import REFS, axes_from_angles, synth
 
 from emacap.calibration import (
     FilterSettings,

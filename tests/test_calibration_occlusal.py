@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from test_calibration_helpers import BP, HEAD_POINTS, REFS, synth
+from synthetic import BP, HEAD_POINTS, REFS, synth
 
 from emacap.calibration import (
     OcclusalFrame,

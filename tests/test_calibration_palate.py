@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from test_calibration_helpers import REFS, synth
+from synthetic import REFS, synth
 
 from emacap.calibration import PalateTrace, ReferencePose, RigidTransform, trace_palate
 from emacap.calibration.palate import midsagittal_contour

@@ -7,7 +7,7 @@ import json
 
 import numpy as np
 import pytest
-from test_calibration_helpers import synth
+from synthetic import synth
 
 from emacap.calibration import QaSettings, qa_report
 from emacap.calibration.qa import best_step

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from test_calibration_helpers import HEAD_POINTS, synth
+from synthetic import HEAD_POINTS, synth
 
 from emacap.cli.main import main
 from emacap.formats import read_pos, write_pos

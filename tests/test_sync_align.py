@@ -6,7 +6,7 @@ import json
 
 import numpy as np
 import pytest
-from test_sync_synth import AUDIO_RATE, RATE, Trial, delay_pulses, make_trial
+from synthetic import AUDIO_RATE, RATE, Trial, delay_pulses, make_trial
 
 from emacap.errors import FormatError, SyncError, UsageError
 from emacap.model import FrameBlock, FrameFlag, Recording, SensorLayout
@@ -196,7 +196,7 @@ def test_missing_pulses_and_large_drift_are_flagged():
 def test_an_extra_pulse_is_a_count_mismatch_and_negative_drift_is_flagged():
     tr = make_trial(12.0, drift_ppm=-700.0)
     # one well-formed pulse halfway between two pulse frames (a stray trigger)
-    from test_sync_synth import pulse_train
+    from synthetic import pulse_train
 
     stray = pulse_train(len(tr.audio), np.array([tr.truth[5 * 250 + 125]]), 48.0)
     tr.audio[:, 1] += stray.astype(np.float32)
@@ -231,7 +231,7 @@ def test_sync_flags_that_disagree_with_the_period_are_a_mismatch():
 
 def _slipped(at: int, ms: float) -> tuple[Trial, np.ndarray]:
     """A 20 s trial whose EMA clock slips ``ms`` at frame ``at`` and keeps counting."""
-    from test_sync_synth import pulse_train
+    from synthetic import pulse_train
 
     a = make_trial(20.0, offset_s=0.1, drift_ppm=50.0)
     truth = a.truth.copy()

@@ -6,7 +6,7 @@ import json
 
 import numpy as np
 import pytest
-from test_sync_synth import AUDIO_RATE, RATE, delay_pulses, make_trial
+from synthetic import AUDIO_RATE, RATE, delay_pulses, make_trial
 
 from emacap.cli.main import main
 from emacap.formats import write_pos, write_wav

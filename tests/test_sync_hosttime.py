@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from test_sync_synth import make_trial
+from synthetic import make_trial
 
 from emacap.errors import SyncError
 from emacap.model import AudioBlock

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from test_sync_synth import AUDIO_RATE, pulse_train
+from synthetic import AUDIO_RATE, pulse_train
 
 from emacap.sync.clock import ClockSegment
 from emacap.sync.pulses import SyncChannelError, detect_edges, edge_margin, match_edges
