@@ -12,10 +12,11 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.stats import median_abs_deviation
 
 from ..errors import SyncError
 from .clock import ClockSegment
-from .robust import LineFit, huber_line
+from .robust import LineFit, from_zero, huber_line
 
 __all__ = ["EdgeSet", "SyncChannelError", "detect_edges", "match_edges", "PulseMatch"]
 
@@ -91,7 +92,8 @@ def _levels(x: np.ndarray) -> tuple[float, int, float, float]:
     # noise; a stride keeps the temporary small on long recordings.
     stride = max(1, len(x) // 4_000_000)
     dx = x[1::stride] - x[:-1:stride]  # both ceil((n - 1) / stride) long
-    noise = 1.4826 * float(np.median(np.abs(dx))) / np.sqrt(2.0)
+    # a difference of two samples has sqrt(2) times their noise
+    noise = float(median_abs_deviation(dx, center=from_zero, scale="normal")) / np.sqrt(2.0)
     return base, sign, amp, noise
 
 

@@ -12,15 +12,22 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.stats import median_abs_deviation
 
 from ..errors import SyncError
 
-__all__ = ["LineFit", "huber_line", "huber_offset"]
+__all__ = ["LineFit", "from_zero", "huber_line", "huber_offset"]
 
 #: Huber's tuning constant: 95 % efficiency on Gaussian noise.
 HUBER_K = 1.345
 #: Points farther than this many robust sigmas from the final line are rejected.
 REJECT_SIGMAS = 6.0
+
+
+def from_zero(x: np.ndarray, axis: int | None = 0) -> float:
+    """``center`` for :func:`scipy.stats.median_abs_deviation`: the deviations of
+    residuals or sample-to-sample differences are from 0, not from their median."""
+    return 0.0
 
 
 @dataclass(frozen=True)
@@ -38,8 +45,8 @@ class LineFit:
     inliers : (n,) bool
         Points kept (within :data:`REJECT_SIGMAS` robust sigmas).
     sigma : float
-        Robust scale of the inlier residuals (1.4826 × MAD, at least the RMS
-        of the weighted fit), ``y`` units.
+        Robust scale of the inlier residuals (the MAD scaled to a normal sigma,
+        at least the RMS of the weighted fit), ``y`` units.
     se_intercept, se_slope : float
         Standard errors of the parameters.
     """
@@ -111,7 +118,7 @@ def huber_line(
     scale = min_scale
     for _ in range(max_iter):
         r = y - (ym + slope * (xc - xm))
-        scale = max(1.4826 * float(np.median(np.abs(r - np.median(r)))), min_scale, 1e-300)
+        scale = max(float(median_abs_deviation(r, scale="normal")), min_scale, 1e-300)
         u = np.abs(r) / (HUBER_K * scale)
         w_new = np.where(u <= 1.0, 1.0, 1.0 / np.maximum(u, 1e-300))
         new = _wls(xc, y, w_new)
@@ -177,7 +184,8 @@ def huber_offset(
     scale = min_scale
     for _ in range(max_iter):
         r = z - loc
-        scale = max(1.4826 * float(np.median(np.abs(r))), min_scale, 1e-300)
+        sd = float(median_abs_deviation(r, center=from_zero, scale="normal"))
+        scale = max(sd, min_scale, 1e-300)
         u = np.abs(r) / (HUBER_K * scale)
         w = np.where(u <= 1.0, 1.0, 1.0 / np.maximum(u, 1e-300))
         new = float((w * z).sum() / w.sum())

@@ -12,6 +12,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.stats import median_abs_deviation
 
 from ..errors import SyncError
 from .robust import LineFit, huber_line
@@ -33,7 +34,8 @@ def edge_scatter(residuals: np.ndarray) -> float:
     d = np.diff(np.asarray(residuals, np.float64))
     if d.size < 2:
         return 0.0
-    return float(1.4826 * np.median(np.abs(d - np.median(d))) / np.sqrt(2.0))
+    # a difference of two edges scatters by sqrt(2) sigma
+    return float(median_abs_deviation(d, scale="normal")) / np.sqrt(2.0)
 
 
 def on_one_line(fit: LineFit) -> bool:
