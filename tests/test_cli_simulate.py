@@ -141,3 +141,93 @@ def test_serve_runs_the_servers_module(capsys) -> None:
     rc = main(["simulate", "--serve", "tcp://127.0.0.1:0", "--seconds", "0.3", "--seed", "1"])
     assert rc == 0
     assert "serving EMA1 (16 channels, 250 Hz)" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("seconds", ["1e9", "3600.5"])
+def test_a_trial_longer_than_the_limit_is_refused(tmp_path, capsys, seconds) -> None:
+    from emacap.cli.simulate import MAX_SECONDS
+
+    rc = main(["simulate", "--out", str(tmp_path / "o"), "--seconds", seconds])
+    err = capsys.readouterr().err
+    assert rc == 2 and err.count("\n") == 1
+    assert "--seconds" in err and f"{MAX_SECONDS:g} s" in err
+    assert not (tmp_path / "o").exists()
+
+
+def test_help_names_the_limit(capsys) -> None:
+    from emacap.cli.simulate import MAX_SECONDS
+
+    with pytest.raises(SystemExit):
+        main(["simulate", "--help"])
+    assert f"at most {MAX_SECONDS:g}" in " ".join(capsys.readouterr().out.split())
+
+
+def test_a_trial_streams_to_disk_chunk_by_chunk(tmp_path, capsys, monkeypatch) -> None:
+    """Frames and audio reach the files as they are simulated, not all at the end."""
+    import contextlib
+
+    from emacap.cli import common
+    from emacap.simulators import engine
+
+    monkeypatch.setattr(engine, "PROGRESS_CHUNK_S", 0.5)
+    out = tmp_path / "s"
+    seen: list[tuple[float, int, int]] = []
+
+    @contextlib.contextmanager
+    def watch(total, desc="", unit="", enabled=True):
+        def advance(s):
+            seen.append((s, (out / "0001.pos").stat().st_size, (out / "0001.wav").stat().st_size))
+        yield advance
+
+    monkeypatch.setattr(common, "progress_amount", watch)
+    assert main(["simulate", "--out", str(out), "--seconds", "2", "--drop-frames", "0.1"]) == 0
+    assert [s for s, _, _ in seen] == [0.5] * 4
+    pos_sizes, wav_sizes = [p for _, p, _ in seen], [w for _, _, w in seen]
+    # chunk i is on disk when it is announced, give or take the file buffer (and a hole
+    # at a chunk's end, which is written with the next delivered frame)
+    slack = 16384
+    for i, (p, w) in enumerate(zip(pos_sizes, wav_sizes, strict=True)):
+        assert p >= (out / "0001.pos").stat().st_size * (i + 1) / 4 - slack
+        assert w >= (out / "0001.wav").stat().st_size * (i + 1) / 4 - slack
+    truth = GroundTruth.load(out / "0001.truth.npz")
+    frames = read_pos(out / "0001.pos").frames()
+    assert len(frames) == truth.seq[-1] + 1  # sample index = seq across chunk borders
+    lost = np.setdiff1d(np.arange(len(frames)), truth.seq)
+    assert len(lost) > 0 and np.isnan(np.asarray(frames.positions)[lost]).all()
+
+
+def test_serve_with_out_is_refused_in_one_line(tmp_path, capsys) -> None:
+    rc = main(["simulate", "--serve", "tcp://127.0.0.1:0", "--out", str(tmp_path / "o"),
+               "--seconds", "0.2"])
+    err = capsys.readouterr().err
+    assert rc == 2 and err.count("\n") == 1
+    assert "--out" in err and "--serve writes no files" in err and "emacap capture" in err
+    assert not (tmp_path / "o").exists()
+
+
+@pytest.mark.parametrize("present", ["session.json", "layout.toml", "0007.pos", "0003.truth.npz"])
+def test_a_folder_holding_a_session_is_refused_without_force(tmp_path, capsys, present) -> None:
+    (tmp_path / present).write_text("{}")
+    rc = main(["simulate", "--out", str(tmp_path), "--seconds", "0.2"])
+    err = capsys.readouterr().err
+    assert rc == 2 and present in err and "--force" in err
+    assert sorted(p.name for p in tmp_path.iterdir()) == [present]
+
+
+def test_force_replaces_the_whole_old_session(tmp_path, capsys) -> None:
+    assert main(["simulate", "--out", str(tmp_path), "--trials", "3", "--seconds", "0.2"]) == 0
+    (tmp_path / "notes.txt").write_text("mine")
+    assert main(["simulate", "--out", str(tmp_path), "--trials", "1", "--seconds", "0.3",
+                 "--force"]) == 0
+    assert [p.name for p in list_trials(tmp_path)] == ["0001.pos"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == [
+        "0001.pos", "0001.truth.npz", "0001.wav", "layout.toml", "notes.txt", "session.json"]
+    manifest = json.loads((tmp_path / "session.json").read_text())
+    assert [t["trial"] for t in manifest["trials"]] == ["0001"]
+    assert read_pos(tmp_path / "0001.pos").n_samples == 75
+
+
+def test_an_empty_or_unrelated_folder_is_fine(tmp_path, capsys) -> None:
+    (tmp_path / "README").write_text("x")
+    assert main(["simulate", "--out", str(tmp_path), "--seconds", "0.2"]) == 0
+    assert (tmp_path / "README").read_text() == "x"

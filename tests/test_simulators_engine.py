@@ -208,8 +208,11 @@ def test_truth_round_trip(tmp_path) -> None:
     rec, truth = simulate_trial(SimConfig(seed=9, rate_hz=200.0), 2.0)
     assert len(rec.frames) == 400 == len(truth)
     assert rec.audio is not None and rec.audio.shape == (96000, 2)
-    assert rec.metadata["simulator"]["rate_hz"] == 200.0
-    assert SimConfig.from_dict(rec.metadata["simulator"]) == SimConfig(seed=9, rate_hz=200.0)
+    assert (rec.info.frame.value, rec.info.sync_channel) == ("device", 1)
+    assert rec.info.provenance.sources == ("simulator",) and "simulator" not in rec.metadata
+    (step,) = rec.info.provenance.steps
+    assert step.name == "simulate" and step.params["rate_hz"] == 200.0
+    assert SimConfig.from_dict(step.params) == SimConfig(seed=9, rate_hz=200.0)
     truth.save(tmp_path / "t.npz")
     back = GroundTruth.load(tmp_path / "t.npz")
     assert np.array_equal(back.positions_head, truth.positions_head, equal_nan=True)

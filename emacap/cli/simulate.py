@@ -4,20 +4,28 @@ Files (``--out DIR``), per trial ``NNNN`` (from 0001):
 
 * ``NNNN.pos``: AG501 V003 positions (device frame), with the header extras
   ``ChannelNames``, ``Generator`` and ``Seed``; sample index = seq (frames lost
-  by ``--drop-frames`` are NaN rows);
+  by ``--drop-frames`` are NaN rows, filled by :class:`emacap.gaps.GapFiller`);
 * ``NNNN.wav``: 2-channel 16-bit audio, speech on channel 1, sync pulses on 2;
 * ``NNNN.truth.npz``: the ground truth (:class:`emacap.simulators.GroundTruth`);
 
 plus ``layout.toml`` and ``session.json`` (layout, simulator configuration,
-per-trial ground-truth summary). Trial ``i`` (0-based) uses seed ``SEED + i``.
+per-trial ground-truth summary; written by :func:`emacap.formats.sidecar.write_json`).
+Trial ``i`` (0-based) uses seed ``SEED + i``.
+
+Frames and audio stream to disk in chunks of
+:data:`~emacap.simulators.engine.PROGRESS_CHUNK_S` seconds, so their memory is
+bounded; the ground truth stays in memory until its trial ends (about 75 kB
+per simulated second at 250 Hz), hence at most :data:`MAX_SECONDS` per trial.
+An ``--out`` folder that already holds a session (``session.json``,
+``layout.toml`` or trial files) is refused without ``--force``; with
+``--force`` the trials of the old manifest that the new session does not write
+again are removed, so the folder holds one consistent session.
 """
 
 from __future__ import annotations
 
 import argparse
-import json
 import math
-import os
 from pathlib import Path
 from typing import Any
 
@@ -26,6 +34,9 @@ from ..errors import UsageError
 
 NAME = "simulate"
 DEFAULT_SECONDS = 10.0
+#: The longest trial, s: the ground truth of a trial is held in memory until it is
+#: written (about 75 kB per second at 250 Hz and 16 channels: 270 MB for an hour).
+MAX_SECONDS = 3600.0
 
 
 def register(subparsers: Any) -> None:
@@ -44,14 +55,18 @@ def register(subparsers: Any) -> None:
         "--seconds",
         type=float,
         metavar="S",
-        help=f"seconds per trial (default {DEFAULT_SECONDS:g}); with --serve: serve this long",
+        help=f"seconds per trial (default {DEFAULT_SECONDS:g}, at most {MAX_SECONDS:g}: frames "
+        "and audio stream to disk, the ground truth is held until the trial ends); "
+        "with --serve: serve this long",
     )
-    out.add_argument("--force", action="store_true", help="overwrite trials already in --out")
+    out.add_argument("--force", action="store_true",
+                     help="write into an --out folder that already holds a session, replacing it")
     out.add_argument("--json", action="store_true", help="print the session manifest as JSON")
     out.add_argument(
         "--serve",
         metavar="URL",
-        help="serve live frames instead: tcp://HOST:PORT, pty, pty://LINK or usb (EMA1 "
+        help="serve live frames instead of writing files (no --out; record them with "
+        "emacap capture): tcp://HOST:PORT, pty, pty://LINK or usb (EMA1 "
         "protocol), or ndiwave://HOST:PORT (a simulated NDI Wave)",
     )
 
@@ -182,6 +197,10 @@ def run(args: argparse.Namespace) -> int:
     except UsageError as e:
         raise _option_error(e) from None
     if args.serve:
+        if args.out:
+            raise UsageError(f"--out: --serve writes no files, it streams frames to whoever "
+                             f"connects; drop --out {args.out} and record with "
+                             f"'emacap capture --device URL --out FILE.pos'")
         return _serve(args, config)
     if not args.out:
         raise UsageError("--out: a session folder is required (or --serve URL)")
@@ -190,6 +209,9 @@ def run(args: argparse.Namespace) -> int:
     seconds = DEFAULT_SECONDS if args.seconds is None else args.seconds
     if not (math.isfinite(seconds) and seconds > 0):
         raise UsageError(f"--seconds: {seconds:g} is not a positive duration")
+    if seconds > MAX_SECONDS:
+        raise UsageError(f"--seconds: {seconds:g} s is more than the {MAX_SECONDS:g} s a trial may "
+                         f"last (its ground truth is held in memory); use more --trials")
     _warn_events_after_end(config, seconds)
     manifest = write_session(Path(args.out), config, args.trials, seconds, force=args.force)
     if args.json:
@@ -226,30 +248,40 @@ def _serve(args: argparse.Namespace, config: Any) -> int:
     return int(servers.serve(args.serve, EmaSimulator(live), args))
 
 
+#: What makes a folder a session already (besides trial files).
+_SESSION_FILES = ("session.json", "layout.toml")
+_TRIAL_SUFFIXES = (".pos", ".wav", ".truth.npz")
+
+
 def write_session(
     out: Path, config: Any, trials: int, seconds: float, *, force: bool = False
 ) -> dict[str, Any]:
     """Simulate ``trials`` trials into ``out``; returns the manifest (also ``session.json``).
 
-    Trial ``i`` uses ``config`` with seed ``config.seed + i``.
+    Trial ``i`` uses ``config`` with seed ``config.seed + i``. A folder that already
+    holds a session is refused unless ``force``; then the old manifest's trials
+    that are not written again are removed.
     """
-    from ..simulators import simulate_trial
-    from .common import progress_amount, to_jsonable
+    from ..formats.sidecar import write_json
+    from .common import progress_amount
 
     if out.exists() and not out.is_dir():
         raise UsageError(f"--out: {out} is a file, not a session folder")
-    out.mkdir(parents=True, exist_ok=True)
     stems = [f"{i + 1:04d}" for i in range(trials)]
-    existing = [s for s in stems if (out / f"{s}.pos").exists()]
-    if existing and not force:
-        raise UsageError(f"--out: {out} already has trial {existing[0]}.pos (use --force)")
+    found = _session_files(out)
+    if found and not force:
+        raise UsageError(f"--out: {out} already holds a session ({found[0]}; use --force "
+                         f"to replace it)")
+    out.mkdir(parents=True, exist_ok=True)
+    stale = _old_trial_files(out, stems) if force else []
     config.layout.save(out / "layout.toml")
     entries = []
     with progress_amount(trials * seconds, desc="simulating", unit="s") as advance:
         for i, stem in enumerate(stems):
             cfg = config.replace(seed=config.seed + i)
-            rec, truth = simulate_trial(cfg, seconds, on_progress=advance)
-            entries.append(_write_trial(out, stem, cfg, seconds, rec, truth))
+            entries.append(_write_trial(out, stem, cfg, seconds, advance))
+    for path in stale:
+        path.unlink(missing_ok=True)
     manifest = {
         "generator": f"emacap {__version__} simulate",
         "layout": config.layout.to_dict(),
@@ -258,28 +290,69 @@ def write_session(
         "sync_channel": 1,
         "trials": entries,
     }
-    tmp = out / "session.json.tmp"
-    tmp.write_text(json.dumps(to_jsonable(manifest), indent=2) + "\n", "utf-8")
-    os.replace(tmp, out / "session.json")
+    write_json(out / "session.json", manifest)
     return manifest
 
 
-def _write_trial(
-    out: Path, stem: str, cfg: Any, seconds: float, rec: Any, truth: Any
-) -> dict[str, Any]:
-    """Write one simulated trial's ``.pos``, ``.wav`` and truth; its manifest entry."""
-    from ..formats.pos import write_pos
-    from ..formats.wav import write_wav
+def _session_files(out: Path) -> list[str]:
+    """The names in ``out`` that belong to a session (sorted), if it exists."""
+    if not out.is_dir():
+        return []
+    return sorted(p.name for p in out.iterdir()
+                  if p.name in _SESSION_FILES or p.name.endswith(_TRIAL_SUFFIXES))
 
-    assert rec.audio is not None  # simulate_trial always makes audio
+
+def _old_trial_files(out: Path, stems: list[str]) -> list[Path]:
+    """Files of the old manifest's trials that a new session of ``stems`` leaves behind."""
+    from ..errors import FormatError
+    from ..formats.sidecar import read_json
+
+    path = out / "session.json"
+    if not path.is_file():
+        return []
+    try:
+        old = read_json(path)
+    except FormatError:
+        return []  # not a manifest we wrote: nothing is known to be ours
+    trials = old.get("trials") if isinstance(old, dict) else None
+    keep = set(stems)
+    stale = []
+    for entry in trials if isinstance(trials, list) else []:
+        if not isinstance(entry, dict) or entry.get("trial") in keep:
+            continue
+        for key in ("pos", "wav", "truth"):
+            name = entry.get(key)
+            # names only, inside the folder: a manifest must not reach elsewhere
+            if isinstance(name, str) and name == Path(name).name and name.endswith(_TRIAL_SUFFIXES):
+                stale.append(out / name)
+    return stale
+
+
+def _write_trial(
+    out: Path, stem: str, cfg: Any, seconds: float, advance: Any
+) -> dict[str, Any]:
+    """Stream one simulated trial into ``.pos``, ``.wav`` and its truth; its manifest entry."""
+    from ..formats.pos import PosWriter
+    from ..formats.wav import WavWriter
+    from ..gaps import GapFiller
+    from ..simulators import EmaSimulator
+    from ..simulators.engine import PROGRESS_CHUNK_S
+
     extra = {
         "ChannelNames": ",".join(cfg.layout.names),
         "Generator": f"emacap {__version__} simulate",
         "Seed": str(cfg.seed),
     }
-    write_pos(out / f"{stem}.pos", _seq_indexed(rec.frames), cfg.rate_hz, version="V003",
-              extra_fields=extra)  # fmt: skip
-    write_wav(out / f"{stem}.wav", rec.audio, cfg.audio_rate_hz)
+    sim = EmaSimulator(cfg)
+    seq_indexed = GapFiller(expected_seq=0)  # sample index = seq: lost frames are NaN rows
+    with PosWriter(out / f"{stem}.pos", cfg.layout.n_channels, cfg.rate_hz, version="V003",
+                   extra_fields=extra) as pos, \
+            WavWriter(out / f"{stem}.wav", cfg.audio_rate_hz, 2) as wav:  # fmt: skip
+        for frames, audio, chunk_s in sim.trial_chunks(seconds, PROGRESS_CHUNK_S):
+            pos.write(seq_indexed(frames))
+            wav.write(audio)
+            advance(chunk_s)
+    truth = sim.truth
     truth.save(out / f"{stem}.truth.npz")
     return {
         "trial": stem,
@@ -290,15 +363,3 @@ def _write_trial(
         "seconds": seconds,
         "truth_summary": truth.summary(),
     }
-
-
-def _seq_indexed(frames: Any) -> Any:
-    """``.pos`` samples (n, ch, 7) with sample index = seq: lost frames become NaN rows."""
-    import numpy as np
-
-    data = frames.to_pos_array()
-    if len(frames) == 0 or (frames.seq[0] == 0 and frames.seq[-1] + 1 == len(frames)):
-        return data
-    full = np.full((int(frames.seq[-1]) + 1, data.shape[1], 7), np.nan, np.float32)
-    full[frames.seq] = data
-    return full

@@ -13,7 +13,7 @@ from __future__ import annotations
 import json
 import math
 import os
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -21,6 +21,7 @@ import numpy as np
 
 from ..errors import FormatError, UsageError
 from ..model import AudioBlock, ChannelRole, FrameBlock, FrameFlag, Recording, SensorLayout
+from ..recording_info import RecordingInfo, tool_name
 from .articulation import (
     RIGID,
     biteplate_sensors,
@@ -35,7 +36,8 @@ from .faults import FaultEvent, dropout_mask, loose_offset
 from .head import rest_pose, rotation_matrices
 from .motion import HEAD, MotionStream
 
-__all__ = ["EmaSimulator", "GroundTruth", "simulate_trial", "FRAME_BLOCK", "PROGRESS_CHUNK_S"]
+__all__ = ["EmaSimulator", "GroundTruth", "simulate_trial", "trial_info", "FRAME_BLOCK",
+           "PROGRESS_CHUNK_S"]
 
 FRAME_BLOCK = 1024  # frames rendered per internal block
 _ANGLE_NOISE_DEG = 0.2
@@ -262,6 +264,31 @@ class EmaSimulator:
             adc_time=first / self.audio_rate_hz,
         )
 
+    def trial_chunks(
+        self, seconds: float, chunk_s: float
+    ) -> Iterator[tuple[FrameBlock, np.ndarray, float]]:
+        """A trial of ``seconds`` from time 0, in chunks: ``(frames, audio, chunk seconds)``.
+
+        ``frames`` are the delivered frames (seq holes where ``dropped_frame_rate``
+        lost some), ``audio`` is ``(m, 2)`` float32 (speech, sync). The chunks add
+        up to ``round(seconds * rate_hz)`` frames and ``round(seconds *
+        audio_rate_hz)`` samples, and the data do not depend on ``chunk_s``, so a
+        writer can stream a trial to disk chunk by chunk; :attr:`truth` holds the
+        ground truth afterwards (it grows with the trial: about 75 kB/s at 250 Hz
+        and 16 channels). Call it on a fresh simulator.
+        """
+        if not (math.isfinite(seconds) and seconds > 0):
+            raise UsageError(f"seconds: {seconds!r} is not a positive duration")
+        if not chunk_s > 0:
+            raise UsageError(f"chunk_s: {chunk_s!r} is not a positive duration")
+        done_s = 0.0
+        while done_s < seconds:
+            end_s = min(done_s + chunk_s, seconds)
+            frames = self.next_frames(_count(done_s, end_s, self.rate_hz))
+            audio = self.next_audio(_count(done_s, end_s, self.audio_rate_hz)).samples
+            yield frames, audio, end_s - done_s
+            done_s = end_s
+
     @property
     def truth(self) -> GroundTruth:
         """Ground truth for every frame delivered so far."""
@@ -446,33 +473,39 @@ def simulate_trial(
     -------
     recording : Recording
         Frames, audio ``(n, 2)`` float32 (speech, sync) at ``audio_rate_hz``, and
-        ``metadata["simulator"]`` = ``config.to_dict()``.
+        :func:`trial_info` as its ``info``.
     truth : GroundTruth
         Ground truth of those frames.
     """
-    if not (math.isfinite(seconds) and seconds > 0):
-        raise UsageError(f"--seconds: {seconds!r} is not a positive duration")
     sim = EmaSimulator(config)
     blocks: list[FrameBlock] = []
     sounds: list[np.ndarray] = []
-    done_s = 0.0
-    while done_s < seconds:
-        end_s = min(done_s + PROGRESS_CHUNK_S, seconds)
-        blocks.append(sim.next_frames(_count(done_s, end_s, config.rate_hz)))
-        sounds.append(sim.next_audio(_count(done_s, end_s, config.audio_rate_hz)).samples)
+    for frames, audio, chunk_s in sim.trial_chunks(seconds, PROGRESS_CHUNK_S):
+        blocks.append(frames)
+        sounds.append(audio)
         if on_progress is not None:
-            on_progress(end_s - done_s)
-        done_s = end_s
+            on_progress(chunk_s)
     rec = Recording(
         layout=config.layout,
         frames=FrameBlock.concat(blocks),
         rate_hz=float(config.rate_hz),
         audio=sounds[0] if len(sounds) == 1 else np.concatenate(sounds),
         audio_rate_hz=float(config.audio_rate_hz),
-        metadata={"simulator": config.to_dict(), "frame": "device", "sync_channel": 1},
         source="sim",
+        info=trial_info(config),
     )
     return rec, sim.truth
+
+
+def trial_info(config: SimConfig) -> RecordingInfo:
+    """What a simulated recording means: device frame, sync pulse on audio channel 1
+    (0-based), source ``"simulator"`` and one ``simulate`` step whose params are
+    ``config.to_dict()`` (:meth:`SimConfig.from_dict` rebuilds the config)."""
+    return (
+        RecordingInfo(sync_channel=1)
+        .with_source("simulator", tool=tool_name())
+        .with_step("simulate", config.to_dict())
+    )
 
 
 def _count(start_s: float, end_s: float, rate_hz: float) -> int:
