@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import re
 
 import numpy as np
 import pytest
@@ -19,12 +20,16 @@ from emacap.calibration import (
     fit_rigid,
     head_correct,
     kabsch_svd,
+    occlusal_frame,
     reference_pose,
 )
 from emacap.calibration.headcorr import DEFAULT_MIN_SPREAD_MM, _rotate_angles
 from emacap.errors import CalibrationError, UsageError
-from emacap.model import FrameBlock, FrameFlag
+from emacap.model import Channel, ChannelRole, FrameBlock, FrameFlag, SensorLayout
+from emacap.recording_info import CoordinateFrame
 
+#: Front, left and right biteplate points (mm, reference frame).
+TRIANGLE_BP = (np.array([10.0, 0, 0]), np.array([-30.0, 20, 0]), np.array([-30.0, -20, 0]))
 TRIANGLE = np.array([[2.0, 0.0, 6.0], [-88.0, 55.0, 12.0], [-88.0, -55.0, 12.0]])
 
 
@@ -295,12 +300,15 @@ def test_correct_recording_filters_and_records_metadata() -> None:
     err = np.linalg.norm(out.frames.positions[:, :10] - (s.head[:, :10] @ r0.T + t0), axis=2)
     inner = slice(50, -50)  # filter start-up transients at the ends
     assert np.sqrt(np.mean(err[inner] ** 2)) < 0.2
-    cal = out.metadata["calibration"]
-    assert out.metadata["frame"] == cal["frame"] == "head"
+    cal = out.info.calibration
+    assert cal is not None
+    assert out.info.frame is CoordinateFrame.HEAD and cal["frame"] == "head"
     assert cal["filters"]["articulator_cutoff_hz"] == 20.0
     assert cal["filters"]["reference_cutoff_hz"] == 5.0
     assert cal["ref_channels"] == [11, 12, 13]
-    assert s.recording.metadata["frame"] == "device"  # the input is untouched
+    assert cal["corrected_fraction"] == 1.0 and cal["head_invalid_cause"] is None
+    assert "frame" not in out.metadata and "calibration" not in out.metadata
+    assert s.recording.info.frame is CoordinateFrame.DEVICE  # the input is untouched
 
 
 def test_correct_recording_fills_short_gaps_and_keeps_long_ones() -> None:
@@ -328,7 +336,8 @@ def test_correct_recording_without_filters_and_with_invalid_frames() -> None:
     rec = dataclasses.replace(s.recording, frames=fb)
     out = correct_recording(rec, REFS, _pose_of(s), filters=FilterSettings(max_gap_s=0.05))
     assert np.isnan(out.frames.positions[40:60]).all()
-    assert out.metadata["calibration"]["head_invalid_frames"] == 20
+    assert out.info.calibration is not None
+    assert out.info.calibration["head_invalid_frames"] == 20
     raw = correct_recording(rec, REFS, _pose_of(s), filters=FilterSettings.none())
     r0, t0 = _head_to_pose_frame(s)
     ok = np.ones(len(fb), bool)
@@ -357,3 +366,52 @@ def test_simulated_trial_is_corrected_to_its_ground_truth() -> None:
     expected = truth.positions_head[:, arts] @ r0.T + t0
     err = np.linalg.norm(out.frames.positions[125:-125, arts] - expected[125:-125], axis=2)
     assert np.sqrt(np.mean(err**2)) < 0.15
+
+
+def test_correct_recording_keeps_names_and_roles_and_records_the_step() -> None:
+    s = synth(1.0)
+    names = [f"S{i}" for i in range(s.recording.frames.n_channels)]
+    roles = [ChannelRole.REFERENCE if i in REFS else ChannelRole.ARTICULATOR for i in range(16)]
+    layout = SensorLayout("mine", tuple(Channel(n, r) for n, r in zip(names, roles, strict=True)))
+    rec = dataclasses.replace(
+        s.recording, layout=layout, metadata={"frame": "device", "pos_header": {"A": "1"}}
+    )
+    occ = occlusal_frame(*TRIANGLE_BP, mode="occlusal")
+    out = correct_recording(rec, REFS, _pose_of(s), occlusal=occ, max_residual_mm=2.0)
+    assert out.layout.names == names and [c.role for c in out.layout] == roles
+    assert out.frame is CoordinateFrame.OCCLUSAL
+    assert out.info.calibration is not None and out.info.calibration["occlusal"]["mode"] == "occlusal"
+    assert out.metadata == {"pos_header": {"A": "1"}}  # the stale frame key is gone
+    (step,) = out.info.provenance.steps
+    assert step.name == "head_correct" and step.tool.startswith("emacap ")
+    assert step.params["ref_channels"] == [c + 1 for c in REFS]
+    assert step.params["frame"] == "occlusal" and step.params["max_residual_mm"] == 2.0
+    with pytest.raises(CalibrationError, match="already in the occlusal frame"):
+        correct_recording(out, REFS, _pose_of(s))
+
+
+@pytest.mark.parametrize(
+    ("lost", "cause"),
+    [
+        ("untracked", r"fewer than 3 references tracked: Ch12 untracked in 75\.0% of frames"),
+        ("loose", r"references Ch11, Ch12, Ch13 are not rigid with the reference pose: median "
+                  r"fit residual \d+(\.\d+)? mm > max_residual_mm 1\.5 mm"),
+    ],
+)
+def test_correct_recording_names_why_frames_were_not_corrected(lost: str, cause: str) -> None:
+    s = synth(2.0)
+    fb = s.recording.frames.copy()
+    bad = slice(125, 500)  # the last 75% of the frames
+    if lost == "untracked":
+        fb.positions[bad, REFS[1]] = np.nan
+    else:
+        fb.positions[bad, REFS[1]] += np.float32(14.0)  # a reference came loose
+    rec = dataclasses.replace(s.recording, frames=fb)
+    out = correct_recording(rec, REFS, _pose_of(s), filters=FilterSettings.none())
+    cal = out.info.calibration
+    assert cal is not None
+    assert cal["corrected_fraction"] == pytest.approx(0.25)
+    assert re.fullmatch(cause, cal["head_invalid_cause"])
+    fb.positions[:bad.start] = fb.positions[bad.start]  # now no frame can be corrected
+    with pytest.raises(CalibrationError, match="no frame could be head-corrected: "):
+        correct_recording(dataclasses.replace(rec, frames=fb), REFS, _pose_of(s))

@@ -4,6 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from scipy.spatial.transform import Rotation
 from synthetic import BP, HEAD_POINTS, REFS, synth
 
 from emacap.calibration import (
@@ -13,7 +16,9 @@ from emacap.calibration import (
     occlusal_from_biteplate,
     reference_pose,
 )
+from emacap.calibration.session import check_biteplate_order
 from emacap.errors import CalibrationError, UsageError
+from emacap.recording_info import CoordinateFrame
 
 UI_HEAD = HEAD_POINTS[10]
 
@@ -75,7 +80,7 @@ def test_collinear_biteplate_is_an_error() -> None:
 def test_normpos_needs_the_incisor() -> None:
     with pytest.raises(UsageError, match="normpos"):
         occlusal_frame([10.0, 0, 0], [-30.0, 20, 0], [-30.0, -20, 0], mode="normpos")
-    with pytest.raises(UsageError, match="--mode"):
+    with pytest.raises(UsageError, match="^mode: 'frankfort' is not one of"):
         occlusal_frame([10.0, 0, 0], [-30.0, 20, 0], [-30.0, -20, 0], mode="frankfort")
 
 
@@ -90,10 +95,10 @@ def test_biteplate_without_the_named_channels_is_an_error() -> None:
 @pytest.mark.parametrize(
     "bp, ui, match",
     [
-        ([13, 14, 16], None, "--bp: channel 17 out of range 1..16"),
-        ([13, 14], None, "--bp: 2 channels"),
-        ([13, 13, 14], None, "--bp: channels repeat"),
-        (BP, 4, "--origin: channel 5 is not one of the --refs"),
+        ([13, 14, 16], None, "^bp_channels: channel 17 out of range 1..16"),
+        ([13, 14], None, "^bp_channels: 2 channels"),
+        ([13, 13, 14], None, "^bp_channels: channels repeat"),
+        (BP, 4, "^ui_channel: channel 5 is not one of ref_channels"),
     ],
 )
 def test_biteplate_channel_options_are_checked(bp: list[int], ui, match: str) -> None:
@@ -114,24 +119,24 @@ def test_session_calibration_round_trips_and_corrects(tmp_path) -> None:
     assert back.ref_channels == tuple(REFS) and back.occlusal is not None
     trial = synth(2.0, head_deg=30, head_mm=30, seed=9)
     out = back.correct(trial.recording)
-    assert out.metadata["frame"] == "occlusal"
+    assert out.info.frame is CoordinateFrame.OCCLUSAL
     expected = trial.head - [UI_HEAD[0], 0.0, 0.0]
     assert np.abs(out.frames.positions[75:-75] - expected[75:-75]).max() < 0.05
     head_only = calibrate_session(rest.recording, REFS)
     assert (
         head_only.occlusal is None
-        and head_only.correct(trial.recording).metadata["frame"] == "head"
+        and head_only.correct(trial.recording).info.frame is CoordinateFrame.HEAD
     )
 
 
 @pytest.mark.parametrize(
     "kwargs, match",
     [
-        ({"bp_channels": BP}, "--biteplate and --bp go together"),
-        ({"biteplate": "BITE", "bp_channels": BP, "origin": "nose"}, "--origin"),
+        ({"bp_channels": BP}, "^biteplate and bp_channels go together"),
+        ({"biteplate": "BITE", "bp_channels": BP, "origin": "nose"}, "^origin: 'nose'"),
         (
             {"biteplate": "BITE", "bp_channels": BP, "mode": "normpos", "origin": "front"},
-            "NormPos mode always",
+            "^origin: 'front' does not go with mode 'normpos'",
         ),
     ],
 )
@@ -142,3 +147,55 @@ def test_session_calibration_options_are_checked(kwargs: dict, match: str) -> No
     kwargs = {k: rest.recording if v == "BITE" else v for k, v in kwargs.items()}
     with pytest.raises(UsageError, match=match):
         calibrate_session(rest.recording, REFS, **kwargs)
+
+
+@pytest.mark.parametrize(
+    "order, match",
+    [
+        ((0, 2, 1), "biteplate sensors 15 and 16 look swapped"),
+        ((1, 0, 2), "biteplate sensors 14 and 15 look swapped"),
+        ((2, 1, 0), "biteplate sensors 14 and 16 look swapped"),
+        ((1, 2, 0), "the biteplate sensors are out of order"),
+    ],
+)
+def test_biteplate_in_the_wrong_order_is_refused(order: tuple[int, ...], match: str) -> None:
+    pose, bite = _session()
+    bp = [BP[i] for i in order]
+    with pytest.raises(UsageError, match=f"^bp_channels: {match}: .*right that fits is 14, 15, 16$"):
+        occlusal_from_biteplate(bite.recording.frames, bp, REFS, pose, ui_channel=REFS[0])
+    # The incisor alone (origin at the front sensor) is enough to check the order.
+    with pytest.raises(UsageError, match=match):
+        occlusal_from_biteplate(bite.recording.frames, bp, REFS, pose, incisor_channel=REFS[0])
+
+
+def test_left_right_swap_names_the_incisor_below_the_plane() -> None:
+    pose, bite = _session()
+    with pytest.raises(UsageError) as e:
+        occlusal_from_biteplate(bite.recording.frames, [13, 15, 14], REFS, pose, ui_channel=REFS[0])
+    height = HEAD_POINTS[10][2]  # the synthetic incisor's height above the biteplane, mm
+    assert f"reference 11 lies {height:.1f} mm below the biteplane" in str(e.value)
+
+
+@given(
+    rot=st.builds(lambda q: Rotation.from_quat(q).as_matrix(), st.lists(
+        st.floats(-1, 1), min_size=4, max_size=4).filter(lambda q: sum(x * x for x in q) > 0.1)),
+    perm=st.permutations([0, 1, 2]),
+    height=st.floats(3.0, 20.0),
+)
+@settings(max_examples=60, deadline=None)
+def test_biteplate_order_is_judged_the_same_in_any_device_orientation(rot, perm, height) -> None:
+    # Device axes are arbitrary: only the incisor's side of the plane and nearness count.
+    plate = np.array([[10.0, 0, 0], [-30.0, 20, 0], [-30.0, -20, 0]]) @ rot.T
+    ui = np.array([-2.0, 0, height]) @ rot.T
+    given_order = [plate[i] for i in perm]
+    channels = [13 + i for i in perm]
+    if list(perm) == [0, 1, 2]:
+        check_biteplate_order(given_order, ui, channels, 10)
+    else:
+        with pytest.raises(UsageError, match="fits is 14, 15, 16"):
+            check_biteplate_order(given_order, ui, channels, 10)
+
+
+def test_an_incisor_on_the_plane_leaves_the_order_unjudged() -> None:
+    plate = [np.array([10.0, 0, 0]), np.array([-30.0, -20, 0]), np.array([-30.0, 20, 0])]
+    check_biteplate_order(plate, np.array([-2.0, 0, 0.5]), [13, 15, 14], 10)

@@ -63,7 +63,7 @@ def test_trace_round_trips_through_json(tmp_path) -> None:
 def test_bad_trace_files_are_format_errors(tmp_path) -> None:
     bad = tmp_path / "bad.json"
     bad.write_text('{"points_mm": [[1, 2]', "utf-8")
-    with pytest.raises(FormatError, match="invalid JSON"):
+    with pytest.raises(FormatError, match="not valid JSON"):
         PalateTrace.load(bad)
     bad.write_text('{"contour": []}', "utf-8")
     with pytest.raises(FormatError, match="not a palate trace"):
@@ -82,5 +82,5 @@ def test_too_few_points_are_calibration_errors() -> None:
 
 def test_channel_out_of_range_is_a_usage_error() -> None:
     fb, pose, occlusal, _ = _tracing(1.0)
-    with pytest.raises(UsageError, match="--channel: 17 out of range"):
+    with pytest.raises(UsageError, match="^channel: 17 out of range"):
         trace_palate(fb, 16, REFS, pose, occlusal)

@@ -9,10 +9,16 @@ import numpy as np
 import pytest
 from synthetic import synth
 
-from emacap.calibration import QaSettings, qa_report
+from emacap.calibration import (
+    QaSettings,
+    SessionCalibration,
+    calibrate_session,
+    occlusal_frame,
+    qa_report,
+)
 from emacap.calibration.qa import best_step
-from emacap.cli.common import to_jsonable
 from emacap.errors import UsageError
+from emacap.formats.sidecar import to_jsonable
 from emacap.model import Recording, SensorLayout
 
 TD, TB, BR, BL, TT, UL, LC, LL = range(8)
@@ -111,8 +117,7 @@ def test_occlusal_recording_is_checked_in_its_own_frame() -> None:
     rec, s = _trial()
     rec.frames.positions[:] = s.head.astype(np.float32)  # already anatomical axes
     rec.frames.positions[:, [UI, LMA, RMA]] = np.nan
-    rec.metadata["frame"] = "occlusal"
-    rep = qa_report(rec)
+    rep = qa_report(dataclasses.replace(rec, info=rec.info.replace(frame="occlusal")))
     assert rep.anatomy_frame == "occlusal" and len(rep.anatomy) == 4
     assert all(c.status == "ok" for c in rep.anatomy)
 
@@ -125,11 +130,11 @@ def test_generic_layout_skips_anatomy_and_checks_channel_counts() -> None:
     assert len(rep.rigidity) == 3
     with pytest.raises(UsageError, match="layout .generic. has 12 channels, the frames have 16"):
         qa_report(dataclasses.replace(rec, layout=SensorLayout.generic(12)))
-    with pytest.raises(UsageError, match="--refs: channel 20"):
+    with pytest.raises(UsageError, match="^ref_channels: channel 20"):
         qa_report(rec, ref_channels=[10, 11, 19])
-    with pytest.raises(UsageError, match="--refs: channels repeat"):
+    with pytest.raises(UsageError, match="^ref_channels: channels repeat"):
         qa_report(rec, ref_channels=[10, 11, 10])
-    with pytest.raises(UsageError, match="--refs: 2 reference channels given"):
+    with pytest.raises(UsageError, match="^ref_channels: 2 reference channels given"):
         qa_report(rec, ref_channels=[10, 11])
 
 
@@ -166,7 +171,8 @@ def test_real_haskins_speech_passes(data_dir) -> None:
     from emacap.formats import read_mview
 
     rec = read_mview(data_dir / "mview" / "F01_B01_S01_R01_N.mat")
-    rec.metadata["frame"] = "occlusal"  # its axes are anatomical: check them as they are
+    # its axes are anatomical: check them as they are
+    rec = dataclasses.replace(rec, info=rec.info.replace(frame="occlusal"))
     rep = qa_report(rec)
     assert rep.status == "ok", rep.to_text()
     assert {c.rule: c.status for c in rep.anatomy} == {
@@ -209,3 +215,39 @@ def test_spikes_judged_in_time_not_frames(rate: float) -> None:
     by = {s.name: s for s in glitched.sensors}
     assert by["LL"].spikes >= 1
     assert by["LL"].spike_times_s[0] == pytest.approx(1.5, abs=0.01)
+
+
+def _mirrored(calib: SessionCalibration) -> SessionCalibration:
+    """The calibration a biteplate with its left and right sensors swapped gives
+    (what ``headcorrect --bp 14,16,15`` wrote before the order check)."""
+    occ = calib.occlusal
+    assert occ is not None
+    to_ref = occ.transform.inverse()
+    p = {k: to_ref.apply(v) for k, v in occ.points.items()}
+    flipped = occlusal_frame(p["front"], p["right"], p["left"], ui=p["ui"])
+    return SessionCalibration(calib.reference_pose, calib.ref_channels, flipped)
+
+
+def test_upside_down_occlusal_data_fails_in_its_own_frame() -> None:
+    from emacap.simulators.config import SimConfig
+    from emacap.simulators.engine import simulate_trial
+
+    bite, _ = simulate_trial(SimConfig(seed=7, biteplate=True), 4.0)
+    trial, _ = simulate_trial(SimConfig(seed=8, biteplate=True), 4.0)
+    refs = bite.layout.references
+    calib = calibrate_session(bite, refs, biteplate=bite, bp_channels=[13, 14, 15])
+    good = qa_report(calib.correct(trial))
+    assert good.status == "ok" and good.anatomy_frame == "occlusal", good.to_text()
+    assert {c.rule for c in good.anatomy} >= {"UL above LL", "LMA left of RMA", "UI anterior of LMA"}
+    bad = qa_report(_mirrored(calib).correct(trial))
+    status = {c.rule: c.status for c in bad.anatomy}
+    assert bad.status == "fail" and bad.anatomy_frame == "occlusal"
+    assert status["UL above LL"] == status["LMA left of RMA"] == status["BL left of BR"] == "fail"
+    assert status["TT anterior of TB"] == status["UI anterior of RMA"] == "ok"  # x is kept
+
+
+def test_rebuilt_frame_does_not_check_its_own_references() -> None:
+    rec, _ = _trial(1.0)
+    rep = qa_report(rec)  # device frame: the frame is built from UI, LMA and RMA
+    assert rep.anatomy_frame.startswith("reference (UI/LMA/RMA")
+    assert not any("MA" in c.rule for c in rep.anatomy)

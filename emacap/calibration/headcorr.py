@@ -36,6 +36,7 @@ from scipy.stats import median_abs_deviation
 
 from ..errors import CalibrationError, UsageError
 from ..model import FrameBlock, FrameFlag, Recording
+from ..recording_info import CoordinateFrame
 from .fastmath import atan2_f32
 from .filters import FilterSettings, lowpass
 from .occlusal import OcclusalFrame
@@ -59,6 +60,7 @@ __all__ = [
     "reference_pose",
     "head_correct",
     "correct_recording",
+    "invalid_cause",
     "check_spread",
     "DEFAULT_MIN_SPREAD_MM",
     "DEFAULT_MAX_RESIDUAL_MM",
@@ -148,7 +150,7 @@ class ReferencePose:
 
 def _segment(n: int, rate_hz: float, start_s: float | None, duration_s: float) -> tuple[int, int]:
     if duration_s <= 0:
-        raise UsageError(f"--ref-duration: must be positive, got {duration_s} s")
+        raise UsageError(f"duration_s: must be positive, got {duration_s} s")
     length = min(n, max(1, int(round(duration_s * rate_hz))))
     if start_s is None:
         # The middle of the recording: operators start and stop recordings while still moving.
@@ -157,7 +159,7 @@ def _segment(n: int, rate_hz: float, start_s: float | None, duration_s: float) -
         a = int(round(start_s * rate_hz))
         if not 0 <= a < n:
             raise UsageError(
-                f"--ref-start: {start_s} s is outside the reference recording "
+                f"start_s: {start_s} s is outside the reference recording "
                 f"(0..{n / rate_hz:.3f} s)"
             )
     return a, min(n, a + length)
@@ -215,12 +217,12 @@ def reference_pose(
     """
     refs = list(ref_channels)
     if len(refs) < 3:
-        raise UsageError(f"--refs: {len(refs)} reference channels given, at least 3 needed")
+        raise UsageError(f"ref_channels: {len(refs)} reference channels given, at least 3 needed")
     if len(set(refs)) != len(refs):
-        raise UsageError(f"--refs: channels repeat ({', '.join(str(c + 1) for c in refs)})")
+        raise UsageError(f"ref_channels: channels repeat ({', '.join(str(c + 1) for c in refs)})")
     for c in refs:
         if not 0 <= c < frames.n_channels:
-            raise UsageError(f"--refs: channel {c + 1} out of range 1..{frames.n_channels}")
+            raise UsageError(f"ref_channels: channel {c + 1} out of range 1..{frames.n_channels}")
     if len(frames) == 0:
         raise CalibrationError("the reference recording has no frames")
     a, b = _segment(len(frames), rate_hz, start_s, duration_s)
@@ -387,12 +389,12 @@ def head_correct(
     refs = list(ref_channels)
     if len(refs) != len(reference_pose.positions):
         raise UsageError(
-            f"--refs: {len(refs)} channels, but the reference pose has "
+            f"ref_channels: {len(refs)} channels, but the reference pose has "
             f"{len(reference_pose.positions)} references"
         )
     for c in refs:
         if not 0 <= c < frames.n_channels:
-            raise UsageError(f"--refs: channel {c + 1} out of range 1..{frames.n_channels}")
+            raise UsageError(f"ref_channels: channel {c + 1} out of range 1..{frames.n_channels}")
     src = frames.positions[:, refs] if fit_positions is None else np.asarray(fit_positions)
     if src.shape != (len(frames), len(refs), 3):
         raise UsageError(
@@ -488,15 +490,24 @@ def correct_recording(
     Returns
     -------
     Recording
-        A new recording (audio shared). ``metadata["frame"]`` is ``"head"``,
-        ``"occlusal"`` or ``"normpos"``; ``metadata["calibration"]`` records the
-        pose, the occlusal transform, the filters and the count of invalid frames.
+        A new recording (audio shared) with the same layout (names, roles).
+        ``info.frame`` is head, occlusal or NormPos; ``info.calibration`` records
+        the pose, the occlusal transform, the filters, the count of invalid
+        frames, ``corrected_fraction`` (share of frames corrected, 0..1) and
+        ``head_invalid_cause`` (why frames were not correctable, or None); the
+        provenance gains a ``head_correct`` step with the parameters.
 
     Raises
     ------
     CalibrationError
-        Not a single frame could be corrected.
+        The recording is already head-corrected, or not a single frame could be
+        corrected (the message gives the cause).
     """
+    if recording.info.frame.head_corrected:
+        raise CalibrationError(
+            f"recording: already in the {recording.info.frame.value} frame; "
+            "head correction needs device-frame data"
+        )
     fs = filters or FilterSettings()
     rate = recording.rate_hz
     refs = list(ref_channels)
@@ -515,12 +526,15 @@ def correct_recording(
         rotate_angles=rotate_angles,
     )
     invalid = (out.flags & np.uint16(FrameFlag.HEAD_INVALID)) != 0
+    cause = (
+        invalid_cause(fit_pos, invalid, refs, reference_pose, max_residual_mm)
+        if invalid.any()
+        else None
+    )
     if len(out) and invalid.all():
-        n_ok = int(np.isfinite(fit_pos).all(axis=2).sum(axis=1).max(initial=0))
         raise CalibrationError(
-            f"no frame could be head-corrected (at most {n_ok} of {len(refs)} references tracked "
-            f"together, or their fit residual always exceeded {max_residual_mm} mm): "
-            "check --refs and the reference recording"
+            f"no frame could be head-corrected: {cause}; "
+            "check ref_channels and the reference recording"
         )
     others = [c for c in range(frames.n_channels) if c not in refs]
     filled = _lowpass_channels(out.positions, others, rate, fs.articulator_cutoff_hz, fs)
@@ -528,17 +542,87 @@ def correct_recording(
     # Gap filling must not resurrect frames the head correction refused.
     out.positions[invalid] = np.nan
     out.flags[(filled | ref_filled) & ~invalid] |= np.uint16(FrameFlag.INTERPOLATED)
-    frame_name = "head" if occlusal is None else occlusal.mode
-    meta = dict(recording.metadata)
-    meta["frame"] = frame_name
-    meta["calibration"] = {
-        "frame": frame_name,
+    frame = CoordinateFrame.HEAD if occlusal is None else CoordinateFrame.parse(occlusal.mode)
+    calibration = {
+        "frame": frame.value,
         "ref_channels": [c + 1 for c in refs],
         "reference_pose": reference_pose.to_dict(),
         "occlusal": None if occlusal is None else occlusal.to_dict(),
         "filters": fs.to_dict(),
         "max_residual_mm": max_residual_mm,
         "head_invalid_frames": int(invalid.sum()),
+        "corrected_fraction": float(1.0 - invalid.mean()) if len(invalid) else 1.0,
+        "head_invalid_cause": cause,
         "interpolated_frames": int(((filled | ref_filled) & ~invalid).sum()),
     }
-    return dataclasses.replace(recording, frames=out, metadata=meta)
+    step = {
+        "ref_channels": calibration["ref_channels"],
+        "reference": reference_pose.source,
+        "frame": frame.value,
+        "filters": calibration["filters"],
+        "max_residual_mm": max_residual_mm,
+        "rotate_angles": rotate_angles,
+    }
+    info = recording.info.replace(frame=frame, calibration=calibration)
+    # The frame and the record live in info; stale copies in the verbatim metadata would contradict it.
+    meta = {k: v for k, v in recording.metadata.items() if k not in ("frame", "calibration")}
+    return dataclasses.replace(
+        recording, frames=out, metadata=meta, info=info.with_step("head_correct", step)
+    )
+
+
+#: Frames re-fitted to explain why frames were not correctable (bounded, so a
+#: failing hour-long file costs no more than a short one).
+_CAUSE_SAMPLE = 20000
+
+
+def invalid_cause(
+    fit_positions: np.ndarray,
+    invalid: np.ndarray,
+    ref_channels: Sequence[int],
+    reference_pose: ReferencePose,
+    max_residual_mm: float | None,
+) -> str:
+    """Why the ``invalid`` frames could not be head-corrected, in one phrase.
+
+    Parameters
+    ----------
+    fit_positions : (n, k, 3) float
+        The reference positions the fit saw, mm, device frame (NaN: untracked).
+    invalid : (n,) bool
+        Frames that were not corrected.
+    ref_channels : sequence of int
+        0-based channels of the ``k`` references (named 1-based in the text).
+    reference_pose : ReferencePose
+    max_residual_mm : float or None
+        The residual limit the fit used.
+
+    Returns
+    -------
+    str
+        E.g. ``"reference Ch12 untracked in 99.9% of frames"`` or ``"references
+        Ch11, Ch12, Ch13 are not rigid: median fit residual 14 mm >
+        max_residual_mm 1.5 mm"``.
+    """
+    names = _channel_names(ref_channels)
+    bad = np.flatnonzero(invalid)
+    tracked = np.isfinite(fit_positions[bad]).all(axis=2)  # (m, k)
+    short = tracked.sum(axis=1) < 3
+    if short.mean() >= 0.5:
+        n = len(invalid)
+        lost = 100.0 * (n - np.isfinite(fit_positions).all(axis=2).sum(axis=0)) / n
+        worst = [f"{names[i]} untracked in {lost[i]:.1f}%" for i in np.argsort(-lost) if lost[i] > 0]
+        return f"fewer than 3 references tracked: {', '.join(worst[:3])} of frames"
+    full = bad[~short]
+    sample = full[:: max(1, len(full) // _CAUSE_SAMPLE)]
+    fit = fit_rigid(fit_positions[sample], reference_pose.positions, max_residual_mm=None)
+    resid = fit.residual_mm[np.isfinite(fit.residual_mm)]
+    if max_residual_mm is not None and len(resid) and np.median(resid) > max_residual_mm:
+        return (
+            f"references {', '.join(names)} are not rigid with the reference pose: median fit "
+            f"residual {np.median(resid):.3g} mm > max_residual_mm {max_residual_mm:g} mm"
+        )
+    return (
+        f"the tracked references ({', '.join(names)}) are collinear or their rotation is "
+        "not unique in those frames"
+    )

@@ -29,40 +29,23 @@ Origins (``mode``):
 
 from __future__ import annotations
 
-import json
-import os
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 from scipy.stats import median_abs_deviation
 
-from ..errors import CalibrationError, FormatError, UsageError
+from ..errors import CalibrationError, UsageError
 from .rigid import RigidTransform, check_spread
 
 __all__ = [
     "OcclusalFrame",
     "occlusal_frame",
     "robust_point",
-    "read_json",
     "MODES",
 ]
 
 MODES = ("occlusal", "normpos")
-
-
-def read_json(path: str | os.PathLike[str], what: str) -> Any:
-    """The parsed JSON of a calibration file; :class:`FormatError` names the file."""
-    p = Path(path)
-    try:
-        return json.loads(p.read_text("utf-8"))
-    except OSError as e:
-        raise FormatError(f"cannot read {what}: {e.strerror}", p) from None
-    except json.JSONDecodeError as e:
-        raise FormatError(f"invalid JSON: {e.msg}", p, e.pos) from None
-    except UnicodeDecodeError as e:
-        raise FormatError(f"{what}: not UTF-8 text", p, e.start) from None
 
 
 @dataclass(eq=False)
@@ -125,7 +108,7 @@ def occlusal_frame(
     OcclusalFrame
     """
     if mode not in MODES:
-        raise UsageError(f"--mode: {mode!r} is not one of {', '.join(MODES)}")
+        raise UsageError(f"mode: {mode!r} is not one of {', '.join(MODES)}")
     f, lft, rgt = (np.asarray(p, np.float64) for p in (front, left, right))
     check_spread(np.stack([f, lft, rgt]), "biteplate", names=("front", "left", "right"))
     lateral = lft - rgt
@@ -138,7 +121,7 @@ def occlusal_frame(
     rot = np.stack([x, y, z])  # rows: the new axes in reference-frame coordinates
     if mode == "normpos":
         if ui is None:
-            raise UsageError("--mode normpos: the upper-incisor reference (its channel) is needed")
+            raise UsageError("mode: 'normpos' puts the upper-incisor reference at the origin; give ui")
         origin = np.asarray(ui, np.float64)
     elif ui is not None:
         u = np.asarray(ui, np.float64)

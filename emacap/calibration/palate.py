@@ -12,19 +12,17 @@ stores it with every speaker.
 
 from __future__ import annotations
 
-import json
 import os
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 from scipy.ndimage import gaussian_filter1d
 
 from ..errors import CalibrationError, FormatError, UsageError
+from ..formats.sidecar import read_json, write_json
 from ..model import FrameBlock
 from .headcorr import ReferencePose, head_correct
-from .occlusal import read_json
 from .rigid import RigidTransform
 
 __all__ = ["PalateTrace", "midsagittal_contour", "trace_palate"]
@@ -69,13 +67,13 @@ class PalateTrace:
         except (KeyError, TypeError, ValueError, AttributeError) as e:
             raise FormatError(f"not a palate trace ({type(e).__name__}: {e})", source) from None
 
-    def save(self, path: str | os.PathLike[str]) -> None:
-        """Write as JSON."""
-        Path(path).write_text(json.dumps(self.to_dict()) + "\n", "utf-8")
+    def save(self, path: str | os.PathLike[str], *, overwrite: bool = True) -> None:
+        """Write as JSON, atomically (:func:`emacap.formats.sidecar.write_json`)."""
+        write_json(path, self.to_dict(), overwrite=overwrite)
 
     @classmethod
     def load(cls, path: str | os.PathLike[str]) -> PalateTrace:
-        return cls.from_dict(read_json(path, "palate trace"), str(path))
+        return cls.from_dict(read_json(path), str(path))
 
 
 def midsagittal_contour(
@@ -174,7 +172,7 @@ def trace_palate(
     PalateTrace
     """
     if not 0 <= channel < frames.n_channels:
-        raise UsageError(f"--channel: {channel + 1} out of range 1..{frames.n_channels}")
+        raise UsageError(f"channel: {channel + 1} out of range 1..{frames.n_channels}")
     corrected = head_correct(
         frames, ref_channels, reference_pose, output_transform=occlusal, rotate_angles=False
     )

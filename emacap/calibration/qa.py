@@ -15,12 +15,15 @@ head-corrected, and answers the operator's questions in a few lines:
   dorsum, the upper lip above the lower lip and the left blade sensor left of
   the right one.
 
-The head frame for the anatomy checks is the occlusal frame when the recording
-is already head-corrected into it, otherwise a per-frame frame built from the
-``UI``, ``LMA`` and ``RMA`` references (origin at UI, y from the right to the
-left mastoid, x from the mastoid midpoint towards UI). That frame is tilted
-from the occlusal plane by roughly 10–20°, which is harmless for these
-centimetre-scale orderings.
+The frame for the anatomy checks is the one the data is in
+(``recording.info.frame``): occlusal and NormPos data are judged on their own
+axes (so a biteplate given in the wrong order, which turns the data upside
+down, fails "UL above LL"; the references are checked too: UI anterior of
+both mastoids, LMA left of RMA). Device- and head-frame data get a per-frame
+frame built from the ``UI``, ``LMA`` and ``RMA`` references (origin at UI, y
+from the right to the left mastoid, x from the mastoid midpoint towards UI).
+That frame is tilted from the occlusal plane by roughly 10–20°, which is
+harmless for these centimetre-scale orderings.
 """
 
 from __future__ import annotations
@@ -34,6 +37,7 @@ import numpy as np
 from ..errors import CalibrationError, UsageError
 from ..kinematics import span_frames, speed
 from ..model import ChannelRole, FrameBlock, Recording, SensorLayout
+from ..recording_info import CoordinateFrame
 from .rigid import check_spread
 
 __all__ = [
@@ -53,8 +57,13 @@ ANATOMY_RULES: tuple[tuple[str, str, int, str], ...] = (
     ("TB", "TD", 0, "anterior of"),
     ("UL", "LL", 2, "above"),
     ("BL", "BR", 1, "left of"),
+    ("UI", "LMA", 0, "anterior of"),
+    ("UI", "RMA", 0, "anterior of"),
+    ("LMA", "RMA", 1, "left of"),
 )
-_HEAD_FRAMES = ("occlusal", "normpos")  # anatomical axes; "head" keeps device axes
+#: The references a frame is rebuilt from when the data has no anatomical axes;
+#: rules between them hold in that frame by construction, so they are not checked there.
+_FRAME_REFS = frozenset({"UI", "LMA", "RMA"})
 
 
 @dataclass(frozen=True)
@@ -321,14 +330,24 @@ def _reference_geometry(frames: FrameBlock, layout: SensorLayout, refs: list[int
     return None
 
 
-def _head_frame_positions(rec: Recording, named: dict[str, int]) -> tuple[np.ndarray | None, str]:
-    """(n, ch, 3) positions in an anatomical frame, or None, and the frame's name."""
-    frame = str(rec.metadata.get("frame", ""))
+def _head_frame_positions(
+    rec: Recording, named: dict[str, int]
+) -> tuple[np.ndarray | None, str, bool]:
+    """(n, ch, 3) positions in an anatomical frame (or None), the frame's name, and
+    whether that frame was rebuilt from the UI/LMA/RMA references.
+
+    The frame is the one the data says it is in (``rec.info.frame``): occlusal
+    and NormPos data already have anatomical axes and are judged as they are,
+    so data corrected with a wrong biteplate shows up upside down or mirrored.
+    Device and head frames keep the device's axes; only for them is a frame
+    rebuilt from the references.
+    """
+    frame = rec.info.frame
     pos = rec.frames.positions
-    if frame in _HEAD_FRAMES:
-        return pos, frame
-    if not {"UI", "LMA", "RMA"} <= named.keys():
-        return None, "none (no UI/LMA/RMA references in the layout)"
+    if frame in (CoordinateFrame.OCCLUSAL, CoordinateFrame.NORMPOS):
+        return pos, frame.value, False
+    if not _FRAME_REFS <= named.keys():
+        return None, f"none ({frame.value} frame, no UI/LMA/RMA references in the layout)", False
     ui = pos[:, named["UI"]].astype(np.float64)
     lm = pos[:, named["LMA"]].astype(np.float64)
     rm = pos[:, named["RMA"]].astype(np.float64)
@@ -342,15 +361,16 @@ def _head_frame_positions(rec: Recording, named: dict[str, int]) -> tuple[np.nda
         x /= np.linalg.norm(x, axis=1, keepdims=True)
     z = np.cross(x, y)
     axes = np.stack([x, y, z], axis=1)  # (n, 3, 3): rows are the head axes
-    return np.einsum("nab,ncb->nca", axes, pos - ui[:, None]), "reference (UI/LMA/RMA)"
+    head = np.einsum("nab,ncb->nca", axes, pos - ui[:, None])
+    return head, f"reference (UI/LMA/RMA, rebuilt from the {frame.value} frame)", True
 
 
 def _anatomy(
-    head: np.ndarray, named: dict[str, int], st: QaSettings
+    head: np.ndarray, named: dict[str, int], st: QaSettings, rebuilt: bool
 ) -> tuple[list[AnatomyCheck], list[tuple[str, str]]]:
     checks, issues = [], []
     for s, o, axis, rel in ANATOMY_RULES:
-        if s not in named or o not in named:
+        if s not in named or o not in named or (rebuilt and {s, o} <= _FRAME_REFS):
             continue
         diff = head[:, named[s], axis] - head[:, named[o], axis]
         diff = diff[np.isfinite(diff)]
@@ -387,8 +407,8 @@ def qa_report(
     Parameters
     ----------
     recording : Recording
-        The trial; positions in the device frame, or head-corrected (then
-        ``metadata["calibration"]["frame"]`` names the frame).
+        The trial, in the frame ``recording.info.frame`` names: device, head,
+        occlusal or NormPos. The anatomy checks trust that frame.
     ref_channels : sequence of int, optional
         0-based reference channels; default: the layout's reference channels.
     settings : QaSettings, optional
@@ -401,21 +421,17 @@ def qa_report(
     """
     st = settings or QaSettings()
     layout, frames, rate = recording.layout, recording.frames, recording.rate_hz
-    if layout.n_channels != frames.n_channels:
-        raise UsageError(
-            f"--layout: {layout.n_channels} channels, the recording has {frames.n_channels}"
-        )
     if not rate or rate <= 0:
         raise UsageError(f"recording rate {rate!r} Hz: cannot compute speeds")
     refs = list(layout.references if ref_channels is None else ref_channels)
     for c in refs:
         if not 0 <= c < frames.n_channels:
-            raise UsageError(f"--refs: channel {c + 1} out of range 1..{frames.n_channels}")
+            raise UsageError(f"ref_channels: channel {c + 1} out of range 1..{frames.n_channels}")
     if ref_channels is not None:
         if len(set(refs)) != len(refs):
-            raise UsageError(f"--refs: channels repeat ({', '.join(str(c + 1) for c in refs)})")
+            raise UsageError(f"ref_channels: channels repeat ({', '.join(str(c + 1) for c in refs)})")
         if len(refs) < 3:
-            raise UsageError(f"--refs: {len(refs)} reference channels given, at least 3 needed")
+            raise UsageError(f"ref_channels: {len(refs)} reference channels given, at least 3 needed")
     chans = [i for i, c in enumerate(layout) if c.role is not ChannelRole.UNUSED or i in refs]
     sensors = _sensor_qa(frames, layout, chans, rate, st)
     issues: list[tuple[str, str]] = []
@@ -455,10 +471,10 @@ def qa_report(
     if geometry is not None:
         issues.append(("fail", geometry))
     named = {c.name.upper(): i for i, c in enumerate(layout)}
-    head, head_name = _head_frame_positions(recording, named)
+    head, head_name, rebuilt = _head_frame_positions(recording, named)
     anatomy: list[AnatomyCheck] = []
     if head is not None:
-        anatomy, an_issues = _anatomy(head, named, st)
+        anatomy, an_issues = _anatomy(head, named, st, rebuilt)
         issues += an_issues
     head_valid = None
     if refs:

@@ -10,20 +10,27 @@ to every trial (``correct``).
 
 from __future__ import annotations
 
-import json
 import os
 from collections.abc import Sequence
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from ..errors import FormatError, UsageError
+from ..formats.sidecar import read_json, write_json
 from ..model import FrameBlock, Recording
 from .filters import FilterSettings
 from .headcorr import ReferencePose, correct_recording, head_correct, reference_pose
-from .occlusal import OcclusalFrame, occlusal_frame, read_json, robust_point
+from .occlusal import OcclusalFrame, occlusal_frame, robust_point
 
-__all__ = ["SessionCalibration", "calibrate_session", "occlusal_from_biteplate"]
+__all__ = [
+    "SessionCalibration",
+    "calibrate_session",
+    "occlusal_from_biteplate",
+    "check_biteplate_order",
+    "UI_HEIGHT_MARGIN_MM",
+]
 
 
 def occlusal_from_biteplate(
@@ -33,6 +40,7 @@ def occlusal_from_biteplate(
     reference_pose: ReferencePose,
     *,
     ui_channel: int | None = None,
+    incisor_channel: int | None = None,
     mode: str = "occlusal",
 ) -> OcclusalFrame:
     """Occlusal frame from a biteplate recording.
@@ -50,6 +58,10 @@ def occlusal_from_biteplate(
     ui_channel : int, optional
         0-based channel of the upper-incisor reference (one of ``ref_channels``);
         sets the origin (see the module docstring).
+    incisor_channel : int, optional
+        0-based channel of the upper-incisor reference (one of ``ref_channels``)
+        for :func:`check_biteplate_order`, which refuses a biteplate given in the
+        wrong order. Default: ``ui_channel``; with neither, the order is not checked.
     mode : {"occlusal", "normpos"}
 
     Returns
@@ -59,29 +71,97 @@ def occlusal_from_biteplate(
     """
     bp = list(bp_channels)
     if len(bp) != 3:
-        raise UsageError(f"--bp: {len(bp)} channels given; need front,left,right")
+        raise UsageError(f"bp_channels: {len(bp)} channels given; need front, left, right")
     if len(set(bp)) != 3:
-        raise UsageError(f"--bp: channels repeat ({', '.join(str(c + 1) for c in bp)})")
+        raise UsageError(f"bp_channels: channels repeat ({', '.join(str(c + 1) for c in bp)})")
     for c in bp:
         if not 0 <= c < frames.n_channels:
             raise UsageError(
-                f"--bp: channel {c + 1} out of range 1..{frames.n_channels} of the biteplate recording"
+                f"bp_channels: channel {c + 1} out of range 1..{frames.n_channels} "
+                "of the biteplate recording"
             )
-    ui_index = None
-    if ui_channel is not None:
-        if ui_channel not in ref_channels:
-            raise UsageError(
-                f"--origin: channel {ui_channel + 1} is not one of the --refs channels"
-            )
-        ui_index = list(ref_channels).index(ui_channel)
+    refs = list(ref_channels)
+    incisor = ui_channel if incisor_channel is None else incisor_channel
+    for name, given in (("ui_channel", ui_channel), ("incisor_channel", incisor)):
+        if given is not None and given not in refs:
+            raise UsageError(f"{name}: channel {given + 1} is not one of ref_channels")
     corrected = head_correct(frames, ref_channels, reference_pose, rotate_angles=False)
     names = ("front", "left", "right")
     pts = [
         robust_point(corrected.positions[:, c], f"biteplate {names[i]} sensor (channel {c + 1})")
         for i, c in enumerate(bp)
     ]
-    ui = None if ui_index is None else reference_pose.positions[ui_index]
+    if incisor is not None:
+        check_biteplate_order(pts, reference_pose.positions[refs.index(incisor)], bp, incisor)
+    ui = None if ui_channel is None else reference_pose.positions[refs.index(ui_channel)]
     return occlusal_frame(pts[0], pts[1], pts[2], ui=ui, mode=mode)
+
+
+#: The upper-incisor reference sits on the gum above the incisors, about 8–12 mm
+#: above the biteplane; within this margin of the plane its side is not judged.
+UI_HEIGHT_MARGIN_MM = 2.0
+
+
+def _height_above(front: np.ndarray, left: np.ndarray, right: np.ndarray, p: np.ndarray) -> float:
+    """Signed distance of ``p`` from the plane of a biteplate, along its up normal, mm."""
+    z = np.cross(front - 0.5 * (left + right), left - right)
+    return float((p - front) @ z / np.linalg.norm(z))
+
+
+def check_biteplate_order(
+    points: Sequence[np.ndarray], ui: np.ndarray, bp_channels: Sequence[int], ui_channel: int
+) -> None:
+    """Refuse biteplate points given in the wrong order (front, left, right).
+
+    Two facts of anatomy fix the order whatever the device's axes: the front
+    sensor is the one nearest the upper-incisor reference, and that reference
+    (on the gum above the incisors) lies above the biteplane. Swapping left and
+    right turns the plane's normal, and so the whole occlusal frame, upside
+    down; the incisor then appears below the plane.
+
+    Parameters
+    ----------
+    points : 3 (3,) float arrays
+        The biteplate points as given (front, left, right), mm, reference frame.
+    ui : (3,) float
+        The upper-incisor reference, mm, same frame.
+    bp_channels : 3 int
+        0-based channels of ``points`` (named 1-based in the message).
+    ui_channel : int
+        0-based channel of the incisor reference.
+
+    Raises
+    ------
+    UsageError
+        Naming the likely swap and the order that fits, e.g. "bp_channels:
+        biteplate sensors 15 and 16 look swapped: ...".
+    """
+    p = [np.asarray(x, np.float64) for x in points]
+    u = np.asarray(ui, np.float64)
+    front = int(np.argmin([np.linalg.norm(x - u) for x in p]))
+    a, b = (i for i in range(3) if i != front)
+    height = _height_above(p[front], p[a], p[b], u)
+    if abs(height) < UI_HEIGHT_MARGIN_MM:
+        return  # the incisor is too close to the plane to tell up from down
+    order = (front, a, b) if height > 0 else (front, b, a)
+    if order == (0, 1, 2):
+        return
+    ch = [int(c) + 1 for c in bp_channels]
+    wrong = sorted(ch[i] for i in range(3) if order[i] != i)
+    given_h = _height_above(p[0], p[1], p[2], u)
+    what = (
+        f"biteplate sensors {wrong[0]} and {wrong[1]} look swapped"
+        if len(wrong) == 2
+        else "the biteplate sensors are out of order"
+    )
+    side = "below" if given_h < 0 else "above"
+    raise UsageError(
+        f"bp_channels: {what}: in the order given ({', '.join(map(str, ch))}) the "
+        f"upper-incisor reference {ui_channel + 1} lies {abs(given_h):.1f} mm {side} the "
+        f"biteplane{' (it sits above it, on the gum)' if side == 'below' else ''} and "
+        f"sensor {ch[front]} is the one nearest it (the front); the order front, left, "
+        f"right that fits is {', '.join(str(ch[i]) for i in order)}"
+    )
 
 
 @dataclass(eq=False)
@@ -142,14 +222,14 @@ class SessionCalibration:
             msg = f"not a calibration record ({type(e).__name__}: {e})"
             raise FormatError(msg, source) from None
 
-    def save(self, path: str | os.PathLike[str]) -> None:
-        """Write as JSON."""
-        Path(path).write_text(json.dumps(self.to_dict(), indent=2) + "\n", "utf-8")
+    def save(self, path: str | os.PathLike[str], *, overwrite: bool = True) -> None:
+        """Write as JSON, atomically (:func:`emacap.formats.sidecar.write_json`)."""
+        write_json(path, self.to_dict(), overwrite=overwrite)
 
     @classmethod
     def load(cls, path: str | os.PathLike[str]) -> SessionCalibration:
         """Read :meth:`save` output, or the ``OUT.calibration.json`` of ``emacap headcorrect``."""
-        return cls.from_dict(read_json(path, "calibration"), str(path))
+        return cls.from_dict(read_json(path), str(path))
 
 
 def calibrate_session(
@@ -170,7 +250,8 @@ def calibrate_session(
     reference : Recording
         Biteplate or rest recording for the reference pose (device frame).
     ref_channels : sequence of int
-        0-based reference channels; the first is the upper incisor.
+        0-based reference channels; the first is the upper incisor, which the
+        biteplate order is checked against (:func:`check_biteplate_order`).
     biteplate : Recording, optional
         Biteplate recording for the occlusal frame (may be ``reference`` itself).
     bp_channels : sequence of 3 int, optional
@@ -182,11 +263,14 @@ def calibrate_session(
         Reference segment (:func:`~.headcorr.reference_pose`).
     """
     if (biteplate is None) != (bp_channels is None):
-        raise UsageError("--biteplate and --bp go together: give both or neither")
+        raise UsageError("biteplate and bp_channels go together: give both or neither")
     if origin not in ("ui", "front"):
-        raise UsageError(f"--origin: {origin!r} is not one of ui, front")
+        raise UsageError(f"origin: {origin!r} is not one of ui, front")
     if mode == "normpos" and origin == "front":
-        raise UsageError("--origin front: NormPos mode always puts the upper incisor at the origin")
+        raise UsageError(
+            "origin: 'front' does not go with mode 'normpos', which always puts the upper "
+            "incisor at the origin"
+        )
     refs = list(ref_channels)
     pose = reference_pose(
         reference.frames,
@@ -200,6 +284,12 @@ def calibrate_session(
     if biteplate is not None and bp_channels is not None:
         ui = refs[0] if origin == "ui" else None
         occ = occlusal_from_biteplate(
-            biteplate.frames, bp_channels, refs, pose, ui_channel=ui, mode=mode
+            biteplate.frames,
+            bp_channels,
+            refs,
+            pose,
+            ui_channel=ui,
+            incisor_channel=refs[0],
+            mode=mode,
         )
     return SessionCalibration(pose, tuple(refs), occ)
