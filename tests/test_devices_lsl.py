@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 
 from emacap.devices import open_device
-from emacap.devices.lsl import CONVENTION, channel_labels, sensor_names_from_xml
 from emacap.errors import DeviceError, DeviceTimeoutError, UsageError
 from emacap.model import FrameBlock, FrameFlag
+from emacap.protocols.lsl import CONVENTION, channel_labels, sensor_names_from_xml
 
 pylsl = pytest.importorskip("pylsl")
 

@@ -1,17 +1,9 @@
 """An EMA stream from a Lab Streaming Layer outlet: ``lsl://stream-name``.
 
-The stream convention (``docs/devices.md``; :mod:`emacap.simulators.lsl_outlet`
-publishes it):
-
-* type ``EMA``, channel format float32, nominal rate = the frame rate (Hz);
-* ``sensors × 7`` channels, sensor-major like one ``.pos`` sample: for each
-  sensor ``x y z`` (mm), ``phi theta`` (degrees), ``rms``, ``extra``;
-* channel labels ``{sensor}_{field}`` (``TT_x``, ``TT_phi`` …) in
-  ``desc/channels/channel/label``, with ``unit`` and ``type`` beside them;
-* ``desc/emacap``: ``convention`` = ``EMA-LSL-1``, ``fields``, and
-  ``sensors/sensor`` = the sensor names in order;
-* a sample's LSL timestamp is the sampling instant on the outlet's
-  ``local_clock()``.
+The stream follows the convention of :mod:`emacap.protocols.lsl` (type ``EMA``,
+``sensors × 7`` float32 channels in ``.pos`` order, ``desc/emacap`` with the
+sensor names; ``docs/devices.md``), which :mod:`emacap.simulators.lsl_outlet`
+publishes.
 
 The inlet accepts any float32 stream whose channel count is a multiple of 7
 (other types with a warning). Sensor names come from ``desc/emacap/sensors``,
@@ -36,10 +28,7 @@ URL forms and options (keyword arguments win over the query):
 from __future__ import annotations
 
 import logging
-import os
 import time
-import xml.etree.ElementTree as ET
-from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
@@ -47,122 +36,19 @@ import numpy as np
 from ..errors import (
     DeviceDisconnectedError,
     DeviceError,
-    DeviceNotAvailableError,
     DeviceTimeoutError,
     UsageError,
 )
-from ..model import POS_FIELDS, FrameBlock
+from ..model import FrameBlock
+from ..protocols.lsl import CONVENTION, STREAM_TYPE, require_pylsl, sensor_names_from_xml
 from .base import Device
 from .url import parse_device_url
 
-__all__ = [
-    "LslDevice",
-    "STREAM_TYPE",
-    "CONVENTION",
-    "channel_labels",
-    "make_stream_info",
-    "sensor_names_from_xml",
-    "require_pylsl",
-]
+__all__ = ["LslDevice"]
 
 log = logging.getLogger(__name__)
 
-STREAM_TYPE = "EMA"
-CONVENTION = "EMA-LSL-1"
-_UNITS = {"x": "millimeters", "y": "millimeters", "z": "millimeters",
-          "phi": "degrees", "theta": "degrees", "rms": "", "extra": ""}
-_TYPES = {"x": "Position", "y": "Position", "z": "Position",
-          "phi": "Orientation", "theta": "Orientation", "rms": "RMS", "extra": "Extra"}
 _PULL_MAX = 4096  # samples per pull: 16 s at 250 Hz
-
-
-def require_pylsl() -> Any:
-    """pylsl, or DeviceNotAvailableError if it or its bundled liblsl cannot load."""
-    try:
-        import pylsl
-    except (ImportError, RuntimeError, OSError) as e:
-        raise DeviceNotAvailableError(f"lsl:// needs pylsl with liblsl: {e}") from None
-    _quiet_default_config(pylsl)
-    return pylsl
-
-
-#: where liblsl looks for its configuration, besides $LSLAPICFG
-_LSL_CONFIGS = ("lsl_api.cfg", "~/lsl_api/lsl_api.cfg", "/etc/lsl_api/lsl_api.cfg")
-
-
-def _quiet_default_config(pylsl: Any) -> None:
-    """Without any liblsl configuration, log only warnings and errors.
-
-    liblsl's default configuration prints an INFO line to stderr when it loads,
-    which would turn the CLI's one-line error messages into two lines. A user's
-    own configuration file (or ``$LSLAPICFG``) is left alone. This only takes
-    effect before liblsl's first use in the process.
-    """
-    if os.environ.get("LSLAPICFG") or any(os.path.exists(os.path.expanduser(p))
-                                          for p in _LSL_CONFIGS):
-        return
-    setter = getattr(pylsl, "set_config_content", None)
-    if setter is not None:
-        try:
-            setter("[log]\nlevel = -1\n")
-        except Exception:  # noqa: BLE001 - an older liblsl without it: keep its default
-            pass
-
-
-def channel_labels(sensor_names: Sequence[str]) -> list[str]:
-    """``{sensor}_{field}`` for every sensor and ``.pos`` field, in stream order."""
-    return [f"{s}_{f}" for s in sensor_names for f in POS_FIELDS]
-
-
-def make_stream_info(
-    name: str,
-    sensor_names: Sequence[str],
-    rate_hz: float,
-    source_id: str = "",
-    model: str = "emacap",
-) -> Any:
-    """A ``pylsl.StreamInfo`` following the convention (see the module docstring)."""
-    pylsl = require_pylsl()
-    if not sensor_names:
-        raise UsageError("LSL stream: needs at least one sensor name")
-    info = pylsl.StreamInfo(name, STREAM_TYPE, 7 * len(sensor_names), float(rate_hz),
-                            pylsl.cf_float32, source_id or name)
-    desc = info.desc()
-    chans = desc.append_child("channels")
-    for s in sensor_names:
-        for f in POS_FIELDS:
-            ch = chans.append_child("channel")
-            ch.append_child_value("label", f"{s}_{f}")
-            ch.append_child_value("unit", _UNITS[f])
-            ch.append_child_value("type", _TYPES[f])
-            ch.append_child_value("sensor", s)
-    acq = desc.append_child("acquisition")
-    acq.append_child_value("manufacturer", "emacap")
-    acq.append_child_value("model", model)
-    em = desc.append_child("emacap")
-    em.append_child_value("convention", CONVENTION)
-    em.append_child_value("fields", " ".join(POS_FIELDS))
-    sens = em.append_child("sensors")
-    for s in sensor_names:
-        sens.append_child_value("sensor", s)
-    return info
-
-
-def sensor_names_from_xml(xml_text: str, n_sensors: int) -> list[str]:
-    """Sensor names of a stream's info XML, by the rules in the module docstring."""
-    try:
-        root = ET.fromstring(xml_text)
-    except ET.ParseError:
-        root = ET.Element("info")
-    names = [(e.text or "").strip() for e in root.iterfind("desc/emacap/sensors/sensor")]
-    if len(names) == n_sensors and all(names):
-        return names
-    labels = [(e.text or "").strip() for e in root.iterfind("desc/channels/channel/label")]
-    if len(labels) == 7 * n_sensors:
-        stems = [lab.rsplit("_", 1)[0] for lab in labels[::7]]
-        if all(stems) and len(set(stems)) == n_sensors:
-            return stems
-    return [f"Ch{i + 1}" for i in range(n_sensors)]
 
 
 class LslDevice(Device):

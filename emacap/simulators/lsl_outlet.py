@@ -1,7 +1,7 @@
 """Publish EMA frames as a Lab Streaming Layer stream (the ``EMA-LSL-1`` convention).
 
 :class:`EmaOutlet` pushes :class:`~emacap.model.FrameBlock` s to an LSL outlet
-that follows the convention of :mod:`emacap.devices.lsl` (type ``EMA``,
+that follows the convention of :mod:`emacap.protocols.lsl` (type ``EMA``,
 ``sensors × 7`` float32 channels in ``.pos`` order, labels and sensor names in
 the description). Acquisition uses it as a live tap; :class:`OutletPublisher`
 plays a frame source (the simulator, a replay) into it at the frame rate.
@@ -20,9 +20,9 @@ from typing import Any
 
 import numpy as np
 
-from ..devices.lsl import make_stream_info, require_pylsl
 from ..errors import UsageError
 from ..model import FrameBlock
+from ..protocols.lsl import make_stream_info, require_pylsl
 
 __all__ = ["EmaOutlet", "OutletPublisher"]
 
