@@ -44,13 +44,16 @@ def test_capture_over_tcp_with_drops_fills_lost_frames_with_nan(tmp_path, capsys
     summary = json.loads(capsys.readouterr().out)
     st = summary["stats"]
     assert st["reconnects"] >= 1 and st["frames_lost"] > 0
-    assert summary["filled_nan"] == st["frames_lost"]
-    assert summary["samples"] == st["frames"] + st["frames_lost"]
+    # 1.5 s of device time; the block that crossed it was cut, so the device may have
+    # delivered (and lost) a few frames more than the file holds
+    assert summary["samples"] == 375
+    assert 0 < summary["filled_nan"] <= st["frames_lost"]
+    assert summary["samples"] <= st["frames"] + st["frames_lost"]
     data = np.asarray(read_pos(out).frames().to_pos_array())
     ref = EmaSimulator(config).next_frames(summary["first_seq"] + len(data)).to_pos_array()
     ref = ref[summary["first_seq"] :]
     hole = np.isnan(data[:, :, :6]).all(axis=(1, 2))  # GapFiller: NaN x..rms, extra 0
-    assert hole.sum() == st["frames_lost"]
+    assert hole.sum() == summary["filled_nan"]
     # Every sample is the device frame with that index, or a NaN stand-in for a lost one.
     assert np.array_equal(data[~hole], ref[~hole], equal_nan=True)
 
@@ -216,7 +219,7 @@ def test_capture_of_a_wave_tsv_replay_puts_a_nan_frame_at_the_lost_meas_id(tmp_p
     summary = json.loads(capsys.readouterr().out)
     src = read_wave_tsv(tsv).frames
     first = int(src.seq[0])
-    assert summary["first_seq"] == first and summary["filled_nan"] == 1
+    assert summary["first_seq"] == first
     data = np.asarray(read_pos(out).frames().to_pos_array())
     assert len(data) == src.seq[-1] - first + 1
     lost = 106 - first  # MeasId 105 -> 107

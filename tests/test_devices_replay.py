@@ -13,7 +13,7 @@ from emacap.devices.replay import ReplayDevice, Replayer, replay_path
 from emacap.errors import FormatError, UsageError
 from emacap.formats.pos import write_pos
 from emacap.formats.wav import write_wav
-from emacap.model import FrameBlock, Recording, SensorLayout
+from emacap.model import FrameBlock, FrameFlag, Recording, SensorLayout
 
 
 @pytest.fixture
@@ -78,12 +78,25 @@ def test_mview_replay_keeps_audio(data_dir):
     assert frames == 262
 
 
-def test_gaps_in_the_file_stay_gaps_and_pauses(data_dir):
-    with open_device(f"replay://{data_dir}/ndi_wave/Example3.tsv", speed=50) as dev:
+def test_a_lost_meas_id_is_replayed_as_a_nan_frame_at_its_seq(data_dir):
+    from emacap.formats.wave_tsv import read_wave_tsv
+
+    tsv = data_dir / "ndi_wave" / "Example3.tsv"
+    # the oracle: the MeasId column as written, not the reader
+    meas = [int(float(line.split("\t")[1])) for line in tsv.read_text().splitlines()[1:] if line]
+    assert set(range(meas[0], meas[-1] + 1)) - set(meas) == {106}  # 105 → 107
+    with open_device(f"replay://{tsv}", speed=50) as dev:
         fb = FrameBlock.concat(list(dev))
-    assert dev.stats.gaps == 1 and dev.stats.frames_lost == 1
-    # MeasId 105 → 107: the missing frame is a 2-frame pause on the replay clock
-    assert np.diff(fb.host_time_ns)[-1] == 2 * np.diff(fb.host_time_ns)[0]
+    np.testing.assert_array_equal(fb.seq, np.arange(meas[0], meas[-1] + 1))
+    lost = 106 - meas[0]
+    assert np.isnan(fb.positions[lost]).all() and np.isnan(fb.rms[lost]).all()
+    assert fb.flags[lost + 1] & FrameFlag.GAP_BEFORE and not fb.flags[lost] & FrameFlag.GAP_BEFORE
+    # the lost frame is due at its own time, so nothing after it is early
+    assert len(set(np.diff(fb.host_time_ns).tolist())) == 1
+    src = read_wave_tsv(tsv).frames
+    kept = np.isin(fb.seq, meas)
+    by_seq = {int(s): i for i, s in enumerate(src.seq)}
+    np.testing.assert_array_equal(fb.positions[kept], src.positions[[by_seq[s] for s in meas]])
 
 
 def test_read_times_out_before_a_frame_is_due():

@@ -22,11 +22,12 @@ audio, on the schedule they were recorded at (after python-can's
 seconds after :meth:`Replayer.start`, audio sample ``k`` at
 ``k / audio_rate_hz / speed``. Frames keep the file's ``seq`` and
 ``device_time_ns``; ``host_time_ns`` is the moment the frame became due, on
-``time.monotonic_ns()``. Frames the file lost (a seq hole, e.g. an NDI Wave
-MeasId 105 → 107) are not invented here: they stay a hole and a pause, as a
-live device delivers them, so :class:`~emacap.devices.base.DeviceStats` counts
-them, and a consumer that stores frames fills them with
-:class:`emacap.gaps.GapFiller` (``emacap capture`` does).
+``time.monotonic_ns()``. A frame the file lost (a seq hole, e.g. an NDI Wave
+MeasId 105 → 107) is played as a stored trial holds it: a NaN frame at its own
+seq, due at its own time, with ``GAP_BEFORE`` on the frame after it
+(:func:`emacap.gaps.fill_gaps`, whether or not the file's reader filled it
+already). So every replayed file looks the same as a ``.pos`` whose lost
+frames are NaN rows, and no frame after a hole is early.
 
 Nothing here imports the simulator engine, so opening ``replay://`` is cheap.
 """
@@ -42,6 +43,7 @@ from typing import Any, Union
 import numpy as np
 
 from ..errors import FormatError, UsageError
+from ..gaps import fill_gaps
 from ..model import AudioBlock, FrameBlock, Recording
 from .base import Device
 from .url import parse_device_url
@@ -107,7 +109,10 @@ class Replayer:
         self.speed = float(speed)
         self.rate_hz = float(recording.rate_hz)
         self.block_frames = block_frames or max(1, round(self.rate_hz / 100))
-        fr = recording.frames
+        # A file's lost frames are played as what a stored trial holds for them: NaN
+        # frames at their seq (GAP_BEFORE after), whether the reader filled them or not.
+        self.frames = fill_gaps(recording.frames)
+        fr = self.frames
         self._due_s = (fr.seq - fr.seq[0]) / self.rate_hz if len(fr) else np.zeros(0)
         self._frame = 0
         audio = recording.audio
@@ -123,7 +128,7 @@ class Replayer:
 
     @property
     def frames_done(self) -> bool:
-        return self._frame >= len(self.recording.frames)
+        return self._frame >= len(self.frames)
 
     @property
     def audio_done(self) -> bool:
@@ -169,7 +174,7 @@ class Replayer:
     def read_frames(self, timeout: float | None = None) -> FrameBlock | None:
         """The frames now due, or None after ``timeout`` s (or when all are played)."""
         self.start()
-        n = len(self.recording.frames)
+        n = len(self.frames)
         if self._frame >= n or not self._wait_for(float(self._due_s[self._frame]), timeout):
             return None
         if self.as_fast_as_possible:
@@ -178,7 +183,7 @@ class Replayer:
             limit = self._frame + max(self.block_frames, round(_MAX_BLOCK_S * self.rate_hz))
             end = int(np.searchsorted(self._due_s, self._elapsed_s(), side="right"))
             end = min(max(end, self._frame + 1), limit, n)
-        block = self.recording.frames[self._frame:end].copy()
+        block = self.frames[self._frame:end].copy()
         block.host_time_ns = self._host_ns(self._due_s[self._frame:end])
         self._frame = end
         return block
