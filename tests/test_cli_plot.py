@@ -56,7 +56,7 @@ def test_plot_sync(session: Path, tmp_path: Path, capsys: pytest.CaptureFixture[
     out = tmp_path / "s.png"
     pos, wav = session / "0001.pos", session / "0001.wav"
     argv = ["plot", "sync", "--pos", str(pos), "--wav", str(wav), "-o", str(out), "--dpi", "50"]
-    rc, _, err = _run(capsys, argv + ["--sync-channel", "1"])
+    rc, _, err = _run(capsys, argv + ["--sync-channel", "2"])
     assert rc == 0, err
     _assert_png(out, 640, 400)
 
@@ -98,9 +98,14 @@ def test_plot_without_kind_prints_help(capsys: pytest.CaptureFixture[str]) -> No
             "--start-offset",
         ),
         (
-            ["sync", "--pos", "{pos}", "--wav", "{wav}", "--sync-channel", "0"],
+            ["sync", "--pos", "{pos}", "--wav", "{wav}", "--sync-channel", "1"],
             1,
             "0001.wav: cannot",
+        ),
+        (
+            ["sync", "--pos", "{pos}", "--wav", "{wav}", "--sync-channel", "0"],
+            2,
+            "--sync-channel 0: the audio has 2 channel(s), numbered 1..2",
         ),
         (["qa", "{pos}", "--refs", "11,12,99"], 2, "--refs: channel 99 out of range"),
         (["qa", "{missing}"], 1, "cannot read"),

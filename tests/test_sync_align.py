@@ -148,10 +148,11 @@ def test_clipped_sync_channel_is_flagged():
     assert "sync-channel-clipped" in r.quality.flags and r.quality.method == "host-time"
 
 
-def test_wrong_sync_channel_names_the_option():
+def test_wrong_sync_channel_names_the_parameter():
     tr = make_trial(2.0)
-    with pytest.raises(UsageError, match=r"--sync-channel 2: .*2 channel.*0\.\.1"):
+    with pytest.raises(UsageError, match=r"^sync_channel=2: .*2 channel.*0\.\.1") as e:
         run(tr, sync_channel=2)
+    assert "--" not in str(e.value)
 
 
 def test_one_pulse_gives_offset_with_host_drift():
@@ -294,12 +295,82 @@ def test_synchronize_recording_uses_attached_audio():
         synchronize_recording(bare)
 
 
+def test_synchronize_recording_takes_every_option_of_synchronize():
+    import inspect
+
+    whole = inspect.signature(synchronize).parameters
+    rec_level = inspect.signature(synchronize_recording).parameters
+    by_recording = {"frames", "audio", "frame_rate_hz", "audio_rate_hz"}
+    assert set(rec_level) - {"rec"} == set(whole) - by_recording
+    for name in set(whole) - by_recording - {"sync_channel"}:
+        assert rec_level[name].default == whole[name].default, name
+        assert rec_level[name].kind is inspect.Parameter.KEYWORD_ONLY
+
+
+def test_synchronize_recording_passes_the_options_through():
+    from emacap.recording_info import RecordingInfo
+
+    # audio starts 2.6 s before the EMA: only coarse tells which pulse is which
+    tr = make_trial(12.0, offset_s=2.6)
+    rec = Recording(SensorLayout.generic(2), tr.frames, RATE, tr.audio, AUDIO_RATE)
+    with pytest.raises(SyncError, match="give coarse"):
+        synchronize_recording(rec)
+    coarse = ClockModel.nominal(RATE, AUDIO_RATE, 0, 2.5 * AUDIO_RATE)
+    r = synchronize_recording(rec, coarse=coarse, pulse_width_s=0.002)
+    assert np.abs(err_samples(tr, r.model)).max() < 0.1
+    # the recording's own sync channel, unless the call names one
+    swapped = Recording(
+        SensorLayout.generic(2), tr.frames, RATE, tr.audio[:, ::-1].copy(), AUDIO_RATE,
+        info=RecordingInfo(sync_channel=0),
+    )  # fmt: skip
+    assert synchronize_recording(swapped, coarse=coarse).quality.method == "pulses"
+    with pytest.raises(SyncError, match="sync_channel=1"):
+        synchronize_recording(swapped, coarse=coarse, sync_channel=1)
+    # host time: the stamps and the latency bound reach synchronize
+    live = make_trial(4.0, host_jitter_s=0.0005)
+    assert live.blocks is not None
+    from emacap.sync import HostStamps
+
+    stamps = HostStamps.from_audio_blocks(live.blocks)
+    rec = Recording(SensorLayout.generic(2), live.frames, RATE, live.audio, AUDIO_RATE)
+    wide, narrow = (
+        synchronize_recording(
+            rec, sync_channel=None, audio_stamps=stamps, latency_uncertainty_s=lat
+        ).quality
+        for lat in (1e-2, 1e-5)
+    )
+    assert wide.method == narrow.method == "host-time"
+    assert wide.expected_rms_us > 9000 > narrow.expected_rms_us
+
+
+def test_a_sync_result_is_stored_in_the_recordings_info():
+    tr = make_trial(5.0)
+    rec = Recording(SensorLayout.generic(2), tr.frames, RATE, tr.audio, AUDIO_RATE)
+    assert SyncResult.from_recording(rec) is None
+    r = synchronize_recording(rec)
+    synced = r.attach_to(rec)
+    assert rec.info.sync is None and "sync" not in synced.metadata
+    assert synced.info.sync == json.loads(json.dumps(r.to_dict()))
+    back = SyncResult.from_recording(synced)
+    assert back is not None and back.model == r.model and back.quality.flags == r.quality.flags
+    # a record that survives JSON (a session's sidecar) reads back the same
+    from emacap.recording_info import RecordingInfo
+
+    info = RecordingInfo.from_dict(json.loads(json.dumps(synced.info.to_dict())))
+    again = SyncResult.from_recording(Recording(rec.layout, rec.frames, RATE, info=info))
+    assert again is not None and again.model == r.model
+    broken = Recording(rec.layout, rec.frames, RATE, info=RecordingInfo(sync={"model": {}}))
+    with pytest.raises(FormatError):
+        SyncResult.from_recording(broken)
+
+
 def test_too_few_frames_and_bad_period():
     tr = make_trial(2.0)
     with pytest.raises(SyncError, match="at least 2 frames"):
         synchronize(tr.frames[0:1], tr.audio, frame_rate_hz=RATE)
-    with pytest.raises(UsageError, match="--pulse-period"):
+    with pytest.raises(UsageError, match="^pulse_period=0: ") as e:
         run(tr, pulse_period=0)
+    assert "--" not in str(e.value)
     frames = FrameBlock.from_pos_array(np.zeros((10, 1, 7), np.float32), RATE)
     frames.seq[5] = 3
     with pytest.raises(SyncError, match="strictly increasing"):
@@ -315,8 +386,9 @@ def test_speech_on_the_sync_channel_is_not_taken_for_pulses():
     for start in rng.integers(0, n - len(t), 300):  # 30 ms bursts of a 200 Hz "voice"
         x[start : start + len(t)] += 0.5 * np.sin(2 * np.pi * 200 * t)
     tr.audio[:, 1] = x
-    with pytest.raises(SyncError, match="do not line up.*--sync-channel"):
+    with pytest.raises(SyncError, match="do not line up.*is sync_channel=1 the sync") as e:
         run(tr)
+    assert "pulse_period=250" in str(e.value) and "--" not in str(e.value)
     assert tr.blocks is not None
     pos = 0
     for b in tr.blocks:

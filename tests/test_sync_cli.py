@@ -58,7 +58,11 @@ def test_start_offset_resolves_a_late_start(trial_files, capsys):
     assert not any("--start-offset" in n for n in d["quality"]["notes"])
     # without it the edges lie 0.4 periods off every pulse frame: the error names the option
     assert main(["sync", "check", "--pos", pos, "--wav", wav]) == 1
-    assert "or give --start-offset" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert "or give --start-offset" in err
+    # the library's parameters, as the options that set them (the channel from 1)
+    assert "is --sync-channel 2 the sync channel, is --pulse-period 250 right" in err
+    assert "sync_channel" not in err and "coarse" not in err and "pulse_period" not in err
 
 
 def test_the_start_together_assumption_is_stated(trial_files, capsys):
@@ -96,9 +100,24 @@ def test_silent_channel_is_a_one_line_error(trial_files, capsys):
 
 def test_speech_channel_is_not_mistaken_for_pulses(trial_files, capsys):
     _tr, pos, wav = trial_files()
-    # channel 0 holds silence here; it must not produce a model
-    assert main(["sync", "check", "--pos", pos, "--wav", wav, "--sync-channel", "0"]) == 1
-    assert "silent" in capsys.readouterr().err
+    # the first channel holds silence here; it must not produce a model
+    assert main(["sync", "check", "--pos", pos, "--wav", wav, "--sync-channel", "1"]) == 1
+    err = capsys.readouterr().err
+    assert "--sync-channel 1: sync channel is silent" in err and "sync_channel" not in err
+
+
+def test_sync_channel_is_numbered_from_one(trial_files, capsys):
+    _tr, pos, wav = trial_files()
+    files = ["sync", "check", "--pos", pos, "--wav", wav, "--json"]
+    assert main(files) == 0
+    default = json.loads(capsys.readouterr().out)
+    assert main([*files, "--sync-channel", "2"]) == 0
+    assert json.loads(capsys.readouterr().out) == default
+    assert default["quality"]["method"] == "pulses"
+    assert main([*files, "--sync-channel", "0"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("emacap sync: error: --sync-channel 0: the audio has 2 channel(s)")
+    assert "1..2" in err and len(err.strip().splitlines()) == 1
 
 
 def test_sync_without_action_prints_help(capsys):

@@ -78,7 +78,7 @@ def test_polyphase_removes_what_the_grid_cannot_carry():
 
 def test_bad_arguments():
     seq = np.arange(10)
-    with pytest.raises(UsageError, match="--method"):
+    with pytest.raises(UsageError, match="^method='cubic': "):
         resample_frames(np.zeros(10), seq, MODEL, np.zeros(3), method="cubic")
     with pytest.raises(UsageError, match="strictly increasing"):
         resample_frames(np.zeros(10), seq[::-1], MODEL, np.zeros(3))

@@ -144,12 +144,10 @@ def _trial(args: argparse.Namespace) -> Figure:
 
 
 def _sync(args: argparse.Namespace) -> Figure:
-    from ..sync import sync_channel_samples
     from ..viewer.plots import sync_figure
 
     _warn_if_truncated(args.wav)
-    result, samples, _ = fit_pair(args)
-    signal = sync_channel_samples(samples, args.sync_channel)
+    result, signal, _ = fit_pair(args)
     title = f"{Path(args.pos).name} ↔ {Path(args.wav).name}"
     return sync_figure(result, signal, title=title)
 

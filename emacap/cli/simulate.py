@@ -286,7 +286,7 @@ def write_session(
         "generator": f"emacap {__version__} simulate",
         "layout": config.layout.to_dict(),
         "config": {k: v for k, v in config.to_dict().items() if k != "layout"},
-        # 0-based, like `emacap sync check --sync-channel` and Recording.metadata
+        # 0-based, like RecordingInfo.sync_channel (`sync check --sync-channel` counts from 1)
         "sync_channel": 1,
         "trials": entries,
     }

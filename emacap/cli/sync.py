@@ -1,8 +1,8 @@
 """``emacap sync check``: fit and report the EMA ↔ audio clock model of a trial.
 
 Reads a ``.pos`` file and its ``.wav``, finds the device's sync pulses on the
-chosen audio channel (0-based ``--sync-channel``, default 1 = the second
-channel), matches them to the frames with ``seq % P == 0`` (``P`` =
+chosen audio channel (``--sync-channel``, numbered from 1 like every channel
+option; default 2, the second channel), matches them to the frames with ``seq % P == 0`` (``P`` =
 ``--pulse-period``, default the frame rate) and prints the fitted model and its
 QA flags. A ``.pos`` file has no host timestamps, so the coarse alignment
 assumes audio and EMA started within half a pulse period of each other unless
@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import re
 from typing import Any
 
 import numpy as np
@@ -48,9 +49,9 @@ def add_pair_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--sync-channel",
         type=int,
-        default=1,
+        default=2,
         metavar="N",
-        help="0-based audio channel carrying the sync pulses (default 1: the second channel)",
+        help="audio channel carrying the sync pulses, numbered from 1 (default 2: the second)",
     )
     parser.add_argument(
         "--pulse-period",
@@ -72,8 +73,9 @@ def add_pair_options(parser: argparse.ArgumentParser) -> None:
 def fit_pair(args: argparse.Namespace) -> tuple[Any, np.ndarray, float]:
     """Read the pair named by :func:`add_pair_options` and fit its clock model.
 
-    Returns the :class:`~emacap.sync.SyncResult`, the audio ``(n, channels)``
-    float32 and its rate in Hz.
+    Returns the :class:`~emacap.sync.SyncResult` (its notes in option terms, see
+    :func:`in_option_terms`), the sync channel's samples ``(n,)`` float32 and the
+    audio rate in Hz.
     """
     from ..errors import SyncError, UsageError
     from ..formats import read_pos, read_wav
@@ -81,8 +83,17 @@ def fit_pair(args: argparse.Namespace) -> tuple[Any, np.ndarray, float]:
 
     if args.start_offset is not None and not math.isfinite(args.start_offset):
         raise UsageError(f"--start-offset {args.start_offset}: must be a finite number of seconds")
+    if args.pulse_period is not None and args.pulse_period < 1:
+        raise UsageError(f"--pulse-period {args.pulse_period}: must be a positive number of frames")
     pos = read_pos(args.pos)
     samples, audio_rate = read_wav(args.wav)
+    n_ch = samples.shape[1]
+    if not 1 <= args.sync_channel <= n_ch:
+        raise UsageError(
+            f"--sync-channel {args.sync_channel}: the audio has {n_ch} channel(s), "
+            f"numbered 1..{n_ch}"
+        )
+    channel = args.sync_channel - 1
     frames = pos.frames()
     coarse = None
     if args.start_offset is not None:
@@ -95,14 +106,31 @@ def fit_pair(args: argparse.Namespace) -> tuple[Any, np.ndarray, float]:
             samples,
             frame_rate_hz=pos.rate_hz,
             audio_rate_hz=audio_rate,
-            sync_channel=args.sync_channel,
+            sync_channel=channel,
             pulse_period=args.pulse_period,
             coarse=coarse,
         )
     except SyncError as e:
         # the message says what is wrong; the operator also needs to know with which pair
-        raise SyncError(f"{args.pos} + {args.wav}: {e}") from None
-    return result, samples, audio_rate
+        raise SyncError(f"{args.pos} + {args.wav}: {in_option_terms(str(e))}") from None
+    result.quality.notes[:] = [in_option_terms(n) for n in result.quality.notes]
+    return result, samples[:, channel], audio_rate
+
+
+#: The parameters of :func:`~emacap.sync.synchronize` that sync notes name, and
+#: the options that set them; ``sync_channel`` is 0-based, ``--sync-channel`` from 1.
+_OPTION_OF = {
+    re.compile(r"\bsync_channel=(\d+)"): lambda m: f"--sync-channel {int(m[1]) + 1}",
+    re.compile(r"\bpulse_period=(\d+)"): lambda m: f"--pulse-period {m[1]}",
+    re.compile(r"\bcoarse \(an approximate ClockModel\)"): lambda m: "--start-offset",
+}
+
+
+def in_option_terms(text: str) -> str:
+    """A library sync message with its parameters named as the options that set them."""
+    for pattern, option in _OPTION_OF.items():
+        text = pattern.sub(option, text)
+    return text
 
 
 def run(args: argparse.Namespace) -> int:

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 from collections import deque
 from collections.abc import Sequence
+from typing import Literal
 
 import numpy as np
 
@@ -57,7 +58,7 @@ def sync_channel_samples(audio: np.ndarray, sync_channel: int) -> np.ndarray:
     Raises
     ------
     UsageError
-        The index does not name a channel; the message names ``--sync-channel``.
+        The index does not name a channel; the message names ``sync_channel``.
     """
     a = np.asarray(audio)
     if a.ndim == 1:
@@ -65,7 +66,7 @@ def sync_channel_samples(audio: np.ndarray, sync_channel: int) -> np.ndarray:
     n_ch = a.shape[1]
     if not 0 <= sync_channel < n_ch:
         raise UsageError(
-            f"--sync-channel {sync_channel}: the audio has {n_ch} channel(s), "
+            f"sync_channel={sync_channel}: the audio has {n_ch} channel(s), "
             f"so the 0-based index must be 0..{n_ch - 1}"
         )
     return a[:, sync_channel]
@@ -146,7 +147,7 @@ def synchronize(
             audio_stamps = HostStamps.from_audio_blocks(blocks)
     period = int(pulse_period) if pulse_period is not None else int(round(frame_rate_hz))
     if period < 1:
-        raise UsageError(f"--pulse-period {pulse_period}: must be a positive number of frames")
+        raise UsageError(f"pulse_period={pulse_period}: must be a positive number of frames")
     return _Synchronizer(
         frames,
         samples,
@@ -161,6 +162,9 @@ def synchronize(
         latency_uncertainty_s=latency_uncertainty_s,
     ).run()
 
+
+#: What a note asks for when which pulse is which rests on audio and EMA starting together.
+_GIVE_COARSE = "coarse (an approximate ClockModel)"
 
 #: seq range ``(lo, hi)``, half-open: the key of every per-range record.
 _Range = tuple[int, int]
@@ -284,11 +288,11 @@ class _Synchronizer:
                 )
             except SyncChannelError as e:
                 self.channel_problem = f"sync-channel-{e.kind}"
-                self.notes.append(f"channel {self.sync_channel}: {e}")
+                self.notes.append(f"sync_channel={self.sync_channel}: {e}")
             else:
                 if not len(self.edges):
                     self.notes.append(
-                        f"channel {self.sync_channel}: no measurable pulse edge in "
+                        f"sync_channel={self.sync_channel}: no measurable pulse edge in "
                         f"{len(sig) / self.audio_rate_hz:.3g} s of audio"
                     )
         self.flagged = self.seq[(self.frames.flags & FrameFlag.SYNC) != 0]
@@ -488,7 +492,7 @@ class _Synchronizer:
             self.notes.append(
                 f"which pulse is which assumes audio sample 0 is within "
                 f"{self.period / self.frame_rate_hz / 2:g} s of frame {lo} (no host time); "
-                "if the audio started earlier or later, give --start-offset"
+                f"if the audio started earlier or later, give {_GIVE_COARSE}"
             )
         # a range without any edge has nothing to judge (its missing pulses still count)
         edgeless = m is not None and not len(m.seq) + m.n_unmatched + m.n_duplicate
@@ -498,9 +502,10 @@ class _Synchronizer:
             and not plausible(m, self.nominal_ratio, self.audio_rate_hz)
         ):
             self.notes.append(
-                f"seq {lo}..{hi}: the edges on channel {self.sync_channel} do not line up with "
-                "the pulse frames (is --sync-channel the sync channel, is --pulse-period right"
-                + ("? or give --start-offset)" if start_guess else "?)")
+                f"seq {lo}..{hi}: the edges on sync_channel={self.sync_channel} do not line up "
+                f"with the pulse frames (is sync_channel={self.sync_channel} the sync channel, "
+                f"is pulse_period={self.period} right"
+                + (f"? or give {_GIVE_COARSE})" if start_guess else "?)")
             )
             return None
         return m
@@ -611,11 +616,34 @@ class _Synchronizer:
 
 
 def synchronize_recording(
-    rec: Recording, *, sync_channel: int | None = 1, pulse_period: int | None = None
+    rec: Recording,
+    *,
+    sync_channel: int | None | Literal["info"] = "info",
+    pulse_period: int | None = None,
+    pulse_width_s: float = 0.001,
+    audio_stamps: HostStamps | None = None,
+    split_flags: int = DEFAULT_SPLIT,
+    coarse: ClockModel | None = None,
+    latency_uncertainty_s: float | None = None,
 ) -> SyncResult:
-    """:func:`synchronize` a :class:`~emacap.model.Recording` with attached audio."""
+    """:func:`synchronize` a :class:`~emacap.model.Recording` with attached audio.
+
+    Every option is :func:`synchronize`'s, except that ``sync_channel`` defaults
+    to ``"info"``: the recording's own ``info.sync_channel`` (0-based), else 1
+    (the second channel). Store the result on a copy of the recording with
+    :meth:`SyncResult.attach_to`.
+
+    Raises
+    ------
+    SyncError
+        No audio is attached, or :func:`synchronize` finds no map.
+    UsageError
+        As :func:`synchronize`.
+    """
     if rec.audio is None or rec.audio_rate_hz is None:
         raise SyncError(f"{rec.source or 'recording'}: no audio attached")
+    if sync_channel == "info":
+        sync_channel = 1 if rec.info.sync_channel is None else rec.info.sync_channel
     return synchronize(
         rec.frames,
         rec.audio,
@@ -623,4 +651,9 @@ def synchronize_recording(
         audio_rate_hz=rec.audio_rate_hz,
         sync_channel=sync_channel,
         pulse_period=pulse_period,
+        pulse_width_s=pulse_width_s,
+        audio_stamps=audio_stamps,
+        split_flags=split_flags,
+        coarse=coarse,
+        latency_uncertainty_s=latency_uncertainty_s,
     )

@@ -262,7 +262,7 @@ class ClockModel:
 
     # --- serialization --------------------------------------------------
     def to_dict(self) -> dict[str, Any]:
-        """Plain JSON-able values, for trial metadata (``Recording.metadata["sync"]``)."""
+        """Plain JSON-able values, for the sync record (``RecordingInfo.sync``)."""
         return {
             "version": _MODEL_VERSION,
             "frame_rate_hz": float(self.frame_rate_hz),

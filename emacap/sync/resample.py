@@ -166,7 +166,7 @@ def resample_frames(
     sq = np.asarray(seq, dtype=np.int64)
     p = np.asarray(positions, dtype=np.float64)
     if method not in METHODS:
-        raise UsageError(f"--method {method!r}: choose one of {', '.join(METHODS)}")
+        raise UsageError(f"method={method!r}: choose one of {', '.join(METHODS)}")
     if v.ndim < 1 or len(v) != len(sq):
         raise UsageError(f"resample: {len(sq)} seqs but values of shape {v.shape}")
     if len(sq) < 2:

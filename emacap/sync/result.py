@@ -2,11 +2,12 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
 from ..errors import FormatError
+from ..model import Recording
 from .clock import ClockModel
 from .pulses import EdgeSet
 from .quality import SyncQuality
@@ -49,7 +50,7 @@ class SyncResult:
         ``None`` when the sync channel was missing or unusable.
     pulses : MatchedPulses or None
         The edges the pulse segments were fitted to (``None`` when read back
-        from metadata, which does not store them).
+        from a stored record, which does not hold them).
     """
 
     model: ClockModel
@@ -58,8 +59,28 @@ class SyncResult:
     pulses: MatchedPulses | None = None
 
     def to_dict(self) -> dict:
-        """``{"model": ..., "quality": ...}``, for ``Recording.metadata["sync"]``."""
+        """``{"model": ..., "quality": ...}``, the record ``RecordingInfo.sync`` holds."""
         return {"model": self.model.to_dict(), "quality": self.quality.to_dict()}
+
+    def attach_to(self, rec: Recording) -> Recording:
+        """A copy of ``rec`` whose ``info.sync`` is this result's record.
+
+        The copy shares ``rec``'s frames and audio; ``rec`` itself is unchanged.
+        """
+        return replace(rec, info=rec.info.replace(sync=self.to_dict()))
+
+    @classmethod
+    def from_recording(cls, rec: Recording) -> SyncResult | None:
+        """The result stored in ``rec.info.sync`` (without edges), or ``None``.
+
+        Raises
+        ------
+        FormatError
+            The stored record is malformed; the message names ``rec.source``.
+        """
+        if rec.info.sync is None:
+            return None
+        return cls.from_dict(dict(rec.info.sync), rec.source or "<recording info.sync>")
 
     @classmethod
     def from_dict(cls, d: dict, source: str = "<sync metadata>") -> SyncResult:
