@@ -412,10 +412,11 @@ def test_bad_urls():
 def test_wave_tsv_export(data_dir):
     rec = read_wave_tsv(data_dir / WAVE / "Example3.tsv")
     fb = rec.frames
-    assert len(fb) == 100 and rec.rate_hz == 100 and rec.layout.n_channels == 15
+    assert len(fb) == 101 and rec.rate_hz == 100 and rec.layout.n_channels == 15
     assert rec.layout.names[:3] == ["S1", "S3", "S4"]
     assert fb.seq[0] == 7 and fb.device_time_ns[0] == 19_300_000
-    assert list(fb.gaps()) == [99]  # MeasId jumps 105 → 107 in the last row
+    # MeasId jumps 105 → 107 in the last row: the reader puts a NaN frame at 106
+    assert list(fb.gaps()) == [] and np.isnan(fb.positions[99]).all() and fb.flags[100] == 4
     np.testing.assert_allclose(fb.positions[0, 0], [45.170494, 68.635109, -169.453570], rtol=1e-6)
     meta = rec.metadata["ndi_wave"]
     np.testing.assert_allclose(meta["quaternions"][0, 0], [0.343153, -0.824749, -0.230190, 0.386067],
@@ -479,13 +480,14 @@ def test_wave_tsv_round_trip(tmp_path_factory, n, ch, seed):
     write_wave_tsv(path, rec)
     back = read_wave_tsv(path)
     assert back.layout.names == [f"S{i + 1}" for i in range(ch)]
-    np.testing.assert_array_equal(back.frames.seq, seq)
-    np.testing.assert_array_equal(back.frames.device_time_ns, seq * 10_000_000)
-    np.testing.assert_allclose(back.frames.positions, pos, atol=1e-4)
+    at = seq - seq[0]  # the reader fills skipped MeasIds with NaN frames
+    np.testing.assert_array_equal(back.frames.seq, np.arange(seq[0], seq[-1] + 1))
+    np.testing.assert_array_equal(back.frames.device_time_ns[at], seq * 10_000_000)
+    np.testing.assert_allclose(back.frames.positions[at], pos, atol=1e-4)
     tracked = ~np.isnan(pos[:, :, 0])
-    np.testing.assert_allclose(back.metadata["ndi_wave"]["quaternions"][tracked], q[tracked],
+    np.testing.assert_allclose(back.metadata["ndi_wave"]["quaternions"][at][tracked], q[tracked],
                                atol=1e-6)
-    assert np.isnan(back.metadata["ndi_wave"]["quaternions"][~tracked]).all()
+    assert np.isnan(back.metadata["ndi_wave"]["quaternions"][at][~tracked]).all()
     if n > 1:
         assert back.rate_hz == 100
 

@@ -11,7 +11,8 @@ import scipy.io
 from emacap.errors import FormatError
 from emacap.formats import read_recording, write_recording
 from emacap.formats.mview import read_mview, write_mview
-from emacap.model import ChannelRole
+from emacap.model import ChannelRole, SensorLayout
+from emacap.recording_info import CoordinateFrame, Interval, MetadataLossWarning
 
 MAT = Path(__file__).parent / "data" / "mview" / "F01_B01_S01_R01_N.mat"
 
@@ -22,11 +23,13 @@ def test_reads_real_recording() -> None:
     assert all(c.role is ChannelRole.ARTICULATOR for c in rec.layout)
     assert rec.rate_hz == 100.0 and len(rec.frames) == 262
     assert rec.audio is not None and rec.audio.shape == (114881, 1) and rec.audio_rate_hz == 44100
-    assert rec.metadata["sentence"] == "The birch canoe slid on the smooth planks."
-    assert rec.metadata["frame"] == "head"
-    words = [w["label"] for w in rec.metadata["words"]]
+    assert rec.info.text == "The birch canoe slid on the smooth planks."
+    assert rec.info.frame is CoordinateFrame.HEAD and rec.frame is CoordinateFrame.HEAD
+    assert rec.info.provenance.sources == (str(MAT),)
+    words = [w.label for w in rec.info.words]
     assert words == ["sp", "THE", "BIRCH", "CANOE", "SLID", "ON", "THE", "SMOOTH", "PLANKS", "sp"]
-    assert len(rec.metadata["phones"]) == 29
+    assert len(rec.info.phones) == 29
+    assert all(w.start_s <= w.end_s for w in rec.info.words)
     # Values exactly as stored: x y z → positions, angles 1-2 → angles, angle 3 → extra.
     raw = scipy.io.loadmat(MAT)["F01_B01_S01_R01_N"][0, 3]["SIGNAL"]  # TT
     np.testing.assert_array_equal(rec.frames.positions[:, 2], raw[:, :3])
@@ -45,9 +48,13 @@ def test_round_trip_keeps_everything_but_rms(tmp_path: Path) -> None:
     for f in ("positions", "angles", "extra"):
         np.testing.assert_array_equal(getattr(back.frames, f), getattr(rec.frames, f))
     np.testing.assert_array_equal(back.audio, rec.audio)
-    for key in ("sentence", "words", "phones", "labels", "mview_source"):
+    for key in ("labels", "mview_source"):
         assert back.metadata[key] == rec.metadata[key]
+    assert (back.info.text, back.info.words, back.info.phones, back.info.frame) == (
+        rec.info.text, rec.info.words, rec.info.phones, rec.info.frame
+    )
     assert back.metadata["mview_name"] == "copy"
+    assert back.info.provenance.sources == (str(tmp_path / "copy.mat"), str(MAT))
 
 
 def test_pos_to_mview_and_back(tmp_path: Path) -> None:
@@ -123,3 +130,43 @@ def test_corrupt_compressed_element_is_reported_at_its_tag(tmp_path: Path) -> No
         read_mview(p)
     assert ei.value.offset == 128
     assert read_mview(MAT).layout.n_channels == 8  # the sound file passes the check
+
+
+def test_mat_to_pos_to_mat_keeps_names_sentence_and_words(tmp_path: Path) -> None:
+    """Issue 8: .mat -> .pos -> .mat renamed TR...JAWL to Ch1...Ch8 and emptied SENTENCE, WORDS."""
+    import warnings
+
+    rec = read_recording(MAT)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", MetadataLossWarning)  # V003 holds all of it
+        write_recording(tmp_path / "t.pos", rec)
+        mid = read_recording(tmp_path / "t.pos")
+        write_recording(tmp_path / "back.mat", mid)
+    back = read_recording(tmp_path / "back.mat")
+    assert mid.layout == rec.layout and back.layout == rec.layout
+    assert back.info.text == "The birch canoe slid on the smooth planks."
+    assert back.info.words == rec.info.words and back.info.phones == rec.info.phones
+    assert back.info.frame is CoordinateFrame.HEAD
+    assert back.info.provenance.sources == (
+        str(tmp_path / "back.mat"), str(tmp_path / "t.pos"), str(MAT)
+    )
+    np.testing.assert_array_equal(back.frames.positions, rec.frames.positions)
+
+
+def test_description_survives_without_audio_and_in_another_frame(tmp_path: Path) -> None:
+    src = read_recording(Path(__file__).parent / "data" / "ag50x" / "artk_ag501.pos")
+    src.layout = SensorLayout.builtin("medina2022")
+    src.info = src.info.replace(
+        frame=CoordinateFrame.OCCLUSAL,
+        text="päpä",
+        words=(Interval(0.0, 0.02, "pä"),),
+        calibration={"refs": [11, 12, 13]},
+    ).with_step("head_correct", {"refs": [11, 12, 13]})
+    write_recording(tmp_path / "o.mat", src)
+    back = read_recording(tmp_path / "o.mat")
+    assert back.audio is None
+    assert back.layout == src.layout  # roles and descriptions, not mview's guesses
+    assert back.info.frame is CoordinateFrame.OCCLUSAL
+    assert back.info.text == "päpä" and back.info.words == src.info.words
+    assert back.info.calibration == {"refs": [11, 12, 13]}
+    assert [s.name for s in back.info.provenance.steps] == ["head_correct"]

@@ -116,8 +116,6 @@ def test_v003_extras_round_trip(tmp_path: Path) -> None:
         (None, "generic"),
         (",".join(SensorLayout.builtin("medina2022").names), "medina2022"),
         ("TT,TB,TD", "ChannelNames"),
-        ("TT,TB", "generic"),  # wrong count: ignored
-        ("TT,TT,TD", "generic"),  # repeated: ignored
     ],
 )
 def test_channel_names_header_names_the_layout(
@@ -135,6 +133,27 @@ def test_channel_names_header_names_the_layout(
         assert lay.names == ["TT", "TB", "TD"]
     given = SensorLayout.generic(n)
     assert read_pos(tmp_path / "a.pos").to_recording(given).layout is given  # a layout wins
+
+
+@pytest.mark.parametrize(
+    ("names", "match"), [("TT,TB", "names 2 channels, the file has 3"), ("TT,TT,TD", "distinct")]
+)
+def test_channel_names_that_do_not_fit_are_an_error_naming_file_and_offset(
+    tmp_path: Path, names: str, match: str
+) -> None:
+    """Issue 8: a layout that does not fit (wrong count, repeated names) was silently ignored."""
+    write_pos(tmp_path / "a.pos", np.zeros((2, 3, 7), np.float32), 250.0, version="V003",
+              extra_fields={"ChannelNames": names})  # fmt: skip
+    e = _error(tmp_path, (tmp_path / "a.pos").read_bytes())
+    assert match in e.message
+    blob = (tmp_path / "a.pos").read_bytes()
+    assert blob[e.offset :].startswith(names.encode())  # the offset of the value itself
+
+
+def test_given_layout_that_does_not_fit_names_the_parameter_and_file(tmp_path: Path) -> None:
+    write_pos(tmp_path / "a.pos", np.zeros((2, 3, 7), np.float32), 250.0)
+    with pytest.raises(UsageError, match=r"^layout: 'medina2022' has 16 channels, .*a\.pos has 3"):
+        read_pos(tmp_path / "a.pos", layout="medina2022")
 
 
 def test_fractional_rate_round_trips(tmp_path: Path) -> None:
@@ -223,6 +242,8 @@ GOLD = (AG50X / "artk_ag501.pos").read_bytes()
         (_v002(b"NumberOfChannels=2\nSamplingFrequencyHz=fast\n"), 63, "positive number"),
         (_v002(b"NumberOfChannels=2\nSamplingFrequencyHz=nan\n"), 63, "positive number"),
         (_v002(b"NumberOfChannels=2\nSamplingFrequencyHz=0\n"), 63, "positive number"),
+        (_v002(b"NumberOfChannels=2\nSamplingFrequencyHz=0.5\n"), 63, "outside 1-10000 Hz"),
+        (_v002(b"NumberOfChannels=2\nSamplingFrequencyHz=10001\n"), 63, "outside 1-10000 Hz"),
         (_v002(b"NumberOfChannels=2\n"), 24, "SamplingFrequencyHz"),
         (_v002(b"NumberOfChannels=2\nno equals sign\nSamplingFrequencyHz=1\n"), 43, "key=value"),
         (_v002(b"NumberOfChannels=2\nNumberOfChannels=3\nSamplingFrequencyHz=1\n"), 43, "repeated"),
@@ -270,8 +291,8 @@ _extra = st.dictionaries(
     max_size=6,
 )
 _rates = st.one_of(
-    st.integers(1, 100_000).map(float),
-    st.floats(0.001, 1e6, allow_nan=False, allow_infinity=False),
+    st.integers(1, 10_000).map(float),
+    st.floats(1.0, 10_000.0, allow_nan=False, allow_infinity=False),
 )
 
 

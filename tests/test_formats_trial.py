@@ -63,8 +63,8 @@ def test_session_layout_that_does_not_fit_is_named_not_blamed_on_option(
     with pytest.warns(UserWarning, match="session layout 'medina2022' has 16 channels"):
         rec = read_trial(tmp_path / "0001.pos")
     assert rec.layout.names[:2] == ["Ch1", "Ch2"]
-    with pytest.raises(UsageError, match="--layout"):
-        read_trial(tmp_path / "0001.pos", layout=medina_layout)
+    with pytest.raises(UsageError, match=r"^layout: 'medina2022' has 16 channels, .*0001\.pos has 13"):
+        read_trial(tmp_path / "0001.pos", layout=medina_layout)  # the parameter, not an option
 
 
 def test_list_trials_needs_a_folder(tmp_path: Path) -> None:
@@ -88,7 +88,7 @@ def test_detect_and_read_recording_dispatch(tmp_path: Path) -> None:
         read_recording(tmp_path)
     assert read_recording(DATA / "est" / "artk_esttrack.txt").rate_hz == 200.0
     wave = read_recording(DATA / "ndi_wave" / "Example3.tsv")  # by suffix: plain text
-    assert wave.rate_hz == 100.0 and len(wave.frames) == 100
+    assert wave.rate_hz == 100.0 and len(wave.frames) == 101  # 100 rows and the lost MeasId 106
     rec = read_recording(DATA / "ag50x" / "artk_ag501.pos", layout="medina2022")
     assert rec.layout.name == "medina2022"
 
@@ -105,7 +105,7 @@ def test_write_recording_pos_keeps_header_and_writes_wav(tmp_path: Path) -> None
     h = read_pos(tmp_path / "b.pos").header
     assert h.version == "V003" and h.fields["Subject"] == "F01"
     assert read_recording(tmp_path / "b.pos").audio_rate_hz == 16000.0
-    with pytest.raises(UsageError, match="OUT"):
+    with pytest.raises(UsageError, match="^path: "):
         write_recording(tmp_path / "b.xyz", rec)
-    with pytest.raises(UsageError, match="--version"):
+    with pytest.raises(UsageError, match="^version: "):
         write_recording(tmp_path / "b.mat", rec, version="V002")

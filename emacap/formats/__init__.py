@@ -1,8 +1,11 @@
-"""File formats: AG50x .pos/.amp, WAV, trials, mview .mat, EST tracks.
+"""File formats: AG50x .pos/.amp, WAV, trials, mview .mat, EST tracks, NDI Wave TSV.
 
 :func:`read_recording` and :func:`write_recording` pick the format from the
 file's magic bytes and extension; the per-format modules hold the details
-(``docs/formats.md``).
+(``docs/formats.md``). Every reader fills :attr:`Recording.info
+<emacap.model.Recording.info>`; every writer keeps as much of it as its format
+can hold and names the rest in one
+:class:`~emacap.recording_info.MetadataLossWarning`.
 """
 
 from __future__ import annotations
@@ -14,6 +17,7 @@ from typing import Union
 
 from ..errors import FormatError, UsageError
 from ..model import Recording
+from ._describe import DESCRIPTION_KEYS
 from .amp import AmpFile, read_amp, write_amp
 from .est import MAGIC as EST_MAGIC
 from .est import EstTrack, is_est, read_est, read_est_recording, recording_to_track, write_est
@@ -61,8 +65,16 @@ __all__ = [
 PathLike = Union[str, "os.PathLike[str]"]
 
 #: Extension → format of the files :func:`write_recording` writes.
-RECORDING_SUFFIXES = {".pos": "pos", ".mat": "mview", ".est": "est", ".txt": "est"}
+RECORDING_SUFFIXES = {
+    ".pos": "pos", ".mat": "mview", ".est": "est", ".txt": "est", ".tsv": "wave_tsv",
+}  # fmt: skip
 _MAT_MAGIC = b"MATLAB 5.0 MAT-file"
+#: What each format is, for "unknown format" messages.
+KNOWN_FORMATS = (
+    ".pos (AG500/AG501 positions)", ".amp (AG501 amplitudes)", ".wav (audio)",
+    ".mat (Haskins mview)", ".est/.txt (Edinburgh Speech Tools track)",
+    ".tsv (NDI Wave export)", "a session folder",
+)  # fmt: skip
 
 
 def detect_format(path: PathLike) -> str:
@@ -102,10 +114,10 @@ def detect_format(path: PathLike) -> str:
         raise FormatError(
             f"wrong magic {head[:16]!r} for {suffix} (expected {expected[suffix]!r})", p, 0
         )
+    what = f"a {suffix} file" if suffix else "a file without a suffix"
+    magic = " (no magic bytes of a known format)" if head else " (empty)"
     raise FormatError(
-        f"unknown file format (suffix {suffix or 'none'!r}; known: .pos .amp .wav .mat .est .txt .tsv)",
-        p,
-        0,
+        f"unknown file format: {what}{magic}; known: {', '.join(KNOWN_FORMATS)}", p, 0
     )
 
 
@@ -116,14 +128,30 @@ def read_recording(
 
     ``.pos`` (with its paired ``.wav``, see :func:`~emacap.formats.trial.read_trial`),
     mview ``.mat``, EST tracks and NDI Wave ``.tsv`` exports; a path without
-    suffix names a trial (``session/0003``). ``layout`` overrides the file's sensor names
-    (it must have the same channel count); ``lenient`` applies to ``.pos``.
+    suffix names a trial (``session/0003``).
+
+    Parameters
+    ----------
+    layout:
+        Overrides the file's sensor names and roles (a ``SensorLayout``, built-in
+        name or file); it must have the file's channel count.
+    lenient:
+        Read with a warning what a strict reader refuses: a partial last
+        ``.pos`` sample (dropped), positions no articulograph produces (kept).
+
+    Returns
+    -------
+    Recording
+        With ``info`` filled from the file (frame, provenance with this file
+        first among the sources, labels where the format has them).
 
     Raises
     ------
     FormatError
         Unknown format, ``.amp`` or ``.wav`` (no positions), folders, or a
-        malformed file.
+        malformed or implausible file.
+    UsageError
+        ``layout`` does not fit the file (naming ``layout`` and the file).
     """
     p = Path(path)
     if p.suffix == "" and not p.exists() and p.with_name(p.name + ".pos").is_file():
@@ -132,11 +160,11 @@ def read_recording(
     if kind == "pos":
         return read_trial(p, layout=layout, lenient=lenient)
     if kind == "est":
-        return read_est_recording(p, layout)
+        return read_est_recording(p, layout, lenient=lenient)
     if kind in ("mview", "wave_tsv"):
-        rec = read_mview(p) if kind == "mview" else _read_wave_tsv(p)
+        rec = read_mview(p, lenient=lenient) if kind == "mview" else _read_wave_tsv(p, lenient)
         if layout is not None:
-            rec.layout = resolve_layout(layout, rec.layout.n_channels)
+            rec.layout = resolve_layout(layout, rec.layout.n_channels, p)
         return rec
     what = {
         "amp": "an AG501 .amp file holds raw amplitudes, not positions (use read_amp)",
@@ -146,15 +174,27 @@ def read_recording(
     raise FormatError(what, p)
 
 
-def _read_wave_tsv(path: Path) -> Recording:
-    from .wave_tsv import read_wave_tsv  # imports the devices layer: only when needed
+def _read_wave_tsv(path: Path, lenient: bool) -> Recording:
+    from .wave_tsv import read_wave_tsv  # imports the protocols layer: only when needed
 
-    return read_wave_tsv(path)
+    return read_wave_tsv(path, lenient=lenient)
 
 
 def _pos_extra_fields(rec: Recording) -> dict[str, str]:
+    """A ``.pos`` source's own header lines, less the ones made from the data and info."""
     fields = dict(rec.metadata.get("pos_header", {}))
-    return {k: str(v) for k, v in fields.items() if k not in (KEY_CHANNELS, KEY_RATE)}
+    made = (KEY_CHANNELS, KEY_RATE, *DESCRIPTION_KEYS)
+    return {k: str(v) for k, v in fields.items() if k not in made}
+
+
+def _pos_version(rec: Recording, extra: dict[str, str]) -> str:
+    """The source's V002 when that holds everything, else V003 (which holds all)."""
+    if rec.metadata.get("pos_version") in ("V001", "V002") and not extra:
+        from ._describe import lost_items
+
+        if not lost_items(rec.layout, rec.info, ()):
+            return "V002"
+    return "V003"
 
 
 def write_recording(
@@ -173,8 +213,9 @@ def write_recording(
         ``.pos`` (plus a same-stem ``.wav`` when the recording has audio),
         ``.mat`` (mview) or ``.est``/``.txt`` (EST track).
     version:
-        ``.pos`` only: ``V001``, ``V002`` or ``V003``; default the source's
-        V002/V003, else V002. Header lines of a ``.pos`` source are kept.
+        ``.pos`` only: ``V001``, ``V002`` or ``V003``. Default V003, which holds
+        the layout and ``info``; V002 when the source was a V001/V002 ``.pos``
+        and V002 loses nothing. Header lines of a ``.pos`` source are kept in V003.
     est_binary:
         EST only: write binary float32 instead of ascii.
     wrap:
@@ -185,28 +226,41 @@ def write_recording(
     -------
     list[Path]
         The files written.
+
+    Warns
+    -----
+    MetadataLossWarning
+        Once, naming what of ``recording.layout`` and ``recording.info`` the
+        target format cannot hold.
     """
     p = Path(path)
     kind = RECORDING_SUFFIXES.get(p.suffix.lower())
     if kind is None:
         raise UsageError(
-            f"OUT: cannot write {p.suffix or 'files without a suffix'!r} "
+            f"path: cannot write {p.suffix or 'files without a suffix'!r} "
             f"(known: {' '.join(RECORDING_SUFFIXES)})"
         )
+    if p.is_dir():
+        raise UsageError(f"path: {p} is a directory, not a file to write")
     if version is not None and kind != "pos":
-        raise UsageError("--version applies to .pos output only")
+        raise UsageError("version: applies to .pos output only")
     if est_binary and kind != "est":
-        raise UsageError("--est-binary applies to .est/.txt output only")
+        raise UsageError("est_binary: applies to .est/.txt output only")
     if kind == "mview":
         write_mview(p, recording)
         return [p]
     if kind == "est":
         write_est(p, recording_to_track(recording), binary=est_binary, wrap=wrap)
         return [p]
-    src_version = recording.metadata.get("pos_version")
-    ver = version or (src_version if src_version in ("V002", "V003") else "V002")
-    extra = _pos_extra_fields(recording) if ver != "V001" else {}
-    write_pos(p, recording.frames, recording.rate_hz, version=ver, extra_fields=extra)
+    if kind == "wave_tsv":
+        from .wave_tsv import write_wave_tsv
+
+        write_wave_tsv(p, recording)
+        return [p]
+    extra = _pos_extra_fields(recording)
+    ver = version or _pos_version(recording, extra)
+    write_pos(p, recording.frames, recording.rate_hz, version=ver, extra_fields=extra,
+              layout=recording.layout, info=recording.info)  # fmt: skip
     written = [p]
     if recording.audio is not None and recording.audio_rate_hz:
         wav = p.with_suffix(".wav")

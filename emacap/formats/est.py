@@ -24,6 +24,11 @@ The rate is taken from the frame times. Written tracks name their channels
 ``<sensor>_X … <sensor>_Extra`` and time frame ``i`` at ``offset + i / rate``,
 where ``offset`` is the source track's first time, or ``1 / rate`` as the artk
 toolkit writes it.
+
+The recording's description goes into header lines (EST keeps any ``key value``
+line): ``ChannelRoles``, ``CoordinateFrame`` and ``EmacapInfo`` (JSON, ASCII),
+as in a ``.pos`` V003 header (:mod:`emacap.formats._describe`); the sensor
+names are in the channel names. A track holds everything of the description.
 """
 
 from __future__ import annotations
@@ -39,6 +44,14 @@ import numpy as np
 
 from ..errors import FormatError, UsageError
 from ..model import POS_FIELDS, Channel, FrameBlock, Recording, SensorLayout
+from ._describe import (
+    DESCRIPTION_KEYS,
+    KEY_NAMES,
+    check_positions,
+    check_rate,
+    description_fields,
+    parse_description,
+)
 from ._io import atomic_output, parse_floats
 from .pos import LayoutSpec, resolve_layout
 
@@ -81,6 +94,8 @@ class EstTrack:
         ``c`` names, in column order.
     fields : dict[str, str]
         Every other header line (``DataType``, ``EqualSpace`` …) verbatim, in order.
+    row_offsets : (n,) int64 or None
+        Byte offset of each frame in the file read (None for a track made in memory).
     """
 
     times: np.ndarray
@@ -88,6 +103,7 @@ class EstTrack:
     breaks: np.ndarray
     channel_names: list[str]
     fields: dict[str, str] = field(default_factory=dict)
+    row_offsets: np.ndarray | None = None
 
     @property
     def n_frames(self) -> int:
@@ -176,28 +192,33 @@ def read_est(path: PathLike) -> EstTrack:
                 data_at + min(have, want),
             )
         table = np.frombuffer(blob, f"{order}f4", n * cols, data_at).reshape(n, cols)
+        rows = data_at + np.arange(n, dtype=np.int64) * cols * 4
     elif kind == "ascii":
-        table = _ascii_table(p, blob, data_at, n, cols)
+        table, rows = _ascii_table(p, blob, data_at, n, cols)
     else:
         raise FormatError(f"DataType {kind!r}: expected ascii or binary", p, blob.find(b"DataType"))
     times = table[:, 0].astype(np.float64)
     breaks = table[:, 1] == 0 if breaks_col else np.zeros(n, bool)
     values = np.ascontiguousarray(table[:, 1 + int(breaks_col) :], dtype=np.float32)
-    return EstTrack(times, values, breaks, names, fields)
+    return EstTrack(times, values, breaks, names, fields, rows)
 
 
-def _ascii_table(path: Path, blob: bytes, at: int, n: int, cols: int) -> np.ndarray:
+def _ascii_table(
+    path: Path, blob: bytes, at: int, n: int, cols: int
+) -> tuple[np.ndarray, np.ndarray]:
     lines = blob[at:].split(b"\n")
     if lines and lines[-1].strip() == b"":
         lines.pop()
     if len(lines) != n:
         raise FormatError(f"{len(lines)} data lines, NumFrames says {n}", path, len(blob))
     out = np.empty((n, cols), np.float64)
+    rows = np.empty(n, np.int64)
     pos = at
     for i, line in enumerate(lines):
         out[i] = parse_floats(line.split(), cols, f"frame {i} {line[:40]!r}", path, pos)
+        rows[i] = pos
         pos += len(line) + 1
-    return out
+    return out, rows
 
 
 ASCII_BLOCK = 8192  # frames formatted per write (and per progress step)
@@ -283,16 +304,20 @@ def _rate(times: np.ndarray, source: str | None) -> float:
     dt = float(np.median(np.diff(times)))
     if not dt > 0:
         raise FormatError("frame times do not increase", source)
-    return round(1.0 / dt, 3)
+    rate = round(1.0 / dt, 3)
+    check_rate(rate, source or "<EST track>")
+    return rate
 
 
 def track_to_recording(
-    track: EstTrack, layout: LayoutSpec = None, source: str | None = None
+    track: EstTrack, layout: LayoutSpec = None, source: str | None = None, *, lenient: bool = False
 ) -> Recording:
     """A :class:`Recording` from a track of ``<sensor>_<value>`` channels.
 
     Values a track lacks are NaN (positions, angles, rms) or 0 (extra).
-    ``layout`` defaults to the sensor names found in the channel names.
+    ``layout`` defaults to the layout the header describes (``ChannelRoles``,
+    ``EmacapInfo``), else the sensor names found in the channel names. Positions
+    no articulograph produces are a ``FormatError`` unless ``lenient``.
     """
     sensors, where = _sensor_groups(track, source)
     rate = _rate(track.times, source)
@@ -302,17 +327,48 @@ def track_to_recording(
     flat[:, where] = track.values
     data = flat.reshape(n, len(sensors), len(POS_FIELDS))
     data[track.breaks, :, :3] = np.nan
-    if layout is None:
-        lay = SensorLayout("est", tuple(Channel(s) for s in sensors), "sensors of an EST track")
+    where_from = source or "<EST track>"
+    rows = track.row_offsets
+    check_positions(_held_positions(data, where), where_from, lenient,
+                    lambda f, c, a: None if rows is None else int(rows[f]))  # fmt: skip
+    described, info = parse_description(
+        track.fields, len(sensors), where_from, lambda k: None, names=sensors
+    )
+    if layout is not None:
+        lay = resolve_layout(layout, len(sensors), source)
+    elif described is None or described.name == KEY_NAMES:  # no stored layout to name it
+        chans = described.channels if described else tuple(Channel(x) for x in sensors)
+        lay = SensorLayout("est", chans, "sensors of an EST track")
     else:
-        lay = resolve_layout(layout, len(sensors))
+        lay = described
     fb = FrameBlock.from_pos_array(data, rate_hz=rate)
     meta = {
         "format": "est",
-        "est_header": dict(track.fields),
+        "est_header": {k: v for k, v in track.fields.items() if k not in DESCRIPTION_KEYS},
         "est_time_offset_s": float(track.times[0]) if n else 1.0 / rate,
     }
-    return Recording(lay, fb, rate, metadata=meta, source=source)
+    if source is not None:
+        info = info.with_source(source, info.provenance.tool or "EST track")
+    return Recording(lay, fb, rate, metadata=meta, source=source, info=info)
+
+
+def _held_positions(data: np.ndarray, where: np.ndarray) -> np.ndarray:
+    """x, y, z as the plausibility check sees them: an axis the track lacks (NaN by
+    construction, not in the file) copies an axis it holds, so a sensor with x and y
+    only is not "partly NaN"."""
+    pos = data[:, :, :3]
+    held = np.zeros((data.shape[1], 3), bool)
+    for w in where.tolist():
+        sensor, value = divmod(w, len(POS_FIELDS))
+        if value < 3:
+            held[sensor, value] = True
+    partial = np.flatnonzero(held.any(axis=1) & ~held.all(axis=1))
+    if len(partial) == 0:
+        return pos
+    pos = pos.copy()
+    for s in partial.tolist():
+        pos[:, s, ~held[s]] = pos[:, s, [int(np.argmax(held[s]))]]
+    return pos
 
 
 def recording_to_track(rec: Recording) -> EstTrack:
@@ -325,10 +381,19 @@ def recording_to_track(rec: Recording) -> EstTrack:
     offset = float(rec.metadata.get("est_time_offset_s", 1.0 / rec.rate_hz))
     names = [f"{c.name}_{s}" for c in rec.layout.channels for s in WRITE_SUFFIXES]
     breaks = np.asarray(~rec.frames.valid().any(axis=1)) if ch else np.ones(n, bool)
-    keep = {"EqualSpace": "1", **dict(rec.metadata.get("est_header", {}))}
-    return EstTrack(offset + np.arange(n) / rec.rate_hz, data.reshape(n, -1), breaks, names, keep)
+    own = dict(rec.metadata.get("est_header", {}))
+    described = description_fields(rec.layout, rec.info, ascii=True)
+    keep = {
+        "EqualSpace": "1",
+        **{k: v for k, v in own.items() if k not in DESCRIPTION_KEYS},
+        **{k: v for k, v in described.items() if k != KEY_NAMES},  # names: in the channels
+    }
+    values = data.reshape(n, ch * len(POS_FIELDS))  # not (n, -1): a header-only file has n = 0
+    return EstTrack(offset + np.arange(n) / rec.rate_hz, values, breaks, names, keep)
 
 
-def read_est_recording(path: PathLike, layout: LayoutSpec = None) -> Recording:
+def read_est_recording(
+    path: PathLike, layout: LayoutSpec = None, *, lenient: bool = False
+) -> Recording:
     """:func:`read_est` then :func:`track_to_recording`."""
-    return track_to_recording(read_est(path), layout, source=str(path))
+    return track_to_recording(read_est(path), layout, source=str(path), lenient=lenient)

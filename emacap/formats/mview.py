@@ -4,8 +4,16 @@ One struct array (named after the utterance) with fields ``NAME``, ``SRATE``,
 ``SIGNAL``, ``SOURCE``, ``SENTENCE``, ``WORDS``, ``PHONES`` and ``LABELS``.
 Element 0 is usually ``AUDIO`` (``SIGNAL`` ``(n, 1)``); every other element is
 a sensor whose ``SIGNAL`` is ``(n, 3..6)``: x, y, z in mm, then up to three
-orientation angles in degrees. The Haskins IEEE data is already head-corrected
-(``metadata['frame'] = 'head'``).
+orientation angles in degrees. The Haskins IEEE data is already head-corrected,
+so a file without emacap's description reads as ``info.frame`` head.
+
+The recording's description: ``SENTENCE`` is ``info.text``, ``WORDS`` and
+``PHONES`` (``LABEL``, ``OFFS`` [start end] s) are ``info.words`` and
+``info.phones``. emacap also writes a char variable ``emacap_info`` beside the
+struct: the layout (roles, descriptions) and the rest of the
+:class:`~emacap.recording_info.RecordingInfo` (frame, provenance, sync and
+calibration records) as JSON, so nothing of the description is lost; mview
+itself ignores it.
 
 Mapping to :class:`~emacap.model.FrameBlock` (lossless for mview's six columns):
 
@@ -35,6 +43,8 @@ import numpy as np
 
 from ..errors import FormatError, UsageError
 from ..model import Channel, ChannelRole, FrameBlock, Recording, SensorLayout
+from ..recording_info import CoordinateFrame, Interval, RecordingInfo
+from ._describe import KEY_INFO, check_positions, check_rate, description_fields, parse_description
 from ._io import atomic_output
 from ._mat5 import check_mat5
 
@@ -43,6 +53,7 @@ __all__ = ["read_mview", "write_mview", "MVIEW_FIELDS"]
 PathLike = Union[str, "os.PathLike[str]"]
 MVIEW_FIELDS = ("NAME", "SRATE", "SIGNAL", "SOURCE", "SENTENCE", "WORDS", "PHONES", "LABELS")
 _AUDIO = "AUDIO"
+INFO_VAR = "emacap_info"
 #: Sensor names used in Haskins/mview data and what they are glued to.
 KNOWN_SENSORS: dict[str, tuple[ChannelRole, str]] = {
     "TR": (ChannelRole.ARTICULATOR, "tongue rear (dorsum)"),
@@ -82,16 +93,16 @@ def _number(v: Any) -> float:
     return float(a.ravel()[0])
 
 
-def _segments(v: Any, label: str, span: str) -> list[dict[str, Any]]:
-    """WORDS/PHONES (LABEL, OFFS [start end] s) as ``[{'label', 'start_s', 'end_s'}]``."""
+def _segments(v: Any) -> tuple[Interval, ...]:
+    """WORDS/PHONES (LABEL, OFFS [start end] s) as intervals."""
     a = np.asarray(v)
     if a.size == 0 or a.dtype.names is None:
-        return []
+        return ()
     out = []
     for e in a.ravel():
-        offs = np.asarray(e[span], np.float64).ravel()
-        out.append({"label": _text(e[label]), "start_s": float(offs[0]), "end_s": float(offs[-1])})
-    return out
+        offs = np.asarray(e["OFFS"], np.float64).ravel()
+        out.append(Interval(float(offs[0]), float(offs[-1]), _text(e["LABEL"])))
+    return tuple(out)
 
 
 def _labels(v: Any) -> list[dict[str, Any]]:
@@ -117,7 +128,8 @@ def _layout(names: list[str], stem: str) -> SensorLayout:
     return SensorLayout(f"mview:{stem}", tuple(chans), f"sensors of mview file {stem}")
 
 
-def _struct(path: Path) -> tuple[str, np.ndarray]:
+def _struct(path: Path) -> tuple[str, np.ndarray, str | None]:
+    """The mview struct's variable name and elements, and the ``emacap_info`` text."""
     import scipy.io
 
     try:
@@ -129,16 +141,22 @@ def _struct(path: Path) -> tuple[str, np.ndarray]:
         mat = scipy.io.loadmat(io.BytesIO(blob))
     except Exception as e:  # noqa: BLE001 - scipy raises anything from IndexError to MatReadError on corrupt files
         raise FormatError(f"not a readable MATLAB file ({type(e).__name__}: {e})", path) from None
+    info = _text(mat[INFO_VAR]) if INFO_VAR in mat else None
     for key, val in mat.items():
         if key.startswith("__") or not isinstance(val, np.ndarray) or val.dtype.names is None:
             continue
         if {"NAME", "SRATE", "SIGNAL"} <= set(val.dtype.names):
-            return key, val.ravel()
+            return key, val.ravel(), info
     raise FormatError("no mview struct (with NAME, SRATE and SIGNAL fields) in the file", path)
 
 
-def read_mview(path: PathLike) -> Recording:
+def read_mview(path: PathLike, *, lenient: bool = False) -> Recording:
     """Read a Haskins mview ``.mat`` file.
+
+    Parameters
+    ----------
+    lenient:
+        Keep, with a warning, positions no articulograph produces.
 
     Returns
     -------
@@ -146,36 +164,38 @@ def read_mview(path: PathLike) -> Recording:
         ``frames``: the sensors (all at one rate), positions mm in the file's
         (head-corrected) frame, angles degrees, rms NaN; ``layout`` named from
         the sensors' NAMEs; ``audio`` ``(n, 1)`` float32 if there is an AUDIO
-        element; ``metadata``: ``sentence``, ``words``, ``phones``, ``labels``,
+        element; ``info``: text (SENTENCE), words, phones, frame (head unless
+        ``emacap_info`` says otherwise); ``metadata``: ``labels``,
         ``mview_source``, ``mview_name``.
 
     Raises
     ------
     FormatError
         Not a MATLAB file, no mview struct, sensors at different rates or
-        lengths, or a SIGNAL that is not ``(n, 3..6)``.
+        lengths, a SIGNAL that is not ``(n, 3..6)``, a rate outside
+        1-10 000 Hz, or implausible positions (``docs/formats.md``).
     """
     p = Path(path)
-    var, elems = _struct(p)
+    var, elems, info_text = _struct(p)
     audio: np.ndarray | None = None
     audio_rate: float | None = None
     names: list[str] = []
     signals: list[np.ndarray] = []
     rates: set[float] = set()
-    meta: dict[str, Any] = {"format": "mview", "mview_name": var, "frame": "head"}
+    meta: dict[str, Any] = {"format": "mview", "mview_name": var}
+    labels: dict[str, Any] = {}
     fields = elems.dtype.names or ()
     try:
         for e in elems:
             name = _text(e["NAME"])
             sig = np.asarray(e["SIGNAL"], dtype=np.float32)
+            if not labels or name.upper() == _AUDIO:
+                # The AUDIO element carries the labels; a file without audio, on its first element.
+                labels = {k: e[k] for k in ("SENTENCE", "WORDS", "PHONES") if k in fields}
             if name.upper() == _AUDIO:
                 audio = sig.reshape(sig.shape[0], -1)
                 audio_rate = _number(e["SRATE"])
-                meta["sentence"] = _text(e["SENTENCE"]) if "SENTENCE" in fields else ""
                 meta["mview_source"] = _text(e["SOURCE"]) if "SOURCE" in fields else ""
-                for key in ("WORDS", "PHONES"):
-                    if key in fields:
-                        meta[key.lower()] = _segments(e[key], "LABEL", "OFFS")
                 if "LABELS" in fields:
                     meta["labels"] = _labels(e["LABELS"])
                 continue
@@ -196,8 +216,7 @@ def read_mview(path: PathLike) -> Recording:
             f"sensors differ in rate {sorted(rates)} Hz or length {sorted(lengths)} samples", p
         )
     (rate,) = rates
-    if not rate > 0:
-        raise FormatError(f"SRATE {rate} is not a positive rate", p)
+    check_rate(rate, p)
     n = lengths.pop()
     data = np.full((n, len(signals), 7), np.nan, np.float32)
     for i, s in enumerate(signals):
@@ -205,21 +224,45 @@ def read_mview(path: PathLike) -> Recording:
         data[:, i, : min(cols, 5)] = s[:, :5]
         if cols == 6:
             data[:, i, 6] = s[:, 5]
+    check_positions(data[:, :, :3], p, lenient, lambda f, c, a: None)  # compressed: no offset
+    layout, info = _description(p, names, info_text)
+    try:
+        info = info.replace(
+            text=_text(labels["SENTENCE"]) if "SENTENCE" in labels else info.text,
+            words=_segments(labels["WORDS"]) if "WORDS" in labels else info.words,
+            phones=_segments(labels["PHONES"]) if "PHONES" in labels else info.phones,
+        )
+    except (TypeError, ValueError, IndexError) as e:
+        raise FormatError(f"malformed SENTENCE, WORDS or PHONES ({e})", p) from None
     return Recording(
-        layout=_layout(names, p.stem),
+        layout=layout,
         frames=FrameBlock.from_pos_array(data, rate_hz=rate),
         rate_hz=rate,
         audio=audio,
         audio_rate_hz=audio_rate,
         metadata=meta,
         source=str(p),
+        info=info.with_source(str(p), info.provenance.tool or "Haskins mview .mat"),
     )
 
 
-def _segment_array(segs: list[dict[str, Any]]) -> np.ndarray:
+def _description(
+    path: Path, names: list[str], info_text: str | None
+) -> tuple[SensorLayout, RecordingInfo]:
+    """The layout and info: emacap's ``emacap_info`` if the file has it and it names
+    these sensors, else the names' known roles and the head frame of Haskins data."""
+    if info_text is not None:
+        lay, info = parse_description({KEY_INFO: info_text}, len(names), path, lambda k: None)
+        if lay is not None and lay.names == names:
+            return lay, info
+        return _layout(names, path.stem), info
+    return _layout(names, path.stem), RecordingInfo(frame=CoordinateFrame.HEAD)
+
+
+def _segment_array(segs: tuple[Interval, ...]) -> np.ndarray:
     out = np.empty((1, len(segs)), dtype=[("LABEL", "O"), ("OFFS", "O")])
     for i, s in enumerate(segs):
-        out[0, i] = (str(s["label"]), np.array([[s["start_s"], s["end_s"]]], np.float64))
+        out[0, i] = (s.label, np.array([[s.start_s, s.end_s]], np.float64))
     return out
 
 
@@ -237,7 +280,7 @@ def _label_array(labels: list[dict[str, Any]]) -> np.ndarray:
 
 def _var_name(path: Path, recording: Recording) -> str:
     for cand in (path.stem, str(recording.metadata.get("mview_name", ""))):
-        if re.fullmatch(r"[A-Za-z][A-Za-z0-9_]{0,62}", cand):
+        if re.fullmatch(r"[A-Za-z][A-Za-z0-9_]{0,62}", cand) and cand != INFO_VAR:
             return cand
     return "data"
 
@@ -247,16 +290,20 @@ def write_mview(path: PathLike, recording: Recording) -> None:
 
     Each channel becomes an element ``NAME`` = layout name, ``SRATE`` = rate,
     ``SIGNAL`` = ``(n, 6)`` float32 x, y, z, phi, theta, extra; audio channel 0
-    (if any) becomes the leading AUDIO element carrying SENTENCE, WORDS,
-    PHONES and LABELS from the metadata. The variable is named after the file
-    (or ``data`` if the stem is not a MATLAB identifier).
+    (if any) becomes the leading AUDIO element carrying SENTENCE, WORDS and
+    PHONES from ``recording.info`` and LABELS from the metadata (without audio,
+    the first sensor element carries them). The variable is named after the file
+    (or ``data`` if the stem is not a MATLAB identifier); ``emacap_info`` beside
+    it holds the rest of the description (module docstring).
     """
     import scipy.io
 
     p = Path(path)
     fb = recording.frames
     meta = recording.metadata
+    info = recording.info
     empty = np.zeros((1, 0))
+    described = (info.text or "", _segment_array(info.words), _segment_array(info.phones))
     elems: list[tuple[Any, ...]] = []
     if recording.audio is not None:
         if not recording.audio_rate_hz:
@@ -267,9 +314,7 @@ def write_mview(path: PathLike, recording: Recording) -> None:
                 float(recording.audio_rate_hz),
                 np.asarray(recording.audio, np.float32)[:, :1],
                 str(meta.get("mview_source", "")),
-                str(meta.get("sentence", "")),
-                _segment_array(list(meta.get("words", []))),
-                _segment_array(list(meta.get("phones", []))),
+                *described,
                 _label_array(list(meta.get("labels", []))),
             )
         )
@@ -277,9 +322,13 @@ def write_mview(path: PathLike, recording: Recording) -> None:
         sig = np.concatenate(
             [fb.positions[:, i], fb.angles[:, i], fb.extra[:, i, None]], axis=1
         ).astype(np.float32)
-        elems.append((ch.name, float(recording.rate_hz), sig, empty, empty, empty, empty, empty))
+        labels = described if not elems else (empty, empty, empty)
+        elems.append((ch.name, float(recording.rate_hz), sig, empty, *labels, empty))
     arr = np.empty((1, len(elems)), dtype=[(f, "O") for f in MVIEW_FIELDS])
     for i, e in enumerate(elems):
         arr[0, i] = e
+    info_json = description_fields(recording.layout, info, ascii=True)[KEY_INFO]
     with atomic_output(p) as f:
-        scipy.io.savemat(f, {_var_name(p, recording): arr}, do_compression=True)
+        scipy.io.savemat(
+            f, {_var_name(p, recording): arr, INFO_VAR: info_json}, do_compression=True
+        )

@@ -15,8 +15,17 @@ x, y, z (mm), phi, theta (degrees), rms and an extra value (AG501: unused or a
 status word), as :data:`emacap.model.POS_FIELDS` names them.
 
 The header parser is shared with :mod:`emacap.formats.amp` (same header, nine
-values per channel). Header text is decoded as Latin-1 so that every byte
-round-trips and ``PosHeader.fields`` keeps every line verbatim.
+values per channel). Header text is UTF-8 (the AG501 software writes ASCII, which
+is UTF-8 too); bytes that are not UTF-8 are kept as surrogate escapes, so every
+byte of a foreign header round-trips and ``PosHeader.fields`` keeps every line
+verbatim.
+
+V003 files written by emacap describe their recording in four more lines
+(:mod:`emacap.formats._describe`): ``ChannelNames=TT,TB,…``,
+``ChannelRoles=articulator,…,reference``, ``CoordinateFrame=occlusal`` and
+``EmacapInfo={…}`` (the :class:`~emacap.recording_info.RecordingInfo` and layout
+as one line of JSON). V002 and V001 hold none of it: writing a described
+recording there names what is lost in one warning.
 """
 
 from __future__ import annotations
@@ -33,7 +42,16 @@ from typing import IO, Union
 import numpy as np
 
 from ..errors import FormatError, UsageError
-from ..model import Channel, FrameBlock, Recording, SensorLayout, builtin_layouts
+from ..model import FrameBlock, Recording, SensorLayout
+from ..recording_info import RecordingInfo
+from ._describe import (
+    DESCRIPTION_KEYS,
+    check_positions,
+    check_rate,
+    description_fields,
+    parse_description,
+    warn_lost,
+)
 from ._io import IncrementalWriter, atomic_output
 
 __all__ = [
@@ -46,7 +64,6 @@ __all__ = [
     "write_pos",
     "build_header",
     "resolve_layout",
-    "header_layout",
     "MAX_CHANNELS",
     "POS_VALUES",
 ]
@@ -66,7 +83,8 @@ MAX_CHANNELS = 64
 POS_VALUES = 7  # x y z phi theta rms extra
 KEY_CHANNELS = "NumberOfChannels"
 KEY_RATE = "SamplingFrequencyHz"
-KEY_NAMES = "ChannelNames"  # emacap's V003 extra: the layout's channel names, comma-separated
+HEADER_ENCODING = "utf-8"
+_ERRORS = "surrogateescape"  # a foreign header's non-UTF-8 bytes survive a read and write
 AMP_KEY_PREFIX = "Calf_Channel_"  # calibration lines: only .amp headers have them
 _PADDING = b"\x00\x1a"  # what the AG501 software writes after the last line
 _PAD_BYTES = frozenset(_PADDING)
@@ -96,6 +114,8 @@ class PosHeader:
         Bytes before the first sample (0 for V001).
     fields : dict[str, str]
         Every ``key=value`` line verbatim, in file order (V003 extras included).
+    offsets : dict[str, int]
+        The byte offset of each field's value, for error messages.
     """
 
     version: str
@@ -103,6 +123,7 @@ class PosHeader:
     rate_hz: float
     header_size: int
     fields: dict[str, str] = field(default_factory=dict)
+    offsets: dict[str, int] = field(default_factory=dict, compare=False)
 
 
 def _rate_text(rate_hz: float) -> str:
@@ -119,7 +140,7 @@ def build_header(version: str, fields: Mapping[str, str]) -> bytes:
     """
     if version not in HEADER_VERSIONS:
         raise UsageError(
-            f"--version: {version!r} has no header (choose {', '.join(HEADER_VERSIONS)})"
+            f"version: {version!r} has no header (choose {', '.join(HEADER_VERSIONS)})"
         )
     body = bytearray()
     for key, value in fields.items():
@@ -129,9 +150,9 @@ def build_header(version: str, fields: Mapping[str, str]) -> bytes:
                 "without '=', and neither may hold newline, NUL or 0x1A"
             )
         try:
-            body += f"{key}={value}\n".encode("latin-1")
+            body += f"{key}={value}\n".encode(HEADER_ENCODING, _ERRORS)
         except UnicodeEncodeError:
-            raise UsageError(f"pos header line {key}={value!r} is not Latin-1 text") from None
+            raise UsageError(f"pos header line {key}={value!r} is not UTF-8 text") from None
     size = FIXED_LEN + len(body) + len(_PADDING)
     if size > 99_999_999:
         raise UsageError("pos header too large for its 8-digit size field")
@@ -189,14 +210,15 @@ def read_header(path: PathLike, head: bytes, file_size: int) -> PosHeader:
         raise FormatError(
             f"{KEY_RATE}={r_text!r}: expected a positive number", path, offsets[KEY_RATE]
         )
-    return PosHeader(version, int(n_text), rate, header_size, fields)
+    check_rate(rate, path, offsets[KEY_RATE])
+    return PosHeader(version, int(n_text), rate, header_size, fields, offsets)
 
 
 def _fixed_part(path: PathLike, head: bytes, file_size: int) -> tuple[str, int]:
     """Version and header size from the first 24 bytes, checked against the file."""
     if len(head) < FIXED_LEN:
         raise FormatError("truncated: file ends inside the header", path, len(head))
-    version = head[len(MAGIC) - 1 : MAGIC_LEN - 1].decode("latin-1")
+    version = head[len(MAGIC) - 1 : MAGIC_LEN - 1].decode("ascii", "replace")
     if version not in HEADER_VERSIONS or head[MAGIC_LEN - 1] != 0x0A:
         raise FormatError(
             f"wrong magic {head[:MAGIC_LEN]!r} (supported versions: {', '.join(HEADER_VERSIONS)})",
@@ -242,14 +264,15 @@ def _header_lines(
     pos = FIXED_LEN
     for raw in text.split(b"\n"):
         if raw:
-            line = raw.decode("latin-1")
-            key, eq, value = line.partition("=")
+            raw_key, eq, raw_value = raw.partition(b"=")
+            key = raw_key.decode(HEADER_ENCODING, _ERRORS)
             if not eq or not key:
+                line = raw.decode(HEADER_ENCODING, "replace")
                 raise FormatError(f"header line {line[:40]!r} is not key=value", path, pos)
             if key in fields:
                 raise FormatError(f"header key {key!r} repeated", path, pos)
-            fields[key] = value
-            offsets[key] = pos + len(key) + 1
+            fields[key] = raw_value.decode(HEADER_ENCODING, _ERRORS)
+            offsets[key] = pos + len(raw_key) + 1
         pos += len(raw) + 1
     return fields, offsets
 
@@ -296,38 +319,21 @@ def map_samples(
     return np.memmap(path, dtype=_FLOAT, mode="r", offset=header.header_size, shape=shape)
 
 
-def header_layout(header: PosHeader) -> SensorLayout | None:
-    """The layout a ``ChannelNames=`` header line describes, if it names every channel once.
-
-    emacap writes that V003 extra (``simulate``, ``capture``) so a trial copied
-    out of its session keeps its sensor names. A built-in layout with exactly
-    these names is returned as such (with its roles); other names become
-    articulators, as in :meth:`SensorLayout.generic`.
-    """
-    text = header.fields.get(KEY_NAMES)
-    if text is None:
-        return None
-    names = [n.strip() for n in text.split(",")]
-    if len(names) != header.n_channels or not all(names) or len(set(names)) != len(names):
-        return None
-    for name in builtin_layouts():
-        lay = SensorLayout.builtin(name)
-        if lay.names == names:
-            return lay
-    return SensorLayout(KEY_NAMES, tuple(Channel(n) for n in names))
-
-
-def resolve_layout(layout: LayoutSpec, n_channels: int) -> SensorLayout:
+def resolve_layout(
+    layout: LayoutSpec, n_channels: int, source: PathLike | None = None
+) -> SensorLayout:
     """A :class:`SensorLayout` for ``n_channels`` from a layout, a built-in name or a file.
 
-    ``None`` gives ``Ch1 … ChN``. A layout with another channel count is an error.
+    ``None`` gives ``Ch1 … ChN``. A layout with another channel count is a
+    ``UsageError`` naming the ``layout`` parameter and ``source`` (the file read).
     """
     if layout is None:
         return SensorLayout.generic(n_channels)
     lay = layout if isinstance(layout, SensorLayout) else SensorLayout.load(layout)
     if lay.n_channels != n_channels:
+        what = "the data" if source is None else os.fspath(source)
         raise UsageError(
-            f"--layout: {lay.name!r} has {lay.n_channels} channels, the data has {n_channels}"
+            f"layout: {lay.name!r} has {lay.n_channels} channels, {what} has {n_channels}"
         )
     return lay
 
@@ -367,34 +373,39 @@ class PosFile(SampledFile):
         A read-only memory map of the samples (no copy), values in
         :data:`emacap.model.POS_FIELDS` order.
     layout : SensorLayout or None
-        The layout given to :func:`read_pos`, if any.
+        The layout given to :func:`read_pos`, else the one the header describes
+        (V003 ``ChannelNames``/``ChannelRoles``), else None.
+    info : RecordingInfo
+        What the header says the data means (frame, provenance, labels; device
+        frame and nothing else for a foreign file), with this file first among
+        the provenance sources.
     """
 
     path: Path
     header: PosHeader
     data: np.ndarray
     layout: SensorLayout | None = None
+    info: RecordingInfo = field(default_factory=RecordingInfo)
 
     def frames(self) -> FrameBlock:
         """All samples as a :class:`FrameBlock` of views into the map; ``seq`` = sample index."""
         return FrameBlock.from_pos_array(self.data, rate_hz=self.rate_hz)
 
     def to_recording(self, layout: LayoutSpec = None) -> Recording:
-        """A :class:`Recording` without audio; the header goes to ``metadata['pos_header']``.
+        """A :class:`Recording` without audio, described by :attr:`info`; the header
+        lines go to ``metadata['pos_header']``.
 
-        The layout is ``layout``, else the one given to :func:`read_pos`, else the
-        header's ``ChannelNames`` (:func:`header_layout`), else ``Ch1 … ChN``.
+        The layout is ``layout``, else :attr:`layout`, else ``Ch1 … ChN``.
         """
-        given = layout if layout is not None else self.layout
-        lay = resolve_layout(given if given is not None else header_layout(self.header),
-                             self.n_channels)  # fmt: skip
+        lay = resolve_layout(layout if layout is not None else self.layout, self.n_channels,
+                             self.path)  # fmt: skip
         return Recording(
             layout=lay,
             frames=self.frames(),
             rate_hz=self.rate_hz,
+            info=self.info,
             metadata={
                 "format": "pos",
-                "frame": "device",
                 "pos_version": self.header.version,
                 "pos_header_size": self.header.header_size,
                 "pos_header": dict(self.header.fields),
@@ -412,15 +423,20 @@ def read_pos(path: PathLike, *, lenient: bool = False, layout: LayoutSpec = None
         The file. Without the ``AG50xDATA_V`` magic it is read as V001 (AG500:
         12 channels, 200 Hz, no header).
     lenient:
-        Warn and drop a trailing partial sample instead of raising.
+        Read what a strict reader refuses, with a warning: a trailing partial
+        sample is dropped, implausible positions are kept.
     layout:
         Layout (or built-in name, or ``.toml``/``.json`` file) for
         :meth:`PosFile.to_recording`; it must have the file's channel count.
+        Default: the layout the header describes.
 
     Raises
     ------
     FormatError
-        A malformed file, naming the file and the byte offset.
+        A malformed file, naming the file and the byte offset: a bad header, a
+        partial sample, a description (``ChannelNames`` …) that does not fit the
+        file, or a position no articulograph produces (|x|, |y|, |z| > 1000 mm,
+        or NaN in only some of x, y, z; ``docs/formats.md``).
     """
     p = Path(path)
     head, size = probe(p)
@@ -431,9 +447,20 @@ def read_pos(path: PathLike, *, lenient: bool = False, layout: LayoutSpec = None
             p,
             head.find(AMP_KEY_PREFIX.encode()),
         )
+    described, info = parse_description(header.fields, header.n_channels, p, header.offsets.get)
     data = map_samples(p, header, size, POS_VALUES, lenient)
-    lay = None if layout is None else resolve_layout(layout, header.n_channels)
-    return PosFile(p, header, data, lay)
+    value_bytes = _FLOAT.itemsize
+    check_positions(
+        data[:, :, :3],
+        p,
+        lenient,
+        lambda f, c, a: (
+            header.header_size + ((f * header.n_channels + c) * POS_VALUES + a) * value_bytes
+        ),
+    )
+    lay = described if layout is None else resolve_layout(layout, header.n_channels, p)
+    tool = info.provenance.tool or header.fields.get("Generator") or f"AG50x .pos {header.version}"
+    return PosFile(p, header, data, lay, info.with_source(str(p), tool))
 
 
 def as_samples(
@@ -458,15 +485,14 @@ def header_bytes(
 ) -> bytes:
     """The header of a new file (``b""`` for V001), with the options checked."""
     if version not in VERSIONS:
-        raise UsageError(f"--version: {version!r} is not one of {', '.join(VERSIONS)}")
+        raise UsageError(f"version: {version!r} is not one of {', '.join(VERSIONS)}")
     if not 1 <= n_channels <= MAX_CHANNELS:
         raise UsageError(f"pos: {n_channels} channels, expected 1..{MAX_CHANNELS}")
-    if not (math.isfinite(rate_hz) and rate_hz > 0):
-        raise UsageError(f"pos: rate {rate_hz} Hz is not a positive number")
+    check_rate(float(rate_hz), None)
     if version == "V001":
         if n_channels != V001_CHANNELS or float(rate_hz) != V001_RATE_HZ or extra_fields:
             raise UsageError(
-                f"--version V001 (AG500) has no header: it holds exactly {V001_CHANNELS} "
+                f"version: V001 (AG500) has no header: it holds exactly {V001_CHANNELS} "
                 f"channels at {V001_RATE_HZ:g} Hz and no extra fields "
                 f"(got {n_channels} channels at {rate_hz:g} Hz)"
             )
@@ -480,6 +506,47 @@ def header_bytes(
     )
 
 
+def described_header(
+    path: PathLike,
+    version: str,
+    n_channels: int,
+    rate_hz: float,
+    extra_fields: Mapping[str, str] | None,
+    layout: SensorLayout | None,
+    info: RecordingInfo | None,
+) -> bytes:
+    """The header of a new file: :func:`header_bytes` with ``extra_fields`` plus, in
+    V003, the lines that describe ``layout`` and ``info`` (``Ch1 … ChN`` and the
+    default info if only one of them is given).
+
+    Without ``layout`` and ``info``, ``extra_fields`` is written as given. With
+    either, ``extra_fields`` must not hold the description keys, and V001/V002,
+    which hold no extra lines, get one warning naming what is lost (after the
+    options are checked, so a refused write does not warn).
+    """
+    if layout is None and info is None:
+        return header_bytes(version, n_channels, rate_hz, extra_fields)
+    extra = dict(extra_fields or {})
+    clash = [k for k in DESCRIPTION_KEYS if k in extra]
+    if clash:
+        raise UsageError(
+            f"extra_fields: {', '.join(clash)} come from layout and info, not from extra fields"
+        )
+    lay = layout or SensorLayout.generic(n_channels)
+    if lay.n_channels != n_channels:
+        raise UsageError(
+            f"layout: {lay.name!r} has {lay.n_channels} channels, the data {n_channels}"
+        )
+    described = info or RecordingInfo()
+    if version == "V003":
+        return header_bytes(
+            version, n_channels, rate_hz, {**extra, **description_fields(lay, described)}
+        )
+    header = header_bytes(version, n_channels, rate_hz, None)
+    warn_lost(path, lay, described, (), [f"header lines {', '.join(extra)}"] if extra else [])
+    return header
+
+
 def write_pos(
     path: PathLike,
     data: np.ndarray | FrameBlock,
@@ -487,6 +554,8 @@ def write_pos(
     *,
     version: str = "V002",
     extra_fields: Mapping[str, str] | None = None,
+    layout: SensorLayout | None = None,
+    info: RecordingInfo | None = None,
 ) -> None:
     """Write a whole ``.pos`` file atomically (temporary file, then rename).
 
@@ -501,9 +570,14 @@ def write_pos(
         ``"V002"`` (default), ``"V003"`` or ``"V001"`` (12 channels, 200 Hz only).
     extra_fields:
         More ``key=value`` header lines, written verbatim after the two required ones.
+    layout, info:
+        The recording's sensor layout and description: V003 writes them as the
+        lines :mod:`emacap.formats._describe` defines (read back by
+        :func:`read_pos`); V002/V001 cannot hold them and warn once
+        (:class:`~emacap.recording_info.MetadataLossWarning`) naming what is lost.
     """
     arr = as_samples(data)
-    header = header_bytes(version, arr.shape[1], rate_hz, extra_fields)
+    header = described_header(path, version, arr.shape[1], rate_hz, extra_fields, layout, info)
     with atomic_output(path) as f:
         f.write(header)
         write_samples(f, arr)
@@ -518,7 +592,7 @@ class PosWriter(IncrementalWriter):
 
     Parameters
     ----------
-    path, n_channels, rate_hz, version, extra_fields:
+    path, n_channels, rate_hz, version, extra_fields, layout, info:
         As for :func:`write_pos`.
 
     Examples
@@ -535,8 +609,11 @@ class PosWriter(IncrementalWriter):
         rate_hz: float,
         version: str = "V002",
         extra_fields: Mapping[str, str] | None = None,
+        *,
+        layout: SensorLayout | None = None,
+        info: RecordingInfo | None = None,
     ) -> None:
-        header = header_bytes(version, n_channels, rate_hz, extra_fields)
+        header = described_header(path, version, n_channels, rate_hz, extra_fields, layout, info)
         self.path = Path(path)
         self.n_channels = n_channels
         self.rate_hz = float(rate_hz)

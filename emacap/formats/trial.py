@@ -4,7 +4,8 @@ A session folder holds one ``.pos`` per trial and, when audio was recorded, a
 ``.wav`` of the same stem: either beside it (``0001.pos``, ``0001.wav``) or in
 the AG501 software's sibling folders (``pos/0001.pos``, ``wav/0001.wav``).
 A ``layout.toml`` or ``layout.json`` in the session folder (or in the parent of
-``pos/``) names the sensors; without one the channels are ``Ch1 … ChN``.
+``pos/``) names the sensors of files whose header does not say their roles;
+without either the channels are ``Ch1 … ChN``.
 """
 
 from __future__ import annotations
@@ -17,6 +18,7 @@ from typing import Union
 
 from ..errors import FormatError
 from ..model import Recording, SensorLayout
+from ._describe import KEY_ROLES
 from .pos import LayoutSpec, read_pos
 from .wav import read_wav
 
@@ -67,7 +69,9 @@ def find_session_layout(pos_path: PathLike) -> SensorLayout | None:
     return None
 
 
-def read_trial(path: PathLike, *, layout: LayoutSpec = None, lenient: bool = False) -> Recording:
+def read_trial(
+    path: PathLike, *, layout: LayoutSpec = None, lenient: bool = False, load_audio: bool = True
+) -> Recording:
     """Read one trial: its ``.pos`` as frames and, if present, its ``.wav`` as audio.
 
     Parameters
@@ -75,23 +79,30 @@ def read_trial(path: PathLike, *, layout: LayoutSpec = None, lenient: bool = Fal
     path:
         The ``.pos`` file, or the trial's path without suffix (``session/0003``).
     layout:
-        Sensor layout (object, built-in name or file); default: the session's
-        ``layout.toml``/``layout.json``, else ``Ch1 … ChN``.
+        Sensor layout (object, built-in name or file); default: the layout the
+        header describes with its roles (``ChannelRoles``), else the session's
+        ``layout.toml``/``layout.json``, else the header's ``ChannelNames``,
+        else ``Ch1 … ChN``.
     lenient:
         Passed to :func:`~emacap.formats.pos.read_pos`.
+    load_audio:
+        False: only find the ``.wav`` (``metadata['audio_path']``), for callers
+        that read it block by block.
 
     Returns
     -------
     Recording
         ``frames`` from the ``.pos`` (memory-mapped); ``audio`` ``(n, channels)``
-        float32 at ``audio_rate_hz`` or None; ``metadata['audio_path']``.
+        float32 at ``audio_rate_hz`` or None; ``metadata['audio_path']``. A
+        ``.wav`` that cannot be read (an empty file left by a crash) is a
+        warning, not an error: the positions are still good.
     """
     p = Path(path)
     if p.suffix.lower() != ".pos":
         p = p.with_name(p.name + ".pos") if p.suffix == "" else p.with_suffix(".pos")
     pos = read_pos(p, lenient=lenient)
     lay = layout
-    if lay is None:
+    if lay is None and KEY_ROLES not in pos.header.fields:
         lay = find_session_layout(p)
         if lay is not None and lay.n_channels != pos.n_channels:
             # Not the user's --layout: a derived file (a subset of channels, say)
@@ -104,8 +115,13 @@ def read_trial(path: PathLike, *, layout: LayoutSpec = None, lenient: bool = Fal
             lay = None
     rec = pos.to_recording(lay)
     wav = find_wav(p)
+    if wav is not None and load_audio:
+        try:
+            rec.audio, rec.audio_rate_hz = read_wav(wav)
+        except FormatError as e:
+            warnings.warn(f"{e}; reading {p.name} without audio", stacklevel=2)
+            wav = None
     if wav is not None:
-        rec.audio, rec.audio_rate_hz = read_wav(wav)
         rec.metadata["audio_path"] = str(wav)
     rec.metadata["trial"] = p.stem
     return rec

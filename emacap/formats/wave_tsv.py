@@ -12,18 +12,27 @@ sensor was not tracked: its x, y, z and quaternion become NaN.
 The result is a :class:`~emacap.model.Recording`:
 
 * channels are named ``S{N}`` after the header's ``Sensor N``;
-* ``seq`` = MeasId (gaps in it are lost frames), ``device_time_ns`` =
-  AudioTime in ns, rate = the mean frame rate rounded to whole Hz;
+* ``seq`` = MeasId, ``device_time_ns`` = AudioTime in ns, rate = the mean frame
+  rate rounded to whole Hz. A MeasId that skips (105 → 107: the Wave lost a
+  frame) gets a NaN frame at the missing seq (:func:`emacap.gaps.fill_gaps`, flag
+  ``GAP_BEFORE`` on the frame after it), so frame ``i`` is always MeasId
+  ``first + i`` and nothing after a gap is early;
 * positions in mm in the Wave's frame; angles phi, theta of the sensor axis
   from the quaternion (:func:`emacap.protocols.rtc3d.quaternion_to_angles`);
   ``rms`` NaN (the export has none), ``extra`` 0;
 * ``metadata["ndi_wave"]``: ``quaternions`` (n, ch, 4) float32 q0 qx qy qz,
   ``status`` (n, ch) int32, ``sensor_ids`` (the Id column of the first row),
-  ``wav_id`` (n,) int64 audio sample index of each frame.
+  ``wav_id`` (n,) int64 audio sample index of each frame; a lost frame has NaN
+  quaternions, status and wav_id -1 (:data:`STATUS_LOST`);
+* ``info``: device frame, this file as the source.
+
+The export holds positions, quaternions and ``S{N}`` names only: writing a
+recording with other names, roles or labels warns once, naming what is lost.
 """
 
 from __future__ import annotations
 
+import math
 import os
 import re
 from pathlib import Path
@@ -32,16 +41,20 @@ from typing import Union
 import numpy as np
 
 from ..errors import FormatError
+from ..gaps import fill_gaps
 from ..model import Channel, FrameBlock, Recording, SensorLayout
 from ..protocols.rtc3d import angles_to_quaternion, quaternion_to_angles
+from ..recording_info import RecordingInfo
+from ._describe import check_positions, check_rate, warn_lost
 from ._io import atomic_output
 
-__all__ = ["read_wave_tsv", "write_wave_tsv", "STATUS_OK", "STATUS_NOT_TRACKED"]
+__all__ = ["read_wave_tsv", "write_wave_tsv", "STATUS_OK", "STATUS_NOT_TRACKED", "STATUS_LOST"]
 
 PathLike = Union[str, "os.PathLike[str]"]
 
 STATUS_OK = 55
 STATUS_NOT_TRACKED = 119
+STATUS_LOST = -1  # no row at all: a MeasId the export skips
 _LEAD = ("AudioTime[s]", "MeasId", "WavId")
 _SENSOR_FIELDS = ("Id", "Status", "X[mm]", "Y[mm]", "Z[mm]", "Q0", "Qx", "Qy", "Qz")
 _SENSOR_RE = re.compile(r"Sensor (\d+) (Id|Status)")
@@ -103,14 +116,17 @@ def _to_float(
     raise AssertionError("unreachable: astype failed but every cell converts")
 
 
-def read_wave_tsv(path: PathLike) -> Recording:
+def read_wave_tsv(path: PathLike, *, lenient: bool = False) -> Recording:
     """Read an NDI Wave TSV export; see the module docstring for the mapping.
+
+    ``lenient`` keeps, with a warning, positions no articulograph produces.
 
     Raises
     ------
     FormatError
         The header is not the Wave's, a row has the wrong number of cells, a
-        cell is not a number, or MeasId does not increase (names line and byte offset).
+        cell is not a number, MeasId does not increase, the frame rate is outside
+        1-10 000 Hz, or a position is implausible (names line and byte offset).
     """
     p = Path(path)
     try:
@@ -149,12 +165,16 @@ def read_wave_tsv(path: PathLike) -> Recording:
     pose = sensors[:, :, 2:].astype(np.float32)  # x y z q0 qx qy qz
     lost = (status != STATUS_OK) | ~np.isfinite(pose).all(axis=2)
     pose[lost] = np.nan
+    row_at = [off for off, _ in body]
+    check_positions(pose[:, :, :3], p, lenient, lambda f, c, a: row_at[f])
     quats = pose[:, :, 3:].copy()
     seq = meas.astype(np.int64)
     times = values[:, 0]
     rate = 0.0
     if n > 1 and seq[-1] > seq[0]:
-        rate = float(round((seq[-1] - seq[0]) / (times[-1] - times[0])))
+        span = times[-1] - times[0]
+        rate = float(round((seq[-1] - seq[0]) / span)) if span > 0 else math.inf
+        check_rate(rate, p, body[-1][0])
     frames = FrameBlock(
         seq=seq,
         device_time_ns=np.round(times * 1e9).astype(np.int64),
@@ -168,21 +188,29 @@ def read_wave_tsv(path: PathLike) -> Recording:
         p.stem, tuple(Channel(f"S{k}", description=f"NDI Wave Sensor {k}") for k in numbers)
     )
     ids = np.nan_to_num(sensors[0, :, 0], nan=-1).astype(int).tolist()
+    filled = fill_gaps(frames)
+    at = seq - seq[0]  # MeasId increases, so the filled frames count up from the first
+
+    def spread(a: np.ndarray, fill: float) -> np.ndarray:
+        out = np.full((len(filled), *a.shape[1:]), fill, a.dtype)
+        out[at] = a
+        return out
+
     return Recording(
         layout=layout,
-        frames=frames,
+        frames=filled,
         rate_hz=rate,
         metadata={
             "format": "ndi_wave_tsv",
-            "frame": "device",
             "ndi_wave": {
-                "quaternions": quats,
-                "status": status,
+                "quaternions": spread(quats, np.nan),
+                "status": spread(status, STATUS_LOST),
                 "sensor_ids": ids,
-                "wav_id": np.nan_to_num(values[:, 2], nan=-1).astype(np.int64),
+                "wav_id": spread(np.nan_to_num(values[:, 2], nan=-1).astype(np.int64), -1),
             },
         },
         source=str(p),
+        info=RecordingInfo().with_source(str(p), "NDI Wave TSV export"),
     )
 
 
@@ -198,12 +226,17 @@ def write_wave_tsv(path: PathLike, recording: Recording) -> None:
     Quaternions come from ``metadata["ndi_wave"]["quaternions"]`` when present
     (a recording read by :func:`read_wave_tsv`), else from the angles
     (:func:`~emacap.protocols.rtc3d.angles_to_quaternion`). Untracked sensors
-    (NaN x) are written with status 119 and empty cells; ``WavId`` comes from
+    (NaN x) are written with status 119 and empty cells; a frame the reader
+    filled in for a skipped MeasId (status :data:`STATUS_LOST` throughout) is
+    left out again, so the gap stays a gap. ``WavId`` comes from
     ``metadata["ndi_wave"]["wav_id"]`` or is 0. Values are written with 6
-    decimals, as the Wave does.
+    decimals, as the Wave does. Names other than ``S{N}``, roles and the rest of
+    ``recording.info`` are lost, with one warning naming them.
     """
     fb = recording.frames
     n, ch = len(fb), fb.n_channels
+    names_kept = all(re.fullmatch(r"S\d+", c) for c in recording.layout.names)
+    warn_lost(path, recording.layout, recording.info, ("names",) if names_kept else ())
     meta = recording.metadata.get("ndi_wave", {})
     quats = np.asarray(meta.get("quaternions", angles_to_quaternion(fb.angles)), np.float32)
     wav_id = np.asarray(meta.get("wav_id", np.zeros(n, np.int64)))
@@ -213,8 +246,14 @@ def write_wave_tsv(path: PathLike, recording: Recording) -> None:
     for k in numbers:
         header += [f"Sensor {k} Id", f"Sensor {k} Status", *_SENSOR_FIELDS[2:]]
     tracked = fb.valid()
+    status = meta.get("status")
+    lost = (
+        np.zeros(n, bool)
+        if status is None
+        else (np.asarray(status) == STATUS_LOST).all(axis=1) & (ch > 0)
+    )
     lines = ["\t".join(header)]
-    for r in range(n):
+    for r in np.flatnonzero(~lost).tolist():
         cells = [f"{fb.device_time_ns[r] / 1e9:.6f}", f"{float(fb.seq[r]):.6f}",
                  f"{float(wav_id[r]):.6f}"]
         for c in range(ch):
