@@ -231,3 +231,17 @@ def test_an_empty_or_unrelated_folder_is_fine(tmp_path, capsys) -> None:
     (tmp_path / "README").write_text("x")
     assert main(["simulate", "--out", str(tmp_path), "--seconds", "0.2"]) == 0
     assert (tmp_path / "README").read_text() == "x"
+
+
+def test_a_simulated_trial_says_what_it_is(tmp_path, capsys) -> None:
+    from emacap.simulators import SimConfig
+
+    assert main(["simulate", "--out", str(tmp_path), "--seconds", "0.2", "--seed", "5",
+                 "--biteplate"]) == 0
+    rec = read_trial(tmp_path / "0001.pos")
+    assert rec.info.frame.value == "device" and rec.info.sync_channel == 1
+    assert "simulator" in rec.info.provenance.sources
+    (step,) = rec.info.provenance.steps
+    config = SimConfig.from_dict(step.params)
+    assert config.seed == 5 and config.biteplate and config.layout.names == rec.layout.names
+    assert [c.role for c in rec.layout.channels] == [c.role for c in config.layout.channels]

@@ -3,7 +3,9 @@
 Files (``--out DIR``), per trial ``NNNN`` (from 0001):
 
 * ``NNNN.pos``: AG501 V003 positions (device frame), with the header extras
-  ``ChannelNames``, ``Generator`` and ``Seed``; sample index = seq (frames lost
+  ``Generator`` and ``Seed`` and the description of the layout and
+  :func:`~emacap.simulators.engine.trial_info` (``ChannelNames``, roles, frame,
+  provenance with the configuration, sync channel); sample index = seq (frames lost
   by ``--drop-frames`` are NaN rows, filled by :class:`emacap.gaps.GapFiller`);
 * ``NNNN.wav``: 2-channel 16-bit audio, speech on channel 1, sync pulses on 2;
 * ``NNNN.truth.npz``: the ground truth (:class:`emacap.simulators.GroundTruth`);
@@ -336,17 +338,13 @@ def _write_trial(
     from ..formats.wav import WavWriter
     from ..gaps import GapFiller
     from ..simulators import EmaSimulator
-    from ..simulators.engine import PROGRESS_CHUNK_S
+    from ..simulators.engine import PROGRESS_CHUNK_S, trial_info
 
-    extra = {
-        "ChannelNames": ",".join(cfg.layout.names),
-        "Generator": f"emacap {__version__} simulate",
-        "Seed": str(cfg.seed),
-    }
+    extra = {"Generator": f"emacap {__version__} simulate", "Seed": str(cfg.seed)}
     sim = EmaSimulator(cfg)
     seq_indexed = GapFiller(expected_seq=0)  # sample index = seq: lost frames are NaN rows
     with PosWriter(out / f"{stem}.pos", cfg.layout.n_channels, cfg.rate_hz, version="V003",
-                   extra_fields=extra) as pos, \
+                   extra_fields=extra, layout=cfg.layout, info=trial_info(cfg)) as pos, \
             WavWriter(out / f"{stem}.wav", cfg.audio_rate_hz, 2) as wav:  # fmt: skip
         for frames, audio, chunk_s in sim.trial_chunks(seconds, PROGRESS_CHUNK_S):
             pos.write(seq_indexed(frames))
