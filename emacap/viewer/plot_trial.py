@@ -149,7 +149,7 @@ def _window(rec: Recording, start_s: float | None, end_s: float | None) -> tuple
 
 
 def _frame_axes_name(rec: Recording) -> str:
-    frame = str(rec.metadata.get("frame", "device"))
+    frame = rec.info.frame.value
     return _FRAME_AXES.get(frame, f"{frame} frame")
 
 
@@ -201,13 +201,9 @@ def _draw_audio(ax_wave: Axes, ax_spec: Axes, rec: Recording, a: float, b: float
 
 
 def _draw_words(ax: Axes, rec: Recording, a: float, b: float) -> None:
-    """Word labels (mview/TextGrid ``metadata['words']``) along the top of the waveform."""
-    words = rec.metadata.get("words") or []
-    for w in words:
-        try:
-            s, e, label = float(w["start_s"]), float(w["end_s"]), str(w["label"])
-        except (KeyError, TypeError, ValueError):
-            continue
+    """Word labels (``rec.info.words``: mview WORDS, TextGrids) along the top of the waveform."""
+    for w in rec.info.words:
+        s, e, label = w.start_s, w.end_s, w.label
         if e <= a or s >= b or label.lower() in ("sp", "sil", ""):
             continue
         ax.axvline(s, color="0.6", lw=0.6)
@@ -391,7 +387,7 @@ def trial_figure(
     Top to bottom: the speech waveform (audio channel 1) and its wide-band
     spectrogram when audio is attached; then one strip per sensor with its x
     and z position over time (mm, in the recording's frame, see
-    ``rec.metadata["frame"]``), untracked frames (NaN) shaded red and lost
+    ``rec.info.frame``), untracked frames (NaN) shaded red and lost
     frames (seq gaps) grey; beside the strips the midsagittal (x–z) traces of
     the sensors with the reference sensors marked ▲.
 
