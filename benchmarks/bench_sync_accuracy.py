@@ -11,7 +11,8 @@ channel (σ 0.01–0.05 full scale) and a random start offset (audio starts
   on both streams, Gaussian and exponential, with audio blocks of 10 ms.
 
 It prints the alignment error of every frame against the simulator's exact
-audio position. The baselines: measured in the same run, the raw host stamps
+audio position, the wall and CPU time of each fit, and at the end the run's
+wall and CPU time and peak memory (resident set). The baselines: measured in the same run, the raw host stamps
 without regression (each frame's stamp looked up in the audio blocks' stamps,
 as a naive recorder would); quoted, LSL's published synchronization precision
 (below 1 ms; about ±0.2 ms measured, Kothe et al. 2024). Goals from the issue:
@@ -22,6 +23,8 @@ RMS ≤ 1 ms. Exit status 1 if a goal is missed.
 from __future__ import annotations
 
 import argparse
+import resource
+import sys
 import time
 from dataclasses import dataclass
 
@@ -44,7 +47,8 @@ class Row:
     rms: float
     max: float
     drift_err_ppm: float
-    seconds: float
+    wall_s: float
+    cpu_s: float
 
 
 def _host_clock(t_audio: np.ndarray, delay: np.ndarray) -> np.ndarray:
@@ -59,7 +63,26 @@ def _delays(rng: np.random.Generator, n: int, kind: str) -> np.ndarray:
     return 0.001 + rng.exponential(JITTER_S, n)  # exponential: standard deviation = scale
 
 
+class _Timer:
+    """Wall and CPU (this process) seconds of a ``with`` block."""
+
+    def __enter__(self) -> _Timer:
+        self._wall, self._cpu = time.perf_counter(), time.process_time()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.wall_s = time.perf_counter() - self._wall
+        self.cpu_s = time.process_time() - self._cpu
+
+
+def _peak_rss_mb() -> float:
+    """Peak resident set of this process so far, MB (Linux: ru_maxrss in KiB)."""
+    kib = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    return kib / (1024 * 1024) if sys.platform == "darwin" else kib / 1024
+
+
 def main(argv: list[str]) -> int:
+    wall0, cpu0 = time.perf_counter(), time.process_time()
     ap = argparse.ArgumentParser(prog="bench_sync_accuracy")
     ap.add_argument("--minutes", type=float, default=10.0)
     ap.add_argument("--trials", type=int, default=4)
@@ -69,7 +92,9 @@ def main(argv: list[str]) -> int:
     rows: list[Row] = []
     pulses_ok = host_ok = True
     print(f"{args.trials} trials of {args.minutes:g} min, 250 Hz EMA, 48 kHz audio")
-    print(f"{'trial':60s} {'RMS':>12s} {'max':>12s} {'drift err':>10s} {'fit s':>6s}")
+    print(
+        f"{'trial':60s} {'RMS':>12s} {'max':>12s} {'drift err':>10s} {'wall s':>6s} {'CPU s':>6s}"
+    )
     for i in range(args.trials):
         drift = [200.0, -200.0][i] if i < 2 else float(rng.uniform(-200, 200))
         offset = float(rng.uniform(0.0, 0.45))
@@ -87,22 +112,22 @@ def main(argv: list[str]) -> int:
         ar, fr = float(cfg.audio_rate_hz), float(cfg.rate_hz)
         tag = f"#{i} drift {drift:+7.1f} ppm, start {offset:.3f} s"
 
-        t = time.perf_counter()
-        res = synchronize(rec.frames, rec.audio, frame_rate_hz=fr, audio_rate_hz=ar)
-        dt = time.perf_counter() - t
+        with _Timer() as fit:
+            res = synchronize(rec.frames, rec.audio, frame_rate_hz=fr, audio_rate_hz=ar)
         e = res.model.position(truth.seq) - truth.audio_position
         row = Row(
             f"{tag}, pulses σ{noise:g}",
             float(np.sqrt(np.mean(e**2))),
             float(np.abs(e).max()),
             abs(res.quality.drift_ppm - drift),
-            dt,
+            fit.wall_s,
+            fit.cpu_s,
         )
         rows.append(row)
         pulses_ok &= row.rms <= 0.1 and row.max <= 0.5 and row.drift_err_ppm <= 0.5
         print(
             f"{row.label:60s} {row.rms:8.4f} smp {row.max:8.4f} smp "
-            f"{row.drift_err_ppm:7.3f} ppm {dt:5.2f}"
+            f"{row.drift_err_ppm:7.3f} ppm {fit.wall_s:6.2f} {fit.cpu_s:6.2f}"
         )
 
         n_audio = len(rec.audio)
@@ -117,23 +142,23 @@ def main(argv: list[str]) -> int:
             stamps = HostStamps(
                 ends, _host_clock(ends / ar, _delays(rng, len(ends), kind)), np.zeros(0, np.int64)
             )
-            t = time.perf_counter()
-            res_h = synchronize(
-                frames,
-                rec.audio,
-                frame_rate_hz=fr,
-                audio_rate_hz=ar,
-                sync_channel=None,
-                audio_stamps=stamps,
-            )
-            dt = time.perf_counter() - t
+            with _Timer() as fit:
+                res_h = synchronize(
+                    frames,
+                    rec.audio,
+                    frame_rate_hz=fr,
+                    audio_rate_hz=ar,
+                    sync_channel=None,
+                    audio_stamps=stamps,
+                )
             eh = (res_h.model.position(truth.seq) - truth.audio_position) / ar * 1e3
             row = Row(
                 f"{tag}, host {kind} 2 ms" + (" +1 ms EMA*" if extra else ""),
                 float(np.sqrt(np.mean(eh**2))),
                 float(np.abs(eh).max()),
                 abs(res_h.quality.drift_ppm - drift),
-                dt,
+                fit.wall_s,
+                fit.cpu_s,
             )
             if not extra:
                 rows.append(row)
@@ -151,7 +176,7 @@ def main(argv: list[str]) -> int:
             rms_b = float(np.sqrt(np.mean(eb**2)))
             print(
                 f"{row.label:60s} {row.rms:8.4f} ms  {row.max:8.4f} ms  "
-                f"{row.drift_err_ppm:7.3f} ppm {dt:5.2f}   "
+                f"{row.drift_err_ppm:7.3f} ppm {fit.wall_s:6.2f} {fit.cpu_s:6.2f}   "
                 f"(raw stamps: RMS {rms_b:.3f} ms, {rms_b / row.rms:.0f}x worse; "
                 f"reported expected error {res_h.quality.expected_rms_us / 1e3:.2f} ms)"
             )
@@ -177,6 +202,17 @@ def main(argv: list[str]) -> int:
     print(
         "* EMA transport 1 ms slower than the audio's: a constant latency difference "
         "shifts the host-time map by that much and no regression can see it"
+    )
+    print(
+        f"pulse fits: {min(r.wall_s for r in pr):.2f}–{max(r.wall_s for r in pr):.2f} s wall, "
+        f"{min(r.cpu_s for r in pr):.2f}–{max(r.cpu_s for r in pr):.2f} s CPU per "
+        f"{args.minutes:g}-min trial; host-time fits {max(r.wall_s for r in hr):.2f} s wall, "
+        f"{max(r.cpu_s for r in hr):.2f} s CPU at most"
+    )
+    wall, cpu = time.perf_counter() - wall0, time.process_time() - cpu0
+    print(
+        f"whole run (simulation included): {wall:.1f} s wall, {cpu:.1f} s CPU, "
+        f"peak memory {_peak_rss_mb():.0f} MB resident"
     )
     return 0 if pulses_ok and host_ok else 1
 
