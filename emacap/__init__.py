@@ -10,14 +10,14 @@ The four calls most scripts need are here, imported on first use so that
 
     rec = emacap.read_recording("session/0003.pos")      # .pos+.wav, .mat, EST, TSV
     result = emacap.synchronize(rec)                      # EMA seq -> audio sample
-    corrected = emacap.head_correct(rec, ref_channels=[10, 11, 12])
+    corrected = emacap.head_correct(rec)                  # references at rest
     with emacap.open_device("sim://?seed=1") as dev:      # any device URL
         block = dev.read(timeout=1.0)
 
-``emacap.synchronize`` is :func:`emacap.sync.align.synchronize_recording` and
-``emacap.head_correct`` is :func:`emacap.calibration.headcorr.correct_recording`:
-they take and give whole recordings. The array-level functions of the same
-names live in their packages.
+``emacap.synchronize`` is :func:`emacap.sync.align.synchronize_recording`, and
+``emacap.head_correct`` is :func:`emacap.api.head_correct` (a session
+calibration, or the trial's own references): they take and give whole
+recordings. The array-level functions of the same names live in their packages.
 """
 
 from typing import TYPE_CHECKING, Any
@@ -38,27 +38,17 @@ from .model import AudioBlock, Channel, ChannelRole, FrameBlock, FrameFlag, Reco
 from .recording_info import CoordinateFrame, RecordingInfo
 
 if TYPE_CHECKING:
-    from .calibration.headcorr import correct_recording as head_correct
-    from .devices.registry import open_device
-    from .formats import read_recording, write_recording
-    from .sync.align import synchronize_recording as synchronize
+    from .api import head_correct, open_device, read_recording, synchronize, write_recording
 
-#: name -> (module, attribute), imported when first used.
-_FACADE = {
-    "open_device": ("emacap.devices.registry", "open_device"),
-    "read_recording": ("emacap.formats", "read_recording"),
-    "write_recording": ("emacap.formats", "write_recording"),
-    "synchronize": ("emacap.sync.align", "synchronize_recording"),
-    "head_correct": ("emacap.calibration.headcorr", "correct_recording"),
-}
+#: The calls of :mod:`emacap.api`, imported when first used.
+_FACADE = ("head_correct", "open_device", "read_recording", "synchronize", "write_recording")
 
 
 def __getattr__(name: str) -> Any:
     if name in _FACADE:
-        import importlib
+        from . import api
 
-        module, attr = _FACADE[name]
-        value = getattr(importlib.import_module(module), attr)
+        value = getattr(api, name)
         globals()[name] = value
         return value
     raise AttributeError(f"module 'emacap' has no attribute {name!r}")

@@ -1,0 +1,78 @@
+"""The top-level calls of :mod:`emacap`, for scripts and notebooks.
+
+``emacap.read_recording``, ``emacap.open_device`` and ``emacap.synchronize`` are
+the library's own functions, re-exported; :func:`head_correct` is a front for the
+two ways a user corrects a trial (a session calibration, or the trial's own
+reference sensors at rest). Everything here takes and returns whole recordings.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+from .calibration.headcorr import correct_recording, reference_pose
+from .calibration.session import SessionCalibration
+from .devices.registry import open_device
+from .errors import UsageError
+from .formats import read_recording, write_recording
+from .model import Recording
+from .sync.align import synchronize_recording as synchronize
+
+__all__ = ["head_correct", "open_device", "read_recording", "synchronize", "write_recording"]
+
+
+def head_correct(
+    recording: Recording,
+    calibration: SessionCalibration | None = None,
+    *,
+    ref_channels: Sequence[int] | None = None,
+    start_s: float | None = None,
+    duration_s: float = 10.0,
+    **options: Any,
+) -> Recording:
+    """Remove head motion from a device-frame recording.
+
+    Parameters
+    ----------
+    recording : Recording
+        A trial in the device frame (positions in mm).
+    calibration : SessionCalibration, optional
+        The session's calibration (:func:`emacap.calibration.calibrate_session`,
+        or ``SessionCalibration.load(path)``): the output is in its head or
+        occlusal frame, the same for every trial of the session. Without it, the
+        reference pose is the median of the trial's own references over
+        ``start_s`` … ``start_s + duration_s`` (default: the first quiet stretch),
+        and the output is in that head frame.
+    ref_channels : sequence of 3 or more int, optional
+        0-based reference channels, the upper incisor first. Default: the
+        layout's reference channels (``SensorLayout.references``). Ignored with
+        ``calibration``, which names its own.
+    options
+        ``filters``, ``max_residual_mm``, ``rotate_angles``: see
+        :func:`emacap.calibration.correct_recording`.
+
+    Returns
+    -------
+    Recording
+        A new recording whose ``info.frame`` is ``head``, ``occlusal`` or
+        ``normpos``, with the calibration record in ``info.calibration`` and a
+        ``head_correct`` provenance step; sensor names and roles are kept.
+    """
+    if calibration is not None:
+        return calibration.correct(recording, **options)
+    refs = list(recording.layout.references if ref_channels is None else ref_channels)
+    if len(refs) < 3:
+        raise UsageError(
+            f"ref_channels: {len(refs)} reference channels, at least 3 needed "
+            f"(layout {recording.layout.name!r} marks {len(recording.layout.references)})"
+        )
+    pose = reference_pose(
+        recording.frames,
+        refs,
+        recording.rate_hz,
+        start_s=start_s,
+        duration_s=duration_s,
+        source=recording.source,
+    )
+    return correct_recording(recording, refs, pose, **options)
