@@ -336,3 +336,37 @@ def test_rates_outside_1_to_10000_hz_are_refused(tmp_path: Path, rate: float) ->
     scipy.io.savemat(tmp_path / "r.mat", {"r": m["r"]})
     with pytest.raises(FormatError, match="outside 1-10000 Hz"):
         read_recording(tmp_path / "r.mat")
+
+
+_values = st.sampled_from(
+    [0.0, -0.0, 12.5, -150.0, 2000.0, -2000.0, float(np.nextafter(np.float32(2000), np.float32(3000))),
+     -1e38, 3e38, np.inf, -np.inf, np.nan]
+)  # fmt: skip
+
+
+@settings(max_examples=300, deadline=None)
+@given(
+    cells=st.lists(st.lists(_values, min_size=3, max_size=3), min_size=1, max_size=40),
+    untracked=st.lists(st.booleans(), min_size=40, max_size=40),
+)
+def test_first_implausible_agrees_with_the_plain_rule(
+    cells: list[list[float]], untracked: list[bool]
+) -> None:
+    from emacap.formats import _describe
+
+    pos = np.array(cells, np.float32).reshape(-1, 2, 3) if len(cells) % 2 == 0 else (
+        np.array(cells, np.float32).reshape(-1, 1, 3)
+    )
+    flat = pos.reshape(-1, 3)
+    flat[np.array(untracked[: len(flat)])] = np.nan  # whole untracked sensors are fine
+    nan = np.isnan(pos)
+    with np.errstate(invalid="ignore"):
+        bad = (nan & ~nan.all(axis=2, keepdims=True)) | (~nan & ~(np.abs(pos) <= 2000.0))
+    expected = None if not bad.any() else tuple(int(i) for i in np.unravel_index(
+        np.flatnonzero(bad.reshape(-1))[0], bad.shape))  # fmt: skip
+    old = _describe._CHECK_BLOCK
+    try:
+        _describe._CHECK_BLOCK = 3  # several blocks
+        assert _describe.first_implausible(pos) == expected
+    finally:
+        _describe._CHECK_BLOCK = old

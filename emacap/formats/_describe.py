@@ -47,6 +47,8 @@ MAX_ABS_MM = 2000.0
 MIN_RATE_HZ = 1.0
 MAX_RATE_HZ = 10_000.0
 _CHECK_BLOCK = 65536  # frames per plausibility pass: bounded memory on a memory map
+_LIMIT_BITS = np.float32(MAX_ABS_MM).view(np.uint32)
+_INF_BITS = np.float32(np.inf).view(np.uint32)
 
 # --- the description in header keys ----------------------------------------------
 
@@ -237,14 +239,25 @@ def first_implausible(positions: np.ndarray) -> tuple[int, int, int] | None:
     blocks, so a memory-mapped file is never loaded whole.
     """
     for s in range(0, positions.shape[0], _CHECK_BLOCK):
-        p = np.asarray(positions[s : s + _CHECK_BLOCK])
-        nan = np.isnan(p)
-        bad = (nan.any(axis=2) & ~nan.all(axis=2))[:, :, None] & nan
+        block = np.asarray(positions[s : s + _CHECK_BLOCK], np.float32)
+        # On the float32 bits without the sign, order is magnitude order, +inf is
+        # 0x7f800000 and every NaN is above it: one integer pass finds both kinds of
+        # bad triple (largest beyond the limit while the smallest is not a NaN).
+        m = block.view(np.uint32) & np.uint32(0x7FFFFFFF)
+        x, y, z = m[..., 0], m[..., 1], m[..., 2]
+        hi = np.maximum(np.maximum(x, y), z)
+        if hi.max(initial=0) <= _LIMIT_BITS:
+            continue
+        lo = np.minimum(np.minimum(x, y), z)
+        bad_triple = (hi > _LIMIT_BITS) & (lo <= _INF_BITS)
+        if not bad_triple.any():
+            continue
+        f, c = (int(v[0]) for v in np.nonzero(bad_triple))
+        v = block[f, c]
+        nan = np.isnan(v)
         with np.errstate(invalid="ignore"):
-            bad |= ~nan & ~(np.abs(p) <= MAX_ABS_MM)
-        if bad.any():
-            f, c, a = (int(v[0]) for v in np.nonzero(bad))
-            return s + f, c, a
+            bad = (nan & ~nan.all()) | (~nan & ~(np.abs(v) <= MAX_ABS_MM))
+        return s + f, c, int(np.argmax(bad))
     return None
 
 
