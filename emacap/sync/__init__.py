@@ -5,7 +5,8 @@
 * :mod:`.hosttime` — the fallback through host monotonic time (dejittered);
 * :mod:`.robust` — Huber line fits;
 * :mod:`.quality` — figures and QA flags;
-* :mod:`.align` — :func:`synchronize`, which puts these together, phase by phase;
+* :mod:`.align` — :func:`synchronize` and :func:`synchronize_recording`, which put
+  these together through the phases of :mod:`.synchronizer`;
 * :mod:`.overflow` — audio overflows: which lost nothing, where to cut at the others;
 * :mod:`.segments` — one clock segment per method (pulses, one pulse, host time);
 * :mod:`.result` — :class:`SyncResult`, what :func:`synchronize` returns;

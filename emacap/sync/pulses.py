@@ -14,11 +14,18 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.stats import median_abs_deviation
 
-from ..errors import SyncError
+from ..errors import SyncError, UsageError
 from .clock import ClockSegment
 from .robust import LineFit, from_zero, huber_line
 
-__all__ = ["EdgeSet", "SyncChannelError", "detect_edges", "match_edges", "PulseMatch"]
+__all__ = [
+    "EdgeSet",
+    "PulseMatch",
+    "SyncChannelError",
+    "detect_edges",
+    "match_edges",
+    "sync_channel_samples",
+]
 
 #: Schmitt-trigger levels, as fractions of the pulse amplitude.
 _LOW, _HIGH = 0.35, 0.65
@@ -423,3 +430,23 @@ def match_edges(
         # a pulse right at the margin may still have been measured: then it counts
         known = known[measurable | np.isin(known, seqs)]
     return PulseMatch(inside[idx], seqs, fit, known.size, n_out, n_unmatched, n_dup)
+
+
+def sync_channel_samples(audio: np.ndarray, sync_channel: int) -> np.ndarray:
+    """Column ``sync_channel`` (0-based) of ``(n, channels)`` audio, checked.
+
+    Raises
+    ------
+    UsageError
+        The index does not name a channel; the message names ``sync_channel``.
+    """
+    a = np.asarray(audio)
+    if a.ndim == 1:
+        a = a[:, None]
+    n_ch = a.shape[1]
+    if not 0 <= sync_channel < n_ch:
+        raise UsageError(
+            f"sync_channel={sync_channel}: the audio has {n_ch} channel(s), "
+            f"so the 0-based index must be 0..{n_ch - 1}"
+        )
+    return a[:, sync_channel]
