@@ -6,6 +6,8 @@ import json
 
 import numpy as np
 import pytest
+from hypothesis import given
+from hypothesis import strategies as st
 from synthetic import AUDIO_RATE, RATE, delay_pulses, make_trial
 
 from emacap.cli.main import main
@@ -209,3 +211,20 @@ def test_check_a_simulated_session_with_a_clock_jump(tmp_path, capsys):
     away = (truth.seq <= 1750) | (truth.seq >= 2000)
     assert np.abs(err[away]).max() < 0.5
     assert np.abs(err[~away]).max() <= 30e-3 * 48000 + 0.5
+
+
+@given(st.integers(0, 63), st.integers(1, 10_000), st.text(alphabet="abc .;:()", max_size=30))
+def test_library_parameters_read_as_options(channel, period, prose):
+    from emacap.cli.sync import in_option_terms
+
+    # in words around the names, as in every note (a name glued to a word is not one)
+    note = (
+        f"{prose} sync_channel={channel}: is pulse_period={period} right? "
+        f"or give coarse (an approximate ClockModel){prose}"
+    )
+    want = (
+        f"{prose} --sync-channel {channel + 1}: is --pulse-period {period} right? "
+        f"or give --start-offset{prose}"
+    )
+    assert in_option_terms(note) == want
+    assert in_option_terms(prose) == prose
