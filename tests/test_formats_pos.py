@@ -187,8 +187,8 @@ def test_pos_writer_appends_and_is_readable_before_close(tmp_path: Path) -> None
 @pytest.mark.parametrize(
     "kwargs,match",
     [
-        ({"version": "V004"}, "V004"),
-        ({"version": "V001"}, "12"),
+        ({"version": "V004"}, "^version: 'V004'"),  # the parameter, not --version
+        ({"version": "V001"}, "^version: V001 .*12"),
         ({"extra_fields": {"NumberOfChannels": "3"}}, "NumberOfChannels"),
         ({"extra_fields": {"bad=key": "x"}}, "cannot be written"),
         ({"extra_fields": {"k": "line\nbreak"}}, "cannot be written"),
@@ -294,6 +294,11 @@ _rates = st.one_of(
     st.integers(1, 10_000).map(float),
     st.floats(1.0, 10_000.0, allow_nan=False, allow_infinity=False),
 )
+
+
+def test_build_header_names_the_version_parameter() -> None:
+    with pytest.raises(UsageError, match="^version: 'V001' has no header"):
+        build_header("V001", {})
 
 
 @settings(max_examples=200, suppress_health_check=[HealthCheck.too_slow])

@@ -247,11 +247,9 @@ def write_wave_tsv(path: PathLike, recording: Recording) -> None:
         header += [f"Sensor {k} Id", f"Sensor {k} Status", *_SENSOR_FIELDS[2:]]
     tracked = fb.valid()
     status = meta.get("status")
-    lost = (
-        np.zeros(n, bool)
-        if status is None
-        else (np.asarray(status) == STATUS_LOST).all(axis=1) & (ch > 0)
-    )
+    lost = np.zeros(n, bool)
+    if status is not None and ch:
+        lost = (np.asarray(status) == STATUS_LOST).all(axis=1)
     lines = ["\t".join(header)]
     for r in np.flatnonzero(~lost).tolist():
         cells = [f"{fb.device_time_ns[r] / 1e9:.6f}", f"{float(fb.seq[r]):.6f}",
