@@ -17,7 +17,7 @@ from typing import Union
 
 from ..errors import FormatError, UsageError
 from ..model import Recording
-from ._describe import DESCRIPTION_KEYS
+from ._describe import DESCRIPTION_KEYS, ImplausibleDataError
 from .amp import AmpFile, read_amp, write_amp
 from .est import MAGIC as EST_MAGIC
 from .est import EstTrack, is_est, read_est, read_est_recording, recording_to_track, write_est
@@ -42,6 +42,7 @@ __all__ = [
     "write_recording",
     "detect_format",
     "RECORDING_SUFFIXES",
+    "ImplausibleDataError",
     "PosHeader",
     "PosFile",
     "PosWriter",
