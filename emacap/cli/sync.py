@@ -2,9 +2,9 @@
 
 Reads a ``.pos`` file and its ``.wav``, finds the device's sync pulses on the
 chosen audio channel (``--sync-channel``, numbered from 1 like every channel
-option; default 2, the second channel), matches them to the frames with ``seq % P == 0`` (``P`` =
-``--pulse-period``, default the frame rate) and prints the fitted model and its
-QA flags. A ``.pos`` file has no host timestamps, so the coarse alignment
+option; default 2, the second channel), matches them to the frames with
+``seq % P == 0`` (``P`` = ``--pulse-period``, default the frame rate) and prints
+the fitted model and its QA flags. A ``.pos`` file has no host timestamps, so the coarse alignment
 assumes audio and EMA started within half a pulse period of each other unless
 ``--start-offset`` says where the first frame lies in the audio.
 """
