@@ -370,3 +370,12 @@ def test_first_implausible_agrees_with_the_plain_rule(
         assert _describe.first_implausible(pos) == expected
     finally:
         _describe._CHECK_BLOCK = old
+
+
+def test_a_layout_file_with_repeated_names_is_an_error_naming_it(tmp_path: Path) -> None:
+    (tmp_path / "dup.json").write_text(
+        '{"name": "dup", "channels": [{"name": "TT"}, {"name": "TT"}]}', "utf-8"
+    )
+    write_pos(tmp_path / "a.pos", np.zeros((1, 2, 7), np.float32), 250.0)
+    with pytest.raises(UsageError, match=r"^layout: .*dup\.json: .*duplicate channel names TT"):
+        read_recording(tmp_path / "a.pos", layout=tmp_path / "dup.json")

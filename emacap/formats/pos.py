@@ -329,7 +329,13 @@ def resolve_layout(
     """
     if layout is None:
         return SensorLayout.generic(n_channels)
-    lay = layout if isinstance(layout, SensorLayout) else SensorLayout.load(layout)
+    if isinstance(layout, SensorLayout):
+        lay = layout
+    else:
+        try:
+            lay = SensorLayout.load(layout)
+        except UsageError as e:  # e.g. repeated names: say which file, as the parameter
+            raise UsageError(f"layout: {os.fspath(layout)}: {e}") from None
     if lay.n_channels != n_channels:
         what = "the data" if source is None else os.fspath(source)
         raise UsageError(
