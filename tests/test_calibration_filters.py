@@ -7,12 +7,14 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
+from scipy.signal import butter, sosfiltfilt
 
 from emacap.calibration.filters import (
     FilterSettings,
     fill_short_gaps,
     finite_runs,
     lowpass,
+    lowpass_inplace,
     tracked,
 )
 from emacap.errors import UsageError
@@ -159,3 +161,72 @@ def test_tracked_is_all_coordinates_finite(pos: np.ndarray) -> None:
     want = np.isfinite(pos).all(axis=2)
     np.testing.assert_array_equal(tracked(pos), want)
     np.testing.assert_array_equal(tracked(pos[:, ::-1]), want[:, ::-1])  # strided views too
+
+
+@settings(max_examples=12, deadline=None)
+@given(
+    n=st.integers(4096, 12_000),
+    cutoff=st.sampled_from([0.5, 5.0, 20.0, 100.0]),
+    order=st.integers(1, 5),
+    chans=st.integers(1, 4),
+    seed=st.integers(0, 2**16),
+)
+def test_long_runs_match_scipy_sosfiltfilt(
+    n: int, cutoff: float, order: int, chans: int, seed: int
+) -> None:
+    # Runs of >= 4096 frames take the block (matrix-product) path; it must give
+    # sosfiltfilt's result on the same padding, to float32 rounding of the motion.
+    rng = np.random.default_rng(seed)
+    t = np.arange(n) / RATE
+    pos = 40 * np.sin(2 * np.pi * rng.uniform(0.1, 3) * t)[:, None, None]
+    pos = pos + rng.normal(0, 0.3, (n, chans, 3)) + rng.uniform(-90, 90, (1, chans, 3))
+    sos = butter(order, cutoff, fs=RATE, output="sos")
+    pad = max(3 * (2 * len(sos) + 1), int(3 * RATE / cutoff))
+    want = sosfiltfilt(sos, pos, axis=0, padlen=pad)
+    got, interp = lowpass(pos, RATE, cutoff, order=order)
+    assert not interp.any()
+    assert np.abs(got - want).max() < 5e-4  # mm, on coordinates of ±130 mm
+
+
+def test_lowpass_inplace_filters_only_the_given_channels_in_their_own_array() -> None:
+    rng = np.random.default_rng(3)
+    n = 9000
+    pos = rng.normal(0, 1, (n, 5, 3)).astype(np.float32)
+    pos[100, 1] = np.nan  # filled
+    pos[2000:2100, 3] = np.nan  # too long: splits channel 3 into two runs
+    before = pos.copy()
+    interp = lowpass_inplace(pos, RATE, 20.0, channels=[1, 3, 4])
+    np.testing.assert_array_equal(pos[:, [0, 2]], before[:, [0, 2]])
+    want, want_interp = lowpass(before[:, [1, 3, 4]], RATE, 20.0)
+    np.testing.assert_allclose(pos[:, [1, 3, 4]], want, atol=1e-6, equal_nan=True)
+    np.testing.assert_array_equal(interp[:, [1, 3, 4]], want_interp)
+    assert interp[100, 1] and interp.sum() == 1 and np.isnan(pos[2000:2100, 3]).all()
+    # Each run of channel 3 is filtered on its own, as sosfiltfilt would.
+    sos = butter(4, 20.0, fs=RATE, output="sos")
+    run = sosfiltfilt(sos, before[2100:, 3].astype(np.float64), axis=0, padlen=37)
+    assert np.abs(pos[2100:, 3] - run).max() < 1e-4
+    with pytest.raises(UsageError, match="float32"):
+        lowpass_inplace(before.astype(np.float64), RATE, 20.0)
+
+
+@settings(max_examples=30, deadline=None)
+@given(st.integers(0, 2**16), st.integers(1, 12))
+def test_gap_fill_follows_the_motion_through_many_holes_at_once(seed: int, burst: int) -> None:
+    # Smooth articulator-like motion with 0.1 mm noise, hundreds of holes: every
+    # bridged sample stays near the truth (the noise of the fit, not the hole's edge).
+    rng = np.random.default_rng(seed)
+    n = 5000
+    t = np.arange(n) / RATE
+    truth = np.column_stack(
+        [10 * np.sin(2 * np.pi * f * t + p) for f, p in ((1.3, 0), (2.1, 1), (0.7, 2))]
+    )
+    x = truth + rng.normal(0, 0.1, truth.shape)
+    starts = rng.choice(np.arange(20, n - 20, 20), 200, replace=False)
+    holes = np.zeros(n, bool)
+    for s in starts:
+        holes[s : s + burst] = True
+    x[holes] = np.nan
+    out, filled = fill_short_gaps(x, 12)
+    np.testing.assert_array_equal(filled, holes)
+    assert np.abs(out[holes] - truth[holes]).max() < 0.6
+    assert np.sqrt(np.mean((out[holes] - truth[holes]) ** 2)) < 0.12

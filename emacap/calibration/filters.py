@@ -10,16 +10,24 @@ invents a trajectory across a real tracking loss, and nothing leaks across them.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass
+from functools import lru_cache
 from typing import Any
 
 import numpy as np
-from scipy.interpolate import make_smoothing_spline
-from scipy.signal import butter, sosfiltfilt
+from scipy.signal import butter, sosfilt, sosfilt_zi, sosfiltfilt
 
 from ..errors import UsageError
 
-__all__ = ["FilterSettings", "lowpass", "fill_short_gaps", "finite_runs", "tracked"]
+__all__ = [
+    "FilterSettings",
+    "lowpass",
+    "lowpass_inplace",
+    "fill_short_gaps",
+    "finite_runs",
+    "tracked",
+]
 
 
 @dataclass(frozen=True)
@@ -87,16 +95,17 @@ def finite_runs(mask: np.ndarray) -> np.ndarray:
     return edges.reshape(-1, 2).astype(np.int64)
 
 
-def fill_short_gaps(
-    x: np.ndarray, max_gap: int, context: int = 25
-) -> tuple[np.ndarray, np.ndarray]:
-    """Bridge interior NaN holes of at most ``max_gap`` samples by a smoothing spline.
+def fill_short_gaps(x: np.ndarray, max_gap: int, context: int = 6) -> tuple[np.ndarray, np.ndarray]:
+    """Bridge interior NaN holes of at most ``max_gap`` samples by local cubics.
 
-    Each hole is bridged by a cubic smoothing spline (``make_smoothing_spline``,
-    smoothness by generalized cross-validation) through up to ``context`` tracked
-    samples on either side. An interpolating spline would follow the sensor noise
-    at the hole's edges and overshoot inside it; the smoothing spline follows the
-    motion.
+    Each hole is bridged by the least-squares cubic through up to ``context``
+    tracked samples on either side of it (all holes at once, one small solve per
+    hole). Least squares rather than an interpolating spline: an interpolating
+    curve would follow the sensor noise at the hole's edges and overshoot inside
+    it. On simulated articulation with 0.1 mm noise, six samples a side come within
+    2 % (single samples) to 8 % (10-sample holes) of the rms error of a
+    cross-validated smoothing spline per hole, at a thousandth of its cost. A hole
+    with fewer than five tracked neighbours is bridged by a straight line.
 
     Parameters
     ----------
@@ -117,25 +126,51 @@ def fill_short_gaps(
         Rows that were filled in.
     """
     out = np.array(x, dtype=np.float64, copy=True)
-    n = out.shape[0]
+    return out, _fill_holes(out, max_gap, np.asarray(np.isfinite(out).all(axis=1)), context)
+
+
+def _fill_holes(x: np.ndarray, max_gap: int, ok: np.ndarray, context: int = 6) -> np.ndarray:
+    """:func:`fill_short_gaps` in place on ``x`` (n, m), any float dtype or strides,
+    whose rows ``ok`` (n,) bool are finite; returns the (n,) filled rows."""
+    n = x.shape[0]
     filled = np.zeros(n, bool)
-    ok = np.asarray(np.isfinite(out).all(axis=1))
     if max_gap <= 0 or ok.all() or ok.sum() < 2:
-        return out, filled
+        return filled
     holes = finite_runs(~ok)
-    short = holes[(holes[:, 0] > 0) & (holes[:, 1] < n) & (holes[:, 1] - holes[:, 0] <= max_gap)]
+    length = holes[:, 1] - holes[:, 0]
+    short = holes[(holes[:, 0] > 0) & (holes[:, 1] < n) & (length <= max_gap)]
+    if not len(short):
+        return filled
     t = np.flatnonzero(ok)
-    for a, b in short:
-        i = int(np.searchsorted(t, a))  # t[i - 1] == a - 1, t[i] == b
-        near = t[max(0, i - context) : i + context]
-        gap = np.arange(a, b)
-        if len(near) >= 5:
-            out[gap] = make_smoothing_spline(near, out[near], axis=0)(gap)
-        else:
-            for col in range(out.shape[1]):
-                out[gap, col] = np.interp(gap, near, out[near, col])
-        filled[gap] = True
-    return out, filled
+    i = np.searchsorted(t, short[:, 0])  # t[i - 1] == start - 1, t[i] == stop
+    k = i[:, None] + np.arange(-context, context)  # the neighbours' places in t
+    valid = (k >= 0) & (k < len(t))
+    near = t[np.clip(k, 0, len(t) - 1)]
+    # Local time centred on the hole and scaled to about ±1 keeps the cubic's
+    # normal equations well conditioned.
+    centre = (short[:, 0] + short[:, 1] - 1) / 2.0
+    half = np.abs(near - centre[:, None]).max(axis=1, where=valid, initial=1.0)
+    u = (near - centre[:, None]) / half[:, None]
+    powers = u[..., None] ** np.arange(4)  # (h, 2·context, 4)
+    w = valid.astype(np.float64)
+    # Holes with too few neighbours for a cubic fit a line through the two that
+    # border them (zero weight elsewhere, and a small ridge on the cubic terms).
+    line = valid.sum(axis=1) < 5
+    if line.any():
+        w[line] = 0.0
+        w[line, context - 1] = w[line, context] = 1.0
+    vals = np.asarray(x[near], np.float64)  # (h, 2·context, m)
+    lhs = np.einsum("hk,hka,hkb->hab", w, powers, powers)
+    lhs[line, 2, 2] += 1.0
+    lhs[line, 3, 3] += 1.0
+    coef = np.linalg.solve(lhs, np.einsum("hk,hka,hkc->hac", w, powers, vals))
+    lens = short[:, 1] - short[:, 0]
+    which = np.repeat(np.arange(len(short)), lens)
+    rows = np.arange(int(lens.sum())) + np.repeat(short[:, 0] - (np.cumsum(lens) - lens), lens)
+    uu = (rows - centre[which]) / half[which]
+    x[rows] = np.einsum("pa,pac->pc", uu[:, None] ** np.arange(4), coef[which])
+    filled[rows] = True
+    return filled
 
 
 def _design(rate_hz: float, cutoff_hz: float, order: int) -> np.ndarray:
@@ -150,20 +185,223 @@ def _design(rate_hz: float, cutoff_hz: float, order: int) -> np.ndarray:
     return np.asarray(butter(order, cutoff_hz, btype="low", fs=rate_hz, output="sos"))
 
 
-def _filter_runs(
-    x: np.ndarray, sos: np.ndarray, pad: int, ok: np.ndarray | None = None
-) -> np.ndarray:
-    """sosfiltfilt over each finite run of rows of ``x`` (n, m), in place.
+def _step_maps(p: np.ndarray, steps: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Linear maps of ``steps`` steps of the recursion ``s[j+1] = p @ s[j] + u[j]``.
 
-    ``ok`` (n,) bool: the rows known to be finite (default: checked here).
+    With states and inputs ordered (state component, step), for d-dimensional ``s``:
+    ``inner`` (d·steps, d·steps) gives each step's start state from the inputs before
+    it (zero initial state), ``end`` (d, d·steps) the state after the last step, and
+    ``start`` (d·steps, d) each step's start state from the initial one.
     """
-    if ok is None:
-        ok = np.isfinite(x).all(axis=1)
-    for a, b in finite_runs(ok):
-        if b - a < 2:
-            continue  # a lone sample has no spectrum to filter
-        x[a:b] = sosfiltfilt(sos, x[a:b], axis=0, padlen=min(pad, b - a - 1))
-    return x
+    d = len(p)
+    pw = [np.eye(d)]
+    for _ in range(steps):
+        pw.append(p @ pw[-1])
+    inner = np.zeros((d, steps, d, steps))
+    end = np.zeros((d, d, steps))
+    start = np.zeros((d, steps, d))
+    for j in range(steps):
+        start[:, j] = pw[j]
+        end[:, :, j] = pw[steps - 1 - j]
+        for i in range(j):
+            inner[:, j, :, i] = pw[j - 1 - i]
+    return inner.reshape(d * steps, d * steps), end.reshape(d, d * steps), start.reshape(-1, d)
+
+
+class _BlockFilter:
+    """One causal pass of an ``sos`` cascade as matrix products, in place.
+
+    ``scipy.signal.sosfilt`` runs the recursion sample by sample (about 4 ns per
+    section and sample here); this evaluates the same linear map a block at a time.
+    Within a block of :attr:`L` samples the output is a lower-triangular Toeplitz
+    matrix (the impulse response) times the input plus a matrix times the state at
+    the block's start; the block start states follow from the blocks' inputs
+    through the powers of the one-block state transition, two levels deep (:attr:`G`
+    blocks to a group, up to :attr:`NG` groups to a chunk), so every step is one
+    matrix product over all columns of a chunk. The states are the cascade's
+    ``sosfilt`` states (``zi``), so the pass starts and ends exactly where
+    ``sosfilt`` would. Samples are float32, states float64: float32 states lose
+    about 1e-2 mm at cut-offs near 0.5 Hz, whose states are large.
+    """
+
+    L, G, NG = 16, 8, 32  # 16 × 8 × 32 = 4096 frames a chunk: the buffers stay in L2 cache
+
+    def __init__(self, sos: np.ndarray) -> None:
+        sections = len(sos)
+        d = 2 * sections
+        L = self.L
+        self.sos, self.d = sos, d
+        eye = np.eye(L)
+        h = sosfilt(sos, eye[0])
+        forced = np.zeros((L, L))
+        for i in range(L):
+            forced[i, : i + 1] = h[i::-1]
+        _, zf = sosfilt(sos, eye, axis=-1, zi=np.zeros((sections, L, 2)))
+        inject = zf.transpose(0, 2, 1).reshape(d, L)  # block input -> state after it
+        free = np.empty((L, d))  # block start state -> block output
+        step = np.empty((d, d))  # block start state -> state after it
+        for j in range(d):
+            e = np.zeros((sections, 2))
+            e.flat[j] = 1.0
+            y, zf = sosfilt(sos, np.zeros(L), zi=e)
+            free[:, j], step[:, j] = y, zf.ravel()
+        self.out_map = np.hstack([forced, free]).astype(np.float32)
+        self.inject = inject.astype(np.float32)
+        inner, end, start = _step_maps(step, self.G)
+        self.group_maps = np.vstack([inner, end])
+        self.group_start = start
+        self.group_step = np.linalg.matrix_power(step, self.G)
+        inner2, _, start2 = _step_maps(self.group_step, self.NG)
+        self.chunk_inner = inner2.reshape(d, self.NG, d, self.NG)
+        self.chunk_start = start2.reshape(d, self.NG, d)
+
+    def __call__(self, x: np.ndarray, state: np.ndarray, offset: np.ndarray) -> np.ndarray:
+        """Filter ``x - offset`` (n, m) float32 (any strides, e.g. reversed) in place,
+        writing back ``y + offset``, from ``sosfilt`` state ``state`` (sections, 2, m);
+        returns the end state."""
+        L, G, d = self.L, self.G, self.d
+        n, m = x.shape
+        s = state.reshape(d, m)
+        off32 = offset.astype(np.float32)
+        block = L * G
+        a = 0
+        buf = np.empty(0, np.float32)
+        while n - a >= block:
+            ng = min(self.NG, (n - a) // block)
+            b = a + ng * block
+            cols = G * ng * m
+            if buf.shape != (L + d, cols):
+                buf = np.empty((L + d, cols), np.float32)
+                inner2 = self.chunk_inner[:, :ng, :, :ng].reshape(d * ng, d * ng)
+                start2 = self.chunk_start[:, :ng].reshape(d * ng, d)
+            # Columns ordered (block in group, group, channel): a group's blocks are
+            # adjacent rows of the state matrices, and the copy moves whole rows of m.
+            src = x[a:b].reshape(ng, G, L, m).transpose(2, 1, 0, 3)
+            np.subtract(src, off32, out=buf[:L].reshape(L, G, ng, m))
+            u = (self.inject @ buf[:L]).astype(np.float64).reshape(d * G, ng * m)
+            local = self.group_maps @ u
+            within, ends = local[: d * G], local[d * G :]
+            starts = inner2 @ ends.reshape(d * ng, m) + start2 @ s  # (state, group) × m
+            s = (self.group_step @ starts.reshape(d, ng, m)[:, -1]) + ends.reshape(d, ng, m)[:, -1]
+            within += self.group_start @ starts.reshape(d, ng * m)
+            buf[L:] = within.reshape(d, cols)
+            np.add((self.out_map @ buf).reshape(L, G, ng, m), off32, out=src)
+            a = b
+        if a < n:  # fewer than L·G samples left: sosfilt itself
+            y, zf = sosfilt(
+                self.sos, x[a:].astype(np.float64) - offset, axis=0, zi=s.reshape(-1, 2, m)
+            )
+            x[a:] = y + offset
+            s = zf.reshape(d, m)
+        return s.reshape(-1, 2, m)
+
+
+@lru_cache(maxsize=16)
+def _block_filter(rate_hz: float, cutoff_hz: float, order: int) -> _BlockFilter:
+    return _BlockFilter(_design(rate_hz, cutoff_hz, order))
+
+
+#: Runs shorter than this go to scipy's sosfiltfilt: the block setup would not pay off.
+_BLOCK_MIN = 4096
+
+
+def _filtfilt(x: np.ndarray, rate_hz: float, cutoff_hz: float, order: int, pad: int) -> None:
+    """Zero-phase filtering of ``x`` (n, m) float32 in place, as ``scipy.signal.sosfiltfilt``
+    with ``padlen=min(pad, n - 1)`` (odd extension, steady-state initial conditions).
+
+    The extensions are run through ``sosfilt`` alone, only to give each pass the
+    state at the data's edge; the data between are filtered by :class:`_BlockFilter`
+    on the caller's array, without a copy. Offsetting by the first sample keeps
+    float32 rounding at the size of the motion rather than of the coordinates
+    (the filter passes DC unchanged, so the offset comes back out exactly).
+    """
+    n, m = x.shape
+    if n < 2:
+        return  # a lone sample has no spectrum to filter
+    pad = min(pad, n - 1)
+    if n < _BLOCK_MIN:
+        x[...] = sosfiltfilt(_design(rate_hz, cutoff_hz, order), x, axis=0, padlen=pad)
+        return
+    f = _block_filter(rate_hz, cutoff_hz, order)
+    zi = sosfilt_zi(f.sos)[:, :, None]
+    c = x[0].astype(np.float64)
+    left = c - x[pad:0:-1]  # 2·x[0] - x[k], minus the offset c = x[0]
+    right = 2.0 * x[-1].astype(np.float64) - x[-2 : -pad - 2 : -1] - c
+    _, state = sosfilt(f.sos, left, axis=0, zi=zi * left[0])
+    state = f(x, state, c)
+    tail, _ = sosfilt(f.sos, right, axis=0, zi=state)
+    _, state = sosfilt(f.sos, tail[::-1], axis=0, zi=zi * tail[-1])
+    f(x[::-1], state, c)
+
+
+def lowpass_inplace(
+    positions: np.ndarray,
+    rate_hz: float,
+    cutoff_hz: float,
+    *,
+    channels: Sequence[int] | None = None,
+    order: int = 4,
+    max_gap_s: float = 0.05,
+) -> np.ndarray:
+    """:func:`lowpass` on some channels of a float32 array, in place.
+
+    Costs no copy of the data: holes are filled and the filter runs on the caller's
+    array, one channel range at a time. Other channels are not touched.
+
+    Parameters
+    ----------
+    positions : (n, ch, 3) float32, writeable
+        Sensor positions, mm, any frame; NaN where a sensor was not tracked.
+    channels : sequence of int, optional
+        0-based channels to filter (default: all).
+    rate_hz, cutoff_hz, order, max_gap_s
+        As for :func:`lowpass`.
+
+    Returns
+    -------
+    interpolated : (n, ch) bool
+        Samples that were NaN and are now filled in (False outside ``channels``).
+    """
+    pos = positions
+    if pos.ndim != 3 or pos.shape[2] != 3:
+        raise UsageError(f"positions: shape {pos.shape}, expected (n, ch, 3)")
+    if pos.dtype != np.float32 or not pos.flags.writeable:
+        raise UsageError(
+            f"positions: a writeable float32 array is filtered in place, got {pos.dtype}"
+        )
+    if max_gap_s < 0:
+        raise UsageError(f"max_gap_s: must be >= 0, got {max_gap_s}")
+    _design(rate_hz, cutoff_hz, order)  # validates before anything is written
+    n, ch, _ = pos.shape
+    chans = sorted(set(range(ch) if channels is None else (int(c) for c in channels)))
+    interp = np.zeros((n, ch), bool)
+    if n == 0 or not chans:
+        return interp
+    # scipy's default edge padding (3·(2·sections+1) samples) is far shorter than a
+    # low cut-off's impulse response; three periods of the cut-off keep the ends clean.
+    pad = max(3 * (2 * ((order + 1) // 2) + 1), int(3 * rate_hz / cutoff_hz))
+    max_gap = int(round(max_gap_s * rate_hz))
+    valid = tracked(pos)
+    complete = np.asarray(valid.all(axis=0))
+    whole = []
+    for c in chans:
+        if complete[c]:
+            whole.append(c)
+            continue
+        interp[:, c] = _fill_holes(pos[:, c], max_gap, valid[:, c])
+        ok = valid[:, c] | interp[:, c]
+        if ok.all():
+            whole.append(c)
+            continue
+        for a, b in finite_runs(ok):
+            _filtfilt(pos[a:b, c], rate_hz, cutoff_hz, order, pad)
+    # Channels tracked throughout are filtered together, a contiguous range at a time
+    # (a range of channels is one strided (n, 3·k) view of the array).
+    bounds = np.flatnonzero(np.diff(whole, prepend=-2) != 1).tolist() + [len(whole)]
+    for i, j in zip(bounds[:-1], bounds[1:], strict=True):
+        c0, c1 = whole[i], whole[j - 1] + 1
+        _filtfilt(pos[:, c0:c1].reshape(n, -1), rate_hz, cutoff_hz, order, pad)
+    return interp
 
 
 def lowpass(
@@ -187,8 +425,9 @@ def lowpass(
     order : int
         Butterworth order of one pass (the forward-backward run squares the response).
     max_gap_s : float
-        Holes up to this long (seconds) are spline-filled before filtering;
-        longer ones stay NaN and split the filtering into independent stretches.
+        Holes up to this long (seconds) are filled (:func:`fill_short_gaps`) before
+        filtering; longer ones stay NaN and split the filtering into independent
+        stretches.
 
     Returns
     -------
@@ -200,31 +439,5 @@ def lowpass(
     pos = np.asarray(positions)
     if pos.ndim != 3 or pos.shape[2] != 3:
         raise UsageError(f"positions: shape {pos.shape}, expected (n, ch, 3)")
-    if max_gap_s < 0:
-        raise UsageError(f"max_gap_s: must be >= 0, got {max_gap_s}")
-    sos = _design(rate_hz, cutoff_hz, order)
-    n, ch, _ = pos.shape
-    interp = np.zeros((n, ch), bool)
-    if n == 0:
-        return pos.astype(np.float32), interp
-    valid = tracked(pos)
-    complete = valid.all(axis=0)
-    out = np.empty((n, ch, 3), np.float32)
-    # scipy's default edge padding (3·(2·sections+1) samples) is far shorter than a
-    # low cut-off's impulse response; three periods of the cut-off keep the ends clean.
-    pad = max(3 * (2 * len(sos) + 1), int(3 * rate_hz / cutoff_hz))
-    if complete.any():
-        # The usual case: no holes. One call over all complete channels at once
-        # (without a masked copy in and out when that is every channel).
-        whole = bool(complete.all())
-        flat = (pos if whole else pos[:, complete]).reshape(n, -1).astype(np.float64)
-        filt = _filter_runs(flat, sos, pad, np.ones(n, bool)).reshape(n, -1, 3)
-        if whole:
-            return filt.astype(np.float32), interp
-        out[:, complete] = filt
-    max_gap = int(round(max_gap_s * rate_hz))
-    for c in np.flatnonzero(~complete):
-        filled, rows = fill_short_gaps(pos[:, c], max_gap)
-        out[:, c] = _filter_runs(filled, sos, pad)
-        interp[:, c] = rows
-    return out, interp
+    out = np.array(pos, np.float32)
+    return out, lowpass_inplace(out, rate_hz, cutoff_hz, order=order, max_gap_s=max_gap_s)
