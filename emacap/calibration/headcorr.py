@@ -611,6 +611,7 @@ def invalid_cause(
     if short.mean() >= 0.5:
         n = len(invalid)
         lost = 100.0 * (n - np.isfinite(fit_positions).all(axis=2).sum(axis=0)) / n
+        lost = np.floor(lost * 10 + 1e-9) / 10  # 99.96% must not read as 100.0%
         worst = [f"{names[i]} untracked in {lost[i]:.1f}%" for i in np.argsort(-lost) if lost[i] > 0]
         return f"fewer than 3 references tracked: {', '.join(worst[:3])} of frames"
     full = bad[~short]
