@@ -60,6 +60,8 @@ __all__ = [
     "PosWriter",
     "read_pos",
     "read_header",
+    "read_pos_header",
+    "value_offset",
     "probe",
     "write_pos",
     "build_header",
@@ -420,6 +422,31 @@ class PosFile(SampledFile):
         )
 
 
+def read_pos_header(
+    path: Path, head: bytes, file_size: int
+) -> tuple[PosHeader, SensorLayout | None, RecordingInfo]:
+    """:func:`read_header` of a ``.pos`` file (an ``.amp`` header is refused), with
+    the layout and :class:`~emacap.recording_info.RecordingInfo` its V003 lines
+    describe (None and the default info when it describes nothing)."""
+    header = read_header(path, head, file_size)
+    if AMP_KEY_PREFIX + "0" in header.fields or AMP_KEY_PREFIX + "1" in header.fields:
+        raise FormatError(
+            "an AG501 .amp file (it has Calf_Channel_ lines): read it with read_amp",
+            path,
+            head.find(AMP_KEY_PREFIX.encode()),
+        )
+    described, info = parse_description(header.fields, header.n_channels, path, header.offsets.get)
+    return header, described, info
+
+
+def value_offset(header: PosHeader, frame: int, channel: int, value: int) -> int:
+    """Byte offset in the file of value ``value`` (0 = x … 6 = extra) of ``channel`` in
+    sample ``frame``."""
+    return header.header_size + ((frame * header.n_channels + channel) * POS_VALUES + value) * (
+        _FLOAT.itemsize
+    )
+
+
 def read_pos(path: PathLike, *, lenient: bool = False, layout: LayoutSpec = None) -> PosFile:
     """Open an AG50x ``.pos`` file and memory-map its samples.
 
@@ -446,24 +473,9 @@ def read_pos(path: PathLike, *, lenient: bool = False, layout: LayoutSpec = None
     """
     p = Path(path)
     head, size = probe(p)
-    header = read_header(p, head, size)
-    if AMP_KEY_PREFIX + "0" in header.fields or AMP_KEY_PREFIX + "1" in header.fields:
-        raise FormatError(
-            "an AG501 .amp file (it has Calf_Channel_ lines): read it with read_amp",
-            p,
-            head.find(AMP_KEY_PREFIX.encode()),
-        )
-    described, info = parse_description(header.fields, header.n_channels, p, header.offsets.get)
+    header, described, info = read_pos_header(p, head, size)
     data = map_samples(p, header, size, POS_VALUES, lenient)
-    value_bytes = _FLOAT.itemsize
-    check_positions(
-        data[:, :, :3],
-        p,
-        lenient,
-        lambda f, c, a: (
-            header.header_size + ((f * header.n_channels + c) * POS_VALUES + a) * value_bytes
-        ),
-    )
+    check_positions(data[:, :, :3], p, lenient, lambda f, c, a: value_offset(header, f, c, a))
     lay = described if layout is None else resolve_layout(layout, header.n_channels, p)
     tool = info.provenance.tool or header.fields.get("Generator") or f"AG50x .pos {header.version}"
     return PosFile(p, header, data, lay, info.with_source(str(p), tool))
