@@ -1,0 +1,243 @@
+"""The protocol of a session: the prompts to read, at which rates, in which order.
+
+A prompt list is a text file, one prompt per line (blank lines skipped; ids are
+the line numbers, ``0001`` …), or a CSV file (``.csv``) with the columns
+``id,text[,rate]`` and an optional header row naming them. A CSV ``rate`` fixes
+the rate that prompt is read at; prompts without one are read at each of the
+protocol's ``rates`` (for example ``normal`` and ``fast``), ``repeats`` times
+each. With a ``seed`` the prompt trials are shuffled reproducibly; calibration
+trials (``biteplate``, ``palate``, ``rest``) always come first, in the order given.
+"""
+
+from __future__ import annotations
+
+import csv
+import enum
+import io
+import os
+import random
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from ..errors import FormatError, UsageError
+
+__all__ = [
+    "TrialKind", "Prompt", "PlannedTrial", "Protocol", "parse_prompts", "load_prompts", "prompts_csv",
+]  # fmt: skip
+
+
+class TrialKind(str, enum.Enum):
+    """What a trial records; every kind but ``speech`` is a calibration trial."""
+
+    SPEECH = "speech"
+    BITEPLATE = "biteplate"  #: the bite plate held between the teeth: the occlusal frame
+    PALATE = "palate"  #: a sensor traced along the palate
+    REST = "rest"  #: head still, mouth closed: the reference sensors at rest
+
+    @property
+    def is_calibration(self) -> bool:
+        return self is not TrialKind.SPEECH
+
+
+#: What the operator is shown for each calibration trial.
+CALIBRATION_TEXT = {
+    TrialKind.BITEPLATE: "Hold the bite plate between the teeth, still",
+    TrialKind.PALATE: "Trace the palate slowly, front to back, with the tongue-tip sensor",
+    TrialKind.REST: "Sit still, mouth closed",
+}
+
+
+@dataclass(frozen=True)
+class Prompt:
+    """One line of a prompt list: an id, the text to read, and a fixed rate if any."""
+
+    id: str
+    text: str
+    rate: str | None = None
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"id": self.id, "text": self.text, "rate": self.rate}
+
+
+@dataclass(frozen=True)
+class PlannedTrial:
+    """One trial the protocol asks for, in the order it is to be recorded.
+
+    ``repeat`` counts from 1 among the trials of the same prompt and rate.
+    """
+
+    kind: TrialKind
+    prompt_id: str
+    text: str
+    rate: str | None = None
+    repeat: int = 1
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "kind": self.kind.value,
+            "prompt_id": self.prompt_id,
+            "text": self.text,
+            "rate": self.rate,
+            "repeat": self.repeat,
+        }
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> PlannedTrial:
+        return cls(
+            TrialKind(d["kind"]),
+            str(d["prompt_id"]),
+            str(d["text"]),
+            None if d.get("rate") is None else str(d["rate"]),
+            int(d.get("repeat", 1)),
+        )
+
+
+_HEADER = ("id", "text", "rate")
+
+
+def parse_prompts(text: str, *, csv_format: bool, source: str = "<prompts>") -> list[Prompt]:
+    """The prompts of a prompt list's text.
+
+    Raises
+    ------
+    FormatError
+        A CSV row without text, with more than three columns, or an id used
+        twice; the message names ``source`` and the line.
+    """
+    prompts: list[Prompt] = []
+    if not csv_format:
+        for n, line in enumerate(text.splitlines(), 1):
+            if line.strip():
+                prompts.append(Prompt(f"{n:04d}", line.strip()))
+        return prompts
+    seen: dict[str, int] = {}
+    first = True
+    reader = csv.reader(io.StringIO(text, newline=""))
+    for row in reader:
+        n = reader.line_num
+        if not any(c.strip() for c in row):
+            continue
+        cells = [c.strip() for c in row]
+        if first and tuple(c.lower() for c in cells) in (_HEADER[:2], _HEADER):
+            first = False
+            continue
+        first = False
+        if len(cells) < 2 or not cells[1]:
+            raise FormatError(f"line {n}: needs id,text[,rate]", source)
+        if len(cells) > 3:
+            raise FormatError(f"line {n}: {len(cells)} columns, expected id,text[,rate]", source)
+        pid = cells[0] or f"{n:04d}"
+        if pid in seen:
+            raise FormatError(f"line {n}: prompt id {pid!r} already used on line {seen[pid]}", source)
+        seen[pid] = n
+        rate = cells[2] if len(cells) == 3 and cells[2] else None
+        prompts.append(Prompt(pid, cells[1], rate))
+    return prompts
+
+
+def load_prompts(path: str | os.PathLike[str]) -> list[Prompt]:
+    """Read a prompt list: CSV if ``path`` ends in ``.csv``, else one prompt per line."""
+    p = Path(path)
+    try:
+        text = p.read_text("utf-8-sig")
+    except (OSError, UnicodeDecodeError) as e:
+        why = e.strerror if isinstance(e, OSError) else "not UTF-8 text"
+        raise FormatError(f"cannot read prompt list: {why}", p) from None
+    prompts = parse_prompts(text, csv_format=p.suffix.lower() == ".csv", source=str(p))
+    if not prompts:
+        raise FormatError("prompt list holds no prompts", p)
+    return prompts
+
+
+@dataclass(frozen=True)
+class Protocol:
+    """Prompts, the rates and repeats to read them at, the order, the calibration.
+
+    Parameters
+    ----------
+    prompts:
+        The prompt list.
+    rates:
+        Rate labels each prompt without its own rate is read at, in order.
+    repeats:
+        Trials per prompt and rate.
+    seed:
+        Shuffle the prompt trials with this seed; ``None`` keeps the list order
+        (each prompt at every rate, then the next prompt; then the next repeat).
+    calibration:
+        Calibration trials recorded first, in this order.
+    source:
+        The prompt list's file, if any (recorded in the manifest).
+    """
+
+    prompts: tuple[Prompt, ...]
+    rates: tuple[str, ...] = ("normal",)
+    repeats: int = 1
+    seed: int | None = None
+    calibration: tuple[TrialKind, ...] = ()
+    source: str | None = None
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "prompts", tuple(self.prompts))
+        object.__setattr__(self, "rates", tuple(str(r) for r in self.rates))
+        object.__setattr__(self, "calibration", tuple(TrialKind(k) for k in self.calibration))
+        if not self.rates:
+            raise UsageError("rates: at least one rate is needed")
+        if self.repeats < 1:
+            raise UsageError(f"repeats: {self.repeats}, must be at least 1")
+        if any(not k.is_calibration for k in self.calibration):
+            raise UsageError("calibration: 'speech' is not a calibration trial")
+        ids = [p.id for p in self.prompts]
+        if len(set(ids)) != len(ids):
+            raise UsageError("prompts: ids repeat")
+
+    @classmethod
+    def from_file(cls, path: str | os.PathLike[str], **kw: Any) -> Protocol:
+        """A protocol over the prompt list at ``path`` (see :func:`load_prompts`)."""
+        return cls(tuple(load_prompts(path)), source=str(path), **kw)
+
+    def plan(self) -> list[PlannedTrial]:
+        """Every trial to record, in recording order."""
+        cal = [PlannedTrial(k, k.value, CALIBRATION_TEXT[k]) for k in self.calibration]
+        speech = [
+            PlannedTrial(TrialKind.SPEECH, p.id, p.text, rate, rep)
+            for rep in range(1, self.repeats + 1)
+            for p in self.prompts
+            for rate in ((p.rate,) if p.rate else self.rates)
+        ]
+        if self.seed is not None:
+            random.Random(self.seed).shuffle(speech)
+        return cal + speech
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "source": self.source,
+            "rates": list(self.rates),
+            "repeats": self.repeats,
+            "seed": self.seed,
+            "calibration": [k.value for k in self.calibration],
+            "prompts": [p.to_dict() for p in self.prompts],
+        }
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> Protocol:
+        return cls(
+            tuple(Prompt(str(p["id"]), str(p["text"]), p.get("rate")) for p in d["prompts"]),
+            tuple(d.get("rates", ("normal",))),
+            int(d.get("repeats", 1)),
+            d.get("seed"),
+            tuple(TrialKind(k) for k in d.get("calibration", ())),
+            d.get("source"),
+        )
+
+
+def prompts_csv(prompts: Iterable[Prompt]) -> str:
+    """A CSV prompt list (with header) that :func:`parse_prompts` reads back."""
+    out = io.StringIO(newline="")
+    w = csv.writer(out, lineterminator="\n")
+    w.writerow(_HEADER)
+    for p in prompts:
+        w.writerow([p.id, p.text, p.rate or ""])
+    return out.getvalue()

@@ -1,0 +1,625 @@
+"""The trial file, ``NNNN.h5``: raw EMA frames and audio blocks, crash-safe.
+
+While a trial records, :class:`TrialWriter` appends to an HDF5 file in SWMR
+mode (single writer, multiple readers: a viewer may read it live, and a killed
+writer leaves it readable). Every dataset is chunked and resizable along its
+first axis. The writer keeps what arrives in memory and appends it to the
+datasets and flushes the file whenever ``flush_interval_s`` (0.25 s) has passed
+since the last flush, so a crash loses at most the frames and samples of the
+last interval (and a few HDF5 calls per interval, not per block, keep the cost
+at real time near 1% of a core, ``docs/benchmarks.md``).
+
+Layout (``docs/session-format.md`` is the reference)::
+
+    /                 attrs: format="emacap-trial", format_version, state
+                      ("recording" | "final" | "recovered"), rate_hz, audio_rate_hz,
+                      layout (JSON), info (RecordingInfo JSON); once final also
+                      sync (JSON or "null"), qa (JSON), counts (JSON)
+    /ema/seq            (n,)       int64    device frame counter, no holes
+    /ema/device_time_ns (n,)       int64    device clock, ns
+    /ema/host_time_ns   (n,)       int64    host monotonic_ns at reception (0: filled frame)
+    /ema/positions      (n, ch, 3) float32  x, y, z, mm, device frame; NaN = not tracked
+    /ema/angles         (n, ch, 2) float32  phi, theta, degrees
+    /ema/rms            (n, ch)    float32  device fit residual
+    /ema/flags          (n,)       uint16   FrameFlag bits
+    /ema/extra          (n, ch)    float32  the seventh .pos value
+    /ema/gaps           (g, 2)     int64    first missing seq, frames missing
+    /audio/samples      (m, ach)   float32  full scale ±1, as captured
+    /audio/blocks       (k,)       compound first_sample, offset, length, host_time_ns
+                                        (int64), adc_time (float64), overflow (uint8):
+                                        one row per AudioBlock
+
+Lost frames are filled before they are stored: :class:`~emacap.gaps.GapFiller`
+puts a NaN frame at every missing ``seq`` (``GAP_BEFORE`` on the next delivered
+frame), so frame ``i`` of the file is ``seq[0] + i`` and the ``.pos`` copy keeps
+its timing; ``/ema/gaps`` lists the holes. Audio is stored as delivered, block
+by block: ``offset`` is the block's position in ``/audio/samples`` and
+``first_sample`` the device's count, so an overflow shows as a jump between them.
+
+At stop, :func:`finalize_trial` reads the file back, fits the sync model
+(:func:`emacap.sync.align.synchronize`: pulses, else host time), runs the QA
+report, stores both as attributes, and writes the AG501-compatible ``.pos``
+(V003, with layout and info) and ``.wav`` copies. Everything ``synchronize``
+needs is in the file, so sync can be redone from it (:meth:`TrialData.synchronize`).
+Nothing is pickled: every attribute is a number or JSON text.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import time
+from collections.abc import Callable, Iterable, Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..errors import FormatError, SessionError, SyncError, UsageError
+from ..formats.sidecar import dumps_json, to_jsonable
+from ..gaps import GapFiller
+from ..model import AudioBlock, FrameBlock, Recording, SensorLayout
+from ..recording_info import RecordingInfo
+
+__all__ = [
+    "FORMAT",
+    "FORMAT_VERSION",
+    "TrialWriter",
+    "TrialData",
+    "read_trial_file",
+    "finalize_trial",
+    "Finalized",
+    "sha256_file",
+]
+
+FORMAT = "emacap-trial"
+FORMAT_VERSION = 1
+
+#: The file's name for each FrameBlock field: dtype and shape after the frame axis
+#: (``ch`` = channels). ``seq`` is flushed last, so its extent never runs ahead.
+_EMA: dict[str, tuple[Any, Callable[[int], tuple[int, ...]]]] = {
+    "device_time_ns": (np.int64, lambda ch: ()),
+    "host_time_ns": (np.int64, lambda ch: ()),
+    "positions": (np.float32, lambda ch: (ch, 3)),
+    "angles": (np.float32, lambda ch: (ch, 2)),
+    "rms": (np.float32, lambda ch: (ch,)),
+    "flags": (np.uint16, lambda ch: ()),
+    "extra": (np.float32, lambda ch: (ch,)),
+    "seq": (np.int64, lambda ch: ()),
+}
+BLOCK_DTYPE = np.dtype([
+    ("first_sample", np.int64), ("offset", np.int64), ("length", np.int64),
+    ("adc_time", np.float64), ("host_time_ns", np.int64), ("overflow", np.uint8),
+])  # fmt: skip
+#: seq of a frame whose extent reached the disk before its data did (see recovery).
+SEQ_UNWRITTEN = np.iinfo(np.int64).min
+_FRAME_CHUNK = 250  # one second at 250 Hz
+_AUDIO_CHUNK = 12_000  # a quarter second at 48 kHz
+_BLOCK_CHUNK = 512
+
+
+def _h5py() -> Any:
+    import h5py
+
+    return h5py
+
+
+def sha256_file(path: str | os.PathLike[str]) -> str:
+    """Hex sha256 of a file's bytes."""
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+class TrialWriter:
+    """Append one trial's frames and audio blocks to ``path`` as they come.
+
+    Parameters
+    ----------
+    path:
+        The ``.h5`` file to create (an existing one is an error).
+    layout:
+        The sensor layout; its channel count is the frames'.
+    rate_hz:
+        Nominal EMA frame rate, Hz.
+    audio_rate_hz, audio_channels:
+        Nominal audio rate, Hz, and channels per sample (speech, sync, …).
+    info:
+        The trial's :class:`~emacap.recording_info.RecordingInfo` (frame,
+        ``sync_channel``, prompt text, provenance).
+    flush_interval_s:
+        Longest time, s of ``clock``, between flushes while data arrives.
+    clock:
+        Monotonic seconds; the benchmark passes the data's own time.
+
+    Raises
+    ------
+    SessionError
+        Any write to the file failed (a full disk, an I/O error). The writer is
+        then closed; what was flushed before stays readable.
+    """
+
+    def __init__(
+        self,
+        path: str | os.PathLike[str],
+        layout: SensorLayout,
+        *,
+        rate_hz: float,
+        audio_rate_hz: float = 48000.0,
+        audio_channels: int = 2,
+        info: RecordingInfo | None = None,
+        flush_interval_s: float = 0.25,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
+        if not rate_hz > 0 or not audio_rate_hz > 0:
+            raise UsageError(f"rate_hz={rate_hz}, audio_rate_hz={audio_rate_hz}: must be positive")
+        if audio_channels < 1:
+            raise UsageError(f"audio_channels={audio_channels}: must be at least 1")
+        if not flush_interval_s > 0:
+            raise UsageError(f"flush_interval_s={flush_interval_s}: must be positive")
+        h5py = _h5py()
+        self.path = Path(path)
+        self.layout = layout
+        self.n_channels = layout.n_channels
+        self.audio_channels = int(audio_channels)
+        self.flush_interval_s = float(flush_interval_s)
+        self._clock = clock
+        self._filler = GapFiller()
+        self.n_frames = 0
+        self.n_samples = 0
+        self.n_blocks = 0
+        self.n_gaps = 0
+        self.closed = False
+        self.error: str | None = None
+        ch = self.n_channels
+        with self._guard("create"):
+            f = h5py.File(self.path, "w-", libver="latest")
+            self._file = f
+            f.attrs.update({
+                "format": FORMAT,
+                "format_version": FORMAT_VERSION,
+                "state": "recording",
+                "rate_hz": float(rate_hz),
+                "audio_rate_hz": float(audio_rate_hz),
+                "layout": json.dumps(layout.to_dict(), ensure_ascii=False),
+                "info": json.dumps(to_jsonable((info or RecordingInfo()).to_dict()),
+                                   ensure_ascii=False, allow_nan=False),
+            })  # fmt: skip
+            ema = f.create_group("ema")
+            self._ema = {}
+            for name, (dtype, tail) in _EMA.items():
+                fill = SEQ_UNWRITTEN if name == "seq" else (np.nan if dtype == np.float32 else 0)
+                self._ema[name] = ema.create_dataset(
+                    name, (0, *tail(ch)), dtype, maxshape=(None, *tail(ch)),
+                    chunks=(_FRAME_CHUNK, *tail(ch)), fillvalue=fill,
+                )  # fmt: skip
+            self._gaps = ema.create_dataset(
+                "gaps", (0, 2), np.int64, maxshape=(None, 2), chunks=(64, 2)
+            )
+            audio = f.create_group("audio")
+            self._samples = audio.create_dataset(
+                "samples", (0, self.audio_channels), np.float32,
+                maxshape=(None, self.audio_channels),
+                chunks=(_AUDIO_CHUNK, self.audio_channels), fillvalue=np.nan,
+            )  # fmt: skip
+            self._blocks = audio.create_dataset(
+                "blocks", (0,), BLOCK_DTYPE, maxshape=(None,), chunks=(_BLOCK_CHUNK,)
+            )
+            f.swmr_mode = True
+        self._frames: list[FrameBlock] = []
+        self._audio: list[AudioBlock] = []
+        self._new_gaps: list[np.ndarray] = []
+        self._last_flush = self._clock()
+
+    # --- writing --------------------------------------------------------
+    def write_frames(self, block: FrameBlock) -> None:
+        """Append a block of frames; seq holes become NaN frames (``GapFiller``)."""
+        self._check_open()
+        if block.n_channels != self.n_channels:
+            raise UsageError(
+                f"block: {block.n_channels} channels, the trial's layout has {self.n_channels}"
+            )
+        before = self._filler.filled
+        expected = self._filler.next_seq
+        filled = self._filler(block)
+        if self._filler.filled > before:
+            self._new_gaps.append(_holes(block.seq, expected))
+        if len(filled):
+            # the caller may reuse its arrays; a filled block is already a new one
+            self._frames.append(filled.copy() if filled is block else filled)
+            self.n_frames += len(filled)
+        with self._guard("write frames to"):
+            self._flush_if_due()
+
+    def write_audio(self, block: AudioBlock) -> None:
+        """Append an audio block with its stamps (first sample, ADC and host time, overflow)."""
+        self._check_open()
+        if block.n_channels != self.audio_channels:
+            raise UsageError(
+                f"block: {block.n_channels} audio channels, the trial has {self.audio_channels}"
+            )
+        # the caller may reuse its buffer (a sounddevice callback's indata)
+        self._audio.append(AudioBlock(block.first_sample, block.samples.copy(), block.rate_hz,
+                                      block.adc_time, block.host_time_ns, block.overflow))  # fmt: skip
+        self.n_samples += len(block)
+        self.n_blocks += 1
+        with self._guard("write audio to"):
+            self._flush_if_due()
+
+    def flush_if_due(self) -> bool:
+        """Flush if ``flush_interval_s`` has passed; a writer thread calls it when idle."""
+        self._check_open()
+        with self._guard("flush"):
+            return self._flush_if_due()
+
+    def _flush_if_due(self) -> bool:
+        if self._clock() - self._last_flush < self.flush_interval_s:
+            return False
+        self._flush()
+        return True
+
+    def flush(self) -> None:
+        """Make everything written so far readable after a crash."""
+        self._check_open()
+        with self._guard("flush"):
+            self._flush()
+
+    def _flush(self) -> None:
+        if self._frames:
+            frames = FrameBlock.concat(self._frames) if len(self._frames) > 1 else self._frames[0]
+            _append(self._ema.values(), [getattr(frames, name) for name in self._ema])
+            self._frames.clear()
+        if self._new_gaps:
+            _append([self._gaps], [np.concatenate(self._new_gaps)])
+            self._new_gaps.clear()
+        if self._audio:
+            rows = np.zeros(len(self._audio), BLOCK_DTYPE)
+            offset = self._samples.shape[0]
+            for i, b in enumerate(self._audio):
+                rows[i] = (b.first_sample, offset, len(b), b.adc_time, b.host_time_ns, b.overflow)
+                offset += len(b)
+            _append([self._samples, self._blocks],
+                    [np.concatenate([b.samples for b in self._audio]), rows])  # fmt: skip
+            self._audio.clear()
+        self._file.flush()
+        self._last_flush = self._clock()
+
+    def close(self) -> None:
+        """Flush and close the SWMR file (idempotent); :func:`finalize_trial` comes next."""
+        if self.closed:
+            return
+        with self._guard("write"):
+            self._flush()
+        self.closed = True
+        try:
+            self._file.close()
+        except (OSError, RuntimeError) as e:
+            if self.error is None:
+                self.error = _why(e)
+                raise SessionError(f"{self.path}: cannot close: {self.error}") from None
+
+    def __enter__(self) -> TrialWriter:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def _check_open(self) -> None:
+        if self.closed:
+            why = f" after a write failure ({self.error})" if self.error else ""
+            raise SessionError(f"{self.path}: the trial writer is closed{why}")
+
+    @contextmanager
+    def _guard(self, what: str) -> Iterator[None]:
+        """Turn a failing write into one SessionError and close the file."""
+        try:
+            yield
+        except (OSError, RuntimeError) as e:
+            self.error = _why(e)
+            self.closed = True
+            try:
+                if hasattr(self, "_file"):
+                    self._file.close()
+            except (OSError, RuntimeError):
+                pass  # the file is already failing; what was flushed stays readable
+            raise SessionError(
+                f"{self.path}: cannot {what} the trial file: {self.error}; the trial is stopped"
+            ) from None
+
+
+def _why(e: BaseException) -> str:
+    if isinstance(e, OSError) and e.strerror:
+        return e.strerror
+    return str(e) or type(e).__name__
+
+
+def _append(datasets: Iterable[Any], arrays: Iterable[np.ndarray]) -> None:
+    for ds, arr in zip(datasets, arrays, strict=True):
+        n0 = ds.shape[0]
+        ds.resize(n0 + len(arr), axis=0)
+        ds[n0:] = arr
+
+
+def _holes(seq: np.ndarray, expected: int | None) -> np.ndarray:
+    """(first missing seq, count) of each hole before or inside a delivered block."""
+    prev = np.concatenate(([seq[0] - 1 if expected is None else expected - 1], seq[:-1]))
+    at = np.flatnonzero(seq > prev + 1)
+    return np.stack([prev[at] + 1, seq[at] - prev[at] - 1], axis=1).astype(np.int64)
+
+
+# --- reading ----------------------------------------------------------------
+@dataclass(eq=False)
+class TrialData:
+    """A trial file read back: what :func:`emacap.sync.align.synchronize` needs, and more.
+
+    ``frames`` are gap-filled (frame ``i`` is ``seq[0] + i``); ``audio_blocks``
+    are the blocks as captured, with their stamps; ``truncated`` says the file
+    was cut by a crash and trailing rows written but not flushed were dropped.
+    """
+
+    path: Path
+    state: str
+    layout: SensorLayout
+    info: RecordingInfo
+    rate_hz: float
+    audio_rate_hz: float
+    frames: FrameBlock
+    audio_blocks: list[AudioBlock]
+    gaps: np.ndarray
+    attrs: dict[str, Any] = field(default_factory=dict)
+    truncated: bool = False
+
+    @property
+    def audio(self) -> np.ndarray:
+        """(m, channels) float32, the blocks back to back."""
+        if not self.audio_blocks:
+            return np.zeros((0, 1), np.float32)
+        return np.concatenate([b.samples for b in self.audio_blocks], axis=0)
+
+    @property
+    def sync_channel(self) -> int | None:
+        return self.info.sync_channel
+
+    def synchronize(self, **kw: Any) -> Any:
+        """:func:`emacap.sync.align.synchronize` on the stored frames and audio blocks.
+
+        ``sync_channel`` defaults to ``info.sync_channel``; other keywords are
+        ``synchronize``'s.
+        """
+        from ..sync.align import synchronize
+
+        kw.setdefault("sync_channel", self.info.sync_channel)
+        return synchronize(
+            self.frames, self.audio_blocks, frame_rate_hz=self.rate_hz,
+            audio_rate_hz=self.audio_rate_hz, **kw,
+        )  # fmt: skip
+
+    def to_recording(self) -> Recording:
+        """A :class:`~emacap.model.Recording` (audio back to back) for QA and the writers."""
+        return Recording(
+            self.layout, self.frames, self.rate_hz,
+            audio=self.audio if self.audio_blocks else None,
+            audio_rate_hz=self.audio_rate_hz if self.audio_blocks else None,
+            source=str(self.path), info=self.info,
+        )  # fmt: skip
+
+
+def _json_attr(attrs: Any, key: str, path: Path) -> Any:
+    raw = attrs.get(key)
+    if raw is None:
+        return None
+    try:
+        return json.loads(raw if isinstance(raw, str) else bytes(raw).decode("utf-8"))
+    except (ValueError, TypeError) as e:
+        raise FormatError(f"attribute {key!r} is not JSON ({e})", path) from None
+
+
+def read_trial_file(path: str | os.PathLike[str]) -> TrialData:
+    """Read a trial file, finished or cut by a crash.
+
+    A file whose writer died is read as far as its datasets agree: the shortest
+    EMA dataset bounds the frames, trailing frames whose data never reached the
+    disk (``seq`` still the fill value) are dropped, and audio blocks count only
+    if all their samples are there.
+
+    Raises
+    ------
+    FormatError
+        Not an emacap trial file, or unreadable; the message names ``path``.
+    """
+    h5py = _h5py()
+    p = Path(path)
+    try:
+        f = h5py.File(p, "r", swmr=True, libver="latest")
+    except (OSError, RuntimeError) as e:
+        raise FormatError(f"not a readable HDF5 trial file ({_why(e)})", p) from None
+    with f:
+        if f.attrs.get("format") != FORMAT:
+            raise FormatError(f"not an {FORMAT} file (format attribute {f.attrs.get('format')!r})", p)
+        try:
+            layout = SensorLayout.from_dict(_json_attr(f.attrs, "layout", p), str(p))
+            info = RecordingInfo.from_dict(_json_attr(f.attrs, "info", p) or {}, str(p))
+            ema = {name: f["ema"][name] for name in _EMA}
+            for ds in ema.values():
+                ds.refresh()
+            n_max = max(ds.shape[0] for ds in ema.values())
+            n = min(ds.shape[0] for ds in ema.values())
+            arrays = {name: ds[:n] for name, ds in ema.items()}
+            written = np.flatnonzero(arrays["seq"] != SEQ_UNWRITTEN)
+            n_ok = int(written[-1]) + 1 if written.size else 0
+            arrays = {k: v[:n_ok] for k, v in arrays.items()}
+            gaps = f["ema"]["gaps"]
+            gaps.refresh()
+            gap_rows = np.asarray(gaps[:], np.int64).reshape(-1, 2)
+            samples_ds = f["audio"]["samples"]
+            samples_ds.refresh()
+            bds = f["audio"]["blocks"]
+            bds.refresh()
+            k_max = bds.shape[0]
+            table = bds[:]
+            rows = {name: table[name] for name in BLOCK_DTYPE.names or ()}
+            samples = samples_ds[:]
+            ends = rows["offset"] + rows["length"]
+            k_ok = int(np.searchsorted(ends, samples.shape[0], side="right"))
+            # a block counts if its samples reached the disk, not only the extent
+            while k_ok and np.isnan(samples[int(ends[k_ok - 1]) - 1 : int(ends[k_ok - 1])]).all() \
+                    and rows["length"][k_ok - 1] > 0:  # fmt: skip
+                k_ok -= 1
+            rate = float(f.attrs["rate_hz"])
+            arate = float(f.attrs["audio_rate_hz"])
+            attrs = {key: _json_attr(f.attrs, key, p) for key in ("sync", "qa", "counts")}
+            state = str(f.attrs.get("state", "recording"))
+        except (KeyError, OSError, RuntimeError) as e:
+            raise FormatError(f"damaged trial file ({_why(e)})", p) from None
+    blocks = [
+        AudioBlock(
+            int(rows["first_sample"][i]),
+            samples[int(rows["offset"][i]) : int(ends[i])],
+            arate,
+            float(rows["adc_time"][i]),
+            int(rows["host_time_ns"][i]),
+            bool(rows["overflow"][i]),
+        )
+        for i in range(k_ok)
+    ]
+    frames = FrameBlock(**arrays)
+    kept_samples = int(ends[k_ok - 1]) if k_ok else 0
+    truncated = n_ok < n_max or k_ok < k_max or (
+        samples.shape[0] > kept_samples
+    )
+    return TrialData(p, state, layout, info, rate, arate, frames, blocks,
+                     gap_rows, attrs, truncated)  # fmt: skip
+
+
+# --- finalizing -------------------------------------------------------------
+@dataclass
+class Finalized:
+    """What :func:`finalize_trial` made: the manifest's view of a finished trial."""
+
+    sync: dict[str, Any] | None
+    sync_error: str | None
+    qa: dict[str, Any] | None
+    counts: dict[str, Any]
+    files: list[dict[str, Any]]
+
+
+def finalize_trial(
+    h5_path: str | os.PathLike[str],
+    *,
+    state: str = "final",
+    copies: bool = True,
+    dropped: dict[str, int] | None = None,
+    root: str | os.PathLike[str] | None = None,
+) -> Finalized:
+    """Finish a closed trial file: sync model, QA, attributes, ``.pos``/``.wav`` copies.
+
+    Parameters
+    ----------
+    h5_path:
+        A trial file whose writer is closed (not one still open for writing).
+    state:
+        ``"final"`` at a normal stop, ``"recovered"`` after a crash.
+    copies:
+        Write ``NNNN.pos`` (V003, with the layout and info) and ``NNNN.wav``
+        beside the ``.h5``.
+    dropped:
+        Counts of frames or blocks dropped before the writer (the live
+        pipeline's), stored in ``counts``.
+    root:
+        File paths in the result are relative to this folder (the session's).
+
+    A sync that cannot be fitted (no pulses and no host time) is not an error:
+    ``sync`` is ``None`` and ``sync_error`` says why; the trial is still kept.
+    """
+    from ..calibration.qa import qa_report
+    from ..formats.pos import write_pos
+    from ..formats.wav import write_wav
+
+    h5py = _h5py()
+    p = Path(h5_path)
+    data = read_trial_file(p)
+    sync: dict[str, Any] | None = None
+    sync_error = None
+    try:
+        if len(data.frames) >= 2 and data.audio_blocks:
+            sync = data.synchronize().to_dict()
+        else:
+            sync_error = f"{len(data.frames)} frames and {len(data.audio_blocks)} audio blocks"
+    except SyncError as e:
+        sync_error = str(e)
+    info = data.info.replace(sync=sync)
+    rec = data.to_recording()
+    rec.info = info
+    qa = qa_report(rec).to_dict() if len(data.frames) else None
+    audio_s = sum(len(b) for b in data.audio_blocks) / data.audio_rate_hz
+    counts = {
+        "frames": len(data.frames),
+        "filled_frames": int(data.gaps[:, 1].sum()) if data.gaps.size else 0,
+        "gaps": len(data.gaps),
+        "audio_samples": sum(len(b) for b in data.audio_blocks),
+        "audio_blocks": len(data.audio_blocks),
+        "audio_overflows": [b.first_sample for b in data.audio_blocks if b.overflow],
+        "duration_s": len(data.frames) / data.rate_hz,
+        "audio_duration_s": audio_s,
+        "dropped": dict(dropped or {}),
+    }
+    try:
+        with h5py.File(p, "r+", libver="latest") as f:
+            f.attrs["info"] = json.dumps(to_jsonable(info.to_dict()), ensure_ascii=False)
+            f.attrs["sync"] = dumps_json(sync)
+            f.attrs["qa"] = dumps_json(qa)
+            f.attrs["counts"] = dumps_json(counts)
+            f.attrs["state"] = state
+        _fsync_path(p)
+    except (OSError, RuntimeError) as e:
+        raise SessionError(f"{p}: cannot finalize the trial file: {_why(e)}") from None
+    written = [p]
+    if copies:
+        pos = p.with_suffix(".pos")
+        write_pos(pos, data.frames, data.rate_hz, version="V003", layout=data.layout, info=info)
+        written.append(pos)
+        if data.audio_blocks:
+            wav = p.with_suffix(".wav")
+            write_wav(wav, data.audio, data.audio_rate_hz)
+            written.append(wav)
+    base = Path(root) if root is not None else p.parent
+    files = [
+        {"path": os.path.relpath(w, base), "bytes": w.stat().st_size, "sha256": sha256_file(w)}
+        for w in written
+    ]
+    return Finalized(sync, sync_error, qa, counts, files)
+
+
+def _fsync_path(p: Path) -> None:
+    fd = os.open(p, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+def rewrite_trial_file(data: TrialData, path: str | os.PathLike[str]) -> None:
+    """Write ``data`` as a new, cleanly closed trial file at ``path`` (atomically).
+
+    Recovery's way to a finished file: one cut by a crash stays marked as open
+    for SWMR writing, so it is copied rather than changed in place.
+    """
+    from ..formats._io import atomic_path
+
+    n_audio = data.audio_blocks[0].n_channels if data.audio_blocks else 1
+    with atomic_path(path) as tmp:
+        tmp.unlink(missing_ok=True)
+        w = TrialWriter(tmp, data.layout, rate_hz=data.rate_hz, audio_rate_hz=data.audio_rate_hz,
+                        audio_channels=n_audio, info=data.info)  # fmt: skip
+        if len(data.frames):
+            w.write_frames(data.frames)
+        for b in data.audio_blocks:
+            w.write_audio(b)
+        if data.gaps.size:
+            w._new_gaps.append(data.gaps)
+        w.close()
