@@ -199,3 +199,17 @@ def test_biteplate_order_is_judged_the_same_in_any_device_orientation(rot, perm,
 def test_an_incisor_on_the_plane_leaves_the_order_unjudged() -> None:
     plate = [np.array([10.0, 0, 0]), np.array([-30.0, -20, 0]), np.array([-30.0, 20, 0])]
     check_biteplate_order(plate, np.array([-2.0, 0, 0.5]), [13, 15, 14], 10)
+
+
+def test_session_calibration_is_saved_through_the_sidecar_writer(tmp_path) -> None:
+    from emacap.calibration import SessionCalibration, calibrate_session
+
+    rest = synth(1.0, seed=3)
+    calib = calibrate_session(rest.recording, REFS)
+    path = tmp_path / "cal.json"
+    calib.save(path)
+    with pytest.raises(UsageError, match="exists"):
+        calib.save(path, overwrite=False)
+    assert path.read_text("utf-8").startswith('{\n  "ref_channels": [\n    11,')  # indented, strict
+    assert SessionCalibration.load(path).ref_channels == tuple(REFS)
+    assert [p.name for p in tmp_path.iterdir()] == ["cal.json"]  # no temporary left behind
