@@ -1,0 +1,535 @@
+"""Write a training corpus: :func:`export_corpus` (layout: ``docs/corpus-format.md``).
+
+Each utterance is exported by :func:`export_utterance`, a plain function of an
+:class:`~emacap.export.sources.Utterance` and the :class:`ExportSettings`, run
+in a process pool (fixed chunks, results in id order), so a worker holds one
+utterance at a time. The main process then assigns the splits, gathers the
+train statistics and writes the manifest, the lists, ``stats.json`` and, last,
+``corpus.json``. Nothing written depends on the time, the machine or the pool:
+running the same export again gives the same bytes.
+"""
+
+from __future__ import annotations
+
+import functools
+import json
+import os
+import re
+import warnings
+from collections.abc import Callable, Iterable, Iterator, Sequence
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .. import __version__
+from ..errors import EmaError, UsageError
+from ..formats.sidecar import read_json, to_jsonable, write_json
+from ..recording_info import CoordinateFrame
+from ..sync.resample import METHODS
+from .sources import Utterance, list_utterances
+from .split import GROUP_BY, assign_splits
+from .timing import samples_per_frame
+
+__all__ = [
+    "FORMAT_VERSION",
+    "MEDINA2022_LANDMARKS",
+    "EMA_SHAPES",
+    "ExportSettings",
+    "ExportReport",
+    "ExportFrameWarning",
+    "Moments",
+    "export_corpus",
+    "export_utterance",
+]
+
+FORMAT_VERSION = 1
+#: The landmarks of Medina et al. (2022), in their order.
+MEDINA2022_LANDMARKS: tuple[str, ...] = ("TD", "TB", "BR", "BL", "TT", "UL", "LC", "LL", "LI", "LJ")
+#: ``3d``: ``(n_frames, L, 3)``; ``flat``: ``(n_frames, 3 L)``, landmark-major.
+EMA_SHAPES: tuple[str, ...] = ("3d", "flat")
+#: Utterances per task handed to a worker: fixed, so the work never depends on the pool.
+CHUNK = 8
+
+FRAME_DESCRIPTIONS = {
+    CoordinateFrame.DEVICE: "the articulograph's own axes; head motion not removed",
+    CoordinateFrame.HEAD: "head frame: the device axes at the reference sensors' pose at rest "
+    "(head motion removed)",
+    CoordinateFrame.OCCLUSAL: "occlusal frame: origin at the upper incisor, x anterior along "
+    "the occlusal plane's midline, z up (biteplate calibration)",
+    CoordinateFrame.NORMPOS: "Carstens NormPos: x forward, y left, z up, from the reference sensors",
+}
+
+
+class ExportFrameWarning(UserWarning):
+    """Sources exported in a frame other than the one asked for (device-frame data
+    exported without head correction)."""
+
+
+@dataclass(frozen=True)
+class ExportSettings:
+    """How a corpus is made (stored in ``corpus.json``); defaults follow Medina et al. 2022.
+
+    Attributes
+    ----------
+    audio_rate_hz : float
+        Corpus audio rate, Hz (16000).
+    frame_rate_hz : float
+        Frames per second (50: 20 ms frames); must divide ``audio_rate_hz``.
+    landmarks : tuple of str
+        Channel names exported, in this order.
+    ema_resample : str
+        ``nearest`` (the paper), ``linear`` or ``polyphase``.
+    train_fraction : float
+        Share of utterances in the train split (0.8).
+    seed : int
+        Seed of the split.
+    group_by : str
+        ``text``, ``trial`` or ``subject`` (:mod:`emacap.export.split`).
+    head_correct : bool
+        Head-correct device-frame sources (a session calibration if the source
+        has one, else the trial's own references), with the calibration's
+        default filters. ``False`` exports positions as they are.
+    ema_shape : str
+        ``3d`` or ``flat`` (:data:`EMA_SHAPES`).
+    audio_subtype : str
+        libsndfile subtype of the wav files (``PCM_16``).
+    statuses : tuple of str
+        Trial statuses taken from sessions.
+    max_mismatch_s : float
+        EMA and audio durations differing by more than this skip the trial, s.
+    """
+
+    audio_rate_hz: float = 16000.0
+    frame_rate_hz: float = 50.0
+    landmarks: tuple[str, ...] = MEDINA2022_LANDMARKS
+    ema_resample: str = "nearest"
+    train_fraction: float = 0.8
+    seed: int = 0
+    group_by: str = "text"
+    head_correct: bool = True
+    ema_shape: str = "3d"
+    audio_subtype: str = "PCM_16"
+    statuses: tuple[str, ...] = ("ok",)
+    max_mismatch_s: float = 1.0
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "landmarks", tuple(self.landmarks))
+        object.__setattr__(self, "statuses", tuple(self.statuses))
+        samples_per_frame(self.audio_rate_hz, self.frame_rate_hz)
+        if float(self.audio_rate_hz) != int(self.audio_rate_hz):
+            raise UsageError(f"audio_rate_hz: {self.audio_rate_hz:g} is not a whole number of Hz")
+        if not self.landmarks or len(set(self.landmarks)) != len(self.landmarks):
+            raise UsageError(f"landmarks: {list(self.landmarks)}: give distinct names")
+        for name, value, choices in (("ema_resample", self.ema_resample, METHODS),
+                                     ("group_by", self.group_by, GROUP_BY),
+                                     ("ema_shape", self.ema_shape, EMA_SHAPES)):  # fmt: skip
+            if value not in choices:
+                raise UsageError(f"{name}: {value!r}: choose one of {', '.join(choices)}")
+        if not 0.0 <= self.train_fraction <= 1.0:
+            raise UsageError(f"train_fraction: {self.train_fraction:g} is not within 0..1")
+        if not self.max_mismatch_s >= 0:
+            raise UsageError(f"max_mismatch_s: {self.max_mismatch_s:g} must be >= 0")
+
+    @property
+    def samples_per_frame(self) -> int:
+        return samples_per_frame(self.audio_rate_hz, self.frame_rate_hz)
+
+    def to_dict(self) -> dict[str, Any]:
+        d = asdict(self)
+        d["landmarks"] = list(self.landmarks)
+        d["statuses"] = list(self.statuses)
+        return d
+
+
+class Moments:
+    """Count, mean and sum of squared deviations per landmark coordinate, over finite
+    values; merged in a fixed order (Chan et al.), so the stats are reproducible."""
+
+    def __init__(self, n: np.ndarray, mean: np.ndarray, m2: np.ndarray) -> None:
+        self.n, self.mean, self.m2 = n, mean, m2
+
+    @classmethod
+    def of(cls, ema: np.ndarray) -> Moments:
+        """Of ``(n_frames, L, 3)`` positions (NaN = missing)."""
+        x = ema.astype(np.float64)
+        ok = np.isfinite(x)
+        n = ok.sum(axis=0)
+        mean = np.where(ok, x, 0.0).sum(axis=0) / np.maximum(n, 1)
+        m2 = np.where(ok, (x - mean) ** 2, 0.0).sum(axis=0)
+        return cls(n, mean, m2)
+
+    @classmethod
+    def empty(cls, shape: tuple[int, ...]) -> Moments:
+        return cls(np.zeros(shape, np.int64), np.zeros(shape), np.zeros(shape))
+
+    def merge(self, other: Moments) -> Moments:
+        n = self.n + other.n
+        d = other.mean - self.mean
+        w = np.divide(other.n, n, out=np.zeros(n.shape), where=n > 0)
+        return Moments(n, self.mean + d * w, self.m2 + other.m2 + d * d * self.n * w)
+
+    @property
+    def std(self) -> np.ndarray:
+        return np.sqrt(np.divide(self.m2, self.n, out=np.full(self.n.shape, np.nan), where=self.n > 0))
+
+
+@dataclass
+class ExportReport:
+    """What an export did: counts, skipped utterances with their reasons, notes."""
+
+    out: str
+    exported: int
+    train: int
+    test: int
+    frames: int
+    skipped: list[dict[str, str]] = field(default_factory=list)
+    notes: list[dict[str, str]] = field(default_factory=list)
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+# --- one utterance -------------------------------------------------------------------
+
+
+def _speaking_rate(stem: str) -> str | None:
+    """Haskins file names end in the speaking rate: ``_N`` normal, ``_F`` fast."""
+    m = re.search(r"_([NF])$", stem)
+    return {"N": "normal", "F": "fast"}[m.group(1)] if m else None
+
+
+def _landmark_indices(layout: Any, landmarks: Sequence[str], path: str) -> list[int]:
+    missing = [n for n in landmarks if n not in layout.names]
+    if missing:
+        raise UsageError(
+            f"landmarks: {', '.join(missing)} not in the layout {layout.name!r} of {path}; "
+            f"it has {', '.join(layout.names)}"
+        )
+    return [layout.names.index(n) for n in landmarks]
+
+
+def export_utterance(utt: Utterance, settings: ExportSettings, out: str) -> dict[str, Any]:
+    """Export one utterance into ``out/audio`` and ``out/ema``.
+
+    Returns
+    -------
+    dict
+        ``{"id", "entry", "moments", "frame", "notes"}`` for the manifest, or
+        ``{"id", "skipped": reason}`` when the trial cannot be exported (unreadable,
+        no audio, durations differing by more than ``max_mismatch_s``).
+
+    Raises
+    ------
+    UsageError
+        A landmark is not in the layout, or a head-corrected source is to be
+        corrected again (``head_correct=True``).
+    """
+    try:
+        return _export_utterance(utt, settings, Path(out))
+    except UsageError:
+        raise
+    except EmaError as e:
+        return {"id": utt.id, "skipped": f"{type(e).__name__}: {e}"}
+
+
+def _export_utterance(utt: Utterance, s: ExportSettings, out: Path) -> dict[str, Any]:
+    from ..api import head_correct
+    from ..formats import read_recording
+    from ..formats.wav import write_wav
+    from ..sync.clock import ClockModel
+    from ..sync.resample import resample_audio
+    from ..sync.result import SyncResult
+    from .timing import ema_on_frames, plan_frames
+
+    rec = read_recording(utt.path)
+    source_audio, audio_rate = rec.audio, rec.audio_rate_hz
+    if source_audio is None or not audio_rate or len(source_audio) == 0:
+        return {"id": utt.id, "skipped": f"{utt.path}: no audio"}
+    if len(rec.frames) < 2:
+        return {"id": utt.id, "skipped": f"{utt.path}: fewer than 2 EMA samples"}
+    idx = _landmark_indices(rec.layout, s.landmarks, utt.path)
+    source_frame = rec.info.frame
+    if s.head_correct:
+        if source_frame.head_corrected:
+            raise UsageError(f"head_correct: {utt.path} is already in the {source_frame.value} "
+                             "frame; export it with head_correct=False")
+        rec = head_correct(rec, _session_calibration(utt))
+    notes: list[str] = []
+    ema_s = len(rec.frames) / rec.rate_hz
+    audio_s = len(source_audio) / audio_rate
+    if abs(ema_s - audio_s) > s.max_mismatch_s:
+        return {"id": utt.id, "skipped": f"EMA lasts {ema_s:.3f} s, audio {audio_s:.3f} s: "
+                f"more than max_mismatch_s={s.max_mismatch_s:g} apart"}  # fmt: skip
+    seq = rec.frames.seq
+    sync = SyncResult.from_recording(rec)
+    if sync is not None:
+        model = sync.model.with_audio_rate(audio_rate)
+        sync_summary = {"assumed": False, "method": model.method, "offset_s": model.offset_s,
+                        "drift_ppm": model.drift_ppm(), "segments": len(model.segments)}  # fmt: skip
+    else:
+        model = ClockModel.nominal(rec.rate_hz, audio_rate, seq_start=int(seq[0]))
+        sync_summary = {"assumed": True, "method": "nominal", "offset_s": 0.0, "drift_ppm": 0.0,
+                        "segments": 1,
+                        "note": "no sync model: EMA sample 0 taken at audio time 0"}  # fmt: skip
+    speech = source_audio[:, _speech_channel(source_audio.shape[1], rec.info.sync_channel)]
+    if audio_rate != s.audio_rate_hz:
+        speech = resample_audio(speech, audio_rate, s.audio_rate_hz)
+    t0, t1 = (float(t) for t in model.time_s(np.array([seq[0], seq[-1]])))
+    plan = plan_frames(len(speech), s.audio_rate_hz, s.frame_rate_hz, t0, t1)
+    if plan.n_frames <= 0:
+        return {"id": utt.id, "skipped": "no frame lies within both the EMA and the audio"}
+    if plan.first_frame:
+        notes.append(f"EMA starts {t0:.3f} s into the audio: the first {plan.first_frame} "
+                     "frame(s) of audio cut")
+    cut_s = (len(speech) - plan.audio_slice.stop) / s.audio_rate_hz
+    if abs(ema_s - audio_s) >= 1.0 / s.frame_rate_hz:
+        notes.append(f"EMA {ema_s:.3f} s, audio {audio_s:.3f} s: trimmed to {plan.n_frames} "
+                     f"frames ({cut_s:.3f} s of audio cut at the end)")
+    ema = ema_on_frames(rec.frames.positions[:, idx], seq, model, plan, s.frame_rate_hz,
+                        s.ema_resample)  # fmt: skip
+    audio = speech[plan.audio_slice]
+    write_wav(out / "audio" / f"{utt.id}.wav", audio, s.audio_rate_hz, subtype=s.audio_subtype)
+    _save_npy(out / "ema" / f"{utt.id}.npy",
+              ema.reshape(len(ema), -1) if s.ema_shape == "flat" else ema)  # fmt: skip
+    cal_record = rec.info.calibration or {}
+    text = utt.text if utt.text is not None else rec.info.text
+    entry = {
+        "id": utt.id,
+        "subject": utt.subject,
+        "session": utt.session,
+        "trial": utt.trial,
+        "text": text or None,
+        "rate": _speaking_rate(utt.trial),
+        "duration_s": plan.n_frames / s.frame_rate_hz,
+        "n_frames": plan.n_frames,
+        "n_audio": len(audio),
+        "split": None,
+        "source": utt.path,
+        "audio_start_s": plan.first_frame / s.frame_rate_hz,
+        "sync": sync_summary,
+        "qa": {
+            "nan_frames": int(np.isnan(ema).any(axis=(1, 2)).sum()),
+            "corrected_fraction": cal_record.get("corrected_fraction"),
+            "head_invalid_cause": cal_record.get("head_invalid_cause"),
+        },
+        "notes": notes,
+    }
+    return {"id": utt.id, "entry": entry, "moments": Moments.of(ema),
+            "frame": rec.info.frame.value, "source_frame": source_frame.value}  # fmt: skip
+
+
+@functools.lru_cache(maxsize=4)
+def _session_calibration(utt: Utterance) -> Any:
+    """The session's calibration, or one made from its reference trial (cached: a
+    worker corrects many trials of one session)."""
+    from ..calibration.session import SessionCalibration, calibrate_session
+    from ..formats import read_recording
+
+    if utt.calibration:
+        return SessionCalibration.load(utt.calibration)
+    if utt.reference:
+        ref = read_recording(utt.reference)
+        return calibrate_session(ref, ref.layout.references)
+    return None
+
+
+def _speech_channel(n_channels: int, sync_channel: int | None) -> int:
+    """The first audio channel that is not the sync pulse's."""
+    for c in range(n_channels):
+        if c != sync_channel:
+            return c
+    return 0
+
+
+def _save_npy(path: Path, array: np.ndarray) -> None:
+    from ..formats._io import atomic_output
+
+    with atomic_output(path) as f:
+        np.save(f, array, allow_pickle=False)
+
+
+# --- the corpus ----------------------------------------------------------------------
+
+Wrap = Callable[[Iterable[dict[str, Any]], int], Iterable[dict[str, Any]]]
+
+
+def _run(utts: Sequence[Utterance], settings: ExportSettings, out: Path, workers: int,
+         wrap: Wrap | None) -> Iterator[dict[str, Any]]:  # fmt: skip
+    args = (utts, [settings] * len(utts), [str(out)] * len(utts))
+    if workers <= 1 or len(utts) <= 1:
+        results: Iterable[dict[str, Any]] = map(export_utterance, *args)
+        yield from wrap(results, len(utts)) if wrap else results
+        return
+    with ProcessPoolExecutor(max_workers=workers) as pool:
+        results = pool.map(export_utterance, *args, chunksize=CHUNK)
+        yield from wrap(results, len(utts)) if wrap else results
+
+
+def _identity(sources: Sequence[str], settings: ExportSettings) -> dict[str, Any]:
+    return {"sources": list(sources), "settings": settings.to_dict()}
+
+
+def _check_out(out: Path, identity: dict[str, Any], force: bool) -> None:
+    """Refuse an ``out`` that holds something other than this corpus (unless ``force``)."""
+    if out.exists() and not out.is_dir():
+        raise UsageError(f"out: {out} is a file, not a corpus folder")
+    if force or not out.is_dir() or not any(out.iterdir()):
+        return
+    meta = out / "corpus.json"
+    if not meta.is_file():
+        raise UsageError(f"out: {out} is not empty and holds no corpus.json (an interrupted "
+                         "export, or another folder); force=True replaces it")
+    old = read_json(meta)
+    old_id = {k: old.get(k) for k in identity} if isinstance(old, dict) else {}
+    if old_id != identity:
+        differ = [k for k in identity if old_id.get(k) != identity[k]]
+        raise UsageError(f"out: {out} holds a different corpus ({' and '.join(differ)} "
+                         "differ); force=True replaces it")
+
+
+def export_corpus(
+    sources: Sequence[str | os.PathLike[str]],
+    out: str | os.PathLike[str],
+    settings: ExportSettings | None = None,
+    *,
+    force: bool = False,
+    workers: int | None = None,
+    progress: Wrap | None = None,
+) -> ExportReport:
+    """Export ``sources`` as a training corpus in ``out``.
+
+    Parameters
+    ----------
+    sources : sequence of path
+        Session folders, ``.pos`` trials, mview ``.mat`` files
+        (:func:`~emacap.export.sources.list_utterances`).
+    out : path
+        The corpus folder (created).
+    settings : ExportSettings, optional
+    force : bool
+        Replace a folder holding another corpus (its files not in the new one
+        are removed).
+    workers : int, optional
+        Processes (default: the CPU count); 1 runs in this process.
+    progress : callable, optional
+        ``progress(results, total)`` wraps the iterator of finished utterances
+        (a progress bar).
+
+    Returns
+    -------
+    ExportReport
+
+    Raises
+    ------
+    UsageError
+        ``out`` holds a different corpus, a landmark is unknown, the sources mix
+        coordinate frames, or no utterance could be exported.
+    SessionError
+        A session holds no trial with a wanted status.
+    """
+    s = settings or ExportSettings()
+    out = Path(out)
+    names = [os.fspath(p) for p in sources]
+    if not names:
+        raise UsageError("sources: nothing to export")
+    utts = list_utterances(names, s.statuses)
+    identity = _identity(names, s)
+    _check_out(out, identity, force)
+    for sub in ("audio", "ema"):
+        (out / sub).mkdir(parents=True, exist_ok=True)
+    n_workers = workers if workers is not None else (os.cpu_count() or 1)
+    done = [r for r in _run(utts, s, out, n_workers, progress)]
+    kept = [r for r in done if "entry" in r]
+    skipped = [{"id": r["id"], "reason": r["skipped"]} for r in done if "skipped" in r]
+    if not kept:
+        why = "; ".join(f"{k['id']}: {k['reason']}" for k in skipped[:5])
+        raise UsageError(f"sources: no utterance could be exported ({why})")
+    frames = sorted({r["frame"] for r in kept})
+    if len(frames) > 1:
+        counts = {f: sum(r["frame"] == f for r in kept) for f in frames}
+        raise UsageError("sources: they are in different coordinate frames ("
+                         + ", ".join(f"{f}: {n}" for f, n in counts.items())
+                         + "); export them separately")  # fmt: skip
+    frame = CoordinateFrame(frames[0])
+    if not s.head_correct and frame is CoordinateFrame.DEVICE:
+        warnings.warn(ExportFrameWarning(
+            f"{len(kept)} utterance(s) are in the device frame: exported with head_correct="
+            "False, so head motion stays in the positions"), stacklevel=2)  # fmt: skip
+    split = assign_splits([r["entry"] for r in kept], s.train_fraction, s.seed, s.group_by)
+    entries = []
+    train = Moments.empty(kept[0]["moments"].n.shape)
+    for r in kept:
+        e = dict(r["entry"], split=split[r["id"]])
+        entries.append(e)
+        if e["split"] == "train":
+            train = train.merge(r["moments"])
+    ids = {e["id"] for e in entries}
+    if force:
+        _remove_stale(out, ids)
+    _write_text(out / "manifest.jsonl",
+                "".join(_json_line(e) for e in entries))
+    for name in ("train", "test"):
+        _write_text(out / f"{name}.lst", "".join(e["id"] + "\n" for e in entries
+                                                 if e["split"] == name))  # fmt: skip
+    n_train = sum(e["split"] == "train" for e in entries)
+    write_json(out / "stats.json", {
+        "split": "train", "units": "mm", "landmarks": list(s.landmarks), "axes": ["x", "y", "z"],
+        "utterances": n_train,
+        "frames": sum(e["n_frames"] for e in entries if e["split"] == "train"),
+        "count": train.n, "mean": train.mean, "std": train.std,
+        "note": "per landmark coordinate over the finite values of the train split; std with ddof=0",
+    })  # fmt: skip
+    notes = [{"id": e["id"], "note": n} for e in entries for n in e["notes"]]
+    report = ExportReport(str(out), len(entries), n_train, len(entries) - n_train,
+                          sum(e["n_frames"] for e in entries), skipped, notes)  # fmt: skip
+    write_json(out / "corpus.json", _corpus_record(identity, s, frame, entries, report))
+    return report
+
+
+def _corpus_record(identity: dict[str, Any], s: ExportSettings, frame: CoordinateFrame,
+                   entries: list[dict[str, Any]], report: ExportReport) -> dict[str, Any]:  # fmt: skip
+    L = len(s.landmarks)
+    return {
+        "format": "emacap-corpus",
+        "version": FORMAT_VERSION,
+        "generator": f"emacap {__version__}",
+        **identity,
+        "landmarks": list(s.landmarks),
+        "units": "mm",
+        "frame": {"name": frame.value, "description": FRAME_DESCRIPTIONS[frame]},
+        "audio": {"rate_hz": s.audio_rate_hz, "channels": 1, "subtype": s.audio_subtype},
+        "ema": {"dtype": "float32", "shape": ["n_frames", L, 3] if s.ema_shape == "3d"
+                else ["n_frames", 3 * L], "axes": ["x", "y", "z"],
+                "order": "landmark-major: landmark l, axis a at [l, a] (flat: [3 l + a])"},
+        "frame_rate_hz": s.frame_rate_hz,
+        "samples_per_frame": s.samples_per_frame,
+        "timing": "frame k starts at audio time k / frame_rate_hz and covers samples_per_frame "
+        "samples; EMA is taken at its start time through the sync model",
+        "counts": {"utterances": report.exported, "train": report.train, "test": report.test,
+                   "frames": report.frames, "skipped": len(report.skipped),
+                   "sync_assumed": sum(e["sync"]["assumed"] for e in entries)},
+        "skipped": report.skipped,
+    }  # fmt: skip
+
+
+def _json_line(obj: Any) -> str:
+    """One strict-JSON line (the values :func:`~emacap.formats.sidecar.dumps_json` writes)."""
+    return json.dumps(to_jsonable(obj), ensure_ascii=False, allow_nan=False) + "\n"
+
+
+def _write_text(path: Path, text: str) -> None:
+    from ..formats._io import atomic_output
+
+    with atomic_output(path) as f:
+        f.write(text.encode("utf-8"))
+
+
+def _remove_stale(out: Path, ids: set[str]) -> None:
+    """Files of another corpus in ``out/audio`` and ``out/ema`` that this one does not hold."""
+    for sub, suffix in (("audio", ".wav"), ("ema", ".npy")):
+        for p in (out / sub).iterdir():
+            if p.is_file() and not (p.suffix == suffix and p.stem in ids):
+                p.unlink()

@@ -1,0 +1,160 @@
+"""Which utterances a source holds: :func:`list_utterances`.
+
+A source is one of
+
+* a session folder as ``emacap simulate`` writes it (``session.json`` listing
+  ``NNNN.pos`` + ``NNNN.wav`` trials); trials whose ``status`` is not among the
+  wanted ones are left out (a trial without a status is ``ok``);
+* one ``.pos`` trial (with its ``.wav`` beside it);
+* one mview ``.mat`` file.
+
+This is the one place that knows source layouts: the acquisition session format
+(``SESSION/trials/NNNN.h5``) is added here, and the writer only sees
+:class:`Utterance` records.
+"""
+
+from __future__ import annotations
+
+import re
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from ..errors import FormatError, SessionError, UsageError
+from ..formats.sidecar import read_json
+
+__all__ = ["Utterance", "list_utterances", "utterance_id"]
+
+#: Haskins file names begin with the speaker (``F01_B01_S01_R01_N.mat``).
+_HASKINS_SPEAKER = re.compile(r"^([FM]\d+)_")
+
+
+@dataclass(frozen=True)
+class Utterance:
+    """One trial to export (plain values, so it crosses process boundaries).
+
+    Attributes
+    ----------
+    id : str
+        Corpus id: file-name safe, unique within an export.
+    path : str
+        The positions file (``.pos`` or mview ``.mat``).
+    subject, session, trial : str
+        Who, which session, which trial of it.
+    text : str or None
+        The prompt, when the source lists it (else the recording's ``info.text``).
+    status : str
+        The trial's status in its session (``ok`` for single files).
+    calibration : str or None
+        The session calibration file (:meth:`SessionCalibration.load`), if any.
+    reference : str or None
+        Without a calibration: the session trial whose references at rest give
+        every trial of the session one head frame (its first trial). ``None``
+        for single files, which use their own references.
+    """
+
+    id: str
+    path: str
+    subject: str
+    session: str
+    trial: str
+    text: str | None = None
+    status: str = "ok"
+    calibration: str | None = None
+    reference: str | None = None
+
+
+def utterance_id(*parts: str) -> str:
+    """``parts`` joined by ``_``, with anything but letters, digits, ``-`` and ``.`` as ``-``."""
+    return "_".join(re.sub(r"[^A-Za-z0-9.-]+", "-", p).strip("-") or "x" for p in parts)
+
+
+def list_utterances(
+    sources: Iterable[str | Path], statuses: Sequence[str] = ("ok",)
+) -> list[Utterance]:
+    """The utterances of ``sources``, sorted by id.
+
+    Parameters
+    ----------
+    sources : iterable of path
+        Session folders, ``.pos`` trials, mview ``.mat`` files.
+    statuses : sequence of str
+        Trial statuses to take from session folders.
+
+    Raises
+    ------
+    SessionError
+        A session folder has no trial with a wanted status.
+    UsageError
+        A source does not exist or is of another kind (naming ``sources``), or
+        two sources give the same id.
+    """
+    out: list[Utterance] = []
+    for src in sources:
+        p = Path(src)
+        if p.is_dir():
+            out.extend(_session(p, tuple(statuses)))
+        elif p.is_file() and p.suffix.lower() in (".pos", ".mat"):
+            out.append(_single_file(p))
+        elif p.is_file():
+            raise UsageError(f"sources: {p} is neither a .pos trial, an mview .mat nor a session folder")
+        else:
+            raise UsageError(f"sources: {p} does not exist")
+    seen: dict[str, Utterance] = {}
+    for u in out:
+        if u.id in seen:
+            raise UsageError(f"sources: {seen[u.id].path} and {u.path} both give the id {u.id!r}")
+        seen[u.id] = u
+    return sorted(out, key=lambda u: u.id)
+
+
+def _single_file(p: Path) -> Utterance:
+    m = _HASKINS_SPEAKER.match(p.name)
+    folder = p.resolve().parent.name
+    subject = m.group(1) if m else folder
+    return Utterance(utterance_id(p.stem), str(p), subject, folder, p.stem)
+
+
+def _session(folder: Path, statuses: tuple[str, ...]) -> list[Utterance]:
+    manifest_path = folder / "session.json"
+    if not manifest_path.is_file():
+        raise UsageError(f"sources: {folder} is a folder without session.json, not a session")
+    manifest = read_json(manifest_path)
+    trials = manifest.get("trials") if isinstance(manifest, dict) else None
+    if not isinstance(trials, list):
+        raise FormatError("session manifest: no 'trials' list", manifest_path)
+    name = folder.resolve().name
+    subject = str(manifest.get("subject") or name)
+    calibration = manifest.get("calibration")
+    cal_path = str(folder / calibration) if isinstance(calibration, str) else None
+    first = trials[0].get("pos") if trials and isinstance(trials[0], dict) else None
+    reference = str(folder / first) if cal_path is None and isinstance(first, str) else None
+    found: list[Utterance] = []
+    others: dict[str, int] = {}
+    for entry in trials:
+        if not isinstance(entry, dict) or not isinstance(entry.get("pos"), str):
+            raise FormatError("session manifest: a trial without its 'pos' file", manifest_path)
+        status = str(entry.get("status", "ok"))
+        if status not in statuses:
+            others[status] = others.get(status, 0) + 1
+            continue
+        trial = str(entry.get("trial") or Path(entry["pos"]).stem)
+        text = _text(entry)
+        found.append(
+            Utterance(utterance_id(name, trial), str(folder / entry["pos"]), subject, name, trial,
+                      text, status, cal_path, reference)  # fmt: skip
+        )
+    if not found:
+        held = ", ".join(f"{n} {s}" for s, n in sorted(others.items())) or "no trials"
+        raise SessionError(
+            f"session {folder}: no trial with status {' or '.join(statuses)} ({held})"
+        )
+    return found
+
+
+def _text(entry: dict[str, Any]) -> str | None:
+    for key in ("text", "prompt"):
+        if isinstance(entry.get(key), str):
+            return str(entry[key])
+    return None
