@@ -120,9 +120,8 @@ def main(argv: list[str]) -> int:
     axis_err = _axis_error_deg(small, pose)
     # The pipeline's figure only counts if it corrected the frames rather than refusing them.
     small_rec = Recording(SensorLayout.generic(16), small, 250.0)
-    invalid = correct_recording(small_rec, REFS, pose).metadata["calibration"][
-        "head_invalid_frames"
-    ]
+    calibration = correct_recording(small_rec, REFS, pose).info.calibration or {}
+    invalid = calibration.get("head_invalid_frames", -1)
     results = [
         (
             "head_correct, positions",

@@ -230,3 +230,37 @@ def test_gap_fill_follows_the_motion_through_many_holes_at_once(seed: int, burst
     np.testing.assert_array_equal(filled, holes)
     assert np.abs(out[holes] - truth[holes]).max() < 0.6
     assert np.sqrt(np.mean((out[holes] - truth[holes]) ** 2)) < 0.12
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    st.lists(st.tuples(st.integers(1, 300), st.integers(1, 30)), min_size=1, max_size=25),
+    st.sampled_from([2.0, 20.0]),
+    st.integers(1, 4),
+)
+def test_every_short_run_is_filtered_on_its_own_as_sosfiltfilt(
+    pieces: list[tuple[int, int]], cutoff: float, chans: int
+) -> None:
+    # Runs (tracked stretches between long holes) of every length, on several
+    # channels at once, are filtered side by side; each must come out as scipy's
+    # sosfiltfilt of that run alone, edge padding and all.
+    rng = np.random.default_rng(len(pieces))
+    mask = np.concatenate([np.r_[np.ones(k, bool), np.zeros(g, bool)] for k, g in pieces])
+    n = len(mask)
+    pos = rng.normal(0, 5, (n, chans, 3)).cumsum(axis=0)
+    pos[~mask] = np.nan
+    pos[~mask[::-1], chans - 1] = np.nan  # the last channel has its runs elsewhere
+    out, interp = lowpass(pos, RATE, cutoff, max_gap_s=0)
+    assert not interp.any()
+    sos = butter(4, cutoff, fs=RATE, output="sos")
+    pad = max(15, int(3 * RATE / cutoff))
+    for c in range(chans):
+        ok = np.isfinite(pos[:, c, 0])
+        assert np.array_equal(np.isfinite(out[:, c, 0]), ok)
+        for a, b in finite_runs(ok):
+            want = (
+                pos[a:b, c]
+                if b - a < 2
+                else sosfiltfilt(sos, pos[a:b, c], axis=0, padlen=min(pad, b - a - 1))
+            )
+            np.testing.assert_allclose(out[a:b, c], want, rtol=1e-5, atol=1e-4)

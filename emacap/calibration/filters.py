@@ -16,7 +16,7 @@ from functools import lru_cache
 from typing import Any
 
 import numpy as np
-from scipy.signal import butter, sosfilt, sosfilt_zi, sosfiltfilt
+from scipy.signal import butter, sosfilt, sosfilt_zi
 
 from ..errors import UsageError
 
@@ -173,7 +173,9 @@ def _fill_holes(x: np.ndarray, max_gap: int, ok: np.ndarray, context: int = 6) -
     return filled
 
 
+@lru_cache(maxsize=32)
 def _design(rate_hz: float, cutoff_hz: float, order: int) -> np.ndarray:
+    """Butterworth low-pass sections, cached (every run of a trial asks): never modify."""
     if not rate_hz > 0:
         raise UsageError(f"rate_hz: must be positive, got {rate_hz}")
     if not 0 < cutoff_hz < rate_hz / 2:
@@ -182,6 +184,7 @@ def _design(rate_hz: float, cutoff_hz: float, order: int) -> np.ndarray:
         )
     if order < 1:
         raise UsageError(f"order: must be >= 1, got {order}")
+    # scipy's sosfilt needs writeable sections, so the cache cannot mark them read-only.
     return np.asarray(butter(order, cutoff_hz, btype="low", fs=rate_hz, output="sos"))
 
 
@@ -231,6 +234,7 @@ class _BlockFilter:
         d = 2 * sections
         L = self.L
         self.sos, self.d = sos, d
+        self.zi = sosfilt_zi(sos)  # (sections, 2): the steady state for a unit input
         eye = np.eye(L)
         h = sosfilt(sos, eye[0])
         forced = np.zeros((L, L))
@@ -301,8 +305,58 @@ def _block_filter(rate_hz: float, cutoff_hz: float, order: int) -> _BlockFilter:
     return _BlockFilter(_design(rate_hz, cutoff_hz, order))
 
 
-#: Runs shorter than this go to scipy's sosfiltfilt: the block setup would not pay off.
+#: Runs shorter than this are filtered together by :func:`_filtfilt_short`: alone,
+#: the block setup would not pay off.
 _BLOCK_MIN = 4096
+
+
+def _filtfilt_short(pos: np.ndarray, runs: np.ndarray, f: _BlockFilter, pad: int) -> None:
+    """Zero-phase filtering of many short runs of ``pos`` (n, ch, 3) float32 in place,
+    each on its own as ``sosfiltfilt`` with ``padlen=min(pad, length - 1)``.
+
+    ``runs`` (r, 3) int: channel, start, stop. A trial with bursts of dropouts has
+    thousands of runs, and one ``sosfiltfilt`` call each costs about 1 ms of scipy
+    bookkeeping. Here the runs, odd-extended, stand side by side as the columns of
+    one array per length class (up to twice the shortest), padded at the end: a
+    causal filter never sees the padding of its own column, so two ``sosfilt``
+    calls (forward, then each column reversed in place) filter them all. The
+    arrays hold at most :data:`_SHORT_BATCH` samples, so memory stays bounded.
+    """
+    runs = runs[np.argsort(runs[:, 2] - runs[:, 1], kind="stable")]
+    lens = runs[:, 2] - runs[:, 1]
+    pads = np.minimum(pad, lens - 1)
+    ext = lens + 2 * pads
+    cls = np.floor(np.log2(ext)).astype(np.int64)
+    for k in np.unique(cls):
+        idx = np.flatnonzero(cls == k)
+        per = max(1, _SHORT_BATCH // (3 * int(ext[idx[-1]])))
+        for i in range(0, len(idx), per):
+            sel = idx[i : i + per]
+            _filtfilt_columns(pos, runs[sel], pads[sel], ext[sel], f)
+
+
+#: Samples in one array of side-by-side short runs (4 MB of float64).
+_SHORT_BATCH = 1 << 19
+
+
+def _filtfilt_columns(
+    pos: np.ndarray, runs: np.ndarray, pads: np.ndarray, ext: np.ndarray, f: _BlockFilter
+) -> None:
+    """:func:`_filtfilt_short` for one batch of runs of one length class."""
+    grid = np.zeros((int(ext.max()), len(runs), 3))
+    for i, ((c, a, b), p) in enumerate(zip(runs.tolist(), pads.tolist(), strict=True)):
+        x = pos[a:b, c]
+        col = grid[:, i]
+        col[p : p + b - a] = x
+        col[:p] = 2.0 * x[0] - x[p:0:-1]  # odd extension about the end samples
+        col[p + b - a : b - a + 2 * p] = 2.0 * x[-1] - x[-2 : -p - 2 : -1]
+    zi = f.zi[:, :, None, None]
+    y, _ = sosfilt(f.sos, grid, axis=0, zi=zi * grid[0])
+    for i, e in enumerate(ext.tolist()):
+        grid[:e, i] = y[e - 1 :: -1, i]  # each column reversed, still starting at row 0
+    y, _ = sosfilt(f.sos, grid, axis=0, zi=zi * grid[0])
+    for i, ((c, a, b), p) in enumerate(zip(runs.tolist(), pads.tolist(), strict=True)):
+        pos[a:b, c] = y[p : p + b - a, i][::-1]  # row p + k holds sample b - 1 - k
 
 
 def _filtfilt(x: np.ndarray, rate_hz: float, cutoff_hz: float, order: int, pad: int) -> None:
@@ -319,11 +373,8 @@ def _filtfilt(x: np.ndarray, rate_hz: float, cutoff_hz: float, order: int, pad: 
     if n < 2:
         return  # a lone sample has no spectrum to filter
     pad = min(pad, n - 1)
-    if n < _BLOCK_MIN:
-        x[...] = sosfiltfilt(_design(rate_hz, cutoff_hz, order), x, axis=0, padlen=pad)
-        return
     f = _block_filter(rate_hz, cutoff_hz, order)
-    zi = sosfilt_zi(f.sos)[:, :, None]
+    zi = f.zi[:, :, None]
     c = x[0].astype(np.float64)
     left = c - x[pad:0:-1]  # 2·x[0] - x[k], minus the offset c = x[0]
     right = 2.0 * x[-1].astype(np.float64) - x[-2 : -pad - 2 : -1] - c
@@ -384,6 +435,7 @@ def lowpass_inplace(
     valid = tracked(pos)
     complete = np.asarray(valid.all(axis=0))
     whole = []
+    short = []
     for c in chans:
         if complete[c]:
             whole.append(c)
@@ -394,7 +446,17 @@ def lowpass_inplace(
             whole.append(c)
             continue
         for a, b in finite_runs(ok):
-            _filtfilt(pos[a:b, c], rate_hz, cutoff_hz, order, pad)
+            if b - a >= _BLOCK_MIN:
+                _filtfilt(pos[a:b, c], rate_hz, cutoff_hz, order, pad)
+            elif b - a >= 2:  # a lone sample has no spectrum to filter
+                short.append((c, a, b))
+    if n < _BLOCK_MIN:
+        short += [(c, 0, n) for c in whole if n >= 2]
+        whole = []
+    if short:
+        _filtfilt_short(
+            pos, np.array(short, np.int64), _block_filter(rate_hz, cutoff_hz, order), pad
+        )
     # Channels tracked throughout are filtered together, a contiguous range at a time
     # (a range of channels is one strided (n, 3·k) view of the array).
     bounds = np.flatnonzero(np.diff(whole, prepend=-2) != 1).tolist() + [len(whole)]

@@ -38,7 +38,7 @@ from ..errors import CalibrationError, UsageError
 from ..model import FrameBlock, FrameFlag, Recording
 from ..recording_info import CoordinateFrame
 from .fastmath import atan2_f32
-from .filters import FilterSettings, lowpass
+from .filters import FilterSettings, lowpass_inplace
 from .occlusal import OcclusalFrame
 from .rigid import (
     CHUNK,
@@ -441,13 +441,12 @@ def head_correct(
 def _lowpass_channels(
     pos: np.ndarray, chans: list[int], rate_hz: float, cutoff: float | None, fs: FilterSettings
 ) -> np.ndarray:
-    """Low-pass ``pos[:, chans]`` in place; returns the (n,) rows with filled-in samples."""
+    """Low-pass ``pos[:, chans]`` (float32) in place; returns the (n,) rows with filled-in samples."""
     if cutoff is None or not chans:
         return np.zeros(len(pos), bool)
-    # np.take keeps frames outermost; pos[:, chans] would lay the copy out channel-major.
-    sel = np.take(pos, chans, axis=1)
-    filt, interp = lowpass(sel, rate_hz, cutoff, order=fs.order, max_gap_s=fs.max_gap_s)
-    pos[:, chans] = filt
+    interp = lowpass_inplace(
+        pos, rate_hz, cutoff, channels=chans, order=fs.order, max_gap_s=fs.max_gap_s
+    )
     return np.asarray(interp.any(axis=1))
 
 
