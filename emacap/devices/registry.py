@@ -10,6 +10,8 @@ URL                                     backend
 ``usb://1209:0001?serial=…``            EMA1 over USB bulk endpoints (pyusb)
 ``ndiwave://host:3030``                 NDI Wave real-time server (RTC3D)
 ``replay://path/to/0001.pos``           a recorded file played as if live
+``follow://path/to/0001.pos``           a ``.pos`` file (or a folder's ``NNNN.pos``) still
+                                        being written by another program
 ``lsl://stream-name``                   an EMA stream from a Lab Streaming Layer outlet
 ======================================  ==========================================
 
@@ -43,6 +45,7 @@ BACKENDS: dict[str, tuple[str, str]] = {
     "usb": ("emacap.devices.usb", "UsbDevice"),
     "ndiwave": ("emacap.devices.ndiwave", "NdiWaveDevice"),
     "replay": ("emacap.devices.replay", "ReplayDevice"),
+    "follow": ("emacap.devices.follow", "FollowDevice"),
     "lsl": ("emacap.devices.lsl", "LslDevice"),
 }
 
