@@ -115,7 +115,14 @@ def parse_prompts(text: str, *, csv_format: bool, source: str = "<prompts>") -> 
     seen: dict[str, int] = {}
     first = True
     reader = csv.reader(io.StringIO(text, newline=""))
-    for row in reader:
+    rows = iter(reader)
+    while True:
+        try:
+            row = next(rows)
+        except StopIteration:
+            break
+        except csv.Error as e:
+            raise FormatError(f"line {reader.line_num}: {e}", source) from None
         n = reader.line_num
         if not any(c.strip() for c in row):
             continue
@@ -236,7 +243,7 @@ class Protocol:
 def prompts_csv(prompts: Iterable[Prompt]) -> str:
     """A CSV prompt list (with header) that :func:`parse_prompts` reads back."""
     out = io.StringIO(newline="")
-    w = csv.writer(out, lineterminator="\n")
+    w = csv.writer(out, lineterminator="\n", quoting=csv.QUOTE_ALL)  # a lone \r stays text
     w.writerow(_HEADER)
     for p in prompts:
         w.writerow([p.id, p.text, p.rate or ""])
