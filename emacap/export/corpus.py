@@ -254,7 +254,7 @@ def _export_utterance(utt: Utterance, s: ExportSettings, out: Path) -> dict[str,
     source_frame = rec.info.frame
     if s.head_correct:
         if source_frame.head_corrected:
-            raise UsageError(f"head_correct: {utt.path} is already in the {source_frame.value} "
+            raise UsageError(f"sources: {utt.path} is already in the {source_frame.value} "
                              "frame; export it with head_correct=False")
         rec = head_correct(rec, _session_calibration(utt))
     notes: list[str] = []
@@ -376,8 +376,8 @@ def _check_out(out: Path, identity: dict[str, Any], force: bool) -> None:
     """Refuse an ``out`` that holds something other than this corpus (unless ``force``)."""
     if out.exists() and not out.is_dir():
         raise UsageError(f"out: {out} is a file, not a corpus folder")
-    if force or not out.is_dir() or not any(out.iterdir()):
-        return
+    if force or not out.is_dir() or not any(p.is_file() for p in out.rglob("*")):
+        return  # (empty audio/ and ema/ are what a failed export leaves)
     meta = out / "corpus.json"
     if not meta.is_file():
         raise UsageError(f"out: {out} is not empty and holds no corpus.json (an interrupted "
@@ -456,8 +456,8 @@ def export_corpus(
     frame = CoordinateFrame(frames[0])
     if not s.head_correct and frame is CoordinateFrame.DEVICE:
         warnings.warn(ExportFrameWarning(
-            f"{len(kept)} utterance(s) are in the device frame: exported with head_correct="
-            "False, so head motion stays in the positions"), stacklevel=2)  # fmt: skip
+            f"{len(kept)} utterance(s) are in the device frame: exported without head "
+            "correction, so head motion stays in the positions"), stacklevel=2)  # fmt: skip
     split = assign_splits([r["entry"] for r in kept], s.train_fraction, s.seed, s.group_by)
     entries = []
     train = Moments.empty(kept[0]["moments"].n.shape)

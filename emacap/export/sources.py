@@ -66,8 +66,8 @@ class Utterance:
 
 
 def utterance_id(*parts: str) -> str:
-    """``parts`` joined by ``_``, with anything but letters, digits, ``-`` and ``.`` as ``-``."""
-    return "_".join(re.sub(r"[^A-Za-z0-9.-]+", "-", p).strip("-") or "x" for p in parts)
+    """``parts`` joined by ``_``; anything but letters, digits, ``_``, ``-`` and ``.`` is ``-``."""
+    return "_".join(re.sub(r"[^A-Za-z0-9._-]+", "-", p).strip("-.") or "x" for p in parts)
 
 
 def list_utterances(
