@@ -463,7 +463,7 @@ def correct_recording(
     """Filter and head-correct a whole trial; what the CLI and the session manager run.
 
     Steps: the references are low-passed (``filters.reference_cutoff_hz``, short
-    gaps spline-filled) and fitted frame by frame onto ``reference_pose``; every
+    gaps bridged) and fitted frame by frame onto ``reference_pose``; every
     channel is mapped through that motion (and ``occlusal``, if given); then the
     corrected articulators are low-passed at ``filters.articulator_cutoff_hz``
     and the corrected references at ``filters.reference_cutoff_hz``. Filtering
