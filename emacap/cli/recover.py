@@ -1,0 +1,45 @@
+"""``emacap recover SESSION_DIR``: finish the trials a crash left behind.
+
+Every trial still ``recording`` (the recorder died) or ``interrupted`` (a
+write failed) is read as far as its file is intact, finalized like a normal
+stop (sync, QA, ``.pos``/``.wav`` copies, sha256 in ``session.json``) and
+marked ``recovered``; one line per trial says how much was saved. Finished
+trials are not touched. A session a recorder still holds is refused.
+"""
+
+from __future__ import annotations
+
+import argparse
+from typing import Any
+
+NAME = "recover"
+
+
+def register(subparsers: Any) -> None:
+    p = subparsers.add_parser(
+        NAME,
+        help="finalize the trials a crash or a write failure left behind",
+        description="Finalize every trial of SESSION_DIR still 'recording' or 'interrupted': "
+        "keep what reached the disk, fit its sync, run QA, write its .pos/.wav copies and "
+        "checksums, mark it 'recovered', and report how much was saved.",
+    )
+    p.add_argument("session", metavar="SESSION_DIR", help="the session directory")
+    p.add_argument("--json", action="store_true", help="print JSON, one object per trial")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from dataclasses import asdict
+
+    from ..acquisition.recovery import recover_session
+    from .common import print_json
+
+    results = recover_session(args.session)
+    if args.json:
+        print_json([asdict(r) for r in results])
+    elif not results:
+        print(f"{args.session}: no trial needed recovering")
+    else:
+        for r in results:
+            print(r.to_text())
+    return 1 if any(r.error for r in results) else 0
