@@ -321,7 +321,9 @@ def _largest_root(c2: np.ndarray, c1: np.ndarray, c0: np.ndarray, lam: np.ndarra
         dp = (4.0 * l2 + 2.0 * c2) * lam + c1
         step = np.divide(p, dp, out=np.zeros_like(lam), where=dp != 0)
         lam -= step
-        if np.abs(step).max(initial=0.0) <= tol:
+        # Frames without a fit (NaN, untracked references) must not keep the others
+        # iterating: NaN > tol is False, where a NaN max never compares <= tol.
+        if not (np.abs(step) > tol).any():
             break
     return lam
 
