@@ -66,8 +66,8 @@ def recover_session(directory: str | os.PathLike[str]) -> list[Recovered]:
     out = []
     with Session.open(directory) as session:
         for t in session.trials:
-            if t.status not in NEEDS_RECOVERY:
-                continue
+            if t.status not in NEEDS_RECOVERY or t.files:
+                continue  # finished, or stopped early but finalized (files and sums recorded)
             h5 = Path(session.directory) / t.h5
             try:
                 data = read_trial_file(h5)
