@@ -440,16 +440,17 @@ def lowpass_inplace(
     # low cut-off's impulse response; three periods of the cut-off keep the ends clean.
     pad = max(3 * (2 * ((order + 1) // 2) + 1), int(3 * rate_hz / cutoff_hz))
     max_gap = int(round(max_gap_s * rate_hz))
-    valid = tracked(pos)
+    lo = chans[0]  # only the span of the channels asked for is checked
+    valid = tracked(pos[:, lo : chans[-1] + 1])
     complete = np.asarray(valid.all(axis=0))
     whole = []
     short = []
     for c in chans:
-        if complete[c]:
+        if complete[c - lo]:
             whole.append(c)
             continue
-        interp[:, c] = _fill_holes(pos[:, c], max_gap, valid[:, c])
-        ok = valid[:, c] | interp[:, c]
+        interp[:, c] = _fill_holes(pos[:, c], max_gap, valid[:, c - lo])
+        ok = valid[:, c - lo] | interp[:, c]
         if ok.all():
             whole.append(c)
             continue
