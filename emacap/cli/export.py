@@ -21,7 +21,7 @@ OPTIONS = {
     "audio_rate_hz": "--audio-rate", "frame_rate_hz": "--frame-rate", "landmarks": "--landmarks",
     "ema_resample": "--ema-resample", "train_fraction": "--split", "seed": "--seed",
     "group_by": "--group-by", "ema_shape": "--ema-shape", "max_mismatch_s": "--max-mismatch",
-    "out": "--out", "sources": "SOURCE", "statuses": "--status",
+    "audio_subtype": "--audio-subtype", "out": "--out", "sources": "SOURCE", "statuses": "--status",
 }  # fmt: skip
 
 
@@ -50,6 +50,8 @@ def register(subparsers: Any) -> None:
                    help="EMA at each frame's start (default nearest, ties to the earlier sample)")
     p.add_argument("--ema-shape", choices=EMA_SHAPES, default="3d",
                    help="ema/<id>.npy as (n_frames, L, 3) or flat (n_frames, 3L), landmark-major")
+    p.add_argument("--audio-subtype", choices=("PCM_16", "PCM_24", "FLOAT"), default="PCM_16",
+                   help="wav sample format (default PCM_16: 16-bit integers)")
     p.add_argument("--split", type=float, default=0.8, metavar="X",
                    help="train share of the utterances (default 0.8)")
     p.add_argument("--seed", type=int, default=0, metavar="K", help="seed of the split")
@@ -87,7 +89,7 @@ def run(args: argparse.Namespace) -> int:
             landmarks=tuple(n.strip() for n in args.landmarks.split(",") if n.strip()),
             ema_resample=args.ema_resample, train_fraction=args.split, seed=args.seed,
             group_by=args.group_by, head_correct=not args.no_headcorrect,
-            ema_shape=args.ema_shape, statuses=tuple(args.status.split(",")),
+            ema_shape=args.ema_shape, audio_subtype=args.audio_subtype, statuses=tuple(args.status.split(",")),
             max_mismatch_s=args.max_mismatch,
         )  # fmt: skip
         report = export_corpus(
