@@ -313,18 +313,28 @@ def _quat_to_matrix(w: np.ndarray, x: np.ndarray, y: np.ndarray, z: np.ndarray) 
 
 
 def _largest_root(c2: np.ndarray, c1: np.ndarray, c0: np.ndarray, lam: np.ndarray) -> np.ndarray:
-    """Largest root of λ⁴ + c2 λ² + c1 λ + c0 by Newton's method from the upper bound ``lam``."""
-    tol = 1e-13 * max(float(lam.max(initial=0.0)), 1e-300)
+    """Largest root of λ⁴ + c2 λ² + c1 λ + c0 by Newton's method from the upper bound ``lam``.
+
+    Frames whose step fell below the tolerance leave the iteration (once at least
+    half have): the few without a unique fit (double roots, fewer than 3 tracked
+    references) converge slowly or never, and must not keep all the others going.
+    """
+    tol = 1e-13 * max(float(np.fmax.reduce(lam, initial=0.0)), 1e-300)  # NaN: no fit
+    at = np.arange(len(lam))
+    x, a2, a1, a0 = lam, c2, c1, c0
     for _ in range(60):
-        l2 = lam * lam
-        p = (l2 + c2) * l2 + c1 * lam + c0
-        dp = (4.0 * l2 + 2.0 * c2) * lam + c1
-        step = np.divide(p, dp, out=np.zeros_like(lam), where=dp != 0)
-        lam -= step
-        # Frames without a fit (NaN, untracked references) must not keep the others
-        # iterating: NaN > tol is False, where a NaN max never compares <= tol.
-        if not (np.abs(step) > tol).any():
+        l2 = x * x
+        p = (l2 + a2) * l2 + a1 * x + a0
+        dp = (4.0 * l2 + 2.0 * a2) * x + a1
+        step = np.divide(p, dp, out=np.zeros_like(x), where=dp != 0)
+        x = x - step
+        moving = np.abs(step) > tol  # NaN (no fit) counts as settled
+        if not moving.any():
             break
+        if moving.mean() < 0.5:
+            lam[at] = x
+            at, x, a2, a1, a0 = at[moving], x[moving], a2[moving], a1[moving], a0[moving]
+    lam[at] = x
     return lam
 
 
@@ -364,8 +374,9 @@ def _fit_chunk(
     c2 = -2.0 * sum(s[i][j] * s[i][j] for i in range(3) for j in range(3))
     c1 = -8.0 * _det3(s)
     c0 = _det4(key)
-    # Half the summed squared norms bounds the largest eigenvalue from above.
-    lam = _largest_root(c2, c1, c0, 0.5 * g)
+    # Half the summed squared norms bounds the largest eigenvalue from above. Frames
+    # with fewer than 3 points get no fit (fit_rigid discards them), so no iterations.
+    lam = _largest_root(c2, c1, c0, np.where(wsum >= 3, 0.5 * g, np.nan))
     shifted = [[key[i][j] - lam if i == j else key[i][j] for j in range(4)] for i in range(4)]
     # adj(K - λ₁I) = Π(λⱼ - λ₁) v vᵀ: the column with the largest diagonal entry is the
     # best-conditioned multiple of the eigenvector v (the optimal quaternion).
