@@ -282,10 +282,12 @@ class Session:
 
     def close(self) -> None:
         """Stop an open trial as ``interrupted``, then release the journal and the lock."""
-        if self.active is not None:
-            self.active.stop("interrupted", note="the session was closed during the trial")
-        if self._lock.held:
-            self.journal.append("session_closed")
+        try:
+            if self.active is not None:
+                self.active.stop("interrupted", note="the session was closed during the trial")
+            if self._lock.held:
+                self.journal.append("session_closed")
+        finally:
             self.journal.close()
             self._lock.release()
 

@@ -79,7 +79,7 @@ FORMAT = "emacap-trial"
 FORMAT_VERSION = 1
 
 #: The file's name for each FrameBlock field: dtype and shape after the frame axis
-#: (``ch`` = channels). ``seq`` is flushed last, so its extent never runs ahead.
+#: (``ch`` = channels). ``seq`` is written last: recovery keeps a frame once its seq is on disk.
 _EMA: dict[str, tuple[Any, Callable[[int], tuple[int, ...]]]] = {
     "device_time_ns": (np.int64, lambda ch: ()),
     "host_time_ns": (np.int64, lambda ch: ()),
@@ -173,7 +173,6 @@ class TrialWriter:
         self.n_frames = 0
         self.n_samples = 0
         self.n_blocks = 0
-        self.n_gaps = 0
         self.closed = False
         self.error: str | None = None
         ch = self.n_channels
@@ -467,8 +466,8 @@ def read_trial_file(path: str | os.PathLike[str]) -> TrialData:
             ends = rows["offset"] + rows["length"]
             k_ok = int(np.searchsorted(ends, samples.shape[0], side="right"))
             # a block counts if its samples reached the disk, not only the extent
-            while k_ok and np.isnan(samples[int(ends[k_ok - 1]) - 1 : int(ends[k_ok - 1])]).all() \
-                    and rows["length"][k_ok - 1] > 0:  # fmt: skip
+            # (the fill value is NaN, which no ADC delivers)
+            while k_ok and rows["length"][k_ok - 1] and np.isnan(samples[ends[k_ok - 1] - 1]).all():
                 k_ok -= 1
             rate = float(f.attrs["rate_hz"])
             arate = float(f.attrs["audio_rate_hz"])
