@@ -215,3 +215,18 @@ def test_injected_write_failure_is_one_session_error_and_keeps_what_was_flushed(
     monkeypatch.setattr(h5py.Dataset, "resize", real)
     data = read_trial_file(path)
     np.testing.assert_array_equal(data.frames.seq, tr.frames.seq[:200])
+
+
+def test_a_device_restart_is_stored_as_delivered_and_kept_without_sync(tmp_path):
+    tr = make_trial(2.0, host_jitter_s=0.0005)
+    w = TrialWriter(tmp_path / "0001.h5", LAYOUT, rate_hz=RATE)
+    w.write_frames(tr.frames[:300])
+    w.write_frames(tr.frames[:200])  # the counter starts again
+    for b in tr.blocks:
+        w.write_audio(b)
+    w.close()
+    fin = finalize_trial(tmp_path / "0001.h5")
+    assert fin.sync is None and "not strictly increasing at frame 300" in (fin.sync_error or "")
+    assert fin.counts["frames"] == 500 and fin.counts["gaps"] == 0
+    seq = read_trial_file(tmp_path / "0001.h5").frames.seq
+    np.testing.assert_array_equal(seq, np.r_[tr.frames.seq[:300], tr.frames.seq[:200]])

@@ -549,7 +549,7 @@ def finalize_trial(
             sync = data.synchronize().to_dict()
         else:
             sync_error = f"{len(data.frames)} frames and {len(data.audio_blocks)} audio blocks"
-    except SyncError as e:
+    except (SyncError, UsageError) as e:  # UsageError: a seq that goes back (a device restart)
         sync_error = str(e)
     info = data.info.replace(sync=sync)
     rec = data.to_recording()
