@@ -16,6 +16,11 @@ echo
 "$BIN/emacap" sync check --pos "$out/0001.pos" --wav "$out/0001.wav"
 "$BIN/emacap" plot trial "$out/0001.pos" -o "$out/0001.png"
 echo
+# a training corpus of the session (docs/corpus-format.md) and its check; the
+# simulated dropouts are NaN frames, hence --allow-nan
+"$BIN/emacap" export "$out" --out "$out/corpus"
+"$BIN/emacap" export --check "$out/corpus" --allow-nan
+echo
 echo "Session written to $out/ (AG501-style NNNN.pos + NNNN.wav, ground truth in NNNN.truth.npz)."
-echo "Picture of trial 1: $out/0001.png"
+echo "Picture of trial 1: $out/0001.png; training corpus: $out/corpus/"
 echo "Next: $BIN/emacap qa $out   (sensor quality of every trial)"

@@ -208,3 +208,31 @@ def test_cli_export_and_check(sessions: dict[str, Path], tmp_path: Path) -> None
                               "--landmarks", "TT,XY"], capture_output=True, text=True)  # fmt: skip
     assert r.returncode == 2 and "--landmarks: XY not in the layout" in r.stderr
     assert "it has TD, TB, BR" in r.stderr
+
+
+def test_repetitions_of_a_prompt_share_a_split(sessions: dict[str, Path], tmp_path: Path) -> None:
+    import shutil
+
+    s = tmp_path / "session"
+    shutil.copytree(sessions["aligned"], s)
+    manifest = json.loads((s / "session.json").read_text())
+    prompts = ["The birch canoe.", "the BIRCH canoe", "Glue the sheet!", "glue the sheet",
+               "A rod is used.", "a rod, is used", "Four hours.", "Four  hours", "Oak.", "oak"]
+    for t, p in zip(manifest["trials"], prompts, strict=True):
+        t["text"] = p
+    (s / "session.json").write_text(json.dumps(manifest))
+    out = tmp_path / "c"
+    export_corpus([s], out, ExportSettings(seed=1), workers=1)
+    entries = Corpus(out).manifest
+    assert [e["text"] for e in entries] == prompts
+    for a, b in zip(entries[::2], entries[1::2], strict=True):
+        assert a["split"] == b["split"], (a["text"], b["text"])
+    assert {e["split"] for e in entries} == {"train", "test"}
+    assert check_corpus(out).ok
+    # a repetition moved to the other split is leakage, and --check says so
+    lines = (out / "manifest.jsonl").read_text().splitlines()
+    first = json.loads(lines[0])
+    first["split"] = "test" if first["split"] == "train" else "train"
+    lines[0] = json.dumps(first)
+    (out / "manifest.jsonl").write_text("\n".join(lines) + "\n")
+    assert any("is in both splits" in p for p in check_corpus(out).problems)
