@@ -8,9 +8,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 from synthetic import HEAD_POINTS, synth
+from test_calibration_qa import _mirrored
 
+from emacap.calibration import SessionCalibration
 from emacap.cli.main import main
-from emacap.formats import read_pos, write_pos
+from emacap.formats import read_pos, read_recording, write_pos, write_recording
 
 
 def _write(path: Path, s, mutate=None) -> Path:
@@ -43,11 +45,12 @@ def _headcorrect(files: dict, out: Path, *extra: str) -> int:
     return main([*argv, str(files["ref"]), *extra, "-o", str(out)])
 
 
-def _one_line_error(capsys, code: int, argv: list[str], expected: int, match: str) -> None:
+def _one_line_error(capsys, code: int, argv: list[str], expected: int, match: str) -> str:
     assert code == expected
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "Traceback" not in err, err
     assert err.startswith(f"emacap {argv[0]}: error: ") and match in err, err
+    return err
 
 
 def test_headcorrect_into_the_reference_frame(files, capsys) -> None:
@@ -230,7 +233,7 @@ def test_qa_without_layout_uses_given_refs(files, capsys) -> None:
         (["--refs", "11,12"], 2, "--refs: 2 reference channels given, at least 3 needed"),
         (["--refs", "11,12,11"], 2, "--refs: channels repeat (11, 12, 11)"),
         (["--rigidity", "0"], 2, "--rigidity: must be positive"),
-        (["--layout", "nosuchlayout"], 2, "no built-in layout 'nosuchlayout'"),
+        (["--layout", "nosuchlayout"], 2, "error: --layout: "),
     ],
 )
 def test_qa_bad_options(files, capsys, extra, expected: int, match: str) -> None:
@@ -338,3 +341,121 @@ def test_qa_of_a_session_folder_reports_every_trial(tmp_path, capsys) -> None:
     empty.mkdir()
     assert main(["qa", str(empty)]) == 2
     assert "no NNNN.pos trials" in capsys.readouterr().err
+
+
+# ------------------------------------------------- a simulated biteplate session
+
+
+@pytest.fixture(scope="module")
+def sim(tmp_path_factory) -> Path:
+    d = tmp_path_factory.mktemp("sim")
+    argv = ["simulate", "--out", str(d), "--trials", "2", "--seconds", "4", "--seed", "7"]
+    assert main([*argv, "--biteplate"]) == 0
+    return d
+
+
+def _bp_argv(sim: Path, bp: str, out: Path) -> list[str]:
+    ref = str(sim / "0001.pos")
+    return ["headcorrect", str(sim / "0002.pos"), "--refs", "11,12,13", "--reference", ref,
+            "--biteplate", ref, "--bp", bp, "-o", str(out)]  # fmt: skip
+
+
+@pytest.mark.parametrize(
+    "bp, match",
+    [
+        ("14,16,15", "--bp: biteplate sensors 15 and 16 look swapped: "),
+        ("15,14,16", "--bp: biteplate sensors 14 and 15 look swapped: "),
+        ("16,14,15", "--bp: the biteplate sensors are out of order: "),
+    ],
+)
+def test_headcorrect_refuses_a_biteplate_in_the_wrong_order(sim, capsys, bp, match) -> None:
+    out = sim / "wrong.pos"
+    argv = _bp_argv(sim, bp, out)
+    err = _one_line_error(capsys, main(argv), argv, 2, match)
+    assert err.rstrip().endswith("the order front, left, right that fits is 14, 15, 16")
+    assert not out.exists() and not out.with_suffix(".calibration.json").exists()
+
+
+def test_right_biteplate_order_passes_and_qa_reads_the_frame_from_the_file(sim, capsys) -> None:
+    out = sim / "good.pos"
+    assert main(_bp_argv(sim, "14,15,16", out)) == 0
+    capsys.readouterr()
+    rec = read_recording(out)
+    assert rec.frame.value == "occlusal"
+    assert rec.layout.names == read_recording(sim / "0002.pos").layout.names
+    assert main(["qa", str(out), "--layout", "medina2022"]) == 0
+    text = capsys.readouterr().out
+    assert text.startswith(f"QA {out}: OK") and "anatomy (occlusal frame)" in text
+
+
+def test_qa_flags_upside_down_data(sim, capsys) -> None:
+    # The case of issue 8: a biteplate with left and right swapped turned the data
+    # upside down (UL below LL) and qa said "UL above LL holds in 100.0% [ok]".
+    good = sim / "good2.pos"
+    assert main(_bp_argv(sim, "14,15,16", good)) == 0
+    calib = _mirrored(SessionCalibration.load(good.with_suffix(".calibration.json")))
+    upside = sim / "upside.pos"
+    write_recording(upside, calib.correct(read_recording(sim / "0002.pos")))
+    capsys.readouterr()
+    assert main(["qa", str(upside), "--layout", "medina2022", "--strict"]) == 1
+    text = capsys.readouterr().out
+    assert text.startswith(f"QA {upside}: FAIL") and "anatomy (occlusal frame)" in text
+    lines = {ln.split(" holds")[0].strip(): ln for ln in text.splitlines() if " holds in " in ln}
+    assert lines["UL above LL"].endswith("[fail]") and lines["LMA left of RMA"].endswith("[fail]")
+
+
+def _with_lost_reference(files: dict, name: str, how: str) -> Path:
+    def mutate(a: np.ndarray) -> None:
+        if how == "untracked":
+            a[150:, 11, :3] = np.nan  # Ch12 lost for the last 80% of the trial
+        else:
+            a[150:, 11, :3] += 14.0  # Ch12 came loose: 14 mm off the others
+    return _write(files["dir"] / name, files["trial"], mutate)
+
+
+@pytest.mark.parametrize(
+    "how, cause, shown",
+    [
+        ("untracked", "fewer than 3 references tracked: Ch12 untracked in 80.0% of frames", ""),
+        ("loose", "references Ch11, Ch12, Ch13 are not rigid with the reference pose: median "
+                  "fit residual", "> --max-residual 1.5 mm"),
+    ],
+)
+def test_headcorrect_refuses_a_mostly_uncorrected_result(files, capsys, how, cause, shown) -> None:
+    trial = _with_lost_reference(files, f"lost_{how}.pos", how)
+    out = files["dir"] / f"partial_{how}.pos"
+    argv = ["headcorrect", str(trial), "--refs", "11,12,13", "--reference", str(files["ref"]),
+            "--no-filter", "-o", str(out)]  # fmt: skip
+    err = _one_line_error(capsys, main(argv), argv, 1, "only 20.0% of frames could be head-")
+    assert f"(600 not): {cause}" in err and shown in err and "max_residual_mm" not in err
+    assert not out.exists()
+    argv[-2:] = ["--allow-partial", "-o", str(out)]
+    assert main(argv) == 0
+    assert "600 frames not correctable" in capsys.readouterr().out
+    record = json.loads(out.with_suffix(".calibration.json").read_text())
+    assert record["corrected_fraction"] == pytest.approx(0.2) and cause in record["head_invalid_cause"]
+
+
+def test_headcorrect_does_not_replace_outputs_without_force(files, capsys) -> None:
+    out = files["dir"] / "kept.pos"
+    assert _headcorrect(files, out) == 0
+    sidecar = out.with_suffix(".calibration.json")
+    before = out.read_bytes(), sidecar.read_bytes()
+    argv = ["headcorrect", str(files["in"]), "--refs", "11,12,13", "--reference",
+            str(files["ref"]), "--ref-duration", "2", "-o", str(out)]  # fmt: skip
+    _one_line_error(capsys, main(argv), argv, 2, f"-o: {out} exists; --force replaces it")
+    out.unlink()  # the record alone is protected too
+    _one_line_error(capsys, main(argv), argv, 2, f"-o: {sidecar} exists; --force replaces it")
+    assert not out.exists() and sidecar.read_bytes() == before[1]
+    assert main([*argv, "--force"]) == 0
+    assert json.loads(sidecar.read_text())["reference_pose"]["segment_s"] != json.loads(
+        before[1])["reference_pose"]["segment_s"]
+
+
+def test_library_errors_name_the_options_on_the_command_line(files, capsys) -> None:
+    trial = _write(files["dir"] / "no12.pos", files["trial"], lambda a: a.__setitem__(
+        (slice(None), 11, slice(0, 3)), np.nan))
+    argv = ["headcorrect", str(trial), "--reference", str(files["ref"]), "--refs",
+            "11,12,13", "-o", str(files["dir"] / "none.pos")]  # fmt: skip
+    err = _one_line_error(capsys, main(argv), argv, 1, "no frame could be head-corrected: ")
+    assert "Ch12 untracked in 100.0% of frames; check --refs and the reference recording" in err

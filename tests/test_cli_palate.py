@@ -62,3 +62,18 @@ def test_bad_input_is_one_line(session, capsys) -> None:
         assert main([*base, *extra]) == code
         err = capsys.readouterr().err
         assert match in err and err.count("\n") == 1 and "Traceback" not in err
+
+
+def test_an_existing_trace_is_kept_without_force(session, capsys) -> None:
+    out = session / "kept.json"
+    out.write_text("{}\n", "utf-8")
+    argv = ["palate", str(session / "0002.pos"), "--channel", "TT",
+            "--calibration", str(session / "occ.calibration.json"), "-o", str(out)]
+    capsys.readouterr()
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert f"--out: {out} exists; --force replaces it" in err and err.count("\n") == 1
+    assert out.read_text("utf-8") == "{}\n"
+    assert main([*argv, "--force"]) == 0
+    assert PalateTrace.load(out).channel == 4
+

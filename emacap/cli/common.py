@@ -4,15 +4,16 @@ from __future__ import annotations
 
 import json
 import math
+import re
 import sys
 import warnings
-from collections.abc import Callable, Iterable, Iterator
+from collections.abc import Callable, Iterable, Iterator, Mapping
 from contextlib import contextmanager
 from typing import Any, TypeVar
 
 import numpy as np
 
-from ..errors import UsageError
+from ..errors import CalibrationError, UsageError
 
 T = TypeVar("T")
 
@@ -125,3 +126,26 @@ def parse_channels(text: str, n_channels: int, option: str) -> list[int]:
             raise UsageError(f"{option}: channel {c} out of range 1..{n_channels}")
         out.append(c - 1)
     return out
+
+
+@contextmanager
+def option_names(options: Mapping[str, str]) -> Iterator[None]:
+    """Show the library's parameter names in errors as the options that set them.
+
+    Library errors name parameters (``ref_channels: channel 17 out of range``).
+    ``options`` maps each to its option (``{"ref_channels": "--refs"}``). A name
+    with an underscore is replaced wherever it stands; a plain word (``mode``)
+    only as the message's leading ``word:``, since it is also ordinary prose.
+    """
+    try:
+        yield
+    except (UsageError, CalibrationError) as e:
+        msg = str(e)
+        for param, opt in options.items():
+            if "_" in param:
+                msg = re.sub(rf"\b{re.escape(param)}\b", opt, msg)
+            elif msg.startswith(f"{param}:"):
+                msg = opt + msg[len(param) :]
+        if msg == str(e):
+            raise
+        raise type(e)(msg) from None

@@ -7,12 +7,17 @@ robust median of the ``--refs`` sensors over a segment. With ``--biteplate`` and
 The full calibration record (pose, occlusal transform, filters) is written next
 to the output as ``OUT.calibration.json``; ``--calibration`` applies such a
 record to more trials of the session without recomputing it.
+
+The output keeps the input's sensor names and roles and records its frame and
+calibration in the ``.pos`` header. Existing outputs are not replaced without
+``--force``; a result with fewer than half of its frames corrected is refused
+(naming the cause) unless ``--allow-partial``, and a biteplate given in the
+wrong order is refused naming the likely swap.
 """
 
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -20,6 +25,21 @@ if TYPE_CHECKING:
     from ..calibration import FilterSettings, SessionCalibration
 
 NAME = "headcorrect"
+
+#: Below this share of corrected frames the result is refused (``--allow-partial``).
+MIN_CORRECTED_FRACTION = 0.5
+
+#: Library parameter → the option that sets it, for error messages.
+OPTIONS = {
+    "ref_channels": "--refs",
+    "bp_channels": "--bp",
+    "ui_channel": "--refs",
+    "start_s": "--ref-start",
+    "duration_s": "--ref-duration",
+    "max_residual_mm": "--max-residual",
+    "origin": "--origin",
+    "mode": "--mode",
+}
 
 
 def register(subparsers: Any) -> None:
@@ -113,8 +133,21 @@ def register(subparsers: Any) -> None:
         metavar="MM",
         help="frames whose references fit worse than this (rms, mm) are marked invalid",
     )
+    p.add_argument(
+        "--allow-partial",
+        action="store_true",
+        help=f"write the result even if fewer than {MIN_CORRECTED_FRACTION:.0%} of its frames "
+        "could be corrected (default: refuse, naming the cause)",
+    )
+    p.add_argument(
+        "--force", action="store_true", help="replace OUT.pos and OUT.calibration.json if they exist"
+    )
     p.add_argument("--json", action="store_true", help="print the calibration record as JSON")
     p.set_defaults(func=run)
+
+
+def _sidecar(output: str) -> Path:
+    return Path(output).with_suffix(".calibration.json")
 
 
 def _check_options(args: argparse.Namespace) -> None:
@@ -126,6 +159,8 @@ def _check_options(args: argparse.Namespace) -> None:
         raise UsageError("--biteplate: the --calibration record already fixes the output frame")
     if args.calibration is None and args.refs is None:
         raise UsageError("--refs: required with --reference (e.g. --refs 11,12,13)")
+    if (args.biteplate is None) != (args.bp is None):
+        raise UsageError("--biteplate and --bp go together: give both or neither")
 
     if not args.max_gap_ms >= 0:
         raise UsageError(f"--max-gap-ms: must be >= 0, got {args.max_gap_ms}")
@@ -138,6 +173,12 @@ def _check_options(args: argparse.Namespace) -> None:
         raise UsageError("-o: the output would overwrite IN.pos")
     if not Path(args.output).resolve().parent.is_dir():
         raise UsageError(f"-o: directory {Path(args.output).parent} does not exist")
+    if Path(args.output).suffix.lower() != ".pos":
+        raise UsageError(f"-o: {args.output} must end in .pos (headcorrect writes .pos)")
+    if not args.force:
+        for out in (Path(args.output), _sidecar(args.output)):
+            if out.exists():
+                raise UsageError(f"-o: {out} exists; --force replaces it")
 
 
 def _check_cutoffs(args: argparse.Namespace, rate_hz: float) -> None:
@@ -200,32 +241,48 @@ def _lowpass_field(fs: FilterSettings) -> str:
     )
 
 
+def _refuse_partial(cal: dict[str, Any], allow_partial: bool) -> None:
+    """A mostly uncorrected result is an error, naming the cause, unless allowed."""
+    from ..errors import CalibrationError
+
+    fraction = cal["corrected_fraction"]
+    if fraction >= MIN_CORRECTED_FRACTION or allow_partial:
+        return
+    raise CalibrationError(
+        f"only {100 * fraction:.1f}% of frames could be head-corrected "
+        f"({cal['head_invalid_frames']} not): {cal['head_invalid_cause']}; nothing written "
+        "(--allow-partial writes it anyway)"
+    )
+
+
 def run(args: argparse.Namespace) -> int:
     from ..calibration import FilterSettings
-    from ..formats import read_pos, write_pos
-    from .common import print_json, to_jsonable
+    from ..formats import read_pos, write_recording
+    from ..formats.sidecar import write_json
+    from .common import option_names, print_json
 
     _check_options(args)
     trial = read_pos(args.input)
     _check_cutoffs(args, trial.rate_hz)
-    calib, source = _calibration(args, trial.n_channels)
     filters = (
         FilterSettings.none()
         if args.no_filter
         else FilterSettings(args.art_cutoff, args.ref_cutoff, max_gap_s=args.max_gap_ms / 1000.0)
     )
-    out = calib.correct(trial.to_recording(), filters, max_residual_mm=args.max_residual)
-    cal = out.metadata["calibration"]
-    cal["input"] = str(args.input)
-    fields = {
-        "CoordinateFrame": cal["frame"],
-        "HeadCorrectionRefs": ",".join(str(c) for c in cal["ref_channels"]),
-        "HeadCorrectionReference": Path(source).name,
-        "Lowpass": _lowpass_field(filters),
-    }
-    write_pos(args.output, out.frames, trial.rate_hz, extra_fields=fields)
-    sidecar = Path(args.output).with_suffix(".calibration.json")
-    sidecar.write_text(json.dumps(to_jsonable(cal), indent=2) + "\n", "utf-8")
+    with option_names(OPTIONS):
+        calib, source = _calibration(args, trial.n_channels)
+        out = calib.correct(trial.to_recording(), filters, max_residual_mm=args.max_residual)
+        cal = {**(out.info.calibration or {}), "input": str(args.input)}
+        _refuse_partial(cal, args.allow_partial)
+    header = dict(out.metadata.get("pos_header", {}))
+    header.update(
+        HeadCorrectionRefs=",".join(str(c) for c in cal["ref_channels"]),
+        HeadCorrectionReference=Path(source).name,
+        Lowpass=_lowpass_field(filters),
+    )
+    out.metadata["pos_header"] = header
+    write_recording(args.output, out)
+    sidecar = write_json(_sidecar(args.output), cal, overwrite=args.force)
     if args.json:
         print_json(cal)
     else:

@@ -38,6 +38,7 @@ def register(subparsers: Any) -> None:
         "--band", type=float, default=4.0, metavar="MM",
         help="points within this distance of the midsagittal plane make the contour (default 4)",
     )
+    p.add_argument("--force", action="store_true", help="replace PALATE.json if it exists")
     p.add_argument("--json", action="store_true", help="print a summary as JSON")
     p.set_defaults(func=run)
 
@@ -50,13 +51,15 @@ def run(args: argparse.Namespace) -> int:
     from ..calibration import SessionCalibration, trace_palate
     from ..errors import CalibrationError, UsageError
     from ..formats import read_recording
-    from .common import print_json
+    from .common import option_names, print_json
 
     if not args.band > 0:
         raise UsageError(f"--band: must be positive, got {args.band}")
     out = Path(args.out)
     if not out.parent.is_dir():
         raise UsageError(f"--out: folder {out.parent} does not exist")
+    if out.exists() and not args.force:
+        raise UsageError(f"--out: {out} exists; --force replaces it")
     calib = SessionCalibration.load(args.calibration)
     if calib.occlusal is None:
         # Without the occlusal frame x-z is not the midsagittal plane.
@@ -74,15 +77,16 @@ def run(args: argparse.Namespace) -> int:
             f"--calibration: references {[c + 1 for c in calib.ref_channels]} do not exist "
             f"in {args.trial} ({rec.frames.n_channels} channels)"
         )
-    trace = trace_palate(
-        rec.frames,
-        channel,
-        list(calib.ref_channels),
-        calib.reference_pose,
-        calib.occlusal.transform,
-        band_mm=args.band,
-    )
-    trace.save(out)
+    with option_names({"channel": "--channel", "band_mm": "--band"}):
+        trace = trace_palate(
+            rec.frames,
+            channel,
+            list(calib.ref_channels),
+            calib.reference_pose,
+            calib.occlusal.transform,
+            band_mm=args.band,
+        )
+    trace.save(out, overwrite=args.force)
     x, z = trace.contour[:, 0], trace.contour[:, 1]
     span = [float(x.min()), float(x.max())] if len(x) else None
     summary: dict[str, Any] = {

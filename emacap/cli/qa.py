@@ -16,6 +16,9 @@ from typing import Any
 
 NAME = "qa"
 
+#: Library parameter → the option that sets it, for error messages.
+OPTIONS = {"ref_channels": "--refs", "layout": "--layout"}
+
 
 def register(subparsers: Any) -> None:
     p = subparsers.add_parser(
@@ -72,7 +75,7 @@ def run(args: argparse.Namespace) -> int:
     from ..calibration import QaSettings, qa_report
     from ..errors import EmaError, UsageError
     from ..formats import list_trials, read_recording
-    from .common import parse_channels, print_json
+    from .common import option_names, parse_channels, print_json
 
     for opt, v in (
         ("--rms-threshold", args.rms_threshold),
@@ -99,7 +102,8 @@ def run(args: argparse.Namespace) -> int:
     unreadable = 0
     for path in paths:
         try:
-            rec = read_recording(path, layout=args.layout)
+            with option_names(OPTIONS):
+                rec = read_recording(path, layout=args.layout)
         except EmaError as e:
             if len(paths) == 1:
                 raise
@@ -112,7 +116,8 @@ def run(args: argparse.Namespace) -> int:
             if args.refs is None
             else parse_channels(args.refs, rec.frames.n_channels, "--refs")
         )
-        reports.append(qa_report(rec, ref_channels=refs, settings=settings))
+        with option_names(OPTIONS):
+            reports.append(qa_report(rec, ref_channels=refs, settings=settings))
     if args.json:
         dicts = [r.to_dict() for r in reports]
         print_json(dicts[0] if len(dicts) == 1 else dicts)
