@@ -255,7 +255,9 @@ def _export_utterance(utt: Utterance, s: ExportSettings, out: Path) -> dict[str,
         if source_frame.head_corrected:
             raise UsageError(f"sources: {utt.path} is already in the {source_frame.value} "
                              "frame; export it with head_correct=False")
-        rec = head_correct(rec, _session_calibration(utt.calibration, utt.reference))
+        # a corpus holds no coil angles: rotating them would double the rigid-fit cost
+        rec = head_correct(rec, _session_calibration(utt.calibration, utt.reference),
+                           rotate_angles=False)  # fmt: skip
     notes: list[str] = []
     ema_s = len(rec.frames) / rec.rate_hz
     audio_s = len(source_audio) / audio_rate
