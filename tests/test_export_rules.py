@@ -171,3 +171,25 @@ def test_splits_keep_groups_whole(picks: list[int], fraction: float, seed: int, 
         for e in entries:
             if e["text"]:
                 assert split[e["id"]] == texts[normalize_text(e["text"])]
+
+
+def test_a_stored_sync_model_is_used(tmp_path: Path) -> None:
+    """EMA that starts 100 ms into the audio: the fitted model (kept in the .pos) places
+    it, the 5 frames of audio before it are cut, and frame 0 holds EMA sample 0."""
+    rec, _ = simulate_trial(SimConfig(seed=6, clock_offset_s=0.1), 3.0)
+    rec = emacap.synchronize(rec).attach_to(rec)
+    emacap.write_recording(tmp_path / "t.pos", rec)
+    out = tmp_path / "c"
+    with pytest.warns(ExportFrameWarning):
+        export_corpus([tmp_path / "t.pos"], out, workers=1, settings=ExportSettings(
+            head_correct=False, train_fraction=1.0))  # fmt: skip
+    entry = json.loads((out / "manifest.jsonl").read_text())
+    assert entry["sync"]["assumed"] is False and entry["sync"]["method"] == "pulses"
+    assert abs(entry["sync"]["offset_s"] - 0.1) < 1e-4
+    assert entry["audio_start_s"] == 0.1
+    ema = np.load(out / "ema" / "t.npy")
+    names = [rec.layout.index(n) for n in ExportSettings().landmarks]
+    np.testing.assert_array_equal(ema, rec.frames.positions[5 * np.arange(len(ema))][:, names])
+    # frames 5 … 154 start within the EMA (0.1 … 3.096 s); the 3 s of audio hold frames
+    # 0 … 149 whole: frames 5 … 149
+    assert len(ema) == min(int(3.0 * 50), int(3.096 * 50) + 1) - 5 == 145
