@@ -291,3 +291,141 @@ def test_write_recording_then_info_of_written_file(
     write_recording(tmp_path / "m.est", read_recording(MAT))
     code, out, _ = _run(capsys, "info", str(tmp_path / "m.est"))
     assert code == 0 and "8 at 100 Hz" in out and "JAWL" in out
+
+
+# --- issue 8: the description at the command line -----------------------------------
+
+
+def test_info_of_a_head_corrected_pos_says_occlusal_with_names_and_roles(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """Issue 8 "done when": info of a head-corrected file says "occlusal frame", with the
+    sensor names and roles of its source."""
+    from emacap.recording_info import CoordinateFrame
+
+    src = read_recording(AG501, layout="medina2022")
+    src.info = src.info.replace(frame=CoordinateFrame.OCCLUSAL).with_step(
+        "head_correct", {"ref_channels": [11, 12, 13]}
+    )
+    write_recording(tmp_path / "hc.pos", src)
+    code, out, err = _run(capsys, "info", str(tmp_path / "hc.pos"))
+    assert code == 0 and err == ""
+    assert "layout medina2022, occlusal frame" in out
+    assert "head_correct(ref_channels=[11, 12, 13])" in out
+    medina = SensorLayout.builtin("medina2022")
+    rows = [ln.split() for ln in out.splitlines() if ln[:2].strip().isdigit()]
+    assert [(r[1], r[2]) for r in rows] == [(c.name, c.role.value) for c in medina]
+    code, out, _ = _run(capsys, "info", "--json", str(tmp_path / "hc.pos"))
+    rep = json.loads(out)
+    assert rep["frame"] == "occlusal" and rep["info"]["frame"] == "occlusal"
+    assert rep["info"]["provenance"]["sources"] == [str(tmp_path / "hc.pos"), str(AG501)]
+    assert [c["role"] for c in rep["channels"]] == [c.role.value for c in medina]
+
+
+def test_info_help_prints_one_percent_sign(capsys: pytest.CaptureFixture[str]) -> None:
+    with pytest.raises(SystemExit):
+        main(["info", "--help"])
+    out = capsys.readouterr().out
+    assert "% NaN" in out and "%%" not in out
+
+
+def test_unknown_format_says_what_the_file_is_and_what_is_known(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    for name, what in (("notes", "a file without a suffix"), ("a.xyz", "a .xyz file")):
+        (tmp_path / name).write_bytes(b"\x01\x02 hello")
+        code, out, err = _run(capsys, "info", str(tmp_path / name))
+        assert code == 1 and "'none'" not in err and what in err
+        assert ".pos (AG500/AG501 positions)" in err and ".tsv (NDI Wave export)" in err
+
+
+def test_convert_onto_a_folder_is_a_clean_error(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    target = tmp_path / "out.pos"
+    target.mkdir()  # a folder with a recording's name: --force must not try to replace it
+    for extra in ([], ["--force"]):
+        code, out, err = _run(capsys, "convert", str(AG501), str(target), *extra)
+        assert code == 2 and err.count("\n") == 1 and ".tmp" not in err
+        assert f"OUT: {target} is a folder" in err
+    assert list(target.iterdir()) == []
+    assert list(tmp_path.iterdir()) == [target]  # no temporary file left beside it
+
+
+def test_an_empty_wav_beside_a_pos_is_a_warning_for_info(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    write_pos(tmp_path / "0001.pos", np.zeros((25, 4, 7), np.float32), 250)
+    (tmp_path / "0001.wav").write_bytes(b"")  # left by a crash before the first block
+    code, out, err = _run(capsys, "info", str(tmp_path / "0001.pos"))
+    assert code == 0 and "25 samples" in out and "audio " not in out
+    assert err.startswith("emacap info: warning: ") and "0001.wav" in err and err.count("\n") == 1
+    with pytest.warns(UserWarning, match="without audio"):
+        assert read_recording(tmp_path / "0001.pos").audio is None
+
+
+def test_convert_header_only_pos_to_est_is_an_empty_track(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    write_pos(tmp_path / "h.pos", np.zeros((0, 4, 7), np.float32), 250.0)
+    code, out, err = _run(capsys, "convert", str(tmp_path / "h.pos"), str(tmp_path / "h.est"))
+    assert code == 0 and "internal error" not in err and "0 frames" in out
+    from emacap.formats.est import read_est
+
+    t = read_est(tmp_path / "h.est")
+    assert t.n_frames == 0 and len(t.channel_names) == 4 * 7
+    code, _, err = _run(capsys, "info", str(tmp_path / "h.est"))
+    assert code == 1 and "fewer than 2 frames" in err and err.count("\n") == 1
+
+
+def test_lenient_at_the_command_line_reads_what_is_refused(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    bad = tmp_path / "noise.pos"
+    bad.write_bytes(np.random.default_rng(8).bytes(49 * 12 * 7 * 4))
+    for command, argv in (("info", [str(bad)]), ("convert", [str(bad), str(tmp_path / "o.mat")])):
+        code, out, err = _run(capsys, command, *argv)
+        assert code == 1 and out == "" and err.count("\n") == 1
+        assert f"{bad}: byte " in err and "no articulograph's value" in err
+        assert "(--lenient reads it anyway)" in err
+        code, out, err = _run(capsys, command, *argv, "--lenient")
+        assert code == 0 and "warning:" in err and "kept as read" in err
+
+
+def test_convert_tsv_keeps_the_measid_gap(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """Issue 8: convert of Example3.tsv wrote contiguous frames, every frame after
+    MeasId 105 -> 107 10 ms early."""
+    tsv = DATA / "ndi_wave" / "Example3.tsv"
+    code, out, err = _run(capsys, "convert", str(tsv), str(tmp_path / "w.pos"))
+    assert code == 0 and err == ""
+    rows = [ln.split("\t") for ln in tsv.read_text("latin-1").splitlines()[1:] if ln.strip()]
+    by_id = {int(float(r[1])): r for r in rows}
+    first = min(by_id)
+    pos = read_pos(tmp_path / "w.pos").data
+    assert pos.shape[0] == max(by_id) - first + 1 == len(rows) + 1
+    assert np.isnan(pos[106 - first, :, :3]).all()
+    for meas in (107, max(by_id)):  # sample index = MeasId - first: at 100 Hz, on time
+        assert pos[meas - first, 0, 0] == pytest.approx(float(by_id[meas][5]), abs=1e-6)
+
+
+def test_convert_never_replaces_an_existing_file_without_force(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    for suffix in (".pos", ".mat", ".est", ".tsv"):
+        out = tmp_path / f"x{suffix}"
+        out.write_bytes(b"precious")
+        code, _, err = _run(capsys, "convert", str(AG501), str(out))
+        assert code == 2 and "--force" in err and out.read_bytes() == b"precious"
+        code, _, _ = _run(capsys, "convert", "--force", str(AG501), str(out))
+        assert code == 0 and out.read_bytes() != b"precious"
+
+
+def test_a_layout_that_does_not_fit_names_the_option_and_the_file(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    write_amp(tmp_path / "a.amp", np.ones((5, 2, 9)), 250, np.full((2, 9), 1.5))
+    write_pos(tmp_path / "p.pos", np.zeros((5, 2, 7), np.float32), 250)
+    for name in ("a.amp", "p.pos"):
+        code, _, err = _run(capsys, "info", "--layout", "medina2022", str(tmp_path / name))
+        assert code == 2 and err.count("\n") == 1
+        assert f"error: --layout: 'medina2022' has 16 channels, {tmp_path / name} has 2" in err

@@ -149,3 +149,54 @@ def option_names(options: Mapping[str, str]) -> Iterator[None]:
         if msg == str(e):
             raise
         raise type(e)(msg) from None
+
+
+# --- reading a positions file (info, convert, plot, …) -------------------------
+
+#: The library's parameters of :func:`~emacap.formats.read_recording` and
+#: :func:`~emacap.formats.write_recording` as the options that set them.
+RECORDING_OPTIONS = {"layout": "--layout", "lenient": "--lenient", "version": "--version",
+                     "est_binary": "--est-binary", "path": "OUT"}  # fmt: skip
+
+
+def add_input_options(p: Any) -> None:
+    """``--layout`` and ``--lenient`` on an ``argparse`` parser: how a positions file
+    is read (:func:`read_input`)."""
+    p.add_argument(
+        "--layout",
+        metavar="LAYOUT",
+        help="sensor layout for the channel names and roles: built-in name or .toml/.json file",
+    )
+    p.add_argument(
+        "--lenient",
+        action="store_true",
+        help="read what would be refused, with a warning: a partial last .pos sample is "
+        "dropped, positions no articulograph produces (|x|, |y|, |z| > 2 m, partly NaN) are kept",
+    )
+
+
+def layout_option(text: str | None) -> Any:
+    """The :class:`~emacap.model.SensorLayout` ``--layout`` names (``None`` if not given)."""
+    from ..model import SensorLayout
+
+    if text is None:
+        return None
+    try:
+        return SensorLayout.load(text)
+    except UsageError as e:
+        raise UsageError(f"--layout: {e}") from None
+
+
+def read_input(path: Any, args: Any, reader: Callable[..., Any] | None = None) -> Any:
+    """:func:`~emacap.formats.read_recording` (or ``reader``, called the same way) with
+    ``--layout`` and ``--lenient``; an error names the options, and a refused
+    implausible file says that ``--lenient`` reads it."""
+    from ..errors import FormatError
+    from ..formats import ImplausibleDataError, read_recording
+
+    layout = layout_option(args.layout)
+    with option_names(RECORDING_OPTIONS):
+        try:
+            return (reader or read_recording)(path, layout=layout, lenient=args.lenient)
+        except ImplausibleDataError as e:
+            raise FormatError(f"{e.message} (--lenient reads it anyway)", e.path, e.offset) from None

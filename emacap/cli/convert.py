@@ -1,8 +1,12 @@
-"""``emacap convert IN OUT``: between .pos (V001–V003), mview .mat and EST tracks.
+"""``emacap convert IN OUT``: between .pos (V001–V003), mview .mat, EST tracks and
+NDI Wave TSV exports.
 
-The input format comes from the file's magic bytes (or ``.pos`` suffix for
-header-less V001), the output format from OUT's extension: ``.pos`` (with a
-same-stem ``.wav`` when the input has audio), ``.mat``, ``.est``/``.txt``.
+The input format comes from the file's magic bytes (or ``.pos``/``.tsv`` suffix
+for header-less V001 and TSV), the output format from OUT's extension: ``.pos``
+(with a same-stem ``.wav`` when the input has audio), ``.mat``, ``.est``/``.txt``,
+``.tsv``. Sensor names, roles, frame and labels go wherever the target can hold
+them; what it cannot is named in one warning. OUT (and its ``.wav``) is never
+replaced without ``--force``.
 """
 
 from __future__ import annotations
@@ -11,7 +15,7 @@ import argparse
 from pathlib import Path
 from typing import Any
 
-from .info import add_input_options, layout_option
+from .common import add_input_options, option_names, read_input
 
 NAME = "convert"
 
@@ -19,18 +23,22 @@ NAME = "convert"
 def register(subparsers: Any) -> None:
     p = subparsers.add_parser(
         NAME,
-        help="convert between .pos, mview .mat and EST track files",
+        help="convert between .pos, mview .mat, EST track and NDI Wave .tsv files",
         description="Convert a recording between AG50x .pos (V001/V002/V003, with its "
-        "paired .wav), Haskins mview .mat and Edinburgh Speech Tools track files "
-        "(.est/.txt). The output format is chosen by OUT's extension.",
+        "paired .wav), Haskins mview .mat, Edinburgh Speech Tools track files "
+        "(.est/.txt) and NDI Wave .tsv exports. The output format is chosen by OUT's "
+        "extension. Sensor names and roles, the coordinate frame, provenance and labels "
+        "are kept where the output can hold them (.pos V003, .mat, EST); what it cannot "
+        "hold is named in one warning.",
     )
-    p.add_argument("input", metavar="IN", help="input file (.pos, .mat, EST track)")
-    p.add_argument("output", metavar="OUT", help="output file: .pos, .mat, .est or .txt")
+    p.add_argument("input", metavar="IN", help="input file (.pos, .mat, EST track, .tsv)")
+    p.add_argument("output", metavar="OUT", help="output file: .pos, .mat, .est, .txt or .tsv")
     p.add_argument(
         "--version",
         choices=("V001", "V002", "V003"),
-        help=".pos output version (default: the input's V002/V003, else V002); "
-        "V001 needs 12 channels at 200 Hz",
+        help=".pos output version (default: V003, which holds names, roles, frame and "
+        "labels; V002 for a V001/V002 input that has none of them); V001 needs 12 "
+        "channels at 200 Hz",
     )
     p.add_argument("--est-binary", action="store_true", help="write an EST track as binary float32")
     add_input_options(p)
@@ -41,9 +49,13 @@ def register(subparsers: Any) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from ..errors import UsageError
-    from ..formats import RECORDING_SUFFIXES, read_recording, write_recording
+    from ..formats import RECORDING_SUFFIXES, write_recording
 
     src, dst = Path(args.input), Path(args.output)
+    if dst.is_dir():
+        raise UsageError(
+            f"OUT: {dst} is a folder; give the file to write (e.g. {dst / src.stem}.pos)"
+        )
     if dst.suffix.lower() not in RECORDING_SUFFIXES:
         raise UsageError(
             f"OUT: unknown extension {dst.suffix or '(none)'!r} "
@@ -53,9 +65,9 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError(f"OUT: {dst} exists (use --force to overwrite)")
     if not dst.parent.is_dir():
         raise UsageError(f"OUT: folder {dst.parent} does not exist")
-    from .common import busy, print_json, progress
+    from .common import RECORDING_OPTIONS, busy, print_json, progress
 
-    rec = read_recording(src, layout=layout_option(args.layout), lenient=args.lenient)
+    rec = read_input(src, args)
     wav = dst.with_suffix(".wav")
     if dst.suffix.lower() == ".pos" and rec.audio is not None and wav.exists() and not args.force:
         raise UsageError(f"OUT: {wav} exists and would get the audio (use --force to overwrite)")
@@ -64,8 +76,8 @@ def run(args: argparse.Namespace) -> int:
         return progress(blocks, total=total, desc=f"writing {dst.name}")
 
     ascii_est = RECORDING_SUFFIXES[dst.suffix.lower()] == "est" and not args.est_binary
-    with busy(f"writing {dst.name}", enabled=not ascii_est):  # ascii EST has its own bar
-        written = write_recording(
+    with busy(f"writing {dst.name}", enabled=not ascii_est), option_names(RECORDING_OPTIONS):
+        written = write_recording(  # ascii EST has its own bar
             dst, rec, version=args.version, est_binary=args.est_binary, wrap=wrap
         )
     if args.json:

@@ -1,7 +1,10 @@
 """``emacap info``: header, channels, duration and per-sensor statistics of a file.
 
 Works on ``.pos`` (with its paired ``.wav``), ``.amp``, ``.wav``, mview ``.mat``,
-EST tracks and session folders (one summary line per trial). Statistics are
+EST tracks, NDI Wave ``.tsv`` exports and session folders (one summary line per
+trial). It shows what the data means as the file describes it (coordinate frame,
+sensor names and roles, provenance, text; ``--json``: the whole
+:class:`~emacap.recording_info.RecordingInfo` as ``info``). Statistics are
 computed in blocks of frames, so a 1-hour memory-mapped file is never loaded
 whole.
 """
@@ -18,6 +21,7 @@ from typing import Any
 import numpy as np
 
 from ..kinematics import span_frames, speed
+from .common import add_input_options, layout_option, read_input
 
 NAME = "info"
 BLOCK_FRAMES = 65536
@@ -31,41 +35,15 @@ def register(subparsers: Any) -> None:
     p = subparsers.add_parser(
         NAME,
         help="show header, channels, duration and sensor statistics of a file",
-        description="Show the header, channels, duration and per-sensor statistics "
-        "(mean/min/max/std of x, y, z in mm, %% NaN dropout, rms, peak speed over 20 ms) of a "
-        ".pos, .amp, .wav, mview .mat or EST file, or summarise each trial of a session folder.",
+        description="Show the header, coordinate frame, channels (names and roles), "
+        "provenance, duration and per-sensor statistics (mean/min/max/std of x, y, z in mm, "
+        "% NaN dropout, rms, peak speed over 20 ms) of a .pos, .amp, .wav, mview .mat, EST "
+        "or NDI Wave .tsv file, or summarise each trial of a session folder.",
     )
     p.add_argument("path", metavar="PATH", help="file or session folder")
     p.add_argument("--json", action="store_true", help="print JSON instead of tables")
     add_input_options(p)
     p.set_defaults(func=run)
-
-
-def add_input_options(p: argparse.ArgumentParser) -> None:
-    """``--layout`` and ``--lenient``: how a positions file is read (info, convert)."""
-    p.add_argument(
-        "--layout",
-        metavar="LAYOUT",
-        help="sensor layout for the channel names and roles: built-in name or .toml/.json file",
-    )
-    p.add_argument(
-        "--lenient",
-        action="store_true",
-        help="drop a partial last sample of a .pos instead of failing",
-    )
-
-
-def layout_option(text: str | None) -> Any:
-    """The :class:`~emacap.model.SensorLayout` ``--layout`` names (``None`` if not given)."""
-    from ..errors import UsageError
-    from ..model import SensorLayout
-
-    if text is None:
-        return None
-    try:
-        return SensorLayout.load(text)
-    except UsageError as e:
-        raise UsageError(f"--layout: {e}") from None
 
 
 # --- statistics ---------------------------------------------------------------
@@ -233,6 +211,7 @@ def _recording_report(rec: Any, extra: dict[str, Any]) -> dict[str, Any]:
         {"channel": i + 1, "name": c.name, "role": c.role.value, "description": c.description, **s}
         for i, (c, s) in enumerate(zip(rec.layout.channels, stats, strict=True))
     ]
+    info = rec.info
     rep: dict[str, Any] = {
         **extra,
         "layout": rec.layout.name,
@@ -240,30 +219,43 @@ def _recording_report(rec: Any, extra: dict[str, Any]) -> dict[str, Any]:
         "rate_hz": rec.rate_hz,
         "n_samples": len(fb),
         "duration_s": rec.duration_s,
-        "frame": rec.metadata.get("frame"),
+        "frame": info.frame.value,
         "channels": chans,
+        "info": info.to_dict(),
     }
     if rec.audio is not None and rec.audio_rate_hz:
         rep["audio"] = _audio_summary(rec.audio, rec.audio_rate_hz, Path(rec.source or ""))
     elif rec.metadata.get("audio_path"):
-        rep["audio"] = _wav_summary(Path(rec.metadata["audio_path"]))
-    for key in ("sentence", "words"):
-        if rec.metadata.get(key):
-            rep[key] = rec.metadata[key]
+        rep["audio"] = _audio_file_summary(Path(rec.metadata["audio_path"]))
+        if rep["audio"] is None:
+            del rep["audio"]
     return rep
 
 
-def _report(path: Path, kind: str, layout: Any, lenient: bool) -> dict[str, Any]:
-    from ..formats import read_pos, read_recording
-    from ..formats.trial import find_session_layout, find_wav
+def _audio_file_summary(path: Path) -> dict[str, Any] | None:
+    """:func:`_wav_summary` of the audio beside a positions file, or a warning and None
+    when it cannot be read (an empty ``.wav`` left by a crash): the positions are
+    still worth describing."""
+    import warnings
 
+    from ..errors import FormatError
+
+    try:
+        return _wav_summary(path)
+    except FormatError as e:
+        warnings.warn(f"{e}; described without its audio", stacklevel=2)
+        return None
+
+
+def _report(path: Path, kind: str, args: argparse.Namespace) -> dict[str, Any]:
     base: dict[str, Any] = {"path": str(path), "format": kind}
     if kind == "pos":
-        lay = layout if layout is not None else find_session_layout(path)
-        rec = read_pos(path, lenient=lenient).to_recording(lay)
-        wav = find_wav(path)  # summarised from the file, not loaded whole
-        if wav is not None:
-            rec.metadata["audio_path"] = str(wav)
+        from functools import partial
+
+        from ..formats.trial import read_trial
+
+        # The .wav is summarised block by block from its file, not loaded whole.
+        rec = read_input(path, args, reader=partial(read_trial, load_audio=False))
         meta = rec.metadata
         base.update(
             version=meta["pos_version"],
@@ -272,24 +264,24 @@ def _report(path: Path, kind: str, layout: Any, lenient: bool) -> dict[str, Any]
         )
         return _recording_report(rec, base)
     if kind in ("mview", "wave_tsv"):
-        return _recording_report(read_recording(path, layout=layout), base)
+        return _recording_report(read_input(path, args), base)
     if kind == "est":
-        rec = read_recording(path, layout=layout)
+        rec = read_input(path, args)
         return _recording_report(rec, {**base, "header": rec.metadata["est_header"]})
     if kind == "amp":
-        return _amp_report(path, base, layout, lenient)
+        return _amp_report(path, base, args)
     if kind == "wav":
         return {**base, "audio": _wav_summary(path)}
     raise AssertionError(kind)
 
 
-def _amp_report(path: Path, base: dict[str, Any], layout: Any, lenient: bool) -> dict[str, Any]:
+def _amp_report(path: Path, base: dict[str, Any], args: argparse.Namespace) -> dict[str, Any]:
     """Header, calibration and amplitude range per channel of an ``.amp`` file."""
     from ..formats import read_amp
     from ..formats.pos import resolve_layout
 
-    a = read_amp(path, lenient=lenient)
-    lay = resolve_layout(layout, a.n_channels)
+    a = read_amp(path, lenient=args.lenient)
+    lay = resolve_layout(layout_option(args.layout), a.n_channels, path)
     amp = np.asarray(a.data)
     return {
         **base,
@@ -317,7 +309,7 @@ def _amp_report(path: Path, base: dict[str, Any], layout: Any, lenient: bool) ->
     }
 
 
-def _session_report(folder: Path, layout: Any, lenient: bool) -> dict[str, Any]:
+def _session_report(folder: Path, args: argparse.Namespace) -> dict[str, Any]:
     from ..errors import FormatError
     from ..formats.trial import list_trials
     from .common import progress
@@ -328,7 +320,7 @@ def _session_report(folder: Path, layout: Any, lenient: bool) -> dict[str, Any]:
     trials: list[dict[str, Any]] = []
     for t in progress(found, desc="trials"):
         try:
-            rep = _report(t, "pos", layout, lenient)
+            rep = _report(t, "pos", args)
         except FormatError as e:  # one bad file must not hide the others (a bad option does)
             trials.append({"trial": t.stem, "path": str(t), "error": str(e)})
             continue
@@ -391,8 +383,12 @@ def _text(rep: dict[str, Any]) -> str:
         return "\n".join(out)
     version = f" {rep['version']}" if "version" in rep else ""
     out.append(f"format    {rep['format']}{version}")
+    from ..formats._describe import KEY_INFO
+
     sep = " " if rep["format"] == "est" else "="  # as the file writes its header lines
     for i, (k, v) in enumerate(rep.get("header", {}).items()):
+        if k == KEY_INFO:  # one long JSON line: the lines below (and --json) show what it says
+            v = f"({len(v)} characters of JSON: the description shown below; --json has it all)"
         out.append(f"{'header' if i == 0 else '':10}{k}{sep}{v}")
     if "n_channels" in rep:
         out.append(
@@ -400,8 +396,7 @@ def _text(rep: dict[str, Any]) -> str:
             + (f", {rep['frame']} frame" if rep.get("frame") else "")
         )
         out.append(f"duration  {rep['duration_s']:.3f} s ({rep['n_samples']} samples)")
-    if "sentence" in rep:
-        out.append(f"sentence  {rep['sentence']}")
+    out += _info_lines(rep.get("info"))
     a = rep.get("audio")
     if a:
         levels = ", ".join(_f(v, ".1f") for v in a["rms_dbfs"])
@@ -435,18 +430,50 @@ def _text(rep: dict[str, Any]) -> str:
     return "\n".join(out)
 
 
+def _info_lines(info: dict[str, Any] | None) -> list[str]:
+    """Provenance, labels and records of a recording's info, one line each."""
+    if not info:
+        return []
+    out = []
+    prov = info["provenance"]
+    if prov["sources"]:
+        tool = f" ({prov['tool']})" if prov["tool"] else ""
+        out.append(f"source    {' <- '.join(prov['sources'])}{tool}")
+    for i, step in enumerate(prov["steps"]):
+        params = ", ".join(
+            f"{k}={v}"
+            for k, v in step["params"].items()
+            if len(str(v)) <= 40  # no big records
+        )
+        out.append(
+            f"{'steps' if i == 0 else '':10}{step['name']}({params}) {step['tool']}".rstrip()
+        )
+    if info["text"]:
+        out.append(f"text      {info['text']}")
+    for key in ("words", "phones"):
+        if info[key]:
+            labels = " ".join(w["label"] for w in info[key])
+            out.append(f"{key:10}{len(info[key])}: {labels[:200]}")
+    records = [k for k in ("sync", "calibration") if info[k] is not None]
+    if info["sync_channel"] is not None:
+        records.append(f"sync pulse on audio channel {info['sync_channel'] + 1}")
+    if records:
+        out.append(f"records   {', '.join(records)}")
+    return out
+
+
 def run(args: argparse.Namespace) -> int:
     from ..formats import detect_format
-    from .common import print_json, warnings_as_lines
+    from .common import RECORDING_OPTIONS, option_names, print_json, warnings_as_lines
 
     path = Path(args.path)
-    layout = layout_option(args.layout)
+    layout_option(args.layout)  # a bad --layout fails before any file is read
     kind = detect_format(path)
-    with warnings_as_lines(NAME):
+    with warnings_as_lines(NAME), option_names(RECORDING_OPTIONS):
         if kind == "trials":
-            rep = _session_report(path, layout, args.lenient)
+            rep = _session_report(path, args)
         else:
-            rep = _report(path, kind, layout, args.lenient)
+            rep = _report(path, kind, args)
     if args.json:
         print_json(rep)
     else:

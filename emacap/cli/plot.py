@@ -17,7 +17,7 @@ import argparse
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from .info import add_input_options
+from .common import add_input_options
 from .sync import add_pair_options, fit_pair
 
 if TYPE_CHECKING:  # matplotlib is imported only when a figure is drawn
