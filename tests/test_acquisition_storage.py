@@ -150,6 +150,8 @@ def test_finalize_writes_attributes_copies_and_nothing_pickled(tmp_path):
     data = read_trial_file(path)
     assert data.state == "final" and data.attrs["sync"] == fin.sync and data.info.text == "a dog"
     assert data.info.sync == fin.sync
+    assert len(data.attrs["qa"]["sensors"]) == 2  # the whole report in the file
+    assert fin.qa == {k: data.attrs["qa"][k] for k in fin.qa} and "sensors" not in fin.qa
     rec = read_recording(tmp_path / "trials" / "0007.pos")
     assert rec.info.sync == fin.sync and rec.layout == LAYOUT and rec.info.text == "a dog"
     np.testing.assert_array_equal(rec.frames.positions, tr.frames.positions)

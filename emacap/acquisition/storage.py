@@ -502,7 +502,7 @@ class Finalized:
 
     sync: dict[str, Any] | None
     sync_error: str | None
-    qa: dict[str, Any] | None
+    qa: dict[str, Any] | None  #: the verdict (:func:`qa_summary`); the full report is in the file
     counts: dict[str, Any]
     files: list[dict[str, Any]]
 
@@ -591,7 +591,20 @@ def finalize_trial(
         {"path": os.path.relpath(w, base), "bytes": w.stat().st_size, "sha256": sha256_file(w)}
         for w in written
     ]
-    return Finalized(sync, sync_error, qa, counts, files)
+    return Finalized(sync, sync_error, qa_summary(qa), counts, files)
+
+
+#: The QA report's keys the manifest keeps: the verdict and what it rests on.
+QA_SUMMARY_KEYS = ("status", "issues", "head_valid_pct", "loose_sensor", "loose_at_s")
+
+
+def qa_summary(report: dict[str, Any] | None) -> dict[str, Any] | None:
+    """The manifest's part of a QA report (about 0.2 of 5 kB for 16 sensors).
+
+    ``session.json`` is rewritten at every change of a session of thousands of
+    trials; the per-sensor tables stay in the trial file's ``qa`` attribute.
+    """
+    return None if report is None else {k: report[k] for k in QA_SUMMARY_KEYS if k in report}
 
 
 def _fsync_path(p: Path) -> None:
