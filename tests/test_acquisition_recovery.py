@@ -100,3 +100,17 @@ def test_a_second_recorder_is_refused_by_the_lock(tmp_path):
     r = subprocess.run([sys.executable, "-m", "emacap", "recover", str(d)],
                        capture_output=True, text=True, cwd=TESTS.parent)  # fmt: skip
     assert r.returncode == 0, r.stderr
+
+
+def test_recover_reports_a_trial_whose_file_is_gone_and_json(tmp_path, capsys):
+    d = tmp_path / "s"
+    s = Session.create(d, subject="S01", layout=SensorLayout.generic(2))
+    s.start_trial("cut before its file was written")
+    s.journal.close()
+    s._lock.release()  # as a killed process would: no stop, no close
+    (d / "trials" / "0001.h5").unlink()
+    assert main(["recover", "--json", str(d)]) == 1
+    (got,) = json.loads(capsys.readouterr().out)
+    assert got["trial"] == 1 and got["frames"] == 0 and "not a readable HDF5 trial file" in got["error"]
+    t = json.loads((d / "session.json").read_text("utf-8"))["trials"][0]
+    assert t["status"] == "interrupted" and "0001.h5" in t["error"]
