@@ -142,6 +142,12 @@ class TrialWriter:
     SessionError
         Any write to the file failed (a full disk, an I/O error). The writer is
         then closed; what was flushed before stays readable.
+
+    Notes
+    -----
+    Not thread-safe: one writer thread calls every method (the live pipeline's
+    reader thread and audio callback hand their blocks to it through queues).
+    Blocks are copied when written, so callers may reuse their buffers.
     """
 
     def __init__(
