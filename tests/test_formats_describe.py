@@ -379,3 +379,51 @@ def test_a_layout_file_with_repeated_names_is_an_error_naming_it(tmp_path: Path)
     write_pos(tmp_path / "a.pos", np.zeros((1, 2, 7), np.float32), 250.0)
     with pytest.raises(UsageError, match=r"^layout: .*dup\.json: .*duplicate channel names TT"):
         read_recording(tmp_path / "a.pos", layout=tmp_path / "dup.json")
+
+
+# NUL: MATLAB char arrays as numpy reads them cannot end in one (see the NUL test below).
+_text = st.text(st.characters(blacklist_categories=("Cs",), blacklist_characters="\x00"), max_size=30)
+_interval = st.tuples(st.floats(0, 5), st.floats(0, 5), _text).map(
+    lambda t: Interval(min(t[0], t[1]), max(t[0], t[1]), t[2])
+)
+
+
+@settings(max_examples=15, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(
+    frame=st.sampled_from(list(CoordinateFrame)),
+    text=st.none() | _text,
+    words=st.lists(_interval, max_size=4).map(tuple),
+    step_params=st.dictionaries(st.text(min_size=1, max_size=8), st.integers() | _text, max_size=3),
+    roles=st.lists(st.sampled_from(list(ChannelRole)), min_size=3, max_size=3),
+)
+def test_description_survives_pos_mat_est_pos(
+    tmp_path: Path,
+    frame: CoordinateFrame,
+    text: str | None,
+    words: tuple[Interval, ...],
+    step_params: dict,
+    roles: list[ChannelRole],
+) -> None:
+    rec = _recording(3)
+    chans = tuple(Channel(n, r) for n, r in zip(["UI", "TT", "LL"], roles, strict=True))
+    rec.layout = SensorLayout("chain", chans)
+    rec.info = RecordingInfo(frame=frame, text=text, words=words).with_step("x", step_params)
+    with _no_loss_warning():
+        for suffix in (".pos", ".mat", ".est", ".pos"):
+            write_recording(tmp_path / f"c{suffix}", rec)
+            rec = read_recording(tmp_path / f"c{suffix}")
+    assert [c.role for c in rec.layout] == roles and rec.layout.names == ["UI", "TT", "LL"]
+    assert rec.info.frame is frame and rec.info.words == words
+    assert (rec.info.text or None) == (text or None)  # mview's SENTENCE has no "no text"
+    assert rec.info.provenance.steps[0].params == step_params
+
+
+def test_mview_names_the_nul_characters_it_cannot_keep(tmp_path: Path) -> None:
+    rec = _recording(2)
+    rec.info = rec.info.replace(text="a\x00", words=(Interval(0, 1, "\x00"),))
+    with pytest.warns(MetadataLossWarning, match="NUL characters") as caught:
+        write_recording(tmp_path / "n.mat", rec)
+    assert len(caught) == 1
+    with _no_loss_warning():
+        write_recording(tmp_path / "n.pos", rec)  # JSON escapes them
+    assert read_recording(tmp_path / "n.pos").info.words == rec.info.words

@@ -44,7 +44,15 @@ import numpy as np
 from ..errors import FormatError, UsageError
 from ..model import Channel, ChannelRole, FrameBlock, Recording, SensorLayout
 from ..recording_info import CoordinateFrame, Interval, RecordingInfo
-from ._describe import KEY_INFO, check_positions, check_rate, description_fields, parse_description
+from ._describe import (
+    ITEMS,
+    KEY_INFO,
+    check_positions,
+    check_rate,
+    description_fields,
+    parse_description,
+    warn_lost,
+)
 from ._io import atomic_output
 from ._mat5 import check_mat5
 
@@ -327,6 +335,9 @@ def write_mview(path: PathLike, recording: Recording) -> None:
     arr = np.empty((1, len(elems)), dtype=[(f, "O") for f in MVIEW_FIELDS])
     for i, e in enumerate(elems):
         arr[0, i] = e
+    labels_text = [info.text or "", *(i.label for i in (*info.words, *info.phones))]
+    if any("\x00" in t for t in labels_text):  # numpy strips trailing NULs of char arrays
+        warn_lost(p, recording.layout, info, ITEMS, ["NUL characters in the text or labels"])
     info_json = description_fields(recording.layout, info, ascii=True)[KEY_INFO]
     with atomic_output(p) as f:
         scipy.io.savemat(
