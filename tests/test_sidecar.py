@@ -97,3 +97,10 @@ def test_anything_plain_round_trips_with_non_finite_as_null(value) -> None:
         return v
 
     assert json.loads(dumps_json(value)) == expect(value) == to_jsonable(value)
+
+
+def test_compact_records_are_one_line_and_read_back_the_same(tmp_path: Path) -> None:
+    rec = {"trials": [{"id": i, "nan": float("nan")} for i in range(3)]}
+    p = write_json(tmp_path / "m.json", rec, indent=None)
+    assert p.read_text("utf-8").count("\n") == 1
+    assert read_json(p) == read_json(write_json(tmp_path / "i.json", rec))

@@ -56,12 +56,20 @@ def to_jsonable(obj: Any) -> Any:
     return str(obj)
 
 
-def dumps_json(obj: Any) -> str:
-    """The text :func:`write_json` writes: strict JSON, indented, newline-terminated."""
-    return json.dumps(to_jsonable(obj), indent=2, ensure_ascii=False, allow_nan=False) + "\n"
+def dumps_json(obj: Any, *, indent: int | None = 2) -> str:
+    """The text :func:`write_json` writes: strict JSON, newline-terminated.
+
+    ``indent=None`` writes one line; Python's C encoder then does the work (about
+    3x faster than the indented form for a 2000-trial manifest, measured), which
+    matters for a record rewritten after every trial.
+    """
+    text = json.dumps(to_jsonable(obj), indent=indent, ensure_ascii=False, allow_nan=False)
+    return text + "\n"
 
 
-def write_json(path: PathLike, obj: Any, *, overwrite: bool = True) -> Path:
+def write_json(
+    path: PathLike, obj: Any, *, overwrite: bool = True, indent: int | None = 2
+) -> Path:
     """Write ``obj`` as a strict-JSON record at ``path``, atomically and durably.
 
     Parameters
@@ -72,6 +80,8 @@ def write_json(path: PathLike, obj: Any, *, overwrite: bool = True) -> Path:
         Anything :func:`to_jsonable` turns into JSON.
     overwrite:
         If False, an existing file is an error (``UsageError`` naming ``path``).
+    indent:
+        Spaces per level, or None for one compact line (see :func:`dumps_json`).
 
     The text goes to a temporary file beside ``path``, is ``fsync``-ed, and
     replaces ``path`` by rename; the directory is ``fsync``-ed too, so the new
@@ -82,7 +92,7 @@ def write_json(path: PathLike, obj: Any, *, overwrite: bool = True) -> Path:
         raise UsageError(f"{p}: exists (pass overwrite=True to replace it)")
     if p.is_dir():
         raise UsageError(f"{p}: is a directory, not a JSON file")
-    text = dumps_json(obj).encode("utf-8")
+    text = dumps_json(obj, indent=indent).encode("utf-8")
     with atomic_path(p) as tmp:
         with open(tmp, "wb") as f:
             f.write(text)
