@@ -28,9 +28,7 @@ TSV = DATA / "ndi_wave" / "Example3.tsv"
 def _recording(n_channels: int = 4, n: int = 20, rate: float = 250.0) -> Recording:
     rng = np.random.default_rng(n_channels)
     data = rng.uniform(-80, 80, (n, n_channels, 7)).astype(np.float32)
-    return Recording(
-        SensorLayout.generic(n_channels), FrameBlock.from_pos_array(data, rate), rate
-    )
+    return Recording(SensorLayout.generic(n_channels), FrameBlock.from_pos_array(data, rate), rate)
 
 
 def _described(rec: Recording) -> Recording:
@@ -96,7 +94,9 @@ _names = st.lists(
 )
 
 
-@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@settings(
+    max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture]
+)
 @given(names=_names, roles=st.data(), frame=st.sampled_from(list(CoordinateFrame)))
 def test_pos_v003_keeps_any_names_roles_and_frame(
     tmp_path: Path, names: list[str], roles: st.DataObject, frame: CoordinateFrame
@@ -242,7 +242,9 @@ def test_tsv_to_pos_to_tsv_keeps_the_gap(tmp_path: Path) -> None:
     write_recording(tmp_path / "w.tsv", rec)
     again = read_recording(tmp_path / "w.tsv")
     np.testing.assert_array_equal(again.frames.seq, rec.frames.seq)
-    ids = [int(float(ln.split("\t")[1])) for ln in (tmp_path / "w.tsv").read_text().splitlines()[1:]]
+    ids = [
+        int(float(ln.split("\t")[1])) for ln in (tmp_path / "w.tsv").read_text().splitlines()[1:]
+    ]
     assert 106 not in ids and 105 in ids and 107 in ids  # written as the Wave did: no row
     write_recording(tmp_path / "w.pos", rec)
     pos = read_recording(tmp_path / "w.pos")
@@ -253,7 +255,9 @@ def test_tsv_to_pos_to_tsv_keeps_the_gap(tmp_path: Path) -> None:
 # --- plausible or refused ------------------------------------------------------------
 
 
-@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@settings(
+    max_examples=25, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture]
+)
 @given(seed=st.integers(0, 2**32 - 1))
 def test_random_bytes_of_whole_v001_samples_are_refused(tmp_path: Path, seed: int) -> None:
     """Issue 8 part 5: 16 KiB of random bytes read as V001 with positions around 1e38 mm."""
@@ -354,8 +358,10 @@ def test_first_implausible_agrees_with_the_plain_rule(
 ) -> None:
     from emacap.formats import _describe
 
-    pos = np.array(cells, np.float32).reshape(-1, 2, 3) if len(cells) % 2 == 0 else (
-        np.array(cells, np.float32).reshape(-1, 1, 3)
+    pos = (
+        np.array(cells, np.float32).reshape(-1, 2, 3)
+        if len(cells) % 2 == 0
+        else (np.array(cells, np.float32).reshape(-1, 1, 3))
     )
     flat = pos.reshape(-1, 3)
     flat[np.array(untracked[: len(flat)])] = np.nan  # whole untracked sensors are fine
@@ -382,13 +388,17 @@ def test_a_layout_file_with_repeated_names_is_an_error_naming_it(tmp_path: Path)
 
 
 # NUL: MATLAB char arrays as numpy reads them cannot end in one (see the NUL test below).
-_text = st.text(st.characters(blacklist_categories=("Cs",), blacklist_characters="\x00"), max_size=30)
+_text = st.text(
+    st.characters(blacklist_categories=("Cs",), blacklist_characters="\x00"), max_size=30
+)
 _interval = st.tuples(st.floats(0, 5), st.floats(0, 5), _text).map(
     lambda t: Interval(min(t[0], t[1]), max(t[0], t[1]), t[2])
 )
 
 
-@settings(max_examples=15, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@settings(
+    max_examples=15, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture]
+)
 @given(
     frame=st.sampled_from(list(CoordinateFrame)),
     text=st.none() | _text,
