@@ -89,9 +89,9 @@ class ExportSettings:
     group_by : str
         ``text``, ``trial`` or ``subject`` (:mod:`emacap.export.split`).
     head_correct : bool
-        Head-correct device-frame sources (a session calibration if the source
-        has one, else the trial's own references), with the calibration's
-        default filters. ``False`` exports positions as they are.
+        Head-correct device-frame sources (the session's calibration, else a
+        reference pose from its first trial; a single file: its own references),
+        with the calibration's default filters. ``False`` exports positions as they are.
     ema_shape : str
         ``3d`` or ``flat`` (:data:`EMA_SHAPES`).
     audio_subtype : str
@@ -236,7 +236,7 @@ def export_utterance(utt: Utterance, settings: ExportSettings, out: str) -> dict
 
 
 def _export_utterance(utt: Utterance, s: ExportSettings, out: Path) -> dict[str, Any]:
-    from ..api import head_correct
+    from ..calibration.session import calibrate_session
     from ..formats import read_recording
     from ..sync.clock import ClockModel
     from ..sync.resample import resample_audio
@@ -255,9 +255,15 @@ def _export_utterance(utt: Utterance, s: ExportSettings, out: Path) -> dict[str,
         if source_frame.head_corrected:
             raise UsageError(f"sources: {utt.path} is already in the {source_frame.value} "
                              "frame; export it with head_correct=False")
-        # a corpus holds no coil angles: rotating them would double the rigid-fit cost
-        rec = head_correct(rec, _session_calibration(utt.calibration, utt.reference),
-                           rotate_angles=False)  # fmt: skip
+        cal = _session_calibration(utt.calibration, utt.reference)
+        if cal is None:  # a single file: its own references at rest
+            if len(rec.layout.references) < 3:
+                raise UsageError(f"sources: {utt.path} has {len(rec.layout.references)} "
+                                 "reference sensor(s), head correction needs 3; export it "
+                                 "with head_correct=False")  # fmt: skip
+            cal = calibrate_session(rec, rec.layout.references)
+        # a corpus holds no coil angles: rotating them costs a fifth of the correction
+        rec = cal.correct(rec, rotate_angles=False)
     notes: list[str] = []
     ema_s = len(rec.frames) / rec.rate_hz
     audio_s = len(source_audio) / audio_rate
