@@ -6,8 +6,9 @@ import json
 import os
 import subprocess
 import sys
-import time
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -62,8 +63,17 @@ def _bits(a: np.ndarray) -> np.ndarray:
     return np.ascontiguousarray(a, np.float32).view(np.uint32)
 
 
-def _collect(dev: FollowDevice) -> list[FrameBlock]:
-    return list(dev)  # until idle_end
+def _until_written(dev: FollowDevice, proc: subprocess.Popen,
+                   note: Callable[[FrameBlock], Any] = lambda b: b) -> list[Any]:
+    """``note(block)`` of every block, read as it came, until the writer has exited and
+    what it wrote is all read (no clock involved)."""
+    notes = []
+    while True:
+        done = proc.poll() is not None  # before the reads: all it wrote is there for them
+        while (block := dev.read(timeout=0.05)) is not None:
+            notes.append(note(block))
+        if done:
+            return notes
 
 
 def test_follows_another_process_writing_odd_chunks_bit_for_bit(tmp_path):
@@ -72,10 +82,10 @@ def test_follows_another_process_writing_odd_chunks_bit_for_bit(tmp_path):
     dst.touch()  # the recorder creates the file before it writes anything
     proc = _writer([{"src": str(src), "dst": str(dst), "chunks": [1, 7, 333], "pause": 0.002}])
     try:
-        with open_device(f"follow://{dst}?idle_end=0.5&poll=0.005") as dev:
+        with open_device(f"follow://{dst}?poll=0.005") as dev:
             assert isinstance(dev, FollowDevice)
             assert (dev.info.n_channels, dev.info.rate_hz, dev.info.model) == (4, 250.0, "follow")
-            blocks = _collect(dev)
+            blocks = _until_written(dev, proc)
     finally:
         assert proc.wait(30) == 0
     fb = FrameBlock.concat(blocks)
@@ -84,7 +94,7 @@ def test_follows_another_process_writing_odd_chunks_bit_for_bit(tmp_path):
     np.testing.assert_array_equal(fb.device_time_ns, np.round(np.arange(300) * 4e6))
     assert len(blocks) > 3  # really delivered while it was written, not at the end
     assert (np.diff(fb.host_time_ns) >= 0).all() and dev.stats.frames == 300
-    assert dev.stats.gaps == 0 and dev.ended
+    assert dev.stats.gaps == 0 and not dev.ended  # without idle_end it follows on
 
 
 @settings(max_examples=8, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
@@ -96,8 +106,8 @@ def test_any_chunking_delivers_exactly_the_samples_written(tmp_path_factory, chu
     dst = tmp / "t.pos"
     proc = _writer([{"src": str(src), "dst": str(dst), "chunks": chunks, "pause": 0.0005}])
     try:
-        with FollowDevice(f"follow://{dst}", idle_end=0.3, poll=0.002) as dev:
-            blocks = _collect(dev)
+        with FollowDevice(f"follow://{dst}", poll=0.002) as dev:
+            blocks = _until_written(dev, proc)
     finally:
         assert proc.wait(30) == 0
     got = FrameBlock.concat(blocks).to_pos_array() if blocks else np.zeros((0, ch, 7), np.float32)
@@ -120,9 +130,9 @@ def test_a_late_header_is_waited_for(tmp_path):
     proc = _writer([{"src": str(src), "dst": str(dst), "chunks": [3], "pause": 0.001,
                      "delay": 0.2}])
     try:
-        with FollowDevice(f"follow://{dst}", open_timeout=10, idle_end=0.3) as dev:
+        with FollowDevice(f"follow://{dst}", open_timeout=10) as dev:
             assert dev.header is not None and dev.header.n_channels == 3
-            got = FrameBlock.concat(_collect(dev)).to_pos_array()
+            got = FrameBlock.concat(_until_written(dev, proc)).to_pos_array()
     finally:
         assert proc.wait(30) == 0
     np.testing.assert_array_equal(_bits(got), _bits(_samples(src)))
@@ -223,9 +233,9 @@ def test_a_folder_moves_from_0001_to_0002(tmp_path):
              "pause": 0.002, "delay": 0.1}]
     proc = _writer(jobs)
     try:
-        with open_device(f"follow://{session}", idle_end=0.5, poll=0.005) as dev:
-            seen = [(b, dev.path.name if dev.path else "", list(dev.info.sensor_names))
-                    for b in dev]
+        with open_device(f"follow://{session}", poll=0.005) as dev:
+            seen = _until_written(dev, proc, lambda b: (
+                b, dev.path.name if dev.path else "", list(dev.info.sensor_names)))
             files = dev.files_started
     finally:
         assert proc.wait(30) == 0
@@ -265,6 +275,29 @@ def test_a_folder_starts_at_its_newest_trial_and_start_end_skips_its_samples(tmp
     assert block is not None and list(block.seq) == [9, 10, 11]  # seq = index in the file
     np.testing.assert_array_equal(_bits(block.to_pos_array()), _bits(_samples(tmp_path /
                                                                                "src/more.pos")[9:]))
+
+
+def test_idle_end_ends_the_stream_once_nothing_new_came(tmp_path):
+    src = _source(tmp_path, "0001.pos", 40)
+    dst = tmp_path / "0001.pos"
+    dst.write_bytes(src.read_bytes())
+    with FollowDevice(f"follow://{dst}?idle_end=0.1&poll=0.01") as dev:
+        blocks = list(dev)  # iteration stops when the stream has ended
+        assert dev.ended
+    np.testing.assert_array_equal(_bits(FrameBlock.concat(blocks).to_pos_array()),
+                                  _bits(_samples(src)))
+
+
+def test_capture_of_a_followed_file_stops_when_the_recorder_stops(tmp_path, capsys):
+    src = _source(tmp_path, "0001.pos", 30)
+    dst = tmp_path / "0001.pos"
+    dst.write_bytes(src.read_bytes())
+    out = tmp_path / "copy.pos"
+    rc = main(["capture", "--device", f"follow://{dst}?idle_end=0.2", "--frames", "1000",
+               "--out", str(out), "--json"])
+    summary = json.loads(capsys.readouterr().out)
+    assert rc == 0 and summary["samples"] == 30 and summary["source_ended"]
+    np.testing.assert_array_equal(_bits(read_pos(out).data), _bits(_samples(src)))
 
 
 def test_the_next_file_must_keep_the_channel_count(tmp_path):
@@ -317,13 +350,13 @@ def test_capture_writes_a_copy_of_a_followed_file(tmp_path, capsys):
     out.parent.mkdir()
     proc = _writer([{"src": str(src), "dst": str(dst), "chunks": [333, 1, 7], "pause": 0.001}])
     try:
-        rc = main(["capture", "--device", f"follow://{dst}?idle_end=0.5", "--frames", "1000",
+        rc = main(["capture", "--device", f"follow://{dst}", "--frames", "250",
                    "--out", str(out), "--json"])
     finally:
         assert proc.wait(30) == 0
     assert rc == 0
     summary = json.loads(capsys.readouterr().out)
-    assert summary["samples"] == 250 and summary["source_ended"] and summary["filled_nan"] == 0
+    assert summary["samples"] == 250 and summary["filled_nan"] == 0
     copy = read_pos(out)
     assert (copy.n_channels, copy.rate_hz) == (4, 250.0)
     np.testing.assert_array_equal(_bits(copy.data), _bits(_samples(src)))
@@ -336,13 +369,12 @@ def test_capture_of_a_file_that_shrinks_reports_then_fails_in_one_line(tmp_path,
     script = (f"import os, time; time.sleep(0.3); os.truncate({str(dst)!r}, "
               f"{dst.stat().st_size - 84 * 10})")
     proc = subprocess.Popen([sys.executable, "-c", script])
-    t0 = time.monotonic()
     try:
         rc = main(["capture", "--device", f"follow://{dst}", "--frames", "1000",
                    "--out", str(tmp_path / "copy.pos")])
     finally:
         assert proc.wait(30) == 0
-    assert rc == 1 and time.monotonic() - t0 < 20
+    assert rc == 1
     captured = capsys.readouterr()
     assert "wrote" in captured.out and "50 samples" in captured.out
     err = captured.err.strip().splitlines()
