@@ -233,7 +233,7 @@ def test_qa_without_layout_uses_given_refs(files, capsys) -> None:
         (["--refs", "11,12"], 2, "--refs: 2 reference channels given, at least 3 needed"),
         (["--refs", "11,12,11"], 2, "--refs: channels repeat (11, 12, 11)"),
         (["--rigidity", "0"], 2, "--rigidity: must be positive"),
-        (["--layout", "nosuchlayout"], 2, "error: --layout: "),
+        (["--layout", "nosuchlayout"], 2, "error: --layout: no built-in layout 'nosuchlayout'"),
     ],
 )
 def test_qa_bad_options(files, capsys, extra, expected: int, match: str) -> None:
@@ -459,3 +459,8 @@ def test_library_errors_name_the_options_on_the_command_line(files, capsys) -> N
             "11,12,13", "-o", str(files["dir"] / "none.pos")]  # fmt: skip
     err = _one_line_error(capsys, main(argv), argv, 1, "no frame could be head-corrected: ")
     assert "Ch12 untracked in 100.0% of frames; check --refs and the reference recording" in err
+
+
+def test_qa_wrong_layout_is_one_usage_error_for_many_trials(files, capsys) -> None:
+    argv = ["qa", str(files["in"]), str(files["ref"]), "--layout", "nosuch"]
+    _one_line_error(capsys, main(argv), argv, 2, "error: --layout: no built-in layout 'nosuch'")

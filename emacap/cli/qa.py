@@ -17,10 +17,12 @@ from typing import Any
 NAME = "qa"
 
 #: Library parameter → the option that sets it, for error messages.
-OPTIONS = {"ref_channels": "--refs", "layout": "--layout"}
+OPTIONS = {"ref_channels": "--refs"}
 
 
 def register(subparsers: Any) -> None:
+    from .common import add_input_options
+
     p = subparsers.add_parser(
         NAME,
         help="check sensor tracking quality of trials (dropout, rms, loose or swapped sensors)",
@@ -36,11 +38,7 @@ def register(subparsers: Any) -> None:
         "trial), mview .mat, EST or Wave .tsv",
     )
     p.add_argument("--json", action="store_true", help="print JSON (a list for several trials)")
-    p.add_argument(
-        "--layout",
-        metavar="LAYOUT",
-        help="sensor layout (built-in name or file); default: the session's layout, else Ch1..ChN",
-    )
+    add_input_options(p)
     p.add_argument(
         "--refs",
         metavar="CH,CH,CH",
@@ -74,8 +72,8 @@ def register(subparsers: Any) -> None:
 def run(args: argparse.Namespace) -> int:
     from ..calibration import QaSettings, qa_report
     from ..errors import EmaError, UsageError
-    from ..formats import list_trials, read_recording
-    from .common import option_names, parse_channels, print_json
+    from ..formats import list_trials
+    from .common import layout_option, option_names, parse_channels, print_json, read_input
 
     for opt, v in (
         ("--rms-threshold", args.rms_threshold),
@@ -89,6 +87,7 @@ def run(args: argparse.Namespace) -> int:
         max_speed_mm_s=args.max_speed,
         rigidity_max_std_mm=args.rigidity,
     )
+    layout_option(args.layout)  # a wrong --layout is one usage error, not one per trial
     paths: list[Path] = []
     for path in map(Path, args.trials):
         if path.is_dir():  # a session: every trial in it
@@ -102,8 +101,7 @@ def run(args: argparse.Namespace) -> int:
     unreadable = 0
     for path in paths:
         try:
-            with option_names(OPTIONS):
-                rec = read_recording(path, layout=args.layout)
+            rec = read_input(path, args)
         except EmaError as e:
             if len(paths) == 1:
                 raise
