@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import math
 import re
 import sys
 import warnings
@@ -11,30 +10,10 @@ from collections.abc import Callable, Iterable, Iterator, Mapping
 from contextlib import contextmanager
 from typing import Any, TypeVar
 
-import numpy as np
-
 from ..errors import CalibrationError, UsageError
+from ..formats.sidecar import to_jsonable
 
 T = TypeVar("T")
-
-
-def to_jsonable(obj: Any) -> Any:
-    """Plain JSON values from numpy scalars/arrays, paths, enums and NaN (→ null)."""
-    if isinstance(obj, dict):
-        return {str(k): to_jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [to_jsonable(v) for v in obj]
-    if isinstance(obj, np.ndarray):
-        return to_jsonable(obj.tolist())
-    if isinstance(obj, np.generic):
-        return to_jsonable(obj.item())
-    if isinstance(obj, float):
-        return obj if math.isfinite(obj) else None
-    if isinstance(obj, (str, int, bool)) or obj is None:
-        return obj
-    if hasattr(obj, "value") and isinstance(obj.value, (str, int)):
-        return obj.value
-    return str(obj)
 
 
 def print_json(obj: Any) -> None:
