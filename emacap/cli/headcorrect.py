@@ -136,7 +136,7 @@ def register(subparsers: Any) -> None:
     p.add_argument(
         "--allow-partial",
         action="store_true",
-        help=f"write the result even if fewer than {MIN_CORRECTED_FRACTION:.0%} of its frames "
+        help=f"write the result even if fewer than {MIN_CORRECTED_FRACTION:.0%}% of its frames "
         "could be corrected (default: refuse, naming the cause)",
     )
     p.add_argument(
