@@ -4,6 +4,9 @@ Reads frames from any device URL (see :mod:`emacap.devices.registry`) into a
 ``.pos`` file, optionally with audio from a sound card into a ``.wav`` file, and
 prints the device's statistics at the end.
 
+The capture is one trial of :class:`emacap.acquisition.recorder.Recorder`
+(reader threads, bounded queues, a writer thread) into
+:class:`~emacap.acquisition.recorder.PosWavSink`, with no pre- or post-roll.
 Frames the device lost (seq gaps) are written as NaN samples (through
 :class:`emacap.gaps.GapFiller`), so that sample ``i`` of the file is always
 device frame ``first_seq + i``, as in a file the AG501 software writes; the
@@ -26,8 +29,6 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
-
-import numpy as np
 
 NAME = "capture"
 
@@ -141,6 +142,7 @@ def _audio_capture(args: argparse.Namespace) -> Any:
 
 
 def run(args: argparse.Namespace) -> int:
+    from ..acquisition.recorder import PosWavSink
     from ..devices import open_device
     from ..formats.pos import PosWriter
 
@@ -160,12 +162,12 @@ def run(args: argparse.Namespace) -> int:
         with PosWriter(args.out, info.n_channels, rate, version=args.pos_version,
                        extra_fields=_header_extras(args, info)) as pos:
             if audio is None:
-                _record(dev, pos, None, None, args, result)
+                _record(dev, PosWavSink(pos), None, args, result)
             else:
                 from ..formats.wav import WavWriter
 
-                with WavWriter(args.wav, 48000, args.audio_channels) as wav, audio:
-                    _record(dev, pos, audio, wav, args, result)
+                with WavWriter(args.wav, 48000, args.audio_channels) as wav:
+                    _record(dev, PosWavSink(pos, wav), audio, args, result)
     _report(args, dev, result)
     if result.failure is not None:
         raise result.failure  # after the report: what was recorded up to it is on disk
@@ -183,63 +185,39 @@ def _header_extras(args: argparse.Namespace, info: Any) -> dict[str, str] | None
             "Generator": f"emacap {__version__} capture"}
 
 
-def _record(dev: Any, pos: Any, audio: Any, wav: Any, args: argparse.Namespace,
+def _record(dev: Any, sink: Any, audio: Any, args: argparse.Namespace,
             result: CaptureResult) -> None:
-    """The capture loop: frames to ``pos`` (gaps filled with NaN), audio to ``wav``."""
-    from ..errors import DeviceError, DeviceTimeoutError
-    from ..gaps import GapFiller
-    from .common import progress
+    """One trial of the library's recorder, no pre- or post-roll, ``limit`` samples long."""
+    from ..acquisition.recorder import Recorder
 
     start = time.monotonic()
-    last_data = start
     # Seconds count on the device's time base: S seconds are round(S × rate) samples.
     limit = args.frames if args.seconds is None else max(1, round(args.seconds * dev.info.rate_hz))
-    filler = GapFiller()
-
-    def blocks() -> Any:
-        nonlocal last_data
-        while result.samples < limit:
-            if dev.ended:
-                result.ended = True
-                return
-            block = dev.read(timeout=0.1)
-            if audio is not None:
-                _drain_audio(audio, wav, result)
-            if block is None:
-                if time.monotonic() - last_data > args.timeout:
-                    raise DeviceTimeoutError(f"{args.device}: no frames for {args.timeout:g} s")
-                continue
-            last_data = time.monotonic()
-            yield block
-
-    try:
-        for block in progress(blocks(), desc="capture"):
-            _write_block(pos, filler(block), block, result, limit)
-            pos.flush()
-    except KeyboardInterrupt:
-        result.interrupted = True
-    except DeviceError as e:  # a lost link that did not come back, a silent device
-        result.failure = e
-    if audio is not None:
-        _drain_audio(audio, wav, result)
+    recorder = Recorder(dev, audio, preroll_s=0.0, postroll_s=0.0, frame_timeout_s=args.timeout)
+    recorder.begin(sink, frames=limit)  # before start: no frame is read beyond the limit
+    with recorder:
+        try:
+            _wait(recorder, limit, dev.info.rate_hz)
+            stats = recorder.end(postroll=False)
+        except KeyboardInterrupt:
+            result.interrupted = True
+            stats = recorder.end(postroll=False)
+    result.samples, result.filled, result.first_seq = sink.samples, sink.filled, stats.first_seq
+    result.audio_samples, result.audio_overflows = sink.audio_samples, sink.audio_overflows
+    result.ended, result.failure = stats.ended, stats.failure
     result.seconds = time.monotonic() - start
 
 
-def _write_block(pos: Any, filled: Any, block: Any, result: CaptureResult, limit: int) -> None:
-    """Append ``filled`` (``block`` with its seq holes as NaN frames), up to ``limit`` samples."""
-    if result.first_seq is None:
-        result.first_seq = int(block.seq[0])
-    kept = filled[: max(0, limit - result.samples)]
-    pos.write(kept.to_pos_array())
-    result.samples += len(kept)
-    result.filled += len(kept) - int(np.isin(kept.seq, block.seq).sum())
+def _wait(recorder: Any, limit: int, rate_hz: float) -> None:
+    """Wait for the trial to end by itself, with a progress bar of its device time."""
+    from .common import progress_amount
 
-
-def _drain_audio(audio: Any, wav: Any, result: CaptureResult) -> None:
-    while (block := audio.read(timeout=0)) is not None:
-        wav.write(block)
-        result.audio_samples += len(block)
-        result.audio_overflows += int(bool(block.overflow))
+    done = 0
+    with progress_amount(limit, desc="capture", unit="frame") as advance:
+        while not recorder.wait(0.1):
+            span = min(limit, round(recorder.status().seconds * rate_hz))
+            advance(span - done)
+            done = span
 
 
 def _report(args: argparse.Namespace, dev: Any, result: CaptureResult) -> None:

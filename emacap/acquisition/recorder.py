@@ -1,0 +1,713 @@
+"""The live recording pipeline: one trial loop for ``capture``, ``record`` and the GUI.
+
+Threads and queues (after sounddevice's ``rec_unlimited.py``)::
+
+    device.read()  ── reader thread ─┐                      ┌─ taps (put_frames/put_audio)
+                                     ├─► bounded queue ─► writer thread ─► ring (pre-roll)
+    audio callback ─► AudioCapture ──┘   (drops counted)                 └─► sink (a trial)
+                      queue ─ audio thread
+
+* The device reader thread reads :class:`~emacap.model.FrameBlock` s and the
+  audio thread :class:`~emacap.model.AudioBlock` s (from
+  :class:`~emacap.devices.audio.AudioCapture`, whose callback only copies into
+  its own bounded queue, or from :class:`SimAudio`). Both put them on one
+  bounded queue with ``put_nowait``: when the writer falls behind, a block is
+  dropped and counted (``queue_frames``, ``queue_audio_samples``), never waited
+  for, so backpressure never reaches the audio callback or the device.
+* Taps get every block first, through their non-blocking ``put_frames`` /
+  ``put_audio`` (each tap has its own queue and counts its own drops).
+* The writer thread keeps the last ``preroll_s`` of frames and audio in a ring
+  and, while a trial is open, writes every block to its sink: an
+  :class:`~emacap.acquisition.session.ActiveTrial` (the session's HDF5 trial
+  file, gaps filled there) or :class:`PosWavSink` (``emacap capture``'s
+  ``.pos``/``.wav``). :meth:`Recorder.begin` starts the trial with the ring's
+  pre-roll; :meth:`Recorder.end` keeps writing for ``postroll_s`` more of device
+  time, then closes it. Drops during a trial go to the sink's ``note_dropped``.
+* Memory is bounded whatever the session's length: the queue holds at most
+  ``queue_blocks`` blocks, the ring ``preroll_s`` of data, and the sink flushes
+  to disk (``ActiveTrial``: every 0.25 s). :attr:`Recorder.peak` counts the
+  most either held, which the tests check over a long fast replay.
+
+Faults become trial events (:attr:`TrialStats.events`, kept as trial notes by
+:func:`record_trial`): a device reconnect (the gap before it is NaN frames in
+the trial file), an audio overflow with its sample position, a post-roll cut
+short. A device error that does not recover (or no frames for
+``frame_timeout_s``) ends the trial with :attr:`TrialStats.failure`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import queue
+import threading
+import time
+from collections import deque
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Any, Protocol
+
+import numpy as np
+
+from ..errors import DeviceError, DeviceTimeoutError, UsageError
+from ..gaps import GapFiller
+from ..model import AudioBlock, FrameBlock
+
+__all__ = [
+    "Tap",
+    "TrialSink",
+    "AudioSource",
+    "SimAudio",
+    "PosWavSink",
+    "TrialStats",
+    "LiveStatus",
+    "Recorder",
+    "record_trial",
+    "auto_seconds",
+]
+
+
+class Tap(Protocol):
+    """A consumer of the live stream (viewer, QA monitor, LSL outlet); must never block."""
+
+    def put_frames(self, block: FrameBlock) -> None: ...
+
+    def put_audio(self, block: AudioBlock) -> None: ...
+
+    def close(self) -> None: ...
+
+
+class TrialSink(Protocol):
+    """Where one trial goes; :class:`~emacap.acquisition.session.ActiveTrial` is one."""
+
+    def write_frames(self, block: FrameBlock) -> None: ...
+
+    def write_audio(self, block: AudioBlock) -> None: ...
+
+    def flush_if_due(self) -> None: ...
+
+    def note_dropped(self, where: str, count: int) -> None: ...
+
+
+class AudioSource(Protocol):
+    """:class:`~emacap.devices.audio.AudioCapture` or :class:`SimAudio`."""
+
+    rate_hz: float
+
+    def start(self) -> Any: ...
+
+    def stop(self) -> None: ...
+
+    def read(self, timeout: float | None = None) -> AudioBlock | None: ...
+
+
+class SimAudio:
+    """The audio of a ``sim://`` device's simulator: speech and its sync pulses.
+
+    Blocks of ``blocksize`` samples, (n, 2) float32 (0 speech, 1 sync), come
+    from the same :class:`~emacap.simulators.EmaSimulator` as the frames, so
+    the pulses mark the device's frames as the AG501's do. A real-time device
+    paces them by the host clock; an unpaced one (``realtime=0``) by the frames
+    it has delivered, so a fast replay still gets its audio.
+
+    Parameters
+    ----------
+    device:
+        An open :class:`~emacap.devices.sim.SimDevice`.
+    blocksize:
+        Samples per block (480 = 10 ms at 48 kHz).
+    """
+
+    channels = 2
+
+    def __init__(self, device: Any, blocksize: int = 480) -> None:
+        if blocksize < 1:
+            raise UsageError(f"blocksize={blocksize}: must be positive")
+        self.device = device
+        self.sim = device.simulator
+        self.rate_hz = float(self.sim.audio_rate_hz)
+        self.blocksize = int(blocksize)
+        self._made = 0
+        self._t0 = time.monotonic()
+        self._running = False
+
+    def start(self) -> SimAudio:
+        self._t0 = time.monotonic()
+        self._running = True
+        return self
+
+    def stop(self) -> None:
+        self._running = False
+
+    def _due(self) -> int:
+        if self.device.realtime:
+            return int((time.monotonic() - self._t0) * self.rate_hz) - self._made
+        return int(self.device._made * self.rate_hz / self.device.rate_hz) - self._made
+
+    def read(self, timeout: float | None = None) -> AudioBlock | None:
+        """The next block once it is due, else None after ``timeout`` s."""
+        deadline = time.monotonic() + (0.5 if timeout is None else timeout)
+        while self._running and self._due() < self.blocksize:
+            if time.monotonic() >= deadline:
+                return None
+            time.sleep(min(0.005, max(0.0, deadline - time.monotonic())))
+        if not self._running:
+            return None
+        block = self.sim.next_audio(self.blocksize)
+        block.host_time_ns = time.monotonic_ns()
+        self._made += self.blocksize
+        return block
+
+
+class PosWavSink:
+    """A trial as an AG501 ``.pos`` (and ``.wav``): ``emacap capture``'s files.
+
+    Frames are gap filled (:class:`~emacap.gaps.GapFiller`: a NaN sample at every
+    missing seq), so sample ``i`` is device frame ``first_seq + i``; ``filled``
+    counts those stand-ins. ``pos`` and ``wav`` are open
+    :class:`~emacap.formats.pos.PosWriter` / :class:`~emacap.formats.wav.WavWriter`.
+    """
+
+    def __init__(self, pos: Any, wav: Any = None) -> None:
+        self.pos = pos
+        self.wav = wav
+        self._filler = GapFiller()
+        self.samples = 0
+        self.filled = 0
+        self.audio_samples = 0
+        self.audio_overflows = 0
+        self.dropped: dict[str, int] = {}
+
+    def write_frames(self, block: FrameBlock) -> None:
+        filled = self._filler(block)
+        self.pos.write(filled.to_pos_array())
+        self.samples += len(filled)
+        self.filled += len(filled) - len(block)
+
+    def write_audio(self, block: AudioBlock) -> None:
+        if self.wav is not None:
+            self.wav.write(block)
+            self.audio_samples += len(block)
+            self.audio_overflows += int(bool(block.overflow))
+
+    def flush_if_due(self) -> None:
+        self.pos.flush()
+
+    def note_dropped(self, where: str, count: int) -> None:
+        self.dropped[where] = self.dropped.get(where, 0) + int(count)
+
+
+@dataclass
+class TrialStats:
+    """What one trial received; ``frames`` are delivered frames (gaps not counted)."""
+
+    frames: int = 0
+    audio_samples: int = 0
+    first_seq: int | None = None
+    last_seq: int | None = None
+    dropped: dict[str, int] = field(default_factory=dict)
+    #: faults during the trial, as notes: reconnects, audio overflows, post-roll cut
+    events: list[str] = field(default_factory=list)
+    ended: bool = False  #: the source ran out (a finite replay)
+    failure: Exception | None = field(default=None, repr=False)
+
+    @property
+    def span(self) -> int:
+        """Frames the trial's seq range covers, gaps included."""
+        if self.first_seq is None or self.last_seq is None:
+            return 0
+        return self.last_seq - self.first_seq + 1
+
+
+@dataclass
+class LiveStatus:
+    """The operator's status line: frames, audio level, drops, sync, faults."""
+
+    frames: int = 0  #: frames read since start
+    audio_dbfs: float | None = None  #: speech channel rms of the last block, dB full scale
+    dropped: int = 0  #: frames and audio blocks dropped so far (queue and audio callback)
+    sync: str = "no audio"  #: "pulses", "no pulses" or "no audio"
+    reconnects: int = 0
+    recording: bool = False
+    seconds: float = 0.0  #: device time of the open trial, s
+
+    def line(self, warnings: Sequence[str] = ()) -> str:
+        level = "-inf" if self.audio_dbfs is None else f"{self.audio_dbfs:5.1f}"
+        state = f"REC {self.seconds:5.1f} s" if self.recording else "idle"
+        parts = [state, f"frames {self.frames}", f"audio {level} dBFS",
+                 f"dropped {self.dropped}", f"sync {self.sync}"]  # fmt: skip
+        if self.reconnects:
+            parts.append(f"reconnects {self.reconnects}")
+        parts.extend(warnings)
+        return " | ".join(parts)
+
+
+_END = object()  # the device ran out or failed: the reader's last item
+
+
+class _Trial:
+    """The writer thread's state of the open trial."""
+
+    def __init__(self, sink: TrialSink, frames: int | None) -> None:
+        self.sink = sink
+        self.limit = frames
+        self.stats = TrialStats()
+        self.noted: dict[str, int] = {}  # drop counts already given to the sink
+        self.started = False  # the pre-roll is written
+        self.stop_at_seq: int | None = None  # last seq to write, once end() is asked
+        self.audio_left: int | None = None  # post-roll samples still to write
+        self.deadline: float | None = None
+        self.done = threading.Event()
+
+
+class Recorder:
+    """The live pipeline over an open device and an optional audio source.
+
+    Parameters
+    ----------
+    device:
+        An open :class:`~emacap.devices.base.Device`.
+    audio:
+        An audio source (started here, stopped by :meth:`close`), or None.
+    taps:
+        Consumers of every block (``put_frames``, ``put_audio``, ``close``).
+    preroll_s, postroll_s:
+        Device time, s, kept before :meth:`begin` and written after :meth:`end`.
+    queue_blocks:
+        The queue between the readers and the writer, in blocks (frames and
+        audio together); a full queue drops the new block and counts it.
+    frame_timeout_s:
+        No frames for this long is a :class:`~emacap.errors.DeviceTimeoutError`.
+    poll_s:
+        How long a thread waits for data before it checks for stop requests, s.
+    """
+
+    def __init__(
+        self,
+        device: Any,
+        audio: AudioSource | None = None,
+        *,
+        taps: Sequence[Tap] = (),
+        preroll_s: float = 0.3,
+        postroll_s: float = 0.3,
+        queue_blocks: int = 1024,
+        frame_timeout_s: float = 5.0,
+        poll_s: float = 0.05,
+    ) -> None:
+        for name, v in (("preroll_s", preroll_s), ("postroll_s", postroll_s)):
+            if not (math.isfinite(v) and v >= 0):
+                raise UsageError(f"{name}={v}: must be a duration >= 0")
+        if queue_blocks < 1:
+            raise UsageError(f"queue_blocks={queue_blocks}: must be at least 1")
+        if not frame_timeout_s > 0:
+            raise UsageError(f"frame_timeout_s={frame_timeout_s}: must be positive")
+        self.device = device
+        self.audio = audio
+        self.taps = list(taps)
+        self.rate_hz = float(device.info.rate_hz or 0.0)
+        if not self.rate_hz > 0:
+            raise DeviceError(f"{device.url}: the device does not say its frame rate")
+        self.audio_rate_hz = float(audio.rate_hz) if audio is not None else 0.0
+        self.preroll_frames = round(preroll_s * self.rate_hz)
+        self.preroll_samples = round(preroll_s * self.audio_rate_hz)
+        self.postroll_frames = round(postroll_s * self.rate_hz)
+        self.postroll_samples = round(postroll_s * self.audio_rate_hz)
+        self.frame_timeout_s = float(frame_timeout_s)
+        self.poll_s = float(poll_s)
+        self._q: queue.Queue[Any] = queue.Queue(maxsize=queue_blocks)
+        self._ring_f: deque[FrameBlock] = deque()
+        self._ring_a: deque[AudioBlock] = deque()
+        self._ring_n = [0, 0]  # frames, audio samples in the ring
+        self._dropped = {"queue_frames": 0, "queue_audio_samples": 0}
+        #: the most the pipeline held at once: queue blocks, ring frames, ring samples
+        self.peak = {"queue_blocks": 0, "ring_frames": 0, "ring_samples": 0}
+        self._trial: _Trial | None = None
+        self._last: _Trial | None = None  # the latest trial, ended or not
+        self._lock = threading.Lock()  # guards _trial between the caller and the writer
+        self._stop = threading.Event()
+        self._reading = threading.Event()  # cleared: a ``frames`` trial has all it needs
+        self._reading.set()
+        self._read_span: int | None = None
+        self._read_first: int | None = None
+        self._threads: list[threading.Thread] = []
+        self.failure: Exception | None = None
+        self.ended = False
+        self._status = LiveStatus()
+        self._reconnects = int(getattr(device.stats, "reconnects", 0))
+
+    # --- life cycle ----------------------------------------------------
+    def start(self) -> Recorder:
+        """Start the audio source and the reader, audio and writer threads."""
+        if self._threads:
+            return self
+        if self.audio is not None:
+            self.audio.start()
+        targets = [self._read_device, self._write]
+        if self.audio is not None:
+            targets.append(self._read_audio)
+        for t in targets:
+            th = threading.Thread(target=t, name=f"emacap-{t.__name__.strip('_')}", daemon=True)
+            th.start()
+            self._threads.append(th)
+        return self
+
+    def close(self) -> None:
+        """Stop an open trial at once (no post-roll), the threads, the audio and the taps."""
+        with self._lock:
+            trial = self._trial
+        if trial is not None:
+            self.end(postroll=False)
+        self._stop.set()
+        for th in self._threads:
+            th.join(timeout=5.0)
+        self._threads.clear()
+        if self.audio is not None:
+            self.audio.stop()
+        for tap in self.taps:
+            tap.close()
+
+    def __enter__(self) -> Recorder:
+        return self.start()
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # --- trials ----------------------------------------------------------
+    def begin(self, sink: TrialSink, *, frames: int | None = None) -> None:
+        """Open a trial on ``sink``, starting with the ring's pre-roll.
+
+        ``frames``: end the trial by itself once it spans that many device frames
+        (seq ``first .. first + frames - 1``, gaps included; no post-roll); the
+        reader then stops reading the device until the next trial, so a capture
+        reads no more than it stores (call :meth:`begin` before :meth:`start`
+        for that to hold from the first frame).
+        """
+        if frames is not None and frames < 1:
+            raise UsageError(f"frames={frames}: must be at least 1")
+        with self._lock:
+            if self._trial is not None:
+                raise UsageError("begin: a trial is already open; end it first")
+            self._trial = self._last = _Trial(sink, frames)
+            self._trial.noted = self._drop_counts()  # drops before the trial are not its own
+            self._read_span, self._read_first = frames, None
+            self._reading.set()
+
+    def wait(self, timeout: float | None = None) -> bool:
+        """Wait up to ``timeout`` s for the open trial to end by itself; True if it did."""
+        with self._lock:
+            trial = self._trial
+        return True if trial is None else trial.done.wait(timeout)
+
+    def end(self, *, postroll: bool = True, timeout: float | None = None) -> TrialStats:
+        """Close the trial after ``postroll_s`` more of device time; what it received.
+
+        A trial that ended by itself (``frames`` reached, the device failed or
+        ended) is not changed; its stats are returned.
+
+        ``timeout`` (default: the post-roll + 2 s) bounds the wall time the
+        post-roll may take; a post-roll cut short is a trial event.
+        """
+        with self._lock:
+            trial = self._last
+            if trial is None:
+                raise UsageError("end: no trial was begun")
+            last = trial.stats.last_seq
+            if trial.done.is_set():
+                pass
+            elif not postroll or self.postroll_frames == 0 or last is None or not self._threads:
+                trial.stop_at_seq = -1 if last is None else last
+                trial.audio_left = 0
+                self._finish(trial)
+            else:
+                trial.stop_at_seq = last + self.postroll_frames
+                trial.audio_left = self.postroll_samples if self.audio is not None else 0
+                wait = self.postroll_frames / self.rate_hz + 2.0 if timeout is None else timeout
+                trial.deadline = time.monotonic() + wait
+        if not trial.done.wait(None if trial.deadline is None else
+                               max(0.0, trial.deadline - time.monotonic()) + 5.0):
+            with self._lock:  # the writer is stuck in a sink: give up on the post-roll
+                trial.stats.events.append("post-roll cut short: the writer did not finish")
+                self._finish(trial)
+        return trial.stats
+
+    def status(self) -> LiveStatus:
+        """A snapshot for the status line."""
+        s = self._status
+        with self._lock:
+            t = self._trial
+            s.recording = t is not None and not t.done.is_set()
+            s.seconds = t.stats.span / self.rate_hz if t is not None else 0.0
+        s.dropped = sum(self._drop_counts().values())
+        s.reconnects = int(getattr(self.device.stats, "reconnects", 0))
+        return LiveStatus(**vars(s))
+
+    # --- threads -----------------------------------------------------------
+    def _put(self, item: Any) -> bool:
+        try:
+            self._q.put_nowait(item)
+        except queue.Full:
+            return False
+        n = self._q.qsize()
+        if n > self.peak["queue_blocks"]:
+            self.peak["queue_blocks"] = n
+        return True
+
+    def _read_device(self) -> None:
+        dev, last = self.device, time.monotonic()
+        try:
+            while not self._stop.is_set():
+                if dev.ended:
+                    self.ended = True
+                    break
+                if not self._reading.wait(self.poll_s):
+                    last = time.monotonic()
+                    continue
+                block = dev.read(timeout=self.poll_s)
+                if block is None:
+                    if time.monotonic() - last > self.frame_timeout_s:
+                        raise DeviceTimeoutError(
+                            f"{dev.url}: no frames for {self.frame_timeout_s:g} s")
+                    continue
+                last = time.monotonic()
+                self._status.frames += len(block)
+                reconnects = int(getattr(dev.stats, "reconnects", 0))
+                item: Any = ("f", block, reconnects - self._reconnects)
+                self._reconnects = reconnects
+                for tap in self.taps:
+                    tap.put_frames(block)
+                if not self._put(item):
+                    self._dropped["queue_frames"] += len(block)
+                self._count_read(block)
+        except DeviceError as e:  # a lost link that did not come back, a silent device
+            self.failure = e
+        while not self._stop.is_set() and not self._put(_END):
+            time.sleep(self.poll_s)  # the end marker must not be dropped
+
+    def _count_read(self, block: FrameBlock) -> None:
+        if self._read_span is None:
+            return
+        if self._read_first is None:
+            self._read_first = int(block.seq[0])
+        if int(block.seq[-1]) >= self._read_first + self._read_span - 1:
+            self._read_span = None
+            self._reading.clear()
+
+    def _read_audio(self) -> None:
+        assert self.audio is not None
+        while not self._stop.is_set():
+            try:
+                block = self.audio.read(timeout=self.poll_s)
+            except DeviceError as e:
+                self.failure = e
+                return
+            if block is None:
+                continue
+            self._level(block)
+            for tap in self.taps:
+                tap.put_audio(block)
+            if not self._put(("a", block, 0)):
+                self._dropped["queue_audio_samples"] += len(block)
+
+    def _level(self, block: AudioBlock) -> None:
+        x = block.samples
+        rms = float(np.sqrt(np.mean(np.square(x[:, 0], dtype=np.float64)))) if len(x) else 0.0
+        self._status.audio_dbfs = 20 * math.log10(rms) if rms > 0 else None
+        sync = self.audio_sync_channel(block)
+        if sync is not None:
+            self._status.sync = "pulses" if float(np.max(np.abs(sync))) > 0.25 else "no pulses"
+
+    @staticmethod
+    def audio_sync_channel(block: AudioBlock) -> np.ndarray | None:
+        """The sync channel (1) of a block, or None for mono audio."""
+        return block.samples[:, 1] if block.samples.shape[1] > 1 else None
+
+    def _write(self) -> None:
+        while True:
+            try:
+                item = self._q.get(timeout=self.poll_s)
+            except queue.Empty:
+                item = None
+            with self._lock:
+                trial = self._trial
+                if trial is not None and trial.done.is_set():
+                    trial = None
+                try:
+                    self._handle(item, trial)
+                except Exception as e:  # a sink's write failed (a full disk): that trial ends
+                    if trial is not None:
+                        trial.stats.failure = e
+                        self._finish(trial)
+            if item is None and self._stop.is_set():
+                return
+
+    def _handle(self, item: Any, trial: _Trial | None) -> None:
+        if item is _END:
+            if trial is not None:
+                trial.stats.ended = self.ended
+                trial.stats.failure = self.failure
+                self._finish(trial)
+            return
+        if trial is not None and not trial.started:
+            trial.started = True
+            self._preroll(trial)
+        if item is not None:
+            kind, block, reconnects = item
+            self._ring(kind, block)
+            if trial is not None:
+                if kind == "a":
+                    self._audio(trial, block)
+                else:
+                    if reconnects:
+                        trial.stats.events.append(
+                            f"device reconnected before frame {int(block.seq[0])} "
+                            f"({reconnects} reconnect(s)); the frames lost are NaN")
+                    self._frames(trial, block)
+        if trial is None:
+            return
+        self._note_drops(trial)
+        if self._trial_complete(trial):
+            self._finish(trial)
+        elif trial.deadline is not None and time.monotonic() > trial.deadline:
+            trial.stats.events.append("post-roll cut short: the device sent too little")
+            self._finish(trial)
+        elif item is None:
+            trial.sink.flush_if_due()
+
+    def _ring(self, kind: str, block: Any) -> None:
+        i, ring, keep = (0, self._ring_f, self.preroll_frames) if kind == "f" else (
+            1, self._ring_a, self.preroll_samples)
+        ring.append(block)
+        self._ring_n[i] += len(block)
+        while ring and self._ring_n[i] - len(ring[0]) >= keep:
+            self._ring_n[i] -= len(ring.popleft())
+        key = "ring_frames" if i == 0 else "ring_samples"
+        if self._ring_n[i] > self.peak[key]:
+            self.peak[key] = self._ring_n[i]
+
+    def _preroll(self, trial: _Trial) -> None:
+        """The trial's first write: the ring's last ``preroll_s`` of frames and audio."""
+        if self._ring_f:
+            f = FrameBlock.concat(list(self._ring_f))
+            self._frames(trial, f[max(0, len(f) - self.preroll_frames):])
+        skip = self._ring_n[1] - self.preroll_samples
+        for blk in self._ring_a:
+            if skip < len(blk):
+                self._audio(trial, _audio_slice(blk, max(0, skip), len(blk)))
+            skip -= len(blk)
+
+    def _frames(self, trial: _Trial, block: FrameBlock) -> None:
+        st = trial.stats
+        if st.first_seq is None and len(block):
+            st.first_seq = int(block.seq[0])
+        cut = None
+        if trial.limit is not None and st.first_seq is not None:
+            cut = st.first_seq + trial.limit - 1
+        if trial.stop_at_seq is not None:
+            cut = trial.stop_at_seq if cut is None else min(cut, trial.stop_at_seq)
+        if cut is not None:
+            block = block[: int(np.searchsorted(block.seq, cut, side="right"))]
+        if not len(block):
+            return
+        trial.sink.write_frames(block)
+        st.frames += len(block)
+        st.last_seq = int(block.seq[-1])
+
+    def _audio(self, trial: _Trial, block: AudioBlock) -> None:
+        if trial.audio_left is not None:
+            if trial.audio_left <= 0:
+                return
+            if len(block) > trial.audio_left:
+                block = _audio_slice(block, 0, trial.audio_left)
+            trial.audio_left -= len(block)
+        if block.overflow:
+            trial.stats.events.append(
+                f"audio overflow at sample {block.first_sample} "
+                f"({block.first_sample / block.rate_hz:.3f} s): samples before it were lost")
+        trial.sink.write_audio(block)
+        trial.stats.audio_samples += len(block)
+
+    def _drop_counts(self) -> dict[str, int]:
+        """Everything dropped so far, by where: the queue, and the audio callback's queue."""
+        counts = dict(self._dropped)
+        stats = getattr(self.audio, "stats", None)
+        if stats is not None and hasattr(stats, "samples_dropped"):
+            counts["audio_callback_samples"] = int(stats.samples_dropped)
+        return counts
+
+    def _note_drops(self, trial: _Trial) -> None:
+        for where, n in self._drop_counts().items():
+            new = n - trial.noted.get(where, 0)
+            if new:
+                trial.sink.note_dropped(where, new)
+                trial.stats.dropped[where] = trial.stats.dropped.get(where, 0) + new
+                trial.noted[where] = n
+
+    def _trial_complete(self, trial: _Trial) -> bool:
+        st = trial.stats
+        if trial.limit is not None and st.span >= trial.limit:
+            return True
+        if trial.stop_at_seq is None:
+            return False
+        frames_done = st.last_seq is not None and st.last_seq >= trial.stop_at_seq
+        return frames_done and (trial.audio_left is None or trial.audio_left <= 0)
+
+    def _finish(self, trial: _Trial) -> None:
+        """Close ``trial`` (called with the lock held)."""
+        if trial.done.is_set():
+            return
+        if self._trial is trial:
+            self._trial = None
+        trial.done.set()
+
+
+def _audio_slice(block: AudioBlock, start: int, stop: int) -> AudioBlock:
+    """Samples ``start:stop`` of ``block``, its stamps moved to the first of them."""
+    return dataclasses.replace(
+        block, first_sample=block.first_sample + start, samples=block.samples[start:stop],
+        adc_time=block.adc_time + start / block.rate_hz, overflow=block.overflow and start == 0,
+    )  # fmt: skip
+
+
+def auto_seconds(text: str, *, per_char_s: float = 0.08, minimum_s: float = 1.5) -> float:
+    """How long ``--auto`` records a prompt: its reading time from its length, s.
+
+    About 12 characters per second (read speech, with pauses), plus the pre- and
+    post-roll the recorder adds; at least ``minimum_s``.
+    """
+    return max(minimum_s, len(text.strip()) * per_char_s)
+
+
+def record_trial(
+    session: Any,
+    recorder: Recorder,
+    planned: Any,
+    *,
+    seconds: float | None = None,
+    stop: threading.Event | None = None,
+    retake_of: int | None = None,
+) -> Any:
+    """Record one trial of ``session`` through ``recorder``; its :class:`TrialRecord`.
+
+    Records for ``seconds`` (None: until ``stop`` is set) of wall time, then the
+    post-roll, then stops the trial: ``ok``, or ``interrupted`` when the device
+    failed or ended. The trial's events (reconnects, audio overflows) become its
+    notes; drops are in its counts.
+    """
+    trial = session.start_trial(planned, retake_of=retake_of)
+    recorder.begin(trial)
+    t_end = None if seconds is None else time.monotonic() + seconds
+    while True:
+        if recorder.wait(0.05):
+            break
+        if stop is not None and stop.is_set():
+            break
+        if t_end is not None and time.monotonic() >= t_end:
+            break
+    stats = recorder.end()
+    trial.record.notes.extend(stats.events)
+    if session.active is not trial:  # a write failed: the trial is recorded interrupted
+        return trial.record
+    if stats.failure is not None or stats.ended:
+        why = "the device ended" if stats.failure is None else str(stats.failure)
+        return trial.stop("interrupted", note=why)
+    return trial.stop("ok")
