@@ -17,7 +17,7 @@ import argparse
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from .common import add_input_options
+from .common import add_input_options, read_input
 from .sync import add_pair_options, fit_pair
 
 if TYPE_CHECKING:  # matplotlib is imported only when a figure is drawn
@@ -128,9 +128,7 @@ def _warn_if_truncated(wav: str | Path | None) -> None:
 
 
 def _read(args: argparse.Namespace, path: str) -> Recording:
-    from ..formats import read_recording
-
-    rec = read_recording(path, layout=args.layout, lenient=args.lenient)
+    rec = read_input(path, args)
     _warn_if_truncated(rec.metadata.get("audio_path"))
     return rec
 
