@@ -45,7 +45,8 @@ def _read_until(dev, n: int) -> FrameBlock:
 
 
 def test_simulated_outlet_to_inlet_with_upstream_loss():
-    from emacap.simulators.lsl_outlet import EmaOutlet, OutletPublisher
+    from emacap.acquisition.lsl_outlet import EmaOutlet
+    from emacap.simulators.lsl_outlet import OutletPublisher
 
     name = _name()
     names = ["TT", "TB", "UL"]
@@ -111,7 +112,7 @@ def test_sensor_names_from_labels_or_defaults():
 def test_inlet_recovers_when_the_outlet_comes_back_and_counts_the_gap():
     # liblsl re-resolves a lost stream by source_id; the samples missed meanwhile
     # show as a seq gap, because seq comes from the sampling instants.
-    from emacap.simulators.lsl_outlet import EmaOutlet
+    from emacap.acquisition.lsl_outlet import EmaOutlet
 
     name, source = _name(), _name()
     ramp, rate = Ramp(2), 100.0

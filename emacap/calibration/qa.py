@@ -48,6 +48,7 @@ __all__ = [
     "QaReport",
     "qa_report",
     "best_step",
+    "reference_rigidity",
     "ANATOMY_RULES",
 ]
 
@@ -269,9 +270,16 @@ def _sensor_qa(
     return out
 
 
-def _rigidity(
+def reference_rigidity(
     frames: FrameBlock, layout: SensorLayout, refs: list[int], rate_hz: float, st: QaSettings
 ) -> tuple[list[PairRigidity], str | None, float | None]:
+    """Distances between the reference channels ``refs`` (0-based) over ``frames``.
+
+    Returns the pairs (flagged above ``st.rigidity_max_std_mm``, with the best
+    single step located, in s from the first frame), the one sensor in every
+    flagged pair and in no rigid one (the loose sensor, or None) and when it
+    came loose (s). The live monitor (:mod:`emacap.acquisition.monitor`) uses it too.
+    """
     pairs = []
     for i, a in enumerate(refs):
         for b in refs[i + 1 :]:
@@ -454,7 +462,7 @@ def qa_report(
                     f"(first at {s.spike_times_s[0]:.3f} s)",
                 )
             )
-    rigidity, loose, loose_at = _rigidity(frames, layout, refs, rate, st)
+    rigidity, loose, loose_at = reference_rigidity(frames, layout, refs, rate, st)
     for p in rigidity:
         if p.flagged:
             issues.append(

@@ -1,9 +1,9 @@
 """An EMA stream from a Lab Streaming Layer outlet: ``lsl://stream-name``.
 
-The stream follows the convention of :mod:`emacap.protocols.lsl` (type ``EMA``,
-``sensors × 7`` float32 channels in ``.pos`` order, ``desc/emacap`` with the
-sensor names; ``docs/devices.md``), which :mod:`emacap.simulators.lsl_outlet`
-publishes.
+The stream follows the convention of :mod:`emacap.protocols.lsl` (type ``MoCap``,
+or ``EMA`` before ``EMA-LSL-2``; ``sensors × 7`` float32 channels in ``.pos``
+order, ``desc/emacap`` with the sensor names; ``docs/devices.md``), which
+:mod:`emacap.acquisition.lsl_outlet` publishes.
 
 The inlet accepts any float32 stream whose channel count is a multiple of 7
 (other types with a warning). Sensor names come from ``desc/emacap/sensors``,
@@ -20,7 +20,7 @@ rate it counts samples.
 URL forms and options (keyword arguments win over the query):
 
 ``lsl://name``        resolve by stream name
-``lsl://?type=EMA``   the first stream of that type (``source_id=…`` likewise)
+``lsl://?type=MoCap`` the first stream of that type (``source_id=…`` likewise)
 ``timeout``           seconds to resolve and to open the stream (default 5)
 ``max_buffered``      seconds the inlet buffers (default 30)
 """
@@ -40,7 +40,7 @@ from ..errors import (
     UsageError,
 )
 from ..model import FrameBlock
-from ..protocols.lsl import CONVENTION, STREAM_TYPE, require_pylsl, sensor_names_from_xml
+from ..protocols.lsl import CONVENTION, STREAM_TYPES, require_pylsl, sensor_names_from_xml
 from .base import Device
 from .url import parse_device_url
 
@@ -64,7 +64,7 @@ class LslDevice(Device):
             key = "type" if "type" in parsed.query else "source_id"
             self._prop = (key, parsed.query[key])
         else:
-            raise UsageError(f"{url}: no stream (expected lsl://stream-name or lsl://?type=EMA)")
+            raise UsageError(f"{url}: no stream (expected lsl://stream-name or lsl://?type=MoCap)")
         self._timeout = float(self._option("timeout", 5.0, float))
         self._buffer_s = float(self._option("max_buffered", 30.0, float))
         if self._timeout <= 0 or self._buffer_s <= 0:
@@ -89,8 +89,9 @@ class LslDevice(Device):
         if info.channel_format() != pylsl.cf_float32 or n % 7 or n == 0:
             raise DeviceError(f"{self.url}: stream {info.name()!r} has {n} channels of format "
                               f"{info.channel_format()}; an EMA stream has sensors × 7 float32")
-        if info.type() != STREAM_TYPE:
-            log.warning("%s: stream type %r, expected %r", self.url, info.type(), STREAM_TYPE)
+        if info.type() not in STREAM_TYPES:
+            log.warning("%s: stream type %r, expected %r", self.url, info.type(),
+                        " or ".join(STREAM_TYPES))
         from pylsl.util import LostError, TimeoutError
 
         inlet = pylsl.StreamInlet(info, max_buflen=max(1, round(self._buffer_s)))

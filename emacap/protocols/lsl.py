@@ -1,13 +1,20 @@
-"""The EMA stream convention for Lab Streaming Layer, ``EMA-LSL-1``.
+"""The EMA stream convention for Lab Streaming Layer, ``EMA-LSL-2``.
 
-The convention (``docs/devices.md``) that :mod:`emacap.simulators.lsl_outlet`
-publishes and :mod:`emacap.devices.lsl` reads:
+The convention (``docs/devices.md``, ``docs/live.md``) that
+:mod:`emacap.acquisition.lsl_outlet` publishes and :mod:`emacap.devices.lsl`
+reads. It follows the XDF MoCap meta-data conventions
+(https://github.com/sccn/xdf/wiki/MoCap-Meta-Data), so LabRecorder and XDF
+readers see EMA as motion capture:
 
-* type ``EMA``, channel format float32, nominal rate = the frame rate (Hz);
+* type ``MoCap``, channel format float32, nominal rate = the frame rate (Hz);
 * ``sensors × 7`` channels, sensor-major like one ``.pos`` sample: for each
   sensor ``x y z`` (mm), ``phi theta`` (degrees), ``rms``, ``extra``;
-* channel labels ``{sensor}_{field}`` (``TT_x``, ``TT_phi`` …) in
-  ``desc/channels/channel/label``, with ``unit`` and ``type`` beside them;
+* per channel in ``desc/channels/channel``: ``label`` ``{sensor}_{field}``
+  (``TT_x``, ``TT_phi`` …), ``marker`` (the sensor), ``type`` (the MoCap types
+  ``PositionX/Y/Z``; the coil's azimuth ``phi`` and elevation ``theta`` as
+  ``OrientationH`` and ``OrientationP``, heading and pitch, the MoCap Euler
+  types closest to a 5-DOF coil axis; ``RMS`` and ``Extra``, which MoCap has
+  no type for) and ``unit`` (``millimeters``, ``degrees``);
 * ``desc/emacap``: ``convention`` = ``EMA-LSL-1``, ``fields``, and
   ``sensors/sensor`` = the sensor names in order;
 * a sample's LSL timestamp is the sampling instant on the outlet's
@@ -29,6 +36,7 @@ from ..model import POS_FIELDS
 
 __all__ = [
     "STREAM_TYPE",
+    "STREAM_TYPES",
     "CONVENTION",
     "channel_labels",
     "make_stream_info",
@@ -36,12 +44,14 @@ __all__ = [
     "require_pylsl",
 ]
 
-STREAM_TYPE = "EMA"
-CONVENTION = "EMA-LSL-1"
+STREAM_TYPE = "MoCap"
+CONVENTION = "EMA-LSL-2"
+#: stream types an inlet takes without a warning; ``EMA`` is the type of ``EMA-LSL-1``
+STREAM_TYPES = (STREAM_TYPE, "EMA")
 _UNITS = {"x": "millimeters", "y": "millimeters", "z": "millimeters",
           "phi": "degrees", "theta": "degrees", "rms": "", "extra": ""}
-_TYPES = {"x": "Position", "y": "Position", "z": "Position",
-          "phi": "Orientation", "theta": "Orientation", "rms": "RMS", "extra": "Extra"}
+_TYPES = {"x": "PositionX", "y": "PositionY", "z": "PositionZ",
+          "phi": "OrientationH", "theta": "OrientationP", "rms": "RMS", "extra": "Extra"}
 
 
 def require_pylsl() -> Any:
@@ -101,9 +111,9 @@ def make_stream_info(
         for f in POS_FIELDS:
             ch = chans.append_child("channel")
             ch.append_child_value("label", f"{s}_{f}")
-            ch.append_child_value("unit", _UNITS[f])
+            ch.append_child_value("marker", s)
             ch.append_child_value("type", _TYPES[f])
-            ch.append_child_value("sensor", s)
+            ch.append_child_value("unit", _UNITS[f])
     acq = desc.append_child("acquisition")
     acq.append_child_value("manufacturer", "emacap")
     acq.append_child_value("model", model)

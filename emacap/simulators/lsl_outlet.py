@@ -1,14 +1,9 @@
-"""Publish EMA frames as a Lab Streaming Layer stream (the ``EMA-LSL-1`` convention).
+"""Play a frame source into an LSL outlet at its frame rate (:class:`OutletPublisher`).
 
-:class:`EmaOutlet` pushes :class:`~emacap.model.FrameBlock` s to an LSL outlet
-that follows the convention of :mod:`emacap.protocols.lsl` (type ``EMA``,
-``sensors × 7`` float32 channels in ``.pos`` order, labels and sensor names in
-the description). Acquisition uses it as a live tap; :class:`OutletPublisher`
-plays a frame source (the simulator, a replay) into it at the frame rate.
-
-Timestamps: a block's frames are stamped on ``pylsl.local_clock()`` — either
-``stamp_s`` given for each frame, or, by default, the newest frame *now* and
-the earlier ones back-dated by the nominal period.
+The outlet is :class:`emacap.acquisition.lsl_outlet.EmaOutlet`, the one EMA
+outlet of emacap (the ``EMA-LSL-2`` convention of :mod:`emacap.protocols.lsl`);
+this module only paces a source (the simulator, a replay) into it, for tests
+and for a simulated device on the network.
 """
 
 from __future__ import annotations
@@ -16,89 +11,13 @@ from __future__ import annotations
 import threading
 import time
 from collections.abc import Callable, Sequence
-from typing import Any
 
 import numpy as np
 
-from ..errors import UsageError
+from ..acquisition.lsl_outlet import EmaOutlet
 from ..model import FrameBlock
-from ..protocols.lsl import make_stream_info, require_pylsl
 
-__all__ = ["EmaOutlet", "OutletPublisher"]
-
-
-class EmaOutlet:
-    """An LSL outlet of EMA frames.
-
-    Parameters
-    ----------
-    name:
-        The stream name an inlet resolves (``lsl://name``).
-    sensor_names:
-        One name per channel, in channel order.
-    rate_hz:
-        Nominal frame rate, Hz.
-    source_id:
-        Unique id of the source; lets an inlet recover after a restart (default: name).
-    """
-
-    def __init__(self, name: str, sensor_names: Sequence[str], rate_hz: float,
-                 source_id: str = "", model: str = "emacap") -> None:
-        if not rate_hz > 0:
-            raise UsageError(f"LSL outlet: rate_hz={rate_hz} must be > 0")
-        self._pylsl = require_pylsl()
-        self.name = name
-        self.sensor_names = list(sensor_names)
-        self.rate_hz = float(rate_hz)
-        self._outlet = self._pylsl.StreamOutlet(
-            make_stream_info(name, self.sensor_names, rate_hz, source_id, model))
-        self.frames_pushed = 0
-
-    @property
-    def n_channels(self) -> int:
-        return len(self.sensor_names)
-
-    def clock(self) -> float:
-        """Now on the LSL clock (``pylsl.local_clock()``), seconds."""
-        return float(self._pylsl.local_clock())
-
-    def have_consumers(self) -> bool:
-        return bool(self._outlet.have_consumers())
-
-    def wait_for_consumers(self, timeout: float) -> bool:
-        return bool(self._outlet.wait_for_consumers(timeout))
-
-    def push(self, block: FrameBlock, stamp_s: np.ndarray | None = None) -> None:
-        """Publish a block: ``(n, ch)`` frames as ``n`` samples of ``ch × 7`` float32.
-
-        ``stamp_s`` (n,) are the frames' sampling instants on ``pylsl.local_clock()``.
-        """
-        if self._outlet is None:
-            raise UsageError(f"LSL outlet {self.name!r} is closed")
-        if block.n_channels != self.n_channels:
-            raise UsageError(f"LSL outlet {self.name!r}: block has {block.n_channels} "
-                             f"channels, the stream {self.n_channels}")
-        n = len(block)
-        if n == 0:
-            return
-        samples = block.to_pos_array().reshape(n, -1)
-        if stamp_s is None:
-            now = self.clock()
-            stamps: Any = (now - np.arange(n - 1, -1, -1) / self.rate_hz).tolist()
-        else:
-            stamps = np.asarray(stamp_s, np.float64).tolist()
-        self._outlet.push_chunk(samples, stamps)
-        self.frames_pushed += n
-
-    def close(self) -> None:
-        """Withdraw the stream (inlets see it disappear)."""
-        self._outlet = None
-
-    def __enter__(self) -> EmaOutlet:
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
+__all__ = ["OutletPublisher"]
 
 
 class OutletPublisher:
