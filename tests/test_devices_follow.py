@@ -307,7 +307,7 @@ def test_the_next_file_must_keep_the_channel_count(tmp_path):
         (tmp_path / "0002.pos").write_bytes(_source(tmp_path, "b.pos", 5, ch=4).read_bytes())
         with pytest.raises(DeviceError, match=r"0002\.pos: 4 channels at 250 Hz, but the "
                            r"stream from .*0001\.pos has 3"):
-            dev.read(timeout=0.1)
+            dev.read(timeout=2)  # the folder is listed every 0.25 s
 
 
 def test_implausible_values_are_refused_at_their_byte(tmp_path):

@@ -12,7 +12,8 @@ writes ``NNNN.pos`` to a local disk or a network share, and emacap follows it.
 * a folder, ``follow://trials``: the highest-numbered ``NNNN.pos`` in it (the
   trial being recorded), and then each next one as it appears. Only names made
   of digits and ``.pos`` (any case) count; "next" is the lowest number above the
-  current file's.
+  current file's. The folder is listed while the current file has nothing new,
+  at most every 0.25 s.
 
 Options (keyword arguments win over URL query options; any other is refused,
 naming it):
@@ -112,6 +113,7 @@ OPTIONS = ("poll", "open_timeout", "start", "idle_end")
 _STARTS = ("begin", "end")
 _TRIAL_NAME = re.compile(r"([0-9]+)\.pos", re.IGNORECASE)
 _MAX_BLOCK_S = 1.0  # a backlog (start=begin on a long file) comes in bounded blocks
+_LIST_EVERY_S = 0.25  # a folder on a network share can take milliseconds to list
 _NEW_FILE = np.uint16(FrameFlag.CLOCK_JUMP | FrameFlag.GAP_BEFORE)
 
 
@@ -210,6 +212,7 @@ class FollowDevice(Device):
         self._cur: _Followed | None = None
         self._folder = False
         self._last_data = 0.0
+        self._listed_at = -math.inf
 
     # --- what is followed now ----------------------------------------------
     @property
@@ -274,7 +277,9 @@ class FollowDevice(Device):
         block = self._read_samples(cur)
         if block is not None:
             return block
-        if self._folder:
+        now = time.monotonic()
+        if self._folder and now - self._listed_at >= _LIST_EVERY_S:
+            self._listed_at = now
             nxt = self._next_after(cur.path)
             # The recorder opens the next trial once it has closed this one, so what this
             # file holds now is all it will hold: read that first, then move on.
@@ -287,7 +292,7 @@ class FollowDevice(Device):
                     self._finish(cur)
                     self._switch_to(opened)
                     return self._read_samples(opened)
-        if self.idle_end_s is not None and time.monotonic() - self._last_data >= self.idle_end_s:
+        if self.idle_end_s is not None and now - self._last_data >= self.idle_end_s:
             log.info("%s: no new sample for %g s; the stream ends", self.url, self.idle_end_s)
             self._end_of_stream()
         return None
@@ -334,7 +339,7 @@ class FollowDevice(Device):
             raise FileChangedError(f"replaced by another file while followed (inode changed; "
                                    f"read up to here: {cur.next_sample} samples delivered)",
                                    cur.path, cur.read_end)
-        size = os.fstat(cur.file.fileno()).st_size
+        size = st.st_size  # the same inode as the open file: its size
         if size < cur.size_seen:
             raise FileChangedError(f"shrank from {cur.size_seen} to {size} bytes while followed "
                                    f"({cur.next_sample} samples delivered); the stream would "
