@@ -279,11 +279,12 @@ class FollowDevice(Device):
             return block
         now = time.monotonic()
         if self._folder and now - self._listed_at >= _LIST_EVERY_S:
-            self._listed_at = now
             nxt = self._next_after(cur.path)
-            # The recorder opens the next trial once it has closed this one, so what this
-            # file holds now is all it will hold: read that first, then move on.
-            if nxt is not None:
+            if nxt is None:
+                self._listed_at = now  # once a next file is there, it is looked at every poll
+            else:
+                # The recorder opens the next trial once it has closed this one, so what
+                # this file holds now is all it will hold: read that first, then move on.
                 block = self._read_samples(cur)
                 if block is not None:
                     return block
