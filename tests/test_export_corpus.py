@@ -200,6 +200,10 @@ def test_cli_export_and_check(sessions: dict[str, Path], tmp_path: Path) -> None
     assert json.loads(r.stdout)["exported"] == TRIALS
     r = subprocess.run(run + ["--check", str(out)], capture_output=True, text=True)
     assert r.returncode == 0 and r.stdout.strip().endswith("ok"), r.stdout + r.stderr
+    first = Corpus(out).ids()[0]
+    (out / "ema" / f"{first}.npy").unlink()
+    r = subprocess.run(run + ["--check", str(out)], capture_output=True, text=True)
+    assert r.returncode == 1 and f"problem: {first}: missing {first}.npy" in r.stdout
     r = subprocess.run(run + [str(sessions["aligned"]), "--out", str(out), "--seed", "9"],
                        capture_output=True, text=True)  # fmt: skip
     assert r.returncode == 2 and "--force replaces it" in r.stderr

@@ -462,6 +462,8 @@ def export_corpus(
     utts = list_utterances(names, s.statuses)
     identity = _identity(names, s)
     _check_out(out, identity, force)
+    if force:  # until the new corpus is complete, the folder holds none
+        (out / "corpus.json").unlink(missing_ok=True)
     for sub in ("audio", "ema"):
         (out / sub).mkdir(parents=True, exist_ok=True)
     n_workers = workers if workers is not None else (os.cpu_count() or 1)
