@@ -193,3 +193,8 @@ def test_a_stored_sync_model_is_used(tmp_path: Path) -> None:
     # frames 5 … 154 start within the EMA (0.1 … 3.096 s); the 3 s of audio hold frames
     # 0 … 149 whole: frames 5 … 149
     assert len(ema) == min(int(3.0 * 50), int(3.096 * 50) + 1) - 5 == 145
+    # head correction keeps the model
+    export_corpus([tmp_path / "t.pos"], tmp_path / "hc", workers=1,
+                  settings=ExportSettings(train_fraction=1.0))  # fmt: skip
+    corrected = json.loads((tmp_path / "hc" / "manifest.jsonl").read_text())
+    assert corrected["sync"] == entry["sync"] and corrected["n_frames"] == entry["n_frames"]

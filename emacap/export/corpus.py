@@ -324,8 +324,7 @@ def _export_utterance(utt: Utterance, s: ExportSettings, out: Path) -> dict[str,
         },
         "notes": notes,
     }
-    return {"id": utt.id, "entry": entry, "moments": Moments.of(ema),
-            "frame": rec.info.frame.value, "source_frame": source_frame.value}  # fmt: skip
+    return {"id": utt.id, "entry": entry, "moments": Moments.of(ema), "frame": rec.info.frame.value}
 
 
 @functools.lru_cache(maxsize=4)
