@@ -138,6 +138,39 @@ def test_a_late_header_is_waited_for(tmp_path):
     np.testing.assert_array_equal(_bits(got), _bits(_samples(src)))
 
 
+def test_the_ag501_reference_file_followed_in_odd_chunks_is_read_as_read_pos_reads_it(
+        tmp_path, data_dir):
+    src = data_dir / "ag50x" / "artk_ag501.pos"  # written by other software (tests/data/README)
+    dst = tmp_path / "0001.pos"
+    proc = _writer([{"src": str(src), "dst": str(dst), "chunks": [1, 7, 333], "pause": 0.001}])
+    try:
+        with FollowDevice(f"follow://{dst}", poll=0.005) as dev:
+            assert (dev.info.n_channels, dev.info.rate_hz) == (16, 250.0)
+            blocks = _until_written(dev, proc)
+    finally:
+        assert proc.wait(30) == 0
+    np.testing.assert_array_equal(_bits(FrameBlock.concat(blocks).to_pos_array()),
+                                  _bits(_samples(src)))
+
+
+@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(version=st.sampled_from(["V002", "V003"]), ch=st.integers(1, 20),
+       rate=st.sampled_from([100, 200, 250, 1250]), cut=st.floats(0, 1, exclude_max=True))
+def test_every_header_prefix_means_wait_never_broken(tmp_path_factory, version, ch, rate, cut):
+    tmp = tmp_path_factory.mktemp("prefix")
+    whole = tmp / "whole.pos"
+    write_pos(whole, np.zeros((1, ch, 7), np.float32), rate, version=version)
+    raw = whole.read_bytes()
+    header_size = read_pos(whole).header.header_size
+    dst = tmp / "0001.pos"
+    dst.write_bytes(raw[: int(cut * header_size)])
+    with pytest.raises(DeviceTimeoutError, match="header still incomplete"):
+        FollowDevice(f"follow://{dst}?open_timeout=0").open()
+    dst.write_bytes(raw[:header_size])
+    with FollowDevice(f"follow://{dst}?open_timeout=0") as dev:
+        assert dev.header == read_pos(whole).header
+
+
 def test_a_file_that_does_not_exist_yet_is_waited_for_then_refused(tmp_path):
     with pytest.raises(DeviceTimeoutError, match=r"0007\.pos does not exist after open_timeout"):
         FollowDevice(f"follow://{tmp_path}/0007.pos?open_timeout=0.05").open()
