@@ -198,3 +198,17 @@ def test_a_stored_sync_model_is_used(tmp_path: Path) -> None:
                   settings=ExportSettings(train_fraction=1.0))  # fmt: skip
     corrected = json.loads((tmp_path / "hc" / "manifest.jsonl").read_text())
     assert corrected["sync"] == entry["sync"] and corrected["n_frames"] == entry["n_frames"]
+
+
+def test_progress_hook_sees_every_utterance(tmp_path: Path) -> None:
+    for i in range(3):
+        _trial(tmp_path / f"t{i}.pos", seconds=1.0, seed=10 + i)
+    seen: list[tuple[int, int]] = []
+
+    def bar(results, total):  # type: ignore[no-untyped-def]
+        for n, r in enumerate(results, 1):
+            seen.append((n, total))
+            yield r
+
+    export_corpus(sorted(tmp_path.glob("*.pos")), tmp_path / "c", workers=2, progress=bar)
+    assert seen == [(1, 3), (2, 3), (3, 3)]
