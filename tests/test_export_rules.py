@@ -212,3 +212,17 @@ def test_progress_hook_sees_every_utterance(tmp_path: Path) -> None:
 
     export_corpus(sorted(tmp_path.glob("*.pos")), tmp_path / "c", workers=2, progress=bar)
     assert seen == [(1, 3), (2, 3), (3, 3)]
+
+
+def test_linear_takes_the_point_between_samples(tmp_path: Path) -> None:
+    rec = _trial(tmp_path / "t.pos", rate_hz=100.0)
+    with pytest.warns(ExportFrameWarning):
+        export_corpus([tmp_path / "t.pos"], tmp_path / "c", workers=1, settings=ExportSettings(
+            frame_rate_hz=40.0, head_correct=False, ema_resample="linear", train_fraction=1.0))
+    ema = np.load(tmp_path / "c" / "ema" / "t.npy")
+    p = rec.frames.positions[:, [rec.layout.index(n) for n in ExportSettings().landmarks]]
+    t = np.arange(len(ema)) * 100 / 40  # frame starts in EMA samples: 0, 2.5, 5, 7.5, ...
+    lo = np.floor(t).astype(int)
+    hi = np.minimum(lo + 1, len(p) - 1)
+    want = p[lo] + (t - lo)[:, None, None] * (p[hi] - p[lo])
+    np.testing.assert_allclose(ema, want, atol=1e-4)
