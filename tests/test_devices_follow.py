@@ -203,6 +203,20 @@ def test_a_partial_sample_waits_for_its_last_byte(tmp_path):
     np.testing.assert_array_equal(_bits(got), _bits(_samples(src)))
 
 
+def test_an_ag500_file_without_header_is_followed_too(tmp_path, data_dir):
+    raw = (data_dir / "ag50x" / "artk_ag500.pos").read_bytes()  # V001: 12 channels, 200 Hz
+    dst = tmp_path / "0001.pos"
+    dst.write_bytes(raw[:500])  # 1.5 samples: the first bytes are no magic, so V001
+    with FollowDevice(f"follow://{dst}?poll=0.01") as dev:
+        assert (dev.info.n_channels, dev.info.rate_hz) == (12, 200.0)
+        first = dev.read(timeout=1)
+        with open(dst, "ab") as f:
+            f.write(raw[500:])
+        blocks = [first, *iter(lambda: dev.read(timeout=0.1), None)]
+    np.testing.assert_array_equal(_bits(FrameBlock.concat(blocks).to_pos_array()),
+                                  _bits(_samples(data_dir / "ag50x" / "artk_ag500.pos")))
+
+
 def test_a_shrinking_file_is_an_error_naming_file_and_offset(tmp_path):
     src = _source(tmp_path, "0001.pos", 10)
     dst = tmp_path / "0001.pos"
