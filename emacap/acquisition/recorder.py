@@ -70,9 +70,9 @@ __all__ = [
 class Tap(Protocol):
     """A consumer of the live stream (viewer, QA monitor, LSL outlet); must never block."""
 
-    def put_frames(self, block: FrameBlock) -> None: ...
+    def put_frames(self, block: FrameBlock) -> object: ...
 
-    def put_audio(self, block: AudioBlock) -> None: ...
+    def put_audio(self, block: AudioBlock) -> object: ...
 
     def close(self) -> None: ...
 
@@ -333,6 +333,7 @@ class Recorder:
         self.failure: Exception | None = None
         self.ended = False
         self._status = LiveStatus()
+        self._last_pulse: int | None = None  # audio sample of the last sync pulse seen
         self._reconnects = int(getattr(device.stats, "reconnects", 0))
 
     # --- life cycle ----------------------------------------------------
@@ -511,15 +512,14 @@ class Recorder:
     def _level(self, block: AudioBlock) -> None:
         x = block.samples
         rms = float(np.sqrt(np.mean(np.square(x[:, 0], dtype=np.float64)))) if len(x) else 0.0
-        self._status.audio_dbfs = 20 * math.log10(rms) if rms > 0 else None
-        sync = self.audio_sync_channel(block)
-        if sync is not None:
-            self._status.sync = "pulses" if float(np.max(np.abs(sync))) > 0.25 else "no pulses"
-
-    @staticmethod
-    def audio_sync_channel(block: AudioBlock) -> np.ndarray | None:
-        """The sync channel (1) of a block, or None for mono audio."""
-        return block.samples[:, 1] if block.samples.shape[1] > 1 else None
+        self._status.audio_dbfs = max(-120.0, 20 * math.log10(rms)) if rms > 0 else None
+        if x.shape[1] < 2:
+            return
+        if len(x) and float(np.max(np.abs(x[:, 1]))) > 0.25:
+            self._last_pulse = block.end_sample
+        # the AG501 pulses about once a second: a pulse in the last 2 s means sync is there
+        seen = self._last_pulse is not None and block.end_sample - self._last_pulse < 2 * block.rate_hz
+        self._status.sync = "pulses" if seen else "no pulses"
 
     def _write(self) -> None:
         while True:

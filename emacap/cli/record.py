@@ -1,0 +1,338 @@
+"""``emacap record``: walk through a protocol, recording one trial per prompt into a session.
+
+A session directory (``docs/session-format.md``) is created, or reopened to go
+on with the prompts it has no trial for yet. Each trial goes through
+:class:`emacap.acquisition.recorder.Recorder` (pre- and post-roll of 300 ms)
+into the session's crash-safe trial file.
+
+Interactive (a terminal): the prompt is shown above a live status line (state,
+frames, audio level, dropped frames, sync state, QA warnings from
+:class:`emacap.acquisition.monitor.QaMonitor`) and keys drive the session::
+
+    space  start / stop the trial      n  next prompt (skip this one)
+    r      retake the last trial       b  mark the last trial bad
+    t      a note on the last trial    q  quit (a trial still recording is interrupted)
+
+``--auto`` records every prompt for :func:`~emacap.acquisition.recorder.auto_seconds`
+of its text with no key presses (the tests and ``make demo``); calibration
+trials (biteplate, palate, rest) are recorded there only with ``--calibrate``.
+``--device sim://`` brings the simulator's own audio (speech and sync pulses,
+:class:`~emacap.acquisition.recorder.SimAudio`) unless ``--audio`` names a sound card.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import select
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+NAME = "record"
+
+KEYS = "space start/stop  n next  r retake  b bad  t note  q quit"
+
+
+def register(subparsers: Any) -> None:
+    p = subparsers.add_parser(
+        NAME,
+        help="record a session: one trial per prompt of a protocol, interactive or --auto",
+        description="Record a session from a device URL: every prompt of --protocol (a text "
+        "file, one prompt per line, or a CSV id,text[,rate]) becomes a trial in --out "
+        "(session.json, journal, crash-safe HDF5 trial files, .pos/.wav copies). Keys: "
+        + KEYS + ". --auto records each prompt for a time estimated from its length.",
+    )
+    p.add_argument("--device", required=True, metavar="URL", help="device URL, e.g. sim:// or tcp://HOST:7501")
+    p.add_argument("--audio", metavar="DEVICE",
+                   help="sound card, by name or index (speech on 1, sync on 2); sim:// brings "
+                   "its own audio when this is not given")
+    p.add_argument("--protocol", required=True, metavar="FILE", help="prompt list (.txt or .csv)")
+    p.add_argument("--subject", required=True, metavar="ID", help="participant id")
+    p.add_argument("--operator", default="", metavar="NAME", help="who records")
+    p.add_argument("--out", required=True, metavar="SESSION_DIR",
+                   help="session directory (created, or reopened to go on)")
+    p.add_argument("--layout", metavar="LAYOUT",
+                   help="sensor layout, built-in name or file (default: the simulator's, "
+                   "else the device's channel names)")
+    p.add_argument("--auto", action="store_true", help="record every prompt with no key presses")
+    p.add_argument("--auto-seconds", type=float, metavar="S",
+                   help="with --auto: record each trial for S seconds instead of the time "
+                   "estimated from its prompt")
+    p.add_argument("--calibrate", action="store_true",
+                   help="with --auto: record the calibration trials (biteplate, palate, rest) too")
+    p.add_argument("--timeout", type=float, default=5.0, metavar="S",
+                   help="fail a trial if the device sends no frames for S seconds (default 5)")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from ..acquisition import Protocol
+    from ..acquisition.protocol import TrialKind
+    from ..acquisition.recorder import Recorder
+    from ..devices import open_device
+    from ..errors import UsageError
+
+    if args.auto_seconds is not None and not args.auto_seconds > 0:
+        raise UsageError(f"--auto-seconds: {args.auto_seconds} is not a positive duration")
+    if not args.timeout > 0:
+        raise UsageError(f"--timeout: {args.timeout} is not a positive duration")
+    if not Path(args.protocol).is_file():
+        raise UsageError(f"--protocol: {args.protocol} is not a file")
+    calibration = (TrialKind.BITEPLATE, TrialKind.PALATE, TrialKind.REST)
+    protocol = Protocol.from_file(args.protocol, calibration=calibration)
+    with open_device(args.device) as dev:
+        layout = _layout(args, dev)
+        audio, settings = _audio(args, dev)
+        session = _session(args, dev, layout, settings, protocol)
+        with session:
+            from ..acquisition.monitor import QaMonitor
+
+            monitor = QaMonitor(layout, dev.info.rate_hz, sync_channel=settings.sync_channel)
+            with Recorder(dev, audio, taps=[monitor], frame_timeout_s=args.timeout) as rec:
+                todo = _todo(session, protocol.plan())
+                if args.auto:
+                    return _auto(session, rec, todo, args.calibrate, args.auto_seconds)
+                return Console(session, rec, monitor, todo).run()
+
+
+def _layout(args: argparse.Namespace, dev: Any) -> Any:
+    from ..errors import UsageError
+    from ..model import Channel, SensorLayout
+
+    n = dev.info.n_channels
+    if args.layout:
+        layout = SensorLayout.load(args.layout)
+    elif getattr(dev, "simulator", None) is not None:
+        layout = dev.simulator.layout
+    elif dev.info.sensor_names and len(set(dev.info.sensor_names)) == n:
+        layout = SensorLayout("device", tuple(Channel(x) for x in dev.info.sensor_names))
+    else:
+        layout = SensorLayout.generic(n)
+    if layout.n_channels != n:
+        raise UsageError(f"--layout: {layout.name} has {layout.n_channels} channels, the "
+                         f"device {n}")
+    return layout
+
+
+def _audio(args: argparse.Namespace, dev: Any) -> tuple[Any, Any]:
+    """The audio source and the session's AudioSettings."""
+    from ..acquisition import AudioSettings
+    from ..acquisition.recorder import SimAudio
+
+    if args.audio is None and getattr(dev, "simulator", None) is not None:
+        return SimAudio(dev), AudioSettings(dev.simulator.audio_rate_hz, 2, 1, "sim")
+    if args.audio is None:
+        return None, AudioSettings(48000.0, 1, None, None)
+    from .capture import _audio_capture
+
+    capture = _audio_capture(argparse.Namespace(audio=args.audio, audio_channels=2))
+    return capture, AudioSettings(48000.0, 2, 1, str(args.audio))
+
+
+def _session(args: argparse.Namespace, dev: Any, layout: Any, audio: Any, protocol: Any) -> Any:
+    from ..acquisition import Session
+    from ..errors import UsageError
+
+    out = Path(args.out)
+    if (out / "session.json").is_file():
+        session = Session.open(out)
+        if session.layout.n_channels != layout.n_channels:
+            session.close()
+            raise UsageError(f"--out: {out} records {session.layout.n_channels} channels, the "
+                             f"device {layout.n_channels}")
+        return session
+    device = {"url": args.device, "model": dev.info.model, "serial": dev.info.serial}
+    return Session.create(out, subject=args.subject, layout=layout, rate_hz=dev.info.rate_hz,
+                          audio=audio, operator=args.operator, device=device,
+                          protocol=protocol)  # fmt: skip
+
+
+def _todo(session: Any, plan: list[Any]) -> list[Any]:
+    """The planned trials the session has no kept trial of yet (a reopened session goes on)."""
+    done = [t.prompt for t in session.trials if t.status in ("ok", "bad", "recovered")]
+    out = []
+    for p in plan:
+        if p in done:
+            done.remove(p)
+        else:
+            out.append(p)
+    return out
+
+
+def _auto(session: Any, rec: Any, todo: list[Any], calibrate: bool,
+          seconds: float | None) -> int:
+    from ..acquisition.recorder import auto_seconds, record_trial
+
+    failed = 0
+    for planned in todo:
+        if planned.kind.is_calibration and not calibrate:
+            continue
+        r = record_trial(session, rec, planned, seconds=seconds or auto_seconds(planned.text))
+        failed += r.status == "interrupted"
+        print(_trial_line(r), flush=True)
+    return 1 if failed else 0
+
+
+def _trial_line(r: Any) -> str:
+    c = r.counts
+    q = (r.sync or {}).get("quality") or {}
+    sync = f"sync {q.get('method', 'fit')}" if r.sync else f"no sync ({r.sync_error})"
+    qa = (r.qa or {}).get("status", "no qa")
+    dropped = sum((c.get("dropped") or {}).values())
+    line = (f"trial {r.id}: {r.status}  {r.kind.value} {r.prompt.text!r}  "
+            f"{c.get('frames', 0)} frames, {c.get('audio_samples', 0)} samples, "
+            f"dropped {dropped}, {sync}, qa {qa}")
+    return line + "".join(f"\n  note: {n}" for n in r.notes)
+
+
+def active_warnings(monitor: Any) -> list[str]:
+    """The monitor's warnings that are not cleared yet, by what they are about."""
+    live: dict[tuple[Any, Any, Any], str] = {}
+    for w in monitor.warnings():
+        key = (w.kind, w.sensor, w.channel)
+        if w.cleared:
+            live.pop(key, None)
+        else:
+            live[key] = w.message
+    return list(live.values())
+
+
+class Console:
+    """The interactive loop: keys in, prompt and status line out (on a terminal)."""
+
+    def __init__(self, session: Any, rec: Any, monitor: Any, todo: list[Any]) -> None:
+        self.session, self.rec, self.monitor = session, rec, monitor
+        self.todo = todo
+        self.i = 0
+        self.active: Any = None
+        self.retake_of: int | None = None
+        self.last: Any = None  # the last trial stopped
+
+    def run(self) -> int:
+        fd = sys.stdin.fileno()
+        old = None
+        if os.isatty(fd):
+            import termios
+            import tty
+
+            old = termios.tcgetattr(fd)
+            tty.setcbreak(fd)
+        try:
+            self._say(f"keys: {KEYS}")
+            self._show_prompt()
+            while True:
+                ready, _, _ = select.select([fd], [], [], 0.2)
+                if ready:
+                    key = os.read(fd, 1).decode(errors="replace")
+                    if not key or not self._key(key, fd, old):
+                        break
+                self._status()
+        finally:
+            if self.active is not None:
+                self._stop("interrupted", note="quit during the trial")
+            if old is not None:
+                import termios
+
+                termios.tcsetattr(fd, termios.TCSADRAIN, old)
+            sys.stdout.write("\n")
+        return 0
+
+    def _say(self, text: str) -> None:
+        sys.stdout.write("\r\x1b[K" + text + "\n")
+        sys.stdout.flush()
+
+    def _status(self) -> None:
+        line = self.rec.status().line(active_warnings(self.monitor))
+        sys.stdout.write("\r\x1b[K" + line)
+        sys.stdout.flush()
+
+    def _show_prompt(self) -> None:
+        if self.i >= len(self.todo):
+            self._say("all prompts recorded: r retake, b bad, t note, q quit")
+            return
+        p = self.todo[self.i]
+        retake = "" if self.retake_of is None else f" (retake of trial {self.retake_of})"
+        self._say(f"[{self.i + 1}/{len(self.todo)}] {p.kind.value}: {p.text}{retake}")
+
+    def _key(self, key: str, fd: int, old: Any) -> bool:
+        if key == "q":
+            return False
+        if key == " ":
+            if self.active is None:
+                self._start()
+            else:
+                self._stop("ok")
+        elif self.active is not None:
+            self._say("stop the trial first (space)")
+        elif key == "n":
+            self.i += 1
+            self.retake_of = None
+            self._show_prompt()
+        elif key == "r" and self.last is not None:
+            self.retake_of = self.last.id
+            self.todo.insert(self.i, self.last.prompt)
+            self._show_prompt()
+        elif key == "b" and self.last is not None:
+            self.session.set_status(self.last.id, "bad")
+            self._say(f"trial {self.last.id}: marked bad")
+        elif key == "t":
+            self._note(fd, old)
+        return True
+
+    def _start(self) -> None:
+        if self.i >= len(self.todo):
+            self._say("no prompt left (r retakes the last trial)")
+            return
+        self.active = self.session.start_trial(self.todo[self.i], retake_of=self.retake_of)
+        self.rec.begin(self.active)
+        self._say(f"trial {self.active.record.id}: recording (space stops)")
+
+    def _stop(self, status: str, note: str | None = None) -> None:
+        trial, self.active = self.active, None
+        stats = self.rec.end()
+        trial.record.notes.extend(stats.events)
+        if self.session.active is trial:
+            if stats.failure is not None:
+                status, note = "interrupted", str(stats.failure)
+            trial.stop(status, note=note)
+        self.last = trial.record
+        self._say(_trial_line(trial.record))
+        self.i += 1
+        self.retake_of = None
+        self._show_prompt()
+
+    def _note(self, fd: int, old: Any) -> None:
+        target = None if self.last is None else self.last.id
+        sys.stdout.write("\r\x1b[Knote" + ("" if target is None else f" on trial {target}")
+                         + ": ")
+        sys.stdout.flush()
+        if old is not None:
+            import termios
+
+            termios.tcsetattr(fd, termios.TCSADRAIN, old)  # the line is typed and edited
+        try:
+            text = _read_line(fd)
+        finally:
+            if old is not None:
+                import tty
+
+                tty.setcbreak(fd)
+        if text.strip():
+            self.session.add_note(text.strip(), target)
+            self._say(f"noted: {text.strip()}")
+
+
+def _read_line(fd: int, timeout_s: float = 120.0) -> str:
+    """A line from ``fd`` (raw reads: stdin's buffer would hold the keys after it)."""
+    out = b""
+    deadline = time.monotonic() + timeout_s
+    while not out.endswith(b"\n") and time.monotonic() < deadline:
+        ready, _, _ = select.select([fd], [], [], 0.2)
+        if ready:
+            ch = os.read(fd, 1)
+            if not ch:
+                break
+            out += ch
+    return out.decode(errors="replace")

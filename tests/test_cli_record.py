@@ -1,0 +1,149 @@
+"""``emacap record``: --auto on the simulator, and the keys through a real pty."""
+
+from __future__ import annotations
+
+import json
+import os
+import pty
+import select
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from emacap.acquisition import read_trial_file
+from emacap.acquisition.recorder import auto_seconds
+from emacap.cli.main import main
+
+ROOT = Path(__file__).parent.parent
+
+
+def _manifest(d: Path) -> dict:
+    return json.loads((d / "session.json").read_text())
+
+
+def test_auto_records_every_prompt_for_its_estimated_time_with_pre_and_post_roll(tmp_path, capsys):
+    prompts = tmp_path / "p.txt"
+    prompts.write_text("hello there\na much longer sentence to read aloud, slowly\n")
+    d = tmp_path / "session"
+    rc = main(["record", "--device", "sim://?seed=2", "--protocol", str(prompts),
+               "--subject", "S 01", "--out", str(d), "--auto"])
+    assert rc == 0
+    m = _manifest(d)
+    trials = m["trials"]
+    # no calibration trials without --calibrate
+    assert [t["kind"] for t in trials] == ["speech", "speech"]
+    assert [t["prompt"]["text"] for t in trials] == ["hello there",
+                                                   "a much longer sentence to read aloud, slowly"]
+    for t in trials:
+        assert t["status"] == "ok"
+        want_s = auto_seconds(t["prompt"]["text"]) + 0.3  # the post-roll; pre-roll comes on top
+        got_s = t["counts"]["frames"] / 250.0
+        assert want_s - 0.05 <= got_s <= want_s + 0.3 + 0.25, (got_s, want_s)
+        # the simulator's audio with its sync pulses: synchronized by pulses
+        assert t["sync"] is not None and "pulse" in t["sync"]["quality"]["method"]
+        assert abs(t["counts"]["audio_samples"] / 48000.0 - got_s) < 0.2
+        data = read_trial_file(d / t["files"][0]["path"] if t["files"][0]["path"].endswith(".h5")
+                               else d / f"trials/{t['name']}.h5")
+        assert len(data.frames) == t["counts"]["frames"]
+    assert trials[1]["counts"]["frames"] > trials[0]["counts"]["frames"] + 250
+    out = capsys.readouterr().out
+    assert "trial 1: ok" in out and "trial 2: ok" in out
+
+
+def test_auto_records_calibration_trials_only_with_calibrate(tmp_path):
+    prompts = tmp_path / "p.txt"
+    prompts.write_text("hi\n")
+    d = tmp_path / "session"
+    assert main(["record", "--device", "sim://?seed=3", "--protocol", str(prompts),
+                 "--subject", "S02", "--out", str(d), "--auto", "--calibrate",
+                 "--auto-seconds", "0.4"]) == 0
+    trials = _manifest(d)["trials"]
+    assert [t["kind"] for t in trials] == ["biteplate", "palate", "rest", "speech"]
+    assert all(t["status"] == "ok" for t in trials)
+    # 0.4 s, and the post-roll
+    assert all(abs(t["counts"]["frames"] - 0.7 * 250) <= 0.3 * 250 + 10 for t in trials)
+    assert (d / "calibration" / "0001.h5").is_file()
+
+
+class Pty:
+    """A command on a real pseudo-terminal: keys written, the screen read back."""
+
+    def __init__(self, argv: list[str], cwd: Path) -> None:
+        self.master, slave = pty.openpty()
+        self.proc = subprocess.Popen(argv, stdin=slave, stdout=slave, stderr=slave, cwd=cwd,
+                                     env={**os.environ, "PYTHONPATH": str(ROOT)})
+        os.close(slave)
+        self.screen = ""
+
+    def expect(self, text: str, timeout: float = 20.0) -> None:
+        deadline = time.monotonic() + timeout
+        while text not in self.screen:
+            left = deadline - time.monotonic()
+            assert left > 0, f"{text!r} not on the screen:\n{self.screen[-2000:]}"
+            ready, _, _ = select.select([self.master], [], [], left)
+            if ready:
+                try:
+                    self.screen += os.read(self.master, 4096).decode(errors="replace")
+                except OSError:  # the child closed the terminal
+                    assert text in self.screen, self.screen[-2000:]
+
+    def send(self, keys: str) -> None:
+        os.write(self.master, keys.encode())
+
+    def close(self) -> int:
+        try:
+            return self.proc.wait(timeout=30)
+        finally:
+            os.close(self.master)
+
+
+def test_keys_on_a_real_terminal_start_stop_mark_note_retake_and_quit(tmp_path):
+    prompts = tmp_path / "p.txt"
+    prompts.write_text("first prompt\nsecond prompt\nthird prompt\n")
+    d = tmp_path / "session"
+    t = Pty([sys.executable, "-m", "emacap", "record", "--device", "sim://?seed=4",
+             "--protocol", str(prompts), "--subject", "S03", "--out", str(d)], tmp_path)
+    try:
+        for kind in ("biteplate", "palate", "rest"):  # calibration first: skipped here
+            t.expect(f"] {kind}: ")
+            t.send("n")
+        t.expect("speech: first prompt")
+        t.expect("sync pulses")  # the live status line
+        t.send(" ")
+        t.expect("trial 1: recording")
+        t.expect("REC ")
+        time.sleep(0.6)
+        t.send(" ")
+        t.expect("trial 1: ok")
+        t.expect("speech: second prompt")
+        t.send("b")
+        t.expect("trial 1: marked bad")
+        t.send("t")
+        t.expect("note on trial 1: ")
+        t.send("sneezed\n")
+        t.expect("noted: sneezed")
+        t.send("r")
+        t.expect("first prompt (retake of trial 1)")
+        t.send(" ")
+        t.expect("trial 2: recording")
+        time.sleep(0.4)
+        t.send(" ")
+        t.expect("trial 2: ok")
+        t.expect("speech: second prompt")
+        t.send("n")
+        t.expect("speech: third prompt")
+        t.send(" ")
+        t.expect("trial 3: recording")
+        time.sleep(0.3)
+        t.send("q")
+        assert t.close() == 0
+    finally:
+        if t.proc.poll() is None:
+            t.proc.kill()
+    trials = _manifest(d)["trials"]
+    assert [(x["id"], x["status"], x["prompt"]["text"]) for x in trials] == [
+        (1, "retake", "first prompt"), (2, "ok", "first prompt"), (3, "interrupted", "third prompt")]
+    assert trials[0]["notes"] == ["sneezed"] and trials[1]["retake_of"] == 1
+    assert "quit during the trial" in trials[2]["notes"]
+    assert trials[1]["counts"]["frames"] >= 0.4 * 250
