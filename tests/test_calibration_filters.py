@@ -264,3 +264,23 @@ def test_every_short_run_is_filtered_on_its_own_as_sosfiltfilt(
                 else sosfiltfilt(sos, pos[a:b, c], axis=0, padlen=min(pad, b - a - 1))
             )
             np.testing.assert_allclose(out[a:b, c], want, rtol=1e-5, atol=1e-4)
+
+
+def test_lowpass_inplace_holds_no_copy_of_the_data() -> None:
+    # A session-length array with dropouts in every channel: what the filter
+    # allocates besides the caller's array is per-frame masks (1/12 of the data
+    # each) and fixed-size blocks, never a copy of the positions.
+    import tracemalloc
+
+    rng = np.random.default_rng(5)
+    n = 150_000
+    pos = rng.normal(0, 1, (n, 16, 3)).astype(np.float32)
+    pos[rng.random((n, 16)) < 0.001] = np.nan
+    tracemalloc.start()
+    try:
+        interp = lowpass_inplace(pos, RATE, 20.0)
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert interp.sum() > 1000 and np.isfinite(pos[1:-1]).all()
+    assert peak < 0.3 * pos.nbytes

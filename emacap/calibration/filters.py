@@ -65,7 +65,9 @@ class FilterSettings:
 
     def to_dict(self) -> dict[str, Any]:
         d = asdict(self)
-        d["method"] = "butterworth forward-backward (zero-phase, as sosfiltfilt), local cubic gap fill"
+        d["method"] = (
+            "butterworth forward-backward (zero-phase, as sosfiltfilt), local cubic gap fill"
+        )
         return d
 
     @classmethod
@@ -79,15 +81,23 @@ def tracked(positions: np.ndarray) -> np.ndarray:
 
     The same as ``np.isfinite(positions).all(axis=2)``, several times faster: a
     sum of the three coordinates is finite exactly when all three are, unless
-    huge finite values overflow, and those rows are checked one by one.
+    huge finite values overflow, and those rows are checked one by one. The sums
+    are formed :data:`_ROWS` frames at a time, so the temporary stays small.
     """
     p = np.asarray(positions)
+    ok = np.empty(p.shape[:-1], bool)
     with np.errstate(over="ignore", invalid="ignore"):
-        ok = np.isfinite(p[..., 0] + p[..., 1] + p[..., 2])
+        for a in range(0, len(p), _ROWS):
+            blk = p[a : a + _ROWS]
+            np.isfinite(blk[..., 0] + blk[..., 1] + blk[..., 2], out=ok[a : a + _ROWS])
     doubt = ~ok
     if doubt.any():
         ok[doubt] = np.isfinite(p[doubt]).all(axis=-1)
     return ok
+
+
+#: Frames per block of :func:`tracked`'s sums (1 MiB of float32 for 16 channels).
+_ROWS = 16384
 
 
 def finite_runs(mask: np.ndarray) -> np.ndarray:
