@@ -12,10 +12,13 @@ source into an :class:`EmaOutlet` instead.
 Timestamps are sampling instants on ``pylsl.local_clock()`` (seconds). The tap
 derives them from the device's own clock (frames: ``device_time_ns``; audio:
 the sample count), which is regular, placed on the host clock by the lowest
-reception latency seen (``host_time_ns`` minus the device time), allowed to
-follow a drift of up to :data:`SLEW_PPM`; a block without host times is taken
-as received now. So an inlet sees evenly spaced stamps, and ``lsl://`` turns
-them back into the same ``seq``.
+reception latency seen (``host_time_ns`` minus the device time), which they
+follow at up to :data:`SLEW_PPM` (a clock drift, a first block that came
+late); a block without host times is taken as received now. So an inlet sees
+evenly spaced stamps, within the latency of the first block at the start and
+of the fastest one after a while, and ``lsl://`` turns them back into the same
+``seq``. A device clock that restarts or jumps (``CLOCK_JUMP``), or an audio
+overflow, re-anchors them.
 """
 
 from __future__ import annotations
@@ -162,23 +165,32 @@ class AudioOutlet:
 
 
 class _Stamper:
-    """Device times (ns) → instants on the LSL clock (s); see the module docstring."""
+    """Device times (ns) → instants on the LSL clock (s); see the module docstring.
+
+    ``envelope`` is the lowest reception latency (host minus device time),
+    allowed to rise by :data:`SLEW_PPM` of the device time elapsed; the offset
+    applied follows it at no more than that rate, so stamps never step (a
+    step of one frame period would shift ``lsl://``'s seq).
+    """
 
     def __init__(self, lsl_minus_monotonic_s: float) -> None:
         self._shift_s = lsl_minus_monotonic_s
-        self._offset_ns: int | None = None  # host minus device clock, lowest latency
+        self._envelope_ns = 0
+        self._offset_ns: int | None = None
         self._last_ns = 0
 
     def stamps(self, device_ns: np.ndarray, host_ns: np.ndarray, restart: bool) -> np.ndarray:
-        latency = host_ns.astype(np.int64) - device_ns
-        if not host_ns.any():
+        if host_ns.any():
+            latency = host_ns.astype(np.int64) - device_ns
+        else:  # not stamped by a device link: received now
             latency = time.monotonic_ns() - device_ns[-1:]
         lowest = int(latency.min())
         if self._offset_ns is None or restart or device_ns[0] < self._last_ns:
-            self._offset_ns = lowest
+            self._envelope_ns = self._offset_ns = lowest
         else:
             slew = int((int(device_ns[-1]) - self._last_ns) * SLEW_PPM * 1e-6)
-            self._offset_ns = min(self._offset_ns + slew, lowest)
+            self._envelope_ns = min(self._envelope_ns + slew, lowest)
+            self._offset_ns += max(-slew, min(slew, self._envelope_ns - self._offset_ns))
         self._last_ns = int(device_ns[-1])
         return (device_ns + self._offset_ns) * 1e-9 + self._shift_s
 
