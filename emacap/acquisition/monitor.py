@@ -300,8 +300,7 @@ class QaMonitor(Tap):
             self._seq0 = int(block.seq[0])
         valid = block.valid()
         high = valid & (block.rms > self.settings.rms_threshold)
-        for k in range(n):
-            self._runs(valid[k], high[k], int(block.seq[k]))
+        self._runs(~valid & self._judged, high & self._judged, block.seq)
         with self._lock:
             self._valid.extend(valid)
             self._rms.extend(block.rms)
@@ -310,28 +309,41 @@ class QaMonitor(Tap):
         if self._refs:
             self._references(block, valid)
 
-    def _runs(self, valid: np.ndarray, high: np.ndarray, seq: int) -> None:
-        """Advance the per-sensor untracked and high-rms runs by one frame."""
-        self._run_lost = np.where(valid, 0, self._run_lost + 1)
-        self._run_rms = np.where(high, self._run_rms + 1, 0)
-        now_lost = self._judged & (self._run_lost > self._lost_frames)
-        now_high = self._judged & (self._run_rms > self._rms_frames)
-        st = self.settings
-        self._edges(WarningKind.SENSOR_LOST, now_lost, self._lost, seq,
-                    f"lost: not tracked for more than {st.lost_ms:g} ms", "tracked again")
-        self._edges(WarningKind.RMS_HIGH, now_high, self._high, seq,
-                    f"rms above {st.rms_threshold:g} for more than {st.rms_high_ms:g} ms",
-                    f"rms back below {st.rms_threshold:g}")
-        self._lost, self._high = now_lost, now_high
+    def _runs(self, untracked: np.ndarray, high: np.ndarray, seq: np.ndarray) -> None:
+        """Advance the per-sensor runs of untracked and high-rms frames (of judged
+        sensors) by a block.
 
-    def _edges(self, kind: WarningKind, now: np.ndarray, before: np.ndarray, seq: int,
-               onset: str, cleared: str) -> None:
-        """A record for every sensor whose state ``kind`` changed at frame ``seq``."""
-        for c in np.flatnonzero(now != before):
+        A record for every sensor whose state changed, in frame order.
+        """
+        if not (untracked.any() or high.any() or self._run_lost.any() or self._run_rms.any()):
+            return  # the usual block: every sensor tracked well, before and now
+        st = self.settings
+        self._run_lost, lost = self._advance(untracked, self._run_lost, self._lost_frames)
+        self._run_rms, high_now = self._advance(high, self._run_rms, self._rms_frames)
+        changes = []
+        for kind, states, before, onset, cleared in (
+            (WarningKind.SENSOR_LOST, lost, self._lost,
+             f"lost: not tracked for more than {st.lost_ms:g} ms", "tracked again"),
+            (WarningKind.RMS_HIGH, high_now, self._high,
+             f"rms above {st.rms_threshold:g} for more than {st.rms_high_ms:g} ms",
+             f"rms back below {st.rms_threshold:g}"),
+        ):
+            flips = states != np.vstack([before[None], states[:-1]])
+            changes += [(int(k), c, kind, bool(states[k, c]), onset, cleared)
+                        for k, c in np.argwhere(flips)]
+        for k, c, kind, on, onset, cleared in sorted(changes, key=lambda e: e[:2]):
             name = self.layout.channels[c].name
-            ended = bool(before[c])
-            self._emit(QaWarning(kind, f"{name} {cleared if ended else onset}", self._time(seq),
-                                 name, int(c), seq, ended))
+            self._emit(QaWarning(kind, f"{name} {onset if on else cleared}",
+                                 self._time(int(seq[k])), name, int(c), int(seq[k]), not on))
+        self._lost, self._high = lost[-1], high_now[-1]
+
+    def _advance(self, bad: np.ndarray, run: np.ndarray, limit: int) -> tuple[np.ndarray, np.ndarray]:
+        """Runs of ``bad`` (n, ch) frames continuing ``run`` (ch,): the runs after
+        the block, and (n, ch) whether each frame's run is longer than ``limit``."""
+        idx = np.arange(len(bad))[:, None]
+        last_ok = np.maximum.accumulate(np.where(bad, -1, idx), axis=0)
+        runs = np.where(last_ok >= 0, idx - last_ok, run + idx + 1)
+        return runs[-1], runs > limit
 
     def _references(self, block: FrameBlock, valid: np.ndarray) -> None:
         both = valid[:, self._refs].all(axis=1)
