@@ -26,8 +26,10 @@ the least any tool writing a corrected copy does; the pipeline's CPU time is
 printed as a ratio to it, and every case's as a ratio to the clean case.
 
 Goals (issue 8): ≥ 1 M frames/s of CPU time on one core in every case; numpy
-peak ≤ 1.2 × the file size. The result must also be right: every frame
-corrected, every short hole bridged. Exit status 1 if a goal or check fails.
+peak ≤ 1.2 × the file size. The result must also be right: the frames refused
+are exactly those whose references are lost for longer than the 50 ms gap fill
+(none but in the bursts case), and with single dropouts no sample stays NaN.
+Exit status 1 if a goal or check fails.
 """
 
 from __future__ import annotations
