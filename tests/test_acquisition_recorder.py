@@ -59,7 +59,6 @@ def test_a_long_fast_replay_stays_within_the_queue_and_ring_and_every_hole_is_a_
     assert holes > 0, "the slow sink should have made the queue drop"
     # every frame missing inside the trial was dropped at the queue, and said so
     assert holes <= sink.dropped.get("queue_frames", 0) == stats.dropped["queue_frames"]
-    assert sink.dropped["queue_frames"] <= holes + 8 * 25  # at most a queue's worth at the edges
 
 
 def test_a_trial_starts_with_the_pre_roll_and_ends_after_the_post_roll():

@@ -11,6 +11,8 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
+
 from emacap.acquisition import read_trial_file
 from emacap.acquisition.recorder import auto_seconds
 from emacap.cli.main import main
@@ -147,3 +149,35 @@ def test_keys_on_a_real_terminal_start_stop_mark_note_retake_and_quit(tmp_path):
     assert trials[0]["notes"] == ["sneezed"] and trials[1]["retake_of"] == 1
     assert "quit during the trial" in trials[2]["notes"]
     assert trials[1]["counts"]["frames"] >= 0.4 * 250
+
+
+def test_a_device_disconnect_mid_trial_is_a_recorded_gap_and_the_trial_goes_on(tmp_path, capsys):
+    import re
+
+    from emacap.simulators import EmaSimulator
+    from emacap.simulators.config import FaultConfig, SimConfig
+    from emacap.simulators.servers import TcpServer
+
+    prompts = tmp_path / "p.txt"
+    prompts.write_text("hello\n")
+    d = tmp_path / "session"
+    # the server drops the link every 0.6 s; StreamDevice reconnects, the simulator goes on
+    config = SimConfig(seed=5, keep_truth=False, faults=FaultConfig(disconnect_every_s=0.6))
+    with TcpServer(EmaSimulator(config), port=0) as server:
+        rc = main(["record", "--device", server.url, "--protocol", str(prompts),
+                   "--subject", "S04", "--out", str(d), "--auto", "--auto-seconds", "1.5"])
+    assert rc == 0
+    (t,) = _manifest(d)["trials"]
+    assert t["status"] == "ok"
+    gaps = [n for n in t["notes"] if n.startswith("device reconnected before frame")]
+    assert gaps and not any("post-roll" in n for n in t["notes"])
+    assert t["counts"]["gaps"] == len(gaps) and t["counts"]["filled_frames"] > 0
+    data = read_trial_file(d / "trials" / "0001.h5")
+    seq = data.frames.seq
+    assert np.all(np.diff(seq) == 1)  # sample i is seq[0] + i: the gap is NaN frames
+    for note in gaps:
+        at = int(re.search(r"frame (\d+)", note).group(1))
+        i = at - int(seq[0])
+        assert 0 < i < len(seq) - 1  # frames were recorded after the reconnect
+        assert np.isnan(data.frames.positions[i - 1]).all()  # the frame before it was lost
+        assert not np.isnan(data.frames.positions[i]).all()

@@ -254,6 +254,7 @@ class _Trial:
         self.stats = TrialStats()
         self.noted: dict[str, int] = {}  # drop counts already given to the sink
         self.started = False  # the pre-roll is written
+        self.seen_seq: int | None = None  # the last seq read during the trial, written or not
         self.stop_at_seq: int | None = None  # last seq to write, once end() is asked
         self.audio_left: int | None = None  # post-roll samples still to write
         self.deadline: float | None = None
@@ -412,7 +413,7 @@ class Recorder:
             trial = self._last
             if trial is None:
                 raise UsageError("end: no trial was begun")
-            last = trial.stats.last_seq
+            last = trial.seen_seq
             if trial.done.is_set():
                 pass
             elif not postroll or self.postroll_frames == 0 or last is None or not self._threads:
@@ -556,12 +557,10 @@ class Recorder:
             if trial is not None:
                 if kind == "a":
                     self._audio(trial, block)
-                else:
-                    if reconnects:
-                        trial.stats.events.append(
-                            f"device reconnected before frame {int(block.seq[0])} "
-                            f"({reconnects} reconnect(s)); the frames lost are NaN")
-                    self._frames(trial, block)
+                elif self._frames(trial, block) and reconnects:
+                    trial.stats.events.append(
+                        f"device reconnected before frame {int(block.seq[0])} "
+                        f"({reconnects} reconnect(s)); the frames lost are NaN")
         if trial is None:
             return
         self._note_drops(trial)
@@ -595,22 +594,26 @@ class Recorder:
                 self._audio(trial, _audio_slice(blk, max(0, skip), len(blk)))
             skip -= len(blk)
 
-    def _frames(self, trial: _Trial, block: FrameBlock) -> None:
+    def _frames(self, trial: _Trial, block: FrameBlock) -> bool:
+        """Write the part of ``block`` the trial takes; whether there was any."""
         st = trial.stats
-        if st.first_seq is None and len(block):
+        if not len(block):
+            return False
+        if st.first_seq is None:
             st.first_seq = int(block.seq[0])
-        cut = None
-        if trial.limit is not None and st.first_seq is not None:
-            cut = st.first_seq + trial.limit - 1
-        if trial.stop_at_seq is not None:
-            cut = trial.stop_at_seq if cut is None else min(cut, trial.stop_at_seq)
+        trial.seen_seq = int(block.seq[-1])
+        cut = trial.stop_at_seq
+        if trial.limit is not None:
+            end = st.first_seq + trial.limit - 1
+            cut = end if cut is None else min(cut, end)
         if cut is not None:
             block = block[: int(np.searchsorted(block.seq, cut, side="right"))]
         if not len(block):
-            return
+            return False
         trial.sink.write_frames(block)
         st.frames += len(block)
         st.last_seq = int(block.seq[-1])
+        return True
 
     def _audio(self, trial: _Trial, block: AudioBlock) -> None:
         if trial.audio_left is not None:
@@ -643,12 +646,14 @@ class Recorder:
                 trial.noted[where] = n
 
     def _trial_complete(self, trial: _Trial) -> bool:
-        st = trial.stats
-        if trial.limit is not None and st.span >= trial.limit:
+        # by the seq seen, not written: a gap may jump past the end of the trial
+        seen, first = trial.seen_seq, trial.stats.first_seq
+        if trial.limit is not None and seen is not None and first is not None \
+                and seen >= first + trial.limit - 1:
             return True
         if trial.stop_at_seq is None:
             return False
-        frames_done = st.last_seq is not None and st.last_seq >= trial.stop_at_seq
+        frames_done = seen is not None and seen >= trial.stop_at_seq
         return frames_done and (trial.audio_left is None or trial.audio_left <= 0)
 
     def _finish(self, trial: _Trial) -> None:
