@@ -166,3 +166,19 @@ def test_settings_are_checked():
         MonitorSettings(clip_level=1.5)
     with pytest.raises(UsageError, match="ref_channels"):
         QaMonitor(_trial(0.1).layout, 250.0, ref_channels=[0, 1, 99])
+
+
+def test_a_failing_on_warning_is_counted_and_does_not_repeat_or_lose_records():
+    rec = _trial(3.0)
+    fb = rec.frames.copy()
+    fb.positions[100:200, rec.layout.index("TT")] = np.nan
+
+    def broken(w):
+        raise RuntimeError("status line gone")
+
+    mon = QaMonitor(rec.layout, rec.rate_hz, max_blocks=100_000, on_warning=broken)
+    for i in range(0, len(fb), 5):
+        mon.put_frames(fb[i:i + 5])
+    mon.close()
+    assert [(w.seq, w.cleared) for w in mon.warnings()] == [(150, False), (200, True)]
+    assert mon.errors == 2 and "status line gone" in str(mon.last_error)

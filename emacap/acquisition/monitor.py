@@ -290,7 +290,7 @@ class QaMonitor(Tap):
                 self._active[key] = w
             self._records.append(w)
         if self.on_warning is not None:
-            self.on_warning(w)
+            self._call(self.on_warning, w)  # its failure must not skip the state update
 
     def on_frames(self, block: FrameBlock) -> None:
         n = len(block)

@@ -91,6 +91,10 @@ class Tap:
                 return True
             except queue.Full:
                 pass
+        self._count_drop(block)
+        return False
+
+    def _count_drop(self, block: FrameBlock | AudioBlock) -> None:
         with self._counts:
             d = self._drops
             if isinstance(block, FrameBlock):
@@ -99,7 +103,6 @@ class Tap:
             else:
                 self._drops = TapDrops(d.frame_blocks, d.frames, d.audio_blocks + 1,
                                        d.audio_samples + len(block))
-        return False
 
     @property
     def dropped(self) -> TapDrops:
@@ -130,6 +133,15 @@ class Tap:
         self._thread.join(timeout)
         if self._thread.is_alive():
             log.warning("tap %s: still busy after %s s; not waiting for it", self.name, timeout)
+            return
+        # a put racing with close can land behind the stop sentinel: never handled
+        while True:
+            try:
+                late = self._queue.get_nowait()
+            except queue.Empty:
+                return
+            if late is not None:
+                self._count_drop(late)
 
     @property
     def closed(self) -> bool:
