@@ -51,6 +51,17 @@ def test_auto_records_every_prompt_for_its_estimated_time_with_pre_and_post_roll
     assert trials[1]["counts"]["frames"] > trials[0]["counts"]["frames"] + 250
     out = capsys.readouterr().out
     assert "trial 1: ok" in out and "trial 2: ok" in out
+    # emacap info lists the recorded session from its manifest
+    assert main(["info", "--json", str(d)]) == 0
+    rep = json.loads(capsys.readouterr().out)
+    assert rep["format"] == "recorded-session" and rep["subject"] == "S 01"
+    assert [(t["status"], t["frames"], t["audio_samples"], t["qa"]) for t in rep["trials"]] == [
+        ("ok", t["counts"]["frames"], t["counts"]["audio_samples"], t["qa"]["status"])
+        for t in trials]
+    assert all("pulse" in t["sync"] for t in rep["trials"])
+    assert main(["info", str(d)]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert len(lines) == 2 + len(trials) and lines[2].startswith("0001   speech  ok")
 
 
 def test_auto_records_calibration_trials_only_with_calibrate(tmp_path):

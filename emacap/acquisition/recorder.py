@@ -58,6 +58,8 @@ __all__ = [
     "TrialSink",
     "AudioSource",
     "SimAudio",
+    "ReplayAudio",
+    "device_audio",
     "PosWavSink",
     "TrialStats",
     "LiveStatus",
@@ -159,6 +161,40 @@ class SimAudio:
         return block
 
 
+class ReplayAudio:
+    """The audio of a ``replay://`` trial, on the replay's clock (and speed)."""
+
+    def __init__(self, device: Any) -> None:
+        self.device = device
+        self.rate_hz = float(device.replayer.audio_rate_hz)
+        self.channels = int(device.replayer.recording.audio.shape[1])
+
+    def start(self) -> ReplayAudio:
+        return self
+
+    def stop(self) -> None:
+        pass
+
+    def read(self, timeout: float | None = None) -> AudioBlock | None:
+        """The next block once it is due; None on timeout or once all is played."""
+        replayer = self.device.replayer
+        if replayer is None or replayer.audio_done:
+            time.sleep(0.05 if timeout is None else timeout)  # nothing more: do not spin
+            return None
+        return self.device.read_audio(timeout)  # type: ignore[no-any-return]
+
+
+def device_audio(device: Any) -> SimAudio | ReplayAudio | None:
+    """The audio a device brings itself: the simulator's (``sim://``), the file's
+    (``replay://`` with a ``.wav``), else None (give an AudioCapture)."""
+    if getattr(device, "simulator", None) is not None:
+        return SimAudio(device)
+    replayer = getattr(device, "replayer", None)
+    if replayer is not None and replayer.has_audio:
+        return ReplayAudio(device)
+    return None
+
+
 class PosWavSink:
     """A trial as an AG501 ``.pos`` (and ``.wav``): ``emacap capture``'s files.
 
@@ -243,6 +279,7 @@ class LiveStatus:
 
 
 _END = object()  # the device ran out or failed: the reader's last item
+_BATCH = 64  # queued blocks the writer handles per lock
 
 
 class _Trial:
@@ -253,6 +290,7 @@ class _Trial:
         self.limit = frames
         self.stats = TrialStats()
         self.noted: dict[str, int] = {}  # drop counts already given to the sink
+        self.noted_total = -1
         self.started = False  # the pre-roll is written
         self.seen_seq: int | None = None  # the last seq read during the trial, written or not
         self.stop_at_seq: int | None = None  # last seq to write, once end() is asked
@@ -525,20 +563,27 @@ class Recorder:
     def _write(self) -> None:
         while True:
             try:
-                item = self._q.get(timeout=self.poll_s)
+                items = [self._q.get(timeout=self.poll_s)]
             except queue.Empty:
-                item = None
-            with self._lock:
-                trial = self._trial
-                if trial is not None and trial.done.is_set():
-                    trial = None
+                items = [None]
+            # what else is queued is handled under one lock: fewer wake-ups at high rates
+            while items[-1] is not None and len(items) < _BATCH:
                 try:
-                    self._handle(item, trial)
-                except Exception as e:  # a sink's write failed (a full disk): that trial ends
-                    if trial is not None:
-                        trial.stats.failure = e
-                        self._finish(trial)
-            if item is None and self._stop.is_set():
+                    items.append(self._q.get_nowait())
+                except queue.Empty:
+                    break
+            with self._lock:
+                for item in items:
+                    trial = self._trial
+                    if trial is not None and trial.done.is_set():
+                        trial = None
+                    try:
+                        self._handle(item, trial)
+                    except Exception as e:  # a sink's write failed (a full disk): the trial ends
+                        if trial is not None:
+                            trial.stats.failure = e
+                            self._finish(trial)
+            if items[-1] is None and self._stop.is_set():
                 return
 
     def _handle(self, item: Any, trial: _Trial | None) -> None:
@@ -638,6 +683,11 @@ class Recorder:
         return counts
 
     def _note_drops(self, trial: _Trial) -> None:
+        total = sum(self._dropped.values()) + int(
+            getattr(getattr(self.audio, "stats", None), "samples_dropped", 0))
+        if total == trial.noted_total:
+            return
+        trial.noted_total = total
         for where, n in self._drop_counts().items():
             new = n - trial.noted.get(where, 0)
             if new:

@@ -2,7 +2,8 @@
 
 Works on ``.pos`` (with its paired ``.wav``), ``.amp``, ``.wav``, mview ``.mat``,
 EST tracks, NDI Wave ``.tsv`` exports and session folders (one summary line per
-trial). It shows what the data means as the file describes it (coordinate frame,
+trial; a session ``emacap record`` wrote is listed from its ``session.json``:
+status, frame and sample counts, duration, drops, sync and QA per trial). It shows what the data means as the file describes it (coordinate frame,
 sensor names and roles, provenance, text; ``--json``: the whole
 :class:`~emacap.recording_info.RecordingInfo` as ``info``). Statistics are
 computed in blocks of frames, so a 1-hour memory-mapped file is never loaded
@@ -350,6 +351,49 @@ def _session_report(folder: Path, args: argparse.Namespace) -> dict[str, Any]:
     }
 
 
+def _recorded_session(path: Path) -> dict[str, Any] | None:
+    """A recorded session directory (``emacap record``: docs/session-format.md), from its
+    manifest alone, one entry per trial; None if ``path`` is not one."""
+    from ..acquisition.session import MANIFEST, SESSION_FORMAT
+    from ..formats.sidecar import read_json
+
+    if not (path.is_dir() and (path / MANIFEST).is_file()):
+        return None
+    m = read_json(path / MANIFEST)
+    if not isinstance(m, dict) or m.get("format") != SESSION_FORMAT:
+        return None
+    trials = []
+    for t in m.get("trials", []):
+        counts, quality = t.get("counts") or {}, (t.get("sync") or {}).get("quality") or {}
+        trials.append({
+            "id": t["id"], "name": t["name"], "kind": t["kind"], "status": t["status"],
+            "prompt": t["prompt"]["text"], "frames": counts.get("frames"),
+            "audio_samples": counts.get("audio_samples"), "duration_s": counts.get("duration_s"),
+            "gaps": counts.get("gaps"), "dropped": sum((counts.get("dropped") or {}).values()),
+            "sync": quality.get("method"), "sync_residual_max_us": quality.get("residual_max_us"),
+            "sync_error": t.get("sync_error"), "qa": (t.get("qa") or {}).get("status"),
+            "notes": t.get("notes", []), "error": t.get("error"),
+        })  # fmt: skip
+    return {"path": str(path), "format": "recorded-session", "subject": m.get("subject"),
+            "created": m.get("created"), "device": m.get("device"), "n_trials": len(trials),
+            "duration_s": sum(t["duration_s"] or 0.0 for t in trials), "trials": trials}  # fmt: skip
+
+
+def _recorded_text(rep: dict[str, Any]) -> str:
+    out = [f"session   {rep['path']}: subject {rep['subject']}, {rep['n_trials']} trials, "
+           f"{rep['duration_s']:.3f} s of EMA"]
+    rows = [
+        [t["name"], t["kind"], t["status"], str(t["frames"] if t["frames"] is not None else "-"),
+         str(t["audio_samples"] if t["audio_samples"] is not None else "-"),
+         _f(t["duration_s"], ".3f"), str(t["dropped"]),
+         t["sync"] or ("none" if t["status"] == "recording" else f"failed ({t['sync_error']})"),
+         t["qa"] or "-", t["prompt"][:40]]
+        for t in rep["trials"]
+    ]  # fmt: skip
+    return "\n".join(out + _table(rows, ["trial", "kind", "status", "frames", "samples",
+                                         "seconds", "dropped", "sync", "qa", "prompt"]))
+
+
 # --- text output ----------------------------------------------------------------
 
 
@@ -369,6 +413,8 @@ def _table(rows: list[list[str]], header: list[str]) -> list[str]:
 
 
 def _text(rep: dict[str, Any]) -> str:
+    if rep["format"] == "recorded-session":
+        return _recorded_text(rep)
     out = [f"file      {rep['path']}"]
     if rep["format"] == "session":
         out.append(f"session   {rep['n_trials']} trials, {rep['duration_s']:.3f} s of EMA")
@@ -468,9 +514,12 @@ def run(args: argparse.Namespace) -> int:
 
     path = Path(args.path)
     layout_option(args.layout)  # a bad --layout fails before any file is read
-    kind = detect_format(path)
+    recorded = _recorded_session(path)
+    kind = "recorded" if recorded is not None else detect_format(path)
     with warnings_as_lines(NAME), option_names(RECORDING_OPTIONS):
-        if kind == "trials":
+        if recorded is not None:
+            rep = recorded
+        elif kind == "trials":
             rep = _session_report(path, args)
         else:
             rep = _report(path, kind, args)

@@ -17,7 +17,8 @@ frames, audio level, dropped frames, sync state, QA warnings from
 of its text with no key presses (the tests and ``make demo``); calibration
 trials (biteplate, palate, rest) are recorded there only with ``--calibrate``.
 ``--device sim://`` brings the simulator's own audio (speech and sync pulses,
-:class:`~emacap.acquisition.recorder.SimAudio`) unless ``--audio`` names a sound card.
+:class:`~emacap.acquisition.recorder.SimAudio`) and ``replay://`` its file's
+``.wav``, unless ``--audio`` names a sound card.
 """
 
 from __future__ import annotations
@@ -119,10 +120,12 @@ def _layout(args: argparse.Namespace, dev: Any) -> Any:
 def _audio(args: argparse.Namespace, dev: Any) -> tuple[Any, Any]:
     """The audio source and the session's AudioSettings."""
     from ..acquisition import AudioSettings
-    from ..acquisition.recorder import SimAudio
+    from ..acquisition.recorder import device_audio
 
-    if args.audio is None and getattr(dev, "simulator", None) is not None:
-        return SimAudio(dev), AudioSettings(dev.simulator.audio_rate_hz, 2, 1, "sim")
+    own = device_audio(dev) if args.audio is None else None
+    if own is not None:
+        sync = 1 if own.channels > 1 else None
+        return own, AudioSettings(own.rate_hz, own.channels, sync, dev.info.protocol or "device")
     if args.audio is None:
         return None, AudioSettings(48000.0, 1, None, None)
     from .capture import _audio_capture
