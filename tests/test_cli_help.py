@@ -35,3 +35,15 @@ def test_help(command: tuple[str, ...], capsys: pytest.CaptureFixture[str]) -> N
     assert out.startswith("usage: emacap") and not err
     # a help string that escaped a % once too often, or a placeholder argparse left unfilled
     assert "%%" not in out and "%(" not in out
+
+
+def test_building_the_command_line_imports_no_scipy() -> None:
+    """``emacap --help`` and every command's start-up stay fast: registering the
+    subcommands must not import scipy (it cost 1.4 s through one choices list)."""
+    import subprocess
+    import sys
+
+    code = ("import sys; import emacap.cli.main as m; m.build_parser(); "
+            "print(sorted(n for n in sys.modules if n.split('.')[0] == 'scipy'))")  # fmt: skip
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "[]"

@@ -32,9 +32,9 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-from scipy.stats import median_abs_deviation
 
 from ..errors import CalibrationError, UsageError
+from ..lazy_scipy import median_abs_deviation
 from ..model import FrameBlock, FrameFlag, Recording
 from ..recording_info import CoordinateFrame
 from .fastmath import atan2_f32

@@ -33,9 +33,9 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-from scipy.stats import median_abs_deviation
 
 from ..errors import CalibrationError, UsageError
+from ..lazy_scipy import median_abs_deviation
 from .rigid import RigidTransform, check_spread
 
 __all__ = [

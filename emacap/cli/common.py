@@ -6,7 +6,7 @@ import json
 import re
 import sys
 import warnings
-from collections.abc import Callable, Iterable, Iterator, Mapping
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from contextlib import contextmanager
 from typing import Any, TypeVar
 
@@ -14,6 +14,35 @@ from ..errors import CalibrationError, UsageError
 from ..formats.sidecar import to_jsonable
 
 T = TypeVar("T")
+
+
+class LazyChoices(Sequence[str]):
+    """``argparse`` choices read from the library only when a command needs them.
+
+    ``loader`` returns the choices; it runs the first time they are checked or
+    shown, so registering a subcommand does not import its library (``emacap
+    --help`` imported scipy for every command: 1.4 s). Give the argument a
+    ``metavar`` and put ``%(choices)s`` in its help, or argparse lists the choices
+    when the argument is added.
+    """
+
+    def __init__(self, loader: Callable[[], Sequence[str]]) -> None:
+        self._loader = loader
+        self._choices: Sequence[str] | None = None
+
+    def _get(self) -> Sequence[str]:
+        if self._choices is None:
+            self._choices = tuple(self._loader())
+        return self._choices
+
+    def __getitem__(self, i: Any) -> Any:
+        return self._get()[i]
+
+    def __len__(self) -> int:
+        return len(self._get())
+
+    def __contains__(self, value: object) -> bool:
+        return value in self._get()
 
 
 def print_json(obj: Any) -> None:

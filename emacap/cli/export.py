@@ -13,6 +13,7 @@ from contextlib import contextmanager
 from typing import Any
 
 from ..errors import UsageError
+from .common import LazyChoices
 
 NAME = "export"
 
@@ -25,11 +26,25 @@ OPTIONS = {
 }  # fmt: skip
 
 
-def register(subparsers: Any) -> None:
-    from ..export.corpus import EMA_SHAPES, MEDINA2022_LANDMARKS
-    from ..export.split import GROUP_BY
+def _resample_methods() -> tuple[str, ...]:
     from ..sync.resample import METHODS
 
+    return METHODS
+
+
+def _ema_shapes() -> tuple[str, ...]:
+    from ..export.corpus import EMA_SHAPES
+
+    return EMA_SHAPES
+
+
+def _group_by() -> tuple[str, ...]:
+    from ..export.split import GROUP_BY
+
+    return GROUP_BY
+
+
+def register(subparsers: Any) -> None:
     p = subparsers.add_parser(
         NAME,
         help="export a training corpus (16 kHz audio, 50 frames/s EMA landmarks), or check one",
@@ -44,19 +59,23 @@ def register(subparsers: Any) -> None:
                    help="audio rate (default 16000)")
     p.add_argument("--frame-rate", type=float, default=50.0, metavar="HZ",
                    help="EMA frames per second (default 50)")
-    p.add_argument("--landmarks", default=",".join(MEDINA2022_LANDMARKS), metavar="A,B,…",
-                   help="channel names, in order (default: the medina2022 ten)")
-    p.add_argument("--ema-resample", choices=METHODS, default="nearest",
-                   help="EMA at each frame's start (default nearest, ties to the earlier sample)")
-    p.add_argument("--ema-shape", choices=EMA_SHAPES, default="3d",
-                   help="ema/<id>.npy as (n_frames, L, 3) or flat (n_frames, 3L), landmark-major")
+    p.add_argument("--landmarks", metavar="A,B,…",
+                   help="channel names, in order (default: the medina2022 ten, "
+                   "TD,TB,BR,BL,TT,UL,LC,LL,LI,LJ)")
+    p.add_argument("--ema-resample", choices=LazyChoices(_resample_methods), default="nearest",
+                   metavar="METHOD", help="EMA at each frame's start: %(choices)s (default "
+                   "nearest, ties to the earlier sample)")
+    p.add_argument("--ema-shape", choices=LazyChoices(_ema_shapes), default="3d", metavar="SHAPE",
+                   help="ema/<id>.npy as (n_frames, L, 3) or flat (n_frames, 3L), landmark-major: "
+                   "%(choices)s (default 3d)")
     p.add_argument("--audio-subtype", choices=("PCM_16", "PCM_24", "FLOAT"), default="PCM_16",
                    help="wav sample format (default PCM_16: 16-bit integers)")
     p.add_argument("--split", type=float, default=0.8, metavar="X",
                    help="train share of the utterances (default 0.8)")
     p.add_argument("--seed", type=int, default=0, metavar="K", help="seed of the split")
-    p.add_argument("--group-by", choices=GROUP_BY, default="text",
-                   help="what stays in one split (default text: every repetition of a prompt)")
+    p.add_argument("--group-by", choices=LazyChoices(_group_by), default="text", metavar="KEY",
+                   help="what stays in one split: %(choices)s (default text: every repetition "
+                   "of a prompt)")
     p.add_argument("--no-headcorrect", action="store_true",
                    help="export positions as they are (already head-corrected, e.g. mview files)")
     p.add_argument("--status", default="ok", metavar="S,…",
@@ -80,13 +99,14 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError("--probe/--allow-nan: only with --check CORPUS")
     if not args.out:
         raise UsageError("--out: the corpus folder to write is required")
-    from ..export import ExportSettings, export_corpus
+    from ..export import MEDINA2022_LANDMARKS, ExportSettings, export_corpus
     from .common import option_names, print_json, progress
 
     with option_names(OPTIONS), _option_phrases():
         settings = ExportSettings(
             audio_rate_hz=args.audio_rate, frame_rate_hz=args.frame_rate,
-            landmarks=tuple(n.strip() for n in args.landmarks.split(",") if n.strip()),
+            landmarks=MEDINA2022_LANDMARKS if args.landmarks is None
+            else tuple(n.strip() for n in args.landmarks.split(",") if n.strip()),
             ema_resample=args.ema_resample, train_fraction=args.split, seed=args.seed,
             group_by=args.group_by, head_correct=not args.no_headcorrect,
             ema_shape=args.ema_shape, audio_subtype=args.audio_subtype, statuses=tuple(args.status.split(",")),

@@ -12,9 +12,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.stats import median_abs_deviation
 
 from ..errors import SyncError, UsageError
+from ..lazy_scipy import median_abs_deviation
 from .clock import ClockSegment
 from .robust import LineFit, from_zero, huber_line
 

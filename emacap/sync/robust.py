@@ -12,9 +12,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.stats import median_abs_deviation
 
 from ..errors import SyncError
+from ..lazy_scipy import median_abs_deviation
 
 __all__ = ["LineFit", "from_zero", "huber_line", "huber_offset"]
 

@@ -12,9 +12,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.stats import median_abs_deviation
 
 from ..errors import SyncError
+from ..lazy_scipy import median_abs_deviation
 from .robust import LineFit, huber_line
 
 __all__ = ["Step", "edge_scatter", "find_step", "on_one_line"]
