@@ -32,6 +32,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+from .atomic import write_text_atomic
 from .errors import FormatError, UsageError
 from .recording_info import CoordinateFrame, RecordingInfo
 
@@ -213,12 +214,13 @@ class SensorLayout:
         return cls.from_dict(d, str(p))
 
     def save(self, path: str | os.PathLike[str]) -> None:
-        """Save as JSON (``.json``) or TOML (anything else)."""
+        """Save as JSON (``.json``) or TOML (anything else), atomically."""
         p = Path(path)
         if p.suffix.lower() == ".json":
-            p.write_text(json.dumps(self.to_dict(), indent=2) + "\n", "utf-8")
+            text = json.dumps(self.to_dict(), indent=2, ensure_ascii=False) + "\n"
         else:
-            p.write_text(self.to_toml(), "utf-8")
+            text = self.to_toml()
+        write_text_atomic(p, text)
 
     def to_toml(self) -> str:
         def q(v: str) -> str:

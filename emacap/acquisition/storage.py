@@ -627,7 +627,7 @@ def rewrite_trial_file(data: TrialData, path: str | os.PathLike[str]) -> None:
     Recovery's way to a finished file: one cut by a crash stays marked as open
     for SWMR writing, so it is copied rather than changed in place.
     """
-    from ..formats._io import atomic_path
+    from ..atomic import atomic_path
 
     n_audio = data.audio_blocks[0].n_channels if data.audio_blocks else 1
     with atomic_path(path) as tmp:

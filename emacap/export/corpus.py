@@ -357,7 +357,7 @@ def _save_wav(path: Path, audio: np.ndarray, rate_hz: float, subtype: str) -> No
 
     import soundfile as sf
 
-    from ..formats._io import atomic_output
+    from ..atomic import atomic_output
 
     buf = io.BytesIO()
     if subtype.upper().startswith("PCM"):
@@ -368,7 +368,7 @@ def _save_wav(path: Path, audio: np.ndarray, rate_hz: float, subtype: str) -> No
 
 
 def _save_npy(path: Path, array: np.ndarray) -> None:
-    from ..formats._io import atomic_output
+    from ..atomic import atomic_output
 
     with atomic_output(path) as f:
         np.save(f, array, allow_pickle=False)
@@ -546,7 +546,7 @@ def _json_line(obj: Any) -> str:
 
 
 def _write_text(path: Path, text: str) -> None:
-    from ..formats._io import atomic_output
+    from ..atomic import atomic_output
 
     with atomic_output(path) as f:
         f.write(text.encode("utf-8"))

@@ -23,8 +23,9 @@ from typing import Union
 
 import numpy as np
 
+from ..atomic import atomic_output
 from ..errors import FormatError, UsageError
-from ._io import atomic_output, parse_floats
+from ._io import parse_floats
 from .pos import (
     AMP_KEY_PREFIX,
     PosHeader,

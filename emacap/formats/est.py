@@ -42,6 +42,7 @@ from typing import Union
 
 import numpy as np
 
+from ..atomic import atomic_output
 from ..errors import FormatError, UsageError
 from ..model import POS_FIELDS, Channel, FrameBlock, Recording, SensorLayout
 from ._describe import (
@@ -52,7 +53,7 @@ from ._describe import (
     description_fields,
     parse_description,
 )
-from ._io import atomic_output, parse_floats
+from ._io import parse_floats
 from .pos import LayoutSpec, resolve_layout
 
 __all__ = [

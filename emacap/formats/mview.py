@@ -41,6 +41,7 @@ from typing import Any, Union
 
 import numpy as np
 
+from ..atomic import atomic_output
 from ..errors import FormatError, UsageError
 from ..model import Channel, ChannelRole, FrameBlock, Recording, SensorLayout
 from ..recording_info import CoordinateFrame, Interval, RecordingInfo
@@ -53,7 +54,6 @@ from ._describe import (
     parse_description,
     warn_lost,
 )
-from ._io import atomic_output
 from ._mat5 import check_mat5
 
 __all__ = ["read_mview", "write_mview", "MVIEW_FIELDS"]

@@ -41,6 +41,7 @@ from typing import IO, Union
 
 import numpy as np
 
+from ..atomic import atomic_output
 from ..errors import FormatError, UsageError
 from ..model import FrameBlock, Recording, SensorLayout
 from ..recording_info import RecordingInfo
@@ -52,7 +53,7 @@ from ._describe import (
     parse_description,
     warn_lost,
 )
-from ._io import IncrementalWriter, atomic_output
+from ._io import IncrementalWriter
 
 __all__ = [
     "PosHeader",

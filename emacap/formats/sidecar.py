@@ -20,8 +20,8 @@ from typing import Any
 
 import numpy as np
 
+from ..atomic import PathLike, atomic_path
 from ..errors import FormatError, UsageError
-from ._io import PathLike, atomic_path
 
 __all__ = ["to_jsonable", "dumps_json", "write_json", "read_json"]
 

@@ -15,9 +15,10 @@ from typing import Any, Union
 
 import numpy as np
 
+from ..atomic import atomic_path
 from ..errors import FormatError, UsageError
 from ..model import AudioBlock
-from ._io import IncrementalWriter, atomic_path
+from ._io import IncrementalWriter
 
 __all__ = ["read_wav", "write_wav", "WavWriter", "wav_info", "wav_levels", "riff_shortfall"]
 

@@ -40,13 +40,13 @@ from typing import Union
 
 import numpy as np
 
+from ..atomic import atomic_output
 from ..errors import FormatError
 from ..gaps import fill_gaps
 from ..model import Channel, FrameBlock, Recording, SensorLayout
 from ..protocols.rtc3d import angles_to_quaternion, quaternion_to_angles
 from ..recording_info import RecordingInfo
 from ._describe import check_positions, check_rate, warn_lost
-from ._io import atomic_output
 
 __all__ = ["read_wave_tsv", "write_wave_tsv", "STATUS_OK", "STATUS_NOT_TRACKED", "STATUS_LOST"]
 

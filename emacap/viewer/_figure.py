@@ -20,8 +20,8 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.collections import PolyCollection
 from matplotlib.figure import Figure
 
+from ..atomic import atomic_output
 from ..errors import UsageError
-from ..formats._io import atomic_output
 
 PathLike = Union[str, "os.PathLike[str]"]
 
