@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # The main job on the built-in simulator: record a short simulated AG501 session,
 # then show what it holds (the session's trials, the first trial in detail, its
-# EMA-audio sync and a picture of it).
+# EMA-audio sync and a picture of it), export a corpus, and record a short
+# session live with emacap record --auto.
 set -eu
 BIN=${1:-.venv/bin}
 cd "$(dirname "$0")/.."
@@ -21,6 +22,15 @@ echo
 "$BIN/emacap" export "$out" --out "$out/corpus"
 "$BIN/emacap" export --check "$out/corpus" --allow-nan
 echo
+# a session recorded live from the simulator, one trial per prompt, with no key
+# presses (drop --auto for the interactive recorder: space starts and stops a trial)
+printf 'The birch canoe slid on the smooth planks.\nGlue the sheet to the dark blue background.\n' > "$out/prompts.txt"
+"$BIN/emacap" record --device "sim://?seed=2" --protocol "$out/prompts.txt" --subject demo \
+    --out "$out/recorded" --auto
+echo
+"$BIN/emacap" info "$out/recorded"
+echo
 echo "Session written to $out/ (AG501-style NNNN.pos + NNNN.wav, ground truth in NNNN.truth.npz)."
 echo "Picture of trial 1: $out/0001.png; training corpus: $out/corpus/"
+echo "Recorded session: $out/recorded/ (session.json, trials/NNNN.h5 + .pos/.wav; docs/session-format.md)"
 echo "Next: $BIN/emacap qa $out   (sensor quality of every trial)"

@@ -51,7 +51,9 @@ def test_a_long_fast_replay_stays_within_the_queue_and_ring_and_every_hole_is_a_
             stats = rec.end(postroll=False)
         peak = dict(rec.peak)
     assert peak["queue_blocks"] <= 8
-    assert peak["ring_frames"] <= 25 + 25  # pre-roll, plus the block that pushes one out
+    # pre-roll, plus the block that pushes one out: at most a queue's worth of blocks
+    # merged by the writer
+    assert peak["ring_frames"] <= 25 + 8 * 25
     assert peak["ring_samples"] <= 4800 + 480
     seq = np.concatenate(sink.seq)
     assert np.all(np.diff(seq) > 0)

@@ -279,7 +279,39 @@ class LiveStatus:
 
 
 _END = object()  # the device ran out or failed: the reader's last item
-_BATCH = 64  # queued blocks the writer handles per lock
+_BATCH = 256  # queued blocks the writer takes at once
+
+
+def _coalesce(items: list[Any]) -> list[Any]:
+    """The frame blocks of a batch as one block per run (a reconnect starts a new run).
+
+    Audio blocks pass as they are (their stamps are stored per block), ahead of
+    the frames they came among: the two streams are stored apart, so only the
+    order within each, and the end marker's place after them, matter.
+    """
+    out: list[Any] = []
+    run: list[FrameBlock] = []
+    reconnects = 0
+
+    def close_run() -> None:
+        if run:
+            out.append(("f", FrameBlock.concat(run) if len(run) > 1 else run[0], reconnects))
+            run.clear()
+
+    for item in items:
+        if isinstance(item, tuple) and item[0] == "f":
+            if item[2]:
+                close_run()
+            if not run:
+                reconnects = item[2]
+            run.append(item[1])
+        elif isinstance(item, tuple):
+            out.append(item)
+        else:
+            close_run()
+            out.append(item)
+    close_run()
+    return out
 
 
 class _Trial:
@@ -319,6 +351,12 @@ class Recorder:
         No frames for this long is a :class:`~emacap.errors.DeviceTimeoutError`.
     poll_s:
         How long a thread waits for data before it checks for stop requests, s.
+    batch_s:
+        The reader reads a slow device (one that returns less than this much
+        per read) at most every ``batch_s``, and the writer writes at most every
+        ``batch_s``, frames of one batch as one block: a 250 Hz device otherwise
+        gives a frame per read, and the cost is per block, not per frame. Taps
+        see a block at most ``batch_s`` late.
     """
 
     def __init__(
@@ -332,6 +370,7 @@ class Recorder:
         queue_blocks: int = 1024,
         frame_timeout_s: float = 5.0,
         poll_s: float = 0.05,
+        batch_s: float = 0.02,
     ) -> None:
         for name, v in (("preroll_s", preroll_s), ("postroll_s", postroll_s)):
             if not (math.isfinite(v) and v >= 0):
@@ -353,6 +392,10 @@ class Recorder:
         self.postroll_samples = round(postroll_s * self.audio_rate_hz)
         self.frame_timeout_s = float(frame_timeout_s)
         self.poll_s = float(poll_s)
+        if not (math.isfinite(batch_s) and batch_s >= 0):
+            raise UsageError(f"batch_s={batch_s}: must be a duration >= 0")
+        self.batch_s = float(batch_s)
+        self._batch_frames = batch_s * self.rate_hz
         self._q: queue.Queue[Any] = queue.Queue(maxsize=queue_blocks)
         self._ring_f: deque[FrameBlock] = deque()
         self._ring_a: deque[AudioBlock] = deque()
@@ -502,6 +545,7 @@ class Recorder:
                 if not self._reading.wait(self.poll_s):
                     last = time.monotonic()
                     continue
+                t_read = time.monotonic()
                 block = dev.read(timeout=self.poll_s)
                 if block is None:
                     if time.monotonic() - last > self.frame_timeout_s:
@@ -518,6 +562,8 @@ class Recorder:
                 if not self._put(item):
                     self._dropped["queue_frames"] += len(block)
                 self._count_read(block)
+                if len(block) < self._batch_frames:  # a slow device: let frames gather
+                    self._stop.wait(self.batch_s - (time.monotonic() - t_read))
         except DeviceError as e:  # a lost link that did not come back, a silent device
             self.failure = e
         while not self._stop.is_set() and not self._put(_END):
@@ -562,18 +608,20 @@ class Recorder:
 
     def _write(self) -> None:
         while True:
+            t0 = time.monotonic()
             try:
                 items = [self._q.get(timeout=self.poll_s)]
             except queue.Empty:
                 items = [None]
-            # what else is queued is handled under one lock: fewer wake-ups at high rates
+            if items[0] is not None and self._q.qsize() < _BATCH:
+                self._stop.wait(self.batch_s - (time.monotonic() - t0))  # let blocks gather
             while items[-1] is not None and len(items) < _BATCH:
                 try:
                     items.append(self._q.get_nowait())
                 except queue.Empty:
                     break
             with self._lock:
-                for item in items:
+                for item in _coalesce(items):
                     trial = self._trial
                     if trial is not None and trial.done.is_set():
                         trial = None
