@@ -192,3 +192,23 @@ def test_a_device_disconnect_mid_trial_is_a_recorded_gap_and_the_trial_goes_on(t
         assert 0 < i < len(seq) - 1  # frames were recorded after the reconnect
         assert np.isnan(data.frames.positions[i - 1]).all()  # the frame before it was lost
         assert not np.isnan(data.frames.positions[i]).all()
+
+
+def test_a_device_that_does_not_come_back_interrupts_the_trial_and_stops_the_session(
+        tmp_path, capsys):
+    from emacap.simulators import EmaSimulator
+    from emacap.simulators.config import FaultConfig, SimConfig
+    from emacap.simulators.servers import TcpServer
+
+    prompts = tmp_path / "p.txt"
+    prompts.write_text("one\ntwo\nthree\n")
+    d = tmp_path / "session"
+    config = SimConfig(seed=6, keep_truth=False, faults=FaultConfig(disconnect_every_s=0.5))
+    with TcpServer(EmaSimulator(config), port=0) as server:
+        rc = main(["record", "--device", server.url + "?reconnect=0", "--protocol", str(prompts),
+                   "--subject", "S05", "--out", str(d), "--auto", "--auto-seconds", "1.5"])
+    assert rc == 1
+    assert "emacap record: stopped after trial 1: " in capsys.readouterr().err
+    (t,) = _manifest(d)["trials"]
+    assert t["status"] == "interrupted" and any("connection lost" in n for n in t["notes"])
+    assert 0 < t["counts"]["frames"] < 1.5 * 250  # what came before the loss is kept

@@ -175,6 +175,10 @@ def _auto(session: Any, rec: Any, todo: list[Any], calibrate: bool,
         r = record_trial(session, rec, planned, seconds=seconds or auto_seconds(planned.text))
         failed += r.status == "interrupted"
         print(_trial_line(r), flush=True)
+        if rec.failure is not None or rec.ended:  # the device is gone: no trial can follow
+            why = rec.failure or "the device ended"
+            print(f"emacap record: stopped after trial {r.id}: {why}", file=sys.stderr)
+            return 1
     return 1 if failed else 0
 
 
