@@ -372,7 +372,7 @@ class Recorder:
         poll_s: float = 0.05,
         batch_s: float = 0.02,
     ) -> None:
-        for name, v in (("preroll_s", preroll_s), ("postroll_s", postroll_s)):
+        for name, v in (("preroll_s", preroll_s), ("postroll_s", postroll_s), ("batch_s", batch_s)):
             if not (math.isfinite(v) and v >= 0):
                 raise UsageError(f"{name}={v}: must be a duration >= 0")
         if queue_blocks < 1:
@@ -392,8 +392,6 @@ class Recorder:
         self.postroll_samples = round(postroll_s * self.audio_rate_hz)
         self.frame_timeout_s = float(frame_timeout_s)
         self.poll_s = float(poll_s)
-        if not (math.isfinite(batch_s) and batch_s >= 0):
-            raise UsageError(f"batch_s={batch_s}: must be a duration >= 0")
         self.batch_s = float(batch_s)
         self._batch_frames = batch_s * self.rate_hz
         self._q: queue.Queue[Any] = queue.Queue(maxsize=queue_blocks)
