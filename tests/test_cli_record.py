@@ -212,3 +212,17 @@ def test_a_device_that_does_not_come_back_interrupts_the_trial_and_stops_the_ses
     (t,) = _manifest(d)["trials"]
     assert t["status"] == "interrupted" and any("connection lost" in n for n in t["notes"])
     assert 0 < t["counts"]["frames"] < 1.5 * 250  # what came before the loss is kept
+
+
+def test_a_reopened_session_goes_on_with_the_prompts_it_has_no_kept_trial_of(tmp_path, capsys):
+    prompts = tmp_path / "p.txt"
+    prompts.write_text("one\ntwo\n")
+    d = tmp_path / "session"
+    argv = ["record", "--device", "sim://?seed=7", "--protocol", str(prompts), "--subject", "S06",
+            "--out", str(d), "--auto", "--auto-seconds", "0.3"]
+    assert main(argv) == 0
+    prompts.write_text("one\ntwo\nthree\n")
+    assert main(argv) == 0
+    trials = _manifest(d)["trials"]
+    assert [(t["id"], t["prompt"]["text"], t["status"]) for t in trials] == [
+        (1, "one", "ok"), (2, "two", "ok"), (3, "three", "ok")]
