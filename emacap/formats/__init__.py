@@ -1,4 +1,5 @@
-"""File formats: AG50x .pos/.amp, WAV, trials, mview .mat, EST tracks, NDI Wave TSV.
+"""File formats: AG50x .pos/.amp, WAV, trials, mview .mat, EST tracks, NDI Wave TSV,
+Praat TextGrids (labels) and XDF (read).
 
 :func:`read_recording` and :func:`write_recording` pick the format from the
 file's magic bytes and extension; the per-format modules hold the details
@@ -34,6 +35,7 @@ from .pos import (
     resolve_layout,
     write_pos,
 )
+from .textgrid import TEXTGRID_MAGIC, is_textgrid, read_textgrid, write_textgrid
 from .trial import list_trials, read_trial
 from .wav import WavWriter, read_wav, write_wav
 
@@ -58,6 +60,8 @@ __all__ = [
     "list_trials",
     "read_mview",
     "write_mview",
+    "read_textgrid",
+    "write_textgrid",
     "EstTrack",
     "read_est",
     "write_est",
@@ -68,18 +72,22 @@ PathLike = Union[str, "os.PathLike[str]"]
 #: Extension → format of the files :func:`write_recording` writes.
 RECORDING_SUFFIXES = {
     ".pos": "pos", ".mat": "mview", ".est": "est", ".txt": "est", ".tsv": "wave_tsv",
+    ".textgrid": "textgrid",
 }  # fmt: skip
 _MAT_MAGIC = b"MATLAB 5.0 MAT-file"
+XDF_MAGIC = b"XDF:"
 #: What each format is, for "unknown format" messages.
 KNOWN_FORMATS = (
     ".pos (AG500/AG501 positions)", ".amp (AG501 amplitudes)", ".wav (audio)",
     ".mat (Haskins mview)", ".est/.txt (Edinburgh Speech Tools track)",
-    ".tsv (NDI Wave export)", "a session folder",
+    ".tsv (NDI Wave export)", ".TextGrid (Praat labels)", ".xdf (LabRecorder)",
+    "a session folder",
 )  # fmt: skip
 
 
 def detect_format(path: PathLike) -> str:
-    """``"pos"``, ``"amp"``, ``"mview"``, ``"est"``, ``"wav"``, ``"wave_tsv"`` or ``"trials"`` (a folder).
+    """``"pos"``, ``"amp"``, ``"mview"``, ``"est"``, ``"wav"``, ``"wave_tsv"``,
+    ``"textgrid"``, ``"xdf"`` or ``"trials"`` (a folder).
 
     The magic bytes decide; a file without any (AG500 V001 ``.pos``) goes by
     its extension.
@@ -105,12 +113,17 @@ def detect_format(path: PathLike) -> str:
         return "mview"
     if head[:4] in (b"RIFF", b"RF64") and head[8:12] == b"WAVE":
         return "wav"
+    if head.startswith(XDF_MAGIC):
+        return "xdf"
+    if is_textgrid(head):
+        return "textgrid"
     suffix = p.suffix.lower()
     if suffix == ".tsv":
         return "wave_tsv"  # NDI Wave export: plain text, no magic
     if suffix in (".pos", ".amp", ".wav"):
         return suffix[1:]  # V001 has no magic; a bad .amp/.wav gets its reader's error
-    expected = {".est": EST_MAGIC, ".txt": EST_MAGIC, ".mat": _MAT_MAGIC}
+    expected = {".est": EST_MAGIC, ".txt": EST_MAGIC, ".mat": _MAT_MAGIC, ".xdf": XDF_MAGIC,
+                ".textgrid": TEXTGRID_MAGIC.encode()}  # fmt: skip
     if suffix in expected:
         raise FormatError(
             f"wrong magic {head[:16]!r} for {suffix} (expected {expected[suffix]!r})", p, 0
@@ -127,9 +140,11 @@ def read_recording(
 ) -> Recording:
     """Read any positions file as a :class:`~emacap.model.Recording`.
 
-    ``.pos`` (with its paired ``.wav``, see :func:`~emacap.formats.trial.read_trial`),
-    mview ``.mat``, EST tracks and NDI Wave ``.tsv`` exports; a path without
-    suffix names a trial (``session/0003``).
+    ``.pos`` (with its paired ``.wav`` and ``.TextGrid``, see
+    :func:`~emacap.formats.trial.read_trial`), mview ``.mat``, EST tracks, NDI
+    Wave ``.tsv`` exports and XDF files with a MoCap stream
+    (:func:`~emacap.formats.xdf.read_xdf`); a path without suffix names a trial
+    (``session/0003``).
 
     Parameters
     ----------
@@ -149,8 +164,8 @@ def read_recording(
     Raises
     ------
     FormatError
-        Unknown format, ``.amp`` or ``.wav`` (no positions), folders, or a
-        malformed or implausible file.
+        Unknown format, ``.amp``, ``.wav`` or ``.TextGrid`` (no positions), an XDF
+        file without a MoCap stream, folders, or a malformed or implausible file.
     UsageError
         ``layout`` does not fit the file (naming ``layout`` and the file).
     """
@@ -162,14 +177,17 @@ def read_recording(
         return read_trial(p, layout=layout, lenient=lenient)
     if kind == "est":
         return read_est_recording(p, layout, lenient=lenient)
-    if kind in ("mview", "wave_tsv"):
-        rec = read_mview(p, lenient=lenient) if kind == "mview" else _read_wave_tsv(p, lenient)
+    if kind in ("mview", "wave_tsv", "xdf"):
+        rec = (read_mview(p, lenient=lenient) if kind == "mview" else
+               _read_wave_tsv(p, lenient) if kind == "wave_tsv" else _read_xdf(p, lenient))
         if layout is not None:
             rec.layout = resolve_layout(layout, rec.layout.n_channels, p)
         return rec
     what = {
         "amp": "an AG501 .amp file holds raw amplitudes, not positions (use read_amp)",
         "wav": "a WAV file holds audio, not positions",
+        "textgrid": "a TextGrid holds labels, not positions (read it beside its trial's "
+                    ".wav, or with read_textgrid)",
         "trials": "a session folder, not one recording (read its trials one by one)",
     }[kind]
     raise FormatError(what, p)
@@ -179,6 +197,12 @@ def _read_wave_tsv(path: Path, lenient: bool) -> Recording:
     from .wave_tsv import read_wave_tsv  # imports the protocols layer: only when needed
 
     return read_wave_tsv(path, lenient=lenient)
+
+
+def _read_xdf(path: Path, lenient: bool) -> Recording:
+    from .xdf import read_xdf  # pyxdf: only when an XDF file is read
+
+    return read_xdf(path, lenient=lenient)
 
 
 def _pos_extra_fields(rec: Recording) -> dict[str, str]:
@@ -212,7 +236,9 @@ def write_recording(
     ----------
     path:
         ``.pos`` (plus a same-stem ``.wav`` when the recording has audio),
-        ``.mat`` (mview) or ``.est``/``.txt`` (EST track).
+        ``.mat`` (mview), ``.est``/``.txt`` (EST track), ``.tsv`` (NDI Wave) or
+        ``.TextGrid`` (the labels alone: prompt, words, phones, spanning the audio
+        when there is audio, else the EMA).
     version:
         ``.pos`` only: ``V001``, ``V002`` or ``V003``. Default V003, which holds
         the layout and ``info``; V002 when the source was a V001/V002 ``.pos``
@@ -253,6 +279,9 @@ def write_recording(
     if kind == "est":
         write_est(p, recording_to_track(recording), binary=est_binary, wrap=wrap)
         return [p]
+    if kind == "textgrid":
+        _write_labels(p, recording)
+        return [p]
     if kind == "wave_tsv":
         from .wave_tsv import write_wave_tsv
 
@@ -268,3 +297,22 @@ def write_recording(
         write_wav(wav, recording.audio, recording.audio_rate_hz)
         written.append(wav)
     return written
+
+
+def _write_labels(path: Path, rec: Recording) -> None:
+    """The TextGrid of a recording: its labels over its audio's span (else the EMA's)."""
+    from ..recording_info import warn_dropped
+
+    has_audio = rec.audio is not None and bool(rec.audio_rate_hz) and len(rec.audio) > 0
+    duration = len(rec.audio) / rec.audio_rate_hz if has_audio and rec.audio is not None \
+        and rec.audio_rate_hz else rec.duration_s
+    if not duration > 0:
+        raise UsageError(f"recording: {rec.source or 'the input'} is empty; a TextGrid needs a span")
+    info = rec.info
+    warn_dropped(str(path), [
+        "positions", "sensor layout", "audio" if has_audio else "",
+        "coordinate frame" if info.frame.head_corrected else "",
+        "provenance" if info.provenance.sources or info.provenance.steps else "",
+        "sync record" if info.sync else "", "calibration record" if info.calibration else "",
+    ])  # fmt: skip
+    write_textgrid(path, info, duration)

@@ -5,7 +5,8 @@ A session folder holds one ``.pos`` per trial and, when audio was recorded, a
 the AG501 software's sibling folders (``pos/0001.pos``, ``wav/0001.wav``).
 A ``layout.toml`` or ``layout.json`` in the session folder (or in the parent of
 ``pos/``) names the sensors of files whose header does not say their roles;
-without either the channels are ``Ch1 … ChN``.
+without either the channels are ``Ch1 … ChN``. A Praat TextGrid of the same
+stem beside the ``.wav`` (``0001.TextGrid``) gives the trial's labels.
 """
 
 from __future__ import annotations
@@ -20,6 +21,7 @@ from ..errors import FormatError
 from ..model import Recording, SensorLayout
 from ._describe import KEY_ROLES
 from .pos import LayoutSpec, read_pos
+from .textgrid import apply_textgrid, textgrid_for
 from .wav import read_wav
 
 __all__ = ["read_trial", "list_trials", "find_wav", "find_session_layout"]
@@ -95,7 +97,12 @@ def read_trial(
         ``frames`` from the ``.pos`` (memory-mapped); ``audio`` ``(n, channels)``
         float32 at ``audio_rate_hz`` or None; ``metadata['audio_path']``. A
         ``.wav`` that cannot be read (an empty file left by a crash) is a
-        warning, not an error: the positions are still good.
+        warning, not an error: the positions are still good. A same-stem
+        ``.TextGrid`` beside the ``.wav`` (or the ``.pos``) sets ``info.text``,
+        ``words`` and ``phones`` from its tiers
+        (:func:`~emacap.formats.textgrid.apply_textgrid`), with a
+        ``TextGridDurationWarning`` when its span and the audio's differ by more
+        than one EMA frame.
     """
     p = Path(path)
     if p.suffix.lower() != ".pos":
@@ -123,5 +130,10 @@ def read_trial(
             wav = None
     if wav is not None:
         rec.metadata["audio_path"] = str(wav)
+    tg = (textgrid_for(wav) if wav is not None else None) or textgrid_for(p)
+    if tg is not None:
+        audio_s = len(rec.audio) / rec.audio_rate_hz if rec.audio is not None and rec.audio_rate_hz else None
+        rec.info = apply_textgrid(rec.info, tg, audio_duration_s=audio_s,
+                                  frame_period_s=1.0 / rec.rate_hz if rec.rate_hz else None)  # fmt: skip
     rec.metadata["trial"] = p.stem
     return rec

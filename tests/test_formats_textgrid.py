@@ -1,0 +1,153 @@
+"""Praat TextGrids through praatio: write and read back, the trial reader's
+same-stem TextGrid, the duration warning, and ``emacap convert`` to a TextGrid."""
+
+from __future__ import annotations
+
+import warnings
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+from praatio import textgrid as ptg
+
+from emacap.cli.main import main
+from emacap.errors import FormatError
+from emacap.formats import detect_format, read_recording, write_recording
+from emacap.formats.pos import write_pos
+from emacap.formats.textgrid import TextGridDurationWarning, read_textgrid, write_textgrid
+from emacap.formats.wav import write_wav
+from emacap.model import FrameBlock
+from emacap.recording_info import Interval, MetadataLossWarning, RecordingInfo
+
+MAT = Path(__file__).parent / "data" / "mview" / "F01_B01_S01_R01_N.mat"
+
+labels = st.text(st.characters(codec="utf-8", exclude_categories=("Cs", "Cc", "Zs", "Zl", "Zp")),
+                 min_size=1, max_size=8)  # fmt: skip
+
+
+@st.composite
+def word_tiers(draw: st.DrawFn) -> tuple[float, tuple[Interval, ...]]:
+    """Non-overlapping words on [0, duration] with gaps between some of them."""
+    cuts = sorted(set(draw(st.lists(st.floats(0.001, 9.999), min_size=2, max_size=12))))
+    words = tuple(Interval(a, b, draw(labels)) for a, b in zip(cuts[::2], cuts[1::2], strict=False))
+    return 10.0, words
+
+
+@settings(max_examples=30, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(tier=word_tiers(), text=labels)
+def test_round_trip_keeps_text_words_and_times(tmp_path: Path, tier: tuple[float, tuple[Interval, ...]],
+                                               text: str) -> None:  # fmt: skip
+    duration, words = tier
+    path = tmp_path / "t.TextGrid"
+    write_textgrid(path, RecordingInfo(text=text, words=words), duration)
+    back = read_textgrid(path)
+    assert back.text == text.strip()
+    assert back.words == words  # praatio writes times as repr: exact
+    assert (back.start_s, back.end_s) == (0.0, duration)
+    assert detect_format(path) == "textgrid"
+    # Praat's own reader of the format (praatio) sees the tiers by name
+    tg = ptg.openTextgrid(str(path), includeEmptyIntervals=False)
+    assert tg.tierNames == (("text", "words") if words else ("text",))
+
+
+def test_offset_shifts_and_clips_labels(tmp_path: Path) -> None:
+    words = (Interval(0.0, 0.2, "a"), Interval(0.3, 0.5, "b"), Interval(0.9, 1.4, "c"))
+    path = tmp_path / "t.TextGrid"
+    write_textgrid(path, RecordingInfo(words=words), 1.0, offset_s=-0.1)
+    got = read_textgrid(path).words
+    assert [(w.label, round(w.start_s, 9), round(w.end_s, 9)) for w in got] == [
+        ("a", 0.0, 0.1), ("b", 0.2, 0.4), ("c", 0.8, 1.0)]
+
+
+def test_reads_praat_short_format_and_other_tier_names(tmp_path: Path) -> None:
+    tg = ptg.Textgrid(0.0, 2.0)
+    tg.addTier(ptg.IntervalTier("Word", [(0.5, 1.0, "hello")], 0.0, 2.0))
+    tg.addTier(ptg.IntervalTier("phone", [(0.5, 0.7, "h"), (0.7, 1.0, "@")], 0.0, 2.0))
+    tg.addTier(ptg.PointTier("sentence", [(1.0, "not an interval tier")], 0.0, 2.0))
+    path = tmp_path / "short.TextGrid"
+    tg.save(str(path), format="short_textgrid", includeBlankSpaces=True)
+    back = read_textgrid(path)
+    assert back.text == ""
+    assert back.words == (Interval(0.5, 1.0, "hello"),)
+    assert [p.label for p in back.phones] == ["h", "@"]
+
+
+def test_malformed_textgrid_is_a_format_error_naming_the_file(tmp_path: Path) -> None:
+    path = tmp_path / "bad.TextGrid"
+    path.write_text('File type = "ooTextFile"\nObject class = "TextGrid"\n\nxmin = 0\nxmax = oops\n')
+    with pytest.raises(FormatError, match="bad.TextGrid"):
+        read_textgrid(path)
+    with pytest.raises(FormatError, match="labels, not positions"):
+        read_recording(path)
+
+
+def _trial(folder: Path, audio_s: float, rate_hz: float = 250.0) -> Path:
+    n = 50
+    pos = np.zeros((n, 2, 7), np.float32)
+    pos[:, :, 0] = np.arange(n)[:, None]
+    write_pos(folder / "0001.pos", pos, rate_hz)
+    write_wav(folder / "0001.wav", np.zeros((int(audio_s * 48000), 1), np.float32), 48000)
+    return folder / "0001.pos"
+
+
+def test_trial_picks_up_the_textgrid_beside_its_wav(tmp_path: Path) -> None:
+    p = _trial(tmp_path, 0.2)
+    words = (Interval(0.02, 0.08, "ba"), Interval(0.1, 0.18, "da"))
+    write_textgrid(tmp_path / "0001.TextGrid", RecordingInfo(text="ba da", words=words), 0.2)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        rec = read_recording(p)
+    assert rec.info.text == "ba da" and rec.info.words == words
+    assert rec.info.provenance.sources[0].endswith("0001.pos")
+    assert rec.info.provenance.sources[-1].endswith("0001.TextGrid")
+    # without the TextGrid: no labels
+    (tmp_path / "0001.TextGrid").unlink()
+    assert read_recording(p).info.words == ()
+
+
+@pytest.mark.parametrize(("tg_s", "warns"), [(0.2 + 0.0039, False), (0.2 + 0.0041, True),
+                                              (0.2 - 0.0041, True)])  # fmt: skip
+def test_duration_differing_by_more_than_one_frame_warns(tmp_path: Path, tg_s: float,
+                                                         warns: bool) -> None:  # fmt: skip
+    p = _trial(tmp_path, 0.2)  # one frame at 250 Hz: 4 ms
+    write_textgrid(tmp_path / "0001.TextGrid", RecordingInfo(text="x"), tg_s)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        rec = read_recording(p)
+    hits = [w for w in caught if issubclass(w.category, TextGridDurationWarning)]
+    assert len(hits) == (1 if warns else 0)
+    if warns:
+        assert "0001.TextGrid" in str(hits[0].message) and "4.0 ms" in str(hits[0].message)
+    assert rec.info.text == "x"
+
+
+def test_convert_mview_words_to_textgrid(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    src = read_recording(MAT)
+    out = tmp_path / "birch.TextGrid"
+    assert main(["convert", str(MAT), str(out)]) == 0
+    out_text, err_text = capsys.readouterr()
+    assert "wrote" in out_text and "cannot hold positions, sensor layout, audio" in err_text
+    back = read_textgrid(out)
+    assert back.text == src.info.text
+    assert [w.label for w in back.words] == [w.label for w in src.info.words]
+    np.testing.assert_allclose([w.start_s for w in back.words], [w.start_s for w in src.info.words])
+    assert src.audio is not None and src.audio_rate_hz
+    assert back.end_s == pytest.approx(len(src.audio) / src.audio_rate_hz)
+    # and a TextGrid is no input for positions: one line, no traceback
+    code = main(["convert", str(out), str(tmp_path / "x.pos")])
+    err = capsys.readouterr().err
+    assert code != 0 and "labels, not positions" in err and len(err.strip().splitlines()) == 1
+
+
+def test_write_recording_without_audio_spans_the_ema(tmp_path: Path) -> None:
+    from emacap.model import Recording, SensorLayout
+
+    block = FrameBlock.from_pos_array(np.zeros((100, 1, 7), np.float32))
+    rec = Recording(SensorLayout.generic(1), block, 100.0,
+                    info=RecordingInfo(words=(Interval(0.1, 0.5, "w"),)))  # fmt: skip
+    with pytest.warns(MetadataLossWarning):
+        write_recording(tmp_path / "a.TextGrid", rec)
+    back = read_textgrid(tmp_path / "a.TextGrid")
+    assert back.end_s == pytest.approx(1.0) and back.words == (Interval(0.1, 0.5, "w"),)
