@@ -2,14 +2,15 @@
 
 A source is one of
 
-* a session folder as ``emacap simulate`` writes it (``session.json`` listing
+* a session folder as ``emacap record`` writes it (``session.json`` with the
+  trials' ``files``: the ``trials/NNNN.pos`` + ``.wav`` copies; calibration trials
+  skipped), or as ``emacap simulate`` writes it (``session.json`` listing
   ``NNNN.pos`` + ``NNNN.wav`` trials); trials whose ``status`` is not among the
   wanted ones are left out (a trial without a status is ``ok``);
 * one ``.pos`` trial (with its ``.wav`` beside it);
 * one mview ``.mat`` file.
 
-This is the one place that knows source layouts: the acquisition session format
-(``SESSION/trials/NNNN.h5``) is added here, and the writer only sees
+This is the one place that knows source layouts; the writer only sees
 :class:`Utterance` records.
 """
 
@@ -128,21 +129,22 @@ def _session(folder: Path, statuses: tuple[str, ...]) -> list[Utterance]:
     subject = str(manifest.get("subject") or name)
     calibration = manifest.get("calibration")
     cal_path = str(folder / calibration) if isinstance(calibration, str) else None
-    first = trials[0].get("pos") if trials and isinstance(trials[0], dict) else None
-    reference = str(folder / first) if cal_path is None and isinstance(first, str) else None
+    # Calibration trials (biteplate, palate, rest) of a recorded session are no utterances.
+    speech = [e for e in trials if not (isinstance(e, dict) and e.get("kind", "speech") != "speech")]
+    first = _trial_pos(speech[0], manifest_path) if speech else None
+    reference = str(folder / first) if cal_path is None and first is not None else None
     found: list[Utterance] = []
     others: dict[str, int] = {}
-    for entry in trials:
-        if not isinstance(entry, dict) or not isinstance(entry.get("pos"), str):
-            raise FormatError("session manifest: a trial without its 'pos' file", manifest_path)
+    for entry in speech:
+        pos = _trial_pos(entry, manifest_path)
         status = str(entry.get("status", "ok"))
         if status not in statuses:
             others[status] = others.get(status, 0) + 1
             continue
-        trial = str(entry.get("trial") or Path(entry["pos"]).stem)
+        trial = str(entry.get("trial") or entry.get("name") or Path(pos).stem)
         text = _text(entry)
         found.append(
-            Utterance(utterance_id(name, trial), str(folder / entry["pos"]), subject, name, trial,
+            Utterance(utterance_id(name, trial), str(folder / pos), subject, name, trial,
                       text, status, cal_path, reference)  # fmt: skip
         )
     if not found:
@@ -153,8 +155,23 @@ def _session(folder: Path, statuses: tuple[str, ...]) -> list[Utterance]:
     return found
 
 
+def _trial_pos(entry: Any, manifest_path: Path) -> str:
+    """The trial's ``.pos``: ``pos`` of a simulated session's entry, or the ``.pos``
+    copy among a recorded session's ``files`` (``docs/session-format.md``)."""
+    if isinstance(entry, dict):
+        if isinstance(entry.get("pos"), str):
+            return str(entry["pos"])
+        for f in entry.get("files") or []:
+            path = f.get("path") if isinstance(f, dict) else None
+            if isinstance(path, str) and path.endswith(".pos"):
+                return path
+    raise FormatError("session manifest: a trial without its 'pos' file", manifest_path)
+
+
 def _text(entry: dict[str, Any]) -> str | None:
     for key in ("text", "prompt"):
         if isinstance(entry.get(key), str):
             return str(entry[key])
+        if isinstance(entry.get(key), dict) and isinstance(entry[key].get("text"), str):
+            return str(entry[key]["text"])  # a recorded session's prompt record
     return None
