@@ -1,0 +1,285 @@
+"""The replay window: page through the trials of a file or session, scrub through time.
+
+Keys: Left/Right one frame (with Shift 100 ms), Home/End, Page Up/Page Down the
+previous/next trial, Space plays the audio from the cursor when there is an
+output device. The window shows each trial's prompt, status, sync and QA
+summary, the frame it is drawn in, and why a session is read-only.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Any
+
+import numpy as np
+from PySide6 import QtCore, QtGui, QtWidgets
+
+from ..errors import EmaError
+from ..model import Recording
+from .qtapp import KeyBindings
+from .scene import SensorGroups, speech_channel, status_from_qa
+from .sources import Source, Trial, for_viewing
+from .widgets import ArticulationPanel
+
+__all__ = ["ReplayWindow", "default_series", "parse_series", "output_device"]
+
+#: Time series drawn when the user names none: the tongue and lip heights.
+DEFAULT_SERIES = ("TT:z", "TB:z", "TD:z", "UL:z", "LL:z")
+
+
+def default_series(groups: SensorGroups) -> list[tuple[int, int]]:
+    """z of the tongue and lip sensors the layout has; else z of the first three drawn."""
+    chans = list(groups.tongue) + [c for c in groups.lips if groups.labels[c].upper() in ("UL", "LL")]
+    if not chans:
+        chans = [c for c in groups.drawn if c not in groups.references][:3]
+    return [(c, 2) for c in chans]
+
+
+def parse_series(text: str, groups: SensorGroups, layout: Any) -> list[tuple[int, int]]:
+    """``NAME:AXIS,...`` (``TT:z,LL:x``; a bare name means z) as (channel, axis) pairs.
+
+    Raises UsageError naming ``series`` for an unknown sensor or axis.
+    """
+    from ..errors import UsageError
+
+    out = []
+    for part in (p.strip() for p in text.split(",") if p.strip()):
+        name, _, axis = part.partition(":")
+        axis = (axis or "z").strip().lower()
+        if axis not in ("x", "y", "z"):
+            raise UsageError(f"series: axis {axis!r} of {part!r} is not x, y or z")
+        try:
+            out.append((layout.parse_channel(name), "xyz".index(axis)))
+        except UsageError as e:
+            raise UsageError(f"series: {e}") from None
+    return out
+
+
+def output_device() -> str | None:
+    """The name of the default audio output device, or None when there is none (or no
+    PortAudio)."""
+    try:
+        import sounddevice as sd
+
+        return str(sd.query_devices(kind="output")["name"])
+    except Exception:  # noqa: BLE001 - no PortAudio, no device, a broken host API: no playback
+        return None
+
+
+class ReplayWindow(QtWidgets.QMainWindow):
+    """A trial list, the articulation panel and a time slider over one :class:`Source`."""
+
+    def __init__(self, source: Source, *, calibration: Any = None, palate: np.ndarray | None = None,
+                 series: str | None = None) -> None:  # fmt: skip
+        super().__init__()
+        self.source = source
+        self.calibration = calibration
+        self.series_text = series
+        self.setWindowTitle(f"emacap view: {source.path.name}")
+        self.panel = ArticulationPanel()
+        self.panel.mid.set_palate(palate)
+        self.trial_list = QtWidgets.QListWidget()
+        for t in source.trials:
+            self.trial_list.addItem(t.summary())
+        self.trial_list.currentRowChanged.connect(self.open_trial)
+        self.banner = QtWidgets.QLabel(source.read_only or "")
+        self.banner.setStyleSheet("QLabel { background: #ffe08a; padding: 3px; font-weight: bold }")
+        self.banner.setVisible(bool(source.read_only))
+        self.banner.setWordWrap(True)
+        self.details = QtWidgets.QLabel()
+        self.details.setWordWrap(True)
+        self.details.setAlignment(QtCore.Qt.AlignmentFlag.AlignTop)
+        self.prompt = QtWidgets.QLabel()
+        self.prompt.setWordWrap(True)
+        font = self.prompt.font()
+        font.setPointSize(14)
+        self.prompt.setFont(font)
+        self.slider = QtWidgets.QSlider(QtCore.Qt.Orientation.Horizontal)
+        self.slider.valueChanged.connect(self._slider_moved)
+        self.clock = QtWidgets.QLabel("0.000 s")
+        self.play_button = QtWidgets.QPushButton("Play")
+        self.audio_device = output_device()
+        self.play_button.setEnabled(self.audio_device is not None)
+        self.play_button.setToolTip(self.audio_device or "no audio output device: playback off")
+        self.play_button.clicked.connect(self.toggle_play)
+
+        side = QtWidgets.QWidget()
+        sl = QtWidgets.QVBoxLayout(side)
+        sl.addWidget(self.banner)
+        sl.addWidget(QtWidgets.QLabel("trials"))
+        sl.addWidget(self.trial_list, 2)
+        sl.addWidget(self.details, 1)
+        side.setMaximumWidth(320)
+        centre = QtWidgets.QWidget()
+        cl = QtWidgets.QVBoxLayout(centre)
+        cl.setContentsMargins(0, 0, 0, 0)
+        cl.addWidget(self.prompt)
+        cl.addWidget(self.panel, 1)
+        bar = QtWidgets.QHBoxLayout()
+        bar.addWidget(self.play_button)
+        bar.addWidget(self.slider, 1)
+        bar.addWidget(self.clock)
+        cl.addLayout(bar)
+        split = QtWidgets.QSplitter()
+        split.addWidget(side)
+        split.addWidget(centre)
+        split.setStretchFactor(1, 1)
+        self.setCentralWidget(split)
+        self.resize(1400, 900)
+
+        self.rec: Recording | None = None
+        self.error: EmaError | None = None
+        self.times = np.zeros(0)
+        self.speech = np.zeros(0, np.float32)
+        self.index = 0
+        self._stream: Any = None
+        self._play_t0 = 0.0
+        self._play_from = 0.0
+        self._timer = QtCore.QTimer(self)
+        self._timer.setInterval(16)  # ~60 fps while playing
+        self._timer.timeout.connect(self._tick)
+        key, none, shift = QtCore.Qt.Key, QtCore.Qt.KeyboardModifier.NoModifier, QtCore.Qt.KeyboardModifier.ShiftModifier
+        self.keys = KeyBindings(self, {
+            (key.Key_PageDown, none): lambda: self.step_trial(1),
+            (key.Key_PageUp, none): lambda: self.step_trial(-1),
+            (key.Key_Right, none): lambda: self.step_frames(1),
+            (key.Key_Left, none): lambda: self.step_frames(-1),
+            (key.Key_Right, shift): lambda: self.step_seconds(0.1),
+            (key.Key_Left, shift): lambda: self.step_seconds(-0.1),
+            (key.Key_Home, none): lambda: self.set_index(0),
+            (key.Key_End, none): lambda: self.set_index(len(self.times) - 1),
+            (key.Key_Space, none): self.toggle_play,
+        })  # fmt: skip
+        self.keys.attach(self.trial_list, self.slider, self.play_button)
+        if source.trials:
+            self.trial_list.setCurrentRow(0)
+
+    # --- trials -----------------------------------------------------------
+    def open_trial(self, row: int) -> None:
+        """Load trial ``row`` of the list (0-based) and show its first frame.
+
+        A trial that cannot be read or shown leaves :attr:`error` set and says
+        why in the details panel (this runs from Qt's event loop, where an
+        exception would only be printed).
+        """
+        if not 0 <= row < len(self.source.trials):
+            return
+        self.stop()
+        self.error = None
+        try:
+            self._open(self.source.trials[row])
+        except EmaError as e:
+            self.error = e
+            self.rec = None
+            self.details.setText(f"<b>{self.source.trials[row].name}</b><br>cannot show it: {e}")
+
+    def _open(self, trial: Trial) -> None:
+        rec, frame_note = for_viewing(trial.load(), self.calibration)
+        trial.frame_note = frame_note
+        self.rec = rec
+        groups = SensorGroups.of(rec.layout)
+        series = (parse_series(self.series_text, groups, rec.layout) if self.series_text
+                  else default_series(groups))  # fmt: skip
+        self.panel.set_sensors(groups, series)
+        self.times = np.arange(rec.frames.n_frames) / rec.rate_hz
+        self.panel.mid.fit(rec.frames.positions)
+        self.panel.coronal.fit(rec.frames.positions)
+        if rec.audio is not None and rec.audio_rate_hz:
+            audio = rec.audio.reshape(len(rec.audio), -1)
+            self.speech = audio[:, speech_channel(audio.shape[1], rec.info.sync_channel)]
+        else:
+            self.speech = np.zeros(0, np.float32)
+        from ..calibration.qa import qa_report
+
+        report = qa_report(rec)
+        self.panel.status.set_rows(status_from_qa(report))
+        self.prompt.setText(trial.prompt or rec.info.text or "")
+        ch = rec.info.sync_channel
+        sync = trial.sync or ("none" if ch is None else f"pulses on audio channel {ch + 1}, not fitted")
+        lines = [f"<b>{trial.name}</b>", f"status: {trial.status or 'file'}", f"sync: {sync}",
+                 f"QA: {trial.qa or report.status}", frame_note,
+                 f"{rec.frames.n_frames} frames at {rec.rate_hz:g} Hz ({rec.duration_s:.2f} s)"]  # fmt: skip
+        lines += [f"note: {n}" for n in trial.notes]
+        self.details.setText("<br>".join(lines))
+        self.slider.blockSignals(True)
+        self.slider.setRange(0, max(0, rec.frames.n_frames - 1))
+        self.slider.blockSignals(False)
+        self.set_index(0)
+
+    def step_trial(self, delta: int) -> None:
+        row = self.trial_list.currentRow() + delta
+        if 0 <= row < self.trial_list.count():
+            self.trial_list.setCurrentRow(row)
+
+    # --- time -------------------------------------------------------------
+    def set_index(self, index: int) -> None:
+        """Show frame ``index`` (0-based, clipped to the trial)."""
+        if self.rec is None or not len(self.times):
+            return
+        self.index = int(np.clip(index, 0, len(self.times) - 1))
+        rate = self.rec.rate_hz
+        lo = max(0, self.index + 1 - int(round(self.panel.series.window_s * rate)))
+        pos = self.rec.frames.positions
+        self.panel.show_frames(self.times[lo : self.index + 1], pos[lo : self.index + 1], rate)
+        now = float(self.times[self.index])
+        if self.speech.size and self.rec.audio_rate_hz:
+            arate = self.rec.audio_rate_hz
+            end = min(len(self.speech), int(round(now * arate)) + 1)
+            start = max(0, end - int(round(self.panel.series.window_s * arate)))
+            self.panel.audio.show_audio(self.speech[start:end], arate, end / arate, self.panel.series.window_s)
+        self.clock.setText(f"{now:.3f} s")
+        if self.slider.value() != self.index:
+            self.slider.blockSignals(True)
+            self.slider.setValue(self.index)
+            self.slider.blockSignals(False)
+
+    def set_time(self, t_s: float) -> None:
+        """Show the frame nearest ``t_s`` (s from the trial's first frame)."""
+        if self.rec is not None:
+            self.set_index(int(round(t_s * self.rec.rate_hz)))
+
+    def step_frames(self, delta: int) -> None:
+        self.set_index(self.index + delta)
+
+    def step_seconds(self, delta_s: float) -> None:
+        if self.rec is not None:
+            self.step_frames(int(round(delta_s * self.rec.rate_hz)))
+
+    def _slider_moved(self, value: int) -> None:
+        self.set_index(value)
+
+    # --- playback ---------------------------------------------------------
+    def toggle_play(self) -> None:
+        if self._stream is not None:
+            self.stop()
+            return
+        if self.audio_device is None or self.rec is None or not self.speech.size or not self.rec.audio_rate_hz:
+            return
+        import sounddevice as sd
+
+        arate = self.rec.audio_rate_hz
+        self._play_from = float(self.times[self.index])
+        start = int(self._play_from * arate)
+        sd.play(np.ascontiguousarray(self.speech[start:]), arate)
+        self._stream = sd
+        self._play_t0 = time.monotonic()
+        self._timer.start()
+        self.play_button.setText("Stop")
+
+    def stop(self) -> None:
+        if self._stream is not None:
+            self._stream.stop()
+            self._stream = None
+        self._timer.stop()
+        self.play_button.setText("Play")
+
+    def _tick(self) -> None:
+        t = self._play_from + time.monotonic() - self._play_t0
+        self.set_time(t)
+        if self.index >= len(self.times) - 1:
+            self.stop()
+
+    def closeEvent(self, event: QtGui.QCloseEvent) -> None:  # noqa: N802 - Qt's name
+        self.stop()
+        super().closeEvent(event)
+

@@ -1,0 +1,321 @@
+"""pyqtgraph views of articulator positions, audio and sensor status (data in, pixels out).
+
+Every view takes numbers through one ``show``/``set_*`` call and does no I/O,
+so replay (:mod:`emacap.viewer.replay`) and the live view feed the same
+widgets. Positions are mm in the head or occlusal frame (x anterior, y left,
+z up); times are s.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+import pyqtgraph as pg
+from PySide6 import QtCore, QtGui, QtWidgets
+
+from .decimate import envelope
+from .scene import CLIP_DBFS, SensorGroups, StatusRow, contour, level_dbfs
+
+__all__ = [
+    "MidsagittalView",
+    "CoronalView",
+    "TimeSeriesView",
+    "AudioView",
+    "StatusTable",
+    "ArticulationPanel",
+]
+
+SENSOR_COLOR = "#1f4e9c"
+REFERENCE_COLOR = "#7f7f7f"
+TONGUE_COLOR = "#c0392b"
+LIP_COLOR = "#d35400"
+JAW_COLOR = "#2e8b57"
+PALATE_COLOR = "#555555"
+LEVEL_COLORS = {"ok": "#c8f0c8", "warn": "#ffe08a", "fail": "#ff9c9c"}
+#: Audio waveforms are drawn from at most this many min/max columns.
+AUDIO_COLUMNS = 1500
+
+
+def _nan_joined(lines: Sequence[np.ndarray]) -> np.ndarray:
+    """(k, 2) polylines joined by NaN rows, drawn as one item with ``connect="finite"``."""
+    parts = [np.vstack([ln, [[np.nan, np.nan]]]) for ln in lines if len(ln)]
+    return np.vstack(parts) if parts else np.zeros((0, 2))
+
+
+class _PlaneView(pg.PlotWidget):
+    """Sensors of one frame as labelled dots in one plane, with short trails."""
+
+    def __init__(self, axes: tuple[int, int], title: str, xlabel: str, ylabel: str) -> None:
+        super().__init__()
+        self.axes = axes
+        self.setTitle(title)
+        self.setLabel("bottom", xlabel, units="mm")
+        self.setLabel("left", ylabel, units="mm")
+        self.setAspectLocked(True)
+        self.showGrid(x=True, y=True, alpha=0.2)
+        self.trails = pg.PlotDataItem(pen=pg.mkPen("#9db4d9", width=1), connect="finite")
+        self.dots = pg.ScatterPlotItem(size=11, pxMode=True)
+        self.addItem(self.trails)
+        self.addItem(self.dots)
+        self.labels: list[pg.TextItem] = []
+        self.channels: tuple[int, ...] = ()
+        self.references: frozenset[int] = frozenset()
+        self.groups: SensorGroups | None = None
+
+    def set_groups(self, groups: SensorGroups, channels: Sequence[int]) -> None:
+        """Which channels to draw (0-based) and their labels."""
+        self.groups = groups
+        self.channels = tuple(channels)
+        self.references = frozenset(groups.references)
+        for item in self.labels:
+            self.removeItem(item)
+        self.labels = []
+        for c in self.channels:
+            ref = c in self.references
+            label = pg.TextItem(groups.labels[c], color=REFERENCE_COLOR if ref else SENSOR_COLOR,
+                                anchor=(-0.15, 1.05))  # fmt: skip
+            self.addItem(label)
+            self.labels.append(label)
+
+    def fit(self, positions: np.ndarray) -> None:
+        """Fix the view to the range ``positions`` ((n, n_ch, 3) mm) covers, with a margin."""
+        if not self.channels:
+            return
+        pts = positions[:, list(self.channels)][..., list(self.axes)].reshape(-1, 2)
+        pts = pts[np.isfinite(pts).all(axis=1)]
+        if not len(pts):
+            return
+        lo, hi = np.percentile(pts, [0.5, 99.5], axis=0)
+        pad = np.maximum(5.0, 0.1 * (hi - lo))
+        self.disableAutoRange()
+        self.setXRange(lo[0] - pad[0], hi[0] + pad[0], padding=0)
+        self.setYRange(lo[1] - pad[1], hi[1] + pad[1], padding=0)
+
+    def show_frame(self, frame: np.ndarray, trail: np.ndarray) -> None:
+        """Draw ``frame`` ((n_ch, 3) mm) and the ``trail`` ((k, n_ch, 3)) that led to it."""
+        a, b = self.axes
+        xy = frame[list(self.channels)][:, [a, b]] if self.channels else np.zeros((0, 2))
+        ok = list(map(bool, np.asarray(np.isfinite(xy).all(axis=1))))
+        brushes = [pg.mkBrush(REFERENCE_COLOR if c in self.references else SENSOR_COLOR)
+                   for c in self.channels]  # fmt: skip
+        symbols = ["s" if c in self.references else "o" for c in self.channels]
+        self.dots.setData(
+            x=xy[ok, 0], y=xy[ok, 1],
+            brush=[br for br, k in zip(brushes, ok, strict=True) if k],
+            symbol=[s for s, k in zip(symbols, ok, strict=True) if k],
+            data=[c for c, k in zip(self.channels, ok, strict=True) if k],
+        )  # fmt: skip
+        for label, p, k in zip(self.labels, xy, ok, strict=True):
+            label.setVisible(bool(k))
+            if k:
+                label.setPos(float(p[0]), float(p[1]))
+        lines = [trail[:, c][:, [a, b]] for c in self.channels if c not in self.references]
+        joined = _nan_joined(lines)
+        self.trails.setData(joined[:, 0], joined[:, 1]) if len(joined) else self.trails.setData([], [])
+
+
+class MidsagittalView(_PlaneView):
+    """The x–z plane: tongue contour (TD–TB–TT spline), lips, jaw and the palate."""
+
+    def __init__(self) -> None:
+        super().__init__((0, 2), "midsagittal", "x (anterior)", "z (up)")
+        self.palate = pg.PlotDataItem(pen=pg.mkPen(PALATE_COLOR, width=3))
+        self.tongue = pg.PlotDataItem(pen=pg.mkPen(TONGUE_COLOR, width=4))
+        self.lips = pg.PlotDataItem(pen=pg.mkPen(LIP_COLOR, width=3))
+        self.jaw = pg.PlotDataItem(pen=pg.mkPen(JAW_COLOR, width=3))
+        for item in (self.palate, self.tongue, self.lips, self.jaw):
+            item.setZValue(-1)  # under the dots
+            self.addItem(item)
+
+    def set_palate(self, xz: np.ndarray | None) -> None:
+        """The palate contour ((m, 2) x, z mm, occlusal frame), or ``None`` for none."""
+        if xz is None or not len(xz):
+            self.palate.setData([], [])
+        else:
+            self.palate.setData(xz[:, 0], xz[:, 1])
+
+    def show_frame(self, frame: np.ndarray, trail: np.ndarray) -> None:
+        super().show_frame(frame, trail)
+        g = self.groups
+        if g is None:
+            return
+        for item, chans, smooth in ((self.tongue, g.tongue, True), (self.lips, g.lips, False),
+                                    (self.jaw, g.jaw, False)):  # fmt: skip
+            curve = contour(frame, chans, smooth=smooth) if len(chans) >= 2 else np.zeros((0, 2))
+            item.setData(curve[:, 0], curve[:, 1]) if len(curve) else item.setData([], [])
+
+
+class CoronalView(_PlaneView):
+    """The y–z plane of the lateral sensors (BL, BR, lip corners, jaw sides)."""
+
+    def __init__(self) -> None:
+        super().__init__((1, 2), "coronal (lateral sensors)", "y (left)", "z (up)")
+        self.getViewBox().invertX(True)  # seen from the front: the subject's left on the right
+
+
+class TimeSeriesView(pg.PlotWidget):
+    """The chosen sensor coordinates over the last ``window_s`` seconds."""
+
+    def __init__(self, window_s: float = 5.0) -> None:
+        super().__init__()
+        self.window_s = window_s
+        self.setLabel("bottom", "time", units="s")
+        self.setLabel("left", "position", units="mm")
+        self.addLegend(offset=(5, 5), labelTextSize="8pt")
+        self.showGrid(x=True, y=True, alpha=0.2)
+        self.curves: list[pg.PlotDataItem] = []
+        self.series: list[tuple[int, int]] = []
+        self.cursor = pg.InfiniteLine(angle=90, pen=pg.mkPen("#888888", style=QtCore.Qt.PenStyle.DashLine))
+        self.addItem(self.cursor)
+
+    def set_series(self, labels: Sequence[str], series: Sequence[tuple[int, int]]) -> None:
+        """``series``: (channel, axis) pairs, 0-based, axis 0/1/2 for x/y/z."""
+        for c in self.curves:
+            self.removeItem(c)
+        self.plotItem.legend.clear()
+        self.series = list(series)
+        self.curves = [
+            self.plot(pen=pg.mkPen(pg.intColor(i, hues=max(len(series), 1)), width=1.5),
+                      name=f"{labels[ch]} {'xyz'[ax]}", connect="finite")
+            for i, (ch, ax) in enumerate(self.series)
+        ]  # fmt: skip
+
+    def show_window(self, times: np.ndarray, positions: np.ndarray, now_s: float) -> None:
+        """``times`` (k,) s and ``positions`` (k, n_ch, 3) mm, ending at ``now_s``."""
+        for curve, (ch, ax) in zip(self.curves, self.series, strict=True):
+            curve.setData(times, positions[:, ch, ax])
+        self.cursor.setPos(now_s)
+        self.setXRange(now_s - self.window_s, now_s, padding=0)
+
+
+class AudioView(QtWidgets.QWidget):
+    """The speech waveform of the last seconds, a peak level meter and a clipping warning."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.plot = pg.PlotWidget()
+        self.plot.setLabel("bottom", "time", units="s")
+        self.plot.setYRange(-1.0, 1.0, padding=0.02)
+        self.plot.setMouseEnabled(y=False)
+        self.wave = pg.PlotDataItem(pen=pg.mkPen("#333333", width=1))
+        self.plot.addItem(self.wave)
+        self.meter = QtWidgets.QProgressBar()
+        self.meter.setOrientation(QtCore.Qt.Orientation.Vertical)
+        self.meter.setRange(-60, 0)
+        self.meter.setTextVisible(False)
+        self.meter.setFixedWidth(18)
+        self.level = QtWidgets.QLabel("-inf dBFS")
+        self.clip = QtWidgets.QLabel("")
+        self.clip.setStyleSheet("QLabel { color: white; background: #c0392b; font-weight: bold; padding: 2px }")
+        self.clip.hide()
+        side = QtWidgets.QVBoxLayout()
+        side.addWidget(self.meter, 1, QtCore.Qt.AlignmentFlag.AlignHCenter)
+        side.addWidget(self.level)
+        side.addWidget(self.clip)
+        lay = QtWidgets.QHBoxLayout(self)
+        lay.setContentsMargins(0, 0, 0, 0)
+        lay.addWidget(self.plot, 1)
+        lay.addLayout(side)
+        self.peak_dbfs = float("-inf")
+
+    def show_audio(self, samples: np.ndarray, rate_hz: float, end_s: float, window_s: float,
+                   level_s: float = 0.05) -> None:  # fmt: skip
+        """``samples`` (m,) full scale 1.0, ending at ``end_s``, in a ``window_s`` wide view;
+        the meter shows the peak of the last ``level_s`` seconds, the warning any
+        clipping in the samples given."""
+        n = len(samples)
+        if n:
+            centre, lo, hi = envelope(samples, AUDIO_COLUMNS)
+            t = end_s - (n - centre) / rate_hz
+            x = np.repeat(t, 2)
+            y = np.column_stack([lo, hi]).ravel()
+            self.wave.setData(x, y, connect="pairs" if len(centre) < n else "all")
+        else:
+            self.wave.setData([], [])
+        self.plot.setXRange(end_s - window_s, end_s, padding=0)
+        self.peak_dbfs = level_dbfs(samples[-max(1, int(level_s * rate_hz)):])
+        shown = self.peak_dbfs if np.isfinite(self.peak_dbfs) else -60.0
+        self.meter.setValue(int(np.clip(shown, -60, 0)))
+        self.level.setText(f"{self.peak_dbfs:.0f} dBFS" if np.isfinite(self.peak_dbfs) else "-inf dBFS")
+        clipped = n and level_dbfs(samples) >= CLIP_DBFS
+        self.clip.setText("CLIPPING")
+        self.clip.setVisible(bool(clipped))
+
+
+class StatusTable(QtWidgets.QTableWidget):
+    """One row per sensor (rms, dropout %) and per reference pair (rigidity), coloured by level."""
+
+    HEADERS = ("sensor", "role", "rms", "dropout %", "status")
+
+    def __init__(self) -> None:
+        super().__init__(0, len(self.HEADERS))
+        self.setHorizontalHeaderLabels(list(self.HEADERS))
+        self.verticalHeader().hide()
+        self.setEditTriggers(QtWidgets.QAbstractItemView.EditTrigger.NoEditTriggers)
+        self.horizontalHeader().setSectionResizeMode(QtWidgets.QHeaderView.ResizeMode.ResizeToContents)
+        self.setFont(QtGui.QFont(self.font().family(), 8))
+        self.verticalHeader().setDefaultSectionSize(18)
+        self.rows: list[StatusRow] = []
+
+    def set_rows(self, rows: Sequence[StatusRow]) -> None:
+        self.rows = list(rows)
+        self.setRowCount(len(rows))
+        for i, r in enumerate(rows):
+            cells = (r.name, r.role, _num(r.rms, 1), _num(r.dropout_pct, 1), r.note or r.level)
+            colour = QtGui.QColor(LEVEL_COLORS.get(r.level, "#ffffff"))
+            for j, text in enumerate(cells):
+                item = QtWidgets.QTableWidgetItem(text)
+                item.setBackground(colour)
+                self.setItem(i, j, item)
+
+
+def _num(v: float, digits: int) -> str:
+    return f"{v:.{digits}f}" if np.isfinite(v) else ""
+
+
+class ArticulationPanel(QtWidgets.QWidget):
+    """The midsagittal and coronal views, the time series, the audio and the status table."""
+
+    def __init__(self, trail_s: float = 0.3, window_s: float = 5.0) -> None:
+        super().__init__()
+        self.trail_s = trail_s
+        self.mid = MidsagittalView()
+        self.coronal = CoronalView()
+        self.series = TimeSeriesView(window_s)
+        self.audio = AudioView()
+        self.status = StatusTable()
+        grid = QtWidgets.QGridLayout(self)
+        grid.setContentsMargins(2, 2, 2, 2)
+        grid.addWidget(self.mid, 0, 0, 2, 1)
+        grid.addWidget(self.coronal, 0, 1)
+        grid.addWidget(self.status, 1, 1)
+        grid.addWidget(self.series, 2, 0, 1, 2)
+        grid.addWidget(self.audio, 3, 0, 1, 2)
+        grid.setColumnStretch(0, 3)
+        grid.setColumnStretch(1, 2)
+        grid.setRowStretch(0, 3)
+        grid.setRowStretch(1, 2)
+        grid.setRowStretch(2, 2)
+        grid.setRowStretch(3, 1)
+        self.groups: SensorGroups | None = None
+
+    def set_sensors(self, groups: SensorGroups, series: Sequence[tuple[int, int]]) -> None:
+        """The layout's roles (:meth:`SensorGroups.of`) and the (channel, axis) series to plot."""
+        self.groups = groups
+        lateral = set(groups.lateral)
+        self.mid.set_groups(groups, groups.midsagittal)
+        self.coronal.set_groups(groups, [c for c in groups.drawn
+                                         if c in lateral or c in groups.tongue[1:2] or c in groups.jaw[-1:]])
+        self.series.set_series(groups.labels, series)
+
+    def show_frames(self, times: np.ndarray, positions: np.ndarray, rate_hz: float) -> None:
+        """Draw the last frame of ``positions`` ((k, n_ch, 3) mm at ``times`` (k,) s)
+        as the current one, its trail and the series window."""
+        if not len(times):
+            return
+        frame = positions[-1]
+        tail = positions[-max(1, int(round(self.trail_s * rate_hz))):]
+        self.mid.show_frame(frame, tail)
+        self.coronal.show_frame(frame, tail)
+        self.series.show_window(times, positions, float(times[-1]))
