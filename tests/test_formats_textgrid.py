@@ -151,3 +151,47 @@ def test_write_recording_without_audio_spans_the_ema(tmp_path: Path) -> None:
         write_recording(tmp_path / "a.TextGrid", rec)
     back = read_textgrid(tmp_path / "a.TextGrid")
     assert back.end_s == pytest.approx(1.0) and back.words == (Interval(0.1, 0.5, "w"),)
+
+
+def test_export_textgrid_is_aligned_to_the_corpus_audio(tmp_path: Path) -> None:
+    """EMA that starts 113 ms into the audio: the corpus audio starts at frame 6 (120 ms),
+    so a word at s seconds from the first EMA sample is at s - 7 ms in the TextGrid."""
+    import json
+
+    import soundfile as sf
+
+    import emacap
+    from emacap.export import ExportFrameWarning, ExportSettings, export_corpus
+    from emacap.simulators import SimConfig, simulate_trial
+
+    rec, _ = simulate_trial(SimConfig(seed=6, clock_offset_s=0.113), 3.0)
+    rec = emacap.synchronize(rec).attach_to(rec)
+    words = (Interval(0.2, 0.55, "birch"), Interval(0.6, 1.1, "canoe"), Interval(2.8, 2.99, "x"))
+    rec.info = rec.info.replace(text="birch canoe", words=words)
+    emacap.write_recording(tmp_path / "t.pos", rec)
+    out = tmp_path / "c"
+    with pytest.warns(ExportFrameWarning):
+        export_corpus([tmp_path / "t.pos"], out, workers=1, settings=ExportSettings(
+            head_correct=False, train_fraction=1.0, textgrid=True))  # fmt: skip
+    entry = json.loads((out / "manifest.jsonl").read_text())
+    assert entry["audio_start_s"] == pytest.approx(0.12)
+    tg = read_textgrid(out / "textgrid" / f"{entry['id']}.TextGrid")
+    assert tg.text == "birch canoe" and tg.start_s == 0.0
+    assert tg.end_s == pytest.approx(sf.info(out / "audio" / f"{entry['id']}.wav").duration)
+    shift = entry["sync"]["offset_s"] - entry["audio_start_s"]
+    assert shift == pytest.approx(-0.007, abs=1e-4)
+    assert [w.label for w in tg.words] == ["birch", "canoe", "x"]
+    np.testing.assert_allclose([(w.start_s, w.end_s) for w in tg.words[:2]],
+                               [(0.2 + shift, 0.55 + shift), (0.6 + shift, 1.1 + shift)],
+                               atol=1e-9)  # fmt: skip
+    assert tg.words[2].end_s == tg.end_s  # clipped to the corpus audio
+    # without --textgrid: no folder; through the CLI: the same file
+    out2 = tmp_path / "cli"
+    assert main(["export", str(tmp_path / "t.pos"), "--out", str(out2), "--no-headcorrect",
+                 "--split", "1", "--textgrid", "--workers", "1"]) == 0  # fmt: skip
+    assert (out2 / "textgrid" / f"{entry['id']}.TextGrid").read_bytes() == (
+        out / "textgrid" / f"{entry['id']}.TextGrid").read_bytes()
+    with pytest.warns(ExportFrameWarning):
+        export_corpus([tmp_path / "t.pos"], tmp_path / "plain", workers=1,
+                      settings=ExportSettings(head_correct=False, train_fraction=1.0))  # fmt: skip
+    assert not (tmp_path / "plain" / "textgrid").exists()

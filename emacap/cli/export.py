@@ -82,6 +82,9 @@ def register(subparsers: Any) -> None:
                    help="trial statuses taken from sessions (default ok)")
     p.add_argument("--max-mismatch", type=float, default=1.0, metavar="S",
                    help="skip trials whose EMA and audio durations differ more (default 1 s)")
+    p.add_argument("--textgrid", action="store_true",
+                   help="also write textgrid/<id>.TextGrid (prompt, words, phones) aligned "
+                   "to the corpus audio")
     p.add_argument("--workers", type=int, metavar="N", help="processes (default: CPU count)")
     p.add_argument("--force", action="store_true", help="replace a folder holding another corpus")
     p.add_argument("--check", action="store_true", help="verify the corpus SOURCE instead")
@@ -110,7 +113,7 @@ def run(args: argparse.Namespace) -> int:
             ema_resample=args.ema_resample, train_fraction=args.split, seed=args.seed,
             group_by=args.group_by, head_correct=not args.no_headcorrect,
             ema_shape=args.ema_shape, audio_subtype=args.audio_subtype, statuses=tuple(args.status.split(",")),
-            max_mismatch_s=args.max_mismatch,
+            max_mismatch_s=args.max_mismatch, textgrid=args.textgrid,
         )  # fmt: skip
         report = export_corpus(
             args.sources, args.out, settings, force=args.force, workers=args.workers,

@@ -100,6 +100,9 @@ class ExportSettings:
         Trial statuses taken from sessions.
     max_mismatch_s : float
         EMA and audio durations differing by more than this skip the trial, s.
+    textgrid : bool
+        Also write ``textgrid/<id>.TextGrid``: the prompt and, where the source
+        has them, words and phones, on the corpus audio's time axis.
     """
 
     audio_rate_hz: float = 16000.0
@@ -114,6 +117,7 @@ class ExportSettings:
     audio_subtype: str = "PCM_16"
     statuses: tuple[str, ...] = ("ok",)
     max_mismatch_s: float = 1.0
+    textgrid: bool = False
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "landmarks", tuple(self.landmarks))
@@ -303,6 +307,14 @@ def _export_utterance(utt: Utterance, s: ExportSettings, out: Path) -> dict[str,
               ema.reshape(len(ema), -1) if s.ema_shape == "flat" else ema)  # fmt: skip
     cal_record = rec.info.calibration or {}
     text = utt.text if utt.text is not None else rec.info.text
+    if s.textgrid:
+        from ..formats.textgrid import write_textgrid
+
+        # labels count from the first EMA sample (audio time t0); the corpus audio
+        # from its first frame
+        write_textgrid(out / "textgrid" / f"{utt.id}.TextGrid", rec.info.replace(text=text or ""),
+                       plan.n_frames / s.frame_rate_hz,
+                       offset_s=t0 - plan.first_frame / s.frame_rate_hz)  # fmt: skip
     entry = {
         "id": utt.id,
         "subject": utt.subject,
@@ -463,7 +475,7 @@ def export_corpus(
     _check_out(out, identity, force)
     if force:  # until the new corpus is complete, the folder holds none
         (out / "corpus.json").unlink(missing_ok=True)
-    for sub in ("audio", "ema"):
+    for sub in ("audio", "ema", *(("textgrid",) if s.textgrid else ())):
         (out / sub).mkdir(parents=True, exist_ok=True)
     n_workers = workers if workers is not None else (os.cpu_count() or 1)
     done = [r for r in _run(utts, s, out, n_workers, progress)]
@@ -553,8 +565,11 @@ def _write_text(path: Path, text: str) -> None:
 
 
 def _remove_stale(out: Path, ids: set[str]) -> None:
-    """Files of another corpus in ``out/audio`` and ``out/ema`` that this one does not hold."""
-    for sub, suffix in (("audio", ".wav"), ("ema", ".npy")):
+    """Files of another corpus in ``out/audio``, ``out/ema`` and ``out/textgrid`` that
+    this one does not hold."""
+    for sub, suffix in (("audio", ".wav"), ("ema", ".npy"), ("textgrid", ".TextGrid")):
+        if not (out / sub).is_dir():
+            continue
         for p in (out / sub).iterdir():
             if p.is_file() and not (p.suffix == suffix and p.stem in ids):
                 p.unlink()
