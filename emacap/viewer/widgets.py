@@ -228,9 +228,9 @@ class AudioView(QtWidgets.QWidget):
         if n:
             centre, lo, hi = envelope(samples, AUDIO_COLUMNS)
             t = end_s - (n - centre) / rate_hz
-            x = np.repeat(t, 2)
-            y = np.column_stack([lo, hi]).ravel()
-            self.wave.setData(x, y, connect="pairs" if len(centre) < n else "all")
+            # low and high of each column in turn: one line that fills the envelope
+            # and stays visible (flat) through silence
+            self.wave.setData(np.repeat(t, 2), np.column_stack([lo, hi]).ravel())
         else:
             self.wave.setData([], [])
         self.plot.setXRange(end_s - window_s, end_s, padding=0)
