@@ -15,9 +15,10 @@ from PySide6 import QtCore, QtGui
 
 from emacap.acquisition.lock import SessionLock
 from emacap.cli.main import main
-from emacap.formats import read_recording
+from emacap.formats import read_recording, write_recording
 from emacap.formats.sidecar import read_json, write_json
 from emacap.model import SensorLayout
+from emacap.simulators import SimConfig, simulate_trial
 from emacap.viewer.qtapp import application
 from emacap.viewer.replay import ReplayWindow
 from emacap.viewer.scene import SensorGroups
@@ -31,7 +32,10 @@ ROOT = Path(__file__).parent.parent
 @pytest.fixture(scope="module")
 def sim_dir(tmp_path_factory):
     d = tmp_path_factory.mktemp("view") / "sim"
-    assert main(["simulate", "--out", str(d), "--trials", "2", "--seconds", "2", "--seed", "4"]) == 0
+    d.mkdir()
+    for k in (1, 2):
+        rec, _ = simulate_trial(SimConfig(seed=3 + k), 2.0)
+        write_recording(d / f"000{k}.pos", rec)
     return d
 
 
@@ -217,7 +221,7 @@ def test_no_display_and_no_platform_is_one_line_not_a_qt_abort():
 
 _XVFB_SCRIPT = """
 import sys
-from emacap.formats import read_recording
+from emacap.formats import read_recording, write_recording
 from emacap.viewer.qtapp import application, grab_png
 from emacap.viewer.replay import ReplayWindow
 from emacap.viewer.sources import open_source
