@@ -128,7 +128,8 @@ def test_convert_mview_words_to_textgrid(tmp_path: Path, capsys: pytest.CaptureF
     out = tmp_path / "birch.TextGrid"
     assert main(["convert", str(MAT), str(out)]) == 0
     out_text, err_text = capsys.readouterr()
-    assert "wrote" in out_text and "cannot hold positions, sensor layout, audio" in err_text
+    assert "labels only (10 words, 29 phones, the prompt)" in out_text
+    assert "cannot hold positions, sensor layout, audio" in err_text
     back = read_textgrid(out)
     assert back.text == src.info.text
     assert [w.label for w in back.words] == [w.label for w in src.info.words]
@@ -195,3 +196,12 @@ def test_export_textgrid_is_aligned_to_the_corpus_audio(tmp_path: Path) -> None:
         export_corpus([tmp_path / "t.pos"], tmp_path / "plain", workers=1,
                       settings=ExportSettings(head_correct=False, train_fraction=1.0))  # fmt: skip
     assert not (tmp_path / "plain" / "textgrid").exists()
+
+
+def test_info_shows_a_textgrid(tmp_path: Path,
+                                                   capsys: pytest.CaptureFixture[str]) -> None:  # fmt: skip
+    write_textgrid(tmp_path / "a.TextGrid", RecordingInfo(text="ba da", words=(
+        Interval(0.1, 0.2, "ba"), Interval(0.3, 0.4, "da"))), 0.5)  # fmt: skip
+    assert main(["info", str(tmp_path / "a.TextGrid")]) == 0
+    out = capsys.readouterr().out
+    assert "format    textgrid" in out and "text=ba da" in out and "words=ba da" in out

@@ -197,7 +197,8 @@ def _mocap_desc(markers: list[str], fields: tuple[str, ...], unit: str) -> dict[
          "unit": unit if f in "xyz" else "degrees"} for m in markers for f in fields]}}  # fmt: skip
 
 
-def test_any_mocap_stream_in_meters_with_a_lost_sample_and_a_clock_offset(tmp_path: Path) -> None:
+def test_any_mocap_stream_in_meters_with_a_lost_sample_and_a_clock_offset(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:  # fmt: skip
     """Not emacap's stream: 3 markers with only positions, in meters, 100 Hz, the
     source clock 2.5 s behind the recorder's, sample 7 never recorded."""
     rng = np.random.default_rng(1)
@@ -232,6 +233,9 @@ def test_any_mocap_stream_in_meters_with_a_lost_sample_and_a_clock_offset(tmp_pa
     assert rec.audio_rate_hz == 8000 and rec.audio is not None
     np.testing.assert_array_equal(rec.audio[:5, 0], audio[800:805, 0])
     assert rec.info.provenance.sources == (str(path),)
+    assert main(["info", str(path)]) == 0
+    out = capsys.readouterr().out
+    assert "format    xdf" in out and "3 at 100 Hz, layout xdf:Optotrak" in out
 
 
 def test_a_mocap_stream_without_positions_or_with_an_unknown_unit(tmp_path: Path) -> None:

@@ -1,10 +1,11 @@
 """``emacap convert IN OUT``: between .pos (V001–V003), mview .mat, EST tracks and
-NDI Wave TSV exports.
+NDI Wave TSV exports; from XDF (LabRecorder, read only); to Praat TextGrids
+(labels only).
 
 The input format comes from the file's magic bytes (or ``.pos``/``.tsv`` suffix
 for header-less V001 and TSV), the output format from OUT's extension: ``.pos``
 (with a same-stem ``.wav`` when the input has audio), ``.mat``, ``.est``/``.txt``,
-``.tsv``. Sensor names, roles, frame and labels go wherever the target can hold
+``.tsv``, ``.TextGrid`` (the prompt, words and phones over the audio's span). Sensor names, roles, frame and labels go wherever the target can hold
 them; what it cannot is named in one warning. OUT (and its ``.wav``) is never
 replaced without ``--force``.
 """
@@ -23,16 +24,19 @@ NAME = "convert"
 def register(subparsers: Any) -> None:
     p = subparsers.add_parser(
         NAME,
-        help="convert between .pos, mview .mat, EST track and NDI Wave .tsv files",
+        help="convert between .pos, mview .mat, EST track and NDI Wave .tsv files; "
+        "from .xdf; labels to .TextGrid",
         description="Convert a recording between AG50x .pos (V001/V002/V003, with its "
         "paired .wav), Haskins mview .mat, Edinburgh Speech Tools track files "
-        "(.est/.txt) and NDI Wave .tsv exports. The output format is chosen by OUT's "
-        "extension. Sensor names and roles, the coordinate frame, provenance and labels "
+        "(.est/.txt) and NDI Wave .tsv exports; read the MoCap and audio streams of an "
+        "XDF file (LabRecorder); write a recording's labels (prompt, words, phones) as a "
+        "Praat .TextGrid. The output format is chosen by OUT's extension. Sensor names and roles, the coordinate frame, provenance and labels "
         "are kept where the output can hold them (.pos V003, .mat, EST); what it cannot "
         "hold is named in one warning.",
     )
-    p.add_argument("input", metavar="IN", help="input file (.pos, .mat, EST track, .tsv)")
-    p.add_argument("output", metavar="OUT", help="output file: .pos, .mat, .est, .txt or .tsv")
+    p.add_argument("input", metavar="IN", help="input file (.pos, .mat, EST track, .tsv, .xdf)")
+    p.add_argument("output", metavar="OUT",
+                   help="output file: .pos, .mat, .est, .txt, .tsv or .TextGrid")
     p.add_argument(
         "--version",
         choices=("V001", "V002", "V003"),
@@ -57,8 +61,9 @@ def run(args: argparse.Namespace) -> int:
             f"OUT: {dst} is a folder; give the file to write (e.g. {dst / src.stem}.pos)"
         )
     if dst.suffix.lower() not in RECORDING_SUFFIXES:
+        read_only = " (emacap reads XDF, it does not write it)" if dst.suffix.lower() == ".xdf" else ""
         raise UsageError(
-            f"OUT: unknown extension {dst.suffix or '(none)'!r} "
+            f"OUT: unknown extension {dst.suffix or '(none)'!r}{read_only} "
             f"(use one of {', '.join(RECORDING_SUFFIXES)})"
         )
     if dst.exists() and not args.force:
@@ -90,6 +95,9 @@ def run(args: argparse.Namespace) -> int:
                 "rate_hz": rec.rate_hz,
             }
         )
+    elif RECORDING_SUFFIXES[dst.suffix.lower()] == "textgrid":
+        print(f"wrote {dst}: labels only ({len(rec.info.words)} words, "
+              f"{len(rec.info.phones)} phones{', the prompt' if rec.info.text else ''})")
     else:
         print(
             f"wrote {', '.join(map(str, written))}: {len(rec.frames)} frames, "

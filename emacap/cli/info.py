@@ -264,8 +264,15 @@ def _report(path: Path, kind: str, args: argparse.Namespace) -> dict[str, Any]:
             header_size=meta["pos_header_size"],
         )
         return _recording_report(rec, base)
-    if kind in ("mview", "wave_tsv"):
+    if kind in ("mview", "wave_tsv", "xdf"):
         return _recording_report(read_input(path, args), base)
+    if kind == "textgrid":
+        from ..formats.textgrid import read_textgrid
+
+        tg = read_textgrid(path)  # labels only: shown as the file's header lines
+        return {**base, "header": {"span_s": f"{tg.start_s:g} {tg.end_s:g}", "text": tg.text,
+                                   "words": " ".join(w.label for w in tg.words),
+                                   "phones": str(len(tg.phones))}}  # fmt: skip
     if kind == "est":
         rec = read_input(path, args)
         return _recording_report(rec, {**base, "header": rec.metadata["est_header"]})

@@ -257,7 +257,7 @@ def read_xdf(path: PathLike, *, stream: str | None = None, lenient: bool = False
         f"sensors of XDF stream {ema.name!r}")  # fmt: skip
     audio, audio_rate, sync_channel, pad = _audio(streams, t0 + int(seq[0]) / rate)
     params: dict[str, Any] = {"stream": ema.name, "synchronize_clocks": True,
-                              "dejitter_timestamps": True}  # fmt: skip
+                              "dejitter_timestamps": False}  # fmt: skip
     if audio is not None:
         params["audio_start_samples"] = pad
     info = RecordingInfo(sync_channel=sync_channel).with_source(str(p)).with_step("read_xdf", params)
