@@ -10,6 +10,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 from xdf_writer import (
     BOUNDARY,
     CLOCK_OFFSET,
@@ -25,7 +27,7 @@ from emacap.cli.main import main
 from emacap.errors import FormatError
 from emacap.formats import detect_format, read_recording
 from emacap.formats.xdf import read_xdf, read_xdf_streams
-from emacap.model import ChannelRole
+from emacap.model import POS_FIELDS, ChannelRole
 
 XDF = Path(__file__).parent / "data" / "xdf"
 REAL = ("minimal.xdf", "clock_resets.xdf", "empty_streams.xdf")
@@ -236,6 +238,48 @@ def test_any_mocap_stream_in_meters_with_a_lost_sample_and_a_clock_offset(
     assert main(["info", str(path)]) == 0
     out = capsys.readouterr().out
     assert "format    xdf" in out and "3 at 100 Hz, layout xdf:Optotrak" in out
+
+
+@settings(max_examples=15, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(n_sensors=st.integers(1, 4), rate=st.sampled_from([100.0, 200.0, 250.0]),
+       n=st.integers(3, 120), seed=st.integers(0, 2**16), offset=st.floats(-1000, 1000),
+       lead=st.integers(-50, 50), data=st.data())  # fmt: skip
+def test_mocap_values_seq_and_audio_start_for_any_stream(
+        tmp_path: Path, n_sensors: int, rate: float, n: int, seed: int, offset: float,
+        lead: int, data: st.DataObject) -> None:  # fmt: skip
+    """emacap's channel layout, jittered stamps (under a fifth of a period), lost samples
+    inside the recording, a clock offset, int16 audio starting `lead` samples early."""
+    rng = np.random.default_rng(seed)
+    sensors = [f"S{i}" for i in range(n_sensors)]
+    values = rng.uniform(-200, 200, (n, n_sensors * 7)).astype(np.float32)
+    lost = data.draw(st.sets(st.integers(1, n - 2), max_size=n // 3))
+    keep = np.array([i not in lost for i in range(n)])
+    src_t = 50.0 + np.arange(n) / rate + rng.uniform(-0.2, 0.2, n) / rate
+    arate = 1000.0
+    pcm = rng.integers(-32768, 32767, (int(n / rate * arate) + 100, 1)).astype(np.int16)
+    path = tmp_path / "h.xdf"
+    with XdfWriter(path) as w:
+        w.add_stream(1, "ema", "MoCap", n_sensors * 7, rate, "float32",
+                     _mocap_desc(sensors, POS_FIELDS, "millimeters"))  # fmt: skip
+        w.add_stream(2, "mic", "Audio", 1, arate, "int16")
+        w.samples(1, values[keep], list(src_t[keep]))
+        w.samples(2, pcm, list(50.0 - lead / arate + np.arange(len(pcm)) / arate))
+        for t in (40.0, 60.0):
+            w.clock_offset(1, t, offset)
+            w.clock_offset(2, t, offset)
+    rec = read_xdf(path)
+    assert list(rec.layout.names) == sensors and len(rec.frames) == n
+    np.testing.assert_array_equal(rec.frames.seq, np.arange(n))
+    flat = rec.frames.to_pos_array().reshape(n, -1)
+    np.testing.assert_array_equal(flat[keep], values[keep])
+    assert np.isnan(rec.frames.positions[~keep]).all()
+    assert rec.audio is not None and rec.audio_rate_hz == arate
+    # the EMA's first instant is its grid's origin, the median fit over the jittered stamps
+    jitter = float(np.median(src_t[keep] - 50.0 - np.flatnonzero(keep) / rate))
+    cut = lead + int(round(jitter * arate))
+    got = rec.audio[max(0, -cut):, 0]
+    np.testing.assert_array_equal(got[:50], pcm[max(0, cut):max(0, cut) + 50, 0] / 32768.0)
+    assert not rec.audio[:max(0, -cut)].any()
 
 
 def test_a_mocap_stream_without_positions_or_with_an_unknown_unit(tmp_path: Path) -> None:

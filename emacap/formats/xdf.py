@@ -25,8 +25,8 @@ so, on the recorder's clock, in seconds.
   jittered first stamp does not shift it), a missing seq a NaN frame
   (:func:`emacap.gaps.fill_gaps`); ``device_time_ns`` and ``host_time_ns`` are
   the synchronized stamps, ns;
-* the audio from the first stream of type ``Audio`` (float samples at its
-  nominal rate, its origin found the same way), cut or zero-padded so that its
+* the audio from the first stream of type ``Audio`` (samples at its nominal
+  rate, integer formats scaled to ±1, its origin found the same way), cut or zero-padded so that its
   sample 0 is at the first EMA sample's instant; a channel of type ``Sync`` is
   ``info.sync_channel``.
 
@@ -60,6 +60,7 @@ MOCAP_TYPES = ("mocap", "ema")
 _FIELD_OF_TYPE = {"positionx": "x", "positiony": "y", "positionz": "z",
                   "orientationh": "phi", "orientationp": "theta", "rms": "rms",
                   "extra": "extra"}  # fmt: skip
+_FULL_SCALE = {"int8": 128.0, "int16": 32768.0, "int32": 2147483648.0}
 _MM_PER_UNIT = {"": 1.0, "mm": 1.0, "millimeters": 1.0, "millimeter": 1.0, "cm": 10.0,
                 "centimeters": 10.0, "centimeter": 10.0, "m": 1000.0, "meters": 1000.0,
                 "meter": 1000.0}  # fmt: skip
@@ -230,6 +231,8 @@ def read_xdf(path: PathLike, *, stream: str | None = None, lenient: bool = False
     ema = mocap[0]
     if ema.n_samples == 0:
         raise FormatError(f"MoCap stream {ema.name!r} has no samples", p)
+    if ema.channel_format == "string":
+        raise FormatError(f"MoCap stream {ema.name!r} holds strings, not numbers", p)
     rate = ema.nominal_srate
     check_rate(rate, p)
     names, index, scale = _sensor_fields(ema, p)
@@ -331,8 +334,12 @@ def _audio(
     for s in streams:
         if s.type.lower() != "audio" or s.nominal_srate <= 0 or s.n_samples == 0:
             continue
+        if s.channel_format == "string":
+            continue
         rate = s.nominal_srate
         samples = np.asarray(s.time_series, np.float32).reshape(s.n_samples, -1)
+        if s.channel_format in _FULL_SCALE:  # integer PCM to the float32 +-1 of emacap's audio
+            samples /= _FULL_SCALE[s.channel_format]
         start = int(round((t0_s - _grid_origin(s.time_stamps, rate)) * rate))
         if start >= 0:
             samples = samples[start:]
