@@ -34,11 +34,14 @@ def register(subparsers: Any) -> None:
         "the sensor status table, each trial's prompt, status, sync and QA. With --screenshot, "
         "render it offscreen to a PNG instead.",
     )
-    p.add_argument("path", metavar="PATH", help="trial file or session folder")
+    p.add_argument("path", metavar="PATH", nargs="?", help="trial file or session folder")
+    p.add_argument("--device", metavar="URL",
+                   help="live view of a device instead (sim://, tcp://HOST:PORT, follow://DIR, ...)")  # fmt: skip
     p.add_argument("--trial", type=int, default=1, metavar="N",
                    help="which trial of a session to show first, 1-based (default 1)")  # fmt: skip
     p.add_argument("--time", dest="time_s", type=float, metavar="T",
-                   help="show the frame at T s from the trial's start (default: its first frame)")  # fmt: skip
+                   help="show the frame at T s from the trial's start (default: its first frame); "
+                   "live with --screenshot: after T s of the device (default 3)")  # fmt: skip
     p.add_argument("--series", metavar="NAME:AXIS,...",
                    help="sensor coordinates to plot over time, e.g. TT:z,LL:z (default: tongue and lip z)")  # fmt: skip
     p.add_argument("--palate", metavar="PALATE.json",
@@ -65,6 +68,8 @@ def _size(text: str) -> tuple[int, int]:
 
 def run(args: argparse.Namespace) -> int:
     size = _size(args.size)
+    if (args.path is None) == (args.device is None):
+        raise UsageError("give either PATH or --device URL")
     out = None
     if args.screenshot is not None:
         out = Path(args.screenshot)
@@ -74,6 +79,8 @@ def run(args: argparse.Namespace) -> int:
     from ..viewer.replay import ReplayWindow
     from ..viewer.sources import open_source
 
+    if args.device is not None:
+        return _live(args, size, out)
     palate = calibration = None
     if args.palate:
         from ..calibration.palate import PalateTrace
@@ -103,3 +110,53 @@ def run(args: argparse.Namespace) -> int:
         return 0
     win.show()
     return int(app.exec())
+
+
+def _live(args: argparse.Namespace, size: tuple[int, int], out: Path | None) -> int:
+    import time
+
+    from ..acquisition.monitor import QaMonitor
+    from ..acquisition.recorder import device_audio
+    from ..devices.registry import open_device
+    from ..viewer.live import DeviceFeed, LiveWindow, ViewerTap, layout_from_names
+    from ..viewer.qtapp import application, grab_png
+    from ..viewer.scene import speech_channel
+    from .common import layout_option
+
+    app = application(offscreen=out is not None)
+    device = open_device(args.device)
+    try:
+        info = device.info
+        layout = layout_option(args.layout) or layout_from_names(
+            info.sensor_names or [f"Ch{i + 1}" for i in range(info.n_channels)])
+        audio = device_audio(device)
+        channels = int(getattr(audio, "channels", 1))
+        sync = 1 if channels > 1 else None  # the AG501's pulse is the second channel
+        arate = float(getattr(audio, "rate_hz", 48000.0))
+        tap = ViewerTap(layout.n_channels, info.rate_hz, audio_rate_hz=arate,
+                        speech_channel=speech_channel(channels, sync), sync_channel=sync)  # fmt: skip
+        monitor = QaMonitor(layout, info.rate_hz, sync_channel=sync)
+        feed = DeviceFeed(device, audio, [tap, monitor]).start()
+        try:
+            win = LiveWindow(tap, layout, monitor=monitor, title=args.device)
+            win.resize(*size)
+            if out is None:
+                win.show()
+                return int(app.exec())
+            win.show()
+            deadline = time.monotonic() + (3.0 if args.time_s is None else args.time_s)
+            while time.monotonic() < deadline and feed.error is None:
+                app.processEvents()
+                time.sleep(0.01)
+            if feed.error is not None:
+                raise feed.error
+            win.refresh()
+            w, h = grab_png(win, out)
+            print(f"wrote {out} ({w}×{h} px)")
+            return 0
+        finally:
+            feed.stop()
+            tap.close()
+            monitor.close()
+    finally:
+        device.close()

@@ -89,8 +89,10 @@ class _PlaneView(pg.PlotWidget):
         lo, hi = np.percentile(pts, [0.5, 99.5], axis=0)
         pad = np.maximum(5.0, 0.1 * (hi - lo))
         self.disableAutoRange()
-        self.setXRange(lo[0] - pad[0], hi[0] + pad[0], padding=0)
-        self.setYRange(lo[1] - pad[1], hi[1] + pad[1], padding=0)
+        # one call: with the aspect locked, a y range set after the x range would win
+        # and cut x to the widget's shape; together both are kept in view
+        self.setRange(xRange=(lo[0] - pad[0], hi[0] + pad[0]),
+                      yRange=(lo[1] - pad[1], hi[1] + pad[1]), padding=0)  # fmt: skip
 
     def show_frame(self, frame: np.ndarray, trail: np.ndarray) -> None:
         """Draw ``frame`` ((n_ch, 3) mm) and the ``trail`` ((k, n_ch, 3)) that led to it."""
@@ -205,7 +207,7 @@ class AudioView(QtWidgets.QWidget):
         self.meter.setRange(-60, 0)
         self.meter.setTextVisible(False)
         self.meter.setFixedWidth(18)
-        self.level = QtWidgets.QLabel("-inf dBFS")
+        self.level = QtWidgets.QLabel("< -60 dBFS")
         self.clip = QtWidgets.QLabel("")
         self.clip.setStyleSheet("QLabel { color: white; background: #c0392b; font-weight: bold; padding: 2px }")
         self.clip.hide()
@@ -219,28 +221,40 @@ class AudioView(QtWidgets.QWidget):
         lay.addLayout(side)
         self.peak_dbfs = float("-inf")
 
-    def show_audio(self, samples: np.ndarray, rate_hz: float, end_s: float, window_s: float,
-                   level_s: float = 0.05) -> None:  # fmt: skip
-        """``samples`` (m,) full scale 1.0, ending at ``end_s``, in a ``window_s`` wide view;
-        the meter shows the peak of the last ``level_s`` seconds, the warning any
-        clipping in the samples given."""
+    def show_audio(self, samples: np.ndarray, rate_hz: float, end_s: float, window_s: float) -> None:
+        """``samples`` (m,) full scale 1.0 at ``rate_hz``, ending at ``end_s``, in a
+        ``window_s`` wide view; the meter shows the peak of the last 50 ms, the
+        warning any clipping in the samples given."""
         n = len(samples)
-        if n:
-            centre, lo, hi = envelope(samples, AUDIO_COLUMNS)
-            t = end_s - (n - centre) / rate_hz
+        per = max(1, -(-n // AUDIO_COLUMNS))
+        _, lo, hi = envelope(samples, -(-n // per)) if n else (None, np.zeros(0), np.zeros(0))
+        recent = samples[-max(1, int(0.05 * rate_hz)):]
+        self.show_envelope(lo, hi, per / rate_hz, end_s, window_s, level_dbfs(recent),
+                           bool(n) and level_dbfs(samples) >= CLIP_DBFS)  # fmt: skip
+
+    def show_envelope(self, lo: np.ndarray, hi: np.ndarray, column_s: float, end_s: float,
+                      window_s: float, peak_dbfs: float, clipping: bool) -> None:  # fmt: skip
+        """A min/max envelope (columns ``column_s`` wide, the last ending at ``end_s``),
+        the meter's level (dBFS) and whether to warn of clipping."""
+        if len(lo):
+            step = max(1, len(lo) // AUDIO_COLUMNS)
+            if step > 1:  # a live window holds more columns than the screen has pixels
+                k = len(lo) // step * step
+                lo = lo[len(lo) - k:].reshape(-1, step).min(axis=1)
+                hi = hi[len(hi) - k:].reshape(-1, step).max(axis=1)
+            t = end_s - (len(lo) - np.arange(len(lo)) - 0.5) * column_s * step
             # low and high of each column in turn: one line that fills the envelope
             # and stays visible (flat) through silence
             self.wave.setData(np.repeat(t, 2), np.column_stack([lo, hi]).ravel())
         else:
             self.wave.setData([], [])
         self.plot.setXRange(end_s - window_s, end_s, padding=0)
-        self.peak_dbfs = level_dbfs(samples[-max(1, int(level_s * rate_hz)):])
-        shown = self.peak_dbfs if np.isfinite(self.peak_dbfs) else -60.0
+        self.peak_dbfs = peak_dbfs
+        shown = peak_dbfs if np.isfinite(peak_dbfs) else -60.0
         self.meter.setValue(int(np.clip(shown, -60, 0)))
-        self.level.setText(f"{self.peak_dbfs:.0f} dBFS" if np.isfinite(self.peak_dbfs) else "-inf dBFS")
-        clipped = n and level_dbfs(samples) >= CLIP_DBFS
+        self.level.setText(f"{peak_dbfs:.0f} dBFS" if peak_dbfs >= -60 else "< -60 dBFS")
         self.clip.setText("CLIPPING")
-        self.clip.setVisible(bool(clipped))
+        self.clip.setVisible(clipping)
 
 
 class StatusTable(QtWidgets.QTableWidget):

@@ -1,0 +1,138 @@
+"""The live view's redraw time and device→screen latency, fresh and after an hour of input.
+
+Subject: :class:`~emacap.viewer.live.ViewerTap` and
+:class:`~emacap.viewer.live.LiveWindow` (offscreen, 1400 × 900 px) fed 16 ch ×
+250 Hz in 20 ms blocks (5 frames) and 48 kHz stereo (speech + sync, 960
+samples a block) from a simulated trial, looped with a running seq.
+
+- **redraw**: wall time of one ``LiveWindow.refresh()`` (copy the tap's
+  window, draw every view, repaint), ms;
+- **latency**: from a block's ``host_time_ns`` (stamped when it is put, as a
+  device reader stamps it on reception) to the end of the redraw that shows it,
+  through the tap's queue and worker, ms. It leaves out the wait for the next
+  60 fps tick (at most 16.7 ms);
+- both measured over ``--draws`` redraws right after the first ``--warmup`` s
+  of input (the same-run baseline), then again after ``--hours`` of input put
+  as fast as the tap takes it (with a redraw every 10 s of data on the way),
+  and their ratio: the promise is that it stays near 1 (the rings do not grow).
+
+Run: ``.venv/bin/python -m benchmarks bench_viewer`` (or ``python
+benchmarks/bench_viewer.py [--hours H] [--draws N]``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import resource
+import sys
+import time
+
+import numpy as np
+
+os.environ.setdefault("QT_QPA_PLATFORM", "offscreen")
+
+from emacap.model import AudioBlock, FrameBlock  # noqa: E402
+from emacap.simulators import SimConfig, simulate_trial  # noqa: E402
+from emacap.viewer.live import LiveWindow, ViewerTap  # noqa: E402
+from emacap.viewer.qtapp import application  # noqa: E402
+
+FRAMES, SAMPLES = 5, 960
+
+
+class Feed:
+    """A simulated trial's blocks, looped forever with a running seq."""
+
+    def __init__(self, seconds: float) -> None:
+        rec, _ = simulate_trial(SimConfig(seed=2), seconds)
+        assert rec.audio is not None
+        self.layout, self.rate = rec.layout, rec.rate_hz
+        self.pos, self.audio = rec.frames.positions, rec.audio
+        self.n_blocks = len(self.pos) // FRAMES
+        self.k = 0
+
+    def put(self, tap: ViewerTap) -> None:
+        i = self.k % self.n_blocks
+        seq = np.arange(self.k * FRAMES, (self.k + 1) * FRAMES, dtype=np.int64)
+        now = time.monotonic_ns()
+        zeros = np.zeros((FRAMES, self.pos.shape[1]), np.float32)
+        block = FrameBlock(seq, seq * 4_000_000, np.full(FRAMES, now, np.int64),
+                           self.pos[i * FRAMES:(i + 1) * FRAMES], np.zeros((FRAMES, self.pos.shape[1], 2), np.float32),
+                           zeros, np.zeros(FRAMES, np.uint16))  # fmt: skip
+        tap.put_frames(block)
+        tap.put_audio(AudioBlock(self.k * SAMPLES, self.audio[i * SAMPLES:(i + 1) * SAMPLES], 48000.0,
+                                 host_time_ns=now))  # fmt: skip
+        self.k += 1
+
+
+def _settle(tap: ViewerTap) -> None:
+    while tap.pending:
+        time.sleep(0.0002)
+
+
+def measure(app: object, win: LiveWindow, tap: ViewerTap, feed: Feed, draws: int) -> tuple[np.ndarray, np.ndarray]:
+    redraw, latency = [], []
+    for _ in range(draws):
+        feed.put(tap)
+        _settle(tap)
+        win.refresh()
+        app.processEvents()  # type: ignore[attr-defined]
+        redraw.append(win.redraw_ms[-1])
+        latency.append(win.latencies_ms[-1])
+    return np.array(redraw), np.array(latency)
+
+
+def main(argv: list[str]) -> int:
+    ap = argparse.ArgumentParser(prog="bench_viewer")
+    ap.add_argument("--hours", type=float, default=1.0, help="input between the two measurements")
+    ap.add_argument("--draws", type=int, default=200, help="redraws per measurement")
+    ap.add_argument("--warmup", type=float, default=6.0, help="s of input before the first (fills the 5 s window)")
+    args = ap.parse_args(argv)
+    app = application(offscreen=True)
+    feed = Feed(20.0)
+    tap = ViewerTap(feed.layout.n_channels, feed.rate, sync_channel=1, max_blocks=4096)
+    win = LiveWindow(tap, feed.layout)
+    win._timer.stop()  # the benchmark draws when it measures, not on a timer
+    win.resize(1400, 900)
+    win.show()
+    app.processEvents()
+    per_s = int(feed.rate / FRAMES)
+    for _ in range(int(args.warmup * per_s)):
+        feed.put(tap)
+    _settle(tap)
+    r0, l0 = measure(app, win, tap, feed, args.draws)
+    rss0 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    total = int(args.hours * 3600 * per_s)
+    t0 = time.perf_counter()
+    for n in range(total):
+        feed.put(tap)
+        if n % (10 * per_s) == 0:
+            _settle(tap)
+            win.refresh()
+            app.processEvents()
+        if tap.pending > 2048:
+            _settle(tap)
+    _settle(tap)
+    wall = time.perf_counter() - t0
+    r1, l1 = measure(app, win, tap, feed, args.draws)
+    rss1 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    assert tap.dropped.frames == 0 and tap.errors == 0, (tap.dropped, tap.last_error)
+    v = tap.view()
+    assert v.missing == 0 and len(v.times) == 1250, (v.missing, len(v.times))
+    tap.close()
+
+    def row(name: str, a: np.ndarray, b: np.ndarray) -> str:
+        return (f"  {name:<8} start median {np.median(a):6.2f} p95 {np.percentile(a, 95):6.2f} ms   "
+                f"after {args.hours:g} h median {np.median(b):6.2f} p95 {np.percentile(b, 95):6.2f} ms   "
+                f"ratio {np.median(b) / np.median(a):4.2f}")  # fmt: skip
+
+    print(f"{args.draws} redraws each, 1400x900 offscreen; {args.hours:g} h of 16 ch x 250 Hz + 48 kHz stereo "
+          f"put in {wall:.0f} s ({args.hours * 3600 / wall:.0f}x real time)")  # fmt: skip
+    print(row("redraw", r0, r1))
+    print(row("latency", l0, l1))
+    print(f"  max RSS {rss0:.0f} MB at the start, {rss1:.0f} MB after; {v.frames} frames seen, none missing")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))

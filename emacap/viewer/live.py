@@ -1,0 +1,303 @@
+"""The live view: a tap that keeps the newest data, and the window that draws it.
+
+:class:`ViewerTap` is an :class:`~emacap.acquisition.taps.Tap`: the recorder
+(or :class:`DeviceFeed` for ``emacap view --device URL``) puts blocks into it
+without ever blocking; its worker keeps only the last ``window_s`` seconds in
+fixed rings (frames at the device rate, the speech audio as a min/max envelope
+of ``audio_decimate`` samples per column), so however long the session runs,
+what the GUI copies per redraw stays the same size. :class:`LiveWindow` pulls
+a :meth:`ViewerTap.view` at up to 60 fps on the GUI thread, draws it and
+measures the latency from the newest frame's reception (``host_time_ns``,
+``time.monotonic_ns()``) to the end of the draw.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections import deque
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from PySide6 import QtCore, QtWidgets
+
+from ..acquisition.monitor import QaMonitor, _Ring
+from ..acquisition.taps import Tap
+from ..errors import EmaError
+from ..model import AudioBlock, Channel, ChannelRole, FrameBlock, SensorLayout
+from ..simulators.articulation import canonical_sensor
+from .scene import CLIP_DBFS, SensorGroups, level_dbfs, status_from_snapshot
+from .widgets import ArticulationPanel
+
+__all__ = ["LiveData", "ViewerTap", "LiveWindow", "DeviceFeed", "layout_from_names"]
+
+#: A sync pulse is a rise of the sync channel through this level (full scale 1.0).
+PULSE_LEVEL = 0.5
+
+
+def layout_from_names(names: Sequence[str]) -> SensorLayout:
+    """A layout for a device that only names its sensors: the built-in layout with
+    exactly these names if there is one (its roles), else upper incisor and
+    mastoids (by name or alias) as references and the rest as articulators."""
+    from ..model import builtin_layouts
+
+    for name in builtin_layouts():
+        known = SensorLayout.builtin(name)
+        if known.names == list(names):
+            return known
+    refs = {"UI", "LMA", "RMA", "NAS"}
+    return SensorLayout("device", tuple(
+        Channel(n or f"Ch{i + 1}", ChannelRole.REFERENCE if canonical_sensor(n) in refs else ChannelRole.ARTICULATOR)
+        for i, n in enumerate(names)
+    ))  # fmt: skip
+
+
+@dataclass(frozen=True)
+class LiveData:
+    """What the view draws now: copies, safe to use on another thread.
+
+    ``times`` s since the first frame the tap saw ((k,), from seq), ``positions``
+    (k, n_ch, 3) mm; ``audio_lo``/``audio_hi`` the speech envelope (columns of
+    ``audio_decimate`` samples) ending at ``audio_end_s``; ``missing`` frames
+    the seq skipped, ``dropped`` frames the tap's queue refused;
+    ``newest_host_ns`` the reception time of the newest frame;
+    ``pulse_age_s`` how long since the last sync pulse (None: none yet).
+    """
+
+    frames: int
+    times: np.ndarray
+    positions: np.ndarray
+    audio_lo: np.ndarray
+    audio_hi: np.ndarray
+    audio_column_s: float
+    audio_end_s: float
+    peak_dbfs: float
+    clipping: bool
+    missing: int
+    dropped: int
+    newest_host_ns: int
+    pulse_age_s: float | None
+
+
+class ViewerTap(Tap):
+    """The newest ``window_s`` seconds of frames and speech audio, for drawing.
+
+    Parameters
+    ----------
+    n_channels, rate_hz:
+        The device's channel count and nominal frame rate (Hz).
+    audio_rate_hz:
+        The audio's sample rate (Hz).
+    speech_channel, sync_channel:
+        0-based audio channels of the speech and of the sync pulse (None: none).
+    window_s:
+        Seconds kept (the time series and waveform span).
+    audio_decimate:
+        Samples per envelope column (16 at 48 kHz: 3000 columns a second).
+    """
+
+    def __init__(self, n_channels: int, rate_hz: float, *, audio_rate_hz: float = 48000.0,
+                 speech_channel: int = 0, sync_channel: int | None = None, window_s: float = 5.0,
+                 audio_decimate: int = 16, max_blocks: int = 512) -> None:  # fmt: skip
+        if not rate_hz > 0 or not audio_rate_hz > 0:
+            raise EmaError(f"rate_hz={rate_hz!r}, audio_rate_hz={audio_rate_hz!r}: must be > 0")
+        self.rate_hz = float(rate_hz)
+        self.audio_rate_hz = float(audio_rate_hz)
+        self.speech_channel = speech_channel
+        self.sync_channel = sync_channel
+        self.decimate = max(1, int(audio_decimate))
+        n = max(2, int(round(window_s * rate_hz)))
+        cols = max(2, int(round(window_s * audio_rate_hz / self.decimate)))
+        self._lock = threading.Lock()
+        self._seq = _Ring(n, (), np.int64, -1)
+        self._pos = _Ring(n, (n_channels, 3), np.float32, np.nan)
+        self._lo = _Ring(cols, (), np.float32, 0.0)
+        self._hi = _Ring(cols, (), np.float32, 0.0)
+        self._pending = np.zeros(0, np.float32)  # speech samples short of a whole column
+        self._seq0: int | None = None
+        self._last_seq: int | None = None
+        self._frames = 0
+        self._missing = 0
+        self._newest_ns = 0
+        self._audio_samples = 0
+        self._sync_high = False
+        self._last_pulse: int | None = None  # audio sample of the latest pulse's rise
+        super().__init__("viewer", max_blocks)
+
+    def on_frames(self, block: FrameBlock) -> None:
+        if not len(block):
+            return
+        seq = block.seq
+        with self._lock:
+            if self._seq0 is None:
+                self._seq0 = int(seq[0])
+            prev = self._last_seq if self._last_seq is not None else int(seq[0]) - 1
+            steps = np.diff(np.concatenate([[prev], seq]))
+            self._missing += int(np.sum(np.maximum(steps - 1, 0)))
+            self._last_seq = int(seq[-1])
+            self._seq.extend(seq)
+            self._pos.extend(block.positions)
+            self._frames += len(block)
+            self._newest_ns = int(block.host_time_ns[-1])
+
+    def on_audio(self, block: AudioBlock) -> None:
+        s = block.samples.reshape(len(block.samples), -1)
+        speech = s[:, min(self.speech_channel, s.shape[1] - 1)]
+        with self._lock:
+            x = np.concatenate([self._pending, speech]) if self._pending.size else speech
+            whole = len(x) // self.decimate * self.decimate
+            cols = x[:whole].reshape(-1, self.decimate)
+            self._lo.extend(cols.min(axis=1))
+            self._hi.extend(cols.max(axis=1))
+            self._pending = np.array(x[whole:], np.float32)
+            if self.sync_channel is not None and self.sync_channel < s.shape[1]:
+                high = s[:, self.sync_channel] > PULSE_LEVEL
+                rises = np.flatnonzero(high & ~np.concatenate([[self._sync_high], high[:-1]]))
+                if rises.size:
+                    self._last_pulse = self._audio_samples + int(rises[-1])
+                self._sync_high = bool(high[-1])
+            self._audio_samples += len(s)
+
+    def view(self) -> LiveData:
+        """A copy of what the tap holds now (any thread)."""
+        with self._lock:
+            seq = self._seq.ordered().copy()
+            pos = self._pos.ordered().copy()
+            lo, hi = self._lo.ordered().copy(), self._hi.ordered().copy()
+            seq0 = self._seq0 or 0
+            frames, missing, newest = self._frames, self._missing, self._newest_ns
+            samples, pulse = self._audio_samples, self._last_pulse
+        end_s = samples / self.audio_rate_hz
+        recent = max(1, int(0.05 * self.audio_rate_hz / self.decimate))
+        peak = level_dbfs(np.concatenate([lo[-recent:], hi[-recent:]]))
+        whole = level_dbfs(np.concatenate([lo, hi])) if lo.size else float("-inf")
+        return LiveData(
+            frames, (seq - seq0) / self.rate_hz, pos, lo, hi, self.decimate / self.audio_rate_hz,
+            end_s, peak, whole >= CLIP_DBFS, missing, self.dropped.frames, newest,
+            None if pulse is None else (samples - pulse) / self.audio_rate_hz,
+        )  # fmt: skip
+
+
+class LiveWindow(QtWidgets.QMainWindow):
+    """The articulation panel over a :class:`ViewerTap`, redrawn up to ``fps`` times a second.
+
+    ``monitor`` (a :class:`~emacap.acquisition.monitor.QaMonitor` fed the same
+    blocks) fills the status table twice a second and its active warnings show
+    in red. ``latencies_ms`` holds the device→screen latency of the last 1000
+    redraws, ``redraw_ms`` their draw time.
+    """
+
+    def __init__(self, tap: ViewerTap, layout: SensorLayout, *, monitor: QaMonitor | None = None,
+                 fps: float = 60.0, title: str = "live") -> None:  # fmt: skip
+        super().__init__()
+        self.tap = tap
+        self.monitor = monitor
+        self.setWindowTitle(f"emacap view: {title}")
+        self.panel = ArticulationPanel()
+        groups = SensorGroups.of(layout)
+        from .replay import default_series
+
+        self.panel.set_sensors(groups, default_series(groups))
+        self.stats = QtWidgets.QLabel("waiting for frames")
+        self.warnings = QtWidgets.QLabel("")
+        self.warnings.setStyleSheet("QLabel { color: white; background: #c0392b; font-weight: bold; padding: 3px }")
+        self.warnings.hide()
+        central = QtWidgets.QWidget()
+        lay = QtWidgets.QVBoxLayout(central)
+        lay.addWidget(self.warnings)
+        lay.addWidget(self.panel, 1)
+        lay.addWidget(self.stats)
+        self.setCentralWidget(central)
+        self.resize(1400, 900)
+        self.latencies_ms: deque[float] = deque(maxlen=1000)
+        self.redraw_ms: deque[float] = deque(maxlen=1000)
+        self._draws: deque[float] = deque(maxlen=120)
+        self._fitted = False
+        self._last_status = 0.0
+        self._timer = QtCore.QTimer(self)
+        self._timer.setInterval(max(1, int(1000 / fps)))
+        self._timer.timeout.connect(self.refresh)
+        self._timer.start()
+
+    def refresh(self) -> LiveData | None:
+        """Pull the tap's newest data and draw it; returns what was drawn (None: nothing yet)."""
+        t0 = time.perf_counter()
+        v = self.tap.view()
+        if not v.frames:
+            return None
+        if not self._fitted and len(v.times) > self.tap.rate_hz * 0.5:
+            self.panel.mid.fit(v.positions)
+            self.panel.coronal.fit(v.positions)
+            self._fitted = True
+        self.panel.show_frames(v.times, v.positions, self.tap.rate_hz)
+        self.panel.audio.show_envelope(v.audio_lo, v.audio_hi, v.audio_column_s, v.audio_end_s,
+                                       self.panel.series.window_s, v.peak_dbfs, v.clipping)  # fmt: skip
+        now = time.monotonic()
+        if self.monitor is not None and now - self._last_status > 0.5:
+            self._last_status = now
+            snap = self.monitor.snapshot()
+            self.panel.status.set_rows(status_from_snapshot(snap))
+            active = [w.message for w in snap.active]
+            self.warnings.setText("  |  ".join(active))
+            self.warnings.setVisible(bool(active))
+        self._draws.append(now)
+        fps = (len(self._draws) - 1) / (self._draws[-1] - self._draws[0]) if len(self._draws) > 1 else 0.0
+        sync = ("no sync pulse yet" if v.pulse_age_s is None else
+                f"sync pulse {v.pulse_age_s:.1f} s ago" + (" (LOST)" if v.pulse_age_s > 2.0 else ""))  # fmt: skip
+        self.stats.setText(f"{v.frames} frames  {fps:.0f} fps  missing {v.missing} frames  "
+                           f"viewer dropped {v.dropped} frames  {sync}")  # fmt: skip
+        self.panel.repaint()
+        done_ns = time.monotonic_ns()
+        self.redraw_ms.append((time.perf_counter() - t0) * 1e3)
+        self.latencies_ms.append((done_ns - v.newest_host_ns) / 1e6)
+        return v
+
+    def closeEvent(self, event: Any) -> None:  # noqa: N802 - Qt's name
+        self._timer.stop()
+        super().closeEvent(event)
+
+
+class DeviceFeed:
+    """Reads a device (and the audio it brings) on background threads into taps.
+
+    ``device`` is open (:func:`emacap.devices.registry.open_device`); ``audio``
+    anything with ``start()``, ``read(timeout)`` and ``stop()`` (see
+    :func:`emacap.acquisition.recorder.device_audio`) or None. ``error`` holds
+    what stopped a reader, if anything did.
+    """
+
+    def __init__(self, device: Any, audio: Any, taps: Sequence[Tap]) -> None:
+        self.device, self.audio, self.taps = device, audio, list(taps)
+        self.error: BaseException | None = None
+        self._stop = threading.Event()
+        self._threads = [threading.Thread(target=self._pump, name="view-frames", daemon=True,
+                                          args=(device.read, "put_frames", lambda: device.ended))]
+        if audio is not None:
+            self._threads.append(threading.Thread(target=self._pump, name="view-audio", daemon=True,
+                                                  args=(audio.read, "put_audio", lambda: False)))
+
+    def start(self) -> DeviceFeed:
+        if self.audio is not None:
+            self.audio.start()
+        for t in self._threads:
+            t.start()
+        return self
+
+    def _pump(self, read: Callable[[float], Any], put: str, until: Callable[[], bool]) -> None:
+        try:
+            while not self._stop.is_set() and not until():
+                block = read(0.1)
+                if block is not None:
+                    for tap in self.taps:
+                        getattr(tap, put)(block)
+        except EmaError as e:
+            self.error = e
+
+    def stop(self) -> None:
+        self._stop.set()
+        for t in self._threads:
+            t.join(2.0)
+        if self.audio is not None:
+            self.audio.stop()

@@ -1,0 +1,114 @@
+"""emacap view --device: the viewer tap's rings, the live window on the simulator."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from PySide6 import QtGui
+
+from emacap.cli.main import main
+from emacap.model import AudioBlock, FrameBlock, SensorLayout
+from emacap.viewer.live import LiveWindow, ViewerTap, layout_from_names
+from emacap.viewer.qtapp import application
+
+
+def _block(seq: np.ndarray, n_ch: int = 4) -> FrameBlock:
+    n = len(seq)
+    pos = np.repeat(seq.astype(np.float32)[:, None, None], n_ch, axis=1).repeat(3, axis=2)
+    return FrameBlock(seq.astype(np.int64), seq * 4_000_000, np.full(n, time.monotonic_ns()),
+                      pos, np.zeros((n, n_ch, 2), np.float32), np.zeros((n, n_ch), np.float32),
+                      np.zeros(n, np.uint16))  # fmt: skip
+
+
+def _settle(tap: ViewerTap) -> None:
+    deadline = time.monotonic() + 10
+    while tap.pending and time.monotonic() < deadline:
+        time.sleep(0.001)
+
+
+@settings(max_examples=25, deadline=None)
+@given(st.lists(st.integers(1, 40), min_size=1, max_size=40), st.sets(st.integers(0, 800), max_size=30))
+def test_the_tap_keeps_the_newest_window_and_counts_skipped_frames(sizes, holes):
+    tap = ViewerTap(4, 250.0, window_s=0.4)  # 100 frames
+    seqs = np.setdiff1d(np.arange(sum(sizes)), sorted(holes))
+    at = 0
+    for n in sizes:
+        part = seqs[at:at + n]
+        at += n
+        if len(part):
+            tap.put_frames(_block(part))
+    _settle(tap)
+    v = tap.view()
+    tap.close()
+    if not len(seqs):
+        assert v.frames == 0
+        return
+    kept = seqs[-100:]
+    np.testing.assert_array_equal(v.times, (kept - seqs[0]) / 250.0)
+    np.testing.assert_array_equal(v.positions[:, 2, 1], kept.astype(np.float32))
+    assert v.frames == len(seqs)
+    assert v.missing == int(seqs[-1] - seqs[0] + 1 - len(seqs))  # holes inside the stream
+
+
+def test_audio_envelope_level_clipping_and_sync_pulses():
+    tap = ViewerTap(2, 250.0, audio_rate_hz=48000.0, sync_channel=1, window_s=1.0, audio_decimate=16)
+    t = np.arange(48000) / 48000
+    speech = 0.25 * np.sin(2 * np.pi * 300 * t)
+    sync = ((np.arange(48000) % 4800) < 48).astype(np.float64)  # a pulse every 100 ms
+    audio = np.column_stack([speech, sync]).astype(np.float32)
+    for k in range(0, 48000, 1000):  # blocks that do not divide into columns
+        tap.put_audio(AudioBlock(k, audio[k:k + 1000], 48000.0))
+    _settle(tap)
+    v = tap.view()
+    assert len(v.audio_lo) == 3000 and abs(v.audio_hi.max() - 0.25) < 1e-3
+    assert abs(v.peak_dbfs - 20 * np.log10(0.25)) < 0.05 and not v.clipping
+    assert v.pulse_age_s is not None and abs(v.pulse_age_s - (48000 - 43200) / 48000) < 1e-9
+    tap.put_audio(AudioBlock(48000, np.ones((480, 2), np.float32), 48000.0))
+    _settle(tap)
+    assert tap.view().clipping
+    tap.close()
+
+
+def test_a_device_that_names_a_builtin_layout_gets_its_roles():
+    medina = SensorLayout.builtin("medina2022")
+    assert layout_from_names(medina.names) == medina
+    own = layout_from_names(["TT", "REF", "wand"])
+    assert own.references == [1] and own.names == ["TT", "REF", "wand"]
+
+
+def test_the_live_window_draws_the_newest_frame_where_it_is(qtbot):
+    application(offscreen=True)
+    layout = SensorLayout.builtin("medina2022")
+    tap = ViewerTap(16, 250.0)
+    win = LiveWindow(tap, layout, fps=60)
+    qtbot.addWidget(win)
+    rng = np.random.default_rng(0)
+    pos = rng.normal(0, 20, (50, 16, 3)).astype(np.float32)
+    seq = np.arange(50)
+    tap.put_frames(FrameBlock(seq, seq * 4_000_000, np.full(50, time.monotonic_ns()), pos,
+                              np.zeros((50, 16, 2), np.float32), np.zeros((50, 16), np.float32),
+                              np.zeros(50, np.uint16)))  # fmt: skip
+    _settle(tap)
+    v = win.refresh()
+    assert v is not None and v.frames == 50
+    xs, ys = win.panel.mid.dots.getData()
+    drawn = [int(s.data()) for s in win.panel.mid.dots.points()]
+    for c, x, y in zip(drawn, xs, ys, strict=True):
+        np.testing.assert_allclose([x, y], pos[-1, c, [0, 2]])
+    assert "50 frames" in win.stats.text() and "missing 0" in win.stats.text()
+    assert win.latencies_ms[-1] >= 0
+    tap.close()
+
+
+def test_view_device_screenshot_on_the_simulator(tmp_path, capsys):
+    out = tmp_path / "live.png"
+    assert main(["view", "--device", "sim://?seed=3", "--time", "1.5", "--screenshot", str(out),
+                 "--size", "800x600"]) == 0  # fmt: skip
+    assert "800×600" in capsys.readouterr().out
+    image = QtGui.QImage(str(out))
+    assert (image.width(), image.height()) == (800, 600)
+    assert main(["view", "--screenshot", str(out)]) == 2
+    assert "either PATH or --device" in capsys.readouterr().err
