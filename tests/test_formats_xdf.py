@@ -213,6 +213,8 @@ def test_any_mocap_stream_in_meters_with_a_lost_sample_and_a_clock_offset(
         w.add_stream(3, "Optotrak", "MoCap", 9, rate, "double64",
                      _mocap_desc(["TT", "UI", "UL"], ("x", "y", "z"), "meters"))  # fmt: skip
         w.add_stream(4, "Mic", "Audio", 1, 8000, "float32")
+        w.add_stream(5, "BioSemi", "EEG", 2, 100, "float32")  # not loaded, but named
+        w.samples(5, np.zeros((3, 2)), [10.0, 10.01, 10.02])
         audio = np.arange(8000, dtype=np.float32)[:, None] / 8000
         w.samples(4, audio, list(9.9 + np.arange(8000) / 8000))  # 0.1 s before the EMA
         for a in range(0, n, 10):
@@ -235,6 +237,7 @@ def test_any_mocap_stream_in_meters_with_a_lost_sample_and_a_clock_offset(
     assert rec.audio_rate_hz == 8000 and rec.audio is not None
     np.testing.assert_array_equal(rec.audio[:5, 0], audio[800:805, 0])
     assert rec.info.provenance.sources == (str(path),)
+    assert rec.metadata["xdf_streams"][2] == "'BioSemi' (EEG, 2 ch float32 at 100 Hz)"
     assert main(["info", str(path)]) == 0
     out = capsys.readouterr().out
     assert "format    xdf" in out and "3 at 100 Hz, layout xdf:Optotrak" in out

@@ -111,11 +111,6 @@ class XdfStream:
     def n_samples(self) -> int:
         return len(self.time_stamps)
 
-    def summary(self) -> str:
-        """``'name' (type, N ch format, n samples)``, for messages."""
-        return (f"{self.name!r} ({self.type or 'no type'}, {self.channel_count} ch "
-                f"{self.channel_format}, {self.n_samples} samples)")
-
 
 def _first(d: Any, key: str, default: str = "") -> str:
     v = d.get(key) if isinstance(d, dict) else None
@@ -143,12 +138,18 @@ def _flat(node: Any) -> dict[str, Any]:
 
 
 def read_xdf_streams(
-    path: PathLike, *, synchronize_clocks: bool = True, dejitter_timestamps: bool = True
+    path: PathLike,
+    *,
+    synchronize_clocks: bool = True,
+    dejitter_timestamps: bool = True,
+    stream_ids: Sequence[int] | None = None,
 ) -> list[XdfStream]:
-    """Every stream of an XDF file, in the file's stream-id order.
+    """Every stream of an XDF file (or those of ``stream_ids``), in stream-id order.
 
     Parameters
     ----------
+    stream_ids:
+        Load only these streams (pyxdf skips the others' samples).
     synchronize_clocks, dejitter_timestamps:
         Passed to ``pyxdf.load_xdf`` (both on: stamps on the recorder's clock,
         clock resets handled, regular streams on a fitted grid).
@@ -161,21 +162,16 @@ def read_xdf_streams(
     import pyxdf
 
     p = Path(path)
-    try:
-        with open(p, "rb") as f:
-            magic = f.read(4)
-    except OSError as e:
-        raise FormatError(f"cannot read: {e.strerror}", p) from None
-    if magic != b"XDF:":
-        raise FormatError(f"wrong magic {magic!r} (expected b'XDF:')", p, 0)
+    _check_magic(p)
     # pyxdf logs benign notes (a stream without clock offsets: "Segments and
     # clock-segments differ") that would break the CLI's one-line output
     log = logging.getLogger("pyxdf.pyxdf")
     level = log.level
     log.setLevel(logging.ERROR)
     try:
-        streams, _ = pyxdf.load_xdf(str(p), synchronize_clocks=synchronize_clocks,
-                                    dejitter_timestamps=dejitter_timestamps)  # fmt: skip
+        streams, _ = pyxdf.load_xdf(
+            str(p), select_streams=list(stream_ids) if stream_ids is not None else None,
+            synchronize_clocks=synchronize_clocks, dejitter_timestamps=dejitter_timestamps)
     except Exception as e:  # noqa: BLE001 - pyxdf raises plain exceptions of many kinds
         raise FormatError(f"pyxdf cannot read it ({type(e).__name__}: {e})", p) from None
     finally:
@@ -203,6 +199,33 @@ def read_xdf_streams(
     return sorted(out, key=lambda st: st.stream_id)
 
 
+def _check_magic(p: Path) -> None:
+    try:
+        with open(p, "rb") as f:
+            magic = f.read(4)
+    except OSError as e:
+        raise FormatError(f"cannot read: {e.strerror}", p) from None
+    if magic != b"XDF:":
+        raise FormatError(f"wrong magic {magic!r} (expected b'XDF:')", p, 0)
+
+
+def _headers(p: Path) -> list[dict[str, Any]]:
+    """The stream headers alone (pyxdf seeks past the samples): id, name, type, format …"""
+    import pyxdf
+
+    _check_magic(p)
+    try:
+        return sorted(pyxdf.resolve_streams(str(p)), key=lambda h: int(h["stream_id"]))
+    except Exception as e:  # noqa: BLE001 - pyxdf raises plain exceptions of many kinds
+        raise FormatError(f"pyxdf cannot read it ({type(e).__name__}: {e})", p) from None
+
+
+def _summary(h: dict[str, Any]) -> str:
+    rate = float(h.get("nominal_srate") or 0)
+    return (f"{h.get('name')!r} ({h.get('type') or 'no type'}, {h.get('channel_count')} ch "
+            f"{h.get('channel_format')}" + (f" at {rate:g} Hz)" if rate else ", irregular)"))
+
+
 def read_xdf(path: PathLike, *, stream: str | None = None, lenient: bool = False) -> Recording:
     """The MoCap stream of an XDF file as a recording, with its audio (module docstring).
 
@@ -220,15 +243,19 @@ def read_xdf(path: PathLike, *, stream: str | None = None, lenient: bool = False
         or channel meta-data that names no positions.
     """
     p = Path(path)
-    streams = read_xdf_streams(p, dejitter_timestamps=False)
-    mocap = [s for s in streams if s.type.lower() in MOCAP_TYPES]
-    if stream is not None:
-        mocap = [s for s in mocap if s.name == stream]
+    headers = _headers(p)
+    mocap = [h for h in headers if str(h.get("type") or "").lower() in MOCAP_TYPES
+             and (stream is None or h.get("name") == stream)]  # fmt: skip
     if not mocap:
-        have = "; ".join(s.summary() for s in streams) or "none"
+        have = "; ".join(_summary(h) for h in headers) or "none"
         which = f"named {stream!r} " if stream is not None else ""
         raise FormatError(f"no MoCap stream {which}(type MoCap or EMA); its streams: {have}", p)
-    ema = mocap[0]
+    # only the MoCap and audio streams are loaded: a multimodal file's EEG or video
+    # would cost pyxdf's per-sample parsing for nothing
+    ids = [int(mocap[0]["stream_id"])] + [int(h["stream_id"]) for h in headers
+                                          if str(h.get("type") or "").lower() == "audio"]  # fmt: skip
+    streams = read_xdf_streams(p, dejitter_timestamps=False, stream_ids=ids)
+    ema = next(s for s in streams if s.stream_id == ids[0])
     if ema.n_samples == 0:
         raise FormatError(f"MoCap stream {ema.name!r} has no samples", p)
     if ema.channel_format == "string":
@@ -267,7 +294,7 @@ def read_xdf(path: PathLike, *, stream: str | None = None, lenient: bool = False
     return Recording(layout, block, rate, audio, audio_rate,
                      metadata={"xdf_stream": ema.name,
                                "xdf_first_timestamp_s": float(stamps[0]),
-                               "xdf_streams": [s.summary() for s in streams]},
+                               "xdf_streams": [_summary(h) for h in headers]},
                      source=str(p), info=info)  # fmt: skip
 
 
