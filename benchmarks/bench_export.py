@@ -36,7 +36,7 @@ def _session(cache: Path, trials: int) -> Path:
     from emacap.cli.simulate import write_session
     from emacap.simulators import SimConfig
 
-    folder = cache / f"session-{trials}x{TRIAL_S}"
+    folder = cache / f"recorded-session-{trials}x{TRIAL_S}"  # as emacap record writes one
     if not (folder / "session.json").is_file():
         t0 = time.perf_counter()
         print(f"simulating {trials} trials of {TRIAL_S} s into {folder} (once) ...", flush=True)
@@ -82,7 +82,7 @@ def main(argv: list[str]) -> int:
     ap.add_argument("--cache", type=Path, default=Path(tempfile.gettempdir()) / "emacap-bench-export")
     args = ap.parse_args(argv)
     session = _session(args.cache, args.trials)
-    wavs = sorted(str(p) for p in session.glob("*.wav"))
+    wavs = sorted(str(p) for p in (session / "trials").glob("*.wav"))
     print(f"{len(wavs)} utterances, {len(wavs) * TRIAL_S / 3600:.2f} h, {args.workers} workers, "
           f"load {os.getloadavg()[0]:.1f}")  # fmt: skip
     base, ours = [], []

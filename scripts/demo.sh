@@ -12,10 +12,10 @@ rm -rf "$out"
 echo
 "$BIN/emacap" info "$out"
 echo
-"$BIN/emacap" info "$out/0001.pos"
+"$BIN/emacap" info "$out/trials/0001.pos"
 echo
-"$BIN/emacap" sync check --pos "$out/0001.pos" --wav "$out/0001.wav"
-"$BIN/emacap" plot trial "$out/0001.pos" -o "$out/0001.png"
+"$BIN/emacap" sync check --pos "$out/trials/0001.pos" --wav "$out/trials/0001.wav"
+"$BIN/emacap" plot trial "$out/trials/0001.pos" -o "$out/trials/0001.png"
 echo
 # a training corpus of the session (docs/corpus-format.md) and its check; the
 # simulated dropouts are NaN frames, hence --allow-nan
@@ -30,7 +30,7 @@ printf 'The birch canoe slid on the smooth planks.\nGlue the sheet to the dark b
 echo
 "$BIN/emacap" info "$out/recorded"
 echo
-echo "Session written to $out/ (AG501-style NNNN.pos + NNNN.wav, ground truth in NNNN.truth.npz)."
-echo "Picture of trial 1: $out/0001.png; training corpus: $out/corpus/"
+echo "Session written to $out/ (session.json, trials/NNNN.h5 + AG501-style .pos/.wav, ground truth in trials/NNNN.truth.npz)."
+echo "Picture of trial 1: $out/trials/0001.png; training corpus: $out/corpus/"
 echo "Recorded session: $out/recorded/ (session.json, trials/NNNN.h5 + .pos/.wav; docs/session-format.md)"
 echo "Next: $BIN/emacap qa $out   (sensor quality of every trial)"

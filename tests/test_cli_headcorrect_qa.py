@@ -301,9 +301,9 @@ def test_simulated_session_end_to_end(tmp_path, capsys) -> None:
     d = tmp_path / "s"
     assert main(["simulate", "--out", str(d), "--trials", "2", "--seconds", "4"]) == 0
     out = tmp_path / "c.pos"
-    argv = ["headcorrect", str(d / "0002.pos"), "--refs", "11,12,13"]
-    assert main([*argv, "--reference", str(d / "0001.pos"), "-o", str(out)]) == 0
-    truth = GroundTruth.load(d / "0002.truth.npz")
+    argv = ["headcorrect", str(d / "trials" / "0002.pos"), "--refs", "11,12,13"]
+    assert main([*argv, "--reference", str(d / "trials" / "0001.pos"), "-o", str(out)]) == 0
+    truth = GroundTruth.load(d / "trials" / "0002.truth.npz")
     edge = 125  # the zero-phase filters' edge transients
     want = truth.positions_head[edge:-edge, :10].astype(np.float64)
 
@@ -314,12 +314,12 @@ def test_simulated_session_end_to_end(tmp_path, capsys) -> None:
         return float(np.sqrt(np.mean((got - (want @ r[0].T + t[0])) ** 2) * 3))
 
     # Head motion removed: one rigid map relates the output to the head-frame truth.
-    assert rigid_misfit(np.asarray(read_pos(d / "0002.pos").data[:, :, :3])) > 2.0
+    assert rigid_misfit(np.asarray(read_pos(d / "trials" / "0002.pos").data[:, :, :3])) > 2.0
     assert rigid_misfit(np.asarray(read_pos(out).data[:, :, :3])) < 0.2
     capsys.readouterr()
     assert main(["qa", str(d / "0002"), "--json"]) == 0
     assert json.loads(capsys.readouterr().out)["status"] == "ok"
-    assert main(["qa", str(out), "--layout", str(d / "layout.toml")]) == 0
+    assert main(["qa", str(out), "--layout", "medina2022"]) == 0  # the session's layout
     text = capsys.readouterr().out
     assert text.startswith(f"QA {out}: OK") and "UL above LL" in text
 
@@ -332,7 +332,7 @@ def test_qa_of_a_session_folder_reports_every_trial(tmp_path, capsys) -> None:
     assert [r["source"].rsplit("/", 1)[-1] for r in json.loads(capsys.readouterr().out)] == [
         "0001.pos", "0002.pos"]
     # A broken trial is named on one line; the others are still checked; exit 1.
-    (d / "0003.pos").write_bytes((d / "0001.pos").read_bytes()[:1000])
+    (d / "trials" / "0003.pos").write_bytes((d / "trials" / "0001.pos").read_bytes()[:1000])
     assert main(["qa", str(d)]) == 1
     cap = capsys.readouterr()
     assert cap.out.count("QA ") == 2
@@ -355,8 +355,8 @@ def sim(tmp_path_factory) -> Path:
 
 
 def _bp_argv(sim: Path, bp: str, out: Path) -> list[str]:
-    ref = str(sim / "0001.pos")
-    return ["headcorrect", str(sim / "0002.pos"), "--refs", "11,12,13", "--reference", ref,
+    ref = str(sim / "trials" / "0001.pos")
+    return ["headcorrect", str(sim / "trials" / "0002.pos"), "--refs", "11,12,13", "--reference", ref,
             "--biteplate", ref, "--bp", bp, "-o", str(out)]  # fmt: skip
 
 
@@ -382,7 +382,7 @@ def test_right_biteplate_order_passes_and_qa_reads_the_frame_from_the_file(sim, 
     capsys.readouterr()
     rec = read_recording(out)
     assert rec.frame.value == "occlusal"
-    assert rec.layout.names == read_recording(sim / "0002.pos").layout.names
+    assert rec.layout.names == read_recording(sim / "trials" / "0002.pos").layout.names
     assert main(["qa", str(out), "--layout", "medina2022"]) == 0
     text = capsys.readouterr().out
     assert text.startswith(f"QA {out}: OK") and "anatomy (occlusal frame)" in text
@@ -395,7 +395,7 @@ def test_qa_flags_upside_down_data(sim, capsys) -> None:
     assert main(_bp_argv(sim, "14,15,16", good)) == 0
     calib = _mirrored(SessionCalibration.load(good.with_suffix(".calibration.json")))
     upside = sim / "upside.pos"
-    write_recording(upside, calib.correct(read_recording(sim / "0002.pos")))
+    write_recording(upside, calib.correct(read_recording(sim / "trials" / "0002.pos")))
     capsys.readouterr()
     assert main(["qa", str(upside), "--layout", "medina2022", "--strict"]) == 1
     text = capsys.readouterr().out

@@ -15,9 +15,9 @@ from emacap.cli.main import main
 def session(tmp_path_factory):
     d = tmp_path_factory.mktemp("pal")
     assert main(["simulate", "--out", str(d), "--trials", "2", "--seconds", "6", "--biteplate"]) == 0
-    hc = ["headcorrect", str(d / "0002.pos"), "--refs", "11,12,13", "--reference",
-          str(d / "0001.pos")]
-    assert main([*hc, "--biteplate", str(d / "0001.pos"), "--bp", "14,15,16",
+    hc = ["headcorrect", str(d / "trials" / "0002.pos"), "--refs", "11,12,13", "--reference",
+          str(d / "trials" / "0001.pos")]
+    assert main([*hc, "--biteplate", str(d / "trials" / "0001.pos"), "--bp", "14,15,16",
                  "-o", str(d / "occ.pos")]) == 0
     assert main([*hc, "-o", str(d / "head.pos")]) == 0
     return d
@@ -26,7 +26,7 @@ def session(tmp_path_factory):
 def test_trace_is_the_occlusal_frame_path_of_the_sensor(session, capsys) -> None:
     out = session / "palate.json"
     capsys.readouterr()
-    argv = ["palate", str(session / "0002.pos"), "--channel", "TT",
+    argv = ["palate", str(session / "trials" / "0002.pos"), "--channel", "TT",
             "--calibration", str(session / "occ.calibration.json"), "-o", str(out), "--json"]
     assert main(argv) == 0
     summary = json.loads(capsys.readouterr().out)
@@ -46,7 +46,7 @@ def test_trace_is_the_occlusal_frame_path_of_the_sensor(session, capsys) -> None
 
 
 def test_bad_input_is_one_line(session, capsys) -> None:
-    base = ["palate", str(session / "0002.pos"), "-o", str(session / "p.json")]
+    base = ["palate", str(session / "trials" / "0002.pos"), "-o", str(session / "p.json")]
     cases = [
         (["--channel", "TT", "--calibration", str(session / "head.calibration.json")], 1,
          "no occlusal frame"),
@@ -67,7 +67,7 @@ def test_bad_input_is_one_line(session, capsys) -> None:
 def test_an_existing_trace_is_kept_without_force(session, capsys) -> None:
     out = session / "kept.json"
     out.write_text("{}\n", "utf-8")
-    argv = ["palate", str(session / "0002.pos"), "--channel", "TT",
+    argv = ["palate", str(session / "trials" / "0002.pos"), "--channel", "TT",
             "--calibration", str(session / "occ.calibration.json"), "-o", str(out)]
     capsys.readouterr()
     assert main(argv) == 2

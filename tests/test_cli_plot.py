@@ -37,7 +37,7 @@ def _assert_png(path: Path, width: int, height: int | None = None) -> None:
 
 def test_plot_trial_sim(session: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     out = tmp_path / "t.png"
-    argv = ["plot", "trial", str(session / "0001.pos"), "-o", str(out), "--dpi", "50"]
+    argv = ["plot", "trial", str(session / "trials" / "0001.pos"), "-o", str(out), "--dpi", "50"]
     rc, stdout, err = _run(capsys, argv + ["--sensors", "TT,TB,UL", "--start", "1", "--end", "3"])
     assert rc == 0, err
     assert stdout.startswith(f"wrote {out} (640×")
@@ -54,7 +54,7 @@ def test_plot_trial_mview(tmp_path: Path, capsys: pytest.CaptureFixture[str]) ->
 
 def test_plot_sync(session: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     out = tmp_path / "s.png"
-    pos, wav = session / "0001.pos", session / "0001.wav"
+    pos, wav = session / "trials" / "0001.pos", session / "trials" / "0001.wav"
     argv = ["plot", "sync", "--pos", str(pos), "--wav", str(wav), "-o", str(out), "--dpi", "50"]
     rc, _, err = _run(capsys, argv + ["--sync-channel", "2"])
     assert rc == 0, err
@@ -120,14 +120,14 @@ def test_plot_bad_input_is_one_line(
     rc: int,
     message: str,
 ) -> None:
-    pos = session / "0001.pos"
+    pos = session / "trials" / "0001.pos"
     truncated = tmp_path / "0001.pos"
     truncated.write_bytes(pos.read_bytes()[:-10])  # a partial last sample
     names = {
         "missing": str(tmp_path / "nope.pos"),
         "session": str(session),
         "pos": str(pos),
-        "wav": str(session / "0001.wav"),
+        "wav": str(session / "trials" / "0001.wav"),
         "truncated": str(truncated),
         "nodir": str(tmp_path / "no" / "x.png"),
         "jpg": str(tmp_path / "x.jpg"),
@@ -150,8 +150,8 @@ def test_plot_trial_warns_of_cut_off_audio_and_partial_samples(
     """A WAV cut off by a crash and a .pos with a partial last sample still plot, with one
     warning line each, instead of quietly drawing less audio or failing."""
     pos = tmp_path / "0001.pos"
-    pos.write_bytes((session / "0001.pos").read_bytes()[:-10])
-    (tmp_path / "0001.wav").write_bytes((session / "0001.wav").read_bytes()[:50_000])
+    pos.write_bytes((session / "trials" / "0001.pos").read_bytes()[:-10])
+    (tmp_path / "0001.wav").write_bytes((session / "trials" / "0001.wav").read_bytes()[:50_000])
     out = tmp_path / "t.png"
     argv = ["plot", "trial", str(pos), "-o", str(out), "--dpi", "40", "--sensors", "TT"]
     rc, _, err = _run(capsys, argv + ["--lenient"])

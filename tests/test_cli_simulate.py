@@ -1,41 +1,65 @@
-"""``emacap simulate``: session folders, manifest, truth files, options and errors."""
+"""``emacap simulate``: sessions as ``emacap record`` writes them, truth files, options, errors."""
 
 from __future__ import annotations
 
 import json
+from importlib import resources
 
+import jsonschema
 import numpy as np
 import pytest
 
+from emacap.acquisition.storage import read_trial_file, sha256_file
 from emacap.cli.main import main
+from emacap.formats import read_recording
 from emacap.formats.pos import read_pos
 from emacap.formats.trial import list_trials, read_trial
 from emacap.simulators import GroundTruth
 from emacap.sync.pulses import detect_edges
+
+SCHEMA = json.loads(
+    (resources.files("emacap") / "acquisition" / "session.schema.json").read_text("utf-8")
+)
 
 
 def test_writes_a_session(tmp_path, capsys) -> None:
     out = tmp_path / "sess"
     rc = main(
         ["simulate", "--out", str(out), "--trials", "2", "--seconds", "1.5", "--seed", "4",
-         "--rate", "200", "--drift-ppm", "120", "--offset-ms", "12.5", "--json"]
+         "--rate", "200", "--drift-ppm", "120", "--offset-ms", "12.5", "--json",
+         "--subject", "P 01"]
     )  # fmt: skip
     assert rc == 0
     manifest = json.loads(capsys.readouterr().out)
     assert json.loads((out / "session.json").read_text()) == manifest
-    assert [t["trial"] for t in manifest["trials"]] == ["0001", "0002"]
-    assert [t["seed"] for t in manifest["trials"]] == [4, 5]
-    assert manifest["config"]["clock_drift_ppm"] == 120.0
+    jsonschema.validate(manifest, SCHEMA)  # the format emacap record writes
+    assert (manifest["subject"], manifest["subject_id"], manifest["rate_hz"]) == ("P 01", "P_01", 200)
+    assert [(t["name"], t["kind"], t["status"]) for t in manifest["trials"]] == [
+        ("0001", "speech", "ok"), ("0002", "speech", "ok")]
+    assert all(t["prompt"]["text"] for t in manifest["trials"])
+    device = manifest["device"]
+    assert device["url"] == "sim://?seed=4" and device["simulator"]["clock_drift_ppm"] == 120.0
     assert manifest["layout"]["name"] == "medina2022"
     assert [p.name for p in list_trials(out)] == ["0001.pos", "0002.pos"]
+    # Every file is listed with its checksum; the sync was fitted on the pulses.
+    for t in manifest["trials"]:
+        assert sorted(f["path"] for f in t["files"]) == [
+            f"trials/{t['name']}.{x}" for x in ("h5", "pos", "wav")]
+        assert all(sha256_file(out / f["path"]) == f["sha256"] for f in t["files"])
+        assert t["sync"]["quality"]["method"] == "pulses"
+        assert t["sync"]["quality"]["drift_ppm"] == pytest.approx(120, abs=1)
+    seeds = [read_trial_file(out / "trials" / f"{n}.h5").info.provenance.steps[0].params["seed"]
+             for n in ("0001", "0002")]
+    assert seeds == [4, 5]
 
-    pos = read_pos(out / "0001.pos")
+    pos = read_pos(out / "trials" / "0001.pos")
     assert (pos.header.version, pos.rate_hz, pos.n_samples) == ("V003", 200.0, 300)
     assert pos.header.fields["ChannelNames"].split(",")[:3] == ["TD", "TB", "BR"]
-    rec = read_trial(out / "0001")
-    assert rec.layout.names[10:13] == ["UI", "LMA", "RMA"]  # from layout.toml
+    rec = read_recording(out / "0001")  # a trial named by its stem in the session folder
+    assert rec.source == str(out / "trials" / "0001.pos")
+    assert rec.layout.names[10:13] == ["UI", "LMA", "RMA"]
     assert rec.audio is not None and rec.audio.shape == (72000, 2) and rec.audio_rate_hz == 48000
-    truth = GroundTruth.load(out / "0001.truth.npz")
+    truth = GroundTruth.load(out / "trials" / "0001.truth.npz")
     assert len(truth) == 300
     expected = (0.0125 + np.arange(300) / 200 * (1 + 120e-6)) * 48000
     assert np.allclose(truth.audio_position, expected, atol=1e-6)
@@ -45,7 +69,6 @@ def test_writes_a_session(tmp_path, capsys) -> None:
     assert np.nanstd(err[:, worn]) == pytest.approx(0.15, rel=0.1)
     edges = detect_edges(rec.audio[:, 1], 48000.0).positions
     assert np.abs(edges - truth.audio_position[[0, 200]]).max() < 0.01
-    assert manifest["trials"][0]["truth_summary"]["frames"] == 300
 
 
 def test_dropped_frames_become_nan_rows(tmp_path, capsys) -> None:
@@ -54,8 +77,8 @@ def test_dropped_frames_become_nan_rows(tmp_path, capsys) -> None:
                "--loose", "LMA:0.5:3", "--clock-jump", "1:2"])  # fmt: skip
     assert rc == 0
     assert "wrote 1 trial(s)" in capsys.readouterr().out
-    truth = GroundTruth.load(out / "0001.truth.npz")
-    frames = read_pos(out / "0001.pos").frames()
+    truth = GroundTruth.load(out / "trials" / "0001.truth.npz")
+    frames = read_pos(out / "trials" / "0001.pos").frames()
     assert len(frames) == truth.seq[-1] + 1
     lost = np.setdiff1d(np.arange(len(frames)), truth.seq)
     assert len(lost) > 0 and np.isnan(np.asarray(frames.positions)[lost]).all()
@@ -163,7 +186,7 @@ def test_help_names_the_limit(capsys) -> None:
 
 
 def test_a_trial_streams_to_disk_chunk_by_chunk(tmp_path, capsys, monkeypatch) -> None:
-    """Frames and audio reach the files as they are simulated, not all at the end."""
+    """Frames and audio reach the trial file as they are simulated, not all at the end."""
     import contextlib
 
     from emacap.cli import common
@@ -171,26 +194,27 @@ def test_a_trial_streams_to_disk_chunk_by_chunk(tmp_path, capsys, monkeypatch) -
 
     monkeypatch.setattr(engine, "PROGRESS_CHUNK_S", 0.5)
     out = tmp_path / "s"
+    h5 = out / "trials" / "0001.h5"
     seen: list[tuple[float, int, int]] = []
 
     @contextlib.contextmanager
     def watch(total, desc="", unit="", enabled=True):
         def advance(s):
-            seen.append((s, (out / "0001.pos").stat().st_size, (out / "0001.wav").stat().st_size))
+            data = read_trial_file(h5)  # what a reader (or recovery) finds on disk now
+            seen.append((s, len(data.frames), len(data.audio)))
         yield advance
 
     monkeypatch.setattr(common, "progress_amount", watch)
     assert main(["simulate", "--out", str(out), "--seconds", "2", "--drop-frames", "0.1"]) == 0
     assert [s for s, _, _ in seen] == [0.5] * 4
-    pos_sizes, wav_sizes = [p for _, p, _ in seen], [w for _, _, w in seen]
-    # chunk i is on disk when it is announced, give or take the file buffer (and a hole
-    # at a chunk's end, which is written with the next delivered frame)
-    slack = 16384
-    for i, (p, w) in enumerate(zip(pos_sizes, wav_sizes, strict=True)):
-        assert p >= (out / "0001.pos").stat().st_size * (i + 1) / 4 - slack
-        assert w >= (out / "0001.wav").stat().st_size * (i + 1) / 4 - slack
-    truth = GroundTruth.load(out / "0001.truth.npz")
-    frames = read_pos(out / "0001.pos").frames()
+    # chunk i is in the trial file when it is announced (a hole at a chunk's end is
+    # filled when the next delivered frame comes)
+    final = read_trial_file(h5)
+    for i, (_, frames_on_disk, samples_on_disk) in enumerate(seen):
+        assert frames_on_disk >= len(final.frames) * (i + 1) / 4 - 10
+        assert samples_on_disk == len(final.audio) * (i + 1) / 4
+    truth = GroundTruth.load(out / "trials" / "0001.truth.npz")
+    frames = read_pos(out / "trials" / "0001.pos").frames()
     assert len(frames) == truth.seq[-1] + 1  # sample index = seq across chunk borders
     lost = np.setdiff1d(np.arange(len(frames)), truth.seq)
     assert len(lost) > 0 and np.isnan(np.asarray(frames.positions)[lost]).all()
@@ -205,26 +229,34 @@ def test_serve_with_out_is_refused_in_one_line(tmp_path, capsys) -> None:
     assert not (tmp_path / "o").exists()
 
 
-@pytest.mark.parametrize("present", ["session.json", "layout.toml", "0007.pos", "0003.truth.npz"])
+@pytest.mark.parametrize("present", ["session.json", "journal.jsonl", "layout.toml", "0007.pos",
+                                     "0003.truth.npz", "trials/0002.h5", "calibration/0001.pos"])
 def test_a_folder_holding_a_session_is_refused_without_force(tmp_path, capsys, present) -> None:
+    (tmp_path / present).parent.mkdir(exist_ok=True)
     (tmp_path / present).write_text("{}")
     rc = main(["simulate", "--out", str(tmp_path), "--seconds", "0.2"])
     err = capsys.readouterr().err
     assert rc == 2 and present in err and "--force" in err
-    assert sorted(p.name for p in tmp_path.iterdir()) == [present]
+    assert sorted(str(p.relative_to(tmp_path)) for p in tmp_path.rglob("*") if p.is_file()) == [
+        present]
 
 
 def test_force_replaces_the_whole_old_session(tmp_path, capsys) -> None:
     assert main(["simulate", "--out", str(tmp_path), "--trials", "3", "--seconds", "0.2"]) == 0
     (tmp_path / "notes.txt").write_text("mine")
+    (tmp_path / "trials" / "0003.TextGrid").write_text("someone's labels")
+    (tmp_path / "0009.pos").write_bytes((tmp_path / "trials" / "0002.pos").read_bytes())  # old flat
     assert main(["simulate", "--out", str(tmp_path), "--trials", "1", "--seconds", "0.3",
                  "--force"]) == 0
     assert [p.name for p in list_trials(tmp_path)] == ["0001.pos"]
-    assert sorted(p.name for p in tmp_path.iterdir()) == [
-        "0001.pos", "0001.truth.npz", "0001.wav", "layout.toml", "notes.txt", "session.json"]
+    assert sorted(str(p.relative_to(tmp_path)) for p in tmp_path.rglob("*") if p.is_file()) == [
+        ".lock", "journal.jsonl", "notes.txt", "session.json", "trials/0001.h5", "trials/0001.pos",
+        "trials/0001.truth.npz", "trials/0001.wav", "trials/0003.TextGrid"]
     manifest = json.loads((tmp_path / "session.json").read_text())
-    assert [t["trial"] for t in manifest["trials"]] == ["0001"]
-    assert read_pos(tmp_path / "0001.pos").n_samples == 75
+    assert [t["name"] for t in manifest["trials"]] == ["0001"]
+    events = [json.loads(line)["event"] for line in (tmp_path / "journal.jsonl").read_text().splitlines()]
+    assert events.count("session_created") == 1  # the old journal went with its session
+    assert read_pos(tmp_path / "trials" / "0001.pos").n_samples == 75
 
 
 def test_an_empty_or_unrelated_folder_is_fine(tmp_path, capsys) -> None:
@@ -238,10 +270,11 @@ def test_a_simulated_trial_says_what_it_is(tmp_path, capsys) -> None:
 
     assert main(["simulate", "--out", str(tmp_path), "--seconds", "0.2", "--seed", "5",
                  "--biteplate"]) == 0
-    rec = read_trial(tmp_path / "0001.pos")
+    rec = read_trial(tmp_path / "trials" / "0001.pos")
     assert rec.info.frame.value == "device" and rec.info.sync_channel == 1
     assert "simulator" in rec.info.provenance.sources
-    (step,) = rec.info.provenance.steps
-    config = SimConfig.from_dict(step.params)
+    assert [s.name for s in rec.info.provenance.steps] == ["simulate", "record"]
+    assert rec.info.text  # its prompt
+    config = SimConfig.from_dict(rec.info.provenance.steps[0].params)
     assert config.seed == 5 and config.biteplate and config.layout.names == rec.layout.names
     assert [c.role for c in rec.layout.channels] == [c.role for c in config.layout.channels]

@@ -15,6 +15,7 @@ from emacap.cli.simulate import write_session
 from emacap.errors import SessionError, UsageError
 from emacap.export import Corpus, ExportSettings, check_corpus, export_corpus
 from emacap.export.corpus import MEDINA2022_LANDMARKS
+from emacap.formats.wav import read_wav, write_wav
 from emacap.simulators import SimConfig
 
 TRIALS, SECONDS = 10, 4.0
@@ -24,9 +25,16 @@ TRIALS, SECONDS = 10, 4.0
 def sessions(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
     root = tmp_path_factory.mktemp("export")
     out = {}
-    for name, offset_s in (("aligned", 0.0), ("shifted", 0.1)):
+    for name in ("aligned", "shifted"):
         out[name] = root / name
-        write_session(out[name], SimConfig(seed=5, clock_offset_s=offset_s), TRIALS, SECONDS)
+        write_session(out[name], SimConfig(seed=5), TRIALS, SECONDS)
+    # The speech 100 ms late against the sync pulses (a delay in the microphone's path):
+    # the stored sync model cannot see it, the probe must.
+    for wav in sorted((out["shifted"] / "trials").glob("*.wav")):
+        audio, rate = read_wav(wav)
+        lag = round(0.1 * rate)
+        audio[:, 0] = np.concatenate([np.zeros(lag, audio.dtype), audio[:-lag, 0]])
+        write_wav(wav, audio, rate)
     return out
 
 
@@ -58,8 +66,10 @@ def test_layout_as_documented(corpus: Path) -> None:
         assert sf.info(corpus / "audio" / f"{e['id']}.wav").subtype == "PCM_16"
         ema = np.load(corpus / "ema" / f"{e['id']}.npy")
         assert ema.dtype == np.float32 and ema.shape == (e["n_frames"], 10, 3)
-        # a 4 s trial at 250 Hz: frame starts 0 … 3.996 s lie in the EMA, 200 frames of audio
-        assert e["n_frames"] == 200 and e["sync"]["assumed"] is True
+        # a 4 s trial at 250 Hz: frame starts 0 … 3.996 s lie in the EMA, 200 frames of
+        # audio; the sync is the session's, by the pulses
+        assert e["n_frames"] == 200 and e["sync"]["assumed"] is False
+        assert e["sync"]["method"] == "pulses"
     train = (corpus / "train.lst").read_text().split()
     test = (corpus / "test.lst").read_text().split()
     assert sorted(train + test) == sorted(e["id"] for e in entries) and not set(train) & set(test)

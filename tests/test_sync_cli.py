@@ -141,7 +141,7 @@ def test_check_a_simulated_session_in_text_and_json(simulated_session, capsys):
     from emacap.sync import ClockModel
 
     capsys.readouterr()
-    pos, wav = simulated_session / "0001.pos", simulated_session / "0001.wav"
+    pos, wav = simulated_session / "trials" / "0001.pos", simulated_session / "trials" / "0001.wav"
     files = ["--pos", str(pos), "--wav", str(wav)]
     assert main(["sync", "check", *files]) == 0
     text = capsys.readouterr().out
@@ -155,7 +155,7 @@ def test_check_a_simulated_session_in_text_and_json(simulated_session, capsys):
     d = json.loads(capsys.readouterr().out)
     assert d["quality"]["drift_ppm"] == pytest.approx(80.0, abs=0.5)
     assert d["quality"]["flags"] == ["sync: pulses"]
-    truth = GroundTruth.load(simulated_session / "0001.truth.npz")
+    truth = GroundTruth.load(simulated_session / "trials" / "0001.truth.npz")
     err = ClockModel.from_dict(d["model"]).position(truth.seq) - truth.audio_position
     assert np.sqrt(np.mean(err**2)) <= 0.1 and np.abs(err).max() <= 0.5
 
@@ -201,11 +201,11 @@ def test_check_a_simulated_session_with_a_clock_jump(tmp_path, capsys):
     args = ["simulate", "--out", str(out), "--seconds", "20", "--drift-ppm", "120"]
     assert main([*args, "--clock-jump", "8:30", "--seed", "4"]) == 0
     capsys.readouterr()
-    files = ["--pos", str(out / "0001.pos"), "--wav", str(out / "0001.wav")]
+    files = ["--pos", str(out / "trials" / "0001.pos"), "--wav", str(out / "trials" / "0001.wav")]
     assert main(["sync", "check", *files, "--json"]) == 0
     d = json.loads(capsys.readouterr().out)
     assert d["quality"]["flags"] == ["sync: pulses", "pulse-step", "expected-error>1ms"]
-    truth = GroundTruth.load(out / "0001.truth.npz")
+    truth = GroundTruth.load(out / "trials" / "0001.truth.npz")
     err = ClockModel.from_dict(d["model"]).position(truth.seq) - truth.audio_position
     # the jump is at frame 2000, between the pulses of frames 1750 and 2000
     away = (truth.seq <= 1750) | (truth.seq >= 2000)

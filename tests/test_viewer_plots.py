@@ -76,7 +76,7 @@ def _check_png(path: Path, size_in: tuple[float, float], dpi: int = DPI) -> np.n
 
 
 def test_trial_figure_sim(session: Path, tmp_path: Path) -> None:
-    rec = read_recording(session / "0001.pos")
+    rec = read_recording(session / "trials" / "0001.pos")
     fig = trial_figure(rec)
     out = save_png(fig, tmp_path / "trial.png", dpi=DPI)
     _check_png(out, tuple(fig.get_size_inches()))
@@ -155,8 +155,8 @@ def _residual_axes(fig):  # noqa: ANN001, ANN202
 
 
 def test_sync_figure_and_residuals(session: Path, tmp_path: Path) -> None:
-    pos = read_pos(session / "0001.pos")
-    audio, sr = read_wav(session / "0001.wav")
+    pos = read_pos(session / "trials" / "0001.pos")
+    audio, sr = read_wav(session / "trials" / "0001.wav")
     result = synchronize(pos.frames(), audio, frame_rate_hz=pos.rate_hz, audio_rate_hz=sr,
                          pulse_period=50)  # fmt: skip
     q, p = result.quality, result.pulses
@@ -179,8 +179,8 @@ def test_sync_figure_and_residuals(session: Path, tmp_path: Path) -> None:
 
 def test_sync_figure_marks_a_rejected_edge(session: Path) -> None:
     """A pulse delayed by 10 samples (a glitch in the sync line) is drawn apart, as rejected."""
-    pos = read_pos(session / "0001.pos")
-    audio, sr = read_wav(session / "0001.wav")
+    pos = read_pos(session / "trials" / "0001.pos")
+    audio, sr = read_wav(session / "trials" / "0001.wav")
     sync = audio[:, 1].copy()
     edge = int(round(2.0 * sr))  # the pulse of frame 500 (seq % 50 == 0), 2 s in
     sync[edge - 30 : edge + 200] = np.roll(sync[edge - 30 : edge + 200], 10)
@@ -200,7 +200,7 @@ def test_sync_figure_marks_a_rejected_edge(session: Path) -> None:
 
 
 def test_qa_figure_marks_the_loose_reference(session: Path, tmp_path: Path) -> None:
-    rec = read_recording(session / "0001.pos")
+    rec = read_recording(session / "trials" / "0001.pos")
     report = qa_report(rec)
     assert report.loose_sensor == "LMA"
     fig = qa_figure(rec, report)
@@ -357,8 +357,8 @@ def test_sync_figure_without_pulses(session: Path) -> None:
     """Host-time sync (no sync channel): the pulse panels say so, the drift line is drawn."""
     from emacap.model import AudioBlock
 
-    pos = read_pos(session / "0001.pos")
-    audio, sr = read_wav(session / "0001.wav")
+    pos = read_pos(session / "trials" / "0001.pos")
+    audio, sr = read_wav(session / "trials" / "0001.wav")
     frames = pos.frames().copy()
     frames.host_time_ns = (frames.seq * 4_000_000 + 2_000_000).astype(np.int64)  # 250 Hz
     blocks = [
@@ -380,8 +380,8 @@ def test_sync_figure_without_drift_draws_no_noise_steps(tmp_path: Path) -> None:
     rc = main(["simulate", "--out", str(tmp_path), "--trials", "1", "--seconds", "2",
                "--seed", "3", "--drift-ppm", "0", "--offset-ms", "0"])  # fmt: skip
     assert rc == 0
-    pos = read_pos(tmp_path / "0001.pos")
-    audio, sr = read_wav(tmp_path / "0001.wav")
+    pos = read_pos(tmp_path / "trials" / "0001.pos")
+    audio, sr = read_wav(tmp_path / "trials" / "0001.wav")
     result = synchronize(pos.frames(), audio, frame_rate_hz=pos.rate_hz, audio_rate_hz=sr)
     fig = sync_figure(result, audio[:, 1])
     drift = next(ax for ax in fig.get_axes() if ax.get_title(loc="left").startswith("drift"))

@@ -337,6 +337,7 @@ class Session:
         *,
         retake_of: int | None = None,
         flush_interval_s: float = 0.25,
+        info: RecordingInfo | None = None,
     ) -> ActiveTrial:
         """Open the next trial's file and record it as ``recording``.
 
@@ -347,6 +348,9 @@ class Session:
             unplanned speech trial.
         retake_of:
             The id of the trial this one records again; that trial is marked ``retake``.
+        info:
+            What the source already says about the trial (a simulator's provenance);
+            the prompt, the sync channel and the ``record`` step are added to it.
         """
         self._check_open()
         if self.active is not None:
@@ -357,7 +361,8 @@ class Session:
             self.trial(retake_of)
         tid = max((t.id for t in self.trials), default=0) + 1
         rec = TrialRecord(tid, planned.kind, planned, started=utc_now(), retake_of=retake_of)
-        info = RecordingInfo(text=planned.text, sync_channel=self.audio.sync_channel).with_step(
+        base = info if info is not None else RecordingInfo()
+        info = base.replace(text=planned.text, sync_channel=self.audio.sync_channel).with_step(
             "record", {"session": self.subject_id, "trial": tid, "kind": planned.kind.value,
                        "device": self._m.get("device", {}).get("url")},
         )  # fmt: skip

@@ -1,27 +1,37 @@
 """``emacap simulate``: write a simulated AG501-style session, or serve a live simulator.
 
-Files (``--out DIR``), per trial ``NNNN`` (from 0001):
+``--out DIR`` is a session as ``emacap record`` writes it
+(:class:`emacap.acquisition.session.Session`, ``docs/session-format.md``):
+``session.json`` (subject ``--subject``, default ``sim``; device
+``{"url": "sim://?seed=K", "simulator": the SimConfig without its layout}``; a
+protocol of one prompt per trial from :data:`PROMPTS`), ``journal.jsonl`` and per
+trial ``NNNN`` (from 0001):
 
-* ``NNNN.pos``: AG501 V003 positions (device frame), with the header extras
-  ``Generator`` and ``Seed`` and the description of the layout and
-  :func:`~emacap.simulators.engine.trial_info` (``ChannelNames``, roles, frame,
-  provenance with the configuration, sync channel); sample index = seq (frames lost
-  by ``--drop-frames`` are NaN rows, filled by :class:`emacap.gaps.GapFiller`);
-* ``NNNN.wav``: 2-channel 16-bit audio, speech on channel 1, sync pulses on 2;
-* ``NNNN.truth.npz``: the ground truth (:class:`emacap.simulators.GroundTruth`);
+* ``trials/NNNN.h5``: the trial file, frames and audio blocks as fed, with the
+  sync model (by the pulses) and QA; ``trials/NNNN.pos`` (AG501 V003, device
+  frame, layout and :func:`~emacap.simulators.engine.trial_info` plus the
+  ``record`` step: provenance with the configuration, sync channel; sample
+  index = seq, frames lost by ``--drop-frames`` are NaN rows) and
+  ``trials/NNNN.wav`` (speech on channel 1, sync pulses on 2), all with their
+  sha256 in the manifest;
+* ``trials/NNNN.truth.npz``: the ground truth (:class:`emacap.simulators.GroundTruth`),
+  beside the trial's files and not in the manifest (a recorded session has none).
 
-plus ``layout.toml`` and ``session.json`` (layout, simulator configuration,
-per-trial ground-truth summary; written by :func:`emacap.formats.sidecar.write_json`).
-Trial ``i`` (0-based) uses seed ``SEED + i``.
+Trial ``i`` (0-based) uses seed ``SEED + i``. ``--biteplate`` puts biteplate
+sensors on the unused channels of every trial, which still speak: so they stay
+speech trials (a calibration trial of the session model is a biteplate held
+still), and trial 0001 serves as the biteplate recording.
 
-Frames and audio stream to disk in chunks of
-:data:`~emacap.simulators.engine.PROGRESS_CHUNK_S` seconds, so their memory is
-bounded; the ground truth stays in memory until its trial ends (about 75 kB
-per simulated second at 250 Hz), hence at most :data:`MAX_SECONDS` per trial.
-An ``--out`` folder that already holds a session (``session.json``,
-``layout.toml`` or trial files) is refused without ``--force``; with
-``--force`` the trials of the old manifest that the new session does not write
-again are removed, so the folder holds one consistent session.
+Frames and audio are fed to the session in chunks of
+:data:`~emacap.simulators.engine.PROGRESS_CHUNK_S` seconds and flushed to the
+trial file chunk by chunk; the ground truth stays in memory until its trial
+ends (about 75 kB per simulated second at 250 Hz), hence at most
+:data:`MAX_SECONDS` per trial (and the trial's stop reads its file back to fit
+the sync and write the copies). An ``--out`` folder that already holds a session
+(``session.json``, ``journal.jsonl``, ``layout.toml`` or trial files, flat or in
+``trials/``/``calibration/``) is refused without ``--force``; with ``--force``
+that session's files are removed first, so the folder holds one consistent
+session.
 """
 
 from __future__ import annotations
@@ -44,11 +54,13 @@ MAX_SECONDS = 3600.0
 def register(subparsers: Any) -> None:
     p = subparsers.add_parser(
         NAME,
-        help="write a simulated session (.pos + .wav + ground truth) or serve a simulator",
+        help="write a simulated session (as emacap record does, plus ground truth) or serve "
+        "a simulator",
         description="Simulate an AG501-style articulograph with speech-like articulation, "
         "head motion, 48 kHz audio with sync pulses, a drifting device clock and injected "
-        "faults. Writes NNNN.pos, NNNN.wav and NNNN.truth.npz per trial plus session.json "
-        "to --out, or streams live frames with --serve.",
+        "faults. Writes a session to --out as emacap record does (session.json, "
+        "trials/NNNN.h5, .pos and .wav) with trials/NNNN.truth.npz beside, or streams live "
+        "frames with --serve.",
     )
     out = p.add_argument_group("output")
     out.add_argument("--out", metavar="DIR", help="session folder to write")
@@ -61,6 +73,8 @@ def register(subparsers: Any) -> None:
         "and audio stream to disk, the ground truth is held until the trial ends); "
         "with --serve: serve this long",
     )
+    out.add_argument("--subject", default="sim", metavar="ID",
+                     help="the session's subject id (default sim)")
     out.add_argument("--force", action="store_true",
                      help="write into an --out folder that already holds a session, replacing it")
     out.add_argument("--json", action="store_true", help="print the session manifest as JSON")
@@ -215,7 +229,8 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError(f"--seconds: {seconds:g} s is more than the {MAX_SECONDS:g} s a trial may "
                          f"last (its ground truth is held in memory); use more --trials")
     _warn_events_after_end(config, seconds)
-    manifest = write_session(Path(args.out), config, args.trials, seconds, force=args.force)
+    manifest = write_session(Path(args.out), config, args.trials, seconds, force=args.force,
+                             subject=args.subject)
     if args.json:
         from .common import print_json
 
@@ -250,114 +265,119 @@ def _serve(args: argparse.Namespace, config: Any) -> int:
     return int(servers.serve(args.serve, EmaSimulator(live), args))
 
 
-#: What makes a folder a session already (besides trial files).
-_SESSION_FILES = ("session.json", "layout.toml")
-_TRIAL_SUFFIXES = (".pos", ".wav", ".truth.npz")
+#: What makes a folder a session already: a manifest, a journal, the old flat
+#: layout's ``layout.toml``, trial files flat or in the session's subfolders.
+_SESSION_FILES = ("session.json", "journal.jsonl", "layout.toml")
+_TRIAL_SUFFIXES = (".h5", ".pos", ".wav", ".truth.npz")
+_TRIAL_FOLDERS = ("trials", "calibration")
+#: The prompts simulated trials are given, in turn (the simulator's speech is no
+#: particular sentence; a prompt makes the trial look like a recorded one to export).
+PROMPTS = (
+    "The quick brown fox jumps over the lazy dog.",
+    "She sells sea shells by the sea shore.",
+    "Peter Piper picked a peck of pickled peppers.",
+    "A big black bug bit a big black bear.",
+    "Thin sticks, thick bricks.",
+    "Red lorry, yellow lorry.",
+)
 
 
 def write_session(
-    out: Path, config: Any, trials: int, seconds: float, *, force: bool = False
+    out: Path, config: Any, trials: int, seconds: float, *, force: bool = False,
+    subject: str = "sim",
 ) -> dict[str, Any]:
-    """Simulate ``trials`` trials into ``out``; returns the manifest (also ``session.json``).
+    """Simulate ``trials`` trials into the session ``out``; returns its manifest.
 
-    Trial ``i`` uses ``config`` with seed ``config.seed + i``. A folder that already
-    holds a session is refused unless ``force``; then the old manifest's trials
-    that are not written again are removed.
+    The session is an :class:`emacap.acquisition.session.Session`, written as
+    ``emacap record`` writes one (``docs/session-format.md``): ``session.json``,
+    ``journal.jsonl``, ``trials/NNNN.h5`` with its ``.pos``/``.wav`` copies;
+    beside them ``trials/NNNN.truth.npz``, the ground truth. Trial ``i``
+    (0-based) uses ``config`` with seed ``config.seed + i`` and prompt
+    ``PROMPTS[i % len(PROMPTS)]``; its frames and audio go through
+    :meth:`Session.start_trial` chunk by chunk. A folder that already holds a
+    session is refused unless ``force``; then the old session's files are removed
+    first (other files stay).
     """
-    from ..formats.sidecar import write_json
+    from ..acquisition.protocol import Prompt, Protocol
+    from ..acquisition.session import AudioSettings, Session
+    from ..errors import SessionError
+    from ..simulators.engine import trial_info
     from .common import progress_amount
 
     if out.exists() and not out.is_dir():
         raise UsageError(f"--out: {out} is a file, not a session folder")
-    stems = [f"{i + 1:04d}" for i in range(trials)]
     found = _session_files(out)
     if found and not force:
         raise UsageError(f"--out: {out} already holds a session ({found[0]}; use --force "
                          f"to replace it)")
-    out.mkdir(parents=True, exist_ok=True)
-    stale = _old_trial_files(out, stems) if force else []
-    config.layout.save(out / "layout.toml")
-    entries = []
-    with progress_amount(trials * seconds, desc="simulating", unit="s") as advance:
-        for i, stem in enumerate(stems):
+    protocol = Protocol(tuple(Prompt(f"{i + 1:04d}", PROMPTS[i % len(PROMPTS)])
+                              for i in range(trials)), source="emacap simulate")  # fmt: skip
+    sim_dict = {k: v for k, v in config.to_dict().items() if k != "layout"}
+    try:
+        if found:
+            _remove_session(out)
+        session = Session.create(
+            out, subject=subject, layout=config.layout, rate_hz=config.rate_hz,
+            audio=AudioSettings(config.audio_rate_hz, 2, 1, "simulator"),
+            device={"url": f"sim://?seed={config.seed}", "simulator": sim_dict},
+            protocol=protocol, notes=f"simulated by emacap {__version__}",
+        )  # fmt: skip
+    except SessionError as e:
+        raise UsageError(f"--out: {e}") from None
+    with session, progress_amount(trials * seconds, desc="simulating", unit="s") as advance:
+        for i, planned in enumerate(protocol.plan()):
             cfg = config.replace(seed=config.seed + i)
-            entries.append(_write_trial(out, stem, cfg, seconds, advance))
-    for path in stale:
-        path.unlink(missing_ok=True)
-    manifest = {
-        "generator": f"emacap {__version__} simulate",
-        "layout": config.layout.to_dict(),
-        "config": {k: v for k, v in config.to_dict().items() if k != "layout"},
-        # 0-based, like RecordingInfo.sync_channel (`sync check --sync-channel` counts from 1)
-        "sync_channel": 1,
-        "trials": entries,
-    }
-    write_json(out / "session.json", manifest)
-    return manifest
+            trial = session.start_trial(planned, info=trial_info(cfg), flush_interval_s=1e-9)
+            _stream_trial(trial, cfg, seconds, advance)
+        return session.to_dict()
 
 
 def _session_files(out: Path) -> list[str]:
     """The names in ``out`` that belong to a session (sorted), if it exists."""
     if not out.is_dir():
         return []
-    return sorted(p.name for p in out.iterdir()
-                  if p.name in _SESSION_FILES or p.name.endswith(_TRIAL_SUFFIXES))
+    found = [p.name for p in out.iterdir()
+             if p.name in _SESSION_FILES or p.name.endswith(_TRIAL_SUFFIXES)]
+    for sub in _TRIAL_FOLDERS:
+        if (out / sub).is_dir():
+            found += [f"{sub}/{p.name}" for p in (out / sub).iterdir()
+                      if p.name.endswith(_TRIAL_SUFFIXES)]
+    return sorted(found)
 
 
-def _old_trial_files(out: Path, stems: list[str]) -> list[Path]:
-    """Files of the old manifest's trials that a new session of ``stems`` leaves behind."""
-    from ..errors import FormatError
-    from ..formats.sidecar import read_json
+def _remove_session(out: Path) -> None:
+    """Remove what a session (recorded, simulated, or the old flat layout) wrote to ``out``.
 
-    path = out / "session.json"
-    if not path.is_file():
-        return []
-    try:
-        old = read_json(path)
-    except FormatError:
-        return []  # not a manifest we wrote: nothing is known to be ours
-    trials = old.get("trials") if isinstance(old, dict) else None
-    keep = set(stems)
-    stale = []
-    for entry in trials if isinstance(trials, list) else []:
-        if not isinstance(entry, dict) or entry.get("trial") in keep:
-            continue
-        for key in ("pos", "wav", "truth"):
-            name = entry.get(key)
-            # names only, inside the folder: a manifest must not reach elsewhere
-            if isinstance(name, str) and name == Path(name).name and name.endswith(_TRIAL_SUFFIXES):
-                stale.append(out / name)
-    return stale
+    Only trial files (``NNNN`` + a suffix the recorder or simulator writes): a
+    TextGrid someone annotated, or any other file, stays.
+    """
+    import re
+
+    trial = re.compile(r"\d+(" + "|".join(re.escape(s) for s in _TRIAL_SUFFIXES) + ")")
+    for name in _SESSION_FILES:
+        (out / name).unlink(missing_ok=True)
+    for folder in (out, *(out / sub for sub in _TRIAL_FOLDERS)):
+        if folder.is_dir():
+            for p in folder.iterdir():
+                if trial.fullmatch(p.name):
+                    p.unlink()
 
 
-def _write_trial(
-    out: Path, stem: str, cfg: Any, seconds: float, advance: Any
-) -> dict[str, Any]:
-    """Stream one simulated trial into ``.pos``, ``.wav`` and its truth; its manifest entry."""
-    from ..formats.pos import PosWriter
-    from ..formats.wav import WavWriter
-    from ..gaps import GapFiller
+def _stream_trial(trial: Any, cfg: Any, seconds: float, advance: Any) -> None:
+    """Feed one simulated trial to ``trial`` (an ActiveTrial) chunk by chunk, then stop
+    it; its ground truth goes beside its files as ``NNNN.truth.npz``."""
+    from ..model import AudioBlock
     from ..simulators import EmaSimulator
-    from ..simulators.engine import PROGRESS_CHUNK_S, trial_info
+    from ..simulators.engine import PROGRESS_CHUNK_S
 
-    extra = {"Generator": f"emacap {__version__} simulate", "Seed": str(cfg.seed)}
     sim = EmaSimulator(cfg)
-    seq_indexed = GapFiller(expected_seq=0)  # sample index = seq: lost frames are NaN rows
-    with PosWriter(out / f"{stem}.pos", cfg.layout.n_channels, cfg.rate_hz, version="V003",
-                   extra_fields=extra, layout=cfg.layout, info=trial_info(cfg)) as pos, \
-            WavWriter(out / f"{stem}.wav", cfg.audio_rate_hz, 2) as wav:  # fmt: skip
-        for frames, audio, chunk_s in sim.trial_chunks(seconds, PROGRESS_CHUNK_S):
-            pos.write(seq_indexed(frames))
-            wav.write(audio)
-            advance(chunk_s)
-    truth = sim.truth
-    truth.save(out / f"{stem}.truth.npz")
-    return {
-        "trial": stem,
-        "pos": f"{stem}.pos",
-        "wav": f"{stem}.wav",
-        "truth": f"{stem}.truth.npz",
-        "seed": cfg.seed,
-        "seconds": seconds,
-        "truth_summary": truth.summary(),
-    }
+    first_sample = 0
+    for frames, audio, chunk_s in sim.trial_chunks(seconds, PROGRESS_CHUNK_S):
+        trial.write_frames(frames)
+        # the simulated ADC clock: its time is its sample count (as EmaSimulator.next_audio)
+        trial.write_audio(AudioBlock(first_sample, audio, cfg.audio_rate_hz,
+                                     adc_time=first_sample / cfg.audio_rate_hz))  # fmt: skip
+        first_sample += len(audio)
+        advance(chunk_s)
+    record = trial.stop()
+    sim.truth.save(trial.session.directory / record.folder / f"{record.name}.truth.npz")

@@ -36,7 +36,7 @@ from .pos import (
     write_pos,
 )
 from .textgrid import TEXTGRID_MAGIC, is_textgrid, read_textgrid, write_textgrid
-from .trial import list_trials, read_trial
+from .trial import list_trials, read_trial, trial_pos
 from .wav import WavWriter, read_wav, write_wav
 
 __all__ = [
@@ -170,7 +170,7 @@ def read_recording(
         ``layout`` does not fit the file (naming ``layout`` and the file).
     """
     p = Path(path)
-    if p.suffix == "" and not p.exists() and p.with_name(p.name + ".pos").is_file():
+    if p.suffix == "" and not p.exists() and trial_pos(p) is not None:
         return read_trial(p, layout=layout, lenient=lenient)  # a trial named by its stem
     kind = detect_format(p)
     if kind == "pos":

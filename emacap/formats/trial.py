@@ -3,6 +3,9 @@
 A session folder holds one ``.pos`` per trial and, when audio was recorded, a
 ``.wav`` of the same stem: either beside it (``0001.pos``, ``0001.wav``) or in
 the AG501 software's sibling folders (``pos/0001.pos``, ``wav/0001.wav``).
+A session that ``emacap record`` or ``emacap simulate`` wrote keeps them in
+``trials/`` (``trials/0001.pos`` beside ``trials/0001.wav``), and a trial is
+named by its stem in the session folder, ``session/0001``.
 A ``layout.toml`` or ``layout.json`` in the session folder (or in the parent of
 ``pos/``) names the sensors of files whose header does not say their roles;
 without either the channels are ``Ch1 … ChN``. A Praat TextGrid of the same
@@ -24,7 +27,7 @@ from .pos import LayoutSpec, read_pos
 from .textgrid import apply_textgrid, textgrid_for
 from .wav import read_wav
 
-__all__ = ["read_trial", "list_trials", "find_wav", "find_session_layout"]
+__all__ = ["read_trial", "list_trials", "find_wav", "find_session_layout", "trial_pos"]
 
 PathLike = Union[str, "os.PathLike[str]"]
 LAYOUT_FILES = ("layout.toml", "layout.json")
@@ -35,13 +38,30 @@ def _trial_order(p: Path) -> tuple[int, str]:
     return (int(p.stem) if m else -1, p.name)
 
 
+#: Where a session folder keeps its ``.pos`` trials, besides the folder itself:
+#: the AG501 software's ``pos/``, a recorded session's ``trials/``.
+TRIAL_FOLDERS = ("pos", "trials")
+
+
 def _pos_folder(folder: Path) -> Path:
-    sub = folder / "pos"
-    return sub if sub.is_dir() and not any(folder.glob("*.pos")) else folder
+    if any(folder.glob("*.pos")):
+        return folder
+    return next((folder / s for s in TRIAL_FOLDERS if any((folder / s).glob("*.pos"))), folder)
+
+
+def trial_pos(path: PathLike) -> Path | None:
+    """The ``.pos`` a trial stem names (``session/0003``), or None.
+
+    ``session/0003.pos`` if it is there, else ``session/pos/0003.pos`` or
+    ``session/trials/0003.pos``.
+    """
+    p = Path(path)
+    candidates = [p.with_name(p.name + ".pos"), *(p.parent / s / (p.name + ".pos") for s in TRIAL_FOLDERS)]
+    return next((c for c in candidates if c.is_file()), None)
 
 
 def list_trials(folder: PathLike) -> list[Path]:
-    """The ``.pos`` files of a session folder (or of its ``pos/``), numerically ordered.
+    """The ``.pos`` files of a session folder (or of its ``pos/`` or ``trials/``), numerically ordered.
 
     Raises
     ------
@@ -79,7 +99,8 @@ def read_trial(
     Parameters
     ----------
     path:
-        The ``.pos`` file, or the trial's path without suffix (``session/0003``).
+        The ``.pos`` file, or the trial's path without suffix (``session/0003``,
+        found by :func:`trial_pos`).
     layout:
         Sensor layout (object, built-in name or file); default: the layout the
         header describes with its roles (``ChannelRoles``), else the session's
@@ -106,7 +127,7 @@ def read_trial(
     """
     p = Path(path)
     if p.suffix.lower() != ".pos":
-        p = p.with_name(p.name + ".pos") if p.suffix == "" else p.with_suffix(".pos")
+        p = (trial_pos(p) or p.with_name(p.name + ".pos")) if p.suffix == "" else p.with_suffix(".pos")
     pos = read_pos(p, lenient=lenient)
     lay = layout
     if lay is None and KEY_ROLES not in pos.header.fields:
