@@ -14,7 +14,10 @@ samples a block) from a simulated trial, looped with a running seq.
 - both measured over ``--draws`` redraws right after the first ``--warmup`` s
   of input (the same-run baseline), then again after ``--hours`` of input put
   as fast as the tap takes it (with a redraw every 10 s of data on the way),
-  and their ratio: the promise is that it stays near 1 (the rings do not grow).
+  and their ratio: the promise is that it stays near 1 (the rings do not grow);
+- a second fresh window measured at the end gives the machine's load then
+  (a shared machine's load changes over a run): aged / fresh-again near 1 says
+  any difference to the start is the machine, not the view.
 
 Run: ``.venv/bin/python -m benchmarks bench_viewer`` (or ``python
 benchmarks/bench_viewer.py [--hours H] [--draws N]``).
@@ -90,16 +93,21 @@ def main(argv: list[str]) -> int:
     args = ap.parse_args(argv)
     app = application(offscreen=True)
     feed = Feed(20.0)
-    tap = ViewerTap(feed.layout.n_channels, feed.rate, sync_channel=1, max_blocks=4096)
-    win = LiveWindow(tap, feed.layout)
-    win._timer.stop()  # the benchmark draws when it measures, not on a timer
-    win.resize(1400, 900)
-    win.show()
-    app.processEvents()
     per_s = int(feed.rate / FRAMES)
-    for _ in range(int(args.warmup * per_s)):
-        feed.put(tap)
-    _settle(tap)
+
+    def fresh() -> tuple[ViewerTap, LiveWindow]:
+        tap = ViewerTap(feed.layout.n_channels, feed.rate, sync_channel=1, max_blocks=4096)
+        win = LiveWindow(tap, feed.layout)
+        win._timer.stop()  # the benchmark draws when it measures, not on a timer
+        win.resize(1400, 900)
+        win.show()
+        app.processEvents()
+        for _ in range(int(args.warmup * per_s)):
+            feed.put(tap)
+        _settle(tap)
+        return tap, win
+
+    tap, win = fresh()
     r0, l0 = measure(app, win, tap, feed, args.draws)
     rss0 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     total = int(args.hours * 3600 * per_s)
@@ -120,16 +128,22 @@ def main(argv: list[str]) -> int:
     v = tap.view()
     assert v.missing == 0 and len(v.times) == 1250, (v.missing, len(v.times))
     tap.close()
+    win.close()
+    # a second fresh window now: the machine's load at the end, to tell growth from noise
+    tap2, win2 = fresh()
+    r2, l2 = measure(app, win2, tap2, feed, args.draws)
+    tap2.close()
 
-    def row(name: str, a: np.ndarray, b: np.ndarray) -> str:
-        return (f"  {name:<8} start median {np.median(a):6.2f} p95 {np.percentile(a, 95):6.2f} ms   "
-                f"after {args.hours:g} h median {np.median(b):6.2f} p95 {np.percentile(b, 95):6.2f} ms   "
-                f"ratio {np.median(b) / np.median(a):4.2f}")  # fmt: skip
+    def row(name: str, a: np.ndarray, b: np.ndarray, c: np.ndarray) -> str:
+        return (f"  {name:<8} fresh {np.median(a):6.2f} (p95 {np.percentile(a, 95):5.2f}) ms, "
+                f"after {args.hours:g} h {np.median(b):6.2f} (p95 {np.percentile(b, 95):5.2f}) ms, "
+                f"fresh again {np.median(c):6.2f} ms; after/fresh {np.median(b) / np.median(a):4.2f}, "
+                f"after/fresh again {np.median(b) / np.median(c):4.2f}")  # fmt: skip
 
     print(f"{args.draws} redraws each, 1400x900 offscreen; {args.hours:g} h of 16 ch x 250 Hz + 48 kHz stereo "
           f"put in {wall:.0f} s ({args.hours * 3600 / wall:.0f}x real time)")  # fmt: skip
-    print(row("redraw", r0, r1))
-    print(row("latency", l0, l1))
+    print(row("redraw", r0, r1, r2))
+    print(row("latency", l0, l1, l2))
     print(f"  max RSS {rss0:.0f} MB at the start, {rss1:.0f} MB after; {v.frames} frames seen, none missing")
     return 0
 

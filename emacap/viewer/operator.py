@@ -1,0 +1,313 @@
+"""The operator's window and the participant's prompt screen for ``emacap record --gui``.
+
+:class:`TrialControl` is the session logic with no Qt in it: the planned trials
+still to do, which one is next, start/stop, next, retake, mark bad, notes, over
+an :class:`~emacap.acquisition.session.Session` and a running
+:class:`~emacap.acquisition.recorder.Recorder` (the same steps as the terminal
+keys of ``emacap record``). :class:`OperatorWindow` puts buttons, keys and the
+live QA warnings on it; :class:`ParticipantWindow`, for a second screen, shows
+the current prompt in large type and whether it is recording.
+
+Keys of the operator window: Space start/stop, N next, R retake the last
+trial, B mark the last trial bad, T write a note (Enter adds it), Q quit.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+from PySide6 import QtCore, QtGui, QtWidgets
+
+from ..acquisition.protocol import CALIBRATION_TEXT, PlannedTrial
+from .qtapp import KeyBindings
+
+__all__ = ["TrialControl", "OperatorWindow", "ParticipantWindow"]
+
+
+class TrialControl:
+    """Which planned trial is next, and the session steps on it.
+
+    Parameters
+    ----------
+    session:
+        An open :class:`~emacap.acquisition.session.Session`.
+    recorder:
+        A started :class:`~emacap.acquisition.recorder.Recorder` on the device.
+    todo:
+        The planned trials still to record, in order.
+    on_change:
+        Called with a one-line message after every step (the windows redraw then).
+    """
+
+    def __init__(self, session: Any, recorder: Any, todo: list[PlannedTrial],
+                 on_change: Callable[[str], None] | None = None) -> None:  # fmt: skip
+        self.session, self.recorder = session, recorder
+        self.todo = list(todo)
+        self.i = 0
+        self.active: Any = None
+        self.retake_of: int | None = None
+        self.last: Any = None  #: the TrialRecord of the last trial stopped
+        self.on_change = on_change or (lambda _msg: None)
+
+    @property
+    def current(self) -> PlannedTrial | None:
+        """The planned trial Space would record, or None when all are done."""
+        return self.todo[self.i] if self.i < len(self.todo) else None
+
+    @property
+    def recording(self) -> bool:
+        return self.active is not None
+
+    def toggle(self) -> None:
+        """Start the current trial, or stop the running one as ``ok``."""
+        if self.active is None:
+            self.start()
+        else:
+            self.stop("ok")
+
+    def start(self) -> None:
+        planned = self.current
+        if self.active is not None or planned is None:
+            self.on_change("no prompt left (R retakes the last trial)" if planned is None else "already recording")
+            return
+        self.active = self.session.start_trial(planned, retake_of=self.retake_of)
+        self.recorder.begin(self.active)
+        self.on_change(f"trial {self.active.record.id}: recording")
+
+    def stop(self, status: str = "ok", note: str | None = None) -> None:
+        trial, self.active = self.active, None
+        if trial is None:
+            return
+        stats = self.recorder.end()
+        trial.record.notes.extend(stats.events)
+        if self.session.active is trial:
+            if stats.failure is not None:
+                status, note = "interrupted", str(stats.failure)
+            trial.stop(status, note=note)
+        self.last = trial.record
+        self.i += 1
+        self.retake_of = None
+        self.on_change(f"trial {trial.record.id}: {trial.record.status}")
+
+    def next(self) -> None:
+        """Skip the current prompt."""
+        if self._idle():
+            self.i = min(self.i + 1, len(self.todo))
+            self.retake_of = None
+            self.on_change("skipped")
+
+    def retake(self) -> None:
+        """Record the last trial's prompt again next, as its retake."""
+        if self._idle() and self.last is not None:
+            self.retake_of = self.last.id
+            self.todo.insert(self.i, self.last.prompt)
+            self.on_change(f"next: a retake of trial {self.last.id}")
+
+    def mark_bad(self) -> None:
+        if self._idle() and self.last is not None:
+            self.session.set_status(self.last.id, "bad")
+            self.on_change(f"trial {self.last.id}: marked bad")
+
+    def note(self, text: str) -> None:
+        """A note on the last trial (on the session before the first)."""
+        if text.strip():
+            target = None if self.last is None else self.last.id
+            self.session.add_note(text.strip(), target)
+            self.on_change(f"noted: {text.strip()}")
+
+    def _idle(self) -> bool:
+        if self.active is not None:
+            self.on_change("stop the trial first (Space)")
+            return False
+        return True
+
+    def close(self) -> None:
+        """Stop a running trial as ``interrupted`` (the window is closing)."""
+        if self.active is not None:
+            self.stop("interrupted", note="quit during the trial")
+
+
+def prompt_text(planned: PlannedTrial | None) -> str:
+    """What the participant reads: the sentence, or a calibration trial's instruction."""
+    if planned is None:
+        return ""
+    return CALIBRATION_TEXT.get(planned.kind, planned.text) if planned.kind.is_calibration else planned.text
+
+
+class ParticipantWindow(QtWidgets.QWidget):
+    """The prompt in large type, and a countdown or a recording indicator. + and -
+    change the font size (points)."""
+
+    def __init__(self, font_pt: int = 48) -> None:
+        super().__init__()
+        self.setWindowTitle("emacap: prompt")
+        self.setStyleSheet("background: black; color: white")
+        self.indicator = QtWidgets.QLabel("")
+        self.indicator.setAlignment(QtCore.Qt.AlignmentFlag.AlignRight)
+        self.prompt = QtWidgets.QLabel("")
+        self.prompt.setWordWrap(True)
+        self.prompt.setAlignment(QtCore.Qt.AlignmentFlag.AlignCenter)
+        lay = QtWidgets.QVBoxLayout(self)
+        lay.addWidget(self.indicator)
+        lay.addWidget(self.prompt, 1)
+        self.font_pt = 0
+        self.set_font_size(font_pt)
+        self._count = 0
+        self._countdown = QtCore.QTimer(self)
+        self._countdown.setInterval(1000)
+        self._countdown.timeout.connect(self._tick)
+        self._then: Callable[[], None] | None = None
+        key, none = QtCore.Qt.Key, QtCore.Qt.KeyboardModifier.NoModifier
+        self.keys = KeyBindings(self, {(key.Key_Plus, none): lambda: self.set_font_size(self.font_pt + 4),
+                                       (key.Key_Minus, none): lambda: self.set_font_size(self.font_pt - 4)})  # fmt: skip
+
+    def set_font_size(self, pt: int) -> None:
+        self.font_pt = max(12, min(200, int(pt)))
+        font = self.prompt.font()
+        font.setPointSize(self.font_pt)
+        self.prompt.setFont(font)
+        small = self.indicator.font()
+        small.setPointSize(max(12, self.font_pt // 2))
+        self.indicator.setFont(small)
+
+    def show_prompt(self, text: str) -> None:
+        self.prompt.setText(text)
+
+    def set_recording(self, on: bool) -> None:
+        self._countdown.stop()
+        self.indicator.setText("● REC" if on else "")
+        self.indicator.setStyleSheet("color: #ff3b30" if on else "")
+
+    def countdown(self, seconds: int, then: Callable[[], None]) -> None:
+        """Show ``seconds`` … 1, then call ``then`` (the operator's start)."""
+        self._count, self._then = int(seconds), then
+        self.indicator.setText(str(self._count))
+        self._countdown.start()
+
+    def _tick(self) -> None:
+        self._count -= 1
+        if self._count > 0:
+            self.indicator.setText(str(self._count))
+            return
+        self._countdown.stop()
+        if self._then is not None:
+            self._then()
+
+
+class OperatorWindow(QtWidgets.QMainWindow):
+    """Protocol progress, the session steps as buttons and keys, notes and the live QA.
+
+    Parameters
+    ----------
+    control:
+        The :class:`TrialControl` of the session (its ``on_change`` is taken over).
+    monitor:
+        The recorder's :class:`~emacap.acquisition.monitor.QaMonitor`: its active
+        warnings are shown in a red banner across the window, refreshed 4 times
+        a second, that stays until they clear.
+    participant:
+        The participant's window to keep in step, or None.
+    """
+
+    def __init__(self, control: TrialControl, monitor: Any = None,
+                 participant: ParticipantWindow | None = None) -> None:  # fmt: skip
+        super().__init__()
+        self.control = control
+        self.monitor = monitor
+        self.participant = participant
+        control.on_change = self._changed
+        self.setWindowTitle(f"emacap record: {control.session.subject}")
+        self.banner = QtWidgets.QLabel("")
+        self.banner.setWordWrap(True)
+        self.banner.setStyleSheet("QLabel { color: white; background: #c0392b; font-size: 16pt; "
+                                  "font-weight: bold; padding: 6px }")  # fmt: skip
+        self.banner.hide()
+        self.progress = QtWidgets.QProgressBar()
+        self.prompt = QtWidgets.QLabel("")
+        self.prompt.setWordWrap(True)
+        font = self.prompt.font()
+        font.setPointSize(18)
+        self.prompt.setFont(font)
+        self.plan = QtWidgets.QListWidget()
+        self.message = QtWidgets.QLabel("")
+        self.status = QtWidgets.QLabel("")
+        self.note_edit = QtWidgets.QLineEdit()
+        self.note_edit.setPlaceholderText("note on the last trial (T, then Enter)")
+        self.note_edit.returnPressed.connect(self._add_note)
+        buttons = QtWidgets.QHBoxLayout()
+        self.buttons: dict[str, QtWidgets.QPushButton] = {}
+        for name, label, slot in (("start", "Start (Space)", control.toggle), ("next", "Next (N)", control.next),
+                                  ("retake", "Retake (R)", control.retake), ("bad", "Mark bad (B)", control.mark_bad)):  # fmt: skip
+            b = QtWidgets.QPushButton(label)
+            b.setFocusPolicy(QtCore.Qt.FocusPolicy.NoFocus)  # Space must not press the focused button
+            b.clicked.connect(slot)
+            buttons.addWidget(b)
+            self.buttons[name] = b
+        central = QtWidgets.QWidget()
+        lay = QtWidgets.QVBoxLayout(central)
+        lay.addWidget(self.banner)
+        lay.addWidget(self.progress)
+        lay.addWidget(self.prompt)
+        lay.addLayout(buttons)
+        lay.addWidget(self.note_edit)
+        lay.addWidget(QtWidgets.QLabel("protocol (calibration steps first)"))
+        lay.addWidget(self.plan, 1)
+        lay.addWidget(self.message)
+        lay.addWidget(self.status)
+        self.setCentralWidget(central)
+        self.resize(900, 700)
+        key, none = QtCore.Qt.Key, QtCore.Qt.KeyboardModifier.NoModifier
+        self.keys = KeyBindings(self, {
+            (key.Key_Space, none): control.toggle,
+            (key.Key_N, none): control.next,
+            (key.Key_R, none): control.retake,
+            (key.Key_B, none): control.mark_bad,
+            (key.Key_T, none): self.note_edit.setFocus,
+            (key.Key_Q, none): self.close,
+        })  # fmt: skip
+        self._timer = QtCore.QTimer(self)
+        self._timer.setInterval(250)
+        self._timer.timeout.connect(self.refresh_live)
+        self._timer.start()
+        self._changed("ready")
+
+    def _add_note(self) -> None:
+        self.control.note(self.note_edit.text())
+        self.note_edit.clear()
+        self.setFocus()  # the keys act on the window again
+
+    def _changed(self, message: str) -> None:
+        c = self.control
+        self.message.setText(message)
+        self.progress.setRange(0, max(1, len(c.todo)))
+        self.progress.setValue(min(c.i, len(c.todo)))
+        self.progress.setFormat(f"{min(c.i, len(c.todo))} of {len(c.todo)} trials")
+        cur = c.current
+        retake = "" if c.retake_of is None else f"  (retake of trial {c.retake_of})"
+        kind = "" if cur is None else f"[{cur.kind.value}] "
+        self.prompt.setText("all prompts recorded" if cur is None else f"{kind}{prompt_text(cur)}{retake}")
+        self.buttons["start"].setText("Stop (Space)" if c.recording else "Start (Space)")
+        self.buttons["start"].setStyleSheet("background: #c0392b; color: white" if c.recording else "")
+        self.plan.clear()
+        for k, p in enumerate(c.todo):
+            mark = "▶ " if k == c.i else "✓ " if k < c.i else "  "
+            self.plan.addItem(f"{mark}{k + 1}. {p.kind.value}: {prompt_text(p)}")
+        if self.participant is not None:
+            self.participant.show_prompt(prompt_text(cur))
+            self.participant.set_recording(c.recording)
+
+    def refresh_live(self) -> None:
+        """The monitor's active warnings in the banner, and the recorder's status line."""
+        if self.monitor is not None:
+            active = [w.message for w in self.monitor.snapshot().active]
+            self.banner.setText("\n".join(active))
+            self.banner.setVisible(bool(active))
+        status = getattr(self.control.recorder, "status", None)
+        if status is not None:
+            self.status.setText(status().line())
+
+    def closeEvent(self, event: QtGui.QCloseEvent) -> None:  # noqa: N802 - Qt's name
+        self._timer.stop()
+        self.control.close()
+        super().closeEvent(event)

@@ -1,0 +1,140 @@
+"""The operator window drives a whole simulated session by key presses (pytest-qt,
+offscreen); the trial states are asserted in session.json. The participant
+window follows the prompt, the recording state and its font size."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+from PySide6 import QtCore
+
+from emacap.acquisition import AudioSettings, Protocol, Session
+from emacap.acquisition.monitor import QaMonitor
+from emacap.acquisition.protocol import TrialKind, load_prompts
+from emacap.acquisition.recorder import Recorder, device_audio
+from emacap.devices import open_device
+from emacap.viewer.operator import OperatorWindow, ParticipantWindow, TrialControl
+from emacap.viewer.qtapp import application
+
+Key = QtCore.Qt.Key
+
+
+@pytest.fixture
+def rig(tmp_path):
+    prompts = tmp_path / "p.txt"
+    prompts.write_text("the birch canoe\nslid on the planks\nglue the sheet\n")
+    protocol = Protocol(load_prompts(prompts), calibration=(TrialKind.BITEPLATE,))
+    dev = open_device("sim://?seed=6")
+    audio = device_audio(dev)
+    assert audio is not None
+    session = Session.create(tmp_path / "s", subject="S1", layout=dev.simulator.layout,
+                             rate_hz=dev.info.rate_hz,
+                             audio=AudioSettings(audio.rate_hz, audio.channels, 1, "sim"))  # fmt: skip
+    monitor = QaMonitor(session.layout, dev.info.rate_hz, sync_channel=1)
+    rec = Recorder(dev, audio, taps=[monitor]).start()
+    yield session, rec, monitor, protocol.plan()
+    rec.close()
+    session.close()
+    dev.close()
+
+
+def _trials(session):
+    return json.loads((session.directory / "session.json").read_text())["trials"]
+
+
+def test_a_whole_session_by_keys(qtbot, rig):
+    session, rec, monitor, plan = rig
+    application(offscreen=True)
+    participant = ParticipantWindow(font_pt=40)
+    qtbot.addWidget(participant)
+    control = TrialControl(session, rec, plan)
+    win = OperatorWindow(control, monitor, participant)
+    qtbot.addWidget(win)
+    win.show()
+    qtbot.waitExposed(win)
+    assert [p.kind for p in plan] == [TrialKind.BITEPLATE] + [TrialKind.SPEECH] * 3
+    assert "bite plate" in participant.prompt.text()  # the calibration step's instruction
+
+    def record():
+        qtbot.keyClick(win, Key.Key_Space)
+        assert control.recording and participant.indicator.text() == "● REC"
+        qtbot.wait(400)
+        qtbot.keyClick(win, Key.Key_Space)
+        assert not control.recording and participant.indicator.text() == ""
+
+    record()  # biteplate
+    assert participant.prompt.text() == "the birch canoe"
+    record()  # trial 2: the birch canoe
+    qtbot.keyClick(win, Key.Key_B)  # it was bad
+    assert _trials(session)[1]["status"] == "bad"
+    qtbot.keyClick(win, Key.Key_R)  # and is retaken
+    assert participant.prompt.text() == "the birch canoe" and "retake of trial 2" in win.prompt.text()
+    record()  # trial 3: the retake
+    qtbot.keyClick(win, Key.Key_T)  # a note on it
+    qtbot.keyClicks(win.note_edit, "cough at the end")
+    qtbot.keyClick(win.note_edit, Key.Key_Return)
+    qtbot.keyClick(win, Key.Key_N)  # skip "slid on the planks"
+    assert participant.prompt.text() == "glue the sheet"
+    qtbot.keyClick(win, Key.Key_Space)
+    qtbot.wait(300)
+    qtbot.keyClick(win, Key.Key_Q)  # quit while recording: trial 4 interrupted
+    assert not control.recording
+
+    trials = _trials(session)
+    assert [(t["kind"], t["prompt"]["text"], t["status"], t["retake_of"]) for t in trials] == [
+        ("biteplate", plan[0].text, "ok", None),
+        ("speech", "the birch canoe", "retake", None),  # marked bad, then retaken
+        ("speech", "the birch canoe", "ok", 2),
+        ("speech", "glue the sheet", "interrupted", None),
+    ]
+    assert "cough at the end" in trials[2]["notes"]
+    assert all(t["counts"]["frames"] > 50 for t in trials)
+
+
+def test_keys_that_need_a_stopped_trial_say_so_and_change_nothing(qtbot, rig):
+    session, rec, monitor, plan = rig
+    application(offscreen=True)
+    control = TrialControl(session, rec, plan)
+    win = OperatorWindow(control, monitor)
+    qtbot.addWidget(win)
+    qtbot.keyClick(win, Key.Key_Space)
+    for k in (Key.Key_N, Key.Key_R, Key.Key_B):
+        qtbot.keyClick(win, k)
+        assert win.message.text() == "stop the trial first (Space)"
+    assert control.i == 0 and control.recording
+    qtbot.wait(300)
+    qtbot.keyClick(win, Key.Key_Space)
+    assert [t["status"] for t in _trials(session)] == ["ok"]
+    assert win.progress.value() == 1 and win.progress.format() == "1 of 4 trials"
+
+
+def test_qa_warnings_show_in_the_banner(qtbot, rig):
+    session, rec, monitor, plan = rig
+    application(offscreen=True)
+    win = OperatorWindow(TrialControl(session, rec, plan), monitor)
+    qtbot.addWidget(win)
+    # the simulator's spare channels 14-16 are unused, so nothing is lost: a sensor that
+    # is, shows. Wait for the monitor to judge (lost after 200 ms untracked).
+    qtbot.waitUntil(lambda: monitor.snapshot().frames > 100, timeout=5000)
+    win.refresh_live()
+    active = monitor.snapshot().active
+    assert win.banner.isVisible() == bool(active)
+    assert all(w.message in win.banner.text() for w in active)
+
+
+def test_participant_font_size_keys(qtbot):
+    application(offscreen=True)
+    p = ParticipantWindow(font_pt=40)
+    qtbot.addWidget(p)
+    qtbot.keyClick(p, Key.Key_Plus)
+    assert p.font_pt == 44 and p.prompt.font().pointSize() == 44
+    qtbot.keyClick(p, Key.Key_Minus)
+    qtbot.keyClick(p, Key.Key_Minus)
+    assert p.font_pt == 36
+    p.set_font_size(1000)
+    assert p.font_pt == 200
+    started = []
+    p.countdown(2, lambda: started.append(True))
+    assert p.indicator.text() == "2"
+    qtbot.waitUntil(lambda: started == [True], timeout=5000)
