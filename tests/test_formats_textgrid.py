@@ -17,6 +17,7 @@ from emacap.errors import FormatError
 from emacap.formats import detect_format, read_recording, write_recording
 from emacap.formats.pos import write_pos
 from emacap.formats.textgrid import TextGridDurationWarning, read_textgrid, write_textgrid
+from emacap.formats.trial import read_trial
 from emacap.formats.wav import write_wav
 from emacap.model import FrameBlock
 from emacap.recording_info import Interval, MetadataLossWarning, RecordingInfo
@@ -121,6 +122,10 @@ def test_duration_differing_by_more_than_one_frame_warns(tmp_path: Path, tg_s: f
     if warns:
         assert "0001.TextGrid" in str(hits[0].message) and "4.0 ms" in str(hits[0].message)
     assert rec.info.text == "x"
+    with warnings.catch_warnings(record=True) as caught:  # the trial reader of emacap info
+        warnings.simplefilter("always")
+        read_trial(p, load_audio=False)
+    assert sum(issubclass(w.category, TextGridDurationWarning) for w in caught) == (1 if warns else 0)
 
 
 def test_convert_mview_words_to_textgrid(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:

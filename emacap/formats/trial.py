@@ -25,7 +25,7 @@ from ..model import Recording, SensorLayout
 from ._describe import KEY_ROLES
 from .pos import LayoutSpec, read_pos
 from .textgrid import apply_textgrid, textgrid_for
-from .wav import read_wav
+from .wav import read_wav, wav_info
 
 __all__ = ["read_trial", "list_trials", "find_wav", "find_session_layout", "trial_pos"]
 
@@ -154,6 +154,9 @@ def read_trial(
     tg = (textgrid_for(wav) if wav is not None else None) or textgrid_for(p)
     if tg is not None:
         audio_s = len(rec.audio) / rec.audio_rate_hz if rec.audio is not None and rec.audio_rate_hz else None
+        if audio_s is None and wav is not None:  # load_audio=False: the header has the length
+            n, _, wav_rate, _ = wav_info(wav)
+            audio_s = n / wav_rate
         rec.info = apply_textgrid(rec.info, tg, audio_duration_s=audio_s,
                                   frame_period_s=1.0 / rec.rate_hz if rec.rate_hz else None)  # fmt: skip
     rec.metadata["trial"] = p.stem
