@@ -23,9 +23,14 @@ def _block(seq: np.ndarray, n_ch: int = 4) -> FrameBlock:
                       np.zeros(n, np.uint16))  # fmt: skip
 
 
-def _settle(tap: ViewerTap) -> None:
+def _settle(tap: ViewerTap, frames: int = 0, samples: int = 0) -> None:
+    """Until the worker has stored ``frames`` frames and ``samples`` audio samples (an
+    empty queue may still have its last block in the worker's hands)."""
     deadline = time.monotonic() + 10
-    while tap.pending and time.monotonic() < deadline:
+    while time.monotonic() < deadline:
+        v = tap.view()
+        if not tap.pending and v.frames >= frames and round(v.audio_end_s * tap.audio_rate_hz) >= samples:
+            return
         time.sleep(0.001)
 
 
@@ -40,7 +45,7 @@ def test_the_tap_keeps_the_newest_window_and_counts_skipped_frames(sizes, holes)
         at += n
         if len(part):
             tap.put_frames(_block(part))
-    _settle(tap)
+    _settle(tap, len(seqs))
     v = tap.view()
     tap.close()
     if not len(seqs):
@@ -61,13 +66,13 @@ def test_audio_envelope_level_clipping_and_sync_pulses():
     audio = np.column_stack([speech, sync]).astype(np.float32)
     for k in range(0, 48000, 1000):  # blocks that do not divide into columns
         tap.put_audio(AudioBlock(k, audio[k:k + 1000], 48000.0))
-    _settle(tap)
+    _settle(tap, samples=48000)
     v = tap.view()
     assert len(v.audio_lo) == 3000 and abs(v.audio_hi.max() - 0.25) < 1e-3
     assert abs(v.peak_dbfs - 20 * np.log10(0.25)) < 0.05 and not v.clipping
     assert v.pulse_age_s is not None and abs(v.pulse_age_s - (48000 - 43200) / 48000) < 1e-9
     tap.put_audio(AudioBlock(48000, np.ones((480, 2), np.float32), 48000.0))
-    _settle(tap)
+    _settle(tap, samples=48480)
     assert tap.view().clipping
     tap.close()
 
@@ -91,7 +96,7 @@ def test_the_live_window_draws_the_newest_frame_where_it_is(qtbot):
     tap.put_frames(FrameBlock(seq, seq * 4_000_000, np.full(50, time.monotonic_ns()), pos,
                               np.zeros((50, 16, 2), np.float32), np.zeros((50, 16), np.float32),
                               np.zeros(50, np.uint16)))  # fmt: skip
-    _settle(tap)
+    _settle(tap, 50)
     v = win.refresh()
     assert v is not None and v.frames == 50
     xs, ys = win.panel.mid.dots.getData()
@@ -112,3 +117,26 @@ def test_view_device_screenshot_on_the_simulator(tmp_path, capsys):
     assert (image.width(), image.height()) == (800, 600)
     assert main(["view", "--screenshot", str(out)]) == 2
     assert "either PATH or --device" in capsys.readouterr().err
+
+
+def test_with_references_the_live_frames_are_head_corrected():
+    from emacap.simulators import SimConfig, simulate_trial
+
+    rec, _ = simulate_trial(SimConfig(seed=8), 4.0)  # the simulated head nods and shifts
+    refs = rec.layout.references
+    tap = ViewerTap(rec.layout.n_channels, rec.rate_hz, ref_channels=refs)
+    assert "waiting" in tap.frame_note
+    for k in range(0, 250, 5):  # the first second: held for the pose
+        tap.put_frames(rec.frames[k:k + 5])
+    _settle(tap, 250)
+    assert tap.view().frames == 250 and "head frame" in tap.frame_note
+    for k in range(250, len(rec.frames), 5):
+        tap.put_frames(rec.frames[k:k + 5])
+    _settle(tap, len(rec.frames))
+    v = tap.view()
+    tap.close()
+    device = rec.frames.positions[-len(v.times):, refs]
+    head = v.positions[:, refs]
+    # the references stand still in the head frame while the head moves them in the device's
+    assert np.nanstd(head, axis=0).max() < 0.5 < np.nanstd(device, axis=0).max()
+    assert v.missing == 0 and v.frames == len(rec.frames)

@@ -134,7 +134,8 @@ def _live(args: argparse.Namespace, size: tuple[int, int], out: Path | None) -> 
         sync = 1 if channels > 1 else None  # the AG501's pulse is the second channel
         arate = float(getattr(audio, "rate_hz", 48000.0))
         tap = ViewerTap(layout.n_channels, info.rate_hz, audio_rate_hz=arate,
-                        speech_channel=speech_channel(channels, sync), sync_channel=sync)  # fmt: skip
+                        speech_channel=speech_channel(channels, sync), sync_channel=sync,
+                        ref_channels=layout.references)  # fmt: skip
         monitor = QaMonitor(layout, info.rate_hz, sync_channel=sync)
         feed = DeviceFeed(device, audio, [tap, monitor]).start()
         try:

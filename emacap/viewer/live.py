@@ -96,11 +96,16 @@ class ViewerTap(Tap):
         Seconds kept (the time series and waveform span).
     audio_decimate:
         Samples per envelope column (16 at 48 kHz: 3000 columns a second).
+    ref_channels:
+        0-based reference channels (3 or more): the frames are kept head-corrected,
+        onto the references' median pose over the first ``pose_s`` seconds in
+        which they are all tracked (nothing is shown before). Else the device frame.
     """
 
     def __init__(self, n_channels: int, rate_hz: float, *, audio_rate_hz: float = 48000.0,
                  speech_channel: int = 0, sync_channel: int | None = None, window_s: float = 5.0,
-                 audio_decimate: int = 16, max_blocks: int = 512) -> None:  # fmt: skip
+                 audio_decimate: int = 16, max_blocks: int = 512,
+                 ref_channels: Sequence[int] = (), pose_s: float = 1.0) -> None:  # fmt: skip
         if not rate_hz > 0 or not audio_rate_hz > 0:
             raise EmaError(f"rate_hz={rate_hz!r}, audio_rate_hz={audio_rate_hz!r}: must be > 0")
         self.rate_hz = float(rate_hz)
@@ -124,9 +129,46 @@ class ViewerTap(Tap):
         self._audio_samples = 0
         self._sync_high = False
         self._last_pulse: int | None = None  # audio sample of the latest pulse's rise
+        self.refs = list(ref_channels) if len(ref_channels) >= 3 else []
+        self._pose_frames = max(25, int(round(pose_s * rate_hz)))
+        self._pose: Any = None
+        self._held: list[FrameBlock] = []  # frames before the pose is known
         super().__init__("viewer", max_blocks)
 
+    @property
+    def frame_note(self) -> str:
+        """Which frame the positions are in, for the window."""
+        if not self.refs:
+            return "device frame (no reference sensors)"
+        if self._pose is None:
+            return "waiting for the reference sensors to define the head frame"
+        return "head frame (the references' pose over the first second)"
+
+    def _head(self, block: FrameBlock) -> FrameBlock | None:
+        """``block`` head-corrected; None while the pose is still being collected."""
+        from ..calibration.headcorr import head_correct, reference_pose
+
+        if self._pose is None:
+            self._held.append(block)
+            held = FrameBlock.concat(self._held)
+            if len(held) < self._pose_frames:
+                return None
+            try:
+                self._pose = reference_pose(held, self.refs, self.rate_hz, start_s=0.0,
+                                            duration_s=len(held) / self.rate_hz)  # fmt: skip
+            except EmaError:  # references not tracked well enough yet: try the next second
+                self._held = []
+                return None
+            self._held = []
+            block = held
+        return head_correct(block, self.refs, self._pose, rotate_angles=False)
+
     def on_frames(self, block: FrameBlock) -> None:
+        if self.refs:
+            corrected = self._head(block)
+            if corrected is None:
+                return
+            block = corrected
         if not len(block):
             return
         seq = block.seq
@@ -201,6 +243,7 @@ class LiveWindow(QtWidgets.QMainWindow):
 
         self.panel.set_sensors(groups, default_series(groups))
         self.stats = QtWidgets.QLabel("waiting for frames")
+        self.stats.setSizePolicy(QtWidgets.QSizePolicy.Policy.Ignored, QtWidgets.QSizePolicy.Policy.Preferred)
         self.warnings = QtWidgets.QLabel("")
         self.warnings.setStyleSheet("QLabel { color: white; background: #c0392b; font-weight: bold; padding: 3px }")
         self.warnings.hide()
@@ -247,7 +290,7 @@ class LiveWindow(QtWidgets.QMainWindow):
         sync = ("no sync pulse yet" if v.pulse_age_s is None else
                 f"sync pulse {v.pulse_age_s:.1f} s ago" + (" (LOST)" if v.pulse_age_s > 2.0 else ""))  # fmt: skip
         self.stats.setText(f"{v.frames} frames  {fps:.0f} fps  missing {v.missing} frames  "
-                           f"viewer dropped {v.dropped} frames  {sync}")  # fmt: skip
+                           f"viewer dropped {v.dropped} frames  {sync}  |  {self.tap.frame_note}")  # fmt: skip
         self.panel.repaint()
         done_ns = time.monotonic_ns()
         self.redraw_ms.append((time.perf_counter() - t0) * 1e3)

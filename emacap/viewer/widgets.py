@@ -208,6 +208,7 @@ class AudioView(QtWidgets.QWidget):
         self.meter.setTextVisible(False)
         self.meter.setFixedWidth(18)
         self.level = QtWidgets.QLabel("< -60 dBFS")
+        self.level.setMinimumWidth(self.level.fontMetrics().horizontalAdvance("< -60 dBFS") + 4)
         self.clip = QtWidgets.QLabel("")
         self.clip.setStyleSheet("QLabel { color: white; background: #c0392b; font-weight: bold; padding: 2px }")
         self.clip.hide()
