@@ -24,10 +24,11 @@ still), and trial 0001 serves as the biteplate recording.
 
 Frames and audio are fed to the session in chunks of
 :data:`~emacap.simulators.engine.PROGRESS_CHUNK_S` seconds and flushed to the
-trial file chunk by chunk; the ground truth stays in memory until its trial
-ends (about 75 kB per simulated second at 250 Hz), hence at most
-:data:`MAX_SECONDS` per trial (and the trial's stop reads its file back to fit
-the sync and write the copies). An ``--out`` folder that already holds a session
+trial file chunk by chunk; but the trial's stop reads its file back whole to fit
+the sync, run QA and write the copies (about 2 MB per simulated second at
+its peak, the audio copied several times), and the ground truth stays in
+memory until the trial ends (about 75 kB per second), hence at most
+:data:`MAX_SECONDS` per trial. An ``--out`` folder that already holds a session
 (``session.json``, ``journal.jsonl``, ``layout.toml`` or trial files, flat or in
 ``trials/``/``calibration/``) is refused without ``--force``; with ``--force``
 that session's files are removed first, so the folder holds one consistent
@@ -46,9 +47,9 @@ from ..errors import UsageError
 
 NAME = "simulate"
 DEFAULT_SECONDS = 10.0
-#: The longest trial, s: the ground truth of a trial is held in memory until it is
-#: written (about 75 kB per second at 250 Hz and 16 channels: 270 MB for an hour).
-MAX_SECONDS = 3600.0
+#: The longest trial, s: its stop holds the whole trial in memory (a 600 s trial
+#: peaks at 1.3 GB resident, docs/simulator.md): 900 s is about 2 GB.
+MAX_SECONDS = 900.0
 
 
 def register(subparsers: Any) -> None:
@@ -69,8 +70,8 @@ def register(subparsers: Any) -> None:
         "--seconds",
         type=float,
         metavar="S",
-        help=f"seconds per trial (default {DEFAULT_SECONDS:g}, at most {MAX_SECONDS:g}: frames "
-        "and audio stream to disk, the ground truth is held until the trial ends); "
+        help=f"seconds per trial (default {DEFAULT_SECONDS:g}, at most {MAX_SECONDS:g}: a "
+        "trial is held in memory when it stops); "
         "with --serve: serve this long",
     )
     out.add_argument("--subject", default="sim", metavar="ID",
@@ -227,7 +228,7 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError(f"--seconds: {seconds:g} is not a positive duration")
     if seconds > MAX_SECONDS:
         raise UsageError(f"--seconds: {seconds:g} s is more than the {MAX_SECONDS:g} s a trial may "
-                         f"last (its ground truth is held in memory); use more --trials")
+                         f"last (it is held in memory when it stops); use more --trials")
     _warn_events_after_end(config, seconds)
     manifest = write_session(Path(args.out), config, args.trials, seconds, force=args.force,
                              subject=args.subject)
