@@ -246,3 +246,23 @@ def test_a_real_window_under_xvfb(tmp_path):
     image = QtGui.QImage(str(out))
     colours = {image.pixel(x, y) for x in range(0, 800, 20) for y in range(0, 600, 20)}
     assert len(colours) > 5  # drawn, not a blank window
+
+
+@pytest.mark.parametrize("name", ["est/artk_esttrack.txt", "ndi_wave/Example3.tsv",
+                                  "ag50x/artk_ag501.pos", "ag50x/artk_ag500.pos"])  # fmt: skip
+def test_every_format_opens_with_its_sensors_where_the_data_puts_them(qtbot, name):
+    path = Path(__file__).parent / "data" / name
+    win = _window(qtbot, path)
+    assert win.error is None, win.error
+    expect, note = for_viewing(read_recording(path))
+    assert note in win.details.text()
+    i = expect.frames.n_frames // 2
+    win.set_index(i)
+    frame = expect.frames.positions[i]
+    g = SensorGroups.of(expect.layout)
+    assert [lab.toPlainText() for lab in win.panel.mid.labels] == [g.labels[c] for c in g.midsagittal]
+    xs, ys = win.panel.mid.dots.getData()
+    drawn = [int(s.data()) for s in win.panel.mid.dots.points()]
+    assert drawn == [c for c in g.midsagittal if np.isfinite(frame[c]).all()]
+    for c, x, y in zip(drawn, xs, ys, strict=True):
+        np.testing.assert_allclose([x, y], frame[c, [0, 2]], atol=1e-4)
