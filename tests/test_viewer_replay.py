@@ -266,3 +266,24 @@ def test_every_format_opens_with_its_sensors_where_the_data_puts_them(qtbot, nam
     assert drawn == [c for c in g.midsagittal if np.isfinite(frame[c]).all()]
     for c, x, y in zip(drawn, xs, ys, strict=True):
         np.testing.assert_allclose([x, y], frame[c, [0, 2]], atol=1e-4)
+
+
+def test_a_trial_still_being_written_is_read_through_swmr(tmp_path):
+    from emacap.acquisition import Session
+
+    rec, _ = simulate_trial(SimConfig(seed=9), 1.0)
+    with Session.create(tmp_path / "s", subject="S1", layout=rec.layout) as session:
+        trial = session.start_trial("still talking")
+        trial.write_frames(rec.frames[:150])
+        trial.writer.flush()
+        h5 = session.directory / trial.record.h5
+        # the recorder holds the session and the file is open for writing
+        src = open_source(session.directory, reader=read_recording)
+        assert "being recorded" in src.read_only and str(os.getpid()) in src.read_only
+        one = open_source(h5, reader=read_recording)
+        assert "half-written" in one.read_only and one.trials[0].status == "recording"
+        shown = one.trials[0].load()
+        assert shown.frames.n_frames == 150
+        np.testing.assert_array_equal(shown.frames.positions, rec.frames.positions[:150])
+        trial.stop("ok")
+    assert open_source(h5, reader=read_recording).read_only is None
