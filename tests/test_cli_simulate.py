@@ -259,6 +259,22 @@ def test_force_replaces_the_whole_old_session(tmp_path, capsys) -> None:
     assert read_pos(tmp_path / "trials" / "0001.pos").n_samples == 75
 
 
+def test_force_does_not_remove_a_session_a_recorder_holds(tmp_path, capsys) -> None:
+    from emacap.acquisition.lock import SessionLock
+
+    assert main(["simulate", "--out", str(tmp_path), "--trials", "2", "--seconds", "0.2"]) == 0
+    before = sorted(p.name for p in (tmp_path / "trials").iterdir())
+    lock = SessionLock(tmp_path)  # a recorder working on it
+    try:
+        rc = main(["simulate", "--out", str(tmp_path), "--seconds", "0.2", "--force"])
+    finally:
+        lock.release()
+    err = capsys.readouterr().err
+    assert rc == 2 and err.count("\n") == 1 and "in use by another recorder" in err
+    assert sorted(p.name for p in (tmp_path / "trials").iterdir()) == before
+    assert len(json.loads((tmp_path / "session.json").read_text())["trials"]) == 2
+
+
 def test_an_empty_or_unrelated_folder_is_fine(tmp_path, capsys) -> None:
     (tmp_path / "README").write_text("x")
     assert main(["simulate", "--out", str(tmp_path), "--seconds", "0.2"]) == 0

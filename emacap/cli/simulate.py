@@ -299,6 +299,7 @@ def write_session(
     session is refused unless ``force``; then the old session's files are removed
     first (other files stay).
     """
+    from ..acquisition.lock import SessionLock
     from ..acquisition.protocol import Prompt, Protocol
     from ..acquisition.session import AudioSettings, Session
     from ..errors import SessionError
@@ -316,7 +317,11 @@ def write_session(
     sim_dict = {k: v for k, v in config.to_dict().items() if k != "layout"}
     try:
         if found:
-            _remove_session(out)
+            lock = SessionLock(out)  # a session a recorder holds is not removed under it
+            try:
+                _remove_session(out)
+            finally:
+                lock.release()
         session = Session.create(
             out, subject=subject, layout=config.layout, rate_hz=config.rate_hz,
             audio=AudioSettings(config.audio_rate_hz, 2, 1, "simulator"),
