@@ -123,6 +123,23 @@ def test_qa_warnings_show_in_the_banner(qtbot, rig):
     assert all(w.message in win.banner.text() for w in active)
 
 
+def test_a_countdown_on_the_participant_screen_comes_before_the_start(qtbot, rig):
+    session, rec, monitor, plan = rig
+    application(offscreen=True)
+    participant = ParticipantWindow()
+    qtbot.addWidget(participant)
+    control = TrialControl(session, rec, plan)
+    win = OperatorWindow(control, monitor, participant, countdown_s=1)
+    qtbot.addWidget(win)
+    qtbot.keyClick(win, Key.Key_Space)
+    assert not control.recording and participant.indicator.text() == "1"
+    qtbot.waitUntil(lambda: control.recording, timeout=5000)
+    assert participant.indicator.text() == "● REC"
+    qtbot.wait(300)
+    qtbot.keyClick(win, Key.Key_Space)  # stopping needs no countdown
+    assert [t["status"] for t in _trials(session)] == ["ok"]
+
+
 def test_participant_font_size_keys(qtbot):
     application(offscreen=True)
     p = ParticipantWindow(font_pt=40)

@@ -208,12 +208,16 @@ class OperatorWindow(QtWidgets.QMainWindow):
         a second, that stays until they clear.
     participant:
         The participant's window to keep in step, or None.
+    countdown_s:
+        With a participant window: Space counts down this many seconds on it
+        before the trial starts (0: start at once).
     """
 
     def __init__(self, control: TrialControl, monitor: Any = None,
-                 participant: ParticipantWindow | None = None) -> None:  # fmt: skip
+                 participant: ParticipantWindow | None = None, countdown_s: int = 0) -> None:  # fmt: skip
         super().__init__()
         self.control = control
+        self.countdown_s = int(countdown_s)
         self.monitor = monitor
         self.participant = participant
         control.on_change = self._changed
@@ -237,7 +241,7 @@ class OperatorWindow(QtWidgets.QMainWindow):
         self.note_edit.returnPressed.connect(self._add_note)
         buttons = QtWidgets.QHBoxLayout()
         self.buttons: dict[str, QtWidgets.QPushButton] = {}
-        for name, label, slot in (("start", "Start (Space)", control.toggle), ("next", "Next (N)", control.next),
+        for name, label, slot in (("start", "Start (Space)", self.start_stop), ("next", "Next (N)", control.next),
                                   ("retake", "Retake (R)", control.retake), ("bad", "Mark bad (B)", control.mark_bad)):  # fmt: skip
             b = QtWidgets.QPushButton(label)
             b.setFocusPolicy(QtCore.Qt.FocusPolicy.NoFocus)  # Space must not press the focused button
@@ -259,7 +263,7 @@ class OperatorWindow(QtWidgets.QMainWindow):
         self.resize(900, 700)
         key, none = QtCore.Qt.Key, QtCore.Qt.KeyboardModifier.NoModifier
         self.keys = KeyBindings(self, {
-            (key.Key_Space, none): control.toggle,
+            (key.Key_Space, none): self.start_stop,
             (key.Key_N, none): control.next,
             (key.Key_R, none): control.retake,
             (key.Key_B, none): control.mark_bad,
@@ -271,6 +275,15 @@ class OperatorWindow(QtWidgets.QMainWindow):
         self._timer.timeout.connect(self.refresh_live)
         self._timer.start()
         self._changed("ready")
+
+    def start_stop(self) -> None:
+        """Stop the running trial, or start the next (after the countdown, if any)."""
+        c = self.control
+        if c.recording or self.participant is None or self.countdown_s <= 0 or c.current is None:
+            c.toggle()
+        else:
+            self.message.setText(f"starting in {self.countdown_s} s")
+            self.participant.countdown(self.countdown_s, c.start)
 
     def _add_note(self) -> None:
         self.control.note(self.note_edit.text())
