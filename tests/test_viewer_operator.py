@@ -146,6 +146,8 @@ def test_participant_font_size_keys(qtbot):
     qtbot.addWidget(p)
     qtbot.keyClick(p, Key.Key_Plus)
     assert p.font_pt == 44 and p.prompt.font().pointSize() == 44
+    qtbot.keyClick(p, Key.Key_Plus, QtCore.Qt.KeyboardModifier.ShiftModifier)  # "+" as typed
+    qtbot.keyClick(p, Key.Key_Minus)
     qtbot.keyClick(p, Key.Key_Minus)
     qtbot.keyClick(p, Key.Key_Minus)
     assert p.font_pt == 36

@@ -158,9 +158,11 @@ class ParticipantWindow(QtWidgets.QWidget):
         self._countdown.setInterval(1000)
         self._countdown.timeout.connect(self._tick)
         self._then: Callable[[], None] | None = None
-        key, none = QtCore.Qt.Key, QtCore.Qt.KeyboardModifier.NoModifier
-        self.keys = KeyBindings(self, {(key.Key_Plus, none): lambda: self.set_font_size(self.font_pt + 4),
-                                       (key.Key_Minus, none): lambda: self.set_font_size(self.font_pt - 4)})  # fmt: skip
+        key, mod = QtCore.Qt.Key, QtCore.Qt.KeyboardModifier
+        bigger, smaller = (lambda: self.set_font_size(self.font_pt + 4)), (lambda: self.set_font_size(self.font_pt - 4))
+        # "+" is Shift+= on most layouts; "=" alone does it too
+        self.keys = KeyBindings(self, {(key.Key_Plus, mod.NoModifier): bigger, (key.Key_Plus, mod.ShiftModifier): bigger,
+                                       (key.Key_Equal, mod.NoModifier): bigger, (key.Key_Minus, mod.NoModifier): smaller})  # fmt: skip
 
     def set_font_size(self, pt: int) -> None:
         self.font_pt = max(12, min(200, int(pt)))
