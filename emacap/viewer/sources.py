@@ -168,10 +168,17 @@ def for_viewing(rec: Recording, calibration: Any = None) -> tuple[Recording, str
     """
     if rec.frame is not CoordinateFrame.DEVICE:
         return rec, f"{rec.frame.value} frame"
-    from ..api import head_correct
+    from ..calibration.headcorr import correct_recording, reference_pose
 
+    refs = rec.layout.references
     try:
-        out = head_correct(rec, calibration)
+        if calibration is not None:
+            out = calibration.correct(rec)
+        elif len(refs) < 3:
+            return rec, f"device frame (not head-corrected: {len(refs)} reference sensors, 3 needed)"
+        else:
+            pose = reference_pose(rec.frames, refs, rec.rate_hz, source=rec.source)
+            out = correct_recording(rec, refs, pose)
     except EmaError as e:
         return rec, f"device frame (not head-corrected: {e})"
     how = "session calibration" if calibration is not None else "the trial's references"
