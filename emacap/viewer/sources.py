@@ -2,9 +2,9 @@
 
 A file is anything :func:`emacap.formats.read_recording` reads (``.pos`` with
 its ``.wav``, mview ``.mat``, EST, NDI Wave ``.tsv``) or a session's ``.h5``
-trial. A folder is a session ``emacap record`` wrote (``session.json``: every
-trial with its prompt, status, sync and QA) or a folder of ``.pos`` trials
-(``emacap simulate --out``). Nothing here writes: a session another process is
+trial. A folder is a session ``emacap record`` or ``emacap simulate --out``
+wrote (``session.json``: every trial with its prompt, status, sync and QA) or a
+folder of ``.pos`` trials (a Carstens recording). Nothing here writes: a session another process is
 recording, or one with trials still marked ``recording``, is read through HDF5's
 SWMR reader and :attr:`Source.read_only` says why.
 
@@ -87,7 +87,7 @@ def _sync_text(t: dict[str, Any]) -> str:
     quality = (t.get("sync") or {}).get("quality") or {}
     if quality:
         res = quality.get("residual_max_us")
-        return f"{quality.get('method', '?')}" + (f", max residual {res:.0f} µs" if res is not None else "")
+        return f"{quality.get('method', '?')}" + (f", max residual {res:.1f} µs" if res is not None else "")
     return f"none ({t['sync_error']})" if t.get("sync_error") else ""
 
 
