@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 from praatio import textgrid as ptg
 
@@ -16,7 +16,12 @@ from emacap.cli.main import main
 from emacap.errors import FormatError
 from emacap.formats import detect_format, read_recording, write_recording
 from emacap.formats.pos import write_pos
-from emacap.formats.textgrid import TextGridDurationWarning, read_textgrid, write_textgrid
+from emacap.formats.textgrid import (
+    MIN_LABEL_S,
+    TextGridDurationWarning,
+    read_textgrid,
+    write_textgrid,
+)
 from emacap.formats.trial import read_trial
 from emacap.formats.wav import write_wav
 from emacap.model import FrameBlock
@@ -38,14 +43,21 @@ def word_tiers(draw: st.DrawFn) -> tuple[float, tuple[Interval, ...]]:
 
 @settings(max_examples=30, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(tier=word_tiers(), text=labels)
+@example(tier=(10.0, (Interval(0.001, 0.0010000000000000002, "0"),)), text="0")  # 2e-19 s long
 def test_round_trip_keeps_text_words_and_times(tmp_path: Path, tier: tuple[float, tuple[Interval, ...]],
                                                text: str) -> None:  # fmt: skip
     duration, words = tier
     path = tmp_path / "t.TextGrid"
-    write_textgrid(path, RecordingInfo(text=text, words=words), duration)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        write_textgrid(path, RecordingInfo(text=text, words=words), duration)
+    # a label shorter than praatio's minimum cannot be written: named in one warning
+    kept = tuple(w for w in words if w.end_s - w.start_s >= MIN_LABEL_S)
+    lost = [str(c.message) for c in caught if issubclass(c.category, MetadataLossWarning)]
+    assert lost == ([] if kept == words else [lost[0]]) and (kept == words or "shorter" in lost[0])
     back = read_textgrid(path)
     assert back.text == text.strip()
-    assert back.words == words  # praatio writes times as repr: exact
+    assert back.words == kept  # praatio writes times as repr: exact
     assert (back.start_s, back.end_s) == (0.0, duration)
     assert detect_format(path) == "textgrid"
     # Praat's own reader of the format (praatio) sees the tiers by name

@@ -29,7 +29,7 @@ from typing import Any, Union
 
 from ..atomic import atomic_path
 from ..errors import FormatError, UsageError
-from ..recording_info import Interval, RecordingInfo
+from ..recording_info import Interval, RecordingInfo, warn_dropped
 
 __all__ = [
     "TEXTGRID_MAGIC",
@@ -171,24 +171,39 @@ def write_textgrid(
     text = (info.text or "").strip()
     tg.addTier(ptg.IntervalTier(TIER_TEXT, [(0.0, float(duration_s), text)] if text else [],
                                 0.0, float(duration_s)))  # fmt: skip
+    too_short = 0
     for name, labels in ((TIER_WORDS, info.words), (TIER_PHONES, info.phones)):
         if labels:
-            entries = _on_span(labels, offset_s, float(duration_s))
+            entries, n = _on_span(labels, offset_s, float(duration_s))
+            too_short += n
             tg.addTier(ptg.IntervalTier(name, entries, 0.0, float(duration_s)))
+    warn_dropped(str(path), [f"{too_short} label(s) shorter than {MIN_LABEL_S:g} s"] if too_short
+                 else [])  # fmt: skip
     with atomic_path(path) as tmp:
         tg.save(str(tmp), format="long_textgrid", includeBlankSpaces=True,
                 reportingMode="silence")  # fmt: skip
 
 
-def _on_span(labels: Iterable[Interval], offset_s: float, end_s: float) -> list[tuple[float, float, str]]:
+#: praatio's ``MIN_INTERVAL_LENGTH``: it silently writes a shorter interval as blank.
+MIN_LABEL_S = 1e-8
+
+
+def _on_span(
+    labels: Iterable[Interval], offset_s: float, end_s: float
+) -> tuple[list[tuple[float, float, str]], int]:
+    """The labels on the TextGrid's axis, clipped to it, and how many were too short to write."""
     out: list[tuple[float, float, str]] = []
+    too_short = 0
     for iv in sorted(labels, key=lambda i: i.start_s):
         a, b = max(0.0, iv.start_s + offset_s), min(end_s, iv.end_s + offset_s)
         if out and a < out[-1][1]:  # praatio refuses overlaps: the later label starts later
             a = out[-1][1]
         if b > a and iv.label.strip():
+            if b - a < MIN_LABEL_S:
+                too_short += 1
+                continue
             out.append((a, b, iv.label.strip()))
-    return out
+    return out, too_short
 
 
 def apply_textgrid(
