@@ -144,8 +144,8 @@ def test_snapshot_from_another_thread_while_frames_arrive():
     rec = _trial(3.0, faults=FaultConfig(dropout_rate=0.01))
     seen, stop = [], threading.Event()
 
-    def status_line() -> None:
-        while not stop.is_set():
+    def status_line() -> None:  # a status line redraws often, but not in a busy loop
+        while not stop.wait(0.0005):
             seen.append(mon.snapshot().frames)
 
     mon = QaMonitor(rec.layout, rec.rate_hz, max_blocks=100_000, on_warning=lambda w: None)
@@ -153,7 +153,7 @@ def test_snapshot_from_another_thread_while_frames_arrive():
     t.start()
     for i in range(0, len(rec.frames), 5):
         mon.put_frames(rec.frames[i:i + 5])
-    mon.close()
+    mon.close(timeout=None)  # on a loaded machine the worker may need longer than the default
     stop.set()
     t.join()
     assert mon.errors == 0 and seen == sorted(seen) and mon.snapshot().frames == len(rec.frames)

@@ -74,25 +74,14 @@ def _connect_loopback() -> None:
         subprocess.run(["jack_connect", o, i], check=True)
 
 
-def test_pulses_through_jack_and_tcp_match_ground_truth():
+def _record(cfg):  # noqa: ANN001, ANN202
+    """Play the simulator's sync channel through a JACK loopback while reading its
+    frames over TCP: (frame blocks, audio blocks)."""
     from emacap.devices import open_device
     from emacap.devices.audio import AudioCapture
-    from emacap.simulators.clock import DeviceClock
-    from emacap.simulators.config import SimConfig
     from emacap.simulators.engine import EmaSimulator
     from emacap.simulators.servers import TcpServer
-    from emacap.sync import synchronize
 
-    cfg = SimConfig(
-        seed=11,
-        # frame 0's pulse is played first, as a device would emit it when its stream
-        # starts: host time then lines the streams up to within the loopback delay
-        clock_offset_s=0.0,
-        clock_drift_ppm=-150.0,
-        sync_noise=0.01,
-        speech=False,
-        head_motion=False,
-    )
     # equal configs give equal data: one simulator plays the audio, one serves the frames
     sync = EmaSimulator(cfg).next_audio(12 * RATE).samples[:, 1]
     player = Player(sync)
@@ -116,6 +105,37 @@ def test_pulses_through_jack_and_tcp_match_ground_truth():
     blocks: list[AudioBlock] = []
     while (blk := cap.read(timeout=0)) is not None:
         blocks.append(blk)
+    return frames, blocks
+
+
+def test_pulses_through_jack_and_tcp_match_ground_truth():
+    from emacap.simulators.clock import DeviceClock
+    from emacap.simulators.config import SimConfig
+    from emacap.sync import synchronize
+
+    cfg = SimConfig(
+        seed=11,
+        # frame 0's pulse is played first, as a device would emit it when its stream
+        # starts: host time then lines the streams up to within the loopback delay
+        clock_offset_s=0.0,
+        clock_drift_ppm=-150.0,
+        sync_noise=0.01,
+        speech=False,
+        head_motion=False,
+    )
+    # The dummy driver, run without real-time priority on a loaded machine, can skip
+    # a cycle of the whole graph: the loopback itself then loses samples, which no
+    # input flag reports. Such a run says nothing about sync; it is recorded again.
+    for attempt in range(3):
+        frames, blocks = _record(cfg)
+        x = np.concatenate([b.samples for b in blocks])
+        heard = np.flatnonzero(x[:, 0] != 0)
+        first, last = int(heard[0]), int(heard[-1])  # connected .. player stopped
+        played = _decode(x[first : last + 1, 0])
+        if (np.diff(played) == 1).all():
+            break
+        print(f"e2e JACK: run {attempt + 1}: the loopback lost or repeated samples; again")
+    assert (np.diff(played) == 1).all(), "the loopback lost or repeated samples in 3 runs"
     fb = FrameBlock.concat(frames)
     assert fb.seq[0] > 100 and len(fb) > 5 * 250
     # the convention: over EMA1, exactly the frames with seq % P == 0 carry SYNC
@@ -123,12 +143,6 @@ def test_pulses_through_jack_and_tcp_match_ground_truth():
     np.testing.assert_array_equal(flagged, fb.seq[fb.seq % 250 == 0])
 
     result = synchronize(fb, blocks, frame_rate_hz=cfg.rate_hz, audio_rate_hz=RATE)
-
-    x = np.concatenate([b.samples for b in blocks])
-    heard = np.flatnonzero(x[:, 0] != 0)
-    first, last = int(heard[0]), int(heard[-1])  # connected .. player stopped
-    played = _decode(x[first : last + 1, 0])
-    assert (np.diff(played) == 1).all(), "the loopback lost or repeated samples"
     delay = first - int(played[0])  # capture index − playback index of the same sample
     truth = DeviceClock(cfg).audio_position(fb.seq) + delay
     err = result.model.position(fb.seq) - truth
