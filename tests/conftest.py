@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import gc
 import os
+import sys
 import tempfile
 from pathlib import Path
 
@@ -37,3 +39,28 @@ def medina_layout():
     from emacap.model import SensorLayout
 
     return SensorLayout.builtin("medina2022")
+
+
+@pytest.fixture(autouse=True)
+def _no_qt_window_outlives_its_test():
+    """Hide every top-level Qt window a test leaves on screen.
+
+    pytest-qt processes events around every later test; a view left visible by an
+    earlier one was then painted, and pyqtgraph's paintEvent crashed the whole run
+    (seen in full runs). Hidden widgets are not painted. (Deleting them here is
+    worse: Python still holds some of their parts.)
+    """
+    yield
+    if "PySide6.QtWidgets" not in sys.modules:  # no Qt in this run yet: nothing to hide
+        return
+    from PySide6.QtWidgets import QApplication
+
+    if QApplication.instance() is None:
+        return
+    for w in QApplication.topLevelWidgets():
+        if w.isVisible():
+            w.hide()
+    # Collect the test's widgets now, whole, while nothing paints: a reference cycle
+    # collected later, at a random allocation, can free a view's scene before the
+    # view, and the next paint of that view crashes.
+    gc.collect()

@@ -157,3 +157,44 @@ def test_participant_font_size_keys(qtbot):
     p.countdown(2, lambda: started.append(True))
     assert p.indicator.text() == "2"
     qtbot.waitUntil(lambda: started == [True], timeout=5000)
+
+
+def test_record_gui_runs_the_operator_window_until_q(qtbot, tmp_path, capsys):
+    """``emacap record --gui``: the operator window opens on the session; keys record a
+    trial (Space, Space), mark it bad (b) and quit (q); session.json says so."""
+    from PySide6.QtTest import QTest
+    from PySide6.QtWidgets import QApplication
+
+    from emacap.cli.main import main
+
+    application(offscreen=True)
+    prompts = tmp_path / "p.txt"
+    prompts.write_text("the birch canoe\n")
+    d = tmp_path / "s"
+    pressed: list[str] = []
+
+    def drive() -> None:
+        win = next((w for w in QApplication.topLevelWidgets()
+                    if isinstance(w, OperatorWindow) and w.isVisible()), None)  # fmt: skip
+        if win is None:
+            QtCore.QTimer.singleShot(50, drive)
+            return
+        for key, wait_ms in ((Key.Key_N, 50), (Key.Key_N, 50), (Key.Key_N, 50),
+                             (Key.Key_Space, 600), (Key.Key_Space, 300), (Key.Key_B, 100),
+                             (Key.Key_Q, 0)):  # fmt: skip
+            QTest.keyClick(win, key)
+            pressed.append(key.name)
+            QTest.qWait(wait_ms)
+
+    QtCore.QTimer.singleShot(100, drive)
+    rc = main(["record", "--device", "sim://?seed=8", "--protocol", str(prompts),
+               "--subject", "G1", "--out", str(d), "--gui", "--font-size", "30"])  # fmt: skip
+    assert rc == 0 and pressed[-1] == "Key_Q"
+    trials = _trials_of(d)
+    assert [(t["kind"], t["status"]) for t in trials] == [("speech", "bad")]
+    assert trials[0]["counts"]["frames"] > 0
+    assert "1 trial(s): 1 bad" in capsys.readouterr().out
+
+
+def _trials_of(d):
+    return json.loads((d / "session.json").read_text())["trials"]

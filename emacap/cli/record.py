@@ -57,7 +57,13 @@ def register(subparsers: Any) -> None:
     p.add_argument("--layout", metavar="LAYOUT",
                    help="sensor layout, built-in name or file (default: the simulator's, "
                    "else the device's channel names)")
-    p.add_argument("--auto", action="store_true", help="record every prompt with no key presses")
+    mode = p.add_mutually_exclusive_group()
+    mode.add_argument("--auto", action="store_true", help="record every prompt with no key presses")
+    mode.add_argument("--gui", action="store_true",
+                      help="the operator window (and the participant's prompt window, for a "
+                      "second screen) instead of the terminal: same keys, live QA banner")
+    p.add_argument("--font-size", type=int, default=48, metavar="PT",
+                   help="with --gui: the participant window's prompt size (default 48; +/- there)")
     p.add_argument("--auto-seconds", type=float, metavar="S",
                    help="with --auto: record each trial for S seconds instead of the time "
                    "estimated from its prompt")
@@ -95,6 +101,8 @@ def run(args: argparse.Namespace) -> int:
                 todo = _todo(session, protocol.plan())
                 if args.auto:
                     return _auto(session, rec, todo, args.calibrate, args.auto_seconds)
+                if args.gui:
+                    return _gui(session, rec, monitor, todo, args.font_size)
                 return Console(session, rec, monitor, todo).run()
 
 
@@ -180,6 +188,28 @@ def _auto(session: Any, rec: Any, todo: list[Any], calibrate: bool,
             print(f"emacap record: stopped after trial {r.id}: {why}", file=sys.stderr)
             return 1
     return 1 if failed else 0
+
+
+def _gui(session: Any, rec: Any, monitor: Any, todo: list[Any], font_pt: int) -> int:
+    """Run the session from the operator window until it is closed (``q``)."""
+    from ..errors import UsageError
+    from ..viewer.operator import OperatorWindow, ParticipantWindow, TrialControl
+    from ..viewer.qtapp import application
+
+    if not 8 <= font_pt <= 400:
+        raise UsageError(f"--font-size: {font_pt} pt is not between 8 and 400")
+    app = application(offscreen=False)
+    app.setQuitOnLastWindowClosed(True)  # q closes the operator window, which ends the run
+    participant = ParticipantWindow(font_pt=font_pt)
+    window = OperatorWindow(TrialControl(session, rec, todo), monitor, participant)
+    participant.show()
+    window.show()
+    app.exec()
+    participant.close()
+    statuses = [t["status"] for t in session.to_dict()["trials"]]
+    counts = ", ".join(f"{statuses.count(s)} {s}" for s in sorted(set(statuses)))
+    print(f"{session.directory}: {len(statuses)} trial(s){': ' + counts if counts else ''}")
+    return 0
 
 
 def _trial_line(r: Any) -> str:

@@ -325,4 +325,6 @@ class OperatorWindow(QtWidgets.QMainWindow):
     def closeEvent(self, event: QtGui.QCloseEvent) -> None:  # noqa: N802 - Qt's name
         self._timer.stop()
         self.control.close()
+        if self.participant is not None:  # the session is over: its prompt screen too
+            self.participant.close()
         super().closeEvent(event)
