@@ -287,3 +287,20 @@ def test_a_trial_still_being_written_is_read_through_swmr(tmp_path):
         np.testing.assert_array_equal(shown.frames.positions, rec.frames.positions[:150])
         trial.stop("ok")
     assert open_source(h5, reader=read_recording).read_only is None
+
+
+def test_replay_places_the_audio_through_the_sync_model():
+    """The waveform under a frame is the audio that frame was heard with: through the
+    trial's sync model when it has one (was: by sample index, ~50 ms off for a
+    recorded trial whose EMA starts into its audio), else frame 0 at sample 0."""
+    from emacap.sync import synchronize_recording
+    from emacap.viewer.replay import audio_positions
+
+    rec, _ = simulate_trial(SimConfig(seed=9, clock_offset_s=0.05), 1.0)
+    assert rec.info.sync is None
+    np.testing.assert_allclose(audio_positions(rec)[:3], [0.0, 192.0, 384.0])
+    result = synchronize_recording(rec)
+    synced = result.attach_to(rec)
+    at = audio_positions(synced)
+    np.testing.assert_allclose(at, result.model.position(rec.frames.seq))
+    assert abs(at[0] - 0.05 * 48000) < 1.0  # frame 0 was heard 50 ms into the audio

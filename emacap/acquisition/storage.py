@@ -337,6 +337,16 @@ class TrialWriter:
             ) from None
 
 
+def _as_numbered_from_zero(info: RecordingInfo, frames: FrameBlock) -> RecordingInfo:
+    """``info`` for the ``.pos`` copy, whose samples count from 0: its sync model moved
+    by the trial's first ``seq`` (the device counter runs across trials)."""
+    from ..sync.result import renumbered_record
+
+    if info.sync is None or not len(frames) or int(frames.seq[0]) == 0:
+        return info
+    return info.replace(sync=renumbered_record(dict(info.sync), int(frames.seq[0])))
+
+
 def _why(e: BaseException) -> str:
     if isinstance(e, OSError) and e.strerror:
         return e.strerror
@@ -586,7 +596,8 @@ def finalize_trial(
     written = [p]
     if copies:
         pos = p.with_suffix(".pos")
-        write_pos(pos, data.frames, data.rate_hz, version="V003", layout=data.layout, info=info)
+        write_pos(pos, data.frames, data.rate_hz, version="V003", layout=data.layout,
+                  info=_as_numbered_from_zero(info, data.frames))
         written.append(pos)
         if data.audio_blocks:
             wav = p.with_suffix(".wav")

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
+from typing import Any
 
 import numpy as np
 
@@ -12,7 +13,35 @@ from .clock import ClockModel
 from .pulses import EdgeSet
 from .quality import SyncQuality
 
-__all__ = ["MatchedPulses", "SyncResult"]
+__all__ = ["MatchedPulses", "SyncResult", "renumbered_record"]
+
+
+def renumbered_record(record: dict[str, Any], first_seq: int) -> dict[str, Any]:
+    """The sync record (``SyncResult.to_dict()``) for the same frames counted from 0.
+
+    A ``.pos`` file numbers its samples from 0, whatever the device's counter
+    said: the copy of a trial whose first frame had ``seq`` ``first_seq`` must
+    carry its model with every segment moved by ``-first_seq``, or each frame
+    would map to the audio ``first_seq`` frames early.
+    """
+
+    def moved(segments: Any) -> Any:
+        if not isinstance(segments, list):
+            return segments
+        out = []
+        for seg in segments:
+            seg = dict(seg)
+            for key in ("seq_start", "seq_end"):
+                if isinstance(seg.get(key), int):
+                    seg[key] = seg[key] - int(first_seq)
+            out.append(seg)
+        return out
+
+    rec = {k: dict(v) if isinstance(v, dict) else v for k, v in record.items()}
+    for part in ("model", "quality"):
+        if isinstance(rec.get(part), dict) and "segments" in rec[part]:
+            rec[part]["segments"] = moved(rec[part]["segments"])
+    return rec
 
 
 @dataclass(frozen=True)

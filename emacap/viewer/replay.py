@@ -55,6 +55,21 @@ def parse_series(text: str, groups: SensorGroups, layout: Any) -> list[tuple[int
     return out
 
 
+def audio_positions(rec: Recording) -> np.ndarray:
+    """(n_frames,) float64: the audio sample position of each frame.
+
+    Through the trial's sync model (``rec.info.sync``) when it has one; otherwise
+    frame 0 at audio sample 0 at the nominal rates, as a file without sync implies.
+    """
+    from ..sync.result import SyncResult
+
+    result = SyncResult.from_recording(rec)
+    if result is not None:
+        return np.asarray(result.model.position(rec.frames.seq), np.float64)
+    assert rec.audio_rate_hz is not None
+    return np.arange(rec.frames.n_frames) * (rec.audio_rate_hz / rec.rate_hz)
+
+
 def output_device() -> str | None:
     """The name of the default audio output device, or None when there is none (or no
     PortAudio)."""
@@ -187,8 +202,10 @@ class ReplayWindow(QtWidgets.QMainWindow):
         if rec.audio is not None and rec.audio_rate_hz:
             audio = rec.audio.reshape(len(rec.audio), -1)
             self.speech = audio[:, speech_channel(audio.shape[1], rec.info.sync_channel)]
+            self.audio_at = audio_positions(rec)
         else:
             self.speech = np.zeros(0, np.float32)
+            self.audio_at = np.zeros(0)
         from ..calibration.qa import qa_report
 
         report = qa_report(rec)
@@ -224,9 +241,13 @@ class ReplayWindow(QtWidgets.QMainWindow):
         now = float(self.times[self.index])
         if self.speech.size and self.rec.audio_rate_hz:
             arate = self.rec.audio_rate_hz
-            end = min(len(self.speech), int(round(now * arate)) + 1)
+            # the audio heard at this frame, through the trial's sync model, drawn on the
+            # frames' time axis
+            at = float(self.audio_at[self.index])
+            end = int(np.clip(round(at) + 1, 0, len(self.speech)))
             start = max(0, end - int(round(self.panel.series.window_s * arate)))
-            self.panel.audio.show_audio(self.speech[start:end], arate, end / arate, self.panel.series.window_s)
+            end_s = now + (end - at) / arate
+            self.panel.audio.show_audio(self.speech[start:end], arate, end_s, self.panel.series.window_s)
         self.clock.setText(f"{now:.3f} s")
         if self.slider.value() != self.index:
             self.slider.blockSignals(True)
@@ -259,7 +280,7 @@ class ReplayWindow(QtWidgets.QMainWindow):
 
         arate = self.rec.audio_rate_hz
         self._play_from = float(self.times[self.index])
-        start = int(self._play_from * arate)
+        start = int(np.clip(round(self.audio_at[self.index]), 0, len(self.speech)))
         sd.play(np.ascontiguousarray(self.speech[start:]), arate)
         self._stream = sd
         self._play_t0 = time.monotonic()
