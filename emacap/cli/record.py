@@ -31,6 +31,8 @@ import time
 from pathlib import Path
 from typing import Any
 
+from ..acquisition.control import TrialControl, trial_summary
+
 NAME = "record"
 
 KEYS = "space start/stop  n next  r retake  b bad  t note  q quit"
@@ -182,7 +184,7 @@ def _auto(session: Any, rec: Any, todo: list[Any], calibrate: bool,
             continue
         r = record_trial(session, rec, planned, seconds=seconds or auto_seconds(planned.text))
         failed += r.status == "interrupted"
-        print(_trial_line(r), flush=True)
+        print(trial_summary(r), flush=True)
         if rec.failure is not None or rec.ended:  # the device is gone: no trial can follow
             why = rec.failure or "the device ended"
             print(f"emacap record: stopped after trial {r.id}: {why}", file=sys.stderr)
@@ -193,7 +195,7 @@ def _auto(session: Any, rec: Any, todo: list[Any], calibrate: bool,
 def _gui(session: Any, rec: Any, monitor: Any, todo: list[Any], font_pt: int) -> int:
     """Run the session from the operator window until it is closed (``q``)."""
     from ..errors import UsageError
-    from ..viewer.operator import OperatorWindow, ParticipantWindow, TrialControl
+    from ..viewer.operator import OperatorWindow, ParticipantWindow
     from ..viewer.qtapp import application
 
     if not 8 <= font_pt <= 400:
@@ -212,18 +214,6 @@ def _gui(session: Any, rec: Any, monitor: Any, todo: list[Any], font_pt: int) ->
     return 0
 
 
-def _trial_line(r: Any) -> str:
-    c = r.counts
-    q = (r.sync or {}).get("quality") or {}
-    sync = f"sync {q.get('method', 'fit')}" if r.sync else f"no sync ({r.sync_error})"
-    qa = (r.qa or {}).get("status", "no qa")
-    dropped = sum((c.get("dropped") or {}).values())
-    line = (f"trial {r.id}: {r.status}  {r.kind.value} {r.prompt.text!r}  "
-            f"{c.get('frames', 0)} frames, {c.get('audio_samples', 0)} samples, "
-            f"dropped {dropped}, {sync}, qa {qa}")
-    return line + "".join(f"\n  note: {n}" for n in r.notes)
-
-
 def active_warnings(monitor: Any) -> list[str]:
     """The monitor's warnings that are not cleared yet, by what they are about."""
     live: dict[tuple[Any, Any, Any], str] = {}
@@ -237,15 +227,15 @@ def active_warnings(monitor: Any) -> list[str]:
 
 
 class Console:
-    """The interactive loop: keys in, prompt and status line out (on a terminal)."""
+    """The interactive loop: keys in, prompt and status line out (on a terminal).
+
+    The session steps are :class:`~emacap.acquisition.control.TrialControl`'s, as in
+    the operator window; this class only maps keys and prints.
+    """
 
     def __init__(self, session: Any, rec: Any, monitor: Any, todo: list[Any]) -> None:
-        self.session, self.rec, self.monitor = session, rec, monitor
-        self.todo = todo
-        self.i = 0
-        self.active: Any = None
-        self.retake_of: int | None = None
-        self.last: Any = None  # the last trial stopped
+        self.rec, self.monitor = rec, monitor
+        self.control = TrialControl(session, rec, todo, on_change=self._say)
 
     def run(self) -> int:
         fd = sys.stdin.fileno()
@@ -267,8 +257,7 @@ class Console:
                         break
                 self._status()
         finally:
-            if self.active is not None:
-                self._stop("interrupted", note="quit during the trial")
+            self.control.close()  # a trial still running is kept as interrupted
             if old is not None:
                 import termios
 
@@ -286,64 +275,34 @@ class Console:
         sys.stdout.flush()
 
     def _show_prompt(self) -> None:
-        if self.i >= len(self.todo):
+        c = self.control
+        if c.current is None:
             self._say("all prompts recorded: r retake, b bad, t note, q quit")
             return
-        p = self.todo[self.i]
-        retake = "" if self.retake_of is None else f" (retake of trial {self.retake_of})"
-        self._say(f"[{self.i + 1}/{len(self.todo)}] {p.kind.value}: {p.text}{retake}")
+        retake = "" if c.retake_of is None else f" (retake of trial {c.retake_of})"
+        self._say(f"[{c.i + 1}/{len(c.todo)}] {c.current.kind.value}: {c.current.text}{retake}")
 
     def _key(self, key: str, fd: int, old: Any) -> bool:
+        c = self.control
+        steps = {" ": c.toggle, "n": c.next, "r": c.retake, "b": c.mark_bad}
         if key == "q":
             return False
-        if key == " ":
-            if self.active is None:
-                self._start()
-            else:
-                self._stop("ok")
-        elif self.active is not None:
-            self._say("stop the trial first (space)")
-        elif key == "n":
-            self.i += 1
-            self.retake_of = None
-            self._show_prompt()
-        elif key == "r" and self.last is not None:
-            self.retake_of = self.last.id
-            self.todo.insert(self.i, self.last.prompt)
-            self._show_prompt()
-        elif key == "b" and self.last is not None:
-            self.session.set_status(self.last.id, "bad")
-            self._say(f"trial {self.last.id}: marked bad")
+        if key in steps:
+            was_recording = c.recording
+            steps[key]()
+            stopped = was_recording and not c.recording
+            if stopped or key in "nr":  # another prompt is next
+                self._show_prompt()
         elif key == "t":
-            self._note(fd, old)
+            if c.recording:
+                self._say("stop the trial first (space)")
+            else:
+                self._note(fd, old)
         return True
 
-    def _start(self) -> None:
-        if self.i >= len(self.todo):
-            self._say("no prompt left (r retakes the last trial)")
-            return
-        self.active = self.session.start_trial(self.todo[self.i], retake_of=self.retake_of)
-        self.rec.begin(self.active)
-        self._say(f"trial {self.active.record.id}: recording (space stops)")
-
-    def _stop(self, status: str, note: str | None = None) -> None:
-        trial, self.active = self.active, None
-        stats = self.rec.end()
-        trial.record.notes.extend(stats.events)
-        if self.session.active is trial:
-            if stats.failure is not None:
-                status, note = "interrupted", str(stats.failure)
-            trial.stop(status, note=note)
-        self.last = trial.record
-        self._say(_trial_line(trial.record))
-        self.i += 1
-        self.retake_of = None
-        self._show_prompt()
-
     def _note(self, fd: int, old: Any) -> None:
-        target = None if self.last is None else self.last.id
-        sys.stdout.write("\r\x1b[Knote" + ("" if target is None else f" on trial {target}")
-                         + ": ")
+        last = self.control.last
+        sys.stdout.write("\r\x1b[Knote" + ("" if last is None else f" on trial {last.id}") + ": ")
         sys.stdout.flush()
         if old is not None:
             import termios
@@ -356,9 +315,7 @@ class Console:
                 import tty
 
                 tty.setcbreak(fd)
-        if text.strip():
-            self.session.add_note(text.strip(), target)
-            self._say(f"noted: {text.strip()}")
+        self.control.note(text)
 
 
 def _read_line(fd: int, timeout_s: float = 120.0) -> str:

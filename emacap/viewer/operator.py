@@ -19,113 +19,11 @@ from typing import Any
 
 from PySide6 import QtCore, QtGui, QtWidgets
 
+from ..acquisition.control import TrialControl
 from ..acquisition.protocol import CALIBRATION_TEXT, PlannedTrial
 from .qtapp import KeyBindings
 
 __all__ = ["TrialControl", "OperatorWindow", "ParticipantWindow"]
-
-
-class TrialControl:
-    """Which planned trial is next, and the session steps on it.
-
-    Parameters
-    ----------
-    session:
-        An open :class:`~emacap.acquisition.session.Session`.
-    recorder:
-        A started :class:`~emacap.acquisition.recorder.Recorder` on the device.
-    todo:
-        The planned trials still to record, in order.
-    on_change:
-        Called with a one-line message after every step (the windows redraw then).
-    """
-
-    def __init__(self, session: Any, recorder: Any, todo: list[PlannedTrial],
-                 on_change: Callable[[str], None] | None = None) -> None:  # fmt: skip
-        self.session, self.recorder = session, recorder
-        self.todo = list(todo)
-        self.i = 0
-        self.active: Any = None
-        self.retake_of: int | None = None
-        self.last: Any = None  #: the TrialRecord of the last trial stopped
-        self.on_change = on_change or (lambda _msg: None)
-
-    @property
-    def current(self) -> PlannedTrial | None:
-        """The planned trial Space would record, or None when all are done."""
-        return self.todo[self.i] if self.i < len(self.todo) else None
-
-    @property
-    def recording(self) -> bool:
-        return self.active is not None
-
-    def toggle(self) -> None:
-        """Start the current trial, or stop the running one as ``ok``."""
-        if self.active is None:
-            self.start()
-        else:
-            self.stop("ok")
-
-    def start(self) -> None:
-        planned = self.current
-        if self.active is not None or planned is None:
-            self.on_change("no prompt left (R retakes the last trial)" if planned is None else "already recording")
-            return
-        self.active = self.session.start_trial(planned, retake_of=self.retake_of)
-        self.recorder.begin(self.active)
-        self.on_change(f"trial {self.active.record.id}: recording")
-
-    def stop(self, status: str = "ok", note: str | None = None) -> None:
-        trial, self.active = self.active, None
-        if trial is None:
-            return
-        stats = self.recorder.end()
-        trial.record.notes.extend(stats.events)
-        if self.session.active is trial:
-            if stats.failure is not None:
-                status, note = "interrupted", str(stats.failure)
-            trial.stop(status, note=note)
-        self.last = trial.record
-        self.i += 1
-        self.retake_of = None
-        self.on_change(f"trial {trial.record.id}: {trial.record.status}")
-
-    def next(self) -> None:
-        """Skip the current prompt."""
-        if self._idle():
-            self.i = min(self.i + 1, len(self.todo))
-            self.retake_of = None
-            self.on_change("skipped")
-
-    def retake(self) -> None:
-        """Record the last trial's prompt again next, as its retake."""
-        if self._idle() and self.last is not None:
-            self.retake_of = self.last.id
-            self.todo.insert(self.i, self.last.prompt)
-            self.on_change(f"next: a retake of trial {self.last.id}")
-
-    def mark_bad(self) -> None:
-        if self._idle() and self.last is not None:
-            self.session.set_status(self.last.id, "bad")
-            self.on_change(f"trial {self.last.id}: marked bad")
-
-    def note(self, text: str) -> None:
-        """A note on the last trial (on the session before the first)."""
-        if text.strip():
-            target = None if self.last is None else self.last.id
-            self.session.add_note(text.strip(), target)
-            self.on_change(f"noted: {text.strip()}")
-
-    def _idle(self) -> bool:
-        if self.active is not None:
-            self.on_change("stop the trial first (Space)")
-            return False
-        return True
-
-    def close(self) -> None:
-        """Stop a running trial as ``interrupted`` (the window is closing)."""
-        if self.active is not None:
-            self.stop("interrupted", note="quit during the trial")
 
 
 def prompt_text(planned: PlannedTrial | None) -> str:
