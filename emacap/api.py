@@ -11,8 +11,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 from typing import Any
 
-from .calibration.headcorr import correct_recording, reference_pose
-from .calibration.session import SessionCalibration
+from .calibration.session import SessionCalibration, calibrate_session
 from .devices.registry import open_device
 from .errors import UsageError
 from .formats import read_recording, write_recording
@@ -67,12 +66,6 @@ def head_correct(
             f"ref_channels: {len(refs)} reference channels, at least 3 needed "
             f"(layout {recording.layout.name!r} marks {len(recording.layout.references)})"
         )
-    pose = reference_pose(
-        recording.frames,
-        refs,
-        recording.rate_hz,
-        start_s=start_s,
-        duration_s=duration_s,
-        source=recording.source,
-    )
-    return correct_recording(recording, refs, pose, **options)
+    # the trial is its own calibration recording: a session calibration without biteplate
+    own = calibrate_session(recording, refs, start_s=start_s, duration_s=duration_s)
+    return own.correct(recording, **options)
