@@ -37,7 +37,8 @@ from pathlib import Path
 from typing import Any
 
 from emacap.acquisition import AudioSettings, Session
-from emacap.acquisition.recorder import Recorder, ReplayAudio
+from emacap.acquisition.device_audio import ReplayAudio
+from emacap.acquisition.recorder import Recorder
 from emacap.devices import open_device
 
 SPEEDS = (25, 50, 100, 200, 400, 800)

@@ -6,7 +6,8 @@ import time
 
 import numpy as np
 
-from emacap.acquisition.recorder import Recorder, SimAudio
+from emacap.acquisition.device_audio import SimAudio
+from emacap.acquisition.recorder import Recorder
 from emacap.devices import open_device
 
 

@@ -10,9 +10,10 @@ import pytest
 from PySide6 import QtCore
 
 from emacap.acquisition import AudioSettings, Protocol, Session
+from emacap.acquisition.device_audio import device_audio
 from emacap.acquisition.monitor import QaMonitor
 from emacap.acquisition.protocol import TrialKind, load_prompts
-from emacap.acquisition.recorder import Recorder, device_audio
+from emacap.acquisition.recorder import Recorder
 from emacap.devices import open_device
 from emacap.viewer.operator import OperatorWindow, ParticipantWindow, TrialControl
 from emacap.viewer.qtapp import application

@@ -17,7 +17,7 @@ frames, audio level, dropped frames, sync state, QA warnings from
 of its text with no key presses (the tests and ``make demo``); calibration
 trials (biteplate, palate, rest) are recorded there only with ``--calibrate``.
 ``--device sim://`` brings the simulator's own audio (speech and sync pulses,
-:class:`~emacap.acquisition.recorder.SimAudio`) and ``replay://`` its file's
+:class:`~emacap.acquisition.device_audio.SimAudio`) and ``replay://`` its file's
 ``.wav``, unless ``--audio`` names a sound card.
 """
 
@@ -130,7 +130,7 @@ def _layout(args: argparse.Namespace, dev: Any) -> Any:
 def _audio(args: argparse.Namespace, dev: Any) -> tuple[Any, Any]:
     """The audio source and the session's AudioSettings."""
     from ..acquisition import AudioSettings
-    from ..acquisition.recorder import device_audio
+    from ..acquisition.device_audio import device_audio
 
     own = device_audio(dev) if args.audio is None else None
     if own is not None:

@@ -115,8 +115,8 @@ def run(args: argparse.Namespace) -> int:
 def _live(args: argparse.Namespace, size: tuple[int, int], out: Path | None) -> int:
     import time
 
+    from ..acquisition.device_audio import device_audio
     from ..acquisition.monitor import QaMonitor
-    from ..acquisition.recorder import device_audio
     from ..devices.registry import open_device
     from ..viewer.live import DeviceFeed, LiveWindow, ViewerTap, layout_from_names
     from ..viewer.qtapp import application, grab_png

@@ -307,7 +307,7 @@ class DeviceFeed:
 
     ``device`` is open (:func:`emacap.devices.registry.open_device`); ``audio``
     anything with ``start()``, ``read(timeout)`` and ``stop()`` (see
-    :func:`emacap.acquisition.recorder.device_audio`) or None. ``error`` holds
+    :func:`emacap.acquisition.device_audio.device_audio`) or None. ``error`` holds
     what stopped a reader, if anything did.
     """
 
