@@ -68,7 +68,7 @@ class SimAudio:
     def _due(self) -> int:
         if self.device.realtime:
             return int((time.monotonic() - self._t0) * self.rate_hz) - self._made
-        return int(self.device._made * self.rate_hz / self.device.rate_hz) - self._made
+        return int(self.device.frames_made * self.rate_hz / self.device.rate_hz) - self._made
 
     def read(self, timeout: float | None = None) -> AudioBlock | None:
         """The next block once it is due, else None after ``timeout`` s."""

@@ -73,6 +73,11 @@ class SimDevice(Device):
     def _close(self) -> None:
         pass
 
+    @property
+    def frames_made(self) -> int:
+        """Frames the simulator has rendered so far (what a device-paced audio follows)."""
+        return self._made
+
     def _read_internal(self, timeout: float | None) -> FrameBlock | None:
         n = self._due(timeout)
         if self.limit is not None:
