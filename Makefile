@@ -18,14 +18,14 @@ $(STAMP): pyproject.toml $(LOCK)
 	@bash scripts/sysdeps.sh $(SYSPKGS)
 	$(PY) -m venv $(VENV)
 	$(BIN)/pip install --quiet --disable-pip-version-check '$(PIP_PIN)'
-	$(BIN)/pip install --quiet --disable-pip-version-check -c $(LOCK) -e '.[gui,dev]'
+	$(BIN)/pip install --quiet --disable-pip-version-check -c $(LOCK) -e '.[gui,dask,hf,dev]'
 	@touch $(STAMP)
 
-# Re-resolve every Python package of the gui and dev extras, for Python 3.10 and
+# Re-resolve every Python package of the gui, dask, hf and dev extras, for Python 3.10 and
 # newer, into requirements.lock. Commit the result after `make test` passes on it.
 lock: $(STAMP)
 	$(BIN)/pip install --quiet --disable-pip-version-check '$(UV_PIN)'
-	$(BIN)/uv pip compile pyproject.toml --extra gui --extra dev --universal \
+	$(BIN)/uv pip compile pyproject.toml --extra gui --extra dask --extra hf --extra dev --universal \
 	    --python-version 3.10 --upgrade -o $(LOCK)
 
 venv: $(STAMP)
