@@ -110,12 +110,12 @@ def test_read_times_out_before_a_frame_is_due():
 def test_bad_replay_urls(tmp_path):
     with pytest.raises(FormatError, match="no such file"):
         open_device(f"replay://{tmp_path}/missing.pos")
-    (tmp_path / "notes.txt").write_text("x")
-    with pytest.raises(FormatError, match=r"known: \.pos, \.mat, \.tsv"):
-        open_device(f"replay://{tmp_path}/notes.txt")
+    (tmp_path / "notes.xyz").write_text("x")
+    with pytest.raises(FormatError, match=r"unknown file format: a .xyz file"):
+        open_device(f"replay://{tmp_path}/notes.xyz")
     for bad in ("0", "-1", "fast-ish"):
         with pytest.raises(UsageError, match="option speed"):
-            open_device(f"replay://{tmp_path}/notes.txt?speed={bad}")
+            open_device(f"replay://{tmp_path}/notes.xyz?speed={bad}")
     with pytest.raises(UsageError, match="no file"):
         open_device("replay://")
     with pytest.raises(UsageError, match="block"):

@@ -2,8 +2,10 @@
 
 The path is everything between ``replay://`` and ``?`` (``replay:///abs/x.pos``
 for an absolute path, ``replay://rel/x.pos`` relative to the working
-directory). Files: ``.pos`` (+ the trial's ``.wav``), mview ``.mat``, NDI Wave
-``.tsv`` (see :func:`load_recording`).
+directory). Files: any positions file :func:`emacap.formats.read_recording`
+reads, told apart by their magic bytes: ``.pos`` (+ the trial's ``.wav``), mview
+``.mat``, NDI Wave ``.tsv``, Edinburgh Speech Tools tracks (ascii or binary,
+either byte order), XDF (its MoCap stream and audio).
 
 Options (keyword arguments win over URL query options):
 
@@ -48,34 +50,23 @@ from ..model import AudioBlock, FrameBlock, Recording
 from .base import Device
 from .url import parse_device_url
 
-__all__ = ["ReplayDevice", "Replayer", "load_recording", "replay_path", "REPLAY_SUFFIXES"]
+__all__ = ["ReplayDevice", "Replayer", "load_recording", "replay_path"]
 
 PathLike = Union[str, "os.PathLike[str]"]
 
-REPLAY_SUFFIXES = (".pos", ".mat", ".tsv")
 _MAX_BLOCK_S = 1.0  # a late reader gets at most this much per call, to keep blocks bounded
 
 
 def load_recording(path: PathLike) -> Recording:
-    """A recorded file as a :class:`Recording`, chosen by suffix (see module docstring)."""
+    """A recorded file as a :class:`Recording`: whatever
+    :func:`emacap.formats.read_recording` reads, by its magic bytes (a ``.pos``
+    with its ``.wav``; an EST track whatever its suffix, ``.bin`` included)."""
+    from ..formats import read_recording
+
     p = Path(path)
-    suffix = p.suffix.lower()
-    if not p.exists():
+    if not p.is_file():
         raise FormatError("no such file to replay", p)
-    if suffix == ".pos":
-        from ..formats.trial import read_trial
-
-        return read_trial(p)
-    if suffix == ".mat":
-        from ..formats.mview import read_mview
-
-        return read_mview(p)
-    if suffix == ".tsv":
-        from ..formats.wave_tsv import read_wave_tsv
-
-        return read_wave_tsv(p)
-    raise FormatError(f"cannot replay {suffix or 'a file without suffix'} files "
-                      f"(known: {', '.join(REPLAY_SUFFIXES)})", p)
+    return read_recording(p)
 
 
 class Replayer:
