@@ -229,14 +229,19 @@ def write_wave_tsv(path: PathLike, recording: Recording) -> None:
     (NaN x) are written with status 119 and empty cells; a frame the reader
     filled in for a skipped MeasId (status :data:`STATUS_LOST` throughout) is
     left out again, so the gap stays a gap. ``WavId`` comes from
-    ``metadata["ndi_wave"]["wav_id"]`` or is 0. Values are written with 6
-    decimals, as the Wave does. Names other than ``S{N}``, roles and the rest of
-    ``recording.info`` are lost, with one warning naming them.
+    ``metadata["ndi_wave"]["wav_id"]`` or is 0. Positions and quaternions are
+    written with 6 decimals, as the Wave does, or with as many more as the
+    float32 value needs to read back bit for bit (:func:`_cells`); AudioTime to
+    the microsecond. Names other than ``S{N}``, roles, the rest of
+    ``recording.info``, rms and the extra field are lost, with one warning
+    naming them.
     """
     fb = recording.frames
     n, ch = len(fb), fb.n_channels
     names_kept = all(re.fullmatch(r"S\d+", c) for c in recording.layout.names)
-    warn_lost(path, recording.layout, recording.info, ("names",) if names_kept else ())
+    also = [what for what, v in (("rms", fb.rms), ("the extra field", fb.extra))
+            if np.any(np.isfinite(v) & (v != 0))]  # fmt: skip
+    warn_lost(path, recording.layout, recording.info, ("names",) if names_kept else (), also)
     meta = recording.metadata.get("ndi_wave", {})
     quats = np.asarray(meta.get("quaternions", angles_to_quaternion(fb.angles)), np.float32)
     wav_id = np.asarray(meta.get("wav_id", np.zeros(n, np.int64)))
@@ -250,16 +255,34 @@ def write_wave_tsv(path: PathLike, recording: Recording) -> None:
     lost = np.zeros(n, bool)
     if status is not None and ch:
         lost = (np.asarray(status) == STATUS_LOST).all(axis=1)
+    pose = _cells(np.concatenate([fb.positions, quats], axis=2), tracked)
     lines = ["\t".join(header)]
     for r in np.flatnonzero(~lost).tolist():
         cells = [f"{fb.device_time_ns[r] / 1e9:.6f}", f"{float(fb.seq[r]):.6f}",
                  f"{float(wav_id[r]):.6f}"]
         for c in range(ch):
             if tracked[r, c]:
-                pose = [*fb.positions[r, c], *quats[r, c]]
-                cells += [f"{float(ids[c]):.6f}", f"{STATUS_OK:.6f}", *(f"{v:.6f}" for v in pose)]
+                cells += [f"{float(ids[c]):.6f}", f"{STATUS_OK:.6f}", *pose[r, c]]
             else:
                 cells += [f"{float(ids[c]):.6f}", f"{STATUS_NOT_TRACKED:.6f}"] + [""] * 7
         lines.append("\t".join(cells))
     with atomic_output(path) as f:
         f.write(("\n".join(lines) + "\n").encode("ascii"))
+
+
+def _cells(values: np.ndarray, tracked: np.ndarray) -> np.ndarray:
+    """(n, ch, 7) float32 x y z q0 qx qy qz as text cells (object array of str; the
+    cells of untracked sensors are left empty, their row writes empty cells).
+
+    Each value is the shortest decimal that reads back as the same float32, padded
+    with zeros to the Wave's six decimals: a Wave export (6 decimals) is written
+    again as the same text, and a value six decimals cannot hold (below 16 mm a
+    float32 step is finer than 1e-6 mm) keeps the digits it needs.
+    """
+    v = np.asarray(values, np.float32)
+    text = np.full(v.shape, "", object)
+    for at in zip(*np.nonzero(np.broadcast_to(tracked[..., None], v.shape)), strict=True):
+        digits = np.format_float_positional(v[at], unique=True, trim=".")
+        whole, _, frac = digits.partition(".")
+        text[at] = f"{whole}.{frac.ljust(6, '0')}"
+    return text
