@@ -2,8 +2,9 @@
 
 Each utterance is exported by :func:`export_utterance`, a plain function of an
 :class:`~emacap.export.sources.Utterance` and the :class:`ExportSettings`, run
-in a process pool (fixed chunks, results in id order), so a worker holds one
-utterance at a time. The main process then assigns the splits, gathers the
+in a process pool (fixed chunks, results in id order) or on a Dask cluster
+(:mod:`emacap.export.distributed`; results put in id order), so a worker holds
+one utterance at a time. The main process then assigns the splits, gathers the
 train statistics and writes the manifest, the lists, ``stats.json`` and, last,
 ``corpus.json``. Nothing written depends on the time, the machine or the pool:
 running the same export again gives the same bytes.
@@ -16,7 +17,7 @@ import json
 import os
 import re
 import warnings
-from collections.abc import Callable, Iterable, Iterator, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -392,15 +393,21 @@ Wrap = Callable[[Iterable[dict[str, Any]], int], Iterable[dict[str, Any]]]
 
 
 def _run(utts: Sequence[Utterance], settings: ExportSettings, out: Path, workers: int,
-         wrap: Wrap | None) -> Iterator[dict[str, Any]]:  # fmt: skip
+         wrap: Wrap | None, scheduler: object | None) -> list[dict[str, Any]]:  # fmt: skip
+    """Every utterance's result, in the order of ``utts`` (id order)."""
+    if scheduler is not None:
+        from .distributed import run_on_cluster
+
+        order = {u.id: i for i, u in enumerate(utts)}
+        finished = run_on_cluster(utts, settings, out, scheduler, CHUNK)
+        return sorted(wrap(finished, len(utts)) if wrap else finished, key=lambda r: order[r["id"]])
     args = (utts, [settings] * len(utts), [str(out)] * len(utts))
     if workers <= 1 or len(utts) <= 1:
         results: Iterable[dict[str, Any]] = map(export_utterance, *args)
-        yield from wrap(results, len(utts)) if wrap else results
-        return
+        return list(wrap(results, len(utts)) if wrap else results)
     with ProcessPoolExecutor(max_workers=workers) as pool:
         results = pool.map(export_utterance, *args, chunksize=CHUNK)
-        yield from wrap(results, len(utts)) if wrap else results
+        return list(wrap(results, len(utts)) if wrap else results)
 
 
 def _identity(sources: Sequence[str], settings: ExportSettings) -> dict[str, Any]:
@@ -433,6 +440,7 @@ def export_corpus(
     force: bool = False,
     workers: int | None = None,
     progress: Wrap | None = None,
+    scheduler: object | None = None,
 ) -> ExportReport:
     """Export ``sources`` as a training corpus in ``out``.
 
@@ -451,7 +459,13 @@ def export_corpus(
         Processes (default: the CPU count); 1 runs in this process.
     progress : callable, optional
         ``progress(results, total)`` wraps the iterator of finished utterances
-        (a progress bar).
+        (a progress bar); on a cluster they come in the order they finish.
+    scheduler : str or dask.distributed.Client, optional
+        Run :func:`export_utterance` on this Dask cluster instead of a local pool:
+        the scheduler's address (``tcp://host:8786``) or a connected client.
+        Workers read the sources and write into ``out`` themselves, so both must
+        be on a file system all of them see under the same paths. Needs the
+        ``dask`` extra. The corpus is the same bytes as the local pool's.
 
     Returns
     -------
@@ -461,7 +475,8 @@ def export_corpus(
     ------
     UsageError
         ``out`` holds a different corpus, a landmark is unknown, the sources mix
-        coordinate frames, or no utterance could be exported.
+        coordinate frames, or no utterance could be exported; Dask is not
+        installed or the ``scheduler`` cannot be reached.
     SessionError
         A session holds no trial with a wanted status.
     """
@@ -478,7 +493,7 @@ def export_corpus(
     for sub in ("audio", "ema", *(("textgrid",) if s.textgrid else ())):
         (out / sub).mkdir(parents=True, exist_ok=True)
     n_workers = workers if workers is not None else (os.cpu_count() or 1)
-    done = [r for r in _run(utts, s, out, n_workers, progress)]
+    done = _run(utts, s, out, n_workers, progress, scheduler)
     kept = [r for r in done if "entry" in r]
     skipped = [{"id": r["id"], "reason": r["skipped"]} for r in done if "skipped" in r]
     if not kept:
