@@ -1,8 +1,10 @@
-"""``emacap export``: write a training corpus, or check one (``docs/corpus-format.md``).
+"""``emacap export``: write a training corpus, a BIDS motion dataset or a Hugging
+Face dataset, or check a corpus (``docs/corpus-format.md``, ``docs/hf.md``).
 
-``emacap export SOURCE… --out CORPUS`` (session folders, ``.pos`` trials, mview
-``.mat`` files); ``emacap export --check CORPUS [--probe]``. The work is
-:func:`emacap.export.export_corpus` and :func:`emacap.export.check_corpus`.
+``emacap export SOURCE… --out DIR [--format corpus|bids|hf]`` (session folders,
+``.pos`` trials, mview ``.mat`` files); ``emacap export --check CORPUS [--probe]``.
+The work is :func:`emacap.export.export_corpus`, :func:`emacap.export.bids.export_bids`,
+:func:`emacap.export.hf.export_hf` and :func:`emacap.export.check_corpus`.
 """
 
 from __future__ import annotations
@@ -10,6 +12,7 @@ from __future__ import annotations
 import argparse
 from collections.abc import Iterator
 from contextlib import contextmanager
+from pathlib import Path
 from typing import Any
 
 from ..errors import UsageError
@@ -23,7 +26,23 @@ OPTIONS = {
     "ema_resample": "--ema-resample", "train_fraction": "--split", "seed": "--seed",
     "group_by": "--group-by", "ema_shape": "--ema-shape", "max_mismatch_s": "--max-mismatch",
     "audio_subtype": "--audio-subtype", "out": "--out", "sources": "SOURCE", "statuses": "--status",
+    "scheduler": "--scheduler", "workers": "--workers", "textgrid": "--textgrid", "format": "--format",
 }  # fmt: skip
+
+FORMATS = ("corpus", "bids", "hf")
+#: The options that apply to some formats only (argparse dest → formats). Their
+#: argparse default is None, so a given one is told from an absent one.
+ONLY_FOR = {
+    **{dest: ("corpus", "hf") for dest in (
+        "audio_rate", "frame_rate", "landmarks", "ema_resample", "ema_shape", "audio_subtype",
+        "split", "seed", "group_by", "no_headcorrect", "max_mismatch", "workers", "scheduler")},
+    "textgrid": ("corpus", "bids"),
+}  # fmt: skip
+#: argparse dest → the ExportSettings field it sets (as given; absent: the default).
+SETTINGS = {"audio_rate": "audio_rate_hz", "frame_rate": "frame_rate_hz", "landmarks": "landmarks",
+            "ema_resample": "ema_resample", "ema_shape": "ema_shape",
+            "audio_subtype": "audio_subtype", "split": "train_fraction", "seed": "seed",
+            "group_by": "group_by", "max_mismatch": "max_mismatch_s"}  # fmt: skip
 
 
 def _resample_methods() -> tuple[str, ...]:
@@ -54,39 +73,47 @@ def register(subparsers: Any) -> None:
     )
     p.add_argument("sources", nargs="+", metavar="SOURCE",
                    help="session folders, .pos trials, mview .mat files (with --check: CORPUS)")
-    p.add_argument("--out", metavar="CORPUS", help="corpus folder to write")
-    p.add_argument("--audio-rate", type=float, default=16000.0, metavar="HZ",
+    p.add_argument("--out", metavar="DIR", help="folder to write")
+    p.add_argument("--format", choices=FORMATS, default="corpus",
+                   help="corpus: the training layout (default; docs/corpus-format.md); bids: "
+                   "BIDS motion; hf: a Hugging Face datasets DatasetDict (pip install "
+                   "'emacap[hf]'; docs/hf.md)")
+    p.add_argument("--audio-rate", type=float, metavar="HZ",
                    help="audio rate (default 16000)")
-    p.add_argument("--frame-rate", type=float, default=50.0, metavar="HZ",
+    p.add_argument("--frame-rate", type=float, metavar="HZ",
                    help="EMA frames per second (default 50)")
     p.add_argument("--landmarks", metavar="A,B,…",
                    help="channel names, in order (default: the medina2022 ten, "
                    "TD,TB,BR,BL,TT,UL,LC,LL,LI,LJ)")
-    p.add_argument("--ema-resample", choices=LazyChoices(_resample_methods), default="nearest",
+    p.add_argument("--ema-resample", choices=LazyChoices(_resample_methods),
                    metavar="METHOD", help="EMA at each frame's start: %(choices)s (default "
                    "nearest, ties to the earlier sample)")
-    p.add_argument("--ema-shape", choices=LazyChoices(_ema_shapes), default="3d", metavar="SHAPE",
+    p.add_argument("--ema-shape", choices=LazyChoices(_ema_shapes), metavar="SHAPE",
                    help="ema/<id>.npy as (n_frames, L, 3) or flat (n_frames, 3L), landmark-major: "
                    "%(choices)s (default 3d)")
-    p.add_argument("--audio-subtype", choices=("PCM_16", "PCM_24", "FLOAT"), default="PCM_16",
+    p.add_argument("--audio-subtype", choices=("PCM_16", "PCM_24", "FLOAT"),
                    help="wav sample format (default PCM_16: 16-bit integers)")
-    p.add_argument("--split", type=float, default=0.8, metavar="X",
+    p.add_argument("--split", type=float, metavar="X",
                    help="train share of the utterances (default 0.8)")
-    p.add_argument("--seed", type=int, default=0, metavar="K", help="seed of the split")
-    p.add_argument("--group-by", choices=LazyChoices(_group_by), default="text", metavar="KEY",
+    p.add_argument("--seed", type=int, metavar="K", help="seed of the split (default 0)")
+    p.add_argument("--group-by", choices=LazyChoices(_group_by), metavar="KEY",
                    help="what stays in one split: %(choices)s (default text: every repetition "
                    "of a prompt)")
-    p.add_argument("--no-headcorrect", action="store_true",
+    p.add_argument("--no-headcorrect", action="store_true", default=None,
                    help="export positions as they are (already head-corrected, e.g. mview files)")
     p.add_argument("--status", default="ok", metavar="S,…",
                    help="trial statuses taken from sessions (default ok)")
-    p.add_argument("--max-mismatch", type=float, default=1.0, metavar="S",
+    p.add_argument("--max-mismatch", type=float, metavar="S",
                    help="skip trials whose EMA and audio durations differ more (default 1 s)")
-    p.add_argument("--textgrid", action="store_true",
+    p.add_argument("--textgrid", action="store_true", default=None,
                    help="also write textgrid/<id>.TextGrid (prompt, words, phones) aligned "
                    "to the corpus audio")
     p.add_argument("--workers", type=int, metavar="N", help="processes (default: CPU count)")
-    p.add_argument("--force", action="store_true", help="replace a folder holding another corpus")
+    p.add_argument("--scheduler", metavar="ADDRESS",
+                   help="export on a Dask cluster: its scheduler's address (tcp://host:8786; "
+                   "pip install 'emacap[dask]')")
+    p.add_argument("--force", action="store_true",
+                   help="replace a folder holding another corpus or dataset")
     p.add_argument("--check", action="store_true", help="verify the corpus SOURCE instead")
     p.add_argument("--probe", action="store_true",
                    help="with --check: ridge probe of the audio-EMA alignment (lags -10..+10)")
@@ -100,34 +127,61 @@ def run(args: argparse.Namespace) -> int:
         return _check(args)
     if args.probe or args.allow_nan:
         raise UsageError("--probe/--allow-nan: only with --check CORPUS")
+    for dest, formats in ONLY_FOR.items():
+        if getattr(args, dest) is not None and args.format not in formats:
+            raise UsageError(f"--{dest.replace('_', '-')}: not for --format {args.format} "
+                             f"(only {' and '.join(formats)})")  # fmt: skip
     if not args.out:
-        raise UsageError("--out: the corpus folder to write is required")
-    from ..export import MEDINA2022_LANDMARKS, ExportSettings, export_corpus
+        raise UsageError("--out: the folder to write is required")
     from .common import option_names, print_json, progress
 
+    statuses = tuple(args.status.split(","))
+    bar = lambda items, n: progress(items, total=n, desc="exporting")  # noqa: E731
     with option_names(OPTIONS), _option_phrases():
-        settings = ExportSettings(
-            audio_rate_hz=args.audio_rate, frame_rate_hz=args.frame_rate,
-            landmarks=MEDINA2022_LANDMARKS if args.landmarks is None
-            else tuple(n.strip() for n in args.landmarks.split(",") if n.strip()),
-            ema_resample=args.ema_resample, train_fraction=args.split, seed=args.seed,
-            group_by=args.group_by, head_correct=not args.no_headcorrect,
-            ema_shape=args.ema_shape, audio_subtype=args.audio_subtype, statuses=tuple(args.status.split(",")),
-            max_mismatch_s=args.max_mismatch, textgrid=args.textgrid,
-        )  # fmt: skip
-        report = export_corpus(
-            args.sources, args.out, settings, force=args.force, workers=args.workers,
-            progress=lambda results, n: progress(results, total=n, desc="exporting"),
-        )  # fmt: skip
+        if args.format == "bids":
+            return _bids(args, statuses, bar)
+        from ..export import ExportSettings, export_corpus
+
+        given = {field: getattr(args, dest) for dest, field in SETTINGS.items()
+                 if getattr(args, dest) is not None}  # fmt: skip
+        if "landmarks" in given:
+            given["landmarks"] = tuple(n.strip() for n in args.landmarks.split(",") if n.strip())
+        settings = ExportSettings(**given, head_correct=not args.no_headcorrect,
+                                  statuses=statuses, textgrid=bool(args.textgrid))  # fmt: skip
+        if args.format == "hf":
+            from ..export.hf import export_hf
+
+            export = export_hf
+        else:
+            export = export_corpus
+        report = export(args.sources, args.out, settings, force=args.force, workers=args.workers,
+                        progress=bar, scheduler=args.scheduler)  # fmt: skip
     if args.json:
         print_json(report)
         return 0
+    what = "a Hugging Face dataset" if args.format == "hf" else "a corpus"
     print(f"wrote {report.exported} utterance(s) ({report.train} train, {report.test} test, "
-          f"{report.frames} frames) to {report.out}")
+          f"{report.frames} frames) as {what} to {report.out}")
     for s in report.skipped:
         print(f"skipped {s['id']}: {s['reason']}")
     for n in report.notes:
         print(f"note {n['id']}: {n['note']}")
+    return 0
+
+
+def _bids(args: argparse.Namespace, statuses: tuple[str, ...], bar: Any) -> int:
+    """``--format bids``: :func:`emacap.export.bids.export_bids`, its counts in one line."""
+    from ..export.bids import export_bids
+    from .common import print_json
+
+    report = export_bids(args.sources, args.out, statuses=statuses, force=args.force,
+                         textgrid=bool(args.textgrid), progress=bar)  # fmt: skip
+    if args.json:
+        print_json(report)
+        return 0
+    counts = ", ".join(f"{v} {k}" for k, v in report.to_dict().items()
+                       if isinstance(v, int) and not isinstance(v, bool))  # fmt: skip
+    print(f"wrote a BIDS dataset to {report.out}" + (f" ({counts})" if counts else ""))
     return 0
 
 
@@ -156,6 +210,9 @@ def _check(args: argparse.Namespace) -> int:
 
     if len(args.sources) != 1 or args.out:
         raise UsageError("--check: give exactly one CORPUS folder (and no --out)")
+    if args.format != "corpus" or (Path(args.sources[0]) / "dataset_dict.json").is_file():
+        raise UsageError("--check: verifies corpus folders only (--format corpus); a Hugging "
+                         "Face dataset is read back with datasets.load_from_disk")  # fmt: skip
     report = check_corpus(args.sources[0], allow_nan=args.allow_nan, probe=args.probe)
     if args.json:
         print_json(report)

@@ -1,0 +1,307 @@
+"""Hugging Face ``datasets`` export: :func:`export_hf`, :func:`corpus_to_hf` (``docs/hf.md``).
+
+A corpus (``docs/corpus-format.md``) becomes a ``DatasetDict`` with its ``train``
+and ``test`` splits, written by ``save_to_disk`` and read back by
+``datasets.load_from_disk``: one row per utterance with its audio, its EMA
+array and the manifest's scalar fields. ``corpus.json``, ``stats.json`` and
+``manifest.jsonl`` are copied beside the splits, so nothing of the corpus is lost.
+
+The rows stream through ``Dataset.from_generator`` into Arrow files, a few
+utterances at a time, so memory does not grow with the corpus. The dataset is
+built in a temporary folder beside ``out`` and renamed into place when it is
+complete. ``datasets`` is an optional extra (``pip install 'emacap[hf]'``),
+imported only here, on first call; nothing here reaches the network.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import shutil
+import tempfile
+from collections.abc import Callable, Iterable, Iterator, Sequence
+from contextlib import contextmanager
+from dataclasses import replace
+from itertools import islice
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .. import __version__
+from ..errors import UsageError
+from .corpus import ExportReport, ExportSettings, export_corpus
+from .loader import Corpus
+
+__all__ = ["COLUMNS", "HF_FILES", "corpus_to_hf", "export_hf"]
+
+#: ``progress(items, total)``: wraps an iterator (a progress bar), yielding the same items.
+Progress = Callable[[Iterable[Any], int], Iterable[Any]]
+#: The manifest's scalar fields as columns, after ``id``, ``text``, ``subject``,
+#: ``session``, ``trial``, ``audio`` and ``ema``: column, path in a manifest
+#: entry, ``datasets`` value type.
+COLUMNS: tuple[tuple[str, tuple[str, ...], str], ...] = (
+    ("n_frames", ("n_frames",), "int32"),
+    ("n_audio", ("n_audio",), "int64"),
+    ("duration_s", ("duration_s",), "float64"),
+    ("rate", ("rate",), "string"),
+    ("source", ("source",), "string"),
+    ("audio_start_s", ("audio_start_s",), "float64"),
+    ("sync_assumed", ("sync", "assumed"), "bool"),
+    ("sync_method", ("sync", "method"), "string"),
+    ("sync_offset_s", ("sync", "offset_s"), "float64"),
+    ("sync_drift_ppm", ("sync", "drift_ppm"), "float64"),
+    ("sync_segments", ("sync", "segments"), "int32"),
+    ("sync_note", ("sync", "note"), "string"),
+    ("qa_nan_frames", ("qa", "nan_frames"), "int32"),
+    ("qa_corrected_fraction", ("qa", "corrected_fraction"), "float64"),
+    ("qa_head_invalid_cause", ("qa", "head_invalid_cause"), "string"),
+)
+#: The corpus files copied beside the splits.
+HF_FILES = ("corpus.json", "stats.json", "manifest.jsonl")
+#: Rows held before they go to an Arrow file (datasets' default, 1000, would hold
+#: a thousand utterances' audio in memory).
+WRITER_BATCH = 16
+
+
+def _datasets() -> Any:
+    try:
+        import datasets
+    except ImportError:
+        raise UsageError("format: hf needs the Hugging Face datasets package, an optional "
+                         "extra: pip install 'emacap[hf]'") from None  # fmt: skip
+    return datasets
+
+
+def export_hf(
+    sources: Sequence[str | os.PathLike[str]],
+    out: str | os.PathLike[str],
+    settings: ExportSettings | None = None,
+    *,
+    force: bool = False,
+    workers: int | None = None,
+    progress: Progress | None = None,
+    scheduler: object | None = None,
+) -> ExportReport:
+    """Export ``sources`` as a Hugging Face dataset in ``out``.
+
+    The corpus is exported by :func:`~emacap.export.export_corpus` (the same
+    utterances, splits and statistics) into a temporary folder beside ``out``,
+    converted by :func:`corpus_to_hf`, and removed.
+
+    Parameters
+    ----------
+    sources, settings, workers
+        As for :func:`~emacap.export.export_corpus` (``settings.textgrid`` is
+        refused: a dataset has no place for the TextGrids).
+    out : path
+        The dataset folder: new, empty, or (with ``force``) a dataset to replace.
+    force : bool
+        Replace a folder that holds a saved dataset.
+    progress : callable, optional
+        ``progress(items, total)`` wraps the export's and then the conversion's
+        iterator (progress bars).
+    scheduler : str or dask.distributed.Client, optional
+        Export the corpus on this Dask cluster (``export_corpus(scheduler=)``).
+
+    Returns
+    -------
+    ExportReport
+        The corpus export's report, with ``out`` the dataset folder.
+    """
+    s = settings or ExportSettings()
+    if s.textgrid:
+        raise UsageError("textgrid: a Hugging Face dataset holds no TextGrids; export a "
+                         "corpus for them")  # fmt: skip
+    _datasets()
+    dest = Path(out)
+    _check_out(dest, force)
+    with _work_dir(dest) as work:
+        report = export_corpus(sources, work / "corpus", s, workers=workers, progress=progress,
+                               scheduler=scheduler)  # fmt: skip
+        corpus_to_hf(work / "corpus", dest, force=force, progress=progress)
+    return replace(report, out=str(dest))
+
+
+def corpus_to_hf(
+    corpus: str | os.PathLike[str],
+    out: str | os.PathLike[str],
+    *,
+    force: bool = False,
+    progress: Progress | None = None,
+) -> ExportReport:
+    """Convert the corpus folder ``corpus`` into a Hugging Face dataset in ``out``.
+
+    ``out`` holds ``dataset_dict.json`` with ``train/`` and ``test/`` (as
+    ``DatasetDict.save_to_disk`` writes them) and the corpus's ``corpus.json``,
+    ``stats.json`` and ``manifest.jsonl``. Columns: ``id``, ``text``, ``subject``,
+    ``session``, ``trial`` (strings), ``audio`` (``{"array": float32 (n_audio,),
+    full scale ±1, "sampling_rate": Hz}``, the corpus wav's samples), ``ema``
+    (float32 ``(n_frames, L, 3)`` mm in the corpus frame, or ``(n_frames, 3 L)``
+    for a ``flat`` corpus: the ``.npy`` as stored) and :data:`COLUMNS`.
+    ``DatasetInfo.description`` describes the corpus in a few lines; its last
+    line is JSON with the settings, landmarks, units, frame and train mean/std.
+
+    Parameters
+    ----------
+    corpus : path
+        A corpus written by :func:`~emacap.export.export_corpus`.
+    out : path
+        The dataset folder: new, empty, or (with ``force``) a dataset to replace.
+    force : bool
+        Replace a folder that holds a saved dataset.
+    progress : callable, optional
+        ``progress(ids, total)`` wraps the iterator of utterance ids as they are converted.
+
+    Returns
+    -------
+    ExportReport
+        The corpus's counts, skipped utterances and notes, with ``out`` the dataset folder.
+
+    Raises
+    ------
+    UsageError
+        ``datasets`` is not installed, or ``out`` is not empty and not a dataset
+        (or a dataset, without ``force``).
+    FormatError
+        ``corpus`` is not a corpus.
+    """
+    ds = _datasets()
+    c = Corpus(corpus)
+    dest = Path(out)
+    _check_out(dest, force)
+    features = _features(ds, c)
+    description = _description(c)
+    splits = {name: c.ids(name) for name in ("train", "test")}
+    ids = splits["train"] + splits["test"]
+    order = iter(progress(ids, len(ids)) if progress else ids)
+    rate = int(c.info["audio"]["rate_hz"])
+
+    def rows(n: int) -> Iterator[dict[str, Any]]:
+        for uid in islice(order, n):
+            yield _row(c, uid, rate)
+
+    key = hashlib.sha256((c.path / "corpus.json").read_bytes()).hexdigest()[:16]
+    with _work_dir(dest) as work, _quiet(ds):
+        built = ds.DatasetDict()
+        for name, split_ids in splits.items():
+            info = ds.DatasetInfo(description=description, features=features)
+            # (from_generator finds "no data" in a split without rows)
+            built[name] = ds.Dataset.from_generator(
+                rows, features=features, cache_dir=str(work / "cache"), split=name,
+                gen_kwargs={"n": len(split_ids)}, fingerprint=f"{key}-{name}", info=info,
+                writer_batch_size=WRITER_BATCH,
+            ) if split_ids else ds.Dataset.from_dict(
+                {column: [] for column in features}, features=features, info=info, split=name)
+        next(order, None)  # the last id is out: the bar ends
+        staged = work / "dataset"
+        # (a split without rows is saved without a data file unless given one shard,
+        # and then does not load)
+        built.save_to_disk(str(staged), num_shards={n: 1 for n, i in splits.items() if not i})
+        del built
+        for name in HF_FILES:
+            shutil.copyfile(c.path / name, staged / name)
+        _move_into_place(staged, dest, work)
+    return _report(c, dest)
+
+
+def _row(c: Corpus, uid: str, rate: int) -> dict[str, Any]:
+    e = c.entry(uid)
+    row: dict[str, Any] = {key: e.get(key) for key in ("id", "text", "subject", "session", "trial")}
+    row["audio"] = {"array": c.audio(uid), "sampling_rate": rate}
+    row["ema"] = np.load(c.path / "ema" / f"{uid}.npy", allow_pickle=False)
+    for column, path, _ in COLUMNS:
+        value: Any = e
+        for k in path:
+            value = value.get(k) if isinstance(value, dict) else None
+        row[column] = value
+    row["notes"] = list(e.get("notes") or [])
+    return row
+
+
+def _features(ds: Any, c: Corpus) -> Any:
+    shape = c.info["ema"]["shape"]  # ["n_frames", L, 3] or ["n_frames", 3 L]
+    array = ds.Array3D if len(shape) == 3 else ds.Array2D
+    string = ds.Value("string")
+    return ds.Features({
+        **{key: string for key in ("id", "text", "subject", "session", "trial")},
+        "audio": {"array": ds.Sequence(ds.Value("float32")), "sampling_rate": ds.Value("int32")},
+        "ema": array(shape=(None, *shape[1:]), dtype="float32"),
+        **{column: ds.Value(dtype) for column, _, dtype in COLUMNS},
+        "notes": ds.Sequence(string),
+    })  # fmt: skip
+
+
+def _description(c: Corpus) -> str:
+    info, stats = c.info, c.stats
+    counts = info["counts"]
+    text = (
+        f"EMA corpus exported by emacap {__version__} ({counts['utterances']} utterances: "
+        f"{counts['train']} train, {counts['test']} test).\n"
+        f"audio: mono, {info['audio']['rate_hz']:g} Hz, float32 full scale ±1 "
+        f"(the corpus wavs' {info['audio']['subtype']} samples).\n"
+        f"ema: float32 ({', '.join(map(str, info['ema']['shape']))}), {info['units']}, "
+        f"landmarks {', '.join(info['landmarks'])}, axes x, y, z; frame "
+        f"{info['frame']['name']}: {info['frame']['description']}.\n"
+        f"frames: {info['frame_rate_hz']:g} per second; {info['timing']}.\n"
+        "corpus.json, stats.json and manifest.jsonl lie beside the splits; the next line "
+        "holds the settings and the train statistics as JSON.\n"
+    )
+    record = {key: info[key] for key in ("settings", "landmarks", "units", "frame", "audio",
+                                         "ema", "frame_rate_hz", "samples_per_frame")}  # fmt: skip
+    record["stats"] = {key: stats[key] for key in ("split", "utterances", "frames", "count",
+                                                   "mean", "std")}  # fmt: skip
+    return text + json.dumps(record, ensure_ascii=False, allow_nan=False)
+
+
+def _report(c: Corpus, dest: Path) -> ExportReport:
+    counts = c.info["counts"]
+    notes = [{"id": e["id"], "note": n} for e in c.manifest for n in e.get("notes") or []]
+    return ExportReport(str(dest), counts["utterances"], counts["train"], counts["test"],
+                        counts["frames"], list(c.info.get("skipped", [])), notes)  # fmt: skip
+
+
+def _check_out(dest: Path, force: bool) -> None:
+    """Refuse a ``dest`` that holds anything but a dataset, and a dataset unless ``force``."""
+    if dest.exists() and not dest.is_dir():
+        raise UsageError(f"out: {dest} is a file, not a dataset folder")
+    if not dest.is_dir() or not any(dest.iterdir()):
+        return
+    if not (dest / "dataset_dict.json").is_file():
+        raise UsageError(f"out: {dest} is not empty and holds no saved dataset "
+                         "(dataset_dict.json); choose a new or empty folder")  # fmt: skip
+    if not force:
+        raise UsageError(f"out: {dest} holds a dataset; force=True replaces it")
+
+
+@contextmanager
+def _work_dir(dest: Path) -> Iterator[Path]:
+    """A temporary folder beside ``dest`` (the same file system, so the finished
+    dataset is renamed into place), removed afterwards whatever happens."""
+    dest.parent.mkdir(parents=True, exist_ok=True)
+    work = Path(tempfile.mkdtemp(prefix=f".{dest.name}.", suffix=".tmp", dir=dest.parent))
+    try:
+        yield work
+    finally:
+        shutil.rmtree(work, ignore_errors=True)
+
+
+def _move_into_place(staged: Path, dest: Path, work: Path) -> None:
+    """Rename ``staged`` to ``dest``; an old ``dest`` (empty, or a dataset that
+    :func:`_check_out` let through) goes into ``work`` first, to be removed with it."""
+    if dest.exists():
+        os.replace(dest, work / "old")
+    os.replace(staged, dest)
+
+
+@contextmanager
+def _quiet(ds: Any) -> Iterator[None]:
+    """Without datasets' own progress bars (ours shows the conversion), restored after."""
+    was_disabled = ds.utils.are_progress_bars_disabled()
+    ds.utils.disable_progress_bars()
+    try:
+        yield
+    finally:
+        if not was_disabled:
+            ds.utils.enable_progress_bars()
