@@ -3,7 +3,9 @@
 Keys: Left/Right one frame (with Shift 100 ms), Home/End, Page Up/Page Down the
 previous/next trial, Space plays the audio from the cursor when there is an
 output device. The window shows each trial's prompt, status, sync and QA
-summary, the frame it is drawn in, and why a session is read-only.
+summary, the frame it is drawn in, and why a session is read-only. A session's
+trials are all drawn in the frame of its calibration trials, with the palate
+traced in its palate trial (:mod:`.session_calibration`).
 """
 
 from __future__ import annotations
@@ -18,6 +20,7 @@ from ..errors import EmaError
 from ..model import Recording
 from .qtapp import KeyBindings
 from .scene import SensorGroups, speech_channel, status_from_qa
+from .session_calibration import view_calibration
 from .sources import Source, Trial, for_viewing
 from .widgets import ArticulationPanel
 
@@ -88,10 +91,16 @@ class ReplayWindow(QtWidgets.QMainWindow):
                  series: str | None = None) -> None:  # fmt: skip
         super().__init__()
         self.source = source
-        self.calibration = calibration
         self.series_text = series
         self.setWindowTitle(f"emacap view: {source.path.name}")
         self.panel = ArticulationPanel()
+        #: A session's calibration and palate (None for a file): every trial in one frame.
+        self.session_calibration = view_calibration(source.path, calibration) if source.session else None
+        if self.session_calibration is not None:
+            calibration = self.session_calibration.calibration
+            if palate is None:
+                palate = self.session_calibration.palate
+        self.calibration = calibration
         self.panel.mid.set_palate(palate)
         self.trial_list = QtWidgets.QListWidget()
         for t in source.trials:
@@ -217,6 +226,8 @@ class ReplayWindow(QtWidgets.QMainWindow):
                  f"QA: {trial.qa or report.status}", frame_note,
                  f"{rec.frames.n_frames} frames at {rec.rate_hz:g} Hz ({rec.duration_s:.2f} s)"]  # fmt: skip
         lines += [f"note: {n}" for n in trial.notes]
+        if self.session_calibration is not None:
+            lines += list(self.session_calibration.notes)
         self.details.setText("<br>".join(lines))
         self.slider.blockSignals(True)
         self.slider.setRange(0, max(0, rec.frames.n_frames - 1))

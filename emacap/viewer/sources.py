@@ -59,6 +59,7 @@ class Source:
     path: Path
     trials: list[Trial]
     read_only: str | None = None  #: why the session is opened read-only, or None
+    session: bool = False  #: a session folder (``session.json``), with its calibration trials
 
 
 def _recorder_pid(folder: Path) -> str | None:
@@ -118,7 +119,7 @@ def _recorded_session(folder: Path, manifest: dict[str, Any]) -> Source:
         why = f"being recorded (pid {pid}): read-only, SWMR read"
     elif recording:
         why = f"half-written (trial {', '.join(recording)} not finished): read-only, SWMR read"
-    return Source(folder, trials, why)
+    return Source(folder, trials, why, session=True)
 
 
 def open_source(path: str | os.PathLike[str], *, reader: Callable[[Path], Recording]) -> Source:
