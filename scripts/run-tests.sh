@@ -31,5 +31,13 @@ else
   echo "jackd not installed: audio tests will be skipped (make sysdeps installs it)"
 fi
 
+# The official BIDS validator for tests/test_bids.py (installed once into the cache).
+echo "== bids-validator"
+if EMACAP_BIDS_VALIDATOR=$(bash scripts/bids-validator.sh); then
+  export EMACAP_BIDS_VALIDATOR
+else
+  echo "bids-validator could not be installed: the BIDS validation tests will fail"
+fi
+
 echo "== pytest"
 "$BIN/python" -m pytest -q -p no:cacheprovider "${@:2}"

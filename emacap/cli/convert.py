@@ -1,13 +1,15 @@
-"""``emacap convert IN OUT``: between .pos (V001–V003), mview .mat, EST tracks and
-NDI Wave TSV exports; from XDF (LabRecorder, read only); to Praat TextGrids
+"""``emacap convert IN OUT``: between .pos (V001–V003), mview .mat, EST tracks,
+NDI Wave TSV exports and BIDS motion files; from XDF (LabRecorder, read only); to Praat TextGrids
 (labels only).
 
 The input format comes from the file's magic bytes (or ``.pos``/``.tsv`` suffix
 for header-less V001 and TSV), the output format from OUT's extension: ``.pos``
 (with a same-stem ``.wav`` when the input has audio), ``.mat``, ``.est``/``.txt``,
-``.tsv``, ``.TextGrid`` (the prompt, words and phones over the audio's span). Sensor names, roles, frame and labels go wherever the target can hold
-them; what it cannot is named in one warning. OUT (and its ``.wav``) is never
-replaced without ``--force``.
+``.tsv``, a BIDS ``sub-…_task-…_tracksys-…_motion.tsv`` (its sidecars, the
+``_emacap.json`` description and ``_audio.wav`` beside it; ``docs/bids.md``),
+``.TextGrid`` (the prompt, words and phones over the audio's span). Sensor names, roles, frame and labels go wherever the target can hold
+them; what it cannot is named in one warning. OUT (and its ``.wav``, or a
+BIDS recording's other files) is never replaced without ``--force``.
 """
 
 from __future__ import annotations
@@ -24,19 +26,21 @@ NAME = "convert"
 def register(subparsers: Any) -> None:
     p = subparsers.add_parser(
         NAME,
-        help="convert between .pos, mview .mat, EST track and NDI Wave .tsv files; "
+        help="convert between .pos, mview .mat, EST track, NDI Wave .tsv and BIDS motion files; "
         "from .xdf; labels to .TextGrid",
         description="Convert a recording between AG50x .pos (V001/V002/V003, with its "
         "paired .wav), Haskins mview .mat, Edinburgh Speech Tools track files "
-        "(.est/.txt) and NDI Wave .tsv exports; read the MoCap and audio streams of an "
+        "(.est/.txt), NDI Wave .tsv exports and BIDS motion files (OUT named "
+        "sub-<label>[_ses-<label>]_task-<label>_tracksys-<label>[_run-<index>]_motion.tsv); read the MoCap and audio streams of an "
         "XDF file (LabRecorder); write a recording's labels (prompt, words, phones) as a "
         "Praat .TextGrid. The output format is chosen by OUT's extension. Sensor names and roles, the coordinate frame, provenance and labels "
         "are kept where the output can hold them (.pos V003, .mat, EST); what it cannot "
         "hold is named in one warning.",
     )
-    p.add_argument("input", metavar="IN", help="input file (.pos, .mat, EST track, .tsv, .xdf)")
+    p.add_argument("input", metavar="IN",
+                   help="input file (.pos, .mat, EST track, .tsv, BIDS *_motion.tsv, .xdf)")
     p.add_argument("output", metavar="OUT",
-                   help="output file: .pos, .mat, .est, .txt, .tsv or .TextGrid")
+                   help="output file: .pos, .mat, .est, .txt, .tsv, BIDS *_motion.tsv or .TextGrid")
     p.add_argument(
         "--version",
         choices=("V001", "V002", "V003"),
@@ -72,6 +76,14 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError(f"OUT: folder {dst.parent} does not exist")
     from .common import RECORDING_OPTIONS, busy, print_json, progress
 
+    if dst.name.endswith("_motion.tsv"):
+        from ..formats.bids import BidsName, motion_files
+
+        with option_names(RECORDING_OPTIONS):
+            BidsName.parse(dst.name)
+        taken = [f for f in motion_files(dst).values() if f.exists()]
+        if taken and not args.force:
+            raise UsageError(f"OUT: {taken[0]} exists (use --force to overwrite)")
     rec = read_input(src, args)
     wav = dst.with_suffix(".wav")
     if dst.suffix.lower() == ".pos" and rec.audio is not None and wav.exists() and not args.force:

@@ -1,5 +1,5 @@
 """File formats: AG50x .pos/.amp, WAV, trials, mview .mat, EST tracks, NDI Wave TSV,
-Praat TextGrids (labels) and XDF (read).
+BIDS motion (``*_motion.tsv`` and its sidecars), Praat TextGrids (labels) and XDF (read).
 
 :func:`read_recording` and :func:`write_recording` pick the format from the
 file's magic bytes and extension; the per-format modules hold the details
@@ -80,14 +80,15 @@ XDF_MAGIC = b"XDF:"
 KNOWN_FORMATS = (
     ".pos (AG500/AG501 positions)", ".amp (AG501 amplitudes)", ".wav (audio)",
     ".mat (Haskins mview)", ".est/.txt (Edinburgh Speech Tools track)",
-    ".tsv (NDI Wave export)", ".TextGrid (Praat labels)", ".xdf (LabRecorder)",
+    ".tsv (NDI Wave export)", "*_motion.tsv (BIDS motion)", ".TextGrid (Praat labels)",
+    ".xdf (LabRecorder)",
     "a session folder",
 )  # fmt: skip
 
 
 def detect_format(path: PathLike) -> str:
-    """``"pos"``, ``"amp"``, ``"mview"``, ``"est"``, ``"wav"``, ``"wave_tsv"``,
-    ``"textgrid"``, ``"xdf"`` or ``"trials"`` (a folder).
+    """``"pos"``, ``"amp"``, ``"mview"``, ``"est"``, ``"wav"``, ``"wave_tsv"``, ``"bids"``
+    (a ``*_motion.tsv``), ``"textgrid"``, ``"xdf"`` or ``"trials"`` (a folder).
 
     The magic bytes decide; a file without any (AG500 V001 ``.pos``) goes by
     its extension.
@@ -119,7 +120,8 @@ def detect_format(path: PathLike) -> str:
         return "textgrid"
     suffix = p.suffix.lower()
     if suffix == ".tsv":
-        return "wave_tsv"  # NDI Wave export: plain text, no magic
+        # BIDS motion by its name; else an NDI Wave export: plain text, no magic
+        return "bids" if p.name.endswith("_motion.tsv") else "wave_tsv"
     if suffix in (".pos", ".amp", ".wav"):
         return suffix[1:]  # V001 has no magic; a bad .amp/.wav gets its reader's error
     expected = {".est": EST_MAGIC, ".txt": EST_MAGIC, ".mat": _MAT_MAGIC, ".xdf": XDF_MAGIC,
@@ -177,9 +179,10 @@ def read_recording(
         return read_trial(p, layout=layout, lenient=lenient)
     if kind == "est":
         return read_est_recording(p, layout, lenient=lenient)
-    if kind in ("mview", "wave_tsv", "xdf"):
+    if kind in ("mview", "wave_tsv", "bids", "xdf"):
         rec = (read_mview(p, lenient=lenient) if kind == "mview" else
-               _read_wave_tsv(p, lenient) if kind == "wave_tsv" else _read_xdf(p, lenient))
+               _read_wave_tsv(p, lenient) if kind == "wave_tsv" else
+               _read_bids(p, lenient) if kind == "bids" else _read_xdf(p, lenient))
         if layout is not None:
             rec.layout = resolve_layout(layout, rec.layout.n_channels, p)
         return rec
@@ -197,6 +200,12 @@ def _read_wave_tsv(path: Path, lenient: bool) -> Recording:
     from .wave_tsv import read_wave_tsv  # imports the protocols layer: only when needed
 
     return read_wave_tsv(path, lenient=lenient)
+
+
+def _read_bids(path: Path, lenient: bool) -> Recording:
+    from .bids import read_motion
+
+    return read_motion(path, lenient=lenient)
 
 
 def _read_xdf(path: Path, lenient: bool) -> Recording:
@@ -236,7 +245,9 @@ def write_recording(
     ----------
     path:
         ``.pos`` (plus a same-stem ``.wav`` when the recording has audio),
-        ``.mat`` (mview), ``.est``/``.txt`` (EST track), ``.tsv`` (NDI Wave) or
+        ``.mat`` (mview), ``.est``/``.txt`` (EST track), ``.tsv`` (NDI Wave),
+        ``*_motion.tsv`` (BIDS motion, named with its entities: the sidecars, the
+        ``_emacap.json`` description and the ``_audio.wav`` go beside it) or
         ``.TextGrid`` (the labels alone: prompt, words, phones, spanning the audio
         when there is audio, else the EMA).
     version:
@@ -282,6 +293,10 @@ def write_recording(
     if kind == "textgrid":
         _write_labels(p, recording)
         return [p]
+    if kind == "wave_tsv" and p.name.endswith("_motion.tsv"):
+        from .bids import write_motion
+
+        return write_motion(p, recording)
     if kind == "wave_tsv":
         from .wave_tsv import write_wave_tsv
 

@@ -1,0 +1,37 @@
+#!/usr/bin/env bash
+# Installs the official BIDS validator (the bids-validator npm package, pinned) into
+# ${XDG_CACHE_HOME:-~/.cache}/emacap/bids-validator/VERSION and prints the path of its
+# executable on stdout. Returns at once when it is there. Node.js comes from the
+# system: Debian's nodejs (and npm, only when there is no npm command: Debian's npm
+# conflicts with nodesource's nodejs, which bundles its own).
+# emacap.formats.bids.VALIDATOR_VERSION must name the same version.
+set -eu
+VERSION=1.15.0
+cd "$(dirname "$0")/.."
+dir="${XDG_CACHE_HOME:-$HOME/.cache}/emacap/bids-validator/$VERSION"
+exe="$dir/node_modules/.bin/bids-validator"
+if [ -x "$exe" ]; then echo "$exe"; exit 0; fi
+
+missing=()
+command -v node >/dev/null || missing+=(nodejs)
+command -v npm >/dev/null || missing+=(npm)
+if [ ${#missing[@]} -gt 0 ]; then
+  bash scripts/sysdeps.sh "${missing[@]}" >&2
+  if ! command -v node >/dev/null || ! command -v npm >/dev/null; then
+    echo "bids-validator needs Node.js and npm (apt-get install ${missing[*]})" >&2
+    exit 1
+  fi
+fi
+
+echo "installing bids-validator $VERSION into $dir (about a minute, once)" >&2
+mkdir -p "$(dirname "$dir")"
+tmp=$(mktemp -d "$dir.partial.XXXXXX")
+trap 'rm -rf "$tmp"' EXIT
+# Into a temporary folder first, so an interrupted install never looks complete.
+npm install --prefix "$tmp" --no-audit --no-fund --no-save --loglevel=error \
+  "bids-validator@$VERSION" >&2
+"$tmp/node_modules/.bin/bids-validator" --version >/dev/null
+rm -rf "$dir"
+mv "$tmp" "$dir"
+trap - EXIT
+echo "$exe"
