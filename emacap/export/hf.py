@@ -6,16 +6,19 @@ and ``test`` splits, written by ``save_to_disk`` and read back by
 array and the manifest's scalar fields. ``corpus.json``, ``stats.json`` and
 ``manifest.jsonl`` are copied beside the splits, so nothing of the corpus is lost.
 
-The rows stream through ``Dataset.from_generator`` into Arrow files, a few
-utterances at a time, so memory does not grow with the corpus. The dataset is
-built in a temporary folder beside ``out`` and renamed into place when it is
-complete. ``datasets`` is an optional extra (``pip install 'emacap[hf]'``),
-imported only here, on first call; nothing here reaches the network.
+The rows go into Arrow files :data:`WRITER_BATCH` utterances at a time, through
+pyarrow's stream writer, with the datasets features' own Arrow schema; the
+splits are then opened with ``Dataset.from_file`` and saved. Memory does not
+grow with the corpus. (``Dataset.from_generator`` does the same, but its writer
+turns every audio sample into a Python float: 16 times slower, measured in
+``docs/hf.md``.) The dataset is built in a temporary folder beside ``out`` and
+renamed into place when it is complete. ``datasets`` (with pyarrow) is an
+optional extra (``pip install 'emacap[hf]'``), imported only here, on first
+call; nothing here reaches the network.
 """
 
 from __future__ import annotations
 
-import hashlib
 import json
 import os
 import shutil
@@ -25,7 +28,7 @@ from contextlib import contextmanager
 from dataclasses import replace
 from itertools import islice
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -34,7 +37,10 @@ from ..errors import UsageError
 from .corpus import ExportReport, ExportSettings, export_corpus
 from .loader import Corpus
 
-__all__ = ["COLUMNS", "HF_FILES", "corpus_to_hf", "export_hf"]
+if TYPE_CHECKING:
+    import pyarrow as pa
+
+__all__ = ["COLUMNS", "HF_FILES", "WRITER_BATCH", "Progress", "corpus_to_hf", "export_hf"]
 
 #: ``progress(items, total)``: wraps an iterator (a progress bar), yielding the same items.
 Progress = Callable[[Iterable[Any], int], Iterable[Any]]
@@ -60,14 +66,14 @@ COLUMNS: tuple[tuple[str, tuple[str, ...], str], ...] = (
 )
 #: The corpus files copied beside the splits.
 HF_FILES = ("corpus.json", "stats.json", "manifest.jsonl")
-#: Rows held before they go to an Arrow file (datasets' default, 1000, would hold
-#: a thousand utterances' audio in memory).
+#: Utterances per Arrow record batch: what is held in memory at a time.
 WRITER_BATCH = 16
 
 
 def _datasets() -> Any:
     try:
         import datasets
+        import pyarrow  # noqa: F401  (datasets' own dependency, used here directly)
     except ImportError:
         raise UsageError("format: hf needs the Hugging Face datasets package, an optional "
                          "extra: pip install 'emacap[hf]'") from None  # fmt: skip
@@ -178,22 +184,19 @@ def corpus_to_hf(
     order = iter(progress(ids, len(ids)) if progress else ids)
     rate = int(c.info["audio"]["rate_hz"])
 
-    def rows(n: int) -> Iterator[dict[str, Any]]:
-        for uid in islice(order, n):
-            yield _row(c, uid, rate)
+    import pyarrow as pa
 
-    key = hashlib.sha256((c.path / "corpus.json").read_bytes()).hexdigest()[:16]
+    schema = features.arrow_schema
     with _work_dir(dest) as work, _quiet(ds):
         built = ds.DatasetDict()
         for name, split_ids in splits.items():
-            info = ds.DatasetInfo(description=description, features=features)
-            # (from_generator finds "no data" in a split without rows)
-            built[name] = ds.Dataset.from_generator(
-                rows, features=features, cache_dir=str(work / "cache"), split=name,
-                gen_kwargs={"n": len(split_ids)}, fingerprint=f"{key}-{name}", info=info,
-                writer_batch_size=WRITER_BATCH,
-            ) if split_ids else ds.Dataset.from_dict(
-                {column: [] for column in features}, features=features, info=info, split=name)
+            path = str(work / f"{name}.arrow")
+            with pa.OSFile(path, "wb") as sink, pa.ipc.new_stream(sink, schema) as writer:
+                for start in range(0, len(split_ids), WRITER_BATCH):
+                    batch = islice(order, min(WRITER_BATCH, len(split_ids) - start))
+                    writer.write_table(_table([_row(c, uid, rate) for uid in batch], schema))
+            built[name] = ds.Dataset.from_file(
+                path, info=ds.DatasetInfo(description=description, features=features), split=name)
         next(order, None)  # the last id is out: the bar ends
         staged = work / "dataset"
         # (a split without rows is saved without a data file unless given one shard,
@@ -218,6 +221,39 @@ def _row(c: Corpus, uid: str, rate: int) -> dict[str, Any]:
         row[column] = value
     row["notes"] = list(e.get("notes") or [])
     return row
+
+
+def _table(rows: list[dict[str, Any]], schema: pa.Schema) -> pa.Table:
+    """``rows`` as Arrow columns of ``schema``; the audio and EMA arrays go in whole
+    (datasets' own writer turns each sample into a Python float on the way)."""
+    import pyarrow as pa
+
+    columns = []
+    for f in schema:
+        values = [r[f.name] for r in rows]
+        if f.name == "audio":
+            columns.append(pa.StructArray.from_arrays(
+                [_lists([v["array"] for v in values]),
+                 pa.array([v["sampling_rate"] for v in values], pa.int32())],
+                fields=list(f.type)))  # fmt: skip
+        elif f.name == "ema":
+            columns.append(pa.ExtensionArray.from_storage(f.type, _lists(values)))
+        else:
+            columns.append(pa.array(values, f.type))
+    return pa.Table.from_arrays(columns, schema=schema)
+
+
+def _lists(arrays: list[np.ndarray]) -> pa.Array:
+    """Float32 arrays of shapes ``(n_i, *dims)`` as nested Arrow lists: one list of
+    ``n_i`` per array, each element a list of lists of ``dims`` (no copy per element)."""
+    import pyarrow as pa
+
+    out: pa.Array = pa.array(np.concatenate([a.reshape(-1) for a in arrays]).astype(np.float32))
+    for size in reversed(arrays[0].shape[1:]):
+        out = pa.ListArray.from_arrays(pa.array(np.arange(len(out) // size + 1, dtype=np.int32)
+                                                * size), out)  # fmt: skip
+    offsets = np.concatenate([[0], np.cumsum([len(a) for a in arrays])]).astype(np.int32)
+    return pa.ListArray.from_arrays(pa.array(offsets), out)
 
 
 def _features(ds: Any, c: Corpus) -> Any:
