@@ -248,8 +248,14 @@ def _export_utterance(utt: Utterance, s: ExportSettings, out: Path) -> dict[str,
     from ..sync.result import SyncResult
     from .timing import ema_on_frames, plan_frames
 
-    rec = read_recording(utt.path)
-    source_audio, audio_rate = rec.audio, rec.audio_rate_hz
+    if Path(utt.path).suffix.lower() == ".pos":
+        from ..formats.trial import read_trial
+
+        rec = read_trial(utt.path, load_audio=False)
+        source_audio, audio_rate = _read_speech_source(rec.metadata.get("audio_path"), utt.path)
+    else:
+        rec = read_recording(utt.path)
+        source_audio, audio_rate = rec.audio, rec.audio_rate_hz
     if source_audio is None or not audio_rate or len(source_audio) == 0:
         return {"id": utt.id, "skipped": f"{utt.path}: no audio"}
     if len(rec.frames) < 2:
@@ -355,6 +361,30 @@ def _session_calibration(calibration: str | None, reference: str | None) -> Any:
     return None
 
 
+def _read_speech_source(wav: str | None, pos: str) -> tuple[np.ndarray | None, float | None]:
+    """A trial's ``.wav`` as :func:`~emacap.formats.wav.read_wav` gives it, ``(n, channels)``
+    float32 full scale ±1, but 16-bit files read as integers and scaled here: libsndfile's
+    conversion of every channel to float costs 1.3 ms per 4.7 s stereo trial, against
+    0.3 ms, and ``x / 32768`` is exact, so the samples are the same. An unreadable file
+    is a warning, as :func:`~emacap.formats.trial.read_trial` has it."""
+    import soundfile as sf
+
+    if wav is None:
+        return None, None
+    try:
+        with sf.SoundFile(wav) as f:
+            if f.subtype == "PCM_16":
+                samples = f.read(dtype="int16", always_2d=True).astype(np.float32)
+                samples *= np.float32(1.0 / 32768.0)
+            else:
+                samples = f.read(dtype="float32", always_2d=True)
+            return samples, float(f.samplerate)
+    except (sf.LibsndfileError, RuntimeError, OSError) as e:
+        warnings.warn(f"{wav}: cannot read audio: {e}; reading {Path(pos).name} without audio",
+                      stacklevel=3)  # fmt: skip
+        return None, None
+
+
 def _speech_channel(n_channels: int, sync_channel: int | None) -> int:
     """The first audio channel that is not the sync pulse's."""
     for c in range(n_channels):
@@ -365,19 +395,40 @@ def _speech_channel(n_channels: int, sync_channel: int | None) -> int:
 
 def _save_wav(path: Path, audio: np.ndarray, rate_hz: float, subtype: str) -> None:
     """A mono wav, encoded in memory and written at once: libsndfile's own file writes
-    cost 2.6 ms per utterance against 0.9 ms this way (same bytes)."""
+    cost 2.6 ms per utterance against 0.9 ms this way (same bytes); 16-bit PCM, the
+    default, is encoded here (:func:`_pcm16_wav`, 0.2 ms)."""
     import io
 
     import soundfile as sf
 
     from ..atomic import atomic_output
 
-    buf = io.BytesIO()
     if subtype.upper().startswith("PCM"):
         audio = np.clip(audio, -1.0, 1.0)  # integer samples would wrap around
-    sf.write(buf, audio, int(rate_hz), subtype=subtype, format="WAV")
+    if subtype.upper() == "PCM_16" and audio.dtype == np.float32:
+        data = _pcm16_wav(audio, int(rate_hz))
+    else:
+        buf = io.BytesIO()
+        sf.write(buf, audio, int(rate_hz), subtype=subtype, format="WAV")
+        data = buf.getvalue()
     with atomic_output(path) as f:
-        f.write(buf.getvalue())
+        f.write(data)
+
+
+def _pcm16_wav(audio: np.ndarray, rate_hz: int) -> bytes:
+    """The bytes soundfile writes for mono float32 ``audio`` (within ±1) as a 16-bit
+    PCM WAV: the 44-byte canonical header, then the samples as libsndfile's clipping
+    conversion makes them (``f2les_clip_array``): each scaled to 32 bits and rounded
+    half to even in float32, its upper 16 bits kept, full scale clipped to 32767.
+    ``tests/test_export_speed.py`` checks it against soundfile."""
+    wide = np.rint(audio * np.float32(2.0**31)).astype(np.int64)
+    pcm = np.minimum(wide >> 16, 32767).astype("<i2").tobytes()
+    header = b"".join((b"RIFF", (36 + len(pcm)).to_bytes(4, "little"), b"WAVEfmt ",
+                       (16).to_bytes(4, "little"), (1).to_bytes(2, "little"),  # PCM
+                       (1).to_bytes(2, "little"), rate_hz.to_bytes(4, "little"),
+                       (2 * rate_hz).to_bytes(4, "little"), (2).to_bytes(2, "little"),
+                       (16).to_bytes(2, "little"), b"data", len(pcm).to_bytes(4, "little")))  # fmt: skip
+    return header + pcm
 
 
 def _save_npy(path: Path, array: np.ndarray) -> None:
