@@ -12,6 +12,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 import soundfile as sf
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from emacap.cli.main import main
 from emacap.cli.simulate import write_session
@@ -21,6 +23,7 @@ from emacap.export.hf import COLUMNS, HF_FILES, corpus_to_hf, export_hf
 from emacap.simulators import SimConfig
 
 datasets = pytest.importorskip("datasets")
+pa = pytest.importorskip("pyarrow")
 
 TRIALS, SECONDS = 5, 1.0
 SETTINGS = ExportSettings(group_by="trial")
@@ -187,3 +190,25 @@ def test_cli_options_of_another_format(fmt: str, option: list[str], tmp_path: Pa
     assert rc == 2 and len(err.strip().splitlines()) == 1, err
     assert f"{option[0]}: not for --format {fmt}" in err
     assert not (tmp_path / "o").exists()
+
+
+@settings(max_examples=40, deadline=None)
+@given(lengths=st.lists(st.integers(0, 6), min_size=1, max_size=4),
+       dims=st.sampled_from([(), (1, 3), (4, 3), (7,)]), seed=st.integers(0, 2**32 - 1))  # fmt: skip
+def test_arrays_go_into_arrow_unchanged(lengths: list[int], dims: tuple[int, ...], seed: int) -> None:
+    from emacap.export.hf import _lists
+
+    rng = np.random.default_rng(seed)
+    arrays = [rng.standard_normal((n, *dims)).astype(np.float32) for n in lengths]
+    arrays[0][:1] = np.nan  # untracked frames stay NaN
+    if dims == (4, 3):  # the EMA column's own type: load back through datasets
+        feature = datasets.Array3D(shape=(None, 4, 3), dtype="float32")
+        schema = datasets.Features({"ema": feature}).arrow_schema
+        column = pa.ExtensionArray.from_storage(schema.field("ema").type, _lists(arrays))
+        back = datasets.Dataset(pa.Table.from_arrays([column], schema=schema)).with_format("numpy")
+        got = [back[i]["ema"].reshape(n, *dims) for i, n in enumerate(lengths)]
+    else:
+        got = [np.asarray(v, np.float32).reshape(n, *dims)
+               for v, n in zip(_lists(arrays).to_pylist(), lengths, strict=True)]  # fmt: skip
+    for a, b in zip(arrays, got, strict=True):
+        assert b.shape == a.shape and np.array_equal(a, b, equal_nan=True)
