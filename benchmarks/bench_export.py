@@ -11,8 +11,16 @@ does not grow with other work on the machine. Peak memory: the largest resident 
 (``ru_maxrss`` of self and children). Goals: ≤ 20 s wall on 2 cores, ratio ≤ 1.5,
 memory bounded by one utterance per worker.
 
+``--dask`` also exports on a Dask ``LocalCluster`` of ``--workers`` worker
+processes (one thread each) through its scheduler's address, as
+``emacap export --scheduler`` would: wall time of the export on the running
+cluster (its start is timed apart), the workers' CPU and peak memory.
+``--stages N`` times the steps of ``export_utterance`` over N utterances in this
+process (CPU ms per utterance: read, head correction, resampling, writes).
+
 Run: ``.venv/bin/python -m benchmarks bench_export`` (or
-``python benchmarks/bench_export.py [--trials N] [--workers W] [--cache DIR]``).
+``python benchmarks/bench_export.py [--trials N] [--workers W] [--cache DIR] [--dask]
+[--stages N]``).
 The session is simulated once into ``--cache`` (default
 ``/tmp/emacap-bench-export``, about 3 GB for 1900 trials; simulating it takes
 minutes) and reused; the corpus goes to a temporary folder.
@@ -74,14 +82,98 @@ def _ours(session: Path, out: Path, workers: int) -> tuple[float, float, int]:
     return time.perf_counter() - t0, _cpu_s() - c0, report.exported
 
 
+def _worker_usage() -> tuple[float, float]:
+    """CPU seconds and peak resident MB of the (Dask worker) process it runs in."""
+    u = resource.getrusage(resource.RUSAGE_SELF)
+    return u.ru_utime + u.ru_stime, u.ru_maxrss / 1024
+
+
+def _dask(session: Path, out: Path, workers: int, repeat: int) -> None:
+    from dask.distributed import Client, LocalCluster
+
+    from emacap.export import export_corpus
+
+    t0 = time.perf_counter()
+    with LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                      dashboard_address=None) as cluster, Client(cluster) as client:  # fmt: skip
+        start = time.perf_counter() - t0
+        runs = []
+        for _ in range(repeat):
+            before = client.run(_worker_usage)
+            t0 = time.perf_counter()
+            report = export_corpus([session], out, scheduler=cluster.scheduler_address, force=True)
+            wall = time.perf_counter() - t0
+            after = client.run(_worker_usage)
+            runs.append((wall, sum(after[w][0] - before[w][0] for w in after)))
+        peak = max(m for _, m in client.run(_worker_usage).values())
+    print(f"dask LocalCluster ({workers} worker processes, started in {start:.1f} s): runs "
+          "(wall/worker CPU s) " + ", ".join(f"{t:.1f}/{c:.1f}" for t, c in runs)
+          + f"; best {min(runs)[0]:.1f} s wall for {report.exported} utterances; "
+          f"peak worker resident {peak:.0f} MB")  # fmt: skip
+
+
+def _stages(session: Path, out: Path, n: int) -> None:
+    """CPU time of each step of ``export_utterance``, wrapped where it is looked up."""
+    from emacap.calibration.session import SessionCalibration
+    from emacap.export import corpus, timing
+    from emacap.export.sources import list_utterances
+    from emacap.formats import trial
+    from emacap.sync import resample
+
+    spent: dict[str, float] = {}
+
+    def timed(owner: object, name: str, label: str) -> None:
+        f = getattr(owner, name)
+
+        def g(*a: object, **k: object) -> object:
+            c0 = time.process_time()
+            try:
+                return f(*a, **k)
+            finally:
+                spent[label] = spent.get(label, 0.0) + time.process_time() - c0
+
+        setattr(owner, name, g)
+
+    for owner, name, label in ((trial, "read_trial", "read .pos (header, map, layout)"),
+                               (corpus, "_read_speech_source", "read .wav"),
+                               (SessionCalibration, "correct", "head correction + filters"),
+                               (resample, "resample_audio", "resample 48 -> 16 kHz"),
+                               (timing, "ema_on_frames", "EMA on the frame grid"),
+                               (corpus, "_save_wav", "write wav"),
+                               (corpus, "_save_npy", "write npy")):  # fmt: skip
+        timed(owner, name, label)
+    utts = list_utterances([session])[:n]
+    for sub in ("audio", "ema"):
+        (out / sub).mkdir(parents=True, exist_ok=True)
+    settings = corpus.ExportSettings()
+    corpus.export_utterance(utts[0], settings, str(out))  # imports, the session's calibration
+    spent.clear()
+    c0 = time.process_time()
+    for u in utts[1:]:
+        corpus.export_utterance(u, settings, str(out))
+    total = (time.process_time() - c0) / (len(utts) - 1) * 1e3
+    print(f"stages, CPU ms per utterance over {len(utts) - 1} (one process):")
+    for label, t in sorted(spent.items(), key=lambda kv: -kv[1]):
+        print(f"  {label:34s} {t / (len(utts) - 1) * 1e3:6.2f}")
+    print(f"  {'the rest (sync, plan, moments, ...)':34s} "
+          f"{total - sum(spent.values()) / (len(utts) - 1) * 1e3:6.2f}\n  {'total':34s} {total:6.2f}")
+
+
 def main(argv: list[str]) -> int:
     ap = argparse.ArgumentParser(prog="bench_export", description=__doc__.split("\n")[0])
     ap.add_argument("--trials", type=int, default=1900, help="utterances (default 1900)")
     ap.add_argument("--workers", type=int, default=os.cpu_count() or 1)
     ap.add_argument("--repeat", type=int, default=2, help="best of R runs each (default 2)")
     ap.add_argument("--cache", type=Path, default=Path(tempfile.gettempdir()) / "emacap-bench-export")
+    ap.add_argument("--dask", action="store_true", help="also export on a Dask LocalCluster")
+    ap.add_argument("--stages", type=int, default=0, metavar="N",
+                    help="only time the steps over N utterances, in this process")  # fmt: skip
     args = ap.parse_args(argv)
     session = _session(args.cache, args.trials)
+    if args.stages:
+        with tempfile.TemporaryDirectory(prefix="emacap-bench-corpus-") as tmp:
+            _stages(session, Path(tmp), args.stages)
+        return 0
     wavs = sorted(str(p) for p in (session / "trials").glob("*.wav"))
     print(f"{len(wavs)} utterances, {len(wavs) * TRIAL_S / 3600:.2f} h, {args.workers} workers, "
           f"load {os.getloadavg()[0]:.1f}")  # fmt: skip
@@ -102,6 +194,9 @@ def main(argv: list[str]) -> int:
           f"ms per utterance per worker); baseline (read wav + resample_poly): {base_s:.1f} s; "
           f"ratio {ours_s / base_s:.2f}")  # fmt: skip
     print(f"peak resident: main {peak_self:.0f} MB, largest worker {peak_child:.0f} MB")
+    if args.dask:
+        with tempfile.TemporaryDirectory(prefix="emacap-bench-corpus-") as tmp:
+            _dask(session, Path(tmp) / "corpus", args.workers, args.repeat)
     print(f"goals: <= 20 s {'met' if ours_s <= 20 else 'MISSED'}, ratio <= 1.5 "
           f"{'met' if ours_s / base_s <= 1.5 else 'MISSED'}, load {os.getloadavg()[0]:.1f}")  # fmt: skip
     return 0

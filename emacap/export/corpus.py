@@ -421,8 +421,13 @@ def _pcm16_wav(audio: np.ndarray, rate_hz: int) -> bytes:
     conversion makes them (``f2les_clip_array``): each scaled to 32 bits and rounded
     half to even in float32, its upper 16 bits kept, full scale clipped to 32767.
     ``tests/test_export_speed.py`` checks it against soundfile."""
-    wide = np.rint(audio * np.float32(2.0**31)).astype(np.int64)
-    pcm = np.minimum(wide >> 16, 32767).astype("<i2").tobytes()
+    # In float32 throughout (exact: the scalings are powers of two, and the upper 16
+    # bits of an integer are the floor of its 2^-16th); int64 would cost ten times more.
+    y = np.rint(audio * np.float32(2.0**31))
+    y *= np.float32(2.0**-16)
+    np.floor(y, out=y)
+    np.minimum(y, np.float32(32767.0), out=y)
+    pcm = y.astype("<i2").tobytes()
     header = b"".join((b"RIFF", (36 + len(pcm)).to_bytes(4, "little"), b"WAVEfmt ",
                        (16).to_bytes(4, "little"), (1).to_bytes(2, "little"),  # PCM
                        (1).to_bytes(2, "little"), rate_hz.to_bytes(4, "little"),
