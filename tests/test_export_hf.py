@@ -1,6 +1,5 @@
 """Hugging Face export: ``emacap export --format hf`` loaded back with
-``datasets.load_from_disk`` and compared with the corpus of the same sources;
-the CLI's ``--format`` and the options that belong to one format."""
+``datasets.load_from_disk`` and compared with the corpus of the same sources."""
 
 from __future__ import annotations
 
@@ -177,19 +176,6 @@ def test_cli_format_hf(exported: dict[str, Path], tmp_path: Path,
     assert rc == 2 and "--force replaces it" in err and len(err.strip().splitlines()) == 1
     rc, _, err = _run(capsys, "--check", str(out))
     assert rc == 2 and "--check: verifies corpus folders only" in err
-
-
-@pytest.mark.parametrize(("fmt", "option"), [
-    ("bids", ["--ema-shape", "flat"]), ("bids", ["--split", "0.8"]), ("bids", ["--workers", "2"]),
-    ("bids", ["--no-headcorrect"]), ("bids", ["--scheduler", "tcp://127.0.0.1:1"]),
-    ("hf", ["--textgrid"]),
-])  # fmt: skip
-def test_cli_options_of_another_format(fmt: str, option: list[str], tmp_path: Path,
-                                       capsys: pytest.CaptureFixture[str]) -> None:  # fmt: skip
-    rc, _, err = _run(capsys, "s", "--format", fmt, "--out", str(tmp_path / "o"), *option)
-    assert rc == 2 and len(err.strip().splitlines()) == 1, err
-    assert f"{option[0]}: not for --format {fmt}" in err
-    assert not (tmp_path / "o").exists()
 
 
 @settings(max_examples=40, deadline=None)

@@ -179,9 +179,10 @@ def _bids(args: argparse.Namespace, statuses: tuple[str, ...], bar: Any) -> int:
     if args.json:
         print_json(report)
         return 0
-    counts = ", ".join(f"{v} {k}" for k, v in report.to_dict().items()
-                       if isinstance(v, int) and not isinstance(v, bool))  # fmt: skip
-    print(f"wrote a BIDS dataset to {report.out}" + (f" ({counts})" if counts else ""))
+    print(f"wrote {report.recordings} recording(s) of {report.subjects} subject(s) in "
+          f"{report.sessions} session(s) as a BIDS dataset to {report.out}")
+    for s in report.skipped:
+        print(f"skipped {s['id']}: {s['reason']}")
     return 0
 
 
