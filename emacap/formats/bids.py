@@ -9,7 +9,8 @@ A recording ``S`` (``sub-01_ses-01_task-reading_tracksys-EMA_run-1``, the
 * ``S_channels.tsv``: per sensor ``<name>_x|y|z`` (``POS``, mm),
   ``<name>_phi|theta`` (``ORNT``, deg, the AG50x coil-axis azimuth and
   elevation, components ``z`` and ``y``), ``<name>_rms`` (``MISC``), and
-  ``<name>_extra`` (``MISC``) when a seventh ``.pos`` value is not zero; the
+  ``<name>_extra`` (``MISC``) when the sensor's seventh ``.pos`` values are not
+  all zero; the
   sensor is the ``tracked_point``, its description the ``placement``, its role
   the ``role`` column and the coordinate frame the ``reference_frame``, both
   described in ``S_channels.json``;
@@ -261,19 +262,22 @@ def _is_float(text: str) -> bool:
 # --- writing ---------------------------------------------------------------------
 
 
-def _channel_rows(rec: Recording, with_extra: bool) -> list[tuple[int, str, tuple[str, ...]]]:
-    """(sensor index, field, channels.tsv row) for each column of the motion.tsv."""
-    rows: list[tuple[int, str, tuple[str, ...]]] = []
+def _channel_rows(rec: Recording) -> tuple[list[int], list[tuple[str, ...]]]:
+    """The motion.tsv's columns, as indices into the frames' ``(ch * 7)`` ``.pos``
+    values (x y z phi theta rms extra per sensor), and their channels.tsv rows. A
+    sensor's ``extra`` is a column only when it is not all zeros."""
+    columns: list[int] = []
+    rows: list[tuple[str, ...]] = []
     frame = rec.info.frame.value
+    has_extra = np.any(rec.frames.extra != 0, axis=0)
     for i, ch in enumerate(rec.layout.channels):
-        placement = ch.description or "n/a"
-        for fld, typ, comp, units in _FIELDS:
-            if fld == "extra" and not with_extra:
+        for k, (fld, typ, comp, units) in enumerate(_FIELDS):
+            if fld == "extra" and not has_extra[i]:
                 continue
-            rows.append((i, fld, (f"{ch.name}_{fld}", comp, typ, ch.name, units, placement,
-                                  _FIELD_TEXT.get(fld, f"{fld} position"), frame,
-                                  ch.role.value)))  # fmt: skip
-    return rows
+            columns.append(i * len(_FIELDS) + k)
+            rows.append((f"{ch.name}_{fld}", comp, typ, ch.name, units, ch.description or "n/a",
+                         _FIELD_TEXT.get(fld, f"{fld} position"), frame, ch.role.value))  # fmt: skip
+    return columns, rows
 
 
 _CHANNEL_COLUMNS = ("name", "component", "type", "tracked_point", "units", "placement",
@@ -325,18 +329,15 @@ def write_motion(
     _check_text(rec.layout.names, "recording.layout")
     _check_text([c.description for c in rec.layout if c.description], "recording.layout")
     fr = rec.frames
-    with_extra = bool(np.any(fr.extra != 0))
-    rows = _channel_rows(rec, with_extra)
-    per_frame = np.concatenate([fr.positions, fr.angles, fr.rms[:, :, None], fr.extra[:, :, None]],
-                               axis=2)[:, :, : 7 if with_extra else 6]  # fmt: skip
-    n_cols = per_frame.shape[1] * per_frame.shape[2]
-    text = format_floats(per_frame.reshape(len(fr), n_cols)) if len(fr) else []
+    columns, rows = _channel_rows(rec)
+    n_cols = len(columns)
+    text = format_floats(fr.to_pos_array().reshape(len(fr), -1)[:, columns]) if len(fr) else []
     lines = ["\t".join(text[r * n_cols:(r + 1) * n_cols]) + "\n" for r in range(len(fr))]
     write_text_atomic(files["motion.tsv"], "".join(lines))
     write_text_atomic(files["channels.tsv"], "".join(
-        "\t".join(r) + "\n" for r in [_CHANNEL_COLUMNS, *(row for _, _, row in rows)]))
+        "\t".join(r) + "\n" for r in [_CHANNEL_COLUMNS, *rows]))
     write_json(files["channels.json"], _channels_sidecar(rec))
-    counts = {t: sum(r[2][2] == t for r in rows) for t in ("POS", "ORNT", "MISC")}
+    counts = {t: sum(r[2] == t for r in rows) for t in ("POS", "ORNT", "MISC")}
     sidecar: dict[str, Any] = {
         "TaskName": task_name or name.task,
         "SamplingFrequency": float(rec.rate_hz),
@@ -595,7 +596,7 @@ class ValidatorIssue:
     files: tuple[str, ...] = ()
 
     def one_line(self) -> str:
-        where = f" ({', '.join(self.files[:3])}{' …' if len(self.files) > 3 else ''})" if self.files else ""
+        where = f" ({'; '.join(self.files[:3])}{' …' if len(self.files) > 3 else ''})" if self.files else ""
         return f"{self.key}: {self.reason}{where}"
 
 
@@ -653,15 +654,24 @@ def run_validator(root: PathLike, *, validator: PathLike | None = None,
         raise UsageError(f"validator: {exe} gave no JSON report ({last[0]})") from None
 
     def parse(items: Any) -> tuple[ValidatorIssue, ...]:
-        return tuple(ValidatorIssue(
-            str(i.get("key")), str(i.get("reason", "")).split(". ")[0].rstrip("."),
-            tuple(str(((f or {}).get("file") or {}).get("relativePath") or "") +
-                  (f" line {f['line']}" if (f or {}).get("line") else "")
-                  for f in i.get("files") or [] if (f or {}).get("file")))
-            for i in items or [])  # fmt: skip
+        return tuple(ValidatorIssue(str(i.get("key")), str(i.get("reason", "")).split(". ")[0].rstrip("."),
+                                    tuple(dict.fromkeys(_where(f) for f in i.get("files") or [] if
+                                                        isinstance(f, dict) and f.get("file"))))
+                     for i in items or [] if isinstance(i, dict))  # fmt: skip
 
     return ValidatorResult(parse(issues.get("errors")), parse(issues.get("warnings")),
                            VALIDATOR_VERSION)  # fmt: skip
+
+
+def _where(f: dict[str, Any]) -> str:
+    """``/sub-01/…_motion.json: line 3: <evidence>`` of one file of a validator issue."""
+    parts = [str((f.get("file") or {}).get("relativePath") or "")]
+    if f.get("line"):
+        parts.append(f"line {f['line']}")
+    evidence = " ".join(str(f.get("evidence") or "").split())
+    if evidence and evidence != PurePath(parts[0]).name:
+        parts.append(evidence[:80] + (" …" if len(evidence) > 80 else ""))
+    return ": ".join(parts)
 
 
 def _own_checks(root: Path) -> list[Path]:
