@@ -205,6 +205,29 @@ def test_export_refuses_a_full_folder_and_force_replaces_the_old_dataset(
     assert report.recordings == 2 and not (out / "sub-loose").exists()
 
 
+def test_statuses_tasks_and_unreadable_trials(tmp_path: Path) -> None:
+    """A session read from a prompt file is its task; a trial marked bad is left out
+    unless asked for; an unreadable trial is skipped with its reason."""
+    from emacap.acquisition import Session
+
+    session = tmp_path / "S2"
+    write_session(session, SimConfig(seed=9), 3, 0.3, subject="S2")
+    with Session.open(session) as s:
+        s.set_status(2, "bad", note="coughed")
+    manifest = json.loads((session / "session.json").read_text())
+    manifest["protocol"]["source"] = "lists/rainbow-passage.txt"
+    (session / "session.json").write_text(json.dumps(manifest))
+    report = export_bids([session], tmp_path / "a")
+    runs = [p.name for p in _runs(tmp_path / "a")]
+    assert runs == [f"sub-S2_ses-S2_task-rainbowpassage_tracksys-EMA_run-{i}_motion.tsv" for i in (1, 3)]
+    assert report.recordings == 2
+    assert export_bids([session], tmp_path / "b", statuses=("ok", "bad")).recordings == 3
+    (session / "trials" / "0003.pos").write_bytes(b"AG50xDATA_V003\ngarbage")
+    report = export_bids([session], tmp_path / "c")
+    assert report.recordings == 1 and [k["id"] for k in report.skipped] == ["S2_0003"]
+    assert "0003.pos" in report.skipped[0]["reason"]
+
+
 def test_convert_to_and_from_a_motion_tsv(
     sources: dict[str, Path], tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
