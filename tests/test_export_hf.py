@@ -7,6 +7,7 @@ import json
 import socket
 import sys
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -52,7 +53,7 @@ def exported(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
     return {"session": session, "corpus": root / "corpus", "hf": root / "hf"}
 
 
-def _load(path: Path) -> object:
+def _load(path: Path) -> Any:
     with pytest.MonkeyPatch.context() as mp:
         mp.setattr(socket.socket, "connect", _no_network)
         mp.setattr(socket, "create_connection", _no_network)
@@ -105,15 +106,17 @@ def test_corpus_records_and_stats_survive(exported: dict[str, Path]) -> None:
 def test_flat_corpus_and_an_empty_test_split(exported: dict[str, Path], tmp_path: Path) -> None:
     settings = ExportSettings(ema_shape="flat", train_fraction=1.0)
     export_corpus([exported["session"]], tmp_path / "c", settings, workers=1)
-    seen: list[int] = []
+    tmp_path.chmod(0o750)  # (mkdtemp's folders are 0700)
+    seen: list[tuple[int, list[int]]] = []
 
     def bar(items, total):  # noqa: ANN001, ANN202
-        seen.append(total)
+        # the staging folder, while it is written: as open as the folder it is in
+        seen.append((total, [p.stat().st_mode & 0o777 for p in tmp_path.glob(".hf.*")]))
         yield from items
 
     report = corpus_to_hf(tmp_path / "c", tmp_path / "hf", progress=bar)
     assert (report.exported, report.train, report.test) == (TRIALS, TRIALS, 0)
-    assert seen == [TRIALS]
+    assert seen == [(TRIALS, [0o750])]
     dd = _load(tmp_path / "hf")
     assert len(dd["test"]) == 0
     assert dd["train"].features["ema"] == datasets.Array2D(shape=(None, 30), dtype="float32")

@@ -314,9 +314,13 @@ def _check_out(dest: Path, force: bool) -> None:
 @contextmanager
 def _work_dir(dest: Path) -> Iterator[Path]:
     """A temporary folder beside ``dest`` (the same file system, so the finished
-    dataset is renamed into place), removed afterwards whatever happens."""
+    dataset is renamed into place), removed afterwards whatever happens.
+
+    It gets the permissions of the folder it is in (``mkdtemp``'s are 0700): Dask
+    workers running as another lab account write the corpus export into it."""
     dest.parent.mkdir(parents=True, exist_ok=True)
     work = Path(tempfile.mkdtemp(prefix=f".{dest.name}.", suffix=".tmp", dir=dest.parent))
+    os.chmod(work, dest.parent.stat().st_mode & 0o777)
     try:
         yield work
     finally:
