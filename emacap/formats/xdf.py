@@ -35,12 +35,14 @@ A file with no MoCap stream is a ``FormatError`` naming the streams it has.
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import os
-from collections.abc import Sequence
+import threading
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Union
+from typing import Any, BinaryIO, Union
 
 import numpy as np
 
@@ -169,9 +171,10 @@ def read_xdf_streams(
     level = log.level
     log.setLevel(logging.ERROR)
     try:
-        streams, _ = pyxdf.load_xdf(
-            str(p), select_streams=list(stream_ids) if stream_ids is not None else None,
-            synchronize_clocks=synchronize_clocks, dejitter_timestamps=dejitter_timestamps)
+        with _fast_chunks():
+            streams, _ = pyxdf.load_xdf(
+                str(p), select_streams=list(stream_ids) if stream_ids is not None else None,
+                synchronize_clocks=synchronize_clocks, dejitter_timestamps=dejitter_timestamps)
     except Exception as e:  # noqa: BLE001 - pyxdf raises plain exceptions of many kinds
         raise FormatError(f"pyxdf cannot read it ({type(e).__name__}: {e})", p) from None
     finally:
@@ -197,6 +200,114 @@ def read_xdf_streams(
             clock_values=np.asarray(s.get("clock_values", []), np.float64),
         ))  # fmt: skip
     return sorted(out, key=lambda st: st.stream_id)
+
+
+def _runs(raw: np.ndarray, n: int, width: int) -> tuple[list[tuple[int, int, int]], int]:
+    """The runs of samples with the same stamp flag, ``(first, count, 0|8)``, in the
+    bytes of a Samples chunk after its count; and the bytes the ``n`` samples take."""
+    runs = []
+    pos = k = 0
+    while k < n:
+        if pos >= len(raw):
+            raise EOFError(f"samples chunk ends after {k} of {n} samples")
+        flag = int(raw[pos])
+        if flag not in (0, 8):
+            raise ValueError(f"timestamp size {flag} (0 or 8) at sample {k}")
+        stride = 1 + flag + width
+        run, window = 0, 16
+        while k + run < n:  # a growing window: a long run costs few comparisons
+            at = pos + run * stride
+            fits = min(n - k - run, window, (len(raw) - at) // stride)
+            if fits <= 0:
+                raise EOFError(f"samples chunk ends inside sample {k + run} of {n}")
+            other = raw[at : at + fits * stride : stride] != flag
+            if other.any():
+                run += int(other.argmax())
+                break
+            run += fits
+            window *= 4
+        runs.append((k, run, flag))
+        pos += run * stride
+        k += run
+    return runs, pos
+
+
+def _read_chunk3(f: BinaryIO, s: Any) -> tuple[int, np.ndarray, Any]:
+    """pyxdf's ``_read_chunk3`` (one Samples chunk: count, stamps, values), vectorized.
+
+    pyxdf reads a numeric chunk sample by sample in Python (about 4 µs a
+    sample: 25 s for two minutes of 48 kHz audio). A sample is ``[0|8][f64
+    stamp if 8][values]``, so a run of samples with the same stamp flag has a
+    fixed stride: the runs are found with a few numpy comparisons each (a run
+    per stamp LabRecorder writes, since it leaves out the stamps the nominal
+    rate deduces), then every sample's values and stamp are gathered at once.
+    Deduced stamps are accumulated sample by sample as pyxdf does
+    (``np.add.accumulate`` adds in order), so the result is pyxdf's to the bit
+    (``tests/test_xdf_fast.py``). String streams go to pyxdf's own reader. The
+    file position ends just past the chunk, as pyxdf's does.
+    """
+    from pyxdf import pyxdf as px
+
+    if s.fmt == "string":
+        return _PYXDF_READ_CHUNK3(f, s)  # type: ignore[no-any-return]
+    n = px._read_varlen_int(f)
+    if n == 0:
+        return 0, np.zeros(0), np.zeros((0, s.nchns), s.dtype)
+    width = s.nchns * s.dtype.itemsize
+    start = f.tell()
+    raw = np.frombuffer(f.read(n * (9 + width)), np.uint8)
+    try:
+        runs, end = _runs(raw, n, width)
+    except (EOFError, ValueError):
+        f.seek(start)  # pyxdf scans forward for the next boundary chunk from here
+        raise
+    f.seek(start + end)
+    first, count, flags = (np.array(c, np.int64) for c in zip(*runs, strict=True))
+    strides = 1 + flags + width
+    run_start = np.concatenate([[0], np.cumsum(count * strides)[:-1]])
+    of_run = np.repeat(np.arange(len(runs)), count)
+    offset = run_start[of_run] + (np.arange(n) - first[of_run]) * strides[of_run]
+    stamped = flags[of_run] == 8
+    values = raw[(offset + 1 + flags[of_run])[:, None] + np.arange(width)]
+    values = values.view(s.dtype_le).reshape(n, s.nchns).astype(s.dtype)
+    stamps = np.empty(n)
+    stamps[stamped] = raw[(offset[stamped] + 1)[:, None] + np.arange(8)].view("<f8").ravel()
+    last = s.last_timestamp
+    for r0, rn, flag in runs:
+        if flag:
+            last = float(stamps[r0 + rn - 1])
+        else:  # last + tdiff, sample by sample, as pyxdf deduces them
+            acc = np.full(rn + 1, s.tdiff)
+            acc[0] = last
+            stamps[r0 : r0 + rn] = np.add.accumulate(acc)[1:]
+            last = float(stamps[r0 + rn - 1])
+    s.last_timestamp = last
+    return n, stamps, values
+
+
+_PYXDF_READ_CHUNK3: Any = None
+_PATCH = threading.Lock()
+
+
+@contextlib.contextmanager
+def _fast_chunks() -> Iterator[None]:
+    """pyxdf's sample reader replaced by :func:`_read_chunk3` while emacap loads a file.
+
+    pyxdf (pinned in the lock file) has no hook for its chunk parsing; its
+    ``load_xdf`` looks ``_read_chunk3`` up in its module at every chunk, so
+    the module attribute is swapped, under a lock, and put back afterwards.
+    """
+    global _PYXDF_READ_CHUNK3
+    from pyxdf import pyxdf as px
+
+    with _PATCH:
+        original = px._read_chunk3
+        _PYXDF_READ_CHUNK3 = original
+        px._read_chunk3 = _read_chunk3
+        try:
+            yield
+        finally:
+            px._read_chunk3 = original
 
 
 def _check_magic(p: Path) -> None:
@@ -307,7 +418,7 @@ def _sensor_fields(
         if s.channel_count % 7:
             raise FormatError(f"MoCap stream {s.name!r}: no channel meta-data and "
                               f"{s.channel_count} channels (not sensors x 7)", path)  # fmt: skip
-        chans = [{"type": f} for _ in range(s.channel_count // 7) for f in POS_FIELDS]
+        chans = [{"label": f"Ch{k + 1}_{f}"} for k in range(s.channel_count // 7) for f in POS_FIELDS]
     order: list[str] = []
     index: dict[tuple[int, int], int] = {}
     scale: dict[tuple[int, int], float] = {}
