@@ -247,6 +247,20 @@ def test_convert_to_and_from_a_motion_tsv(
     assert b.layout == a.layout and b.frame is CoordinateFrame.OCCLUSAL
 
 
+def test_rewriting_without_audio_leaves_no_stale_audio(sources: dict[str, Path],
+                                                       tmp_path: Path) -> None:  # fmt: skip
+    from emacap.formats.bids import write_motion
+
+    out = tmp_path / "sub-01_task-reading_tracksys-EMA_motion.tsv"
+    rec = read_recording(sources["single"])
+    assert rec.audio is not None and motion_files(out)["audio.wav"] in write_motion(out, rec)
+    rec.audio = None
+    assert motion_files(out)["audio.wav"] not in write_motion(out, rec)
+    assert not motion_files(out)["audio.wav"].exists() and read_motion(out).audio is None
+    with pytest.raises(UsageError, match=r"^hardware: Colour \(the motion sidecar takes"):
+        write_motion(out, rec, hardware={"Colour": "blue"})
+
+
 def test_a_motion_tsv_emacap_did_not_write(tmp_path: Path) -> None:
     """Another tool's files: positions in cm, no angles, a role column, no _emacap.json."""
     stem = tmp_path / "sub-02_task-talk_tracksys-WAVE"

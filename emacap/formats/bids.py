@@ -114,6 +114,7 @@ _FIELD_TEXT = {
     "rms": "the device's fit residual (device units; larger is worse)",
     "extra": "the seventh value of the AG50x .pos sample",
 }
+_HARDWARE_KEYS = ("Manufacturer", "ManufacturersModelName", "DeviceSerialNumber")
 _TO_MM = {"mm": 1.0, "cm": 10.0, "m": 1000.0}
 _TO_DEG = {"deg": 1.0, "rad": 180.0 / math.pi}
 
@@ -308,8 +309,8 @@ def write_motion(
     task_name:
         ``TaskName`` of the sidecar (default: the ``task`` label).
     hardware:
-        ``Manufacturer``, ``ManufacturersModelName``, ``DeviceSerialNumber``,
-        ``SoftwareVersions`` of the device, where known.
+        ``Manufacturer``, ``ManufacturersModelName``, ``DeviceSerialNumber`` of
+        the device, where known.
 
     Returns
     -------
@@ -326,6 +327,10 @@ def write_motion(
     if not p.parent.is_dir():
         raise UsageError(f"path: folder {p.parent} does not exist")
     rec = recording
+    unknown = sorted(set(hardware or {}) - set(_HARDWARE_KEYS))
+    if unknown:
+        raise UsageError(f"hardware: {', '.join(unknown)} (the motion sidecar takes "
+                         f"{', '.join(_HARDWARE_KEYS)})")  # fmt: skip
     _check_text(rec.layout.names, "recording.layout")
     _check_text([c.description for c in rec.layout if c.description], "recording.layout")
     fr = rec.frames
@@ -355,17 +360,19 @@ def write_motion(
     }
     write_json(files["motion.json"], sidecar)
     written = [files[k] for k in ("motion.tsv", "channels.tsv", "channels.json", "motion.json")]
-    has_audio = rec.audio is not None and bool(rec.audio_rate_hz)
-    if has_audio and rec.audio is not None and rec.audio_rate_hz:
-        write_wav(files["audio.wav"], rec.audio, rec.audio_rate_hz)
+    audio = rec.audio if rec.audio is not None and rec.audio_rate_hz else None
+    if audio is not None and rec.audio_rate_hz:
+        write_wav(files["audio.wav"], audio, rec.audio_rate_hz)
         written.append(files["audio.wav"])
+    else:  # an older recording's audio must not pass for this one's
+        files["audio.wav"].unlink(missing_ok=True)
     write_json(files["emacap.json"], {
         "format": _FORMAT, "format_version": 1, "tool": tool_name(),
         "rate_hz": float(rec.rate_hz), "first_seq": int(fr.seq[0]) if len(fr) else 0,
         "layout": rec.layout.to_dict(), "info": rec.info.to_dict(),
-        "audio": {"file": files["audio.wav"].name, "rate_hz": rec.audio_rate_hz,
-                  "channels": int(rec.audio.shape[1])}
-        if has_audio and rec.audio is not None else None,
+        "audio": None if audio is None else {
+            "file": files["audio.wav"].name, "rate_hz": rec.audio_rate_hz,
+            "channels": int(audio.shape[1])},
         "metadata": rec.metadata,
     })  # fmt: skip
     written.append(files["emacap.json"])
@@ -526,10 +533,10 @@ def read_motion(path: PathLike, *, lenient: bool = False) -> Recording:
                       stacklevel=2)  # fmt: skip
     layout, info = _description(em, cols, files["emacap.json"])
     audio, audio_rate = None, None
-    if files["audio.wav"].is_file():
+    if files["audio.wav"].is_file() and (em is None or em.get("audio") is not None):
         audio, audio_rate = read_wav(files["audio.wav"])
     return Recording(layout, frames, rate, audio, audio_rate, dict(em["metadata"]) if em else {},
-                     str(p), info.with_source(str(p), tool_name()))  # fmt: skip
+                     str(p), info.with_source(str(p), info.provenance.tool or "BIDS motion"))  # fmt: skip
 
 
 def _read_values(path: Path, n_cols: int) -> np.ndarray:
