@@ -107,7 +107,12 @@ def test_layout_of_the_dataset(dataset: Path, sources: dict[str, Path]) -> None:
     side = json.loads(next(dataset.rglob("sub-P01_*run-1_motion.json")).read_text())
     assert side["SamplingFrequency"] == 250.0 and side["MotionChannelCount"] == 16 * 6
     assert (side["POSChannelCount"], side["ORNTChannelCount"]) == (48, 32)
-    assert len(list(dataset.rglob("*_labels.TextGrid"))) == 3
+    grids = sorted(dataset.rglob("*_labels.TextGrid"))
+    assert len(grids) == 3
+    from emacap.formats.textgrid import read_textgrid
+
+    tg = read_textgrid(grids[0])
+    assert tg.text == manifest["trials"][0]["prompt"]["text"] and tg.end_s == pytest.approx(0.6)
 
 
 def test_round_trip_is_bit_exact_with_names_roles_frame(
@@ -217,7 +222,10 @@ def test_statuses_tasks_and_unreadable_trials(tmp_path: Path) -> None:
     manifest = json.loads((session / "session.json").read_text())
     manifest["protocol"]["source"] = "lists/rainbow-passage.txt"
     (session / "session.json").write_text(json.dumps(manifest))
-    report = export_bids([session], tmp_path / "a")
+    totals: list[int] = []
+    report = export_bids([session], tmp_path / "a",
+                         progress=lambda results, n: (totals.append(n), results)[1])  # fmt: skip
+    assert totals == [2]
     runs = [p.name for p in _runs(tmp_path / "a")]
     assert runs == [f"sub-S2_ses-S2_task-rainbowpassage_tracksys-EMA_run-{i}_motion.tsv" for i in (1, 3)]
     assert report.recordings == 2

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import os
 import shutil
+import warnings
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -20,10 +21,10 @@ from typing import Any
 
 from ..atomic import write_text_atomic
 from ..errors import EmaError, UsageError
-from ..formats import read_recording, write_textgrid
+from ..formats import read_recording, write_recording
 from ..formats.bids import BIDS_VERSION, BIDSIGNORE, BidsName, bids_label, write_motion
 from ..formats.sidecar import read_json, write_json
-from ..recording_info import tool_name
+from ..recording_info import MetadataLossWarning, tool_name
 from .sources import Utterance, list_utterances
 
 __all__ = ["BidsReport", "export_bids"]
@@ -151,12 +152,10 @@ def _write_run(run: _Run, out: Path, textgrid: bool) -> dict[str, Any]:
             rec.info = rec.info.replace(text=run.utt.text)
         (out / run.name.folder).mkdir(parents=True, exist_ok=True)
         write_motion(out / run.name.motion_tsv, rec, hardware=run.hardware)
-        if textgrid:
-            span = len(rec.audio) / rec.audio_rate_hz if rec.audio is not None and \
-                rec.audio_rate_hz else rec.duration_s
-            if span > 0:
-                write_textgrid(out / run.name.folder / f"{run.name.stem}_labels.TextGrid",
-                               rec.info, span)  # fmt: skip
+        if textgrid and len(rec.frames):
+            with warnings.catch_warnings():  # a TextGrid holds only labels: of course
+                warnings.simplefilter("ignore", MetadataLossWarning)
+                write_recording(out / run.name.folder / f"{run.name.stem}_labels.TextGrid", rec)
     except EmaError as e:
         return {"id": run.utt.id, "skipped": str(e)}
     return {"id": run.utt.id, "file": run.name.motion_tsv.as_posix()}
