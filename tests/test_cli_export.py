@@ -56,6 +56,8 @@ def test_format_bids(session: Path, tmp_path: Path, capsys: pytest.CaptureFixtur
     assert json.loads(stdout)["recordings"] == TRIALS
     rc, _, err = _run(capsys, str(session), "--format", "bids", "--out", str(out))
     assert rc == 2 and "--force" in err and len(err.strip().splitlines()) == 1
+    rc, _, err = _run(capsys, "--check", str(out), "--format", "bids")
+    assert rc == 2 and "checked by the bids-validator" in err
 
 
 @pytest.mark.parametrize("fmt", ["corpus", "hf"])

@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import json
+import shutil
 import socket
 import sys
 from pathlib import Path
@@ -19,7 +20,7 @@ from emacap.cli.main import main
 from emacap.cli.simulate import write_session
 from emacap.errors import UsageError
 from emacap.export import Corpus, ExportSettings, export_corpus
-from emacap.export.hf import COLUMNS, HF_FILES, corpus_to_hf, export_hf
+from emacap.export.hf import COLUMNS, HF_FILES, check_hf, corpus_to_hf, export_hf
 from emacap.simulators import SimConfig
 
 datasets = pytest.importorskip("datasets")
@@ -177,8 +178,38 @@ def test_cli_format_hf(exported: dict[str, Path], tmp_path: Path,
     assert list(dd["train"]["id"]) == (exported["corpus"] / "train.lst").read_text().split()
     rc, _, err = _run(capsys, str(exported["session"]), "--format", "hf", "--out", str(out))
     assert rc == 2 and "--force replaces it" in err and len(err.strip().splitlines()) == 1
-    rc, _, err = _run(capsys, "--check", str(out))
-    assert rc == 2 and "--check: verifies corpus folders only" in err
+    rc, stdout, err = _run(capsys, "--check", str(out))
+    assert rc == 0 and stdout.strip() == f"{out}: {TRIALS} utterance(s), ok", err
+    stats = json.loads((out / "stats.json").read_text())
+    stats["mean"][0][0] += 1.0
+    (out / "stats.json").write_text(json.dumps(stats))
+    rc, stdout, err = _run(capsys, "--check", str(out))
+    assert rc == 1 and "problem: stats.json is not the mean and std" in stdout
+    rc, _, err = _run(capsys, "--check", str(out), "--probe")
+    assert rc == 2 and "--probe: only for a corpus folder" in err
+
+
+def test_check_finds_what_differs_from_the_corpus(exported: dict[str, Path], tmp_path: Path) -> None:
+    assert check_hf(exported["hf"]).ok
+    ds_dir = tmp_path / "hf"
+    shutil.copytree(exported["hf"], ds_dir)
+    lines = [json.loads(line) for line in (ds_dir / "manifest.jsonl").read_text().splitlines()]
+    first = next(e for e in lines if e["split"] == "train")
+    offset = first["sync"]["offset_s"]
+    first["n_frames"] += 1
+    first["sync"]["offset_s"] = offset + 0.25
+    (ds_dir / "manifest.jsonl").write_text("".join(json.dumps(e) + "\n" for e in lines))
+    problems = check_hf(ds_dir).problems
+    uid = first["id"]
+    assert f"{uid}: n_frames, sync_offset_s differ from the manifest" in problems
+    assert any(p.startswith(f"{uid}: ema float32") for p in problems)
+    first["n_frames"] -= 1
+    first["sync"]["offset_s"] = offset
+    first["split"] = "test"
+    (ds_dir / "manifest.jsonl").write_text("".join(json.dumps(e) + "\n" for e in lines))
+    problems = check_hf(ds_dir).problems
+    assert "split train does not hold the manifest's train ids in id order" in problems
+    assert check_hf(exported["corpus"]).problems[0].startswith("Directory")
 
 
 @settings(max_examples=40, deadline=None)

@@ -2,9 +2,10 @@
 Face dataset, or check a corpus (``docs/corpus-format.md``, ``docs/hf.md``).
 
 ``emacap export SOURCE… --out DIR [--format corpus|bids|hf]`` (session folders,
-``.pos`` trials, mview ``.mat`` files); ``emacap export --check CORPUS [--probe]``.
-The work is :func:`emacap.export.export_corpus`, :func:`emacap.export.bids.export_bids`,
-:func:`emacap.export.hf.export_hf` and :func:`emacap.export.check_corpus`.
+``.pos`` trials, mview ``.mat`` files); ``emacap export --check CORPUS [--probe]``
+(or a dataset folder). The work is :func:`emacap.export.export_corpus`,
+:func:`emacap.export.bids.export_bids`, :func:`emacap.export.hf.export_hf`,
+:func:`emacap.export.check_corpus` and :func:`emacap.export.hf.check_hf`.
 """
 
 from __future__ import annotations
@@ -16,7 +17,7 @@ from pathlib import Path
 from typing import Any
 
 from ..errors import UsageError
-from .common import LazyChoices
+from .common import LazyChoices, option_names
 
 NAME = "export"
 
@@ -114,7 +115,8 @@ def register(subparsers: Any) -> None:
                    "pip install 'emacap[dask]')")
     p.add_argument("--force", action="store_true",
                    help="replace a folder holding another corpus or dataset")
-    p.add_argument("--check", action="store_true", help="verify the corpus SOURCE instead")
+    p.add_argument("--check", action="store_true",
+                   help="verify the corpus (or Hugging Face dataset) SOURCE instead")
     p.add_argument("--probe", action="store_true",
                    help="with --check: ridge probe of the audio-EMA alignment (lags -10..+10)")
     p.add_argument("--allow-nan", action="store_true", help="with --check: NaN positions are fine")
@@ -133,7 +135,7 @@ def run(args: argparse.Namespace) -> int:
                              f"(only {' and '.join(formats)})")  # fmt: skip
     if not args.out:
         raise UsageError("--out: the folder to write is required")
-    from .common import option_names, print_json, progress
+    from .common import print_json, progress
 
     statuses = tuple(args.status.split(","))
     bar = lambda items, n: progress(items, total=n, desc="exporting")  # noqa: E731
@@ -211,10 +213,20 @@ def _check(args: argparse.Namespace) -> int:
 
     if len(args.sources) != 1 or args.out:
         raise UsageError("--check: give exactly one CORPUS folder (and no --out)")
-    if args.format != "corpus" or (Path(args.sources[0]) / "dataset_dict.json").is_file():
-        raise UsageError("--check: verifies corpus folders only (--format corpus); a Hugging "
-                         "Face dataset is read back with datasets.load_from_disk")  # fmt: skip
-    report = check_corpus(args.sources[0], allow_nan=args.allow_nan, probe=args.probe)
+    path = args.sources[0]
+    if args.format == "bids":
+        raise UsageError("--check: verifies corpus and hf folders; a BIDS dataset is checked "
+                         "by the bids-validator")  # fmt: skip
+    if args.format == "hf" or (Path(path) / "dataset_dict.json").is_file():
+        if args.probe:
+            raise UsageError("--probe: only for a corpus folder (probe the corpus the dataset "
+                             "was made from)")  # fmt: skip
+        from ..export.hf import check_hf
+
+        with option_names(OPTIONS):
+            report = check_hf(path, allow_nan=args.allow_nan)
+    else:
+        report = check_corpus(path, allow_nan=args.allow_nan, probe=args.probe)
     if args.json:
         print_json(report)
     else:

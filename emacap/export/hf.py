@@ -33,20 +33,23 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from .. import __version__
-from ..errors import UsageError
-from .corpus import ExportReport, ExportSettings, export_corpus
+from ..errors import EmaError, UsageError
+from .check import CheckReport, _check_stats
+from .corpus import ExportReport, ExportSettings, Moments, export_corpus
 from .loader import Corpus
 
 if TYPE_CHECKING:
     import pyarrow as pa
 
-__all__ = ["COLUMNS", "HF_FILES", "WRITER_BATCH", "Progress", "corpus_to_hf", "export_hf"]
+__all__ = ["COLUMNS", "HF_FILES", "STRINGS", "WRITER_BATCH", "Progress", "check_hf", "corpus_to_hf",
+           "export_hf"]
 
 #: ``progress(items, total)``: wraps an iterator (a progress bar), yielding the same items.
 Progress = Callable[[Iterable[Any], int], Iterable[Any]]
-#: The manifest's scalar fields as columns, after ``id``, ``text``, ``subject``,
-#: ``session``, ``trial``, ``audio`` and ``ema``: column, path in a manifest
-#: entry, ``datasets`` value type.
+#: The first columns: the manifest's strings that name an utterance.
+STRINGS = ("id", "text", "subject", "session", "trial")
+#: The manifest's scalar fields as columns, after :data:`STRINGS`, ``audio`` and
+#: ``ema``: column, path in a manifest entry, ``datasets`` value type.
 COLUMNS: tuple[tuple[str, tuple[str, ...], str], ...] = (
     ("n_frames", ("n_frames",), "int32"),
     ("n_audio", ("n_audio",), "int64"),
@@ -210,10 +213,14 @@ def corpus_to_hf(
 
 
 def _row(c: Corpus, uid: str, rate: int) -> dict[str, Any]:
-    e = c.entry(uid)
-    row: dict[str, Any] = {key: e.get(key) for key in ("id", "text", "subject", "session", "trial")}
-    row["audio"] = {"array": c.audio(uid), "sampling_rate": rate}
-    row["ema"] = np.load(c.path / "ema" / f"{uid}.npy", allow_pickle=False)
+    return {**_row_scalars(c.entry(uid)),
+            "audio": {"array": c.audio(uid), "sampling_rate": rate},
+            "ema": np.load(c.path / "ema" / f"{uid}.npy", allow_pickle=False)}  # fmt: skip
+
+
+def _row_scalars(e: dict[str, Any]) -> dict[str, Any]:
+    """A manifest entry's values in the columns beside ``audio`` and ``ema``."""
+    row: dict[str, Any] = {key: e.get(key) for key in STRINGS}
     for column, path, _ in COLUMNS:
         value: Any = e
         for k in path:
@@ -261,7 +268,7 @@ def _features(ds: Any, c: Corpus) -> Any:
     array = ds.Array3D if len(shape) == 3 else ds.Array2D
     string = ds.Value("string")
     return ds.Features({
-        **{key: string for key in ("id", "text", "subject", "session", "trial")},
+        **{key: string for key in STRINGS},
         "audio": {"array": ds.Sequence(ds.Value("float32")), "sampling_rate": ds.Value("int32")},
         "ema": array(shape=(None, *shape[1:]), dtype="float32"),
         **{column: ds.Value(dtype) for column, _, dtype in COLUMNS},
@@ -289,6 +296,59 @@ def _description(c: Corpus) -> str:
     record["stats"] = {key: stats[key] for key in ("split", "utterances", "frames", "count",
                                                    "mean", "std")}  # fmt: skip
     return text + json.dumps(record, ensure_ascii=False, allow_nan=False)
+
+
+def check_hf(path: str | os.PathLike[str], *, allow_nan: bool = False) -> CheckReport:
+    """Check a dataset written by :func:`corpus_to_hf` against the corpus files beside
+    it; returns what is wrong (never raises for a bad dataset).
+
+    Checked: it loads; the splits hold the manifest's ids of each split, in id
+    order; each row's scalars equal its manifest entry; ``ema`` is float32 of
+    the corpus's shape with ``n_frames`` frames, no NaN unless ``allow_nan``;
+    ``audio`` holds ``n_frames × samples_per_frame`` samples at the corpus rate;
+    ``stats.json`` is what the train rows give.
+    """
+    ds = _datasets()
+    try:
+        c = Corpus(path)
+        dd = ds.load_from_disk(os.fspath(path))
+    except (EmaError, OSError, ValueError) as err:  # (datasets: FileNotFoundError, ValueError)
+        return CheckReport(os.fspath(path), 0, [str(err).splitlines()[0]])
+    problems: list[str] = []
+    L, spf, rate = len(c.landmarks), c.samples_per_frame, int(c.info["audio"]["rate_hz"])
+    flat = c.info["settings"].get("ema_shape") == "flat"
+    train = Moments.empty((L, 3))
+    for name in ("train", "test"):
+        if name not in dd or list(dd[name]["id"]) != c.ids(name):
+            problems.append(f"split {name} does not hold the manifest's {name} ids in id order")
+            continue
+        for row in dd[name].with_format("numpy"):
+            uid, e = str(row["id"]), c.entry(str(row["id"]))
+            want = _row_scalars(e)
+            differ = [k for k in want if _plain(row[k]) != want[k]]
+            if differ:
+                problems.append(f"{uid}: {', '.join(differ)} differ from the manifest")
+            shape = (e["n_frames"], 3 * L) if flat else (e["n_frames"], L, 3)
+            ema, audio = row["ema"], row["audio"]
+            if ema.dtype != np.float32 or ema.shape != shape:
+                problems.append(f"{uid}: ema {ema.dtype} {ema.shape}, expected float32 {shape}")
+                continue
+            x = ema.reshape(len(ema), L, 3)
+            if not allow_nan and np.isnan(x).any():
+                problems.append(f"{uid}: {int(np.isnan(x).any(axis=(1, 2)).sum())} frame(s) hold NaN")
+            if len(audio["array"]) != e["n_frames"] * spf or int(audio["sampling_rate"]) != rate:
+                problems.append(f"{uid}: audio holds {len(audio['array'])} samples at "
+                                f"{int(audio['sampling_rate'])} Hz; expected "
+                                f"{e['n_frames'] * spf} at {rate} Hz")  # fmt: skip
+            if name == "train":
+                train = train.merge(Moments.of(x))
+    problems += _check_stats(c.stats, train)
+    return CheckReport(os.fspath(path), len(c.manifest), problems)
+
+
+def _plain(value: Any) -> Any:
+    """A numpy-format cell as the manifest's JSON value (numpy scalars and arrays as Python)."""
+    return value.tolist() if isinstance(value, (np.ndarray, np.generic)) else value
 
 
 def _report(c: Corpus, dest: Path) -> ExportReport:
