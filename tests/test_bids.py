@@ -187,6 +187,11 @@ def test_without_the_validator_emacaps_own_reasons_name_file_and_line(
     with pytest.raises(FormatError, match=rf"{re.escape(run2.name)}: line 7: 95 columns, but the "
                                           "channels.tsv lists 96 channels$"):  # fmt: skip
         read_bids(ds)
+    lines[7] += "\t0"  # and line 8 has one too many: the same number of cells in all
+    run2.write_text("\n".join(lines) + "\n")
+    with pytest.raises(FormatError, match=r"line 7: 95 columns"):
+        read_motion(run2)
+    lines[7] = lines[5]
     lines[6] = lines[5].replace(lines[5].split("\t")[3], "x1", 1)
     run2.write_text("\n".join(lines) + "\n")
     with pytest.raises(FormatError, match=r"line 7: 'x1' is not a number or n/a"):

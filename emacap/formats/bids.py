@@ -547,8 +547,8 @@ def _read_values(path: Path, n_cols: int) -> np.ndarray:
         raise FormatError(f"cannot read: {e}", path) from None
     lines = text.splitlines()
     try:  # the fast path; a malformed file is read again line by line for its message
-        flat = [math.nan if c == "n/a" else float(c) for line in lines for c in line.split("\t")]
-        if len(flat) == len(lines) * n_cols:
+        if all(line.count("\t") == n_cols - 1 for line in lines):
+            flat = [math.nan if c == "n/a" else float(c) for line in lines for c in line.split("\t")]
             return np.array(flat, np.float64).reshape(len(lines), n_cols)
     except ValueError:
         pass
