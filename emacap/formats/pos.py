@@ -90,7 +90,8 @@ HEADER_ENCODING = "utf-8"
 _ERRORS = "surrogateescape"  # a foreign header's non-UTF-8 bytes survive a read and write
 AMP_KEY_PREFIX = "Calf_Channel_"  # calibration lines: only .amp headers have them
 _PADDING = b"\x00\x1a"  # what the AG501 software writes after the last line
-_PAD_BYTES = frozenset(_PADDING)
+#: The first padding byte (a regex: a Python loop over a 5 KB header took 0.9 ms a file).
+_PAD_RE = re.compile(b"[" + re.escape(_PADDING) + b"]")
 _VALUE_FORBIDDEN = frozenset("\n\x00\x1a")
 _KEY_FORBIDDEN = _VALUE_FORBIDDEN | {"="}
 _FLOAT = np.dtype("<f4")
@@ -252,7 +253,8 @@ def _header_lines(
 ) -> tuple[dict[str, str], dict[str, int]]:
     """The ``key=value`` lines verbatim, and the byte offset of each value."""
     region = head[FIXED_LEN:header_size]
-    pad_at = next((i for i, b in enumerate(region) if b in _PAD_BYTES), len(region))
+    pad = _PAD_RE.search(region)
+    pad_at = pad.start() if pad else len(region)
     text = region[:pad_at]
     if pad_at == len(region):
         # No padding: the header must end with a whole line and the data must not
