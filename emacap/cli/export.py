@@ -69,8 +69,9 @@ def register(subparsers: Any) -> None:
         NAME,
         help="export a training corpus (16 kHz audio, 50 frames/s EMA landmarks), or check one",
         description="Export session folders, .pos+.wav trials and mview .mat files as a "
-        "speech-to-articulation corpus (defaults: Medina et al. 2022), or verify one with "
-        "--check. Layout: docs/corpus-format.md.",
+        "speech-to-articulation corpus (defaults: Medina et al. 2022), the same as a Hugging "
+        "Face dataset (--format hf), or as BIDS motion (--format bids); or verify a corpus or "
+        "dataset with --check. Layouts: docs/corpus-format.md, docs/hf.md.",
     )
     p.add_argument("sources", nargs="+", metavar="SOURCE",
                    help="session folders, .pos trials, mview .mat files (with --check: CORPUS)")

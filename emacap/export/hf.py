@@ -118,6 +118,13 @@ def export_hf(
     -------
     ExportReport
         The corpus export's report, with ``out`` the dataset folder.
+
+    Raises
+    ------
+    UsageError
+        ``datasets`` is not installed, ``settings.textgrid`` is set, ``out`` is
+        not empty and not a dataset (or a dataset, without ``force``), or as
+        :func:`~emacap.export.export_corpus` raises.
     """
     s = settings or ExportSettings()
     if s.textgrid:
