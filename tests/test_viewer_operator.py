@@ -161,8 +161,9 @@ def test_participant_font_size_keys(qtbot):
 
 
 def test_record_gui_runs_the_operator_window_until_q(qtbot, tmp_path, capsys):
-    """``emacap record --gui``: the operator window opens on the session; keys record a
-    trial (Space, Space), mark it bad (b) and quit (q); session.json says so."""
+    """``emacap record --gui``: the operator window opens on the session, with the live
+    view; keys record a trial (Space, Space), mark it bad (b) and quit (q);
+    session.json says so."""
     from PySide6.QtTest import QTest
     from PySide6.QtWidgets import QApplication
 
@@ -180,6 +181,10 @@ def test_record_gui_runs_the_operator_window_until_q(qtbot, tmp_path, capsys):
         if win is None:
             QtCore.QTimer.singleShot(50, drive)
             return
+        from emacap.viewer.live import LiveWindow
+
+        pressed.extend(type(w).__name__ for w in QApplication.topLevelWidgets()
+                       if isinstance(w, LiveWindow) and w.isVisible())  # fmt: skip
         for key, wait_ms in ((Key.Key_N, 50), (Key.Key_N, 50), (Key.Key_N, 50),
                              (Key.Key_Space, 600), (Key.Key_Space, 300), (Key.Key_B, 100),
                              (Key.Key_Q, 0)):  # fmt: skip
@@ -191,6 +196,7 @@ def test_record_gui_runs_the_operator_window_until_q(qtbot, tmp_path, capsys):
     rc = main(["record", "--device", "sim://?seed=8", "--protocol", str(prompts),
                "--subject", "G1", "--out", str(d), "--gui", "--font-size", "30"])  # fmt: skip
     assert rc == 0 and pressed[-1] == "Key_Q"
+    assert pressed[0] == "LiveWindow"  # the operator sees the frames as they come
     trials = _trials_of(d)
     assert [(t["kind"], t["status"]) for t in trials] == [("speech", "bad")]
     assert trials[0]["counts"]["frames"] > 0

@@ -99,12 +99,19 @@ def run(args: argparse.Namespace) -> int:
             from ..acquisition.monitor import QaMonitor
 
             monitor = QaMonitor(layout, dev.info.rate_hz, sync_channel=settings.sync_channel)
-            with Recorder(dev, audio, taps=[monitor], frame_timeout_s=args.timeout) as rec:
+            taps: list[Any] = [monitor]
+            if args.gui:  # the operator's live view of the frames (emacap.viewer.live)
+                from ..viewer.live import viewer_tap
+
+                taps.append(viewer_tap(layout, dev.info.rate_hz, audio_rate_hz=settings.rate_hz,
+                                       audio_channels=settings.channels,
+                                       sync_channel=settings.sync_channel))  # fmt: skip
+            with Recorder(dev, audio, taps=taps, frame_timeout_s=args.timeout) as rec:
                 todo = _todo(session, protocol.plan())
                 if args.auto:
                     return _auto(session, rec, todo, args.calibrate, args.auto_seconds)
                 if args.gui:
-                    return _gui(session, rec, monitor, todo, args.font_size)
+                    return _gui(session, rec, monitor, taps[-1], todo, args.font_size)
                 return Console(session, rec, monitor, todo).run()
 
 
@@ -192,9 +199,14 @@ def _auto(session: Any, rec: Any, todo: list[Any], calibrate: bool,
     return 1 if failed else 0
 
 
-def _gui(session: Any, rec: Any, monitor: Any, todo: list[Any], font_pt: int) -> int:
-    """Run the session from the operator window until it is closed (``q``)."""
+def _gui(session: Any, rec: Any, monitor: Any, tap: Any, todo: list[Any], font_pt: int) -> int:
+    """Run the session from the operator window until it is closed (``q``), with the
+    live view of ``tap`` (in the session calibration's frame once there is one, with
+    the palate once it is recorded) and the participant's prompt window."""
+    from PySide6 import QtCore
+
     from ..errors import UsageError
+    from ..viewer.live import LiveWindow
     from ..viewer.operator import OperatorWindow, ParticipantWindow
     from ..viewer.qtapp import application
 
@@ -203,11 +215,17 @@ def _gui(session: Any, rec: Any, monitor: Any, todo: list[Any], font_pt: int) ->
     app = application(offscreen=False)
     app.setQuitOnLastWindowClosed(True)  # q closes the operator window, which ends the run
     participant = ParticipantWindow(font_pt=font_pt)
-    window = OperatorWindow(TrialControl(session, rec, todo), monitor, participant)
+    live = LiveWindow(tap, session.layout, monitor=monitor, title=str(session.directory))
+    window = OperatorWindow(TrialControl(session, rec, todo), monitor, participant, live=live)
     participant.show()
+    live.show()
     window.show()
     app.exec()
     participant.close()
+    # pyqtgraph's items must go with their C++ widgets, in Qt's order, not whenever
+    # Python collects the window (a LabelItem then lays out half destroyed)
+    live.deleteLater()
+    app.sendPostedEvents(None, QtCore.QEvent.Type.DeferredDelete)
     statuses = [t["status"] for t in session.to_dict()["trials"]]
     counts = ", ".join(f"{statuses.count(s)} {s}" for s in sorted(set(statuses)))
     print(f"{session.directory}: {len(statuses)} trial(s){': ' + counts if counts else ''}")

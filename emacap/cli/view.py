@@ -118,9 +118,8 @@ def _live(args: argparse.Namespace, size: tuple[int, int], out: Path | None) -> 
     from ..acquisition.device_audio import device_audio
     from ..acquisition.monitor import QaMonitor
     from ..devices.registry import open_device
-    from ..viewer.live import DeviceFeed, LiveWindow, ViewerTap, layout_from_names
+    from ..viewer.live import DeviceFeed, LiveWindow, layout_from_names, viewer_tap
     from ..viewer.qtapp import application, grab_png
-    from ..viewer.scene import speech_channel
     from .common import layout_option
 
     app = application(offscreen=out is not None)
@@ -133,9 +132,8 @@ def _live(args: argparse.Namespace, size: tuple[int, int], out: Path | None) -> 
         channels = int(getattr(audio, "channels", 1))
         sync = 1 if channels > 1 else None  # the AG501's pulse is the second channel
         arate = float(getattr(audio, "rate_hz", 48000.0))
-        tap = ViewerTap(layout.n_channels, info.rate_hz, audio_rate_hz=arate,
-                        speech_channel=speech_channel(channels, sync), sync_channel=sync,
-                        ref_channels=layout.references)  # fmt: skip
+        tap = viewer_tap(layout, info.rate_hz, audio_rate_hz=arate, audio_channels=channels,
+                         sync_channel=sync)  # fmt: skip
         monitor = QaMonitor(layout, info.rate_hz, sync_channel=sync)
         feed = DeviceFeed(device, audio, [tap, monitor]).start()
         try:

@@ -28,10 +28,10 @@ from ..acquisition.taps import Tap
 from ..errors import EmaError
 from ..model import AudioBlock, Channel, ChannelRole, FrameBlock, SensorLayout
 from ..simulators.articulation import canonical_sensor
-from .scene import CLIP_DBFS, SensorGroups, level_dbfs, status_from_snapshot
+from .scene import CLIP_DBFS, SensorGroups, level_dbfs, speech_channel, status_from_snapshot
 from .widgets import ArticulationPanel
 
-__all__ = ["LiveData", "ViewerTap", "LiveWindow", "DeviceFeed", "layout_from_names"]
+__all__ = ["LiveData", "ViewerTap", "LiveWindow", "DeviceFeed", "layout_from_names", "viewer_tap"]
 
 #: A sync pulse is a rise of the sync channel through this level (full scale 1.0).
 PULSE_LEVEL = 0.5
@@ -133,11 +133,24 @@ class ViewerTap(Tap):
         self._pose_frames = max(25, int(round(pose_s * rate_hz)))
         self._pose: Any = None
         self._held: list[FrameBlock] = []  # frames before the pose is known
+        self._calibration: Any = None
         super().__init__("viewer", max_blocks)
+
+    def use_calibration(self, calibration: Any) -> None:
+        """Head-correct the frames to come by a session calibration
+        (:class:`~emacap.calibration.session.SessionCalibration`: its reference pose
+        and occlusal frame, the frame a session's palate is drawn in) instead of the
+        first second's pose. The frames held in the old frame are blanked (NaN)."""
+        with self._lock:
+            self._calibration = calibration
+            self._pos.data[:] = np.nan
 
     @property
     def frame_note(self) -> str:
         """Which frame the positions are in, for the window."""
+        if self._calibration is not None:
+            frame = "occlusal" if self._calibration.occlusal is not None else "head"
+            return f"{frame} frame (the session's calibration)"
         if not self.refs:
             return "device frame (no reference sensors)"
         if self._pose is None:
@@ -148,6 +161,11 @@ class ViewerTap(Tap):
         """``block`` head-corrected; None while the pose is still being collected."""
         from ..calibration.headcorr import head_correct, reference_pose
 
+        cal = self._calibration
+        if cal is not None:
+            occlusal = cal.occlusal.transform if cal.occlusal is not None else None
+            return head_correct(block, cal.ref_channels, cal.reference_pose,
+                                output_transform=occlusal, rotate_angles=False)  # fmt: skip
         if self._pose is None:
             self._held.append(block)
             held = FrameBlock.concat(self._held)
@@ -164,7 +182,7 @@ class ViewerTap(Tap):
         return head_correct(block, self.refs, self._pose, rotate_angles=False)
 
     def on_frames(self, block: FrameBlock) -> None:
-        if self.refs:
+        if self.refs or self._calibration is not None:
             corrected = self._head(block)
             if corrected is None:
                 return
@@ -220,6 +238,16 @@ class ViewerTap(Tap):
             end_s, peak, whole >= CLIP_DBFS, missing, self.dropped.frames, newest,
             None if pulse is None else (samples - pulse) / self.audio_rate_hz,
         )  # fmt: skip
+
+
+def viewer_tap(layout: SensorLayout, rate_hz: float, *, audio_rate_hz: float = 48000.0,
+               audio_channels: int = 1, sync_channel: int | None = None) -> ViewerTap:  # fmt: skip
+    """The :class:`ViewerTap` of a device's frames (``layout``, ``rate_hz`` Hz) and its
+    audio: the speech channel drawn, the sync channel (0-based, or None) watched, the
+    layout's references for the head frame."""
+    return ViewerTap(layout.n_channels, rate_hz, audio_rate_hz=audio_rate_hz,
+                     speech_channel=speech_channel(audio_channels, sync_channel),
+                     sync_channel=sync_channel, ref_channels=layout.references)  # fmt: skip
 
 
 class LiveWindow(QtWidgets.QMainWindow):
@@ -296,6 +324,14 @@ class LiveWindow(QtWidgets.QMainWindow):
         self.redraw_ms.append((time.perf_counter() - t0) * 1e3)
         self.latencies_ms.append((done_ns - v.newest_host_ns) / 1e6)
         return v
+
+    def show_calibration(self, view: Any) -> None:
+        """Draw in a session's calibration frame, with its palate
+        (a :class:`~emacap.viewer.session_calibration.ViewCalibration`)."""
+        if view.calibration is not None:
+            self.tap.use_calibration(view.calibration)
+            self._fitted = False  # the new frame has its own extent
+        self.panel.mid.set_palate(view.palate)
 
     def closeEvent(self, event: Any) -> None:  # noqa: N802 - Qt's name
         self._timer.stop()

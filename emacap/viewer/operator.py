@@ -111,15 +111,25 @@ class OperatorWindow(QtWidgets.QMainWindow):
     countdown_s:
         With a participant window: Space counts down this many seconds on it
         before the trial starts (0: start at once).
+    live:
+        The live view of the recorder's frames (a
+        :class:`~emacap.viewer.live.LiveWindow`), or None. Whenever no trial runs,
+        the session's calibration trials are looked at
+        (:func:`~emacap.viewer.session_calibration.view_calibration`, computed
+        again only when they change): once there is a calibration the live view
+        draws in its frame, and once the palate trial is recorded, with its palate.
     """
 
     def __init__(self, control: TrialControl, monitor: Any = None,
-                 participant: ParticipantWindow | None = None, countdown_s: int = 0) -> None:  # fmt: skip
+                 participant: ParticipantWindow | None = None, countdown_s: int = 0,
+                 live: Any = None) -> None:  # fmt: skip
         super().__init__()
         self.control = control
         self.countdown_s = int(countdown_s)
         self.monitor = monitor
         self.participant = participant
+        self.live = live
+        self._calibration_shown: Any = None
         control.on_change = self._changed
         self.setWindowTitle(f"emacap record: {control.session.subject}")
         self.banner = QtWidgets.QLabel("")
@@ -209,6 +219,16 @@ class OperatorWindow(QtWidgets.QMainWindow):
         if self.participant is not None:
             self.participant.show_prompt(prompt_text(cur))
             self.participant.set_recording(c.recording)
+        if self.live is not None and not c.recording:
+            self._update_calibration()
+
+    def _update_calibration(self) -> None:
+        from .session_calibration import view_calibration
+
+        view = view_calibration(self.control.session.directory)
+        if view is not self._calibration_shown:
+            self._calibration_shown = view
+            self.live.show_calibration(view)
 
     def refresh_live(self) -> None:
         """The monitor's active warnings in the banner, and the recorder's status line."""
@@ -225,4 +245,6 @@ class OperatorWindow(QtWidgets.QMainWindow):
         self.control.close()
         if self.participant is not None:  # the session is over: its prompt screen too
             self.participant.close()
+        if self.live is not None:  # and its live view
+            self.live.close()
         super().closeEvent(event)

@@ -19,15 +19,18 @@ A session ``emacap record`` wrote keeps its calibration trials in
   midsagittal plane, so the contour is taken around the tracing sensor's median
   y instead (its x and z, what the views draw, stay as they are).
 
-Nothing is written. :func:`view_calibration` is computed once per session and
-calibration and kept in memory (:func:`functools.lru_cache` on the folder, the
-manifest's modification time and the override), so the replay window asks for
-it at every trial and a live view can ask after every trial the recorder stops.
+Nothing is written. :func:`view_calibration` is computed once per session,
+set of calibration trials and override, and kept in memory
+(:func:`functools.lru_cache`): the replay window opens with it, and the
+operator window asks again after every trial the recorder stops (the live view
+gets the palate once the palate trial is recorded, at no cost after the
+others).
 """
 
 from __future__ import annotations
 
 import functools
+import json
 import os
 from dataclasses import dataclass
 from pathlib import Path
@@ -158,10 +161,8 @@ def _trace(folder: Path, manifest: dict[str, Any], cal: Any, notes: list[str]) -
 
 
 @functools.lru_cache(maxsize=8)
-def _cached(folder: Path, mtime_ns: int, override: Any) -> ViewCalibration:
-    from ..formats.sidecar import read_json
-
-    manifest = read_json(folder / "session.json")
+def _cached(folder: Path, key: str, override: Any) -> ViewCalibration:
+    manifest = json.loads(key)
     notes: list[str] = []
     cal = override
     if cal is None:
@@ -186,7 +187,15 @@ def view_calibration(folder: str | os.PathLike[str], calibration: Any = None) ->
     the session's own; the palate is then traced through it, so that it is in
     the frame the trials are drawn in. A calibration or trace that fails leaves
     the result without it and says why in ``notes``; nothing raises but an
-    unreadable manifest.
+    unreadable manifest. Only the manifest is read again on a later call: the
+    result is recomputed when its calibration trials (or the records it names)
+    change, not at every speech trial.
     """
+    from ..formats.sidecar import read_json
+
     p = Path(folder).resolve()
-    return _cached(p, (p / "session.json").stat().st_mtime_ns, calibration)
+    manifest = read_json(p / "session.json")
+    used = {k: manifest.get(k) for k in ("calibration", "palate")}
+    used["trials"] = [t for t in manifest.get("trials", [])
+                      if isinstance(t, dict) and t.get("kind") in _REFERENCE_KINDS]  # fmt: skip
+    return _cached(p, json.dumps(used, sort_keys=True), calibration)
