@@ -38,7 +38,7 @@ from typing import Any
 
 import numpy as np
 
-from ..errors import EmaError
+from ..errors import CalibrationError, EmaError
 from ..model import ChannelRole, Recording
 from ..simulators.articulation import canonical_sensor
 
@@ -99,7 +99,6 @@ def _load(folder: Path, entry: dict[str, Any]) -> Recording:
 
 def _calibrate(folder: Path, manifest: dict[str, Any], notes: list[str]) -> Any:
     from ..calibration.session import SessionCalibration, calibrate_session
-    from ..errors import CalibrationError
 
     stored = manifest.get("calibration")
     if isinstance(stored, str):
