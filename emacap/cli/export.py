@@ -139,7 +139,8 @@ def run(args: argparse.Namespace) -> int:
     from .common import print_json, progress
 
     statuses = tuple(args.status.split(","))
-    bar = lambda items, n: progress(items, total=n, desc="exporting")  # noqa: E731
+    phases = iter(("exporting", "converting"))  # hf: the corpus export, then its conversion
+    bar = lambda items, n: progress(items, total=n, desc=next(phases, "exporting"))  # noqa: E731
     with option_names(OPTIONS), _option_phrases():
         if args.format == "bids":
             return _bids(args, statuses, bar)
