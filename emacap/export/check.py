@@ -95,7 +95,7 @@ def check_corpus(
         if e["split"] == "train":
             train = train.merge(Moments.of(x))
     problems += _check_splits(root, corpus)
-    problems += _check_stats(corpus.stats, train)
+    problems += check_stats(corpus.stats, train)
     report = CheckReport(str(path), len(corpus.manifest), problems)
     if probe:
         from .probe import probe_corpus
@@ -129,7 +129,7 @@ def _check_splits(root: Path, corpus: Corpus) -> list[str]:
     return out
 
 
-def _check_stats(stats: dict[str, Any], train: Moments) -> list[str]:
+def check_stats(stats: dict[str, Any], train: Moments) -> list[str]:
     if stats.get("split") != "train":
         return ["stats.json is not of the train split"]
     try:

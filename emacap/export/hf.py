@@ -34,7 +34,7 @@ import numpy as np
 
 from .. import __version__
 from ..errors import EmaError, UsageError
-from .check import CheckReport, _check_stats
+from .check import CheckReport, check_stats
 from .corpus import ExportReport, ExportSettings, Moments, export_corpus
 from .loader import Corpus
 
@@ -349,7 +349,7 @@ def check_hf(path: str | os.PathLike[str], *, allow_nan: bool = False) -> CheckR
                                 f"{e['n_frames'] * spf} at {rate} Hz")  # fmt: skip
             if name == "train":
                 train = train.merge(Moments.of(x))
-    problems += _check_stats(c.stats, train)
+    problems += check_stats(c.stats, train)
     return CheckReport(os.fspath(path), len(c.manifest), problems)
 
 
