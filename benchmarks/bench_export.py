@@ -14,7 +14,9 @@ memory bounded by one utterance per worker.
 ``--dask`` also exports on a Dask ``LocalCluster`` of ``--workers`` worker
 processes (one thread each) through its scheduler's address, as
 ``emacap export --scheduler`` would: wall time of the export on the running
-cluster (its start is timed apart), the workers' CPU and peak memory.
+cluster (its start is timed apart), the workers' CPU and peak memory. Dask
+starts its workers with ``MALLOC_TRIM_THRESHOLD_=65536``; ``--keep-malloc``
+starts them without it (``docs/scale.md``).
 ``--stages N`` times the steps of ``export_utterance`` over N utterances in this
 process (CPU ms per utterance: read, head correction, resampling, writes).
 
@@ -88,14 +90,19 @@ def _worker_usage() -> tuple[float, float]:
     return u.ru_utime + u.ru_stime, u.ru_maxrss / 1024
 
 
-def _dask(session: Path, out: Path, workers: int, repeat: int) -> None:
+def _dask(session: Path, out: Path, workers: int, repeat: int, keep_malloc: bool) -> None:
+    import dask
     from dask.distributed import Client, LocalCluster
 
     from emacap.export import export_corpus
 
+    env = dict(dask.config.get("distributed.nanny.pre-spawn-environ"))
+    if keep_malloc:  # glibc's own malloc tuning: Dask's fixed trim threshold also fixes
+        env.pop("MALLOC_TRIM_THRESHOLD_", None)  # the mmap threshold, so every large array faults
     t0 = time.perf_counter()
-    with LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                      dashboard_address=None) as cluster, Client(cluster) as client:  # fmt: skip
+    with dask.config.set({"distributed.nanny.pre-spawn-environ": env}), \
+            LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                         dashboard_address=None) as cluster, Client(cluster) as client:  # fmt: skip
         start = time.perf_counter() - t0
         runs = []
         for _ in range(repeat):
@@ -106,7 +113,8 @@ def _dask(session: Path, out: Path, workers: int, repeat: int) -> None:
             after = client.run(_worker_usage)
             runs.append((wall, sum(after[w][0] - before[w][0] for w in after)))
         peak = max(m for _, m in client.run(_worker_usage).values())
-    print(f"dask LocalCluster ({workers} worker processes, started in {start:.1f} s): runs "
+    malloc = "glibc malloc defaults" if keep_malloc else "Dask's MALLOC_TRIM_THRESHOLD_"
+    print(f"dask LocalCluster ({workers} worker processes, {malloc}, started in {start:.1f} s): runs "
           "(wall/worker CPU s) " + ", ".join(f"{t:.1f}/{c:.1f}" for t, c in runs)
           + f"; best {min(runs)[0]:.1f} s wall for {report.exported} utterances; "
           f"peak worker resident {peak:.0f} MB")  # fmt: skip
@@ -166,6 +174,8 @@ def main(argv: list[str]) -> int:
     ap.add_argument("--repeat", type=int, default=2, help="best of R runs each (default 2)")
     ap.add_argument("--cache", type=Path, default=Path(tempfile.gettempdir()) / "emacap-bench-export")
     ap.add_argument("--dask", action="store_true", help="also export on a Dask LocalCluster")
+    ap.add_argument("--keep-malloc", action="store_true",
+                    help="--dask without Dask's MALLOC_TRIM_THRESHOLD_ in the workers")  # fmt: skip
     ap.add_argument("--stages", type=int, default=0, metavar="N",
                     help="only time the steps over N utterances, in this process")  # fmt: skip
     args = ap.parse_args(argv)
@@ -196,7 +206,7 @@ def main(argv: list[str]) -> int:
     print(f"peak resident: main {peak_self:.0f} MB, largest worker {peak_child:.0f} MB")
     if args.dask:
         with tempfile.TemporaryDirectory(prefix="emacap-bench-corpus-") as tmp:
-            _dask(session, Path(tmp) / "corpus", args.workers, args.repeat)
+            _dask(session, Path(tmp) / "corpus", args.workers, args.repeat, args.keep_malloc)
     print(f"goals: <= 20 s {'met' if ours_s <= 20 else 'MISSED'}, ratio <= 1.5 "
           f"{'met' if ours_s / base_s <= 1.5 else 'MISSED'}, load {os.getloadavg()[0]:.1f}")  # fmt: skip
     return 0
