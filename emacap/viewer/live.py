@@ -298,7 +298,8 @@ class LiveWindow(QtWidgets.QMainWindow):
         v = self.tap.view()
         if not v.frames:
             return None
-        if not self._fitted and len(v.times) > self.tap.rate_hz * 0.5:
+        # half a second of tracked frames (a new calibration blanks those held before)
+        if not self._fitted and np.isfinite(v.positions[:, :, 0]).any(axis=1).sum() > self.tap.rate_hz * 0.5:
             self.panel.mid.fit(v.positions)
             self.panel.coronal.fit(v.positions)
             self._fitted = True
