@@ -45,10 +45,12 @@ def register(subparsers: Any) -> None:
     p.add_argument("--series", metavar="NAME:AXIS,...",
                    help="sensor coordinates to plot over time, e.g. TT:z,LL:z (default: tongue and lip z)")  # fmt: skip
     p.add_argument("--palate", metavar="PALATE.json",
-                   help="palate trace to draw (emacap palate's JSON, occlusal frame)")  # fmt: skip
+                   help="palate trace to draw (emacap palate's JSON, occlusal frame; default: "
+                   "a session's own, traced from its palate trial)")  # fmt: skip
     p.add_argument("--calibration", metavar="CAL.json",
-                   help="session calibration to head-correct device-frame trials with "
-                   "(default: each trial's own reference sensors)")  # fmt: skip
+                   help="session calibration to head-correct device-frame trials (or the "
+                   "live frames) with (default: a session's own calibration trials, else each "
+                   "trial's own reference sensors)")  # fmt: skip
     p.add_argument("--screenshot", metavar="OUT.png", help="render offscreen to this PNG and exit")
     p.add_argument("--size", default="1400x900", metavar="WxH",
                    help="window size in pixels (default 1400x900)")  # fmt: skip
@@ -79,8 +81,6 @@ def run(args: argparse.Namespace) -> int:
     from ..viewer.replay import ReplayWindow
     from ..viewer.sources import open_source
 
-    if args.device is not None:
-        return _live(args, size, out)
     palate = calibration = None
     if args.palate:
         from ..calibration.palate import PalateTrace
@@ -90,6 +90,10 @@ def run(args: argparse.Namespace) -> int:
         from ..calibration.session import SessionCalibration
 
         calibration = SessionCalibration.load(args.calibration)
+    if args.device is not None:
+        from ..viewer.session_calibration import ViewCalibration
+
+        return _live(args, size, out, ViewCalibration(calibration, palate))
     source = open_source(args.path, reader=lambda p: read_input(p, args))
     if not 1 <= args.trial <= len(source.trials):
         raise UsageError(f"--trial: {args.trial} outside 1..{len(source.trials)}")
@@ -112,7 +116,7 @@ def run(args: argparse.Namespace) -> int:
     return int(app.exec())
 
 
-def _live(args: argparse.Namespace, size: tuple[int, int], out: Path | None) -> int:
+def _live(args: argparse.Namespace, size: tuple[int, int], out: Path | None, view: Any) -> int:
     import time
 
     from ..acquisition.device_audio import device_audio
@@ -138,6 +142,7 @@ def _live(args: argparse.Namespace, size: tuple[int, int], out: Path | None) -> 
         feed = DeviceFeed(device, audio, [tap, monitor]).start()
         try:
             win = LiveWindow(tap, layout, monitor=monitor, title=args.device)
+            win.show_calibration(view)  # --calibration's frame, --palate's contour
             win.resize(*size)
             if out is None:
                 win.show()
