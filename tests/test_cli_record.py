@@ -75,8 +75,9 @@ def test_auto_records_calibration_trials_only_with_calibrate(tmp_path):
     assert [t["kind"] for t in trials] == ["biteplate", "palate", "rest", "speech"]
     assert all(t["status"] == "ok" for t in trials)
     # at least the 0.4 s asked for, at most that with the pre- and post-roll (300 ms each)
-    # and one 20 ms batch: how much of the pre-roll is there depends on the machine's load
-    assert all(0.4 * 250 <= t["counts"]["frames"] <= 1.0 * 250 + 10 for t in trials), [
+    # and a few 20 ms batches: --auto's stop is timed on the wall clock, so on a loaded
+    # machine it lands a batch or two late (263 frames seen), and the pre-roll may be short
+    assert all(0.4 * 250 <= t["counts"]["frames"] <= 1.0 * 250 + 25 for t in trials), [
         t["counts"]["frames"] for t in trials]
     assert (d / "calibration" / "0001.h5").is_file()
 
