@@ -25,11 +25,16 @@ from typing import Any
 from ..errors import UsageError
 from .sources import Utterance
 
-__all__ = ["CONNECT_TIMEOUT_S", "run_on_cluster"]
+__all__ = ["CONNECT_TIMEOUT_S", "WINDOW_PER_THREAD", "run_on_cluster"]
 
 #: Seconds to reach the scheduler before giving up: an address that does not
 #: answer is an error at once, not a hang.
 CONNECT_TIMEOUT_S = 5.0
+#: Chunks in flight per worker thread: enough to keep every worker busy while
+#: results travel back and the next chunks out (with 2, two workers idled 40% of
+#: a 1900-utterance export: 23.6 s against 13.6 s with 8), few enough that the
+#: scheduler never holds a task per utterance of a large corpus.
+WINDOW_PER_THREAD = 8
 
 
 def _client(scheduler: Any) -> tuple[Any, bool]:
@@ -115,8 +120,7 @@ def run_on_cluster(
 
         target = os.path.abspath(out)
         chunks = [list(utts[i : i + chunk]) for i in range(0, len(utts), chunk)]
-        # Two chunks per worker thread keep every worker busy while results travel.
-        window = max(4, 2 * sum(client.nthreads().values()))
+        window = max(4, WINDOW_PER_THREAD * sum(client.nthreads().values()))
         queue = iter(chunks)
         given: dict[str, list[Utterance]] = {}
 
