@@ -19,6 +19,8 @@ starts its workers with ``MALLOC_TRIM_THRESHOLD_=65536``; ``--keep-malloc``
 starts them without it (``docs/scale.md``).
 ``--stages N`` times the steps of ``export_utterance`` over N utterances in this
 process (CPU ms per utterance: read, head correction, resampling, writes).
+``--client N`` measures what the client holds and does per utterance, on N
+copies of a real result (``docs/scale.md``).
 
 Run: ``.venv/bin/python -m benchmarks bench_export`` (or
 ``python benchmarks/bench_export.py [--trials N] [--workers W] [--cache DIR] [--dask]
@@ -167,6 +169,62 @@ def _stages(session: Path, out: Path, n: int) -> None:
           f"{total - sum(spent.values()) / (len(utts) - 1) * 1e3:6.2f}\n  {'total':34s} {total:6.2f}")
 
 
+def _client(session: Path, out: Path, n: int) -> None:
+    """What the client holds and does per utterance, on ``n`` copies of a real result:
+    memory (tracemalloc) of the utterance records and results, CPU of the split, the
+    moments merge and the manifest lines."""
+    import pickle
+    import tracemalloc
+
+    from emacap.export import corpus
+    from emacap.export.sources import list_utterances
+    from emacap.export.split import assign_splits
+
+    for sub in ("audio", "ema"):
+        (out / sub).mkdir(parents=True, exist_ok=True)
+    c0 = time.process_time()
+    utts = list_utterances([session])
+    listing = (time.process_time() - c0) / len(utts)
+    tracemalloc.start()
+    list_utterances([session])
+    records = tracemalloc.get_traced_memory()[0] / len(utts)
+    tracemalloc.stop()
+    blob = pickle.dumps(corpus.export_utterance(utts[1], corpus.ExportSettings(), str(out)))
+    tracemalloc.start()
+    results = []
+    for i in range(n):  # as they come back from the workers: unpickled
+        r = pickle.loads(blob)
+        r["id"] = r["entry"]["id"] = f"u{i:07d}"
+        r["entry"]["text"] = f"prompt {i % 720}"
+        results.append(r)
+    held = tracemalloc.get_traced_memory()[0] / n
+    tracemalloc.stop()
+    tracemalloc.start()
+    entries = [dict(r["entry"], split="train") for r in results]
+    manifest = "".join(corpus._json_line(e) for e in entries)
+    written = tracemalloc.get_traced_memory()[0] / n
+    tracemalloc.stop()
+    del entries, manifest
+    c0 = time.process_time()
+    split = assign_splits([r["entry"] for r in results], 0.8, 0, "text")
+    c1 = time.process_time()
+    train = corpus.Moments.empty(results[0]["moments"].n.shape)
+    entries = []
+    for r in results:
+        entries.append(dict(r["entry"], split=split[r["id"]]))
+        if entries[-1]["split"] == "train":
+            train = train.merge(r["moments"])
+    c2 = time.process_time()
+    text = "".join(corpus._json_line(e) for e in entries)
+    c3 = time.process_time()
+    us = 1e6 / n
+    print(f"client, per utterance ({n} results): records {records / 1e3:.1f} KB (listing "
+          f"{listing * 1e6:.0f} us CPU), results held {held / 1e3:.1f} KB, entries and "
+          f"manifest text {written / 1e3:.1f} KB; split "
+          f"{(c1 - c0) * us:.0f} us, moments merge {(c2 - c1) * us:.0f} us, manifest line "
+          f"{(c3 - c2) * us:.0f} us ({len(text) / n:.0f} B)")  # fmt: skip
+
+
 def main(argv: list[str]) -> int:
     ap = argparse.ArgumentParser(prog="bench_export", description=__doc__.split("\n")[0])
     ap.add_argument("--trials", type=int, default=1900, help="utterances (default 1900)")
@@ -178,11 +236,16 @@ def main(argv: list[str]) -> int:
                     help="--dask without Dask's MALLOC_TRIM_THRESHOLD_ in the workers")  # fmt: skip
     ap.add_argument("--stages", type=int, default=0, metavar="N",
                     help="only time the steps over N utterances, in this process")  # fmt: skip
+    ap.add_argument("--client", type=int, default=0, metavar="N",
+                    help="only measure the client's memory and work per utterance on N results")  # fmt: skip
     args = ap.parse_args(argv)
     session = _session(args.cache, args.trials)
-    if args.stages:
+    if args.stages or args.client:
         with tempfile.TemporaryDirectory(prefix="emacap-bench-corpus-") as tmp:
-            _stages(session, Path(tmp), args.stages)
+            if args.stages:
+                _stages(session, Path(tmp), args.stages)
+            if args.client:
+                _client(session, Path(tmp), args.client)
         return 0
     wavs = sorted(str(p) for p in (session / "trials").glob("*.wav"))
     print(f"{len(wavs)} utterances, {len(wavs) * TRIAL_S / 3600:.2f} h, {args.workers} workers, "

@@ -7,7 +7,7 @@ workers read the sources and write ``audio/``, ``ema/`` (and ``textgrid/``)
 straight into the corpus folder, so the sources and the corpus must be on a
 file system every worker sees under the same paths (``docs/scale.md``); only
 the small per-utterance results (manifest entry, moments of the positions,
-frame, notes: about 2 KB) come back to the client. A bounded number of chunks
+frame, notes: about 1.5 KB pickled) come back to the client. A bounded number of chunks
 is in flight at a time, so neither the client nor the scheduler holds a task
 per utterance of a large corpus.
 
