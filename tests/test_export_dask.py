@@ -105,7 +105,21 @@ def test_unreachable_scheduler_is_one_line(session: Path, tmp_path: Path,
     msg = str(e.value)
     assert msg.startswith(f"scheduler: cannot reach a Dask scheduler at {address} within 1 s")
     assert "\n" not in msg
-    assert not (tmp_path / "c" / "corpus.json").exists()
+    assert not (tmp_path / "c").exists()  # nothing made before the cluster answers
+
+
+def test_unreachable_scheduler_leaves_a_corpus_as_it_was(
+        session: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:  # fmt: skip
+    out = tmp_path / "c"
+    export_corpus([session], out, workers=1)
+    before = {p.relative_to(out): p.read_bytes() for p in out.rglob("*") if p.is_file()}
+    monkeypatch.setattr(distributed, "CONNECT_TIMEOUT_S", 1.0)
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        address = f"tcp://127.0.0.1:{s.getsockname()[1]}"
+    with pytest.raises(UsageError, match="cannot reach"):
+        export_corpus([session], out, force=True, scheduler=address)
+    assert {p.relative_to(out): p.read_bytes() for p in out.rglob("*") if p.is_file()} == before
 
 
 def test_without_dask_the_extra_is_named(session: Path, tmp_path: Path,

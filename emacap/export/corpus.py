@@ -448,15 +448,18 @@ def _save_npy(path: Path, array: np.ndarray) -> None:
 Wrap = Callable[[Iterable[dict[str, Any]], int], Iterable[dict[str, Any]]]
 
 
-def _run(utts: Sequence[Utterance], settings: ExportSettings, out: Path, workers: int,
-         wrap: Wrap | None, scheduler: object | None) -> list[dict[str, Any]]:  # fmt: skip
-    """Every utterance's result, in the order of ``utts`` (id order)."""
+def _run(utts: Sequence[Utterance], settings: ExportSettings, out: Path, force: bool,
+         workers: int, wrap: Wrap | None, scheduler: object | None) -> list[dict[str, Any]]:  # fmt: skip
+    """Every utterance's result, in the order of ``utts`` (id order); ``out`` is
+    prepared once the workers are there (a cluster reached)."""
     if scheduler is not None:
         from .distributed import run_on_cluster
 
         order = {u.id: i for i, u in enumerate(utts)}
         finished = run_on_cluster(utts, settings, out, scheduler, CHUNK)
+        _prepare_out(out, settings, force)
         return sorted(wrap(finished, len(utts)) if wrap else finished, key=lambda r: order[r["id"]])
+    _prepare_out(out, settings, force)
     args = (utts, [settings] * len(utts), [str(out)] * len(utts))
     if workers <= 1 or len(utts) <= 1:
         results: Iterable[dict[str, Any]] = map(export_utterance, *args)
@@ -464,6 +467,13 @@ def _run(utts: Sequence[Utterance], settings: ExportSettings, out: Path, workers
     with ProcessPoolExecutor(max_workers=workers) as pool:
         results = pool.map(export_utterance, *args, chunksize=CHUNK)
         return list(wrap(results, len(utts)) if wrap else results)
+
+
+def _prepare_out(out: Path, s: ExportSettings, force: bool) -> None:
+    if force:  # until the new corpus is complete, the folder holds none
+        (out / "corpus.json").unlink(missing_ok=True)
+    for sub in ("audio", "ema", *(("textgrid",) if s.textgrid else ())):
+        (out / sub).mkdir(parents=True, exist_ok=True)
 
 
 def _identity(sources: Sequence[str], settings: ExportSettings) -> dict[str, Any]:
@@ -544,12 +554,8 @@ def export_corpus(
     utts = list_utterances(names, s.statuses)
     identity = _identity(names, s)
     _check_out(out, identity, force)
-    if force:  # until the new corpus is complete, the folder holds none
-        (out / "corpus.json").unlink(missing_ok=True)
-    for sub in ("audio", "ema", *(("textgrid",) if s.textgrid else ())):
-        (out / sub).mkdir(parents=True, exist_ok=True)
     n_workers = workers if workers is not None else (os.cpu_count() or 1)
-    done = _run(utts, s, out, n_workers, progress, scheduler)
+    done = _run(utts, s, out, force, n_workers, progress, scheduler)
     kept = [r for r in done if "entry" in r]
     skipped = [{"id": r["id"], "reason": r["skipped"]} for r in done if "skipped" in r]
     if not kept:

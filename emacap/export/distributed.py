@@ -89,7 +89,11 @@ def run_on_cluster(
     utts: Sequence[Utterance], settings: Any, out: str | os.PathLike[str], scheduler: Any,
     chunk: int,
 ) -> Iterator[dict[str, Any]]:  # fmt: skip
-    """Export ``utts`` on a Dask cluster; yields each result as its chunk finishes.
+    """Export ``utts`` on a Dask cluster; the results as their chunks finish.
+
+    The scheduler is reached before this returns (the caller prepares ``out``
+    only then, so an address that does not answer leaves it as it was); the
+    work is submitted as the returned iterator is consumed.
 
     Parameters
     ----------
@@ -103,9 +107,9 @@ def run_on_cluster(
     chunk : int
         Utterances per task.
 
-    Yields
-    ------
-    dict
+    Returns
+    -------
+    iterator of dict
         :func:`~emacap.export.corpus.export_utterance`'s results, in the order
         the chunks finish (the caller puts them in id order).
 
@@ -115,6 +119,11 @@ def run_on_cluster(
         Dask is not installed, or the scheduler cannot be reached (naming ``scheduler``).
     """
     client, own = _client(scheduler)
+    return _results(client, own, utts, settings, out, chunk)
+
+
+def _results(client: Any, own: bool, utts: Sequence[Utterance], settings: Any,
+             out: str | os.PathLike[str], chunk: int) -> Iterator[dict[str, Any]]:  # fmt: skip
     try:
         from dask.distributed import as_completed
 
