@@ -215,6 +215,49 @@ def test_export_textgrid_is_aligned_to_the_corpus_audio(tmp_path: Path) -> None:
     assert not (tmp_path / "plain" / "textgrid").exists()
 
 
+def test_a_textgrid_on_a_synced_trials_wav_is_moved_by_the_sync_offset(tmp_path: Path) -> None:
+    """A Praat TextGrid on the ``.wav`` of a trial whose EMA starts 113 ms into it:
+    its words count from the first EMA sample once read, go back onto the wav's
+    axis when written, and land on the corpus audio's axis in an export."""
+    import json
+
+    import emacap
+    from emacap.export import ExportFrameWarning, ExportSettings, export_corpus
+    from emacap.formats.textgrid import ema_start_in_audio_s
+    from emacap.simulators import SimConfig, simulate_trial
+
+    rec, _ = simulate_trial(SimConfig(seed=6, clock_offset_s=0.113), 3.0)
+    rec = emacap.synchronize(rec).attach_to(rec)
+    emacap.write_recording(tmp_path / "t.pos", rec)
+    offset = ema_start_in_audio_s(rec.info, int(rec.frames.seq[0]))
+    assert offset == pytest.approx(0.113, abs=1e-3)
+    assert rec.audio is not None and rec.audio_rate_hz
+    wav_s = len(rec.audio) / rec.audio_rate_hz
+    on_wav = (Interval(0.5, 0.8, "birch"), Interval(1.25, 1.5, "canoe"))
+    write_textgrid(tmp_path / "t.TextGrid", RecordingInfo(text="birch canoe", words=on_wav), wav_s)
+    got = read_recording(tmp_path / "t.pos")
+    np.testing.assert_allclose([(w.start_s, w.end_s) for w in got.info.words],
+                               [(0.5 - offset, 0.8 - offset), (1.25 - offset, 1.5 - offset)],
+                               rtol=0, atol=1e-12)  # fmt: skip
+    # written back (emacap convert trial.pos x.TextGrid): on the wav's axis again
+    with pytest.warns(MetadataLossWarning):
+        write_recording(tmp_path / "back.TextGrid", got)
+    back = read_textgrid(tmp_path / "back.TextGrid")
+    np.testing.assert_allclose([(w.start_s, w.end_s) for w in back.words],
+                               [(w.start_s, w.end_s) for w in on_wav], rtol=0, atol=1e-12)  # fmt: skip
+    # exported: each word where it is in the corpus audio, which starts audio_start_s into the wav
+    out = tmp_path / "c"
+    with pytest.warns(ExportFrameWarning):
+        export_corpus([tmp_path / "t.pos"], out, workers=1, settings=ExportSettings(
+            head_correct=False, train_fraction=1.0, textgrid=True))  # fmt: skip
+    entry = json.loads((out / "manifest.jsonl").read_text())
+    corpus_tg = read_textgrid(out / "textgrid" / f"{entry['id']}.TextGrid")
+    start = entry["audio_start_s"]
+    np.testing.assert_allclose([(w.start_s, w.end_s) for w in corpus_tg.words],
+                               [(w.start_s - start, w.end_s - start) for w in on_wav],
+                               rtol=0, atol=1e-6)  # fmt: skip
+
+
 def test_info_shows_a_textgrid(tmp_path: Path,
                                                    capsys: pytest.CaptureFixture[str]) -> None:  # fmt: skip
     write_textgrid(tmp_path / "a.TextGrid", RecordingInfo(text="ba da", words=(

@@ -653,7 +653,7 @@ def test_random_stalls_and_losses_never_give_silent_garbage(seed):
 
 
 def test_a_host_time_line_that_starts_too_early_is_replaced_and_flagged():
-    from emacap.sync.clock import ClockSegment
+    from emacap.clock_model import ClockSegment
     from emacap.sync.quality import SegmentQuality
     from emacap.sync.segments import untangle as _untangle
 

@@ -9,9 +9,10 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
+from emacap.clock_model import ClockModel, ClockSegment
 from emacap.errors import FormatError, SyncError
 from emacap.model import FrameFlag
-from emacap.sync.clock import ClockModel, ClockSegment, segment_ranges, split_points
+from emacap.sync.clock import segment_ranges, split_points
 from emacap.sync.robust import huber_line, huber_offset
 
 

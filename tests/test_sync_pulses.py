@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from synthetic import AUDIO_RATE, pulse_train
 
-from emacap.sync.clock import ClockSegment
+from emacap.clock_model import ClockSegment
 from emacap.sync.pulses import SyncChannelError, detect_edges, edge_margin, match_edges
 
 RISES = 1000.0 + np.arange(20) * 4800.5 + np.linspace(0, 0.9, 20)  # every 0.1 s, all phases

@@ -242,8 +242,8 @@ def export_utterance(utt: Utterance, settings: ExportSettings, out: str) -> dict
 
 def _export_utterance(utt: Utterance, s: ExportSettings, out: Path) -> dict[str, Any]:
     from ..calibration.session import calibrate_session
+    from ..clock_model import ClockModel
     from ..formats import read_recording
-    from ..sync.clock import ClockModel
     from ..sync.resample import resample_audio
     from ..sync.result import SyncResult
     from .timing import ema_on_frames, plan_frames

@@ -20,8 +20,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..clock_model import ClockModel
 from ..errors import UsageError
-from ..sync.clock import ClockModel
 from ..sync.resample import resample_frames
 
 __all__ = ["FramePlan", "samples_per_frame", "plan_frames", "ema_on_frames"]

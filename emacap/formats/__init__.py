@@ -35,7 +35,13 @@ from .pos import (
     resolve_layout,
     write_pos,
 )
-from .textgrid import TEXTGRID_MAGIC, is_textgrid, read_textgrid, write_textgrid
+from .textgrid import (
+    TEXTGRID_MAGIC,
+    ema_start_in_audio_s,
+    is_textgrid,
+    read_textgrid,
+    write_textgrid,
+)
 from .trial import list_trials, read_trial, trial_pos
 from .wav import WavWriter, read_wav, write_wav
 
@@ -330,4 +336,6 @@ def _write_labels(path: Path, rec: Recording) -> None:
         "provenance" if info.provenance.sources or info.provenance.steps else "",
         "sync record" if info.sync else "", "calibration record" if info.calibration else "",
     ])  # fmt: skip
-    write_textgrid(path, info, duration)
+    # on the audio's axis, where Praat shows it: the first EMA sample at its sync time
+    first = int(rec.frames.seq[0]) if has_audio and len(rec.frames) else None
+    write_textgrid(path, info, duration, offset_s=ema_start_in_audio_s(info, first))

@@ -12,9 +12,12 @@ writing; this module maps its interval tiers to :class:`RecordingInfo
 
 Tier names are matched case-insensitively; other tiers and point tiers are
 ignored. Times are seconds on the TextGrid's axis. A TextGrid beside a trial's
-``.wav`` (same stem) is aligned to that audio, whose sample 0 the trial reader
-takes as EMA sample 0, so its times are used as they are
-(:func:`~emacap.formats.trial.read_trial`).
+``.wav`` (same stem) is on that audio's axis; a recording's labels count from its
+first EMA sample. The two differ by :func:`ema_start_in_audio_s`, the audio time
+of the first EMA sample by the trial's sync model (114 ms in an ``emacap record``
+trial; 0 without a model), which the trial reader subtracts
+(:func:`~emacap.formats.trial.read_trial`) and the TextGrid writer of a
+recording with audio adds back (:func:`~emacap.formats.write_recording`).
 """
 
 from __future__ import annotations
@@ -28,6 +31,7 @@ from pathlib import Path
 from typing import Any, Union
 
 from ..atomic import atomic_path
+from ..clock_model import ClockModel
 from ..errors import FormatError, UsageError
 from ..recording_info import Interval, RecordingInfo, warn_dropped
 
@@ -40,6 +44,7 @@ __all__ = [
     "write_textgrid",
     "textgrid_for",
     "apply_textgrid",
+    "ema_start_in_audio_s",
 ]
 
 PathLike = Union[str, "os.PathLike[str]"]
@@ -206,17 +211,43 @@ def _on_span(
     return out, too_short
 
 
+def ema_start_in_audio_s(info: RecordingInfo, first_seq: int | None) -> float:
+    """Audio time (s from the first audio sample) of the EMA frame ``first_seq``.
+
+    By the sync model in ``info.sync``; 0 without one, or without frames
+    (``first_seq`` None): EMA sample 0 taken at audio time 0, as everywhere else.
+    Label times (s from the first EMA sample) plus this are times on the audio's
+    axis (the same clock: the drift between the two, ppm, is left out).
+
+    Raises
+    ------
+    FormatError
+        ``info.sync`` holds no readable clock model; the message names the source.
+    """
+    sync = info.sync
+    if not sync or first_seq is None:
+        return 0.0
+    source = info.provenance.sources[0] if info.provenance.sources else "<recording info.sync>"
+    if not isinstance(sync, dict) or not isinstance(sync.get("model"), dict):
+        raise FormatError("sync record: no clock 'model'", source)
+    return float(ClockModel.from_dict(sync["model"], source).time_s(first_seq))
+
+
 def apply_textgrid(
     info: RecordingInfo,
     path: PathLike,
     *,
     audio_duration_s: float | None = None,
     frame_period_s: float | None = None,
+    offset_s: float = 0.0,
 ) -> RecordingInfo:
     """``info`` with the labels of the TextGrid at ``path``, named last among the sources.
 
     The TextGrid's text replaces ``info.text`` when it has a text tier, its words
     and phones replace ``info.words``/``info.phones`` when it has those tiers.
+    ``offset_s`` (the audio time of the first EMA sample, :func:`ema_start_in_audio_s`)
+    is subtracted from every time: the TextGrid is on its audio's axis, the labels
+    count from the first EMA sample.
 
     Warns
     -----
@@ -239,10 +270,17 @@ def apply_textgrid(
     if tg.text:
         changes["text"] = tg.text
     if tg.words:
-        changes["words"] = tg.words
+        changes["words"] = _shifted(tg.words, -offset_s)
     if tg.phones:
-        changes["phones"] = tg.phones
+        changes["phones"] = _shifted(tg.phones, -offset_s)
     prov = info.provenance
     if str(path) not in prov.sources:  # after the positions file, which stays first
         changes["provenance"] = dataclasses.replace(prov, sources=(*prov.sources, str(path)))
     return info.replace(**changes)
+
+
+def _shifted(labels: tuple[Interval, ...], by_s: float) -> tuple[Interval, ...]:
+    if not by_s:
+        return labels  # unchanged, bit for bit
+    return tuple(dataclasses.replace(w, start_s=w.start_s + by_s, end_s=w.end_s + by_s)
+                 for w in labels)  # fmt: skip

@@ -24,7 +24,7 @@ from ..errors import FormatError
 from ..model import Recording, SensorLayout
 from ._describe import KEY_ROLES
 from .pos import LayoutSpec, read_pos
-from .textgrid import apply_textgrid, textgrid_for
+from .textgrid import apply_textgrid, ema_start_in_audio_s, textgrid_for
 from .wav import read_wav, wav_info
 
 __all__ = ["read_trial", "list_trials", "find_wav", "find_session_layout", "trial_pos"]
@@ -157,7 +157,9 @@ def read_trial(
         if audio_s is None and wav is not None:  # load_audio=False: the header has the length
             n, _, wav_rate, _ = wav_info(wav)
             audio_s = n / wav_rate
+        first = int(rec.frames.seq[0]) if len(rec.frames) else None
         rec.info = apply_textgrid(rec.info, tg, audio_duration_s=audio_s,
-                                  frame_period_s=1.0 / rec.rate_hz if rec.rate_hz else None)  # fmt: skip
+                                  frame_period_s=1.0 / rec.rate_hz if rec.rate_hz else None,
+                                  offset_s=ema_start_in_audio_s(rec.info, first))  # fmt: skip
     rec.metadata["trial"] = p.stem
     return rec

@@ -1,6 +1,7 @@
 """Sync: map EMA frames (seq) onto audio sample positions, from sync pulses or host timestamps.
 
-* :mod:`.clock` — :class:`ClockModel`, the piecewise-linear seq ↔ audio-sample map;
+* :class:`ClockModel` (from :mod:`emacap.clock_model`), the piecewise-linear seq ↔ audio-sample map,
+  and :mod:`.clock`, where its segments start;
 * :mod:`.pulses` — sub-sample leading-edge detection and edge ↔ pulse-frame matching;
 * :mod:`.hosttime` — the fallback through host monotonic time (dejittered);
 * :mod:`.robust` — Huber line fits;
@@ -16,8 +17,8 @@
 The sync-pulse convention is in ``docs/sync.md``.
 """
 
+from ..clock_model import ClockModel, ClockSegment
 from .align import sync_channel_samples, synchronize, synchronize_recording
-from .clock import ClockModel, ClockSegment
 from .hosttime import HostStamps, dejitter_ns
 from .pulses import EdgeSet, SyncChannelError, detect_edges
 from .quality import SyncQuality

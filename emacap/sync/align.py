@@ -22,9 +22,9 @@ from typing import Literal
 
 import numpy as np
 
+from ..clock_model import ClockModel
 from ..errors import SyncError, UsageError
 from ..model import AudioBlock, FrameBlock, FrameFlag, Recording
-from .clock import ClockModel
 from .hosttime import HostStamps
 from .pulses import sync_channel_samples
 from .result import MatchedPulses, SyncResult

@@ -21,9 +21,9 @@ from itertools import pairwise
 
 import numpy as np
 
+from ..clock_model import ClockSegment
 from ..errors import SyncError
 from ..model import AudioBlock, FrameBlock
-from .clock import ClockSegment
 from .robust import LineFit, huber_line, huber_offset
 
 __all__ = ["HostStamps", "HostTimeFit", "fit_host_time", "dejitter_ns"]

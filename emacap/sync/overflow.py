@@ -20,7 +20,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from .clock import ClockSegment
+from ..clock_model import ClockSegment
 from .hosttime import HostTimeFit
 from .pulses import PulseMatch
 from .quality import DRIFT_LIMIT_PPM, SegmentQuality

@@ -13,9 +13,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..clock_model import ClockSegment
 from ..errors import SyncError, UsageError
 from ..lazy_scipy import median_abs_deviation
-from .clock import ClockSegment
 from .robust import LineFit, from_zero, huber_line
 
 __all__ = [

@@ -162,7 +162,7 @@ def qa_flags(
     pulse_step: bool = False,
 ) -> list[str]:
     """The QA flags of a fit, most important first (the method always first)."""
-    from .clock import METHODS
+    from ..clock_model import METHODS
 
     method = max((s.method for s in segments), key=METHODS.index)
     flags = [f"sync: {method}"]

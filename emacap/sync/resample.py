@@ -2,7 +2,7 @@
 
 EMA values are moved onto a frame grid aligned with the audio — grid point
 ``j`` lies at audio sample ``j * audio_rate_hz / grid_rate_hz`` — through a
-:class:`~emacap.sync.clock.ClockModel`. Audio is resampled with
+:class:`~emacap.clock_model.ClockModel`. Audio is resampled with
 ``scipy.signal.resample_poly`` (48 → 16 kHz for speech models); use
 :meth:`ClockModel.with_audio_rate` for the matching map.
 
@@ -19,8 +19,8 @@ import numpy as np
 import numpy.typing as npt
 from scipy import signal
 
+from ..clock_model import ClockModel
 from ..errors import UsageError
-from .clock import ClockModel
 
 __all__ = ["METHODS", "frame_grid", "resample_frames", "resample_audio"]
 

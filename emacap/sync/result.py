@@ -7,9 +7,9 @@ from typing import Any
 
 import numpy as np
 
+from ..clock_model import ClockModel
 from ..errors import FormatError
 from ..model import Recording
-from .clock import ClockModel
 from .pulses import EdgeSet
 from .quality import SyncQuality
 

@@ -1,7 +1,7 @@
 """One clock segment per method, and the checks :func:`~emacap.sync.synchronize` applies.
 
 Each builder turns what a range of seq has (a pulse fit, one pulse, a host-time
-fit) into a :class:`~emacap.sync.clock.ClockSegment` (seq → stored-audio sample)
+fit) into a :class:`~emacap.clock_model.ClockSegment` (seq → stored-audio sample)
 and its :class:`~emacap.sync.quality.SegmentQuality` (errors in µs).
 """
 
@@ -11,7 +11,7 @@ from dataclasses import replace
 
 import numpy as np
 
-from .clock import METHODS, ClockModel, ClockSegment
+from ..clock_model import METHODS, ClockModel, ClockSegment
 from .hosttime import HostTimeFit
 from .pulses import PulseMatch
 from .quality import SegmentQuality

@@ -12,9 +12,10 @@ from collections import deque
 
 import numpy as np
 
+from ..clock_model import ClockModel, ClockSegment
 from ..errors import SyncError
 from ..model import FrameBlock, FrameFlag
-from .clock import ClockModel, ClockSegment, device_time_jumps, segment_ranges, split_points
+from .clock import device_time_jumps, segment_ranges, split_points
 from .hosttime import HostStamps, HostTimeFit, fit_host_time
 from .overflow import anchored, host_loss, merge_lossless_overflows, place_overflow_cuts
 from .pulses import (
