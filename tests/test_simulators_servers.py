@@ -28,11 +28,15 @@ def sim(seed=5, **faults):
     return EmaSimulator(SimConfig(seed=seed, keep_truth=False, faults=FaultConfig(**faults)))
 
 
-def read_for(dev, seconds: float) -> FrameBlock:
-    """Every frame ``dev`` delivers within ``seconds``."""
+def read_for(dev, seconds: float, until=None, limit_s: float = 15.0) -> FrameBlock:
+    """Every frame ``dev`` delivers within ``seconds`` (with ``until``: and after, until
+    ``until(dev.stats)`` holds, for at most ``limit_s``)."""
     blocks = []
-    end = time.monotonic() + seconds
-    while time.monotonic() < end:
+    start = time.monotonic()
+    while True:
+        now = time.monotonic() - start
+        if now >= limit_s or (now >= seconds and (until is None or until(dev.stats))):
+            break
         b = dev.read(0.2)
         if b is not None:
             blocks.append(b)
@@ -205,7 +209,10 @@ def test_simulated_wave_carries_the_wire_faults_over():
     wave = make_server("ndiwave://127.0.0.1:0", sim(corrupt_byte_rate=2e-4, disconnect_every_s=0.5))
     assert wave.faults.disconnect_after == 125 and wave.faults.outage_s > 0
     with wave, open_device(wave.url) as dev:
-        fb = read_for(dev, 1.5)
+        # until a reconnect, a gap and a damaged frame were seen (1.5 s at an idle
+        # machine's pace; under load the reconnect's back-off takes longer)
+        fb = read_for(dev, 1.5, until=lambda st: st.reconnects >= 1 and st.gaps >= 1
+                      and st.crc_errors + st.bytes_skipped > 0)  # fmt: skip
     st = dev.stats
     assert st.reconnects >= 1 and wave.connections >= 2
     assert st.crc_errors + st.bytes_skipped > 0  # damaged frames were found and dropped
