@@ -71,8 +71,14 @@ def _no_loss_warning() -> Iterator[None]:
 def test_full_description_round_trips(tmp_path: Path, suffix: str) -> None:
     rec = _described(_recording())
     out = tmp_path / f"a{suffix}"
-    with _no_loss_warning():
-        write_recording(out, rec)
+    if suffix == ".mat":  # the description all kept; mview has no column for the rms
+        with pytest.warns(MetadataLossWarning) as caught:
+            write_recording(out, rec)
+        assert [str(w.message).split("cannot hold ")[1] for w in caught] == [
+            "rms (the fit residual: mview has no column for it); not written"]
+    else:
+        with _no_loss_warning():
+            write_recording(out, rec)
     back = read_recording(out)
     assert back.layout == rec.layout
     assert back.info.frame is CoordinateFrame.OCCLUSAL
@@ -418,10 +424,14 @@ def test_description_survives_pos_mat_est_pos(
     chans = tuple(Channel(n, r) for n, r in zip(["UI", "TT", "LL"], roles, strict=True))
     rec.layout = SensorLayout("chain", chans)
     rec.info = RecordingInfo(frame=frame, text=text, words=words).with_step("x", step_params)
-    with _no_loss_warning():
-        for suffix in (".pos", ".mat", ".est", ".pos"):
-            write_recording(tmp_path / f"c{suffix}", rec)
-            rec = read_recording(tmp_path / f"c{suffix}")
+    for suffix in (".pos", ".mat", ".est", ".pos"):
+        if suffix == ".mat" and np.isfinite(rec.frames.rms).any():
+            with pytest.warns(MetadataLossWarning, match=r"cannot hold rms \(the fit residual"):
+                write_recording(tmp_path / f"c{suffix}", rec)
+        else:
+            with _no_loss_warning():
+                write_recording(tmp_path / f"c{suffix}", rec)
+        rec = read_recording(tmp_path / f"c{suffix}")
     assert [c.role for c in rec.layout] == roles and rec.layout.names == ["UI", "TT", "LL"]
     assert rec.info.frame is frame and rec.info.words == words
     assert (rec.info.text or None) == (text or None)  # mview's SENTENCE has no "no text"
@@ -437,3 +447,16 @@ def test_mview_names_the_nul_characters_it_cannot_keep(tmp_path: Path) -> None:
     with _no_loss_warning():
         write_recording(tmp_path / "n.pos", rec)  # JSON escapes them
     assert read_recording(tmp_path / "n.pos").info.words == rec.info.words
+
+
+def test_mview_names_the_rms_and_the_audio_channels_it_cannot_keep(tmp_path: Path) -> None:
+    rec = _recording(2)
+    assert np.isfinite(rec.frames.rms).any()
+    rec.audio = np.zeros((4800, 2), np.float32)  # speech and the sync pulse
+    rec.audio_rate_hz = 48000.0
+    with pytest.warns(MetadataLossWarning) as caught:
+        write_recording(tmp_path / "r.mat", rec)
+    (msg,) = [str(w.message) for w in caught]
+    assert "rms (the fit residual" in msg and "audio channels 2-2" in msg
+    back = read_recording(tmp_path / "r.mat")
+    assert np.isnan(back.frames.rms).all() and back.audio is not None and back.audio.shape[1] == 1

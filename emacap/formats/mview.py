@@ -336,8 +336,15 @@ def write_mview(path: PathLike, recording: Recording) -> None:
     for i, e in enumerate(elems):
         arr[0, i] = e
     labels_text = [info.text or "", *(i.label for i in (*info.words, *info.phones))]
-    if any("\x00" in t for t in labels_text):  # numpy strips trailing NULs of char arrays
-        warn_lost(p, recording.layout, info, ITEMS, ["NUL characters in the text or labels"])
+    n_audio = 0 if recording.audio is None else np.asarray(recording.audio).reshape(
+        len(recording.audio), -1).shape[1]  # fmt: skip
+    also = [
+        # numpy strips trailing NULs of char arrays
+        "NUL characters in the text or labels" if any("\x00" in t for t in labels_text) else "",
+        "rms (the fit residual: mview has no column for it)" if np.isfinite(fb.rms).any() else "",
+        f"audio channels 2-{n_audio} (mview's AUDIO is mono: channel 1 kept)" if n_audio > 1 else "",
+    ]
+    warn_lost(p, recording.layout, info, ITEMS, [a for a in also if a])
     info_json = description_fields(recording.layout, info, ascii=True)[KEY_INFO]
     with atomic_output(p) as f:
         scipy.io.savemat(
