@@ -460,3 +460,19 @@ def test_mview_names_the_rms_and_the_audio_channels_it_cannot_keep(tmp_path: Pat
     assert "rms (the fit residual" in msg and "audio channels 2-2" in msg
     back = read_recording(tmp_path / "r.mat")
     assert np.isnan(back.frames.rms).all() and back.audio is not None and back.audio.shape[1] == 1
+
+
+def test_float_audio_reaches_a_trial_wav_bit_for_bit_and_formats_without_audio_say_so(
+        tmp_path: Path) -> None:  # fmt: skip
+    rec = _recording(2)
+    rng = np.random.default_rng(0)
+    rec.audio = rng.uniform(-0.9, 0.9, (4800, 2)).astype(np.float32)  # not 16-bit values
+    rec.audio_rate_hz = 48000.0
+    with _no_loss_warning():
+        write_recording(tmp_path / "f.pos", rec)
+    back = read_recording(tmp_path / "f.pos")
+    assert back.audio is not None and np.array_equal(back.audio, rec.audio)
+    for name in ("f.est", "f.tsv"):
+        with pytest.warns(MetadataLossWarning) as caught:
+            write_recording(tmp_path / name, rec)
+        assert len(caught) == 1 and str(caught[0].message).endswith("audio; not written"), name

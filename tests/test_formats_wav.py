@@ -68,3 +68,18 @@ def test_wav_levels_streams_blocks(tmp_path: Path) -> None:
     np.testing.assert_allclose(rms, np.sqrt(np.mean(x.astype(np.float64) ** 2, axis=0)))
     with pytest.raises(FormatError, match="nope"):
         wav_levels(tmp_path / "nope.wav")
+
+
+def test_lossless_subtype_keeps_16_bit_audio_16_bit_and_float_audio_float(tmp_path) -> None:
+    from emacap.formats.wav import lossless_subtype
+
+    pcm = (np.arange(-32768, 32768, 7, dtype=np.float32) / 32768)[:, None]
+    assert lossless_subtype(pcm) == "PCM_16"
+    write_wav(tmp_path / "p.wav", pcm, 48000, lossless_subtype(pcm))
+    back, _ = read_wav(tmp_path / "p.wav")
+    assert wav_info(tmp_path / "p.wav")[3] == "PCM_16" and np.array_equal(back, pcm)
+    for not16 in (pcm + np.float32(2**-20), np.array([[1.0]], np.float32)):  # between steps; +1.0
+        assert lossless_subtype(not16) == "FLOAT"
+        write_wav(tmp_path / "f.wav", not16, 48000, lossless_subtype(not16))
+        back, _ = read_wav(tmp_path / "f.wav")
+        assert np.array_equal(back, not16)

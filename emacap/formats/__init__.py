@@ -18,6 +18,7 @@ from typing import Union
 
 from ..errors import FormatError, UsageError
 from ..model import Recording
+from ..recording_info import warn_dropped
 from ._describe import DESCRIPTION_KEYS, ImplausibleDataError
 from .amp import AmpFile, read_amp, write_amp
 from .est import MAGIC as EST_MAGIC
@@ -43,7 +44,7 @@ from .textgrid import (
     write_textgrid,
 )
 from .trial import list_trials, read_trial, trial_pos
-from .wav import WavWriter, read_wav, write_wav
+from .wav import WavWriter, lossless_subtype, read_wav, write_wav
 
 __all__ = [
     "read_recording",
@@ -295,6 +296,7 @@ def write_recording(
         return [p]
     if kind == "est":
         write_est(p, recording_to_track(recording), binary=est_binary, wrap=wrap)
+        warn_dropped(str(p), ["audio"] if recording.audio is not None else [])
         return [p]
     if kind == "textgrid":
         _write_labels(p, recording)
@@ -315,15 +317,13 @@ def write_recording(
     written = [p]
     if recording.audio is not None and recording.audio_rate_hz:
         wav = p.with_suffix(".wav")
-        write_wav(wav, recording.audio, recording.audio_rate_hz)
+        write_wav(wav, recording.audio, recording.audio_rate_hz, lossless_subtype(recording.audio))
         written.append(wav)
     return written
 
 
 def _write_labels(path: Path, rec: Recording) -> None:
     """The TextGrid of a recording: its labels over its audio's span (else the EMA's)."""
-    from ..recording_info import warn_dropped
-
     has_audio = rec.audio is not None and bool(rec.audio_rate_hz) and len(rec.audio) > 0
     duration = len(rec.audio) / rec.audio_rate_hz if has_audio and rec.audio is not None \
         and rec.audio_rate_hz else rec.duration_s

@@ -51,7 +51,7 @@ from ..model import Channel, ChannelRole, FrameBlock, Recording, SensorLayout
 from ..recording_info import CoordinateFrame, RecordingInfo, tool_name
 from ._describe import check_positions, check_rate
 from .sidecar import read_json, write_json
-from .wav import read_wav, write_wav
+from .wav import lossless_subtype, read_wav, write_wav
 
 __all__ = [
     "BIDS_VERSION",
@@ -362,7 +362,7 @@ def write_motion(
     written = [files[k] for k in ("motion.tsv", "channels.tsv", "channels.json", "motion.json")]
     audio = rec.audio if rec.audio is not None and rec.audio_rate_hz else None
     if audio is not None and rec.audio_rate_hz:
-        write_wav(files["audio.wav"], audio, rec.audio_rate_hz)
+        write_wav(files["audio.wav"], audio, rec.audio_rate_hz, lossless_subtype(audio))
         written.append(files["audio.wav"])
     else:  # an older recording's audio must not pass for this one's
         files["audio.wav"].unlink(missing_ok=True)

@@ -20,7 +20,15 @@ from ..errors import FormatError, UsageError
 from ..model import AudioBlock
 from ._io import IncrementalWriter
 
-__all__ = ["read_wav", "write_wav", "WavWriter", "wav_info", "wav_levels", "riff_shortfall"]
+__all__ = [
+    "read_wav",
+    "write_wav",
+    "WavWriter",
+    "wav_info",
+    "wav_levels",
+    "riff_shortfall",
+    "lossless_subtype",
+]
 
 PathLike = Union[str, "os.PathLike[str]"]
 _INT_SUBTYPES = ("PCM_U8", "PCM_S8", "PCM_16", "PCM_24", "PCM_32")
@@ -145,6 +153,19 @@ def wav_levels(
     except (sf.LibsndfileError, RuntimeError, OSError) as e:
         raise FormatError(f"cannot read audio: {e}", path) from None
     return peak, np.sqrt(total / n) if n else total, n
+
+
+def lossless_subtype(samples: np.ndarray | AudioBlock) -> str:
+    """``PCM_16`` when 16-bit PCM holds every sample exactly (each a whole multiple of
+    2^-15 within [-1, 1), as a 16-bit recording reads), else ``FLOAT`` (32-bit
+    float, which holds any float32 sample). What a converter writes, so audio from
+    a float source (XDF, mview, a simulation) is not quantized on the way."""
+    arr = _as_audio(samples, "FLOAT")
+    y = arr * np.float32(32768.0)  # a power of two: exact
+    if len(y) == 0 or (np.array_equal(y, np.rint(y)) and y.min() >= -32768.0
+                       and y.max() <= 32767.0):  # fmt: skip
+        return "PCM_16"
+    return "FLOAT"
 
 
 def write_wav(

@@ -233,7 +233,7 @@ def write_wave_tsv(path: PathLike, recording: Recording) -> None:
     written with 6 decimals, as the Wave does, or with as many more as the
     float32 value needs to read back bit for bit (:func:`_cells`); AudioTime to
     the microsecond. Names other than ``S{N}``, roles, the rest of
-    ``recording.info``, rms and the extra field are lost, with one warning
+    ``recording.info``, rms, the extra field and the audio are lost, with one warning
     naming them.
     """
     fb = recording.frames
@@ -241,6 +241,8 @@ def write_wave_tsv(path: PathLike, recording: Recording) -> None:
     names_kept = all(re.fullmatch(r"S\d+", c) for c in recording.layout.names)
     also = [what for what, v in (("rms", fb.rms), ("the extra field", fb.extra))
             if np.any(np.isfinite(v) & (v != 0))]  # fmt: skip
+    if recording.audio is not None:
+        also.append("audio")
     warn_lost(path, recording.layout, recording.info, ("names",) if names_kept else (), also)
     meta = recording.metadata.get("ndi_wave", {})
     quats = np.asarray(meta.get("quaternions", angles_to_quaternion(fb.angles)), np.float32)
