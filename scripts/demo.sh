@@ -17,11 +17,6 @@ echo
 "$BIN/emacap" sync check --pos "$out/trials/0001.pos" --wav "$out/trials/0001.wav"
 "$BIN/emacap" plot trial "$out/trials/0001.pos" -o "$out/trials/0001.png"
 echo
-# a training corpus of the session (docs/corpus-format.md) and its check; the
-# simulated dropouts are NaN frames, hence --allow-nan
-"$BIN/emacap" export "$out" --out "$out/corpus"
-"$BIN/emacap" export --check "$out/corpus" --allow-nan
-echo
 # a session recorded live from the simulator, one trial per prompt, with no key
 # presses (drop --auto for the interactive recorder: space starts and stops a trial)
 printf 'The birch canoe slid on the smooth planks.\nGlue the sheet to the dark blue background.\n' > "$out/prompts.txt"
@@ -30,7 +25,13 @@ printf 'The birch canoe slid on the smooth planks.\nGlue the sheet to the dark b
 echo
 "$BIN/emacap" info "$out/recorded"
 echo
+# a training corpus of both sessions (docs/corpus-format.md) and its check; the
+# simulated dropouts are NaN frames, hence --allow-nan
+"$BIN/emacap" export "$out" "$out/recorded" --out "$out/corpus"
+"$BIN/emacap" export --check "$out/corpus" --allow-nan
+echo
 echo "Session written to $out/ (session.json, trials/NNNN.h5 + AG501-style .pos/.wav, ground truth in trials/NNNN.truth.npz)."
-echo "Picture of trial 1: $out/trials/0001.png; training corpus: $out/corpus/"
+echo "Picture of trial 1: $out/trials/0001.png"
 echo "Recorded session: $out/recorded/ (session.json, trials/NNNN.h5 + .pos/.wav; docs/session-format.md)"
+echo "Training corpus of both: $out/corpus/ (docs/corpus-format.md)"
 echo "Next: $BIN/emacap qa $out   (sensor quality of every trial)"
