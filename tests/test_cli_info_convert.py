@@ -15,6 +15,7 @@ from emacap.formats.amp import write_amp
 from emacap.formats.pos import read_pos, write_pos
 from emacap.formats.wav import write_wav
 from emacap.model import SensorLayout
+from emacap.recording_info import MetadataLossWarning
 
 DATA = Path(__file__).parent / "data"
 AG501 = DATA / "ag50x" / "artk_ag501.pos"
@@ -288,7 +289,8 @@ def test_convert_json_and_the_wav_beside_out(
 def test_write_recording_then_info_of_written_file(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    write_recording(tmp_path / "m.est", read_recording(MAT))
+    with pytest.warns(MetadataLossWarning, match="cannot hold audio"):  # EST has no audio
+        write_recording(tmp_path / "m.est", read_recording(MAT))
     code, out, _ = _run(capsys, "info", str(tmp_path / "m.est"))
     assert code == 0 and "8 at 100 Hz" in out and "JAWL" in out
 

@@ -333,6 +333,7 @@ def test_est_track_without_z_is_not_partly_nan(tmp_path: Path) -> None:
 
 
 @pytest.mark.parametrize("rate", [0.5, 10_001.0, np.inf])
+@pytest.mark.filterwarnings("ignore::emacap.recording_info.MetadataLossWarning")  # mview: rms
 def test_rates_outside_1_to_10000_hz_are_refused(tmp_path: Path, rate: float) -> None:
     with pytest.raises(UsageError, match="^rate_hz: sampling rate"):
         write_pos(tmp_path / "r.pos", np.zeros((1, 2, 7), np.float32), rate)

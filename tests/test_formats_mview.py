@@ -59,7 +59,8 @@ def test_round_trip_keeps_everything_but_rms(tmp_path: Path) -> None:
 
 def test_pos_to_mview_and_back(tmp_path: Path) -> None:
     src = read_recording(Path(__file__).parent / "data" / "ag50x" / "artk_ag501.pos")
-    write_recording(tmp_path / "from_pos.mat", src)
+    with pytest.warns(MetadataLossWarning, match=r"cannot hold rms \(the fit residual"):
+        write_recording(tmp_path / "from_pos.mat", src)
     back = read_recording(tmp_path / "from_pos.mat")
     np.testing.assert_array_equal(back.frames.positions, src.frames.positions)
     np.testing.assert_array_equal(back.frames.angles, src.frames.angles)
@@ -162,7 +163,8 @@ def test_description_survives_without_audio_and_in_another_frame(tmp_path: Path)
         words=(Interval(0.0, 0.02, "pä"),),
         calibration={"refs": [11, 12, 13]},
     ).with_step("head_correct", {"refs": [11, 12, 13]})
-    write_recording(tmp_path / "o.mat", src)
+    with pytest.warns(MetadataLossWarning, match=r"cannot hold rms \(the fit residual"):
+        write_recording(tmp_path / "o.mat", src)
     back = read_recording(tmp_path / "o.mat")
     assert back.audio is None
     assert back.layout == src.layout  # roles and descriptions, not mview's guesses
