@@ -37,6 +37,7 @@ import numpy as np
 from ..calibration.qa import PairRigidity, QaSettings, reference_rigidity
 from ..errors import UsageError
 from ..model import AudioBlock, ChannelRole, FrameBlock, SensorLayout
+from .ring import RowRing
 from .taps import Tap
 
 __all__ = [
@@ -156,30 +157,6 @@ class MonitorSnapshot:
     active: tuple[QaWarning, ...] = field(default_factory=tuple)
 
 
-class _Ring:
-    """The last ``size`` rows of an ``(n, *shape)`` stream."""
-
-    def __init__(self, size: int, shape: tuple[int, ...], dtype: type, fill: object) -> None:
-        self.data: np.ndarray = np.full((size, *shape), fill, dtype)
-        self.count = 0
-
-    def extend(self, rows: np.ndarray) -> None:
-        size = len(self.data)
-        rows = rows[-size:]
-        at = self.count % size
-        first = min(len(rows), size - at)
-        self.data[at:at + first] = rows[:first]
-        self.data[:len(rows) - first] = rows[first:]
-        self.count += len(rows)
-
-    def ordered(self) -> np.ndarray:
-        """The rows held, oldest first."""
-        size = len(self.data)
-        if self.count < size:
-            return self.data[: self.count]
-        return np.roll(self.data, -(self.count % size), axis=0)
-
-
 class QaMonitor(Tap):
     """A live QA tap (see the module docstring).
 
@@ -228,12 +205,12 @@ class QaMonitor(Tap):
         self._lost = np.zeros(ch, bool)
         self._high = np.zeros(ch, bool)
         stats_n = max(1, round(st.stats_window_s * rate_hz))
-        self._valid = _Ring(stats_n, (ch,), bool, True)
-        self._rms = _Ring(stats_n, (ch,), np.float32, np.nan)
+        self._valid = RowRing(stats_n, (ch,), bool, True)
+        self._rms = RowRing(stats_n, (ch,), np.float32, np.nan)
         n_ref = len(self._refs)
         self._baseline = np.zeros((max(1, round(st.baseline_s * rate_hz)), n_ref, 3), np.float32)
         self._baseline_n = 0
-        self._recent = _Ring(max(2, round(st.window_s * rate_hz)), (n_ref, 3), np.float32, np.nan)
+        self._recent = RowRing(max(2, round(st.window_s * rate_hz)), (n_ref, 3), np.float32, np.nan)
         self._check_frames = max(1, round(st.check_every_s * rate_hz))
         self._since_check = 0
         self._rigidity: tuple[PairRigidity, ...] = ()

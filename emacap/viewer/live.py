@@ -23,7 +23,8 @@ from typing import Any
 import numpy as np
 from PySide6 import QtCore, QtWidgets
 
-from ..acquisition.monitor import QaMonitor, _Ring
+from ..acquisition.monitor import QaMonitor
+from ..acquisition.ring import RowRing
 from ..acquisition.taps import Tap
 from ..errors import EmaError
 from ..model import AudioBlock, Channel, ChannelRole, FrameBlock, SensorLayout
@@ -116,10 +117,10 @@ class ViewerTap(Tap):
         n = max(2, int(round(window_s * rate_hz)))
         cols = max(2, int(round(window_s * audio_rate_hz / self.decimate)))
         self._lock = threading.Lock()
-        self._seq = _Ring(n, (), np.int64, -1)
-        self._pos = _Ring(n, (n_channels, 3), np.float32, np.nan)
-        self._lo = _Ring(cols, (), np.float32, 0.0)
-        self._hi = _Ring(cols, (), np.float32, 0.0)
+        self._seq = RowRing(n, (), np.int64, -1)
+        self._pos = RowRing(n, (n_channels, 3), np.float32, np.nan)
+        self._lo = RowRing(cols, (), np.float32, 0.0)
+        self._hi = RowRing(cols, (), np.float32, 0.0)
         self._pending = np.zeros(0, np.float32)  # speech samples short of a whole column
         self._seq0: int | None = None
         self._last_seq: int | None = None
