@@ -83,6 +83,17 @@ def _runs(root: Path) -> list[Path]:
     return sorted(root.rglob("*_motion.tsv"))
 
 
+def test_one_process_writes_the_same_bytes_as_the_pool(dataset: Path, sources: dict[str, Path],
+                                                        tmp_path: Path) -> None:  # fmt: skip
+    out = tmp_path / "ds"
+    export_bids([sources["session"], sources["single"]], out, textgrid=True, workers=1)
+
+    def files(root: Path) -> dict[str, bytes]:
+        return {p.relative_to(root).as_posix(): p.read_bytes() for p in root.rglob("*") if p.is_file()}
+
+    assert files(out) == files(dataset) and len(files(out)) > 20
+
+
 def test_the_official_validator_passes_the_dataset(dataset: Path, validator: Path) -> None:
     result = run_validator(dataset, validator=validator)
     assert result.errors == (), [e.one_line() for e in result.errors]

@@ -29,7 +29,7 @@ def _run(capsys: pytest.CaptureFixture[str], *argv: str) -> tuple[int, str, str]
 
 
 @pytest.mark.parametrize(("fmt", "option"), [
-    ("bids", ["--ema-shape", "flat"]), ("bids", ["--split", "0.8"]), ("bids", ["--workers", "2"]),
+    ("bids", ["--ema-shape", "flat"]), ("bids", ["--split", "0.8"]),
     ("bids", ["--no-headcorrect"]), ("bids", ["--landmarks", "TT"]),
     ("bids", ["--scheduler", "tcp://127.0.0.1:1"]), ("hf", ["--textgrid"]),
 ])  # fmt: skip

@@ -36,7 +36,7 @@ FORMATS = ("corpus", "bids", "hf")
 ONLY_FOR = {
     **{dest: ("corpus", "hf") for dest in (
         "audio_rate", "frame_rate", "landmarks", "ema_resample", "ema_shape", "audio_subtype",
-        "split", "seed", "group_by", "no_headcorrect", "max_mismatch", "workers", "scheduler")},
+        "split", "seed", "group_by", "no_headcorrect", "max_mismatch", "scheduler")},
     "textgrid": ("corpus", "bids"),
 }  # fmt: skip
 #: argparse dest → the ExportSettings field it sets (as given; absent: the default).
@@ -179,7 +179,7 @@ def _bids(args: argparse.Namespace, statuses: tuple[str, ...], bar: Any) -> int:
     from .common import print_json
 
     report = export_bids(args.sources, args.out, statuses=statuses, force=args.force,
-                         textgrid=bool(args.textgrid), progress=bar)  # fmt: skip
+                         textgrid=bool(args.textgrid), progress=bar, workers=args.workers)  # fmt: skip
     if args.json:
         print_json(report)
         return 0

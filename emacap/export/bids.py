@@ -14,7 +14,7 @@ from __future__ import annotations
 import os
 import shutil
 import warnings
-from collections.abc import Callable, Iterable, Iterator, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -25,6 +25,7 @@ from ..formats import read_recording, write_recording
 from ..formats.bids import BIDS_VERSION, BIDSIGNORE, BidsName, bids_label, write_motion
 from ..formats.sidecar import read_json, write_json
 from ..recording_info import MetadataLossWarning, tool_name
+from .pool import ordered_map
 from .sources import Utterance, list_utterances
 
 __all__ = ["BidsReport", "export_bids"]
@@ -32,6 +33,8 @@ __all__ = ["BidsReport", "export_bids"]
 Wrap = Callable[[Iterable[dict[str, Any]], int], Iterable[dict[str, Any]]]
 #: The task of a session whose protocol names no prompt file, and of single files.
 DEFAULT_TASK = "reading"
+#: Runs handed to a worker at a time (a run is a whole trial: seconds of text to format).
+RUNS_PER_TASK = 2
 
 
 @dataclass
@@ -161,11 +164,6 @@ def _write_run(run: _Run, out: Path, textgrid: bool) -> dict[str, Any]:
     return {"id": run.utt.id, "file": run.name.motion_tsv.as_posix()}
 
 
-def _results(runs: Sequence[_Run], out: Path, textgrid: bool) -> Iterator[dict[str, Any]]:
-    for run in runs:
-        yield _write_run(run, out, textgrid)
-
-
 def export_bids(
     sources: Sequence[str | os.PathLike[str]],
     out: str | os.PathLike[str],
@@ -174,6 +172,7 @@ def export_bids(
     force: bool = False,
     textgrid: bool = False,
     progress: Wrap | None = None,
+    workers: int | None = None,
 ) -> BidsReport:
     """Export ``sources`` as a BIDS motion dataset (BIDS 1.9) in ``out``.
 
@@ -195,6 +194,9 @@ def export_bids(
         ``<stem>_labels.TextGrid`` beside it (listed in ``.bidsignore``).
     progress : callable, optional
         ``progress(results, total)`` wraps the iterator of finished runs.
+    workers : int, optional
+        Processes writing the runs (default: the CPU count); 1 writes them in this
+        process. The dataset is the same bytes either way.
 
     Returns
     -------
@@ -217,8 +219,10 @@ def export_bids(
     root = Path(out)
     _check_out(root, force)
     root.mkdir(parents=True, exist_ok=True)
-    results: Iterable[dict[str, Any]] = _results(runs, root, textgrid)
-    done = {r["id"]: r for r in (progress(results, len(runs)) if progress else results)}
+    n_workers = workers if workers is not None else (os.cpu_count() or 1)
+    done = {r["id"]: r for r in ordered_map(_write_run, (runs, [root] * len(runs),
+                                                         [textgrid] * len(runs)),
+                                            n_workers, RUNS_PER_TASK, progress)}  # fmt: skip
     kept = [run for run in runs if "file" in done[run.utt.id]]
     skipped = [{"id": r["id"], "reason": r["skipped"]} for r in done.values() if "skipped" in r]
     if not kept:

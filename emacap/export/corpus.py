@@ -18,7 +18,6 @@ import os
 import re
 import warnings
 from collections.abc import Callable, Iterable, Sequence
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -30,6 +29,7 @@ from ..errors import EmaError, UsageError
 from ..formats.sidecar import read_json, to_jsonable, write_json
 from ..recording_info import CoordinateFrame
 from ..sync.resample import METHODS
+from .pool import ordered_map
 from .sources import Utterance, list_utterances
 from .split import GROUP_BY, assign_splits
 from .timing import samples_per_frame
@@ -461,12 +461,7 @@ def _run(utts: Sequence[Utterance], settings: ExportSettings, out: Path, force: 
         return sorted(wrap(finished, len(utts)) if wrap else finished, key=lambda r: order[r["id"]])
     _prepare_out(out, settings, force)
     args = (utts, [settings] * len(utts), [str(out)] * len(utts))
-    if workers <= 1 or len(utts) <= 1:
-        results: Iterable[dict[str, Any]] = map(export_utterance, *args)
-        return list(wrap(results, len(utts)) if wrap else results)
-    with ProcessPoolExecutor(max_workers=workers) as pool:
-        results = pool.map(export_utterance, *args, chunksize=CHUNK)
-        return list(wrap(results, len(utts)) if wrap else results)
+    return ordered_map(export_utterance, args, workers, CHUNK, wrap)
 
 
 def _prepare_out(out: Path, s: ExportSettings, force: bool) -> None:
