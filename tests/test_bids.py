@@ -31,7 +31,7 @@ from emacap.formats.bids import (
     run_validator,
 )
 from emacap.model import ChannelRole
-from emacap.recording_info import CoordinateFrame
+from emacap.recording_info import CoordinateFrame, Interval
 from emacap.simulators import SimConfig
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -324,3 +324,41 @@ def test_float64_text_reads_back_to_the_same_bits(values: list[float]) -> None:
     a = np.array(values, np.float64)
     back = np.array([float(t) for t in format_floats(a)], np.float64)
     assert np.array_equal(back.view(np.uint64), a.view(np.uint64))
+
+
+def test_labels_are_events_for_bids_tools(dataset: Path, sources: dict[str, Path],
+                                          tmp_path: Path) -> None:  # fmt: skip
+    from emacap.formats.bids import write_motion
+
+    manifest = json.loads((sources["session"] / "session.json").read_text())
+    events = sorted(dataset.rglob("sub-P01_*_events.tsv"))
+    assert [e.name.replace("_events.tsv", "") for e in events] == [
+        r.name.replace("_motion.tsv", "") for r in _runs(dataset)[:2]]  # tracksys, as BIDS asks
+    rows = [line.split("\t") for line in events[0].read_text().splitlines()]
+    assert rows == [["onset", "duration", "trial_type", "value"],
+                    ["0.0", "0.6", "prompt", manifest["trials"][0]["prompt"]["text"]]]
+    # words and phones, sorted by onset; tabs and line breaks of a label as one space
+    rec = read_recording(sources["single"])
+    rec.info = rec.info.replace(text="ba\tda\n", words=(Interval(0.3, 0.5, "da"), Interval(0.1, 0.3, "ba")),
+                                phones=(Interval(0.1, 0.2, "b"),))  # fmt: skip
+    out = tmp_path / "sub-01_task-reading_tracksys-EMA_motion.tsv"
+    files = motion_files(out)
+    assert {files["events.tsv"], files["events.json"]} <= set(write_motion(out, rec))
+    rows = [line.split("\t") for line in files["events.tsv"].read_text().splitlines()[1:]]
+    assert [r[2:] for r in rows] == [["prompt", "ba da"], ["word", "ba"], ["phone", "b"], ["word", "da"]]
+    assert [float(r[0]) for r in rows] == [0.0, 0.1, 0.1, 0.3]
+    assert read_motion(out).info.text == "ba\tda\n"  # emacap's own record keeps the label as it was
+    # another tool's motion files (no _emacap.json): the labels from the events
+    files["emacap.json"].unlink()
+    files["audio.wav"].unlink()
+    back = read_motion(out).info
+    assert back.text == "ba da" and [w.label for w in back.words] == ["ba", "da"]
+    assert back.phones == (Interval(0.1, 0.2, "b"),)
+    # rewritten without labels: no stale events
+    rec.info = rec.info.replace(text=None, words=(), phones=())
+    write_motion(out, rec)
+    assert not files["events.tsv"].exists() and not files["events.json"].exists()
+    files["events.tsv"].write_text("onset\tduration\ttrial_type\nx\t1\tword\n")
+    files["emacap.json"].unlink()
+    with pytest.raises(FormatError, match=r"_events.tsv.*line 2: onset/duration is not a number"):
+        read_motion(out)

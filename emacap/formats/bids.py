@@ -50,6 +50,7 @@ from ..errors import FormatError, UsageError
 from ..model import Channel, ChannelRole, FrameBlock, Recording, SensorLayout
 from ..recording_info import CoordinateFrame, RecordingInfo, tool_name
 from ._describe import check_positions, check_rate
+from .bids_events import read_events, write_events
 from .sidecar import read_json, write_json
 from .wav import lossless_subtype, read_wav, write_wav
 
@@ -202,13 +203,14 @@ def is_motion_tsv(path: PathLike) -> bool:
 def motion_files(path: PathLike) -> dict[str, Path]:
     """The files of the recording whose ``_motion.tsv`` is ``path``, by suffix:
     ``motion.tsv``, ``motion.json``, ``channels.tsv``, ``channels.json``,
-    ``emacap.json``, ``audio.wav``."""
+    ``events.tsv``, ``events.json``, ``emacap.json``, ``audio.wav``."""
     p = Path(path)
     if not is_motion_tsv(p):
         raise UsageError(f"path: {p.name} does not end in {MOTION_SUFFIX}")
     stem = p.name[: -len(MOTION_SUFFIX)]
     return {s: p.with_name(f"{stem}_{s}") for s in (
-        "motion.tsv", "motion.json", "channels.tsv", "channels.json", "emacap.json", "audio.wav")}
+        "motion.tsv", "motion.json", "channels.tsv", "channels.json", "events.tsv", "events.json",
+        "emacap.json", "audio.wav")}
 
 
 # --- numbers as text -------------------------------------------------------------
@@ -316,7 +318,9 @@ def write_motion(
     -------
     list[Path]
         The files written (``motion.tsv``, ``channels.tsv``, ``channels.json``,
-        ``motion.json``, ``emacap.json``, and ``audio.wav`` when there is audio).
+        ``motion.json``, ``events.tsv`` and ``events.json`` when there are labels
+        (:mod:`~emacap.formats.bids_events`), ``emacap.json``, and ``audio.wav``
+        when there is audio).
         Positions stay in ``recording.info.frame``, mm; angles in degrees.
         Nothing of the description is lost (so no ``MetadataLossWarning``) but the
         frame flags and the device/host clock stamps, which no positions file keeps.
@@ -360,6 +364,8 @@ def write_motion(
     }
     write_json(files["motion.json"], sidecar)
     written = [files[k] for k in ("motion.tsv", "channels.tsv", "channels.json", "motion.json")]
+    if write_events(files["events.tsv"], files["events.json"], rec.info, sidecar["RecordingDuration"]):
+        written += [files["events.tsv"], files["events.json"]]
     audio = rec.audio if rec.audio is not None and rec.audio_rate_hz else None
     if audio is not None and rec.audio_rate_hz:
         write_wav(files["audio.wav"], audio, rec.audio_rate_hz, lossless_subtype(audio))
@@ -532,6 +538,8 @@ def read_motion(path: PathLike, *, lenient: bool = False) -> Recording:
                       f"{', '.join(cols.ignored[:8])}{' …' if len(cols.ignored) > 8 else ''}",
                       stacklevel=2)  # fmt: skip
     layout, info = _description(em, cols, files["emacap.json"])
+    if em is None and files["events.tsv"].is_file():  # another tool's labels, if any
+        info = info.replace(**read_events(files["events.tsv"]))
     audio, audio_rate = None, None
     if files["audio.wav"].is_file() and (em is None or em.get("audio") is not None):
         audio, audio_rate = read_wav(files["audio.wav"])
