@@ -267,7 +267,9 @@ _README = """\
 EMA (electromagnetic articulography) recordings, exported by emacap as BIDS motion
 data: one tracking system (tracksys-EMA) per run, one run per trial. Positions are
 in mm in the frame each channels.tsv names (reference_frame), the two angles of each
-sensor in degrees (the articulograph's phi and theta), rms in device units.
+sensor in degrees (the articulograph's phi and theta), rms in device units. Each
+*_events.tsv holds its run's prompt, words and phones (trial_type prompt, word,
+phone; onset in seconds from the run's first sample).
 
 Beside each *_motion.tsv, listed in .bidsignore because BIDS has no name for them:
 *_audio.wav (the trial's audio; channel 1 speech, channel 2 the device's sync pulse
