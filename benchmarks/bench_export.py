@@ -52,7 +52,10 @@ def _session(cache: Path, trials: int) -> Path:
     if not (folder / "session.json").is_file():
         t0 = time.perf_counter()
         print(f"simulating {trials} trials of {TRIAL_S} s into {folder} (once) ...", flush=True)
-        write_session(folder, SimConfig(seed=1), trials, TRIAL_S, force=True)
+        # into a folder of its own, renamed when complete: an interrupted run is not reused
+        partial = folder.with_name(folder.name + ".partial")
+        write_session(partial, SimConfig(seed=1), trials, TRIAL_S, force=True)
+        partial.rename(folder)
         print(f"  {time.perf_counter() - t0:.0f} s", flush=True)
     return folder
 
