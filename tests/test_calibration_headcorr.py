@@ -311,6 +311,31 @@ def test_correct_recording_filters_and_records_metadata() -> None:
     assert s.recording.info.frame is CoordinateFrame.DEVICE  # the input is untouched
 
 
+@pytest.mark.parametrize("rotate", [False, True])
+def test_correct_recording_of_some_channels_is_those_channels_of_the_whole(rotate: bool) -> None:
+    s = synth(3.0, head_deg=20, head_mm=20, noise_mm=0.1)
+    fb = s.recording.frames.copy()
+    fb.positions[100:108, 4] = np.nan  # a short hole, filled, in a kept channel
+    fb.positions[200:206, REFS[1]] = np.nan  # and in a reference (not kept)
+    rec = dataclasses.replace(s.recording, frames=fb)
+    pose = _pose_of(s)
+    keep = [4, 0, 2, 7]  # any order; the references are not among them
+    whole = correct_recording(rec, REFS, pose, rotate_angles=rotate)
+    some = correct_recording(rec, REFS, pose, rotate_angles=rotate, channels=keep)
+    kept = sorted(keep)
+    assert np.array_equal(some.frames.positions[:, kept], whole.frames.positions[:, kept])
+    if rotate:
+        assert np.array_equal(some.frames.angles[:, kept], whole.frames.angles[:, kept],
+                              equal_nan=True)  # fmt: skip
+    rest = [c for c in range(fb.n_channels) if c not in kept]
+    assert np.isnan(some.frames.positions[:, rest]).all()
+    assert some.info.provenance.steps[-1].params["channels"] == [c + 1 for c in kept]
+    assert "channels" not in whole.info.provenance.steps[-1].params
+    assert (some.frames.flags[100:108] & FrameFlag.INTERPOLATED).all()
+    with pytest.raises(UsageError, match=r"^channels: channel 40 out of range 1\.\.16"):
+        correct_recording(rec, REFS, pose, channels=[39])
+
+
 def test_correct_recording_fills_short_gaps_and_keeps_long_ones() -> None:
     s = synth(3.0)
     fb = s.recording.frames.copy()

@@ -353,6 +353,7 @@ def head_correct(
     max_residual_mm: float | None = DEFAULT_MAX_RESIDUAL_MM,
     rotate_angles: bool = True,
     chunk: int = CHUNK,
+    channels: Sequence[int] | None = None,
 ) -> FrameBlock:
     """Remove head motion from every frame.
 
@@ -378,6 +379,11 @@ def head_correct(
         Also rotate the coil orientation (phi, theta). Off saves about half the time.
     chunk : int
         Frames per vectorized block.
+    channels : sequence of int, optional
+        0-based channels to map (default: all). The others come out NaN (their
+        angles too, with ``rotate_angles``): for a caller that keeps a few sensors
+        (the export's landmarks), the rest is work for nothing. The references are
+        fitted whether they are among them or not.
 
     Returns
     -------
@@ -406,8 +412,12 @@ def head_correct(
     if output_transform is not None:
         target = output_transform.apply(target)
     n = len(frames)
-    pos = np.empty_like(frames.positions)
-    ang = np.empty_like(frames.angles) if rotate_angles else frames.angles
+    sel = _selection(channels, frames.n_channels)
+    pos = np.empty_like(frames.positions) if sel is None else np.full_like(frames.positions, np.nan)
+    if not rotate_angles:
+        ang = frames.angles
+    else:
+        ang = np.empty_like(frames.angles) if sel is None else np.full_like(frames.angles, np.nan)
     flags = frames.flags.copy()
     bad_rows = []
     for a in range(0, n, chunk):
@@ -415,9 +425,19 @@ def head_correct(
         fit = fit_rigid(src[a:b], target, max_residual_mm=max_residual_mm, chunk=chunk)
         rot32 = fit.rotation.astype(np.float32)
         trans32 = fit.translation.astype(np.float32)
-        _in_blocks(_transform_block, frames.positions[a:b], rot32, trans32, pos[a:b])
+        if sel is None:
+            _in_blocks(_transform_block, frames.positions[a:b], rot32, trans32, pos[a:b])
+        else:
+            part = np.empty((b - a, len(sel), 3), pos.dtype)
+            _in_blocks(_transform_block, frames.positions[a:b, sel], rot32, trans32, part)
+            pos[a:b, sel] = part
         if rotate_angles:
-            _rotate_angles(frames.angles[a:b], rot32, ang[a:b])
+            if sel is None:
+                _rotate_angles(frames.angles[a:b], rot32, ang[a:b])
+            else:
+                turned = np.empty((b - a, len(sel), 2), ang.dtype)
+                _rotate_angles(frames.angles[a:b, sel], rot32, turned)
+                ang[a:b, sel] = turned
         bad_rows.append(np.flatnonzero(~fit.ok) + a)
     bad = np.concatenate(bad_rows) if bad_rows else np.zeros(0, np.int64)
     if len(bad):
@@ -436,6 +456,17 @@ def head_correct(
         flags,
         frames.extra,
     )
+
+
+def _selection(channels: Sequence[int] | None, n_channels: int) -> list[int] | None:
+    """The sorted channels asked for, or None for all of them."""
+    if channels is None:
+        return None
+    sel = sorted({int(c) for c in channels})
+    bad = [c for c in sel if not 0 <= c < n_channels]
+    if bad:
+        raise UsageError(f"channels: channel {bad[0] + 1} out of range 1..{n_channels}")
+    return None if len(sel) == n_channels else sel
 
 
 def _lowpass_channels(
@@ -459,6 +490,7 @@ def correct_recording(
     filters: FilterSettings | None = None,
     max_residual_mm: float | None = DEFAULT_MAX_RESIDUAL_MM,
     rotate_angles: bool = True,
+    channels: Sequence[int] | None = None,
 ) -> Recording:
     """Filter and head-correct a whole trial; what the CLI and the session manager run.
 
@@ -483,8 +515,9 @@ def correct_recording(
         Output in this occlusal frame instead of the head (reference) frame.
     filters : FilterSettings, optional
         Default: 5 Hz references, 20 Hz articulators, 50 ms gap fill.
-    max_residual_mm, rotate_angles
-        As for :func:`head_correct`.
+    max_residual_mm, rotate_angles, channels
+        As for :func:`head_correct`: with ``channels``, only those are mapped and
+        filtered (the others are NaN, and the interpolated-frame count is theirs).
 
     Returns
     -------
@@ -523,6 +556,7 @@ def correct_recording(
         fit_positions=fit_pos,
         max_residual_mm=max_residual_mm,
         rotate_angles=rotate_angles,
+        channels=channels,
     )
     invalid = (out.flags & np.uint16(FrameFlag.HEAD_INVALID)) != 0
     cause = (
@@ -535,9 +569,12 @@ def correct_recording(
             f"no frame could be head-corrected: {cause}; "
             "check ref_channels and the reference recording"
         )
-    others = [c for c in range(frames.n_channels) if c not in refs]
+    sel = _selection(channels, frames.n_channels)
+    wanted = range(frames.n_channels) if sel is None else sel
+    others = [c for c in wanted if c not in refs]
     filled = _lowpass_channels(out.positions, others, rate, fs.articulator_cutoff_hz, fs)
-    filled |= _lowpass_channels(out.positions, refs, rate, fs.reference_cutoff_hz, fs)
+    filled |= _lowpass_channels(out.positions, [c for c in refs if c in wanted], rate,
+                                fs.reference_cutoff_hz, fs)  # fmt: skip
     # Gap filling must not resurrect frames the head correction refused.
     out.positions[invalid] = np.nan
     out.flags[(filled | ref_filled) & ~invalid] |= np.uint16(FrameFlag.INTERPOLATED)
@@ -561,6 +598,7 @@ def correct_recording(
         "filters": calibration["filters"],
         "max_residual_mm": max_residual_mm,
         "rotate_angles": rotate_angles,
+        **({} if sel is None else {"channels": [c + 1 for c in sel]}),  # the rest left NaN
     }
     info = recording.info.replace(frame=frame, calibration=calibration)
     # The frame and the record live in info; stale copies in the verbatim metadata would contradict it.

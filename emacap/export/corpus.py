@@ -273,8 +273,10 @@ def _export_utterance(utt: Utterance, s: ExportSettings, out: Path) -> dict[str,
                                  "reference sensor(s), head correction needs 3; export it "
                                  "with head_correct=False")  # fmt: skip
             cal = calibrate_session(rec, rec.layout.references)
-        # a corpus holds no coil angles: rotating them costs a fifth of the correction
-        rec = cal.correct(rec, rotate_angles=False)
+        # a corpus holds no coil angles (rotating them costs a fifth of the correction)
+        # and only the landmarks: mapping and filtering the other sensors too cost
+        # the export about a tenth of its time
+        rec = cal.correct(rec, rotate_angles=False, channels=idx)
     notes: list[str] = []
     ema_s = len(rec.frames) / rec.rate_hz
     audio_s = len(source_audio) / audio_rate
