@@ -5,7 +5,7 @@
 # executable on stdout. Returns at once when it is there. Node.js comes from the
 # system: Debian's nodejs (and npm, only when there is no npm command: Debian's npm
 # conflicts with nodesource's nodejs, which bundles its own).
-# emacap.formats.bids.VALIDATOR_VERSION and package.json must name the same version;
+# emacap.formats.bids_dataset.VALIDATOR_VERSION and package.json must name the same version;
 # after changing it, refresh the lock: cd scripts/bids-validator && npm install --package-lock-only
 set -eu
 VERSION=1.15.0

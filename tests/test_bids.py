@@ -19,15 +19,12 @@ from emacap.cli.simulate import write_session
 from emacap.errors import FormatError, UsageError
 from emacap.export.bids import export_bids
 from emacap.formats import read_recording, write_recording
-from emacap.formats.bids import (
+from emacap.formats.bids import BidsName, format_floats, motion_files, read_motion
+from emacap.formats.bids_dataset import (
     VALIDATOR_VERSION,
-    BidsName,
     check_dataset,
     find_validator,
-    format_floats,
-    motion_files,
     read_bids,
-    read_motion,
     run_validator,
 )
 from emacap.model import ChannelRole

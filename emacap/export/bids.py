@@ -275,5 +275,5 @@ Beside each *_motion.tsv, listed in .bidsignore because BIDS has no name for the
 *_audio.wav (the trial's audio; channel 1 speech, channel 2 the device's sync pulse
 when recorded) and *_emacap.json (the sensor layout with roles, the coordinate frame,
 provenance, prompt and labels, sync and calibration records). emacap reads the
-dataset back (emacap.formats.bids.read_bids).
+dataset back (emacap.formats.bids_dataset.read_bids).
 """

@@ -1,6 +1,6 @@
-"""Shared plumbing of the format writers: the life cycle (flush, close, context
-manager) of the incremental writers, and number parsing. Atomic whole-file
-output is :mod:`emacap.atomic`."""
+"""Shared plumbing of the formats: the life cycle (flush, close, context manager)
+of the incremental writers, number parsing, and tab-separated tables with a
+header row (BIDS's). Atomic whole-file output is :mod:`emacap.atomic`."""
 
 from __future__ import annotations
 
@@ -69,3 +69,23 @@ def parse_floats(
         return [float(t) for t in tokens]
     except ValueError:
         raise FormatError(f"{what}: expected {count} numbers", path, offset) from None
+
+
+def read_tsv_table(path: Path) -> tuple[list[str], list[list[str]]]:
+    """Header and rows of a TSV with a header row; every row as wide as the header."""
+    try:
+        lines = path.read_text(encoding="utf-8").splitlines()
+    except FileNotFoundError:
+        raise FormatError("missing", path) from None
+    except (OSError, UnicodeDecodeError) as e:
+        raise FormatError(f"cannot read: {e}", path) from None
+    if not lines:
+        raise FormatError("empty (a TSV needs its header row)", path)
+    header = lines[0].split("\t")
+    rows = []
+    for i, line in enumerate(lines[1:], start=2):
+        cells = line.split("\t")
+        if len(cells) != len(header):
+            raise FormatError(f"line {i}: {len(cells)} columns, the header has {len(header)}", path)
+        rows.append(cells)
+    return header, rows

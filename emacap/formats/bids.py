@@ -22,21 +22,19 @@ A recording ``S`` (``sub-01_ses-01_task-reading_tracksys-EMA_run-1``, the
   in ``_motion.json``, so it lives beside it and the dataset's ``.bidsignore``
   names it;
 * ``S_audio.wav``: the recording's audio (BIDS motion has no audio), also in
-  ``.bidsignore``.
+  ``.bidsignore``;
+* ``S_events.tsv`` and ``S_events.json``: its prompt, words and phones as events
+  (:mod:`~emacap.formats.bids_events`).
 
-:func:`write_motion` and :func:`read_motion` are the pair; :func:`read_bids`
-reads a whole dataset after checking it (:func:`check_dataset`: the official
-``bids-validator`` when it is installed, :func:`find_validator`, else emacap's
-own checks).
+:func:`write_motion` and :func:`read_motion` are the pair; a whole dataset is
+checked and read by :mod:`~emacap.formats.bids_dataset`.
 """
 
 from __future__ import annotations
 
-import json
 import math
 import os
 import re
-import subprocess
 import warnings
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
@@ -50,6 +48,7 @@ from ..errors import FormatError, UsageError
 from ..model import Channel, ChannelRole, FrameBlock, Recording, SensorLayout
 from ..recording_info import CoordinateFrame, RecordingInfo, tool_name
 from ._describe import check_positions, check_rate
+from ._io import read_tsv_table
 from .bids_events import read_events, write_events
 from .sidecar import read_json, write_json
 from .wav import lossless_subtype, read_wav, write_wav
@@ -57,20 +56,13 @@ from .wav import lossless_subtype, read_wav, write_wav
 __all__ = [
     "BIDS_VERSION",
     "BIDSIGNORE",
-    "VALIDATOR_VERSION",
     "BidsName",
-    "ValidatorIssue",
-    "ValidatorResult",
     "bids_label",
-    "check_dataset",
-    "find_validator",
     "format_floats",
     "is_motion_tsv",
     "motion_files",
     "parse_floats_line",
-    "read_bids",
     "read_motion",
-    "run_validator",
     "write_motion",
 ]
 
@@ -78,8 +70,6 @@ PathLike = Union[str, "os.PathLike[str]"]
 
 #: The BIDS version a dataset emacap writes declares.
 BIDS_VERSION = "1.9.0"
-#: The ``bids-validator`` npm version ``scripts/bids-validator.sh`` installs.
-VALIDATOR_VERSION = "1.15.0"
 #: What a dataset's ``.bidsignore`` lists: emacap's files that BIDS has no name for.
 BIDSIGNORE = "*_emacap.json\n*_audio.wav\n*_labels.TextGrid\n"
 #: Default ``tracksys`` label.
@@ -402,26 +392,6 @@ def _channels_sidecar(rec: Recording) -> dict[str, Any]:
 # --- reading ---------------------------------------------------------------------
 
 
-def _read_table(path: Path) -> tuple[list[str], list[list[str]]]:
-    """Header and rows of a TSV with a header row; every row as wide as the header."""
-    try:
-        lines = path.read_text(encoding="utf-8").splitlines()
-    except FileNotFoundError:
-        raise FormatError("missing", path) from None
-    except (OSError, UnicodeDecodeError) as e:
-        raise FormatError(f"cannot read: {e}", path) from None
-    if not lines:
-        raise FormatError("empty (a TSV needs its header row)", path)
-    header = lines[0].split("\t")
-    rows = []
-    for i, line in enumerate(lines[1:], start=2):
-        cells = line.split("\t")
-        if len(cells) != len(header):
-            raise FormatError(f"line {i}: {len(cells)} columns, the header has {len(header)}", path)
-        rows.append(cells)
-    return header, rows
-
-
 @dataclass
 class _Columns:
     """Which motion.tsv column holds what, per tracked point (sensor)."""
@@ -435,7 +405,7 @@ class _Columns:
 
 
 def _channels(path: Path) -> tuple[int, _Columns]:
-    header, rows = _read_table(path)
+    header, rows = read_tsv_table(path)
     missing = [c for c in _REQUIRED_COLUMNS if c not in header]
     if missing:
         raise FormatError(f"no column {', '.join(missing)} (BIDS motion needs "
@@ -596,153 +566,3 @@ def _description(em: dict[str, Any] | None, cols: _Columns,
     frames = [f for f in cols.frame if f in {c.value for c in CoordinateFrame}]
     info = RecordingInfo(frame=CoordinateFrame(frames[0])) if len(frames) == 1 and len(cols.frame) == 1 else RecordingInfo()
     return SensorLayout("bids", channels), info
-
-
-# --- datasets and the validator --------------------------------------------------
-
-
-@dataclass(frozen=True)
-class ValidatorIssue:
-    """One error or warning of the validator: its ``key``, ``reason`` and the files
-    (dataset-relative) with their evidence."""
-
-    key: str
-    reason: str
-    files: tuple[str, ...] = ()
-
-    def one_line(self) -> str:
-        where = f" ({'; '.join(self.files[:3])}{' …' if len(self.files) > 3 else ''})" if self.files else ""
-        return f"{self.key}: {self.reason}{where}"
-
-
-@dataclass(frozen=True)
-class ValidatorResult:
-    """The validator's verdict on a dataset."""
-
-    errors: tuple[ValidatorIssue, ...]
-    warnings: tuple[ValidatorIssue, ...]
-    version: str
-
-    @property
-    def ok(self) -> bool:
-        return not self.errors
-
-
-def _cache_dir() -> Path:
-    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
-    return Path(base) / "emacap" / "bids-validator" / VALIDATOR_VERSION
-
-
-def find_validator() -> Path | None:
-    """The ``bids-validator`` executable: ``$EMACAP_BIDS_VALIDATOR`` if set, else the one
-    ``scripts/bids-validator.sh`` installs
-    (``${XDG_CACHE_HOME:-~/.cache}/emacap/bids-validator/VERSION/``); None when absent."""
-    env = os.environ.get("EMACAP_BIDS_VALIDATOR")
-    candidate = Path(env) if env else _cache_dir() / "node_modules" / ".bin" / "bids-validator"
-    return candidate if candidate.is_file() and os.access(candidate, os.X_OK) else None
-
-
-def run_validator(root: PathLike, *, validator: PathLike | None = None,
-                  timeout_s: float = 300.0) -> ValidatorResult:  # fmt: skip
-    """Run the official ``bids-validator`` on the dataset ``root`` (``--json``).
-
-    Raises
-    ------
-    UsageError
-        The validator is not installed (naming ``validator``; ``make test`` and
-        ``scripts/bids-validator.sh`` install it), or gives no JSON.
-    """
-    exe = Path(validator) if validator is not None else find_validator()
-    if exe is None or not exe.is_file():
-        raise UsageError("validator: bids-validator is not installed (run "
-                         "scripts/bids-validator.sh, or set EMACAP_BIDS_VALIDATOR)")
-    try:
-        done = subprocess.run([os.fspath(exe), os.fspath(root), "--json", "--no-color"],
-                              capture_output=True, text=True, timeout=timeout_s, check=False)  # fmt: skip
-    except (OSError, subprocess.TimeoutExpired) as e:
-        raise UsageError(f"validator: {exe} did not run: {e}") from None
-    try:
-        report = json.loads(done.stdout)
-        issues = report["issues"]
-    except (ValueError, KeyError, TypeError):
-        last = (done.stderr or done.stdout).strip().splitlines()[-1:] or ["no output"]
-        raise UsageError(f"validator: {exe} gave no JSON report ({last[0]})") from None
-
-    def parse(items: Any) -> tuple[ValidatorIssue, ...]:
-        return tuple(ValidatorIssue(str(i.get("key")), str(i.get("reason", "")).split(". ")[0].rstrip("."),
-                                    tuple(dict.fromkeys(_where(f) for f in i.get("files") or [] if
-                                                        isinstance(f, dict) and f.get("file"))))
-                     for i in items or [] if isinstance(i, dict))  # fmt: skip
-
-    return ValidatorResult(parse(issues.get("errors")), parse(issues.get("warnings")),
-                           VALIDATOR_VERSION)  # fmt: skip
-
-
-def _where(f: dict[str, Any]) -> str:
-    """``/sub-01/…_motion.json: line 3: <evidence>`` of one file of a validator issue."""
-    parts = [str((f.get("file") or {}).get("relativePath") or "")]
-    if f.get("line"):
-        parts.append(f"line {f['line']}")
-    evidence = " ".join(str(f.get("evidence") or "").split())
-    if evidence and evidence != PurePath(parts[0]).name:
-        parts.append(evidence[:80] + (" …" if len(evidence) > 80 else ""))
-    return ": ".join(parts)
-
-
-def _own_checks(root: Path) -> list[Path]:
-    """emacap's checks of a dataset without the validator; its motion.tsv files."""
-    desc = root / "dataset_description.json"
-    if not desc.is_file():
-        raise FormatError("not a BIDS dataset: no dataset_description.json", root)
-    d = read_json(desc)
-    if not isinstance(d, dict) or not isinstance(d.get("Name"), str) or \
-            not isinstance(d.get("BIDSVersion"), str):
-        raise FormatError("needs Name and BIDSVersion", desc)
-    found = sorted(root.glob("sub-*/motion/*" + MOTION_SUFFIX)) + \
-        sorted(root.glob("sub-*/ses-*/motion/*" + MOTION_SUFFIX))
-    if not found:
-        raise FormatError("no sub-*/[ses-*/]motion/*_motion.tsv", root)
-    for f in found:
-        try:
-            name = BidsName.parse(f.name)
-        except UsageError as e:
-            raise FormatError(str(e).removeprefix("path: "), f) from None
-        if PurePath(*f.relative_to(root).parts[:-1]) != name.folder:
-            raise FormatError(f"in the wrong folder (its entities say {name.folder})", f)
-    return found
-
-
-def check_dataset(root: PathLike, *, validator: PathLike | None = None) -> ValidatorResult | None:
-    """Check the BIDS dataset ``root``: by the official validator when installed
-    (``validator``, else :func:`find_validator`), else by emacap's own checks
-    (dataset_description.json, file names and folders; each recording's sidecars as
-    it is read). Returns the validator's result, None without it.
-
-    Raises
-    ------
-    FormatError
-        In one line: the validator's first error (and how many more), or emacap's
-        own reason, naming the file.
-    """
-    r = Path(root)
-    if not r.is_dir():
-        raise FormatError("not a folder", r)
-    exe = Path(validator) if validator is not None else find_validator()
-    result = None
-    if exe is not None:
-        result = run_validator(r, validator=exe)
-        if result.errors:
-            more = f" (and {len(result.errors) - 1} more errors)" if len(result.errors) > 1 else ""
-            raise FormatError(f"bids-validator: {result.errors[0].one_line()}{more}", r)
-    _own_checks(r)
-    return result
-
-
-def read_bids(root: PathLike, *, validate: bool = True,
-              validator: PathLike | None = None) -> list[tuple[BidsName, Recording]]:  # fmt: skip
-    """Every motion recording of the BIDS dataset ``root``, in path order, after
-    :func:`check_dataset` (unless ``validate`` is false)."""
-    r = Path(root)
-    if validate:
-        check_dataset(r, validator=validator)
-    return [(BidsName.parse(f.name), read_motion(f)) for f in _own_checks(r)]

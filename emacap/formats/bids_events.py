@@ -21,6 +21,7 @@ from typing import Any
 from ..atomic import write_text_atomic
 from ..errors import FormatError
 from ..recording_info import Interval, RecordingInfo
+from ._io import read_tsv_table
 from .sidecar import write_json
 
 __all__ = ["EVENT_COLUMNS", "read_events", "write_events"]
@@ -76,23 +77,16 @@ def read_events(tsv: Path) -> dict[str, Any]:
     Raises
     ------
     FormatError
-        A row as wide as no header, a header without ``onset``, ``duration`` or
-        ``trial_type``, or a time that is no finite number (naming file and line).
+        A row not as wide as the header, a header without ``onset``, ``duration``
+        or ``trial_type``, or a time that is no finite number (naming file and line).
     """
-    try:
-        lines = tsv.read_text(encoding="utf-8").splitlines()
-    except (OSError, UnicodeDecodeError) as e:
-        raise FormatError(f"cannot read: {e}", tsv) from None
-    header = lines[0].split("\t") if lines else []
+    header, rows = read_tsv_table(tsv)
     missing = [c for c in ("onset", "duration", "trial_type") if c not in header]
     if missing:
         raise FormatError(f"no {', '.join(missing)} column", tsv)
     at = {c: header.index(c) for c in header}
     found: dict[str, list[tuple[float, float, str]]] = {k: [] for k in _TYPES}
-    for i, line in enumerate(lines[1:], start=2):
-        cells = line.split("\t")
-        if len(cells) != len(header):
-            raise FormatError(f"line {i}: {len(cells)} columns, the header has {len(header)}", tsv)
+    for i, cells in enumerate(rows, start=2):
         kind = cells[at["trial_type"]]
         if kind not in found:
             continue
