@@ -104,3 +104,21 @@ def test_compact_records_are_one_line_and_read_back_the_same(tmp_path: Path) -> 
     p = write_json(tmp_path / "m.json", rec, indent=None)
     assert p.read_text("utf-8").count("\n") == 1
     assert read_json(p) == read_json(write_json(tmp_path / "i.json", rec))
+
+
+def test_flat_depth_indents_the_outer_levels_and_writes_each_deeper_one_on_a_line(
+        tmp_path: Path) -> None:  # fmt: skip
+    class Kind(str, enum.Enum):
+        SPEECH = "speech"
+
+    trials = [{"id": i, "kind": Kind.SPEECH, "qa": {"ok": True, "nan": float("nan")}}
+              for i in range(3)]  # fmt: skip
+    record = {"format": "x", "notes": [], "trials": trials}
+    p = write_json(tmp_path / "m.json", record, flat_depth=2)
+    text = p.read_text()
+    assert json.loads(text) == json.loads(dumps_json(record))  # the same values as indented
+    assert text.splitlines() == [
+        "{", '  "format": "x",', '  "notes": [],', '  "trials": [',
+        '    {"id": 0, "kind": "speech", "qa": {"ok": true, "nan": null}},',
+        '    {"id": 1, "kind": "speech", "qa": {"ok": true, "nan": null}},',
+        '    {"id": 2, "kind": "speech", "qa": {"ok": true, "nan": null}}', "  ]", "}"]

@@ -316,7 +316,9 @@ class Session:
 
     def _save(self) -> None:
         try:
-            write_json(self.directory / MANIFEST, self.to_dict())
+            # a trial per line: rewritten after every trial, so the cost counts
+            # (0.5 s indented at 1000 trials, 0.1 s so)
+            write_json(self.directory / MANIFEST, self.to_dict(), flat_depth=2)
         except OSError as e:
             raise SessionError(f"session {self.directory}: cannot write {MANIFEST}: {e.strerror}") from None
 

@@ -32,6 +32,11 @@ def to_jsonable(obj: Any) -> Any:
     Non-finite floats become ``None`` (JSON has no NaN). Objects with a ``to_dict()``
     method are converted through it. Anything else becomes its ``str()``.
     """
+    t = type(obj)
+    if t is str or t is int or t is bool or obj is None:  # most leaves: no isinstance chain
+        return obj
+    if t is float:
+        return obj if math.isfinite(obj) else None
     if isinstance(obj, dict):
         return {str(k): to_jsonable(v) for k, v in obj.items()}
     if isinstance(obj, (list, tuple)):
@@ -56,19 +61,42 @@ def to_jsonable(obj: Any) -> Any:
     return str(obj)
 
 
-def dumps_json(obj: Any, *, indent: int | None = 2) -> str:
+def dumps_json(obj: Any, *, indent: int | None = 2, flat_depth: int | None = None) -> str:
     """The text :func:`write_json` writes: strict JSON, newline-terminated.
 
-    ``indent=None`` writes one line; Python's C encoder then does the work (about
-    3x faster than the indented form for a 2000-trial manifest, measured), which
-    matters for a record rewritten after every trial.
+    ``indent=None`` writes one line. ``flat_depth=d`` indents only the outer ``d``
+    levels of containers and writes each deeper one on a line of its own (a
+    session manifest's trials, one per line): still readable, and Python's C
+    encoder does most of the work, as for one line; the indented form is its slow
+    pure-Python encoder (0.31 s against 0.04 s for a 1086-trial manifest).
     """
-    text = json.dumps(to_jsonable(obj), indent=indent, ensure_ascii=False, allow_nan=False)
+    plain = to_jsonable(obj)
+    if indent is None or flat_depth is None:
+        text = json.dumps(plain, indent=indent, ensure_ascii=False, allow_nan=False)
+    else:
+        text = _layered(plain, indent, flat_depth, 0)
     return text + "\n"
 
 
+def _layered(v: Any, indent: int, depth: int, level: int) -> str:
+    if level >= depth or not isinstance(v, (dict, list)) or not v:
+        return json.dumps(v, ensure_ascii=False, allow_nan=False)
+    pad, end = " " * (indent * (level + 1)), " " * (indent * level)
+    if isinstance(v, dict):
+        items = [f"{pad}{json.dumps(k, ensure_ascii=False)}: {_layered(x, indent, depth, level + 1)}"
+                 for k, x in v.items()]  # fmt: skip
+        return "{\n" + ",\n".join(items) + "\n" + end + "}"
+    items = [pad + _layered(x, indent, depth, level + 1) for x in v]
+    return "[\n" + ",\n".join(items) + "\n" + end + "]"
+
+
 def write_json(
-    path: PathLike, obj: Any, *, overwrite: bool = True, indent: int | None = 2
+    path: PathLike,
+    obj: Any,
+    *,
+    overwrite: bool = True,
+    indent: int | None = 2,
+    flat_depth: int | None = None,
 ) -> Path:
     """Write ``obj`` as a strict-JSON record at ``path``, atomically and durably.
 
@@ -80,8 +108,9 @@ def write_json(
         Anything :func:`to_jsonable` turns into JSON.
     overwrite:
         If False, an existing file is an error (``UsageError`` naming ``path``).
-    indent:
-        Spaces per level, or None for one compact line (see :func:`dumps_json`).
+    indent, flat_depth:
+        Spaces per level, or None for one compact line; levels indented
+        (see :func:`dumps_json`).
 
     The text goes to a temporary file beside ``path``, is ``fsync``-ed, and
     replaces ``path`` by rename; the directory is ``fsync``-ed too, so the new
@@ -92,7 +121,7 @@ def write_json(
         raise UsageError(f"{p}: exists (pass overwrite=True to replace it)")
     if p.is_dir():
         raise UsageError(f"{p}: is a directory, not a JSON file")
-    text = dumps_json(obj, indent=indent).encode("utf-8")
+    text = dumps_json(obj, indent=indent, flat_depth=flat_depth).encode("utf-8")
     with atomic_path(p) as tmp:
         with open(tmp, "wb") as f:
             f.write(text)
