@@ -152,8 +152,8 @@ def _stages(session: Path, out: Path, n: int) -> None:
                                (SessionCalibration, "correct", "head correction + filters"),
                                (resample, "resample_audio", "resample 48 -> 16 kHz"),
                                (timing, "ema_on_frames", "EMA on the frame grid"),
-                               (corpus, "_save_wav", "write wav"),
-                               (corpus, "_save_npy", "write npy")):  # fmt: skip
+                               (corpus, "save_wav", "write wav"),
+                               (corpus, "save_npy", "write npy")):  # fmt: skip
         timed(owner, name, label)
     utts = list_utterances([session])[:n]
     for sub in ("audio", "ema"):
@@ -180,6 +180,7 @@ def _client(session: Path, out: Path, n: int) -> None:
     import tracemalloc
 
     from emacap.export import corpus
+    from emacap.export.moments import Moments
     from emacap.export.sources import list_utterances
     from emacap.export.split import assign_splits
 
@@ -211,7 +212,7 @@ def _client(session: Path, out: Path, n: int) -> None:
     c0 = time.process_time()
     split = assign_splits([r["entry"] for r in results], 0.8, 0, "text")
     c1 = time.process_time()
-    train = corpus.Moments.empty(results[0]["moments"].n.shape)
+    train = Moments.empty(results[0]["moments"].n.shape)
     entries = []
     for r in results:
         entries.append(dict(r["entry"], split=split[r["id"]]))

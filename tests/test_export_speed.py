@@ -13,7 +13,8 @@ from hypothesis import given
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
-from emacap.export.corpus import _pcm16_wav, _read_speech_source
+from emacap.export.corpus import _read_speech_source
+from emacap.export.files import pcm16_wav
 from emacap.formats.wav import read_wav
 
 
@@ -29,7 +30,7 @@ STEPS = np.arange(-32768, 32768, dtype=np.float64)
 @pytest.mark.parametrize("offset", [0.0, 0.5, -0.5, 0.25, 0.999, 1e-6])
 def test_pcm16_on_and_between_every_step(offset: float) -> None:
     x = np.clip(((STEPS + offset) / 32768).astype(np.float32), -1.0, 1.0)
-    assert _pcm16_wav(x, 16000) == _soundfile_wav(x, 16000)
+    assert pcm16_wav(x, 16000) == _soundfile_wav(x, 16000)
 
 
 def test_pcm16_just_off_the_steps_and_at_full_scale() -> None:
@@ -40,14 +41,14 @@ def test_pcm16_just_off_the_steps_and_at_full_scale() -> None:
     for x in (np.nextafter(on, np.float32(-2)), np.nextafter(on, np.float32(2)), tiny,
               np.array([1.0, -1.0, 0.0, -0.0], np.float32), np.zeros(0, np.float32)):  # fmt: skip
         x = np.clip(x, -1.0, 1.0)
-        assert _pcm16_wav(x, 48000) == _soundfile_wav(x, 48000)
+        assert pcm16_wav(x, 48000) == _soundfile_wav(x, 48000)
 
 
 @given(arrays(np.float32, st.integers(0, 3000),
               elements=st.floats(-1.0, 1.0, width=32, allow_subnormal=True)),
        st.sampled_from([8000, 16000, 22050, 44100, 48000]))  # fmt: skip
 def test_pcm16_any_audio(x: np.ndarray, rate: int) -> None:
-    assert _pcm16_wav(x, rate) == _soundfile_wav(x, rate)
+    assert pcm16_wav(x, rate) == _soundfile_wav(x, rate)
 
 
 @pytest.mark.parametrize("subtype", ["PCM_16", "PCM_24", "FLOAT"])

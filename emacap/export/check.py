@@ -18,8 +18,8 @@ from typing import Any
 import numpy as np
 
 from ..errors import EmaError
-from .corpus import Moments
 from .loader import Corpus
+from .moments import Moments
 from .split import group_key
 
 __all__ = ["CheckReport", "check_corpus"]

@@ -29,6 +29,8 @@ from ..errors import EmaError, UsageError
 from ..formats.sidecar import read_json, to_jsonable, write_json
 from ..recording_info import CoordinateFrame
 from ..sync.resample import METHODS
+from .files import save_npy, save_wav
+from .moments import Moments
 from .pool import ordered_map
 from .sources import Utterance, list_utterances
 from .split import GROUP_BY, assign_splits
@@ -147,38 +149,6 @@ class ExportSettings:
         d["landmarks"] = list(self.landmarks)
         d["statuses"] = list(self.statuses)
         return d
-
-
-class Moments:
-    """Count, mean and sum of squared deviations per landmark coordinate, over finite
-    values; merged in a fixed order (Chan et al.), so the stats are reproducible."""
-
-    def __init__(self, n: np.ndarray, mean: np.ndarray, m2: np.ndarray) -> None:
-        self.n, self.mean, self.m2 = n, mean, m2
-
-    @classmethod
-    def of(cls, ema: np.ndarray) -> Moments:
-        """Of ``(n_frames, L, 3)`` positions (NaN = missing)."""
-        x = ema.astype(np.float64)
-        ok = np.isfinite(x)
-        n = ok.sum(axis=0)
-        mean = np.where(ok, x, 0.0).sum(axis=0) / np.maximum(n, 1)
-        m2 = np.where(ok, (x - mean) ** 2, 0.0).sum(axis=0)
-        return cls(n, mean, m2)
-
-    @classmethod
-    def empty(cls, shape: tuple[int, ...]) -> Moments:
-        return cls(np.zeros(shape, np.int64), np.zeros(shape), np.zeros(shape))
-
-    def merge(self, other: Moments) -> Moments:
-        n = self.n + other.n
-        d = other.mean - self.mean
-        w = np.divide(other.n, n, out=np.zeros(n.shape), where=n > 0)
-        return Moments(n, self.mean + d * w, self.m2 + other.m2 + d * d * self.n * w)
-
-    @property
-    def std(self) -> np.ndarray:
-        return np.sqrt(np.divide(self.m2, self.n, out=np.full(self.n.shape, np.nan), where=self.n > 0))
 
 
 @dataclass
@@ -311,8 +281,8 @@ def _export_utterance(utt: Utterance, s: ExportSettings, out: Path) -> dict[str,
     ema = ema_on_frames(rec.frames.positions[:, idx], seq, model, plan, s.frame_rate_hz,
                         s.ema_resample)  # fmt: skip
     audio = speech[plan.audio_slice]
-    _save_wav(out / "audio" / f"{utt.id}.wav", audio, s.audio_rate_hz, s.audio_subtype)
-    _save_npy(out / "ema" / f"{utt.id}.npy",
+    save_wav(out / "audio" / f"{utt.id}.wav", audio, s.audio_rate_hz, s.audio_subtype)
+    save_npy(out / "ema" / f"{utt.id}.npy",
               ema.reshape(len(ema), -1) if s.ema_shape == "flat" else ema)  # fmt: skip
     cal_record = rec.info.calibration or {}
     text = utt.text if utt.text is not None else rec.info.text
@@ -393,56 +363,6 @@ def _speech_channel(n_channels: int, sync_channel: int | None) -> int:
         if c != sync_channel:
             return c
     return 0
-
-
-def _save_wav(path: Path, audio: np.ndarray, rate_hz: float, subtype: str) -> None:
-    """A mono wav, encoded in memory and written at once: libsndfile's own file writes
-    cost 2.6 ms per utterance against 0.9 ms this way (same bytes); 16-bit PCM, the
-    default, is encoded here (:func:`_pcm16_wav`, 0.2 ms)."""
-    import io
-
-    import soundfile as sf
-
-    from ..atomic import atomic_output
-
-    if subtype.upper().startswith("PCM"):
-        audio = np.clip(audio, -1.0, 1.0)  # integer samples would wrap around
-    if subtype.upper() == "PCM_16" and audio.dtype == np.float32:
-        data = _pcm16_wav(audio, int(rate_hz))
-    else:
-        buf = io.BytesIO()
-        sf.write(buf, audio, int(rate_hz), subtype=subtype, format="WAV")
-        data = buf.getvalue()
-    with atomic_output(path) as f:
-        f.write(data)
-
-
-def _pcm16_wav(audio: np.ndarray, rate_hz: int) -> bytes:
-    """The bytes soundfile writes for mono float32 ``audio`` (within ±1) as a 16-bit
-    PCM WAV: the 44-byte canonical header, then the samples as libsndfile's clipping
-    conversion makes them (``f2les_clip_array``): each scaled to 32 bits and rounded
-    half to even in float32, its upper 16 bits kept, full scale clipped to 32767.
-    ``tests/test_export_speed.py`` checks it against soundfile."""
-    # In float32 throughout (exact: the scalings are powers of two, and the upper 16
-    # bits of an integer are the floor of its 2^-16th); int64 would cost ten times more.
-    y = np.rint(audio * np.float32(2.0**31))
-    y *= np.float32(2.0**-16)
-    np.floor(y, out=y)
-    np.minimum(y, np.float32(32767.0), out=y)
-    pcm = y.astype("<i2").tobytes()
-    header = b"".join((b"RIFF", (36 + len(pcm)).to_bytes(4, "little"), b"WAVEfmt ",
-                       (16).to_bytes(4, "little"), (1).to_bytes(2, "little"),  # PCM
-                       (1).to_bytes(2, "little"), rate_hz.to_bytes(4, "little"),
-                       (2 * rate_hz).to_bytes(4, "little"), (2).to_bytes(2, "little"),
-                       (16).to_bytes(2, "little"), b"data", len(pcm).to_bytes(4, "little")))  # fmt: skip
-    return header + pcm
-
-
-def _save_npy(path: Path, array: np.ndarray) -> None:
-    from ..atomic import atomic_output
-
-    with atomic_output(path) as f:
-        np.save(f, array, allow_pickle=False)
 
 
 # --- the corpus ----------------------------------------------------------------------

@@ -35,8 +35,9 @@ import numpy as np
 from .. import __version__
 from ..errors import EmaError, UsageError
 from .check import CheckReport, check_stats
-from .corpus import ExportReport, ExportSettings, Moments, export_corpus
+from .corpus import ExportReport, ExportSettings, export_corpus
 from .loader import Corpus
+from .moments import Moments
 
 if TYPE_CHECKING:
     import pyarrow as pa
