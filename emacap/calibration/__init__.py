@@ -13,9 +13,10 @@ or step by step: :func:`reference_pose`, :func:`occlusal_from_biteplate`,
 from __future__ import annotations
 
 from .filters import FilterSettings, fill_short_gaps, lowpass
-from .headcorr import ReferencePose, correct_recording, head_correct, reference_pose
+from .headcorr import correct_recording, head_correct
 from .occlusal import OcclusalFrame, occlusal_frame
 from .palate import PalateTrace, midsagittal_contour, trace_palate
+from .pose import ReferencePose, reference_pose
 from .qa import QaReport, QaSettings, qa_report
 from .rigid import RigidFit, RigidTransform, fit_rigid, kabsch_svd
 from .session import SessionCalibration, calibrate_session, occlusal_from_biteplate

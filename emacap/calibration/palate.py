@@ -22,7 +22,8 @@ from scipy.ndimage import gaussian_filter1d
 from ..errors import CalibrationError, FormatError, UsageError
 from ..formats.sidecar import read_json, write_json
 from ..model import FrameBlock
-from .headcorr import ReferencePose, head_correct
+from .headcorr import head_correct
+from .pose import ReferencePose
 from .rigid import RigidTransform
 
 __all__ = ["PalateTrace", "midsagittal_contour", "trace_palate"]

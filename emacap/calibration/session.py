@@ -1,7 +1,7 @@
 """Session calibration: calibrate once from a session's calibration recordings, correct every trial.
 
 :func:`calibrate_session` takes the reference pose from a biteplate or rest
-recording (:func:`~emacap.calibration.headcorr.reference_pose`) and, with a
+recording (:func:`~emacap.calibration.pose.reference_pose`) and, with a
 biteplate recording, the occlusal frame (:func:`occlusal_from_biteplate`,
 axes in :mod:`emacap.calibration.occlusal`). The :class:`SessionCalibration` it
 returns is what the session manager stores (``to_dict``, ``save``) and applies
@@ -21,8 +21,9 @@ from ..errors import FormatError, UsageError
 from ..formats.sidecar import read_json, write_json
 from ..model import FrameBlock, Recording
 from .filters import FilterSettings
-from .headcorr import ReferencePose, correct_recording, head_correct, reference_pose
+from .headcorr import correct_recording, head_correct
 from .occlusal import OcclusalFrame, occlusal_frame, robust_point
+from .pose import ReferencePose, reference_pose
 
 __all__ = [
     "SessionCalibration",
@@ -260,7 +261,7 @@ def calibrate_session(
     origin : {"ui", "front"}
         Occlusal-mode origin: the upper incisor (first reference) or the biteplate front.
     start_s, duration_s : float
-        Reference segment (:func:`~.headcorr.reference_pose`).
+        Reference segment (:func:`~.pose.reference_pose`).
     """
     if (biteplate is None) != (bp_channels is None):
         raise UsageError("biteplate and bp_channels go together: give both or neither")

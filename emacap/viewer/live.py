@@ -160,7 +160,8 @@ class ViewerTap(Tap):
 
     def _head(self, block: FrameBlock) -> FrameBlock | None:
         """``block`` head-corrected; None while the pose is still being collected."""
-        from ..calibration.headcorr import head_correct, reference_pose
+        from ..calibration.headcorr import head_correct
+        from ..calibration.pose import reference_pose
 
         cal = self._calibration
         if cal is not None:

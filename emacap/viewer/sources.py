@@ -169,7 +169,8 @@ def for_viewing(rec: Recording, calibration: Any = None) -> tuple[Recording, str
     """
     if rec.frame is not CoordinateFrame.DEVICE:
         return rec, f"{rec.frame.value} frame"
-    from ..calibration.headcorr import correct_recording, reference_pose
+    from ..calibration.headcorr import correct_recording
+    from ..calibration.pose import reference_pose
 
     refs = rec.layout.references
     try:
