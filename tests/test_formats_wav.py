@@ -83,3 +83,12 @@ def test_lossless_subtype_keeps_16_bit_audio_16_bit_and_float_audio_float(tmp_pa
         write_wav(tmp_path / "f.wav", not16, 48000, lossless_subtype(not16))
         back, _ = read_wav(tmp_path / "f.wav")
         assert np.array_equal(back, not16)
+
+
+def test_lossless_subtype_looks_at_every_block() -> None:
+    from emacap.formats.wav import _CHECK_BLOCK, lossless_subtype
+
+    pcm = np.zeros((2 * _CHECK_BLOCK + 5, 2), np.float32)
+    assert lossless_subtype(pcm) == "PCM_16"
+    pcm[-1, 1] = np.float32(2**-20)  # in the last, short block
+    assert lossless_subtype(pcm) == "FLOAT"

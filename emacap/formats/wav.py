@@ -161,11 +161,17 @@ def lossless_subtype(samples: np.ndarray | AudioBlock) -> str:
     float, which holds any float32 sample). What a converter writes, so audio from
     a float source (XDF, mview, a simulation) is not quantized on the way."""
     arr = _as_audio(samples, "FLOAT")
-    y = arr * np.float32(32768.0)  # a power of two: exact
-    if len(y) == 0 or (np.array_equal(y, np.rint(y)) and y.min() >= -32768.0
-                       and y.max() <= 32767.0):  # fmt: skip
-        return "PCM_16"
-    return "FLOAT"
+    # in blocks: a 15-minute stereo trial would need two 350 MB temporaries at once,
+    # and float audio fails on its first block
+    for a in range(0, len(arr), _CHECK_BLOCK):
+        y = arr[a : a + _CHECK_BLOCK] * np.float32(32768.0)  # a power of two: exact
+        if not (np.array_equal(y, np.rint(y)) and y.min() >= -32768.0 and y.max() <= 32767.0):
+            return "FLOAT"
+    return "PCM_16"
+
+
+#: Samples per block of :func:`lossless_subtype`'s check (2 MB of float32 per channel).
+_CHECK_BLOCK = 1 << 19
 
 
 def write_wav(
