@@ -8,6 +8,7 @@ import re
 
 import numpy as np
 import pytest
+from markers import needs_jack
 
 from emacap.cli.devices import usb_devices
 from emacap.cli.main import main
@@ -118,8 +119,7 @@ def test_usb_listing_finds_the_simulated_device():
 
 
 
-@pytest.mark.skipif(not os.environ.get("EMACAP_JACK"),
-                    reason="needs a JACK server (EMACAP_JACK=1, see scripts/run-tests.sh)")
+@needs_jack
 def test_capture_with_audio_through_jack(tmp_path, capsys):
     pos, wav = tmp_path / "0001.pos", tmp_path / "0001.wav"
     rc = main(["capture", "--device", "sim://?seed=1", "--seconds", "1", "--out", str(pos),

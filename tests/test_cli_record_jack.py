@@ -15,7 +15,6 @@ model in the manifest, and it can be redone from the trial file.
 from __future__ import annotations
 
 import json
-import os
 import subprocess
 import threading
 import time
@@ -24,15 +23,12 @@ from importlib import resources
 import jsonschema
 import numpy as np
 import pytest
+from markers import needs_jack
 
 from emacap.acquisition.storage import read_trial_file, sha256_file
 from emacap.cli.main import main
 
-pytestmark = [
-    pytest.mark.audio,
-    pytest.mark.skipif(not os.environ.get("EMACAP_JACK"),
-                       reason="needs a JACK server (EMACAP_JACK=1, see scripts/run-tests.sh)"),
-]  # fmt: skip
+pytestmark = [pytest.mark.audio, needs_jack]
 
 RATE = 48000
 BLOCK = 480

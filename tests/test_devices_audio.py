@@ -7,19 +7,18 @@ must find JACK running when sounddevice is first imported.
 
 from __future__ import annotations
 
-import os
 import subprocess
 import threading
 import time
 
 import numpy as np
 import pytest
+from markers import needs_jack
 
 from emacap.errors import DeviceNotAvailableError, UsageError
 from emacap.model import AudioBlock
 
-pytestmark = pytest.mark.skipif(not os.environ.get("EMACAP_JACK"),
-                                reason="needs a JACK server (EMACAP_JACK=1, see run-tests.sh)")
+pytestmark = needs_jack
 
 RATE = 48000
 BLOCK = 480

@@ -12,19 +12,16 @@ holds; frame ``k``'s pulse was played at ``DeviceClock.audio_position(k)``.
 
 from __future__ import annotations
 
-import os
 import subprocess
 import time
 
 import numpy as np
 import pytest
+from markers import needs_jack
 
 from emacap.model import AudioBlock, FrameBlock, FrameFlag
 
-pytestmark = pytest.mark.skipif(
-    not os.environ.get("EMACAP_JACK"),
-    reason="needs a JACK server (EMACAP_JACK=1, see run-tests.sh)",
-)
+pytestmark = needs_jack
 
 RATE = 48000
 BLOCK = 480

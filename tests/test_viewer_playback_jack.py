@@ -9,21 +9,17 @@ exactly which samples reached the output, in order, from the cursor on.
 
 from __future__ import annotations
 
-import os
 import subprocess
 import time
 from pathlib import Path
 
 import numpy as np
 import pytest
+from markers import needs_jack
 
 from emacap.model import FrameBlock, Recording, SensorLayout
 
-pytestmark = [
-    pytest.mark.audio,
-    pytest.mark.skipif(not os.environ.get("EMACAP_JACK"),
-                       reason="needs a JACK server (EMACAP_JACK=1, see scripts/run-tests.sh)"),
-]  # fmt: skip
+pytestmark = [pytest.mark.audio, needs_jack]
 
 RATE = 48000
 CODE = 2**20  # k / 2**21 is exact in float32 for every index of the trial
