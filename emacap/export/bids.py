@@ -15,7 +15,7 @@ import os
 import shutil
 import warnings
 from collections.abc import Callable, Iterable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -51,8 +51,7 @@ class BidsReport:
     skipped: list[dict[str, str]] = field(default_factory=list)
 
     def to_dict(self) -> dict[str, Any]:
-        return {"out": self.out, "subjects": self.subjects, "sessions": self.sessions,
-                "recordings": self.recordings, "skipped": list(self.skipped)}  # fmt: skip
+        return asdict(self)
 
 
 @dataclass(frozen=True)
