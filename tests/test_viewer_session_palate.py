@@ -11,6 +11,7 @@ import pytest
 from emacap.acquisition import Session
 from emacap.acquisition.protocol import Prompt, Protocol, TrialKind
 from emacap.acquisition.session import AudioSettings
+from emacap.acquisition.session_calibration import biteplate_channels
 from emacap.acquisition.storage import read_trial_file
 from emacap.calibration.palate import PalateTrace, trace_palate
 from emacap.calibration.session import calibrate_session
@@ -22,7 +23,7 @@ from emacap.simulators import EmaSimulator, SimConfig
 from emacap.simulators.articulation import palate_height
 from emacap.viewer.qtapp import application
 from emacap.viewer.replay import ReplayWindow
-from emacap.viewer.session_calibration import biteplate_channels, view_calibration
+from emacap.viewer.session_calibration import view_calibration
 from emacap.viewer.sources import open_source
 
 REFS, BITEPLATE, TT = [10, 11, 12], [13, 14, 15], 4  # medina2022: UI LMA RMA, Ch14-16, TT
@@ -124,3 +125,31 @@ def test_without_a_biteplate_the_palate_is_drawn_in_the_head_frame_on_its_trace(
     win = _window(qtbot, d)
     assert len(win.panel.mid.palate.getData()[0] or []) == 0
     assert "palate: none (no palate trial yet)" in win.details.text()
+
+
+def test_the_export_corrects_the_session_as_the_view_draws_it(calibrated, tmp_path) -> None:
+    """One session calibration for both: the biteplate trial's occlusal frame, not the
+    first speech trial's head frame; the same EMA as with that calibration named."""
+    import shutil
+    import warnings
+
+    from emacap.export import ExportSettings, export_corpus
+
+    settings = ExportSettings(train_fraction=1.0)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # a 2-s trial: notes about its edges
+        export_corpus([calibrated], tmp_path / "c", settings, workers=1)
+    assert read_json(tmp_path / "c" / "corpus.json")["frame"]["name"] == "occlusal"
+    # the view's calibration, saved and named by the manifest of a copy: the same corpus EMA
+    named = tmp_path / "named"
+    shutil.copytree(calibrated, named)
+    view_calibration(calibrated).calibration.save(named / "cal.json")
+    m = read_json(named / "session.json")
+    m["calibration"] = "cal.json"
+    write_json(named / "session.json", m)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        export_corpus([named], tmp_path / "n", settings, workers=1)
+    (a,) = sorted((tmp_path / "c" / "ema").glob("*.npy"))
+    (b,) = sorted((tmp_path / "n" / "ema").glob("*.npy"))
+    np.testing.assert_array_equal(np.load(a), np.load(b))

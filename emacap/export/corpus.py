@@ -236,7 +236,7 @@ def _export_utterance(utt: Utterance, s: ExportSettings, out: Path) -> dict[str,
         if source_frame.head_corrected:
             raise UsageError(f"sources: {utt.path} is already in the {source_frame.value} "
                              "frame; export it with head_correct=False")
-        cal = _session_calibration(utt.calibration, utt.reference)
+        cal = _session_calibration(utt.calibration, utt.session_dir, utt.reference)
         if cal is None:  # a single file: its own references at rest
             if len(rec.layout.references) < 3:
                 raise UsageError(f"sources: {utt.path} has {len(rec.layout.references)} "
@@ -319,14 +319,23 @@ def _export_utterance(utt: Utterance, s: ExportSettings, out: Path) -> dict[str,
 
 
 @functools.lru_cache(maxsize=4)
-def _session_calibration(calibration: str | None, reference: str | None) -> Any:
-    """The session's calibration file, or one made from its reference trial (cached: a
-    worker corrects many trials of one session); ``None``: the trial's own references."""
+def _session_calibration(calibration: str | None, session_dir: str | None,
+                         reference: str | None) -> Any:  # fmt: skip
+    """The session's calibration file, else one made from its calibration trials (the
+    viewer's), else from its reference trial (cached: a worker corrects many trials
+    of one session); ``None``: the trial's own references."""
+    from ..acquisition.session_calibration import calibrate_from_trials
     from ..calibration.session import SessionCalibration, calibrate_session
     from ..formats import read_recording
+    from ..formats.sidecar import read_json
 
     if calibration:
         return SessionCalibration.load(calibration)
+    if session_dir:
+        folder = Path(session_dir)
+        cal = calibrate_from_trials(folder, read_json(folder / "session.json"))
+        if cal is not None:
+            return cal
     if reference:
         ref = read_recording(reference)
         return calibrate_session(ref, ref.layout.references)

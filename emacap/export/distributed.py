@@ -69,6 +69,7 @@ def _absolute(utt: Utterance) -> Utterance:
         path=os.path.abspath(utt.path),
         calibration=utt.calibration and os.path.abspath(utt.calibration),
         reference=utt.reference and os.path.abspath(utt.reference),
+        session_dir=utt.session_dir and os.path.abspath(utt.session_dir),
     )
 
 

@@ -53,6 +53,11 @@ class Utterance:
         Without a calibration: the session trial whose references at rest give
         every trial of the session one head frame (its first trial). ``None``
         for single files, which use their own references.
+    session_dir : str or None
+        The session folder: its calibration trials, when it has any, give the
+        calibration before ``reference`` does
+        (:func:`~emacap.acquisition.session_calibration.calibrate_from_trials`,
+        as the viewer draws the session).
     """
 
     id: str
@@ -64,6 +69,7 @@ class Utterance:
     status: str = "ok"
     calibration: str | None = None
     reference: str | None = None
+    session_dir: str | None = None
 
 
 def utterance_id(*parts: str) -> str:
@@ -145,7 +151,7 @@ def _session(folder: Path, statuses: tuple[str, ...]) -> list[Utterance]:
         text = _text(entry)
         found.append(
             Utterance(utterance_id(name, trial), str(folder / pos), subject, name, trial,
-                      text, status, cal_path, reference)  # fmt: skip
+                      text, status, cal_path, reference, str(folder))  # fmt: skip
         )
     if not found:
         held = ", ".join(f"{n} {s}" for s, n in sorted(others.items())) or "no trials"

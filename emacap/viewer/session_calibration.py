@@ -4,13 +4,11 @@ A session ``emacap record`` wrote keeps its calibration trials in
 ``SESSION/calibration/NNNN.h5`` (``kind`` biteplate, palate or rest in
 ``session.json``; ``docs/session-format.md``). From them the views get:
 
-* the **session calibration** (:class:`~emacap.calibration.session.SessionCalibration`):
-  a calibration record the manifest names (``"calibration": "PATH"``, relative
-  to the session, as the export reads it), else one made from the last good
-  biteplate trial (else the rest trial, else the palate trial): the reference
-  sensors' pose over it and, when exactly three unused channels of the layout
-  are tracked in it (the biteplate's front, left and right, in layout order, as
-  ``medina2022``'s spare channels Ch14–16 are described), its occlusal frame;
+* the **session calibration**
+  (:func:`~emacap.acquisition.session_calibration.calibrate_from_trials`, the
+  one the export corrects the session with too): the record the manifest names,
+  else one made from the last good biteplate (else rest, else palate) trial,
+  with its occlusal frame when the biteplate's three sensors are tracked;
 * the **palate contour** ((m, 2) x, z mm, in that calibration's frame): a palate
   trace the manifest names (``"palate": "PATH"``, ``emacap palate``'s JSON),
   else the last good palate trial's tongue-tip sensor traced with
@@ -38,20 +36,16 @@ from typing import Any
 
 import numpy as np
 
-from ..errors import CalibrationError, EmaError
-from ..model import ChannelRole, Recording
+from ..acquisition.session_calibration import (
+    REFERENCE_KINDS,
+    calibrate_from_trials,
+    last_good,
+    load_trial,
+)
+from ..errors import EmaError
 from ..simulators.articulation import canonical_sensor
 
-__all__ = ["ViewCalibration", "view_calibration", "biteplate_channels"]
-
-#: Trial statuses whose recording counts (a retake's original is superseded).
-_GOOD = ("ok", "recovered")
-#: Share of a biteplate trial's frames in which an unused channel must be tracked
-#: to count as a biteplate sensor.
-_TRACKED_SHARE = 0.9
-#: Reference recordings in order of preference.
-_REFERENCE_KINDS = ("biteplate", "rest", "palate")
-
+__all__ = ["ViewCalibration", "view_calibration"]
 
 @dataclass(frozen=True)
 class ViewCalibration:
@@ -73,61 +67,6 @@ class ViewCalibration:
     notes: tuple[str, ...] = ()
 
 
-def biteplate_channels(rec: Recording) -> list[int] | None:
-    """The layout's unused channels tracked in a biteplate trial, if exactly three
-    (0-based, layout order: front, left, right), else None."""
-    unused = [i for i, c in enumerate(rec.layout.channels) if c.role is ChannelRole.UNUSED]
-    if not unused or not rec.frames.n_frames:
-        return None
-    tracked = np.isfinite(rec.frames.positions[:, unused]).all(axis=2).mean(axis=0)
-    found = [c for c, share in zip(unused, tracked, strict=True) if share >= _TRACKED_SHARE]
-    return found if len(found) == 3 else None
-
-
-def _last_good(manifest: dict[str, Any], kind: str) -> dict[str, Any] | None:
-    found = [t for t in manifest.get("trials", [])
-             if isinstance(t, dict) and t.get("kind") == kind and t.get("status") in _GOOD]  # fmt: skip
-    return found[-1] if found else None
-
-
-def _load(folder: Path, entry: dict[str, Any]) -> Recording:
-    from ..acquisition.session import TrialRecord
-    from ..acquisition.storage import read_trial_file
-
-    return read_trial_file(folder / TrialRecord.from_dict(entry).h5).to_recording()
-
-
-def _calibrate(folder: Path, manifest: dict[str, Any], notes: list[str]) -> Any:
-    from ..calibration.session import SessionCalibration, calibrate_session
-
-    stored = manifest.get("calibration")
-    if isinstance(stored, str):
-        notes.append(f"calibration: {stored}")
-        return SessionCalibration.load(folder / stored)
-    entry = next((e for k in _REFERENCE_KINDS if (e := _last_good(manifest, k)) is not None), None)
-    if entry is None:
-        notes.append("calibration: none (no calibration trial in the session)")
-        return None
-    rec = _load(folder, entry)
-    refs = rec.layout.references
-    if len(refs) < 3:
-        notes.append(f"calibration: none ({len(refs)} reference sensors, 3 needed)")
-        return None
-    what = f"trial {entry['name']} ({entry['kind']})"
-    bp = biteplate_channels(rec) if entry["kind"] == "biteplate" else None
-    if bp is not None:
-        try:
-            cal = calibrate_session(rec, refs, biteplate=rec, bp_channels=bp)
-            notes.append(f"calibration: {what}, occlusal frame from channels "
-                         f"{', '.join(rec.layout.names[c] for c in bp)}")  # fmt: skip
-            return cal
-        except CalibrationError as e:
-            notes.append(f"no occlusal frame ({e})")
-    cal = calibrate_session(rec, refs)
-    notes.append(f"calibration: {what}, head frame (its reference pose)")
-    return cal
-
-
 def _trace(folder: Path, manifest: dict[str, Any], cal: Any, notes: list[str]) -> np.ndarray | None:
     from ..calibration.palate import PalateTrace, midsagittal_contour, trace_palate
     from ..calibration.rigid import RigidTransform
@@ -136,14 +75,14 @@ def _trace(folder: Path, manifest: dict[str, Any], cal: Any, notes: list[str]) -
     if isinstance(stored, str):
         notes.append(f"palate: {stored}")
         return PalateTrace.load(folder / stored).contour
-    entry = _last_good(manifest, "palate")
+    entry = last_good(manifest, "palate")
     if entry is None:
         notes.append("palate: none (no palate trial yet)")
         return None
     if cal is None:
         notes.append(f"palate: trial {entry['name']} not traced (no session calibration)")
         return None
-    rec = _load(folder, entry)
+    rec = load_trial(folder, entry)
     tip = next((i for i, n in enumerate(rec.layout.names) if canonical_sensor(n) == "TT"), None)
     if tip is None:
         notes.append(f"palate: trial {entry['name']} not traced (no tongue-tip sensor TT)")
@@ -166,7 +105,7 @@ def _cached(folder: Path, key: str, override: Any) -> ViewCalibration:
     cal = override
     if cal is None:
         try:
-            cal = _calibrate(folder, manifest, notes)
+            cal = calibrate_from_trials(folder, manifest, notes)
         except EmaError as e:
             notes.append(f"calibration: none ({e})")
     else:
@@ -196,5 +135,5 @@ def view_calibration(folder: str | os.PathLike[str], calibration: Any = None) ->
     manifest = read_json(p / "session.json")
     used = {k: manifest.get(k) for k in ("calibration", "palate")}
     used["trials"] = [t for t in manifest.get("trials", [])
-                      if isinstance(t, dict) and t.get("kind") in _REFERENCE_KINDS]  # fmt: skip
+                      if isinstance(t, dict) and t.get("kind") in REFERENCE_KINDS]  # fmt: skip
     return _cached(p, json.dumps(used, sort_keys=True), calibration)
