@@ -81,6 +81,8 @@ __all__ = ["NdiWaveDevice", "parse_parameters"]
 log = logging.getLogger(__name__)
 
 _RECV_BYTES = 1 << 16
+#: Seconds close() waits for the answer to "streamframes stop" before it says BYE.
+_CLOSE_WAIT_S = 0.5
 
 
 def parse_parameters(xml_text: str) -> tuple[float | None, list[str]]:
@@ -181,12 +183,26 @@ class NdiWaveDevice(Device):
     def _close(self) -> None:
         if self._sock is None:
             return
-        for cmd in ("streamframes stop", "BYE"):
-            try:
-                self._command(cmd)
-            except DeviceError:
-                break
+        try:
+            self._command("streamframes stop")
+            self._drain_until_answer(_CLOSE_WAIT_S)
+            self._command("BYE")
+            # FIN, not RST: a socket closed with frames unread resets the connection,
+            # and the Wave may drop the BYE still in its buffer (seen under load)
+            self._sock.shutdown(socket.SHUT_WR)
+        except (DeviceError, OSError):
+            pass
         self._drop_socket()
+
+    def _drain_until_answer(self, seconds: float) -> None:
+        """Read (and drop) what arrives until the Wave answers a command, for at most
+        ``seconds``: frames sent before it saw ``streamframes stop``."""
+        self._texts.clear()
+        deadline = time.monotonic() + seconds
+        while not any(p.type in (PacketType.COMMAND, PacketType.ERROR) for p in self._texts):
+            if not self._receive(deadline - time.monotonic()):
+                return
+        self._pending, self._arrived = [], []
 
     def _drop_socket(self) -> None:
         if self._sock is not None:
