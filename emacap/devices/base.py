@@ -31,7 +31,13 @@ class DeviceInfo:
     """What a device says about itself.
 
     ``rate_hz`` is the nominal frame rate; ``sensor_names`` has one name per
-    channel (``Ch1`` … when the device does not name them).
+    channel (``Ch1`` … when the device does not name them). ``sensor_roles``,
+    where the device states them, has one :class:`~emacap.model.ChannelRole`
+    value per channel (``"reference"``, ``"articulator"``, …; empty: the device
+    does not say, the layout rule of :mod:`emacap.sensors` decides). ``frame``
+    is the coordinate frame of the positions the device sends (a
+    :class:`~emacap.recording_info.CoordinateFrame` value: ``"device"``, or
+    ``"head"`` for a recorder's own head-corrected copy).
     """
 
     model: str = "unknown"
@@ -39,6 +45,8 @@ class DeviceInfo:
     n_channels: int = 0
     rate_hz: float = 0.0
     sensor_names: list[str] = field(default_factory=list)
+    sensor_roles: list[str] = field(default_factory=list)
+    frame: str = "device"
     protocol: str = ""
     url: str = ""
 
