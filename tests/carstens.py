@@ -126,9 +126,11 @@ UNPLUGGED = tuple(range(10, 17))
 
 def lab_layout() -> SensorLayout:
     """The lab's layout as emacap reads :data:`LAB_LAYOUT_TOML`."""
-    from emacap.model import _parse_toml
-
-    return SensorLayout.from_dict(_parse_toml(LAB_LAYOUT_TOML, "<lab layout>"), "<lab layout>")
+    try:
+        import tomllib
+    except ModuleNotFoundError:  # Python 3.10
+        import tomli as tomllib  # type: ignore[no-redef]
+    return SensorLayout.from_dict(tomllib.loads(LAB_LAYOUT_TOML), "<lab layout>")
 
 
 def write_lab_layout(path: str | Path) -> Path:

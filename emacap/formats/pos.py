@@ -35,7 +35,7 @@ import os
 import re
 import warnings
 from collections.abc import Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import IO, Union
 
@@ -44,9 +44,10 @@ import numpy as np
 from ..atomic import atomic_output
 from ..errors import FormatError, UsageError
 from ..model import FrameBlock, Recording, SensorLayout
-from ..recording_info import RecordingInfo
+from ..recording_info import RecordingInfo, Step
 from ._describe import (
     DESCRIPTION_KEYS,
+    KEY_INFO,
     check_positions,
     check_rate,
     description_fields,
@@ -67,6 +68,9 @@ __all__ = [
     "write_pos",
     "build_header",
     "resolve_layout",
+    "device_fields",
+    "device_header",
+    "HEADER_STEP",
     "MAX_CHANNELS",
     "POS_VALUES",
 ]
@@ -439,7 +443,49 @@ def read_pos_header(
             head.find(AMP_KEY_PREFIX.encode()),
         )
     described, info = parse_description(header.fields, header.n_channels, path, header.offsets.get)
-    return header, described, info
+    return header, described, _with_header_step(info, header)
+
+
+#: The provenance step that holds the lines a foreign ``.pos`` header carries beyond
+#: the required two (the Carstens software's ``sweepsaver.version``, ``recorded``,
+#: ``calcpos.*``, ``normpos.*``), so every format that keeps provenance keeps them.
+HEADER_STEP = "pos_header"
+
+
+def device_fields(fields: Mapping[str, str]) -> dict[str, str]:
+    """The header lines the recording software wrote: all but ``NumberOfChannels``,
+    ``SamplingFrequencyHz`` and emacap's own description lines, in file order."""
+    made = (KEY_CHANNELS, KEY_RATE, *DESCRIPTION_KEYS)
+    return {k: v for k, v in fields.items() if k not in made}
+
+
+def device_header(info: RecordingInfo) -> dict[str, str]:
+    """The foreign header lines ``info`` carries (its :data:`HEADER_STEP` step), or ``{}``."""
+    for step in info.provenance.steps:
+        if step.name == HEADER_STEP:
+            return {str(k): str(v) for k, v in step.params.items()}
+    return {}
+
+
+def _with_header_step(info: RecordingInfo, header: PosHeader) -> RecordingInfo:
+    """``info`` with a :data:`HEADER_STEP` step holding a foreign header's own lines.
+
+    A header emacap wrote (``EmacapInfo``) already carries its provenance; its
+    other lines are written again from the recording's metadata. Bytes that are
+    not UTF-8 (kept verbatim in ``PosHeader.fields``) read as U+FFFD here.
+    """
+    own = device_fields(header.fields)
+    if not own or KEY_INFO in header.fields:
+        return info
+
+    def text(v: str) -> str:
+        return v.encode(HEADER_ENCODING, _ERRORS).decode(HEADER_ENCODING, "replace")
+
+    params = {text(k): text(v) for k, v in own.items()}
+    saver = params.get("sweepsaver.version")
+    tool = f"Carstens sweepsaver {saver}" if saver else f"AG50x .pos {header.version}"
+    p = info.provenance
+    return info.replace(provenance=replace(p, steps=(Step(HEADER_STEP, params, tool), *p.steps)))
 
 
 def value_offset(header: PosHeader, frame: int, channel: int, value: int) -> int:
