@@ -33,8 +33,10 @@ from .errors import FormatError, SyncError
 
 __all__ = ["ClockSegment", "ClockModel", "METHODS"]
 
-#: How a segment's offset and ratio were obtained.
-METHODS: tuple[str, ...] = ("pulses", "pulse+host-time", "host-time", "nominal")
+#: How a segment's offset and ratio were obtained, best first: ``device`` is audio
+#: the articulograph recorded itself, sample-locked to its sweeps (exact by
+#: construction), then fits to pulses, host time, and the nominal guess.
+METHODS: tuple[str, ...] = ("device", "pulses", "pulse+host-time", "host-time", "nominal")
 
 _MODEL_VERSION = 1
 
@@ -163,6 +165,22 @@ class ClockModel:
             audio_rate_hz,
             seq_start,
             method="nominal",
+        )
+
+    @classmethod
+    def device_locked(
+        cls, frame_rate_hz: float, audio_rate_hz: float, seq_start: int = 0
+    ) -> ClockModel:
+        """Audio the articulograph recorded itself, sample-locked to its sweeps: frame
+        ``seq_start + k`` at audio sample ``k * audio_rate_hz / frame_rate_hz``
+        exactly (an AG501's own ``.wav``: 192 samples per 250 Hz frame, from frame 0)."""
+        return cls.linear(
+            0.0,
+            audio_rate_hz / frame_rate_hz,
+            frame_rate_hz,
+            audio_rate_hz,
+            seq_start,
+            method="device",
         )
 
     # --- properties -----------------------------------------------------

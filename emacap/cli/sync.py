@@ -7,6 +7,13 @@ option; default 2, the second channel), matches them to the frames with
 the fitted model and its QA flags. A ``.pos`` file has no host timestamps, so the coarse alignment
 assumes audio and EMA started within half a pulse period of each other unless
 ``--start-offset`` says where the first frame lies in the audio.
+
+Mono audio beside an AG501 ``.pos`` (V002/V003) that names no sync channel is the
+device's own, sample-locked to its sweeps (what Carstens' recorder writes): it
+has no pulses to fit, and the report is the device-locked map (method
+``device``, 192 samples per frame) with the audio's length, trailing samples and
+length mismatch (:mod:`emacap.sync.device`). ``--sync-channel`` on mono audio is
+an error naming the option.
 """
 
 from __future__ import annotations
@@ -17,6 +24,8 @@ import re
 from typing import Any
 
 import numpy as np
+
+from .common import add_input_options
 
 NAME = "sync"
 
@@ -37,6 +46,7 @@ def register(subparsers: Any) -> None:
         "residuals and QA flags (exit status 1 with --strict if any flag is raised).",
     )
     add_pair_options(c)
+    add_input_options(c)
     c.add_argument("--strict", action="store_true", help="exit with status 1 if any QA flag is set")
     c.add_argument("--json", action="store_true", help="print JSON instead of text")
     p.set_defaults(func=run, _sync_parser=p)
@@ -49,9 +59,10 @@ def add_pair_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--sync-channel",
         type=int,
-        default=2,
+        default=None,
         metavar="N",
-        help="audio channel carrying the sync pulses, numbered from 1 (default 2: the second)",
+        help="audio channel carrying the sync pulses, numbered from 1 (default: the one the "
+        ".pos names, else 2; mono audio beside an AG501 .pos is device-locked and has none)",
     )
     parser.add_argument(
         "--pulse-period",
@@ -78,23 +89,37 @@ def fit_pair(args: argparse.Namespace) -> tuple[Any, np.ndarray, float]:
     audio rate in Hz.
     """
     from ..errors import SyncError, UsageError
-    from ..formats import read_pos, read_wav
+    from ..formats import read_wav
     from ..sync import ClockModel, synchronize
+    from ..sync.device import device_sync, is_device_recorded
 
     if args.start_offset is not None and not math.isfinite(args.start_offset):
         raise UsageError(f"--start-offset {args.start_offset}: must be a finite number of seconds")
     if args.pulse_period is not None and args.pulse_period < 1:
         raise UsageError(f"--pulse-period {args.pulse_period}: must be a positive number of frames")
-    pos = read_pos(args.pos)
+    pos = _read_pos(args)
     samples, audio_rate = read_wav(args.wav)
     n_ch = samples.shape[1]
-    if not 1 <= args.sync_channel <= n_ch:
-        raise UsageError(
-            f"--sync-channel {args.sync_channel}: the audio has {n_ch} channel(s), "
-            f"numbered 1..{n_ch}"
-        )
-    channel = args.sync_channel - 1
+    device = is_device_recorded(pos.header.version, n_ch, pos.info.sync_channel)
+    if args.sync_channel is not None and n_ch == 1:
+        per = audio_rate / pos.rate_hz
+        why = (f"beside an AG501 .pos it is device-locked ({per:g} samples per frame): leave "
+               "out --sync-channel" if device else "it has no sync channel")  # fmt: skip
+        raise UsageError(f"--sync-channel {args.sync_channel}: the audio is mono; {why}")
     frames = pos.frames()
+    if args.sync_channel is None and device:
+        seq = frames.seq
+        n = int(seq[-1] - seq[0]) + 1 if len(seq) else 0
+        return (device_sync(n, pos.rate_hz, audio_rate, len(samples),
+                            seq_start=int(seq[0]) if len(seq) else 0),
+                samples[:, 0], audio_rate)  # fmt: skip
+    default = 2 if pos.info.sync_channel is None else pos.info.sync_channel + 1
+    number = default if args.sync_channel is None else args.sync_channel
+    if not 1 <= number <= n_ch:
+        raise UsageError(
+            f"--sync-channel {number}: the audio has {n_ch} channel(s), numbered 1..{n_ch}"
+        )
+    channel = number - 1
     coarse = None
     if args.start_offset is not None:
         coarse = ClockModel.nominal(
@@ -115,6 +140,16 @@ def fit_pair(args: argparse.Namespace) -> tuple[Any, np.ndarray, float]:
         raise SyncError(f"{args.pos} + {args.wav}: {in_option_terms(str(e))}") from None
     result.quality.notes[:] = [in_option_terms(n) for n in result.quality.notes]
     return result, samples[:, channel], audio_rate
+
+
+def _read_pos(args: argparse.Namespace) -> Any:
+    """The ``--pos`` file, read with ``--layout``/``--lenient`` where the command has them."""
+    from ..formats import read_pos
+    from .common import read_input
+
+    if not hasattr(args, "layout"):  # plot sync: no input options
+        return read_pos(args.pos)
+    return read_input(args.pos, args, reader=read_pos)
 
 
 #: The parameters of :func:`~emacap.sync.synchronize` that sync notes name, and
@@ -163,6 +198,10 @@ def _check(args: argparse.Namespace) -> int:
     return 1 if args.strict and not result.quality.ok else 0
 
 
+def _n(v: int | None) -> str:
+    return "n/a" if v is None else f"{v:+d}" if v < 0 else str(v)
+
+
 def _us(v: float | None) -> str:
     return "n/a" if v is None else f"{v:.2f} µs"
 
@@ -176,16 +215,23 @@ def _report(pos: str, wav: str, result: Any) -> str:
         f"  drift           {q.drift_ppm:+.3f} ppm",
         f"  residual        RMS {_us(q.residual_rms_us)}, max {_us(q.residual_max_us)}",
         f"  expected error  RMS {_us(q.expected_rms_us)}, max {_us(q.expected_max_us)}",
-        f"  pulses          {q.pulses_expected} expected, {q.pulses_found} found, "
-        f"{q.pulses_used} used, {q.pulses_rejected} rejected, "
-        f"{q.pulses_outside} outside the EMA span",
     ]
+    if q.method != "device":  # device-locked audio has no pulses
+        lines.append(f"  pulses          {q.pulses_expected} expected, {q.pulses_found} found, "
+                     f"{q.pulses_used} used, {q.pulses_rejected} rejected, "
+                     f"{q.pulses_outside} outside the EMA span")  # fmt: skip
     if len(m.segments) > 1:
         for s in q.segments:
             lines.append(
                 f"  segment         seq {s.seq_start}..{s.seq_end}: {s.method}, "
                 f"{s.drift_ppm:+.3f} ppm"
             )
+    if q.audio_samples is not None:
+        ratio = m.nominal_ratio
+        lines.append(f"  audio           {q.audio_samples} samples = {q.audio_samples / ratio:.2f} "
+                     f"frames × {ratio:g}; trailing {_n(q.trailing_samples)} samples, length "
+                     f"mismatch {_n(q.length_mismatch_samples)} samples "
+                     f"({q.length_mismatch_frames:+.2f} frames)")  # fmt: skip
     p = result.pulses
     if p is not None and not p.used.all():
         res = p.residual_us(m)[~p.used]

@@ -4,6 +4,8 @@
   and :mod:`.clock`, where its segments start;
 * :mod:`.pulses` — sub-sample leading-edge detection and edge ↔ pulse-frame matching;
 * :mod:`.hosttime` — the fallback through host monotonic time (dejittered);
+* :mod:`.device` — audio the articulograph recorded itself (an AG501's mono ``.wav``):
+  the device-locked map, its length figures and flags;
 * :mod:`.robust` — Huber line fits;
 * :mod:`.quality` — figures and QA flags;
 * :mod:`.align` — :func:`synchronize` and :func:`synchronize_recording`, which put
@@ -19,6 +21,7 @@ The sync-pulse convention is in ``docs/sync.md``.
 
 from ..clock_model import ClockModel, ClockSegment
 from .align import sync_channel_samples, synchronize, synchronize_recording
+from .device import device_sync
 from .hosttime import HostStamps, dejitter_ns
 from .pulses import EdgeSet, SyncChannelError, detect_edges
 from .quality import SyncQuality
@@ -35,6 +38,7 @@ __all__ = [
     "SyncQuality",
     "SyncResult",
     "dejitter_ns",
+    "device_sync",
     "detect_edges",
     "frame_grid",
     "resample_audio",

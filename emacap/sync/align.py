@@ -12,6 +12,10 @@ Per clock segment (split where frames are flagged ``CLOCK_JUMP`` or
 4. no pulses: the host-time line itself (``host-time``), or a
    :class:`~emacap.errors.SyncError` when there are no host stamps either.
 
+:func:`synchronize_recording` fits nothing for audio the articulograph recorded
+itself (mono beside an AG501 ``.pos``): that map is known (``device``,
+:mod:`emacap.sync.device`).
+
 The phases that do this are :class:`~emacap.sync.synchronizer.Synchronizer`'s.
 """
 
@@ -148,8 +152,11 @@ def synchronize_recording(
 
     Every option is :func:`synchronize`'s, except that ``sync_channel`` defaults
     to ``"info"``: the recording's own ``info.sync_channel`` (0-based), else 1
-    (the second channel). Store the result on a copy of the recording with
-    :meth:`SyncResult.attach_to`.
+    (the second channel); but mono audio beside an AG501 ``.pos`` that names no
+    sync channel is the device's own, sample-locked audio: its map is
+    :func:`~emacap.sync.device.device_sync` (method ``device``, with its length
+    figures and flags), not a fit. Store the result on a copy of the recording
+    with :meth:`SyncResult.attach_to`.
 
     Raises
     ------
@@ -161,6 +168,12 @@ def synchronize_recording(
     if rec.audio is None or rec.audio_rate_hz is None:
         raise SyncError(f"{rec.source or 'recording'}: no audio attached")
     if sync_channel == "info":
+        from .device import device_sync, recording_is_device_recorded
+
+        if recording_is_device_recorded(rec) and len(rec.frames):
+            seq = rec.frames.seq
+            return device_sync(int(seq[-1] - seq[0]) + 1, rec.rate_hz, rec.audio_rate_hz,
+                               len(rec.audio), seq_start=int(seq[0]))  # fmt: skip
         sync_channel = 1 if rec.info.sync_channel is None else rec.info.sync_channel
     return synchronize(
         rec.frames,

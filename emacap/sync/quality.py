@@ -3,8 +3,14 @@
 The flags are short strings so a trial's metadata, the command line and a QA
 report can all show them verbatim:
 
-``sync: pulses`` / ``sync: pulse+host-time`` / ``sync: host-time`` / ``sync: nominal``
+``sync: device`` / ``sync: pulses`` / ``sync: pulse+host-time`` / ``sync: host-time`` /
+``sync: nominal``
     how the map was obtained (always present);
+``audio-rate`` / ``audio-too-short`` / ``audio-length-mismatch``
+    device-locked audio (:mod:`emacap.sync.device`) that is not what the device
+    records: another rate than 48 kHz or not a whole number of samples per frame;
+    covering less than 90 % of the frames; or a length more than 2 frames off
+    ``frames × samples per frame`` (the first two make an export skip the trial);
 ``missing-pulses``
     pulse frames inside the audio without a matching edge;
 ``residual>0.1ms``
@@ -100,6 +106,15 @@ class SyncQuality:
         Sums over segments.
     pulses_outside : int
         Edges outside the EMA span (audio recorded before or after the frames).
+    audio_samples : int or None
+        Device-locked audio only (else None): the audio's length, samples.
+    trailing_samples : int or None
+        Device-locked: samples after the last frame's ``frames × ratio`` (an
+        AG501 trial of 896 frames has 172,038 = 896 × 192 + 6: 6).
+    length_mismatch_samples : int or None
+        Device-locked: ``audio_samples - frames × ratio`` (negative: short).
+    length_mismatch_frames : float or None
+        The same in frames.
     flags : list of str
     notes : list of str
         Human-readable explanations (why pulses were unusable, ...).
@@ -118,6 +133,10 @@ class SyncQuality:
     pulses_used: int
     pulses_rejected: int
     pulses_outside: int = 0
+    audio_samples: int | None = None
+    trailing_samples: int | None = None
+    length_mismatch_samples: int | None = None
+    length_mismatch_frames: float | None = None
     flags: list[str] = field(default_factory=list)
     notes: list[str] = field(default_factory=list)
     segments: list[SegmentQuality] = field(default_factory=list)
