@@ -5,11 +5,21 @@ A backend subclasses :class:`Device` and implements ``_open``, ``_close`` and
 the context manager, :attr:`Device.stats`) live here and are not overridden, so
 that seq-gap accounting, host time stamping and logging are the same for every
 connection.
+
+A frame counter that lies is caught here too, once for every backend (see
+:meth:`Device._account` and ``docs/devices.md``, "Counter faults"): a ``seq``
+that stands still or repeats, or goes back twice within ``RESTART_SPACING_S``,
+makes ``seq`` count frames in arrival order from then on, with gaps from host
+time; a single unflagged backwards jump is a device restart (``CLOCK_JUMP``,
+seq continues upwards). A backwards jump the backend itself flags
+``CLOCK_JUMP`` (``follow://`` starting the next file at 0) is intentional and
+kept as it is.
 """
 
 from __future__ import annotations
 
 import logging
+import os
 import time
 from abc import ABC, abstractmethod
 from collections.abc import Iterator
@@ -20,10 +30,22 @@ import numpy as np
 
 from ..errors import DeviceError, UsageError
 from ..model import FrameBlock, FrameFlag
+from ..sensors import SensorLayout, decide_layout
 
-__all__ = ["Device", "DeviceInfo", "DeviceStats"]
+__all__ = ["Device", "DeviceInfo", "DeviceStats", "counter_step"]
 
 log = logging.getLogger(__name__)
+
+#: A pause in arrival: no frame for this long, s, and at least ARRIVAL_PAUSE_PERIODS
+#: nominal periods. Only after a pause may a seq counted in arrival order get a gap
+#: (and a device restart one): bursts of late frames (a loaded host, TCP catching up)
+#: make no gaps, at the price that a shorter dropout is not filled in.
+ARRIVAL_PAUSE_S = 0.25
+ARRIVAL_PAUSE_PERIODS = 10
+#: Two backwards jumps of seq closer than this (frames at the nominal rate) are not
+#: device restarts but a counter not to be trusted, s.
+RESTART_SPACING_S = 1.0
+_CLOCK_JUMP = np.uint16(FrameFlag.CLOCK_JUMP)
 
 
 @dataclass
@@ -53,6 +75,14 @@ class DeviceInfo:
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
 
+    def layout(self, given: SensorLayout | str | os.PathLike[str] | None = None) -> SensorLayout:
+        """The layout of this device's channels by the one rule,
+        :func:`emacap.sensors.decide_layout`: ``given`` (a lab's layout) if any,
+        else the device's names and stated roles."""
+        names: list[str] | int = self.sensor_names or self.n_channels
+        return decide_layout(names, layout=given, roles=self.sensor_roles,
+                             source=self.url or self.model, name=self.model or "device")
+
 
 @dataclass
 class DeviceStats:
@@ -64,6 +94,13 @@ class DeviceStats:
     ``frames_rejected`` counts frames dropped because their channel count differs
     from the device's info; ``reconnects`` comes from transports that reconnect
     after a disconnect.
+
+    ``counter_faults`` counts the times the device's frame counter stood still,
+    repeated or went back (unless the backend flagged that ``CLOCK_JUMP``
+    itself); ``counter_restarts`` those of them taken as a device restart
+    (``CLOCK_JUMP``, seq continues upwards). ``seq_source`` is ``"device"``
+    while seq is the device's counter (plus the offset of any restart), and
+    ``"arrival"`` once seq counts frames in arrival order (``docs/devices.md``).
     """
 
     frames: int = 0
@@ -76,9 +113,33 @@ class DeviceStats:
     frames_rejected: int = 0
     messages: int = 0
     reconnects: int = 0
+    counter_faults: int = 0
+    counter_restarts: int = 0
+    seq_source: str = "device"
 
-    def to_dict(self) -> dict[str, int]:
+    def to_dict(self) -> dict[str, Any]:
         return asdict(self)
+
+
+def counter_step(stats: DeviceStats, faults_before: int = 0,
+                 restarts_before: int = 0) -> dict[str, Any] | None:
+    """The provenance parameters of a recording whose seq is not (all) the device's own.
+
+    ``None`` when seq is the device's counter and it made no fault since
+    ``faults_before``; else the parameters of a ``device_seq`` step: where seq
+    came from, why, and the counts (since the ``*_before`` counts).
+    """
+    faults = stats.counter_faults - faults_before
+    if stats.seq_source == "device" and faults <= 0:
+        return None
+    if stats.seq_source == "arrival":
+        note = ("seq from arrival order at the nominal rate (gaps from host time): the "
+                "device's frame counter stood still, repeated or went back")
+    else:
+        note = ("the device's frame counter went back (a device restart): CLOCK_JUMP there, "
+                "seq continued upwards")
+    return {"seq_source": stats.seq_source, "note": note, "counter_faults": faults,
+            "counter_restarts": stats.counter_restarts - restarts_before}
 
 
 class Device(ABC):
@@ -97,7 +158,12 @@ class Device(ABC):
         self._info = DeviceInfo(url=url)
         self._is_open = False
         self._ended = False
-        self._last_seq: int | None = None
+        self._last_seq: int | None = None  # the last seq delivered
+        self._last_raw: int | None = None  # the last seq as the backend gave it
+        self._last_host_ns = 0
+        self._seq_offset = 0  # added to the backend's seq since a device restart
+        self._restart_at: int | None = None  # frame index of the last restart taken
+        self._anchor: tuple[int, float] = (0, 0.0)  # arrival order: (host ns, seq) on time
 
     # --- what a backend implements ---------------------------------------
     @abstractmethod
@@ -192,23 +258,145 @@ class Device(ABC):
         self._ended = True
 
     def _account(self, block: FrameBlock) -> None:
-        """Count frames and seq gaps (across blocks too), flag GAP_BEFORE, stamp host time."""
+        """Check and count seq (across blocks too), flag GAP_BEFORE, stamp host time.
+
+        While the backend's seq rises it is kept (plus the offset of a device
+        restart); where it stands still, repeats or goes back, :meth:`_checked_seq`
+        decides. Gaps are counted on the seq delivered.
+        """
         if not block.host_time_ns.any():
             block.host_time_ns = np.full(len(block), time.monotonic_ns(), np.int64)
-        seq = block.seq
+        raw = block.seq
+        rising = len(raw) < 2 or bool((raw[1:] > raw[:-1]).all())
+        if rising and (self._last_raw is None or raw[0] > self._last_raw) \
+                and self.stats.seq_source == "device":
+            seq = raw + self._seq_offset if self._seq_offset else raw
+        else:
+            seq = self._checked_seq(block)
+        self._last_raw = int(raw[-1])
+        block.seq = seq
         prev = np.empty(len(seq), np.int64)
         prev[1:] = seq[:-1]
         prev[0] = seq[0] - 1 if self._last_seq is None else self._last_seq
         jump = seq - prev
         gap_at = np.flatnonzero(jump > 1)
         if gap_at.size:
-            if not block.flags.flags.writeable:
-                block.flags = block.flags.copy()
-            block.flags[gap_at] |= np.uint16(FrameFlag.GAP_BEFORE)
+            self._flag(block, gap_at, np.uint16(FrameFlag.GAP_BEFORE))
             self.stats.gaps += int(gap_at.size)
             self.stats.frames_lost += int((jump[gap_at] - 1).sum())
             log.warning("%s: %d frame(s) lost before seq %d", self.url, int(jump[gap_at[0]] - 1),
                         int(seq[gap_at[0]]))
         self._last_seq = int(seq[-1])
+        self._last_host_ns = int(block.host_time_ns[-1])
         self.stats.frames += len(block)
         self.stats.blocks += 1
+
+    @staticmethod
+    def _flag(block: FrameBlock, at: Any, bit: np.uint16) -> None:
+        if not block.flags.flags.writeable:
+            block.flags = block.flags.copy()
+        block.flags[at] |= bit
+
+    # --- counter faults ----------------------------------------------------
+    def _pause_s(self) -> float:
+        rate = self._info.rate_hz
+        return max(ARRIVAL_PAUSE_S, ARRIVAL_PAUSE_PERIODS / rate) if rate > 0 else ARRIVAL_PAUSE_S
+
+    def _checked_seq(self, block: FrameBlock) -> np.ndarray:
+        """The seq to deliver for a block where the backend's seq does not rise.
+
+        A backwards step the backend flagged ``CLOCK_JUMP`` is its own (kept); an
+        unflagged backwards step at least ``RESTART_SPACING_S`` after the last
+        restart is a device restart: ``CLOCK_JUMP``, seq continues at the last + 1
+        (plus a gap if host time shows a pause); anything else (seq stands still,
+        repeats, goes back again soon) makes seq count frames in arrival order
+        from that frame on, for good.
+        """
+        raw, host = block.seq, block.host_time_ns
+        out = np.empty(len(raw), np.int64)
+        if self.stats.seq_source == "arrival":
+            assert self._last_seq is not None
+            out[:] = self._arrival_seq(host, self._last_seq, self._last_host_ns)
+            return out
+        prev_raw = np.empty(len(raw), np.int64)
+        prev_raw[1:] = raw[:-1]
+        prev_raw[0] = raw[0] - 1 if self._last_raw is None else self._last_raw
+        offset, start = self._seq_offset, 0
+        rate = self._info.rate_hz
+        spacing = max(1, round(RESTART_SPACING_S * rate)) if rate > 0 else 100
+        for i in np.flatnonzero(raw <= prev_raw).tolist():
+            out[start:i] = raw[start:i] + offset
+            last = int(out[i - 1]) if i else self._last_seq
+            last_host = int(host[i - 1]) if i else self._last_host_ns
+            assert last is not None  # a step needs a frame before it
+            start = i
+            if block.flags[i] & _CLOCK_JUMP:  # the backend starts over on purpose
+                offset = 0
+                continue
+            frame = self.stats.frames + i
+            went_back = bool(raw[i] < prev_raw[i])
+            if went_back and (self._restart_at is None or frame - self._restart_at >= spacing):
+                gap = 0
+                if rate > 0 and host[i] - last_host > self._pause_s() * 1e9:
+                    gap = max(0, round((int(host[i]) - last_host) * rate / 1e9) - 1)
+                offset = last + 1 + gap - int(raw[i])
+                self._flag(block, i, _CLOCK_JUMP)
+                self._restart_at = frame
+                self.stats.counter_faults += 1
+                self.stats.counter_restarts += 1
+                log.warning("%s: the device's frame counter went back from %d to %d (a device "
+                            "restart?): CLOCK_JUMP, seq continues at %d", self.url,
+                            int(prev_raw[i]), int(raw[i]), last + 1 + gap)
+                continue
+            self.stats.counter_faults += 1
+            self.stats.seq_source = "arrival"
+            self._anchor = (last_host, float(last))
+            why = f"went back again within {RESTART_SPACING_S:g} s" if went_back else "stood still"
+            log.warning(
+                "%s: the device's frame counter %s (%d after %d, at seq %d): from here on seq "
+                "counts frames in arrival order at the nominal %g Hz, with a gap only where no "
+                "frame came for over %g s", self.url, why, int(raw[i]), int(prev_raw[i]), last,
+                rate, self._pause_s())
+            out[i:] = self._arrival_seq(host[i:], last, last_host)
+            return out
+        out[start:] = raw[start:] + offset
+        self._seq_offset = offset
+        return out
+
+    def _arrival_seq(self, host: np.ndarray, last_seq: int, last_host: int) -> np.ndarray:
+        """seq in arrival order after ``last_seq`` (delivered at host ns ``last_host``).
+
+        Each frame is the one before + 1. Host time is held against the nominal
+        rate on a line through an earlier frame (``self._anchor``): after a pause
+        (no frame for :meth:`_pause_s`), if the frames up to the next pause or the
+        block's end are still more than that long behind the line, a gap of as
+        many frames as they are behind goes before the pause's first frame (so a
+        late burst that catches up makes none). Frames ahead of the line keep at
+        most that lead; a lag without a pause is forgiven (a device a little
+        slower than nominal makes no gaps).
+        """
+        m = len(host)
+        seq = last_seq + 1 + np.arange(m, dtype=np.int64)
+        rate = self._info.rate_hz
+        if not rate > 0:
+            return seq
+        per_ns = rate / 1e9
+        pause_s = self._pause_s()
+        limit = pause_s * rate  # frames
+        dt = np.diff(host, prepend=last_host)
+        pauses = set(np.flatnonzero(dt > pause_s * 1e9).tolist())
+        t0, s0 = self._anchor
+        edges = sorted({0, m, *pauses})
+        add = 0
+        for a, b in zip(edges[:-1], edges[1:], strict=True):
+            end = b - 1
+            if a in pauses:
+                behind = s0 + (int(host[end]) - t0) * per_ns - float(seq[end] + add)
+                if behind > limit:
+                    add += round(behind)
+            seq[a:b] += add
+            behind = s0 + (int(host[end]) - t0) * per_ns - float(seq[end])
+            if behind > 0 or behind < -limit:
+                t0, s0 = int(host[end]), float(seq[end]) + min(0.0, max(-limit, behind))
+        self._anchor = (t0, s0)
+        return seq

@@ -5,8 +5,10 @@ It answers the commands a client sends (``Version 1.0``, ``sendparameters``,
 ``BYE``) and streams frames taken from any frame source: the software
 articulograph (:meth:`Rtc3dServer.from_simulator`) or a function that builds blocks
 directly. Faults reproduce what real captures show: the legacy layout with a
-size field 4 short, garbage bytes between packets, dropped frames (seq gaps) and
-a disconnect. The frame counter keeps running while no client streams, as a
+size field 4 short, garbage bytes between packets, dropped frames (seq gaps), a
+disconnect, and frame counters that lie: frame number 0 in every frame (as
+ematoblender's RTC3D server sends) or a counter that restarts from 0 (a
+restarted Wave). The frame counter keeps running while no client streams, as a
 real Wave's does, so a client that reconnects sees the frames it missed as a gap.
 
 Example::
@@ -75,6 +77,12 @@ class Rtc3dFaults:
         answers are sent intact.
     seed:
         Seeds the corruption.
+    counter_zero:
+        Send frame number 0 in every data frame, as ematoblender's RTC3D server
+        does (the timestamps keep running).
+    counter_restart_after:
+        After this many frames sent, the frame counter (and the timestamp)
+        starts again from 0, once: a Wave restarted mid-trial (0 = never).
     """
 
     legacy_layout: bool = False
@@ -85,6 +93,8 @@ class Rtc3dFaults:
     outage_s: float = 0.0
     corrupt_byte_rate: float = 0.0
     seed: int = 0
+    counter_zero: bool = False
+    counter_restart_after: int = 0
 
 
 def parameters_xml(sensor_names: Sequence[str], rate_hz: float) -> str:
@@ -160,6 +170,7 @@ class Rtc3dServer:
         self.connections = 0
         self._skipped = 0  # frame numbers not sent: drop fault, and time nobody streamed
         self._last_sent: float | None = None  # monotonic time of the last frame sent
+        self._restart_base: int | None = None  # seq at which the counter restarted (fault)
 
     @classmethod
     def from_simulator(cls, seed: int = 0, rate_hz: float = 100.0, **kwargs: Any) -> Rtc3dServer:
@@ -219,8 +230,17 @@ class Rtc3dServer:
             block, self._first = self._first, None
         else:
             block = self.source(1)
-        block = dataclasses.replace(block, seq=block.seq + self._skipped)
-        frame = encode_data_frame(block_to_frames(block, self.rate_hz))
+        f = self.faults
+        if f.counter_restart_after and self.frames_sent >= f.counter_restart_after:
+            if self._restart_base is None:
+                self._restart_base = int(block.seq[0]) + self._skipped
+            block = dataclasses.replace(block, seq=block.seq + self._skipped - self._restart_base)
+        else:
+            block = dataclasses.replace(block, seq=block.seq + self._skipped)
+        frames = block_to_frames(block, self.rate_hz)
+        if f.counter_zero:
+            frames = [dataclasses.replace(fr, frame=0) for fr in frames]
+        frame = encode_data_frame(frames)
         return _legacy_data_frame(frame) if self.faults.legacy_layout else frame
 
     def _session(self, conn: socket.socket) -> bool:

@@ -622,21 +622,26 @@ def wave_server(url: str, simulator: Simulator) -> Rtc3dServer:
     connection that often (and refuses connections for 0.3 s), and
     ``corrupt_byte_rate`` corrupts the streamed data frames. The Wave's own
     quirks are URL options: ``legacy=1`` (the legacy layout with a size field 4
-    short) and ``garbage_every=N`` (garbage bytes before every N-th frame), e.g.
-    ``ndiwave://127.0.0.1:3030?legacy=1&garbage_every=50``.
+    short), ``garbage_every=N`` (garbage bytes before every N-th frame),
+    ``counter_zero=1`` (frame number 0 in every frame, as ematoblender's server)
+    and ``counter_restart_after=N`` (the frame counter restarts from 0 after N
+    frames, once), e.g. ``ndiwave://127.0.0.1:3030?legacy=1&garbage_every=50``.
     """
     from ..devices.url import parse_device_url
     from ..protocols.rtc3d import DEFAULT_PORT
     from .rtc3d_server import Rtc3dFaults, Rtc3dServer
 
     u = parse_device_url(url)
-    unknown = sorted(set(u.query) - {"legacy", "garbage_every"})
+    known = ("legacy", "garbage_every", "counter_zero", "counter_restart_after")
+    unknown = sorted(set(u.query) - set(known))
     if unknown:
         raise UsageError(f"--serve {url}: unknown option {unknown[0]!r} "
-                         "(known: legacy, garbage_every)")
+                         f"(known: {', '.join(known)})")
     garbage_every = u.option("garbage_every", 0, int)
-    if garbage_every < 0:
-        raise UsageError(f"--serve {url}: garbage_every={garbage_every} must be >= 0")
+    restart_after = u.option("counter_restart_after", 0, int)
+    for name, value in (("garbage_every", garbage_every), ("counter_restart_after", restart_after)):
+        if value < 0:
+            raise UsageError(f"--serve {url}: {name}={value} must be >= 0")
     config = getattr(simulator, "config", None)
     faults = getattr(config, "faults", None)
     every = getattr(faults, "disconnect_every_s", None)
@@ -647,6 +652,8 @@ def wave_server(url: str, simulator: Simulator) -> Rtc3dServer:
         seed=int(getattr(config, "seed", 0)),
         legacy_layout=u.option("legacy", False, bool),
         garbage_every=garbage_every,
+        counter_zero=u.option("counter_zero", False, bool),
+        counter_restart_after=restart_after,
     )
     return Rtc3dServer(simulator.next_frames, rate_hz=simulator.rate_hz,
                        sensor_names=simulator.layout.names, host=u.host or "127.0.0.1",
