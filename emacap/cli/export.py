@@ -17,7 +17,7 @@ from pathlib import Path
 from typing import Any
 
 from ..errors import UsageError
-from .common import LazyChoices, option_names
+from .common import LazyChoices, add_input_options, layout_option, option_names
 
 NAME = "export"
 
@@ -122,6 +122,7 @@ def register(subparsers: Any) -> None:
                    help="with --check: ridge probe of the audio-EMA alignment (lags -10..+10)")
     p.add_argument("--allow-nan", action="store_true", help="with --check: NaN positions are fine")
     p.add_argument("--json", action="store_true", help="print the report as JSON")
+    add_input_options(p)
     p.set_defaults(func=run)
 
 
@@ -136,6 +137,13 @@ def run(args: argparse.Namespace) -> int:
                              f"(only {' and '.join(formats)})")  # fmt: skip
     if not args.out:
         raise UsageError("--out: the folder to write is required")
+    if args.lenient:
+        raise UsageError("--lenient: the export reads strictly (a partial sample or an "
+                         "implausible position skips the trial, with its reason)")
+    if args.layout is not None:
+        layout_option(args.layout)  # a bad --layout fails before any trial is read
+        if args.format != "corpus":
+            raise UsageError(f"--layout: not for --format {args.format} yet (only corpus)")
     from .common import print_json, progress
 
     statuses = tuple(args.status.split(","))
@@ -158,8 +166,9 @@ def run(args: argparse.Namespace) -> int:
             export = export_hf
         else:
             export = export_corpus
+        extra = {"layout": args.layout} if args.layout is not None else {}
         report = export(args.sources, args.out, settings, force=args.force, workers=args.workers,
-                        progress=bar, scheduler=args.scheduler)  # fmt: skip
+                        progress=bar, scheduler=args.scheduler, **extra)  # fmt: skip
     if args.json:
         print_json(report)
         return 0

@@ -214,6 +214,8 @@ def _export_utterance(utt: Utterance, s: ExportSettings, out: Path) -> dict[str,
     from ..calibration.session import calibrate_session
     from ..clock_model import ClockModel
     from ..formats import read_recording
+    from ..formats.pos import device_header
+    from ..sync.device import device_sync, recording_is_device_recorded, skip_reason
     from ..sync.resample import resample_audio
     from ..sync.result import SyncResult
     from .timing import ema_on_frames, plan_frames
@@ -221,22 +223,30 @@ def _export_utterance(utt: Utterance, s: ExportSettings, out: Path) -> dict[str,
     if Path(utt.path).suffix.lower() == ".pos":
         from ..formats.trial import read_trial
 
-        rec = read_trial(utt.path, load_audio=False)
+        rec = read_trial(utt.path, layout=utt.layout, load_audio=False)
         source_audio, audio_rate = _read_speech_source(rec.metadata.get("audio_path"), utt.path)
     else:
-        rec = read_recording(utt.path)
+        rec = read_recording(utt.path, layout=utt.layout)
         source_audio, audio_rate = rec.audio, rec.audio_rate_hz
     if source_audio is None or not audio_rate or len(source_audio) == 0:
         return {"id": utt.id, "skipped": f"{utt.path}: no audio"}
     if len(rec.frames) < 2:
         return {"id": utt.id, "skipped": f"{utt.path}: fewer than 2 EMA samples"}
+    sync = SyncResult.from_recording(rec)
+    if sync is None and recording_is_device_recorded(rec, source_audio.shape[1]):
+        # the AG501's own audio: the device-locked map, unless the .wav is not its own
+        first, last = int(rec.frames.seq[0]), int(rec.frames.seq[-1])
+        sync = device_sync(last - first + 1, rec.rate_hz, audio_rate, len(source_audio),
+                           seq_start=first)  # fmt: skip
+        if skip_reason(sync):
+            return {"id": utt.id, "skipped": f"{utt.path}: {skip_reason(sync)}"}
     idx = _landmark_indices(rec.layout, s.landmarks, utt.path)
     source_frame = rec.info.frame
     if s.head_correct:
         if source_frame.head_corrected:
             raise UsageError(f"sources: {utt.path} is already in the {source_frame.value} "
                              "frame; export it with head_correct=False")
-        cal = _session_calibration(utt.calibration, utt.session_dir, utt.reference)
+        cal = _session_calibration(utt.calibration, utt.session_dir, utt.reference, utt.layout)
         if cal is None:  # a single file: its own references at rest
             if len(rec.layout.references) < 3:
                 raise UsageError(f"sources: {utt.path} has {len(rec.layout.references)} "
@@ -254,11 +264,12 @@ def _export_utterance(utt: Utterance, s: ExportSettings, out: Path) -> dict[str,
         return {"id": utt.id, "skipped": f"EMA lasts {ema_s:.3f} s, audio {audio_s:.3f} s: "
                 f"more than max_mismatch_s={s.max_mismatch_s:g} apart"}  # fmt: skip
     seq = rec.frames.seq
-    sync = SyncResult.from_recording(rec)
     if sync is not None:
         model = sync.model.with_audio_rate(audio_rate)
         sync_summary = {"assumed": False, "method": model.method, "offset_s": model.offset_s,
                         "drift_ppm": model.drift_ppm(), "segments": len(model.segments)}  # fmt: skip
+        if sync.quality.trailing_samples is not None:
+            sync_summary["trailing_samples"] = sync.quality.trailing_samples
     else:
         model = ClockModel.nominal(rec.rate_hz, audio_rate, seq_start=int(seq[0]))
         sync_summary = {"assumed": True, "method": "nominal", "offset_s": 0.0, "drift_ppm": 0.0,
@@ -306,6 +317,7 @@ def _export_utterance(utt: Utterance, s: ExportSettings, out: Path) -> dict[str,
         "n_audio": len(audio),
         "split": None,
         "source": utt.path,
+        "source_header": device_header(rec.info) or None,
         "audio_start_s": plan.first_frame / s.frame_rate_hz,
         "sync": sync_summary,
         "qa": {
@@ -320,7 +332,7 @@ def _export_utterance(utt: Utterance, s: ExportSettings, out: Path) -> dict[str,
 
 @functools.lru_cache(maxsize=4)
 def _session_calibration(calibration: str | None, session_dir: str | None,
-                         reference: str | None) -> Any:  # fmt: skip
+                         reference: str | None, layout: str | None = None) -> Any:  # fmt: skip
     """The session's calibration file, else one made from its calibration trials (the
     viewer's), else from its reference trial (cached: a worker corrects many trials
     of one session); ``None``: the trial's own references."""
@@ -337,7 +349,7 @@ def _session_calibration(calibration: str | None, session_dir: str | None,
         if cal is not None:
             return cal
     if reference:
-        ref = read_recording(reference)
+        ref = read_recording(reference, layout=layout)
         return calibrate_session(ref, ref.layout.references)
     return None
 
@@ -433,6 +445,7 @@ def export_corpus(
     workers: int | None = None,
     progress: Wrap | None = None,
     scheduler: object | None = None,
+    layout: str | None = None,
 ) -> ExportReport:
     """Export ``sources`` as a training corpus in ``out``.
 
@@ -458,6 +471,8 @@ def export_corpus(
         Workers read the sources and write into ``out`` themselves, so both must
         be on a file system all of them see under the same paths. Needs the
         ``dask`` extra. The corpus is the same bytes as the local pool's.
+    layout : str, optional
+        A sensor layout (built-in name or file) to read every source with.
 
     Returns
     -------
@@ -477,7 +492,7 @@ def export_corpus(
     names = [os.fspath(p) for p in sources]
     if not names:
         raise UsageError("sources: nothing to export")
-    utts = list_utterances(names, s.statuses)
+    utts = list_utterances(names, s.statuses, layout)
     identity = _identity(names, s)
     _check_out(out, identity, force)
     n_workers = workers if workers is not None else (os.cpu_count() or 1)

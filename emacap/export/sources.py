@@ -7,6 +7,10 @@ A source is one of
   skipped), or as ``emacap simulate`` writes it (``session.json`` listing
   ``NNNN.pos`` + ``NNNN.wav`` trials); trials whose ``status`` is not among the
   wanted ones are left out (a trial without a status is ``ok``);
+* a Carstens folder (``NNNN.pos`` + ``NNNN.wav`` as the AG501's own recorder
+  writes them, no ``session.json``: :func:`~emacap.formats.carstens.carstens_folder`),
+  every trial an utterance of one session whose first trial's references at rest
+  give the head frame;
 * one ``.pos`` trial (with its ``.wav`` beside it);
 * one mview ``.mat`` file.
 
@@ -18,11 +22,12 @@ from __future__ import annotations
 
 import re
 from collections.abc import Iterable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
 from ..errors import FormatError, SessionError, UsageError
+from ..formats.carstens import carstens_folder, is_carstens_folder
 from ..formats.sidecar import read_json
 
 __all__ = ["Utterance", "list_utterances", "utterance_id"]
@@ -58,6 +63,9 @@ class Utterance:
         calibration before ``reference`` does
         (:func:`~emacap.acquisition.session_calibration.calibrate_from_trials`,
         as the viewer draws the session).
+    layout : str or None
+        The sensor layout to read the trial with (a built-in name or a layout
+        file, the ``--layout`` given), else the file's own.
     """
 
     id: str
@@ -70,6 +78,7 @@ class Utterance:
     calibration: str | None = None
     reference: str | None = None
     session_dir: str | None = None
+    layout: str | None = None
 
 
 def utterance_id(*parts: str) -> str:
@@ -78,7 +87,7 @@ def utterance_id(*parts: str) -> str:
 
 
 def list_utterances(
-    sources: Iterable[str | Path], statuses: Sequence[str] = ("ok",)
+    sources: Iterable[str | Path], statuses: Sequence[str] = ("ok",), layout: str | None = None
 ) -> list[Utterance]:
     """The utterances of ``sources``, sorted by id.
 
@@ -88,6 +97,8 @@ def list_utterances(
         Session folders, ``.pos`` trials, mview ``.mat`` files.
     statuses : sequence of str
         Trial statuses to take from session folders.
+    layout : str, optional
+        A layout (built-in name or file) every utterance is read with.
 
     Raises
     ------
@@ -100,7 +111,9 @@ def list_utterances(
     out: list[Utterance] = []
     for src in sources:
         p = Path(src)
-        if p.is_dir():
+        if p.is_dir() and is_carstens_folder(p):
+            out.extend(_carstens(p))
+        elif p.is_dir():
             out.extend(_session(p, tuple(statuses)))
         elif p.is_file() and p.suffix.lower() in (".pos", ".mat"):
             out.append(_single_file(p))
@@ -108,6 +121,8 @@ def list_utterances(
             raise UsageError(f"sources: {p} is neither a .pos trial, an mview .mat nor a session folder")
         else:
             raise UsageError(f"sources: {p} does not exist")
+    if layout is not None:
+        out = [replace(u, layout=layout) for u in out]
     seen: dict[str, Utterance] = {}
     for u in out:
         if u.id in seen:
@@ -121,6 +136,15 @@ def _single_file(p: Path) -> Utterance:
     folder = p.resolve().parent.name
     subject = m.group(1) if m else folder
     return Utterance(utterance_id(p.stem), str(p), subject, folder, p.stem)
+
+
+def _carstens(folder: Path) -> list[Utterance]:
+    """Every trial of a Carstens folder; the first one's references give the head frame."""
+    name = folder.resolve().name
+    trials = carstens_folder(folder)
+    reference = str(trials[0].pos)
+    return [Utterance(utterance_id(name, t.stem), str(t.pos), name, name, t.stem,
+                      reference=reference) for t in trials]  # fmt: skip
 
 
 def _session(folder: Path, statuses: tuple[str, ...]) -> list[Utterance]:

@@ -32,6 +32,7 @@ from collections.abc import Mapping
 from typing import Any
 
 from ..clock_model import ClockModel
+from ..formats.carstens import FolderTrial
 from ..model import Recording
 from .quality import SegmentQuality, SyncQuality
 from .result import SyncResult
@@ -45,6 +46,7 @@ __all__ = [
     "recording_is_device_recorded",
     "device_sync",
     "device_reason",
+    "folder_trial_sync",
     "skip_reason",
 ]
 
@@ -129,6 +131,16 @@ def device_sync(
         segments=[SegmentQuality(seq_start, seq_start + max(n_frames, 1), "device", 0.0, 0.0, 0.0)],
     )  # fmt: skip
     return SyncResult(model, quality, None)
+
+
+def folder_trial_sync(t: FolderTrial) -> SyncResult | None:
+    """:func:`device_sync` of a Carstens folder's trial from its headers, or None when
+    its audio is not device-locked (or missing, or a file unreadable)."""
+    if (t.error or t.n_frames is None or t.rate_hz is None or t.audio_samples is None
+            or t.audio_rate_hz is None or t.audio_channels is None
+            or not is_device_recorded(t.pos_version, t.audio_channels, t.sync_channel)):
+        return None  # fmt: skip
+    return device_sync(t.n_frames, t.rate_hz, t.audio_rate_hz, t.audio_samples)
 
 
 def skip_reason(result: SyncResult) -> str | None:
