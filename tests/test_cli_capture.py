@@ -294,3 +294,50 @@ def test_capture_refuses_a_wav_suffix_it_does_not_write(tmp_path, capsys):
                str(tmp_path / "a.pos"), "--wav", str(tmp_path / "a.flac")])
     err = capsys.readouterr().err
     assert rc == 2 and "--wav" in err and ".wav" in err
+
+
+def test_capture_from_a_wave_whose_frame_counter_is_always_zero_stops_at_n(tmp_path, capsys):
+    # ematoblender's RTC3D server sends frame number 0 in every frame: seq comes from
+    # arrival order, so --frames 90 stores exactly 90 samples and the .pos gets a sidecar
+    from emacap.formats.sidecar import read_json
+    from emacap.recording_info import RecordingInfo
+    from emacap.simulators.rtc3d_server import Rtc3dFaults, Rtc3dServer
+
+    out = tmp_path / "x.pos"
+    faults = Rtc3dFaults(counter_zero=True)
+    with Rtc3dServer.from_simulator(seed=5, rate_hz=100, faults=faults, speed=2) as srv:
+        rc = main(["capture", "--device", f"ndiwave://127.0.0.1:{srv.port}", "--frames", "90",
+                   "--out", str(out), "--json"])
+    assert rc == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["samples"] == 90 and read_pos(out).n_samples == 90
+    assert summary["stats"]["seq_source"] == "arrival" and summary["stats"]["counter_faults"] == 1
+    sidecar = tmp_path / "x.capture.json"
+    assert summary["provenance"] == str(sidecar)
+    record = read_json(sidecar)
+    info = RecordingInfo.from_dict(record["info"])
+    steps = {s.name: s.params for s in info.provenance.steps}
+    assert steps["capture"]["samples"] == 90
+    assert steps["device_seq"]["seq_source"] == "arrival"
+    assert "arrival order" in steps["device_seq"]["note"]
+    assert record["stats"]["seq_source"] == "arrival"
+
+    # a capture with an honest counter over it leaves no stale sidecar
+    with Rtc3dServer.from_simulator(seed=5, rate_hz=100, speed=2) as srv:
+        assert main(["capture", "--device", srv.url, "--frames", "30", "--out", str(out),
+                     "--force"]) == 0
+    assert "seq  " not in capsys.readouterr().out
+    assert read_pos(out).n_samples == 30 and not sidecar.exists()
+
+
+def test_capture_text_report_names_the_counter_fault(tmp_path, capsys):
+    from emacap.simulators.rtc3d_server import Rtc3dFaults, Rtc3dServer
+
+    out = tmp_path / "r.pos"
+    faults = Rtc3dFaults(counter_restart_after=40)
+    with Rtc3dServer.from_simulator(seed=5, rate_hz=100, faults=faults, speed=2) as srv:
+        assert main(["capture", "--device", srv.url, "--frames", "90", "--out", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert "counter_restarts 1" in text and "seq_source device" in text
+    assert "frame counter went back" in text and "r.capture.json" in text
+    assert read_pos(out).n_samples == 90

@@ -266,3 +266,26 @@ def test_the_wave_counter_faults_are_serve_options(option):
         assert srv.faults.counter_zero or srv.faults.counter_restart_after == 20
     finally:
         srv.stop()
+
+
+def test_a_recorded_trial_says_in_its_provenance_that_seq_came_from_arrival(tmp_path):
+    from emacap.acquisition.recorder import Recorder, record_trial
+    from emacap.acquisition.session import Session
+    from emacap.acquisition.storage import read_trial_file
+    from emacap.formats.pos import read_pos
+    from emacap.model import SensorLayout
+
+    faults = Rtc3dFaults(counter_zero=True)
+    with Rtc3dServer.from_simulator(seed=4, rate_hz=100, faults=faults, speed=2) as srv, \
+            open_device(srv.url) as dev, \
+            Session.create(tmp_path / "s", subject="S01", rate_hz=100,
+                           layout=SensorLayout.generic(dev.info.n_channels)) as session:
+        with Recorder(dev, None, preroll_s=0.0, postroll_s=0.0) as rec:
+            trial = record_trial(session, rec, "a prompt", seconds=0.3)
+        h5 = session.directory / trial.h5
+    assert any("arrival order" in n for n in trial.notes)
+    for info in (read_trial_file(h5).info, read_pos(h5.with_suffix(".pos")).info):
+        steps = {s.name: s.params for s in info.provenance.steps}
+        assert steps["device_seq"]["seq_source"] == "arrival", info.provenance
+        # the counter stands still from its first frames: before or just after begin()
+        assert steps["device_seq"]["counter_faults"] in (0, 1)

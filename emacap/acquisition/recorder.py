@@ -31,8 +31,11 @@ Threads and queues (after sounddevice's ``rec_unlimited.py``)::
 Faults become trial events (:attr:`TrialStats.events`, kept as trial notes by
 :func:`record_trial`): a device reconnect (the gap before it is NaN frames in
 the trial file), an audio overflow with its sample position, a post-roll cut
-short. A device error that does not recover (or no frames for
-``frame_timeout_s``) ends the trial with :attr:`TrialStats.failure`.
+short, and a device whose frame counter lied (seq from arrival order, or a
+restart: :func:`emacap.devices.base.counter_step`), which also goes to the
+sink's optional ``note_step`` as a ``device_seq`` provenance step. A device
+error that does not recover (or no frames for ``frame_timeout_s``) ends the
+trial with :attr:`TrialStats.failure`.
 """
 
 from __future__ import annotations
@@ -49,6 +52,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
+from ..devices.base import DeviceStats, counter_step
 from ..errors import DeviceError, DeviceTimeoutError, UsageError
 from ..gaps import GapFiller
 from ..model import AudioBlock, FrameBlock
@@ -78,7 +82,11 @@ class Tap(Protocol):
 
 
 class TrialSink(Protocol):
-    """Where one trial goes; :class:`~emacap.acquisition.session.ActiveTrial` is one."""
+    """Where one trial goes; :class:`~emacap.acquisition.session.ActiveTrial` is one.
+
+    A sink may also have ``note_step(name, params)``: a provenance step for the
+    trial's description (the recorder's ``device_seq``), given at the trial's end.
+    """
 
     def write_frames(self, block: FrameBlock) -> None: ...
 
@@ -107,6 +115,8 @@ class PosWavSink:
         self.audio_samples = 0
         self.audio_overflows = 0
         self.dropped: dict[str, int] = {}
+        #: provenance steps (name, params) the recorder noted: ``device_seq``
+        self.steps: list[tuple[str, dict[str, Any]]] = []
 
     def write_frames(self, block: FrameBlock) -> None:
         filled = self._filler(block)
@@ -125,6 +135,9 @@ class PosWavSink:
 
     def note_dropped(self, where: str, count: int) -> None:
         self.dropped[where] = self.dropped.get(where, 0) + int(count)
+
+    def note_step(self, name: str, params: dict[str, Any]) -> None:
+        self.steps.append((name, dict(params)))
 
 
 @dataclass
@@ -222,6 +235,7 @@ class _Trial:
         self.stop_at_seq: int | None = None  # last seq to write, once end() is asked
         self.audio_left: int | None = None  # post-roll samples still to write
         self.deadline: float | None = None
+        self.counters = (0, 0)  # the device's counter faults and restarts at begin()
         self.done = threading.Event()
 
 
@@ -363,6 +377,9 @@ class Recorder:
             if self._trial is not None:
                 raise UsageError("begin: a trial is already open; end it first")
             self._trial = self._last = _Trial(sink, frames)
+            st = getattr(self.device, "stats", None)
+            if isinstance(st, DeviceStats):
+                self._trial.counters = (st.counter_faults, st.counter_restarts)
             self._trial.noted = self._drop_counts()  # drops before the trial are not its own
             self._read_span, self._read_first = frames, None
             self._reading.set()
@@ -652,7 +669,21 @@ class Recorder:
             return
         if self._trial is trial:
             self._trial = None
+        self._note_counter(trial)
         trial.done.set()
+
+    def _note_counter(self, trial: _Trial) -> None:
+        """A trial event and a ``device_seq`` step if the device's seq was not its own."""
+        st = getattr(self.device, "stats", None)
+        step = counter_step(st, *trial.counters) if isinstance(st, DeviceStats) else None
+        if step is None:
+            return
+        trial.stats.events.append(
+            f"{step['note']} ({step['counter_faults']} counter fault(s), "
+            f"{step['counter_restarts']} restart(s) during the trial)")
+        note_step = getattr(trial.sink, "note_step", None)
+        if callable(note_step):
+            note_step("device_seq", step)
 
 
 def _audio_slice(block: AudioBlock, start: int, stop: int) -> AudioBlock:

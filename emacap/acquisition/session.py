@@ -441,6 +441,10 @@ class ActiveTrial:
         """Count ``count`` frames or blocks dropped upstream at ``where`` (a queue, a tap)."""
         self.dropped[where] = self.dropped.get(where, 0) + int(count)
 
+    def note_step(self, name: str, params: dict[str, Any]) -> None:
+        """A provenance step for the trial's info (the recorder's ``device_seq``)."""
+        self.writer.note_step(name, params)
+
     def _guarded(self, write: Any, arg: Any) -> None:
         try:
             write(arg)

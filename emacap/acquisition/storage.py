@@ -181,6 +181,8 @@ class TrialWriter:
         self.n_blocks = 0
         self.closed = False
         self.error: str | None = None
+        self.info = info or RecordingInfo()
+        self._info_changed = False  # steps noted while recording: rewritten at close()
         ch = self.n_channels
         with self._guard("create"):
             f = h5py.File(self.path, "w-", libver="latest")
@@ -192,7 +194,7 @@ class TrialWriter:
                 "rate_hz": float(rate_hz),
                 "audio_rate_hz": float(audio_rate_hz),
                 "layout": json.dumps(layout.to_dict(), ensure_ascii=False),
-                "info": json.dumps(to_jsonable((info or RecordingInfo()).to_dict()),
+                "info": json.dumps(to_jsonable(self.info.to_dict()),
                                    ensure_ascii=False, allow_nan=False),
             })  # fmt: skip
             ema = f.create_group("ema")
@@ -294,6 +296,17 @@ class TrialWriter:
         self._file.flush()
         self._last_flush = self._clock()
 
+    def note_step(self, name: str, params: dict[str, Any]) -> None:
+        """Add a provenance step to the trial's info (the recorder's ``device_seq``).
+
+        A file in SWMR mode cannot change its attributes, so the info is
+        rewritten by :meth:`close`. After close (a failed write) it does nothing.
+        """
+        if self.closed:
+            return
+        self.info = self.info.with_step(name, params)
+        self._info_changed = True
+
     def close(self) -> None:
         """Flush and close the SWMR file (idempotent); :func:`finalize_trial` comes next."""
         if self.closed:
@@ -307,6 +320,15 @@ class TrialWriter:
             if self.error is None:
                 self.error = _why(e)
                 raise SessionError(f"{self.path}: cannot close: {self.error}") from None
+        if self._info_changed:
+            try:
+                with _h5py().File(self.path, "r+", libver="latest") as f:
+                    f.attrs["info"] = json.dumps(to_jsonable(self.info.to_dict()),
+                                                 ensure_ascii=False, allow_nan=False)
+            except (OSError, RuntimeError) as e:
+                self.error = _why(e)
+                raise SessionError(f"{self.path}: cannot write the trial's info: "
+                                   f"{self.error}") from None
 
     def __enter__(self) -> TrialWriter:
         return self

@@ -19,6 +19,12 @@ without ``--force``, and so is a ``.wav`` that would pair with the new ``.pos``
 (same stem, see :func:`emacap.formats.trial.find_wav`) without being written
 by this capture; ``--force`` removes that stale ``.wav`` once the device is
 open, so old audio never sits beside new frames.
+
+A device whose frame counter lied (stood still, repeated or went back: seq from
+arrival order, or a restart, see ``docs/devices.md``) gets its ``device_seq``
+provenance step written beside the ``.pos``, which cannot hold it, in
+``OUT.capture.json`` (the device, its statistics and the recording's
+``RecordingInfo``); an old one beside ``--out`` is removed once the device is open.
 """
 
 from __future__ import annotations
@@ -80,6 +86,9 @@ class CaptureResult:
     seconds: float = 0.0
     interrupted: bool = False
     ended: bool = False  #: a finite source (replay) ran out first
+    #: provenance steps the recorder noted (``device_seq``), and where they were written
+    steps: list[tuple[str, dict[str, Any]]] = field(default_factory=list)
+    sidecar: Path | None = None
     #: the device error that stopped the capture early (reported, then raised)
     failure: Exception | None = field(default=None, repr=False)
 
@@ -159,6 +168,7 @@ def run(args: argparse.Namespace) -> int:
             raise DeviceError(f"{args.device}: the device does not say its frame rate")
         if stale is not None:
             stale.unlink(missing_ok=True)
+        _sidecar(args).unlink(missing_ok=True)  # an old capture's, never beside new frames
         with PosWriter(args.out, info.n_channels, rate, version=args.pos_version,
                        extra_fields=_header_extras(args, info)) as pos:
             if audio is None:
@@ -168,10 +178,30 @@ def run(args: argparse.Namespace) -> int:
 
                 with WavWriter(args.wav, 48000, args.audio_channels) as wav:
                     _record(dev, PosWavSink(pos, wav), audio, args, result)
+    if result.steps:
+        result.sidecar = _write_sidecar(args, dev, result)
     _report(args, dev, result)
     if result.failure is not None:
         raise result.failure  # after the report: what was recorded up to it is on disk
     return 130 if result.interrupted else 0
+
+
+def _sidecar(args: argparse.Namespace) -> Path:
+    return Path(args.out).with_suffix(".capture.json")
+
+
+def _write_sidecar(args: argparse.Namespace, dev: Any, result: CaptureResult) -> Path:
+    """``OUT.capture.json``: the device, its statistics and the recording's provenance."""
+    from ..formats.sidecar import write_json
+    from ..recording_info import RecordingInfo
+
+    info = RecordingInfo().with_step("capture", {"device": args.device, "samples": result.samples,
+                                                 "filled_nan": result.filled})
+    for name, params in result.steps:
+        info = info.with_step(name, params)
+    record = {"pos": Path(args.out).name, "device": dev.info.to_dict(),
+              "stats": dev.stats.to_dict(), "info": info.to_dict()}
+    return write_json(_sidecar(args), record, overwrite=True)
 
 
 def _header_extras(args: argparse.Namespace, info: Any) -> dict[str, str] | None:
@@ -205,6 +235,7 @@ def _record(dev: Any, sink: Any, audio: Any, args: argparse.Namespace,
     result.samples, result.filled, result.first_seq = sink.samples, sink.filled, stats.first_seq
     result.audio_samples, result.audio_overflows = sink.audio_samples, sink.audio_overflows
     result.ended, result.failure = stats.ended, stats.failure
+    result.steps = list(getattr(sink, "steps", []))
     result.seconds = time.monotonic() - start
 
 
@@ -235,6 +266,7 @@ def _report(args: argparse.Namespace, dev: Any, result: CaptureResult) -> None:
         "error": None if result.failure is None else str(result.failure),
         "source_ended": result.ended,
         "stats": stats,
+        "provenance": None if result.sidecar is None else str(result.sidecar),
     }
     if args.wav:
         summary["wav"] = {"path": args.wav, "samples": result.audio_samples,
@@ -252,5 +284,7 @@ def _report(args: argparse.Namespace, dev: Any, result: CaptureResult) -> None:
         print(f"wrote     {args.wav}: {result.audio_samples} audio samples, "
               f"{result.audio_overflows} overflow(s)")
     print("stats     " + ", ".join(f"{k} {v}" for k, v in stats.items()))
+    for _, params in result.steps:
+        print(f"seq       {params['note']}; recorded in {result.sidecar}")
     if result.interrupted:
         print("capture interrupted", file=sys.stderr)

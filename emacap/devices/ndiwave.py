@@ -17,6 +17,12 @@ local z axis rotated by its quaternion, see
 word, ``extra`` = 0. Tools not tracked are NaN. The quaternions of the
 block just read are :attr:`NdiWaveDevice.last_quaternions`.
 
+The client drops no frame for its number: a frame counter that stands still
+(ematoblender's RTC3D server sends 0 in every frame) or restarts is left to
+:class:`~emacap.devices.base.Device`, whose rule every backend shares: seq from
+arrival order, or a restart flagged ``CLOCK_JUMP`` (``docs/devices.md``,
+"Counter faults").
+
 Options (keyword arguments win over URL query options):
 
 ``frequency``
