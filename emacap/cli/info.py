@@ -319,12 +319,13 @@ def _amp_report(path: Path, base: dict[str, Any], args: argparse.Namespace) -> d
 
 def _session_report(folder: Path, args: argparse.Namespace) -> dict[str, Any]:
     from ..errors import FormatError
-    from ..formats.trial import list_trials
+    from ..formats.carstens import carstens_folder
+    from ..sync.device import folder_trial_sync
     from .common import progress
 
-    found = list_trials(folder)
-    if not found:
-        raise FormatError("no trials (NNNN.pos files) in this folder", folder)
+    listed = carstens_folder(folder)  # headers only: frames, audio samples, the device sync
+    found = [t.pos for t in listed]
+    device = {t.pos: folder_trial_sync(t) for t in listed}
     trials: list[dict[str, Any]] = []
     for t in progress(found, desc="trials"):
         try:
@@ -346,6 +347,7 @@ def _session_report(folder: Path, args: argparse.Namespace) -> dict[str, Any]:
                 "audio_duration_s": rep["audio"]["duration_s"] if "audio" in rep else None,
                 "nan_percent": sum(nan) / len(nan) if nan else None,
                 "layout": rep["layout"],
+                **_device_figures(device[t]),
             }
         )
     return {
@@ -356,6 +358,25 @@ def _session_report(folder: Path, args: argparse.Namespace) -> dict[str, Any]:
         "duration_s": sum(t.get("duration_s", 0.0) for t in trials),
         "trials": trials,
     }
+
+
+def _device_figures(result: Any) -> dict[str, Any]:
+    """A trial's audio samples and sync as a session listing shows them: ``device`` with
+    its trailing samples and flags for the AG501's own audio, else no sync (None)."""
+    if result is None:
+        return {"audio_samples": None, "sync": None, "trailing_samples": None, "sync_flags": []}
+    q = result.quality
+    return {"audio_samples": q.audio_samples, "sync": q.method,
+            "trailing_samples": q.trailing_samples,
+            "sync_flags": [f for f in q.flags if not f.startswith("sync: ")]}  # fmt: skip
+
+
+def _sync_cell(t: dict[str, Any]) -> str:
+    if not t.get("sync"):
+        return "-"
+    trailing = t.get("trailing_samples")
+    text = t["sync"] + (f" +{trailing}" if trailing is not None else "")
+    return text + "".join(f" {f}" for f in t.get("sync_flags", []))
 
 
 def _recorded_session(path: Path) -> dict[str, Any] | None:
@@ -427,11 +448,13 @@ def _text(rep: dict[str, Any]) -> str:
         out.append(f"session   {rep['n_trials']} trials, {rep['duration_s']:.3f} s of EMA")
         rows = [
             [t["trial"], f"{t['n_channels']}", f"{t['rate_hz']:g}", f"{t['n_samples']}",
-             f"{t['duration_s']:.3f}", _f(t["audio_duration_s"], ".3f"), _f(t["nan_percent"])]
-            if "error" not in t else [t["trial"], *["-"] * 6]
+             f"{t['duration_s']:.3f}", _f(t["audio_duration_s"], ".3f"),
+             _f(t["audio_samples"], "d"), _f(t["nan_percent"]), _sync_cell(t)]
+            if "error" not in t else [t["trial"], *["-"] * 8]
             for t in rep["trials"]
         ]  # fmt: skip
-        out += _table(rows, ["trial", "ch", "Hz", "samples", "seconds", "audio s", "NaN%"])
+        out += _table(rows, ["trial", "ch", "Hz", "frames", "seconds", "audio s", "samples",
+                             "NaN%", "sync"])  # fmt: skip
         out += [f"{t['trial']}  unreadable: {t['error']}" for t in rep["trials"] if "error" in t]
         return "\n".join(out)
     version = f" {rep['version']}" if "version" in rep else ""

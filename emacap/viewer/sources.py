@@ -4,7 +4,9 @@ A file is anything :func:`emacap.formats.read_recording` reads (``.pos`` with
 its ``.wav``, mview ``.mat``, EST, NDI Wave ``.tsv``) or a session's ``.h5``
 trial. A folder is a session ``emacap record`` or ``emacap simulate --out``
 wrote (``session.json``: every trial with its prompt, status, sync and QA) or a
-folder of ``.pos`` trials (a Carstens recording). Nothing here writes: a session another process is
+folder of ``.pos`` trials (a Carstens recording, listed by
+:func:`~emacap.formats.carstens.carstens_folder`: the AG501's own mono audio is
+on its device-locked clock). Nothing here writes: a session another process is
 recording, or one with trials still marked ``recording``, is read through HDF5's
 SWMR reader and :attr:`Source.read_only` says why.
 
@@ -122,6 +124,44 @@ def _recorded_session(folder: Path, manifest: dict[str, Any]) -> Source:
     return Source(folder, trials, why, session=True)
 
 
+def _carstens_source(folder: Path, reader: Callable[[Path], Recording]) -> Source:
+    """A folder of ``.pos`` trials (Carstens' recorder: NNNN.pos + NNNN.wav, no
+    session.json), listed by :func:`~emacap.formats.carstens.carstens_folder`; the
+    AG501's own audio is shown on its device-locked clock."""
+    from ..formats.carstens import carstens_folder
+    from ..sync.device import folder_trial_sync
+
+    try:
+        listed = carstens_folder(folder)
+    except FormatError:
+        raise FormatError("no trials in this folder (no session.json of emacap record, no .pos "
+                          "files)", folder) from None  # fmt: skip
+    trials = []
+    for t in listed:
+        result = folder_trial_sync(t)
+        sync = ""
+        if result is not None:
+            q = result.quality
+            sync = q.method + (f", {q.trailing_samples} trailing samples"
+                               if q.trailing_samples is not None else "")  # fmt: skip
+            sync += "".join(f", {f}" for f in q.flags[1:])
+        trials.append(Trial(t.stem, partial(_with_device_sync, reader, t.pos), sync=sync,
+                            notes=[t.error] if t.error else []))  # fmt: skip
+    return Source(folder, trials)
+
+
+def _with_device_sync(reader: Callable[[Path], Recording], path: Path) -> Recording:
+    """``reader(path)`` with the device-locked sync record when its audio is the AG501's
+    own and it carries no sync record (so the view plays it on the right clock)."""
+    from ..sync.align import synchronize_recording
+    from ..sync.device import recording_is_device_recorded
+
+    rec = reader(path)
+    if rec.info.sync is None and recording_is_device_recorded(rec) and len(rec.frames):
+        rec = synchronize_recording(rec).attach_to(rec)
+    return rec
+
+
 def open_source(path: str | os.PathLike[str], *, reader: Callable[[Path], Recording]) -> Source:
     """Open a trial file or a session folder.
 
@@ -149,10 +189,7 @@ def open_source(path: str | os.PathLike[str], *, reader: Callable[[Path], Record
             m = read_json(p / MANIFEST)
             if isinstance(m, dict) and m.get("format") == SESSION_FORMAT:
                 return _recorded_session(p, m)
-        files = sorted(p.glob("*.pos"))
-        if not files:
-            raise FormatError("no trials in this folder (no session.json of emacap record, no .pos files)", p)
-        return Source(p, [Trial(f.stem, partial(reader, f)) for f in files])
+        return _carstens_source(p, reader)
     if p.suffix.lower() == ".h5":
         data = read_trial_file(p)
         why = "half-written (still recording): read-only, SWMR read" if data.state == "recording" else None
