@@ -103,6 +103,14 @@ def test_a_restart_after_a_pause_leaves_a_gap_as_long_as_the_pause():
     assert dev.stats.frames_lost == 200 and (np.diff(fb.seq[200:]) == 1).all()
 
 
+def test_a_restart_whose_late_frames_come_at_once_makes_no_gap():
+    # the restarted device's first second arrives in one burst: nothing was lost
+    late = _block(np.arange(100), np.full(100, 10**12 + 300 * PERIOD_NS))
+    dev, fb = _run([_on_time(0, 200), late])
+    np.testing.assert_array_equal(fb.seq, np.arange(300))
+    assert fb.flags[200] & JUMP and dev.stats.gaps == 0
+
+
 def test_a_restart_inside_a_block_and_the_counting_after_it():
     blk = _on_time(0, 300, np.r_[np.arange(1000, 1150), np.arange(5, 155)])
     dev, fb = _run([blk, _on_time(300, 10, np.arange(155, 165))])
@@ -183,7 +191,8 @@ def test_arrival_order_without_a_nominal_rate_only_counts():
 )
 def test_bursty_arrival_never_makes_a_false_gap(n, latency, block_sizes, stuck):
     """Frames made at the nominal rate, each delivered late by less than the pause
-    threshold, in blocks of any size, each block's frames stamped when it arrives."""
+    threshold, in blocks of any size, each block's frames stamped when its last
+    frame arrives (so blocks far apart are pauses that their frames make up)."""
     made = 10**12 + np.arange(n) * PERIOD_NS
     lat = np.resize(np.asarray(latency) * 1e9, n).astype(np.int64)
     arrive = np.maximum.accumulate(made + lat)
@@ -191,7 +200,8 @@ def test_bursty_arrival_never_makes_a_false_gap(n, latency, block_sizes, stuck):
     while i < n:
         size = block_sizes[k % len(block_sizes)]
         j = min(n, i + size)
-        seq = np.zeros(j - i, np.int64) if stuck else np.r_[0, np.zeros(j - i - 1, np.int64)]
+        # stuck at 0, or a counter that cycles 0, 1, 2 (a restart, then arrival order)
+        seq = np.zeros(j - i, np.int64) if stuck else np.arange(i, j) % 3
         blocks.append(_block(seq, np.full(j - i, arrive[j - 1])))  # stamped at the block's arrival
         i, k = j, k + 1
     dev, fb = _run(blocks)

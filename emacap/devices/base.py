@@ -338,7 +338,10 @@ class Device(ABC):
             if went_back and (self._restart_at is None or frame - self._restart_at >= spacing):
                 gap = 0
                 if rate > 0 and host[i] - last_host > self._pause_s() * 1e9:
-                    gap = max(0, round((int(host[i]) - last_host) * rate / 1e9) - 1)
+                    # as in arrival order: the frames after the pause up to the block's
+                    # end may be a burst that catches up
+                    behind = (int(host[-1]) - last_host) * rate / 1e9 - (len(raw) - i)
+                    gap = max(0, round(behind)) if behind > self._pause_s() * rate else 0
                 offset = last + 1 + gap - int(raw[i])
                 self._flag(block, i, _CLOCK_JUMP)
                 self._restart_at = frame
