@@ -84,7 +84,8 @@ def register(subparsers: Any) -> None:
         metavar="URL",
         help="serve live frames instead of writing files (no --out; record them with "
         "emacap capture): tcp://HOST:PORT, pty, pty://LINK or usb (EMA1 "
-        "protocol), or ndiwave://HOST:PORT (a simulated NDI Wave)",
+        "protocol), ndiwave://HOST:PORT (a simulated NDI Wave) or cs5://HOST:PORT (a "
+        "simulated Carstens cs5recorder)",
     )
 
     sim = p.add_argument_group("simulated device")

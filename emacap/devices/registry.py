@@ -9,6 +9,7 @@ URL                                     backend
 ``tcp://host:7501``                     EMA1 over TCP
 ``usb://1209:0001?serial=…``            EMA1 over USB bulk endpoints (pyusb)
 ``ndiwave://host:3030``                 NDI Wave real-time server (RTC3D)
+``cs5://host:30303?channels=16``        Carstens cs5recorder real-time interface (AG501)
 ``replay://path/to/0001.pos``           a recorded file played as if live
 ``follow://path/to/0001.pos``           a ``.pos`` file (or a folder's ``NNNN.pos``) still
                                         being written by another program
@@ -44,6 +45,7 @@ BACKENDS: dict[str, tuple[str, str]] = {
     "tcp": ("emacap.devices.tcp", "TcpDevice"),
     "usb": ("emacap.devices.usb", "UsbDevice"),
     "ndiwave": ("emacap.devices.ndiwave", "NdiWaveDevice"),
+    "cs5": ("emacap.devices.cs5", "Cs5Device"),
     "replay": ("emacap.devices.replay", "ReplayDevice"),
     "follow": ("emacap.devices.follow", "FollowDevice"),
     "lsl": ("emacap.devices.lsl", "LslDevice"),

@@ -13,7 +13,8 @@ a moment; a pty cannot be unplugged, so there it stops sending for a moment).
 
 Use :func:`serve` from the command line (``emacap simulate --serve URL``; it
 also serves a simulated NDI Wave on ``ndiwave://HOST:PORT``, see
-:func:`wave_server`), or a server class from code::
+:func:`wave_server`, and a simulated Carstens cs5recorder on ``cs5://HOST:PORT``,
+see :mod:`emacap.simulators.cs5_server`), or a server class from code::
 
     with TcpServer(simulator, port=0) as server:
         dev = open_device(server.url)
@@ -42,6 +43,7 @@ from ..model import FrameBlock, SensorLayout
 from ..protocols.ema1 import TCP_PORT, CommandReader, encode_frames, encode_message
 
 if TYPE_CHECKING:
+    from .cs5_server import Cs5Server
     from .rtc3d_server import Rtc3dServer
 
 __all__ = ["Ema1Responder", "Ema1Server", "TcpServer", "PtyServer", "UsbServer", "serve"]
@@ -589,16 +591,21 @@ class UsbServer(Ema1Server):
 
 
 # --- command line ------------------------------------------------------------------
-def make_server(url: str, simulator: Simulator) -> Ema1Server | Rtc3dServer:
+def make_server(url: str, simulator: Simulator) -> Ema1Server | Rtc3dServer | Cs5Server:
     """The server for ``--serve URL``: ``tcp://HOST:PORT``, ``pty[://LINK]``,
     ``usb[://VID:PID]`` (all ``EMA1``) or ``ndiwave://HOST:PORT`` (a simulated
-    NDI Wave, RTC3D; see :func:`wave_server`).
+    NDI Wave, RTC3D; see :func:`wave_server`) or ``cs5://HOST:PORT`` (a simulated
+    Carstens cs5recorder; see :func:`~emacap.simulators.cs5_server.server_from_url`).
 
     ``pty:///tmp/ttyEMA`` also keeps a symlink at ``/tmp/ttyEMA`` to the pty
     (see :class:`PtyServer`).
     """
     if url.startswith("ndiwave://"):
         return wave_server(url, simulator)
+    if url.startswith("cs5://"):
+        from .cs5_server import server_from_url
+
+        return server_from_url(url, simulator)
     if url == "pty" or url.startswith("pty://"):
         return PtyServer(simulator, link=url[len("pty://"):] or None)
     if url == "usb" or url.startswith("usb://"):
@@ -611,8 +618,8 @@ def make_server(url: str, simulator: Simulator) -> Ema1Server | Rtc3dServer:
 
         u = parse_device_url(url)
         return TcpServer(simulator, u.host or "127.0.0.1", TCP_PORT if u.port is None else u.port)
-    raise UsageError(f"--serve {url!r}: expected tcp://127.0.0.1:{TCP_PORT}, pty, pty://LINK, usb "
-                     "or ndiwave://127.0.0.1:3030")
+    raise UsageError(f"--serve {url!r}: expected tcp://127.0.0.1:{TCP_PORT}, pty, pty://LINK, usb, "
+                     "ndiwave://127.0.0.1:3030 or cs5://127.0.0.1:30303")
 
 
 def wave_server(url: str, simulator: Simulator) -> Rtc3dServer:
@@ -693,9 +700,10 @@ def _sigterm_as_interrupt() -> Any:
         signal.signal(signal.SIGTERM, previous)
 
 
-def _serve_until_stopped(server: Ema1Server | Rtc3dServer, simulator: Simulator,
+def _serve_until_stopped(server: Ema1Server | Rtc3dServer | Cs5Server, simulator: Simulator,
                          seconds: float | None) -> None:
-    protocol = "EMA1" if isinstance(server, Ema1Server) else "RTC3D (simulated NDI Wave)"
+    protocol = "EMA1" if isinstance(server, Ema1Server) else getattr(
+        server, "protocol", "RTC3D (simulated NDI Wave)")
     try:
         with server:
             print(f"serving {protocol} ({simulator.layout.n_channels} channels, "
