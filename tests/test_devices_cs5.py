@@ -54,7 +54,10 @@ def test_struct_layout_is_3120_bytes_little_endian():
     assert DATA_SIZE == 3120 == 8 + 2 * 864 + 4 + 12 + 24 + 2 * 672
     raw = _struct(0x01020304, 7)
     assert raw[:8] == b"\x04\x03\x02\x01\x07\x00\x00\x00"
-    assert DATA_DTYPE.fields["pos"][1] == 8 + 2 * 864 + 4 + 12 + 24
+    offsets = {name: DATA_DTYPE.fields[name][1] for name in DATA_DTYPE.names}
+    assert offsets == {"cnt": 0, "sweep": 4, "data_s": 8, "data_c": 872, "tax_dist": 1736,
+                       "amp_ok": 1740, "pos_ok": 1744, "sens_is_ref": 1748, "reserved": 1752,
+                       "pos": 1776, "head": 2448}  # as docs/protocol.md's table
 
 
 def test_a_scripted_session_parses_into_replies_and_structs():
@@ -398,7 +401,7 @@ def _scripted(script: list[tuple[str | None, bytes]]):
 def test_an_implausible_struct_resynchronises_by_polling_afresh():
     good = [_struct(c) for c in range(1, 6)]
     bad = bytearray(_struct(3))
-    bad[1740:1744] = b"\xff\xff\xff\xff"  # posOK with bits above channel 24
+    bad[1740:1744] = b"\xff\xff\xff\xff"  # ampOK with bits above channel 24
     script = [(None, encode_reply(200, "Welcome")), ("sprepare", encode_reply(200, "OK", "rsPrepared")),
               ("data", good[0]), ("data", good[1]), ("data", bytes(bad)),
               ("data", good[2]), ("data", good[3]), ("data", good[4])]
