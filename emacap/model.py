@@ -21,25 +21,22 @@ A sensor that is not tracked in a frame has NaN x, y, z.
 from __future__ import annotations
 
 import enum
-import json
-import os
-from collections.abc import Iterable, Iterator, Sequence
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
-from importlib import resources
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 import numpy.typing as npt
 
-from .atomic import write_text_atomic
-from .errors import FormatError, UsageError
+from .errors import UsageError
 from .recording_info import CoordinateFrame, RecordingInfo
+from .sensors import Channel, ChannelRole, SensorLayout, builtin_layouts
 
 __all__ = [
     "ChannelRole",
     "Channel",
     "SensorLayout",
+    "builtin_layouts",
     "FrameFlag",
     "FrameBlock",
     "AudioBlock",
@@ -49,210 +46,6 @@ __all__ = [
 
 #: The seven float32 values per channel and sample of an AG50x ``.pos`` file.
 POS_FIELDS: tuple[str, ...] = ("x", "y", "z", "phi", "theta", "rms", "extra")
-
-
-class ChannelRole(str, enum.Enum):
-    """What a sensor channel is glued to."""
-
-    ARTICULATOR = "articulator"
-    REFERENCE = "reference"
-    UNUSED = "unused"
-
-
-@dataclass(frozen=True)
-class Channel:
-    """One sensor channel of a layout.
-
-    ``name`` is a short label (``TT``, ``UI``); ``description`` a human-readable
-    placement (``tongue tip, 1 cm behind the apex``).
-    """
-
-    name: str
-    role: ChannelRole = ChannelRole.ARTICULATOR
-    description: str = ""
-
-    def to_dict(self) -> dict[str, str]:
-        return {"name": self.name, "role": self.role.value, "description": self.description}
-
-
-@dataclass(frozen=True)
-class SensorLayout:
-    """Ordered sensor channels of a recording; channel ``i`` is AG501 ``Ch{i+1}``."""
-
-    name: str
-    channels: tuple[Channel, ...]
-    description: str = ""
-
-    def __post_init__(self) -> None:
-        if not self.channels:
-            raise UsageError(f"layout {self.name!r}: no channels")
-        names = [c.name for c in self.channels]
-        dupes = sorted({n for n in names if names.count(n) > 1})
-        if dupes:
-            raise UsageError(f"layout {self.name!r}: duplicate channel names {', '.join(dupes)}")
-
-    # --- look-ups -------------------------------------------------------
-    def __len__(self) -> int:
-        return len(self.channels)
-
-    def __iter__(self) -> Iterator[Channel]:
-        return iter(self.channels)
-
-    @property
-    def n_channels(self) -> int:
-        return len(self.channels)
-
-    @property
-    def names(self) -> list[str]:
-        return [c.name for c in self.channels]
-
-    def index(self, channel: str | int) -> int:
-        """0-based index of ``channel``: a name (case-insensitive), an AG501 label
-        ``ChN`` (N 1-based, as the device names them), or a 0-based index.
-
-        Raises ``UsageError`` naming ``channel`` for an unknown name or an index out
-        of range. Command-line text, where numbers are 1-based, goes through
-        :meth:`parse_channel` instead.
-        """
-        if isinstance(channel, (int, np.integer)) and not isinstance(channel, bool):
-            if not 0 <= int(channel) < len(self.channels):
-                raise UsageError(
-                    f"channel index {int(channel)} out of range 0..{len(self.channels) - 1} "
-                    f"for layout {self.name!r}"
-                )
-            return int(channel)
-        key = str(channel).strip()
-        low = key.lower()
-        for i, c in enumerate(self.channels):
-            if c.name.lower() == low:
-                return i
-        if low.startswith("ch") and low[2:].isdigit() and 1 <= int(low[2:]) <= len(self):
-            return int(low[2:]) - 1
-        raise UsageError(
-            f"no channel {channel!r} in layout {self.name!r} (has {', '.join(self.names)})"
-        )
-
-    def parse_channel(self, text: str) -> int:
-        """0-based index of a channel typed by a person: a name, ``ChN`` or a 1-based
-        number (``11`` is ``Ch11``), as every channel option of ``emacap`` takes them."""
-        key = str(text).strip()
-        if key.isdigit():
-            n = int(key)
-            if not 1 <= n <= len(self.channels):
-                raise UsageError(
-                    f"channel {n} out of range 1..{len(self.channels)} for layout {self.name!r}"
-                )
-            return n - 1
-        return self.index(key)
-
-    def indices(self, role: ChannelRole) -> list[int]:
-        return [i for i, c in enumerate(self.channels) if c.role is role]
-
-    @property
-    def articulators(self) -> list[int]:
-        return self.indices(ChannelRole.ARTICULATOR)
-
-    @property
-    def references(self) -> list[int]:
-        return self.indices(ChannelRole.REFERENCE)
-
-    # --- construction ---------------------------------------------------
-    @classmethod
-    def generic(cls, n_channels: int, name: str = "generic") -> SensorLayout:
-        """``Ch1 … ChN``, all articulators: the layout of a file with no labels."""
-        return cls(name, tuple(Channel(f"Ch{i + 1}") for i in range(n_channels)))
-
-    @classmethod
-    def builtin(cls, name: str) -> SensorLayout:
-        """A layout shipped with emacap, e.g. ``medina2022``."""
-        pkg = resources.files("emacap") / "layouts" / f"{name}.toml"
-        if not pkg.is_file():
-            raise UsageError(f"no built-in layout {name!r} (have: {', '.join(builtin_layouts())})")
-        return cls.from_dict(_parse_toml(pkg.read_text("utf-8"), f"<builtin {name}>"))
-
-    @classmethod
-    def from_dict(cls, d: dict[str, Any], source: str = "<dict>") -> SensorLayout:
-        try:
-            chans = tuple(
-                Channel(
-                    str(c["name"]),
-                    ChannelRole(str(c.get("role", "articulator")).lower()),
-                    str(c.get("description", "")),
-                )
-                for c in d["channels"]
-            )
-            return cls(str(d.get("name", "custom")), chans, str(d.get("description", "")))
-        except (KeyError, TypeError, ValueError) as e:
-            if isinstance(e, UsageError):
-                raise
-            raise FormatError(f"not a sensor layout ({type(e).__name__}: {e})", source) from None
-
-    def to_dict(self) -> dict[str, Any]:
-        return {
-            "name": self.name,
-            "description": self.description,
-            "channels": [c.to_dict() for c in self.channels],
-        }
-
-    @classmethod
-    def load(cls, path: str | os.PathLike[str]) -> SensorLayout:
-        """Load a layout from a ``.json`` or ``.toml`` file, or a built-in name."""
-        p = Path(path)
-        if not p.exists() and p.suffix == "" and os.sep not in str(path):
-            return cls.builtin(str(path))
-        try:
-            text = p.read_text("utf-8")
-        except OSError as e:
-            raise FormatError(f"cannot read layout: {e.strerror}", p) from None
-        if p.suffix.lower() == ".json":
-            try:
-                d = json.loads(text)
-            except json.JSONDecodeError as e:
-                raise FormatError(f"invalid JSON: {e.msg}", p, e.pos) from None
-        else:
-            d = _parse_toml(text, str(p))
-        return cls.from_dict(d, str(p))
-
-    def save(self, path: str | os.PathLike[str]) -> None:
-        """Save as JSON (``.json``) or TOML (anything else), atomically."""
-        p = Path(path)
-        if p.suffix.lower() == ".json":
-            text = json.dumps(self.to_dict(), indent=2, ensure_ascii=False) + "\n"
-        else:
-            text = self.to_toml()
-        write_text_atomic(p, text)
-
-    def to_toml(self) -> str:
-        def q(v: str) -> str:
-            # A JSON string literal is a TOML basic string, except that TOML forbids raw DEL.
-            return json.dumps(v, ensure_ascii=False).replace("\x7f", "\\u007f")
-
-        lines = [f"name = {q(self.name)}", f"description = {q(self.description)}", ""]
-        for c in self.channels:
-            lines += [
-                "[[channels]]",
-                f"name = {q(c.name)}",
-                f"role = {q(c.role.value)}",
-                f"description = {q(c.description)}",
-                "",
-            ]
-        return "\n".join(lines)
-
-
-def builtin_layouts() -> list[str]:
-    d = resources.files("emacap") / "layouts"
-    return sorted(p.name[:-5] for p in d.iterdir() if p.name.endswith(".toml"))
-
-
-def _parse_toml(text: str, source: str) -> dict[str, Any]:
-    try:
-        import tomllib
-    except ModuleNotFoundError:  # Python 3.10
-        import tomli as tomllib  # type: ignore[no-redef]
-    try:
-        return tomllib.loads(text)
-    except tomllib.TOMLDecodeError as e:
-        raise FormatError(f"invalid TOML: {e}", source) from None
 
 
 class FrameFlag(enum.IntFlag):

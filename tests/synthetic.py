@@ -152,7 +152,8 @@ def make_trial(
         seq=seq,
         device_time_ns=np.round((seq - first_seq) * 1e9 / RATE).astype(np.int64),
         host_time_ns=host_ns,
-        positions=np.zeros((n_frames, nch, 3), np.float32),
+        # a sensor at rest, not an unplugged channel (all zeros, rms 0: unused)
+        positions=np.ones((n_frames, nch, 3), np.float32),
         angles=np.zeros((n_frames, nch, 2), np.float32),
         rms=np.zeros((n_frames, nch), np.float32),
         flags=flags,
@@ -185,7 +186,7 @@ HEAD_POINTS = np.array(
         [-30.0, 12.0, 2.0],  # BL
         [-12.0, 0.0, 0.0],  # TT
         [12.0, 0.0, 14.0],  # UL
-        [5.0, 24.0, 0.0],  # LC
+        [5.0, -24.0, 0.0],  # LC, the right lip corner
         [12.0, 0.0, -16.0],  # LL
         [2.0, 0.0, -9.0],  # LI
         [-10.0, 16.0, -12.0],  # LJ

@@ -116,7 +116,9 @@ def test_session_calibration_round_trips_and_corrects(tmp_path) -> None:
     bite = synth(6.0, head_deg=15, head_mm=15, seed=4)
     calib = calibrate_session(rest.recording, REFS, biteplate=bite.recording, bp_channels=BP)
     back = SessionCalibration.from_dict(json.loads(json.dumps(calib.to_dict())))
-    assert back.ref_channels == tuple(REFS) and back.occlusal is not None
+    assert back.references == ("UI", "LMA", "RMA") and back.occlusal is not None
+    assert back.channels_in(bite.recording.layout) == REFS
+    assert back.biteplate == tuple(bite.recording.layout.names[c] for c in BP)
     trial = synth(2.0, head_deg=30, head_mm=30, seed=9)
     out = back.correct(trial.recording)
     assert out.info.frame is CoordinateFrame.OCCLUSAL
@@ -210,6 +212,6 @@ def test_session_calibration_is_saved_through_the_sidecar_writer(tmp_path) -> No
     calib.save(path)
     with pytest.raises(UsageError, match="exists"):
         calib.save(path, overwrite=False)
-    assert path.read_text("utf-8").startswith('{\n  "ref_channels": [\n    11,')  # indented, strict
-    assert SessionCalibration.load(path).ref_channels == tuple(REFS)
+    assert path.read_text("utf-8").startswith('{\n  "references": [\n    "UI",')  # indented, strict
+    assert SessionCalibration.load(path).references == ("UI", "LMA", "RMA")
     assert [p.name for p in tmp_path.iterdir()] == ["cal.json"]  # no temporary left behind

@@ -177,6 +177,7 @@ def test_real_haskins_speech_passes(data_dir) -> None:
     assert rep.status == "ok", rep.to_text()
     assert {c.rule: c.status for c in rep.anatomy} == {
         "TT anterior of TB": "ok",
+        "TB anterior of TD": "ok",  # Haskins TR is the tongue dorsum, by its alias
         "UL above LL": "ok",
     }
     assert 100 < max(s.max_speed_mm_s for s in rep.sensors) < QaSettings().max_speed_mm_s
@@ -225,7 +226,7 @@ def _mirrored(calib: SessionCalibration) -> SessionCalibration:
     to_ref = occ.transform.inverse()
     p = {k: to_ref.apply(v) for k, v in occ.points.items()}
     flipped = occlusal_frame(p["front"], p["right"], p["left"], ui=p["ui"])
-    return SessionCalibration(calib.reference_pose, calib.ref_channels, flipped)
+    return SessionCalibration(calib.reference_pose, calib.references, flipped)
 
 
 def test_upside_down_occlusal_data_fails_in_its_own_frame() -> None:

@@ -61,7 +61,7 @@ def test_headcorrect_into_the_reference_frame(files, capsys) -> None:
     assert "in the head frame; 0 frames not correctable" in msg
     pos = read_pos(out)
     assert pos.header.fields["CoordinateFrame"] == "head"
-    assert pos.header.fields["HeadCorrectionRefs"] == "11,12,13"
+    assert pos.header.fields["HeadCorrectionRefs"] == "Ch11,Ch12,Ch13"  # by name
     assert pos.header.fields["Lowpass"] == (
         "articulators 20 Hz, references 5 Hz, Butterworth order 4 zero-phase, gaps <= 50 ms filled"
     )
@@ -103,7 +103,7 @@ def test_headcorrect_unfiltered_is_exact(files, capsys) -> None:
     [
         (["--refs", "11,12,17"], 2, "--refs: channel 17 out of range 1..16"),
         (["--refs", "11,12"], 2, "--refs: 2 reference channels given, at least 3 needed"),
-        (["--refs", "11,x,13"], 2, "--refs: 'x' is not a channel number"),
+        (["--refs", "11,x,13"], 2, "--refs: no channel 'x' in layout"),
         (["--refs", "11,12,13", "--biteplate", "BP"], 2, "--biteplate and --bp go together"),
         (["--refs", "11,12,13", "--bp", "14,15,16"], 2, "--biteplate and --bp go together"),
         (
@@ -267,8 +267,9 @@ def test_headcorrect_reuses_a_calibration_record(files, capsys) -> None:
     cases = [
         (["--calibration", record, "--reference", str(files["ref"])], 2, "give one of"),
         (["--calibration", record, *bp], 2, "--biteplate: the --calibration record"),
-        (["--calibration", record, "--refs", "1,2,3"], 2, "made with --refs 11,12,13"),
-        (["--calibration", str(bad)], 1, "notcal.json: not a calibration record"),
+        (["--calibration", record, "--refs", "1,2,3"], 2,
+         "made with the references Ch11,Ch12,Ch13, not Ch1,Ch2,Ch3"),
+        (["--calibration", str(bad)], 1, "notcal.json: calibration record names no reference"),
         ([], 2, "give one of --reference"),
     ]
     for extra, code, match in cases:

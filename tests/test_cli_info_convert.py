@@ -83,7 +83,7 @@ def test_info_mview_and_wav_and_amp(tmp_path: Path, capsys: pytest.CaptureFixtur
 def test_info_session_folder(
     tmp_path: Path, capsys: pytest.CaptureFixture[str], medina_layout: SensorLayout
 ) -> None:
-    data = np.zeros((50, 16, 7), np.float32)
+    data = np.ones((50, 16, 7), np.float32)  # all zeros would be unplugged channels
     data[:, 13:, :3] = np.nan  # Ch14-16 are unused in medina2022: not dropout
     data[:10, 0, :3] = np.nan  # TD lost for 20 % of the trial
     for i in (1, 2):

@@ -390,7 +390,7 @@ def test_a_layout_file_with_repeated_names_is_an_error_naming_it(tmp_path: Path)
         '{"name": "dup", "channels": [{"name": "TT"}, {"name": "TT"}]}', "utf-8"
     )
     write_pos(tmp_path / "a.pos", np.zeros((1, 2, 7), np.float32), 250.0)
-    with pytest.raises(UsageError, match=r"^layout: .*dup\.json: .*duplicate channel names TT"):
+    with pytest.raises(FormatError, match=r"dup\.json: .*duplicate channel names TT"):
         read_recording(tmp_path / "a.pos", layout=tmp_path / "dup.json")
 
 

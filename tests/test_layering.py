@@ -18,7 +18,7 @@ PACKAGE = Path(__file__).parent.parent / "emacap"
 
 #: Each layer may import the layers before it, never one after it.
 CHAIN = [
-    "errors", "atomic", "lazy_scipy", "clock_model", "recording_info", "model", "kinematics", "gaps", "protocols", "formats",
+    "errors", "atomic", "lazy_scipy", "clock_model", "recording_info", "sensors", "model", "kinematics", "gaps", "protocols", "formats",
     "devices", "sync", "calibration", "acquisition", "export",
 ]  # fmt: skip
 #: Beside the chain: what each may import besides the foundation and the chain.

@@ -43,10 +43,10 @@ def test_layout_bad_files(tmp_path):
     with pytest.raises(FormatError, match="bad.json"):
         SensorLayout.load(p)
     p.write_text(json.dumps({"channels": [{"name": "A", "role": "bogus"}]}))
-    with pytest.raises(FormatError, match="not a sensor layout"):
+    with pytest.raises(FormatError, match=r"bad.json: channel entry 1 \(channel 1\): unknown role 'bogus'"):
         SensorLayout.load(p)
     p.write_text(json.dumps({"channels": [{"name": "A"}, {"name": "A"}]}))
-    with pytest.raises(UsageError, match="duplicate"):
+    with pytest.raises(FormatError, match="bad.json: .*duplicate"):
         SensorLayout.load(p)
 
 
@@ -56,7 +56,7 @@ def test_layout_toml_round_trip_any_text(roles, desc):
     from emacap.model import Channel
 
     lay = SensorLayout("x", tuple(Channel(f"S{i}", r, desc) for i, r in enumerate(roles)), desc)
-    from emacap.model import _parse_toml
+    from emacap.sensors import _parse_toml
 
     assert SensorLayout.from_dict(_parse_toml(lay.to_toml(), "t")) == lay
 

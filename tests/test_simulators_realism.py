@@ -21,7 +21,7 @@ FACTOR = 2.0
 @pytest.mark.parametrize("seed", [0, 1])
 def test_ranges_and_speeds_match_real_speech(data_dir, seed: int) -> None:
     rows = compare_with_mview(data_dir / "mview" / "F01_B01_S01_R01_N.mat", 60.0, seed)
-    assert [r[1] for r in rows] == ["TD", "TB", "TT", "UL", "LL", "LC", "LI", "LJ"]
+    assert [r[1] for r in rows] == ["TD", "TB", "TT", "UL", "LL", "LCL", "LI", "LJ"]  # mview ML: the left corner
     table = format_table(rows)
     for name, _, real, sim in rows:
         for what in ("range_x", "range_z", "speed_p95"):

@@ -109,7 +109,7 @@ def test_make_server_parses_urls():
     wave = make_server("ndiwave://127.0.0.1:0", s)
     assert wave.url.startswith("ndiwave://127.0.0.1:") and wave.port > 0
     wave.stop()
-    with pytest.raises(UsageError, match="expected tcp://127.0.0.1:7501, pty, pty://LINK, usb or"):
+    with pytest.raises(UsageError, match="expected tcp://127.0.0.1:7501, pty, pty://LINK, usb, ndiwave://127.0.0.1:3030 or cs5://"):
         make_server("udp://x", s)
 
 

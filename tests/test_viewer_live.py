@@ -11,7 +11,7 @@ from PySide6 import QtGui
 
 from emacap.cli.main import main
 from emacap.model import AudioBlock, FrameBlock, SensorLayout
-from emacap.viewer.live import LiveWindow, ViewerTap, layout_from_names
+from emacap.viewer.live import LiveWindow, ViewerTap
 from emacap.viewer.qtapp import application
 
 
@@ -75,13 +75,6 @@ def test_audio_envelope_level_clipping_and_sync_pulses():
     _settle(tap, samples=48480)
     assert tap.view().clipping
     tap.close()
-
-
-def test_a_device_that_names_a_builtin_layout_gets_its_roles():
-    medina = SensorLayout.builtin("medina2022")
-    assert layout_from_names(medina.names) == medina
-    own = layout_from_names(["TT", "REF", "wand"])
-    assert own.references == [1] and own.names == ["TT", "REF", "wand"]
 
 
 def test_the_live_window_draws_the_newest_frame_where_it_is(qtbot):

@@ -65,7 +65,7 @@ def test_the_live_view_takes_the_calibration_frame_and_then_the_palate(qtbot, ri
     x, z = live.panel.mid.palate.getData()
     np.testing.assert_array_equal(np.column_stack([x, z]), view.palate)
     # the frames that come now are in that frame: the references sit at the pose's positions
-    refs = list(view.calibration.ref_channels)
+    refs = view.calibration.channels_in(live.sensor_layout)
     deadline = time.monotonic() + 5
     while time.monotonic() < deadline and not np.isfinite(tap.view().positions[-1:, refs]).all():
         qtbot.wait(50)

@@ -197,6 +197,10 @@ class QaMonitor(Tap):
                             if self._refs else None)
         self._judged = np.array([c.role is not ChannelRole.UNUSED or i in refs
                                  for i, c in enumerate(layout)])
+        # silent so far (positions zero or NaN, rms zero or NaN: unplugged, as the
+        # layout rule's unused channels, emacap.sensors.silent_channels): not judged
+        # until they carry a signal
+        self._silent = np.ones(layout.n_channels, bool)
         ch = layout.n_channels
         self._lost_frames = max(1, int(np.floor(st.lost_ms * 1e-3 * rate_hz)))
         self._rms_frames = max(1, int(np.floor(st.rms_high_ms * 1e-3 * rate_hz)))
@@ -238,7 +242,7 @@ class QaMonitor(Tap):
             valid, rms = self._valid.ordered(), self._rms.ordered()
             sensors = []
             for i, c in enumerate(self.layout):
-                if not self._judged[i]:
+                if not self._judged[i] or (self._frames and self._silent[i] and i not in self._refs):
                     continue
                 r = rms[valid[:, i], i]
                 sensors.append(SensorState(
@@ -276,8 +280,14 @@ class QaMonitor(Tap):
         if self._seq0 is None:
             self._seq0 = int(block.seq[0])
         valid = block.valid()
+        if self._silent.any():
+            pos, rms = block.positions, block.rms
+            signal = (np.isfinite(pos) & (pos != 0)).any(axis=2) | (np.isfinite(rms) & (rms != 0))
+            self._silent &= ~signal.any(axis=0)
+        judged = self._judged & ~self._silent
+        judged[self._refs] = True  # a reference that is silent is lost, not unplugged
         high = valid & (block.rms > self.settings.rms_threshold)
-        self._runs(~valid & self._judged, high & self._judged, block.seq)
+        self._runs(~valid & judged, high & judged, block.seq)
         with self._lock:
             self._valid.extend(valid)
             self._rms.extend(block.rms)

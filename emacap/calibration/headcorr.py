@@ -381,6 +381,7 @@ def correct_recording(
     frame = CoordinateFrame.HEAD if occlusal is None else CoordinateFrame.parse(occlusal.mode)
     calibration = {
         "frame": frame.value,
+        "references": [recording.layout.names[c] for c in refs],
         "ref_channels": [c + 1 for c in refs],
         "reference_pose": reference_pose.to_dict(),
         "occlusal": None if occlusal is None else occlusal.to_dict(),
@@ -392,6 +393,7 @@ def correct_recording(
         "interpolated_frames": int(((filled | ref_filled) & ~invalid).sum()),
     }
     step = {
+        "references": calibration["references"],
         "ref_channels": calibration["ref_channels"],
         "reference": reference_pose.source,
         "frame": frame.value,

@@ -53,11 +53,13 @@ __all__ = [
 ]
 
 #: (sensor, other, axis, relation): ``sensor`` has the larger coordinate on ``axis``.
+#: Sensors by their canonical names (:data:`emacap.sensors.SENSORS`), found by alias too.
 ANATOMY_RULES: tuple[tuple[str, str, int, str], ...] = (
     ("TT", "TB", 0, "anterior of"),
     ("TB", "TD", 0, "anterior of"),
     ("UL", "LL", 2, "above"),
     ("BL", "BR", 1, "left of"),
+    ("LCL", "LC", 1, "left of"),  # LC is the right lip corner (Medina et al.)
     ("UI", "LMA", 0, "anterior of"),
     ("UI", "RMA", 0, "anterior of"),
     ("LMA", "RMA", 1, "left of"),
@@ -478,7 +480,9 @@ def qa_report(
     geometry = _reference_geometry(frames, layout, refs)
     if geometry is not None:
         issues.append(("fail", geometry))
-    named = {c.name.upper(): i for i, c in enumerate(layout)}
+    # by the vocabulary's names, so a Haskins TR/JAW/REF layout is judged too
+    named = {c.canonical: i for i, c in enumerate(layout)
+             if c.canonical is not None and c.role is not ChannelRole.UNUSED}  # fmt: skip
     head, head_name, rebuilt = _head_frame_positions(recording, named)
     anatomy: list[AnatomyCheck] = []
     if head is not None:

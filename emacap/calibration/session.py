@@ -17,9 +17,10 @@ from typing import Any
 
 import numpy as np
 
-from ..errors import FormatError, UsageError
+from ..errors import CalibrationError, FormatError, UsageError
 from ..formats.sidecar import read_json, write_json
 from ..model import FrameBlock, Recording
+from ..sensors import ChannelRole, SensorLayout
 from .filters import FilterSettings
 from .headcorr import correct_recording, head_correct
 from .occlusal import OcclusalFrame, occlusal_frame, robust_point
@@ -169,31 +170,73 @@ def check_biteplate_order(
 class SessionCalibration:
     """What a session's calibration recordings yield, to apply to every trial.
 
+    The references are sensor **names**: a trial's reference channels are found by
+    name in its own layout (:meth:`channels_in`), so a trial whose channels are
+    ordered differently is corrected by the same sensors, and a trial that lacks
+    one is refused, never corrected by whatever sits at a position.
+
     Attributes
     ----------
     reference_pose : ReferencePose
-        Defines the head (reference) frame.
-    ref_channels : tuple of int
-        0-based reference channels of the trials, in the order of the pose.
+        Defines the head (reference) frame; its ``channels`` are those of the
+        calibration recording (for display only).
+    references : tuple of str
+        The reference sensors' names, in the order of the pose.
     occlusal : OcclusalFrame or None
         Output in this occlusal frame; ``None``: the head frame.
+    biteplate : tuple of str
+        The names of the biteplate sensors (front, left, right) the occlusal frame
+        came from, for the record; empty without one.
     """
 
     reference_pose: ReferencePose
-    ref_channels: tuple[int, ...]
+    references: tuple[str, ...]
     occlusal: OcclusalFrame | None = None
+    biteplate: tuple[str, ...] = ()
+
+    def __post_init__(self) -> None:
+        self.references = tuple(str(n) for n in self.references)
+        if len(self.references) != len(self.reference_pose.positions):
+            raise UsageError(f"references: {len(self.references)} names for a pose of "
+                             f"{len(self.reference_pose.positions)} sensors")  # fmt: skip
+        if len({n.lower() for n in self.references}) != len(self.references):
+            raise UsageError(f"references: names repeat ({', '.join(self.references)})")
+
+    def channels_in(self, layout: SensorLayout, where: str = "recording") -> list[int]:
+        """0-based channels of :attr:`references` in ``layout``, by name (or alias).
+
+        Raises
+        ------
+        CalibrationError
+            One line naming ``where`` (the trial) and the first reference sensor it
+            lacks, or has but silent (``unused``).
+        """
+        out = []
+        for name in self.references:
+            i = layout.find(name)
+            if i is None:
+                raise CalibrationError(
+                    f"{where}: no reference sensor {name} (the calibration's references are "
+                    f"{', '.join(self.references)}; this trial has {', '.join(layout.names)})"
+                )
+            if layout.channels[i].role is ChannelRole.UNUSED:
+                raise CalibrationError(f"{where}: reference sensor {name} (Ch{i + 1}) is unused "
+                                       "in this trial (no signal)")  # fmt: skip
+            out.append(i)
+        return out
 
     def correct(
         self, recording: Recording, filters: FilterSettings | None = None, **options: Any
     ) -> Recording:
-        """Filter and head-correct one trial.
+        """Filter and head-correct one trial, its references found by name.
 
-        ``options`` (``max_residual_mm``, ``rotate_angles``) go to
+        ``options`` (``max_residual_mm``, ``rotate_angles``, ``channels``) go to
         :func:`~.headcorr.correct_recording`.
         """
+        refs = self.channels_in(recording.layout, recording.source or "recording")
         return correct_recording(
             recording,
-            self.ref_channels,
+            refs,
             self.reference_pose,
             occlusal=self.occlusal,
             filters=filters,
@@ -202,20 +245,30 @@ class SessionCalibration:
 
     def to_dict(self) -> dict[str, Any]:
         return {
-            "ref_channels": [c + 1 for c in self.ref_channels],
+            "references": list(self.references),
+            "ref_channels": [c + 1 for c in self.reference_pose.channels],
+            "biteplate": list(self.biteplate),
             "reference_pose": self.reference_pose.to_dict(),
             "occlusal": None if self.occlusal is None else self.occlusal.to_dict(),
         }
 
     @classmethod
     def from_dict(cls, d: dict[str, Any], source: str = "<dict>") -> SessionCalibration:
-        """Also reads the ``calibration`` record of a corrected trial (the same keys)."""
+        """Also reads the ``calibration`` record of a corrected trial (the same keys).
+
+        ``ref_channels`` (1-based) is display only; a record without
+        ``references`` (names) is refused: applying it would mean trusting positions.
+        """
+        if isinstance(d, dict) and "references" not in d and "ref_channels" in d:
+            raise FormatError("calibration record names no reference sensors (only channel "
+                              "numbers, an older emacap): calibrate again", source)  # fmt: skip
         try:
             occ = d.get("occlusal")
             return cls(
                 ReferencePose.from_dict(d["reference_pose"]),
-                tuple(int(c) - 1 for c in d["ref_channels"]),
+                tuple(str(n) for n in d["references"]),
                 None if occ is None else OcclusalFrame.from_dict(occ),
+                tuple(str(n) for n in d.get("biteplate") or ()),
             )
         except (KeyError, TypeError, ValueError, AttributeError) as e:
             if isinstance(e, UsageError):
@@ -281,16 +334,19 @@ def calibrate_session(
         duration_s=duration_s,
         source=reference.source,
     )
-    occ = None
-    if biteplate is not None and bp_channels is not None:
-        ui = refs[0] if origin == "ui" else None
-        occ = occlusal_from_biteplate(
-            biteplate.frames,
-            bp_channels,
-            refs,
-            pose,
-            ui_channel=ui,
-            incisor_channel=refs[0],
-            mode=mode,
-        )
-    return SessionCalibration(pose, tuple(refs), occ)
+    head = SessionCalibration(pose, tuple(reference.layout.names[c] for c in refs))
+    if biteplate is None or bp_channels is None:
+        return head
+    # the biteplate trial's own channels of the same reference sensors
+    bp_refs = head.channels_in(biteplate.layout, biteplate.source or "biteplate")
+    occ = occlusal_from_biteplate(
+        biteplate.frames,
+        bp_channels,
+        bp_refs,
+        pose,
+        ui_channel=bp_refs[0] if origin == "ui" else None,
+        incisor_channel=bp_refs[0],
+        mode=mode,
+    )
+    bp_names = tuple(biteplate.layout.names[c] for c in bp_channels)
+    return SessionCalibration(pose, head.references, occ, bp_names)

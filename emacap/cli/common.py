@@ -122,11 +122,22 @@ def warnings_as_lines(command: str) -> Iterator[None]:
         yield
 
 
-def parse_channels(text: str, n_channels: int, option: str) -> list[int]:
-    """``"11,12,13"`` (1-based, as AG501 ``Ch11``) → 0-based indices, checked."""
+def parse_channels(text: str, channels: int | Any, option: str) -> list[int]:
+    """``"11,12,13"`` (1-based, as AG501 ``Ch11``) → 0-based indices, checked.
+
+    With a :class:`~emacap.sensors.SensorLayout` for ``channels``, sensor names
+    (``UI,LMA,RMA``, or an alias) are taken too; with a channel count, numbers only.
+    """
     out = []
     for part in text.split(","):
         part = part.strip()
+        if not isinstance(channels, int) and not part.isdigit():
+            try:
+                out.append(channels.parse_channel(part))
+            except UsageError as e:
+                raise UsageError(f"{option}: {e}") from None
+            continue
+        n_channels = channels if isinstance(channels, int) else channels.n_channels
         if not part.isdigit():
             raise UsageError(f"{option}: {part!r} is not a channel number (1-based, e.g. 11,12,13)")
         c = int(part)

@@ -21,6 +21,8 @@ import argparse
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from .common import add_input_options
+
 if TYPE_CHECKING:
     from ..calibration import FilterSettings, SessionCalibration
 
@@ -55,8 +57,9 @@ def register(subparsers: Any) -> None:
     p.add_argument(
         "--refs",
         metavar="CH,CH,CH",
-        help="reference sensor channels (>= 3, e.g. 11,12,13); with --biteplate the first is "
-        "taken as the upper incisor unless --origin front. Default with --calibration: its refs",
+        help="reference sensors (>= 3), by channel (11,12,13) or name (UI,LMA,RMA); with "
+        "--biteplate the first is taken as the upper incisor unless --origin front. Default: "
+        "the --calibration record's references, else the layout's reference sensors",
     )
     p.add_argument(
         "--reference",
@@ -88,7 +91,7 @@ def register(subparsers: Any) -> None:
     p.add_argument(
         "--bp",
         metavar="F,L,R",
-        help="biteplate front, left and right channels in BP.pos (e.g. 14,15,16)",
+        help="biteplate front, left and right sensors in BP.pos, by channel (14,15,16) or name",
     )
     p.add_argument(
         "--mode",
@@ -143,6 +146,7 @@ def register(subparsers: Any) -> None:
         "--force", action="store_true", help="replace OUT.pos and OUT.calibration.json if they exist"
     )
     p.add_argument("--json", action="store_true", help="print the calibration record as JSON")
+    add_input_options(p)
     p.set_defaults(func=run)
 
 
@@ -157,8 +161,6 @@ def _check_options(args: argparse.Namespace) -> None:
         raise UsageError("give one of --reference REF.pos or --calibration CAL.json")
     if args.calibration is not None and args.biteplate is not None:
         raise UsageError("--biteplate: the --calibration record already fixes the output frame")
-    if args.calibration is None and args.refs is None:
-        raise UsageError("--refs: required with --reference (e.g. --refs 11,12,13)")
     if (args.biteplate is None) != (args.bp is None):
         raise UsageError("--biteplate and --bp go together: give both or neither")
 
@@ -195,28 +197,49 @@ def _check_cutoffs(args: argparse.Namespace, rate_hz: float) -> None:
             )
 
 
-def _calibration(args: argparse.Namespace, n_channels: int) -> tuple[SessionCalibration, str]:
+def _refs(args: argparse.Namespace, layout: Any, path: str) -> list[int]:
+    """``--refs`` in ``layout``, else the layout's reference sensors (3 or more)."""
+    from ..errors import UsageError
+    from .common import parse_channels
+
+    if args.refs is not None:
+        return parse_channels(args.refs, layout, "--refs")
+    refs = layout.references
+    if len(refs) < 3:
+        named = ", ".join(layout.names[c] for c in refs) or "none"
+        where = f"--layout {args.layout}" if args.layout else f"the layout of {path}"
+        raise UsageError(f"--refs: {where} has {len(refs)} reference sensor(s) ({named}); head "
+                         "correction needs 3 (give --refs, e.g. --refs 11,12,13)")  # fmt: skip
+    return refs
+
+
+def _calibration(args: argparse.Namespace, trial: Any) -> tuple[SessionCalibration, str]:
     """The session calibration (loaded or computed) and the file it came from."""
     from ..calibration import SessionCalibration, calibrate_session
     from ..errors import UsageError
-    from ..formats import read_pos
-    from .common import parse_channels
+    from ..sensors import canonical_name
+    from .common import parse_channels, read_input
 
     if args.calibration is not None:
         calib = SessionCalibration.load(args.calibration)
         if args.refs is not None:
-            refs = parse_channels(args.refs, n_channels, "--refs")
-            if tuple(refs) != calib.ref_channels:
-                have = ",".join(str(c + 1) for c in calib.ref_channels)
-                raise UsageError(f"--refs: the calibration was made with --refs {have}")
+            given = [trial.layout.names[c] for c in _refs(args, trial.layout, args.input)]
+
+            def key(n: str) -> str:
+                return canonical_name(n) or n.lower()
+
+            if [key(n) for n in given] != [key(n) for n in calib.references]:
+                raise UsageError(f"--refs: the calibration was made with the references "
+                                 f"{','.join(calib.references)}, not {','.join(given)}")  # fmt: skip
         source = str(args.calibration)
     else:
-        refs = parse_channels(args.refs, n_channels, "--refs")
-        biteplate = None if args.biteplate is None else read_pos(args.biteplate).to_recording()
-        n_bp = n_channels if biteplate is None else biteplate.frames.n_channels
-        bp = None if args.bp is None else parse_channels(args.bp, n_bp, "--bp")
+        reference = read_input(args.reference, args)
+        refs = _refs(args, reference.layout, args.reference)
+        biteplate = None if args.biteplate is None else read_input(args.biteplate, args)
+        bp = (None if args.bp is None or biteplate is None
+              else parse_channels(args.bp, biteplate.layout, "--bp"))  # fmt: skip
         calib = calibrate_session(
-            read_pos(args.reference).to_recording(),
+            reference,
             refs,
             biteplate=biteplate,
             bp_channels=bp,
@@ -256,13 +279,16 @@ def _refuse_partial(cal: dict[str, Any], allow_partial: bool) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    import dataclasses
+
     from ..calibration import FilterSettings
-    from ..formats import read_pos, write_recording
+    from ..formats import write_recording
     from ..formats.sidecar import write_json
-    from .common import option_names, print_json
+    from .common import option_names, print_json, read_input
 
     _check_options(args)
-    trial = read_pos(args.input)
+    # the positions only: headcorrect writes a .pos (its audio stays where it is)
+    trial = dataclasses.replace(read_input(args.input, args), audio=None, audio_rate_hz=None)
     _check_cutoffs(args, trial.rate_hz)
     filters = (
         FilterSettings.none()
@@ -270,13 +296,13 @@ def run(args: argparse.Namespace) -> int:
         else FilterSettings(args.art_cutoff, args.ref_cutoff, max_gap_s=args.max_gap_ms / 1000.0)
     )
     with option_names(OPTIONS):
-        calib, source = _calibration(args, trial.n_channels)
-        out = calib.correct(trial.to_recording(), filters, max_residual_mm=args.max_residual)
+        calib, source = _calibration(args, trial)
+        out = calib.correct(trial, filters, max_residual_mm=args.max_residual)
         cal = {**(out.info.calibration or {}), "input": str(args.input)}
         _refuse_partial(cal, args.allow_partial)
     header = dict(out.metadata.get("pos_header", {}))
     header.update(
-        HeadCorrectionRefs=",".join(str(c) for c in cal["ref_channels"]),
+        HeadCorrectionRefs=",".join(cal["references"]),
         HeadCorrectionReference=Path(source).name,
         Lowpass=_lowpass_field(filters),
     )

@@ -13,6 +13,8 @@ from __future__ import annotations
 import argparse
 from typing import Any
 
+from .common import add_input_options
+
 NAME = "palate"
 
 
@@ -40,6 +42,7 @@ def register(subparsers: Any) -> None:
     )
     p.add_argument("--force", action="store_true", help="replace PALATE.json if it exists")
     p.add_argument("--json", action="store_true", help="print a summary as JSON")
+    add_input_options(p)
     p.set_defaults(func=run)
 
 
@@ -50,8 +53,7 @@ def run(args: argparse.Namespace) -> int:
 
     from ..calibration import SessionCalibration, trace_palate
     from ..errors import CalibrationError, UsageError
-    from ..formats import read_recording
-    from .common import option_names, print_json
+    from .common import option_names, print_json, read_input
 
     if not args.band > 0:
         raise UsageError(f"--band: must be positive, got {args.band}")
@@ -67,21 +69,17 @@ def run(args: argparse.Namespace) -> int:
             f"{args.calibration}: no occlusal frame; make the record with "
             "emacap headcorrect --biteplate BP.pos --bp CH,CH,CH"
         )
-    rec = read_recording(args.trial)
+    rec = read_input(args.trial, args)
     try:
         channel = rec.layout.parse_channel(args.channel)
     except UsageError as e:
         raise UsageError(f"--channel: {e}") from None
-    if max(calib.ref_channels) >= rec.frames.n_channels:
-        raise UsageError(
-            f"--calibration: references {[c + 1 for c in calib.ref_channels]} do not exist "
-            f"in {args.trial} ({rec.frames.n_channels} channels)"
-        )
+    refs = calib.channels_in(rec.layout, str(args.trial))
     with option_names({"channel": "--channel", "band_mm": "--band"}):
         trace = trace_palate(
             rec.frames,
             channel,
-            list(calib.ref_channels),
+            refs,
             calib.reference_pose,
             calib.occlusal.transform,
             band_mm=args.band,

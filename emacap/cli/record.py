@@ -116,22 +116,10 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _layout(args: argparse.Namespace, dev: Any) -> Any:
-    from ..errors import UsageError
-    from ..model import Channel, SensorLayout
+    from .common import layout_option, option_names
 
-    n = dev.info.n_channels
-    if args.layout:
-        layout = SensorLayout.load(args.layout)
-    elif getattr(dev, "simulator", None) is not None:
-        layout = dev.simulator.layout
-    elif dev.info.sensor_names and len(set(dev.info.sensor_names)) == n:
-        layout = SensorLayout("device", tuple(Channel(x) for x in dev.info.sensor_names))
-    else:
-        layout = SensorLayout.generic(n)
-    if layout.n_channels != n:
-        raise UsageError(f"--layout: {layout.name} has {layout.n_channels} channels, the "
-                         f"device {n}")
-    return layout
+    with option_names({"layout": "--layout"}):
+        return dev.info.layout(layout_option(args.layout))
 
 
 def _audio(args: argparse.Namespace, dev: Any) -> tuple[Any, Any]:

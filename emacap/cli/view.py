@@ -122,7 +122,7 @@ def _live(args: argparse.Namespace, size: tuple[int, int], out: Path | None, vie
     from ..acquisition.device_audio import device_audio
     from ..acquisition.monitor import QaMonitor
     from ..devices.registry import open_device
-    from ..viewer.live import DeviceFeed, LiveWindow, layout_from_names, viewer_tap
+    from ..viewer.live import DeviceFeed, LiveWindow, viewer_tap
     from ..viewer.qtapp import application, grab_png
     from .common import layout_option
 
@@ -130,8 +130,7 @@ def _live(args: argparse.Namespace, size: tuple[int, int], out: Path | None, vie
     device = open_device(args.device)
     try:
         info = device.info
-        layout = layout_option(args.layout) or layout_from_names(
-            info.sensor_names or [f"Ch{i + 1}" for i in range(info.n_channels)])
+        layout = info.layout(layout_option(args.layout))
         audio = device_audio(device)
         channels = int(getattr(audio, "channels", 1))
         sync = 1 if channels > 1 else None  # the AG501's pulse is the second channel

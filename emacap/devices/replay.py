@@ -241,6 +241,8 @@ class ReplayDevice(Device):
         self._info.n_channels = rec.layout.n_channels
         self._info.rate_hz = rec.rate_hz
         self._info.sensor_names = rec.layout.names
+        self._info.sensor_roles = [c.role.value for c in rec.layout]
+        self._info.frame = rec.frame.value
         self._info.protocol = str(rec.metadata.get("format", "file"))
 
     def _close(self) -> None:

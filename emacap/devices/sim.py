@@ -67,7 +67,8 @@ class SimDevice(Device):
         self.rate_hz = float(sim.rate_hz)
         self._info = DeviceInfo(model="emacap-sim", serial=f"SIM-{self.seed:04d}",
                                 n_channels=sim.layout.n_channels, rate_hz=self.rate_hz,
-                                sensor_names=sim.layout.names, protocol="sim", url=self.url)
+                                sensor_names=sim.layout.names,
+                                sensor_roles=[c.role.value for c in sim.layout], protocol="sim", url=self.url)
         self._t0 = time.monotonic()
 
     def _close(self) -> None:

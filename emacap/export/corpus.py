@@ -177,13 +177,26 @@ def _speaking_rate(stem: str) -> str | None:
 
 
 def _landmark_indices(layout: Any, landmarks: Sequence[str], path: str) -> list[int]:
-    missing = [n for n in landmarks if n not in layout.names]
+    """The landmarks' channels in this trial's layout, by name (or alias), never by
+    position. A landmark the layout lacks is a usage error; one that is silent in
+    this trial (``unused``) skips the trial."""
+    from ..errors import FormatError
+    from ..sensors import ChannelRole
+
+    found = {n: layout.find(n) for n in landmarks}
+    missing = [n for n, i in found.items() if i is None]
     if missing:
         raise UsageError(
             f"landmarks: {', '.join(missing)} not in the layout {layout.name!r} of {path}; "
             f"it has {', '.join(layout.names)}"
         )
-    return [layout.names.index(n) for n in landmarks]
+    idx = [int(i) for i in found.values() if i is not None]
+    silent = [f"{n} (Ch{i + 1})" for n, i in zip(landmarks, idx, strict=True)
+              if layout.channels[i].role is ChannelRole.UNUSED]  # fmt: skip
+    if silent:
+        raise FormatError(f"landmark {', '.join(silent)} is unused in this trial (no signal)",
+                          path)  # fmt: skip
+    return idx
 
 
 def export_utterance(utt: Utterance, settings: ExportSettings, out: str) -> dict[str, Any]:

@@ -19,6 +19,7 @@ from typing import Union
 from ..errors import FormatError, UsageError
 from ..model import Recording
 from ..recording_info import warn_dropped
+from ..sensors import mark_silent_unused
 from ._describe import DESCRIPTION_KEYS, ImplausibleDataError
 from .amp import AmpFile, read_amp, write_amp
 from .est import MAGIC as EST_MAGIC
@@ -159,7 +160,9 @@ def read_recording(
     ----------
     layout:
         Overrides the file's sensor names and roles (a ``SensorLayout``, built-in
-        name or file); it must have the file's channel count.
+        name or file, :func:`emacap.sensors.decide_layout`). A channel that is
+        silent over the whole file (positions all zero or NaN, rms 0: unplugged)
+        is ``unused`` whatever the layout says.
     lenient:
         Read with a warning what a strict reader refuses: a partial last
         ``.pos`` sample (dropped), positions no articulograph produces (kept).
@@ -178,7 +181,13 @@ def read_recording(
     UsageError
         ``layout`` does not fit the file (naming ``layout`` and the file).
     """
-    p = Path(path)
+    rec = _read_any(Path(path), layout, lenient)
+    # An unplugged channel (all zeros, rms 0) is no sensor, whatever the layout says.
+    rec.layout = mark_silent_unused(rec.layout, rec.frames.positions, rec.frames.rms)
+    return rec
+
+
+def _read_any(p: Path, layout: LayoutSpec, lenient: bool) -> Recording:
     if p.suffix == "" and not p.exists() and trial_pos(p) is not None:
         return read_trial(p, layout=layout, lenient=lenient)  # a trial named by its stem
     kind = detect_format(p)

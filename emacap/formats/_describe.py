@@ -26,6 +26,7 @@ import numpy as np
 from ..errors import FormatError, UsageError
 from ..model import Channel, ChannelRole, SensorLayout, builtin_layouts
 from ..recording_info import CoordinateFrame, RecordingInfo, warn_dropped
+from ..sensors import SILENT
 from .sidecar import to_jsonable
 
 PathLike = Union[str, "os.PathLike[str]"]
@@ -173,11 +174,14 @@ def lost_items(layout: SensorLayout, info: RecordingInfo, holds: Collection[str]
 
     Source file names and the reading tool are not counted: the written file is
     the new source. Names are lost only if they are not ``Ch1 … ChN``, roles only
-    if some channel is not an articulator.
+    if some channel is not an articulator (or a silent one, unused again when read).
     """
     lost: dict[str, bool] = {
         "names": layout.names != SensorLayout.generic(layout.n_channels).names,
-        "roles": any(c.role is not ChannelRole.ARTICULATOR for c in layout),
+        # a silent channel is unused again when read back (emacap.sensors.SILENT)
+        "roles": any(c.role is not ChannelRole.ARTICULATOR
+                     and not (c.role is ChannelRole.UNUSED and SILENT in c.description)
+                     for c in layout),
         "frame": info.frame is not CoordinateFrame.DEVICE,
         "steps": bool(info.provenance.steps),
         "text": bool(info.text),

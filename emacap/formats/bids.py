@@ -93,6 +93,7 @@ _FRAME_TEXT = {
 _ROLE_TEXT = {
     ChannelRole.ARTICULATOR: "on an articulator (tongue, lips, jaw)",
     ChannelRole.REFERENCE: "a reference sensor for head correction (upper incisor, mastoids)",
+    ChannelRole.BITEPLATE: "on the biteplate (calibration trials only)",
     ChannelRole.UNUSED: "not in use in this recording",
 }
 #: Per sensor: channel suffix, BIDS type, component, units.

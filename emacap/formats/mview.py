@@ -36,6 +36,7 @@ from __future__ import annotations
 import io
 import os
 import re
+from dataclasses import replace
 from pathlib import Path
 from typing import Any, Union
 
@@ -43,8 +44,9 @@ import numpy as np
 
 from ..atomic import atomic_output
 from ..errors import FormatError, UsageError
-from ..model import Channel, ChannelRole, FrameBlock, Recording, SensorLayout
+from ..model import FrameBlock, Recording, SensorLayout
 from ..recording_info import CoordinateFrame, Interval, RecordingInfo
+from ..sensors import decide_layout
 from ._describe import (
     ITEMS,
     KEY_INFO,
@@ -62,25 +64,25 @@ PathLike = Union[str, "os.PathLike[str]"]
 MVIEW_FIELDS = ("NAME", "SRATE", "SIGNAL", "SOURCE", "SENTENCE", "WORDS", "PHONES", "LABELS")
 _AUDIO = "AUDIO"
 INFO_VAR = "emacap_info"
-#: Sensor names used in Haskins/mview data and what they are glued to.
-KNOWN_SENSORS: dict[str, tuple[ChannelRole, str]] = {
-    "TR": (ChannelRole.ARTICULATOR, "tongue rear (dorsum)"),
-    "TD": (ChannelRole.ARTICULATOR, "tongue dorsum"),
-    "TB": (ChannelRole.ARTICULATOR, "tongue body"),
-    "TM": (ChannelRole.ARTICULATOR, "tongue middle"),
-    "TT": (ChannelRole.ARTICULATOR, "tongue tip"),
-    "UL": (ChannelRole.ARTICULATOR, "upper lip"),
-    "LL": (ChannelRole.ARTICULATOR, "lower lip"),
-    "ML": (ChannelRole.ARTICULATOR, "mouth corner, left"),
-    "LC": (ChannelRole.ARTICULATOR, "lip corner"),
-    "JAW": (ChannelRole.ARTICULATOR, "jaw, lower medial incisors"),
-    "JAWL": (ChannelRole.ARTICULATOR, "jaw, left lower canine"),
-    "LI": (ChannelRole.ARTICULATOR, "lower incisors"),
-    "UI": (ChannelRole.REFERENCE, "upper incisors"),
-    "REF": (ChannelRole.REFERENCE, "head reference"),
-    "NAS": (ChannelRole.REFERENCE, "nasion"),
-    "LMA": (ChannelRole.REFERENCE, "left mastoid"),
-    "RMA": (ChannelRole.REFERENCE, "right mastoid"),
+#: What Haskins/mview sensor names are glued to (their roles: :mod:`emacap.sensors`).
+KNOWN_SENSORS: dict[str, str] = {
+    "TR": "tongue rear (dorsum)",
+    "TD": "tongue dorsum",
+    "TB": "tongue body",
+    "TM": "tongue middle",
+    "TT": "tongue tip",
+    "UL": "upper lip",
+    "LL": "lower lip",
+    "ML": "mouth corner, left",
+    "LC": "lip corner",
+    "JAW": "jaw, lower medial incisors",
+    "JAWL": "jaw, left lower canine",
+    "LI": "lower incisors",
+    "UI": "upper incisors",
+    "REF": "head reference",
+    "NAS": "nasion",
+    "LMA": "left mastoid",
+    "RMA": "right mastoid",
 }
 
 
@@ -129,11 +131,10 @@ def _labels(v: Any) -> list[dict[str, Any]]:
 
 
 def _layout(names: list[str], stem: str) -> SensorLayout:
-    chans = []
-    for n in names:
-        role, desc = KNOWN_SENSORS.get(n.upper(), (ChannelRole.ARTICULATOR, ""))
-        chans.append(Channel(n, role, desc))
-    return SensorLayout(f"mview:{stem}", tuple(chans), f"sensors of mview file {stem}")
+    lay = decide_layout(names, name=f"mview:{stem}")
+    chans = tuple(replace(c, description=KNOWN_SENSORS.get(c.name.upper(), c.description))
+                  for c in lay.channels)  # fmt: skip
+    return SensorLayout(lay.name, chans, f"sensors of mview file {stem}")
 
 
 def _struct(path: Path) -> tuple[str, np.ndarray, str | None]:

@@ -45,6 +45,7 @@ from ..atomic import atomic_output
 from ..errors import FormatError, UsageError
 from ..model import FrameBlock, Recording, SensorLayout
 from ..recording_info import RecordingInfo, Step
+from ..sensors import decide_layout
 from ._describe import (
     DESCRIPTION_KEYS,
     KEY_INFO,
@@ -331,26 +332,18 @@ def map_samples(
 def resolve_layout(
     layout: LayoutSpec, n_channels: int, source: PathLike | None = None
 ) -> SensorLayout:
-    """A :class:`SensorLayout` for ``n_channels`` from a layout, a built-in name or a file.
+    """A :class:`SensorLayout` for ``n_channels`` from a layout, a built-in name or a file,
+    by the one rule (:func:`emacap.sensors.decide_layout`).
 
-    ``None`` gives ``Ch1 … ChN``. A layout with another channel count is a
-    ``UsageError`` naming the ``layout`` parameter and ``source`` (the file read).
+    ``None`` gives ``Ch1 … ChN``. A layout naming channels beyond ``n_channels``
+    is a ``UsageError`` naming the ``layout`` parameter and ``source`` (the file
+    read); channels it leaves out are ``ChN``.
     """
-    if layout is None:
-        return SensorLayout.generic(n_channels)
-    if isinstance(layout, SensorLayout):
-        lay = layout
-    else:
-        try:
-            lay = SensorLayout.load(layout)
-        except UsageError as e:  # e.g. repeated names: say which file, as the parameter
-            raise UsageError(f"layout: {os.fspath(layout)}: {e}") from None
-    if lay.n_channels != n_channels:
-        what = "the data" if source is None else os.fspath(source)
-        raise UsageError(
-            f"layout: {lay.name!r} has {lay.n_channels} channels, {what} has {n_channels}"
-        )
-    return lay
+    try:
+        return decide_layout(n_channels, layout=layout, source=source, name="generic")
+    except UsageError as e:
+        msg = str(e)
+        raise UsageError(msg if msg.startswith("layout") else f"layout: {msg}") from None
 
 
 class SampledFile:

@@ -20,8 +20,9 @@ import warnings
 from pathlib import Path
 from typing import Union
 
-from ..errors import FormatError
+from ..errors import FormatError, UsageError
 from ..model import Recording, SensorLayout
+from ..sensors import mark_silent_unused
 from ._describe import KEY_ROLES
 from .pos import LayoutSpec, read_pos
 from .textgrid import apply_textgrid, ema_start_in_audio_s, textgrid_for
@@ -132,16 +133,19 @@ def read_trial(
     lay = layout
     if lay is None and KEY_ROLES not in pos.header.fields:
         lay = find_session_layout(p)
-        if lay is not None and lay.n_channels != pos.n_channels:
+        try:
+            lay = None if lay is None else lay.fit(pos.n_channels, p)
+        except UsageError:
             # Not the user's --layout: a derived file (a subset of channels, say)
             # in the session folder. Name the mismatch, use the file's own names.
             warnings.warn(
-                f"{p}: session layout {lay.name!r} has {lay.n_channels} channels, "
+                f"{p}: session layout {lay.name!r} has {lay.n_channels} channels, "  # type: ignore[union-attr]
                 f"the file {pos.n_channels}; using the file's channel names",
                 stacklevel=2,
             )
             lay = None
     rec = pos.to_recording(lay)
+    rec.layout = mark_silent_unused(rec.layout, rec.frames.positions, rec.frames.rms)
     wav = find_wav(p)
     if wav is not None and load_audio:
         try:

@@ -40,7 +40,7 @@ import logging
 import os
 import threading
 from collections.abc import Iterator, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, BinaryIO, Union
 
@@ -48,10 +48,10 @@ import numpy as np
 
 from ..errors import FormatError
 from ..gaps import fill_gaps
-from ..model import POS_FIELDS, Channel, ChannelRole, FrameBlock, Recording, SensorLayout
+from ..model import POS_FIELDS, FrameBlock, Recording
 from ..recording_info import RecordingInfo
+from ..sensors import decide_layout
 from ._describe import check_positions, check_rate
-from .mview import KNOWN_SENSORS
 
 __all__ = ["XdfStream", "read_xdf_streams", "read_xdf", "MOCAP_TYPES"]
 
@@ -393,9 +393,8 @@ def read_xdf(path: PathLike, *, stream: str | None = None, lenient: bool = False
     if seq[-1] + 1 != len(seq):
         block = fill_gaps(block)
     check_positions(block.positions, p, lenient, lambda f, c, a: None)
-    layout = SensorLayout(f"xdf:{ema.name}", tuple(
-        Channel(n, *KNOWN_SENSORS.get(n.upper(), (ChannelRole.ARTICULATOR, ""))) for n in names),
-        f"sensors of XDF stream {ema.name!r}")  # fmt: skip
+    layout = replace(decide_layout(names, name=f"xdf:{ema.name}"),
+                     description=f"sensors of XDF stream {ema.name!r}")
     audio, audio_rate, sync_channel, pad = _audio(streams, t0 + int(seq[0]) / rate)
     params: dict[str, Any] = {"stream": ema.name, "synchronize_clocks": True,
                               "dejitter_timestamps": False}  # fmt: skip

@@ -24,6 +24,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..errors import UsageError
+from ..sensors import canonical_name
 
 __all__ = [
     "PARAMS",
@@ -34,7 +35,6 @@ __all__ = [
     "Phone",
     "PhoneSequencer",
     "SENSOR_NAMES",
-    "ALIASES",
     "canonical_sensor",
     "sensor_geometry",
     "Geometry",
@@ -279,8 +279,8 @@ _REST_POS: dict[str, tuple[float, float, float]] = {
     "TT": (-15.0, 0.0, -2.0),
     "UL": (9.0, 0.0, 9.0),
     "LL": (7.0, 0.0, -9.0),
-    "LC": (-6.0, 25.0, -2.0),
-    "RC": (-6.0, -25.0, -2.0),
+    "LC": (-6.0, -25.0, -2.0),  # the right corner, as Medina et al.'s LC (y is left)
+    "LCL": (-6.0, 25.0, -2.0),
     "LI": (-3.0, 0.0, -15.0),
     "LJ": (-16.0, 19.0, -12.0),
     "RJ": (-16.0, -19.0, -12.0),
@@ -297,11 +297,6 @@ _REST_POS: dict[str, tuple[float, float, float]] = {
 RIGID = ("UI", "LMA", "RMA", "NAS", "BPF", "BPL", "BPR")
 #: Every sensor name the simulator can place.
 SENSOR_NAMES: tuple[str, ...] = tuple(_REST_POS)
-#: Other names for the same sensors (mview / Haskins and common lab labels).
-ALIASES: dict[str, str] = {
-    "TR": "TD", "ML": "LC", "MR": "RC", "JAW": "LI", "JAWL": "LJ", "JAWR": "RJ",
-    "REF": "UI", "LM": "LMA", "RM": "RMA", "NOSE": "NAS",
-}  # fmt: skip
 _BITEPLATE = ("BPF", "BPL", "BPR")
 
 _JAW_PIVOT = np.array([-80.0, 0.0, 18.0])  # temporomandibular joint (midline projection)
@@ -309,15 +304,15 @@ _JAW_PROTRUSION = 0.6  # mm of jaw protrusion per mm of lip protrusion (rounding
 _TONGUE = ("TD", "TB", "BR", "BL", "TT")
 # Share of the jaw's displacement each soft-tissue sensor is carried along with.
 _JAW_COUPLING = {"TD": 0.5, "TB": 0.65, "BR": 0.65, "BL": 0.65, "TT": 0.8, "LL": 0.85}
-_JAW_COUPLING.update({"LC": 0.6, "RC": 0.6, "LI": 1.0, "LJ": 1.0, "RJ": 1.0})
+_JAW_COUPLING.update({"LC": 0.6, "LCL": 0.6, "LI": 1.0, "LJ": 1.0, "RJ": 1.0})
 _LIP_CONTACT_MM = 17.0  # UL–LL sensor distance (z) at which the lips touch
 _CONTACT_CLEARANCE_MM = 2.5  # sensor-to-palate distance at tongue–palate contact
 
 
 def canonical_sensor(name: str) -> str | None:
-    """The simulator's name for a channel label, or ``None`` if it is unknown."""
-    key = name.strip().upper()
-    key = ALIASES.get(key, key)
+    """The simulator's name for a channel label (the vocabulary's,
+    :func:`emacap.sensors.canonical_name`), or ``None`` if it cannot place it."""
+    key = canonical_name(name)
     return key if key in _REST_POS else None
 
 
@@ -436,8 +431,8 @@ def sensor_geometry(params: np.ndarray, names: tuple[str, ...] | list[str]) -> G
             p = p + np.stack([pro, -0.7 * params[:, P.TLY], params[:, P.ULZ]], axis=-1)
         elif name == "LL":
             p = p + np.stack([1.1 * pro, np.zeros(n), params[:, P.LLZ]], axis=-1)
-        elif name in ("LC", "RC"):
-            side = 1.0 if name == "LC" else -1.0
+        elif name in ("LC", "LCL"):
+            side = 1.0 if name == "LCL" else -1.0
             p = p + np.stack([0.8 * pro - 0.5 * spr, side * 1.5 * spr, 0.3 * params[:, P.LLZ]], -1)
         pos[name] = p
     for name in _TONGUE:
@@ -479,7 +474,7 @@ def _orientation(names: tuple[str, ...] | list[str], jaw: np.ndarray, pos: dict)
 
 # Coil axes at rest: tongue coils lie along the tongue, lip coils point up,
 # mastoid coils point backwards-outwards (as typically glued).
-_BASE_AZIMUTH_DEG = {"LMA": 150.0, "RMA": -150.0, "LC": 60.0, "RC": -60.0, "LJ": 30.0}
+_BASE_AZIMUTH_DEG = {"LMA": 150.0, "RMA": -150.0, "LCL": 60.0, "LC": -60.0, "LJ": 30.0}
 _BASE_AZIMUTH_DEG.update({"RJ": -30.0, "BPL": 20.0, "BPR": -20.0})
 _BASE_ELEVATION_DEG = {"UL": 70.0, "LL": 70.0, "UI": 60.0, "LI": 60.0, "NAS": 30.0}
 
@@ -492,7 +487,7 @@ def check_layout_names(names: list[str], where: str = "layout") -> list[str]:
         if c is None:
             raise UsageError(
                 f"{where}: the simulator cannot place sensor {name!r} "
-                f"(knows {', '.join(SENSOR_NAMES)} and aliases {', '.join(ALIASES)})"
+                f"(knows {', '.join(SENSOR_NAMES)} and their aliases, emacap.sensors.SENSORS)"
             )
         out.append(c)
     return out

@@ -27,32 +27,14 @@ from ..acquisition.monitor import QaMonitor
 from ..acquisition.ring import RowRing
 from ..acquisition.taps import Tap
 from ..errors import EmaError
-from ..model import AudioBlock, Channel, ChannelRole, FrameBlock, SensorLayout
-from ..simulators.articulation import canonical_sensor
+from ..model import AudioBlock, FrameBlock, SensorLayout
 from .scene import CLIP_DBFS, SensorGroups, level_dbfs, speech_channel, status_from_snapshot
 from .widgets import ArticulationPanel
 
-__all__ = ["LiveData", "ViewerTap", "LiveWindow", "DeviceFeed", "layout_from_names", "viewer_tap"]
+__all__ = ["LiveData", "ViewerTap", "LiveWindow", "DeviceFeed", "viewer_tap"]
 
 #: A sync pulse is a rise of the sync channel through this level (full scale 1.0).
 PULSE_LEVEL = 0.5
-
-
-def layout_from_names(names: Sequence[str]) -> SensorLayout:
-    """A layout for a device that only names its sensors: the built-in layout with
-    exactly these names if there is one (its roles), else upper incisor and
-    mastoids (by name or alias) as references and the rest as articulators."""
-    from ..model import builtin_layouts
-
-    for name in builtin_layouts():
-        known = SensorLayout.builtin(name)
-        if known.names == list(names):
-            return known
-    refs = {"UI", "LMA", "RMA", "NAS"}
-    return SensorLayout("device", tuple(
-        Channel(n or f"Ch{i + 1}", ChannelRole.REFERENCE if canonical_sensor(n) in refs else ChannelRole.ARTICULATOR)
-        for i, n in enumerate(names)
-    ))  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -135,15 +117,21 @@ class ViewerTap(Tap):
         self._pose: Any = None
         self._held: list[FrameBlock] = []  # frames before the pose is known
         self._calibration: Any = None
+        self._calibration_refs: list[int] = []
         super().__init__("viewer", max_blocks)
 
-    def use_calibration(self, calibration: Any) -> None:
+    def use_calibration(self, calibration: Any, layout: SensorLayout) -> None:
         """Head-correct the frames to come by a session calibration
         (:class:`~emacap.calibration.session.SessionCalibration`: its reference pose
         and occlusal frame, the frame a session's palate is drawn in) instead of the
-        first second's pose. The frames held in the old frame are blanked (NaN)."""
+        first second's pose, its references found by name in the device's
+        ``layout``. The frames held in the old frame are blanked (NaN).
+
+        Raises ``CalibrationError`` if the device lacks one of its references."""
+        refs = calibration.channels_in(layout, "the live view")
         with self._lock:
             self._calibration = calibration
+            self._calibration_refs = refs
             self._pos.data[:] = np.nan
 
     @property
@@ -166,7 +154,7 @@ class ViewerTap(Tap):
         cal = self._calibration
         if cal is not None:
             occlusal = cal.occlusal.transform if cal.occlusal is not None else None
-            return head_correct(block, cal.ref_channels, cal.reference_pose,
+            return head_correct(block, self._calibration_refs, cal.reference_pose,
                                 output_transform=occlusal, rotate_angles=False)  # fmt: skip
         if self._pose is None:
             self._held.append(block)
@@ -265,6 +253,7 @@ class LiveWindow(QtWidgets.QMainWindow):
                  fps: float = 60.0, title: str = "live") -> None:  # fmt: skip
         super().__init__()
         self.tap = tap
+        self.sensor_layout = layout
         self.monitor = monitor
         self.setWindowTitle(f"emacap view: {title}")
         self.panel = ArticulationPanel()
@@ -332,7 +321,7 @@ class LiveWindow(QtWidgets.QMainWindow):
         """Draw in a session's calibration frame, with its palate
         (a :class:`~emacap.viewer.session_calibration.ViewCalibration`)."""
         if view.calibration is not None:
-            self.tap.use_calibration(view.calibration)
+            self.tap.use_calibration(view.calibration, self.sensor_layout)
             self._fitted = False  # the new frame has its own extent
         self.panel.mid.set_palate(view.palate)
 

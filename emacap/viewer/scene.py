@@ -4,7 +4,7 @@ Positions are mm in the recording's frame; the views expect the head or
 occlusal frame (x anterior, y left, z up), where the midsagittal view is the
 x–z plane and the coronal view the y–z plane. Sensors are recognised by name
 (with the usual lab aliases: ``TR`` is the tongue dorsum, ``JAW`` the lower
-incisor …, see :func:`emacap.simulators.articulation.canonical_sensor`); a name
+incisor …, see :func:`emacap.sensors.canonical_name`); a name
 that is not recognised is still drawn as a dot with its own label, it just
 takes no part in a contour.
 """
@@ -18,7 +18,6 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from ..model import ChannelRole, SensorLayout
-from ..simulators.articulation import canonical_sensor
 
 if TYPE_CHECKING:
     from ..acquisition.monitor import MonitorSnapshot
@@ -42,12 +41,12 @@ __all__ = [
 
 #: Midsagittal tongue sensors, posterior to anterior (the contour's order).
 TONGUE = ("TD", "TB", "TT")
-#: Upper lip, lip corner (left, else right), lower lip: the lip outline, top to bottom.
-LIPS = ("UL", ("LC", "RC"), "LL")
+#: Upper lip, lip corner (right, else left), lower lip: the lip outline, top to bottom.
+LIPS = ("UL", ("LC", "LCL"), "LL")
 #: Jaw side (left, else right) to lower incisor: the jaw line, posterior to anterior.
 JAW = (("LJ", "RJ"), "LI")
 #: Sensors off the midline: drawn in the coronal view.
-LATERAL = ("BL", "BR", "LC", "RC", "LJ", "RJ")
+LATERAL = ("BL", "BR", "LC", "LCL", "LJ", "RJ")
 #: Lateral sensors left out of the midsagittal view (the tongue's sides would sit
 #: on the contour; lip corners and jaw sides stay, as the lip and jaw lines' ends).
 OFF_MIDSAGITTAL = ("BL", "BR")
@@ -75,7 +74,7 @@ class SensorGroups:
     @classmethod
     def of(cls, layout: SensorLayout) -> SensorGroups:
         labels = tuple(c.name.strip() or f"Ch{i + 1}" for i, c in enumerate(layout.channels))
-        canon = {canonical_sensor(n): i for i, n in enumerate(labels)}
+        canon = {c.canonical: i for i, c in enumerate(layout.channels)}
         canon.pop(None, None)
 
         def pick(names: Sequence[str | tuple[str, ...]]) -> tuple[int, ...]:

@@ -43,7 +43,7 @@ from ..acquisition.session_calibration import (
     load_trial,
 )
 from ..errors import EmaError
-from ..simulators.articulation import canonical_sensor
+from ..sensors import canonical_name
 
 __all__ = ["ViewCalibration", "view_calibration"]
 
@@ -83,13 +83,14 @@ def _trace(folder: Path, manifest: dict[str, Any], cal: Any, notes: list[str]) -
         notes.append(f"palate: trial {entry['name']} not traced (no session calibration)")
         return None
     rec = load_trial(folder, entry)
-    tip = next((i for i, n in enumerate(rec.layout.names) if canonical_sensor(n) == "TT"), None)
+    tip = next((i for i, n in enumerate(rec.layout.names) if canonical_name(n) == "TT"), None)
     if tip is None:
         notes.append(f"palate: trial {entry['name']} not traced (no tongue-tip sensor TT)")
         return None
     occlusal = cal.occlusal.transform if cal.occlusal is not None else RigidTransform.identity()
     # band_mm=inf: every head-corrected point; the midsagittal band is chosen below
-    trace = trace_palate(rec.frames, tip, list(cal.ref_channels), cal.reference_pose, occlusal,
+    refs = cal.channels_in(rec.layout, f"trial {entry['name']}")
+    trace = trace_palate(rec.frames, tip, refs, cal.reference_pose, occlusal,
                          band_mm=np.inf)  # fmt: skip
     points = trace.points
     if cal.occlusal is None:
