@@ -66,7 +66,7 @@ ANATOMY_RULES: tuple[tuple[str, str, int, str], ...] = (
 )
 #: The references a frame is rebuilt from when the data has no anatomical axes;
 #: rules between them hold in that frame by construction, so they are not checked there.
-_FRAME_REFS = frozenset({"UI", "LMA", "RMA"})
+_FRAME_REFS = frozenset({"UI", "NAS", "LMA", "RMA"})
 
 
 @dataclass(frozen=True)
@@ -356,9 +356,11 @@ def _head_frame_positions(
     pos = rec.frames.positions
     if frame in (CoordinateFrame.OCCLUSAL, CoordinateFrame.NORMPOS):
         return pos, frame.value, False
-    if not _FRAME_REFS <= named.keys():
+    # the front reference: the upper incisor, else the nasion (a lab's nose sensor)
+    front = "UI" if "UI" in named else "NAS"
+    if not {front, "LMA", "RMA"} <= named.keys():
         return None, f"none ({frame.value} frame, no UI/LMA/RMA references in the layout)", False
-    ui = pos[:, named["UI"]].astype(np.float64)
+    ui = pos[:, named[front]].astype(np.float64)
     lm = pos[:, named["LMA"]].astype(np.float64)
     rm = pos[:, named["RMA"]].astype(np.float64)
     # Frames whose references coincide or line up have no axes: they come out
@@ -372,7 +374,7 @@ def _head_frame_positions(
     z = np.cross(x, y)
     axes = np.stack([x, y, z], axis=1)  # (n, 3, 3): rows are the head axes
     head = np.einsum("nab,ncb->nca", axes, pos - ui[:, None])
-    return head, f"reference (UI/LMA/RMA, rebuilt from the {frame.value} frame)", True
+    return head, f"reference ({front}/LMA/RMA, rebuilt from the {frame.value} frame)", True
 
 
 def _anatomy(

@@ -85,8 +85,9 @@ def register(subparsers: Any) -> None:
     p.add_argument("--frame-rate", type=float, metavar="HZ",
                    help="EMA frames per second (default 50)")
     p.add_argument("--landmarks", metavar="A,B,…",
-                   help="channel names, in order (default: the medina2022 ten, "
-                   "TD,TB,BR,BL,TT,UL,LC,LL,LI,LJ)")
+                   help="sensor names (or aliases), in order (default: the medina2022 ten, "
+                   "TD,TB,BR,BL,TT,UL,LC,LL,LI,LJ, where the layout has them all, else its "
+                   "articulators)")
     p.add_argument("--ema-resample", choices=LazyChoices(_resample_methods),
                    metavar="METHOD", help="EMA at each frame's start: %(choices)s (default "
                    "nearest, ties to the earlier sample)")

@@ -18,7 +18,7 @@ import os
 import re
 import warnings
 from collections.abc import Callable, Iterable, Sequence
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -28,6 +28,7 @@ from .. import __version__
 from ..errors import EmaError, UsageError
 from ..formats.sidecar import read_json, to_jsonable, write_json
 from ..recording_info import CoordinateFrame
+from ..sensors import ChannelRole, SensorLayout
 from ..sync.resample import METHODS
 from .files import save_npy, save_wav
 from .moments import Moments
@@ -81,8 +82,10 @@ class ExportSettings:
         Corpus audio rate, Hz (16000).
     frame_rate_hz : float
         Frames per second (50: 20 ms frames); must divide ``audio_rate_hz``.
-    landmarks : tuple of str
-        Channel names exported, in this order.
+    landmarks : tuple of str, optional
+        Sensor names (or aliases) exported, in this order, found by name in each
+        trial. Default: Medina et al.'s ten where the sources' layout has them
+        all, else its articulators (:meth:`for_layout`).
     ema_resample : str
         ``nearest`` (the paper), ``linear`` or ``polyphase``.
     train_fraction : float
@@ -110,7 +113,7 @@ class ExportSettings:
 
     audio_rate_hz: float = 16000.0
     frame_rate_hz: float = 50.0
-    landmarks: tuple[str, ...] = MEDINA2022_LANDMARKS
+    landmarks: tuple[str, ...] | None = None
     ema_resample: str = "nearest"
     train_fraction: float = 0.8
     seed: int = 0
@@ -123,12 +126,15 @@ class ExportSettings:
     textgrid: bool = False
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "landmarks", tuple(self.landmarks))
+        if self.landmarks is not None:
+            object.__setattr__(self, "landmarks", tuple(self.landmarks))
         object.__setattr__(self, "statuses", tuple(self.statuses))
         samples_per_frame(self.audio_rate_hz, self.frame_rate_hz)
         if float(self.audio_rate_hz) != int(self.audio_rate_hz):
             raise UsageError(f"audio_rate_hz: {self.audio_rate_hz:g} is not a whole number of Hz")
-        if not self.landmarks or len(set(self.landmarks)) != len(self.landmarks):
+        if self.landmarks is not None and (
+            not self.landmarks or len(set(self.landmarks)) != len(self.landmarks)
+        ):
             raise UsageError(f"landmarks: {list(self.landmarks)}: give distinct names")
         for name, value, choices in (("ema_resample", self.ema_resample, METHODS),
                                      ("group_by", self.group_by, GROUP_BY),
@@ -144,9 +150,37 @@ class ExportSettings:
     def samples_per_frame(self) -> int:
         return samples_per_frame(self.audio_rate_hz, self.frame_rate_hz)
 
+    @property
+    def landmark_names(self) -> tuple[str, ...]:
+        """The landmarks: as given, else Medina et al.'s."""
+        return MEDINA2022_LANDMARKS if self.landmarks is None else self.landmarks
+
+    def for_layout(self, layout: SensorLayout, source: str) -> tuple[ExportSettings, str | None]:
+        """These settings with the landmarks fixed for sources of ``layout``, and a
+        note when they are not Medina et al.'s.
+
+        Given landmarks stay. Without, Medina et al.'s ten where ``layout`` has them
+        all (by name or alias), else the layout's articulators in channel order (a
+        lab's own set of sensors: the unused channels are no landmarks).
+        """
+        if self.landmarks is not None:
+            return self, None
+        found = {n: layout.find(n) for n in MEDINA2022_LANDMARKS}
+        missing = [n for n, i in found.items()
+                   if i is None or layout.channels[i].role is ChannelRole.UNUSED]  # fmt: skip
+        if not missing:
+            return replace(self, landmarks=MEDINA2022_LANDMARKS), None
+        own = tuple(layout.names[i] for i in layout.articulators)
+        if not own:
+            raise UsageError(f"landmarks: the layout of {source} has no articulator sensors")
+        note = (f"landmarks: the layout of {source} lacks {', '.join(missing)} of the "
+                f"medina2022 landmarks; its articulators {', '.join(own)} are exported "
+                "(landmarks chooses others)")  # fmt: skip
+        return replace(self, landmarks=own), note
+
     def to_dict(self) -> dict[str, Any]:
         d = asdict(self)
-        d["landmarks"] = list(self.landmarks)
+        d["landmarks"] = list(self.landmark_names)
         d["statuses"] = list(self.statuses)
         return d
 
@@ -223,6 +257,16 @@ def export_utterance(utt: Utterance, settings: ExportSettings, out: str) -> dict
         return {"id": utt.id, "skipped": f"{type(e).__name__}: {e}"}
 
 
+def _read_layout(utt: Utterance) -> SensorLayout:
+    """The layout a source is read with (its frames memory-mapped, its audio not read)."""
+    from ..formats import read_recording
+    from ..formats.trial import read_trial
+
+    if Path(utt.path).suffix.lower() == ".pos":
+        return read_trial(utt.path, layout=utt.layout, load_audio=False).layout
+    return read_recording(utt.path, layout=utt.layout).layout
+
+
 def _export_utterance(utt: Utterance, s: ExportSettings, out: Path) -> dict[str, Any]:
     from ..calibration.session import calibrate_session
     from ..clock_model import ClockModel
@@ -253,7 +297,7 @@ def _export_utterance(utt: Utterance, s: ExportSettings, out: Path) -> dict[str,
                            seq_start=first)  # fmt: skip
         if skip_reason(sync):
             return {"id": utt.id, "skipped": f"{utt.path}: {skip_reason(sync)}"}
-    idx = _landmark_indices(rec.layout, s.landmarks, utt.path)
+    idx = _landmark_indices(rec.layout, s.landmark_names, utt.path)
     source_frame = rec.info.frame
     if s.head_correct:
         if source_frame.head_corrected:
@@ -506,6 +550,10 @@ def export_corpus(
     if not names:
         raise UsageError("sources: nothing to export")
     utts = list_utterances(names, s.statuses, layout)
+    landmark_note = None
+    if s.landmarks is None and utts:
+        first = _read_layout(utts[0])
+        s, landmark_note = s.for_layout(first, utts[0].path)
     identity = _identity(names, s)
     _check_out(out, identity, force)
     n_workers = workers if workers is not None else (os.cpu_count() or 1)
@@ -544,13 +592,15 @@ def export_corpus(
                                                  if e["split"] == name))  # fmt: skip
     n_train = sum(e["split"] == "train" for e in entries)
     write_json(out / "stats.json", {
-        "split": "train", "units": "mm", "landmarks": list(s.landmarks), "axes": ["x", "y", "z"],
+        "split": "train", "units": "mm", "landmarks": list(s.landmark_names), "axes": ["x", "y", "z"],
         "utterances": n_train,
         "frames": sum(e["n_frames"] for e in entries if e["split"] == "train"),
         "count": train.n, "mean": train.mean, "std": train.std,
         "note": "per landmark coordinate over the finite values of the train split; std with ddof=0",
     })  # fmt: skip
     notes = [{"id": e["id"], "note": n} for e in entries for n in e["notes"]]
+    if landmark_note is not None:
+        notes.insert(0, {"id": "*", "note": landmark_note})
     report = ExportReport(str(out), len(entries), n_train, len(entries) - n_train,
                           sum(e["n_frames"] for e in entries), skipped, notes)  # fmt: skip
     write_json(out / "corpus.json", _corpus_record(identity, s, frame, entries, report))
@@ -559,13 +609,13 @@ def export_corpus(
 
 def _corpus_record(identity: dict[str, Any], s: ExportSettings, frame: CoordinateFrame,
                    entries: list[dict[str, Any]], report: ExportReport) -> dict[str, Any]:  # fmt: skip
-    L = len(s.landmarks)
+    L = len(s.landmark_names)
     return {
         "format": "emacap-corpus",
         "version": FORMAT_VERSION,
         "generator": f"emacap {__version__}",
         **identity,
-        "landmarks": list(s.landmarks),
+        "landmarks": list(s.landmark_names),
         "units": "mm",
         "frame": {"name": frame.value, "description": FRAME_DESCRIPTIONS[frame]},
         "audio": {"rate_hz": s.audio_rate_hz, "channels": 1, "subtype": s.audio_subtype},
