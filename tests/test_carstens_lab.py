@@ -94,3 +94,18 @@ def test_export_with_the_layout_alone(lab, tmp_path, capsys) -> None:
     assert any("lacks" in n["note"] for n in report["notes"])
     for name in ("corpus.json", "manifest.jsonl", "stats.json"):
         assert not _mentions_unplugged((out / name).read_text("utf-8")), name
+
+
+@pytest.mark.parametrize("fmt", ["hf", "bids"])
+def test_the_other_export_formats_take_the_layout(lab, tmp_path, capsys, fmt) -> None:
+    folder, layout = lab
+    out = tmp_path / fmt
+    rc, _, err = _run(capsys, "export", str(folder), "--layout", str(layout), "--format", fmt,
+                      "--out", str(out), "--workers", "1")  # fmt: skip
+    assert rc == 0, err
+    if fmt == "hf":
+        meta = json.loads((out / "corpus.json").read_text("utf-8"))
+        assert meta["landmarks"] == ["TT", "TB", "TD", "UL", "LL", "JAW"]
+    else:
+        channels = next(out.rglob("*_channels.tsv")).read_text("utf-8")
+        assert "RM_x" in channels and "JAW_x" in channels

@@ -71,7 +71,7 @@ def test_nearest_ties_go_to_the_earlier_sample(tmp_path: Path) -> None:
         export_corpus([tmp_path / "t.pos"], tmp_path / "c", workers=1, settings=ExportSettings(
             frame_rate_hz=40.0, head_correct=False, train_fraction=1.0))  # fmt: skip
     ema = np.load(tmp_path / "c" / "ema" / "t.npy")
-    names = [rec.layout.index(n) for n in ExportSettings().landmarks]
+    names = [rec.layout.index(n) for n in ExportSettings().landmark_names]
     k = np.arange(len(ema))
     nearest = np.ceil(k * 100 / 40 - 0.5).astype(int)  # x.5 → the earlier sample
     np.testing.assert_array_equal(ema, rec.frames.positions[nearest][:, names].astype(np.float32))
@@ -110,7 +110,9 @@ def test_head_frame_source_refused_for_head_correction(tmp_path: Path) -> None:
 
 def test_sources_in_different_frames_refused(tmp_path: Path) -> None:
     _trial(tmp_path / "t.pos")  # medina2022 names, device frame; the Haskins file: head frame
-    with pytest.raises(UsageError, match="landmarks: TD, BR, BL, LC, LI, LJ not in the layout"):
+    # the first source's layout (Haskins) fixes the default landmarks: its articulators,
+    # of which the medina2022 trial has no left lip corner (mview ML)
+    with pytest.raises(UsageError, match="landmarks: ML not in the layout 'medina2022'"):
         export_corpus([HASKINS, tmp_path / "t.pos"], tmp_path / "c", workers=1,
                       settings=ExportSettings(head_correct=False))  # fmt: skip
     with pytest.raises(UsageError, match=r"different coordinate frames \(device: 1, head: 1\)"):
@@ -188,7 +190,7 @@ def test_a_stored_sync_model_is_used(tmp_path: Path) -> None:
     assert abs(entry["sync"]["offset_s"] - 0.1) < 1e-4
     assert entry["audio_start_s"] == 0.1
     ema = np.load(out / "ema" / "t.npy")
-    names = [rec.layout.index(n) for n in ExportSettings().landmarks]
+    names = [rec.layout.index(n) for n in ExportSettings().landmark_names]
     np.testing.assert_array_equal(ema, rec.frames.positions[5 * np.arange(len(ema))][:, names])
     # frames 5 … 154 start within the EMA (0.1 … 3.096 s); the 3 s of audio hold frames
     # 0 … 149 whole: frames 5 … 149
@@ -220,7 +222,7 @@ def test_linear_takes_the_point_between_samples(tmp_path: Path) -> None:
         export_corpus([tmp_path / "t.pos"], tmp_path / "c", workers=1, settings=ExportSettings(
             frame_rate_hz=40.0, head_correct=False, ema_resample="linear", train_fraction=1.0))
     ema = np.load(tmp_path / "c" / "ema" / "t.npy")
-    p = rec.frames.positions[:, [rec.layout.index(n) for n in ExportSettings().landmarks]]
+    p = rec.frames.positions[:, [rec.layout.index(n) for n in ExportSettings().landmark_names]]
     t = np.arange(len(ema)) * 100 / 40  # frame starts in EMA samples: 0, 2.5, 5, 7.5, ...
     lo = np.floor(t).astype(int)
     hi = np.minimum(lo + 1, len(p) - 1)

@@ -36,6 +36,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from .common import add_layout_option
+
 NAME = "capture"
 
 
@@ -71,6 +73,7 @@ def register(subparsers: Any) -> None:
     p.add_argument("--timeout", type=float, default=5.0, metavar="S",
                    help="fail if the device sends no frames for S seconds (default 5)")
     p.add_argument("--json", action="store_true", help="print the statistics as JSON")
+    add_layout_option(p)
     p.set_defaults(func=run)
 
 
@@ -170,7 +173,8 @@ def run(args: argparse.Namespace) -> int:
             stale.unlink(missing_ok=True)
         _sidecar(args).unlink(missing_ok=True)  # an old capture's, never beside new frames
         with PosWriter(args.out, info.n_channels, rate, version=args.pos_version,
-                       extra_fields=_header_extras(args, info)) as pos:
+                       extra_fields=_header_extras(args, info),
+                       **_description(args, info)) as pos:
             if audio is None:
                 _record(dev, PosWavSink(pos), None, args, result)
             else:
@@ -205,14 +209,27 @@ def _write_sidecar(args: argparse.Namespace, dev: Any, result: CaptureResult) ->
 
 
 def _header_extras(args: argparse.Namespace, info: Any) -> dict[str, str] | None:
-    """V003 header extras naming the sensors and the device; V002 stays as the AG501 writes it."""
+    """V003 header extras naming the device; V002 stays as the AG501 writes it."""
     if args.pos_version != "V003":
         return None
     from .. import __version__
 
     device = " ".join(x for x in (info.model, info.serial) if x)
-    return {"ChannelNames": ",".join(info.sensor_names), "Device": device or args.device,
-            "Generator": f"emacap {__version__} capture"}
+    return {"Device": device or args.device, "Generator": f"emacap {__version__} capture"}
+
+
+def _description(args: argparse.Namespace, info: Any) -> dict[str, Any]:
+    """The layout (the one rule: ``--layout``, else the device's names and roles) and
+    the frame the device sends, for a V003 header, or for V002 when ``--layout`` asks
+    for names (it cannot hold them and says so once)."""
+    if args.pos_version != "V003" and args.layout is None and info.frame == "device":
+        return {}
+    from ..recording_info import CoordinateFrame, RecordingInfo
+    from .common import layout_option, option_names
+
+    with option_names({"layout": "--layout"}):
+        layout = info.layout(layout_option(args.layout))
+    return {"layout": layout, "info": RecordingInfo(frame=CoordinateFrame(info.frame))}
 
 
 def _record(dev: Any, sink: Any, audio: Any, args: argparse.Namespace,

@@ -178,13 +178,24 @@ RECORDING_OPTIONS = {"layout": "--layout", "lenient": "--lenient", "version": "-
                      "est_binary": "--est-binary", "path": "OUT"}  # fmt: skip
 
 
+def add_layout_option(p: Any) -> None:
+    """``--layout`` alone, for commands that read a device rather than a file."""
+    p.add_argument(
+        "--layout",
+        metavar="LAYOUT",
+        help="sensor layout for the channel names and roles: built-in name or .toml/.json file "
+        "(channels by 1-based number, docs/formats.md); default: the device's names",
+    )
+
+
 def add_input_options(p: Any) -> None:
     """``--layout`` and ``--lenient`` on an ``argparse`` parser: how a positions file
     is read (:func:`read_input`)."""
     p.add_argument(
         "--layout",
         metavar="LAYOUT",
-        help="sensor layout for the channel names and roles: built-in name or .toml/.json file",
+        help="sensor layout for the channel names and roles: built-in name or .toml/.json file "
+        "(channels by 1-based number, docs/formats.md)",
     )
     p.add_argument(
         "--lenient",

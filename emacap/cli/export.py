@@ -143,8 +143,6 @@ def run(args: argparse.Namespace) -> int:
                          "implausible position skips the trial, with its reason)")
     if args.layout is not None:
         layout_option(args.layout)  # a bad --layout fails before any trial is read
-        if args.format != "corpus":
-            raise UsageError(f"--layout: not for --format {args.format} yet (only corpus)")
     from .common import print_json, progress
 
     statuses = tuple(args.status.split(","))
@@ -189,7 +187,8 @@ def _bids(args: argparse.Namespace, statuses: tuple[str, ...], bar: Any) -> int:
     from .common import print_json
 
     report = export_bids(args.sources, args.out, statuses=statuses, force=args.force,
-                         textgrid=bool(args.textgrid), progress=bar, workers=args.workers)  # fmt: skip
+                         textgrid=bool(args.textgrid), progress=bar, workers=args.workers,
+                         layout=args.layout)  # fmt: skip
     if args.json:
         print_json(report)
         return 0

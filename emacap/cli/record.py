@@ -32,6 +32,7 @@ from pathlib import Path
 from typing import Any
 
 from ..acquisition.control import TrialControl, trial_summary
+from .common import add_layout_option
 
 NAME = "record"
 
@@ -56,9 +57,7 @@ def register(subparsers: Any) -> None:
     p.add_argument("--operator", default="", metavar="NAME", help="who records")
     p.add_argument("--out", required=True, metavar="SESSION_DIR",
                    help="session directory (created, or reopened to go on)")
-    p.add_argument("--layout", metavar="LAYOUT",
-                   help="sensor layout, built-in name or file (default: the simulator's, "
-                   "else the device's channel names)")
+    add_layout_option(p)
     mode = p.add_mutually_exclusive_group()
     mode.add_argument("--auto", action="store_true", help="record every prompt with no key presses")
     mode.add_argument("--gui", action="store_true",

@@ -74,7 +74,8 @@ class _Run:
 
 
 def _session(folder: Path) -> _Session:
-    m = read_json(folder / "session.json")
+    # a Carstens folder has no manifest: its trials are all there is to say
+    m = read_json(folder / "session.json") if (folder / "session.json").exists() else {}
     m = m if isinstance(m, dict) else {}
     protocol = m.get("protocol") if isinstance(m.get("protocol"), dict) else {}
     source = str((protocol or {}).get("source") or "")
@@ -149,7 +150,7 @@ def _tsv(path: Path, header: Sequence[str], rows: Iterable[Sequence[str]]) -> No
 def _write_run(run: _Run, out: Path, textgrid: bool) -> dict[str, Any]:
     """Write one run; ``{"id", "file"}`` or ``{"id", "skipped"}``."""
     try:
-        rec = read_recording(run.utt.path)
+        rec = read_recording(run.utt.path, layout=run.utt.layout)
         if run.utt.text and not rec.info.text:
             rec.info = rec.info.replace(text=run.utt.text)
         (out / run.name.folder).mkdir(parents=True, exist_ok=True)
@@ -172,6 +173,7 @@ def export_bids(
     textgrid: bool = False,
     progress: Wrap | None = None,
     workers: int | None = None,
+    layout: str | None = None,
 ) -> BidsReport:
     """Export ``sources`` as a BIDS motion dataset (BIDS 1.9) in ``out``.
 
@@ -196,6 +198,8 @@ def export_bids(
     workers : int, optional
         Processes writing the runs (default: the CPU count); 1 writes them in this
         process. The dataset is the same bytes either way.
+    layout : str, optional
+        A sensor layout (built-in name or file) to read every source with.
 
     Returns
     -------
@@ -212,7 +216,7 @@ def export_bids(
     names = [os.fspath(p) for p in sources]
     if not names:
         raise UsageError("sources: nothing to export")
-    utts = list_utterances(names, statuses)
+    utts = list_utterances(names, statuses, layout)
     sessions = [_session(Path(n)) for n in names if Path(n).is_dir()]
     runs = _plan(utts, sessions)
     root = Path(out)

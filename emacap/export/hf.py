@@ -93,6 +93,7 @@ def export_hf(
     workers: int | None = None,
     progress: Progress | None = None,
     scheduler: object | None = None,
+    layout: str | None = None,
 ) -> ExportReport:
     """Export ``sources`` as a Hugging Face dataset in ``out``.
 
@@ -102,7 +103,7 @@ def export_hf(
 
     Parameters
     ----------
-    sources, settings, workers
+    sources, settings, workers, layout
         As for :func:`~emacap.export.export_corpus` (``settings.textgrid`` is
         refused: a dataset has no place for the TextGrids).
     out : path
@@ -136,7 +137,7 @@ def export_hf(
     _check_out(dest, force)
     with _work_dir(dest) as work:
         report = export_corpus(sources, work / "corpus", s, workers=workers, progress=progress,
-                               scheduler=scheduler)  # fmt: skip
+                               scheduler=scheduler, layout=layout)  # fmt: skip
         corpus_to_hf(work / "corpus", dest, force=force, progress=progress)
     return replace(report, out=str(dest))
 
