@@ -109,3 +109,17 @@ def test_an_alias_finds_the_same_reference(session):
         for c in trial.layout.channels)))  # fmt: skip
     a, b = cal.correct(trial), cal.correct(aliased)
     np.testing.assert_array_equal(a.frames.positions, b.frames.positions)
+
+
+def test_biteplate_sensors_are_found_by_name_in_any_order():
+    from emacap.acquisition.session_calibration import biteplate_channels
+    from emacap.sensors import Channel, ChannelRole
+
+    names = ["BPR", "TT", "BPF", "UI", "BPL", "Ch6"]
+    roles = [ChannelRole.BITEPLATE, ChannelRole.ARTICULATOR, ChannelRole.BITEPLATE,
+             ChannelRole.REFERENCE, ChannelRole.BITEPLATE, ChannelRole.UNUSED]  # fmt: skip
+    lay = SensorLayout("bp", tuple(Channel(n, r) for n, r in zip(names, roles, strict=True)))
+    pos = np.ones((20, 6, 3), np.float32)
+    frames = FrameBlock.from_pos_array(np.concatenate([pos, np.zeros((20, 6, 4), np.float32)], 2))
+    rec = Recording(lay, frames, 250.0)
+    assert biteplate_channels(rec) == [2, 4, 0]  # front, left, right

@@ -35,14 +35,24 @@ REFERENCE_KINDS = ("biteplate", "rest", "palate")
 
 
 def biteplate_channels(rec: Recording) -> list[int] | None:
-    """The layout's unused channels tracked in a biteplate trial, if exactly three
-    (0-based, layout order: front, left, right), else None."""
-    unused = [i for i, c in enumerate(rec.layout.channels) if c.role is ChannelRole.UNUSED]
-    if not unused or not rec.frames.n_frames:
+    """The biteplate's front, left and right channels (0-based) in a biteplate trial,
+    else None: the layout's ``biteplate`` sensors by name (``BPF``, ``BPL``, ``BPR``
+    or their aliases; else in layout order) if exactly three are tracked, else its
+    unused channels tracked in the trial, if exactly three (layout order), as
+    ``medina2022``'s spare channels Ch14-16 are described."""
+    if not rec.frames.n_frames:
         return None
-    tracked = np.isfinite(rec.frames.positions[:, unused]).all(axis=2).mean(axis=0)
-    found = [c for c, share in zip(unused, tracked, strict=True) if share >= _TRACKED_SHARE]
-    return found if len(found) == 3 else None
+    order = {"BPF": 0, "BPL": 1, "BPR": 2}
+    for role in (ChannelRole.BITEPLATE, ChannelRole.UNUSED):
+        cands = sorted((i for i, c in enumerate(rec.layout.channels) if c.role is role),
+                       key=lambda i: order.get(rec.layout.channels[i].canonical or "", 3))  # fmt: skip
+        if not cands:
+            continue
+        tracked = np.isfinite(rec.frames.positions[:, cands]).all(axis=2).mean(axis=0)
+        found = [c for c, share in zip(cands, tracked, strict=True) if share >= _TRACKED_SHARE]
+        if len(found) == 3:
+            return found
+    return None
 
 
 def last_good(manifest: dict[str, Any], kind: str) -> dict[str, Any] | None:

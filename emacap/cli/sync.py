@@ -46,7 +46,6 @@ def register(subparsers: Any) -> None:
         "residuals and QA flags (exit status 1 with --strict if any flag is raised).",
     )
     add_pair_options(c)
-    add_input_options(c)
     c.add_argument("--strict", action="store_true", help="exit with status 1 if any QA flag is set")
     c.add_argument("--json", action="store_true", help="print JSON instead of text")
     p.set_defaults(func=run, _sync_parser=p)
@@ -79,6 +78,7 @@ def add_pair_options(parser: argparse.ArgumentParser) -> None:
         help="approximate audio time of the first frame, if audio and EMA did not start "
         "within half a pulse period of each other",
     )
+    add_input_options(parser)
 
 
 def fit_pair(args: argparse.Namespace) -> tuple[Any, np.ndarray, float]:
@@ -143,12 +143,10 @@ def fit_pair(args: argparse.Namespace) -> tuple[Any, np.ndarray, float]:
 
 
 def _read_pos(args: argparse.Namespace) -> Any:
-    """The ``--pos`` file, read with ``--layout``/``--lenient`` where the command has them."""
+    """The ``--pos`` file, read with ``--layout``/``--lenient``."""
     from ..formats import read_pos
     from .common import read_input
 
-    if not hasattr(args, "layout"):  # plot sync: no input options
-        return read_pos(args.pos)
     return read_input(args.pos, args, reader=read_pos)
 
 
