@@ -10,20 +10,21 @@ export PYTHONDONTWRITEBYTECODE=1
 echo "== ruff"; "$BIN/ruff" check emacap tests benchmarks || exit 1
 echo "== mypy"; "$BIN/mypy" || exit 1
 
+# Each run has its own JACK server, named after this shell (jackd -n), so two runs on
+# one machine never share one (libjack, and so PortAudio's JACK host API, jack_lsp and
+# jack_connect, all connect to $JACK_DEFAULT_SERVER). It is stopped afterwards.
 jack_pid=""
 cleanup() { [ -n "$jack_pid" ] && kill "$jack_pid" 2>/dev/null && wait "$jack_pid" 2>/dev/null; }
 trap cleanup EXIT
 if command -v jackd >/dev/null; then
-  if ! jack_wait -c 2>/dev/null | grep -qx running; then
-    echo "== starting JACK (dummy driver, 48 kHz)"
-    JACK_NO_AUDIO_RESERVATION=1 jackd --no-realtime -d dummy -r 48000 -p 480 -C 2 -P 2 \
-      >"${TMPDIR:-/tmp}/emacap-jackd.log" 2>&1 &
-    jack_pid=$!
-    if ! timeout 15 jack_wait -w -t 15 >/dev/null 2>&1; then
-      echo "JACK did not start; audio tests will be skipped (log: ${TMPDIR:-/tmp}/emacap-jackd.log)"
-    else
-      export EMACAP_JACK=1
-    fi
+  export JACK_DEFAULT_SERVER="emacap-$$"
+  jack_log="${TMPDIR:-/tmp}/emacap-jackd-$$.log"
+  echo "== starting JACK server $JACK_DEFAULT_SERVER (dummy driver, 48 kHz)"
+  JACK_NO_AUDIO_RESERVATION=1 jackd -n "$JACK_DEFAULT_SERVER" --no-realtime \
+    -d dummy -r 48000 -p 480 -C 2 -P 2 >"$jack_log" 2>&1 &
+  jack_pid=$!
+  if ! timeout 15 jack_wait -w -t 15 >/dev/null 2>&1; then
+    echo "JACK did not start; audio tests will be skipped (log: $jack_log)"
   else
     export EMACAP_JACK=1
   fi

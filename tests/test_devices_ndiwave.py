@@ -278,7 +278,7 @@ def test_device_streams_the_software_articulograph():
         with open_device(srv.url) as dev:
             assert dev.info.sensor_names == truth_names(truth.n_channels)
             fb, quats = _read_frames(dev, 40)
-    fb = fb[:40]
+    fb, quats = fb[:40], quats[:40]  # a loaded machine may bring more in the last read
     np.testing.assert_array_equal(fb.seq, truth.seq)
     np.testing.assert_array_equal(fb.positions, truth.positions)  # float32 travels exactly
     tracked = truth.valid()
