@@ -357,17 +357,28 @@ def test_the_next_file_must_keep_the_channel_count(tmp_path):
             dev.read(timeout=2)  # the folder is listed every 0.25 s
 
 
-def test_implausible_values_are_refused_at_their_byte(tmp_path):
+def test_an_implausible_sample_is_delivered_as_nan_counted_and_logged_at_its_byte(tmp_path,
+                                                                                  caplog):
     src = _source(tmp_path, "0001.pos", 6)
     data = _samples(src).copy()
     data[4, 1, 2] = 5e6  # mm: no articulograph's value
+    data[5, 0, 0] = np.inf
     dst = tmp_path / "0001.pos"
     write_pos(dst, data, 250)
     header = read_pos(src).header  # the same header: 3 channels at 250 Hz
-    with FollowDevice(f"follow://{dst}") as dev:
-        with pytest.raises(FormatError, match=rf"byte {value_offset(header, 4, 1, 2)}: sample 4, "
-                           "channel 2, z: 5e"):
-            dev.read(timeout=0.1)
+    with caplog.at_level("WARNING"), FollowDevice(f"follow://{dst}") as dev:
+        block = dev.read(timeout=0.1)
+        assert block is not None and len(block) == 6
+        assert dev.stats.implausible == 2 and dev.stats.to_dict()["implausible"] == 2
+    assert np.isnan(block.positions[4, 1]).all() and np.isnan(block.rms[4, 1])
+    assert np.isnan(block.positions[5, 0]).all()
+    good = np.ones((6, 3), bool)
+    good[4, 1] = good[5, 0] = False
+    good[:, 2] = False  # the untracked sensor
+    assert np.array_equal(block.positions[good], data[:, :, :3][good])
+    logged = [r.getMessage() for r in caplog.records if r.levelname == "WARNING"]
+    assert any(f"byte {value_offset(header, 4, 1, 2)}: sample 4, channel 2, z: 5e+06 mm" in m
+               for m in logged)
 
 
 @pytest.mark.parametrize(("query", "message"), [

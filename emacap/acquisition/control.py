@@ -10,6 +10,7 @@ from collections.abc import Callable
 from typing import Any
 
 from .protocol import PlannedTrial
+from .recorder import trial_verdict
 
 __all__ = ["TrialControl", "trial_summary"]
 
@@ -36,7 +37,10 @@ class TrialControl:
         self.i = 0
         self.active: Any = None
         self.retake_of: int | None = None
-        self.last: Any = None  #: the TrialRecord of the last trial stopped
+        #: the TrialRecord of the last trial stopped: of an earlier run at first, so a
+        #: resumed session's R and B act on the trial its last run ended with
+        self.last: Any = next((t for t in reversed(getattr(session, "trials", []))
+                               if t.status != "recording"), None)  # fmt: skip
         self.on_change = on_change or (lambda _msg: None)
 
     @property
@@ -57,6 +61,10 @@ class TrialControl:
 
     def start(self) -> None:
         planned = self.current
+        failure = getattr(self.recorder, "failure", None)
+        if self.active is None and failure is not None:
+            self.on_change(f"the device failed: {failure} (q quits; the session is kept)")
+            return
         if self.active is not None or planned is None:
             self.on_change("no prompt left (R retakes the last trial)" if planned is None else "already recording")
             return
@@ -71,8 +79,8 @@ class TrialControl:
         stats = self.recorder.end()
         trial.record.notes.extend(stats.events)
         if self.session.active is trial:
-            if stats.failure is not None:
-                status, note = "interrupted", str(stats.failure)
+            if status == "ok" or stats.failure is not None:  # a fault overrides ok, never bad
+                status, note = trial_verdict(stats, status, note)
             trial.stop(status, note=note)
         self.last = trial.record
         self.i += 1
@@ -111,10 +119,10 @@ class TrialControl:
             return False
         return True
 
-    def close(self) -> None:
-        """Stop a running trial as ``interrupted`` (the window is closing)."""
+    def close(self, note: str = "quit during the trial") -> None:
+        """Stop a running trial as ``interrupted`` (the window is closing), with ``note``."""
         if self.active is not None:
-            self.stop("interrupted", note="quit during the trial")
+            self.stop("interrupted", note=note)
 
 
 def trial_summary(r: Any) -> str:

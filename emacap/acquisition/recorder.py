@@ -34,8 +34,21 @@ the trial file), an audio overflow with its sample position, a post-roll cut
 short, and a device whose frame counter lied (seq from arrival order, or a
 restart: :func:`emacap.devices.base.counter_step`), which also goes to the
 sink's optional ``note_step`` as a ``device_seq`` provenance step. A device
-error that does not recover (or no frames for ``frame_timeout_s``) ends the
-trial with :attr:`TrialStats.failure`.
+error (or no frames for ``frame_timeout_s``) is an outage: the reader closes
+the device and opens it again on the :class:`~emacap.devices.backoff.Backoff`
+schedule, the status line says ``DEVICE LOST`` meanwhile, and only after
+``reconnect_timeout_s`` without a frame (None: never) does it give up, ending
+the trial with :attr:`TrialStats.failure`. Any other exception in the reader
+(a backend's bug) ends the trial the same way, never silently.
+
+A trial never holds frames from before it began: the pre-roll ring is cut to
+``preroll_s`` of arrival time as well as of frames, so a ring left over from
+before an outage is not written. A trial whose frames have a hole (a device
+that restarted, went silent or reconnected) keeps it as NaN rows (the sink's
+:class:`~emacap.gaps.GapFiller`, ``GAP_BEFORE``), one note, and a
+``device_gaps`` provenance step; :attr:`TrialStats.interruption` says why it
+must be ``interrupted`` when the longest hole (or outage) exceeds ``max_gap_s``
+or the device was still lost at its end.
 """
 
 from __future__ import annotations
@@ -52,8 +65,9 @@ from typing import Any, Protocol
 
 import numpy as np
 
+from ..devices.backoff import Backoff
 from ..devices.base import DeviceStats, counter_step
-from ..errors import DeviceError, DeviceTimeoutError, UsageError
+from ..errors import DeviceDisconnectedError, DeviceError, DeviceTimeoutError, UsageError
 from ..gaps import GapFiller
 from ..model import AudioBlock, FrameBlock
 from .device_audio import AudioSource
@@ -67,6 +81,7 @@ __all__ = [
     "LiveStatus",
     "Recorder",
     "record_trial",
+    "trial_verdict",
     "auto_seconds",
 ]
 
@@ -153,13 +168,15 @@ class TrialStats:
     events: list[str] = field(default_factory=list)
     ended: bool = False  #: the source ran out (a finite replay)
     failure: Exception | None = field(default=None, repr=False)
-
-    @property
-    def span(self) -> int:
-        """Frames the trial's seq range covers, gaps included."""
-        if self.first_seq is None or self.last_seq is None:
-            return 0
-        return self.last_seq - self.first_seq + 1
+    #: frames the trial covers, holes included (a seq that goes back continues it)
+    span: int = 0
+    #: the holes in the trial's frames: (seq after the hole, frames missing)
+    gaps: list[tuple[int, int]] = field(default_factory=list)
+    #: the longest outage (no frames, device lost) during the trial, wall time, s
+    outage_s: float = 0.0
+    #: why the trial must be ``interrupted`` (a hole or outage over ``max_gap_s``,
+    #: the device lost at its end); None: it need not be
+    interruption: str | None = None
 
 
 @dataclass
@@ -173,12 +190,21 @@ class LiveStatus:
     reconnects: int = 0
     recording: bool = False
     seconds: float = 0.0  #: device time of the open trial, s
+    #: while the device is lost: why ("" while it streams)
+    outage: str = ""
+    outage_s: float = 0.0  #: how long it has been lost, s
+    #: the device error the recorder gave up on ("" while none)
+    failure: str = ""
 
     def line(self, warnings: Sequence[str] = ()) -> str:
         level = "-inf" if self.audio_dbfs is None else f"{self.audio_dbfs:5.1f}"
         state = f"REC {self.seconds:5.1f} s" if self.recording else "idle"
         parts = [state, f"frames {self.frames}", f"audio {level} dBFS",
                  f"dropped {self.dropped}", f"sync {self.sync}"]  # fmt: skip
+        if self.failure:
+            parts.insert(1, f"DEVICE FAILED: {self.failure}")
+        elif self.outage:
+            parts.insert(1, f"DEVICE LOST {self.outage_s:.1f} s: {self.outage}; reconnecting")
         if self.reconnects:
             parts.append(f"reconnects {self.reconnects}")
         parts.extend(warnings)
@@ -186,6 +212,17 @@ class LiveStatus:
 
 
 _END = object()  # the device ran out or failed: the reader's last item
+
+
+@dataclass(frozen=True)
+class _Outage:
+    """The reader's marker, in order with the frames: the device was lost (``back`` False)
+    or is back (``back`` True, after ``seconds`` without frames)."""
+
+    id: int
+    why: str
+    back: bool = False
+    seconds: float = 0.0
 _BATCH = 256  # queued blocks the writer takes at once
 
 
@@ -231,11 +268,15 @@ class _Trial:
         self.noted: dict[str, int] = {}  # drop counts already given to the sink
         self.noted_total = -1
         self.started = False  # the pre-roll is written
+        self.begun_at = time.monotonic()
         self.seen_seq: int | None = None  # the last seq read during the trial, written or not
-        self.stop_at_seq: int | None = None  # last seq to write, once end() is asked
+        self.seen_pos = -1  # its place in the trial, holes included
+        self.stop_at_pos: int | None = None  # last place to write, once end() is asked
+        self.lost: dict[int, str] = {}  # outages not over, by id: why
         self.audio_left: int | None = None  # post-roll samples still to write
         self.deadline: float | None = None
         self.counters = (0, 0)  # the device's counter faults and restarts at begin()
+        self.implausible = 0  # the device's implausible samples made NaN, at begin()
         self.done = threading.Event()
 
 
@@ -256,7 +297,17 @@ class Recorder:
         The queue between the readers and the writer, in blocks (frames and
         audio together); a full queue drops the new block and counts it.
     frame_timeout_s:
-        No frames for this long is a :class:`~emacap.errors.DeviceTimeoutError`.
+        No frames for this long is an outage, as a device error is: the device
+        is closed and opened again with backoff.
+    reconnect_timeout_s:
+        Give up (a :class:`~emacap.errors.DeviceDisconnectedError`, the
+        recorder's :attr:`failure`) once the device has sent no frame for this
+        long, s; None (default): keep reconnecting until :meth:`close`.
+    max_gap_s:
+        A trial whose longest hole in its frames, or longest outage, exceeds
+        this (device time, s) is to be ``interrupted``
+        (:attr:`TrialStats.interruption`); shorter ones are kept as NaN rows
+        with a note.
     poll_s:
         How long a thread waits for data before it checks for stop requests, s.
     batch_s:
@@ -279,10 +330,15 @@ class Recorder:
         frame_timeout_s: float = 5.0,
         poll_s: float = 0.05,
         batch_s: float = 0.02,
+        reconnect_timeout_s: float | None = None,
+        max_gap_s: float = 0.5,
     ) -> None:
-        for name, v in (("preroll_s", preroll_s), ("postroll_s", postroll_s), ("batch_s", batch_s)):
+        for name, v in (("preroll_s", preroll_s), ("postroll_s", postroll_s), ("batch_s", batch_s),
+                        ("max_gap_s", max_gap_s)):  # fmt: skip
             if not (math.isfinite(v) and v >= 0):
                 raise UsageError(f"{name}={v}: must be a duration >= 0")
+        if reconnect_timeout_s is not None and not reconnect_timeout_s >= 0:
+            raise UsageError(f"reconnect_timeout_s={reconnect_timeout_s}: must be a duration >= 0")
         if queue_blocks < 1:
             raise UsageError(f"queue_blocks={queue_blocks}: must be at least 1")
         if not frame_timeout_s > 0:
@@ -299,12 +355,16 @@ class Recorder:
         self.postroll_frames = round(postroll_s * self.rate_hz)
         self.postroll_samples = round(postroll_s * self.audio_rate_hz)
         self.frame_timeout_s = float(frame_timeout_s)
+        self.reconnect_timeout_s = reconnect_timeout_s
+        self.max_gap_s = float(max_gap_s)
+        self.preroll_s = float(preroll_s)
         self.poll_s = float(poll_s)
         self.batch_s = float(batch_s)
         self._batch_frames = batch_s * self.rate_hz
         self._q: queue.Queue[Any] = queue.Queue(maxsize=queue_blocks)
         self._ring_f: deque[FrameBlock] = deque()
         self._ring_a: deque[AudioBlock] = deque()
+        self._ring_t: tuple[deque[float], deque[float]] = (deque(), deque())  # arrival times
         self._ring_n = [0, 0]  # frames, audio samples in the ring
         self._dropped = {"queue_frames": 0, "queue_audio_samples": 0}
         #: the most the pipeline held at once: queue blocks, ring frames, ring samples
@@ -316,13 +376,17 @@ class Recorder:
         self._reading = threading.Event()  # cleared: a ``frames`` trial has all it needs
         self._reading.set()
         self._read_span: int | None = None
-        self._read_first: int | None = None
+        self._read_first: tuple[int, int] | None = None  # (last seq, its place) read
         self._threads: list[threading.Thread] = []
         self.failure: Exception | None = None
         self.ended = False
         self._status = LiveStatus()
         self._last_pulse: int | None = None  # audio sample of the last sync pulse seen
         self._reconnects = int(getattr(device.stats, "reconnects", 0))
+        self.reopens = 0  #: times the reader closed and opened the device again
+        self._lost: _Outage | None = None  # the outage now, if the device is lost
+        self._lost_at = 0.0
+        self._outages = 0
 
     # --- life cycle ----------------------------------------------------
     def start(self) -> Recorder:
@@ -377,9 +441,15 @@ class Recorder:
             if self._trial is not None:
                 raise UsageError("begin: a trial is already open; end it first")
             self._trial = self._last = _Trial(sink, frames)
+            lost = self._lost
+            if lost is not None:
+                self._trial.lost[lost.id] = lost.why
+                self._trial.stats.events.append(f"the device was lost when the trial began: "
+                                                f"{lost.why}")
             st = getattr(self.device, "stats", None)
             if isinstance(st, DeviceStats):
                 self._trial.counters = (st.counter_faults, st.counter_restarts)
+            self._trial.implausible = int(getattr(st, "implausible", 0))
             self._trial.noted = self._drop_counts()  # drops before the trial are not its own
             self._read_span, self._read_first = frames, None
             self._reading.set()
@@ -403,15 +473,16 @@ class Recorder:
             trial = self._last
             if trial is None:
                 raise UsageError("end: no trial was begun")
-            last = trial.seen_seq
+            last = trial.seen_pos
             if trial.done.is_set():
                 pass
-            elif not postroll or self.postroll_frames == 0 or last is None or not self._threads:
-                trial.stop_at_seq = -1 if last is None else last
+            elif not postroll or self.postroll_frames == 0 or trial.seen_seq is None \
+                    or not self._threads or trial.lost:
+                trial.stop_at_pos = last
                 trial.audio_left = 0
                 self._finish(trial)
             else:
-                trial.stop_at_seq = last + self.postroll_frames
+                trial.stop_at_pos = last + self.postroll_frames
                 trial.audio_left = self.postroll_samples if self.audio is not None else 0
                 wait = self.postroll_frames / self.rate_hz + 2.0 if timeout is None else timeout
                 trial.deadline = time.monotonic() + wait
@@ -430,7 +501,11 @@ class Recorder:
             s.recording = t is not None and not t.done.is_set()
             s.seconds = t.stats.span / self.rate_hz if t is not None else 0.0
         s.dropped = sum(self._drop_counts().values())
-        s.reconnects = int(getattr(self.device.stats, "reconnects", 0))
+        s.reconnects = int(getattr(self.device.stats, "reconnects", 0)) + self.reopens
+        lost = self._lost
+        s.outage = "" if lost is None else lost.why
+        s.outage_s = 0.0 if lost is None else time.monotonic() - self._lost_at
+        s.failure = "" if self.failure is None else str(self.failure)
         return LiveStatus(**vars(s))
 
     # --- threads -----------------------------------------------------------
@@ -445,45 +520,116 @@ class Recorder:
         return True
 
     def _read_device(self) -> None:
-        dev, last = self.device, time.monotonic()
-        try:
-            while not self._stop.is_set():
-                if dev.ended:
-                    self.ended = True
+        """The reader thread: read, and after a device error or silence, reconnect."""
+        last = [time.monotonic()]  # when the last frame came
+        while not self._stop.is_set():
+            try:
+                self._read_frames(last)
+                break  # stopped, or a finite source ran out
+            except DeviceError as e:  # a lost link, a silent device, a file that changed
+                why: Exception = e
+            except Exception as e:  # a backend's bug: ends the trial, never silently
+                self.failure = DeviceError(f"{self.device.url}: the reader failed: "
+                                           f"{type(e).__name__}: {e}")
+                break
+            if not self._reconnect(why, last[0]):
+                break
+        self._put_surely(_END)  # the end marker must not be dropped
+
+    def _put_surely(self, item: Any) -> None:
+        while not self._stop.is_set() and not self._put(item):
+            time.sleep(self.poll_s)
+
+    def _reconnect(self, why: Exception, last_frame: float) -> bool:
+        """Close and reopen the device on the backoff schedule; False if given up or stopped."""
+        dev = self.device
+        if self.reconnect_timeout_s == 0:  # no reopening (capture): the error is final
+            self.failure = why
+            return False
+        self._outages += 1
+        lost = _Outage(self._outages, str(why))
+        self._lost_at = last_frame
+        self._lost = lost
+        self._put_surely(lost)
+        if self.reconnect_timeout_s is None:
+            give_up = math.inf
+        else:
+            give_up = max(0.0, self.reconnect_timeout_s - (time.monotonic() - last_frame))
+        backoff = Backoff(dev.url, give_up)
+        backoff.lost()
+        info = (dev.info.n_channels, dev.info.rate_hz)
+        while not self._stop.is_set():
+            try:
+                if backoff.attempt(self._reopen):
                     break
-                if not self._reading.wait(self.poll_s):
-                    last = time.monotonic()
-                    continue
-                t_read = time.monotonic()
-                block = dev.read(timeout=self.poll_s)
-                if block is None:
-                    if time.monotonic() - last > self.frame_timeout_s:
-                        raise DeviceTimeoutError(
-                            f"{dev.url}: no frames for {self.frame_timeout_s:g} s")
-                    continue
-                last = time.monotonic()
-                self._status.frames += len(block)
-                reconnects = int(getattr(dev.stats, "reconnects", 0))
-                item: Any = ("f", block, reconnects - self._reconnects)
-                self._reconnects = reconnects
-                for tap in self.taps:
-                    tap.put_frames(block)
-                if not self._put(item):
-                    self._dropped["queue_frames"] += len(block)
-                self._count_read(block)
-                if len(block) < self._batch_frames:  # a slow device: let frames gather
-                    self._stop.wait(self.batch_s - (time.monotonic() - t_read))
-        except DeviceError as e:  # a lost link that did not come back, a silent device
-            self.failure = e
-        while not self._stop.is_set() and not self._put(_END):
-            time.sleep(self.poll_s)  # the end marker must not be dropped
+            except DeviceDisconnectedError:  # given up
+                self.failure = DeviceDisconnectedError(
+                    f"{dev.url}: device lost ({why}) and not back after "
+                    f"{time.monotonic() - last_frame:.1f} s without frames")
+                return False
+            except Exception as e:  # the device's reopen cannot work (a bad option)
+                self.failure = DeviceError(f"{dev.url}: device lost ({why}); reopening it "
+                                           f"failed: {type(e).__name__}: {e}")
+                return False
+            self._stop.wait(max(0.01, min(self.poll_s, backoff.wait_s())))
+        else:
+            return False
+        if (dev.info.n_channels, dev.info.rate_hz) != info:
+            self.failure = DeviceError(
+                f"{dev.url}: came back with {dev.info.n_channels} channels at "
+                f"{dev.info.rate_hz:g} Hz, not {info[0]} at {info[1]:g} Hz")
+            return False
+        self.reopens += 1
+        self._lost = None
+        self._put_surely(_Outage(lost.id, lost.why, back=True,
+                                 seconds=time.monotonic() - last_frame))
+        return True
+
+    def _reopen(self) -> None:
+        try:
+            self.device.close()
+        except Exception:  # noqa: BLE001 - a dead link may fail to close; it is reopened anyway
+            pass
+        self.device.open()
+
+    def _read_frames(self, last: list[float]) -> None:
+        dev = self.device
+        while not self._stop.is_set():
+            if dev.ended:
+                self.ended = True
+                return
+            if not self._reading.wait(self.poll_s):
+                last[0] = time.monotonic()
+                continue
+            t_read = time.monotonic()
+            block = dev.read(timeout=self.poll_s)
+            if block is None:
+                if time.monotonic() - last[0] > self.frame_timeout_s:
+                    raise DeviceTimeoutError(
+                        f"{dev.url}: no frames for {self.frame_timeout_s:g} s")
+                continue
+            last[0] = time.monotonic()
+            self._status.frames += len(block)
+            reconnects = int(getattr(dev.stats, "reconnects", 0)) + self.reopens
+            item: Any = ("f", block, reconnects - self._reconnects)
+            self._reconnects = reconnects
+            for tap in self.taps:
+                tap.put_frames(block)
+            if not self._put(item):
+                self._dropped["queue_frames"] += len(block)
+            self._count_read(block)
+            if len(block) < self._batch_frames:  # a slow device: let frames gather
+                self._stop.wait(self.batch_s - (time.monotonic() - t_read))
 
     def _count_read(self, block: FrameBlock) -> None:
         if self._read_span is None:
             return
-        if self._read_first is None:
-            self._read_first = int(block.seq[0])
-        if int(block.seq[-1]) >= self._read_first + self._read_span - 1:
+        first = self._read_first is None
+        prev = (int(block.seq[0]) - 1, -1) if first else self._read_first
+        assert prev is not None
+        places = _places(block.seq, *prev)
+        self._read_first = (int(block.seq[-1]), int(places[-1]))
+        if int(places[-1]) >= self._read_span - 1:
             self._read_span = None
             self._reading.clear()
 
@@ -550,6 +696,10 @@ class Recorder:
                 trial.stats.failure = self.failure
                 self._finish(trial)
             return
+        if isinstance(item, _Outage):
+            if trial is not None:
+                self._outage(trial, item)
+            return
         if trial is not None and not trial.started:
             trial.started = True
             self._preroll(trial)
@@ -574,19 +724,49 @@ class Recorder:
         elif item is None:
             trial.sink.flush_if_due()
 
+    def _outage(self, trial: _Trial, o: _Outage) -> None:
+        """An outage marker during the trial: a note when the device is lost and back."""
+        st = trial.stats
+        after = "" if trial.seen_seq is None else f" after frame {trial.seen_seq}"
+        if not o.back:
+            if o.id not in trial.lost:
+                trial.lost[o.id] = o.why
+                st.events.append(f"device lost{after}: {o.why}")
+            return
+        if trial.lost.pop(o.id, None) is None and trial.seen_seq is None:
+            return  # lost and back before the trial took a frame: not its outage
+        st.outage_s = max(st.outage_s, o.seconds)
+        st.events.append(f"device back{after} after {o.seconds:.2f} s without frames "
+                         f"(reconnected); the frames it lost are NaN")
+
     def _ring(self, kind: str, block: Any) -> None:
         i, ring, keep = (0, self._ring_f, self.preroll_frames) if kind == "f" else (
             1, self._ring_a, self.preroll_samples)
+        times = self._ring_t[i]
         ring.append(block)
+        times.append(time.monotonic())
         self._ring_n[i] += len(block)
         while ring and self._ring_n[i] - len(ring[0]) >= keep:
             self._ring_n[i] -= len(ring.popleft())
+            times.popleft()
         key = "ring_frames" if i == 0 else "ring_samples"
         if self._ring_n[i] > self.peak[key]:
             self.peak[key] = self._ring_n[i]
 
     def _preroll(self, trial: _Trial) -> None:
-        """The trial's first write: the ring's last ``preroll_s`` of frames and audio."""
+        """The trial's first write: the ring's last ``preroll_s`` of frames and audio.
+
+        Only blocks that arrived within ``preroll_s`` (plus a batch) before
+        :meth:`begin`: what the ring held from before an outage is not the
+        trial's.
+        """
+        oldest = trial.begun_at - self.preroll_s - 2 * self.batch_s - self.poll_s
+        rings: tuple[deque[Any], deque[Any]] = (self._ring_f, self._ring_a)
+        for i, ring in enumerate(rings):
+            times = self._ring_t[i]
+            while times and times[0] < oldest:
+                times.popleft()
+                self._ring_n[i] -= len(ring.popleft())
         if self._ring_f:
             f = FrameBlock.concat(list(self._ring_f))
             self._frames(trial, f[max(0, len(f) - self.preroll_frames):])
@@ -597,24 +777,35 @@ class Recorder:
             skip -= len(blk)
 
     def _frames(self, trial: _Trial, block: FrameBlock) -> bool:
-        """Write the part of ``block`` the trial takes; whether there was any."""
+        """Write the part of ``block`` the trial takes; whether there was any.
+
+        The trial's length counts places, holes included, and a seq that goes
+        back (a ``follow://`` folder's next file, kept as the device gave it)
+        continues it: so ``frames=N`` and the post-roll end where they should.
+        """
         st = trial.stats
         if not len(block):
             return False
         if st.first_seq is None:
             st.first_seq = int(block.seq[0])
-        trial.seen_seq = int(block.seq[-1])
-        cut = trial.stop_at_seq
+        prev_seq = int(block.seq[0]) - 1 if trial.seen_seq is None else trial.seen_seq
+        places = _places(block.seq, prev_seq, trial.seen_pos)
+        trial.seen_seq, trial.seen_pos = int(block.seq[-1]), int(places[-1])
+        cut = trial.stop_at_pos
         if trial.limit is not None:
-            end = st.first_seq + trial.limit - 1
-            cut = end if cut is None else min(cut, end)
-        if cut is not None:
-            block = block[: int(np.searchsorted(block.seq, cut, side="right"))]
-        if not len(block):
+            cut = trial.limit - 1 if cut is None else min(cut, trial.limit - 1)
+        n = len(block) if cut is None else int(np.searchsorted(places, cut, side="right"))
+        if n == 0:
             return False
+        block = block[:n]
+        steps = np.diff(block.seq, prepend=prev_seq)
+        for k in np.flatnonzero(steps > 1).tolist():
+            if st.last_seq is not None or k > 0:  # a hole inside the trial, not before it
+                st.gaps.append((int(block.seq[k]), int(steps[k]) - 1))
         trial.sink.write_frames(block)
         st.frames += len(block)
         st.last_seq = int(block.seq[-1])
+        st.span = int(places[n - 1]) + 1
         return True
 
     def _audio(self, trial: _Trial, block: AudioBlock) -> None:
@@ -653,14 +844,13 @@ class Recorder:
                 trial.noted[where] = n
 
     def _trial_complete(self, trial: _Trial) -> bool:
-        # by the seq seen, not written: a gap may jump past the end of the trial
-        seen, first = trial.seen_seq, trial.stats.first_seq
-        if trial.limit is not None and seen is not None and first is not None \
-                and seen >= first + trial.limit - 1:
+        # by the place seen, not written: a gap may jump past the end of the trial
+        seen = trial.seen_pos
+        if trial.limit is not None and seen >= trial.limit - 1:
             return True
-        if trial.stop_at_seq is None:
+        if trial.stop_at_pos is None:
             return False
-        frames_done = seen is not None and seen >= trial.stop_at_seq
+        frames_done = seen >= trial.stop_at_pos
         return frames_done and (trial.audio_left is None or trial.audio_left <= 0)
 
     def _finish(self, trial: _Trial) -> None:
@@ -670,7 +860,41 @@ class Recorder:
         if self._trial is trial:
             self._trial = None
         self._note_counter(trial)
+        self._note_gaps(trial)
+        bad = int(getattr(getattr(self.device, "stats", None), "implausible", 0)) - trial.implausible
+        if bad > 0:
+            trial.stats.events.append(f"{bad} sensor sample(s) with values no articulograph "
+                                      "produces, stored as NaN (not tracked)")
         trial.done.set()
+
+    def _note_gaps(self, trial: _Trial) -> None:
+        """The trial's holes and outages: one note, a ``device_gaps`` step, the verdict."""
+        st = trial.stats
+        longest = max(st.gaps, key=lambda g: g[1], default=None)
+        longest_s = 0.0 if longest is None else longest[1] / self.rate_hz
+        if st.gaps:
+            assert longest is not None
+            lost = sum(n for _, n in st.gaps)
+            st.events.append(
+                f"{len(st.gaps)} hole(s) in the device's frames, {lost} frame(s) "
+                f"({lost / self.rate_hz:.3f} s) in all, the longest {longest[1]} "
+                f"({longest_s:.3f} s) before frame {longest[0]}: stored as NaN rows, "
+                "flagged GAP_BEFORE")
+            note_step = getattr(trial.sink, "note_step", None)
+            if callable(note_step):
+                note_step("device_gaps", {
+                    "holes": len(st.gaps), "frames_lost": lost, "longest_frames": longest[1],
+                    "longest_before_seq": longest[0], "outage_s": round(st.outage_s, 3),
+                    "max_gap_s": self.max_gap_s, "first_holes": [list(g) for g in st.gaps[:100]],
+                })  # fmt: skip
+        if trial.lost:
+            why = next(iter(trial.lost.values()))
+            st.interruption = f"the device was lost and not back when the trial ended ({why})"
+        elif max(longest_s, st.outage_s) > self.max_gap_s:
+            what = (f"a hole of {longest_s:.3f} s before frame {longest[0]}"
+                    if longest is not None and longest_s >= st.outage_s
+                    else f"an outage of {st.outage_s:.2f} s")
+            st.interruption = f"{what} in the device's frames, longer than max_gap_s={self.max_gap_s:g}"
 
     def _note_counter(self, trial: _Trial) -> None:
         """A trial event and a ``device_seq`` step if the device's seq was not its own."""
@@ -684,6 +908,15 @@ class Recorder:
         note_step = getattr(trial.sink, "note_step", None)
         if callable(note_step):
             note_step("device_seq", step)
+
+
+def _places(seq: np.ndarray, prev_seq: int, prev_place: int) -> np.ndarray:
+    """Each frame's place in a trial, holes included: a seq that goes back counts as next.
+
+    ``prev_seq``/``prev_place``: the frame before ``seq[0]`` (place -1 for none).
+    """
+    steps = np.diff(seq, prepend=prev_seq)
+    return prev_place + np.cumsum(np.maximum(steps, 1))
 
 
 def _audio_slice(block: AudioBlock, start: int, stop: int) -> AudioBlock:
@@ -716,8 +949,9 @@ def record_trial(
 
     Records for ``seconds`` (None: until ``stop`` is set) of wall time, then the
     post-roll, then stops the trial: ``ok``, or ``interrupted`` when the device
-    failed or ended. The trial's events (reconnects, audio overflows) become its
-    notes; drops are in its counts.
+    failed or ended, or a hole or outage in its frames exceeded the recorder's
+    ``max_gap_s`` (:func:`trial_verdict`). The trial's events (reconnects,
+    outages, holes, audio overflows) become its notes; drops are in its counts.
     """
     trial = session.start_trial(planned, retake_of=retake_of)
     recorder.begin(trial)
@@ -733,7 +967,18 @@ def record_trial(
     trial.record.notes.extend(stats.events)
     if session.active is not trial:  # a write failed: the trial is recorded interrupted
         return trial.record
-    if stats.failure is not None or stats.ended:
-        why = "the device ended" if stats.failure is None else str(stats.failure)
-        return trial.stop("interrupted", note=why)
-    return trial.stop("ok")
+    status, note = trial_verdict(stats)
+    return trial.stop(status, note=note)
+
+
+def trial_verdict(stats: TrialStats, status: str = "ok",
+                  note: str | None = None) -> tuple[str, str | None]:
+    """The status and note a stopped trial gets: ``interrupted`` with why if the device
+    failed, ended, or had a hole or outage over ``max_gap_s``; else ``status``, ``note``."""
+    if stats.failure is not None:
+        return "interrupted", f"device error: {stats.failure}"
+    if stats.ended:
+        return "interrupted", "the device ended"
+    if stats.interruption is not None:
+        return "interrupted", stats.interruption
+    return status, note

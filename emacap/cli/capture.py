@@ -240,7 +240,10 @@ def _record(dev: Any, sink: Any, audio: Any, args: argparse.Namespace,
     start = time.monotonic()
     # Seconds count on the device's time base: S seconds are round(S × rate) samples.
     limit = args.frames if args.seconds is None else max(1, round(args.seconds * dev.info.rate_hz))
-    recorder = Recorder(dev, audio, preroll_s=0.0, postroll_s=0.0, frame_timeout_s=args.timeout)
+    # no reopening: the device's own reconnect (tcp, serial, usb, ndiwave) runs, and no
+    # frames for --timeout, or an error it does not mend, ends the capture
+    recorder = Recorder(dev, audio, preroll_s=0.0, postroll_s=0.0, frame_timeout_s=args.timeout,
+                        reconnect_timeout_s=0.0)
     recorder.begin(sink, frames=limit)  # before start: no frame is read beyond the limit
     with recorder:
         try:

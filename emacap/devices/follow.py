@@ -62,9 +62,16 @@ read), or it was removed. A file truncated and rewritten to at least its old
 size between two polls cannot be told from one that grew.
 
 The header is parsed by :func:`emacap.formats.pos.read_pos_header`, and every
-block's positions pass the check :func:`emacap.formats.pos.read_pos` applies
-(:func:`emacap.formats._describe.check_positions`): a value no articulograph
-produces stops the stream with a ``FormatError`` naming its byte.
+block's positions get the check :func:`emacap.formats.pos.read_pos` applies
+(:func:`emacap.formats._describe.first_implausible`). A live stream is not
+stopped for one bad sample: a sensor's sample that no articulograph produces
+(a coordinate beyond ±2000 mm or infinite, or partly NaN) is delivered as not
+tracked (its positions, angles and rms NaN, the seventh value kept), counted
+in ``stats.implausible`` (:class:`FollowStats`), and logged as a warning
+naming the file and the byte of the first in each file (later ones of that
+file are counted, and their number logged when the file is left or closed).
+A file on disk that is read whole (``emacap info``, ``convert``) is still
+refused at its byte by ``read_pos``.
 """
 
 from __future__ import annotations
@@ -88,7 +95,7 @@ from ..errors import (
     FormatError,
     UsageError,
 )
-from ..formats._describe import check_positions
+from ..formats._describe import MAX_ABS_MM, first_implausible
 from ..formats.pos import (
     FIXED_LEN,
     MAGIC,
@@ -101,10 +108,10 @@ from ..formats.pos import (
 )
 from ..model import FrameBlock, FrameFlag, SensorLayout
 from ..recording_info import RecordingInfo
-from .base import Device
+from .base import Device, DeviceStats
 from .url import parse_device_url
 
-__all__ = ["FollowDevice", "FileChangedError", "OPTIONS", "trial_number"]
+__all__ = ["FollowDevice", "FollowStats", "FileChangedError", "OPTIONS", "trial_number"]
 
 log = logging.getLogger(__name__)
 
@@ -115,6 +122,14 @@ _TRIAL_NAME = re.compile(r"([0-9]+)\.pos", re.IGNORECASE)
 _MAX_BLOCK_S = 1.0  # a backlog (start=begin on a long file) comes in bounded blocks
 _LIST_EVERY_S = 0.25  # a folder on a network share can take milliseconds to list
 _NEW_FILE = np.uint16(FrameFlag.CLOCK_JUMP | FrameFlag.GAP_BEFORE)
+
+
+@dataclass
+class FollowStats(DeviceStats):
+    """:class:`~emacap.devices.base.DeviceStats` plus ``implausible``: the sensor samples
+    delivered as NaN (not tracked) because the file held values no articulograph produces."""
+
+    implausible: int = 0
 
 
 class FileChangedError(DeviceError, FormatError):
@@ -152,6 +167,7 @@ class _Followed:
     next_sample: int = 0
     size_seen: int = 0
     new_file: bool = False  # flag the first frame delivered from it
+    implausible: int = 0  # sensor samples of this file delivered as NaN
 
     @property
     def sample_bytes(self) -> int:
@@ -187,6 +203,7 @@ class FollowDevice(Device):
 
     def __init__(self, url: str, **options: Any) -> None:
         super().__init__(url, **options)
+        self.stats: FollowStats = FollowStats()
         parsed = parse_device_url(url)
         unknown = sorted((set(parsed.query) | set(options)) - set(OPTIONS))
         if unknown:
@@ -256,6 +273,7 @@ class FollowDevice(Device):
 
     def _close(self) -> None:
         if self._cur is not None:
+            self._log_implausible(self._cur)
             self._cur.file.close()
             self._cur = None
 
@@ -318,9 +336,8 @@ class FollowDevice(Device):
         if n == 0:
             return None
         arr = arr[:n]
+        self._untrack_implausible(cur, arr)
         first = cur.next_sample
-        check_positions(arr[:, :, :3], cur.path, False,
-                        lambda f, c, a: value_offset(cur.header, first + f, c, a))
         block = FrameBlock.from_pos_array(arr, rate_hz=cur.header.rate_hz, first_seq=first)
         if cur.new_file:
             block.flags[0] |= _NEW_FILE
@@ -328,6 +345,34 @@ class FollowDevice(Device):
         cur.next_sample += n
         self._last_data = time.monotonic()
         return block
+
+    def _untrack_implausible(self, cur: _Followed, arr: np.ndarray) -> None:
+        """Sensor samples of ``arr`` (n, ch, 7) no articulograph produces become NaN."""
+        first = first_implausible(arr[:, :, :3])
+        if first is None:
+            return
+        p = arr[:, :, :3]
+        nan = np.isnan(p)
+        with np.errstate(invalid="ignore"):
+            bad = (nan.any(-1) & ~nan.all(-1)) | (~nan & ~(np.abs(p) <= MAX_ABS_MM)).any(-1)
+        n = int(bad.sum())
+        if cur.implausible == 0:
+            f, c, a = first
+            v = float(p[f, c, a])
+            what = "a partly NaN position" if math.isnan(v) else f"{v:.6g} mm"
+            log.warning("%s: byte %d: sample %d, channel %d, %s: %s is no articulograph's "
+                        "value; that sensor's sample is delivered as NaN (not tracked), and "
+                        "later ones of this file are counted", cur.path,
+                        value_offset(cur.header, cur.next_sample + f, c, a),
+                        cur.next_sample + f, c + 1, "xyz"[a], what)
+        arr[bad, :6] = np.nan
+        cur.implausible += n
+        self.stats.implausible += n
+
+    def _log_implausible(self, cur: _Followed) -> None:
+        if cur.implausible > 1:
+            log.warning("%s: %d implausible sensor sample(s) in all delivered as NaN",
+                        cur.path, cur.implausible)
 
     def _checked_size(self, cur: _Followed) -> int:
         """The file's size now, after checking it is the same file and has not shrunk."""
@@ -405,6 +450,7 @@ class FollowDevice(Device):
             log.warning("%s: ends with %d bytes of a partial sample, not delivered", cur.path,
                         rest)
             self.stats.bytes_skipped += rest
+        self._log_implausible(cur)
         cur.file.close()
 
     def _trials(self) -> list[tuple[int, str]]:
