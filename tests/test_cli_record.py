@@ -152,6 +152,8 @@ def test_keys_on_a_real_terminal_start_stop_mark_note_retake_and_quit(tmp_path):
         t.send(" ")
         t.expect("trial 3: recording")
         time.sleep(0.3)
+        t.send("q")  # during a trial q asks first
+        t.expect("q (or y) again quits")
         t.send("q")
         assert t.close() == 0
     finally:
@@ -224,8 +226,10 @@ def test_a_reopened_session_goes_on_with_the_prompts_it_has_no_kept_trial_of(tmp
     argv = ["record", "--device", "sim://?seed=7", "--protocol", str(prompts), "--subject", "S06",
             "--out", str(d), "--auto", "--auto-seconds", "0.3"]
     assert main(argv) == 0
-    prompts.write_text("one\ntwo\nthree\n")
-    assert main(argv) == 0
+    prompts.write_text("one\ntwo\nthree\n")  # another protocol: appended only when asked
+    assert main(argv) == 2
+    assert main([*argv, "--append-to-session"]) == 0
+    assert [p["prompts"] for p in _manifest(d)["protocols"]] == [2, 3]
     trials = _manifest(d)["trials"]
     assert [(t["id"], t["prompt"]["text"], t["status"]) for t in trials] == [
         (1, "one", "ok"), (2, "two", "ok"), (3, "three", "ok")]

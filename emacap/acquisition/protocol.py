@@ -2,7 +2,11 @@
 
 A prompt list is a text file, one prompt per line (blank lines skipped; ids are
 the line numbers, ``0001`` …), or a CSV file (``.csv``) with the columns
-``id,text[,rate]`` and an optional header row naming them. A CSV ``rate`` fixes
+``id,text[,rate]`` and an optional header row naming them. A text holding a
+comma is quoted (``1,"Thin sticks, thick bricks."``); a row whose third cell is
+no rate label (a word: letters, digits, ``-``, ``_``), or with a third cell under
+an ``id,text`` header, is refused naming the file and line, never read as a
+text cut at its comma. A CSV ``rate`` fixes
 the rate that prompt is read at; prompts without one are read at each of the
 protocol's ``rates`` (for example ``normal`` and ``fast``), ``repeats`` times
 each. With a ``seed`` the prompt trials are shuffled reproducibly; calibration
@@ -13,9 +17,11 @@ from __future__ import annotations
 
 import csv
 import enum
+import hashlib
 import io
 import os
 import random
+import re
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -95,6 +101,8 @@ class PlannedTrial:
 
 
 _HEADER = ("id", "text", "rate")
+#: What a CSV ``rate`` cell may be: one word (``normal``, ``fast``, ``slow-2``).
+_RATE = re.compile(r"[A-Za-z0-9][A-Za-z0-9_-]*")
 
 
 def parse_prompts(text: str, *, csv_format: bool, source: str = "<prompts>") -> list[Prompt]:
@@ -103,8 +111,10 @@ def parse_prompts(text: str, *, csv_format: bool, source: str = "<prompts>") -> 
     Raises
     ------
     FormatError
-        A CSV row without text, with more than three columns, or an id used
-        twice; the message names ``source`` and the line.
+        A CSV row without text, with more than three columns, a third cell that
+        is no rate label or under an ``id,text`` header (an unquoted comma in
+        the text), broken quoting, or an id used twice; the message names
+        ``source`` and the line.
     """
     prompts: list[Prompt] = []
     if not csv_format:
@@ -114,7 +124,9 @@ def parse_prompts(text: str, *, csv_format: bool, source: str = "<prompts>") -> 
         return prompts
     seen: dict[str, int] = {}
     first = True
-    reader = csv.reader(io.StringIO(text, newline=""))
+    columns = 3  # the header's columns, once there is one
+    # quotes are honoured after a space too (1, "a, b"); strict: a stray quote is an error
+    reader = csv.reader(io.StringIO(text, newline=""), skipinitialspace=True, strict=True)
     rows = iter(reader)
     while True:
         try:
@@ -128,13 +140,18 @@ def parse_prompts(text: str, *, csv_format: bool, source: str = "<prompts>") -> 
             continue
         cells = [c.strip() for c in row]
         if first and tuple(c.lower() for c in cells) in (_HEADER[:2], _HEADER):
-            first = False
+            first, columns = False, len(cells)
             continue
         first = False
         if len(cells) < 2 or not cells[1]:
             raise FormatError(f"line {n}: needs id,text[,rate]", source)
-        if len(cells) > 3:
-            raise FormatError(f"line {n}: {len(cells)} columns, expected id,text[,rate]", source)
+        if len(cells) > columns:
+            quote = "; quote a text that holds a comma"
+            raise FormatError(f"line {n}: {len(cells)} columns, expected "
+                              f"{','.join(_HEADER[:columns])}{quote}", source)  # fmt: skip
+        if len(cells) == 3 and cells[2] and not _RATE.fullmatch(cells[2]):
+            raise FormatError(f"line {n}: {cells[2]!r} is not a rate (one word such as 'fast'); "
+                              "quote a text that holds a comma", source)  # fmt: skip
         pid = cells[0] or f"{n:04d}"
         if pid in seen:
             raise FormatError(f"line {n}: prompt id {pid!r} already used on line {seen[pid]}", source)
@@ -177,6 +194,8 @@ class Protocol:
         Calibration trials recorded first, in this order.
     source:
         The prompt list's file, if any (recorded in the manifest).
+    sha256:
+        The hex sha256 of that file's bytes, as read (:meth:`from_file`).
     """
 
     prompts: tuple[Prompt, ...]
@@ -185,6 +204,7 @@ class Protocol:
     seed: int | None = None
     calibration: tuple[TrialKind, ...] = ()
     source: str | None = None
+    sha256: str | None = None
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "prompts", tuple(self.prompts))
@@ -203,7 +223,17 @@ class Protocol:
     @classmethod
     def from_file(cls, path: str | os.PathLike[str], **kw: Any) -> Protocol:
         """A protocol over the prompt list at ``path`` (see :func:`load_prompts`)."""
-        return cls(tuple(load_prompts(path)), source=str(path), **kw)
+        prompts = tuple(load_prompts(path))
+        digest = hashlib.sha256(Path(path).read_bytes()).hexdigest()
+        return cls(prompts, source=str(path), sha256=digest, **kw)
+
+    def same_plan(self, other: Protocol) -> bool:
+        """Whether ``other`` asks for the same trials (prompts, rates, repeats, seed,
+        calibration), wherever its file is."""
+        a, b = self.to_dict(), other.to_dict()
+        for d in (a, b):
+            d.pop("source"), d.pop("sha256")
+        return a == b
 
     def plan(self) -> list[PlannedTrial]:
         """Every trial to record, in recording order."""
@@ -221,6 +251,7 @@ class Protocol:
     def to_dict(self) -> dict[str, Any]:
         return {
             "source": self.source,
+            "sha256": self.sha256,
             "rates": list(self.rates),
             "repeats": self.repeats,
             "seed": self.seed,
@@ -237,6 +268,7 @@ class Protocol:
             d.get("seed"),
             tuple(TrialKind(k) for k in d.get("calibration", ())),
             d.get("source"),
+            d.get("sha256"),
         )
 
 

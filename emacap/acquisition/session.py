@@ -16,14 +16,26 @@ it. A write failure (a full disk) stops the trial: it is recorded
 ``interrupted`` with the error, the session stays usable, earlier trials are
 not touched. A trial still ``recording`` in a session no process holds was cut
 by a crash: :func:`emacap.acquisition.recovery.recover_session` finishes it.
+
+A recorder starts with :func:`claim_session`: it takes the folder's lock and
+checks the folder (new or empty, or a session of the same subject and
+protocol, else refused) before anything else, in particular before the device
+is opened, finishes what a crash left (the library's recovery), and then
+creates or opens the session under the lock it holds. While a session is used
+as a context manager, SIGTERM and SIGHUP raise :class:`Interrupted` (a
+``KeyboardInterrupt``) as Ctrl-C does, so the open trial is stopped as
+``interrupted`` by the same cleanup.
 """
 
 from __future__ import annotations
 
 import os
 import re
+import signal
+import threading
 import unicodedata
-from collections.abc import Mapping
+from collections.abc import Callable, Iterator, Mapping
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -33,7 +45,7 @@ from ..formats.sidecar import read_json, write_json
 from ..model import AudioBlock, FrameBlock, SensorLayout
 from ..recording_info import RecordingInfo, tool_name
 from .journal import Journal, utc_now
-from .lock import SessionLock
+from .lock import LOCK_NAME, SessionLock
 from .protocol import PlannedTrial, Protocol, TrialKind
 from .storage import TrialWriter, finalize_trial
 
@@ -44,6 +56,10 @@ __all__ = [
     "TrialRecord",
     "Session",
     "ActiveTrial",
+    "SessionClaim",
+    "Interrupted",
+    "claim_session",
+    "interrupt_on_signals",
     "safe_id",
 ]
 
@@ -55,6 +71,53 @@ JOURNAL = "journal.jsonl"
 STATUSES = ("recording", "ok", "bad", "retake", "interrupted", "recovered")
 #: What an operator may mark a closed trial as.
 MARKS = ("ok", "bad", "retake")
+#: The statuses whose prompt is done: a resumed session does not offer it again.
+DONE = ("ok", "bad")
+#: The signals that stop a recording as Ctrl-C does (:func:`interrupt_on_signals`).
+STOP_SIGNALS = (signal.SIGTERM, signal.SIGHUP)
+
+
+class Interrupted(KeyboardInterrupt):
+    """A stop signal (SIGTERM, SIGHUP) raised where Ctrl-C raises ``KeyboardInterrupt``.
+
+    ``signal`` is its name (``"SIGTERM"``), ``signum`` its number.
+    """
+
+    def __init__(self, signum: int) -> None:
+        self.signum = int(signum)
+        self.signal = signal.Signals(signum).name
+        super().__init__(self.signal)
+
+
+@contextmanager
+def interrupt_on_signals(
+    signals: tuple[int, ...] = STOP_SIGNALS, on_signal: Callable[[int], None] | None = None,
+) -> Iterator[None]:
+    """Within the block, ``signals`` raise :class:`Interrupted` (or call ``on_signal``
+    with the number, for an event loop that must stop by itself).
+
+    After the first, the signals are ignored until the block ends, so its cleanup
+    (the open trial finalized as ``interrupted``) is not cut by a second one.
+    Outside the main thread (where Python cannot set handlers) it does nothing.
+    """
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def handler(signum: int, _frame: Any) -> None:
+        for s in signals:
+            signal.signal(s, signal.SIG_IGN)
+        if on_signal is not None:
+            on_signal(signum)
+            return
+        raise Interrupted(signum)
+
+    old = {s: signal.signal(s, handler) for s in signals}
+    try:
+        yield
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
 
 
 def safe_id(text: str, what: str = "subject") -> str:
@@ -131,6 +194,7 @@ class TrialRecord:
     counts: dict[str, Any] = field(default_factory=dict)
     files: list[dict[str, Any]] = field(default_factory=list)
     error: str | None = None
+    subject: str | None = None  #: who was recorded, if not the session's subject
 
     @property
     def name(self) -> str:
@@ -153,7 +217,7 @@ class TrialRecord:
             "started": self.started, "stopped": self.stopped, "notes": list(self.notes),
             "retake_of": self.retake_of, "sync": self.sync, "sync_error": self.sync_error,
             "qa": self.qa, "counts": dict(self.counts), "files": list(self.files),
-            "error": self.error,
+            "error": self.error, **({} if self.subject is None else {"subject": self.subject}),
         }  # fmt: skip
 
     @classmethod
@@ -165,7 +229,7 @@ class TrialRecord:
             str(d["status"]), d.get("started"), d.get("stopped"),
             [str(n) for n in d.get("notes") or []], d.get("retake_of"), d.get("sync"),
             d.get("sync_error"), d.get("qa"), dict(d.get("counts") or {}),
-            [dict(f) for f in d.get("files") or []], d.get("error"),
+            [dict(f) for f in d.get("files") or []], d.get("error"), d.get("subject"),
         )  # fmt: skip
 
 
@@ -184,6 +248,9 @@ class Session:
         self.trials = [TrialRecord.from_dict(t) for t in manifest.get("trials", [])]
         self.journal = Journal(directory / JOURNAL)
         self.active: ActiveTrial | None = None
+        #: who the trials started now record (another subject appended, else None)
+        self.recording_subject: str | None = None
+        self._signals: Any = None
 
     # --- creating and opening ------------------------------------------
     @classmethod
@@ -199,6 +266,7 @@ class Session:
         notes: str = "",
         device: Mapping[str, Any] | None = None,
         protocol: Protocol | None = None,
+        lock: SessionLock | None = None,
     ) -> Session:
         """Make a new session in ``directory`` (created if missing; must not hold one).
 
@@ -213,6 +281,9 @@ class Session:
             Nominal EMA frame rate, Hz.
         device:
             What the device says about itself (URL, model, serial), as JSON values.
+        lock:
+            The directory's lock, already held (:meth:`SessionClaim.create`); the
+            session releases it when closed.
         """
         if not rate_hz > 0:
             raise UsageError(f"rate_hz={rate_hz}: must be positive")
@@ -222,7 +293,7 @@ class Session:
             d.mkdir(parents=True, exist_ok=True)
         except OSError as e:
             raise SessionError(f"session {d}: cannot create the directory: {e.strerror}") from None
-        lock = SessionLock(d)
+        lock = lock or SessionLock(d)
         try:
             if (d / MANIFEST).exists():
                 raise SessionError(f"session {d}: already holds a session ({MANIFEST}); open it")
@@ -235,7 +306,9 @@ class Session:
                 "notes": [notes] if notes else [], "device": dict(device or {}),
                 "layout": layout.to_dict(), "rate_hz": float(rate_hz),
                 "audio": (audio or AudioSettings()).to_dict(),
-                "protocol": None if protocol is None else protocol.to_dict(), "trials": [],
+                "protocol": None if protocol is None else protocol.to_dict(),
+                "protocols": [] if protocol is None else [_protocol_entry(protocol, subject)],
+                "trials": [],
             }  # fmt: skip
             session = cls(d, manifest, lock)
             session._save()
@@ -252,8 +325,21 @@ class Session:
         return cls.create(Path(parent) / f"{safe_id(subject)}-{stamp}", subject=subject, **kw)
 
     @classmethod
-    def open(cls, directory: str | os.PathLike[str]) -> Session:
+    def open(
+        cls,
+        directory: str | os.PathLike[str],
+        *,
+        lock: SessionLock | None = None,
+        subject: str | None = None,
+        protocol: Protocol | None = None,
+    ) -> Session:
         """Reopen an existing session (to record more trials, mark trials, recover).
+
+        ``lock`` is the directory's lock if already held (:meth:`SessionClaim.open`).
+        ``subject`` and ``protocol`` are who and what the trials recorded now
+        are (checked by :func:`claim_session`): another subject is kept on each
+        new trial and in ``subjects``, a protocol not used before is added to
+        ``protocols``.
 
         Raises
         ------
@@ -265,7 +351,7 @@ class Session:
         d = Path(directory)
         if not (d / MANIFEST).is_file():
             raise SessionError(f"session {d}: no {MANIFEST} in it")
-        lock = SessionLock(d)
+        lock = lock or SessionLock(d)
         try:
             m = read_json(d / MANIFEST)
             if not isinstance(m, dict) or m.get("format") != SESSION_FORMAT:
@@ -275,6 +361,7 @@ class Session:
             except (KeyError, TypeError, ValueError) as e:
                 raise FormatError(f"malformed session manifest ({e})", d / MANIFEST) from None
             session.journal.append("session_opened")
+            session._note_use(subject, protocol)
         except BaseException:
             lock.release()
             raise
@@ -292,10 +379,58 @@ class Session:
             self._lock.release()
 
     def __enter__(self) -> Session:
+        self._signals = interrupt_on_signals()
+        self._signals.__enter__()
         return self
 
-    def __exit__(self, *exc: object) -> None:
-        self.close()
+    def __exit__(self, exc_type: Any, exc: BaseException | None, tb: Any) -> None:
+        try:
+            if self.active is not None and isinstance(exc, KeyboardInterrupt):
+                why = exc.signal if isinstance(exc, Interrupted) else "Ctrl-C"
+                self.active.stop("interrupted", note=f"{why} during the trial")
+        finally:
+            try:
+                self.close()
+            finally:
+                if self._signals is not None:
+                    self._signals.__exit__(None, None, None)
+                    self._signals = None
+
+    def _note_use(self, subject: str | None, protocol: Protocol | None) -> None:
+        """Keep who and what a reopened session records now (see :meth:`open`)."""
+        changed = False
+        if subject is not None and str(subject) != self.subject:
+            self.recording_subject = str(subject)
+            subjects = self._m.setdefault("subjects", [self.subject])
+            if str(subject) not in subjects:
+                subjects.append(str(subject))
+                changed = True
+        if protocol is not None:
+            used = self._m.setdefault(
+                "protocols", [] if self.protocol is None else [_protocol_entry(self.protocol, self.subject)]
+            )
+            if not any(u.get("sha256") == protocol.sha256 and u.get("source") == protocol.source
+                       for u in used):  # fmt: skip
+                used.append(_protocol_entry(protocol, subject or self.subject))
+                changed = True
+        if changed:
+            self._save()
+            self.journal.append("session_appended", subject=subject,
+                                protocol=None if protocol is None else protocol.source,
+                                sha256=None if protocol is None else protocol.sha256)  # fmt: skip
+
+    def todo(self, plan: list[PlannedTrial]) -> list[PlannedTrial]:
+        """The planned trials this session has no done trial of (status ``ok`` or ``bad``):
+        what a resumed recording still records. A trial cut by a crash, interrupted
+        or recovered does not count, so its prompt is offered again."""
+        done = [t.prompt for t in self.trials if t.status in DONE]
+        out = []
+        for p in plan:
+            if p in done:
+                done.remove(p)
+            else:
+                out.append(p)
+        return out
 
     # --- the manifest --------------------------------------------------
     @property
@@ -362,7 +497,8 @@ class Session:
         if retake_of is not None:
             self.trial(retake_of)
         tid = max((t.id for t in self.trials), default=0) + 1
-        rec = TrialRecord(tid, planned.kind, planned, started=utc_now(), retake_of=retake_of)
+        rec = TrialRecord(tid, planned.kind, planned, started=utc_now(), retake_of=retake_of,
+                          subject=self.recording_subject)  # fmt: skip
         base = info if info is not None else RecordingInfo()
         info = base.replace(text=planned.text, sync_channel=self.audio.sync_channel).with_step(
             "record", {"session": self.subject_id, "trial": tid, "kind": planned.kind.value,
@@ -497,3 +633,166 @@ class ActiveTrial:
             files={f["path"]: f["sha256"] for f in fin.files},
         )  # fmt: skip
         return r
+
+
+def _protocol_entry(protocol: Protocol, subject: str) -> dict[str, Any]:
+    """``protocols[i]`` of the manifest: a prompt list a session recorded from."""
+    return {"source": protocol.source, "sha256": protocol.sha256, "first_used": utc_now(),
+            "subject": str(subject), "prompts": len(protocol.prompts)}  # fmt: skip
+
+
+class SessionClaim:
+    """A session folder locked and checked before anything else is opened
+    (:func:`claim_session`); :meth:`create` or :meth:`open` hands the lock to the
+    :class:`Session`, :meth:`release` gives it back."""
+
+    def __init__(self, directory: Path, lock: SessionLock, manifest: dict[str, Any] | None,
+                 subject: str, protocol: Protocol | None, made: bool) -> None:  # fmt: skip
+        self.directory = directory
+        self.lock: SessionLock | None = lock
+        self.manifest = manifest  #: the existing session's manifest, None for a new one
+        self.subject = subject
+        self.protocol = protocol
+        self.recovered: list[Any] = []  #: what the recovery on claiming finished
+        self._made = made
+
+    @property
+    def exists(self) -> bool:
+        return self.manifest is not None
+
+    def _take(self) -> SessionLock:
+        if self.lock is None:
+            raise SessionError(f"session {self.directory}: the claim was already used")
+        lock, self.lock = self.lock, None
+        return lock
+
+    def create(self, **kw: Any) -> Session:
+        """:meth:`Session.create` in the claimed (new) folder, with its subject and protocol."""
+        return Session.create(self.directory, subject=self.subject, protocol=self.protocol,
+                              lock=self._take(), **kw)  # fmt: skip
+
+    def open(self) -> Session:
+        """:meth:`Session.open` of the claimed session, recording its subject and protocol."""
+        return Session.open(self.directory, lock=self._take(), subject=self.subject,
+                            protocol=self.protocol)  # fmt: skip
+
+    def release(self) -> None:
+        """Give the lock back (a new folder this claim made, still empty, is removed)."""
+        if self.lock is not None:
+            self.lock.release()
+            self.lock = None
+            if self._made and self.manifest is None:
+                try:
+                    (self.directory / LOCK_NAME).unlink()
+                    self.directory.rmdir()
+                except OSError:
+                    pass
+
+    def __enter__(self) -> SessionClaim:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.release()
+
+
+def _folder_state(d: Path) -> dict[str, Any] | None:
+    """The manifest of the session in ``d``, None if ``d`` is missing or empty.
+
+    Raises UsageError (``directory``) for anything else: a file, a folder holding
+    other things, a ``session.json`` that is no emacap session.
+    """
+    if not d.exists():
+        return None
+    if not d.is_dir():
+        raise UsageError(f"directory: {d} is a file, not a session folder")
+    if not (d / MANIFEST).is_file():
+        other = sorted(p.name for p in d.iterdir() if p.name != LOCK_NAME)
+        if not other:
+            return None
+        shown = ", ".join(other[:3]) + (", ..." if len(other) > 3 else "")
+        raise UsageError(f"directory: {d} is not an emacap session and not empty (it holds "
+                         f"{shown}); give a new folder")  # fmt: skip
+    try:
+        m = read_json(d / MANIFEST)
+    except FormatError as e:
+        raise UsageError(f"directory: {d} is not an emacap session ({e})") from None
+    if not isinstance(m, dict) or m.get("format") != SESSION_FORMAT:
+        raise UsageError(f"directory: {d / MANIFEST} is not an {SESSION_FORMAT} manifest; "
+                         "give a new folder")  # fmt: skip
+    return m
+
+
+def claim_session(
+    directory: str | os.PathLike[str],
+    *,
+    subject: str,
+    protocol: Protocol | None = None,
+    append_to_session: bool = False,
+    recover: bool = True,
+) -> SessionClaim:
+    """Lock and check a folder to record a session into, before the device is opened.
+
+    The folder must be new (or empty), or hold an emacap session of ``subject``
+    recorded from the same ``protocol`` (the same planned trials); another
+    subject or protocol is refused unless ``append_to_session``. A session held
+    by another recorder is refused by its lock (:class:`SessionLock`), and nothing
+    in the folder is touched. With ``recover``, the trials a crash left
+    (``recording``, or ``interrupted`` with no files) are finished by
+    :func:`emacap.acquisition.recovery.recover_session` first, as ``emacap
+    recover`` would; the claim's :attr:`SessionClaim.recovered` lists them.
+
+    Raises
+    ------
+    SessionError
+        Another recorder holds the folder, or its lock cannot be made.
+    UsageError
+        ``directory`` is not a session nor empty, or ``subject`` / ``protocol``
+        differ from the session's (the message names ``append_to_session``).
+    """
+    d = Path(directory)
+    _folder_state(d)  # refused before anything is written into a foreign folder
+    made = not d.exists()
+    try:
+        d.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise SessionError(f"session {d}: cannot create the directory: {e.strerror}") from None
+    lock = SessionLock(d)
+    claim = SessionClaim(d, lock, None, str(subject), protocol, made)
+    try:
+        claim.manifest = m = _folder_state(d)  # again, under the lock
+        if m is not None and not append_to_session:
+            _check_same(d, m, str(subject), protocol)
+        if m is not None and recover and _needs_recovery(m):
+            from .recovery import recover_session  # recovery imports this module
+
+            lock.release()  # the recovery takes the lock itself; a recorder in between wins
+            claim.lock = None
+            claim.recovered = recover_session(d)
+            claim.lock = SessionLock(d)
+            claim.manifest = _folder_state(d)
+    except BaseException:
+        claim.release()
+        raise
+    return claim
+
+
+def _needs_recovery(m: Mapping[str, Any]) -> bool:
+    return any(t.get("status") == "recording" or (t.get("status") == "interrupted" and not t.get("files"))
+               for t in m.get("trials") or [])  # fmt: skip
+
+
+def _check_same(d: Path, m: Mapping[str, Any], subject: str, protocol: Protocol | None) -> None:
+    if subject != str(m.get("subject")):
+        raise UsageError(f"subject: {subject!r} is not the subject of session {d} "
+                         f"({m.get('subject')!r}); append_to_session records it there anyway")  # fmt: skip
+    if protocol is None or m.get("protocol") is None:
+        return
+    try:
+        old = Protocol.from_dict(m["protocol"])
+    except (KeyError, TypeError, ValueError):
+        raise FormatError("malformed protocol in the session manifest", d / MANIFEST) from None
+    if not old.same_plan(protocol):
+        what = ("has changed since" if protocol.source == old.source else
+                f"asks for other trials than {old.source}, the prompt list of")
+        raise UsageError(f"protocol: {protocol.source or 'this protocol'} {what} session {d}; "
+                         "append_to_session records it there anyway")  # fmt: skip

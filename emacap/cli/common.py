@@ -45,6 +45,31 @@ class LazyChoices(Sequence[str]):
         return value in self._get()
 
 
+#: What :func:`printable` escapes: C0 and C1 controls (ESC among them), DEL, and the
+#: bidirectional overrides and isolates that reorder what a terminal shows.
+_CONTROLS = re.compile("[\x00-\x1f\x7f-\x9f\u061c\u200e\u200f\u202a-\u202e\u2066-\u2069]")
+
+
+def printable(text: object, *, keep_newlines: bool = False) -> str:
+    """``text`` safe to print on a terminal: every control character shown as text.
+
+    Data (a prompt, a sensor or file name, a note) never reaches the terminal
+    raw, so it cannot move the cursor, clear the screen or set the window
+    title: ESC becomes ``\\x1b``, a tab ``\\t``, a carriage return ``\\r``,
+    other C0/C1 controls and DEL ``\\xNN``, bidi overrides ``\\u202e``. With
+    ``keep_newlines``, ``\\n`` stays a line break (a message of several lines).
+    """
+
+    def esc(m: re.Match[str]) -> str:
+        c = m.group()
+        if c == "\n" and keep_newlines:
+            return c
+        named = {"\t": "\\t", "\n": "\\n", "\r": "\\r"}.get(c)
+        return named or (f"\\x{ord(c):02x}" if ord(c) < 0x100 else f"\\u{ord(c):04x}")
+
+    return _CONTROLS.sub(esc, str(text))
+
+
 def print_json(obj: Any) -> None:
     json.dump(to_jsonable(obj), sys.stdout, indent=2)
     sys.stdout.write("\n")

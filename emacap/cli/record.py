@@ -1,7 +1,11 @@
 """``emacap record``: walk through a protocol, recording one trial per prompt into a session.
 
 A session directory (``docs/session-format.md``) is created, or reopened to go
-on with the prompts it has no trial for yet. Each trial goes through
+on with the prompts it has no done trial for yet. The folder is locked and
+checked first (:func:`~emacap.acquisition.session.claim_session`: new or empty,
+or a session of the same subject and protocol; another needs
+``--append-to-session``), and the trials a crash left are recovered, before the
+device is opened. Each trial goes through
 :class:`emacap.acquisition.recorder.Recorder` (pre- and post-roll of 300 ms)
 into the session's crash-safe trial file.
 
@@ -11,7 +15,8 @@ frames, audio level, dropped frames, sync state, QA warnings from
 
     space  start / stop the trial      n  next prompt (skip this one)
     r      retake the last trial       b  mark the last trial bad
-    t      a note on the last trial    q  quit (a trial still recording is interrupted)
+    t      a note on the last trial    q  quit (during a trial: q or y again to confirm;
+                                          the trial is kept as interrupted)
 
 ``--auto`` records every prompt for :func:`~emacap.acquisition.recorder.auto_seconds`
 of its text with no key presses (the tests and ``make demo``); calibration
@@ -26,13 +31,14 @@ from __future__ import annotations
 import argparse
 import os
 import select
+import shutil
 import sys
 import time
 from pathlib import Path
 from typing import Any
 
 from ..acquisition.control import TrialControl, trial_summary
-from .common import add_layout_option
+from .common import add_layout_option, printable
 
 NAME = "record"
 
@@ -56,7 +62,11 @@ def register(subparsers: Any) -> None:
     p.add_argument("--subject", required=True, metavar="ID", help="participant id")
     p.add_argument("--operator", default="", metavar="NAME", help="who records")
     p.add_argument("--out", required=True, metavar="SESSION_DIR",
-                   help="session directory (created, or reopened to go on)")
+                   help="session directory: a new or empty folder, or a session of the same "
+                   "subject and protocol to go on with")
+    p.add_argument("--append-to-session", action="store_true",
+                   help="record into an existing session of another subject or protocol (each "
+                   "trial keeps its subject; the manifest lists every protocol used)")
     add_layout_option(p)
     mode = p.add_mutually_exclusive_group()
     mode.add_argument("--auto", action="store_true", help="record every prompt with no key presses")
@@ -78,7 +88,6 @@ def register(subparsers: Any) -> None:
 def run(args: argparse.Namespace) -> int:
     from ..acquisition import Protocol
     from ..acquisition.protocol import TrialKind
-    from ..acquisition.recorder import Recorder
     from ..devices import open_device
     from ..errors import UsageError
 
@@ -90,28 +99,56 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError(f"--protocol: {args.protocol} is not a file")
     calibration = (TrialKind.BITEPLATE, TrialKind.PALATE, TrialKind.REST)
     protocol = Protocol.from_file(args.protocol, calibration=calibration)
-    with open_device(args.device) as dev:
-        layout = _layout(args, dev)
-        audio, settings = _audio(args, dev)
-        session = _session(args, dev, layout, settings, protocol)
-        with session:
-            from ..acquisition.monitor import QaMonitor
+    from ..acquisition.session import Interrupted
 
-            monitor = QaMonitor(layout, dev.info.rate_hz, sync_channel=settings.sync_channel)
-            taps: list[Any] = [monitor]
-            if args.gui:  # the operator's live view of the frames (emacap.viewer.live)
-                from ..viewer.live import viewer_tap
+    try:
+        # the lock and the folder first: a refused session has opened no device
+        with _claim(args, protocol) as claim, open_device(args.device) as dev:
+            return _record(args, claim, dev, protocol)
+    except Interrupted as e:
+        print(f"emacap record: stopped by {e.signal}; the open trial is kept as interrupted",
+              file=sys.stderr)  # fmt: skip
+        return 128 + e.signum
 
-                taps.append(viewer_tap(layout, dev.info.rate_hz, audio_rate_hz=settings.rate_hz,
-                                       audio_channels=settings.channels,
-                                       sync_channel=settings.sync_channel))  # fmt: skip
-            with Recorder(dev, audio, taps=taps, frame_timeout_s=args.timeout) as rec:
-                todo = _todo(session, protocol.plan())
-                if args.auto:
-                    return _auto(session, rec, todo, args.calibrate, args.auto_seconds)
-                if args.gui:
-                    return _gui(session, rec, monitor, taps[-1], todo, args.font_size)
-                return Console(session, rec, monitor, todo).run()
+
+def _claim(args: argparse.Namespace, protocol: Any) -> Any:
+    """The session folder locked and checked (and a crash's trials recovered)."""
+    from ..acquisition.session import claim_session
+    from .common import option_names
+
+    with option_names({"directory": "--out", "subject": "--subject", "protocol": "--protocol",
+                       "append_to_session": "--append-to-session"}):  # fmt: skip
+        claim = claim_session(args.out, subject=args.subject, protocol=protocol,
+                              append_to_session=args.append_to_session)  # fmt: skip
+    for r in claim.recovered:
+        print(f"emacap record: {printable(r.to_text())} (left by an earlier run)", flush=True)
+    return claim
+
+
+def _record(args: argparse.Namespace, claim: Any, dev: Any, protocol: Any) -> int:
+    from ..acquisition.recorder import Recorder
+
+    layout = _layout(args, dev)
+    audio, settings = _audio(args, dev)
+    session = _session(args, claim, dev, layout, settings)
+    with session:
+        from ..acquisition.monitor import QaMonitor
+
+        monitor = QaMonitor(layout, dev.info.rate_hz, sync_channel=settings.sync_channel)
+        taps: list[Any] = [monitor]
+        if args.gui:  # the operator's live view of the frames (emacap.viewer.live)
+            from ..viewer.live import viewer_tap
+
+            taps.append(viewer_tap(layout, dev.info.rate_hz, audio_rate_hz=settings.rate_hz,
+                                   audio_channels=settings.channels,
+                                   sync_channel=settings.sync_channel))  # fmt: skip
+        with Recorder(dev, audio, taps=taps, frame_timeout_s=args.timeout) as rec:
+            todo = session.todo(protocol.plan())
+            if args.auto:
+                return _auto(session, rec, todo, args.calibrate, args.auto_seconds)
+            if args.gui:
+                return _gui(session, rec, monitor, taps[-1], todo, args.font_size)
+            return Console(session, rec, monitor, todo).run()
 
 
 def _layout(args: argparse.Namespace, dev: Any) -> Any:
@@ -138,34 +175,20 @@ def _audio(args: argparse.Namespace, dev: Any) -> tuple[Any, Any]:
     return capture, AudioSettings(48000.0, 2, 1, str(args.audio))
 
 
-def _session(args: argparse.Namespace, dev: Any, layout: Any, audio: Any, protocol: Any) -> Any:
-    from ..acquisition import Session
+def _session(args: argparse.Namespace, claim: Any, dev: Any, layout: Any, audio: Any) -> Any:
     from ..errors import UsageError
 
     out = Path(args.out)
-    if (out / "session.json").is_file():
-        session = Session.open(out)
+    if claim.exists:
+        session = claim.open()
         if session.layout.n_channels != layout.n_channels:
             session.close()
             raise UsageError(f"--out: {out} records {session.layout.n_channels} channels, the "
                              f"device {layout.n_channels}")
         return session
     device = {"url": args.device, "model": dev.info.model, "serial": dev.info.serial}
-    return Session.create(out, subject=args.subject, layout=layout, rate_hz=dev.info.rate_hz,
-                          audio=audio, operator=args.operator, device=device,
-                          protocol=protocol)  # fmt: skip
-
-
-def _todo(session: Any, plan: list[Any]) -> list[Any]:
-    """The planned trials the session has no kept trial of yet (a reopened session goes on)."""
-    done = [t.prompt for t in session.trials if t.status in ("ok", "bad", "recovered")]
-    out = []
-    for p in plan:
-        if p in done:
-            done.remove(p)
-        else:
-            out.append(p)
-    return out
+    return claim.create(layout=layout, rate_hz=dev.info.rate_hz, audio=audio,
+                        operator=args.operator, device=device)  # fmt: skip
 
 
 def _auto(session: Any, rec: Any, todo: list[Any], calibrate: bool,
@@ -241,6 +264,7 @@ class Console:
     def __init__(self, session: Any, rec: Any, monitor: Any, todo: list[Any]) -> None:
         self.rec, self.monitor = rec, monitor
         self.control = TrialControl(session, rec, todo, on_change=self._say)
+        self._quitting = False  # q was pressed during a trial: the next key confirms
 
     def run(self) -> int:
         fd = sys.stdin.fileno()
@@ -251,6 +275,7 @@ class Console:
 
             old = termios.tcgetattr(fd)
             tty.setcbreak(fd)
+        note = "quit during the trial"
         try:
             self._say(f"keys: {KEYS}")
             self._show_prompt()
@@ -261,8 +286,11 @@ class Console:
                     if not key or not self._key(key, fd, old):
                         break
                 self._status()
+        except KeyboardInterrupt as e:  # Ctrl-C, or SIGTERM/SIGHUP (session.Interrupted)
+            note = f"{getattr(e, 'signal', 'Ctrl-C')} during the trial"
+            raise
         finally:
-            self.control.close()  # a trial still running is kept as interrupted
+            self.control.close(note)  # a trial still running is kept as interrupted
             if old is not None:
                 import termios
 
@@ -271,11 +299,13 @@ class Console:
         return 0
 
     def _say(self, text: str) -> None:
-        sys.stdout.write("\r\x1b[K" + text + "\n")
+        sys.stdout.write("\r\x1b[K" + printable(text, keep_newlines=True) + "\n")
         sys.stdout.flush()
 
     def _status(self) -> None:
-        line = self.rec.status().line(active_warnings(self.monitor))
+        line = printable(self.rec.status().line(active_warnings(self.monitor)))
+        # one row, never wrapped: a wrapped line scrolls the screen at every redraw
+        line = line[: max(1, shutil.get_terminal_size().columns - 1)]
         sys.stdout.write("\r\x1b[K" + line)
         sys.stdout.flush()
 
@@ -290,8 +320,19 @@ class Console:
     def _key(self, key: str, fd: int, old: Any) -> bool:
         c = self.control
         steps = {" ": c.toggle, "n": c.next, "r": c.retake, "b": c.mark_bad}
+        if self._quitting:
+            self._quitting = False
+            if key in "qQyY":
+                return False
+            self._say("not quitting: the trial goes on")
+            return True
         if key == "q":
-            return False
+            if not c.recording:
+                return False
+            self._quitting = True
+            self._say("a trial is recording: q (or y) again quits and keeps it as interrupted; "
+                      "any other key goes on")  # fmt: skip
+            return True
         if key in steps:
             was_recording = c.recording
             steps[key]()
