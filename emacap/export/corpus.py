@@ -56,6 +56,15 @@ MEDINA2022_LANDMARKS: tuple[str, ...] = ("TD", "TB", "BR", "BL", "TT", "UL", "LC
 EMA_SHAPES: tuple[str, ...] = ("3d", "flat")
 #: Utterances per task handed to a worker: fixed, so the work never depends on the pool.
 CHUNK = 8
+#: What happens to frames where a landmark is NaN (lost): ``keep`` (counted in the
+#: manifest, noted), ``skip`` the utterance, ``interpolate`` linearly in time.
+NAN_POLICIES: tuple[str, ...] = ("keep", "skip", "interpolate")
+#: The highest corpus audio rate, Hz (the highest rate audio interfaces record at).
+MAX_AUDIO_RATE_HZ = 192000.0
+#: The most worker processes an export starts.
+MAX_WORKERS = 512
+#: Seeds of the split are 0 … 2**32 - 1.
+MAX_SEED = 2**32 - 1
 
 FRAME_DESCRIPTIONS = {
     CoordinateFrame.DEVICE: "the articulograph's own axes; head motion not removed",
@@ -109,6 +118,18 @@ class ExportSettings:
     textgrid : bool
         Also write ``textgrid/<id>.TextGrid``: the prompt and, where the source
         has them, words and phones, on the corpus audio's time axis.
+    nan : str
+        Frames where a landmark is NaN (a sensor lost): ``keep`` them (the
+        default; counted in the manifest's ``qa.nan_frames`` and ``corpus.json``,
+        and noted), ``skip`` the utterance (with the count as its reason) or
+        ``interpolate`` them linearly in time (held at the nearest tracked value
+        before the first and after the last; counted in ``qa.interpolated_frames``).
+        A landmark lost in every frame skips the utterance under ``interpolate``.
+
+    Bounds: ``0 < audio_rate_hz <= 192000`` (:data:`MAX_AUDIO_RATE_HZ`),
+    ``frame_rate_hz`` at most each source's EMA rate (checked per source),
+    ``0 < train_fraction <= 1``, ``0 <= seed <= 2**32 - 1``, ``statuses`` among
+    the session's trial statuses.
     """
 
     audio_rate_hz: float = 16000.0
@@ -124,11 +145,17 @@ class ExportSettings:
     statuses: tuple[str, ...] = ("ok",)
     max_mismatch_s: float = 1.0
     textgrid: bool = False
+    nan: str = "keep"
 
     def __post_init__(self) -> None:
         if self.landmarks is not None:
             object.__setattr__(self, "landmarks", tuple(self.landmarks))
         object.__setattr__(self, "statuses", tuple(self.statuses))
+        if not 0 < self.audio_rate_hz <= MAX_AUDIO_RATE_HZ:
+            raise UsageError(f"audio_rate_hz: {self.audio_rate_hz:g} Hz is not within "
+                             f"0 < rate <= {MAX_AUDIO_RATE_HZ:g} Hz")  # fmt: skip
+        if not self.frame_rate_hz > 0:
+            raise UsageError(f"frame_rate_hz: {self.frame_rate_hz:g} frames/s must be > 0")
         samples_per_frame(self.audio_rate_hz, self.frame_rate_hz)
         if float(self.audio_rate_hz) != int(self.audio_rate_hz):
             raise UsageError(f"audio_rate_hz: {self.audio_rate_hz:g} is not a whole number of Hz")
@@ -138,17 +165,30 @@ class ExportSettings:
             raise UsageError(f"landmarks: {list(self.landmarks)}: give distinct names")
         for name, value, choices in (("ema_resample", self.ema_resample, METHODS),
                                      ("group_by", self.group_by, GROUP_BY),
-                                     ("ema_shape", self.ema_shape, EMA_SHAPES)):  # fmt: skip
+                                     ("ema_shape", self.ema_shape, EMA_SHAPES),
+                                     ("nan", self.nan, NAN_POLICIES)):  # fmt: skip
             if value not in choices:
                 raise UsageError(f"{name}: {value!r}: choose one of {', '.join(choices)}")
-        if not 0.0 <= self.train_fraction <= 1.0:
-            raise UsageError(f"train_fraction: {self.train_fraction:g} is not within 0..1")
+        if not 0.0 < self.train_fraction <= 1.0:
+            raise UsageError(f"train_fraction: {self.train_fraction:g} is not within "
+                             "0 < fraction <= 1")  # fmt: skip
+        if isinstance(self.seed, bool) or not isinstance(self.seed, (int, np.integer)) or \
+                not 0 <= self.seed <= MAX_SEED:
+            raise UsageError(f"seed: {self.seed!r} is not a whole number within 0..{MAX_SEED}")
+        check_statuses(self.statuses)
         if not self.max_mismatch_s >= 0:
             raise UsageError(f"max_mismatch_s: {self.max_mismatch_s:g} must be >= 0")
 
     @property
     def samples_per_frame(self) -> int:
         return samples_per_frame(self.audio_rate_hz, self.frame_rate_hz)
+
+    def check_ema_rate(self, rate_hz: float, source: str) -> None:
+        """Refuse a frame rate above the EMA rate ``rate_hz`` of ``source`` (frames
+        would repeat samples: no information, only size)."""
+        if self.frame_rate_hz > rate_hz * (1 + 1e-9):
+            raise UsageError(f"frame_rate_hz: {self.frame_rate_hz:g} frames/s is above the "
+                             f"{rate_hz:g} Hz EMA rate of {source}; at most {rate_hz:g}")  # fmt: skip
 
     @property
     def landmark_names(self) -> tuple[str, ...]:
@@ -183,6 +223,22 @@ class ExportSettings:
         d["landmarks"] = list(self.landmark_names)
         d["statuses"] = list(self.statuses)
         return d
+
+
+def check_statuses(statuses: Sequence[str]) -> None:
+    """Refuse trial statuses a session does not know (``statuses`` names them)."""
+    from ..acquisition.session import STATUSES
+
+    bad = [st for st in statuses if st not in STATUSES]
+    if not statuses or bad:
+        raise UsageError(f"statuses: {', '.join(map(repr, bad)) or 'none given'}: choose "
+                         f"among {', '.join(STATUSES)}")  # fmt: skip
+
+
+def check_workers(workers: int | None) -> None:
+    """Refuse a worker count outside ``1 … MAX_WORKERS`` (``workers`` names it)."""
+    if workers is not None and not 1 <= workers <= MAX_WORKERS:
+        raise UsageError(f"workers: {workers} is not within 1..{MAX_WORKERS}")
 
 
 @dataclass
@@ -257,14 +313,15 @@ def export_utterance(utt: Utterance, settings: ExportSettings, out: str) -> dict
         return {"id": utt.id, "skipped": f"{type(e).__name__}: {e}"}
 
 
-def _read_layout(utt: Utterance) -> SensorLayout:
-    """The layout a source is read with (its frames memory-mapped, its audio not read)."""
+def _read_first(utt: Utterance) -> Any:
+    """A source as it is read for its layout and rate (its frames memory-mapped, its
+    audio not read): a ``Recording``."""
     from ..formats import read_recording
     from ..formats.trial import read_trial
 
     if Path(utt.path).suffix.lower() == ".pos":
-        return read_trial(utt.path, layout=utt.layout, load_audio=False).layout
-    return read_recording(utt.path, layout=utt.layout).layout
+        return read_trial(utt.path, layout=utt.layout, load_audio=False)
+    return read_recording(utt.path, layout=utt.layout)
 
 
 def _export_utterance(utt: Utterance, s: ExportSettings, out: Path) -> dict[str, Any]:
@@ -289,6 +346,7 @@ def _export_utterance(utt: Utterance, s: ExportSettings, out: Path) -> dict[str,
         return {"id": utt.id, "skipped": f"{utt.path}: no audio"}
     if len(rec.frames) < 2:
         return {"id": utt.id, "skipped": f"{utt.path}: fewer than 2 EMA samples"}
+    s.check_ema_rate(rec.rate_hz, utt.path)
     sync = SyncResult.from_recording(rec)
     if sync is None and recording_is_device_recorded(rec, source_audio.shape[1]):
         # the AG501's own audio: the device-locked map, unless the .wav is not its own
@@ -303,7 +361,8 @@ def _export_utterance(utt: Utterance, s: ExportSettings, out: Path) -> dict[str,
         if source_frame.head_corrected:
             raise UsageError(f"sources: {utt.path} is already in the {source_frame.value} "
                              "frame; export it with head_correct=False")
-        cal = _session_calibration(utt.calibration, utt.session_dir, utt.reference, utt.layout)
+        cal, _ = _session_calibration(utt.calibration, utt.session_dir, utt.references,
+                                      utt.layout)  # fmt: skip
         if cal is None:  # a single file: its own references at rest
             if len(rec.layout.references) < 3:
                 raise UsageError(f"sources: {utt.path} has {len(rec.layout.references)} "
@@ -348,7 +407,11 @@ def _export_utterance(utt: Utterance, s: ExportSettings, out: Path) -> dict[str,
                      f"frames ({cut_s:.3f} s of audio cut at the end)")
     ema = ema_on_frames(rec.frames.positions[:, idx], seq, model, plan, s.frame_rate_hz,
                         s.ema_resample)  # fmt: skip
+    ema, interpolated, nan_reason = _apply_nan_policy(ema, s, notes)
+    if nan_reason is not None:
+        return {"id": utt.id, "skipped": f"{utt.path}: {nan_reason}"}
     audio = speech[plan.audio_slice]
+    clipped = _clipped_samples(audio, s.audio_subtype, notes)
     save_wav(out / "audio" / f"{utt.id}.wav", audio, s.audio_rate_hz, s.audio_subtype)
     save_npy(out / "ema" / f"{utt.id}.npy",
               ema.reshape(len(ema), -1) if s.ema_shape == "flat" else ema)  # fmt: skip
@@ -379,6 +442,8 @@ def _export_utterance(utt: Utterance, s: ExportSettings, out: Path) -> dict[str,
         "sync": sync_summary,
         "qa": {
             "nan_frames": int(np.isnan(ema).any(axis=(1, 2)).sum()),
+            "interpolated_frames": interpolated,
+            "clipped_samples": clipped,
             "corrected_fraction": cal_record.get("corrected_fraction"),
             "head_invalid_cause": cal_record.get("head_invalid_cause"),
         },
@@ -387,28 +452,98 @@ def _export_utterance(utt: Utterance, s: ExportSettings, out: Path) -> dict[str,
     return {"id": utt.id, "entry": entry, "moments": Moments.of(ema), "frame": rec.info.frame.value}
 
 
+def _apply_nan_policy(ema: np.ndarray, s: ExportSettings,
+                      notes: list[str]) -> tuple[np.ndarray, int, str | None]:  # fmt: skip
+    """``ema`` ``(n_frames, L, 3)`` after ``s.nan``, the frames interpolated, and the
+    reason to skip the utterance (or None); a note for NaN frames kept or filled."""
+    lost = np.isnan(ema).any(axis=2)  # (n_frames, L)
+    bad = lost.any(axis=1)
+    n_bad = int(bad.sum())
+    if not n_bad:
+        return ema, 0, None
+    names = [n for n, hit in zip(s.landmark_names, lost.any(axis=0), strict=True) if hit]
+    what = (f"{n_bad} of {len(ema)} frames hold NaN (landmark(s) {', '.join(names)} "
+            "not tracked)")  # fmt: skip
+    if s.nan == "skip":
+        return ema, 0, f"{what}; nan=skip"
+    if s.nan == "keep":
+        notes.append(f"{what}: kept as NaN (nan=keep)")
+        return ema, 0, None
+    never = [n for n, hit in zip(s.landmark_names, lost.all(axis=0), strict=True) if hit]
+    if never:
+        return ema, 0, f"{what}; {', '.join(never)} never tracked: nothing to interpolate"
+    t = np.arange(len(ema))
+    out = ema.copy()
+    for li in np.flatnonzero(lost.any(axis=0)):
+        ok = ~lost[:, li]
+        for a in range(3):
+            out[~ok, li, a] = np.interp(t[~ok], t[ok], ema[ok, li, a])
+    notes.append(f"{what}: interpolated linearly (nan=interpolate)")
+    return out, n_bad, None
+
+
+def _clipped_samples(audio: np.ndarray, subtype: str, notes: list[str]) -> int:
+    """Samples beyond full scale that an integer ``subtype`` clips (noted when any)."""
+    if not subtype.upper().startswith("PCM") or not len(audio):
+        return 0
+    n = int(np.count_nonzero(np.abs(audio) > 1.0))
+    if n:
+        notes.append(f"{n} of {len(audio)} audio samples ({100 * n / len(audio):.1f} %) beyond "
+                     f"full scale clipped by the {subtype} conversion (audio_subtype FLOAT "
+                     "keeps them)")  # fmt: skip
+    return n
+
+
 @functools.lru_cache(maxsize=4)
 def _session_calibration(calibration: str | None, session_dir: str | None,
-                         reference: str | None, layout: str | None = None) -> Any:  # fmt: skip
-    """The session's calibration file, else one made from its calibration trials (the
-    viewer's), else from its reference trial (cached: a worker corrects many trials
-    of one session); ``None``: the trial's own references."""
+                         references: tuple[str, ...], layout: str | None = None
+                         ) -> tuple[Any, tuple[str, ...]]:  # fmt: skip
+    """The session calibration every trial of a session is corrected with, and notes
+    on where it came from (cached: a worker corrects many trials of one session).
+
+    The session's calibration file; else one made from its calibration trials (the
+    viewer's); else the reference pose of the first of ``references`` (the
+    session's trials, in order) whose reference sensors are all present and
+    tracked. ``None``: each trial is corrected with its own references, so a
+    trial that cannot be names its own cause."""
     from ..acquisition.session_calibration import calibrate_from_trials
     from ..calibration.session import SessionCalibration, calibrate_session
+    from ..errors import CalibrationError
     from ..formats import read_recording
     from ..formats.sidecar import read_json
 
     if calibration:
-        return SessionCalibration.load(calibration)
+        return SessionCalibration.load(calibration), ()
+    notes: list[str] = []
     if session_dir:
         folder = Path(session_dir)
-        cal = calibrate_from_trials(folder, read_json(folder / "session.json"))
+        try:
+            cal = calibrate_from_trials(folder, read_json(folder / "session.json"))
+        except EmaError as e:
+            cal = None
+            notes.append(f"the calibration trials give no calibration ({e}); the head frame "
+                         "is taken from a speech trial")  # fmt: skip
         if cal is not None:
-            return cal
-    if reference:
-        ref = read_recording(reference, layout=layout)
-        return calibrate_session(ref, ref.layout.references)
-    return None
+            return cal, tuple(notes)
+    causes = []
+    for path in references:
+        try:
+            ref = read_recording(path, layout=layout)
+            if len(ref.layout.references) < 3:
+                raise CalibrationError(f"{len(ref.layout.references)} reference sensor(s), "
+                                       "head correction needs 3")  # fmt: skip
+            cal = calibrate_session(ref, ref.layout.references)
+        except EmaError as e:
+            causes.append(f"{Path(path).name}: {e}")
+            continue
+        if causes:
+            notes.append(f"head frame from {Path(path).name}, the first trial with its "
+                         f"references tracked (not {'; '.join(causes)})")  # fmt: skip
+        return cal, tuple(notes)
+    if references:
+        notes.append("no trial has its references tracked: each trial is corrected with "
+                     f"its own ({'; '.join(causes)})")  # fmt: skip
+    return None, tuple(notes)
 
 
 def _read_speech_source(wav: str | None, pos: str) -> tuple[np.ndarray | None, float | None]:
@@ -450,23 +585,21 @@ Wrap = Callable[[Iterable[dict[str, Any]], int], Iterable[dict[str, Any]]]
 
 def _run(utts: Sequence[Utterance], settings: ExportSettings, out: Path, force: bool,
          workers: int, wrap: Wrap | None, scheduler: object | None) -> list[dict[str, Any]]:  # fmt: skip
-    """Every utterance's result, in the order of ``utts`` (id order); ``out`` is
-    prepared once the workers are there (a cluster reached)."""
+    """Every utterance's result, in the order of ``utts`` (id order); ``out`` (the
+    staging folder) is prepared once the workers are there (a cluster reached)."""
     if scheduler is not None:
         from .distributed import run_on_cluster
 
         order = {u.id: i for i, u in enumerate(utts)}
         finished = run_on_cluster(utts, settings, out, scheduler, CHUNK)
-        _prepare_out(out, settings, force)
+        _prepare_out(out, settings)
         return sorted(wrap(finished, len(utts)) if wrap else finished, key=lambda r: order[r["id"]])
-    _prepare_out(out, settings, force)
+    _prepare_out(out, settings)
     args = (utts, [settings] * len(utts), [str(out)] * len(utts))
     return ordered_map(export_utterance, args, workers, CHUNK, wrap)
 
 
-def _prepare_out(out: Path, s: ExportSettings, force: bool) -> None:
-    if force:  # until the new corpus is complete, the folder holds none
-        (out / "corpus.json").unlink(missing_ok=True)
+def _prepare_out(out: Path, s: ExportSettings) -> None:
     for sub in ("audio", "ema", *(("textgrid",) if s.textgrid else ())):
         (out / sub).mkdir(parents=True, exist_ok=True)
 
@@ -476,18 +609,26 @@ def _identity(sources: Sequence[str], settings: ExportSettings) -> dict[str, Any
 
 
 def _check_out(out: Path, identity: dict[str, Any], force: bool) -> None:
-    """Refuse an ``out`` that holds something other than this corpus (unless ``force``)."""
+    """Refuse an ``out`` that holds anything but an emacap corpus (even with ``force``),
+    and another corpus than this one unless ``force``."""
+    from .staging import holds_files
+
     if out.exists() and not out.is_dir():
         raise UsageError(f"out: {out} is a file, not a corpus folder")
-    if force or not out.is_dir() or not any(p.is_file() for p in out.rglob("*")):
-        return  # (empty audio/ and ema/ are what a failed export leaves)
+    if not holds_files(out):
+        return  # (empty audio/ and ema/ are what an old failed export left)
     meta = out / "corpus.json"
-    if not meta.is_file():
-        raise UsageError(f"out: {out} is not empty and holds no corpus.json (an interrupted "
-                         "export, or another folder); force=True replaces it")
-    old = read_json(meta)
-    old_id = {k: old.get(k) for k in identity} if isinstance(old, dict) else {}
-    if old_id != identity:
+    try:
+        old = read_json(meta) if meta.is_file() else None
+    except EmaError:
+        old = None
+    if not isinstance(old, dict) or old.get("format") != "emacap-corpus":
+        what = "an unreadable or foreign" if meta.is_file() else "no"
+        raise UsageError(f"out: {out} is not empty and holds {what} corpus.json: not an "
+                         "emacap corpus, so it is never replaced, not even with force=True; "
+                         "choose a new or empty folder")  # fmt: skip
+    old_id = {k: old.get(k) for k in identity}
+    if old_id != identity and not force:
         differ = [k for k in identity if old_id.get(k) != identity[k]]
         raise UsageError(f"out: {out} holds a different corpus ({' and '.join(differ)} "
                          "differ); force=True replaces it")
@@ -512,13 +653,17 @@ def export_corpus(
         Session folders, ``.pos`` trials, mview ``.mat`` files
         (:func:`~emacap.export.sources.list_utterances`).
     out : path
-        The corpus folder (created).
+        The corpus folder: new, empty, or an emacap corpus. The corpus is written
+        into a temporary folder beside it and swapped in only once complete
+        (:mod:`emacap.export.staging`): a failed export leaves ``out`` as it was,
+        and a re-export holds only its own utterances. A folder that is not an
+        emacap corpus is never replaced.
     settings : ExportSettings, optional
     force : bool
-        Replace a folder holding another corpus (its files not in the new one
-        are removed).
+        Replace a corpus made from other sources or settings.
     workers : int, optional
-        Processes (default: the CPU count); 1 runs in this process.
+        Processes, 1 … :data:`MAX_WORKERS` (default: the CPU count); 1 runs in
+        this process.
     progress : callable, optional
         ``progress(results, total)`` wraps the iterator of finished utterances
         (a progress bar); on a cluster they come in the order they finish.
@@ -538,26 +683,73 @@ def export_corpus(
     Raises
     ------
     UsageError
-        ``out`` holds a different corpus, a landmark is unknown, the sources mix
+        ``out`` is not an emacap corpus, or holds a different one (without
+        ``force``), ``workers`` or the frame rate is out of bounds, a landmark is unknown, the sources mix
         coordinate frames, or no utterance could be exported; Dask is not
         installed or the ``scheduler`` cannot be reached.
     SessionError
         A session holds no trial with a wanted status.
     """
+    from .staging import staged, swap_in
+
     s = settings or ExportSettings()
     out = Path(out)
+    check_workers(workers)
     names = [os.fspath(p) for p in sources]
     if not names:
         raise UsageError("sources: nothing to export")
     utts = list_utterances(names, s.statuses, layout)
-    landmark_note = None
-    if s.landmarks is None and utts:
-        first = _read_layout(utts[0])
-        s, landmark_note = s.for_layout(first, utts[0].path)
+    first_notes: list[dict[str, str]] = []
+    first, where = _first_readable(utts)
+    if first is not None:
+        s.check_ema_rate(first.rate_hz, where)
+        if s.landmarks is None:
+            s, landmark_note = s.for_layout(first.layout, where)
+            if landmark_note is not None:
+                first_notes.append({"id": "*", "note": landmark_note})
     identity = _identity(names, s)
     _check_out(out, identity, force)
+    if s.head_correct:
+        first_notes += _calibration_notes(utts)
     n_workers = workers if workers is not None else (os.cpu_count() or 1)
-    done = _run(utts, s, out, force, n_workers, progress, scheduler)
+    with staged(out) as work:
+        built = work / "corpus"
+        report = _write_corpus(utts, s, built, identity, first_notes,
+                               _run(utts, s, built, force, n_workers, progress, scheduler))  # fmt: skip
+        swap_in(built, out, work)
+    return replace(report, out=str(out))
+
+
+def _first_readable(utts: Sequence[Utterance]) -> tuple[Any, str]:
+    """The first source that can be read, and its path (an unreadable one is skipped
+    by its own export, with its reason; it decides nothing for the others)."""
+    for u in utts:
+        try:
+            return _read_first(u), u.path
+        except UsageError:
+            raise
+        except EmaError:
+            continue
+    return None, ""
+
+
+def _calibration_notes(utts: Sequence[Utterance]) -> list[dict[str, str]]:
+    """Where each session's head frame comes from, where that is worth a note (its
+    first trial, or its calibration trials, could not give it)."""
+    notes, seen = [], set()
+    for u in utts:
+        key = (u.calibration, u.session_dir, u.references, u.layout)
+        if key in seen or not (u.references or u.session_dir) or u.calibration:
+            continue
+        seen.add(key)
+        notes += [{"id": u.session, "note": n} for n in _session_calibration(*key)[1]]
+    return notes
+
+
+def _write_corpus(utts: Sequence[Utterance], s: ExportSettings, out: Path,
+                  identity: dict[str, Any], first_notes: list[dict[str, str]],
+                  done: list[dict[str, Any]]) -> ExportReport:  # fmt: skip
+    """The corpus's own files in ``out`` (the staging folder) from the utterances' results."""
     kept = [r for r in done if "entry" in r]
     skipped = [{"id": r["id"], "reason": r["skipped"]} for r in done if "skipped" in r]
     if not kept:
@@ -582,9 +774,6 @@ def export_corpus(
         entries.append(e)
         if e["split"] == "train":
             train = train.merge(r["moments"])
-    ids = {e["id"] for e in entries}
-    if force:
-        _remove_stale(out, ids)
     _write_text(out / "manifest.jsonl",
                 "".join(_json_line(e) for e in entries))
     for name in ("train", "test"):
@@ -598,9 +787,7 @@ def export_corpus(
         "count": train.n, "mean": train.mean, "std": train.std,
         "note": "per landmark coordinate over the finite values of the train split; std with ddof=0",
     })  # fmt: skip
-    notes = [{"id": e["id"], "note": n} for e in entries for n in e["notes"]]
-    if landmark_note is not None:
-        notes.insert(0, {"id": "*", "note": landmark_note})
+    notes = first_notes + [{"id": e["id"], "note": n} for e in entries for n in e["notes"]]
     report = ExportReport(str(out), len(entries), n_train, len(entries) - n_train,
                           sum(e["n_frames"] for e in entries), skipped, notes)  # fmt: skip
     write_json(out / "corpus.json", _corpus_record(identity, s, frame, entries, report))
@@ -628,7 +815,10 @@ def _corpus_record(identity: dict[str, Any], s: ExportSettings, frame: Coordinat
         "samples; EMA is taken at its start time through the sync model",
         "counts": {"utterances": report.exported, "train": report.train, "test": report.test,
                    "frames": report.frames, "skipped": len(report.skipped),
-                   "sync_assumed": sum(e["sync"]["assumed"] for e in entries)},
+                   "sync_assumed": sum(e["sync"]["assumed"] for e in entries),
+                   "nan_frames": sum(e["qa"]["nan_frames"] for e in entries),
+                   "interpolated_frames": sum(e["qa"]["interpolated_frames"] for e in entries),
+                   "clipped_samples": sum(e["qa"]["clipped_samples"] for e in entries)},
         "skipped": report.skipped,
     }  # fmt: skip
 
@@ -643,14 +833,3 @@ def _write_text(path: Path, text: str) -> None:
 
     with atomic_output(path) as f:
         f.write(text.encode("utf-8"))
-
-
-def _remove_stale(out: Path, ids: set[str]) -> None:
-    """Files of another corpus in ``out/audio``, ``out/ema`` and ``out/textgrid`` that
-    this one does not hold."""
-    for sub, suffix in (("audio", ".wav"), ("ema", ".npy"), ("textgrid", ".TextGrid")):
-        if not (out / sub).is_dir():
-            continue
-        for p in (out / sub).iterdir():
-            if p.is_file() and not (p.suffix == suffix and p.stem in ids):
-                p.unlink()

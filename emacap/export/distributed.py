@@ -68,7 +68,7 @@ def _absolute(utt: Utterance) -> Utterance:
         utt,
         path=os.path.abspath(utt.path),
         calibration=utt.calibration and os.path.abspath(utt.calibration),
-        reference=utt.reference and os.path.abspath(utt.reference),
+        references=tuple(os.path.abspath(r) for r in utt.references),
         session_dir=utt.session_dir and os.path.abspath(utt.session_dir),
     )
 

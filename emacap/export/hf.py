@@ -22,7 +22,6 @@ from __future__ import annotations
 import json
 import os
 import shutil
-import tempfile
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import replace
@@ -38,6 +37,8 @@ from .check import CheckReport, check_stats
 from .corpus import ExportReport, ExportSettings, export_corpus
 from .loader import Corpus
 from .moments import Moments
+from .staging import staged as _work_dir
+from .staging import swap_in
 
 if TYPE_CHECKING:
     import pyarrow as pa
@@ -217,7 +218,7 @@ def corpus_to_hf(
         del built
         for name in HF_FILES:
             shutil.copyfile(c.path / name, staged / name)
-        _move_into_place(staged, dest, work)
+        swap_in(staged, dest, work)
     return _report(c, dest)
 
 
@@ -378,30 +379,6 @@ def _check_out(dest: Path, force: bool) -> None:
                          "(dataset_dict.json); choose a new or empty folder")  # fmt: skip
     if not force:
         raise UsageError(f"out: {dest} holds a dataset; force=True replaces it")
-
-
-@contextmanager
-def _work_dir(dest: Path) -> Iterator[Path]:
-    """A temporary folder beside ``dest`` (the same file system, so the finished
-    dataset is renamed into place), removed afterwards whatever happens.
-
-    It gets the permissions of the folder it is in (``mkdtemp``'s are 0700): Dask
-    workers running as another lab account write the corpus export into it."""
-    dest.parent.mkdir(parents=True, exist_ok=True)
-    work = Path(tempfile.mkdtemp(prefix=f".{dest.name}.", suffix=".tmp", dir=dest.parent))
-    os.chmod(work, dest.parent.stat().st_mode & 0o777)
-    try:
-        yield work
-    finally:
-        shutil.rmtree(work, ignore_errors=True)
-
-
-def _move_into_place(staged: Path, dest: Path, work: Path) -> None:
-    """Rename ``staged`` to ``dest``; an old ``dest`` (empty, or a dataset that
-    :func:`_check_out` let through) goes into ``work`` first, to be removed with it."""
-    if dest.exists():
-        os.replace(dest, work / "old")
-    os.replace(staged, dest)
 
 
 @contextmanager

@@ -9,8 +9,8 @@ A source is one of
   wanted ones are left out (a trial without a status is ``ok``);
 * a Carstens folder (``NNNN.pos`` + ``NNNN.wav`` as the AG501's own recorder
   writes them, no ``session.json``: :func:`~emacap.formats.carstens.carstens_folder`),
-  every trial an utterance of one session whose first trial's references at rest
-  give the head frame;
+  every trial an utterance of one session whose first trial with its references
+  all tracked gives the head frame;
 * one ``.pos`` trial (with its ``.wav`` beside it);
 * one mview ``.mat`` file.
 
@@ -54,10 +54,11 @@ class Utterance:
         The trial's status in its session (``ok`` for single files).
     calibration : str or None
         The session calibration file (:meth:`SessionCalibration.load`), if any.
-    reference : str or None
-        Without a calibration: the session trial whose references at rest give
-        every trial of the session one head frame (its first trial). ``None``
-        for single files, which use their own references.
+    references : tuple of str
+        Without a calibration: the session's trials, in order, of which the first
+        whose references are all present and tracked gives every trial of the
+        session one head frame (a bad first trial does not decide the session).
+        Empty for single files, which use their own references.
     session_dir : str or None
         The session folder: its calibration trials, when it has any, give the
         calibration before ``reference`` does
@@ -76,7 +77,7 @@ class Utterance:
     text: str | None = None
     status: str = "ok"
     calibration: str | None = None
-    reference: str | None = None
+    references: tuple[str, ...] = ()
     session_dir: str | None = None
     layout: str | None = None
 
@@ -139,12 +140,13 @@ def _single_file(p: Path) -> Utterance:
 
 
 def _carstens(folder: Path) -> list[Utterance]:
-    """Every trial of a Carstens folder; the first one's references give the head frame."""
+    """Every trial of a Carstens folder; the first one with its references tracked
+    gives the head frame."""
     name = folder.resolve().name
     trials = carstens_folder(folder)
-    reference = str(trials[0].pos)
+    references = tuple(str(t.pos) for t in trials)
     return [Utterance(utterance_id(name, t.stem), str(t.pos), name, name, t.stem,
-                      reference=reference) for t in trials]  # fmt: skip
+                      references=references) for t in trials]  # fmt: skip
 
 
 def _session(folder: Path, statuses: tuple[str, ...]) -> list[Utterance]:
@@ -161,8 +163,8 @@ def _session(folder: Path, statuses: tuple[str, ...]) -> list[Utterance]:
     cal_path = str(folder / calibration) if isinstance(calibration, str) else None
     # Calibration trials (biteplate, palate, rest) of a recorded session are no utterances.
     speech = [e for e in trials if not (isinstance(e, dict) and e.get("kind", "speech") != "speech")]
-    first = _trial_pos(speech[0], manifest_path) if speech else None
-    reference = str(folder / first) if cal_path is None and first is not None else None
+    references = tuple(str(folder / _trial_pos(e, manifest_path)) for e in speech
+                       if cal_path is None and _usable(e))  # fmt: skip
     found: list[Utterance] = []
     others: dict[str, int] = {}
     for entry in speech:
@@ -175,7 +177,7 @@ def _session(folder: Path, statuses: tuple[str, ...]) -> list[Utterance]:
         text = _text(entry)
         found.append(
             Utterance(utterance_id(name, trial), str(folder / pos), subject, name, trial,
-                      text, status, cal_path, reference, str(folder))  # fmt: skip
+                      text, status, cal_path, references, str(folder))  # fmt: skip
         )
     if not found:
         held = ", ".join(f"{n} {s}" for s, n in sorted(others.items())) or "no trials"
@@ -183,6 +185,13 @@ def _session(folder: Path, statuses: tuple[str, ...]) -> list[Utterance]:
             f"session {folder}: no trial with status {' or '.join(statuses)} ({held})"
         )
     return found
+
+
+def _usable(entry: Any) -> bool:
+    """A trial that may give the session's head frame: one not superseded or half
+    recorded (``bad`` trials may still hold a good reference pose)."""
+    return not isinstance(entry, dict) or entry.get("status", "ok") not in (
+        "recording", "interrupted", "retake")
 
 
 def _trial_pos(entry: Any, manifest_path: Path) -> str:
