@@ -79,7 +79,9 @@ def test_a_whole_session_by_keys(qtbot, rig):
     assert participant.prompt.text() == "glue the sheet"
     qtbot.keyClick(win, Key.Key_Space)
     qtbot.wait(300)
-    qtbot.keyClick(win, Key.Key_Q)  # quit while recording: trial 4 interrupted
+    qtbot.keyClick(win, Key.Key_Q)  # quit while recording: asked first
+    assert control.recording and win.message.text() == win.QUIT_ASK
+    qtbot.keyClick(win, Key.Key_Y)  # confirmed: trial 4 interrupted
     assert not control.recording
 
     trials = _trials(session)

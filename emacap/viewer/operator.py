@@ -178,7 +178,8 @@ class OperatorWindow(QtWidgets.QMainWindow):
             (key.Key_R, none): control.retake,
             (key.Key_B, none): control.mark_bad,
             (key.Key_T, none): self.note_edit.setFocus,
-            (key.Key_Q, none): self.close,
+            (key.Key_Q, none): self.quit,
+            (key.Key_Y, none): self._confirm_quit,
         })  # fmt: skip
         self._timer = QtCore.QTimer(self)
         self._timer.setInterval(250)
@@ -200,8 +201,26 @@ class OperatorWindow(QtWidgets.QMainWindow):
         self.note_edit.clear()
         self.setFocus()  # the keys act on the window again
 
+    #: what Q during a trial shows; Q again (or Y) then quits
+    QUIT_ASK = "a trial is recording: Q (or Y) again quits and keeps it as interrupted"
+    _quit_asked = False  # Q was pressed during a trial
+
+    def quit(self) -> None:
+        """Q: close the window; during a trial only once asked and confirmed (Q or Y again)."""
+        if self.control.recording and not self._quit_asked:
+            self._quit_asked = True
+            self.message.setText(self.QUIT_ASK)
+            return
+        self._quit_asked = True
+        self.close()
+
+    def _confirm_quit(self) -> None:
+        if self._quit_asked:
+            self.close()
+
     def _changed(self, message: str) -> None:
         c = self.control
+        self._quit_asked = False  # any step in between: Q asks again
         self.message.setText(message)
         self.progress.setRange(0, max(1, len(c.todo)))
         self.progress.setValue(min(c.i, len(c.todo)))
@@ -241,6 +260,11 @@ class OperatorWindow(QtWidgets.QMainWindow):
             self.status.setText(status().line())
 
     def closeEvent(self, event: QtGui.QCloseEvent) -> None:  # noqa: N802 - Qt's name
+        if self.control.recording and not self._quit_asked:
+            self._quit_asked = True  # the window's close button during a trial: asked too
+            self.message.setText(self.QUIT_ASK)
+            event.ignore()
+            return
         self._timer.stop()
         self.control.close()
         if self.participant is not None:  # the session is over: its prompt screen too
