@@ -418,8 +418,11 @@ def _recorded_text(rep: dict[str, Any]) -> str:
          t["qa"] or "-", t["prompt"][:40]]
         for t in rep["trials"]
     ]  # fmt: skip
+    cut = [t["name"] for t in rep["trials"] if t["status"] == "recording"]
+    hint = [f"trial {', '.join(cut)} still 'recording': cut off by a crash (its seconds are not "
+            f"counted yet); run `emacap recover {rep['path']}` to finish it"] if cut else []
     return "\n".join(out + _table(rows, ["trial", "kind", "status", "frames", "samples",
-                                         "seconds", "dropped", "sync", "qa", "prompt"]))
+                                         "seconds", "dropped", "sync", "qa", "prompt"]) + hint)
 
 
 # --- text output ----------------------------------------------------------------
@@ -540,7 +543,7 @@ def _info_lines(info: dict[str, Any] | None) -> list[str]:
 
 def run(args: argparse.Namespace) -> int:
     from ..formats import detect_format
-    from .common import RECORDING_OPTIONS, option_names, print_json, warnings_as_lines
+    from .common import RECORDING_OPTIONS, option_names, print_json, printable, warnings_as_lines
 
     path = Path(args.path)
     layout_option(args.layout)  # a bad --layout fails before any file is read
@@ -556,7 +559,7 @@ def run(args: argparse.Namespace) -> int:
     if args.json:
         print_json(rep)
     else:
-        print(_text(rep))
+        print(printable(_text(rep), keep_newlines=True))  # names and prompts are data
     if rep.get("n_unreadable"):
         from ..errors import FormatError
 

@@ -120,6 +120,8 @@ def run(args: argparse.Namespace) -> int:
         dicts = [r.to_dict() for r in reports]
         print_json(dicts[0] if len(dicts) == 1 else dicts)
     else:
-        print("\n\n".join(r.to_text() for r in reports))
+        from .common import printable
+
+        print(printable("\n\n".join(r.to_text() for r in reports), keep_newlines=True))
     failed = any(r.status == "fail" for r in reports)
     return 1 if unreadable or (args.strict and failed) else 0

@@ -32,7 +32,7 @@ def run(args: argparse.Namespace) -> int:
     from dataclasses import asdict
 
     from ..acquisition.recovery import recover_session
-    from .common import print_json
+    from .common import print_json, printable
 
     results = recover_session(args.session)
     if args.json:
@@ -41,5 +41,5 @@ def run(args: argparse.Namespace) -> int:
         print(f"{args.session}: no trial needed recovering")
     else:
         for r in results:
-            print(r.to_text())
+            print(printable(r.to_text()))
     return 1 if any(r.error for r in results) else 0
