@@ -72,7 +72,7 @@ def test_a_trial_starts_with_the_pre_roll_and_ends_after_the_post_roll():
             _run_until(rec, 200)
             read_at_begin = rec.status().frames
             rec.begin(sink)
-            time.sleep(0.5)
+            _run_until(rec, read_at_begin + 125)  # 0.5 s of frames, however long they take
             read_at_end = rec.status().frames
             stats = rec.end()
     seq = np.concatenate(sink.seq)

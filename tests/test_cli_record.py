@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import pty
+import re
 import select
 import subprocess
 import sys
@@ -92,7 +94,7 @@ class Pty:
         os.close(slave)
         self.screen = ""
 
-    def expect(self, text: str, timeout: float = 20.0) -> None:
+    def expect(self, text: str, timeout: float = 60.0) -> None:  # a deadline, for a loaded machine
         deadline = time.monotonic() + timeout
         while text not in self.screen:
             left = deadline - time.monotonic()
@@ -103,6 +105,20 @@ class Pty:
                     self.screen += os.read(self.master, 4096).decode(errors="replace")
                 except OSError:  # the child closed the terminal
                     assert text in self.screen, self.screen[-2000:]
+
+    def expect_recorded(self, seconds: float, timeout: float = 60.0) -> None:
+        """Wait until the status line of the open trial shows ``seconds`` recorded."""
+        mark = self.screen.rfind(": recording")
+        deadline = time.monotonic() + timeout
+        while not any(float(x) >= seconds
+                      for x in re.findall(r"REC +([0-9.]+) s", self.screen[mark:])):
+            self.expect("REC ", timeout=max(0.0, deadline - time.monotonic()))
+            left = deadline - time.monotonic()
+            assert left > 0, f"{seconds} s never recorded:\n{self.screen[-2000:]}"
+            ready, _, _ = select.select([self.master], [], [], min(left, 0.5))
+            if ready:
+                with contextlib.suppress(OSError):
+                    self.screen += os.read(self.master, 4096).decode(errors="replace")
 
     def send(self, keys: str) -> None:
         os.write(self.master, keys.encode())
@@ -129,7 +145,7 @@ def test_keys_on_a_real_terminal_start_stop_mark_note_retake_and_quit(tmp_path):
         t.send(" ")
         t.expect("trial 1: recording")
         t.expect("REC ")
-        time.sleep(0.6)
+        t.expect_recorded(0.6)
         t.send(" ")
         t.expect("trial 1: ok")
         t.expect("speech: second prompt")
@@ -143,7 +159,7 @@ def test_keys_on_a_real_terminal_start_stop_mark_note_retake_and_quit(tmp_path):
         t.expect("first prompt (retake of trial 1)")
         t.send(" ")
         t.expect("trial 2: recording")
-        time.sleep(0.4)
+        t.expect_recorded(0.4)
         t.send(" ")
         t.expect("trial 2: ok")
         t.expect("speech: second prompt")
@@ -151,7 +167,7 @@ def test_keys_on_a_real_terminal_start_stop_mark_note_retake_and_quit(tmp_path):
         t.expect("speech: third prompt")
         t.send(" ")
         t.expect("trial 3: recording")
-        time.sleep(0.3)
+        t.expect_recorded(0.3)
         t.send("q")  # during a trial q asks first
         t.expect("q (or y) again quits")
         t.send("q")

@@ -226,11 +226,13 @@ def _wait_for(condition, seconds: float = 5.0) -> None:
 def _read_frames(dev, n: int) -> tuple[FrameBlock, np.ndarray]:
     blocks: list[FrameBlock] = []
     quats: list[np.ndarray] = []
+    deadline = time.monotonic() + 30.0  # a deadline, not a pace: a loaded machine is slow
     while sum(len(b) for b in blocks) < n:
-        b = dev.read(timeout=2.0)
-        assert b is not None, "the server stopped streaming"
-        blocks.append(b)
-        quats.append(dev.last_quaternions)
+        assert time.monotonic() < deadline, "the server stopped streaming"
+        b = dev.read(timeout=0.5)
+        if b is not None:
+            blocks.append(b)
+            quats.append(dev.last_quaternions)
     return FrameBlock.concat(blocks), np.concatenate(quats)
 
 

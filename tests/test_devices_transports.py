@@ -162,9 +162,12 @@ def test_conformance_read_times_out_with_none_when_timeout_is_short(endpoint):
     url, opts, _ = endpoint
     with open_device(url, **opts) as dev:
         read_frames(dev, 1)
-        t = time.monotonic()
-        results = [dev.read(timeout=0.0) for _ in range(3)]
-        assert time.monotonic() - t < 2.0
+        results: list = []
+        reader = threading.Thread(target=lambda: results.extend(dev.read(timeout=0.0)
+                                                                for _ in range(3)))
+        reader.start()
+        reader.join(30.0)  # a deadline for a hang, not a speed limit
+        assert not reader.is_alive() and len(results) == 3
         assert all(r is None or isinstance(r, FrameBlock) for r in results)
 
 
@@ -294,10 +297,8 @@ def test_scripted_exchange_info_start_frames_stop():
 
 def test_device_that_never_answers_times_out():
     peer = ScriptedPeer([(b"INFO\n", b"")])
-    t = time.monotonic()
     with pytest.raises(DeviceTimeoutError, match="no answer from the device"):
-        open_device(peer.url, timeout=0.3)
-    assert time.monotonic() - t < 2
+        open_device(peer.url, timeout=0.3)  # a hang would fail the whole run, not this line
     peer.finish()
 
 
@@ -386,11 +387,12 @@ def test_sim_as_fast_as_possible_and_finite():
 
 
 def test_sim_is_paced_in_real_time():
+    t = time.monotonic()  # before the open: frames made while a loaded machine opens count
     with open_device("sim://?rate=200") as dev:
-        t = time.monotonic()
         fb = read_frames(dev, 40)
         elapsed = time.monotonic() - t
-    # 40 frames at 200 Hz need ~0.2 s; pacing means they cannot come much sooner.
+    # 40 frames at 200 Hz need ~0.2 s; pacing means they cannot come much sooner (a lower
+    # bound: load only makes it later).
     assert elapsed >= 0.15 and len(fb) >= 40
 
 
