@@ -28,7 +28,7 @@ harmless for these centimetre-scale orderings.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
@@ -340,11 +340,19 @@ def _reference_geometry(frames: FrameBlock, layout: SensorLayout, refs: list[int
     return None
 
 
+#: Frames the anatomy checks transform at a time: a rebuilt head frame makes float64
+#: (block, ch, 3) positions, so the block, not the trial's length, bounds the memory.
+ANATOMY_BLOCK_FRAMES = 16384
+
+HeadPositions = Callable[[slice], np.ndarray]
+
+
 def _head_frame_positions(
     rec: Recording, named: dict[str, int]
-) -> tuple[np.ndarray | None, str, bool]:
-    """(n, ch, 3) positions in an anatomical frame (or None), the frame's name, and
-    whether that frame was rebuilt from the UI/LMA/RMA references.
+) -> tuple[HeadPositions | None, str, bool]:
+    """A function giving the positions of a slice of frames, (m, ch, 3), in an
+    anatomical frame (or None), the frame's name, and whether that frame was
+    rebuilt from the UI/LMA/RMA references.
 
     The frame is the one the data says it is in (``rec.info.frame``): occlusal
     and NormPos data already have anatomical axes and are judged as they are,
@@ -355,14 +363,23 @@ def _head_frame_positions(
     frame = rec.info.frame
     pos = rec.frames.positions
     if frame in (CoordinateFrame.OCCLUSAL, CoordinateFrame.NORMPOS):
-        return pos, frame.value, False
+        return (lambda rows: pos[rows]), frame.value, False
     # the front reference: the upper incisor, else the nasion (a lab's nose sensor)
     front = "UI" if "UI" in named else "NAS"
     if not {front, "LMA", "RMA"} <= named.keys():
         return None, f"none ({frame.value} frame, no UI/LMA/RMA references in the layout)", False
-    ui = pos[:, named[front]].astype(np.float64)
-    lm = pos[:, named["LMA"]].astype(np.float64)
-    rm = pos[:, named["RMA"]].astype(np.float64)
+    refs = named[front], named["LMA"], named["RMA"]
+    name = f"reference ({front}/LMA/RMA, rebuilt from the {frame.value} frame)"
+    return (lambda rows: _rebuilt_head_frame(pos[rows], *refs)), name, True
+
+
+def _rebuilt_head_frame(pos: np.ndarray, front: int, lma: int, rma: int) -> np.ndarray:
+    """(m, ch, 3) float64 ``pos`` in the frame of the references ``front``, ``lma``, ``rma``
+    (origin at the front one, y from the right to the left mastoid, x from their
+    midpoint towards the front), frame by frame."""
+    ui = pos[:, front].astype(np.float64)
+    lm = pos[:, lma].astype(np.float64)
+    rm = pos[:, rma].astype(np.float64)
     # Frames whose references coincide or line up have no axes: they come out
     # NaN and the anatomy checks leave them out (the geometry check reports them).
     with np.errstate(invalid="ignore", divide="ignore"):
@@ -372,23 +389,29 @@ def _head_frame_positions(
         x -= np.sum(x * y, axis=1, keepdims=True) * y
         x /= np.linalg.norm(x, axis=1, keepdims=True)
     z = np.cross(x, y)
-    axes = np.stack([x, y, z], axis=1)  # (n, 3, 3): rows are the head axes
-    head = np.einsum("nab,ncb->nca", axes, pos - ui[:, None])
-    return head, f"reference ({front}/LMA/RMA, rebuilt from the {frame.value} frame)", True
+    axes = np.stack([x, y, z], axis=1)  # (m, 3, 3): rows are the head axes
+    return np.einsum("nab,ncb->nca", axes, pos - ui[:, None])
 
 
 def _anatomy(
-    head: np.ndarray, named: dict[str, int], st: QaSettings, rebuilt: bool
+    head: HeadPositions, n_frames: int, named: dict[str, int], st: QaSettings, rebuilt: bool
 ) -> tuple[list[AnatomyCheck], list[tuple[str, str]]]:
+    rules = [(s, o, axis, rel) for s, o, axis, rel in ANATOMY_RULES
+             if s in named and o in named and not (rebuilt and {s, o} <= _FRAME_REFS)]  # fmt: skip
+    judged = np.zeros(len(rules), np.int64)  # frames where both sensors are finite
+    held = np.zeros(len(rules), np.int64)  # ... and the rule holds
+    for start in range(0, n_frames, ANATOMY_BLOCK_FRAMES):
+        block = head(slice(start, start + ANATOMY_BLOCK_FRAMES))
+        for k, (s, o, axis, _) in enumerate(rules):
+            diff = block[:, named[s], axis] - block[:, named[o], axis]
+            diff = diff[np.isfinite(diff)]
+            judged[k] += len(diff)
+            held[k] += int(np.count_nonzero(diff > 0))
     checks, issues = [], []
-    for s, o, axis, rel in ANATOMY_RULES:
-        if s not in named or o not in named or (rebuilt and {s, o} <= _FRAME_REFS):
+    for (s, o, _, rel), n, m in zip(rules, judged.tolist(), held.tolist(), strict=True):
+        if n < 10:
             continue
-        diff = head[:, named[s], axis] - head[:, named[o], axis]
-        diff = diff[np.isfinite(diff)]
-        if len(diff) < 10:
-            continue
-        frac = float((diff > 0).mean())
+        frac = m / n
         status = (
             "ok"
             if frac >= st.anatomy_ok_fraction
@@ -397,7 +420,7 @@ def _anatomy(
             else "fail"
         )
         rule = f"{s} {rel} {o}"
-        checks.append(AnatomyCheck(rule, frac, int(len(diff)), status))
+        checks.append(AnatomyCheck(rule, frac, n, status))
         if status != "ok":
             issues.append(
                 (
@@ -488,7 +511,7 @@ def qa_report(
     head, head_name, rebuilt = _head_frame_positions(recording, named)
     anatomy: list[AnatomyCheck] = []
     if head is not None:
-        anatomy, an_issues = _anatomy(head, named, st, rebuilt)
+        anatomy, an_issues = _anatomy(head, len(frames), named, st, rebuilt)
         issues += an_issues
     head_valid = None
     if refs:

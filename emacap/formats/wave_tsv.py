@@ -58,6 +58,7 @@ STATUS_LOST = -1  # no row at all: a MeasId the export skips
 _LEAD = ("AudioTime[s]", "MeasId", "WavId")
 _SENSOR_FIELDS = ("Id", "Status", "X[mm]", "Y[mm]", "Z[mm]", "Q0", "Qx", "Qy", "Qz")
 _SENSOR_RE = re.compile(r"Sensor (\d+) (Id|Status)")
+_BLOCK_ROWS = 4096  # rows formatted and written at a time by write_wave_tsv
 
 
 def _parse_header(cols: list[str], path: Path) -> list[str]:
@@ -245,31 +246,37 @@ def write_wave_tsv(path: PathLike, recording: Recording) -> None:
         also.append("audio")
     warn_lost(path, recording.layout, recording.info, ("names",) if names_kept else (), also)
     meta = recording.metadata.get("ndi_wave", {})
-    quats = np.asarray(meta.get("quaternions", angles_to_quaternion(fb.angles)), np.float32)
+    quats = meta.get("quaternions")
     wav_id = np.asarray(meta.get("wav_id", np.zeros(n, np.int64)))
     ids = list(meta.get("sensor_ids", range(ch)))
     numbers = [_sensor_number(c, i) for i, c in enumerate(recording.layout.names)]
     header = list(_LEAD)
     for k in numbers:
         header += [f"Sensor {k} Id", f"Sensor {k} Status", *_SENSOR_FIELDS[2:]]
-    tracked = fb.valid()
     status = meta.get("status")
-    lost = np.zeros(n, bool)
-    if status is not None and ch:
-        lost = (np.asarray(status) == STATUS_LOST).all(axis=1)
-    pose = _cells(np.concatenate([fb.positions, quats], axis=2), tracked)
-    lines = ["\t".join(header)]
-    for r in np.flatnonzero(~lost).tolist():
-        cells = [f"{fb.device_time_ns[r] / 1e9:.6f}", f"{float(fb.seq[r]):.6f}",
-                 f"{float(wav_id[r]):.6f}"]
-        for c in range(ch):
-            if tracked[r, c]:
-                cells += [f"{float(ids[c]):.6f}", f"{STATUS_OK:.6f}", *pose[r, c]]
-            else:
-                cells += [f"{float(ids[c]):.6f}", f"{STATUS_NOT_TRACKED:.6f}"] + [""] * 7
-        lines.append("\t".join(cells))
     with atomic_output(path) as f:
-        f.write(("\n".join(lines) + "\n").encode("ascii"))
+        f.write(("\t".join(header) + "\n").encode("ascii"))
+        for start in range(0, n, _BLOCK_ROWS):  # a block at a time: no whole-file text
+            rows = slice(start, min(start + _BLOCK_ROWS, n))
+            tracked = np.isfinite(fb.positions[rows]).all(axis=2)
+            lost = np.zeros(rows.stop - rows.start, bool)
+            if status is not None and ch:
+                lost = (np.asarray(status[rows]) == STATUS_LOST).all(axis=1)
+            q = angles_to_quaternion(fb.angles[rows]) if quats is None else quats[rows]
+            pose = _cells(np.concatenate([fb.positions[rows], np.asarray(q, np.float32)], axis=2),
+                          tracked)  # fmt: skip
+            lines = []
+            for b in np.flatnonzero(~lost).tolist():
+                r = rows.start + b
+                cells = [f"{fb.device_time_ns[r] / 1e9:.6f}", f"{float(fb.seq[r]):.6f}",
+                         f"{float(wav_id[r]):.6f}"]
+                for c in range(ch):
+                    if tracked[b, c]:
+                        cells += [f"{float(ids[c]):.6f}", f"{STATUS_OK:.6f}", *pose[b, c]]
+                    else:
+                        cells += [f"{float(ids[c]):.6f}", f"{STATUS_NOT_TRACKED:.6f}"] + [""] * 7
+                lines.append("\t".join(cells) + "\n")
+            f.write("".join(lines).encode("ascii"))
 
 
 def _cells(values: np.ndarray, tracked: np.ndarray) -> np.ndarray:
