@@ -51,7 +51,7 @@ import json
 import os
 import time
 from collections.abc import Callable, Iterable, Iterator
-from contextlib import contextmanager
+from contextlib import contextmanager, nullcontext
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -59,6 +59,7 @@ from typing import Any
 import numpy as np
 
 from ..errors import FormatError, SessionError, SyncError, UsageError
+from ..formats._describe import MAX_ABS_MM, check_rate
 from ..formats.sidecar import dumps_json, to_jsonable
 from ..gaps import GapFiller
 from ..model import AudioBlock, FrameBlock, Recording, SensorLayout
@@ -73,6 +74,7 @@ __all__ = [
     "finalize_trial",
     "Finalized",
     "sha256_file",
+    "hdf5_shortfall",
 ]
 
 FORMAT = "emacap-trial"
@@ -410,6 +412,11 @@ class TrialData:
     gaps: np.ndarray
     attrs: dict[str, Any] = field(default_factory=dict)
     truncated: bool = False
+    #: frames a salvaging read dropped, by reason (``zero_filled``, ``implausible``,
+    #: ``seq_not_rising``)
+    dropped: dict[str, int] = field(default_factory=dict)
+    #: (bytes there, bytes the superblock says) of a truncated file, else None
+    shortfall: tuple[int, int] | None = None
 
     @property
     def audio(self) -> np.ndarray:
@@ -456,7 +463,104 @@ def _json_attr(attrs: Any, key: str, path: Path) -> Any:
         raise FormatError(f"attribute {key!r} is not JSON ({e})", path) from None
 
 
-def read_trial_file(path: str | os.PathLike[str]) -> TrialData:
+def hdf5_shortfall(path: str | os.PathLike[str]) -> tuple[int, int] | None:
+    """``(bytes in the file, bytes its superblock says)`` if an HDF5 file is shorter
+    than its own end-of-file address (cut by a power loss or an incomplete copy), else None.
+
+    Reads the 48-byte superblock only (versions 2 and 3, what ``libver="latest"``
+    writes; other versions and non-HDF5 files give None). HDF5's SWMR reader skips
+    this check, and on such a file it can fail deep inside or not return at all,
+    so readers ask first. A file a live writer is still growing may be briefly
+    shorter than its address: check only files no writer holds.
+    """
+    try:
+        with open(path, "rb") as f:
+            head = f.read(48)
+            size = os.fstat(f.fileno()).st_size
+    except OSError:
+        return None
+    if len(head) < 36 or head[:8] != _HDF5_SIGNATURE or head[8] not in (2, 3) or head[9] != 8:
+        return None
+    eoa = int.from_bytes(head[28:36], "little")
+    return (size, eoa) if size < eoa else None
+
+
+_HDF5_SIGNATURE = b"\x89HDF\r\n\x1a\n"
+
+
+@contextmanager
+def _closed_copy(p: Path) -> Iterator[Path]:
+    """A copy of trial file ``p`` that HDF5 opens without SWMR: the superblock's
+    "open for writing" flags cleared and its end-of-file address set to the copy's
+    length (checksum redone). HDF5's SWMR reader retries every metadata read that
+    fails its checksum, with waits, so on a truncated file it seems to hang; the
+    plain reader of this copy fails at once where data is missing. Yields ``p``
+    itself for a file without a version 2 or 3 superblock. ``p`` is not changed."""
+    import shutil
+
+    with open(p, "rb") as f:
+        head = bytearray(f.read(48))
+    if len(head) < 48 or head[:8] != _HDF5_SIGNATURE or head[8] not in (2, 3) or head[9] != 8:
+        yield p
+        return
+    tmp = p.with_name(f".{p.name}.reading")
+    try:
+        shutil.copyfile(p, tmp)
+        head[11] = 0
+        head[28:36] = tmp.stat().st_size.to_bytes(8, "little")
+        head[44:48] = _lookup3(bytes(head[:44])).to_bytes(4, "little")
+        with open(tmp, "r+b") as f:
+            f.write(head)
+        yield tmp
+    finally:
+        tmp.unlink(missing_ok=True)
+
+
+def _lookup3(data: bytes, initval: int = 0) -> int:
+    """Bob Jenkins' lookup3 ``hashlittle``, HDF5's metadata checksum (``H5_checksum_lookup3``)."""
+    m = 0xFFFFFFFF
+
+    def rot(x: int, k: int) -> int:
+        return ((x << k) | (x >> (32 - k))) & m
+
+    n, i = len(data), 0
+    a = b = c = (0xDEADBEEF + n + initval) & m
+    while n > 12:
+        a = (a + int.from_bytes(data[i : i + 4], "little")) & m
+        b = (b + int.from_bytes(data[i + 4 : i + 8], "little")) & m
+        c = (c + int.from_bytes(data[i + 8 : i + 12], "little")) & m
+        a = ((a - c) & m) ^ rot(c, 4)
+        c = (c + b) & m
+        b = ((b - a) & m) ^ rot(a, 6)
+        a = (a + c) & m
+        c = ((c - b) & m) ^ rot(b, 8)
+        b = (b + a) & m
+        a = ((a - c) & m) ^ rot(c, 16)
+        c = (c + b) & m
+        b = ((b - a) & m) ^ rot(a, 19)
+        a = (a + c) & m
+        c = ((c - b) & m) ^ rot(b, 4)
+        b = (b + a) & m
+        n, i = n - 12, i + 12
+    if n == 0:
+        return c
+    tail = data[i:] + bytes(12 - n)
+    a = (a + int.from_bytes(tail[0:4], "little")) & m
+    b = (b + int.from_bytes(tail[4:8], "little")) & m
+    c = (c + int.from_bytes(tail[8:12], "little")) & m
+    c = ((c ^ b) - rot(b, 14)) & m
+    a = ((a ^ c) - rot(c, 11)) & m
+    b = ((b ^ a) - rot(a, 25)) & m
+    c = ((c ^ b) - rot(b, 16)) & m
+    a = ((a ^ c) - rot(c, 4)) & m
+    b = ((b ^ a) - rot(a, 14)) & m
+    c = ((c ^ b) - rot(b, 24)) & m
+    return c
+
+
+def read_trial_file(
+    path: str | os.PathLike[str], *, salvage: bool = False, check_length: bool = True
+) -> TrialData:
     """Read a trial file, finished or cut by a crash.
 
     A file whose writer died is read as far as its datasets agree: the shortest
@@ -464,55 +568,87 @@ def read_trial_file(path: str | os.PathLike[str]) -> TrialData:
     disk (``seq`` still the fill value) are dropped, and audio blocks count only
     if all their samples are there.
 
+    Parameters
+    ----------
+    salvage:
+        Recovery's reading of a damaged file: a file shorter than its superblock
+        says is read too, rows stored past its end (HDF5 reads them as zeros) are
+        not read, and only frames that pass the readers' plausibility rule
+        (:func:`~emacap.formats._describe.first_implausible`), are not zero-filled
+        and whose ``seq`` rises strictly are kept (:attr:`TrialData.dropped` counts
+        the others by reason). HDF5 may still not return on such a file: recovery
+        reads it in a child process with a deadline.
+    check_length:
+        Refuse a file shorter than its superblock says (:func:`hdf5_shortfall`);
+        False for a file a live recorder is still writing.
+
     Raises
     ------
     FormatError
-        Not an emacap trial file, or unreadable; the message names ``path``.
+        Not an emacap trial file, unreadable, or (without ``salvage``) truncated;
+        the message names ``path``.
     """
     h5py = _h5py()
     p = Path(path)
-    try:
-        f = h5py.File(p, "r", swmr=True, libver="latest")
-    except (OSError, RuntimeError) as e:
-        raise FormatError(f"not a readable HDF5 trial file ({_why(e)})", p) from None
-    with f:
-        if f.attrs.get("format") != FORMAT:
-            raise FormatError(f"not an {FORMAT} file (format attribute {f.attrs.get('format')!r})", p)
+    short = hdf5_shortfall(p) if check_length or salvage else None
+    if short is not None and not salvage:
+        raise FormatError(f"truncated: {short[0]} of its {short[1]} bytes are there (cut by a "
+                          "power loss or an incomplete copy)", p)  # fmt: skip
+    with _closed_copy(p) if salvage else nullcontext(p) as readable:
         try:
-            layout = SensorLayout.from_dict(_json_attr(f.attrs, "layout", p), str(p))
-            info = RecordingInfo.from_dict(_json_attr(f.attrs, "info", p) or {}, str(p))
-            ema = {name: f["ema"][name] for name in _EMA}
-            for ds in ema.values():
-                ds.refresh()
-            n_max = max(ds.shape[0] for ds in ema.values())
-            n = min(ds.shape[0] for ds in ema.values())
-            arrays = {name: ds[:n] for name, ds in ema.items()}
-            written = np.flatnonzero(arrays["seq"] != SEQ_UNWRITTEN)
-            n_ok = int(written[-1]) + 1 if written.size else 0
-            arrays = {k: v[:n_ok] for k, v in arrays.items()}
-            gaps = f["ema"]["gaps"]
-            gaps.refresh()
-            gap_rows = np.asarray(gaps[:], np.int64).reshape(-1, 2)
-            samples_ds = f["audio"]["samples"]
-            samples_ds.refresh()
-            bds = f["audio"]["blocks"]
-            bds.refresh()
-            k_max = bds.shape[0]
-            table = bds[:]
-            rows = {name: table[name] for name in BLOCK_DTYPE.names or ()}
-            samples = samples_ds[:]
-            ends = rows["offset"] + rows["length"]
-            k_ok = int(np.searchsorted(ends, samples.shape[0], side="right"))
-            # a block counts if its samples reached the disk, not only the extent
-            # (the fill value is NaN, which no ADC delivers)
-            while k_ok and rows["length"][k_ok - 1] and np.isnan(samples[ends[k_ok - 1] - 1]).all():
-                k_ok -= 1
-            rate = float(f.attrs["rate_hz"])
-            arate = float(f.attrs["audio_rate_hz"])
-            attrs = {key: _json_attr(f.attrs, key, p) for key in ("sync", "qa", "counts")}
-            state = str(f.attrs.get("state", "recording"))
-        except (KeyError, OSError, RuntimeError) as e:
-            raise FormatError(f"damaged trial file ({_why(e)})", p) from None
+            f = h5py.File(readable, "r", swmr=readable == p, libver="latest")
+        except (OSError, RuntimeError) as e:
+            raise FormatError(f"not a readable HDF5 trial file ({_why(e)})", p) from None
+        with f:
+            return _read_open_file(f, p, salvage, short)
+
+
+def _read_open_file(f: Any, p: Path, salvage: bool, short: tuple[int, int] | None) -> TrialData:
+    """:func:`read_trial_file` of the open HDF5 file ``f`` (named ``p`` in errors)."""
+    try:
+        kind = f.attrs.get("format")
+    except (KeyError, OSError, RuntimeError) as e:
+        raise FormatError(f"damaged trial file ({_why(e)})", p) from None
+    if kind != FORMAT:
+        raise FormatError(f"not an {FORMAT} file (format attribute {kind!r})", p)
+    try:
+        layout = SensorLayout.from_dict(_json_attr(f.attrs, "layout", p), str(p))
+        info = RecordingInfo.from_dict(_json_attr(f.attrs, "info", p) or {}, str(p))
+        ema = {name: f["ema"][name] for name in _EMA}
+        for ds in ema.values():
+            ds.refresh()
+        n_max = max(ds.shape[0] for ds in ema.values())
+        n = min(ds.shape[0] for ds in ema.values())
+        if salvage:
+            n = min(n, *(_rows_on_disk(ds, short) for ds in ema.values()))
+        arrays = {name: ds[:n] for name, ds in ema.items()}
+        written = np.flatnonzero(arrays["seq"] != SEQ_UNWRITTEN)
+        n_ok = int(written[-1]) + 1 if written.size else 0
+        arrays = {k: v[:n_ok] for k, v in arrays.items()}
+        gaps = f["ema"]["gaps"]
+        gaps.refresh()
+        gap_rows = np.asarray(gaps[:], np.int64).reshape(-1, 2)
+        try:
+            rows, samples, k_max = _read_audio(f, salvage, short)
+        except (KeyError, OSError, RuntimeError):
+            if not salvage:
+                raise
+            # the audio of a damaged file is lost; its frames may not be
+            rows = {name: np.zeros(0, BLOCK_DTYPE[name]) for name in BLOCK_DTYPE.names or ()}
+            samples, k_max = np.zeros((0, 1), np.float32), 1
+        ends = rows["offset"] + rows["length"]
+        k_ok = int(np.searchsorted(ends, samples.shape[0], side="right"))
+        # a block counts if its samples reached the disk, not only the extent
+        # (the fill value is NaN, which no ADC delivers)
+        while k_ok and rows["length"][k_ok - 1] and np.isnan(samples[ends[k_ok - 1] - 1]).all():
+            k_ok -= 1
+        rate = float(f.attrs["rate_hz"])
+        arate = float(f.attrs["audio_rate_hz"])
+        check_rate(rate, p)
+        attrs = {key: _json_attr(f.attrs, key, p) for key in ("sync", "qa", "counts")}
+        state = str(f.attrs.get("state", "recording"))
+    except (KeyError, OSError, RuntimeError) as e:
+        raise FormatError(f"damaged trial file ({_why(e)})", p) from None
     blocks = [
         AudioBlock(
             int(rows["first_sample"][i]),
@@ -524,13 +660,94 @@ def read_trial_file(path: str | os.PathLike[str]) -> TrialData:
         )
         for i in range(k_ok)
     ]
+    dropped: dict[str, int] = {}
+    if salvage:
+        arrays, dropped = _plausible_frames(arrays)
+        if dropped and len(arrays["seq"]):
+            gap_rows = gap_rows[gap_rows[:, 0] < arrays["seq"][-1]]
     frames = FrameBlock(**arrays)
     kept_samples = int(ends[k_ok - 1]) if k_ok else 0
     truncated = n_ok < n_max or k_ok < k_max or (
         samples.shape[0] > kept_samples
-    )
+    ) or short is not None or bool(dropped)
     return TrialData(p, state, layout, info, rate, arate, frames, blocks,
-                     gap_rows, attrs, truncated)  # fmt: skip
+                     gap_rows, attrs, truncated, dropped, short)  # fmt: skip
+
+
+def _read_audio(
+    f: Any, salvage: bool, short: tuple[int, int] | None
+) -> tuple[dict[str, np.ndarray], np.ndarray, int]:
+    """The audio block table's columns, the samples, and the table's length."""
+    samples_ds = f["audio"]["samples"]
+    samples_ds.refresh()
+    bds = f["audio"]["blocks"]
+    bds.refresh()
+    k_max = int(bds.shape[0])
+    if salvage:
+        table = bds[: _rows_on_disk(bds, short)]
+        rows = {name: table[name] for name in BLOCK_DTYPE.names or ()}
+        rows = {k: v[: _contiguous_blocks(rows, len(table))] for k, v in rows.items()}
+        return rows, samples_ds[: _rows_on_disk(samples_ds, short)], k_max
+    table = bds[:]
+    return {name: table[name] for name in BLOCK_DTYPE.names or ()}, samples_ds[:], k_max
+
+
+def _rows_on_disk(ds: Any, short: tuple[int, int] | None) -> int:
+    """How many leading rows of chunked dataset ``ds`` lie in the file: every chunk
+    up to there is allocated (or unallocated: the fill value) and ends before the
+    file does. Rows whose chunk lies past a truncated file's end read as zeros."""
+    if short is None:
+        return int(ds.shape[0])
+    size = short[0]
+    per = int(ds.chunks[0])
+    ends = {}
+    for i in range(ds.id.get_num_chunks()):
+        c = ds.id.get_chunk_info(i)
+        ends[int(c.chunk_offset[0]) // per] = int(c.byte_offset) + int(c.size)
+    for k in sorted(ends):
+        if ends[k] > size:
+            return min(int(ds.shape[0]), k * per)
+    return int(ds.shape[0])
+
+
+def _contiguous_blocks(rows: dict[str, np.ndarray], k: int) -> int:
+    """The leading audio block rows (of the first ``k``) that follow one another:
+    each of positive length, stored right after the one before, its device count rising."""
+    off, length, first = rows["offset"][:k], rows["length"][:k], rows["first_sample"][:k]
+    ok = length > 0
+    ok[1:] &= (off[1:] == off[:-1] + length[:-1]) & (first[1:] > first[:-1])
+    if k:
+        ok[0] &= off[0] == 0
+    bad = np.flatnonzero(~ok)
+    return int(bad[0]) if bad.size else int(k)
+
+
+def _plausible_frames(arrays: dict[str, np.ndarray]) -> tuple[dict[str, np.ndarray], dict[str, int]]:
+    """The frames recovery keeps of a damaged file, and how many it dropped by reason.
+
+    Dropped: frames whose every field is zero (rows HDF5 reads as zeros where the
+    data never reached the disk: no articulograph gives exactly 0 mm on every
+    sensor with no clocks), frames with a position no articulograph gives (the
+    readers' rule: all of x, y, z finite and within ``MAX_ABS_MM``, or all three
+    NaN), and frames whose ``seq`` does not rise above every frame kept before.
+    """
+    pos = arrays["positions"]
+    n = len(arrays["seq"])
+    zero = ((arrays["host_time_ns"] == 0) & (arrays["device_time_ns"] == 0)
+            & (pos.reshape(n, -1) == 0).all(axis=1))  # fmt: skip
+    with np.errstate(invalid="ignore"):
+        nan = np.isnan(pos)
+        triple_ok = (np.abs(pos) <= MAX_ABS_MM).all(axis=2) | nan.all(axis=2)
+    implausible = ~zero & ~triple_ok.all(axis=1)
+    candidate = ~zero & ~implausible
+    seq = arrays["seq"]
+    best = np.maximum.accumulate(np.where(candidate, seq, np.iinfo(np.int64).min))
+    rising = np.ones(n, bool)
+    rising[1:] = seq[1:] > best[:-1]
+    keep = candidate & rising
+    dropped = {"zero_filled": int(zero.sum()), "implausible": int(implausible.sum()),
+               "seq_not_rising": int((candidate & ~rising).sum())}  # fmt: skip
+    return {k: v[keep] for k, v in arrays.items()}, {k: v for k, v in dropped.items() if v}
 
 
 # --- finalizing -------------------------------------------------------------
@@ -673,4 +890,6 @@ def rewrite_trial_file(data: TrialData, path: str | os.PathLike[str]) -> None:
             w.write_audio(b)
         if data.gaps.size:
             w._new_gaps.append(data.gaps)
+        if len(w._new_gaps) > 1:  # a salvaged file's dropped frames are holes too
+            w._new_gaps = [np.unique(np.concatenate(w._new_gaps), axis=0)]
         w.close()
