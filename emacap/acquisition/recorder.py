@@ -217,12 +217,13 @@ _END = object()  # the device ran out or failed: the reader's last item
 @dataclass(frozen=True)
 class _Outage:
     """The reader's marker, in order with the frames: the device was lost (``back`` False)
-    or is back (``back`` True, after ``seconds`` without frames)."""
+    or is back (``back`` True), with no frames from ``since`` to ``at`` (monotonic s)."""
 
     id: int
     why: str
     back: bool = False
-    seconds: float = 0.0
+    since: float = 0.0
+    at: float = 0.0
 _BATCH = 256  # queued blocks the writer takes at once
 
 
@@ -231,15 +232,18 @@ def _coalesce(items: list[Any]) -> list[Any]:
 
     Audio blocks pass as they are (their stamps are stored per block), ahead of
     the frames they came among: the two streams are stored apart, so only the
-    order within each, and the end marker's place after them, matter.
+    order within each, and the end marker's place after them, matter. An item is
+    ``(kind, block, reconnects, arrival)``: a run's arrival is its last block's.
     """
     out: list[Any] = []
     run: list[FrameBlock] = []
     reconnects = 0
+    arrival = 0.0
 
     def close_run() -> None:
         if run:
-            out.append(("f", FrameBlock.concat(run) if len(run) > 1 else run[0], reconnects))
+            out.append(("f", FrameBlock.concat(run) if len(run) > 1 else run[0], reconnects,
+                        arrival))
             run.clear()
 
     for item in items:
@@ -249,6 +253,7 @@ def _coalesce(items: list[Any]) -> list[Any]:
             if not run:
                 reconnects = item[2]
             run.append(item[1])
+            arrival = item[3]
         elif isinstance(item, tuple):
             out.append(item)
         else:
@@ -581,8 +586,8 @@ class Recorder:
             return False
         self.reopens += 1
         self._lost = None
-        self._put_surely(_Outage(lost.id, lost.why, back=True,
-                                 seconds=time.monotonic() - last_frame))
+        self._put_surely(_Outage(lost.id, lost.why, back=True, since=last_frame,
+                                 at=time.monotonic()))
         return True
 
     def _reopen(self) -> None:
@@ -611,7 +616,7 @@ class Recorder:
             last[0] = time.monotonic()
             self._status.frames += len(block)
             reconnects = int(getattr(dev.stats, "reconnects", 0)) + self.reopens
-            item: Any = ("f", block, reconnects - self._reconnects)
+            item: Any = ("f", block, reconnects - self._reconnects, last[0])
             self._reconnects = reconnects
             for tap in self.taps:
                 tap.put_frames(block)
@@ -646,7 +651,7 @@ class Recorder:
             self._level(block)
             for tap in self.taps:
                 tap.put_audio(block)
-            if not self._put(("a", block, 0)):
+            if not self._put(("a", block, 0, time.monotonic())):
                 self._dropped["queue_audio_samples"] += len(block)
 
     def _level(self, block: AudioBlock) -> None:
@@ -704,8 +709,8 @@ class Recorder:
             trial.started = True
             self._preroll(trial)
         if item is not None:
-            kind, block, reconnects = item
-            self._ring(kind, block)
+            kind, block, reconnects, arrival = item
+            self._ring(kind, block, arrival)
             if trial is not None:
                 if kind == "a":
                     self._audio(trial, block)
@@ -735,16 +740,19 @@ class Recorder:
             return
         if trial.lost.pop(o.id, None) is None and trial.seen_seq is None:
             return  # lost and back before the trial took a frame: not its outage
-        st.outage_s = max(st.outage_s, o.seconds)
-        st.events.append(f"device back{after} after {o.seconds:.2f} s without frames "
-                         f"(reconnected); the frames it lost are NaN")
+        within = o.at - max(o.since, trial.begun_at)  # the part of it inside the trial
+        st.outage_s = max(st.outage_s, within)
+        st.events.append(f"device back{after} after {o.at - o.since:.2f} s without frames "
+                         f"({within:.2f} s of them in the trial; reconnected)"
+                         + ("; the frames it lost are NaN" if trial.seen_seq is not None else
+                            ": the trial has no frames from before"))
 
-    def _ring(self, kind: str, block: Any) -> None:
+    def _ring(self, kind: str, block: Any, arrival: float) -> None:
         i, ring, keep = (0, self._ring_f, self.preroll_frames) if kind == "f" else (
             1, self._ring_a, self.preroll_samples)
         times = self._ring_t[i]
         ring.append(block)
-        times.append(time.monotonic())
+        times.append(arrival)
         self._ring_n[i] += len(block)
         while ring and self._ring_n[i] - len(ring[0]) >= keep:
             self._ring_n[i] -= len(ring.popleft())
@@ -756,11 +764,11 @@ class Recorder:
     def _preroll(self, trial: _Trial) -> None:
         """The trial's first write: the ring's last ``preroll_s`` of frames and audio.
 
-        Only blocks that arrived within ``preroll_s`` (plus a batch) before
+        Only blocks whose last frame the reader got within ``preroll_s`` before
         :meth:`begin`: what the ring held from before an outage is not the
         trial's.
         """
-        oldest = trial.begun_at - self.preroll_s - 2 * self.batch_s - self.poll_s
+        oldest = trial.begun_at - self.preroll_s
         rings: tuple[deque[Any], deque[Any]] = (self._ring_f, self._ring_a)
         for i, ring in enumerate(rings):
             times = self._ring_t[i]
