@@ -43,6 +43,12 @@ def register(subparsers: Any) -> None:
     )
     p.add_argument("path", metavar="PATH", help="file or session folder")
     p.add_argument("--json", action="store_true", help="print JSON instead of tables")
+    p.add_argument(
+        "--verify",
+        action="store_true",
+        help="of a recorded session: compare every trial file's sha256 with session.json "
+        "(default: its size only)",
+    )
     add_input_options(p)
     p.set_defaults(func=run)
 
@@ -379,10 +385,12 @@ def _sync_cell(t: dict[str, Any]) -> str:
     return text + "".join(f" {f}" for f in t.get("sync_flags", []))
 
 
-def _recorded_session(path: Path) -> dict[str, Any] | None:
+def _recorded_session(path: Path, verify: bool = False) -> dict[str, Any] | None:
     """A recorded session directory (``emacap record``: docs/session-format.md), from its
-    manifest alone, one entry per trial; None if ``path`` is not one."""
+    manifest, one entry per trial, each trial's files checked against it (their size,
+    and with ``verify`` their sha256); None if ``path`` is not one."""
     from ..acquisition.session import MANIFEST, SESSION_FORMAT
+    from ..acquisition.verify import verify_trial
     from ..formats.sidecar import read_json
 
     if not (path.is_dir() and (path / MANIFEST).is_file()):
@@ -401,17 +409,20 @@ def _recorded_session(path: Path) -> dict[str, Any] | None:
             "sync": quality.get("method"), "sync_residual_max_us": quality.get("residual_max_us"),
             "sync_error": t.get("sync_error"), "qa": (t.get("qa") or {}).get("status"),
             "notes": t.get("notes", []), "error": t.get("error"),
+            "files": verify_trial(path, t, full=verify).to_dict(),
         })  # fmt: skip
     return {"path": str(path), "format": "recorded-session", "subject": m.get("subject"),
             "created": m.get("created"), "device": m.get("device"), "n_trials": len(trials),
-            "duration_s": sum(t["duration_s"] or 0.0 for t in trials), "trials": trials}  # fmt: skip
+            "duration_s": sum(t["duration_s"] or 0.0 for t in trials), "trials": trials,
+            "n_damaged": sum(t["files"]["status"] in ("damaged", "missing") for t in trials),
+            "verified": "sha256" if verify else "size"}  # fmt: skip
 
 
 def _recorded_text(rep: dict[str, Any]) -> str:
     out = [f"session   {rep['path']}: subject {rep['subject']}, {rep['n_trials']} trials, "
            f"{rep['duration_s']:.3f} s of EMA"]
     rows = [
-        [t["name"], t["kind"], t["status"], str(t["frames"] if t["frames"] is not None else "-"),
+        [t["name"], t["kind"], _file_status(t), str(t["frames"] if t["frames"] is not None else "-"),
          str(t["audio_samples"] if t["audio_samples"] is not None else "-"),
          _f(t["duration_s"], ".3f"), str(t["dropped"]),
          t["sync"] or ("none" if t["status"] == "recording" else f"failed ({t['sync_error']})"),
@@ -421,8 +432,18 @@ def _recorded_text(rep: dict[str, Any]) -> str:
     cut = [t["name"] for t in rep["trials"] if t["status"] == "recording"]
     hint = [f"trial {', '.join(cut)} still 'recording': cut off by a crash (its seconds are not "
             f"counted yet); run `emacap recover {rep['path']}` to finish it"] if cut else []
+    bad = [f"trial {t['name']}: {t['files']['status']}: "
+           + "; ".join(f"{q['path']}: {q['detail']}" for q in t["files"]["problems"])
+           for t in rep["trials"] if t["files"]["status"] in ("damaged", "missing")]  # fmt: skip
     return "\n".join(out + _table(rows, ["trial", "kind", "status", "frames", "samples",
-                                         "seconds", "dropped", "sync", "qa", "prompt"]) + hint)
+                                         "seconds", "dropped", "sync", "qa", "prompt"])
+                     + bad + hint)  # fmt: skip
+
+
+def _file_status(t: dict[str, Any]) -> str:
+    """The status column: the manifest's, or ``damaged``/``missing`` when its files are."""
+    got = t["files"]["status"]
+    return got if got in ("damaged", "missing") else t["status"]
 
 
 # --- text output ----------------------------------------------------------------
@@ -547,7 +568,7 @@ def run(args: argparse.Namespace) -> int:
 
     path = Path(args.path)
     layout_option(args.layout)  # a bad --layout fails before any file is read
-    recorded = _recorded_session(path)
+    recorded = _recorded_session(path, verify=args.verify)
     kind = "recorded" if recorded is not None else detect_format(path)
     with warnings_as_lines(NAME), option_names(RECORDING_OPTIONS):
         if recorded is not None:
@@ -560,6 +581,11 @@ def run(args: argparse.Namespace) -> int:
         print_json(rep)
     else:
         print(printable(_text(rep), keep_newlines=True))  # names and prompts are data
+    if rep.get("n_damaged"):
+        from ..errors import FormatError
+
+        raise FormatError(f"{rep['n_damaged']} of {rep['n_trials']} trials have missing or "
+                          "damaged files (see above)", path)  # fmt: skip
     if rep.get("n_unreadable"):
         from ..errors import FormatError
 
