@@ -307,7 +307,8 @@ class Recorder:
     reconnect_timeout_s:
         Give up (a :class:`~emacap.errors.DeviceDisconnectedError`, the
         recorder's :attr:`failure`) once the device has sent no frame for this
-        long, s; None (default): keep reconnecting until :meth:`close`.
+        long, s; None (default): keep reconnecting until :meth:`close`. 0, or a
+        device URL with ``reconnect=0``: never reopen, the first error is final.
     max_gap_s:
         A trial whose longest hole in its frames, or longest outage, exceeds
         this (device time, s) is to be ``interrupted``
@@ -389,6 +390,8 @@ class Recorder:
         self._last_pulse: int | None = None  # audio sample of the last sync pulse seen
         self._reconnects = int(getattr(device.stats, "reconnects", 0))
         self.reopens = 0  #: times the reader closed and opened the device again
+        option = getattr(device, "_option", None)  # a device URL's reconnect=0 is honoured
+        self._may_reopen = bool(option("reconnect", True, bool)) if callable(option) else True
         self._lost: _Outage | None = None  # the outage now, if the device is lost
         self._lost_at = 0.0
         self._outages = 0
@@ -548,8 +551,8 @@ class Recorder:
     def _reconnect(self, why: Exception, last_frame: float) -> bool:
         """Close and reopen the device on the backoff schedule; False if given up or stopped."""
         dev = self.device
-        if self.reconnect_timeout_s == 0:  # no reopening (capture): the error is final
-            self.failure = why
+        if self.reconnect_timeout_s == 0 or not self._may_reopen:
+            self.failure = why  # no reopening (capture, a URL's reconnect=0): the error is final
             return False
         self._outages += 1
         lost = _Outage(self._outages, str(why))

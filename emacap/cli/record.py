@@ -43,6 +43,7 @@ from .common import add_layout_option, printable
 NAME = "record"
 
 KEYS = "space start/stop  n next  r retake  b bad  t note  q quit"
+AUTO_GIVE_UP_S = 30.0  #: --auto: seconds without frames after which a lost device ends the run
 
 
 def register(subparsers: Any) -> None:
@@ -81,7 +82,13 @@ def register(subparsers: Any) -> None:
     p.add_argument("--calibrate", action="store_true",
                    help="with --auto: record the calibration trials (biteplate, palate, rest) too")
     p.add_argument("--timeout", type=float, default=5.0, metavar="S",
-                   help="fail a trial if the device sends no frames for S seconds (default 5)")
+                   help="a device that sends no frames for S seconds (default 5), or fails, is "
+                   "reopened with backoff (DEVICE LOST on the status line); --auto gives up "
+                   f"after {AUTO_GIVE_UP_S:g} s without frames")
+    p.add_argument("--max-gap", type=float, default=0.5, metavar="S",
+                   help="a trial whose device frames have a hole (restart, silence, reconnect) "
+                   "longer than S seconds is kept as interrupted (default 0.5); shorter holes "
+                   "are NaN rows with a note")
     p.set_defaults(func=run)
 
 
@@ -95,6 +102,8 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError(f"--auto-seconds: {args.auto_seconds} is not a positive duration")
     if not args.timeout > 0:
         raise UsageError(f"--timeout: {args.timeout} is not a positive duration")
+    if not args.max_gap >= 0:
+        raise UsageError(f"--max-gap: {args.max_gap} is not a duration >= 0")
     if not Path(args.protocol).is_file():
         raise UsageError(f"--protocol: {args.protocol} is not a file")
     calibration = (TrialKind.BITEPLATE, TrialKind.PALATE, TrialKind.REST)
@@ -142,7 +151,9 @@ def _record(args: argparse.Namespace, claim: Any, dev: Any, protocol: Any) -> in
             taps.append(viewer_tap(layout, dev.info.rate_hz, audio_rate_hz=settings.rate_hz,
                                    audio_channels=settings.channels,
                                    sync_channel=settings.sync_channel))  # fmt: skip
-        with Recorder(dev, audio, taps=taps, frame_timeout_s=args.timeout) as rec:
+        with Recorder(dev, audio, taps=taps, frame_timeout_s=args.timeout,
+                      max_gap_s=args.max_gap,
+                      reconnect_timeout_s=AUTO_GIVE_UP_S if args.auto else None) as rec:
             todo = session.todo(protocol.plan())
             if args.auto:
                 return _auto(session, rec, todo, args.calibrate, args.auto_seconds)
@@ -199,6 +210,7 @@ def _auto(session: Any, rec: Any, todo: list[Any], calibrate: bool,
     for planned in todo:
         if planned.kind.is_calibration and not calibrate:
             continue
+        _await_device(rec)
         r = record_trial(session, rec, planned, seconds=seconds or auto_seconds(planned.text))
         failed += r.status == "interrupted"
         print(trial_summary(r), flush=True)
@@ -207,6 +219,17 @@ def _auto(session: Any, rec: Any, todo: list[Any], calibrate: bool,
             print(f"emacap record: stopped after trial {r.id}: {why}", file=sys.stderr)
             return 1
     return 1 if failed else 0
+
+
+def _await_device(rec: Any) -> None:
+    """While the device is lost, wait (saying so once) for it to come back or be given up."""
+    said = False
+    while rec.status().outage and rec.failure is None and not rec.ended:
+        if not said:
+            print(f"emacap record: device lost ({rec.status().outage}); waiting for it",
+                  file=sys.stderr, flush=True)
+            said = True
+        time.sleep(0.1)
 
 
 def _gui(session: Any, rec: Any, monitor: Any, tap: Any, todo: list[Any], font_pt: int) -> int:

@@ -257,7 +257,12 @@ class OperatorWindow(QtWidgets.QMainWindow):
             self.banner.setVisible(bool(active))
         status = getattr(self.control.recorder, "status", None)
         if status is not None:
-            self.status.setText(status().line())
+            now = status()
+            self.status.setText(now.line())
+            lost = bool(getattr(now, "outage", "") or getattr(now, "failure", ""))
+            # the device lost (reconnecting) or given up: the status line in red, bold
+            self.status.setStyleSheet("QLabel { color: white; background: #c0392b; "
+                                      "font-weight: bold; padding: 4px }" if lost else "")
 
     def closeEvent(self, event: QtGui.QCloseEvent) -> None:  # noqa: N802 - Qt's name
         if self.control.recording and not self._quit_asked:
