@@ -6,6 +6,8 @@ from __future__ import annotations
 
 import json
 import os
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -71,12 +73,16 @@ def test_qa_judges_the_sensors_in_use_only(lab, capsys) -> None:
     assert not _mentions_unplugged(out)
 
 
-def test_view_draws_the_folder(lab, tmp_path, capsys) -> None:
-    os.environ.setdefault("QT_QPA_PLATFORM", "offscreen")
+def test_view_draws_the_folder(lab, tmp_path) -> None:
+    # the real command in its own process, as an operator runs it (its Qt objects are
+    # not this test process's to tear down)
     folder, layout = lab
     shot = tmp_path / "view.png"
-    rc, _, err = _run(capsys, "view", str(folder), "--layout", str(layout), "--screenshot", str(shot))
-    assert rc == 0, err
+    env = {**os.environ, "QT_QPA_PLATFORM": "offscreen"}
+    run = subprocess.run([sys.executable, "-m", "emacap", "view", str(folder), "--layout",
+                          str(layout), "--screenshot", str(shot)], env=env,
+                         capture_output=True, text=True, timeout=300)  # fmt: skip
+    assert run.returncode == 0, run.stderr
     assert shot.stat().st_size > 10_000
 
 
