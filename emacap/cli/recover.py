@@ -3,8 +3,11 @@
 Every trial still ``recording`` (the recorder died) or ``interrupted`` (a
 write failed) is read as far as its file is intact, finalized like a normal
 stop (sync, QA, ``.pos``/``.wav`` copies, sha256 in ``session.json``) and
-marked ``recovered``; one line per trial says how much was saved. Finished
-trials are not touched. A session a recorder still holds is refused.
+marked ``recovered``; one line per trial says how much was saved, and how many
+frames of a damaged file were dropped (not on disk, zero-filled, implausible, seq
+not rising). Each file is read in a child process killed after ``--timeout`` s,
+so a file HDF5 cannot read ends the run, not hangs it. Finished trials are not
+touched. A session a recorder still holds is refused.
 """
 
 from __future__ import annotations
@@ -25,6 +28,13 @@ def register(subparsers: Any) -> None:
     )
     p.add_argument("session", metavar="SESSION_DIR", help="the session directory")
     p.add_argument("--json", action="store_true", help="print JSON, one object per trial")
+    p.add_argument(
+        "--timeout",
+        type=float,
+        metavar="S",
+        help="give up on a trial file not read within S seconds (default: 20 s plus 0.1 s "
+        "per MB of file)",
+    )
     p.set_defaults(func=run)
 
 
@@ -32,9 +42,10 @@ def run(args: argparse.Namespace) -> int:
     from dataclasses import asdict
 
     from ..acquisition.recovery import recover_session
-    from .common import print_json, printable
+    from .common import option_names, print_json, printable
 
-    results = recover_session(args.session)
+    with option_names({"timeout_s": "--timeout"}):
+        results = recover_session(args.session, timeout_s=args.timeout)
     if args.json:
         print_json([asdict(r) for r in results])
     elif not results:

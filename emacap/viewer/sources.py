@@ -97,22 +97,28 @@ def _sync_text(t: dict[str, Any]) -> str:
 def _recorded_session(folder: Path, manifest: dict[str, Any]) -> Source:
     from ..acquisition.session import TrialRecord
     from ..acquisition.storage import read_trial_file
+    from ..acquisition.verify import verify_trial
 
     trials = []
     recording = []
+    live = _recorder_pid(folder) is not None
     for t in manifest.get("trials", []):
         try:
             h5 = folder / TrialRecord.from_dict(t).h5
+            check = verify_trial(folder, t)  # sizes only: a session is long
         except (KeyError, TypeError, ValueError) as e:
             raise FormatError(f"malformed trial in the session manifest ({e})", folder) from None
 
-        def load(h5: Path = h5) -> Recording:
-            return read_trial_file(h5).to_recording()
+        def load(h5: Path = h5, check: Any = check) -> Recording:
+            if not check.ok:  # a damaged file is named, never handed to HDF5
+                raise FormatError(f"trial {check.name}: {check.to_text()}", folder)
+            return read_trial_file(h5, check_length=not live).to_recording()
 
         if t["status"] == "recording":
             recording.append(t["name"])
         trials.append(Trial(
-            f"{t['name']} {t['kind']}", load, t["prompt"]["text"], t["status"], _sync_text(t),
+            f"{t['name']} {t['kind']}", load, t["prompt"]["text"],
+            t["status"] if check.ok else check.to_text(), _sync_text(t),
             (t.get("qa") or {}).get("status") or "", list(t.get("notes") or []),
         ))  # fmt: skip
     pid = _recorder_pid(folder)
@@ -191,7 +197,8 @@ def open_source(path: str | os.PathLike[str], *, reader: Callable[[Path], Record
                 return _recorded_session(p, m)
         return _carstens_source(p, reader)
     if p.suffix.lower() == ".h5":
-        data = read_trial_file(p)
+        # a truncated file is one line (not HDF5's endless retries), unless a recorder grows it
+        data = read_trial_file(p, check_length=_recorder_pid(p.parent.parent) is None)
         why = "half-written (still recording): read-only, SWMR read" if data.state == "recording" else None
         return Source(p, [Trial(p.stem, data.to_recording, status=data.state)], why)
     return Source(p, [Trial(p.stem if p.suffix else p.name, partial(reader, p))])
