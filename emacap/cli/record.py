@@ -238,6 +238,7 @@ def _gui(session: Any, rec: Any, monitor: Any, tap: Any, todo: list[Any], font_p
     the palate once it is recorded) and the participant's prompt window."""
     from PySide6 import QtCore
 
+    from ..acquisition.session import interrupt_on_signals
     from ..errors import UsageError
     from ..viewer.live import LiveWindow
     from ..viewer.operator import OperatorWindow, ParticipantWindow
@@ -253,7 +254,13 @@ def _gui(session: Any, rec: Any, monitor: Any, tap: Any, todo: list[Any], font_p
     participant.show()
     live.show()
     window.show()
-    app.exec()
+
+    def stop(_signum: int) -> None:  # SIGTERM/SIGHUP: Qt's loop would swallow the exception
+        window._quit_asked = True
+        window.close()
+
+    with interrupt_on_signals(on_signal=stop):
+        app.exec()
     participant.close()
     # pyqtgraph's items must go with their C++ widgets, in Qt's order, not whenever
     # Python collects the window (a LabelItem then lays out half destroyed)
