@@ -28,6 +28,7 @@ OPTIONS = {
     "group_by": "--group-by", "ema_shape": "--ema-shape", "max_mismatch_s": "--max-mismatch",
     "audio_subtype": "--audio-subtype", "out": "--out", "sources": "SOURCE", "statuses": "--status",
     "scheduler": "--scheduler", "workers": "--workers", "textgrid": "--textgrid", "format": "--format",
+    "nan": "--nan",
 }  # fmt: skip
 
 FORMATS = ("corpus", "bids", "hf")
@@ -36,14 +37,14 @@ FORMATS = ("corpus", "bids", "hf")
 ONLY_FOR = {
     **{dest: ("corpus", "hf") for dest in (
         "audio_rate", "frame_rate", "landmarks", "ema_resample", "ema_shape", "audio_subtype",
-        "split", "seed", "group_by", "no_headcorrect", "max_mismatch", "scheduler")},
+        "split", "seed", "group_by", "no_headcorrect", "max_mismatch", "scheduler", "nan")},
     "textgrid": ("corpus", "bids"),
 }  # fmt: skip
 #: argparse dest → the ExportSettings field it sets (as given; absent: the default).
 SETTINGS = {"audio_rate": "audio_rate_hz", "frame_rate": "frame_rate_hz", "landmarks": "landmarks",
             "ema_resample": "ema_resample", "ema_shape": "ema_shape",
             "audio_subtype": "audio_subtype", "split": "train_fraction", "seed": "seed",
-            "group_by": "group_by", "max_mismatch": "max_mismatch_s"}  # fmt: skip
+            "group_by": "group_by", "max_mismatch": "max_mismatch_s", "nan": "nan"}  # fmt: skip
 
 
 def _resample_methods() -> tuple[str, ...]:
@@ -56,6 +57,12 @@ def _ema_shapes() -> tuple[str, ...]:
     from ..export.corpus import EMA_SHAPES
 
     return EMA_SHAPES
+
+
+def _nan_policies() -> tuple[str, ...]:
+    from ..export.corpus import NAN_POLICIES
+
+    return NAN_POLICIES
 
 
 def _group_by() -> tuple[str, ...]:
@@ -81,9 +88,10 @@ def register(subparsers: Any) -> None:
                    "BIDS motion; hf: a Hugging Face datasets DatasetDict (pip install "
                    "'emacap[hf]'; docs/hf.md)")
     p.add_argument("--audio-rate", type=float, metavar="HZ",
-                   help="audio rate (default 16000)")
+                   help="audio rate, at most 192000 (default 16000)")
     p.add_argument("--frame-rate", type=float, metavar="HZ",
-                   help="EMA frames per second (default 50)")
+                   help="EMA frames per second, at most the EMA rate; must divide the audio "
+                   "rate (default 50)")
     p.add_argument("--landmarks", metavar="A,B,…",
                    help="sensor names (or aliases), in order (default: the medina2022 ten, "
                    "TD,TB,BR,BL,TT,UL,LC,LL,LI,LJ, where the layout has them all, else its "
@@ -97,21 +105,28 @@ def register(subparsers: Any) -> None:
     p.add_argument("--audio-subtype", choices=("PCM_16", "PCM_24", "FLOAT"),
                    help="wav sample format (default PCM_16: 16-bit integers)")
     p.add_argument("--split", type=float, metavar="X",
-                   help="train share of the utterances (default 0.8)")
-    p.add_argument("--seed", type=int, metavar="K", help="seed of the split (default 0)")
+                   help="train share of the utterances, 0 < X <= 1 (default 0.8)")
+    p.add_argument("--seed", type=int, metavar="K",
+                   help="seed of the split, 0 … 4294967295 (default 0)")
+    p.add_argument("--nan", choices=LazyChoices(_nan_policies), metavar="POLICY",
+                   help="frames where a landmark is NaN (lost): %(choices)s (default keep: "
+                   "kept, counted in the manifest and noted; skip: the utterance is skipped; "
+                   "interpolate: linearly in time)")
     p.add_argument("--group-by", choices=LazyChoices(_group_by), metavar="KEY",
                    help="what stays in one split: %(choices)s (default text: every repetition "
                    "of a prompt)")
     p.add_argument("--no-headcorrect", action="store_true", default=None,
                    help="export positions as they are (already head-corrected, e.g. mview files)")
     p.add_argument("--status", default="ok", metavar="S,…",
-                   help="trial statuses taken from sessions (default ok)")
+                   help="trial statuses taken from sessions, among recording, ok, bad, retake, "
+                   "interrupted, recovered (default ok)")
     p.add_argument("--max-mismatch", type=float, metavar="S",
                    help="skip trials whose EMA and audio durations differ more (default 1 s)")
     p.add_argument("--textgrid", action="store_true", default=None,
                    help="also write textgrid/<id>.TextGrid (prompt, words, phones) aligned "
                    "to the corpus audio")
-    p.add_argument("--workers", type=int, metavar="N", help="processes (default: CPU count)")
+    p.add_argument("--workers", type=int, metavar="N",
+                   help="processes, 1 … 512 (default: CPU count)")
     p.add_argument("--scheduler", metavar="ADDRESS",
                    help="export on a Dask cluster: its scheduler's address (tcp://host:8786; "
                    "pip install 'emacap[dask]')")

@@ -12,7 +12,6 @@ recorded (a raw dataset: no head correction).
 from __future__ import annotations
 
 import os
-import shutil
 import warnings
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import asdict, dataclass, field
@@ -133,14 +132,20 @@ def _plan(utts: Sequence[Utterance], sessions: Sequence[_Session]) -> list[_Run]
 
 
 def _check_out(out: Path, force: bool) -> None:
+    """Refuse an ``out`` that is not empty unless ``force``, and one that holds no BIDS
+    dataset (``dataset_description.json``) even with it."""
+    from .staging import holds_files
+
     if out.exists() and not out.is_dir():
         raise UsageError(f"out: {out} is a file, not a dataset folder")
-    if out.is_dir() and any(out.iterdir()):
-        if not force:
-            raise UsageError(f"out: {out} is not empty; force=True replaces the dataset in it")
-        if (out / "dataset_description.json").is_file():
-            for old in out.glob("sub-*"):  # no run of an earlier export stays behind
-                shutil.rmtree(old) if old.is_dir() else old.unlink()
+    if not holds_files(out):
+        return
+    if not force:
+        raise UsageError(f"out: {out} is not empty; force=True replaces the dataset in it")
+    if not (out / "dataset_description.json").is_file():
+        raise UsageError(f"out: {out} holds no dataset_description.json: not a BIDS dataset, "
+                         "so it is never replaced, not even with force=True; choose a new "
+                         "or empty folder")  # fmt: skip
 
 
 def _tsv(path: Path, header: Sequence[str], rows: Iterable[Sequence[str]]) -> None:
@@ -184,20 +189,22 @@ def export_bids(
         are left out), ``.pos`` trials, mview ``.mat`` files
         (:func:`~emacap.export.sources.list_utterances`).
     out : path
-        The dataset folder; created, or empty.
+        The dataset folder: new, empty, or (with ``force``) a BIDS dataset. It is
+        written into a temporary folder beside it and swapped in once complete
+        (:mod:`emacap.export.staging`): a failed export leaves ``out`` as it was.
     statuses : sequence of str
         Trial statuses to export from session folders.
     force : bool
-        Write into a folder that is not empty; an earlier dataset's ``sub-*``
-        folders in it are removed first.
+        Replace a BIDS dataset (a folder with ``dataset_description.json``); a
+        folder that is not one is never replaced.
     textgrid : bool
         Also write each run's labels (prompt, words, phones) as
         ``<stem>_labels.TextGrid`` beside it (listed in ``.bidsignore``).
     progress : callable, optional
         ``progress(results, total)`` wraps the iterator of finished runs.
     workers : int, optional
-        Processes writing the runs (default: the CPU count); 1 writes them in this
-        process. The dataset is the same bytes either way.
+        Processes writing the runs, 1 … 512 (default: the CPU count); 1 writes them
+        in this process. The dataset is the same bytes either way.
     layout : str, optional
         A sensor layout (built-in name or file) to read every source with.
 
@@ -213,15 +220,31 @@ def export_bids(
     SessionError
         A session holds no trial with a wanted status.
     """
+    from .corpus import check_statuses, check_workers
+    from .staging import staged, swap_in
+
+    check_workers(workers)
+    check_statuses(tuple(statuses))
     names = [os.fspath(p) for p in sources]
     if not names:
         raise UsageError("sources: nothing to export")
     utts = list_utterances(names, statuses, layout)
     sessions = [_session(Path(n)) for n in names if Path(n).is_dir()]
     runs = _plan(utts, sessions)
-    root = Path(out)
-    _check_out(root, force)
-    root.mkdir(parents=True, exist_ok=True)
+    dest = Path(out)
+    _check_out(dest, force)
+    with staged(dest) as work:
+        report = _write_dataset(work / "dataset", names, runs, sessions, textgrid, progress,
+                                workers)  # fmt: skip
+        swap_in(work / "dataset", dest, work)
+    report.out = str(dest)
+    return report
+
+
+def _write_dataset(root: Path, names: list[str], runs: list[_Run], sessions: list[_Session],
+                   textgrid: bool, progress: Wrap | None, workers: int | None) -> BidsReport:  # fmt: skip
+    """The dataset in ``root`` (the staging folder)."""
+    root.mkdir()
     n_workers = workers if workers is not None else (os.cpu_count() or 1)
     done = {r["id"]: r for r in ordered_map(_write_run, (runs, [root] * len(runs),
                                                          [textgrid] * len(runs)),

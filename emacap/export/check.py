@@ -1,7 +1,9 @@
 """Verify a corpus: :func:`check_corpus` (``emacap export --check``).
 
 Every file is present and its shape matches the manifest; ``n_audio`` is exactly
-``n_frames × samples_per_frame``; no NaN unless allowed; the lists equal the
+``n_frames × samples_per_frame``; no NaN unless allowed (a corpus exported with
+``nan="keep"`` may hold them, exactly as many frames as its manifest counts); a
+truncated or corrupt file is one problem naming it; the lists equal the
 manifest's splits, are disjoint and keep every group in one split; and
 ``stats.json`` is what the train split's arrays give. With ``probe=True`` the
 ridge probe (:mod:`emacap.export.probe`) must peak at lag 0 and beat the
@@ -50,7 +52,9 @@ def check_corpus(
     Parameters
     ----------
     allow_nan : bool
-        NaN positions (dropouts, gaps) are allowed in the EMA arrays.
+        NaN positions (dropouts, gaps) are allowed in the EMA arrays. Without it,
+        a corpus written with ``nan="keep"`` may hold NaN in the frames its
+        manifest counts (``qa.nan_frames``), and no other.
     probe : bool
         Also run :func:`~emacap.export.probe.probe_corpus` on it.
     """
@@ -67,7 +71,9 @@ def check_corpus(
     L = len(corpus.landmarks)
     flat = info.get("settings", {}).get("ema_shape") == "flat"
     rate = float(info["audio"]["rate_hz"])
+    kept_nan = info.get("settings", {}).get("nan") == "keep"
     train = Moments.empty((L, 3))
+    unread = 0
     for e in corpus.manifest:
         uid = e["id"]
         wav, npy = root / "audio" / f"{uid}.wav", root / "ema" / f"{uid}.npy"
@@ -78,24 +84,34 @@ def check_corpus(
             continue
         try:
             n, channels, wav_rate, _ = wav_info(wav)
-            ema = np.load(npy, mmap_mode="r", allow_pickle=False)
-        except (EmaError, ValueError, OSError) as err:
-            problems.append(f"{uid}: unreadable ({err})")
+        except (EmaError, ValueError, OSError, EOFError) as err:
+            problems.append(f"{uid}: audio/{wav.name} is truncated or corrupt ({_first_line(err)})")
+            unread += 1
+            continue
+        ema = _load_npy(npy, problems, uid)
+        if ema is None:
+            unread += 1
             continue
         if (n, channels, wav_rate) != (e["n_audio"], 1, rate):
-            problems.append(f"{uid}: audio holds {n} samples × {channels} channel(s) at "
-                            f"{wav_rate:g} Hz; the manifest says {e['n_audio']} × 1 at {rate:g} Hz")
+            problems.append(f"{uid}: audio/{wav.name} holds {n} samples × {channels} channel(s) "
+                            f"at {wav_rate:g} Hz; the manifest says {e['n_audio']} × 1 at "
+                            f"{rate:g} Hz")  # fmt: skip
         want = (e["n_frames"], 3 * L) if flat else (e["n_frames"], L, 3)
         if ema.shape != want or ema.dtype != np.float32:
             problems.append(f"{uid}: ema {ema.dtype} {ema.shape}, expected float32 {want}")
             continue
         x = np.asarray(ema).reshape(len(ema), L, 3)
-        if not allow_nan and np.isnan(x).any():
-            problems.append(f"{uid}: {int(np.isnan(x).any(axis=(1, 2)).sum())} frame(s) hold NaN")
+        n_nan = int(np.isnan(x).any(axis=(1, 2)).sum())
+        counted = (e.get("qa") or {}).get("nan_frames")
+        if kept_nan and not allow_nan and n_nan != counted:
+            problems.append(f"{uid}: {n_nan} frame(s) hold NaN; the manifest counts {counted}")
+        elif not kept_nan and not allow_nan and n_nan:
+            problems.append(f"{uid}: {n_nan} frame(s) hold NaN")
         if e["split"] == "train":
             train = train.merge(Moments.of(x))
     problems += _check_splits(root, corpus)
-    problems += check_stats(corpus.stats, train)
+    if not unread:  # (without every array, the statistics cannot be recomputed)
+        problems += check_stats(corpus.stats, train)
     report = CheckReport(str(path), len(corpus.manifest), problems)
     if probe:
         from .probe import probe_corpus
@@ -104,6 +120,24 @@ def check_corpus(
         report.probe = result
         report.problems += result["problems"]
     return report
+
+
+def _first_line(err: BaseException) -> str:
+    return (str(err).splitlines() or [type(err).__name__])[0]
+
+
+def _load_npy(path: Path, problems: list[str], uid: str) -> np.ndarray | None:
+    """``path`` memory-mapped, or None with one problem naming it (truncated, empty,
+    not an array); the data must fill the file as its header says."""
+    try:
+        return np.load(path, mmap_mode="r", allow_pickle=False)
+    except (ValueError, OSError, EOFError) as err:
+        why = "not a numeric .npy array" if "pickle" in str(err) else _first_line(err)
+        size = path.stat().st_size
+        if "mmap length" in why or "EOF" in why or not size:
+            why = f"{size} bytes, shorter than its header says" if size else "an empty file"
+        problems.append(f"{uid}: ema/{path.name} is truncated or corrupt ({why})")
+        return None
 
 
 def _check_splits(root: Path, corpus: Corpus) -> list[str]:

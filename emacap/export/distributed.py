@@ -46,6 +46,13 @@ def _client(scheduler: Any) -> tuple[Any, bool]:
                          "pip install 'emacap[dask]'") from None  # fmt: skip
     if not isinstance(scheduler, str):
         return scheduler, False  # a Client the caller made (a notebook's)
+    from distributed.comm.addressing import get_address_host_port
+
+    try:  # before a Client exists: a half-made one times out again in its __del__ (noise)
+        get_address_host_port(scheduler)
+    except ValueError as e:
+        raise UsageError(f"scheduler: {scheduler!r} is not a scheduler address ({e}); give "
+                         "tcp://HOST:PORT") from None  # fmt: skip
     try:
         client = Client(scheduler, timeout=CONNECT_TIMEOUT_S, set_as_default=False)
     except (OSError, TimeoutError, ValueError) as e:
