@@ -151,9 +151,19 @@ class Device(ABC):
     device is closed.
     """
 
+    #: The URL query options this backend reads (all of them, inherited ones too);
+    #: any other option in its URL is refused. ``None``: not checked (a backend that
+    #: hands the rest of its URL on, as pyserial's ``socket://``, or one from outside).
+    URL_OPTIONS: tuple[str, ...] | None = None
+
     def __init__(self, url: str = "", **options: Any) -> None:
         self.url = url
         self.options = options
+        known = self._url_options()
+        if url and known is not None:
+            from .url import check_url_options
+
+            check_url_options(url, known)
         self.stats = DeviceStats()
         self._info = DeviceInfo(url=url)
         self._is_open = False
@@ -236,6 +246,10 @@ class Device(ABC):
         return f"<{type(self).__name__} {self.url!r} {state}>"
 
     # --- helpers for backends ---------------------------------------------
+    def _url_options(self) -> tuple[str, ...] | None:
+        """The query options this URL may carry (:attr:`URL_OPTIONS`; a backend may decide by URL)."""
+        return self.URL_OPTIONS
+
     def _option(self, key: str, default: Any = None, kind: type = str) -> Any:
         """Option ``key``: the keyword argument, else the URL query, else ``default``.
 

@@ -155,6 +155,9 @@ def decide_reading(structs: list[bytes]) -> str:
 class Cs5Device(Device):
     """cs5recorder's real-time interface as a :class:`Device`."""
 
+    URL_OPTIONS = ("channels", "rate", "frame", "cnt", "poll", "sweep", "timeout", "quiet",
+                   "reconnect", "stall_timeout", "reconnect_timeout")
+
     def __init__(self, url: str, **options: Any) -> None:
         super().__init__(url, **options)
         parsed = parse_device_url(url)

@@ -201,6 +201,8 @@ class FollowDevice(Device):
         Files followed so far, the current one included.
     """
 
+    URL_OPTIONS = OPTIONS
+
     def __init__(self, url: str, **options: Any) -> None:
         super().__init__(url, **options)
         self.stats: FollowStats = FollowStats()

@@ -54,6 +54,8 @@ _PULL_MAX = 4096  # samples per pull: 16 s at 250 Hz
 class LslDevice(Device):
     """An LSL inlet on an EMA stream, as a :class:`Device`."""
 
+    URL_OPTIONS = ("type", "source_id", "timeout", "max_buffered")
+
     def __init__(self, url: str, **options: Any) -> None:
         super().__init__(url, **options)
         parsed = parse_device_url(url)

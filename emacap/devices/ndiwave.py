@@ -119,6 +119,8 @@ def parse_parameters(xml_text: str) -> tuple[float | None, list[str]]:
 class NdiWaveDevice(Device):
     """The NDI Wave's RTC3D real-time server as a :class:`Device`."""
 
+    URL_OPTIONS = ("timeout", "frequency", "reconnect", "stall_timeout", "reconnect_timeout")
+
     def __init__(self, url: str, **options: Any) -> None:
         super().__init__(url, **options)
         parsed = parse_device_url(url)

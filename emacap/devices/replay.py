@@ -223,6 +223,8 @@ def _speed(raw: Any, url: str) -> float:
 class ReplayDevice(Device):
     """Plays a recorded trial through the :class:`Device` interface."""
 
+    URL_OPTIONS = ("speed", "block")
+
     def __init__(self, url: str, **options: Any) -> None:
         super().__init__(url, **options)
         self.path = replay_path(url)

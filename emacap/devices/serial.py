@@ -32,6 +32,12 @@ _CHUNK = 1 << 16
 class SerialDevice(StreamDevice):
     """An ``EMA1`` device on a serial port; reopens the port with backoff after a disconnect."""
 
+    URL_OPTIONS = tuple(sorted(_OWN_OPTIONS))
+
+    def _url_options(self) -> tuple[str, ...] | None:
+        # socket:// and loop:// hand the options that are not emacap's on to pyserial
+        return self.URL_OPTIONS if self.url.lower().startswith("serial:") else None
+
     def __init__(self, url: str, **options: Any) -> None:
         super().__init__(url, **options)
         self.baud = int(self._option("baud", 3_000_000, int))

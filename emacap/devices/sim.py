@@ -35,6 +35,8 @@ __all__ = ["SimDevice"]
 class SimDevice(Device):
     """:class:`~emacap.simulators.EmaSimulator` frames, paced in real time by default."""
 
+    URL_OPTIONS = ("seed", "rate", "layout", "realtime", "block", "frames")
+
     def __init__(self, url: str = "sim://", **options: Any) -> None:
         super().__init__(url, **options)
         self.seed = int(self._option("seed", 0, int))

@@ -57,6 +57,9 @@ log = logging.getLogger(__name__)
 class StreamDevice(Device):
     """An ``EMA1`` device behind a byte transport; see the module doc for options."""
 
+    #: the options every stream transport reads
+    STREAM_OPTIONS = ("timeout", "reconnect", "reconnect_timeout", "stall_timeout", "handshake", "rate")
+
     def __init__(self, url: str, **options: Any) -> None:
         super().__init__(url, **options)
         self.parsed: DeviceURL = parse_device_url(url)

@@ -23,6 +23,8 @@ _CHUNK = 1 << 16
 class TcpDevice(StreamDevice):
     """An ``EMA1`` device on a TCP socket; reconnects with backoff after a disconnect."""
 
+    URL_OPTIONS = StreamDevice.STREAM_OPTIONS
+
     def __init__(self, url: str, **options: Any) -> None:
         super().__init__(url, **options)
         if not self.parsed.host:

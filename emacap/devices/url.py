@@ -9,6 +9,7 @@ written (case and slashes), for URLs whose "host" is really a file path
 
 from __future__ import annotations
 
+from collections.abc import Iterable
 from dataclasses import dataclass
 from typing import Any
 from urllib.parse import parse_qsl, unquote, urlsplit
@@ -16,7 +17,7 @@ from urllib.parse import parse_qsl, unquote, urlsplit
 from ..errors import UsageError
 from ..protocols.ema1 import USB_PID, USB_VID
 
-__all__ = ["DeviceURL", "parse_device_url", "parse_vid_pid"]
+__all__ = ["DeviceURL", "check_url_options", "parse_device_url", "parse_vid_pid"]
 
 
 @dataclass(frozen=True)
@@ -56,7 +57,10 @@ def parse_device_url(url: str) -> DeviceURL:
             f"device URL {url!r} has no scheme (expected e.g. sim://, tcp://host:7501, "
             f"serial:///dev/ttyUSB0; known: {', '.join(sorted(BACKENDS))})"
         )
-    parts = urlsplit(url)
+    try:
+        parts = urlsplit(url)
+    except ValueError as e:  # "Invalid IPv6 URL": an unclosed [ in the host
+        raise UsageError(f"device URL {url!r}: {e}") from None
     try:
         port = parts.port
     except ValueError:
@@ -70,6 +74,15 @@ def parse_device_url(url: str) -> DeviceURL:
         query=dict(parse_qsl(parts.query, keep_blank_values=True)),
         location=unquote(url.split("://", 1)[1].split("?", 1)[0]),
     )
+
+
+def check_url_options(url: str, known: Iterable[str]) -> None:
+    """Refuse a query option of ``url`` that is not in ``known``, naming it and the known ones."""
+    allowed = list(known)
+    unknown = sorted(set(parse_device_url(url).query) - set(allowed))
+    if unknown:
+        names = ", ".join(allowed) or "none"
+        raise UsageError(f"{url}: unknown option {unknown[0]!r} (known: {names})")
 
 
 def parse_vid_pid(text: str) -> tuple[int, int]:

@@ -26,6 +26,8 @@ _CHUNK = 1 << 14
 class UsbDevice(StreamDevice):
     """An ``EMA1`` device on USB bulk endpoints 0x01 (OUT) and 0x81 (IN)."""
 
+    URL_OPTIONS = (*StreamDevice.STREAM_OPTIONS, "serial")
+
     def __init__(self, url: str, **options: Any) -> None:
         super().__init__(url, **options)
         self.vid, self.pid = parse_vid_pid(parse_device_url(url).location.split("/", 1)[0])
