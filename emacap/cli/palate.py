@@ -5,12 +5,14 @@ sensor on a wand) along the palate. With the session's calibration record
 (``OUT.calibration.json`` from ``emacap headcorrect --biteplate``) the sensor's
 positions are head-corrected into the occlusal frame; the point cloud and its
 smoothed midsagittal contour (x anterior, z up, mm) are written as JSON for the
-viewer and the corpus export.
+viewer and the corpus export. The output is never one of its inputs (the
+calibration record or the trial), ``--force`` or not.
 """
 
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
 from typing import Any
 
 from .common import add_input_options
@@ -46,9 +48,15 @@ def register(subparsers: Any) -> None:
     p.set_defaults(func=run)
 
 
-def run(args: argparse.Namespace) -> int:
-    from pathlib import Path
+def _same_file(a: Path, b: Path) -> bool:
+    """``a`` and ``b`` name one file (through links, ``..`` or another spelling)."""
+    try:
+        return a.exists() and b.exists() and a.samefile(b)
+    except OSError:
+        return False
 
+
+def run(args: argparse.Namespace) -> int:
     import numpy as np
 
     from ..calibration import SessionCalibration, trace_palate
@@ -60,6 +68,9 @@ def run(args: argparse.Namespace) -> int:
     out = Path(args.out)
     if not out.parent.is_dir():
         raise UsageError(f"--out: folder {out.parent} does not exist")
+    for option, given in (("--calibration", args.calibration), ("TRIAL", args.trial)):
+        if _same_file(out, Path(given)):
+            raise UsageError(f"--out: {out} is the {option} input; write the palate elsewhere")
     if out.exists() and not args.force:
         raise UsageError(f"--out: {out} exists; --force replaces it")
     calib = SessionCalibration.load(args.calibration)

@@ -8,6 +8,8 @@
 * ``plot qa TRIAL -o OUT.png`` — per-sensor dropout and rms against the QA
   thresholds, reference distances over time with the moment one came loose.
 
+An existing ``OUT.png`` is replaced only with ``--force``.
+
 The figures are drawn by :mod:`emacap.viewer.plots` (``docs/plots.md``).
 """
 
@@ -17,6 +19,7 @@ import argparse
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from ..errors import UsageError
 from .common import add_input_options, read_input
 from .sync import add_pair_options, fit_pair
 
@@ -31,6 +34,7 @@ _TRIAL_HELP = ".pos (with its .wav), trial path without suffix, mview .mat, EST 
 
 def _output_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("-o", "--out", required=True, metavar="OUT.png", help="PNG file to write")
+    p.add_argument("--force", action="store_true", help="replace OUT.png if it exists")
     p.add_argument(
         "--dpi",
         type=int,
@@ -108,6 +112,8 @@ def run(args: argparse.Namespace) -> int:
 
     # fail on a bad output before reading (and maybe synchronising) anything
     out = check_png_path(args.out)
+    if out.exists() and not args.force:
+        raise UsageError(f"-o: {out} exists (use --force to overwrite it)")
     check_dpi(args.dpi)
     fig = {"trial": _trial, "sync": _sync, "qa": _qa}[kind](args)
     save_png(fig, out, args.dpi)

@@ -5,7 +5,8 @@
   or a session folder: the midsagittal and coronal views, sensor time series,
   the audio with a level meter, the sensor status table, the trial list;
 * ``view PATH --screenshot OUT.png [--time T]`` renders the same window
-  offscreen to a PNG and exits (no display needed).
+  offscreen to a PNG and exits (no display needed); an existing PNG is
+  replaced only with ``--force``.
 
 The views are :mod:`emacap.viewer` (``docs/viewer.md``).
 """
@@ -13,6 +14,7 @@ The views are :mod:`emacap.viewer` (``docs/viewer.md``).
 from __future__ import annotations
 
 import argparse
+import math
 from pathlib import Path
 from typing import Any
 
@@ -52,6 +54,7 @@ def register(subparsers: Any) -> None:
                    "live frames) with (default: a session's own calibration trials, else each "
                    "trial's own reference sensors)")  # fmt: skip
     p.add_argument("--screenshot", metavar="OUT.png", help="render offscreen to this PNG and exit")
+    p.add_argument("--force", action="store_true", help="replace the --screenshot PNG if it exists")
     p.add_argument("--size", default="1400x900", metavar="WxH",
                    help="window size in pixels (default 1400x900)")  # fmt: skip
     add_input_options(p)
@@ -72,6 +75,8 @@ def run(args: argparse.Namespace) -> int:
     size = _size(args.size)
     if (args.path is None) == (args.device is None):
         raise UsageError("give either PATH or --device URL")
+    if args.time_s is not None and not (math.isfinite(args.time_s) and args.time_s >= 0):
+        raise UsageError(f"--time: {args.time_s:g} is not a time in s (finite, >= 0)")
     out = None
     if args.screenshot is not None:
         out = Path(args.screenshot)
@@ -109,11 +114,17 @@ def run(args: argparse.Namespace) -> int:
         if args.time_s is not None:
             win.set_time(args.time_s)
     if out is not None:
+        _check_free(out, args.force)  # after the options the window checks, before the PNG
         w, h = grab_png(win, out)
         print(f"wrote {out} ({w}×{h} px)")
         return 0
     win.show()
     return int(app.exec())
+
+
+def _check_free(out: Path, force: bool) -> None:
+    if out.exists() and not force:
+        raise UsageError(f"--screenshot: {out} exists (use --force to overwrite it)")
 
 
 def _live(args: argparse.Namespace, size: tuple[int, int], out: Path | None, view: Any) -> int:
@@ -126,6 +137,8 @@ def _live(args: argparse.Namespace, size: tuple[int, int], out: Path | None, vie
     from ..viewer.qtapp import application, grab_png
     from .common import layout_option
 
+    if out is not None:
+        _check_free(out, args.force)
     app = application(offscreen=out is not None)
     device = open_device(args.device)
     try:
