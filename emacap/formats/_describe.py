@@ -47,7 +47,17 @@ MAX_ABS_MM = 2000.0
 #: NDI Wave 100-400; mview/EST tracks are often resampled to 100-500).
 MIN_RATE_HZ = 1.0
 MAX_RATE_HZ = 10_000.0
+#: Largest |angle| a reader accepts, degrees. A device gives ±180°; 2000 rather than
+#: 360 for the reason of MAX_ABS_MM (artk's reference files count up to 1118 in
+#: every column). Garbage read as float32 (1e30, random bytes) is far beyond.
+MAX_ABS_DEG = 2000.0
+#: Largest |rms| a reader accepts (the device's fit residual, in its own units). A
+#: device's is >= 0 and mostly below 100; small negative values are let through
+#: (test generators and converters write them), not a float32 of garbage (±1e30, inf).
+MAX_ABS_RMS = 100_000.0
 _CHECK_BLOCK = 65536  # frames per plausibility pass: bounded memory on a memory map
+_DEG_BITS = np.float32(MAX_ABS_DEG).view(np.uint32)
+_RMS_BITS = np.float32(MAX_ABS_RMS).view(np.uint32)
 _LIMIT_BITS = np.float32(MAX_ABS_MM).view(np.uint32)
 _INF_BITS = np.float32(np.inf).view(np.uint32)
 
@@ -278,19 +288,82 @@ def check_positions(
     """Refuse implausible positions (:func:`first_implausible`) with a ``FormatError``
     naming ``path`` and ``offset_of(frame, channel, axis)``; with ``lenient``, warn once
     and keep them."""
+    _refuse(_positions_error(positions, path, offset_of), lenient)
+
+
+def check_samples(
+    values: np.ndarray,
+    path: PathLike,
+    lenient: bool,
+    offset_of: Callable[[int, int, int], int | None],
+) -> None:
+    """:func:`check_positions` of ``values[..., :3]``, then the angles and rms of
+    ``.pos``-ordered samples (:func:`first_implausible_orientation`): one error, or
+    with ``lenient`` one warning, for the first thing wrong."""
+    _refuse(_positions_error(values[:, :, :3], path, offset_of)
+            or _orientation_error(values, path, offset_of), lenient)
+
+
+def _refuse(err: FormatError | None, lenient: bool) -> None:
+    if err is None:
+        return
+    if not lenient:
+        raise err
+    warnings.warn(f"{err}; kept as read (lenient)", stacklevel=4)
+
+
+def _positions_error(
+    positions: np.ndarray, path: PathLike, offset_of: Callable[[int, int, int], int | None]
+) -> ImplausibleDataError | None:
     where = first_implausible(positions)
     if where is None:
-        return
+        return None
     f, c, a = where
     v = float(positions[f, c, a])
     why = "a partly NaN position" if math.isnan(v) else f"{v:.6g} mm"
-    err = ImplausibleDataError(
+    return ImplausibleDataError(
         f"sample {f}, channel {c + 1}, {'xyz'[a]}: {why} is no articulograph's value "
         f"(|x|, |y|, |z| <= {MAX_ABS_MM:g} mm, or all three NaN for an untracked sensor); "
         "not a positions file, or corrupt",
         path,
         offset_of(f, c, a),
     )
-    if not lenient:
-        raise err
-    warnings.warn(f"{err}; kept as read (lenient)", stacklevel=3)
+
+
+def first_implausible_orientation(values: np.ndarray) -> tuple[int, int, int] | None:
+    """``(frame, channel, value)`` of the first implausible angle or rms, or None.
+
+    ``values`` is ``(n, ch, k >= 6)`` float32 in a ``.pos`` sample's order: the
+    angles phi and theta (degrees) in columns 3 and 4, the fit residual in 5.
+    Plausible: an angle NaN or within ±``MAX_ABS_DEG``; an rms NaN or within
+    ±``MAX_ABS_RMS``. One integer pass over the float32 bits without the sign (a
+    NaN's are above +inf's), in blocks, like :func:`first_implausible`.
+    """
+    limit = np.array([_DEG_BITS, _DEG_BITS, _RMS_BITS], np.uint32)
+    for s in range(0, values.shape[0], _CHECK_BLOCK):
+        block = np.asarray(values[s : s + _CHECK_BLOCK, :, 3:6], np.float32)
+        m = block.view(np.uint32) & np.uint32(0x7FFFFFFF)
+        if m.max(initial=0) <= _DEG_BITS:  # the common block: all within, no NaN
+            continue
+        bad = (m > limit) & (m <= _INF_BITS)  # finite beyond the limit, or infinite
+        if not bad.any():
+            continue
+        f, c, k = (int(v[0]) for v in np.nonzero(bad))
+        return s + f, c, 3 + k
+    return None
+
+
+def _orientation_error(
+    values: np.ndarray, path: PathLike, offset_of: Callable[[int, int, int], int | None]
+) -> ImplausibleDataError | None:
+    where = first_implausible_orientation(values)
+    if where is None:
+        return None
+    f, c, k = where
+    v = float(values[f, c, k])
+    what = (f"rms {v:.6g} is no articulograph's value (|rms| <= {MAX_ABS_RMS:g}, "
+            "or NaN)") if k == 5 else (
+            f"angle {'phi' if k == 3 else 'theta'} {v:.6g}° is no articulograph's value "
+            f"(|angle| <= {MAX_ABS_DEG:g}°, or NaN)")
+    return ImplausibleDataError(f"sample {f}, channel {c + 1}: {what}; not a positions file, "
+                                "or corrupt", path, offset_of(f, c, k))

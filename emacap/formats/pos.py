@@ -49,8 +49,8 @@ from ..sensors import decide_layout
 from ._describe import (
     DESCRIPTION_KEYS,
     KEY_INFO,
-    check_positions,
     check_rate,
+    check_samples,
     description_fields,
     parse_description,
     warn_lost,
@@ -517,7 +517,7 @@ def read_pos(path: PathLike, *, lenient: bool = False, layout: LayoutSpec = None
     head, size = probe(p)
     header, described, info = read_pos_header(p, head, size)
     data = map_samples(p, header, size, POS_VALUES, lenient)
-    check_positions(data[:, :, :3], p, lenient, lambda f, c, a: value_offset(header, f, c, a))
+    check_samples(data, p, lenient, lambda f, c, a: value_offset(header, f, c, a))
     lay = described if layout is None else resolve_layout(layout, header.n_channels, p)
     tool = info.provenance.tool or header.fields.get("Generator") or f"AG50x .pos {header.version}"
     return PosFile(p, header, data, lay, info.with_source(str(p), tool))
