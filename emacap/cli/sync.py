@@ -92,6 +92,7 @@ def fit_pair(args: argparse.Namespace) -> tuple[Any, np.ndarray, float]:
     from ..formats import read_wav
     from ..sync import ClockModel, synchronize
     from ..sync.device import device_sync, is_device_recorded
+    from ..sync.quality import note_coverage
 
     if args.start_offset is not None and not math.isfinite(args.start_offset):
         raise UsageError(f"--start-offset {args.start_offset}: must be a finite number of seconds")
@@ -110,9 +111,10 @@ def fit_pair(args: argparse.Namespace) -> tuple[Any, np.ndarray, float]:
     if args.sync_channel is None and device:
         seq = frames.seq
         n = int(seq[-1] - seq[0]) + 1 if len(seq) else 0
-        return (device_sync(n, pos.rate_hz, audio_rate, len(samples),
-                            seq_start=int(seq[0]) if len(seq) else 0),
-                samples[:, 0], audio_rate)  # fmt: skip
+        locked = device_sync(n, pos.rate_hz, audio_rate, len(samples),
+                             seq_start=int(seq[0]) if len(seq) else 0)  # fmt: skip
+        note_coverage(locked.quality, locked.model, seq, len(samples))
+        return locked, samples[:, 0], audio_rate
     default = 2 if pos.info.sync_channel is None else pos.info.sync_channel + 1
     number = default if args.sync_channel is None else args.sync_channel
     if not 1 <= number <= n_ch:
@@ -138,6 +140,7 @@ def fit_pair(args: argparse.Namespace) -> tuple[Any, np.ndarray, float]:
     except SyncError as e:
         # the message says what is wrong; the operator also needs to know with which pair
         raise SyncError(f"{args.pos} + {args.wav}: {in_option_terms(str(e))}") from None
+    note_coverage(result.quality, result.model, frames.seq, len(samples))
     result.quality.notes[:] = [in_option_terms(n) for n in result.quality.notes]
     return result, samples[:, channel], audio_rate
 
@@ -230,6 +233,8 @@ def _report(pos: str, wav: str, result: Any) -> str:
                      f"frames × {ratio:g}; trailing {_n(q.trailing_samples)} samples, length "
                      f"mismatch {_n(q.length_mismatch_samples)} samples "
                      f"({q.length_mismatch_frames:+.2f} frames)")  # fmt: skip
+    if q.audio_coverage is not None:
+        lines.append(f"  coverage        audio for {q.audio_coverage:.1%} of the EMA frames")
     p = result.pulses
     if p is not None and not p.used.all():
         res = p.residual_us(m)[~p.used]

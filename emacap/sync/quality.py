@@ -28,21 +28,32 @@ report can all show them verbatim:
 ``sync-channel-silent`` / ``sync-channel-clipped`` / ``no-pulses``
     why pulses could not be used, when the fallback was;
 ``expected-error>1ms``
-    the statistical error of the map exceeds 1 ms.
+    the statistical error of the map exceeds 1 ms;
+``audio-coverage<90%``
+    the audio covers fewer than 90 % of the EMA frames (a 20 s ``.wav`` beside an
+    hour of ``.pos``): the figure is ``audio_coverage`` (:func:`note_coverage`).
 """
 
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass, field, fields
-from typing import Any
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
 
 from ..errors import FormatError
 
-__all__ = ["SyncQuality", "SegmentQuality", "RESIDUAL_LIMIT_US", "DRIFT_LIMIT_PPM"]
+if TYPE_CHECKING:
+    from ..clock_model import ClockModel
+
+__all__ = ["SyncQuality", "SegmentQuality", "RESIDUAL_LIMIT_US", "DRIFT_LIMIT_PPM",
+           "COVERAGE_MIN", "audio_coverage", "note_coverage"]
 
 RESIDUAL_LIMIT_US = 100.0
 DRIFT_LIMIT_PPM = 500.0
 EXPECTED_LIMIT_US = 1000.0
+#: The share of the EMA frames the audio must cover not to be flagged.
+COVERAGE_MIN = 0.9
 
 
 @dataclass
@@ -115,6 +126,9 @@ class SyncQuality:
         Device-locked: ``audio_samples - frames × ratio`` (negative: short).
     length_mismatch_frames : float or None
         The same in frames.
+    audio_coverage : float or None
+        The share of the EMA frames (0–1) the model maps inside the audio
+        (:func:`note_coverage`; None where it was not computed).
     flags : list of str
     notes : list of str
         Human-readable explanations (why pulses were unusable, ...).
@@ -137,6 +151,7 @@ class SyncQuality:
     trailing_samples: int | None = None
     length_mismatch_samples: int | None = None
     length_mismatch_frames: float | None = None
+    audio_coverage: float | None = None
     flags: list[str] = field(default_factory=list)
     notes: list[str] = field(default_factory=list)
     segments: list[SegmentQuality] = field(default_factory=list)
@@ -202,3 +217,34 @@ def qa_flags(
     if any(s.expected_max_us > EXPECTED_LIMIT_US for s in segments):
         flags.append("expected-error>1ms")
     return flags
+
+
+def audio_coverage(model: ClockModel, seq: np.ndarray, audio_samples: int) -> float:
+    """The share of the frames ``seq`` that ``model`` maps inside ``audio_samples`` of audio.
+
+    A frame is covered when its nearest audio sample is in ``[0, audio_samples)``
+    (frame 0 at sample -0.001 is); no frames leave nothing to judge: 1.0.
+    """
+    seq = np.asarray(seq)
+    if not len(seq):
+        return 1.0
+    where = np.rint(model.position(seq))
+    return float(np.count_nonzero((where >= 0) & (where < audio_samples)) / len(seq))
+
+
+def note_coverage(quality: SyncQuality, model: ClockModel, seq: np.ndarray,
+                  audio_samples: int) -> None:
+    """Set ``quality.audio_coverage``; below :data:`COVERAGE_MIN`, flag
+    ``audio-coverage<90%`` and say by how much in a note."""
+    share = audio_coverage(model, seq, audio_samples)
+    quality.audio_coverage = share
+    if share >= COVERAGE_MIN:
+        return
+    flag = f"audio-coverage<{COVERAGE_MIN:.0%}"
+    if flag not in quality.flags:
+        quality.flags.append(flag)
+    rate = model.audio_rate_hz
+    quality.notes.append(
+        f"the audio ({audio_samples / rate:.1f} s) covers {share:.1%} of the "
+        f"{len(seq)} EMA frames: the rest have no audio to align"
+    )
