@@ -28,6 +28,7 @@ harmless for these centimetre-scale orderings.
 
 from __future__ import annotations
 
+import re
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
 from typing import Any
@@ -49,6 +50,8 @@ __all__ = [
     "qa_report",
     "best_step",
     "reference_rigidity",
+    "frozen_sensors",
+    "articulators_as_references",
     "ANATOMY_RULES",
 ]
 
@@ -87,6 +90,9 @@ class QaSettings:
         Faster than any articulator (tongue tip peaks near 0.5 m/s), mm/s.
     anatomy_ok_fraction, anatomy_fail_fraction : float
         An anatomy rule holding in fewer than these fractions of frames is a warning / failure.
+    frozen_max_mm : float
+        A sensor whose tracked positions span no more than this on every axis (max − min,
+        mm) over the trial is frozen: no sensor on a head stays still to a nanometre.
     """
 
     rms_threshold: float = 25.0
@@ -96,6 +102,7 @@ class QaSettings:
     max_speed_mm_s: float = 1000.0
     anatomy_ok_fraction: float = 0.9
     anatomy_fail_fraction: float = 0.5
+    frozen_max_mm: float = 1e-6
 
 
 @dataclass
@@ -269,6 +276,55 @@ def _sensor_qa(
                 spike_times_s=[round((i + span) / rate_hz, 4) for i in spikes[:10]],
             )
         )
+    return out
+
+
+_FROZEN_BLOCK_FRAMES = 65536
+
+
+def frozen_sensors(
+    frames: FrameBlock, layout: SensorLayout, chans: Sequence[int], st: QaSettings
+) -> list[tuple[str, str]]:
+    """The issue of sensors whose position does not move at all over the trial.
+
+    A sensor is frozen when its tracked (finite) positions, at least two frames
+    of them, span no more than ``st.frozen_max_mm`` on every axis: a stuck
+    tracker, a value repeated by a device or a converter, never a sensor on a
+    head. One ``("fail", message)`` naming all of them, or none.
+    """
+    if len(frames) < 2 or not chans:
+        return []
+    k = len(chans)
+    tracked = np.zeros(k, np.int64)
+    lo, hi = np.full((k, 3), np.inf), np.full((k, 3), -np.inf)
+    for start in range(0, len(frames), _FROZEN_BLOCK_FRAMES):  # bounded memory, any length
+        pos = frames.positions[start:start + _FROZEN_BLOCK_FRAMES, list(chans)]
+        finite = np.isfinite(pos)
+        tracked += finite.all(axis=2).sum(axis=0)
+        # the finite positions' range, without NaN warnings for an untracked sensor
+        lo = np.minimum(lo, np.where(finite, pos, np.inf).min(axis=0))
+        hi = np.maximum(hi, np.where(finite, pos, -np.inf).max(axis=0))
+    span = hi - lo  # (k, 3), mm
+    still = (tracked >= 2) & (span <= st.frozen_max_mm).all(axis=1)
+    if not still.any():
+        return []
+    names = [f"{layout.channels[c].name} (Ch{c + 1})"
+             for c, f in zip(chans, still.tolist(), strict=True) if f]  # fmt: skip
+    return [("fail", f"frozen: {', '.join(names)} did not move at all over the trial "
+             f"(positions span <= {st.frozen_max_mm:g} mm; a stuck or repeated value)")]
+
+
+def articulators_as_references(layout: SensorLayout, refs: Sequence[int]) -> list[str]:
+    """The sensors among ``refs`` that the layout names as articulators (``TT (Ch5)``).
+
+    A channel without a name of its own (``ChN``: the layout does not say what it
+    is) is not one of them.
+    """
+    out = []
+    for c in refs:
+        ch = layout.channels[c]
+        if ch.role is ChannelRole.ARTICULATOR and not re.fullmatch(r"Ch\d+", ch.name):
+            out.append(f"{ch.name} (Ch{c + 1})")
     return out
 
 
@@ -489,6 +545,10 @@ def qa_report(
                     f"(first at {s.spike_times_s[0]:.3f} s)",
                 )
             )
+    issues += frozen_sensors(frames, layout, chans, st)
+    if ref_channels is not None and (named_art := articulators_as_references(layout, refs)):
+        issues.append(("warn", f"ref_channels: {', '.join(named_art)} the layout calls "
+                       "articulator(s), not references; judged as references as asked"))
     rigidity, loose, loose_at = reference_rigidity(frames, layout, refs, rate, st)
     for p in rigidity:
         if p.flagged:
