@@ -105,7 +105,8 @@ class ExportSettings:
         ``text``, ``trial`` or ``subject`` (:mod:`emacap.export.split`).
     head_correct : bool
         Head-correct device-frame sources (the session's calibration, else a
-        reference pose from its first trial; a single file: its own references),
+        reference pose from its first trial with its references tracked; a single
+        file: its own references),
         with the calibration's default filters. ``False`` exports positions as they are.
     ema_shape : str
         ``3d`` or ``flat`` (:data:`EMA_SHAPES`).
