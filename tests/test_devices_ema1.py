@@ -1,6 +1,8 @@
 """The EMA1 codec: round trips, resync after corruption, bounded buffers, seq unwrapping."""
 
+import dataclasses
 import struct
+import tracemalloc
 import zlib
 
 import numpy as np
@@ -392,3 +394,115 @@ def test_a_false_message_header_is_a_bad_header_not_a_crc_error():
     dec, got, msgs = decode_all([b"EMAJ\x05\x00\x00\x01" + encode_frames(fb)])
     assert same_frames(got, fb) and msgs == []
     assert dec.bad_headers == 1 and dec.crc_errors == 0 and dec.bytes_skipped == 8
+
+
+# --- chunking: any split of a stream decodes as the whole -------------------------------
+def _frame_run(ch, seq0, steps, flags, seed):
+    """Frames of ``ch`` channels whose u32 seq takes ``steps`` (wraps, jumps, restarts),
+    every one carrying ``flags`` (reserved bits too) under a valid CRC."""
+    rng = np.random.default_rng(seed)
+    seqs = np.cumsum([seq0, *steps]) % 2**32
+    return b"".join(spec_frame(int(s), flags, int(s) * 4_000_000,
+                               rng.normal(0, 30, (ch, 7)).tolist()) for s in seqs)
+
+
+_STREAM_PIECE = st.one_of(
+    st.builds(_frame_run, st.integers(1, 5), st.integers(0, 2**32 - 1),
+              st.lists(st.one_of(st.just(1), st.integers(-3, 2**31)), max_size=12),
+              st.integers(0, 0xFFFF), st.integers(0, 9)),
+    st.dictionaries(st.text(max_size=5), st.integers(), max_size=3).map(encode_message),
+    st.binary(max_size=40),
+    st.sampled_from([b"EMA", b"EMA1", b"EMAJ", b"EMA1\x00\x00", b"EMA1\xff\x00", b"EMAJ\xff\xff"]),
+)
+
+
+@st.composite
+def _damaged_stream(draw):
+    """A stream of frame runs, messages and noise, hit by flips, insertions and deletions,
+    with the places where it is cut into feeds."""
+    raw = bytearray(b"".join(draw(st.lists(_STREAM_PIECE, max_size=12))))
+    for _ in range(draw(st.integers(0, 4))):
+        if not raw:
+            break
+        p, kind = draw(st.integers(0, len(raw) - 1)), draw(st.integers(0, 2))
+        if kind == 0:
+            raw[p] ^= draw(st.integers(1, 255))
+        elif kind == 1:
+            raw.insert(p, draw(st.integers(0, 255)))
+        else:
+            del raw[p]
+    cuts = sorted(draw(st.lists(st.integers(0, len(raw)), max_size=10)))
+    return bytes(raw), cuts
+
+
+def _feed_each(raw, cuts, fast=True):
+    """Per feed: the blocks (every field) and messages; then the counters and pending."""
+    dec = Ema1Decoder()
+    dec.fast = fast
+    feeds = []
+    for a, b in zip([0, *cuts], [*cuts, len(raw)], strict=True):
+        got = dec.feed(memoryview(raw)[a:b])
+        feeds.append(([(fb.seq.tolist(), fb.device_time_ns.tolist(), fb.host_time_ns.tolist(),
+                        fb.flags.tolist(), fb.to_pos_array().tobytes()) for fb in got.frames],
+                      got.messages))
+    return feeds, dec.stats(), dec.pending
+
+
+@settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(_damaged_stream())
+def test_any_chunking_decodes_as_the_whole_stream(stream):
+    raw, cuts = stream
+    feeds, stats, pending = _feed_each(raw, cuts)
+    whole = _feed_each(raw, [])
+    # the frames, concatenated, and the messages are those of one feed, and so is every count
+    def cat(blocks):
+        return ([s for b in blocks for s in b[0]], [f for b in blocks for f in b[3]],
+                b"".join(b[4] for b in blocks))
+    assert cat([b for f, _ in feeds for b in f]) == cat(whole[0][0][0])
+    assert [m for _, ms in feeds for m in ms] == whole[0][0][1]
+    assert (stats, pending) == whole[1:]
+
+
+@settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(_damaged_stream())
+def test_the_one_pass_path_yields_what_the_record_scan_does(stream):
+    # feed by feed: the same blocks (grouped alike), messages, counters and pending
+    raw, cuts = stream
+    assert _feed_each(raw, cuts, fast=True) == _feed_each(raw, cuts, fast=False)
+
+
+def test_decoded_blocks_are_the_models_own_arrays():
+    fb = make_block(40, ch=3)
+    raw = encode_frames(fb)
+    dec = Ema1Decoder()
+    a = dec.feed(raw[:1000]).frames[0]  # a partial frame held back ...
+    b = dec.feed(raw[1000:]).frames[0]  # ... and completed by the next feed
+    for block in (a, b):
+        assert list(vars(block)) == [f.name for f in dataclasses.fields(FrameBlock)]
+        checked = FrameBlock(*(getattr(block, f.name) for f in dataclasses.fields(FrameBlock)))
+        for f in dataclasses.fields(FrameBlock):
+            mine, theirs = getattr(block, f.name), getattr(checked, f.name)
+            assert mine.dtype == theirs.dtype and mine.shape == theirs.shape
+            assert mine.flags.writeable
+    # each block owns its memory: writing into one changes neither the other nor the decoder
+    a.positions[:] = 0
+    a.flags |= np.uint16(FrameFlag.GAP_BEFORE)
+    assert same_frames(b, fb[len(a):])
+    assert same_frames(FrameBlock.concat([dec.feed(raw).frames[0]]), fb)
+
+
+def test_a_feed_copies_its_bytes_once():
+    fb = make_block(4000, ch=16)
+    raw = encode_frames(fb)  # 1.9 MB
+    dec = Ema1Decoder()
+    dec.feed(raw[:100])  # a partial frame is pending: the next feed must join it
+    rest = raw[100:]
+    tracemalloc.start()
+    try:
+        got = dec.feed(rest)
+        _, peak = tracemalloc.get_traced_memory()
+    finally:
+        tracemalloc.stop()
+    assert got.n_frames == len(fb)
+    # the frames' own storage, and no second copy of the feed beside it
+    assert peak < 1.3 * len(raw)

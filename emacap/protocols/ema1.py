@@ -24,10 +24,12 @@ from __future__ import annotations
 
 import json
 import struct
+import sys
 import zlib
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 from functools import lru_cache
+from itertools import repeat
 from typing import Any
 
 import numpy as np
@@ -72,7 +74,14 @@ _MSG_HEADER = 6  # magic + u16 length
 _DEVICE_FLAGS = np.uint16(FrameFlag.SYNC | FrameFlag.CALIB)
 #: frames checked per vectorized pass; bounds the work redone after a resync
 _RUN = 4096
-_SMALL = 16  # blocks up to this many frames unwrap seq in plain Python
+_SMALL = 16  # runs up to this many frames check their seq in plain Python
+_HALF = 1 << 31
+_U32 = 0xFFFF_FFFF
+#: zlib.crc32 of any bytes followed by their own CRC-32 (little-endian)
+_CRC_RESIDUE = 0x2144DF1C
+_new = object.__new__
+#: the wire's little-endian dtypes are the model's native ones
+_NATIVE = sys.byteorder == "little"
 #: bytes that may appear in JSON text (everything but ASCII controls other than \t \n \r)
 _JSON_BYTES = bytes([9, 10, 13]) + bytes(range(0x20, 0x100))
 _MAGIC_U32 = int.from_bytes(FRAME_MAGIC, "little")
@@ -228,7 +237,56 @@ class Ema1Decoder:
     def feed(self, data: bytes | bytearray | memoryview) -> Decoded:
         """Decode as much as possible of the stream so far."""
         self.bytes_in += len(data)
-        buf = self._tail + bytes(data) if self._tail else bytes(data)
+        # The one copy per feed: the held-back partial record and the new bytes, in
+        # a buffer of this call's own, which the frames it yields then view.
+        buf = bytearray(self._tail)
+        buf += data
+        out = self._clean_frames(buf) if self.fast else None
+        return out if out is not None else self._scan(buf)
+
+    #: take :meth:`_clean_frames` when it applies (off only to test it against the scan)
+    fast = True
+
+    def _clean_frames(self, buf: bytearray) -> Decoded | None:
+        """The common case in one pass: ``buf`` is whole frames of one channel count
+        and perhaps the start of the next; None if it is anything else.
+
+        What it yields, counts and keeps is exactly what :meth:`_scan` would.
+        """
+        end = len(buf)
+        if end < 6 or not buf.startswith(FRAME_MAGIC):
+            return None
+        n = buf[4] | (buf[5] << 8)
+        if not 1 <= n <= self.max_channels:
+            return None
+        size = frame_size(n)
+        k = end // size
+        whole = k * size
+        rest = end - whole
+        # what is left must be what the scan keeps: under 4 bytes, or a frame's start
+        # that has not come whole (not a message, not a bad channel count)
+        if rest >= 4 and not buf.startswith(FRAME_MAGIC, whole):
+            return None
+        if rest >= 6:
+            n2 = buf[whole + 4] | (buf[whole + 5] << 8)
+            if not 1 <= n2 <= self.max_channels or rest >= frame_size(n2):
+                return None
+        if not k:
+            self._tail = bytes(buf)
+            return Decoded()
+        starts = range(0, whole, size)
+        if not all(map(buf.startswith, repeat(_frame_head(n), k), starts)):
+            return None
+        mv = memoryview(buf)
+        crc = zlib.crc32
+        # the CRC-32 of a frame with its own CRC appended is a constant
+        if [crc(mv[o : o + size]) for o in starts].count(_CRC_RESIDUE) != k:
+            return None
+        self._tail = bytes(mv[whole:])
+        return Decoded([self._to_block(np.frombuffer(buf, frame_dtype(n), count=k))])
+
+    def _scan(self, buf: bytearray) -> Decoded:
+        """Records one by one, resynchronizing after anything that is not one."""
         end = len(buf)
         pos = 0
         runs: list[tuple[int, np.ndarray]] = []
@@ -247,7 +305,7 @@ class Ema1Decoder:
             if step == 0:  # incomplete record: wait for more bytes
                 break
             pos += step
-        self._tail = buf[pos:]
+        self._tail = bytes(buf[pos:])
         out.frames = self._blocks(runs)
         return out
 
@@ -256,7 +314,7 @@ class Ema1Decoder:
         self.bytes_skipped += 1
         return 1
 
-    def _frames_at(self, buf: bytes, pos: int, runs: list[tuple[int, np.ndarray]]) -> int:
+    def _frames_at(self, buf: bytearray, pos: int, runs: list[tuple[int, np.ndarray]]) -> int:
         """Decode a run of equal-size frames at ``pos``; bytes consumed (0: incomplete)."""
         avail = len(buf) - pos
         if avail < 6:
@@ -307,7 +365,7 @@ class Ema1Decoder:
         self.bytes_skipped += 1
         return cut * size + 1
 
-    def _message_at(self, buf: bytes, pos: int, messages: list[dict[str, Any]]) -> int:
+    def _message_at(self, buf: bytearray, pos: int, messages: list[dict[str, Any]]) -> int:
         """Decode a JSON message at ``pos``; bytes consumed (0: incomplete)."""
         avail = len(buf) - pos
         if avail < _MSG_HEADER:
@@ -356,43 +414,68 @@ class Ema1Decoder:
         return blocks
 
     def _to_block(self, rec: np.ndarray) -> FrameBlock:
+        """The frames of ``rec`` (records of :func:`frame_dtype`, in a buffer of their own)."""
         n = len(rec)
         self.frames += n
         data = rec["data"]
-        return FrameBlock(
-            seq=self._unwrap(rec["seq"]),
-            device_time_ns=rec["device_time_ns"].astype(np.int64),
+        flags = rec["flags"]
+        np.bitwise_and(flags, _DEVICE_FLAGS, out=flags)  # the reserved bits; the buffer is ours
+        seq = self._unwrap(rec["seq"])
+        if not _NATIVE:
+            return FrameBlock(seq, rec["device_time_ns"].astype(np.int64), np.zeros(n, np.int64),
+                              data[:, :, 0:3], data[:, :, 3:5], data[:, :, 5], flags, data[:, :, 6])
+        # Built without FrameBlock.__post_init__, whose checks cost more than decoding
+        # a small feed: these are the model's dtypes and shapes (the tests check).
+        block = _new(FrameBlock)
+        block.__dict__.update(
+            seq=seq,
+            device_time_ns=rec["device_time_ns"].view(np.int64),
             host_time_ns=np.zeros(n, np.int64),
             positions=data[:, :, 0:3],
             angles=data[:, :, 3:5],
             rms=data[:, :, 5],
-            flags=rec["flags"] & _DEVICE_FLAGS,
+            flags=flags,
             extra=data[:, :, 6],
         )
+        return block
 
     def _unwrap(self, raw: np.ndarray) -> np.ndarray:
         """u32 seq → int64, continuing from the previous frame (signed 32-bit steps)."""
-        if self._last_raw_seq is None:
-            self._last_raw_seq = self._last_seq = int(raw[0])
-        if len(raw) <= _SMALL:
-            # A live stream brings a frame or two per read: plain ints beat numpy here.
-            out = []
-            last_raw, last = self._last_raw_seq, self._last_seq
-            for v in raw.tolist():
-                last += (v - last_raw + (1 << 31)) % (1 << 32) - (1 << 31)
-                last_raw = v
-                out.append(last)
-            seq = np.array(out, np.int64)
+        n = len(raw)
+        if n <= _SMALL:
+            vals = raw.tolist()
+            first, last_raw = vals[0], vals[-1]
+            up = vals == list(range(first, first + n))
         else:
+            first, last_raw = int(raw[0]), int(raw[-1])
+            up = last_raw - first == n - 1 and bool((np.diff(raw) == 1).all())
+        if self._last_raw_seq is None:
+            base = first
+        else:
+            base = self._last_seq + ((first - self._last_raw_seq + _HALF) & _U32) - _HALF
+        if up:  # the usual: +1 each frame, no wrap inside
+            seq = np.arange(base, base + n, dtype=np.int64)
+        else:
+            seq = np.empty(n, np.int64)
+            seq[0] = base
             r = raw.astype(np.int64)
-            step = np.diff(r, prepend=self._last_raw_seq)
-            seq = self._last_seq + np.cumsum((step + (1 << 31)) % (1 << 32) - (1 << 31))
-        self._last_raw_seq = int(raw[-1])
+            np.subtract(r[1:], r[:-1], out=seq[1:])
+            seq[1:] += _HALF
+            seq[1:] &= _U32
+            seq[1:] -= _HALF
+            np.cumsum(seq, out=seq)
+        self._last_raw_seq = last_raw
         self._last_seq = int(seq[-1])
         return seq
 
 
-def _next_magic(buf: bytes, start: int, stop: int | None = None) -> int:
+@lru_cache(maxsize=MAX_CHANNELS)
+def _frame_head(n_channels: int) -> bytes:
+    """The first 6 bytes of every frame of ``n_channels`` channels."""
+    return FRAME_MAGIC + struct.pack("<H", n_channels)
+
+
+def _next_magic(buf: bytes | bytearray, start: int, stop: int | None = None) -> int:
     """Index of the next ``EMA1``/``EMAJ`` at or after ``start`` (before ``stop``), or -1.
 
     A trailing ``EMA`` whose fourth byte has not arrived yet counts as a magic.
