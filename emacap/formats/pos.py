@@ -636,11 +636,17 @@ def write_pos(
         :func:`read_pos`); V002/V001 cannot hold them and warn once
         (:class:`~emacap.recording_info.MetadataLossWarning`) naming what is lost.
     """
-    arr = as_samples(data)
-    header = described_header(path, version, arr.shape[1], rate_hz, extra_fields, layout, info)
+    arr = data if isinstance(data, FrameBlock) else as_samples(data)
+    n_channels = arr.n_channels if isinstance(arr, FrameBlock) else arr.shape[1]
+    header = described_header(path, version, n_channels, rate_hz, extra_fields, layout, info)
     with atomic_output(path) as f:
         f.write(header)
-        write_samples(f, arr)
+        for a in range(0, len(arr), _WRITE_FRAMES):  # a FrameBlock is assembled a block at a time
+            write_samples(f, as_samples(arr[a : a + _WRITE_FRAMES]))
+
+
+#: Frames :func:`write_pos` assembles into ``.pos`` samples at a time (7 MB at 16 channels).
+_WRITE_FRAMES = 16384
 
 
 class PosWriter(IncrementalWriter):

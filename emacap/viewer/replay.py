@@ -28,6 +28,9 @@ __all__ = ["ReplayWindow", "default_series", "parse_series", "output_device"]
 
 #: Time series drawn when the user names none: the tongue and lip heights.
 DEFAULT_SERIES = ("TT:z", "TB:z", "TD:z", "UL:z", "LL:z")
+#: The views' range is fitted to every frame of a trial up to this many frames, and
+#: to every k-th frame of a longer one (the fit's float64 copies stay bounded).
+FIT_FRAMES = 200_000
 
 
 def default_series(groups: SensorGroups) -> list[tuple[int, int]]:
@@ -206,8 +209,9 @@ class ReplayWindow(QtWidgets.QMainWindow):
                   else default_series(groups))  # fmt: skip
         self.panel.set_sensors(groups, series)
         self.times = np.arange(rec.frames.n_frames) / rec.rate_hz
-        self.panel.mid.fit(rec.frames.positions)
-        self.panel.coronal.fit(rec.frames.positions)
+        extent = rec.frames.positions[:: max(1, len(rec.frames) // FIT_FRAMES)]
+        self.panel.mid.fit(extent)  # the view's range from at most 2 x FIT_FRAMES frames
+        self.panel.coronal.fit(extent)
         if rec.audio is not None and rec.audio_rate_hz:
             audio = rec.audio.reshape(len(rec.audio), -1)
             self.speech = audio[:, speech_channel(audio.shape[1], rec.info.sync_channel)]
