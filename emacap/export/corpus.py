@@ -362,8 +362,8 @@ def _export_utterance(utt: Utterance, s: ExportSettings, out: Path) -> dict[str,
         if source_frame.head_corrected:
             raise UsageError(f"sources: {utt.path} is already in the {source_frame.value} "
                              "frame; export it with head_correct=False")
-        cal, _ = _session_calibration(utt.calibration, utt.session_dir, utt.references,
-                                      utt.layout)  # fmt: skip
+        cal = _session_calibration(utt.calibration, utt.session_dir, utt.references,
+                                   utt.layout)[0]  # fmt: skip
         if cal is None:  # a single file: its own references at rest
             if len(rec.layout.references) < 3:
                 raise UsageError(f"sources: {utt.path} has {len(rec.layout.references)} "
@@ -498,9 +498,10 @@ def _clipped_samples(audio: np.ndarray, subtype: str, notes: list[str]) -> int:
 @functools.lru_cache(maxsize=4)
 def _session_calibration(calibration: str | None, session_dir: str | None,
                          references: tuple[str, ...], layout: str | None = None
-                         ) -> tuple[Any, tuple[str, ...]]:  # fmt: skip
-    """The session calibration every trial of a session is corrected with, and notes
-    on where it came from (cached: a worker corrects many trials of one session).
+                         ) -> tuple[Any, tuple[str, ...], str | None]:  # fmt: skip
+    """The session calibration every trial of a session is corrected with, notes on
+    where it came from, and the trial of ``references`` it came from (cached: a
+    worker corrects many trials of one session).
 
     The session's calibration file; else one made from its calibration trials (the
     viewer's); else the reference pose of the first of ``references`` (the
@@ -514,7 +515,7 @@ def _session_calibration(calibration: str | None, session_dir: str | None,
     from ..formats.sidecar import read_json
 
     if calibration:
-        return SessionCalibration.load(calibration), ()
+        return SessionCalibration.load(calibration), (), None
     notes: list[str] = []
     if session_dir:
         folder = Path(session_dir)
@@ -525,7 +526,7 @@ def _session_calibration(calibration: str | None, session_dir: str | None,
             notes.append(f"the calibration trials give no calibration ({e}); the head frame "
                          "is taken from a speech trial")  # fmt: skip
         if cal is not None:
-            return cal, tuple(notes)
+            return cal, tuple(notes), None
     causes = []
     for path in references:
         try:
@@ -540,11 +541,11 @@ def _session_calibration(calibration: str | None, session_dir: str | None,
         if causes:
             notes.append(f"head frame from {Path(path).name}, the first trial with its "
                          f"references tracked (not {'; '.join(causes)})")  # fmt: skip
-        return cal, tuple(notes)
+        return cal, tuple(notes), path
     if references:
         notes.append("no trial has its references tracked: each trial is corrected with "
                      f"its own ({'; '.join(causes)})")  # fmt: skip
-    return None, tuple(notes)
+    return None, tuple(notes), None
 
 
 def _read_speech_source(wav: str | None, pos: str) -> tuple[np.ndarray | None, float | None]:
@@ -711,7 +712,7 @@ def export_corpus(
     identity = _identity(names, s)
     _check_out(out, identity, force)
     if s.head_correct:
-        first_notes += _calibration_notes(utts)
+        utts = _resolve_references(utts, first_notes)
     n_workers = workers if workers is not None else (os.cpu_count() or 1)
     with staged(out) as work:
         built = work / "corpus"
@@ -734,17 +735,24 @@ def _first_readable(utts: Sequence[Utterance]) -> tuple[Any, str]:
     return None, ""
 
 
-def _calibration_notes(utts: Sequence[Utterance]) -> list[dict[str, str]]:
-    """Where each session's head frame comes from, where that is worth a note (its
-    first trial, or its calibration trials, could not give it)."""
-    notes, seen = [], set()
+def _resolve_references(utts: Sequence[Utterance], notes: list[dict[str, str]]) -> list[Utterance]:
+    """``utts`` with each session's candidate trials cut to the one that gives its head
+    frame (decided once, here: a worker gets one path, not the session's list), and a
+    note where that is worth one (its first trial, or its calibration trials, could
+    not give it)."""
+    chosen: dict[tuple[Any, ...], tuple[str, ...]] = {}
+    out = []
     for u in utts:
         key = (u.calibration, u.session_dir, u.references, u.layout)
-        if key in seen or not (u.references or u.session_dir) or u.calibration:
+        if u.calibration or not u.references:
+            out.append(u)
             continue
-        seen.add(key)
-        notes += [{"id": u.session, "note": n} for n in _session_calibration(*key)[1]]
-    return notes
+        if key not in chosen:
+            _, said, path = _session_calibration(*key)
+            notes += [{"id": u.session, "note": n} for n in said]
+            chosen[key] = (path,) if path is not None else ()
+        out.append(replace(u, references=chosen[key]))
+    return out
 
 
 def _write_corpus(utts: Sequence[Utterance], s: ExportSettings, out: Path,
