@@ -39,6 +39,8 @@ from typing import Any
 from .common import add_layout_option
 
 NAME = "capture"
+MAX_SECONDS = 24 * 3600.0  #: --seconds, and --frames at the device's rate: at most 24 h
+MAX_TIMEOUT_S = 3600.0  #: --timeout: at most an hour without frames
 
 
 def register(subparsers: Any) -> None:
@@ -54,9 +56,11 @@ def register(subparsers: Any) -> None:
     p.add_argument("--device", required=True, metavar="URL", help="device URL, e.g. tcp://127.0.0.1:7501")
     length = p.add_mutually_exclusive_group(required=True)
     length.add_argument("--frames", type=int, metavar="N",
-                        help="stop when the file holds N samples")
+                        help="stop when the file holds N samples (at most 24 h of the "
+                        "device's frames)")
     length.add_argument("--seconds", type=float, metavar="S",
-                        help="record S seconds of device time: round(S x rate) samples")
+                        help="record S seconds of device time: round(S x rate) samples, at "
+                        "least one, at most 24 h")
     p.add_argument("--out", required=True, metavar="FILE.pos",
                    help="output .pos file (the suffix must be .pos)")
     p.add_argument("--wav", metavar="FILE.wav", help="also record audio to this file")
@@ -71,7 +75,8 @@ def register(subparsers: Any) -> None:
                    help=".pos header version (default V002, as the AG501 writes it; V003 "
                    "adds ChannelNames, Device and Generator)")
     p.add_argument("--timeout", type=float, default=5.0, metavar="S",
-                   help="fail if the device sends no frames for S seconds (default 5)")
+                   help="fail if the device sends no frames for S seconds (default 5, at "
+                   "most 3600)")
     p.add_argument("--json", action="store_true", help="print the statistics as JSON")
     add_layout_option(p)
     p.set_defaults(func=run)
@@ -103,8 +108,11 @@ def _check_args(args: argparse.Namespace) -> None:
         raise UsageError(f"--frames: {args.frames} is not a positive number of frames")
     if args.seconds is not None and not args.seconds > 0:
         raise UsageError(f"--seconds: {args.seconds} is not a positive duration")
-    if args.timeout <= 0:
-        raise UsageError(f"--timeout: {args.timeout} is not a positive duration")
+    if args.seconds is not None and args.seconds > MAX_SECONDS:
+        raise UsageError(f"--seconds: {args.seconds:g} s is more than a capture may last "
+                         f"({MAX_SECONDS:g} s, 24 h)")
+    if not 0 < args.timeout <= MAX_TIMEOUT_S:
+        raise UsageError(f"--timeout: {args.timeout} is not a duration in (0, {MAX_TIMEOUT_S:g}] s")
     if args.audio is not None and not args.wav:
         raise UsageError("--audio: give --wav FILE.wav too (where the audio goes)")
     if args.audio_channels not in (1, 2):
@@ -169,6 +177,7 @@ def run(args: argparse.Namespace) -> int:
             from ..errors import DeviceError
 
             raise DeviceError(f"{args.device}: the device does not say its frame rate")
+        _check_length(args, rate)  # before any file is touched
         if stale is not None:
             stale.unlink(missing_ok=True)
         _sidecar(args).unlink(missing_ok=True)  # an old capture's, never beside new frames
@@ -188,6 +197,17 @@ def run(args: argparse.Namespace) -> int:
     if result.failure is not None:
         raise result.failure  # after the report: what was recorded up to it is on disk
     return 130 if result.interrupted else 0
+
+
+def _check_length(args: argparse.Namespace, rate_hz: float) -> None:
+    """--frames at most 24 h of the device's frames; --seconds at least one frame."""
+    from ..errors import UsageError
+
+    if args.frames is not None and args.frames > MAX_SECONDS * rate_hz:
+        raise UsageError(f"--frames: {args.frames} frames at {rate_hz:g} Hz is more than a "
+                         f"capture may last ({round(MAX_SECONDS * rate_hz)} frames, 24 h)")
+    if args.seconds is not None and round(args.seconds * rate_hz) < 1:
+        raise UsageError(f"--seconds: {args.seconds:g} s is less than one frame at {rate_hz:g} Hz")
 
 
 def _sidecar(args: argparse.Namespace) -> Path:
@@ -239,7 +259,7 @@ def _record(dev: Any, sink: Any, audio: Any, args: argparse.Namespace,
 
     start = time.monotonic()
     # Seconds count on the device's time base: S seconds are round(S × rate) samples.
-    limit = args.frames if args.seconds is None else max(1, round(args.seconds * dev.info.rate_hz))
+    limit = args.frames if args.seconds is None else round(args.seconds * dev.info.rate_hz)
     # no reopening: the device's own reconnect (tcp, serial, usb, ndiwave) runs, and no
     # frames for --timeout, or an error it does not mend, ends the capture
     recorder = Recorder(dev, audio, preroll_s=0.0, postroll_s=0.0, frame_timeout_s=args.timeout,

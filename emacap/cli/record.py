@@ -44,6 +44,9 @@ NAME = "record"
 
 KEYS = "space start/stop  n next  r retake  b bad  t note  q quit"
 AUTO_GIVE_UP_S = 30.0  #: --auto: seconds without frames after which a lost device ends the run
+MAX_AUTO_SECONDS = 600.0  #: --auto-seconds: at most 10 min per prompt (and at least one frame)
+MAX_TIMEOUT_S = 3600.0  #: --timeout: at most an hour
+MAX_GAP_S = 60.0  #: --max-gap: at most a minute
 
 
 def register(subparsers: Any) -> None:
@@ -78,16 +81,18 @@ def register(subparsers: Any) -> None:
                    help="with --gui: the participant window's prompt size (default 48; +/- there)")
     p.add_argument("--auto-seconds", type=float, metavar="S",
                    help="with --auto: record each trial for S seconds instead of the time "
-                   "estimated from its prompt")
+                   "estimated from its prompt (at least one frame, at most 600)")
     p.add_argument("--calibrate", action="store_true",
                    help="with --auto: record the calibration trials (biteplate, palate, rest) too")
     p.add_argument("--timeout", type=float, default=5.0, metavar="S",
-                   help="a device that sends no frames for S seconds (default 5), or fails, is "
+                   help="a device that sends no frames for S seconds (default 5, at most 3600), "
+                   "or fails, is "
                    "reopened with backoff (DEVICE LOST on the status line); --auto gives up "
                    f"after {AUTO_GIVE_UP_S:g} s without frames")
     p.add_argument("--max-gap", type=float, default=0.5, metavar="S",
                    help="a trial whose device frames have a hole (restart, silence, reconnect) "
-                   "longer than S seconds is kept as interrupted (default 0.5); shorter holes "
+                   "longer than S seconds (at most 60) is kept as interrupted (default 0.5); "
+                   "shorter holes "
                    "are NaN rows with a note")
     p.set_defaults(func=run)
 
@@ -98,12 +103,13 @@ def run(args: argparse.Namespace) -> int:
     from ..devices import open_device
     from ..errors import UsageError
 
-    if args.auto_seconds is not None and not args.auto_seconds > 0:
-        raise UsageError(f"--auto-seconds: {args.auto_seconds} is not a positive duration")
-    if not args.timeout > 0:
-        raise UsageError(f"--timeout: {args.timeout} is not a positive duration")
-    if not args.max_gap >= 0:
-        raise UsageError(f"--max-gap: {args.max_gap} is not a duration >= 0")
+    if args.auto_seconds is not None and not 0 < args.auto_seconds <= MAX_AUTO_SECONDS:
+        raise UsageError(f"--auto-seconds: {args.auto_seconds} is not a duration in "
+                         f"(0, {MAX_AUTO_SECONDS:g}] s (a prompt's trial: at most 10 min)")
+    if not 0 < args.timeout <= MAX_TIMEOUT_S:
+        raise UsageError(f"--timeout: {args.timeout} is not a duration in (0, {MAX_TIMEOUT_S:g}] s")
+    if not 0 <= args.max_gap <= MAX_GAP_S:
+        raise UsageError(f"--max-gap: {args.max_gap} is not a duration in [0, {MAX_GAP_S:g}] s")
     if not Path(args.protocol).is_file():
         raise UsageError(f"--protocol: {args.protocol} is not a file")
     calibration = (TrialKind.BITEPLATE, TrialKind.PALATE, TrialKind.REST)
@@ -137,6 +143,12 @@ def _claim(args: argparse.Namespace, protocol: Any) -> Any:
 def _record(args: argparse.Namespace, claim: Any, dev: Any, protocol: Any) -> int:
     from ..acquisition.recorder import Recorder
 
+    rate = dev.info.rate_hz or 0.0
+    if args.auto_seconds is not None and rate > 0 and round(args.auto_seconds * rate) < 1:
+        from ..errors import UsageError
+
+        raise UsageError(f"--auto-seconds: {args.auto_seconds:g} s is less than one frame at "
+                         f"{dev.info.rate_hz:g} Hz")
     layout = _layout(args, dev)
     audio, settings = _audio(args, dev)
     session = _session(args, claim, dev, layout, settings)

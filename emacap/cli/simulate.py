@@ -50,6 +50,8 @@ DEFAULT_SECONDS = 10.0
 #: The longest trial, s: its stop holds the whole trial in memory (a 600 s trial
 #: peaks at 1.3 GB resident, docs/simulator.md): 900 s is about 2 GB.
 MAX_SECONDS = 900.0
+MAX_SERVE_SECONDS = 24 * 3600.0  #: --seconds with --serve: at most 24 h
+MAX_TRIALS = 10_000  #: --trials: at most this many
 
 
 def register(subparsers: Any) -> None:
@@ -65,14 +67,15 @@ def register(subparsers: Any) -> None:
     )
     out = p.add_argument_group("output")
     out.add_argument("--out", metavar="DIR", help="session folder to write")
-    out.add_argument("--trials", type=int, default=1, metavar="N", help="trials (default 1)")
+    out.add_argument("--trials", type=int, default=1, metavar="N",
+                     help=f"trials (default 1, at most {MAX_TRIALS})")
     out.add_argument(
         "--seconds",
         type=float,
         metavar="S",
         help=f"seconds per trial (default {DEFAULT_SECONDS:g}, at most {MAX_SECONDS:g}: a "
         "trial is held in memory when it stops); "
-        "with --serve: serve this long",
+        f"with --serve: serve this long (at most {MAX_SERVE_SECONDS:g} s, 24 h)",
     )
     out.add_argument("--subject", default="sim", metavar="ID",
                      help="the session's subject id (default sim)")
@@ -214,7 +217,12 @@ def run(args: argparse.Namespace) -> int:
         config = build_config(args)
     except UsageError as e:
         raise _option_error(e) from None
+    if args.seconds is not None and not (math.isfinite(args.seconds) and args.seconds > 0):
+        raise UsageError(f"--seconds: {args.seconds:g} is not a positive duration")
     if args.serve:
+        if args.seconds is not None and args.seconds > MAX_SERVE_SECONDS:
+            raise UsageError(f"--seconds: {args.seconds:g} s is more than --serve may run "
+                             f"({MAX_SERVE_SECONDS:g} s, 24 h)")
         if args.out:
             raise UsageError(f"--out: --serve writes no files, it streams frames to whoever "
                              f"connects; drop --out {args.out} and record with "
@@ -222,8 +230,8 @@ def run(args: argparse.Namespace) -> int:
         return _serve(args, config)
     if not args.out:
         raise UsageError("--out: a session folder is required (or --serve URL)")
-    if args.trials < 1:
-        raise UsageError(f"--trials: {args.trials} is not a number of trials >= 1")
+    if not 1 <= args.trials <= MAX_TRIALS:
+        raise UsageError(f"--trials: {args.trials} is not a number of trials in 1..{MAX_TRIALS}")
     seconds = DEFAULT_SECONDS if args.seconds is None else args.seconds
     if not (math.isfinite(seconds) and seconds > 0):
         raise UsageError(f"--seconds: {seconds:g} is not a positive duration")
