@@ -86,11 +86,12 @@ class EdgeSet:
         return len(self.positions)
 
 
-def _levels(x: np.ndarray) -> tuple[float, int, float, float]:
-    """Resting level, polarity, pulse amplitude and noise sigma of a pulse train."""
+def _levels(x: np.ndarray, top: float, bottom: float) -> tuple[float, int, float, float]:
+    """Resting level, polarity, pulse amplitude and noise sigma of a pulse train
+    (whose largest and smallest samples are ``top`` and ``bottom``)."""
     # Pulses are high a small fraction of the time, so the median is the resting level.
     base = float(np.median(x))
-    up, down = float(x.max()) - base, base - float(x.min())
+    up, down = top - base, base - bottom
     sign = 1 if up >= down else -1
     peak = max(up, down)
     plateau = x[x > base + 0.5 * peak] if sign > 0 else x[x < base - 0.5 * peak]
@@ -236,26 +237,32 @@ def detect_edges(
         x = x.astype(np.float64)
     if x.ndim != 1:
         raise SyncError(f"sync channel: shape {x.shape}, expected one channel (n,)")
+    x = np.ascontiguousarray(x)  # a column of a (n, channels) array: every pass is faster
     if x.size < 16:
         raise SyncError(f"sync channel: only {x.size} samples")
     if not np.isfinite(x).all():
         raise SyncError("sync channel: contains NaN or infinite samples")
     duty = pulse_width_s / pulse_period_s if pulse_period_s else 0.5
-    rail = (np.count_nonzero(x >= RAIL) + np.count_nonzero(x <= -RAIL)) / x.size
+    top, bottom = float(x.max()), float(x.min())
+    on_rail = 0
+    if top >= RAIL or bottom <= -RAIL:
+        on_rail = int(np.count_nonzero(x >= RAIL)) + int(np.count_nonzero(x <= -RAIL))
+    rail = on_rail / x.size
     if rail > 1.5 * duty + 0.002:
         raise SyncChannelError(
             f"sync channel is clipped: {rail:.1%} of samples on the rail "
             f"(pulses alone account for {duty:.1%}); lower the input gain",
             "clipped",
         )
-    base, sign, amp, noise = _levels(x)
+    base, sign, amp, noise = _levels(x, top, bottom)
     if amp < MIN_AMPLITUDE or amp < MIN_SNR * noise:
         raise SyncChannelError(
             f"sync channel is silent: pulse amplitude {amp:.3g} of full scale, "
             f"noise {noise:.2g} (need >= {MIN_AMPLITUDE} and {MIN_SNR:g}x the noise)",
             "silent",
         )
-    u = (x - base) * (sign / amp)
+    u = x - base
+    u *= sign / amp
     rises, falls = _schmitt_transitions(u)
     margin = edge_margin(rate_hz)
     # an edge at the very start or end of the recording has no resting level or no

@@ -17,10 +17,10 @@ from fractions import Fraction
 
 import numpy as np
 import numpy.typing as npt
-from scipy import signal
 
 from ..clock_model import ClockModel
 from ..errors import UsageError
+from ..lazy_scipy import firwin, resample_poly
 
 __all__ = ["METHODS", "frame_grid", "resample_frames", "resample_audio"]
 
@@ -95,7 +95,7 @@ def _polyphase(
     fs_up = frame_rate_hz * up
     fc = 0.5 * base  # the grid's Nyquist frequency (or the frames', when upsampling)
     half = 10 * int(np.ceil(fs_up / (2 * fc)))
-    h = signal.firwin(2 * half + 1, fc, window=("kaiser", 5.0), fs=fs_up)
+    h = firwin(2 * half + 1, fc, window=("kaiser", 5.0), fs=fs_up)
     # each polyphase branch sums to exactly 1/up (resample_poly scales by up), so a
     # constant stays exactly constant: a sensor at rest must not ripple on the grid
     for k in range(up):
@@ -115,7 +115,7 @@ def _polyphase(
             if b - a == 1:
                 out[np.ix_(inside, cols)] = flat[a, cols]
                 continue
-            y = signal.resample_poly(flat[a:b][:, cols], up, down, axis=0, window=h, padtype="line")
+            y = resample_poly(flat[a:b][:, cols], up, down, axis=0, window=h, padtype="line")
             out[np.ix_(inside, cols)] = _interp_rows(y, (s[inside] - seq[a]) / step)
     return out.reshape((len(s),) + v.shape[1:])
 
@@ -208,5 +208,5 @@ def resample_audio(
     ratio = Fraction(target_hz / rate_hz).limit_denominator(1000)
     if abs(float(ratio) - target_hz / rate_hz) > 1e-9 * target_hz / rate_hz:
         raise UsageError(f"resample_audio: {rate_hz:g} → {target_hz:g} Hz is not a simple ratio")
-    y = signal.resample_poly(x, ratio.numerator, ratio.denominator, axis=0)
+    y = resample_poly(x, ratio.numerator, ratio.denominator, axis=0)
     return y.astype(np.float32, copy=False)
