@@ -398,7 +398,7 @@ def _reference_geometry(frames: FrameBlock, layout: SensorLayout, refs: list[int
 
 #: Frames the anatomy checks transform at a time: a rebuilt head frame makes float64
 #: (block, ch, 3) positions, so the block, not the trial's length, bounds the memory.
-ANATOMY_BLOCK_FRAMES = 16384
+ANATOMY_BLOCK_FRAMES = 4096
 
 HeadPositions = Callable[[slice], np.ndarray]
 

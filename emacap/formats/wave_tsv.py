@@ -58,7 +58,7 @@ STATUS_LOST = -1  # no row at all: a MeasId the export skips
 _LEAD = ("AudioTime[s]", "MeasId", "WavId")
 _SENSOR_FIELDS = ("Id", "Status", "X[mm]", "Y[mm]", "Z[mm]", "Q0", "Qx", "Qy", "Qz")
 _SENSOR_RE = re.compile(r"Sensor (\d+) (Id|Status)")
-_BLOCK_ROWS = 4096  # rows formatted and written at a time by write_wave_tsv
+_BLOCK_ROWS = 512  # rows formatted and written at a time by write_wave_tsv
 
 
 def _parse_header(cols: list[str], path: Path) -> list[str]:
