@@ -267,9 +267,11 @@ def write_est(
     flags = np.where(track.breaks, 0.0, 1.0)
     with atomic_output(path) as f:
         f.write(("\n".join(lines) + "\n").encode("latin-1") + HEADER_END)
-        if binary:
-            table = np.column_stack([track.times, flags, track.values])
-            f.write(table.astype("<f4" if byte_order == "01" else ">f4").tobytes())
+        if binary:  # a block of rows at a time: no whole-file table
+            for i in range(0, n, ASCII_BLOCK):
+                end = i + ASCII_BLOCK
+                table = np.column_stack([track.times[i:end], flags[i:end], track.values[i:end]])
+                f.write(table.astype("<f4" if byte_order == "01" else ">f4").tobytes())
         else:
             starts: Iterable[int] = range(0, n, ASCII_BLOCK)
             if wrap is not None:
