@@ -86,11 +86,9 @@ class EdgeSet:
         return len(self.positions)
 
 
-def _levels(x: np.ndarray, top: float, bottom: float) -> tuple[float, int, float, float]:
-    """Resting level, polarity, pulse amplitude and noise sigma of a pulse train
+def _levels(x: np.ndarray, base: float, top: float, bottom: float) -> tuple[int, float, float]:
+    """Polarity, pulse amplitude and noise sigma of a pulse train resting at ``base``
     (whose largest and smallest samples are ``top`` and ``bottom``)."""
-    # Pulses are high a small fraction of the time, so the median is the resting level.
-    base = float(np.median(x))
     up, down = top - base, base - bottom
     sign = 1 if up >= down else -1
     peak = max(up, down)
@@ -102,13 +100,13 @@ def _levels(x: np.ndarray, top: float, bottom: float) -> tuple[float, int, float
     dx = x[1::stride] - x[:-1:stride]  # both ceil((n - 1) / stride) long
     # a difference of two samples has sqrt(2) times their noise
     noise = float(median_abs_deviation(dx, center=from_zero, scale="normal")) / np.sqrt(2.0)
-    return base, sign, amp, noise
+    return sign, amp, noise
 
 
 def _crossings(u: np.ndarray, level: float, upward: bool) -> np.ndarray:
     """Indices ``i`` where ``u`` goes above (below) ``level`` between ``i-1`` and ``i``."""
     above = u > level if upward else u < level
-    return np.flatnonzero(above[1:] & ~above[:-1]) + 1
+    return np.flatnonzero(above[1:] > above[:-1]) + 1  # True after False
 
 
 def _schmitt_transitions(u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -237,13 +235,12 @@ def detect_edges(
         x = x.astype(np.float64)
     if x.ndim != 1:
         raise SyncError(f"sync channel: shape {x.shape}, expected one channel (n,)")
-    x = np.ascontiguousarray(x)  # a column of a (n, channels) array: every pass is faster
     if x.size < 16:
         raise SyncError(f"sync channel: only {x.size} samples")
-    if not np.isfinite(x).all():
+    top, bottom = float(x.max()), float(x.min())  # NaN if any is, ±inf if any is
+    if not (np.isfinite(top) and np.isfinite(bottom)):
         raise SyncError("sync channel: contains NaN or infinite samples")
     duty = pulse_width_s / pulse_period_s if pulse_period_s else 0.5
-    top, bottom = float(x.max()), float(x.min())
     on_rail = 0
     if top >= RAIL or bottom <= -RAIL:
         on_rail = int(np.count_nonzero(x >= RAIL)) + int(np.count_nonzero(x <= -RAIL))
@@ -254,14 +251,19 @@ def detect_edges(
             f"(pulses alone account for {duty:.1%}); lower the input gain",
             "clipped",
         )
-    base, sign, amp, noise = _levels(x, top, bottom)
+    # Pulses are high a small fraction of the time, so the median is the resting level.
+    # np.median would partition a copy of its own; it partitions this one, which
+    # then holds the normalized signal.
+    work = np.array(x, copy=True)
+    base = float(np.median(work, overwrite_input=True))
+    sign, amp, noise = _levels(x, base, top, bottom)
     if amp < MIN_AMPLITUDE or amp < MIN_SNR * noise:
         raise SyncChannelError(
             f"sync channel is silent: pulse amplitude {amp:.3g} of full scale, "
             f"noise {noise:.2g} (need >= {MIN_AMPLITUDE} and {MIN_SNR:g}x the noise)",
             "silent",
         )
-    u = x - base
+    u = np.subtract(x, base, out=work)  # x - base, in x's dtype
     u *= sign / amp
     rises, falls = _schmitt_transitions(u)
     margin = edge_margin(rate_hz)
