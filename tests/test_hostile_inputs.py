@@ -254,8 +254,6 @@ _OPTION_VALUES = st.sampled_from(["nan", "inf", "-inf", "-1", "0", "1e308", "", 
                                   "99", "\x00", "-0"])  # fmt: skip
 
 
-@pytest.mark.xfail(strict=True, reason="Python 3.11's argparse gives [] for --option=--; "
-                   "cli/main.py (not this part's file) should refuse it in one line")
 def test_an_option_value_of_two_dashes_is_one_line(capsys: pytest.CaptureFixture[str]) -> None:
     code, _, err = _run(capsys, "info", str(AG501), "--layout=--")
     assert code == 2

@@ -54,7 +54,14 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
-    args = parser.parse_args(argv)
+    given = list(sys.argv[1:] if argv is None else argv)
+    for token in given:
+        # argparse (3.11) turns "--opt=--" into an empty list that no command expects
+        opt, eq, value = token.partition("=")
+        if opt.startswith("--") and eq and value == "--":
+            print(f"emacap: error: {opt}: '--' is not a value", file=sys.stderr)
+            return 2
+    args = parser.parse_args(given)
     if not getattr(args, "func", None):
         parser.print_help()
         return 2
