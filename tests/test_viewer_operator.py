@@ -207,3 +207,9 @@ def test_record_gui_runs_the_operator_window_until_q(qtbot, tmp_path, capsys):
 
 def _trials_of(d):
     return json.loads((d / "session.json").read_text())["trials"]
+
+
+def test_prompt_text_is_shown_as_text_not_markup(qtbot):
+    participant = ParticipantWindow(font_pt=40)
+    qtbot.addWidget(participant)
+    assert participant.prompt.textFormat() is QtCore.Qt.TextFormat.PlainText

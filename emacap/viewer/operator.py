@@ -44,6 +44,7 @@ class ParticipantWindow(QtWidgets.QWidget):
         self.indicator = QtWidgets.QLabel("")
         self.indicator.setAlignment(QtCore.Qt.AlignmentFlag.AlignRight)
         self.prompt = QtWidgets.QLabel("")
+        self.prompt.setTextFormat(QtCore.Qt.TextFormat.PlainText)  # a prompt is text, never markup
         self.prompt.setWordWrap(True)
         self.prompt.setAlignment(QtCore.Qt.AlignmentFlag.AlignCenter)
         lay = QtWidgets.QVBoxLayout(self)
@@ -139,6 +140,7 @@ class OperatorWindow(QtWidgets.QMainWindow):
         self.banner.hide()
         self.progress = QtWidgets.QProgressBar()
         self.prompt = QtWidgets.QLabel("")
+        self.prompt.setTextFormat(QtCore.Qt.TextFormat.PlainText)  # a prompt is text, never markup
         self.prompt.setWordWrap(True)
         font = self.prompt.font()
         font.setPointSize(18)
@@ -146,6 +148,8 @@ class OperatorWindow(QtWidgets.QMainWindow):
         self.plan = QtWidgets.QListWidget()
         self.message = QtWidgets.QLabel("")
         self.status = QtWidgets.QLabel("")
+        for label in (self.message, self.status):  # they quote notes and file names
+            label.setTextFormat(QtCore.Qt.TextFormat.PlainText)
         self.note_edit = QtWidgets.QLineEdit()
         self.note_edit.setPlaceholderText("note on the last trial (T, then Enter)")
         self.note_edit.returnPressed.connect(self._add_note)

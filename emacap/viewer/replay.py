@@ -117,6 +117,7 @@ class ReplayWindow(QtWidgets.QMainWindow):
         self.details.setWordWrap(True)
         self.details.setAlignment(QtCore.Qt.AlignmentFlag.AlignTop)
         self.prompt = QtWidgets.QLabel()
+        self.prompt.setTextFormat(QtCore.Qt.TextFormat.PlainText)  # a prompt is text, never markup
         self.prompt.setWordWrap(True)
         font = self.prompt.font()
         font.setPointSize(14)
