@@ -70,3 +70,25 @@ def busy_core() -> Iterator[int]:
 def spread(values: Sequence[float]) -> tuple[float, float]:
     """(min, median)."""
     return min(values), statistics.median(values)
+
+
+def rounds(
+    cmds: dict[str, list[str]], repeat: int, env: dict[str, str] | None = None
+) -> Iterator[tuple[str, dict[str, list[Run]]]]:
+    """``("quiet", runs)`` then ``("busy", runs)``: every command ``repeat`` times,
+    interleaved, first alone, then beside :func:`busy_core`; the heading is printed."""
+    for label in ("quiet", "busy"):
+        runs: dict[str, list[Run]] = {k: [] for k in cmds}
+        with busy_core() if label == "busy" else contextlib.nullcontext():
+            for _ in range(repeat):
+                for k, cmd in cmds.items():
+                    runs[k].append(measure(cmd, env))
+        print(f"{label}{' (one busy loop beside)' if label == 'busy' else ''}:")
+        yield label, runs
+
+
+def ratio_line(subject: tuple[float, float], floor: tuple[float, float], goal: str,
+               met: bool) -> str:
+    """The closing line: the (min, median) ratios and whether ``goal`` is met."""
+    return (f"  ratio to floor: min {subject[0] / floor[0]:.2f}x  median "
+            f"{subject[1] / floor[1]:.2f}x;  goal {goal}: {'met' if met else 'MISSED'}")

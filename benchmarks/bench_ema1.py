@@ -21,12 +21,11 @@ the quiet run's minimum. Exit status 1 if one is missed.
 from __future__ import annotations
 
 import argparse
-import contextlib
 import json
 import sys
 import time
 
-from benchmarks._runs import Run, busy_core, measure, spread
+from benchmarks._runs import Run, ratio_line, rounds, spread
 
 GOAL_FPS = 1.5e6
 GOAL_RATIO = 1.5
@@ -88,21 +87,13 @@ def main(argv: list[str]) -> int:
     print(f"{a.frames} frames x {a.channels} channels in {a.chunk}-byte feeds, "
           f"{a.repeat} runs each, interleaved, each in its own process")
     status = 0
-    for label in ("quiet", "busy"):
-        runs: dict[str, list[Run]] = {"floor": [], "decode": []}
-        with busy_core() if label == "busy" else contextlib.nullcontext():
-            for _ in range(a.repeat):
-                for kind in runs:
-                    runs[kind].append(measure([*cmd, kind]))
+    for label, runs in rounds({"floor": [*cmd, "floor"], "decode": [*cmd, "decode"]}, a.repeat):
         assert all(r.report["frames"] == a.frames for r in runs["decode"])
-        print(f"{label}{' (one busy loop beside)' if label == 'busy' else ''}:")
         floor = _row("floor", runs["floor"], a.frames)
         dec = _row("decode", runs["decode"], a.frames)
-        fps = a.frames / dec[0]
-        ratio = (dec[0] / floor[0], dec[1] / floor[1])
-        met = fps >= GOAL_FPS and ratio[0] <= GOAL_RATIO
-        print(f"  ratio to floor: min {ratio[0]:.2f}x  median {ratio[1]:.2f}x;  goal >= "
-              f"{GOAL_FPS / 1e6:g} M frames/s and <= {GOAL_RATIO:g}x: {'met' if met else 'MISSED'}")
+        met = a.frames / dec[0] >= GOAL_FPS and dec[0] / floor[0] <= GOAL_RATIO
+        print(ratio_line(dec, floor, f">= {GOAL_FPS / 1e6:g} M frames/s and <= {GOAL_RATIO:g}x",
+                         met))
         if label == "quiet" and not met:
             status = 1
     return status

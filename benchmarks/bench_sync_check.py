@@ -25,13 +25,12 @@ quiet run. Exit status 1 if it is missed.
 from __future__ import annotations
 
 import argparse
-import contextlib
 import os
 import sys
 import tempfile
 from pathlib import Path
 
-from benchmarks._runs import Run, busy_core, measure, spread
+from benchmarks._runs import Run, measure, ratio_line, rounds, spread
 
 GOAL_RATIO = 2.0
 FLOOR = "import soundfile as sf, sys; sf.read(sys.argv[1])"
@@ -100,19 +99,11 @@ def main(argv: list[str]) -> int:
     for cmd in cmds.values():  # warm-up: bytecode and page cache
         measure(cmd, env)
     status = 0
-    for label in ("quiet", "busy"):
-        runs: dict[str, list[Run]] = {k: [] for k in cmds}
-        with busy_core() if label == "busy" else contextlib.nullcontext():
-            for _ in range(a.repeat):
-                for k, cmd in cmds.items():
-                    runs[k].append(measure(cmd, env))
-        print(f"{label}{' (one busy loop beside)' if label == 'busy' else ''}:")
+    for label, runs in rounds(cmds, a.repeat, env):
         floor = _row("floor", runs["floor"])
         subject = _row("sync check", runs["sync check"])
-        ratio = (subject[0] / floor[0], subject[1] / floor[1])
-        met = ratio[1] <= GOAL_RATIO
-        print(f"  ratio to floor: min {ratio[0]:.2f}x  median {ratio[1]:.2f}x;  goal <= "
-              f"{GOAL_RATIO:g}x (median): {'met' if met else 'MISSED'}")
+        met = subject[1] / floor[1] <= GOAL_RATIO
+        print(ratio_line(subject, floor, f"<= {GOAL_RATIO:g}x (median)", met))
         if label == "quiet" and not met:
             status = 1
     return status

@@ -74,7 +74,7 @@ _MSG_HEADER = 6  # magic + u16 length
 _DEVICE_FLAGS = np.uint16(FrameFlag.SYNC | FrameFlag.CALIB)
 #: frames checked per vectorized pass; bounds the work redone after a resync
 _RUN = 4096
-_SMALL = 16  # runs up to this many frames check their seq in plain Python
+_SMALL = 16  # runs up to this many frames check their heads and seq in plain Python
 _HALF = 1 << 31
 _U32 = 0xFFFF_FFFF
 #: zlib.crc32 of any bytes followed by their own CRC-32 (little-endian)
@@ -275,8 +275,13 @@ class Ema1Decoder:
             self._tail = bytes(buf)
             return Decoded()
         starts = range(0, whole, size)
-        if not all(map(buf.startswith, repeat(_frame_head(n), k), starts)):
-            return None
+        if k <= _SMALL:
+            if not all(map(buf.startswith, repeat(_frame_head(n), k), starts)):
+                return None
+        else:  # a long run: one strided numpy pass over the heads
+            head = np.frombuffer(buf, _check_dtype(n), count=k)["head"]
+            if not ((head & _HEAD_MASK) == (_MAGIC_U32 | (n << 32))).all():
+                return None
         mv = memoryview(buf)
         crc = zlib.crc32
         # the CRC-32 of a frame with its own CRC appended is a constant
