@@ -152,8 +152,10 @@ def make_trial(
         seq=seq,
         device_time_ns=np.round((seq - first_seq) * 1e9 / RATE).astype(np.int64),
         host_time_ns=host_ns,
-        # a sensor at rest, not an unplugged channel (all zeros, rms 0: unused)
-        positions=np.ones((n_frames, nch, 3), np.float32),
+        # sensors that move a little: neither unplugged (all zeros, rms 0: unused) nor
+        # frozen at one point (a QA failure)
+        positions=(1.0 + 0.05 * np.sin(np.arange(n_frames) / 25.0))[:, None, None]
+        * np.ones((1, nch, 3)),
         angles=np.zeros((n_frames, nch, 2), np.float32),
         rms=np.zeros((n_frames, nch), np.float32),
         flags=flags,
