@@ -148,8 +148,8 @@ class OperatorWindow(QtWidgets.QMainWindow):
         self.plan = QtWidgets.QListWidget()
         self.message = QtWidgets.QLabel("")
         self.status = QtWidgets.QLabel("")
-        for label in (self.message, self.status):  # they quote notes and file names
-            label.setTextFormat(QtCore.Qt.TextFormat.PlainText)
+        for quoting in (self.message, self.status):  # they quote notes and file names
+            quoting.setTextFormat(QtCore.Qt.TextFormat.PlainText)
         self.note_edit = QtWidgets.QLineEdit()
         self.note_edit.setPlaceholderText("note on the last trial (T, then Enter)")
         self.note_edit.returnPressed.connect(self._add_note)
