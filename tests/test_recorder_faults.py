@@ -87,6 +87,11 @@ def test_a_device_that_goes_away_is_reopened_and_a_trial_begun_meanwhile_holds_n
             assert "DEVICE LOST" in line and "reconnecting" in line, line
             sink = Sink()
             rec.begin(sink)  # the ring holds frames from before the outage: not this trial's
+            began = time.monotonic()
+            # the trial's own part of the outage must outlast max_gap_s whatever the load:
+            # the device stays away until it has (a condition, not a pace)
+            _until(lambda: time.monotonic() - began > 0.2 and rec.status().outage,
+                   what="0.2 s of the trial without the device")
             server = TcpServer(EmaSimulator(SimConfig(seed=2, keep_truth=False)),
                                port=port).start()
             _until(lambda: not rec.status().outage, what="the device back")
