@@ -94,8 +94,24 @@ def test_bad_device_choices_are_clear():
         AudioCapture("system", channels=3)
 
 
+def _collect_heard(cap, n_heard: int, deadline_s: float = 60.0) -> list[AudioBlock]:
+    """Blocks until ``n_heard`` samples came through the loopback on both channels (a
+    jack_connect takes effect when JACK gets to it: late on a loaded machine)."""
+    blocks: list[AudioBlock] = []
+    heard = 0
+    deadline = time.monotonic() + deadline_s
+    while heard < n_heard:
+        assert time.monotonic() < deadline, f"only {heard} samples came through the loopback"
+        b = cap.read(timeout=2.0)
+        assert b is not None, "no audio from JACK"
+        blocks.append(b)
+        heard += int((b.samples != 0).all(axis=1).sum())
+    return blocks
+
+
 def _loopback_capture():
-    """0.5 s captured through a jack_connect from our playback to our capture ports."""
+    """Capture through a jack_connect from our playback to our capture ports until 0.5 s
+    has come through."""
     from emacap.devices.audio import AudioCapture
 
     player = Player()
@@ -106,7 +122,7 @@ def _loopback_capture():
             assert len(outs) == 2 and len(ins) == 2, (outs, ins)
             for o, i in zip(outs, ins, strict=True):
                 subprocess.run(["jack_connect", o, i], check=True)
-            blocks = _collect(cap, RATE // 2)
+            blocks = _collect_heard(cap, RATE // 2)
         finally:
             player.stream.stop()
             player.stream.close()
