@@ -23,6 +23,7 @@ from one trial to the next. This module holds
 from __future__ import annotations
 
 import enum
+import functools
 import json
 import os
 import re
@@ -320,11 +321,8 @@ class SensorLayout:
 
     @classmethod
     def builtin(cls, name: str) -> SensorLayout:
-        """A layout shipped with emacap, e.g. ``medina2022``."""
-        pkg = resources.files("emacap") / "layouts" / f"{name}.toml"
-        if not pkg.is_file():
-            raise UsageError(f"no built-in layout {name!r} (have: {', '.join(builtin_layouts())})")
-        return cls.from_dict(_parse_toml(pkg.read_text("utf-8"), f"<builtin {name}>"))
+        """A layout shipped with emacap, e.g. ``medina2022`` (read once per process)."""
+        return _builtin(name)
 
     @classmethod
     def from_dict(cls, d: dict[str, Any], source: str = "<dict>") -> SensorLayout:
@@ -423,6 +421,15 @@ class SensorLayout:
                 lines.append(f"aliases = [{', '.join(q(a) for a in c.aliases)}]")
             lines.append("")
         return "\n".join(lines)
+
+
+@functools.cache
+def _builtin(name: str) -> SensorLayout:
+    # decide_layout compares every read file's names with the built-ins: parse each once
+    pkg = resources.files("emacap") / "layouts" / f"{name}.toml"
+    if not pkg.is_file():
+        raise UsageError(f"no built-in layout {name!r} (have: {', '.join(builtin_layouts())})")
+    return SensorLayout.from_dict(_parse_toml(pkg.read_text("utf-8"), f"<builtin {name}>"))
 
 
 def builtin_layouts() -> list[str]:

@@ -233,9 +233,10 @@ def _calibration(args: argparse.Namespace, trial: Any) -> tuple[SessionCalibrati
                                  f"{','.join(calib.references)}, not {','.join(given)}")  # fmt: skip
         source = str(args.calibration)
     else:
-        reference = read_input(args.reference, args)
+        reference = read_input(args.reference, args, _positions_only)
         refs = _refs(args, reference.layout, args.reference)
-        biteplate = None if args.biteplate is None else read_input(args.biteplate, args)
+        biteplate = (None if args.biteplate is None
+                     else read_input(args.biteplate, args, _positions_only))  # fmt: skip
         bp = (None if args.bp is None or biteplate is None
               else parse_channels(args.bp, biteplate.layout, "--bp"))  # fmt: skip
         calib = calibrate_session(
@@ -278,17 +279,21 @@ def _refuse_partial(cal: dict[str, Any], allow_partial: bool) -> None:
     )
 
 
-def run(args: argparse.Namespace) -> int:
-    import dataclasses
+def _positions_only(path: Any, **options: Any) -> Any:
+    """A .pos trial without its audio: headcorrect writes a .pos (the audio stays put)."""
+    from ..formats.trial import read_trial
 
+    return read_trial(path, load_audio=False, **options)
+
+
+def run(args: argparse.Namespace) -> int:
     from ..calibration import FilterSettings
     from ..formats import write_recording
     from ..formats.sidecar import write_json
     from .common import option_names, print_json, read_input
 
     _check_options(args)
-    # the positions only: headcorrect writes a .pos (its audio stays where it is)
-    trial = dataclasses.replace(read_input(args.input, args), audio=None, audio_rate_hz=None)
+    trial = read_input(args.input, args, _positions_only)
     _check_cutoffs(args, trial.rate_hz)
     filters = (
         FilterSettings.none()

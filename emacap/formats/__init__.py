@@ -181,26 +181,22 @@ def read_recording(
     UsageError
         ``layout`` does not fit the file (naming ``layout`` and the file).
     """
-    rec = _read_any(Path(path), layout, lenient)
-    # An unplugged channel (all zeros, rms 0) is no sensor, whatever the layout says.
-    rec.layout = mark_silent_unused(rec.layout, rec.frames.positions, rec.frames.rms)
-    return rec
-
-
-def _read_any(p: Path, layout: LayoutSpec, lenient: bool) -> Recording:
+    p = Path(path)
     if p.suffix == "" and not p.exists() and trial_pos(p) is not None:
         return read_trial(p, layout=layout, lenient=lenient)  # a trial named by its stem
     kind = detect_format(p)
     if kind == "pos":
         return read_trial(p, layout=layout, lenient=lenient)
-    if kind == "est":
-        return read_est_recording(p, layout, lenient=lenient)
-    if kind in ("mview", "wave_tsv", "bids", "xdf"):
-        rec = (read_mview(p, lenient=lenient) if kind == "mview" else
+    if kind in ("est", "mview", "wave_tsv", "bids", "xdf"):
+        rec = (read_est_recording(p, layout, lenient=lenient) if kind == "est" else
+               read_mview(p, lenient=lenient) if kind == "mview" else
                _read_wave_tsv(p, lenient) if kind == "wave_tsv" else
                _read_bids(p, lenient) if kind == "bids" else _read_xdf(p, lenient))
-        if layout is not None:
+        if layout is not None and kind != "est":  # the EST reader takes the layout itself
             rec.layout = resolve_layout(layout, rec.layout.n_channels, p)
+        # An unplugged channel (all zeros, rms 0) is no sensor, whatever the layout says
+        # (read_trial does the same for .pos trials).
+        rec.layout = mark_silent_unused(rec.layout, rec.frames.positions, rec.frames.rms)
         return rec
     what = {
         "amp": "an AG501 .amp file holds raw amplitudes, not positions (use read_amp)",
