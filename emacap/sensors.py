@@ -50,6 +50,7 @@ __all__ = [
     "builtin_layouts",
     "decide_layout",
     "silent_channels",
+    "carries_signal",
     "mark_silent_unused",
     "SILENT",
 ]
@@ -468,24 +469,26 @@ def silent_channels(positions: np.ndarray, rms: np.ndarray | None = None,
     if pos.ndim != 3 or pos.shape[0] == 0:
         return []
 
-    def quiet(a: np.ndarray) -> np.ndarray:
-        return ~(np.isfinite(a) & (a != 0))
-
     look = range(pos.shape[1]) if channels is None else channels
-    cand = [c for c in look if quiet(pos[0, c]).all()
-            and (rms is None or bool(quiet(np.asarray(rms[0, c])).all()))]  # fmt: skip
-    out = []
+    r = None if rms is None else np.asarray(rms)
+
+    def silent(c: int, rows: slice) -> bool:
+        return not carries_signal(pos[rows, c:c + 1], None if r is None else r[rows, c:c + 1]).any()
+
     block = 1 << 15
-    for c in cand:
-        ok = True
-        for s in range(0, pos.shape[0], block):
-            if not quiet(pos[s:s + block, c]).all() or (
-                rms is not None and not quiet(np.asarray(rms[s:s + block, c])).all()
-            ):
-                ok = False
-                break
-        if ok:
-            out.append(c)
+    return [c for c in look if silent(c, slice(0, 1))
+            and all(silent(c, slice(s, s + block)) for s in range(0, pos.shape[0], block))]
+
+
+def carries_signal(positions: np.ndarray, rms: np.ndarray | None = None) -> np.ndarray:
+    """(n, ch) bool: the channel carries something in the frame (a position that is
+    finite and not zero, or an rms that is); the opposite of an unplugged channel's
+    frames. ``positions`` (n, ch, 3), ``rms`` (n, ch)."""
+    pos = np.asarray(positions)
+    out = (np.isfinite(pos) & (pos != 0)).any(axis=2)
+    if rms is not None:
+        r = np.asarray(rms)
+        out |= np.isfinite(r) & (r != 0)
     return out
 
 

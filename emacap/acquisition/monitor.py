@@ -37,6 +37,7 @@ import numpy as np
 from ..calibration.qa import PairRigidity, QaSettings, reference_rigidity
 from ..errors import UsageError
 from ..model import AudioBlock, ChannelRole, FrameBlock, SensorLayout
+from ..sensors import carries_signal
 from .ring import RowRing
 from .taps import Tap
 
@@ -281,9 +282,7 @@ class QaMonitor(Tap):
             self._seq0 = int(block.seq[0])
         valid = block.valid()
         if self._silent.any():
-            pos, rms = block.positions, block.rms
-            signal = (np.isfinite(pos) & (pos != 0)).any(axis=2) | (np.isfinite(rms) & (rms != 0))
-            self._silent &= ~signal.any(axis=0)
+            self._silent &= ~carries_signal(block.positions, block.rms).any(axis=0)
         judged = self._judged & ~self._silent
         judged[self._refs] = True  # a reference that is silent is lost, not unplugged
         high = valid & (block.rms > self.settings.rms_threshold)
