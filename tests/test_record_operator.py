@@ -369,3 +369,21 @@ def test_a_third_cell_under_an_id_text_header_is_refused(tmp_path):
     p.write_text("id,text\n1,Thin sticks, thick\n")
     with pytest.raises(FormatError, match=r"p\.csv.*line 2: 3 columns"):
         load_prompts(p)
+
+
+@given(head=_word, tail=_word, line=st.integers(1, 4))
+def test_an_unquoted_text_then_comma_space_word_is_refused_as_ambiguous(head, tail, line):
+    # "1,hello, world" is the text "hello, world" far more often than "hello" at rate "world"
+    rows = [f"{i},ok prompt {i},fast" for i in range(1, line)] + [f"{line},{head}, {tail}"]
+    with pytest.raises(FormatError) as e:
+        parse_prompts("\n".join(rows) + "\n", csv_format=True, source="prompts.csv")
+    assert "prompts.csv" in str(e.value) and f"line {line}:" in str(e.value)
+    assert "quote" in str(e.value) and "\n" not in str(e.value)
+
+
+def test_a_rate_after_a_comma_with_no_space_or_a_quoted_text_is_still_a_rate():
+    got = parse_prompts('1,hello,fast\n2, "a, b", slow\n3,"multi\nline", normal\n4,x\n',
+                        csv_format=True, source="p.csv")  # fmt: skip
+    assert [(p.id, p.text, p.rate) for p in got] == [
+        ("1", "hello", "fast"), ("2", "a, b", "slow"), ("3", "multi\nline", "normal"),
+        ("4", "x", None)]  # fmt: skip

@@ -3,8 +3,9 @@
 A prompt list is a text file, one prompt per line (blank lines skipped; ids are
 the line numbers, ``0001`` …), or a CSV file (``.csv``) with the columns
 ``id,text[,rate]`` and an optional header row naming them. A text holding a
-comma is quoted (``1,"Thin sticks, thick bricks."``); a row whose third cell is
-no rate label (a word: letters, digits, ``-``, ``_``), or with a third cell under
+comma is quoted (``1,"Thin sticks, thick bricks."``); a row whose unquoted text
+is followed by a comma and a space (``1,hello, world``: the text "hello, world", or
+"hello" at rate "world"?), a row whose third cell is no rate label (a word: letters, digits, ``-``, ``_``), or with a third cell under
 an ``id,text`` header, is refused naming the file and line, never read as a
 text cut at its comma. A CSV ``rate`` fixes
 the rate that prompt is read at; prompts without one are read at each of the
@@ -105,6 +106,22 @@ _HEADER = ("id", "text", "rate")
 _RATE = re.compile(r"[A-Za-z0-9][A-Za-z0-9_-]*")
 
 
+def _prose_comma(lines: list[str], start: int, end: int) -> bool:
+    """Whether a row of physical line ``start`` has an unquoted text followed by a
+    comma and a space: ``1,hello, world`` is more likely the text "hello, world"
+    than "hello" at rate "world", so it is not read as either."""
+    if start != end or start > len(lines):
+        return False  # a row over several lines has a quoted (multi-line) text
+    raw = lines[start - 1]
+    if raw.lstrip().startswith('"'):
+        return False  # a quoted id: its commas make the split below unsafe; not prose
+    rest = raw[raw.find(",") + 1 :]
+    if rest.lstrip().startswith('"'):
+        return False
+    third = rest[rest.find(",") + 1 :]
+    return third[:1].isspace()
+
+
 def parse_prompts(text: str, *, csv_format: bool, source: str = "<prompts>") -> list[Prompt]:
     """The prompts of a prompt list's text.
 
@@ -128,7 +145,10 @@ def parse_prompts(text: str, *, csv_format: bool, source: str = "<prompts>") -> 
     # quotes are honoured after a space too (1, "a, b"); strict: a stray quote is an error
     reader = csv.reader(io.StringIO(text, newline=""), skipinitialspace=True, strict=True)
     rows = iter(reader)
+    lines = [ln.rstrip("\r\n") for ln in io.StringIO(text, newline="")]  # as csv counts them
+    n = 0
     while True:
+        start = n + 1  # the physical line this row starts on
         try:
             row = next(rows)
         except StopIteration:
@@ -152,6 +172,10 @@ def parse_prompts(text: str, *, csv_format: bool, source: str = "<prompts>") -> 
         if len(cells) == 3 and cells[2] and not _RATE.fullmatch(cells[2]):
             raise FormatError(f"line {n}: {cells[2]!r} is not a rate (one word such as 'fast'); "
                               "quote a text that holds a comma", source)  # fmt: skip
+        if len(cells) == 3 and cells[2] and _prose_comma(lines, start, n):
+            raise FormatError(f"line {n}: is {cells[1]!r} at rate {cells[2]!r}, or the text "
+                              f"{cells[1] + ', ' + cells[2]!r}? quote a text that holds a comma, "
+                              "or write the rate with no space after its comma", source)  # fmt: skip
         pid = cells[0] or f"{n:04d}"
         if pid in seen:
             raise FormatError(f"line {n}: prompt id {pid!r} already used on line {seen[pid]}", source)
