@@ -69,7 +69,8 @@ def _pixel_of(view, x, y):
 def test_sensors_are_drawn_where_the_head_corrected_data_puts_them(qtbot, sim_dir):
     win = _window(qtbot, sim_dir)
     win.set_time(1.2)
-    expect, note = for_viewing(read_recording(sim_dir / "0001.pos"))
+    viewed = for_viewing(read_recording(sim_dir / "0001.pos"))
+    expect, note = viewed.recording, viewed.note
     assert "head-corrected" in note and note in win.details.text()
     frame = expect.frames.positions[int(round(1.2 * expect.rate_hz))]
     g = SensorGroups.of(expect.layout)
@@ -254,7 +255,8 @@ def test_every_format_opens_with_its_sensors_where_the_data_puts_them(qtbot, nam
     path = Path(__file__).parent / "data" / name
     win = _window(qtbot, path)
     assert win.error is None, win.error
-    expect, note = for_viewing(read_recording(path))
+    viewed = for_viewing(read_recording(path))
+    expect, note = viewed.recording, viewed.note
     assert note in win.details.text()
     i = expect.frames.n_frames // 2
     win.set_index(i)

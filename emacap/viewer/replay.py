@@ -194,6 +194,9 @@ class ReplayWindow(QtWidgets.QMainWindow):
             return
         self.stop()
         self.error = None
+        # the shown trial is let go before the next is read: a session of long trials
+        # never holds two
+        self.rec, self.speech = None, np.zeros(0, np.float32)
         try:
             self._open(self.source.trials[row])
         except EmaError as e:
@@ -202,7 +205,8 @@ class ReplayWindow(QtWidgets.QMainWindow):
             self.details.setText(f"<b>{self.source.trials[row].name}</b><br>cannot show it: {e}")
 
     def _open(self, trial: Trial) -> None:
-        rec, frame_note = for_viewing(trial.load(), self.calibration)
+        viewed = for_viewing(trial.load(), self.calibration)
+        rec, frame_note, report = viewed.recording, viewed.note, viewed.qa
         trial.frame_note = frame_note
         self.rec = rec
         groups = SensorGroups.of(rec.layout)
@@ -218,11 +222,8 @@ class ReplayWindow(QtWidgets.QMainWindow):
             self.speech = audio[:, speech_channel(audio.shape[1], rec.info.sync_channel)]
             self.audio_at = audio_positions(rec)
         else:
-            self.speech = np.zeros(0, np.float32)
             self.audio_at = np.zeros(0)
-        from ..calibration.qa import qa_report
-
-        report = qa_report(rec)
+        self.panel.audio.plot.setTitle(None if self.speech.size else "no audio in this trial")
         self.panel.status.set_rows(status_from_qa(report))
         self.prompt.setText(trial.prompt or rec.info.text or "")
         ch = rec.info.sync_channel
@@ -264,6 +265,8 @@ class ReplayWindow(QtWidgets.QMainWindow):
             start = max(0, end - int(round(self.panel.series.window_s * arate)))
             end_s = now + (end - at) / arate
             self.panel.audio.show_audio(self.speech[start:end], arate, end_s, self.panel.series.window_s)
+        else:  # no waveform (never the last trial's), on the traces' time axis
+            self.panel.audio.show_audio(self.speech, 1.0, now, self.panel.series.window_s)
         self.clock.setText(f"{now:.3f} s")
         if self.slider.value() != self.index:
             self.slider.blockSignals(True)

@@ -20,18 +20,21 @@ from __future__ import annotations
 
 import errno
 import fcntl
+import mmap
 import os
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from functools import partial
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from ..errors import EmaError, FormatError
-from ..model import Recording
+from ..model import FrameBlock, Recording
 from ..recording_info import CoordinateFrame
 
-__all__ = ["Trial", "Source", "open_source", "for_viewing"]
+__all__ = ["Trial", "Source", "Viewed", "open_source", "for_viewing"]
 
 
 @dataclass
@@ -204,28 +207,162 @@ def open_source(path: str | os.PathLike[str], *, reader: Callable[[Path], Record
     return Source(p, [Trial(p.stem if p.suffix else p.name, partial(reader, p))])
 
 
-def for_viewing(rec: Recording, calibration: Any = None) -> tuple[Recording, str]:
-    """``rec`` in the head (or occlusal) frame if it can be, and a note on the frame shown.
+@dataclass(frozen=True)
+class Viewed:
+    """A trial as the replay view keeps it: what it draws, and nothing else.
+
+    Attributes
+    ----------
+    recording : Recording
+        The trial in the frame drawn. ``frames.positions`` ((n, ch, 3) float32,
+        mm) is memory of its own, never a view of the file's map, so the file
+        is let go once the trial is open; the coil angles and rms are not kept
+        (NaN, and the extra values 0: broadcasts that take no memory). Layout,
+        audio, timing and ``info`` are the trial's.
+    note : str
+        The frame shown and how it was reached (the details panel's line).
+    qa : QaReport
+        The trial's QA (:func:`emacap.calibration.qa.qa_report`) in that frame,
+        taken before the rms was let go.
+    """
+
+    recording: Recording
+    note: str
+    qa: Any
+
+
+#: The view corrects a trial this many seconds at a time, each block with MARGIN_S
+#: more either side (the low-pass filters settle within it, so a seam is where the
+#: whole-trial correction puts it, to float32 precision; a trial no longer than a
+#: block is corrected whole), and lets the file's pages go after each block.
+BLOCK_S = 60.0
+MARGIN_S = 2.0
+
+
+def for_viewing(rec: Recording, calibration: Any = None) -> Viewed:
+    """``rec`` as the replay view draws it: in the head (or occlusal) frame if it
+    can be, with its QA, keeping only the positions (:class:`Viewed`).
 
     ``calibration`` is a :class:`~emacap.calibration.session.SessionCalibration`
     or None (then the trial's own reference sensors, if it has three, define the
-    head frame).
+    head frame). The correction runs :data:`BLOCK_S` at a time and lets the
+    file's pages go after each block: a 1-hour 16-channel ``.pos`` keeps its
+    positions (0.43 x the file) and never holds the file and its corrected
+    copy at once.
     """
+    from ..calibration.qa import qa_report
+
+    correct, how = _head_correction(rec, calibration)
+    try:
+        shown = _in_blocks(rec, correct)
+    except EmaError as e:
+        correct, how = None, f"device frame (not head-corrected: {e})"
+        shown = _in_blocks(rec, None)
+    note = how if correct is None else f"{shown.frame.value} frame (head-corrected by {how})"
+    qa = qa_report(shown)
+    n, ch = shown.frames.positions.shape[:2]
+    # the rms was for the QA: what the view keeps is what it draws
+    frames = replace(shown.frames, rms=np.broadcast_to(np.float32(np.nan), (n, ch)))
+    return Viewed(replace(shown, frames=frames), note, qa)
+
+
+Correction = Callable[[Recording], Recording]
+
+
+def _head_correction(rec: Recording, calibration: Any) -> tuple[Correction | None, str]:
+    """How ``rec`` is taken to the head frame (positions only: the view draws no
+    coil angles) and by what; or None and the frame it is shown in, with why."""
     if rec.frame is not CoordinateFrame.DEVICE:
-        return rec, f"{rec.frame.value} frame"
+        return None, f"{rec.frame.value} frame"
+    if calibration is not None:
+        return partial(calibration.correct, rotate_angles=False), "session calibration"
     from ..calibration.headcorr import correct_recording
     from ..calibration.pose import reference_pose
 
     refs = rec.layout.references
+    if len(refs) < 3:
+        return None, f"device frame (not head-corrected: {len(refs)} reference sensors, 3 needed)"
     try:
-        if calibration is not None:
-            out = calibration.correct(rec)
-        elif len(refs) < 3:
-            return rec, f"device frame (not head-corrected: {len(refs)} reference sensors, 3 needed)"
-        else:
-            pose = reference_pose(rec.frames, refs, rec.rate_hz, source=rec.source)
-            out = correct_recording(rec, refs, pose)
+        pose = reference_pose(rec.frames, refs, rec.rate_hz, source=rec.source)
     except EmaError as e:
-        return rec, f"device frame (not head-corrected: {e})"
-    how = "session calibration" if calibration is not None else "the trial's references"
-    return out, f"{out.frame.value} frame (head-corrected by {how})"
+        return None, f"device frame (not head-corrected: {e})"
+    return partial(correct_recording, ref_channels=refs, reference_pose=pose,
+                   rotate_angles=False), "the trial's references"  # fmt: skip
+
+
+def _in_blocks(rec: Recording, correct: Correction | None) -> Recording:
+    """``rec`` (through ``correct``) with positions and rms in memory of their own,
+    :data:`BLOCK_S` at a time, the file's pages let go after each block; angles and
+    extra values are not kept (NaN and 0: broadcasts that take no memory).
+
+    A block none of whose frames could be corrected is NaN and ``HEAD_INVALID``,
+    as the whole-trial correction leaves such frames; ``info.calibration`` counts
+    the whole trial. Raises the first block's CalibrationError if none could be.
+    """
+    from ..errors import CalibrationError
+    from ..model import FrameFlag
+
+    f = rec.frames
+    n, ch = f.positions.shape[:2]
+    block = max(1, int(round(BLOCK_S * rec.rate_hz)))
+    margin = 0 if correct is None else int(np.ceil(MARGIN_S * rec.rate_hz))
+    pos = np.empty((n, ch, 3), np.float32)
+    rms = np.empty((n, ch), np.float32)
+    flags = f.flags.copy()
+    done: Recording | None = None
+    refused: CalibrationError | None = None
+    causes = []
+    _let_go(f.positions)  # what reading the file left resident
+    for a in range(0, max(n, 1), block):
+        b = min(n, a + block)
+        lo, hi = max(0, a - margin), min(n, b + margin)
+        part = f[lo:hi]
+        shown: FrameBlock | None = part
+        if correct is not None:
+            try:
+                done = correct(replace(rec, frames=part))
+            except CalibrationError as e:  # not one frame of this block could be
+                refused, shown = refused or e, None
+            else:
+                shown = done.frames
+                causes.append((done.info.calibration or {}).get("head_invalid_cause"))
+        if shown is None:
+            pos[a:b] = np.nan
+            flags[a:b] |= np.uint16(FrameFlag.HEAD_INVALID)
+        else:
+            pos[a:b] = shown.positions[a - lo : b - lo]
+            flags[a:b] = shown.flags[a - lo : b - lo]
+        rms[a:b] = f.rms[a:b]
+        _let_go(f.positions)
+    info = rec.info
+    if correct is not None:
+        if done is None:
+            assert refused is not None
+            raise refused
+        invalid = (flags & np.uint16(FrameFlag.HEAD_INVALID)) != 0
+        info = done.info.replace(calibration={
+            **(done.info.calibration or {}),
+            "head_invalid_frames": int(invalid.sum()),
+            "corrected_fraction": float(1.0 - invalid.mean()) if n else 1.0,
+            "head_invalid_cause": next((c for c in causes if c), str(refused) if refused else None),
+            "interpolated_frames": int(((flags & np.uint16(FrameFlag.INTERPOLATED)) != 0).sum()),
+        })  # fmt: skip
+    nan = np.float32(np.nan)
+    frames = FrameBlock(f.seq, f.device_time_ns, f.host_time_ns, pos, np.broadcast_to(nan, (n, ch, 2)),
+                        rms, flags, np.broadcast_to(np.float32(0), (n, ch)))  # fmt: skip
+    return replace(rec, frames=frames, info=info)
+
+
+def _let_go(a: np.ndarray) -> None:
+    """Drop the resident pages of the file map under ``a``, if it is a view of one.
+
+    The kernel reads them again from the file when they are touched, so a pass
+    over a long mapped file holds a block of it at a time, not all of it; an
+    array in memory is left as it is.
+    """
+    base: Any = a
+    while base is not None and not isinstance(base, mmap.mmap):
+        base = getattr(base, "base", None)
+    advice = getattr(mmap, "MADV_DONTNEED", None)
+    if base is not None and advice is not None:
+        base.madvise(advice)
