@@ -23,7 +23,8 @@ from emacap.calibration import (
     occlusal_frame,
     reference_pose,
 )
-from emacap.calibration.headcorr import DEFAULT_MIN_SPREAD_MM, _rotate_angles
+from emacap.calibration.headcorr import DEFAULT_MIN_SPREAD_MM
+from emacap.calibration.motion import rotate_angles as _rotate_angles
 from emacap.errors import CalibrationError, UsageError
 from emacap.model import Channel, ChannelRole, FrameBlock, FrameFlag, SensorLayout
 from emacap.recording_info import CoordinateFrame
@@ -405,7 +406,9 @@ def test_correct_recording_keeps_names_and_roles_and_records_the_step() -> None:
     out = correct_recording(rec, REFS, _pose_of(s), occlusal=occ, max_residual_mm=2.0)
     assert out.layout.names == names and [c.role for c in out.layout] == roles
     assert out.frame is CoordinateFrame.OCCLUSAL
-    assert out.info.calibration is not None and out.info.calibration["occlusal"]["mode"] == "occlusal"
+    assert (
+        out.info.calibration is not None and out.info.calibration["occlusal"]["mode"] == "occlusal"
+    )
     assert out.metadata == {"pos_header": {"A": "1"}}  # the stale frame key is gone
     (step,) = out.info.provenance.steps
     assert step.name == "head_correct" and step.tool.startswith("emacap ")
@@ -419,8 +422,11 @@ def test_correct_recording_keeps_names_and_roles_and_records_the_step() -> None:
     ("lost", "cause"),
     [
         ("untracked", r"fewer than 3 references tracked: Ch12 untracked in 75\.0% of frames"),
-        ("loose", r"references Ch11, Ch12, Ch13 are not rigid with the reference pose: median "
-                  r"fit residual \d+(\.\d+)? mm > max_residual_mm 1\.5 mm"),
+        (
+            "loose",
+            r"references Ch11, Ch12, Ch13 are not rigid with the reference pose: median "
+            r"fit residual \d+(\.\d+)? mm > max_residual_mm 1\.5 mm",
+        ),
     ],
 )
 def test_correct_recording_names_why_frames_were_not_corrected(lost: str, cause: str) -> None:
@@ -437,6 +443,6 @@ def test_correct_recording_names_why_frames_were_not_corrected(lost: str, cause:
     assert cal is not None
     assert cal["corrected_fraction"] == pytest.approx(0.25)
     assert re.fullmatch(cause, cal["head_invalid_cause"])
-    fb.positions[:bad.start] = fb.positions[bad.start]  # now no frame can be corrected
+    fb.positions[: bad.start] = fb.positions[bad.start]  # now no frame can be corrected
     with pytest.raises(CalibrationError, match="no frame could be head-corrected: "):
         correct_recording(dataclasses.replace(rec, frames=fb), REFS, _pose_of(s))

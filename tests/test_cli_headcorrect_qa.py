@@ -267,8 +267,11 @@ def test_headcorrect_reuses_a_calibration_record(files, capsys) -> None:
     cases = [
         (["--calibration", record, "--reference", str(files["ref"])], 2, "give one of"),
         (["--calibration", record, *bp], 2, "--biteplate: the --calibration record"),
-        (["--calibration", record, "--refs", "1,2,3"], 2,
-         "made with the references Ch11,Ch12,Ch13, not Ch1,Ch2,Ch3"),
+        (
+            ["--calibration", record, "--refs", "1,2,3"],
+            2,
+            "made with the references Ch11,Ch12,Ch13, not Ch1,Ch2,Ch3",
+        ),
         (["--calibration", str(bad)], 1, "notcal.json: calibration record names no reference"),
         ([], 2, "give one of --reference"),
     ]
@@ -331,7 +334,9 @@ def test_qa_of_a_session_folder_reports_every_trial(tmp_path, capsys) -> None:
     capsys.readouterr()
     assert main(["qa", str(d), "--json"]) == 0
     assert [r["source"].rsplit("/", 1)[-1] for r in json.loads(capsys.readouterr().out)] == [
-        "0001.pos", "0002.pos"]
+        "0001.pos",
+        "0002.pos",
+    ]
     # A broken trial is named on one line; the others are still checked; exit 1.
     (d / "trials" / "0003.pos").write_bytes((d / "trials" / "0001.pos").read_bytes()[:1000])
     assert main(["qa", str(d)]) == 1
@@ -411,6 +416,7 @@ def _with_lost_reference(files: dict, name: str, how: str) -> Path:
             a[150:, 11, :3] = np.nan  # Ch12 lost for the last 80% of the trial
         else:
             a[150:, 11, :3] += 14.0  # Ch12 came loose: 14 mm off the others
+
     return _write(files["dir"] / name, files["trial"], mutate)
 
 
@@ -418,8 +424,12 @@ def _with_lost_reference(files: dict, name: str, how: str) -> Path:
     "how, cause, shown",
     [
         ("untracked", "fewer than 3 references tracked: Ch12 untracked in 80.0% of frames", ""),
-        ("loose", "references Ch11, Ch12, Ch13 are not rigid with the reference pose: median "
-                  "fit residual", "> --max-residual 1.5 mm"),
+        (
+            "loose",
+            "references Ch11, Ch12, Ch13 are not rigid with the reference pose: median "
+            "fit residual",
+            "> --max-residual 1.5 mm",
+        ),
     ],
 )
 def test_headcorrect_refuses_a_mostly_uncorrected_result(files, capsys, how, cause, shown) -> None:
@@ -434,7 +444,9 @@ def test_headcorrect_refuses_a_mostly_uncorrected_result(files, capsys, how, cau
     assert main(argv) == 0
     assert "600 frames not correctable" in capsys.readouterr().out
     record = json.loads(out.with_suffix(".calibration.json").read_text())
-    assert record["corrected_fraction"] == pytest.approx(0.2) and cause in record["head_invalid_cause"]
+    assert (
+        record["corrected_fraction"] == pytest.approx(0.2) and cause in record["head_invalid_cause"]
+    )
 
 
 def test_headcorrect_does_not_replace_outputs_without_force(files, capsys) -> None:
@@ -449,13 +461,18 @@ def test_headcorrect_does_not_replace_outputs_without_force(files, capsys) -> No
     _one_line_error(capsys, main(argv), argv, 2, f"-o: {sidecar} exists; --force replaces it")
     assert not out.exists() and sidecar.read_bytes() == before[1]
     assert main([*argv, "--force"]) == 0
-    assert json.loads(sidecar.read_text())["reference_pose"]["segment_s"] != json.loads(
-        before[1])["reference_pose"]["segment_s"]
+    assert (
+        json.loads(sidecar.read_text())["reference_pose"]["segment_s"]
+        != json.loads(before[1])["reference_pose"]["segment_s"]
+    )
 
 
 def test_library_errors_name_the_options_on_the_command_line(files, capsys) -> None:
-    trial = _write(files["dir"] / "no12.pos", files["trial"], lambda a: a.__setitem__(
-        (slice(None), 11, slice(0, 3)), np.nan))
+    trial = _write(
+        files["dir"] / "no12.pos",
+        files["trial"],
+        lambda a: a.__setitem__((slice(None), 11, slice(0, 3)), np.nan),
+    )
     argv = ["headcorrect", str(trial), "--reference", str(files["ref"]), "--refs",
             "11,12,13", "-o", str(files["dir"] / "none.pos")]  # fmt: skip
     err = _one_line_error(capsys, main(argv), argv, 1, "no frame could be head-corrected: ")
@@ -465,3 +482,20 @@ def test_library_errors_name_the_options_on_the_command_line(files, capsys) -> N
 def test_qa_wrong_layout_is_one_usage_error_for_many_trials(files, capsys) -> None:
     argv = ["qa", str(files["in"]), str(files["ref"]), "--layout", "nosuch"]
     _one_line_error(capsys, main(argv), argv, 2, "error: --layout: no built-in layout 'nosuch'")
+
+
+def test_headcorrect_warns_when_refs_name_articulators(tmp_path, capsys) -> None:
+    """Tongue sensors given as --refs: one warning line (qa's rule), then the run goes on."""
+    s = synth(3.0, head_deg=10, head_mm=10, articulate_mm=0.0, seed=4)  # rigid tongue
+    trial = tmp_path / "t.pos"
+    write_recording(trial, s.recording)  # V003: the medina2022 names and roles
+    argv = ["headcorrect", str(trial), "--refs", "TD,BR,BL", "--reference", str(trial)]
+    assert main([*argv, "-o", str(tmp_path / "o.pos")]) == 0
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1, err
+    assert err.startswith("emacap headcorrect: warning: --refs: TD (Ch1), BR (Ch3), BL (Ch4) "
+                          "the layout calls articulator(s), not references"), err  # fmt: skip
+    # the layout's own references, or plain channel numbers of an unnamed layout: no warning
+    argv = ["headcorrect", str(trial), "--refs", "UI,LMA,RMA", "--reference", str(trial)]
+    assert main([*argv, "-o", str(tmp_path / "o2.pos")]) == 0
+    assert capsys.readouterr().err == ""

@@ -27,6 +27,7 @@ import numpy as np
 from scipy.signal import butter, sosfilt, sosfilt_zi
 
 from ..errors import UsageError
+from .blas import one_blas_thread
 
 __all__ = [
     "FilterSettings",
@@ -34,6 +35,7 @@ __all__ = [
     "lowpass_inplace",
     "fill_short_gaps",
     "finite_runs",
+    "short_holes",
     "tracked",
 ]
 
@@ -147,16 +149,26 @@ def fill_short_gaps(x: np.ndarray, max_gap: int, context: int = 6) -> tuple[np.n
     return out, _fill_holes(out, max_gap, np.asarray(np.isfinite(out).all(axis=1)), context)
 
 
+def short_holes(ok: np.ndarray, max_gap: int) -> np.ndarray:
+    """The holes :func:`fill_short_gaps` bridges in a (n,) bool "tracked" mask.
+
+    Interior runs of ``False`` of at most ``max_gap`` samples, when at least two
+    samples are tracked; (h, 2) int64 ``[start, stop)``.
+    """
+    n = len(ok)
+    if max_gap <= 0 or n < 2 or ok.all() or np.count_nonzero(ok) < 2:
+        return np.zeros((0, 2), np.int64)
+    holes = finite_runs(~ok)
+    length = holes[:, 1] - holes[:, 0]
+    return holes[(holes[:, 0] > 0) & (holes[:, 1] < n) & (length <= max_gap)]
+
+
 def _fill_holes(x: np.ndarray, max_gap: int, ok: np.ndarray, context: int = 6) -> np.ndarray:
     """:func:`fill_short_gaps` in place on ``x`` (n, m), any float dtype or strides,
     whose rows ``ok`` (n,) bool are finite; returns the (n,) filled rows."""
     n = x.shape[0]
     filled = np.zeros(n, bool)
-    if max_gap <= 0 or ok.all() or ok.sum() < 2:
-        return filled
-    holes = finite_runs(~ok)
-    length = holes[:, 1] - holes[:, 0]
-    short = holes[(holes[:, 0] > 0) & (holes[:, 1] < n) & (length <= max_gap)]
+    short = short_holes(ok, max_gap)
     if not len(short):
         return filled
     t = np.flatnonzero(ok)
@@ -446,6 +458,23 @@ def lowpass_inplace(
     interp = np.zeros((n, ch), bool)
     if n == 0 or not chans:
         return interp
+    with one_blas_thread():
+        _lowpass_channels(pos, chans, interp, rate_hz, cutoff_hz, order, max_gap_s)
+    return interp
+
+
+def _lowpass_channels(
+    pos: np.ndarray,
+    chans: list[int],
+    interp: np.ndarray,
+    rate_hz: float,
+    cutoff_hz: float,
+    order: int,
+    max_gap_s: float,
+) -> None:
+    """:func:`lowpass_inplace` of the sorted ``chans``, once its options are checked;
+    marks the filled-in samples in ``interp`` (n, ch)."""
+    n = len(pos)
     # scipy's default edge padding (3·(2·sections+1) samples) is far shorter than a
     # low cut-off's impulse response; three periods of the cut-off keep the ends clean.
     pad = max(3 * (2 * ((order + 1) // 2) + 1), int(3 * rate_hz / cutoff_hz))
@@ -482,7 +511,6 @@ def lowpass_inplace(
     for i, j in zip(bounds[:-1], bounds[1:], strict=True):
         c0, c1 = whole[i], whole[j - 1] + 1
         _filtfilt(pos[:, c0:c1].reshape(n, -1), rate_hz, cutoff_hz, order, pad)
-    return interp
 
 
 def lowpass(

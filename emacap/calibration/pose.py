@@ -108,8 +108,7 @@ def _segment(n: int, rate_hz: float, start_s: float | None, duration_s: float) -
         a = int(round(start_s * rate_hz))
         if not 0 <= a < n:
             raise UsageError(
-                f"start_s: {start_s} s is outside the reference recording "
-                f"(0..{n / rate_hz:.3f} s)"
+                f"start_s: {start_s} s is outside the reference recording (0..{n / rate_hz:.3f} s)"
             )
     return a, min(n, a + length)
 

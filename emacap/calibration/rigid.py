@@ -157,7 +157,6 @@ def check_spread(
         raise CalibrationError(f"{what}: {why}; the rotation about that line is undefined")
 
 
-
 def _degenerate_patterns(dst: np.ndarray, mask: np.ndarray, min_spread_mm: float) -> np.ndarray:
     """(n,) bool: the frame's tracked subset of ``dst`` is collinear or too small."""
     k = dst.shape[0]

@@ -21,8 +21,9 @@ from ..errors import CalibrationError, FormatError, UsageError
 from ..formats.sidecar import read_json, write_json
 from ..model import FrameBlock, Recording
 from ..sensors import ChannelRole, SensorLayout
+from .correction import CorrectionPlan, plan_correction
 from .filters import FilterSettings
-from .headcorr import correct_recording, head_correct
+from .headcorr import head_correct
 from .occlusal import OcclusalFrame, occlusal_frame, robust_point
 from .pose import ReferencePose, reference_pose
 
@@ -228,13 +229,21 @@ class SessionCalibration:
     def correct(
         self, recording: Recording, filters: FilterSettings | None = None, **options: Any
     ) -> Recording:
-        """Filter and head-correct one trial, its references found by name.
+        """Filter and head-correct one trial, its references found by name; the
+        whole result in memory (:meth:`plan` streams it instead).
 
         ``options`` (``max_residual_mm``, ``rotate_angles``, ``channels``) go to
         :func:`~.headcorr.correct_recording`.
         """
+        return self.plan(recording, filters, **options).to_recording()
+
+    def plan(
+        self, recording: Recording, filters: FilterSettings | None = None, **options: Any
+    ) -> CorrectionPlan:
+        """:meth:`correct` as a :class:`~.correction.CorrectionPlan`: the fits done,
+        the corrected frames yielded a block at a time (``blocks``, ``write_pos``)."""
         refs = self.channels_in(recording.layout, recording.source or "recording")
-        return correct_recording(
+        return plan_correction(
             recording,
             refs,
             self.reference_pose,

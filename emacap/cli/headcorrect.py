@@ -18,6 +18,8 @@ wrong order is refused naming the likely swap.
 from __future__ import annotations
 
 import argparse
+import os
+import warnings
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -143,7 +145,9 @@ def register(subparsers: Any) -> None:
         "could be corrected (default: refuse, naming the cause)",
     )
     p.add_argument(
-        "--force", action="store_true", help="replace OUT.pos and OUT.calibration.json if they exist"
+        "--force",
+        action="store_true",
+        help="replace OUT.pos and OUT.calibration.json if they exist",
     )
     p.add_argument("--json", action="store_true", help="print the calibration record as JSON")
     add_input_options(p)
@@ -198,12 +202,18 @@ def _check_cutoffs(args: argparse.Namespace, rate_hz: float) -> None:
 
 
 def _refs(args: argparse.Namespace, layout: Any, path: str) -> list[int]:
-    """``--refs`` in ``layout``, else the layout's reference sensors (3 or more)."""
+    """``--refs`` in ``layout`` (a warning if it names articulators, by the rule
+    ``qa`` judges by), else the layout's reference sensors (3 or more)."""
+    from ..calibration.qa import articulators_as_references
     from ..errors import UsageError
     from .common import parse_channels
 
     if args.refs is not None:
-        return parse_channels(args.refs, layout, "--refs")
+        refs = parse_channels(args.refs, layout, "--refs")
+        if articulators := articulators_as_references(layout, refs):
+            warnings.warn(f"--refs: {', '.join(articulators)} the layout calls articulator(s), not "
+                          "references; used as references as asked", stacklevel=2)  # fmt: skip
+        return refs
     refs = layout.references
     if len(refs) < 3:
         named = ", ".join(layout.names[c] for c in refs) or "none"
@@ -218,7 +228,7 @@ def _calibration(args: argparse.Namespace, trial: Any) -> tuple[SessionCalibrati
     from ..calibration import SessionCalibration, calibrate_session
     from ..errors import UsageError
     from ..sensors import canonical_name
-    from .common import parse_channels, read_input
+    from .common import parse_channels
 
     if args.calibration is not None:
         calib = SessionCalibration.load(args.calibration)
@@ -233,10 +243,10 @@ def _calibration(args: argparse.Namespace, trial: Any) -> tuple[SessionCalibrati
                                  f"{','.join(calib.references)}, not {','.join(given)}")  # fmt: skip
         source = str(args.calibration)
     else:
-        reference = read_input(args.reference, args, _positions_only)
+        reference = _same_or_read(args.reference, [(args.input, trial)], args)
         refs = _refs(args, reference.layout, args.reference)
-        biteplate = (None if args.biteplate is None
-                     else read_input(args.biteplate, args, _positions_only))  # fmt: skip
+        biteplate = (None if args.biteplate is None else _same_or_read(
+            args.biteplate, [(args.input, trial), (args.reference, reference)], args))  # fmt: skip
         bp = (None if args.bp is None or biteplate is None
               else parse_channels(args.bp, biteplate.layout, "--bp"))  # fmt: skip
         calib = calibrate_session(
@@ -251,6 +261,20 @@ def _calibration(args: argparse.Namespace, trial: Any) -> tuple[SessionCalibrati
         )
         source = str(args.reference)
     return calib, source
+
+
+def _same_or_read(path: str, opened: list[tuple[str, Any]], args: argparse.Namespace) -> Any:
+    """The trial at ``path``: one already read if it is the same file (one map of
+    each input, not one per option that names it), else read now."""
+    from .common import read_input
+
+    for other, rec in opened:
+        try:
+            if os.path.samefile(path, other):
+                return rec
+        except OSError:
+            continue  # read_input names the file that cannot be read
+    return read_input(path, args, _positions_only)
 
 
 def _lowpass_field(fs: FilterSettings) -> str:
@@ -288,7 +312,6 @@ def _positions_only(path: Any, **options: Any) -> Any:
 
 def run(args: argparse.Namespace) -> int:
     from ..calibration import FilterSettings
-    from ..formats import write_recording
     from ..formats.sidecar import write_json
     from .common import option_names, print_json, read_input
 
@@ -302,24 +325,24 @@ def run(args: argparse.Namespace) -> int:
     )
     with option_names(OPTIONS):
         calib, source = _calibration(args, trial)
-        out = calib.correct(trial, filters, max_residual_mm=args.max_residual)
-        cal = {**(out.info.calibration or {}), "input": str(args.input)}
+        plan = calib.plan(trial, filters, max_residual_mm=args.max_residual)
+        cal = {**plan.calibration, "input": str(args.input)}
         _refuse_partial(cal, args.allow_partial)
-    header = dict(out.metadata.get("pos_header", {}))
+    header = dict(plan.metadata.get("pos_header", {}))
     header.update(
         HeadCorrectionRefs=",".join(cal["references"]),
         HeadCorrectionReference=Path(source).name,
         Lowpass=_lowpass_field(filters),
     )
-    out.metadata["pos_header"] = header
-    write_recording(args.output, out)
+    plan.metadata["pos_header"] = header
+    plan.write_pos(args.output)  # streamed a block at a time: memory stays one block
     sidecar = write_json(_sidecar(args.output), cal, overwrite=args.force)
     if args.json:
         print_json(cal)
     else:
         pose = calib.reference_pose
         print(
-            f"{args.output}: {len(out.frames)} frames in the {cal['frame']} frame; "
+            f"{args.output}: {len(trial.frames)} frames in the {cal['frame']} frame; "
             f"{cal['head_invalid_frames']} frames not correctable, "
             f"{cal['interpolated_frames']} with filled gaps; "
             f"reference pose from {pose.n_used} frames ({pose.n_dropped} dropped, "
