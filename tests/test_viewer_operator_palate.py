@@ -8,6 +8,7 @@ import time
 import numpy as np
 import pytest
 from PySide6 import QtCore
+from PySide6.QtWidgets import QApplication
 
 from emacap.acquisition import AudioSettings, Protocol, Session
 from emacap.acquisition.device_audio import device_audio
@@ -49,15 +50,17 @@ def test_the_live_view_takes_the_calibration_frame_and_then_the_palate(qtbot, ri
     win = OperatorWindow(TrialControl(session, rec, plan), monitor, live=live)
     qtbot.addWidget(live)
     qtbot.addWidget(win)
+    win.show()
+    qtbot.waitUntil(lambda: QApplication.focusWidget() is not None, timeout=5000)
     assert "first second" in tap.frame_note or "waiting" in tap.frame_note
 
-    def record(seconds: float) -> None:
-        qtbot.keyClick(win, Key.Key_Space)
-        qtbot.wait(int(seconds * 1000))
-        qtbot.keyClick(win, Key.Key_Space)
+    def record(seconds: float) -> None:  # Space, until the trial has that much device time, Space
+        qtbot.keyClick(QApplication.focusWidget(), Key.Key_Space)
+        qtbot.waitUntil(lambda: rec.status().seconds >= seconds, timeout=15000)
+        qtbot.keyClick(QApplication.focusWidget(), Key.Key_Space)
 
     record(0.8)  # the biteplate trial: the calibration, no palate yet
-    assert tap.frame_note == "head frame (the session's calibration)"
+    assert tap.frame_note.endswith("(the session's calibration)"), tap.frame_note
     assert len(live.panel.mid.palate.getData()[0] or []) == 0
     record(1.5)  # the palate trial
     view = view_calibration(session.directory)

@@ -1,22 +1,30 @@
 """The steps of an interactive session, shared by the terminal (``emacap record``)
 and the operator window (``emacap record --gui``): which planned trial is next,
-start/stop, skip, retake, mark bad, notes. No I/O of its own: every step reports
-one line through ``on_change``.
+start/stop (after a countdown, if asked for), skip, select a prompt (a skipped one
+later), retake, mark bad, notes. The prompts' states are a
+:class:`~emacap.acquisition.plan.PromptPlan`. No I/O of its own: every step
+reports one line through ``on_change``.
 """
 
 from __future__ import annotations
 
+import time
 from collections.abc import Callable
 from typing import Any
 
+from ..errors import UsageError
+from .plan import PromptPlan, PromptState
 from .protocol import PlannedTrial
 from .recorder import trial_verdict
+from .session import DONE
 
-__all__ = ["TrialControl", "trial_summary"]
+__all__ = ["TrialControl", "trial_summary", "MAX_COUNTDOWN_S"]
+
+MAX_COUNTDOWN_S = 60.0  #: the longest countdown before a trial
 
 
 class TrialControl:
-    """Which planned trial is next, and the session steps on it.
+    """Which planned prompt is next, and the session steps on it.
 
     Parameters
     ----------
@@ -24,19 +32,28 @@ class TrialControl:
         An open :class:`~emacap.acquisition.session.Session`.
     recorder:
         A started :class:`~emacap.acquisition.recorder.Recorder` on the device.
-    todo:
-        The planned trials still to record, in order.
+    planned:
+        The protocol's trials in recording order (or bare prompt texts). The
+        session's trials so far are their takes (a resumed session's done prompts
+        show as done): see :class:`~emacap.acquisition.plan.PromptPlan`, ``plan``.
     on_change:
         Called with a one-line message after every step (the windows redraw then).
+    countdown_s:
+        Seconds between the start step and the trial's start (0: at once); during
+        them :meth:`countdown_left` says how long, and :meth:`tick` starts the
+        trial once they have passed (the caller's loop calls it).
     """
 
-    def __init__(self, session: Any, recorder: Any, todo: list[PlannedTrial],
-                 on_change: Callable[[str], None] | None = None) -> None:  # fmt: skip
+    def __init__(self, session: Any, recorder: Any, planned: list[PlannedTrial] | list[str],
+                 on_change: Callable[[str], None] | None = None, countdown_s: float = 0.0) -> None:  # fmt: skip
+        if not 0 <= countdown_s <= MAX_COUNTDOWN_S:
+            raise UsageError(f"countdown_s: {countdown_s:g} s is not in [0, {MAX_COUNTDOWN_S:g}]")
         self.session, self.recorder = session, recorder
-        self.todo = list(todo)
-        self.i = 0
+        self.plan = PromptPlan(planned, getattr(session, "trials", []))
         self.active: Any = None
         self.retake_of: int | None = None
+        self.countdown_s = float(countdown_s)
+        self._start_at: float | None = None  # time.monotonic() when the counted-down trial starts
         #: the TrialRecord of the last trial stopped: of an earlier run at first, so a
         #: resumed session's R and B act on the trial its last run ended with
         self.last: Any = next((t for t in reversed(getattr(session, "trials", []))
@@ -45,30 +62,72 @@ class TrialControl:
 
     @property
     def current(self) -> PlannedTrial | None:
-        """The planned trial Space would record, or None when all are done."""
-        return self.todo[self.i] if self.i < len(self.todo) else None
+        """The planned trial Space would record, or None when no prompt is left to do."""
+        entry = self.plan.current
+        return None if entry is None else entry.planned
 
     @property
     def recording(self) -> bool:
         return self.active is not None
 
-    def toggle(self) -> None:
-        """Start the current trial, or stop the running one as ``ok``."""
-        if self.active is None:
-            self.start()
-        else:
-            self.stop("ok")
+    @property
+    def counting(self) -> bool:
+        """Whether a countdown to the next trial's start runs."""
+        return self._start_at is not None
 
-    def start(self) -> None:
-        planned = self.current
+    @property
+    def busy(self) -> bool:
+        """Recording, or counting down to a trial: the session is not at rest."""
+        return self.recording or self.counting
+
+    def countdown_left(self, now: float | None = None) -> float | None:
+        """Seconds until the counted-down trial starts, or None when none is counted down."""
+        if self._start_at is None:
+            return None
+        return max(0.0, self._start_at - (time.monotonic() if now is None else now))
+
+    def toggle(self) -> None:
+        """Stop the running trial as ``ok``, cancel a countdown, or start the current
+        prompt (after ``countdown_s``)."""
+        if self.active is not None:
+            self.stop("ok")
+        elif self._start_at is not None:
+            self._start_at = None
+            self.on_change("countdown cancelled")
+        elif self.countdown_s > 0 and self._can_start():
+            self._start_at = time.monotonic() + self.countdown_s
+            self.on_change(f"starting in {self.countdown_s:g} s (Space cancels)")
+        elif self.countdown_s <= 0:
+            self.start()
+
+    def tick(self, now: float | None = None) -> None:
+        """Start the counted-down trial once its countdown has passed (else nothing)."""
+        left = self.countdown_left(now)
+        if left is not None and left <= 0:
+            self._start_at = None
+            self.start()
+
+    def _can_start(self) -> bool:
+        """Whether a trial could start now; if not, say why."""
         failure = getattr(self.recorder, "failure", None)
         if self.active is None and failure is not None:
             self.on_change(f"the device failed: {failure} (q quits; the session is kept)")
-            return
-        if self.active is not None or planned is None:
-            self.on_change("no prompt left (R retakes the last trial)" if planned is None else "already recording")
+            return False
+        if self.active is not None or self.current is None:
+            left = self.plan.count(PromptState.SKIPPED)
+            why = (f"no prompt left to do; {left} skipped (select one to record it)" if left
+                   else "no prompt left (R retakes the last trial)")  # fmt: skip
+            self.on_change(why if self.current is None else "already recording")
+            return False
+        return True
+
+    def start(self) -> None:
+        """Start the current prompt's trial now."""
+        planned = self.current
+        if not self._can_start() or planned is None:
             return
         self.active = self.session.start_trial(planned, retake_of=self.retake_of)
+        self.plan.take(self.active.record)
         self.recorder.begin(self.active)
         self.on_change(f"trial {self.active.record.id}: recording")
 
@@ -83,22 +142,34 @@ class TrialControl:
                 status, note = trial_verdict(stats, status, note)
             trial.stop(status, note=note)
         self.last = trial.record
-        self.i += 1
+        self.plan.advance(self.plan.index_of(trial.record.id))
         self.retake_of = None
         self.on_change(trial_summary(trial.record))
 
     def next(self) -> None:
-        """Skip the current prompt."""
+        """Skip the current prompt: it is marked skipped (unless done) and can be
+        selected and recorded later."""
         if self._idle():
-            self.i = min(self.i + 1, len(self.todo))
+            self.plan.skip()
             self.retake_of = None
             self.on_change("skipped")
+
+    def select(self, k: int) -> None:
+        """Record prompt ``k`` (from 0) next: a skipped one, or a done one again (then
+        as the retake of its latest take)."""
+        if self._idle() and self.plan.cursor != k:
+            entry = self.plan.select(k)
+            last = entry.last
+            self.retake_of = last.id if last is not None and last.status in DONE else None
+            again = "" if self.retake_of is None else f" (a retake of trial {self.retake_of})"
+            self.on_change(f"next: {k + 1}. {entry.planned.text}{again}")
 
     def retake(self) -> None:
         """Record the last trial's prompt again next, as its retake."""
         if self._idle() and self.last is not None:
+            k = self.plan.index_of(self.last.id)
+            self.plan.select(self.plan.add(self.last) if k is None else k)
             self.retake_of = self.last.id
-            self.todo.insert(self.i, self.last.prompt)
             self.on_change(f"next: a retake of trial {self.last.id}")
 
     def mark_bad(self) -> None:
@@ -117,10 +188,15 @@ class TrialControl:
         if self.active is not None:
             self.on_change("stop the trial first (Space)")
             return False
+        if self._start_at is not None:
+            self.on_change("a trial is counting down (Space cancels it)")
+            return False
         return True
 
     def close(self, note: str = "quit during the trial") -> None:
-        """Stop a running trial as ``interrupted`` (the window is closing), with ``note``."""
+        """Cancel a countdown, and stop a running trial as ``interrupted`` (the window
+        is closing), with ``note``."""
+        self._start_at = None
         if self.active is not None:
             self.stop("interrupted", note=note)
 
@@ -132,7 +208,9 @@ def trial_summary(r: Any) -> str:
     sync = f"sync {q.get('method', 'fit')}" if r.sync else f"no sync ({r.sync_error})"
     qa = (r.qa or {}).get("status", "no qa")
     dropped = sum((c.get("dropped") or {}).values())
-    line = (f"trial {r.id}: {r.status}  {r.kind.value} {r.prompt.text!r}  "
-            f"{c.get('frames', 0)} frames, {c.get('audio_samples', 0)} samples, "
-            f"dropped {dropped}, {sync}, qa {qa}")
+    line = (
+        f"trial {r.id}: {r.status}  {r.kind.value} {r.prompt.text!r}  "
+        f"{c.get('frames', 0)} frames, {c.get('audio_samples', 0)} samples, "
+        f"dropped {dropped}, {sync}, qa {qa}"
+    )
     return line + "".join(f"\n  note: {n}" for n in r.notes)

@@ -13,7 +13,7 @@ Interactive (a terminal): the prompt is shown above a live status line (state,
 frames, audio level, dropped frames, sync state, QA warnings from
 :class:`emacap.acquisition.monitor.QaMonitor`) and keys drive the session::
 
-    space  start / stop the trial      n  next prompt (skip this one)
+    space  start / stop the trial      n  skip this prompt (offered again next run)
     r      retake the last trial       b  mark the last trial bad
     t      a note on the last trial    q  quit (during a trial: q or y again to confirm;
                                           the trial is kept as interrupted)
@@ -37,12 +37,12 @@ import time
 from pathlib import Path
 from typing import Any
 
-from ..acquisition.control import TrialControl, trial_summary
+from ..acquisition.control import MAX_COUNTDOWN_S, TrialControl, trial_summary
 from .common import add_layout_option, printable
 
 NAME = "record"
 
-KEYS = "space start/stop  n next  r retake  b bad  t note  q quit"
+KEYS = "space start/stop  n skip  r retake  b bad  t note  q quit"
 AUTO_GIVE_UP_S = 30.0  #: --auto: seconds without frames after which a lost device ends the run
 MAX_AUTO_SECONDS = 600.0  #: --auto-seconds: at most 10 min per prompt (and at least one frame)
 MAX_TIMEOUT_S = 3600.0  #: --timeout: at most an hour
@@ -56,44 +56,98 @@ def register(subparsers: Any) -> None:
         description="Record a session from a device URL: every prompt of --protocol (a text "
         "file, one prompt per line, or a CSV id,text[,rate]) becomes a trial in --out "
         "(session.json, journal, crash-safe HDF5 trial files, .pos/.wav copies). Keys: "
-        + KEYS + ". --auto records each prompt for a time estimated from its length.",
+        + KEYS
+        + ". --auto records each prompt for a time estimated from its length.",
     )
-    p.add_argument("--device", required=True, metavar="URL", help="device URL, e.g. sim:// or tcp://HOST:7501")
-    p.add_argument("--audio", metavar="DEVICE",
-                   help="sound card, by name or index (speech on 1, sync on 2); sim:// brings "
-                   "its own audio when this is not given")
+    p.add_argument(
+        "--device", required=True, metavar="URL", help="device URL, e.g. sim:// or tcp://HOST:7501"
+    )
+    p.add_argument(
+        "--audio",
+        metavar="DEVICE",
+        help="sound card, by name or index (speech on 1, sync on 2); sim:// brings "
+        "its own audio when this is not given",
+    )
     p.add_argument("--protocol", required=True, metavar="FILE", help="prompt list (.txt or .csv)")
     p.add_argument("--subject", required=True, metavar="ID", help="participant id")
     p.add_argument("--operator", default="", metavar="NAME", help="who records")
-    p.add_argument("--out", required=True, metavar="SESSION_DIR",
-                   help="session directory: a new or empty folder, or a session of the same "
-                   "subject and protocol to go on with")
-    p.add_argument("--append-to-session", action="store_true",
-                   help="record into an existing session of another subject or protocol (each "
-                   "trial keeps its subject; the manifest lists every protocol used)")
+    p.add_argument(
+        "--out",
+        required=True,
+        metavar="SESSION_DIR",
+        help="session directory: a new or empty folder, or a session of the same "
+        "subject and protocol to go on with",
+    )
+    p.add_argument(
+        "--append-to-session",
+        action="store_true",
+        help="record into an existing session of another subject or protocol (each "
+        "trial keeps its subject; the manifest lists every protocol used)",
+    )
     add_layout_option(p)
     mode = p.add_mutually_exclusive_group()
     mode.add_argument("--auto", action="store_true", help="record every prompt with no key presses")
-    mode.add_argument("--gui", action="store_true",
-                      help="the operator window (and the participant's prompt window, for a "
-                      "second screen) instead of the terminal: same keys, live QA banner")
-    p.add_argument("--font-size", type=int, default=48, metavar="PT",
-                   help="with --gui: the participant window's prompt size (default 48; +/- there)")
-    p.add_argument("--auto-seconds", type=float, metavar="S",
-                   help="with --auto: record each trial for S seconds instead of the time "
-                   "estimated from its prompt (at least one frame, at most 600)")
-    p.add_argument("--calibrate", action="store_true",
-                   help="with --auto: record the calibration trials (biteplate, palate, rest) too")
-    p.add_argument("--timeout", type=float, default=5.0, metavar="S",
-                   help="a device that sends no frames for S seconds (default 5, at most 3600), "
-                   "or fails, is "
-                   "reopened with backoff (DEVICE LOST on the status line); --auto gives up "
-                   f"after {AUTO_GIVE_UP_S:g} s without frames")
-    p.add_argument("--max-gap", type=float, default=0.5, metavar="S",
-                   help="a trial whose device frames have a hole (restart, silence, reconnect) "
-                   "longer than S seconds (at most 60) is kept as interrupted (default 0.5); "
-                   "shorter holes "
-                   "are NaN rows with a note")
+    mode.add_argument(
+        "--gui",
+        action="store_true",
+        help="the operator window (and the participant's prompt window, for a "
+        "second screen) instead of the terminal: same keys, live QA banner",
+    )
+    p.add_argument(
+        "--font-size",
+        type=int,
+        default=48,
+        metavar="PT",
+        help="with --gui: the participant window's prompt size (default 48; + and - "
+        "change it; a prompt too long for it is shown smaller, never clipped)",
+    )
+    p.add_argument(
+        "--participant-screen",
+        type=int,
+        metavar="N",
+        help="with --gui: show the participant window full screen on screen N (from "
+        "0); default: on the second screen if there is one, else as a window",
+    )
+    p.add_argument(
+        "--countdown",
+        type=float,
+        default=0.0,
+        metavar="S",
+        help=f"count down S seconds (at most {MAX_COUNTDOWN_S:g}) between the start key "
+        "and each trial's start, on the participant's screen with --gui (default 0)",
+    )
+    p.add_argument(
+        "--auto-seconds",
+        type=float,
+        metavar="S",
+        help="with --auto: record each trial for S seconds instead of the time "
+        "estimated from its prompt (at least one frame, at most 600)",
+    )
+    p.add_argument(
+        "--calibrate",
+        action="store_true",
+        help="with --auto: record the calibration trials (biteplate, palate, rest) too",
+    )
+    p.add_argument(
+        "--timeout",
+        type=float,
+        default=5.0,
+        metavar="S",
+        help="a device that sends no frames for S seconds (default 5, at most 3600), "
+        "or fails, is "
+        "reopened with backoff (DEVICE LOST on the status line); --auto gives up "
+        f"after {AUTO_GIVE_UP_S:g} s without frames",
+    )
+    p.add_argument(
+        "--max-gap",
+        type=float,
+        default=0.5,
+        metavar="S",
+        help="a trial whose device frames have a hole (restart, silence, reconnect) "
+        "longer than S seconds (at most 60) is kept as interrupted (default 0.5); "
+        "shorter holes "
+        "are NaN rows with a note",
+    )
     p.set_defaults(func=run)
 
 
@@ -104,12 +158,18 @@ def run(args: argparse.Namespace) -> int:
     from ..errors import UsageError
 
     if args.auto_seconds is not None and not 0 < args.auto_seconds <= MAX_AUTO_SECONDS:
-        raise UsageError(f"--auto-seconds: {args.auto_seconds} is not a duration in "
-                         f"(0, {MAX_AUTO_SECONDS:g}] s (a prompt's trial: at most 10 min)")
+        raise UsageError(
+            f"--auto-seconds: {args.auto_seconds} is not a duration in "
+            f"(0, {MAX_AUTO_SECONDS:g}] s (a prompt's trial: at most 10 min)"
+        )
     if not 0 < args.timeout <= MAX_TIMEOUT_S:
         raise UsageError(f"--timeout: {args.timeout} is not a duration in (0, {MAX_TIMEOUT_S:g}] s")
     if not 0 <= args.max_gap <= MAX_GAP_S:
         raise UsageError(f"--max-gap: {args.max_gap} is not a duration in [0, {MAX_GAP_S:g}] s")
+    if not 0 <= args.countdown <= MAX_COUNTDOWN_S:
+        raise UsageError(
+            f"--countdown: {args.countdown} is not a duration in [0, {MAX_COUNTDOWN_S:g}] s"
+        )
     if not Path(args.protocol).is_file():
         raise UsageError(f"--protocol: {args.protocol} is not a file")
     calibration = (TrialKind.BITEPLATE, TrialKind.PALATE, TrialKind.REST)
@@ -147,8 +207,10 @@ def _record(args: argparse.Namespace, claim: Any, dev: Any, protocol: Any) -> in
     if args.auto_seconds is not None and rate > 0 and round(args.auto_seconds * rate) < 1:
         from ..errors import UsageError
 
-        raise UsageError(f"--auto-seconds: {args.auto_seconds:g} s is less than one frame at "
-                         f"{dev.info.rate_hz:g} Hz")
+        raise UsageError(
+            f"--auto-seconds: {args.auto_seconds:g} s is less than one frame at "
+            f"{dev.info.rate_hz:g} Hz"
+        )
     layout = _layout(args, dev)
     audio, settings = _audio(args, dev)
     session = _session(args, claim, dev, layout, settings)
@@ -163,15 +225,21 @@ def _record(args: argparse.Namespace, claim: Any, dev: Any, protocol: Any) -> in
             taps.append(viewer_tap(layout, dev.info.rate_hz, audio_rate_hz=settings.rate_hz,
                                    audio_channels=settings.channels,
                                    sync_channel=settings.sync_channel))  # fmt: skip
-        with Recorder(dev, audio, taps=taps, frame_timeout_s=args.timeout,
-                      max_gap_s=args.max_gap,
-                      reconnect_timeout_s=AUTO_GIVE_UP_S if args.auto else None) as rec:
-            todo = session.todo(protocol.plan())
+        with Recorder(
+            dev,
+            audio,
+            taps=taps,
+            frame_timeout_s=args.timeout,
+            max_gap_s=args.max_gap,
+            reconnect_timeout_s=AUTO_GIVE_UP_S if args.auto else None,
+        ) as rec:
+            plan = protocol.plan()  # interactive: the whole plan, the done prompts shown done
             if args.auto:
-                return _auto(session, rec, todo, args.calibrate, args.auto_seconds)
+                return _auto(session, rec, session.todo(plan), args.calibrate, args.auto_seconds)
+            control = TrialControl(session, rec, plan, countdown_s=args.countdown)
             if args.gui:
-                return _gui(session, rec, monitor, taps[-1], todo, args.font_size)
-            return Console(session, rec, monitor, todo).run()
+                return _gui(session, control, monitor, taps[-1], args)
+            return Console(control, monitor).run()
 
 
 def _layout(args: argparse.Namespace, dev: Any) -> Any:
@@ -206,16 +274,17 @@ def _session(args: argparse.Namespace, claim: Any, dev: Any, layout: Any, audio:
         session = claim.open()
         if session.layout.n_channels != layout.n_channels:
             session.close()
-            raise UsageError(f"--out: {out} records {session.layout.n_channels} channels, the "
-                             f"device {layout.n_channels}")
+            raise UsageError(
+                f"--out: {out} records {session.layout.n_channels} channels, the "
+                f"device {layout.n_channels}"
+            )
         return session
     device = {"url": args.device, "model": dev.info.model, "serial": dev.info.serial}
     return claim.create(layout=layout, rate_hz=dev.info.rate_hz, audio=audio,
                         operator=args.operator, device=device)  # fmt: skip
 
 
-def _auto(session: Any, rec: Any, todo: list[Any], calibrate: bool,
-          seconds: float | None) -> int:
+def _auto(session: Any, rec: Any, todo: list[Any], calibrate: bool, seconds: float | None) -> int:
     from ..acquisition.recorder import auto_seconds, record_trial
 
     failed = 0
@@ -238,13 +307,16 @@ def _await_device(rec: Any) -> None:
     said = False
     while rec.status().outage and rec.failure is None and not rec.ended:
         if not said:
-            print(f"emacap record: device lost ({rec.status().outage}); waiting for it",
-                  file=sys.stderr, flush=True)
+            print(
+                f"emacap record: device lost ({rec.status().outage}); waiting for it",
+                file=sys.stderr,
+                flush=True,
+            )
             said = True
         time.sleep(0.1)
 
 
-def _gui(session: Any, rec: Any, monitor: Any, tap: Any, todo: list[Any], font_pt: int) -> int:
+def _gui(session: Any, control: Any, monitor: Any, tap: Any, args: argparse.Namespace) -> int:
     """Run the session from the operator window until it is closed (``q``), with the
     live view of ``tap`` (in the session calibration's frame once there is one, with
     the palate once it is recorded) and the participant's prompt window."""
@@ -255,17 +327,20 @@ def _gui(session: Any, rec: Any, monitor: Any, tap: Any, todo: list[Any], font_p
     from ..viewer.live import LiveWindow
     from ..viewer.operator import OperatorWindow, ParticipantWindow
     from ..viewer.qtapp import application
+    from .common import option_names
 
-    if not 8 <= font_pt <= 400:
-        raise UsageError(f"--font-size: {font_pt} pt is not between 8 and 400")
+    if not 8 <= args.font_size <= 400:
+        raise UsageError(f"--font-size: {args.font_size} pt is not between 8 and 400")
     app = application(offscreen=False)
     app.setQuitOnLastWindowClosed(True)  # q closes the operator window, which ends the run
-    participant = ParticipantWindow(font_pt=font_pt)
+    participant = ParticipantWindow(font_pt=args.font_size)
     live = LiveWindow(tap, session.layout, monitor=monitor, title=str(session.directory))
-    window = OperatorWindow(TrialControl(session, rec, todo), monitor, participant, live=live)
-    participant.show()
+    window = OperatorWindow(control, monitor, participant, live=live)
+    with option_names({"participant_screen": "--participant-screen"}):
+        participant.show_on(args.participant_screen)
     live.show()
     window.show()
+    window.activateWindow()  # the keys go to the operator, never to the prompt screen
 
     def stop(_signum: int) -> None:  # SIGTERM/SIGHUP: Qt's loop would swallow the exception
         window._quit_asked = True
@@ -281,6 +356,7 @@ def _gui(session: Any, rec: Any, monitor: Any, tap: Any, todo: list[Any], font_p
     statuses = [t["status"] for t in session.to_dict()["trials"]]
     counts = ", ".join(f"{statuses.count(s)} {s}" for s in sorted(set(statuses)))
     print(f"{session.directory}: {len(statuses)} trial(s){': ' + counts if counts else ''}")
+    print(f"plan: {control.plan.summary()}")
     return 0
 
 
@@ -303,9 +379,10 @@ class Console:
     the operator window; this class only maps keys and prints.
     """
 
-    def __init__(self, session: Any, rec: Any, monitor: Any, todo: list[Any]) -> None:
-        self.rec, self.monitor = rec, monitor
-        self.control = TrialControl(session, rec, todo, on_change=self._say)
+    def __init__(self, control: TrialControl, monitor: Any) -> None:
+        self.rec, self.monitor = control.recorder, monitor
+        self.control = control
+        control.on_change = self._say
         self._quitting = False  # q was pressed during a trial: the next key confirms
 
     def run(self) -> int:
@@ -327,6 +404,7 @@ class Console:
                     key = os.read(fd, 1).decode(errors="replace")
                     if not key or not self._key(key, fd, old):
                         break
+                self.control.tick()  # a counted-down trial starts when due
                 self._status()
         except KeyboardInterrupt as e:  # Ctrl-C, or SIGTERM/SIGHUP (session.Interrupted)
             note = f"{getattr(e, 'signal', 'Ctrl-C')} during the trial"
@@ -357,7 +435,9 @@ class Console:
             self._say("all prompts recorded: r retake, b bad, t note, q quit")
             return
         retake = "" if c.retake_of is None else f" (retake of trial {c.retake_of})"
-        self._say(f"[{c.i + 1}/{len(c.todo)}] {c.current.kind.value}: {c.current.text}{retake}")
+        self._say(
+            f"[{(c.plan.cursor or 0) + 1}/{len(c.plan)}] {c.current.kind.value}: {c.current.text}{retake}"
+        )
 
     def _key(self, key: str, fd: int, old: Any) -> bool:
         c = self.control

@@ -1,26 +1,34 @@
-"""The operator's window and the participant's prompt screen for ``emacap record --gui``.
+"""The operator's window for ``emacap record --gui``.
 
-:class:`TrialControl` is the session logic with no Qt in it: the planned trials
-still to do, which one is next, start/stop, next, retake, mark bad, notes, over
-an :class:`~emacap.acquisition.session.Session` and a running
+:class:`TrialControl` is the session logic with no Qt in it: the plan of
+prompts and their states (:class:`~emacap.acquisition.plan.PromptPlan`), which
+one is next, the countdown, start/stop, skip, retake, mark bad, notes, over an
+:class:`~emacap.acquisition.session.Session` and a running
 :class:`~emacap.acquisition.recorder.Recorder` (the same steps as the terminal
-keys of ``emacap record``). :class:`OperatorWindow` puts buttons, keys and the
-live QA warnings on it; :class:`ParticipantWindow`, for a second screen, shows
-the current prompt in large type and whether it is recording.
+keys of ``emacap record``). :class:`OperatorWindow` puts buttons, keys, the plan
+and the live QA warnings on it; :class:`~emacap.viewer.participant.ParticipantWindow`,
+on the participant's screen, shows the prompt while its trial records.
 
-Keys of the operator window: Space start/stop, N next, R retake the last
-trial, B mark the last trial bad, T write a note (Enter adds it), Q quit.
+Keys of the operator window, wherever its focus is (except while a note is
+typed): Space start/stop (or cancel the countdown), N skip, R retake the last
+trial, B mark the last trial bad, T write a note (Enter adds it, Escape leaves
+it), Up/Down (or a click on the plan) choose the prompt recorded next, + and -
+the participant's type size, Q quit (asked to confirm while the session is not
+finished: Q or Y again).
 """
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from typing import Any
 
 from PySide6 import QtCore, QtGui, QtWidgets
 
 from ..acquisition.control import TrialControl
+from ..acquisition.plan import PromptState
 from ..acquisition.protocol import CALIBRATION_TEXT, PlannedTrial
+from .participant import ParticipantWindow
 from .qtapp import KeyBindings
 
 __all__ = ["TrialControl", "OperatorWindow", "ParticipantWindow"]
@@ -30,70 +38,48 @@ def prompt_text(planned: PlannedTrial | None) -> str:
     """What the participant reads: the sentence, or a calibration trial's instruction."""
     if planned is None:
         return ""
-    return CALIBRATION_TEXT.get(planned.kind, planned.text) if planned.kind.is_calibration else planned.text
+    return (
+        CALIBRATION_TEXT.get(planned.kind, planned.text)
+        if planned.kind.is_calibration
+        else planned.text
+    )
 
 
-class ParticipantWindow(QtWidgets.QWidget):
-    """The prompt in large type, and a countdown or a recording indicator. + and -
-    change the font size (points)."""
+#: the plan's text colour for each state (the rest black)
+_STATE_COLOURS = {
+    PromptState.RECORDING: "#c0392b", PromptState.RECORDED: "#1e7b34", PromptState.RETAKEN: "#1e7b34",
+    PromptState.BAD: "#c0392b", PromptState.INTERRUPTED: "#b35900", PromptState.SKIPPED: "#7f7f7f",
+}  # fmt: skip
 
-    def __init__(self, font_pt: int = 48) -> None:
-        super().__init__()
-        self.setWindowTitle("emacap: prompt")
-        self.setStyleSheet("background: black; color: white")
-        self.indicator = QtWidgets.QLabel("")
-        self.indicator.setAlignment(QtCore.Qt.AlignmentFlag.AlignRight)
-        self.prompt = QtWidgets.QLabel("")
-        self.prompt.setTextFormat(QtCore.Qt.TextFormat.PlainText)  # a prompt is text, never markup
-        self.prompt.setWordWrap(True)
-        self.prompt.setAlignment(QtCore.Qt.AlignmentFlag.AlignCenter)
-        lay = QtWidgets.QVBoxLayout(self)
-        lay.addWidget(self.indicator)
-        lay.addWidget(self.prompt, 1)
-        self.font_pt = 0
-        self.set_font_size(font_pt)
-        self._count = 0
-        self._countdown = QtCore.QTimer(self)
-        self._countdown.setInterval(1000)
-        self._countdown.timeout.connect(self._tick)
-        self._then: Callable[[], None] | None = None
-        key, mod = QtCore.Qt.Key, QtCore.Qt.KeyboardModifier
-        bigger, smaller = (lambda: self.set_font_size(self.font_pt + 4)), (lambda: self.set_font_size(self.font_pt - 4))
-        # "+" is Shift+= on most layouts; "=" alone does it too
-        self.keys = KeyBindings(self, {(key.Key_Plus, mod.NoModifier): bigger, (key.Key_Plus, mod.ShiftModifier): bigger,
-                                       (key.Key_Equal, mod.NoModifier): bigger, (key.Key_Minus, mod.NoModifier): smaller})  # fmt: skip
 
-    def set_font_size(self, pt: int) -> None:
-        self.font_pt = max(12, min(200, int(pt)))
-        font = self.prompt.font()
-        font.setPointSize(self.font_pt)
-        self.prompt.setFont(font)
-        small = self.indicator.font()
-        small.setPointSize(max(12, self.font_pt // 2))
-        self.indicator.setFont(small)
+class PlanList(QtWidgets.QListWidget):
+    """The plan, one row a prompt. The arrows and a click choose the prompt recorded
+    next (:attr:`chosen`; rows set by the program, or by the list itself when it
+    takes the focus, are no choice). Typing never jumps to a row: the letters are
+    the operator's keys."""
 
-    def show_prompt(self, text: str) -> None:
-        self.prompt.setText(text)
+    chosen = QtCore.Signal(int)  #: the operator moved to this row
 
-    def set_recording(self, on: bool) -> None:
-        self._countdown.stop()
-        self.indicator.setText("● REC" if on else "")
-        self.indicator.setStyleSheet("color: #ff3b30" if on else "")
+    def keyboardSearch(self, search: str) -> None:  # noqa: N802 - Qt's name
+        pass
 
-    def countdown(self, seconds: int, then: Callable[[], None]) -> None:
-        """Show ``seconds`` … 1, then call ``then`` (the operator's start)."""
-        self._count, self._then = int(seconds), then
-        self.indicator.setText(str(self._count))
-        self._countdown.start()
+    def _by_operator(self, handle: Callable[[Any], None], event: Any) -> None:
+        before = self.currentRow()
+        handle(event)
+        if self.currentRow() != before and self.currentRow() >= 0:
+            self.chosen.emit(self.currentRow())
 
-    def _tick(self) -> None:
-        self._count -= 1
-        if self._count > 0:
-            self.indicator.setText(str(self._count))
-            return
-        self._countdown.stop()
-        if self._then is not None:
-            self._then()
+    def keyPressEvent(self, event: QtGui.QKeyEvent) -> None:  # noqa: N802 - Qt's name
+        self._by_operator(super().keyPressEvent, event)
+
+    def mousePressEvent(self, event: QtGui.QMouseEvent) -> None:  # noqa: N802 - Qt's name
+        self._by_operator(super().mousePressEvent, event)
+
+    def focusInEvent(self, event: QtGui.QFocusEvent) -> None:  # noqa: N802 - Qt's name
+        row = self.currentRow()
+        with QtCore.QSignalBlocker(self):
+            super().focusInEvent(event)  # Qt makes the first row current if none is
+            self.setCurrentRow(row)
 
 
 class OperatorWindow(QtWidgets.QMainWindow):
@@ -108,10 +94,9 @@ class OperatorWindow(QtWidgets.QMainWindow):
         warnings are shown in a red banner across the window, refreshed 4 times
         a second, that stays until they clear.
     participant:
-        The participant's window to keep in step, or None.
-    countdown_s:
-        With a participant window: Space counts down this many seconds on it
-        before the trial starts (0: start at once).
+        The participant's window to keep in step, or None: the fixation cross (or
+        nothing) between trials, the countdown (the control's ``countdown_s``), and
+        the prompt while it records.
     live:
         The live view of the recorder's frames (a
         :class:`~emacap.viewer.live.LiveWindow`), or None. Whenever no trial runs,
@@ -122,11 +107,9 @@ class OperatorWindow(QtWidgets.QMainWindow):
     """
 
     def __init__(self, control: TrialControl, monitor: Any = None,
-                 participant: ParticipantWindow | None = None, countdown_s: int = 0,
-                 live: Any = None) -> None:  # fmt: skip
+                 participant: ParticipantWindow | None = None, live: Any = None) -> None:  # fmt: skip
         super().__init__()
         self.control = control
-        self.countdown_s = int(countdown_s)
         self.monitor = monitor
         self.participant = participant
         self.live = live
@@ -145,75 +128,136 @@ class OperatorWindow(QtWidgets.QMainWindow):
         font = self.prompt.font()
         font.setPointSize(18)
         self.prompt.setFont(font)
-        self.plan = QtWidgets.QListWidget()
+        self.plan = PlanList()
+        self.plan.chosen.connect(self._row_chosen)
         self.message = QtWidgets.QLabel("")
         self.status = QtWidgets.QLabel("")
         for quoting in (self.message, self.status):  # they quote notes and file names
             quoting.setTextFormat(QtCore.Qt.TextFormat.PlainText)
         self.note_edit = QtWidgets.QLineEdit()
-        self.note_edit.setPlaceholderText("note on the last trial (T, then Enter)")
+        self.note_edit.setPlaceholderText(
+            "note on the last trial (T or a click; Enter adds it, Escape leaves)"
+        )
+        # only T or a click enter it: at the start, and after a note, the plan has the
+        # focus, so the keys are the window's and are never typed into a note
+        self.note_edit.setFocusPolicy(QtCore.Qt.FocusPolicy.ClickFocus)
         self.note_edit.returnPressed.connect(self._add_note)
-        buttons = QtWidgets.QHBoxLayout()
-        self.buttons: dict[str, QtWidgets.QPushButton] = {}
-        for name, label, slot in (("start", "Start (Space)", self.start_stop), ("next", "Next (N)", control.next),
-                                  ("retake", "Retake (R)", control.retake), ("bad", "Mark bad (B)", control.mark_bad)):  # fmt: skip
-            b = QtWidgets.QPushButton(label)
-            b.setFocusPolicy(QtCore.Qt.FocusPolicy.NoFocus)  # Space must not press the focused button
-            b.clicked.connect(slot)
-            buttons.addWidget(b)
-            self.buttons[name] = b
+        self._buttons(control)
         central = QtWidgets.QWidget()
         lay = QtWidgets.QVBoxLayout(central)
         lay.addWidget(self.banner)
         lay.addWidget(self.progress)
         lay.addWidget(self.prompt)
-        lay.addLayout(buttons)
+        lay.addLayout(self._button_row)
         lay.addWidget(self.note_edit)
-        lay.addWidget(QtWidgets.QLabel("protocol (calibration steps first)"))
+        lay.addWidget(
+            QtWidgets.QLabel(
+                "protocol (calibration steps first; ↑/↓ or a click: record that prompt next)"
+            )
+        )
         lay.addWidget(self.plan, 1)
         lay.addWidget(self.message)
         lay.addWidget(self.status)
         self.setCentralWidget(central)
         self.resize(900, 700)
-        key, none = QtCore.Qt.Key, QtCore.Qt.KeyboardModifier.NoModifier
-        self.keys = KeyBindings(self, {
-            (key.Key_Space, none): self.start_stop,
-            (key.Key_N, none): control.next,
-            (key.Key_R, none): control.retake,
-            (key.Key_B, none): control.mark_bad,
-            (key.Key_T, none): self.note_edit.setFocus,
-            (key.Key_Q, none): self.quit,
-            (key.Key_Y, none): self._confirm_quit,
-        })  # fmt: skip
+        self._keys(control)
         self._timer = QtCore.QTimer(self)
         self._timer.setInterval(250)
         self._timer.timeout.connect(self.refresh_live)
         self._timer.start()
+        self._ticker = QtCore.QTimer(self)  # runs only while a countdown does
+        self._ticker.setInterval(50)
+        self._ticker.timeout.connect(self._tick)
+        self._counted = 0  # the seconds of the countdown shown last
         self._changed("ready")
+        self.plan.setFocus()
 
-    def start_stop(self) -> None:
-        """Stop the running trial, or start the next (after the countdown, if any)."""
-        c = self.control
-        if c.recording or self.participant is None or self.countdown_s <= 0 or c.current is None:
-            c.toggle()
-        else:
-            self.message.setText(f"starting in {self.countdown_s} s")
-            self.participant.countdown(self.countdown_s, c.start)
+    def _buttons(self, control: TrialControl) -> None:
+        self._button_row = QtWidgets.QHBoxLayout()
+        self.buttons: dict[str, QtWidgets.QPushButton] = {}
+        for name, label, slot in (("start", "Start (Space)", control.toggle), ("skip", "Skip (N)", control.next),
+                                  ("retake", "Retake (R)", control.retake), ("bad", "Mark bad (B)", control.mark_bad),
+                                  ("note", "Note (T)", self.enter_note), ("quit", "Quit (Q)", self.quit)):  # fmt: skip
+            b = QtWidgets.QPushButton(label)
+            b.setFocusPolicy(
+                QtCore.Qt.FocusPolicy.NoFocus
+            )  # Space must not press the focused button
+            b.clicked.connect(slot)
+            self._button_row.addWidget(b)
+            self.buttons[name] = b
+
+    def _keys(self, control: TrialControl) -> None:
+        key, none = QtCore.Qt.Key, QtCore.Qt.KeyboardModifier.NoModifier
+        shift = QtCore.Qt.KeyboardModifier.ShiftModifier
+        bindings: dict[tuple[QtCore.Qt.Key, QtCore.Qt.KeyboardModifier], Callable[[], object]] = {
+            (key.Key_Space, none): control.toggle,
+            (key.Key_N, none): control.next,
+            (key.Key_R, none): control.retake,
+            (key.Key_B, none): control.mark_bad,
+            (key.Key_T, none): self.enter_note,
+            (key.Key_Q, none): self.quit,
+            (key.Key_Y, none): self._confirm_quit,
+            (key.Key_Escape, none): self._not_quitting,
+        }  # fmt: skip
+        if self.participant is not None:
+            part = self.participant
+            bigger, smaller = (
+                (lambda: part.set_font_size(part.font_pt + 4)),
+                (lambda: part.set_font_size(part.font_pt - 4)),
+            )
+            for k, m in ((key.Key_Plus, none), (key.Key_Plus, shift), (key.Key_Equal, none)):
+                bindings[(k, m)] = bigger
+            bindings[(key.Key_Minus, none)] = smaller
+        # on the window and on the plan, which has the focus whenever no note is typed
+        # (the buttons never take it): a key reaches the window's bindings first
+        self.keys = KeyBindings(self, bindings)
+        self.keys.attach(self.plan)
+        self._note_keys = KeyBindings(self.note_edit, {(key.Key_Escape, none): self.leave_note})
+
+    def enter_note(self) -> None:
+        """T: type a note on the last trial (Enter adds it, Escape leaves the field)."""
+        self.note_edit.setFocus(QtCore.Qt.FocusReason.ShortcutFocusReason)
+
+    def leave_note(self) -> None:
+        """Escape in the note: back to the keys; what was typed stays in the field."""
+        self.plan.setFocus(QtCore.Qt.FocusReason.ShortcutFocusReason)
 
     def _add_note(self) -> None:
         self.control.note(self.note_edit.text())
         self.note_edit.clear()
-        self.setFocus()  # the keys act on the window again
+        self.leave_note()  # the keys act on the window again
+
+    def _row_chosen(self, row: int) -> None:
+        self.control.select(row)
+        self._show_plan()  # refused (a trial runs): the row goes back to the cursor
 
     #: what Q during a trial shows; Q again (or Y) then quits
     QUIT_ASK = "a trial is recording: Q (or Y) again quits and keeps it as interrupted"
-    _quit_asked = False  # Q was pressed during a trial
+    _quit_asked = False  # Q was pressed, and quitting needs a confirmation
+
+    def _quit_question(self) -> str | None:
+        """Why quitting needs a confirmation now, or None: a trial records or counts
+        down, or the protocol is not finished."""
+        c, plan = self.control, self.control.plan
+        if c.recording:
+            return self.QUIT_ASK
+        if c.counting:
+            return "a trial is counting down: Q (or Y) again quits, Escape goes on"
+        if plan.done < len(plan):
+            return (f"quit the session? {len(plan) - plan.done} of {len(plan)} prompts are not done: "
+                    "Q (or Y) again quits, Escape goes on")  # fmt: skip
+        return None
 
     def quit(self) -> None:
-        """Q: close the window; during a trial only once asked and confirmed (Q or Y again)."""
-        if self.control.recording and not self._quit_asked:
+        """Q or the Quit button: close the window; while the session is not finished only
+        once asked and confirmed (Q, Y or the button again)."""
+        question = self._quit_question()
+        if question is not None and not self._quit_asked:
             self._quit_asked = True
-            self.message.setText(self.QUIT_ASK)
+            self.message.setText(question)
+            self.message.setStyleSheet(
+                "QLabel { background: #f1c40f; font-weight: bold; padding: 4px }"
+            )
             return
         self._quit_asked = True
         self.close()
@@ -222,28 +266,76 @@ class OperatorWindow(QtWidgets.QMainWindow):
         if self._quit_asked:
             self.close()
 
+    def _not_quitting(self) -> None:
+        if self._quit_asked:
+            self._changed("not quitting")
+
+    def _tick(self) -> None:
+        """While a countdown runs: start the trial when it is due, show the seconds left."""
+        self.control.tick()
+        left = self.control.countdown_left()
+        if left is None:
+            self._ticker.stop()
+            return
+        seconds = max(1, math.ceil(left))
+        if seconds != self._counted:  # each second once, so a step's message stays until then
+            self._counted = seconds
+            self.message.setText(f"starting in {seconds} s (Space cancels)")
+            if self.participant is not None:
+                self.participant.show_countdown(seconds)
+
     def _changed(self, message: str) -> None:
-        c = self.control
+        c, plan = self.control, self.control.plan
         self._quit_asked = False  # any step in between: Q asks again
         self.message.setText(message)
-        self.progress.setRange(0, max(1, len(c.todo)))
-        self.progress.setValue(min(c.i, len(c.todo)))
-        self.progress.setFormat(f"{min(c.i, len(c.todo))} of {len(c.todo)} trials")
-        cur = c.current
-        retake = "" if c.retake_of is None else f"  (retake of trial {c.retake_of})"
-        kind = "" if cur is None else f"[{cur.kind.value}] "
-        self.prompt.setText("all prompts recorded" if cur is None else f"{kind}{prompt_text(cur)}{retake}")
-        self.buttons["start"].setText("Stop (Space)" if c.recording else "Start (Space)")
-        self.buttons["start"].setStyleSheet("background: #c0392b; color: white" if c.recording else "")
-        self.plan.clear()
-        for k, p in enumerate(c.todo):
-            mark = "▶ " if k == c.i else "✓ " if k < c.i else "  "
-            self.plan.addItem(f"{mark}{k + 1}. {p.kind.value}: {prompt_text(p)}")
+        self.message.setStyleSheet("")
+        self.progress.setRange(0, max(1, len(plan)))
+        self.progress.setValue(plan.done)
+        self.progress.setFormat(f"{plan.done} of {len(plan)} prompts done")
+        self.prompt.setText(self._prompt_line())
+        self.buttons["start"].setText("Stop (Space)" if c.recording else
+                                      "Cancel (Space)" if c.counting else "Start (Space)")  # fmt: skip
+        self.buttons["start"].setStyleSheet(
+            "background: #c0392b; color: white" if c.recording else ""
+        )
+        self._show_plan()
+        if c.counting and not self._ticker.isActive():  # a countdown has begun
+            self._counted = math.ceil(c.countdown_left() or 0)
+            if self.participant is not None:
+                self.participant.show_countdown(self._counted)
+            self._ticker.start()
+        elif not c.counting:
+            self._ticker.stop()
         if self.participant is not None:
-            self.participant.show_prompt(prompt_text(cur))
+            if c.recording:
+                self.participant.show_prompt(prompt_text(c.current))
+            elif not c.counting:
+                self.participant.show_rest()
             self.participant.set_recording(c.recording)
         if self.live is not None and not c.recording:
             self._update_calibration()
+
+    def _prompt_line(self) -> str:
+        c = self.control
+        cur = c.current
+        if cur is None:
+            skipped = c.plan.count(PromptState.SKIPPED)
+            return (f"no prompt left to do; {skipped} skipped: choose one in the plan (↑/↓ or a click)"
+                    if skipped else "all prompts done")  # fmt: skip
+        retake = "" if c.retake_of is None else f"  (retake of trial {c.retake_of})"
+        return f"[{cur.kind.value}] {prompt_text(cur)}{retake}"
+
+    def _show_plan(self) -> None:
+        """The plan's rows, updated in place (the current row is the cursor's)."""
+        plan = self.control.plan
+        while self.plan.count() < len(plan):
+            self.plan.addItem("")
+        for k, entry in enumerate(plan.entries):
+            item = self.plan.item(k)
+            item.setText(plan.row(k))
+            item.setForeground(QtGui.QColor(_STATE_COLOURS.get(entry.state, "black")))
+            item.setToolTip("\n".join(entry.notes))
+        self.plan.setCurrentRow(-1 if plan.cursor is None else plan.cursor)
 
     def _update_calibration(self) -> None:
         from .session_calibration import view_calibration
@@ -265,16 +357,27 @@ class OperatorWindow(QtWidgets.QMainWindow):
             self.status.setText(now.line())
             lost = bool(getattr(now, "outage", "") or getattr(now, "failure", ""))
             # the device lost (reconnecting) or given up: the status line in red, bold
-            self.status.setStyleSheet("QLabel { color: white; background: #c0392b; "
-                                      "font-weight: bold; padding: 4px }" if lost else "")
+            self.status.setStyleSheet(
+                "QLabel { color: white; background: #c0392b; font-weight: bold; padding: 4px }"
+                if lost
+                else ""
+            )
+
+    def showEvent(self, event: QtGui.QShowEvent) -> None:  # noqa: N802 - Qt's name
+        super().showEvent(event)
+        # the keys work from the first press: this window active (not the prompt screen
+        # or the live view that opened with it), the focus on the plan, never the note
+        self.activateWindow()
+        if not self.note_edit.hasFocus():
+            self.plan.setFocus(QtCore.Qt.FocusReason.ActiveWindowFocusReason)
 
     def closeEvent(self, event: QtGui.QCloseEvent) -> None:  # noqa: N802 - Qt's name
-        if self.control.recording and not self._quit_asked:
-            self._quit_asked = True  # the window's close button during a trial: asked too
-            self.message.setText(self.QUIT_ASK)
+        if self._quit_question() is not None and not self._quit_asked:
+            self.quit()  # the window's close button in an unfinished session: asked too
             event.ignore()
             return
         self._timer.stop()
+        self._ticker.stop()
         self.control.close()
         if self.participant is not None:  # the session is over: its prompt screen too
             self.participant.close()
