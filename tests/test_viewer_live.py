@@ -133,3 +133,82 @@ def test_with_references_the_live_frames_are_head_corrected():
     # the references stand still in the head frame while the head moves them in the device's
     assert np.nanstd(head, axis=0).max() < 0.5 < np.nanstd(device, axis=0).max()
     assert v.missing == 0 and v.frames == len(rec.frames)
+
+
+def _fed_window(qtbot, rec, frames, monitor=None):
+    """A live window over a tap (and monitor) fed ``frames`` of ``rec`` in 5-frame blocks."""
+    from emacap.viewer.live import viewer_tap
+
+    application(offscreen=True)
+    tap = viewer_tap(rec.layout, rec.rate_hz)
+    win = LiveWindow(tap, rec.layout, monitor=monitor, fps=1)
+    qtbot.addWidget(win)
+    win.resize(1200, 800)
+    win.show()
+    for k in range(0, len(frames), 5):
+        tap.put_frames(frames[k:k + 5])
+        if monitor is not None:
+            monitor.put_frames(frames[k:k + 5])
+    _settle(tap, len(frames))
+    return win, tap
+
+
+def test_the_live_view_draws_the_anatomical_head_frame_and_names_it(qtbot):
+    from emacap.simulators import SimConfig, simulate_trial
+    from emacap.viewer.headframe import ANATOMICAL
+
+    rec, _ = simulate_trial(SimConfig(seed=8), 2.0)
+    win, tap = _fed_window(qtbot, rec, rec.frames)
+    v = win.refresh()
+    tap.close()
+    assert v is not None and tap.frame_name == ANATOMICAL
+    assert ANATOMICAL in win.panel.mid.plotItem.titleLabel.text
+    assert ANATOMICAL in win.panel.coronal.plotItem.titleLabel.text
+    lma, rma = (np.nanmedian(v.positions[:, rec.layout.index(n)], axis=0) for n in ("LMA", "RMA"))
+    # level and side by side, the left one at +y: not the device's tilted axes
+    assert abs(lma[2] - rma[2]) < 0.5 and abs(lma[0] - rma[0]) < 0.5 and lma[1] > 40 > -40 > rma[1]
+
+
+def test_a_lost_reference_leaves_the_head_drawn_with_the_last_good_pose(qtbot):
+    from emacap.simulators import SimConfig, simulate_trial
+
+    rec, _ = simulate_trial(SimConfig(seed=8), 2.0)
+    lma = rec.layout.index("LMA")
+    frames = rec.frames[:]
+    frames.positions[-20:, lma] = np.nan  # the newest 80 ms without the left mastoid
+    win, tap = _fed_window(qtbot, rec, frames)
+    v = win.refresh()
+    tap.close()
+    mid = win.panel.mid
+    drawn = {int(s.data()) for s in mid.dots.points()}
+    assert drawn == set(mid.channels) - {lma}  # every sensor but the lost one: never a blank head
+    assert v is not None and v.held == "head pose held (last good pose): LMA not tracked"
+    assert mid.notice.isVisible() and "LMA not tracked" in mid.notice.toPlainText()
+    assert "LMA not tracked" in win.panel.coronal.notice.toPlainText()
+
+
+def test_a_lost_sensor_is_marked_where_it_was_last_seen_and_warnings_are_listed(qtbot):
+    from emacap.acquisition.monitor import QaMonitor
+    from emacap.simulators import SimConfig, simulate_trial
+
+    rec, _ = simulate_trial(SimConfig(seed=8), 2.5)
+    tt = rec.layout.index("TT")
+    frames = rec.frames[:]
+    frames.positions[-100:, tt] = np.nan  # the tongue tip lost for the last 0.4 s
+    monitor = QaMonitor(rec.layout, rec.rate_hz, sync_channel=None)
+    win, tap = _fed_window(qtbot, rec, frames, monitor)
+    deadline = time.monotonic() + 10
+    while monitor.pending and time.monotonic() < deadline:
+        time.sleep(0.001)
+    v = win.refresh()
+    tap.close()
+    monitor.close()
+    assert v is not None
+    last = v.positions[-101, tt]  # the last frame it was tracked in, as drawn
+    xs, ys = win.panel.mid.lost.getData()
+    np.testing.assert_allclose(np.column_stack([xs, ys]), [last[[0, 2]]], atol=1e-4)
+    label = win.panel.mid.labels[win.panel.mid.channels.index(tt)]
+    assert label.isVisible() and label.toPlainText() == "TT"
+    assert "lost: TT" in win.panel.mid.notice.toPlainText()
+    assert any(w.sensor == "TT" for w in monitor.warnings())
+    assert "TT" in win.history.text() and " s " in win.history.text()

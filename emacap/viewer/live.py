@@ -35,6 +35,8 @@ __all__ = ["LiveData", "ViewerTap", "LiveWindow", "DeviceFeed", "viewer_tap"]
 
 #: A sync pulse is a rise of the sync channel through this level (full scale 1.0).
 PULSE_LEVEL = 0.5
+#: The live window lists the monitor's last this many warnings (started and cleared).
+HISTORY = 6
 
 
 @dataclass(frozen=True)
@@ -46,7 +48,9 @@ class LiveData:
     ``audio_decimate`` samples) ending at ``audio_end_s``; ``missing`` frames
     the seq skipped, ``dropped`` frames the tap's queue refused;
     ``newest_host_ns`` the reception time of the newest frame;
-    ``pulse_age_s`` how long since the last sync pulse (None: none yet).
+    ``pulse_age_s`` how long since the last sync pulse (None: none yet);
+    ``held`` says why the newest frame's head pose is the last good one
+    (:func:`~emacap.viewer.headframe.hold_pose`; None: it is its own).
     """
 
     frames: int
@@ -62,6 +66,7 @@ class LiveData:
     dropped: int
     newest_host_ns: int
     pulse_age_s: float | None
+    held: str | None = None
 
 
 class ViewerTap(Tap):
@@ -82,13 +87,19 @@ class ViewerTap(Tap):
     ref_channels:
         0-based reference channels (3 or more): the frames are kept head-corrected,
         onto the references' median pose over the first ``pose_s`` seconds in
-        which they are all tracked (nothing is shown before). Else the device frame.
+        which they are all tracked (nothing is shown before), in the anatomical
+        head frame of that pose (:mod:`.headframe`) when ``layout`` names them UI,
+        LMA and RMA. A frame whose references do not fit keeps the last good head
+        pose (:attr:`LiveData.held`). Without references: the device frame.
+    layout:
+        The device's sensors (names for the anatomical frame and the messages).
     """
 
     def __init__(self, n_channels: int, rate_hz: float, *, audio_rate_hz: float = 48000.0,
                  speech_channel: int = 0, sync_channel: int | None = None, window_s: float = 5.0,
                  audio_decimate: int = 16, max_blocks: int = 512,
-                 ref_channels: Sequence[int] = (), pose_s: float = 1.0) -> None:  # fmt: skip
+                 ref_channels: Sequence[int] = (), pose_s: float = 1.0,
+                 layout: SensorLayout | None = None) -> None:  # fmt: skip
         if not rate_hz > 0 or not audio_rate_hz > 0:
             raise EmaError(f"rate_hz={rate_hz!r}, audio_rate_hz={audio_rate_hz!r}: must be > 0")
         self.rate_hz = float(rate_hz)
@@ -118,6 +129,10 @@ class ViewerTap(Tap):
         self._held: list[FrameBlock] = []  # frames before the pose is known
         self._calibration: Any = None
         self._calibration_refs: list[int] = []
+        self.layout = layout
+        self._view: Any = None  # the OcclusalFrame the frames are drawn in (None: the head frame)
+        self._last_motion: Any = None  # the last good device -> view motion (hold_pose)
+        self._held_note: str | None = None
         super().__init__("viewer", max_blocks)
 
     def use_calibration(self, calibration: Any, layout: SensorLayout) -> None:
@@ -132,30 +147,43 @@ class ViewerTap(Tap):
         with self._lock:
             self._calibration = calibration
             self._calibration_refs = refs
+            # its own output frame, the one its palate is traced in
+            self._view = calibration.occlusal
+            self._last_motion = None  # a motion into the old frame
             self._pos.data[:] = np.nan
 
     @property
+    def frame_name(self) -> str:
+        """The frame the positions are in, as the views' titles name it."""
+        from .headframe import frame_name
+
+        return frame_name(self._view, self._calibration is not None or self._pose is not None)
+
+    @property
+    def frame_anatomical(self) -> bool:
+        """Whether the frame's axes are anterior, left and up (an occlusal or anatomical one)."""
+        return self._view is not None
+
+    @property
     def frame_note(self) -> str:
-        """Which frame the positions are in, for the window."""
+        """Which frame the positions are in and what made it, for the window."""
         if self._calibration is not None:
-            frame = "occlusal" if self._calibration.occlusal is not None else "head"
-            return f"{frame} frame (the session's calibration)"
+            return f"{self.frame_name} (the session's calibration)"
         if not self.refs:
             return "device frame (no reference sensors)"
         if self._pose is None:
             return "waiting for the reference sensors to define the head frame"
-        return "head frame (the references' pose over the first second)"
+        return f"{self.frame_name} (the references' pose over the first second)"
 
     def _head(self, block: FrameBlock) -> FrameBlock | None:
-        """``block`` head-corrected; None while the pose is still being collected."""
-        from ..calibration.headcorr import head_correct
+        """``block`` head-corrected, every frame with a head pose (its own or the last
+        good one); None while the pose is still being collected."""
         from ..calibration.pose import reference_pose
+        from .headframe import anatomical_frame
 
         cal = self._calibration
         if cal is not None:
-            occlusal = cal.occlusal.transform if cal.occlusal is not None else None
-            return head_correct(block, self._calibration_refs, cal.reference_pose,
-                                output_transform=occlusal, rotate_angles=False)  # fmt: skip
+            return self._corrected(block, self._calibration_refs, cal.reference_pose)
         if self._pose is None:
             self._held.append(block)
             held = FrameBlock.concat(self._held)
@@ -169,7 +197,25 @@ class ViewerTap(Tap):
                 return None
             self._held = []
             block = held
-        return head_correct(block, self.refs, self._pose, rotate_angles=False)
+            if self.layout is not None:
+                names = [self.layout.names[c] for c in self.refs]
+                self._view = anatomical_frame(names, self._pose.positions)
+        return self._corrected(block, self.refs, self._pose)
+
+    def _corrected(self, block: FrameBlock, refs: list[int], pose: Any) -> FrameBlock:
+        from ..calibration.headcorr import head_correct
+        from .headframe import held_text, hold_pose
+
+        view = None if self._view is None else self._view.transform
+        out = head_correct(block, refs, pose, output_transform=view, rotate_angles=False)
+        target = pose.positions if view is None else view.apply(pose.positions)
+        out, held, self._last_motion = hold_pose(block, out, refs, target, self._last_motion)
+        note = None
+        if len(held) and held[-1]:
+            lost = [c for c in refs if not np.isfinite(block.positions[-1, c]).all()]
+            note = held_text([self.layout.names[c] if self.layout else f"Ch{c + 1}" for c in lost])
+        self._held_note = note
+        return out
 
     def on_frames(self, block: FrameBlock) -> None:
         if self.refs or self._calibration is not None:
@@ -218,7 +264,7 @@ class ViewerTap(Tap):
             lo, hi = self._lo.ordered().copy(), self._hi.ordered().copy()
             seq0 = self._seq0 or 0
             frames, missing, newest = self._frames, self._missing, self._newest_ns
-            samples, pulse = self._audio_samples, self._last_pulse
+            samples, pulse, held = self._audio_samples, self._last_pulse, self._held_note
         end_s = samples / self.audio_rate_hz
         recent = max(1, int(0.05 * self.audio_rate_hz / self.decimate))
         peak = level_dbfs(np.concatenate([lo[-recent:], hi[-recent:]]))
@@ -226,7 +272,7 @@ class ViewerTap(Tap):
         return LiveData(
             frames, (seq - seq0) / self.rate_hz, pos, lo, hi, self.decimate / self.audio_rate_hz,
             end_s, peak, whole >= CLIP_DBFS, missing, self.dropped.frames, newest,
-            None if pulse is None else (samples - pulse) / self.audio_rate_hz,
+            None if pulse is None else (samples - pulse) / self.audio_rate_hz, held,
         )  # fmt: skip
 
 
@@ -237,7 +283,8 @@ def viewer_tap(layout: SensorLayout, rate_hz: float, *, audio_rate_hz: float = 4
     layout's references for the head frame."""
     return ViewerTap(layout.n_channels, rate_hz, audio_rate_hz=audio_rate_hz,
                      speech_channel=speech_channel(audio_channels, sync_channel),
-                     sync_channel=sync_channel, ref_channels=layout.references)  # fmt: skip
+                     sync_channel=sync_channel, ref_channels=layout.references,
+                     layout=layout)  # fmt: skip
 
 
 class LiveWindow(QtWidgets.QMainWindow):
@@ -266,10 +313,16 @@ class LiveWindow(QtWidgets.QMainWindow):
         self.warnings = QtWidgets.QLabel("")
         self.warnings.setStyleSheet("QLabel { color: white; background: #c0392b; font-weight: bold; padding: 3px }")
         self.warnings.hide()
+        #: The monitor's last warnings, newest first, with their times: what came and went.
+        self.history = QtWidgets.QLabel("")
+        self.history.setTextFormat(QtCore.Qt.TextFormat.PlainText)
+        self.history.setStyleSheet("QLabel { color: #7a1f16; font-size: 8pt }")
+        self.history.setSizePolicy(QtWidgets.QSizePolicy.Policy.Ignored, QtWidgets.QSizePolicy.Policy.Preferred)
         central = QtWidgets.QWidget()
         lay = QtWidgets.QVBoxLayout(central)
         lay.addWidget(self.warnings)
         lay.addWidget(self.panel, 1)
+        lay.addWidget(self.history)
         lay.addWidget(self.stats)
         self.setCentralWidget(central)
         self.resize(1400, 900)
@@ -277,6 +330,7 @@ class LiveWindow(QtWidgets.QMainWindow):
         self.redraw_ms: deque[float] = deque(maxlen=1000)
         self._draws: deque[float] = deque(maxlen=120)
         self._fitted = False
+        self._frame_shown = ""
         self._last_status = 0.0
         self._timer = QtCore.QTimer(self)
         self._timer.setInterval(max(1, int(1000 / fps)))
@@ -294,6 +348,10 @@ class LiveWindow(QtWidgets.QMainWindow):
             self.panel.mid.fit(v.positions)
             self.panel.coronal.fit(v.positions)
             self._fitted = True
+        if self.tap.frame_name != self._frame_shown:
+            self._frame_shown = self.tap.frame_name
+            self.panel.set_frame(self._frame_shown, self.tap.frame_anatomical)
+        self.panel.set_held(v.held)
         self.panel.show_frames(v.times, v.positions, self.tap.rate_hz)
         self.panel.audio.show_envelope(v.audio_lo, v.audio_hi, v.audio_column_s, v.audio_end_s,
                                        self.panel.series.window_s, v.peak_dbfs, v.clipping)  # fmt: skip
@@ -305,6 +363,9 @@ class LiveWindow(QtWidgets.QMainWindow):
             active = [w.message for w in snap.active]
             self.warnings.setText("  |  ".join(active))
             self.warnings.setVisible(bool(active))
+            recent = self.monitor.warnings()[-HISTORY:][::-1]
+            self.history.setText("  ·  ".join(f"{w.time_s:.1f} s {'cleared: ' if w.cleared else ''}{w.message}"
+                                               for w in recent))  # fmt: skip
         self._draws.append(now)
         fps = (len(self._draws) - 1) / (self._draws[-1] - self._draws[0]) if len(self._draws) > 1 else 0.0
         sync = ("no sync pulse yet" if v.pulse_age_s is None else

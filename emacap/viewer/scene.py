@@ -35,6 +35,8 @@ __all__ = [
     "trail",
     "speech_channel",
     "level_dbfs",
+    "place_labels",
+    "palate_warning",
     "status_from_qa",
     "status_from_snapshot",
 ]
@@ -52,6 +54,9 @@ LATERAL = ("BL", "BR", "LC", "LCL", "LJ", "RJ")
 OFF_MIDSAGITTAL = ("BL", "BR")
 #: A level at or above this (dB re full scale) is clipping.
 CLIP_DBFS = -0.1
+#: A palate trace shorter than this (mm, along the contour) covers too little of the
+#: palate to draw the tongue against (a hard palate is 40-50 mm from the incisors back).
+PALATE_MIN_MM = 30.0
 
 
 @dataclass(frozen=True)
@@ -146,6 +151,66 @@ def trail(positions: np.ndarray, index: int, length: int) -> np.ndarray:
     """The last ``length`` frames up to and including ``index`` of (n, n_ch, 3) positions."""
     lo = max(0, index - length + 1)
     return positions[lo : index + 1]
+
+
+def place_labels(anchors: np.ndarray, sizes: np.ndarray, marker_px: float = 11.0) -> np.ndarray:
+    """Where to put each label so that no two overlap, nor a label and a marker.
+
+    ``anchors`` (n, 2): the labelled points, pixels (x right, y down; NaN: not
+    shown); ``sizes`` (n, 2): each label's width and height, pixels. Returns the
+    labels' top-left corners (n, 2), pixels (NaN where the anchor is). Each label
+    takes, in turn, the first place free of the labels placed before it and of
+    every marker (a ``marker_px`` square on each anchor): right above its point,
+    right below, left above, left below, then the same four stacked one label
+    height further out, up to 6 times; where none is free, the one overlapping
+    least. Labels of coinciding points (LMA and RMA seen from the side) stack.
+    """
+    pts = np.asarray(anchors, np.float64).reshape(-1, 2)
+    wh = np.asarray(sizes, np.float64).reshape(-1, 2)
+    out = np.full_like(pts, np.nan)
+    r = marker_px / 2.0
+    shown = np.isfinite(pts).all(axis=1)
+    taken = [np.r_[p - r, p + r] for p in pts[shown]]  # boxes: x0, y0, x1, y1
+    for i in np.flatnonzero(shown):
+        (px, py), (w, h) = pts[i], wh[i]
+        best, best_overlap = None, np.inf
+        for k in range(7):
+            dy = k * (h + 1.0)
+            for x0, y0 in ((px + r, py - r - h - dy), (px + r, py + r + dy),
+                           (px - r - w, py - r - h - dy), (px - r - w, py + r + dy)):  # fmt: skip
+                box = np.array([x0, y0, x0 + w, y0 + h])
+                overlap = sum(_overlap(box, t) for t in taken)
+                if overlap < best_overlap:
+                    best, best_overlap = box, overlap
+                if overlap == 0.0:
+                    break
+            if best_overlap == 0.0:
+                break
+        assert best is not None
+        taken.append(best)
+        out[i] = best[:2]
+    return out
+
+
+def _overlap(a: np.ndarray, b: np.ndarray) -> float:
+    """Area (px²) shared by boxes ``a`` and ``b`` (x0, y0, x1, y1)."""
+    w = min(a[2], b[2]) - max(a[0], b[0])
+    h = min(a[3], b[3]) - max(a[1], b[1])
+    return float(w * h) if w > 0 and h > 0 else 0.0
+
+
+def palate_warning(xz: np.ndarray | None) -> str | None:
+    """A warning when the palate contour ((m, 2) x, z mm) is shorter than
+    :data:`PALATE_MIN_MM` along its length, else None (no contour: None, nothing to warn of)."""
+    if xz is None or len(xz) < 2:
+        return None
+    p = np.asarray(xz, np.float64)
+    p = p[np.isfinite(p).all(axis=1)]
+    length = float(np.linalg.norm(np.diff(p, axis=0), axis=1).sum()) if len(p) > 1 else 0.0
+    if length >= PALATE_MIN_MM:
+        return None
+    return (f"palate trace only {length:.0f} mm long (under {PALATE_MIN_MM:.0f} mm): "
+            "trace the palate again, from the incisors back")  # fmt: skip
 
 
 def speech_channel(n_channels: int, sync_channel: int | None) -> int:

@@ -15,7 +15,15 @@ import pyqtgraph as pg
 from PySide6 import QtCore, QtGui, QtWidgets
 
 from .decimate import envelope
-from .scene import CLIP_DBFS, SensorGroups, StatusRow, contour, level_dbfs
+from .scene import (
+    CLIP_DBFS,
+    SensorGroups,
+    StatusRow,
+    contour,
+    level_dbfs,
+    palate_warning,
+    place_labels,
+)
 
 __all__ = [
     "MidsagittalView",
@@ -32,9 +40,31 @@ TONGUE_COLOR = "#c0392b"
 LIP_COLOR = "#d35400"
 JAW_COLOR = "#2e8b57"
 PALATE_COLOR = "#555555"
+WARNING_COLOR = "#c0392b"
+#: Behind the legend and the notes on a view: what is under them stays faintly visible.
+PANEL_BRUSH = (255, 255, 255, 225)
 LEVEL_COLORS = {"ok": "#c8f0c8", "warn": "#ffe08a", "fail": "#ff9c9c"}
 #: Audio waveforms are drawn from at most this many min/max columns.
 AUDIO_COLUMNS = 1500
+
+
+def fixed_units(plot: pg.PlotItem | pg.PlotWidget, side: str, text: str, units: str) -> None:
+    """Label axis ``side`` "``text`` (``units``)", in those units at any range: pyqtgraph
+    would otherwise rescale to SI prefixes ("time (ks)" after 20 minutes, "kmm")."""
+    plot.setLabel(side, text, units=units)
+    plot.getAxis(side).enableAutoSIPrefix(False)
+
+
+def last_seen(positions: np.ndarray) -> np.ndarray:
+    """(n_ch, 3) mm: for each sensor untracked in the last of ``positions`` ((k, n_ch, 3))
+    but tracked earlier in it, its last tracked position; NaN for the others."""
+    seen = np.isfinite(positions[..., 0])
+    out = np.full(positions.shape[1:], np.nan, np.float64)
+    gone = ~seen[-1] & seen.any(axis=0)
+    if gone.any():
+        k = len(positions) - 1 - np.argmax(seen[::-1][:, gone], axis=0)
+        out[gone] = positions[k, np.flatnonzero(gone)]
+    return out
 
 
 def _nan_joined(lines: Sequence[np.ndarray]) -> np.ndarray:
@@ -49,19 +79,34 @@ class _PlaneView(pg.PlotWidget):
     def __init__(self, axes: tuple[int, int], title: str, xlabel: str, ylabel: str) -> None:
         super().__init__()
         self.axes = axes
+        self.title = title
         self.setTitle(title)
-        self.setLabel("bottom", xlabel, units="mm")
-        self.setLabel("left", ylabel, units="mm")
+        fixed_units(self, "bottom", xlabel, "mm")
+        fixed_units(self, "left", ylabel, "mm")
         self.setAspectLocked(True)
         self.showGrid(x=True, y=True, alpha=0.2)
         self.trails = pg.PlotDataItem(pen=pg.mkPen("#9db4d9", width=1), connect="finite")
         self.dots = pg.ScatterPlotItem(size=11, pxMode=True)
+        #: Where a sensor was last seen, while it is lost: a red cross (its label stays with it).
+        self.lost = pg.ScatterPlotItem(size=13, pxMode=True, symbol="x", pen=None,
+                                       brush=pg.mkBrush(WARNING_COLOR))  # fmt: skip
         self.addItem(self.trails)
         self.addItem(self.dots)
+        self.addItem(self.lost)
         self.labels: list[pg.TextItem] = []
         self.channels: tuple[int, ...] = ()
         self.references: frozenset[int] = frozenset()
         self.groups: SensorGroups | None = None
+        self._label_at = np.zeros((0, 2))  # the labelled points, data mm (NaN: hidden)
+        #: What the picture lacks or holds back, in words, at the view's top left.
+        fill = pg.mkBrush(PANEL_BRUSH)
+        self.notice = pg.TextItem("", color=WARNING_COLOR, fill=fill, anchor=(0, 0))
+        self.notice.setParentItem(self.getViewBox())  # in the box's pixels, not the data's
+        self.notice.setPos(4, 4)
+        self.notice.hide()
+        self._notes: dict[str, str] = {}
+        self.getViewBox().sigRangeChanged.connect(self._place_labels)
+        self.getViewBox().sigResized.connect(self._place_labels)
 
     def set_groups(self, groups: SensorGroups, channels: Sequence[int]) -> None:
         """Which channels to draw (0-based) and their labels."""
@@ -74,9 +119,26 @@ class _PlaneView(pg.PlotWidget):
         for c in self.channels:
             ref = c in self.references
             label = pg.TextItem(groups.labels[c], color=REFERENCE_COLOR if ref else SENSOR_COLOR,
-                                anchor=(-0.15, 1.05))  # fmt: skip
+                                anchor=(0, 0))  # fmt: skip
             self.addItem(label)
             self.labels.append(label)
+
+    def set_note(self, key: str, text: str | None) -> None:
+        """Show (or with None clear) the note ``key`` on the view; the notes stand one a line."""
+        if text:
+            self._notes[key] = text
+        else:
+            self._notes.pop(key, None)
+        self.notice.setText("\n".join(self._notes.values()))
+        self.notice.setVisible(bool(self._notes))
+
+    def set_frame(self, name: str, anatomical: bool) -> None:
+        """Name the frame the positions are in (the title's second part); axes of an
+        anatomical frame are called anterior, left and up, any other's only x, y, z."""
+        self.setTitle(f"{self.title} \u2014 {name}")
+        for side, axis in zip(("bottom", "left"), self.axes, strict=True):
+            word = (", anterior", ", left", ", up")[axis] if anatomical else ""
+            fixed_units(self, side, f"{'xyz'[axis]}{word}", "mm")
 
     def fit(self, positions: np.ndarray) -> None:
         """Fix the view to the range ``positions`` ((n, n_ch, 3) mm) covers, with a margin."""
@@ -94,8 +156,10 @@ class _PlaneView(pg.PlotWidget):
         self.setRange(xRange=(lo[0] - pad[0], hi[0] + pad[0]),
                       yRange=(lo[1] - pad[1], hi[1] + pad[1]), padding=0)  # fmt: skip
 
-    def show_frame(self, frame: np.ndarray, trail: np.ndarray) -> None:
-        """Draw ``frame`` ((n_ch, 3) mm) and the ``trail`` ((k, n_ch, 3)) that led to it."""
+    def show_frame(self, frame: np.ndarray, trail: np.ndarray, lost: np.ndarray | None = None) -> None:
+        """Draw ``frame`` ((n_ch, 3) mm) and the ``trail`` ((k, n_ch, 3)) that led to it;
+        ``lost`` ((n_ch, 3) mm, NaN but for the sensors lost now): where each lost sensor
+        was last seen, marked with a cross."""
         a, b = self.axes
         xy = frame[list(self.channels)][:, [a, b]] if self.channels else np.zeros((0, 2))
         ok = list(map(bool, np.asarray(np.isfinite(xy).all(axis=1))))
@@ -108,20 +172,49 @@ class _PlaneView(pg.PlotWidget):
             symbol=[s for s, k in zip(symbols, ok, strict=True) if k],
             data=[c for c, k in zip(self.channels, ok, strict=True) if k],
         )  # fmt: skip
-        for label, p, k in zip(self.labels, xy, ok, strict=True):
-            label.setVisible(bool(k))
-            if k:
-                label.setPos(float(p[0]), float(p[1]))
+        gone = np.full_like(xy, np.nan)
+        if lost is not None and self.channels:
+            gone = lost[list(self.channels)][:, [a, b]]
+            gone[np.asarray(ok)] = np.nan
+        seen = np.asarray(np.isfinite(gone).all(axis=1), bool)
+        self.lost.setData(x=gone[seen, 0], y=gone[seen, 1])
+        names = [self.groups.labels[c] for c, k in zip(self.channels, list(seen), strict=True)
+                 if k] if self.groups else []  # fmt: skip
+        self.set_note("lost", f"lost: {', '.join(names)} (\u00d7 where last seen)" if names else None)
+        self._label_at = np.where(np.asarray(ok)[:, None], xy, gone).reshape(-1, 2)
+        self._place_labels()
         lines = [trail[:, c][:, [a, b]] for c in self.channels if c not in self.references]
         joined = _nan_joined(lines)
         self.trails.setData(joined[:, 0], joined[:, 1]) if len(joined) else self.trails.setData([], [])
+
+
+    def _place_labels(self) -> None:
+        """Put the labels next to their dots, none on another (:func:`.scene.place_labels`);
+        again whenever the range or size changes, since the places are in pixels."""
+        if len(self._label_at) != len(self.labels) or not self.labels:
+            return
+        vb = self.getViewBox()
+        at = np.full((len(self.labels), 2), np.nan)
+        for i, (x, y) in enumerate(self._label_at):
+            if np.isfinite(x) and np.isfinite(y):
+                q = vb.mapViewToScene(QtCore.QPointF(float(x), float(y)))
+                at[i] = q.x(), q.y()
+        sizes = np.array([[lab.textItem.boundingRect().width(), lab.textItem.boundingRect().height()]
+                          for lab in self.labels])  # fmt: skip
+        corners = place_labels(at, sizes)
+        for label, c in zip(self.labels, corners, strict=True):
+            shown = bool(np.isfinite(c).all())
+            label.setVisible(shown)
+            if shown:
+                p = vb.mapSceneToView(QtCore.QPointF(float(c[0]), float(c[1])))
+                label.setPos(p.x(), p.y())
 
 
 class MidsagittalView(_PlaneView):
     """The x–z plane: tongue contour (TD–TB–TT spline), lips, jaw and the palate."""
 
     def __init__(self) -> None:
-        super().__init__((0, 2), "midsagittal", "x (anterior)", "z (up)")
+        super().__init__((0, 2), "midsagittal", "x, anterior", "z, up")
         self.palate = pg.PlotDataItem(pen=pg.mkPen(PALATE_COLOR, width=3))
         self.tongue = pg.PlotDataItem(pen=pg.mkPen(TONGUE_COLOR, width=4))
         self.lips = pg.PlotDataItem(pen=pg.mkPen(LIP_COLOR, width=3))
@@ -136,9 +229,10 @@ class MidsagittalView(_PlaneView):
             self.palate.setData([], [])
         else:
             self.palate.setData(xz[:, 0], xz[:, 1])
+        self.set_note("palate", palate_warning(xz))
 
-    def show_frame(self, frame: np.ndarray, trail: np.ndarray) -> None:
-        super().show_frame(frame, trail)
+    def show_frame(self, frame: np.ndarray, trail: np.ndarray, lost: np.ndarray | None = None) -> None:
+        super().show_frame(frame, trail, lost)
         g = self.groups
         if g is None:
             return
@@ -152,8 +246,9 @@ class CoronalView(_PlaneView):
     """The y–z plane of the lateral sensors (BL, BR, lip corners, jaw sides)."""
 
     def __init__(self) -> None:
-        super().__init__((1, 2), "coronal (lateral sensors)", "y (left)", "z (up)")
-        self.getViewBox().invertX(True)  # seen from the front: the subject's left on the right
+        # Seen from the front: the subject's left (+y) on the screen's right, the
+        # x axis not inverted (docs/viewer.md).
+        super().__init__((1, 2), "coronal (lateral sensors)", "y, left", "z, up")
 
 
 class TimeSeriesView(pg.PlotWidget):
@@ -162,9 +257,10 @@ class TimeSeriesView(pg.PlotWidget):
     def __init__(self, window_s: float = 5.0) -> None:
         super().__init__()
         self.window_s = window_s
-        self.setLabel("bottom", "time", units="s")
-        self.setLabel("left", "position", units="mm")
-        self.addLegend(offset=(5, 5), labelTextSize="8pt")
+        fixed_units(self, "bottom", "time", "s")
+        fixed_units(self, "left", "position", "mm")
+        self.addLegend(offset=(5, 5), labelTextSize="8pt", brush=pg.mkBrush(PANEL_BRUSH),
+                       pen=pg.mkPen("#b0b0b0"))  # fmt: skip
         self.showGrid(x=True, y=True, alpha=0.2)
         self.curves: list[pg.PlotDataItem] = []
         self.series: list[tuple[int, int]] = []
@@ -197,7 +293,7 @@ class AudioView(QtWidgets.QWidget):
     def __init__(self) -> None:
         super().__init__()
         self.plot = pg.PlotWidget()
-        self.plot.setLabel("bottom", "time", units="s")
+        fixed_units(self.plot, "bottom", "time", "s")
         self.plot.setYRange(-1.0, 1.0, padding=0.02)
         self.plot.setMouseEnabled(y=False)
         self.wave = pg.PlotDataItem(pen=pg.mkPen("#333333", width=1))
@@ -205,6 +301,7 @@ class AudioView(QtWidgets.QWidget):
         self.meter = QtWidgets.QProgressBar()
         self.meter.setOrientation(QtCore.Qt.Orientation.Vertical)
         self.meter.setRange(-60, 0)
+        self.meter.setValue(-60)  # a new bar holds -1, nearly full on a -60..0 scale
         self.meter.setTextVisible(False)
         self.meter.setFixedWidth(18)
         self.level = QtWidgets.QLabel("< -60 dBFS")
@@ -324,6 +421,19 @@ class ArticulationPanel(QtWidgets.QWidget):
                                          if c in lateral or c in groups.tongue[1:2] or c in groups.jaw[-1:]])
         self.series.set_series(groups.labels, series)
 
+    def set_frame(self, name: str, anatomical: bool) -> None:
+        """Name the frame both head views draw in (e.g. ``anatomical head frame``); the axes
+        say anterior, left and up only for an ``anatomical`` one (head frames that are not
+        are the device's axes, tilted)."""
+        self.mid.set_frame(name, anatomical)
+        self.coronal.set_frame(name, anatomical)
+
+    def set_held(self, text: str | None) -> None:
+        """Say on both head views that this frame's head pose is not its own (``text``:
+        why, e.g. ``head pose held from 1.20 s: LMA not tracked``), or clear it (None)."""
+        self.mid.set_note("held", text)
+        self.coronal.set_note("held", text)
+
     def show_frames(self, times: np.ndarray, positions: np.ndarray, rate_hz: float) -> None:
         """Draw the last frame of ``positions`` ((k, n_ch, 3) mm at ``times`` (k,) s)
         as the current one, its trail and the series window."""
@@ -331,6 +441,7 @@ class ArticulationPanel(QtWidgets.QWidget):
             return
         frame = positions[-1]
         tail = positions[-max(1, int(round(self.trail_s * rate_hz))):]
-        self.mid.show_frame(frame, tail)
-        self.coronal.show_frame(frame, tail)
+        lost = last_seen(positions)
+        self.mid.show_frame(frame, tail, lost)
+        self.coronal.show_frame(frame, tail, lost)
         self.series.show_window(times, positions, float(times[-1]))
