@@ -9,6 +9,7 @@ import json
 import os
 import pty
 import select
+import shutil
 import signal
 import struct
 import subprocess
@@ -99,7 +100,9 @@ class Pty:
             os.close(self.master)
 
 
-def _record_argv(device: str, prompts: Path, out: Path, subject: str = "P01", *extra: str) -> list[str]:
+def _record_argv(
+    device: str, prompts: Path, out: Path, subject: str = "P01", *extra: str
+) -> list[str]:
     return [*EMACAP, "record", "--device", device, "--protocol", str(prompts),
             "--subject", subject, "--out", str(out), *extra]  # fmt: skip
 
@@ -175,11 +178,17 @@ def test_a_foreign_folder_is_refused_before_the_device_and_nothing_in_it_changes
     err = capsys.readouterr().err.strip().splitlines()
     assert rc == 2 and len(err) == 1 and "--out" in err[0] and "not an emacap session" in err[0]
     assert {p: p.read_bytes() for p in files} == files
-    assert sorted(p.name for p in d.rglob("*")) == ["0001.pos", "0001.wav", "journal.jsonl", "trials"]
+    assert sorted(p.name for p in d.rglob("*")) == [
+        "0001.pos",
+        "0001.wav",
+        "journal.jsonl",
+        "trials",
+    ]
 
 
 def test_another_subject_or_protocol_is_refused_unless_appended_and_the_manifest_keeps_both(
-        tmp_path, capsys):
+    tmp_path, capsys
+):
     prompts, other = tmp_path / "p.txt", tmp_path / "q.txt"
     prompts.write_text("one\n")
     other.write_text("two\n")
@@ -194,7 +203,12 @@ def test_another_subject_or_protocol_is_refused_unless_appended_and_the_manifest
     capsys.readouterr()
     assert record("P02", prompts) == 2
     err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and "--subject" in err[0] and "'P01'" in err[0] and "--append-to-session" in err[0]
+    assert (
+        len(err) == 1
+        and "--subject" in err[0]
+        and "'P01'" in err[0]
+        and "--append-to-session" in err[0]
+    )
     assert record("P01", other) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "--protocol" in err[0] and "--append-to-session" in err[0]
@@ -202,11 +216,15 @@ def test_another_subject_or_protocol_is_refused_unless_appended_and_the_manifest
     assert record("P02", other, "--append-to-session") == 0
     m = _manifest(d)
     assert m["subject"] == "P01" and m["subjects"] == ["P01", "P02"]
-    assert [(t["prompt"]["text"], t.get("subject")) for t in m["trials"]] == [("one", None), ("two", "P02")]
+    assert [(t["prompt"]["text"], t.get("subject")) for t in m["trials"]] == [
+        ("one", None),
+        ("two", "P02"),
+    ]
     import hashlib
 
     assert [(p["source"], p["sha256"]) for p in m["protocols"]] == [
-        (str(f), hashlib.sha256(f.read_bytes()).hexdigest()) for f in (prompts, other)]
+        (str(f), hashlib.sha256(f.read_bytes()).hexdigest()) for f in (prompts, other)
+    ]
 
 
 # --- signals, a kill, resume ------------------------------------------------------
@@ -247,7 +265,8 @@ def test_sigterm_and_sighup_keep_the_open_trial_as_interrupted(tmp_path, sig, co
 
 @pytest.mark.parametrize("recover_first", [True, False])
 def test_after_a_sigkill_resume_recovers_the_cut_trial_and_offers_its_prompt_again(
-        tmp_path, recover_first):
+    tmp_path, recover_first
+):
     prompts = tmp_path / "p.txt"
     prompts.write_text("one\ntwo\nthree\n")
     d = tmp_path / "session"
@@ -278,7 +297,11 @@ def test_after_a_sigkill_resume_recovers_the_cut_trial_and_offers_its_prompt_aga
     assert ("left by an earlier run" in again.stdout) is not recover_first
     trials = _manifest(d)["trials"]
     assert [(t["prompt"]["text"], t["status"]) for t in trials] == [
-        ("one", "ok"), ("two", "recovered"), ("two", "ok"), ("three", "ok")]
+        ("one", "ok"),
+        ("two", "recovered"),
+        ("two", "ok"),
+        ("three", "ok"),
+    ]
     assert trials[1]["files"] and trials[1]["counts"]["frames"] > 0
 
 
@@ -339,6 +362,36 @@ def test_escape_codes_in_a_prompt_are_shown_as_text_and_the_status_line_never_wr
         assert len(seg.decode(errors="replace")) < cols, seg
 
 
+def test_the_console_counts_down_before_a_trial_and_skips_with_n(tmp_path):
+    prompts = tmp_path / "p.txt"
+    prompts.write_text("one\ntwo\n")
+    d = tmp_path / "session"
+    t = Pty(_record_argv("sim://?seed=6", prompts, d, "P01", "--countdown", "1"), tmp_path)
+    try:
+        t.expect("n skip")  # the key line calls it what it does
+        _skip_calibration(t)
+        t.expect("[4/5] speech: one")  # the plan's total, calibration included
+        t.send(" ")
+        t.expect("starting in 1 s (Space cancels)")
+        counted = t.screen.index("starting in 1 s")
+        t.expect("trial 1: recording")
+        assert t.screen.index("trial 1: recording") > counted  # the countdown came first
+        seen = len(t.raw)
+        t.send(" ")
+        t.expect("trial 1: ok", since=seen)
+        t.expect("[5/5] speech: two")
+        t.send("q")
+        assert t.close() == 0
+    finally:
+        if t.proc.poll() is None:
+            t.proc.kill()
+    journal = _journal(d)
+    assert [e["event"] for e in journal if e["event"].startswith("trial_")] == [
+        "trial_started",
+        "trial_stopped",
+    ]
+
+
 # --- CSV prompts --------------------------------------------------------------------
 
 _word = st.text(st.characters(whitelist_categories=("Ll", "Lu")), min_size=1, max_size=8)
@@ -387,3 +440,101 @@ def test_a_rate_after_a_comma_with_no_space_or_a_quoted_text_is_still_a_rate():
     assert [(p.id, p.text, p.rate) for p in got] == [
         ("1", "hello", "fast"), ("2", "a, b", "slow"), ("3", "multi\nline", "normal"),
         ("4", "x", None)]  # fmt: skip
+
+
+# --- the operator window under a real X server ------------------------------------
+
+
+@pytest.fixture
+def xvfb(tmp_path):
+    """A private Xvfb display (its number chosen by Xvfb itself), stopped afterwards."""
+    missing = [tool for tool in ("Xvfb", "xdotool") if shutil.which(tool) is None]
+    if missing:
+        pytest.skip(f"{' and '.join(missing)} not installed (make sysdeps installs them)")
+    read, write = os.pipe()
+    server = subprocess.Popen(["Xvfb", "-displayfd", str(write), "-screen", "0", "1600x1000x24",
+                               "-nolisten", "tcp"], pass_fds=(write,), stderr=subprocess.DEVNULL,
+                              cwd=tmp_path)  # fmt: skip
+    os.close(write)
+    try:
+        number = b""
+        deadline = time.monotonic() + 30
+        while not number.endswith(b"\n"):
+            assert time.monotonic() < deadline and server.poll() is None, "Xvfb did not start"
+            if select.select([read], [], [], 0.5)[0]:
+                number += os.read(read, 16)
+        yield f":{int(number)}"
+    finally:
+        os.close(read)
+        server.terminate()
+        server.wait(timeout=30)
+
+
+def test_a_new_operator_runs_a_protocol_from_the_keyboard_under_xvfb(tmp_path, xvfb):
+    """``record --gui`` on a real X server, driven by xdotool's key presses only: the
+    calibration skipped, a retake, a skipped prompt recorded later, a bad mark and a
+    note; the plan printed at the end and session.json agree."""
+    from emacap.acquisition.session import TrialRecord
+    from emacap.formats.sidecar import read_json
+
+    prompts = tmp_path / "p.txt"
+    prompts.write_text("the birch canoe\nslid on the planks\nglue the sheet\n")
+    d = tmp_path / "session"
+    env = {**ENV, "DISPLAY": xvfb, "QT_QPA_PLATFORM": "xcb"}
+    argv = _record_argv("sim://?seed=11", prompts, d, "X1", "--gui", "--participant-screen", "0")
+    proc = subprocess.Popen(argv, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            cwd=tmp_path, text=True)  # fmt: skip
+
+    def xdo(*args: str) -> str:
+        return subprocess.run(["xdotool", *args], env=env, capture_output=True, text=True,
+                              timeout=60, check=True).stdout  # fmt: skip
+
+    def events(kind: str) -> list[dict]:
+        return [e for e in _journal(d) if e.get("event") == kind]
+
+    def record(trial: int) -> None:  # Space, until the trial's file has frames, Space
+        xdo("key", "space")
+        _until(lambda: _started(d, trial), proc=proc)
+        h5 = d / "trials" / f"{trial:04d}.h5"
+        _until(lambda: h5.is_file() and h5.stat().st_size > 20000, proc=proc)
+        xdo("key", "space")
+        _until(lambda: any(e.get("trial") == trial for e in events("trial_stopped")), proc=proc)
+
+    try:
+        window = xdo("search", "--sync", "--onlyvisible", "--name", "^emacap record: X1$").split()[
+            0
+        ]
+        xdo("windowfocus", "--sync", window)  # the participant's full screen is on top of it
+        xdo("key", "n", "n", "n")  # skip biteplate, palate, rest
+        record(1)  # the birch canoe
+        xdo("key", "r")
+        record(2)  # its retake
+        xdo("key", "n")  # skip "slid on the planks"
+        record(3)  # glue the sheet
+        xdo("key", "b")
+        _until(lambda: events("status"), proc=proc)
+        xdo("key", "t")
+        xdo("type", "--delay", "20", "cough xq")
+        xdo("key", "Return")
+        _until(lambda: events("note"), proc=proc)
+        xdo("key", *["Down"] * 5)  # from the top of the plan to the skipped prompt
+        record(4)  # slid on the planks, recorded later
+        xdo("key", "q")  # the calibration was skipped: asked first
+        xdo("key", "y")
+        out, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+    assert proc.returncode == 0, err
+    trials = [TrialRecord.from_dict(t) for t in read_json(d / "session.json")["trials"]]
+    assert [(t.id, t.prompt.text, t.status, t.retake_of) for t in trials] == [
+        (1, "the birch canoe", "retake", None),
+        (2, "the birch canoe", "ok", 1),
+        (3, "glue the sheet", "bad", None),
+        (4, "slid on the planks", "ok", None),
+    ]
+    assert trials[2].notes[-1] == "cough xq"  # typed into the note, never taken as keys
+    assert not read_json(d / "session.json").get("notes")
+    # the plan as the window ended it: 6 prompts (a retake is no seventh), 3 calibration skipped
+    assert "plan: 3 of 6 prompts done (1 retaken, 1 bad), 3 skipped" in out, out
