@@ -182,3 +182,87 @@ def test_a_failing_on_warning_is_counted_and_does_not_repeat_or_lose_records():
     mon.close()
     assert [(w.seq, w.cleared) for w in mon.warnings()] == [(150, False), (200, True)]
     assert mon.errors == 2 and "status line gone" in str(mon.last_error)
+
+
+def _faulty_trial() -> tuple[Recording, np.ndarray]:
+    """6 s: RMA loose from 3 s, TT untracked 400 ms from frame 500, TB lost from frame
+    1300 to the end, LL's rms high for 400 ms from frame 300, speech clipped 2.0-2.5 s."""
+    rec = _trial(6.0, faults=FaultConfig(loose_sensor=LooseSensor("RMA", at_s=3.0, shift_mm=3.0)))
+    fb = rec.frames.copy()
+    fb.positions[500:600, rec.layout.index("TT")] = np.nan
+    fb.positions[1300:, rec.layout.index("TB")] = np.nan
+    fb.rms[300:400, rec.layout.index("LL")] = 40.0
+    audio = rec.audio.copy()
+    audio[96000:120000, 0] = np.clip(audio[96000:120000, 0] * 20, -1, 1)
+    return Recording(rec.layout, fb, rec.rate_hz, audio, rec.audio_rate_hz), audio
+
+
+def _records(mon: QaMonitor) -> list[tuple]:
+    """The records, the EMA ones first, each stream's in order (frames and audio are
+    judged apart: their records interleave as the blocks came)."""
+    got = [(w.kind, w.sensor, w.seq, w.cleared, w.time_s) for w in mon.warnings()]
+    return sorted(got, key=lambda r: r[0] is WarningKind.AUDIO_CLIPPING)
+
+
+def _fed_in(rec: Recording, frames_per_block: int, samples_per_block: int) -> QaMonitor:
+    mon = QaMonitor(rec.layout, rec.rate_hz, max_blocks=100_000)
+    for i in range(0, len(rec.frames), frames_per_block):
+        assert mon.put_frames(rec.frames[i:i + frames_per_block])
+    for a in range(0, len(rec.audio), samples_per_block):
+        assert mon.put_audio(AudioBlock(a, rec.audio[a:a + samples_per_block], rec.audio_rate_hz))
+    mon.close(timeout=None)
+    assert mon.errors == 0, mon.last_error
+    return mon
+
+
+def test_the_records_do_not_depend_on_how_the_blocks_are_cut():
+    # the monitor judges what came in each wakeup as one block: a second of frames
+    # or the whole trial at once must give the records 5-frame blocks give
+    rec, _ = _faulty_trial()
+    small = _records(_monitor(rec, batch_s=0.0))
+    kinds = {(k, s, cleared) for k, s, _, cleared, _ in small}
+    assert kinds == {(WarningKind.SENSOR_LOST, "TT", False), (WarningKind.SENSOR_LOST, "TT", True),
+                     (WarningKind.SENSOR_LOST, "TB", False), (WarningKind.RMS_HIGH, "LL", False),
+                     (WarningKind.RMS_HIGH, "LL", True), (WarningKind.REFERENCE_LOOSE, "RMA", False),
+                     (WarningKind.AUDIO_CLIPPING, None, False),
+                     (WarningKind.AUDIO_CLIPPING, None, True)}
+    assert _records(_fed_in(rec, 250, 48000)) == small
+    assert _records(_fed_in(rec, len(rec.frames), len(rec.audio))) == small
+
+
+def test_each_fault_is_reported_without_waiting_for_more_data():
+    # fed the way the recorder feeds it, up to the frame (or sample) that makes each
+    # fault, and no further: the batching monitor reports it by itself, with the time
+    # of that frame (docs/live.md: within batch_s of the frame being handed over)
+    rec, audio = _faulty_trial()
+    ref = {(w.kind, w.sensor, w.cleared): w for w in _monitor(rec, batch_s=0.0).warnings()}
+    got, arrived = [], threading.Event()
+
+    def on_warning(w):
+        got.append(w)
+        arrived.set()
+
+    mon = QaMonitor(rec.layout, rec.rate_hz, max_blocks=100_000, on_warning=on_warning)
+    assert mon.batch_s > 0
+    fed_frames = fed_audio = 0
+    for key in [(WarningKind.RMS_HIGH, "LL", False), (WarningKind.SENSOR_LOST, "TT", False),
+                (WarningKind.AUDIO_CLIPPING, None, False), (WarningKind.REFERENCE_LOOSE, "RMA", False),
+                (WarningKind.SENSOR_LOST, "TB", False)]:
+        w = ref[key]
+        if key[0] is WarningKind.AUDIO_CLIPPING:
+            upto = round(w.time_s * rec.audio_rate_hz) + 1
+            mon.put_audio(AudioBlock(fed_audio, audio[fed_audio:upto], rec.audio_rate_hz))
+            fed_audio = upto
+        else:
+            upto = w.seq - int(rec.frames.seq[0]) + 1
+            for i in range(fed_frames, upto, 5):
+                mon.put_frames(rec.frames[i:min(i + 5, upto)])
+            fed_frames = upto
+        deadline = 30.0  # a deadline for a loaded machine, not a timing: batch_s is 0.1 s
+        while not any((g.kind, g.sensor, g.cleared) == key for g in got):
+            arrived.clear()
+            assert arrived.wait(deadline), f"{key} not reported after frame {w.seq}"
+        (g,) = [g for g in got if (g.kind, g.sensor, g.cleared) == key]
+        assert (g.seq, g.time_s) == (w.seq, w.time_s)
+    mon.close()
+    assert mon.errors == 0, mon.last_error

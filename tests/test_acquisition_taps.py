@@ -129,3 +129,46 @@ def test_close_drains_the_queue_and_later_puts_are_counted_drops():
     assert not tap.put_frames(_frames(99, 7)) and not tap.put_audio(_audio(0, 100))
     assert tap.dropped == TapDrops(1, 7, 1, 100)
     tap.close()  # twice is harmless
+
+
+class Batching(Tap):
+    """Keeps what its hooks are given, batching over a wait that only close() ends."""
+
+    def __init__(self) -> None:
+        self.got: list[FrameBlock | AudioBlock] = []
+        super().__init__("batching", 1000, batch_s=3600.0)
+
+    def on_frames(self, block: FrameBlock) -> None:
+        self.got.append(block)
+
+    def on_audio(self, block: AudioBlock) -> None:
+        self.got.append(block)
+
+
+def test_a_batching_tap_joins_each_streams_blocks_in_order_where_they_follow_on():
+    tap = Batching()
+    frames = [_frames(5 * i, 5) for i in range(6)] + [_frames(40, 3)]  # a hole before 40
+    frames += [_frames(43, 2, ch=3)]  # another channel count: a block of its own
+    audio = [AudioBlock(480 * i, np.full((480, 2), i, np.float32), 48000.0, 0.01 * i, 7 + i)
+             for i in range(5)]
+    audio += [AudioBlock(2400 + 100, np.zeros((480, 2), np.float32)),  # samples lost before
+              AudioBlock(2980, np.zeros((480, 2), np.float32), overflow=True),
+              AudioBlock(3460, np.zeros((100, 2), np.float32))]
+
+    def pipeline() -> None:
+        for i, b in enumerate(frames):
+            assert tap.put_frames(b)
+            for a in audio[i:i + 1]:
+                assert tap.put_audio(a)
+
+    _put_in_thread(pipeline)
+    tap.close()
+    f = [b for b in tap.got if isinstance(b, FrameBlock)]
+    a = [b for b in tap.got if isinstance(b, AudioBlock)]
+    assert [b.seq.tolist() for b in f] == [[*range(30), 40, 41, 42], [43, 44]]
+    np.testing.assert_array_equal(f[0].positions, FrameBlock.concat(frames[:7]).positions)
+    assert [(b.first_sample, len(b), b.overflow) for b in a] == [
+        (0, 2400, False), (2500, 480, False), (2980, 580, True)]
+    np.testing.assert_array_equal(a[0].samples[:, 0], np.repeat(np.arange(5), 480))
+    assert (a[0].adc_time, a[0].host_time_ns) == (0.0, 7)  # the stamps of its first block
+    assert tap.pending == 0 and tap.dropped == TapDrops()

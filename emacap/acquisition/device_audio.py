@@ -70,13 +70,20 @@ class SimAudio:
             return int((time.monotonic() - self._t0) * self.rate_hz) - self._made
         return int(self.device.frames_made * self.rate_hz / self.device.rate_hz) - self._made
 
+    def _wait_s(self, due: int) -> float:
+        """How long to sleep before looking again: until the block is due on the host
+        clock (one wakeup per block, not a poll); a device-paced one polls every 5 ms."""
+        if self.device.realtime:
+            return max(0.0, (self.blocksize - due) / self.rate_hz)
+        return 0.005
+
     def read(self, timeout: float | None = None) -> AudioBlock | None:
         """The next block once it is due, else None after ``timeout`` s."""
         deadline = time.monotonic() + (0.5 if timeout is None else timeout)
-        while self._running and self._due() < self.blocksize:
+        while self._running and (due := self._due()) < self.blocksize:
             if time.monotonic() >= deadline:
                 return None
-            time.sleep(min(0.005, max(0.0, deadline - time.monotonic())))
+            time.sleep(min(self._wait_s(due), max(0.0, deadline - time.monotonic())))
         if not self._running:
             return None
         block = self.sim.next_audio(self.blocksize)

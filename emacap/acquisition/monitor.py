@@ -18,7 +18,12 @@ when it is over:
   (the sync channel, whose pulses may be at full scale, is not judged).
 
 Times in the records are seconds from the first frame (EMA: ``seq`` since the
-first frame over the frame rate) or from audio sample 0 (audio). Besides the
+first frame over the frame rate) or from audio sample 0 (audio): the frame or
+sample where it happened, however the blocks came. The monitor judges what
+has come every ``batch_s`` (0.1 s) of wall time, each stream as one block
+(:class:`~emacap.acquisition.taps.Tap`'s batching), so a record is made at
+most ``batch_s`` after the recorder hands over the frame or sample that
+causes it (plus the recorder's own ``batch_s``, 20 ms). Besides the
 records, :meth:`QaMonitor.snapshot` gives the current state of every sensor
 (rms, dropout %, over the last ``stats_window_s``), the reference distances and
 the audio peak, for a status line or a GUI; it is safe to call from any thread.
@@ -29,7 +34,7 @@ from __future__ import annotations
 import enum
 import threading
 from collections import deque
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -176,13 +181,17 @@ class QaMonitor(Tap):
         Thresholds, :class:`MonitorSettings`.
     on_warning:
         Called in the monitor's thread with every new record (keep it short).
+    batch_s:
+        The monitor wakes at most this often (s) and judges what came meanwhile
+        as one block per stream; 0: every block as it comes (costs a wakeup and
+        a judgment per block, several times the CPU).
     """
 
     def __init__(self, layout: SensorLayout, rate_hz: float, *,
                  ref_channels: Sequence[int] | None = None, sync_channel: int | None = 1,
                  settings: MonitorSettings | None = None,
                  on_warning: Callable[[QaWarning], None] | None = None,
-                 max_blocks: int = 512, max_records: int = 1000) -> None:
+                 max_blocks: int = 512, max_records: int = 1000, batch_s: float = 0.1) -> None:
         if not rate_hz > 0:
             raise UsageError(f"rate_hz={rate_hz!r}: must be > 0")
         st = settings or MonitorSettings()
@@ -220,16 +229,17 @@ class QaMonitor(Tap):
         self._since_check = 0
         self._rigidity: tuple[PairRigidity, ...] = ()
         self._loose: str | None = None
+        self._ref_warning: QaWarning | None = None  # the reference record active, if any
         self._seq0: int | None = None
         self._last_seq = 0
         self._frames = 0
         self._audio_samples = 0
-        self._audio_peaks: deque[tuple[int, float]] = deque()
+        self._audio_mag: RowRing | None = None  # speech |sample| of the last stats_window_s
         self._last_clip: int | None = None  # audio sample of the latest clipped sample
         self._lock = threading.Lock()
         self._records: deque[QaWarning] = deque(maxlen=max_records)
         self._active: dict[tuple[WarningKind, int | None], QaWarning] = {}
-        super().__init__("qa-monitor", max_blocks)
+        super().__init__("qa-monitor", max_blocks, batch_s=batch_s)
 
     # --- results, from any thread --------------------------------------
     def warnings(self) -> list[QaWarning]:
@@ -251,7 +261,8 @@ class QaMonitor(Tap):
                     float(np.median(r)) if len(r) else float("nan"),
                     100.0 * (1.0 - float(valid[:, i].mean())) if len(valid) else 0.0,
                     bool(self._lost[i]), bool(self._high[i])))
-            peak = max((p for _, p in self._audio_peaks), default=float("nan"))
+            mag = self._audio_mag
+            peak = float("nan") if mag is None else float(mag.data[:mag.count].max())
             return MonitorSnapshot(
                 frames=self._frames, time_s=self._time(self._last_seq),
                 sensors=tuple(sensors), rigidity=self._rigidity, loose_sensor=self._loose,
@@ -286,23 +297,28 @@ class QaMonitor(Tap):
         judged = self._judged & ~self._silent
         judged[self._refs] = True  # a reference that is silent is lost, not unplugged
         high = valid & (block.rms > self.settings.rms_threshold)
-        self._runs(~valid & judged, high & judged, block.seq)
+        records = self._runs(~valid & judged, high & judged, block.seq)
         with self._lock:
             self._valid.extend(valid)
             self._rms.extend(block.rms)
             self._frames += n
             self._last_seq = int(block.seq[-1])
         if self._refs:
-            self._references(block, valid)
+            records += self._references(block, valid)
+        # in frame order, however many frames the block holds (sorted is stable)
+        for _, w in sorted(records, key=lambda r: r[0]):
+            self._emit(w)
 
-    def _runs(self, untracked: np.ndarray, high: np.ndarray, seq: np.ndarray) -> None:
+    def _runs(self, untracked: np.ndarray, high: np.ndarray,
+              seq: np.ndarray) -> list[tuple[int, QaWarning]]:
         """Advance the per-sensor runs of untracked and high-rms frames (of judged
         sensors) by a block.
 
-        A record for every sensor whose state changed, in frame order.
+        A record for every sensor whose state changed, in frame order, with the
+        index of its frame in the block.
         """
         if not (untracked.any() or high.any() or self._run_lost.any() or self._run_rms.any()):
-            return  # the usual block: every sensor tracked well, before and now
+            return []  # the usual block: every sensor tracked well, before and now
         st = self.settings
         self._run_lost, lost = self._advance(untracked, self._run_lost, self._lost_frames)
         self._run_rms, high_now = self._advance(high, self._run_rms, self._rms_frames)
@@ -317,11 +333,14 @@ class QaMonitor(Tap):
             flips = states != np.vstack([before[None], states[:-1]])
             changes += [(int(k), c, kind, bool(states[k, c]), onset, cleared)
                         for k, c in np.argwhere(flips)]
+        records = []
         for k, c, kind, on, onset, cleared in sorted(changes, key=lambda e: e[:2]):
             name = self.layout.channels[c].name
-            self._emit(QaWarning(kind, f"{name} {onset if on else cleared}",
-                                 self._time(int(seq[k])), name, int(c), int(seq[k]), not on))
+            records.append((k, QaWarning(kind, f"{name} {onset if on else cleared}",
+                                         self._time(int(seq[k])), name, int(c), int(seq[k]),
+                                         not on)))  # fmt: skip
         self._lost, self._high = lost[-1], high_now[-1]
+        return records
 
     def _advance(self, bad: np.ndarray, run: np.ndarray, limit: int) -> tuple[np.ndarray, np.ndarray]:
         """Runs of ``bad`` (n, ch) frames continuing ``run`` (ch,): the runs after
@@ -331,20 +350,42 @@ class QaMonitor(Tap):
         runs = np.where(last_ok >= 0, idx - last_ok, run + idx + 1)
         return runs[-1], runs > limit
 
-    def _references(self, block: FrameBlock, valid: np.ndarray) -> None:
-        both = valid[:, self._refs].all(axis=1)
+    def _references(self, block: FrameBlock, valid: np.ndarray) -> list[tuple[int, QaWarning]]:
+        """Take the block's reference positions; the records of the judgments due in it,
+        with the index of the frame each was judged after."""
+        both = np.flatnonzero(valid[:, self._refs].all(axis=1))
         pos = block.positions[both][:, self._refs]
         if self._baseline_n < len(self._baseline):
             take = pos[: len(self._baseline) - self._baseline_n]
             self._baseline[self._baseline_n:self._baseline_n + len(take)] = take
             self._baseline_n += len(take)
             pos = pos[len(take):]
-        self._recent.extend(pos)
-        self._since_check += len(pos)
-        if self._recent.count < len(self._recent.data) or self._since_check < self._check_frames:
-            return
-        self._since_check = 0
-        seq = int(block.seq[-1])
+        records = []
+        for k in self._check_points(pos, both[len(both) - len(pos):]):
+            w = self._judge_references(int(block.seq[k]))
+            if w is not None:
+                records.append((k, w))
+        return records
+
+    def _check_points(self, pos: np.ndarray, index: np.ndarray) -> Iterator[int]:
+        """Take the reference positions ``pos`` (of the block's frames ``index``) into the
+        latest window, yielding the index of each frame after which the window is to
+        be judged: every ``check_every_s`` of frames once it is full, whatever the
+        blocks' sizes."""
+        ring = self._recent
+        while len(pos):
+            due = max(1, len(ring.data) - ring.count, self._check_frames - self._since_check)
+            ring.extend(pos[:due])
+            self._since_check += len(pos[:due])
+            last = int(index[min(due, len(pos)) - 1])
+            pos, index = pos[due:], index[due:]
+            if ring.count >= len(ring.data) and self._since_check >= self._check_frames:
+                self._since_check = 0
+                yield last
+
+    def _judge_references(self, seq: int) -> QaWarning | None:
+        """The rigidity of the baseline and the latest window, judged after frame
+        ``seq``: a record if it became loose or rigid again."""
         stacked = np.concatenate([self._baseline, self._recent.ordered()])
         data = np.zeros((len(stacked), len(self._refs), 7), np.float32)
         data[:, :, :3] = stacked
@@ -353,7 +394,7 @@ class QaMonitor(Tap):
         pairs, loose, _ = reference_rigidity(FrameBlock.from_pos_array(data), self._ref_layout,
                                              list(range(len(self._refs))), self.rate_hz, st)
         flagged = [p for p in pairs if p.flagged]
-        active = self._active_ref()
+        active = self._ref_warning
         with self._lock:
             self._rigidity = tuple(pairs)
             self._loose = loose
@@ -365,17 +406,14 @@ class QaMonitor(Tap):
             else:
                 msg = "references not rigid: " + ", ".join(f"{p.a}-{p.b}" for p in flagged)
             chan = None if loose is None else self._refs[self._ref_layout.index(loose)]
-            self._emit(QaWarning(WarningKind.REFERENCE_LOOSE, msg, self._time(seq), loose,
-                                 chan, seq))
-        elif not flagged and active is not None:
-            self._emit(QaWarning(WarningKind.REFERENCE_LOOSE, "references rigid again",
-                                 self._time(seq), active.sensor, active.channel, seq,
-                                 cleared=True))
-
-    def _active_ref(self) -> QaWarning | None:
-        with self._lock:
-            return next((w for (k, _), w in self._active.items()
-                         if k is WarningKind.REFERENCE_LOOSE), None)
+            self._ref_warning = QaWarning(WarningKind.REFERENCE_LOOSE, msg, self._time(seq),
+                                          loose, chan, seq)
+            return self._ref_warning
+        if not flagged and active is not None:
+            self._ref_warning = None
+            return QaWarning(WarningKind.REFERENCE_LOOSE, "references rigid again",
+                             self._time(seq), active.sensor, active.channel, seq, cleared=True)
+        return None
 
     def on_audio(self, block: AudioBlock) -> None:
         n = len(block)
@@ -387,24 +425,31 @@ class QaMonitor(Tap):
         mag = np.abs(block.samples[:, speech]).max(axis=1)
         end = block.first_sample + n
         hold = round(self.settings.clip_hold_s * block.rate_hz)
-        window = round(self.settings.stats_window_s * block.rate_hz)
         with self._lock:
+            if self._audio_mag is None:
+                window = max(1, round(self.settings.stats_window_s * block.rate_hz))
+                self._audio_mag = RowRing(window, (), np.float32, 0.0)
             self._audio_samples = max(self._audio_samples, end)
-            self._audio_peaks.append((end, float(mag.max())))
-            while self._audio_peaks and self._audio_peaks[0][0] < end - window:
-                self._audio_peaks.popleft()
-        clipped = np.flatnonzero(mag >= self.settings.clip_level)
+            self._audio_mag.extend(mag)
         clipping = (WarningKind.AUDIO_CLIPPING, None) in self._active
-        if len(clipped):
-            first = block.first_sample + int(clipped[0])
-            if not clipping:
-                ch = speech[int(np.argmax(np.abs(block.samples[clipped[0], speech])))]
+        hits = np.flatnonzero(mag >= self.settings.clip_level)
+        if len(hits):
+            # a clipped sample more than the hold after the one before starts anew, in
+            # one block as across blocks: the records do not depend on the blocks' sizes
+            before = self._last_clip if clipping and self._last_clip is not None else -hold - 1
+            at = block.first_sample + hits
+            for k in np.flatnonzero(np.diff(at, prepend=before) > hold).tolist():
+                if k or clipping:
+                    self._clip_over(int(at[k - 1]) if k else before, hold, block.rate_hz)
+                ch = speech[int(np.argmax(np.abs(block.samples[hits[k], speech])))]
                 self._emit(QaWarning(
                     WarningKind.AUDIO_CLIPPING,
                     f"audio channel {ch} clipping (|sample| >= {self.settings.clip_level:g})",
-                    first / block.rate_hz, channel=ch))
-            self._last_clip = block.first_sample + int(clipped[-1])
-        elif clipping and self._last_clip is not None and end - self._last_clip > hold:
-            at = self._last_clip + hold
-            self._emit(QaWarning(WarningKind.AUDIO_CLIPPING, "audio clipping over",
-                                 at / block.rate_hz, cleared=True))
+                    int(at[k]) / block.rate_hz, channel=ch))
+            self._last_clip, clipping = int(at[-1]), True
+        if clipping and self._last_clip is not None and end - self._last_clip > hold:
+            self._clip_over(self._last_clip, hold, block.rate_hz)
+
+    def _clip_over(self, last_clip: int, hold: int, rate_hz: float) -> None:
+        self._emit(QaWarning(WarningKind.AUDIO_CLIPPING, "audio clipping over",
+                             (last_clip + hold) / rate_hz, cleared=True))

@@ -50,7 +50,7 @@ import hashlib
 import json
 import os
 import time
-from collections.abc import Callable, Iterable, Iterator
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager, nullcontext
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -220,8 +220,13 @@ class TrialWriter:
                 "blocks", (0,), BLOCK_DTYPE, maxshape=(None,), chunks=(_BLOCK_CHUNK,)
             )
             f.swmr_mode = True
-        self._frames: list[FrameBlock] = []
-        self._audio: list[AudioBlock] = []
+        self._columns = {ds: _Column(ds) for ds in (*self._ema.values(), self._gaps,
+                                                    self._samples, self._blocks)}
+        # what the next flush writes: rows copied in as they come (the caller may reuse
+        # its arrays), the audio blocks' stamps (first sample, length, ADC, host, overflow)
+        self._frames = _Rows({name: (dtype, tail(ch)) for name, (dtype, tail) in _EMA.items()})
+        self._audio = _Rows({"samples": (np.float32, (self.audio_channels,))})
+        self._stamps: list[tuple[int, int, float, int, bool]] = []
         self._new_gaps: list[np.ndarray] = []
         self._last_flush = self._clock()
 
@@ -239,8 +244,7 @@ class TrialWriter:
         if self._filler.filled > before:
             self._new_gaps.append(_holes(block.seq, expected))
         if len(filled):
-            # the caller may reuse its arrays; a filled block is already a new one
-            self._frames.append(filled.copy() if filled is block else filled)
+            self._frames.add(len(filled), lambda name: getattr(filled, name))
             self.n_frames += len(filled)
         with self._guard("write frames to"):
             self._flush_if_due()
@@ -252,9 +256,9 @@ class TrialWriter:
             raise UsageError(
                 f"block: {block.n_channels} audio channels, the trial has {self.audio_channels}"
             )
-        # the caller may reuse its buffer (a sounddevice callback's indata)
-        self._audio.append(AudioBlock(block.first_sample, block.samples.copy(), block.rate_hz,
-                                      block.adc_time, block.host_time_ns, block.overflow))  # fmt: skip
+        self._audio.add(len(block), lambda name: block.samples)
+        self._stamps.append((block.first_sample, len(block), block.adc_time, block.host_time_ns,
+                             block.overflow))  # fmt: skip
         self.n_samples += len(block)
         self.n_blocks += 1
         with self._guard("write audio to"):
@@ -279,22 +283,23 @@ class TrialWriter:
             self._flush()
 
     def _flush(self) -> None:
-        if self._frames:
-            frames = FrameBlock.concat(self._frames) if len(self._frames) > 1 else self._frames[0]
-            _append(self._ema.values(), [getattr(frames, name) for name in self._ema])
-            self._frames.clear()
+        if self._frames.n:
+            frames = self._frames.take()
+            for name, ds in self._ema.items():  # in order: seq last
+                self._columns[ds].append(frames[name])
         if self._new_gaps:
-            _append([self._gaps], [np.concatenate(self._new_gaps)])
+            self._columns[self._gaps].append(np.concatenate(self._new_gaps))
             self._new_gaps.clear()
-        if self._audio:
-            rows = np.zeros(len(self._audio), BLOCK_DTYPE)
-            offset = self._samples.shape[0]
-            for i, b in enumerate(self._audio):
-                rows[i] = (b.first_sample, offset, len(b), b.adc_time, b.host_time_ns, b.overflow)
-                offset += len(b)
-            _append([self._samples, self._blocks],
-                    [np.concatenate([b.samples for b in self._audio]), rows])  # fmt: skip
-            self._audio.clear()
+        if self._stamps:
+            rows = np.zeros(len(self._stamps), BLOCK_DTYPE)
+            samples = self._columns[self._samples]
+            offset = samples.rows
+            for i, (first, n, adc, host, overflow) in enumerate(self._stamps):
+                rows[i] = (first, offset, n, adc, host, overflow)
+                offset += n
+            samples.append(self._audio.take()["samples"])
+            self._columns[self._blocks].append(rows)
+            self._stamps.clear()
         self._file.flush()
         self._last_flush = self._clock()
 
@@ -377,11 +382,59 @@ def _why(e: BaseException) -> str:
     return str(e) or type(e).__name__
 
 
-def _append(datasets: Iterable[Any], arrays: Iterable[np.ndarray]) -> None:
-    for ds, arr in zip(datasets, arrays, strict=True):
-        n0 = ds.shape[0]
-        ds.resize(n0 + len(arr), axis=0)
-        ds[n0:] = arr
+class _Rows:
+    """Rows of named arrays waiting for the next flush, copied into buffers that grow:
+    one copy per block, none to join them at the flush."""
+
+    def __init__(self, fields: dict[str, tuple[Any, tuple[int, ...]]]) -> None:
+        self.n = 0
+        self.buffers = {name: np.empty((256, *tail), dtype) for name, (dtype, tail) in fields.items()}
+
+    def add(self, n: int, field: Callable[[str], np.ndarray]) -> None:
+        """``n`` rows, ``field(name)`` of each field."""
+        end = self.n + n
+        for name, buf in self.buffers.items():
+            if end > len(buf):
+                grown = np.empty((max(end, 2 * len(buf)), *buf.shape[1:]), buf.dtype)
+                grown[: self.n] = buf[: self.n]
+                buf = self.buffers[name] = grown
+            buf[self.n:end] = field(name)
+        self.n = end
+
+    def take(self) -> dict[str, np.ndarray]:
+        """The rows so far (views, valid until the next :meth:`add`); empties the buffers."""
+        out = {name: buf[: self.n] for name, buf in self.buffers.items()}
+        self.n = 0
+        return out
+
+
+class _Column:
+    """A dataset that grows along its first axis, written through h5py's low-level
+    calls: a slice assignment costs several times more in Python (it derives the
+    selection and the memory type each time), and a trial appends to eleven datasets
+    at every flush. Its row count is kept here, not asked of the file."""
+
+    def __init__(self, ds: Any) -> None:
+        self.ds = ds
+        self.id = ds.id
+        self.dtype = ds.dtype
+        self.mtype = _h5py().h5t.py_create(ds.dtype)  # h5py would derive it at every write
+        self.rows = int(ds.shape[0])
+        self.tail = tuple(ds.shape[1:])
+
+    def append(self, arr: np.ndarray) -> None:
+        arr = np.ascontiguousarray(arr, self.dtype)
+        if arr.shape[1:] != self.tail:
+            raise ValueError(f"rows of shape {arr.shape[1:]}, the dataset's are {self.tail}")
+        n = len(arr)
+        if not n:
+            return
+        h5py = _h5py()
+        self.ds.resize((self.rows + n, *self.tail))
+        space = self.id.get_space()
+        space.select_hyperslab((self.rows, *(0,) * len(self.tail)), arr.shape)
+        self.id.write(h5py.h5s.create_simple(arr.shape), space, arr, mtype=self.mtype)
+        self.rows += n
 
 
 def _holes(seq: np.ndarray, expected: int | None) -> np.ndarray:
