@@ -18,6 +18,11 @@ frames, audio level, dropped frames, sync state, QA warnings from
     t      a note on the last trial    q  quit (during a trial: q or y again to confirm;
                                           the trial is kept as interrupted)
 
+``--countdown S`` starts each trial S seconds after the start key. ``--gui``
+runs the same steps from the operator window (:mod:`emacap.viewer.operator`:
+the plan with each prompt's state, a way back to skipped prompts) with the
+participant's window full screen on ``--participant-screen N``.
+
 ``--auto`` records every prompt for :func:`~emacap.acquisition.recorder.auto_seconds`
 of its text with no key presses (the tests and ``make demo``); calibration
 trials (biteplate, palate, rest) are recorded there only with ``--calibrate``.
