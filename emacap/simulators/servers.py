@@ -87,13 +87,18 @@ class Ema1Responder:
     """
 
     def __init__(self, simulator: Simulator, model: str = "emacap-sim",
-                 serial: str | None = None) -> None:
+                 serial: str | None = None,
+                 clock_ns: Callable[[], int] = time.monotonic_ns) -> None:
         self.sim = simulator
         self.model = model
         seed = getattr(getattr(simulator, "config", None), "seed", 0)
         self.serial = serial if serial is not None else f"SIM-{seed:04d}"
         self.streaming = False
-        self.start_ns = time.monotonic_ns()
+        #: the device's clock, ns: the host's monotonic clock, or (in a test that plays
+        #: the sync channel through a sound server) the audio clock, so that frames are
+        #: due when their audio is, however the sound server keeps time under load
+        self.clock_ns = clock_ns
+        self.start_ns = clock_ns()
         self.made = 0
         self._commands = CommandReader()
         self._ahead = _RenderAhead(simulator, max(1, round(simulator.rate_hz * _AHEAD_S)))
@@ -126,11 +131,11 @@ class Ema1Responder:
 
     def next_due_s(self) -> float:
         """Seconds until the next frame is due (<= 0: due now)."""
-        return (self.frame_due_ns(self.made) - time.monotonic_ns()) / 1e9
+        return (self.frame_due_ns(self.made) - self.clock_ns()) / 1e9
 
     def due(self) -> tuple[bytes, int]:
         """Bytes of the frames due by now (``b""`` unless streaming) and their count."""
-        elapsed = time.monotonic_ns() - self.start_ns
+        elapsed = self.clock_ns() - self.start_ns
         n = int(elapsed * self.sim.rate_hz // 1e9) - self.made
         if n <= 0:
             return b"", 0
@@ -257,8 +262,9 @@ class Ema1Server(ABC):
     host opens. Subclasses provide the links.
     """
 
-    def __init__(self, simulator: Simulator, serial: str | None = None) -> None:
-        self.responder = Ema1Responder(simulator, serial=serial)
+    def __init__(self, simulator: Simulator, serial: str | None = None, *,
+                 clock_ns: Callable[[], int] = time.monotonic_ns) -> None:
+        self.responder = Ema1Responder(simulator, serial=serial, clock_ns=clock_ns)
         faults = getattr(getattr(simulator, "config", None), "faults", None)
         self.corrupt_rate = float(getattr(faults, "corrupt_byte_rate", 0.0) or 0.0)
         self.disconnect_every_s: float | None = getattr(faults, "disconnect_every_s", None)
@@ -293,7 +299,7 @@ class Ema1Server(ABC):
         self._bind()
         self.responder.prefetch()  # the first render is the slowest: not on the clock
         self.responder.start_rendering()
-        self.responder.start_ns = time.monotonic_ns()
+        self.responder.start_ns = self.responder.clock_ns()
         self._thread = threading.Thread(target=self._run, name=type(self).__name__, daemon=True)
         self._thread.start()
         return self
@@ -408,8 +414,9 @@ class TcpServer(Ema1Server):
     """``EMA1`` on a TCP socket, one host at a time; ``port=0`` picks a free port."""
 
     def __init__(self, simulator: Simulator, host: str = "127.0.0.1", port: int = TCP_PORT,
-                 serial: str | None = None) -> None:
-        super().__init__(simulator, serial)
+                 serial: str | None = None, *,
+                 clock_ns: Callable[[], int] = time.monotonic_ns) -> None:
+        super().__init__(simulator, serial, clock_ns=clock_ns)
         self.host, self.port = host, port
         self._listener: socket.socket | None = None
 
