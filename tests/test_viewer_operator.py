@@ -314,7 +314,7 @@ def test_participant_font_size_keys(qtbot):
 def _fits(label) -> bool:
     rect = label.contentsRect()
     flags = int((QtCore.Qt.AlignmentFlag.AlignCenter | QtCore.Qt.TextFlag.TextWordWrap).value)
-    got = QtGui.QFontMetrics(label.font()).boundingRect(rect, flags, label.text())
+    got = QtGui.QFontMetrics(label.font(), label).boundingRect(rect, flags, label.text())
     return rect.contains(got) and got.width() <= rect.width() and got.height() <= rect.height()
 
 

@@ -54,15 +54,16 @@ def test_the_live_view_takes_the_calibration_frame_and_then_the_palate(qtbot, ri
     qtbot.waitUntil(lambda: QApplication.focusWidget() is not None, timeout=5000)
     assert "first second" in tap.frame_note or "waiting" in tap.frame_note
 
-    def record(seconds: float) -> None:  # Space, until the trial has that much device time, Space
-        qtbot.keyClick(QApplication.focusWidget(), Key.Key_Space)
+    def record(seconds: float, at=QApplication.focusWidget) -> None:
+        """Space, until the trial has that much device time, Space (on ``at()``)."""
+        qtbot.keyClick(at(), Key.Key_Space)
         qtbot.waitUntil(lambda: rec.status().seconds >= seconds, timeout=15000)
-        qtbot.keyClick(QApplication.focusWidget(), Key.Key_Space)
+        qtbot.keyClick(at(), Key.Key_Space)
 
     record(0.8)  # the biteplate trial: the calibration, no palate yet
     assert tap.frame_note.endswith("(the session's calibration)"), tap.frame_note
     assert len(live.panel.mid.palate.getData()[0] or []) == 0
-    record(1.5)  # the palate trial
+    record(1.5, at=lambda: live)  # the palate trial, keys pressed on the live view
     view = view_calibration(session.directory)
     assert view.palate is not None and len(view.palate) > 5, view.notes
     x, z = live.panel.mid.palate.getData()

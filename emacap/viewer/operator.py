@@ -212,6 +212,8 @@ class OperatorWindow(QtWidgets.QMainWindow):
         # (the buttons never take it): a key reaches the window's bindings first
         self.keys = KeyBindings(self, bindings)
         self.keys.attach(self.plan)
+        if self.live is not None:  # a click into the live view does not take the keys away
+            self.keys.attach(self.live)
         self._note_keys = KeyBindings(self.note_edit, {(key.Key_Escape, none): self.leave_note})
 
     def enter_note(self) -> None:

@@ -22,14 +22,17 @@ MIN_PT, MAX_PT = 8, 400  #: the type's range, in points
 _WRAP = QtCore.Qt.AlignmentFlag.AlignCenter | QtCore.Qt.TextFlag.TextWordWrap
 
 
-def fitting_size(font: QtGui.QFont, text: str, rect: QtCore.QRect, most_pt: int) -> int:
+def fitting_size(font: QtGui.QFont, text: str, rect: QtCore.QRect, most_pt: int,
+                 device: QtGui.QPaintDevice | None = None) -> int:  # fmt: skip
     """The largest point size, at most ``most_pt`` (and at least :data:`MIN_PT`), at
-    which ``text`` word-wrapped into ``rect`` (pixels) fits inside it."""
+    which ``text`` word-wrapped into ``rect`` (pixels of ``device``, whose DPI turns
+    points into pixels; None: the primary screen's) fits inside it."""
     probe = QtGui.QFont(font)
 
     def fits(pt: int) -> bool:
         probe.setPointSize(pt)
-        got = QtGui.QFontMetrics(probe).boundingRect(rect, int(_WRAP.value), text)
+        metrics = QtGui.QFontMetrics(probe) if device is None else QtGui.QFontMetrics(probe, device)
+        got = metrics.boundingRect(rect, int(_WRAP.value), text)
         return got.width() <= rect.width() and got.height() <= rect.height()
 
     lo, hi = MIN_PT, max(MIN_PT, most_pt)
@@ -97,9 +100,8 @@ class ParticipantWindow(QtWidgets.QWidget):
 
     def _fit(self) -> None:
         font = self.prompt.font()
-        font.setPointSize(
-            fitting_size(font, self.prompt.text(), self.prompt.contentsRect(), self.font_pt)
-        )
+        rect = self.prompt.contentsRect()
+        font.setPointSize(fitting_size(font, self.prompt.text(), rect, self.font_pt, self.prompt))
         self.prompt.setFont(font)
 
     def resizeEvent(self, event: QtGui.QResizeEvent) -> None:  # noqa: N802 - Qt's name
