@@ -6,6 +6,8 @@ import json
 
 import numpy as np
 import pytest
+from hypothesis import given
+from hypothesis import strategies as st
 from synthetic import AUDIO_RATE, RATE, Trial, delay_pulses, make_trial
 
 from emacap.errors import FormatError, SyncError, UsageError
@@ -671,3 +673,36 @@ def test_a_host_time_line_that_starts_too_early_is_replaced_and_flagged():
     assert quals[1].expected_max_us == pytest.approx(21440 / 0.048)
     assert "seq 100..110" in note and "446.7 ms off" in note
     ClockModel(tuple(segs), 250.0, 48000.0)  # a valid model now
+
+
+@given(st.lists(st.tuples(st.sampled_from(["pulses", "pulse+host-time", "host-time"]),
+                          st.floats(-30000.0, 30000.0)), min_size=2, max_size=8))  # fmt: skip
+def test_untangled_segments_always_advance_even_when_a_fix_breaks_the_pair_before(specs):
+    # many overflows under load: carrying a stronger line back over a weaker segment
+    # can put that segment's start before its own predecessor's (seen as a SyncError
+    # "segment at seq N starts at audio position A, not after the previous one")
+    from emacap.clock_model import ClockSegment
+    from emacap.sync.quality import SegmentQuality
+    from emacap.sync.segments import untangle as _untangle
+
+    segs, quals = [], []
+    for i, (method, jitter) in enumerate(specs):
+        lo, hi = 100 * i, 100 * (i + 1)
+        segs.append(ClockSegment(lo, hi, lo * 192.0 + jitter, 192.0, method))
+        quals.append(SegmentQuality(lo, hi, method, 0, 1, 1))
+    _untangle(segs, quals, 48000.0)
+    assert all(b.offset > a.offset for a, b in zip(segs, segs[1:]))
+    ClockModel(tuple(segs), 250.0, 48000.0)
+
+
+def test_a_weak_segment_between_two_strong_ones_is_untangled_both_ways():
+    from emacap.clock_model import ClockSegment
+    from emacap.sync.quality import SegmentQuality
+    from emacap.sync.segments import untangle as _untangle
+
+    segs = [ClockSegment(0, 100, 0.0, 192.0, "pulses"),
+            ClockSegment(100, 200, 19200.0 + 9000, 192.0, "host-time"),
+            ClockSegment(200, 300, 10000.0, 192.0, "pulses")]  # fmt: skip
+    quals = [SegmentQuality(s.seq_start, s.seq_end, s.method, 0, 1, 1) for s in segs]
+    _untangle(segs, quals, 48000.0)
+    ClockModel(tuple(segs), 250.0, 48000.0)

@@ -153,26 +153,30 @@ def untangle(
     Host-time lines can start before the segment they follow (a stall's backlog,
     many overflows close together). The weaker of the two segments (by method)
     then carries the other's line over its range instead, and its expected
-    maximum error becomes the jump it would have made.
+    maximum error becomes the jump it would have made. Where carrying a line back
+    would undo the pair before, the earlier line is carried forward instead, so
+    one pass from the start leaves every start advanced.
     """
-    notes = []
+    notes: list[str] = []
     for k in range(1, len(segs)):
-        a, b = segs[k - 1], segs[k]
-        if b.offset > a.offset:
+        if segs[k].offset > segs[k - 1].offset:
             continue
-        if METHODS.index(a.method) > METHODS.index(b.method):
-            # a is weaker: b's line, carried back over a's range
-            fixed = replace(a, offset=float(b.position(a.seq_start)), ratio=b.ratio)
-            jump, i = abs(fixed.offset - a.offset), k - 1
-            segs[i] = fixed
+        a, b = segs[k - 1], segs[k]
+        back = replace(a, offset=float(b.position(a.seq_start)), ratio=b.ratio)
+        # carry b's line back over a weaker a, unless that would move a's start before
+        # its own predecessor's (two stronger lines that disagree around a weak one):
+        # then a's line goes forward over b, so that every start stays advanced
+        if METHODS.index(a.method) > METHODS.index(b.method) and (
+            k == 1 or back.offset > segs[k - 2].offset
+        ):
+            i, fixed = k - 1, back
         else:
-            fixed = replace(b, offset=float(a.position(b.seq_start)), ratio=a.ratio)
-            jump, i = abs(fixed.offset - b.offset), k
-            segs[i] = fixed
-        err_us = jump / audio_rate_hz * 1e6
+            i, fixed = k, replace(b, offset=float(a.position(b.seq_start)), ratio=a.ratio)
+        err_us = abs(fixed.offset - segs[i].offset) / audio_rate_hz * 1e6
+        segs[i] = fixed
         quals[i].expected_max_us = max(quals[i].expected_max_us, err_us)
         notes.append(
-            f"seq {segs[i].seq_start}..{segs[i].seq_end}: its {segs[i].method} line would "
+            f"seq {fixed.seq_start}..{fixed.seq_end}: its {fixed.method} line would "
             f"not advance past its neighbour's; the neighbour's line is carried over it "
             f"(it may be {err_us / 1e3:.1f} ms off)"
         )
