@@ -169,34 +169,30 @@ def place_labels(anchors: np.ndarray, sizes: np.ndarray, marker_px: float = 11.0
     wh = np.asarray(sizes, np.float64).reshape(-1, 2)
     out = np.full_like(pts, np.nan)
     r = marker_px / 2.0
-    shown = np.isfinite(pts).all(axis=1)
-    taken = [np.r_[p - r, p + r] for p in pts[shown]]  # boxes: x0, y0, x1, y1
-    for i in np.flatnonzero(shown):
-        (px, py), (w, h) = pts[i], wh[i]
-        best, best_overlap = None, np.inf
-        for k in range(7):
-            dy = k * (h + 1.0)
-            for x0, y0 in ((px + r, py - r - h - dy), (px + r, py + r + dy),
-                           (px - r - w, py - r - h - dy), (px - r - w, py + r + dy)):  # fmt: skip
-                box = np.array([x0, y0, x0 + w, y0 + h])
-                overlap = sum(_overlap(box, t) for t in taken)
-                if overlap < best_overlap:
-                    best, best_overlap = box, overlap
-                if overlap == 0.0:
-                    break
-            if best_overlap == 0.0:
-                break
-        assert best is not None
-        taken.append(best)
+    shown = np.flatnonzero(np.isfinite(pts).all(axis=1))
+    # boxes x0, y0, x1, y1: every marker, then each label as it is placed
+    taken = np.empty((len(shown) * 2, 4))
+    taken[: len(shown)] = np.hstack([pts[shown] - r, pts[shown] + r])
+    m = len(shown)
+    # every label's 28 places, ring by ring (right above, right below, left above,
+    # left below, then one label height further out): (n, 28, 4)
+    px, py = pts[:, :1, None], pts[:, 1:, None]
+    w, h = wh[:, :1, None], wh[:, 1:, None]
+    dy = np.arange(7)[None, :, None] * (h + 1.0)
+    x0 = np.concatenate([px + r, px + r, px - r - w, px - r - w] * 1, axis=2) + 0 * dy
+    y0 = np.concatenate([py - r - h - dy, py + r + dy, py - r - h - dy, py + r + dy], axis=2)
+    x0, y0 = x0.reshape(len(pts), -1), y0.reshape(len(pts), -1)
+    cand = np.stack([x0, y0, x0 + wh[:, :1], y0 + wh[:, 1:]], axis=2)
+    for i in shown:
+        boxes, t = cand[i], taken[:m]
+        ow = np.minimum(boxes[:, None, 2], t[:, 2]) - np.maximum(boxes[:, None, 0], t[:, 0])
+        oh = np.minimum(boxes[:, None, 3], t[:, 3]) - np.maximum(boxes[:, None, 1], t[:, 1])
+        overlap = (np.maximum(ow, 0) * np.maximum(oh, 0)).sum(axis=1)
+        best = boxes[int(np.argmax(overlap == 0.0)) if (overlap == 0.0).any() else int(np.argmin(overlap))]
+        taken[m] = best
+        m += 1
         out[i] = best[:2]
     return out
-
-
-def _overlap(a: np.ndarray, b: np.ndarray) -> float:
-    """Area (px²) shared by boxes ``a`` and ``b`` (x0, y0, x1, y1)."""
-    w = min(a[2], b[2]) - max(a[0], b[0])
-    h = min(a[3], b[3]) - max(a[1], b[1])
-    return float(w * h) if w > 0 and h > 0 else 0.0
 
 
 def palate_warning(xz: np.ndarray | None) -> str | None:

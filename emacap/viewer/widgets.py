@@ -44,6 +44,8 @@ WARNING_COLOR = "#c0392b"
 #: Behind the legend and the notes on a view: what is under them stays faintly visible.
 PANEL_BRUSH = (255, 255, 255, 225)
 LEVEL_COLORS = {"ok": "#c8f0c8", "warn": "#ffe08a", "fail": "#ff9c9c"}
+#: Labels move with their dots until one has moved this far (px); then they are placed anew.
+LABEL_SLACK_PX = 2.0
 #: Audio waveforms are drawn from at most this many min/max columns.
 AUDIO_COLUMNS = 1500
 
@@ -105,8 +107,10 @@ class _PlaneView(pg.PlotWidget):
         self.notice.setPos(4, 4)
         self.notice.hide()
         self._notes: dict[str, str] = {}
-        self.getViewBox().sigRangeChanged.connect(self._place_labels)
-        self.getViewBox().sigResized.connect(self._place_labels)
+        self._label_px: np.ndarray | None = None  # where the labels were placed for, scene px
+        self._label_offset = np.zeros((0, 2))  # their corners from their dots then, px
+        self.getViewBox().sigTransformChanged.connect(self._forget_labels)
+        self.getViewBox().sigResized.connect(self._forget_labels)
 
     def set_groups(self, groups: SensorGroups, channels: Sequence[int]) -> None:
         """Which channels to draw (0-based) and their labels."""
@@ -122,6 +126,7 @@ class _PlaneView(pg.PlotWidget):
                                 anchor=(0, 0))  # fmt: skip
             self.addItem(label)
             self.labels.append(label)
+        self._label_px = None
 
     def set_note(self, key: str, text: str | None) -> None:
         """Show (or with None clear) the note ``key`` on the view; the notes stand one a line."""
@@ -190,24 +195,41 @@ class _PlaneView(pg.PlotWidget):
 
     def _place_labels(self) -> None:
         """Put the labels next to their dots, none on another (:func:`.scene.place_labels`);
-        again whenever the range or size changes, since the places are in pixels."""
+        again whenever the range or size changes, since the places are in pixels. While
+        every dot has moved less than :data:`LABEL_SLACK_PX` since, the labels move with
+        their dots (the placing costs about 2 ms for 16 labels; a redraw has 16)."""
         if len(self._label_at) != len(self.labels) or not self.labels:
             return
         vb = self.getViewBox()
-        at = np.full((len(self.labels), 2), np.nan)
-        for i, (x, y) in enumerate(self._label_at):
-            if np.isfinite(x) and np.isfinite(y):
-                q = vb.mapViewToScene(QtCore.QPointF(float(x), float(y)))
-                at[i] = q.x(), q.y()
-        sizes = np.array([[lab.textItem.boundingRect().width(), lab.textItem.boundingRect().height()]
-                          for lab in self.labels])  # fmt: skip
-        corners = place_labels(at, sizes)
-        for label, c in zip(self.labels, corners, strict=True):
-            shown = bool(np.isfinite(c).all())
-            label.setVisible(shown)
-            if shown:
-                p = vb.mapSceneToView(QtCore.QPointF(float(c[0]), float(c[1])))
-                label.setPos(p.x(), p.y())
+        view_to_scene = vb.childGroup.sceneTransform()
+        at = _mapped(view_to_scene, self._label_at)
+        shown = np.isfinite(at).all(axis=1)
+        last = self._label_px
+        if (last is not None and len(last) == len(at) and (np.isfinite(last).all(axis=1) == shown).all()
+                and not (np.abs(at - last)[shown] > LABEL_SLACK_PX).any()):  # fmt: skip
+            corners = at + self._label_offset
+        else:
+            sizes = np.array([[lab.textItem.boundingRect().width(), lab.textItem.boundingRect().height()]
+                              for lab in self.labels])  # fmt: skip
+            corners = place_labels(at, sizes)
+            self._label_px, self._label_offset = at, corners - at
+        where = _mapped(view_to_scene.inverted()[0], corners)
+        for label, p, k in zip(self.labels, where, list(map(bool, shown)), strict=True):
+            label.setVisible(k)
+            if k:
+                label.setPos(float(p[0]), float(p[1]))
+
+    def _forget_labels(self) -> None:
+        """The range or size changed: place the labels anew."""
+        self._label_px = None
+        self._place_labels()
+
+
+def _mapped(transform: QtGui.QTransform, xy: np.ndarray) -> np.ndarray:
+    """(n, 2) points through an affine Qt ``transform`` (NaN stays NaN)."""
+    t = transform
+    x, y = xy[:, 0], xy[:, 1]
+    return np.column_stack([t.m11() * x + t.m21() * y + t.dx(), t.m12() * x + t.m22() * y + t.dy()])
 
 
 class MidsagittalView(_PlaneView):
