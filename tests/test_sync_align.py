@@ -691,7 +691,7 @@ def test_untangled_segments_always_advance_even_when_a_fix_breaks_the_pair_befor
         segs.append(ClockSegment(lo, hi, lo * 192.0 + jitter, 192.0, method))
         quals.append(SegmentQuality(lo, hi, method, 0, 1, 1))
     _untangle(segs, quals, 48000.0)
-    assert all(b.offset > a.offset for a, b in zip(segs, segs[1:]))
+    assert all(b.offset > a.offset for a, b in zip(segs, segs[1:], strict=False))
     ClockModel(tuple(segs), 250.0, 48000.0)
 
 
