@@ -42,7 +42,9 @@ def _until(what, timeout: float = 30.0, proc: subprocess.Popen | None = None):
         got = what()
         if got:
             return got
-        assert proc is None or proc.poll() is None, "the recorder exited early"
+        if proc is not None and proc.poll() is not None:
+            err = proc.stderr.read() if proc.stderr is not None else ""
+            raise AssertionError(f"the recorder exited early ({proc.returncode}): {err!s:.2000}")
         assert time.monotonic() < deadline, "deadline passed"
         time.sleep(0.05)
 
@@ -472,8 +474,8 @@ def xvfb(tmp_path):
 
 def test_a_new_operator_runs_a_protocol_from_the_keyboard_under_xvfb(tmp_path, xvfb):
     """``record --gui`` on a real X server, driven by xdotool's key presses only: the
-    calibration skipped, a retake, a skipped prompt recorded later, a bad mark and a
-    note; the plan printed at the end and session.json agree."""
+    whole protocol, calibration first, with a retake, a skipped prompt recorded later,
+    a bad mark and a note; the plan printed at the end and session.json agree."""
     from emacap.acquisition.session import TrialRecord
     from emacap.formats.sidecar import read_json
 
@@ -492,35 +494,39 @@ def test_a_new_operator_runs_a_protocol_from_the_keyboard_under_xvfb(tmp_path, x
     def events(kind: str) -> list[dict]:
         return [e for e in _journal(d) if e.get("event") == kind]
 
-    def record(trial: int) -> None:  # Space, until the trial's file has frames, Space
+    def record(
+        trial: int, folder: str = "trials"
+    ) -> None:  # Space, until its file has frames, Space
         xdo("key", "space")
         _until(lambda: _started(d, trial), proc=proc)
-        h5 = d / "trials" / f"{trial:04d}.h5"
+        h5 = d / folder / f"{trial:04d}.h5"
         _until(lambda: h5.is_file() and h5.stat().st_size > 20000, proc=proc)
         xdo("key", "space")
         _until(lambda: any(e.get("trial") == trial for e in events("trial_stopped")), proc=proc)
 
     try:
-        window = xdo("search", "--sync", "--onlyvisible", "--name", "^emacap record: X1$").split()[
-            0
-        ]
+        title = ["search", "--onlyvisible", "--name", "^emacap record: X1$"]
+        window = _until(lambda: subprocess.run(["xdotool", *title], env=env, capture_output=True,
+                                               text=True, timeout=60).stdout.split(), proc=proc)[0]  # fmt: skip
         xdo("windowfocus", "--sync", window)  # the participant's full screen is on top of it
-        xdo("key", "n", "n", "n")  # skip biteplate, palate, rest
-        record(1)  # the birch canoe
+        for trial in (1, 2, 3):  # biteplate, palate, rest
+            record(trial, "calibration")
+        record(4)  # the birch canoe
         xdo("key", "r")
-        record(2)  # its retake
+        record(5)  # its retake
         xdo("key", "n")  # skip "slid on the planks"
-        record(3)  # glue the sheet
+        record(6)  # glue the sheet
         xdo("key", "b")
         _until(lambda: events("status"), proc=proc)
         xdo("key", "t")
         xdo("type", "--delay", "20", "cough xq")
         xdo("key", "Return")
         _until(lambda: events("note"), proc=proc)
+        xdo("key", "q")  # a prompt is not done: asked first
+        xdo("key", "Escape")  # and not quitting
         xdo("key", *["Down"] * 5)  # from the top of the plan to the skipped prompt
-        record(4)  # slid on the planks, recorded later
-        xdo("key", "q")  # the calibration was skipped: asked first
-        xdo("key", "y")
+        record(7)  # slid on the planks, recorded later
+        xdo("key", "q")  # all done: Q quits at once
         out, err = proc.communicate(timeout=60)
     finally:
         if proc.poll() is None:
@@ -528,13 +534,15 @@ def test_a_new_operator_runs_a_protocol_from_the_keyboard_under_xvfb(tmp_path, x
             proc.communicate()
     assert proc.returncode == 0, err
     trials = [TrialRecord.from_dict(t) for t in read_json(d / "session.json")["trials"]]
-    assert [(t.id, t.prompt.text, t.status, t.retake_of) for t in trials] == [
-        (1, "the birch canoe", "retake", None),
-        (2, "the birch canoe", "ok", 1),
-        (3, "glue the sheet", "bad", None),
-        (4, "slid on the planks", "ok", None),
+    assert [(t.id, t.kind.value, t.status, t.retake_of) for t in trials[:3]] == [
+        (1, "biteplate", "ok", None), (2, "palate", "ok", None), (3, "rest", "ok", None)]  # fmt: skip
+    assert [(t.id, t.prompt.text, t.status, t.retake_of) for t in trials[3:]] == [
+        (4, "the birch canoe", "retake", None),
+        (5, "the birch canoe", "ok", 4),
+        (6, "glue the sheet", "bad", None),
+        (7, "slid on the planks", "ok", None),
     ]
-    assert trials[2].notes[-1] == "cough xq"  # typed into the note, never taken as keys
+    assert trials[5].notes[-1] == "cough xq"  # typed into the note, never taken as keys
     assert not read_json(d / "session.json").get("notes")
-    # the plan as the window ended it: 6 prompts (a retake is no seventh), 3 calibration skipped
-    assert "plan: 3 of 6 prompts done (1 retaken, 1 bad), 3 skipped" in out, out
+    # the plan as the window ended it: 6 prompts (a retake is no seventh), each done
+    assert "plan: 6 of 6 prompts done (1 retaken, 1 bad)\n" in out, out
