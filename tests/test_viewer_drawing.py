@@ -194,8 +194,8 @@ def test_a_short_palate_trace_is_warned_of_on_the_view(qtbot):
 
 def test_the_head_views_name_their_frame(qtbot):
     panel = _panel(qtbot)
-    panel.set_frame("anatomical head frame", anatomical=True)
-    assert "anatomical head frame" in panel.mid.plotItem.titleLabel.text
+    panel.set_frame("anatomical head frame (UI, mastoid midpoint, LMA–RMA)", anatomical=True)
+    assert panel.mid.plotItem.titleLabel.text == "midsagittal \u2014 anatomical head frame"
     assert "anterior" in panel.mid.getAxis("bottom").labelString()
     panel.set_frame("device frame", anatomical=False)
     assert "device frame" in panel.coronal.plotItem.titleLabel.text

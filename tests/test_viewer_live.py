@@ -162,8 +162,8 @@ def test_the_live_view_draws_the_anatomical_head_frame_and_names_it(qtbot):
     v = win.refresh()
     tap.close()
     assert v is not None and tap.frame_name == ANATOMICAL
-    assert ANATOMICAL in win.panel.mid.plotItem.titleLabel.text
-    assert ANATOMICAL in win.panel.coronal.plotItem.titleLabel.text
+    assert win.panel.mid.plotItem.titleLabel.text.endswith("\u2014 anatomical head frame")
+    assert win.panel.coronal.plotItem.titleLabel.text.endswith("\u2014 anatomical head frame")
     lma, rma = (np.nanmedian(v.positions[:, rec.layout.index(n)], axis=0) for n in ("LMA", "RMA"))
     # level and side by side, the left one at +y: not the device's tilted axes
     assert abs(lma[2] - rma[2]) < 0.5 and abs(lma[0] - rma[0]) < 0.5 and lma[1] > 40 > -40 > rma[1]

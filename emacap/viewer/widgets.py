@@ -139,8 +139,11 @@ class _PlaneView(pg.PlotWidget):
 
     def set_frame(self, name: str, anatomical: bool) -> None:
         """Name the frame the positions are in (the title's second part); axes of an
-        anatomical frame are called anterior, left and up, any other's only x, y, z."""
-        self.setTitle(f"{self.title} \u2014 {name}")
+        anatomical frame are called anterior, left and up, any other's only x, y, z. The
+        title takes the name up to its parenthesis (``anatomical head frame``): a long
+        title would widen the view's minimum and crop a small window's picture."""
+        self.setTitle(f"{self.title} \u2014 {name.split(' (')[0]}")
+        self.setToolTip(name)
         for side, axis in zip(("bottom", "left"), self.axes, strict=True):
             word = (", anterior", ", left", ", up")[axis] if anatomical else ""
             fixed_units(self, side, f"{'xyz'[axis]}{word}", "mm")
@@ -270,7 +273,7 @@ class CoronalView(_PlaneView):
     def __init__(self) -> None:
         # Seen from the front: the subject's left (+y) on the screen's right, the
         # x axis not inverted (docs/viewer.md).
-        super().__init__((1, 2), "coronal (lateral sensors)", "y, left", "z, up")
+        super().__init__((1, 2), "coronal", "y, left", "z, up")
 
 
 class TimeSeriesView(pg.PlotWidget):
