@@ -81,3 +81,17 @@ def test_unstamped_blocks_count_samples_but_give_no_stamp():
     assert st.counter[0] == 2 * 480  # block 1's end: block 0's samples still count
     assert st.breaks.tolist() == [49]  # the overflow at block 51 starts at block 52's stamp
     assert HostStamps.from_audio_blocks(blocks[:1] + [blocks[50]]) is None
+
+
+def test_frames_that_came_in_one_burst_are_a_sync_error_not_an_overflow():
+    """Found by the soak (tests/test_soak.py): a segment after a reconnect whose frames all
+    but one share one host stamp fits a line of slope 0; its inverse is infinite, and
+    the cut at an audio overflow raised OverflowError (int of infinity) in the recorder."""
+    seq = np.arange(100, 110, dtype=np.float64)
+    host = np.full(10, 2_000_000_000, np.int64)
+    host[-1] += 40_000_000
+    frames = HostStamps(seq, host, np.zeros(0, np.int64))
+    blocks = np.arange(1, 101)
+    audio = HostStamps(blocks * 480.0, 1_500_000_000 + blocks * 10_000_000, np.array([50]))
+    with pytest.raises(SyncError, match="do not advance"):
+        fit_host_time(frames, audio, (100, 110))

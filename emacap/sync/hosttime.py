@@ -179,6 +179,13 @@ def fit_host_time(
         raise SyncError(f"host time: fewer than 2 stamped frames in seq {lo}..{hi}")
     t0 = int(frames.host_ns[0])
     ff = _fit(frames.counter, frames.host_ns, t0)
+    if not (np.isfinite(ff.slope) and ff.slope > 0):
+        # frames that came in one burst (a reconnect's backlog): their stamps say nothing
+        # of when each was made, and the line's inverse would be infinite
+        raise SyncError(
+            f"host time: the host stamps of seq {lo}..{hi} do not advance with "
+            "seq (the frames came in one burst)"
+        )
     slices = audio.pieces()
     if not slices:
         raise SyncError("host time: fewer than 2 stamped audio blocks")
