@@ -317,7 +317,7 @@ def test_retake_and_bad_act_on_the_last_trial_of_an_earlier_run(tmp_path):
     t = Pty(_record_argv("sim://?seed=4", prompts, d), tmp_path)
     try:
         _skip_calibration(t)
-        t.expect("all prompts recorded")
+        t.expect("no prompt left to do (2 of 5 prompts done, 3 skipped)")
         t.send("b")
         t.expect("trial 2: marked bad")
         t.send("r")

@@ -452,16 +452,24 @@ def test_record_gui_runs_the_operator_window_until_q(qtbot, tmp_path, capsys):
     assert "plan: 1 of 4 prompts done (1 bad), 3 skipped" in out
 
 
-def test_record_refuses_a_bad_countdown_in_one_line(tmp_path, capsys):
+@pytest.mark.parametrize("extra, error", [
+    (["--countdown", "-1"], "--countdown: -1"),
+    (["--gui", "--participant-screen", "5"], "--participant-screen: 5 is not a screen of this display (it has 1: 0-0)"),
+    (["--gui", "--font-size", "500"], "--font-size: 500 pt is not between 8 and 400"),
+])  # fmt: skip
+def test_record_refuses_a_bad_countdown_or_screen_in_one_line_before_the_folder(
+    tmp_path, capsys, extra, error
+):
     from emacap.cli.main import main
 
+    application(offscreen=True)
     prompts = tmp_path / "p.txt"
     prompts.write_text("one\n")
     rc = main(["record", "--device", "sim://", "--protocol", str(prompts), "--subject", "G1",
-               "--out", str(tmp_path / "s"), "--countdown", "-1"])  # fmt: skip
+               "--out", str(tmp_path / "s"), *extra])  # fmt: skip
     err = capsys.readouterr().err.strip().splitlines()
-    assert rc == 2 and len(err) == 1 and "--countdown: -1" in err[0]
-    assert not (tmp_path / "s").exists()
+    assert rc == 2 and len(err) == 1 and error in err[0], err
+    assert not (tmp_path / "s").exists()  # refused before the session folder was made
 
 
 def _trials_of(d):

@@ -177,6 +177,8 @@ def run(args: argparse.Namespace) -> int:
         )
     if not Path(args.protocol).is_file():
         raise UsageError(f"--protocol: {args.protocol} is not a file")
+    if args.gui:
+        _check_display(args)
     calibration = (TrialKind.BITEPLATE, TrialKind.PALATE, TrialKind.REST)
     protocol = Protocol.from_file(args.protocol, calibration=calibration)
     from ..acquisition.session import Interrupted
@@ -189,6 +191,21 @@ def run(args: argparse.Namespace) -> int:
         print(f"emacap record: stopped by {e.signal}; the open trial is kept as interrupted",
               file=sys.stderr)  # fmt: skip
         return 128 + e.signum
+
+
+def _check_display(args: argparse.Namespace) -> None:
+    """--gui: the display, --font-size and --participant-screen refused before the
+    session folder or the device is touched."""
+    from ..errors import UsageError
+    from ..viewer.participant import MAX_PT, MIN_PT, participant_screen
+    from ..viewer.qtapp import application
+    from .common import option_names
+
+    if not MIN_PT <= args.font_size <= MAX_PT:
+        raise UsageError(f"--font-size: {args.font_size} pt is not between {MIN_PT} and {MAX_PT}")
+    application(offscreen=False)
+    with option_names({"participant_screen": "--participant-screen"}):
+        participant_screen(args.participant_screen)
 
 
 def _claim(args: argparse.Namespace, protocol: Any) -> Any:
@@ -328,21 +345,16 @@ def _gui(session: Any, control: Any, monitor: Any, tap: Any, args: argparse.Name
     from PySide6 import QtCore
 
     from ..acquisition.session import interrupt_on_signals
-    from ..errors import UsageError
     from ..viewer.live import LiveWindow
     from ..viewer.operator import OperatorWindow, ParticipantWindow
     from ..viewer.qtapp import application
-    from .common import option_names
 
-    if not 8 <= args.font_size <= 400:
-        raise UsageError(f"--font-size: {args.font_size} pt is not between 8 and 400")
-    app = application(offscreen=False)
+    app = application(offscreen=False)  # made, and the screen checked, by _check_display
     app.setQuitOnLastWindowClosed(True)  # q closes the operator window, which ends the run
     participant = ParticipantWindow(font_pt=args.font_size)
     live = LiveWindow(tap, session.layout, monitor=monitor, title=str(session.directory))
     window = OperatorWindow(control, monitor, participant, live=live)
-    with option_names({"participant_screen": "--participant-screen"}):
-        participant.show_on(args.participant_screen)
+    participant.show_on(args.participant_screen)
     live.show()
     window.show()
     window.activateWindow()  # the keys go to the operator, never to the prompt screen
@@ -437,7 +449,7 @@ class Console:
     def _show_prompt(self) -> None:
         c = self.control
         if c.current is None:
-            self._say("all prompts recorded: r retake, b bad, t note, q quit")
+            self._say(f"no prompt left to do ({c.plan.summary()}): r retake, b bad, t note, q quit")
             return
         retake = "" if c.retake_of is None else f" (retake of trial {c.retake_of})"
         self._say(

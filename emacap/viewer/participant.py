@@ -15,7 +15,14 @@ from PySide6 import QtCore, QtGui, QtWidgets
 from ..errors import UsageError
 from .qtapp import KeyBindings
 
-__all__ = ["ParticipantWindow", "FIXATION", "MIN_PT", "MAX_PT"]
+__all__ = [
+    "ParticipantWindow",
+    "participant_screen",
+    "fitting_size",
+    "FIXATION",
+    "MIN_PT",
+    "MAX_PT",
+]
 
 FIXATION = "+"  #: what the participant looks at between trials
 MIN_PT, MAX_PT = 8, 400  #: the type's range, in points
@@ -130,24 +137,38 @@ class ParticipantWindow(QtWidgets.QWidget):
         self.indicator.setStyleSheet("color: #ff3b30" if on else "")
 
     def show_on(self, screen: int | None) -> None:
-        """Show the window full screen on screen ``screen`` (from 0, in the order Qt
-        lists them); None: on the second screen if there is one, else as a window
-        on the first (full screen it would hide the operator's window).
+        """Show the window full screen on screen ``screen`` (see :func:`participant_screen`),
+        or, with one screen and none chosen, as a window.
 
         Raises
         ------
         UsageError
             ``screen`` is not one of the display's screens.
         """
-        screens = QtGui.QGuiApplication.screens()
-        if screen is None and len(screens) < 2:
+        target = participant_screen(screen)
+        if target is None:
             self.show()
             return
-        k = 1 if screen is None else int(screen)
-        if not 0 <= k < len(screens):
-            raise UsageError(f"participant_screen: {k} is not a screen of this display "
-                             f"(it has {len(screens)}: 0-{len(screens) - 1})")  # fmt: skip
-        target = screens[k]
         self.setScreen(target)
         self.setGeometry(target.geometry())
         self.showFullScreen()
+
+
+def participant_screen(screen: int | None) -> QtGui.QScreen | None:
+    """The display's screen ``screen`` (from 0, in the order Qt lists them); None: the
+    second screen if there is one, else None (a full-screen prompt on the only screen
+    would hide the operator's window). Needs the ``QApplication``.
+
+    Raises
+    ------
+    UsageError
+        ``screen`` is not one of the display's screens.
+    """
+    screens = QtGui.QGuiApplication.screens()
+    if screen is None and len(screens) < 2:
+        return None
+    k = 1 if screen is None else int(screen)
+    if not 0 <= k < len(screens):
+        raise UsageError(f"participant_screen: {k} is not a screen of this display "
+                         f"(it has {len(screens)}: 0-{len(screens) - 1})")  # fmt: skip
+    return screens[k]
