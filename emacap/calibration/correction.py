@@ -76,6 +76,8 @@ class CorrectionPlan:
         The output's description: frame, calibration record, provenance step.
     metadata : dict
         The output's verbatim metadata (the input's, less frame and calibration).
+    finite : (n, ch) bool
+        The input's tracked samples (x, y and z finite).
     overlap : int
         Frames of context filtered on either side of each block.
     """
@@ -91,6 +93,7 @@ class CorrectionPlan:
     rotate: bool
     info: RecordingInfo
     metadata: dict[str, Any]
+    finite: np.ndarray
     overlap: int
 
     @property
@@ -120,20 +123,25 @@ class CorrectionPlan:
             pos[:, sel] = part
         bad = self.invalid[a0:b0]
         pos[bad] = np.nan
-        self._lowpass(pos)
+        self._lowpass(pos, a0)
         keep = pos[a - a0 : b - a0]
         out = moved_frames(fr[a:b], self.rotation[a:b], self.translation[a:b],
                            self.invalid[a:b], sel, self.rotate, keep)  # fmt: skip
         out.flags[self.interpolated[a:b]] |= np.uint16(FrameFlag.INTERPOLATED)
         return out
 
-    def _lowpass(self, pos: np.ndarray) -> None:
-        """Low-pass the mapped channels of a span in place: articulators (and every
-        non-reference channel) at one cut-off, the references at theirs."""
+    def _lowpass(self, pos: np.ndarray, a0: int) -> None:
+        """Low-pass the mapped channels of the span from frame ``a0`` in place:
+        articulators (and every non-reference channel) at one cut-off, the
+        references at theirs."""
         fs = self.filters
-        for chans, cutoff in _filter_groups(self.refs, self.sel, pos.shape[1], fs):
+        groups = _filter_groups(self.refs, self.sel, pos.shape[1], fs)
+        if not groups:
+            return
+        finite = self.finite[a0 : a0 + len(pos)] & ~self.invalid[a0 : a0 + len(pos), None]
+        for chans, cutoff in groups:
             lowpass_inplace(pos, self.recording.rate_hz, cutoff, channels=chans,
-                            order=fs.order, max_gap_s=fs.max_gap_s)  # fmt: skip
+                            order=fs.order, max_gap_s=fs.max_gap_s, finite=finite)  # fmt: skip
 
     def to_recording(self, frames: int = BLOCK_FRAMES) -> Recording:
         """The whole corrected trial in memory (audio shared with the input)."""
@@ -223,7 +231,7 @@ def _lowpass_refs(fit_pos: np.ndarray, rate_hz: float, fs: FilterSettings) -> np
 
 
 def _filled_rows(
-    positions: np.ndarray,
+    finite: np.ndarray,
     invalid: np.ndarray,
     refs: list[int],
     sel: list[int] | None,
@@ -231,20 +239,16 @@ def _filled_rows(
     fs: FilterSettings,
 ) -> np.ndarray:
     """(n,) bool: frames in which the filters after the correction fill a gap, found
-    from the tracked samples alone (the blocks are not filtered yet)."""
-    n, ch = positions.shape[:2]
+    from the tracked samples ``finite`` (n, ch) alone (the blocks are not filtered yet)."""
+    n, ch = finite.shape
     out = np.zeros(n, bool)
-    max_gap = int(round(fs.max_gap_s * rate_hz))
     groups = _filter_groups(refs, sel, ch, fs)
-    if max_gap <= 0 or not groups:
-        return out
     chans = sorted(c for g, _ in groups for c in g)
-    lo = chans[0]
-    ok = tracked(positions[:, lo : chans[-1] + 1])  # the correction keeps exactly these
-    ok[invalid] = False  # and refuses these frames before the filters
-    for c in chans:
-        for a, b in short_holes(ok[:, c - lo], max_gap).tolist():
-            out[a:b] = True
+    if not chans:
+        return out
+    ok = finite[:, chans] & ~invalid[:, None]  # the correction refuses these frames first
+    for _, a, b in short_holes(ok, int(round(fs.max_gap_s * rate_hz))).tolist():
+        out[a:b] = True
     return out
 
 
@@ -298,7 +302,8 @@ def plan_correction(
             "check ref_channels and the reference recording"
         )
     del fit_pos
-    filled = (_filled_rows(frames.positions, invalid, refs, sel, rate, fs) | ref_filled) & ~invalid
+    finite = tracked(frames.positions)
+    filled = (_filled_rows(finite, invalid, refs, sel, rate, fs) | ref_filled) & ~invalid
     frame = CoordinateFrame.HEAD if occlusal is None else CoordinateFrame.parse(occlusal.mode)
     calibration = {
         "frame": frame.value,
@@ -327,7 +332,7 @@ def plan_correction(
     # The frame and the record live in info; stale copies in the verbatim metadata would contradict it.
     meta = {k: v for k, v in recording.metadata.items() if k not in ("frame", "calibration")}
     return CorrectionPlan(recording, refs, sel, rot, trans, invalid, filled, fs, rotate_angles,
-                          info.with_step("head_correct", step), meta,
+                          info.with_step("head_correct", step), meta, finite,
                           _overlap(rate, fs))  # fmt: skip
 
 

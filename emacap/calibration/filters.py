@@ -146,36 +146,74 @@ def fill_short_gaps(x: np.ndarray, max_gap: int, context: int = 6) -> tuple[np.n
         Rows that were filled in.
     """
     out = np.array(x, dtype=np.float64, copy=True)
-    return out, _fill_holes(out, max_gap, np.asarray(np.isfinite(out).all(axis=1)), context)
+    ok = np.asarray(np.isfinite(out).all(axis=1))
+    filled = np.zeros((len(out), 1), bool)
+    _fill_holes(out[:, None], max_gap, ok[:, None], filled, context)
+    return out, filled[:, 0]
 
 
 def short_holes(ok: np.ndarray, max_gap: int) -> np.ndarray:
-    """The holes :func:`fill_short_gaps` bridges in a (n,) bool "tracked" mask.
+    """The holes :func:`fill_short_gaps` bridges in (n, k) bool "tracked" masks.
 
-    Interior runs of ``False`` of at most ``max_gap`` samples, when at least two
-    samples are tracked; (h, 2) int64 ``[start, stop)``.
+    Per column (series): the interior runs of ``False`` of at most ``max_gap``
+    samples, in a column with at least two tracked samples. Returns (h, 3) int64
+    rows ``(column, start, stop)``, ``[start, stop)``, in column order.
     """
-    n = len(ok)
-    if max_gap <= 0 or n < 2 or ok.all() or np.count_nonzero(ok) < 2:
-        return np.zeros((0, 2), np.int64)
-    holes = finite_runs(~ok)
-    length = holes[:, 1] - holes[:, 0]
-    return holes[(holes[:, 0] > 0) & (holes[:, 1] < n) & (length <= max_gap)]
+    n, k = ok.shape
+    found = [np.zeros((0, 3), np.int64)]
+    if max_gap <= 0 or n < 2:
+        return found[0]
+    for j in range(k):
+        col = ok[:, j]
+        if col.all() or np.count_nonzero(col) < 2:
+            continue
+        holes = finite_runs(~col)
+        keep = (holes[:, 0] > 0) & (holes[:, 1] < n) & (holes[:, 1] - holes[:, 0] <= max_gap)
+        if keep.any():
+            found.append(np.column_stack([np.full(int(keep.sum()), j), holes[keep]]))
+    return np.concatenate(found).astype(np.int64)
 
 
-def _fill_holes(x: np.ndarray, max_gap: int, ok: np.ndarray, context: int = 6) -> np.ndarray:
-    """:func:`fill_short_gaps` in place on ``x`` (n, m), any float dtype or strides,
-    whose rows ``ok`` (n,) bool are finite; returns the (n,) filled rows."""
-    n = x.shape[0]
-    filled = np.zeros(n, bool)
-    short = short_holes(ok, max_gap)
-    if not len(short):
-        return filled
-    t = np.flatnonzero(ok)
-    i = np.searchsorted(t, short[:, 0])  # t[i - 1] == start - 1, t[i] == stop
-    k = i[:, None] + np.arange(-context, context)  # the neighbours' places in t
-    valid = (k >= 0) & (k < len(t))
-    near = t[np.clip(k, 0, len(t) - 1)]
+def _fill_holes(
+    x: np.ndarray, max_gap: int, ok: np.ndarray, filled: np.ndarray, context: int = 6
+) -> None:
+    """:func:`fill_short_gaps` in place on ``x`` (n, k, m): k series (sensors) of m
+    columns each, any float dtype or strides, whose samples ``ok`` (n, k) bool are
+    finite; marks the filled samples in ``filled`` (n, k) bool. The neighbours are
+    found series by series, the cubics of all holes solved in one batch."""
+    holes = short_holes(ok, max_gap)
+    if not len(holes):
+        return
+    chan, short = holes[:, 0], holes[:, 1:]
+    near = np.empty((len(holes), 2 * context), np.int64)
+    valid = np.empty(near.shape, bool)
+    for j in np.unique(chan).tolist():
+        at = chan == j
+        t = np.flatnonzero(ok[:, j])
+        i = np.searchsorted(t, short[at, 0])  # t[i - 1] == start - 1, t[i] == stop
+        places = i[:, None] + np.arange(-context, context)  # the neighbours' places in t
+        valid[at] = (places >= 0) & (places < len(t))
+        near[at] = t[np.clip(places, 0, len(t) - 1)]
+    for a in range(0, len(holes), _HOLE_BATCH):  # bounded temporaries, however many holes
+        b = a + _HOLE_BATCH
+        _bridge(x, chan[a:b], short[a:b], near[a:b], valid[a:b], filled, context)
+
+
+#: Holes solved together by :func:`_bridge` (about 2 MB of temporaries).
+_HOLE_BATCH = 512
+
+
+def _bridge(
+    x: np.ndarray,
+    chan: np.ndarray,
+    short: np.ndarray,
+    near: np.ndarray,
+    valid: np.ndarray,
+    filled: np.ndarray,
+    context: int,
+) -> None:
+    """Fill holes ``short`` (h, 2) of series ``chan`` (h,) of ``x`` from their
+    neighbours ``near`` (h, 2·context) rows, of which ``valid`` are real."""
     # Local time centred on the hole and scaled to about ±1 keeps the cubic's
     # normal equations well conditioned.
     centre = (short[:, 0] + short[:, 1] - 1) / 2.0
@@ -189,7 +227,7 @@ def _fill_holes(x: np.ndarray, max_gap: int, ok: np.ndarray, context: int = 6) -
     if line.any():
         w[line] = 0.0
         w[line, context - 1] = w[line, context] = 1.0
-    vals = np.asarray(x[near], np.float64)  # (h, 2·context, m)
+    vals = np.asarray(x[near, chan[:, None]], np.float64)  # (h, 2·context, m)
     lhs = np.einsum("hk,hka,hkb->hab", w, powers, powers)
     lhs[line, 2, 2] += 1.0
     lhs[line, 3, 3] += 1.0
@@ -198,9 +236,8 @@ def _fill_holes(x: np.ndarray, max_gap: int, ok: np.ndarray, context: int = 6) -
     which = np.repeat(np.arange(len(short)), lens)
     rows = np.arange(int(lens.sum())) + np.repeat(short[:, 0] - (np.cumsum(lens) - lens), lens)
     uu = (rows - centre[which]) / half[which]
-    x[rows] = np.einsum("pa,pac->pc", uu[:, None] ** np.arange(4), coef[which])
-    filled[rows] = True
-    return filled
+    x[rows, chan[which]] = np.einsum("pa,pac->pc", uu[:, None] ** np.arange(4), coef[which])
+    filled[rows, chan[which]] = True
 
 
 @lru_cache(maxsize=32)
@@ -423,6 +460,7 @@ def lowpass_inplace(
     channels: Sequence[int] | None = None,
     order: int = 4,
     max_gap_s: float = 0.05,
+    finite: np.ndarray | None = None,
 ) -> np.ndarray:
     """:func:`lowpass` on some channels of a float32 array, in place.
 
@@ -437,6 +475,8 @@ def lowpass_inplace(
         0-based channels to filter (default: all).
     rate_hz, cutoff_hz, order, max_gap_s
         As for :func:`lowpass`.
+    finite : (n, ch) bool, optional
+        :func:`tracked` of ``positions``, when the caller has it (saves a pass).
 
     Returns
     -------
@@ -458,14 +498,17 @@ def lowpass_inplace(
     interp = np.zeros((n, ch), bool)
     if n == 0 or not chans:
         return interp
+    lo, hi = chans[0], chans[-1] + 1  # only the span of the channels asked for is checked
+    valid = tracked(pos[:, lo:hi]) if finite is None else np.array(finite[:, lo:hi], bool)
     with one_blas_thread():
-        _lowpass_channels(pos, chans, interp, rate_hz, cutoff_hz, order, max_gap_s)
+        _lowpass_channels(pos, chans, valid, interp, rate_hz, cutoff_hz, order, max_gap_s)
     return interp
 
 
 def _lowpass_channels(
     pos: np.ndarray,
     chans: list[int],
+    valid: np.ndarray,
     interp: np.ndarray,
     rate_hz: float,
     cutoff_hz: float,
@@ -473,22 +516,25 @@ def _lowpass_channels(
     max_gap_s: float,
 ) -> None:
     """:func:`lowpass_inplace` of the sorted ``chans``, once its options are checked;
-    marks the filled-in samples in ``interp`` (n, ch)."""
+    ``valid`` (n, span) is the tracked mask of their span (modified); marks the
+    filled-in samples in ``interp`` (n, ch)."""
     n = len(pos)
     # scipy's default edge padding (3·(2·sections+1) samples) is far shorter than a
     # low cut-off's impulse response; three periods of the cut-off keep the ends clean.
     pad = max(3 * (2 * ((order + 1) // 2) + 1), int(3 * rate_hz / cutoff_hz))
     max_gap = int(round(max_gap_s * rate_hz))
-    lo = chans[0]  # only the span of the channels asked for is checked
-    valid = tracked(pos[:, lo : chans[-1] + 1])
+    lo, hi = chans[0], chans[-1] + 1
     complete = np.asarray(valid.all(axis=0))
+    others = [c - lo for c in range(lo, hi) if c not in chans]
+    if others:  # channels in the span but not asked for: nothing of theirs is filled
+        valid[:, others] = True
+    _fill_holes(pos[:, lo:hi], max_gap, valid, interp[:, lo:hi])
     whole = []
     short = []
     for c in chans:
         if complete[c - lo]:
             whole.append(c)
             continue
-        interp[:, c] = _fill_holes(pos[:, c], max_gap, valid[:, c - lo])
         ok = valid[:, c - lo] | interp[:, c]
         if ok.all():
             whole.append(c)
