@@ -169,7 +169,7 @@ class OperatorWindow(QtWidgets.QMainWindow):
         self._ticker.setInterval(50)
         self._ticker.timeout.connect(self._tick)
         self._counted = 0  # the seconds of the countdown shown last
-        self._changed("ready")
+        self._changed(self.KEYS)
         self.plan.setFocus()
 
     def _buttons(self, control: TrialControl) -> None:
@@ -233,6 +233,8 @@ class OperatorWindow(QtWidgets.QMainWindow):
         self.control.select(row)
         self._show_plan()  # refused (a trial runs): the row goes back to the cursor
 
+    #: the first message: what the keys do
+    KEYS = "keys: Space start/stop, N skip, R retake, B bad, T note, ↑/↓ choose a prompt, Q quit"
     #: what Q during a trial shows; Q again (or Y) then quits
     QUIT_ASK = "a trial is recording: Q (or Y) again quits and keeps it as interrupted"
     _quit_asked = False  # Q was pressed, and quitting needs a confirmation

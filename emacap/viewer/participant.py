@@ -101,7 +101,9 @@ class ParticipantWindow(QtWidgets.QWidget):
         """The prompt's size in points (clamped to :data:`MIN_PT`-:data:`MAX_PT`)."""
         self.font_pt = max(MIN_PT, min(MAX_PT, int(pt)))
         small = self.indicator.font()
-        small.setPointSize(max(MIN_PT, min(72, self.font_pt // 2)))
+        small.setPointSize(
+            max(MIN_PT, min(36, self.font_pt // 3))
+        )  # it leaves the room to the prompt
         self.indicator.setFont(small)
         self._fit()
 
