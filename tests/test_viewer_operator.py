@@ -113,6 +113,11 @@ def test_the_keys_work_from_the_start_and_are_never_typed_into_the_note(qtbot, r
     assert _trials(session)[0]["notes"] == []
     _press(qtbot, win, Key.Key_N)  # a key again, not text
     assert control.plan.cursor == 2 and win.note_edit.text() == "xq n"
+    qtbot.mouseClick(win.note_edit, QtCore.Qt.MouseButton.LeftButton)  # a click enters it too
+    assert QApplication.focusWidget() is win.note_edit
+    _press(qtbot, win, None, "!")
+    _press(qtbot, win, Key.Key_Return)  # Enter adds the note to the last trial, and leaves
+    assert _trials(session)[0]["notes"] == ["xq n!"] and QApplication.focusWidget() is win.plan
     _press(qtbot, win, Key.Key_Q)
     _press(qtbot, win, Key.Key_Q)  # confirmed
     assert not win.isVisible()
