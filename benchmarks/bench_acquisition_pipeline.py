@@ -105,15 +105,38 @@ def _null_consumer(dev: Any, audio: Any, stop: threading.Event) -> list[threadin
     return threads
 
 
-def _window(dev: Any, seconds: float, wait: Any) -> dict[str, Any]:
-    """Let the pipeline run ``seconds`` (``wait(seconds)``): CPU, wall, threads, device time."""
+def _meter(obj: Any, meter: list[float], names: tuple[str, ...] = ("read",)) -> None:
+    """Add the CPU time of the thread calling ``obj``'s methods ``names`` inside them to
+    ``meter[0]`` (one thread per meter): the device's own cost (rendering, pacing), or
+    the storage's, measured in the run itself."""
+    for name in names:
+        method = getattr(obj, name)
+
+        def metered(*args: Any, _method: Any = method, **kw: Any) -> Any:
+            t = time.thread_time()
+            try:
+                return _method(*args, **kw)
+            finally:
+                meter[0] += time.thread_time() - t
+
+        setattr(obj, name, metered)
+
+
+def _window(dev: Any, seconds: float, wait: Any, meters: dict[str, list[float]]) -> dict[str, Any]:
+    """Let the pipeline run ``seconds`` (``wait(seconds)``): CPU, wall, threads, device time,
+    and the CPU inside the metered calls (``meters``: the device's and the audio's reads,
+    the storage's writes)."""
     frames0, th0 = dev.frames_made, _thread_cpu()
+    m0 = {k: m[0] for k, m in meters.items()}
     w0, c0 = time.perf_counter(), time.process_time()
     wait(seconds)
     wall, cpu = time.perf_counter() - w0, time.process_time() - c0
     th = _thread_cpu()
     device_s = (dev.frames_made - frames0) / dev.info.rate_hz
+    inside = {k: m[0] - m0[k] for k, m in meters.items()}
     return {"wall_s": wall, "cpu_s": cpu, "device_s": device_s,
+            "device_cpu_s": inside["device"] + inside["audio"],
+            "storage_cpu_s": inside.get("storage", 0.0),
             "threads": {k: v - th0.get(k, 0.0) for k, v in th.items()}}
 
 
@@ -128,11 +151,14 @@ def _worker(mode: str, seconds: float) -> dict[str, Any]:
     with open_device("sim://") as dev, tempfile.TemporaryDirectory(prefix="emacap-bench-") as tmp:
         layout, rate, audio = dev.info.layout(), dev.info.rate_hz, device_audio(dev)
         assert audio is not None
+        meters = {"device": [0.0], "audio": [0.0]}  # one per thread: no lock needed
+        _meter(dev, meters["device"])
+        _meter(audio, meters["audio"])
         if mode == "device":
             stop = threading.Event()
             threads = _null_consumer(dev, audio, stop)
             time.sleep(WARMUP_S)
-            out = _window(dev, seconds, time.sleep)
+            out = _window(dev, seconds, time.sleep, meters)
             stop.set()
             for t in threads:
                 t.join()
@@ -144,8 +170,10 @@ def _worker(mode: str, seconds: float) -> dict[str, Any]:
         with session, Recorder(dev, audio, taps=[monitor] if monitor else []) as rec:
             time.sleep(WARMUP_S)  # as between two prompts
             trial = session.start_trial("bench")
+            meters["storage"] = [0.0]  # the writer thread's calls of the trial
+            _meter(trial, meters["storage"], ("write_frames", "write_audio", "flush_if_due"))
             rec.begin(trial)
-            out = _window(dev, seconds, rec.wait)
+            out = _window(dev, seconds, rec.wait, meters)
             stats = rec.end()
             c0 = time.process_time()
             record = trial.stop()
@@ -158,12 +186,18 @@ def _worker(mode: str, seconds: float) -> dict[str, Any]:
         return out
 
 
-def _pct(run: Run) -> float:
-    return 100.0 * run.report["cpu_s"] / run.report["device_s"]
+def _pct(run: Run, key: str = "cpu_s") -> float:
+    return 100.0 * run.report[key] / run.report["device_s"]
+
+
+def _own(run: Run) -> float:
+    """The run's CPU less the device's own (inside its reads), % of a core."""
+    return _pct(run) - _pct(run, "device_cpu_s")
 
 
 def _row(label: str, runs: list[Run]) -> tuple[float, float]:
-    pct = spread([_pct(r) for r in runs])
+    pct, own = spread([_pct(r) for r in runs]), spread([_own(r) for r in runs])
+    dev = spread([_pct(r, "device_cpu_s") for r in runs])
     wall = spread([r.report["wall_s"] for r in runs])
     rss = spread([r.rss_mb for r in runs])
     threads: dict[str, list[float]] = {}
@@ -181,11 +215,14 @@ def _row(label: str, runs: list[Run]) -> tuple[float, float]:
         r0 = runs[0].report
         extra += (f"; monitor saw {r0['monitor_frames']} frames, dropped "
                   f"{r0['monitor_dropped']} blocks, {r0['warnings']} warnings")
-    print(f"  {label:<15} CPU min {pct[0]:5.2f} % med {pct[1]:5.2f} % of a core; wall "
-          f"{wall[1]:5.1f} s for {runs[0].report['device_s']:.1f} s of device time; peak "
-          f"RSS {rss[1]:4.0f} MB{extra}")
+    store = spread([_pct(r, "storage_cpu_s") for r in runs])
+    print(f"  {label:<15} CPU min {pct[0]:5.2f} % med {pct[1]:5.2f} % of a core, of which the "
+          f"device's reads {dev[1]:.2f} %, the rest min {own[0]:.2f} % med {own[1]:.2f} % "
+          f"(the trial's writes {store[1]:.2f} % of it); "
+          f"wall {wall[1]:5.1f} s for {runs[0].report['device_s']:.1f} s of device time; "
+          f"peak RSS {rss[1]:4.0f} MB{extra}")
     print(f"  {'':<15} threads (% of a core, median): {parts}")
-    return pct
+    return own
 
 
 def _realtime(args: argparse.Namespace) -> int:
@@ -203,14 +240,14 @@ def _realtime(args: argparse.Namespace) -> int:
     status = 0
     for label, runs in rounds(cmds, args.repeat):
         for tag in trees:
-            pct = {m: _row(m + tag, runs[m + tag]) for m in MODES}
-            pipeline = (pct["record"][0] - pct["device"][0], pct["record"][1] - pct["device"][1])
-            floor = (pct["store"][0] - pct["device"][0], pct["store"][1] - pct["device"][1])
-            print(f"  => pipeline{tag} (record - device) min {pipeline[0]:.2f} % med "
-                  f"{pipeline[1]:.2f} % of a core (goal <= {GOAL_PCT:g} %); floor (store - "
-                  f"device) {floor[0]:.2f} / {floor[1]:.2f} %; the monitor (record - store) "
-                  f"{pct['record'][1] - pct['store'][1]:.2f} %; pipeline / floor "
-                  f"{pipeline[1] / floor[1]:.2f}x (median)")
+            own = {m: _row(m + tag, runs[m + tag]) for m in MODES}
+            pipeline, floor = own["record"], own["store"]
+            print(f"  => pipeline{tag} (record less the device's reads) min {pipeline[0]:.2f} % "
+                  f"med {pipeline[1]:.2f} % of a core (goal <= {GOAL_PCT:g} %); floor (store "
+                  f"less the device's reads) {floor[0]:.2f} / {floor[1]:.2f} %; the monitor "
+                  f"(record - store) {pipeline[1] - floor[1]:.2f} %; pipeline / floor "
+                  f"{pipeline[1] / floor[1]:.2f}x (median); a null consumer of the device "
+                  f"{own['device'][1]:.2f} % beside its reads")
             if label == "quiet" and not tag and pipeline[1] > GOAL_PCT:
                 status = 1
     return status
