@@ -19,8 +19,20 @@ samples a block) from a simulated trial, looped with a running seq.
   (a shared machine's load changes over a run): aged / fresh-again near 1 says
   any difference to the start is the machine, not the view.
 
+Replay (:class:`~emacap.viewer.replay.ReplayWindow`, 1400 × 900 offscreen, over
+a folder of three simulated 20 s trials with their 48 kHz audio, as ``.pos`` and
+``.wav``): wall and main-thread CPU time of
+
+- **step**: one frame on (what Right and the playback timer do), from the call
+  to the end of the paint it causes (``processEvents`` until the window is drawn);
+- **Page Down**: the next trial read, head-corrected, checked and drawn, the same way;
+- the baseline in the same run: a full paint of the unchanged panel (every
+  view rendered once, ``QWidget.grab``), the paint a step's changed views stand on.
+
+Goals (issue 17): a step under 16 ms, Page Down under 100 ms.
+
 Run: ``.venv/bin/python -m benchmarks bench_viewer`` (or ``python
-benchmarks/bench_viewer.py [--hours H] [--draws N]``).
+benchmarks/bench_viewer.py [--hours H] [--draws N] [--replay-only]``).
 """
 
 from __future__ import annotations
@@ -29,7 +41,10 @@ import argparse
 import os
 import resource
 import sys
+import tempfile
 import time
+from collections.abc import Callable
+from pathlib import Path
 
 import numpy as np
 
@@ -85,13 +100,60 @@ def measure(app: object, win: LiveWindow, tap: ViewerTap, feed: Feed, draws: int
     return np.array(redraw), np.array(latency)
 
 
+def replay(app: object, steps: int) -> None:
+    """The replay entry (module docstring): step and Page Down to the surface, vs a full paint."""
+    from emacap.formats import read_recording, write_recording
+    from emacap.viewer.replay import ReplayWindow
+    from emacap.viewer.sources import open_source
+
+    with tempfile.TemporaryDirectory(prefix="emacap-bench-replay-") as tmp:
+        for k in range(3):
+            rec, _ = simulate_trial(SimConfig(seed=11 + k), 20.0)
+            write_recording(Path(tmp) / f"{k + 1:04d}.pos", rec)
+        win = ReplayWindow(open_source(tmp, reader=read_recording))
+        win.resize(1400, 900)
+        win.show()
+        app.processEvents()  # type: ignore[attr-defined]
+
+        def timed(action: Callable[[], object], n: int) -> tuple[np.ndarray, np.ndarray]:
+            wall, cpu = [], []
+            for _ in range(n):
+                t0, c0 = time.perf_counter(), time.thread_time()
+                action()
+                app.processEvents()  # type: ignore[attr-defined]  # the paint it caused
+                wall.append(time.perf_counter() - t0)
+                cpu.append(time.thread_time() - c0)
+            return 1e3 * np.array(wall), 1e3 * np.array(cpu)
+
+        win.set_time(5.0)  # a full 5 s trace window behind the cursor
+        base = timed(win.panel.grab, steps)
+        step = timed(lambda: win.step_frames(1), steps)
+        page = timed(lambda: win.trial_list.setCurrentRow((win.trial_list.currentRow() + 1) % 3), 12)
+        win.close()
+
+    def row(name: str, t: tuple[np.ndarray, np.ndarray], goal: float | None) -> str:
+        wall, cpu = np.median(t[0]), np.median(t[1])
+        verdict = "" if goal is None else ("  ok" if wall < goal else f"  OVER {goal:g} ms")
+        return (f"  {name:<10} {wall:7.2f} ms wall (p95 {np.percentile(t[0], 95):7.2f}), "
+                f"{cpu:7.2f} ms CPU; {wall / np.median(base[0]):5.2f}x the full paint{verdict}")  # fmt: skip
+
+    print(f"replay, 3 x 20 s trials, 1400x900 offscreen, load {os.getloadavg()[0]:.1f}; medians:")
+    print(row("full paint", base, None))
+    print(row("step", step, 16.0))
+    print(row("Page Down", page, 100.0))
+
+
 def main(argv: list[str]) -> int:
     ap = argparse.ArgumentParser(prog="bench_viewer")
     ap.add_argument("--hours", type=float, default=1.0, help="input between the two measurements")
     ap.add_argument("--draws", type=int, default=200, help="redraws per measurement")
     ap.add_argument("--warmup", type=float, default=6.0, help="s of input before the first (fills the 5 s window)")
+    ap.add_argument("--replay-only", action="store_true", help="only the replay entry")
     args = ap.parse_args(argv)
     app = application(offscreen=True)
+    if args.replay_only:
+        replay(app, args.draws)
+        return 0
     feed = Feed(20.0)
     per_s = int(feed.rate / FRAMES)
 
@@ -145,6 +207,7 @@ def main(argv: list[str]) -> int:
     print(row("redraw", r0, r1, r2))
     print(row("latency", l0, l1, l2))
     print(f"  max RSS {rss0:.0f} MB at the start, {rss1:.0f} MB after; {v.frames} frames seen, none missing")
+    replay(app, args.draws)
     return 0
 
 

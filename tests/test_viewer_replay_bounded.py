@@ -1,7 +1,7 @@
 """The replay view keeps only what it draws (pytest-qt, offscreen): a trial corrected
-block by block from its mapped file draws what the whole-trial correction drew, the
-window holds no view of the file, and a trial without audio shows no waveform,
-never the previous trial's."""
+block by block from its mapped file draws what the whole-trial path
+(``headframe.view_frame``) draws, held head poses included; the window holds no view
+of the file; and a trial without audio shows no waveform, never the previous trial's."""
 
 from __future__ import annotations
 
@@ -12,21 +12,19 @@ import numpy as np
 import pytest
 from PySide6 import QtCore
 
-from emacap.calibration.headcorr import correct_recording
-from emacap.calibration.pose import reference_pose
 from emacap.calibration.qa import qa_report
 from emacap.formats import read_recording, write_recording
-from emacap.model import FrameFlag
 from emacap.simulators import SimConfig, simulate_trial
 from emacap.simulators.config import FaultConfig
 from emacap.viewer import sources
+from emacap.viewer.headframe import view_frame
 from emacap.viewer.qtapp import application
 from emacap.viewer.replay import ReplayWindow
 from emacap.viewer.scene import status_from_qa
 from emacap.viewer.sources import open_source
 
-#: Blocks this short put six seams into the 12 s trial.
-BLOCK_S = 2.0
+#: Blocks this short (2 s) put five seams into the 12 s trial.
+BLOCK_FRAMES = 500
 
 
 @pytest.fixture(scope="module")
@@ -52,12 +50,8 @@ def _window(qtbot, path):
 
 
 def _whole_trial(path):
-    """The view's former path: the whole trial head-corrected at once, angles and all."""
-    rec = read_recording(path)
-    refs = rec.layout.references
-    return correct_recording(
-        rec, refs, reference_pose(rec.frames, refs, rec.rate_hz, source=rec.source)
-    )
+    """The whole-trial path: every frame corrected at once, the file's map kept."""
+    return view_frame(read_recording(path))
 
 
 def _drawn(view):
@@ -67,38 +61,42 @@ def _drawn(view):
     return channels, np.column_stack([xs, ys])
 
 
-def test_corrected_in_blocks_the_view_draws_what_the_whole_trial_correction_drew(
+def test_corrected_in_blocks_the_view_draws_what_the_whole_trial_path_draws(
     qtbot, dropouts, monkeypatch
 ):
-    monkeypatch.setattr(sources, "BLOCK_S", BLOCK_S)
+    monkeypatch.setattr(sources, "BLOCK_FRAMES", BLOCK_FRAMES)
     whole = _whole_trial(dropouts)
-    pos, rate = whole.frames.positions, whole.rate_hz
+    pos = whole.recording.frames.positions
     win = _window(qtbot, dropouts)
-    assert "head-corrected by the trial's references" in win.details.text()
-    invalid = (whole.frames.flags & np.uint16(FrameFlag.HEAD_INVALID)) != 0
+    assert whole.note in win.details.text() and "last good head pose" in whole.note
+    assert win.frame.name == whole.name and win.frame.anatomical
     lost = ~np.isfinite(pos).all(axis=2)
-    assert invalid.any() and (lost & ~invalid[:, None]).any()  # the trial has both kinds
-    seams = [int(k * BLOCK_S * rate) for k in range(1, 6)]
-    at = sorted({0, *seams, *(s - 1 for s in seams), int(np.flatnonzero(invalid)[0]),
-                 int(np.flatnonzero((lost & ~invalid[:, None]).any(axis=1))[-1]), len(pos) - 1})  # fmt: skip
-    refs = set(whole.layout.references)
+    held = whole.held
+    assert held.any() and lost.any()  # the trial has held head poses and lost sensors
+    seams = list(range(BLOCK_FRAMES, len(pos), BLOCK_FRAMES))
+    at = sorted({0, *seams, *(s - 1 for s in seams), int(np.flatnonzero(held)[0]),
+                 int(np.flatnonzero(held)[-1]), int(np.flatnonzero(lost.any(axis=1))[-1]),
+                 len(pos) - 1})  # fmt: skip
+    title = win.panel.mid.notice  # the words on the head view
     for i in at:
         win.set_index(i)
         for view, axes in ((win.panel.mid, [0, 2]), (win.panel.coronal, [1, 2])):
             channels, xy = _drawn(view)
             assert channels == [c for c in view.channels if not lost[i, c]], i
             np.testing.assert_allclose(xy, pos[i][channels][:, axes], atol=1e-4)
-        # the head pose: the references where the whole-trial correction put them
-        mid, _ = _drawn(win.panel.mid)
-        assert (refs <= set(mid)) == (not invalid[i])
+        # the head pose: held where the whole-trial path holds it, and said so
+        note = whole.held_note(i)
+        assert win.frame.held_note(i) == note
+        shown = title.toPlainText() if title.isVisible() else ""
+        assert (note in shown) if note else ("head pose held" not in shown), i
         times, _ = win.panel.series.curves[0].getData()
         lo = i + 1 - len(times)
         for curve, (c, axis) in zip(win.panel.series.curves, win.panel.series.series, strict=True):
             np.testing.assert_allclose(curve.getData()[1], pos[lo : i + 1, c, axis], atol=1e-4)
     calibration = win.rec.info.calibration
     for key in ("head_invalid_frames", "interpolated_frames", "corrected_fraction"):
-        assert calibration[key] == whole.info.calibration[key], key
-    expect = status_from_qa(qa_report(whole))
+        assert calibration[key] == whole.recording.info.calibration[key], key
+    expect = status_from_qa(qa_report(whole.recording))
     assert [(r.name, r.level, r.note) for r in win.panel.status.rows] == [
         (r.name, r.level, r.note) for r in expect
     ]

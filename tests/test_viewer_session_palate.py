@@ -113,7 +113,7 @@ def test_without_a_biteplate_the_palate_is_drawn_in_the_head_frame_on_its_trace(
     assert "calibration: trial 0001 (rest), head frame" in win.details.text()
     x, z = win.panel.mid.palate.getData()
     win.trial_list.setCurrentRow(1)  # the palate trial, drawn in the same frame
-    assert "head frame (head-corrected by session calibration)" in win.details.text()
+    assert "head frame (device axes) (head-corrected by session calibration)" in win.details.text()
     tip = win.rec.frames.positions[:, TT]
     # the contour is the top of the tip's own path, where the window draws that path
     assert np.nanmin(tip[:, 0]) - 1 <= x.min() and x.max() <= np.nanmax(tip[:, 0]) + 1

@@ -18,6 +18,7 @@ from PySide6 import QtCore, QtGui, QtWidgets
 
 from ..errors import EmaError
 from ..model import Recording
+from .headframe import ViewFrame
 from .qtapp import KeyBindings
 from .scene import SensorGroups, speech_channel, status_from_qa
 from .session_calibration import view_calibration
@@ -156,6 +157,9 @@ class ReplayWindow(QtWidgets.QMainWindow):
         self.resize(1400, 900)
 
         self.rec: Recording | None = None
+        self.frame: ViewFrame | None = None  #: the shown trial's frame and held head poses
+        self._held: str | None = None
+        self._sensors: tuple[SensorGroups, list[tuple[int, int]]] | None = None
         self.error: EmaError | None = None
         self.times = np.zeros(0)
         self.speech = np.zeros(0, np.float32)
@@ -196,7 +200,7 @@ class ReplayWindow(QtWidgets.QMainWindow):
         self.error = None
         # the shown trial is let go before the next is read: a session of long trials
         # never holds two
-        self.rec, self.speech = None, np.zeros(0, np.float32)
+        self.rec, self.frame, self.speech = None, None, np.zeros(0, np.float32)
         try:
             self._open(self.source.trials[row])
         except EmaError as e:
@@ -208,11 +212,14 @@ class ReplayWindow(QtWidgets.QMainWindow):
         viewed = for_viewing(trial.load(), self.calibration)
         rec, frame_note, report = viewed.recording, viewed.note, viewed.qa
         trial.frame_note = frame_note
-        self.rec = rec
+        self.rec, self.frame = rec, viewed.frame
         groups = SensorGroups.of(rec.layout)
         series = (parse_series(self.series_text, groups, rec.layout) if self.series_text
                   else default_series(groups))  # fmt: skip
-        self.panel.set_sensors(groups, series)
+        if (groups, series) != self._sensors:  # a session's trials share them: not built again
+            self.panel.set_sensors(groups, series)
+            self._sensors = (groups, series)
+        self.panel.set_frame(viewed.frame.name, viewed.frame.anatomical)
         self.times = np.arange(rec.frames.n_frames) / rec.rate_hz
         extent = rec.frames.positions[:: max(1, len(rec.frames) // FIT_FRAMES)]
         self.panel.mid.fit(extent)  # the view's range from at most 2 x FIT_FRAMES frames
@@ -255,6 +262,10 @@ class ReplayWindow(QtWidgets.QMainWindow):
         lo = max(0, self.index + 1 - int(round(self.panel.series.window_s * rate)))
         pos = self.rec.frames.positions
         self.panel.show_frames(self.times[lo : self.index + 1], pos[lo : self.index + 1], rate)
+        held = None if self.frame is None else self.frame.held_note(self.index)
+        if held != self._held:  # the note is laid out again only when it changes
+            self.panel.set_held(held)
+            self._held = held
         now = float(self.times[self.index])
         if self.speech.size and self.rec.audio_rate_hz:
             arate = self.rec.audio_rate_hz

@@ -33,6 +33,7 @@ import numpy as np
 from ..errors import EmaError, FormatError
 from ..model import FrameBlock, Recording
 from ..recording_info import CoordinateFrame
+from .headframe import ViewFrame
 
 __all__ = ["Trial", "Source", "Viewed", "open_source", "for_viewing"]
 
@@ -213,144 +214,129 @@ class Viewed:
 
     Attributes
     ----------
-    recording : Recording
-        The trial in the frame drawn. ``frames.positions`` ((n, ch, 3) float32,
-        mm) is memory of its own, never a view of the file's map, so the file
-        is let go once the trial is open; the coil angles and rms are not kept
-        (NaN, and the extra values 0: broadcasts that take no memory). Layout,
-        audio, timing and ``info`` are the trial's.
-    note : str
-        The frame shown and how it was reached (the details panel's line).
+    frame : ViewFrame
+        The trial in the frame the head views draw
+        (:func:`~emacap.viewer.headframe.view_frame`: occlusal or anatomical head
+        frame, frames whose references do not fit drawn with the last good head
+        pose, marked). ``frame.recording.frames.positions`` ((n, ch, 3) float32,
+        mm) is memory of its own, never a view of the file's map, so the file is
+        let go once the trial is open; the coil angles and rms are not kept (NaN,
+        and the extra values 0: broadcasts that take no memory).
     qa : QaReport
-        The trial's QA (:func:`emacap.calibration.qa.qa_report`) in that frame,
-        taken before the rms was let go.
+        The trial's QA (:func:`emacap.calibration.qa.qa_report`) of the positions
+        drawn, taken before the rms was let go.
     """
 
-    recording: Recording
-    note: str
+    frame: ViewFrame
     qa: Any
 
+    @property
+    def recording(self) -> Recording:
+        return self.frame.recording
 
-#: The view corrects a trial this many seconds at a time, each block with MARGIN_S
-#: more either side (the low-pass filters settle within it, so a seam is where the
-#: whole-trial correction puts it, to float32 precision; a trial no longer than a
-#: block is corrected whole), and lets the file's pages go after each block.
-BLOCK_S = 60.0
-MARGIN_S = 2.0
+    @property
+    def note(self) -> str:
+        """The frame shown and how it was reached (the details panel's line)."""
+        return self.frame.note
+
+
+#: Frames taken from the file at a time; its pages are let go after each block.
+BLOCK_FRAMES = 16384
 
 
 def for_viewing(rec: Recording, calibration: Any = None) -> Viewed:
-    """``rec`` as the replay view draws it: in the head (or occlusal) frame if it
-    can be, with its QA, keeping only the positions (:class:`Viewed`).
+    """``rec`` as the replay view draws it, with its QA, keeping only the positions
+    (:class:`Viewed`).
 
     ``calibration`` is a :class:`~emacap.calibration.session.SessionCalibration`
     or None (then the trial's own reference sensors, if it has three, define the
-    head frame). The correction runs :data:`BLOCK_S` at a time and lets the
-    file's pages go after each block: a 1-hour 16-channel ``.pos`` keeps its
-    positions (0.43 x the file) and never holds the file and its corrected
-    copy at once.
+    head frame). A device-frame trial is head-corrected
+    :data:`BLOCK_FRAMES` at a time (:func:`~emacap.calibration.correction.plan_correction`,
+    equal to the whole-trial correction within float32 rounding) and the file's
+    pages are let go after each block: a 1-hour 16-channel ``.pos`` keeps its
+    positions (0.43 x the file) and never holds the file and its corrected copy
+    at once. The frame drawn is :func:`~emacap.viewer.headframe.view_frame`'s.
     """
     from ..calibration.qa import qa_report
+    from .headframe import view_frame
 
-    correct, how = _head_correction(rec, calibration)
-    try:
-        shown = _in_blocks(rec, correct)
-    except EmaError as e:
-        correct, how = None, f"device frame (not head-corrected: {e})"
-        shown = _in_blocks(rec, None)
-    note = how if correct is None else f"{shown.frame.value} frame (head-corrected by {how})"
-    qa = qa_report(shown)
-    n, ch = shown.frames.positions.shape[:2]
+    view = _streamed(rec, calibration) or _kept(view_frame(rec, calibration))
+    qa = qa_report(view.recording)
+    frames = view.recording.frames
     # the rms was for the QA: what the view keeps is what it draws
-    frames = replace(shown.frames, rms=np.broadcast_to(np.float32(np.nan), (n, ch)))
-    return Viewed(replace(shown, frames=frames), note, qa)
+    frames = replace(frames, rms=np.broadcast_to(np.float32(np.nan), frames.rms.shape))
+    return Viewed(replace(view, recording=replace(view.recording, frames=frames)), qa)
 
 
-Correction = Callable[[Recording], Recording]
-
-
-def _head_correction(rec: Recording, calibration: Any) -> tuple[Correction | None, str]:
-    """How ``rec`` is taken to the head frame (positions only: the view draws no
-    coil angles) and by what; or None and the frame it is shown in, with why."""
-    if rec.frame is not CoordinateFrame.DEVICE:
-        return None, f"{rec.frame.value} frame"
-    if calibration is not None:
-        return partial(calibration.correct, rotate_angles=False), "session calibration"
-    from ..calibration.headcorr import correct_recording
+def _streamed(rec: Recording, calibration: Any) -> ViewFrame | None:
+    """A device-frame trial with three references in the frame ``view_frame`` draws it
+    in, head-corrected a block at a time from its file; None for any other trial,
+    or one whose correction fails (``view_frame`` says why)."""
+    from ..calibration.correction import plan_correction
     from ..calibration.pose import reference_pose
+    from .headframe import anatomical_frame, frame_name, hold_pose
 
-    refs = rec.layout.references
-    if len(refs) < 3:
-        return None, f"device frame (not head-corrected: {len(refs)} reference sensors, 3 needed)"
+    refs = list(rec.layout.references)
+    if rec.frame is not CoordinateFrame.DEVICE or (calibration is None and len(refs) < 3):
+        return None
     try:
-        pose = reference_pose(rec.frames, refs, rec.rate_hz, source=rec.source)
-    except EmaError as e:
-        return None, f"device frame (not head-corrected: {e})"
-    return partial(correct_recording, ref_channels=refs, reference_pose=pose,
-                   rotate_angles=False), "the trial's references"  # fmt: skip
-
-
-def _in_blocks(rec: Recording, correct: Correction | None) -> Recording:
-    """``rec`` (through ``correct``) with positions and rms in memory of their own,
-    :data:`BLOCK_S` at a time, the file's pages let go after each block; angles and
-    extra values are not kept (NaN and 0: broadcasts that take no memory).
-
-    A block none of whose frames could be corrected is NaN and ``HEAD_INVALID``,
-    as the whole-trial correction leaves such frames; ``info.calibration`` counts
-    the whole trial. Raises the first block's CalibrationError if none could be.
-    """
-    from ..errors import CalibrationError
-    from ..model import FrameFlag
-
+        if calibration is not None:  # its own frame, which its palate is traced in too
+            refs = calibration.channels_in(rec.layout, rec.source or "recording")
+            pose, occlusal, how = calibration.reference_pose, calibration.occlusal, "session calibration"
+        else:
+            pose = reference_pose(rec.frames, refs, rec.rate_hz, source=rec.source)
+            occlusal = anatomical_frame([rec.layout.names[c] for c in refs], pose.positions)
+            how = "the trial's references"
+        plan = plan_correction(rec, refs, pose, occlusal=occlusal, rotate_angles=False)
+    except EmaError:
+        return None
+    target = pose.positions if occlusal is None else occlusal.transform.apply(pose.positions)
     f = rec.frames
     n, ch = f.positions.shape[:2]
-    block = max(1, int(round(BLOCK_S * rec.rate_hz)))
-    margin = 0 if correct is None else int(np.ceil(MARGIN_S * rec.rate_hz))
-    pos = np.empty((n, ch, 3), np.float32)
+    pos, rms, flags = np.empty((n, ch, 3), np.float32), np.empty((n, ch), np.float32), f.flags.copy()
+    held, tracked = np.zeros(n, bool), np.zeros((n, len(refs)), bool)
+    last = None
+    _let_go(f.positions)  # what the plan's whole-trial pass left resident
+    for a, block in zip(range(0, n, BLOCK_FRAMES), plan.blocks(BLOCK_FRAMES), strict=True):
+        b = a + len(block)
+        block, held[a:b], last = hold_pose(f[a:b], block, refs, target, last)
+        pos[a:b], flags[a:b], rms[a:b] = block.positions, block.flags, f.rms[a:b]
+        tracked[a:b] = np.isfinite(f.positions[a:b, refs]).all(axis=2)
+        _let_go(f.positions)
+    name = frame_name(occlusal)
+    note = f"{name} (head-corrected by {how})"
+    if held.any():
+        note += f"; {int(held.sum())} frames with the last good head pose"
+    shown = replace(rec, frames=_drawn(f, pos, rms, flags), metadata=plan.metadata, info=plan.info)
+    return ViewFrame(shown, name, occlusal is not None, note, held,
+                     tuple(rec.layout.names[c] for c in refs), tracked)  # fmt: skip
+
+
+def _kept(view: ViewFrame) -> ViewFrame:
+    """``view`` with its positions and rms in memory of their own, copied a block at a
+    time from the file (its pages let go after each), and nothing else per channel."""
+    f = view.recording.frames
+    n, ch = f.positions.shape[:2]
+    own = f.positions.flags.owndata
+    pos = f.positions if own else np.empty((n, ch, 3), np.float32)
     rms = np.empty((n, ch), np.float32)
-    flags = f.flags.copy()
-    done: Recording | None = None
-    refused: CalibrationError | None = None
-    causes = []
-    _let_go(f.positions)  # what reading the file left resident
-    for a in range(0, max(n, 1), block):
-        b = min(n, a + block)
-        lo, hi = max(0, a - margin), min(n, b + margin)
-        part = f[lo:hi]
-        shown: FrameBlock | None = part
-        if correct is not None:
-            try:
-                done = correct(replace(rec, frames=part))
-            except CalibrationError as e:  # not one frame of this block could be
-                refused, shown = refused or e, None
-            else:
-                shown = done.frames
-                causes.append((done.info.calibration or {}).get("head_invalid_cause"))
-        if shown is None:
-            pos[a:b] = np.nan
-            flags[a:b] |= np.uint16(FrameFlag.HEAD_INVALID)
-        else:
-            pos[a:b] = shown.positions[a - lo : b - lo]
-            flags[a:b] = shown.flags[a - lo : b - lo]
+    _let_go(f.positions)
+    for a in range(0, n, BLOCK_FRAMES):
+        b = min(n, a + BLOCK_FRAMES)
+        if not own:
+            pos[a:b] = f.positions[a:b]
         rms[a:b] = f.rms[a:b]
         _let_go(f.positions)
-    info = rec.info
-    if correct is not None:
-        if done is None:
-            assert refused is not None
-            raise refused
-        invalid = (flags & np.uint16(FrameFlag.HEAD_INVALID)) != 0
-        info = done.info.replace(calibration={
-            **(done.info.calibration or {}),
-            "head_invalid_frames": int(invalid.sum()),
-            "corrected_fraction": float(1.0 - invalid.mean()) if n else 1.0,
-            "head_invalid_cause": next((c for c in causes if c), str(refused) if refused else None),
-            "interpolated_frames": int(((flags & np.uint16(FrameFlag.INTERPOLATED)) != 0).sum()),
-        })  # fmt: skip
-    nan = np.float32(np.nan)
-    frames = FrameBlock(f.seq, f.device_time_ns, f.host_time_ns, pos, np.broadcast_to(nan, (n, ch, 2)),
-                        rms, flags, np.broadcast_to(np.float32(0), (n, ch)))  # fmt: skip
-    return replace(rec, frames=frames, info=info)
+    return replace(view, recording=replace(view.recording, frames=_drawn(f, pos, rms, f.flags)))
+
+
+def _drawn(f: FrameBlock, positions: np.ndarray, rms: np.ndarray, flags: np.ndarray) -> FrameBlock:
+    """``f``'s timing with these positions, rms and flags; no angles (NaN) nor extra
+    values (0), as broadcasts that take no memory."""
+    n, ch = positions.shape[:2]
+    return FrameBlock(f.seq, f.device_time_ns, f.host_time_ns, positions,
+                      np.broadcast_to(np.float32(np.nan), (n, ch, 2)), rms, flags,
+                      np.broadcast_to(np.float32(0), (n, ch)))  # fmt: skip
 
 
 def _let_go(a: np.ndarray) -> None:
