@@ -212,6 +212,9 @@ class LiveStatus:
 
 
 _END = object()  # the device ran out or failed: the reader's last item
+#: No frame for this long (s) at a trial's end or beginning is the device being away,
+#: not the batching of frames (``batch_s``) or the writer's latency.
+_SILENCE_S = 0.1
 
 
 @dataclass(frozen=True)
@@ -233,17 +236,18 @@ def _coalesce(items: list[Any]) -> list[Any]:
     Audio blocks pass as they are (their stamps are stored per block), ahead of
     the frames they came among: the two streams are stored apart, so only the
     order within each, and the end marker's place after them, matter. An item is
-    ``(kind, block, reconnects, arrival)``: a run's arrival is its last block's.
+    ``(kind, block, reconnects, arrival)``: a run's arrival is its last block's, and
+    a run has its first block's after it.
     """
     out: list[Any] = []
     run: list[FrameBlock] = []
     reconnects = 0
-    arrival = 0.0
+    arrival = first = 0.0
 
     def close_run() -> None:
         if run:
             out.append(("f", FrameBlock.concat(run) if len(run) > 1 else run[0], reconnects,
-                        arrival))
+                        arrival, first))
             run.clear()
 
     for item in items:
@@ -251,7 +255,7 @@ def _coalesce(items: list[Any]) -> list[Any]:
             if item[2]:
                 close_run()
             if not run:
-                reconnects = item[2]
+                reconnects, first = item[2], item[3]
             run.append(item[1])
             arrival = item[3]
         elif isinstance(item, tuple):
@@ -282,6 +286,9 @@ class _Trial:
         self.deadline: float | None = None
         self.counters = (0, 0)  # the device's counter faults and restarts at begin()
         self.implausible = 0  # the device's implausible samples made NaN, at begin()
+        #: the seq the writer saw last before begin(), if the device was silent then
+        #: (no frame for ``_SILENCE_S``): a hole after it is the trial's outage
+        self.silent_after: int | None = None
         self.done = threading.Event()
 
 
@@ -395,6 +402,8 @@ class Recorder:
         self._lost: _Outage | None = None  # the outage now, if the device is lost
         self._lost_at = 0.0
         self._outages = 0
+        self._seen_seq: int | None = None  # the last seq the writer saw
+        self._seen_at = 0.0  # when the reader got it (monotonic s; 0: none yet)
 
     # --- life cycle ----------------------------------------------------
     def start(self) -> Recorder:
@@ -459,6 +468,8 @@ class Recorder:
                 self._trial.counters = (st.counter_faults, st.counter_restarts)
             self._trial.implausible = int(getattr(st, "implausible", 0))
             self._trial.noted = self._drop_counts()  # drops before the trial are not its own
+            if self._threads and self._seen_at and self._silence(self._trial) > 0:
+                self._trial.silent_after = self._seen_seq
             self._read_span, self._read_first = frames, None
             self._reading.set()
 
@@ -486,11 +497,14 @@ class Recorder:
                 pass
             elif not postroll or self.postroll_frames == 0 or trial.seen_seq is None \
                     or not self._threads or trial.lost:
-                trial.stop_at_pos = last
+                trial.stop_at_pos = last + round(self._silence(trial) * self.rate_hz)
                 trial.audio_left = 0
                 self._finish(trial)
             else:
-                trial.stop_at_pos = last + self.postroll_frames
+                # the trial ends where the device has got to by now: what it sent none of
+                # since its last frame is the trial's too (missing, if it was away)
+                silent = round(self._silence(trial) * self.rate_hz)
+                trial.stop_at_pos = last + silent + self.postroll_frames
                 trial.audio_left = self.postroll_samples if self.audio is not None else 0
                 wait = self.postroll_frames / self.rate_hz + 2.0 if timeout is None else timeout
                 trial.deadline = time.monotonic() + wait
@@ -500,6 +514,15 @@ class Recorder:
                 trial.stats.events.append("post-roll cut short: the writer did not finish")
                 self._finish(trial)
         return trial.stats
+
+    def _silence(self, trial: _Trial) -> float:
+        """How long (s) within ``trial`` since the last frame the writer has seen arrived, if
+        over ``_SILENCE_S``: the device sent nothing since (or the writer is that late)."""
+        if not self._threads:
+            return 0.0
+        now = time.monotonic()
+        heard = self._seen_at or trial.begun_at
+        return now - max(heard, trial.begun_at) if now - heard > _SILENCE_S else 0.0
 
     def status(self) -> LiveStatus:
         """A snapshot for the status line."""
@@ -712,15 +735,18 @@ class Recorder:
             trial.started = True
             self._preroll(trial)
         if item is not None:
-            kind, block, reconnects, arrival = item
+            kind, block, reconnects, arrival, *first = item
             self._ring(kind, block, arrival)
             if trial is not None:
                 if kind == "a":
                     self._audio(trial, block)
-                elif self._frames(trial, block) and reconnects:
-                    trial.stats.events.append(
-                        f"device reconnected before frame {int(block.seq[0])} "
-                        f"({reconnects} reconnect(s)); the frames lost are NaN")
+                else:
+                    if trial.silent_after is not None:
+                        self._silent_start(trial, block, first[0] if first else arrival)
+                    if self._frames(trial, block) and reconnects:
+                        trial.stats.events.append(
+                            f"device reconnected before frame {int(block.seq[0])} "
+                            f"({reconnects} reconnect(s)); the frames lost are NaN")
         if trial is None:
             return
         self._note_drops(trial)
@@ -753,6 +779,8 @@ class Recorder:
     def _ring(self, kind: str, block: Any, arrival: float) -> None:
         i, ring, keep = (0, self._ring_f, self.preroll_frames) if kind == "f" else (
             1, self._ring_a, self.preroll_samples)
+        if kind == "f" and len(block):
+            self._seen_seq, self._seen_at = int(block.seq[-1]), arrival
         times = self._ring_t[i]
         ring.append(block)
         times.append(arrival)
@@ -786,6 +814,20 @@ class Recorder:
             if skip < len(blk):
                 self._audio(trial, _audio_slice(blk, max(0, skip), len(blk)))
             skip -= len(blk)
+
+    def _silent_start(self, trial: _Trial, block: FrameBlock, arrival: float) -> None:
+        """The first frames of a trial begun while the device sent nothing: if the pre-roll
+        gave none and the counter has a hole since, the wait for them is an outage."""
+        after, trial.silent_after = trial.silent_after, None
+        st = trial.stats
+        missed = int(block.seq[0]) - after - 1 if after is not None else 0
+        waited = arrival - trial.begun_at
+        if st.first_seq is not None or missed <= 0 or waited <= _SILENCE_S:
+            return
+        st.outage_s = max(st.outage_s, waited)
+        st.events.append(f"no frames from the device for the first {waited:.2f} s of the trial "
+                         f"(it was away when the trial began; {missed} frame(s) of its counter "
+                         "never came)")
 
     def _frames(self, trial: _Trial, block: FrameBlock) -> bool:
         """Write the part of ``block`` the trial takes; whether there was any.
@@ -871,12 +913,30 @@ class Recorder:
         if self._trial is trial:
             self._trial = None
         self._note_counter(trial)
+        self._note_tail(trial)
         self._note_gaps(trial)
         bad = int(getattr(getattr(self.device, "stats", None), "implausible", 0)) - trial.implausible
         if bad > 0:
             trial.stats.events.append(f"{bad} sensor sample(s) with values no articulograph "
                                       "produces, stored as NaN (not tracked)")
         trial.done.set()
+
+    def _note_tail(self, trial: _Trial) -> None:
+        """Frames missing at the trial's end (the device away when it was ended, or gone
+        before its post-roll came): an outage of the trial, with a note."""
+        st = trial.stats
+        cut = trial.stop_at_pos
+        if trial.limit is not None and cut is not None:
+            cut = min(cut, trial.limit - 1)
+        if cut is None or st.failure is not None or st.ended:
+            return
+        missing = cut + 1 - st.span
+        if missing < 2:  # a lone frame lost at the end is a dropped frame, not an outage
+            return
+        st.outage_s = max(st.outage_s, missing / self.rate_hz)
+        st.events.append(f"no frames from the device for the last {missing / self.rate_hz:.2f} s "
+                         f"of the trial ({missing} frame(s) after frame {st.last_seq} never "
+                         "came before it ended)")
 
     def _note_gaps(self, trial: _Trial) -> None:
         """The trial's holes and outages: one note, a ``device_gaps`` step, the verdict."""
