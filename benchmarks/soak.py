@@ -1,15 +1,19 @@
 """The soak test's long form: `python -m benchmarks.soak [--minutes M] [--speed X] [--out DIR]`.
 
-Runs emacap.simulators.soak.run_soak with as many trials as fill the wall time at the
-given speed (default: an hour at 10x real time) and prints the report; figures in
-docs/benchmarks.md ("Soak").
+Runs emacap.simulators.soak.run_soak for ``--minutes`` of session (device time; the
+recorder begins no trial after it) at ``--speed`` times real time (default: an hour
+at 10x, about 6 minutes of wall time), prints the report with the wall and CPU time
+and the peak memory of the harness, and writes it as JSON beside the session;
+figures in docs/benchmarks.md ("Soak").
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import resource
 import tempfile
+import time
 from pathlib import Path
 
 from emacap.simulators.soak import SoakPlan, run_soak
@@ -17,19 +21,29 @@ from emacap.simulators.soak import SoakPlan, run_soak
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="benchmarks soak")
-    p.add_argument("--minutes", type=float, default=60.0, help="wall time to fill")
+    p.add_argument("--minutes", type=float, default=60.0, help="session length, device minutes")
     p.add_argument("--speed", type=float, default=10.0, help="device time / wall time")
     p.add_argument("--trial-s", type=float, default=5.0, help="device seconds per trial")
     p.add_argument("--out", default=None, help="folder for the session and report")
     a = p.parse_args(argv)
-    per_trial_wall = (a.trial_s + 0.6) / a.speed + 1.5  # finalize and start-up per trial
-    trials = max(8, int(a.minutes * 60 / per_trial_wall))
-    plan = SoakPlan(trials=trials, trial_s=a.trial_s, speed=a.speed,
-                    disconnect_every_s=max(7.0, trials * a.trial_s / 20))
+    session_s = a.minutes * 60
+    trials = max(8, int(session_s / a.trial_s))  # more than fit: the session's length ends it
+    plan = SoakPlan(
+        trials=trials,
+        trial_s=a.trial_s,
+        speed=a.speed,
+        session_s=session_s,
+        disconnect_every_s=max(7.0, session_s / 40),
+    )
     out = Path(a.out or tempfile.mkdtemp(prefix="emacap-soak-"))
+    t0, c0 = time.monotonic(), time.process_time()
     report = run_soak(plan, out)
+    wall, cpu = time.monotonic() - t0, time.process_time() - c0
+    peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     (out / "soak-report.json").write_text(json.dumps(report.to_dict(), indent=1, default=str))
     print(report.summary())
+    print(f"benchmark: {wall:.0f} s wall with the analysis ({cpu:.0f} s CPU in this process), "
+          f"harness peak RSS {peak_mb:.0f} MB")  # fmt: skip
     print(f"report: {out / 'soak-report.json'}")
     return 1 if report.problems else 0
 
