@@ -706,3 +706,14 @@ def test_a_weak_segment_between_two_strong_ones_is_untangled_both_ways():
     quals = [SegmentQuality(s.seq_start, s.seq_end, s.method, 0, 1, 1) for s in segs]
     _untangle(segs, quals, 48000.0)
     ClockModel(tuple(segs), 250.0, 48000.0)
+
+
+def test_synchronize_says_how_much_of_the_ema_the_audio_covers():
+    # every caller of synchronize (finishing a trial, the export), not only sync check
+    tr = make_trial(20.0, audio_s=8.0)
+    r = synchronize(tr.frames, tr.audio, frame_rate_hz=RATE)
+    assert r.quality.audio_coverage == pytest.approx(8.0 / 20.0, abs=0.02)
+    assert "audio-coverage<90%" in r.quality.flags and not r.quality.ok
+    full = synchronize(make_trial(5.0).frames, make_trial(5.0).audio, frame_rate_hz=RATE)
+    assert full.quality.audio_coverage == pytest.approx(1.0, abs=0.01)
+    assert not [f for f in full.quality.flags if "coverage" in f]

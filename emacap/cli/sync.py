@@ -92,7 +92,6 @@ def fit_pair(args: argparse.Namespace) -> tuple[Any, np.ndarray, float]:
     from ..formats import read_wav
     from ..sync import ClockModel, synchronize
     from ..sync.device import device_sync, is_device_recorded
-    from ..sync.quality import note_coverage
 
     if args.start_offset is not None and not math.isfinite(args.start_offset):
         raise UsageError(f"--start-offset {args.start_offset}: must be a finite number of seconds")
@@ -113,7 +112,6 @@ def fit_pair(args: argparse.Namespace) -> tuple[Any, np.ndarray, float]:
         n = int(seq[-1] - seq[0]) + 1 if len(seq) else 0
         locked = device_sync(n, pos.rate_hz, audio_rate, len(samples),
                              seq_start=int(seq[0]) if len(seq) else 0)  # fmt: skip
-        note_coverage(locked.quality, locked.model, seq, len(samples))
         return locked, samples[:, 0], audio_rate
     default = 2 if pos.info.sync_channel is None else pos.info.sync_channel + 1
     number = default if args.sync_channel is None else args.sync_channel
@@ -140,7 +138,6 @@ def fit_pair(args: argparse.Namespace) -> tuple[Any, np.ndarray, float]:
     except SyncError as e:
         # the message says what is wrong; the operator also needs to know with which pair
         raise SyncError(f"{args.pos} + {args.wav}: {in_option_terms(str(e))}") from None
-    note_coverage(result.quality, result.model, frames.seq, len(samples))
     result.quality.notes[:] = [in_option_terms(n) for n in result.quality.notes]
     return result, samples[:, channel], audio_rate
 

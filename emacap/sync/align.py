@@ -31,6 +31,7 @@ from ..errors import SyncError, UsageError
 from ..model import AudioBlock, FrameBlock, FrameFlag, Recording
 from .hosttime import HostStamps
 from .pulses import sync_channel_samples
+from .quality import note_coverage
 from .result import MatchedPulses, SyncResult
 from .synchronizer import Synchronizer
 
@@ -122,7 +123,7 @@ def synchronize(
     period = int(pulse_period) if pulse_period is not None else int(round(frame_rate_hz))
     if period < 1:
         raise UsageError(f"pulse_period={pulse_period}: must be a positive number of frames")
-    return Synchronizer(
+    result = Synchronizer(
         frames,
         samples,
         frame_rate_hz=frame_rate_hz,
@@ -135,6 +136,10 @@ def synchronize(
         coarse=coarse,
         latency_uncertainty_s=latency_uncertainty_s,
     ).run()
+    # every caller (sync check, the session's finishing, the export) learns how much of
+    # the EMA the audio covers: a 20 s .wav beside an hour of .pos is no "sync by pulses"
+    note_coverage(result.quality, result.model, frames.seq, len(samples))
+    return result
 
 
 def synchronize_recording(

@@ -31,10 +31,12 @@ from __future__ import annotations
 from collections.abc import Mapping
 from typing import Any
 
+import numpy as np
+
 from ..clock_model import ClockModel
 from ..formats.carstens import FolderTrial
 from ..model import Recording
-from .quality import SegmentQuality, SyncQuality
+from .quality import SegmentQuality, SyncQuality, audio_coverage
 from .result import SyncResult
 
 __all__ = [
@@ -130,6 +132,9 @@ def device_sync(
         flags=flags, notes=notes,
         segments=[SegmentQuality(seq_start, seq_start + max(n_frames, 1), "device", 0.0, 0.0, 0.0)],
     )  # fmt: skip
+    if n_frames > 0:
+        seq = np.arange(seq_start, seq_start + n_frames, dtype=np.int64)
+        quality.audio_coverage = audio_coverage(model, seq, int(audio_samples))
     return SyncResult(model, quality, None)
 
 
