@@ -15,30 +15,34 @@ whose three references move rigidly through the accuracy benchmark's head sweep
 Each file goes through the whole pipeline, ``read_pos`` → ``to_recording`` →
 :func:`emacap.calibration.correct_recording` (5 Hz references and 20 Hz
 articulators with gap filling, Kabsch fit, every channel and coil angle into an
-occlusal frame), in a subprocess of its own pinned to one core
-(``os.sched_setaffinity`` before it starts, so OpenBLAS starts one thread too).
-The subprocess reports the pipeline's wall and CPU time (best of ``--repeat``),
-its peak RSS (``ru_maxrss``, the memory-mapped file's pages included), and the
-peak of numpy's allocations during one more run (``tracemalloc``; that is the
-anonymous memory the pipeline adds). Baseline in the same run, in the same kind
-of subprocess on the clean file: a plain numpy copy of the positions and angles,
-the least any tool writing a corrected copy does; the pipeline's CPU time is
-printed as a ratio to it, and every case's as a ratio to the clean case.
+occlusal frame: the result in memory, as the API returns it), and, for the
+dropout case, streamed into a ``.pos`` as ``emacap headcorrect`` writes it
+(``plan_correction(...).write_pos``, case *streamed to .pos*), each in a child
+process of its own, unpinned, with OpenBLAS's default threads, once on a quiet
+machine and once beside a busy loop on the other core. The child reports the
+pipeline's wall and CPU time (best of ``--repeat``) and the peak of numpy's
+allocations during one more run (``tracemalloc``; the anonymous memory the
+pipeline adds); ``os.wait4`` gives its peak RSS (the memory-mapped file's pages
+included). Baseline in the same run, in the same kind of child on the clean
+file: a plain numpy copy of the positions and angles, the least any tool
+writing a corrected copy does; the pipeline's CPU time is printed as a ratio to
+it, and every case's as a ratio to the clean case.
 
-Goals (issue 8): ≥ 1 M frames/s of CPU time on one core in every case; numpy
-peak ≤ 1.2 × the file size. The result must also be right: the frames refused
-are exactly those whose references are lost for longer than the 50 ms gap fill
-(none but in the bursts case), and with single dropouts no sample stays NaN.
-Exit status 1 if a goal or check fails.
+Goals (issues 8 and 18): ≥ 1 M frames/s of CPU time in every case; numpy peak ≤
+1.2 × the file size; peak RSS of the streamed case ≤ 1.5 × the file + 150 MB.
+The result must also be right: the frames refused are exactly those whose
+references are lost for longer than the 50 ms gap fill (none but in the bursts
+case), and with single dropouts no sample stays NaN. Exit status 1 if a goal or
+check fails.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import resource
-import subprocess
 import sys
 import tempfile
 import time
@@ -47,8 +51,12 @@ from pathlib import Path
 
 import numpy as np
 
+from ._runs import busy_core, measure
+
 GOAL_FPS = 1_000_000
 GOAL_MEMORY = 1.2  # × file size
+GOAL_RSS = (1.5, 150e6)  # streamed: peak RSS ≤ 1.5 × file + 150 MB
+STREAMED = "streamed to .pos"
 RATE_HZ = 250.0
 REFS = [10, 11, 12]
 POSE = np.array([[2.0, 0.0, 6.0], [-88.0, 55.0, 12.0], [-88.0, -55.0, 12.0]])
@@ -112,6 +120,7 @@ def _write(path: Path, n: int, case: str) -> tuple[int, int]:
 def _child(case: str, path: str, repeat: int) -> None:
     """Run in the pinned subprocess: time the subject, then trace its allocations."""
     from emacap.calibration import ReferencePose, correct_recording, occlusal_frame
+    from emacap.calibration.correction import plan_correction
     from emacap.formats import read_pos
 
     pose = ReferencePose(POSE, tuple(REFS))
@@ -122,6 +131,13 @@ def _child(case: str, path: str, repeat: int) -> None:
         if case == "copy":
             pos, ang = np.array(rec.frames.positions), np.array(rec.frames.angles)
             return {"frames": len(pos), "nan_samples": int(np.isnan(ang[..., 0]).sum())}
+        if case == STREAMED:
+            plan = plan_correction(rec, REFS, pose, occlusal=occl)
+            plan.write_pos(path + ".out.pos")
+            cal = plan.calibration
+            os.unlink(path + ".out.pos")
+            return {"frames": len(rec.frames), "invalid": cal["head_invalid_frames"],
+                    "nan_samples": 0}  # fmt: skip
         out = correct_recording(rec, REFS, pose, occlusal=occl)
         cal = out.info.calibration or {}
         return {
@@ -145,19 +161,11 @@ def _child(case: str, path: str, repeat: int) -> None:
     print(json.dumps({"wall": wall, "cpu": cpu, "numpy_peak": peak, "rss": rss, **result}))
 
 
-def _run_pinned(case: str, path: Path, repeat: int) -> dict[str, float]:
+def _run(case: str, path: Path, repeat: int) -> dict[str, float]:
+    """One child (unpinned): its own report, and its peak RSS from ``os.wait4``."""
     cmd = [sys.executable, "-m", "benchmarks.bench_calibration_session", "--child", case, str(path)]
-    cmd += ["--repeat", str(repeat)]
-    root = Path(__file__).resolve().parent.parent
-    done = subprocess.run(
-        cmd,
-        cwd=root,
-        capture_output=True,
-        text=True,
-        check=True,
-        preexec_fn=lambda: os.sched_setaffinity(0, {min(os.sched_getaffinity(0))}),
-    )
-    return dict(json.loads(done.stdout.strip().splitlines()[-1]))
+    run = measure([*cmd, "--repeat", str(repeat)])
+    return {**run.report, "rss": run.rss_mb * 1e6}
 
 
 def main(argv: list[str]) -> int:
@@ -171,6 +179,15 @@ def main(argv: list[str]) -> int:
         return 0
     n = args.frames
     ok = True
+    for label in ("quiet", "busy"):
+        with busy_core() if label == "busy" else contextlib.nullcontext():
+            ok &= _round(label, n, args.repeat)
+    return 0 if ok else 1
+
+
+def _round(label: str, n: int, repeat: int) -> bool:
+    """Every case once (quiet or beside a busy loop); prints the table, True if met."""
+    ok = True
     with tempfile.TemporaryDirectory(prefix="emacap-bench-") as tmp:
         rows = []
         for i, case in enumerate(CASES):
@@ -178,19 +195,20 @@ def main(argv: list[str]) -> int:
             dropped, uncorrectable = _write(path, n, case)
             size = path.stat().st_size
             if i == 0:
-                base = _run_pinned("copy", path, args.repeat)
-            r = _run_pinned(case, path, args.repeat)
-            rows.append((case, dropped, uncorrectable, size, r))
+                base = _run("copy", path, repeat)
+            rows.append((case, dropped, uncorrectable, size, _run(case, path, repeat)))
+            if case == CASES[1]:
+                rows.append((STREAMED, dropped, uncorrectable, size, _run(STREAMED, path, repeat)))
             path.unlink()
     print(
-        f"{n} frames × 16 channels ({n / RATE_HZ / 60:.0f} min at 250 Hz, "
-        f"{rows[0][3] / 1e6:.0f} MB .pos), one core; baseline: read + numpy copy of "
-        f"positions and angles, {base['cpu']:.3f} s CPU, peak RSS {base['rss'] / 1e6:.0f} MB; "
-        f"load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores"
+        f"{label}: {n} frames × 16 channels ({n / RATE_HZ / 60:.0f} min at 250 Hz, "
+        f"{rows[0][3] / 1e6:.0f} MB .pos), unpinned, default BLAS threads; baseline: read + "
+        f"numpy copy of positions and angles, {base['cpu']:.3f} s CPU, peak RSS "
+        f"{base['rss'] / 1e6:.0f} MB; load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores"
     )
     print(
         f"  {'case':<16} {'lost':>7} {'wall s':>7} {'cpu s':>7} {'frames/s cpu':>13} "
-        f"{'vs copy':>8} {'vs clean':>9} {'numpy peak':>11} {'peak RSS':>9} "
+        f"{'vs copy':>8} {'vs clean':>9} {'numpy peak':>11} {'peak RSS':>14} "
         f"{'invalid (expected)':>19}"
     )
     clean_cpu = rows[0][4]["cpu"]
@@ -200,18 +218,22 @@ def main(argv: list[str]) -> int:
         print(
             f"  {case:<16} {dropped / (16 * n):>6.2%} {r['wall']:>7.3f} {r['cpu']:>7.3f} "
             f"{fps:>13,.0f} {r['cpu'] / base['cpu']:>7.1f}x {r['cpu'] / clean_cpu:>8.2f}x "
-            f"{mem:>10.2f}x {r['rss'] / size:>8.2f}x {r['invalid']:>10} ({uncorrectable})"
+            f"{mem:>10.2f}x {r['rss'] / 1e6:>6.0f} MB {r['rss'] / size:>4.2f}x "
+            f"{r['invalid']:>10} ({uncorrectable})"
         )
         # Right before fast: exactly the frames whose references are lost longer than
         # the 50 ms gap fill are refused, and with single dropouts nothing stays NaN.
-        ok &= fps >= GOAL_FPS and mem <= GOAL_MEMORY and r["invalid"] == uncorrectable
+        ok &= fps >= GOAL_FPS and r["invalid"] == uncorrectable
+        ok &= case == STREAMED or mem <= GOAL_MEMORY
+        ok &= case != STREAMED or r["rss"] <= GOAL_RSS[0] * size + GOAL_RSS[1]
         ok &= case != CASES[1] or r["nan_samples"] == 0
     print(
         f"  goal: >= {GOAL_FPS:,} frames/s CPU and numpy peak <= {GOAL_MEMORY} × file size "
-        "in every case (numpy peak and RSS as multiples of the file size; expected: frames "
-        "with a reference lost > 50 ms)"
+        f"in every case; streamed peak RSS <= {GOAL_RSS[0]} × file + {GOAL_RSS[1] / 1e6:.0f} MB "
+        "(numpy peak and RSS as multiples of the file size; expected: frames with a "
+        "reference lost > 50 ms)"
     )
-    return 0 if ok else 1
+    return ok
 
 
 if __name__ == "__main__":

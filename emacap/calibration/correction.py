@@ -42,8 +42,9 @@ from .rigid import DEFAULT_MAX_RESIDUAL_MM, fit_rigid
 
 __all__ = ["CorrectionPlan", "plan_correction", "invalid_cause", "BLOCK_FRAMES"]
 
-#: Frames a block of :meth:`CorrectionPlan.blocks` keeps (16 channels: 7 MB of output).
-BLOCK_FRAMES = 16384
+#: Frames a block of :meth:`CorrectionPlan.blocks` keeps (16 channels: 21 MB of output;
+#: fewer, and the per-block costs and the overlap start to tell).
+BLOCK_FRAMES = 65536
 #: Relative size to which the filter's response to a block's cut edge must decay
 #: inside the overlap: far below float32 rounding (6e-8).
 _DECAY = 1e-9

@@ -343,11 +343,16 @@ class _BlockFilter:
             cols = G * ng * m
             if buf.shape != (L + d, cols):
                 buf = np.empty((L + d, cols), np.float32)
+                y = np.empty((L, cols), np.float32)
+                tmp = np.empty((b - a, m), np.float32)
                 inner2 = self.chunk_inner[:, :ng, :, :ng].reshape(d * ng, d * ng)
                 start2 = self.chunk_start[:, :ng].reshape(d * ng, d)
             # Columns ordered (block in group, group, channel): a group's blocks are
             # adjacent rows of the state matrices, and the copy moves whole rows of m.
-            src = x[a:b].reshape(ng, G, L, m).transpose(2, 1, 0, 3)
+            # The chunk is copied in (and out) whole first: the reordering then runs
+            # in cache, about twice as fast as reordering straight from the trial.
+            np.copyto(tmp, x[a:b])
+            src = tmp.reshape(ng, G, L, m).transpose(2, 1, 0, 3)
             np.subtract(src, off32, out=buf[:L].reshape(L, G, ng, m))
             u = (self.inject @ buf[:L]).astype(np.float64).reshape(d * G, ng * m)
             local = self.group_maps @ u
@@ -356,7 +361,9 @@ class _BlockFilter:
             s = (self.group_step @ starts.reshape(d, ng, m)[:, -1]) + ends.reshape(d, ng, m)[:, -1]
             within += self.group_start @ starts.reshape(d, ng * m)
             buf[L:] = within.reshape(d, cols)
-            np.add((self.out_map @ buf).reshape(L, G, ng, m), off32, out=src)
+            np.matmul(self.out_map, buf, out=y)
+            np.add(y.reshape(L, G, ng, m), off32, out=src)
+            np.copyto(x[a:b], tmp)
             a = b
         if a < n:  # fewer than L·G samples left: sosfilt itself
             y, zf = sosfilt(

@@ -158,12 +158,16 @@ def check_spread(
 
 
 def _degenerate_patterns(dst: np.ndarray, mask: np.ndarray, min_spread_mm: float) -> np.ndarray:
-    """(n,) bool: the frame's tracked subset of ``dst`` is collinear or too small."""
+    """(n,) bool: the frame's tracked subset of ``dst`` is collinear, for the subsets
+    of 3 or more points short of all of them (fewer points, and the whole of ``dst``,
+    the caller judges)."""
     k = dst.shape[0]
     code = mask.astype(np.int64) @ (np.int64(1) << np.arange(k, dtype=np.int64))
     bad = np.zeros(len(mask), bool)
-    for c in np.unique(code):
-        sub = dst[[(int(c) >> i) & 1 == 1 for i in range(k)]]
+    for c in np.unique(code).tolist():
+        if c.bit_count() < 3 or c == (1 << k) - 1:
+            continue
+        sub = dst[[(c >> i) & 1 == 1 for i in range(k)]]
         try:
             check_spread(sub, "references", min_spread_mm)
         except CalibrationError:
