@@ -263,3 +263,73 @@ def test_bids_never_replaces_a_foreign_folder_and_a_failed_export_keeps_the_old(
     with pytest.raises(UsageError, match="no trial could be written"):
         export_bids([broken], out, force=True, workers=1)
     assert _tree(out) == before and not _leftovers(tmp_path)
+
+
+_HOLD_STAGED = """
+import os, sys
+from pathlib import Path
+from emacap.export.staging import staged
+out = Path(sys.argv[1])
+with staged(out) as work:
+    (work / "half.npy").write_bytes(b"x" * 1000)
+    if sys.argv[2] == "cut":  # the two-rename swap, killed between its renames
+        os.replace(out, work / ".replaced")
+    print(work, flush=True)
+    sys.stdin.read()
+"""
+
+
+def _killed_inside_staged(out: Path, how: str) -> Path:
+    """A real export process SIGKILLed inside :func:`staged`: its temporary folder."""
+    p = subprocess.Popen([sys.executable, "-c", _HOLD_STAGED, str(out), how],
+                         stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)  # fmt: skip
+    work = Path(p.stdout.readline().strip())  # it is inside staged() now
+    p.kill()
+    p.wait()
+    p.stdin.close(), p.stdout.close()
+    return work
+
+
+def test_a_sigkilled_exports_folder_is_removed_by_the_next_export(session: Path,
+                                                                  tmp_path: Path) -> None:  # fmt: skip
+    out = tmp_path / "c"
+    export_corpus([session], out, ExportSettings(), workers=1)
+    before = _tree(out)
+    work = _killed_inside_staged(out, "plain")
+    assert work.is_dir() and work.parent == tmp_path and _tree(out) == before
+    export_corpus([session], out, ExportSettings(), force=True, workers=1)
+    assert not work.exists() and not _leftovers(tmp_path) and _tree(out) == before
+
+
+def test_a_swap_cut_between_its_renames_is_put_back_before_anything_else(
+    session: Path, tmp_path: Path
+) -> None:
+    from emacap.export.staging import staged
+
+    out = tmp_path / "c"
+    export_corpus([session], out, ExportSettings(), workers=1)
+    before = _tree(out)
+    work = _killed_inside_staged(out, "cut")
+    assert not out.exists() and (work / ".replaced" / "corpus.json").is_file()
+    with staged(out):  # the next export's first step
+        assert _tree(out) == before
+    assert not work.exists() and not _leftovers(tmp_path)
+
+
+def test_a_running_exports_folder_is_left_alone(tmp_path: Path) -> None:
+    from emacap.export.staging import staged
+
+    out = tmp_path / "c"
+    with staged(out) as mine, staged(out) as other:  # two at once: neither removes the other
+        assert mine.is_dir() and other.is_dir() and mine != other
+
+
+def test_the_swap_exchanges_the_folders_in_one_step_on_linux(tmp_path: Path) -> None:
+    from emacap.export.staging import _exchange
+
+    a, b = tmp_path / "a", tmp_path / "b"
+    a.mkdir(), b.mkdir()
+    (a / "new").write_text("n"), (b / "old").write_text("o")
+    if not _exchange(a, b):
+        pytest.skip("this kernel or file system cannot exchange two paths")
+    assert [p.name for p in b.iterdir()] == ["new"] and [p.name for p in a.iterdir()] == ["old"]
