@@ -75,7 +75,8 @@ def test_full_description_round_trips(tmp_path: Path, suffix: str) -> None:
         with pytest.warns(MetadataLossWarning) as caught:
             write_recording(out, rec)
         assert [str(w.message).split("cannot hold ")[1] for w in caught] == [
-            "rms (the fit residual: mview has no column for it); not written"]
+            "rms (the fit residual: mview has no column for it); not written"
+        ]
     else:
         with _no_loss_warning():
             write_recording(out, rec)
@@ -377,12 +378,107 @@ def test_first_implausible_agrees_with_the_plain_rule(
         bad = (nan & ~nan.all(axis=2, keepdims=True)) | (~nan & ~(np.abs(pos) <= 2000.0))
     expected = None if not bad.any() else tuple(int(i) for i in np.unravel_index(
         np.flatnonzero(bad.reshape(-1))[0], bad.shape))  # fmt: skip
-    old = _describe._CHECK_BLOCK
+    old = _describe._CHECK_VALUES
     try:
-        _describe._CHECK_BLOCK = 3  # several blocks
+        _describe._CHECK_VALUES = 3 * pos.shape[1] * 3  # several blocks
         assert _describe.first_implausible(pos) == expected
     finally:
-        _describe._CHECK_BLOCK = old
+        _describe._CHECK_VALUES = old
+
+
+def _plain_first_implausible_sample(values: np.ndarray) -> tuple[int, int, int] | None:
+    """The documented rule, written plainly over the whole array: the first implausible
+    position in file order, else the first implausible angle or rms."""
+
+    def first(mask: np.ndarray, column: int) -> tuple[int, int, int] | None:
+        if not mask.any():
+            return None
+        f, c, k = np.unravel_index(np.flatnonzero(mask.reshape(-1))[0], mask.shape)
+        return int(f), int(c), column + int(k)
+
+    pos = values[:, :, :3]
+    nan = np.isnan(pos)
+    with np.errstate(invalid="ignore"):
+        bad = (nan & ~nan.all(axis=2, keepdims=True)) | (~nan & ~(np.abs(pos) <= 2000.0))
+        wrong = np.abs(values[:, :, 3:6]) > np.array([2000.0, 2000.0, 100_000.0])
+    return first(bad, 0) or first(wrong, 3)
+
+
+_f32 = np.float32
+_special = st.sampled_from(
+    [np.nan, np.inf, -np.inf, 2000.0, -2000.0, float(np.nextafter(_f32(2000), _f32(3000))),
+     -float(np.nextafter(_f32(2000), _f32(3000))), 2500.0, 1e5, -1e5,
+     float(np.nextafter(_f32(1e5), _f32(2e5))), 3e38, -1e30, -0.0]
+)  # fmt: skip
+
+
+_partly = st.sampled_from([(0,), (1,), (2,), (0, 1), (0, 2), (1, 2)])
+
+
+@settings(max_examples=400, deadline=None)
+@given(data=st.data(), n=st.integers(1, 30), ch=st.integers(1, 4), block=st.integers(1, 60))
+def test_first_implausible_sample_agrees_with_the_plain_rule(
+    tmp_path_factory: pytest.TempPathFactory, data: st.DataObject, n: int, ch: int, block: int
+) -> None:
+    """Issue 18: the one-pass check of a ``.pos``'s samples (reductions over blocks, the
+    NaN located a word at a time) finds what the plain rule finds: same frame, channel
+    and value, over blocks of any size, with whole and partly NaN positions, infinities
+    and values just beyond each limit in any column, extra unchecked."""
+    from emacap.formats import _describe
+
+    size = n * ch * 7
+    values = np.array(
+        data.draw(st.lists(st.floats(-1999, 1999, width=32), min_size=size, max_size=size)),
+        np.float32,
+    ).reshape(n, ch, 7)
+    cells = values.reshape(-1, 7)
+    for i in data.draw(st.lists(st.integers(0, n * ch - 1), max_size=6)):
+        cells[i, :3] = np.nan  # an untracked sensor: plausible
+    for i, axes in data.draw(st.lists(st.tuples(st.integers(0, n * ch - 1), _partly), max_size=2)):
+        cells[i, list(axes)] = np.nan
+    for columns, most in ((st.integers(0, 2), 2), (st.integers(3, 6), 4)):  # x y z, the rest
+        cell = st.tuples(st.integers(0, n * ch - 1), columns, _special)
+        for i, k, v in data.draw(st.lists(cell, max_size=most)):
+            cells[i, k] = v
+    expected = _plain_first_implausible_sample(values)
+    old = _describe._CHECK_VALUES
+    try:
+        _describe._CHECK_VALUES = block
+        assert _describe.first_implausible_sample(values) == expected
+        stored = tmp_path_factory.mktemp("samples") / "s.bin"
+        stored.write_bytes(b"header" + values.astype("<f4").tobytes())
+        assert _describe.first_implausible_in_file(stored, 6, values.shape) == expected
+        pos = _plain_first_implausible_sample(
+            np.concatenate([values[:, :, :3], np.zeros((n, ch, 4), np.float32)], axis=2)
+        )
+        assert _describe.first_implausible(values[:, :, :3]) == pos  # a strided view
+        assert _describe.first_implausible(values[:, :, :3].copy()) == pos  # contiguous
+    finally:
+        _describe._CHECK_VALUES = old
+
+
+def test_partly_nan_positions_in_a_run_of_three_values_are_refused() -> None:
+    """y, z of one sensor and x of the next are three NaN in a row, not a triple."""
+    from emacap.formats._describe import first_implausible
+
+    pos = np.zeros((4, 2, 3), np.float32)
+    pos[1, 0, 1:] = pos[1, 1, 0] = np.nan
+    assert first_implausible(pos) == (1, 0, 1)
+    pos[1, 0, 0] = np.nan  # now sensor 0 is untracked, sensor 1 partly NaN
+    assert first_implausible(pos) == (1, 1, 0)
+
+
+def test_a_file_shorter_than_its_samples_is_an_error_naming_file_and_offset(
+    tmp_path: Path,
+) -> None:
+    from emacap.formats._describe import first_implausible_in_file
+
+    p = tmp_path / "cut.bin"
+    p.write_bytes(b"hdr" + np.zeros((5, 2, 7), "<f4").tobytes())
+    assert first_implausible_in_file(p, 3, (5, 2, 7)) is None
+    with pytest.raises(FormatError, match="shorter than when it was opened") as ei:
+        first_implausible_in_file(p, 3, (6, 2, 7))
+    assert ei.value.path == str(p) and ei.value.offset == 3 + 5 * 2 * 7 * 4
 
 
 def test_a_layout_file_with_repeated_names_is_an_error_naming_it(tmp_path: Path) -> None:

@@ -18,7 +18,7 @@ import json
 import math
 import os
 import warnings
-from collections.abc import Callable, Collection, Mapping
+from collections.abc import Callable, Collection, Iterator, Mapping
 from typing import Union
 
 import numpy as np
@@ -55,11 +55,11 @@ MAX_ABS_DEG = 2000.0
 #: device's is >= 0 and mostly below 100; small negative values are let through
 #: (test generators and converters write them), not a float32 of garbage (±1e30, inf).
 MAX_ABS_RMS = 100_000.0
-_CHECK_BLOCK = 65536  # frames per plausibility pass: bounded memory on a memory map
-_DEG_BITS = np.float32(MAX_ABS_DEG).view(np.uint32)
-_RMS_BITS = np.float32(MAX_ABS_RMS).view(np.uint32)
-_LIMIT_BITS = np.float32(MAX_ABS_MM).view(np.uint32)
-_INF_BITS = np.float32(np.inf).view(np.uint32)
+#: Values per plausibility block (512 KiB of float32): the block and its NaN mask
+#: stay in a core's 1 MiB L2 cache while they are looked at, and a memory map is
+#: never loaded whole.
+_CHECK_VALUES = 1 << 17
+_ORIENTATION_LIMITS = np.array([MAX_ABS_DEG, MAX_ABS_DEG, MAX_ABS_RMS], np.float32)
 
 # --- the description in header keys ----------------------------------------------
 
@@ -189,9 +189,11 @@ def lost_items(layout: SensorLayout, info: RecordingInfo, holds: Collection[str]
     lost: dict[str, bool] = {
         "names": layout.names != SensorLayout.generic(layout.n_channels).names,
         # a silent channel is unused again when read back (emacap.sensors.SILENT)
-        "roles": any(c.role is not ChannelRole.ARTICULATOR
-                     and not (c.role is ChannelRole.UNUSED and SILENT in c.description)
-                     for c in layout),
+        "roles": any(
+            c.role is not ChannelRole.ARTICULATOR
+            and not (c.role is ChannelRole.UNUSED and SILENT in c.description)
+            for c in layout
+        ),
         "frame": info.frame is not CoordinateFrame.DEVICE,
         "steps": bool(info.provenance.steps),
         "text": bool(info.text),
@@ -252,27 +254,136 @@ def first_implausible(positions: np.ndarray) -> tuple[int, int, int] | None:
     ``|v| <= MAX_ABS_MM``, or all three NaN (a sensor not tracked). Checked in
     blocks, so a memory-mapped file is never loaded whole.
     """
-    for s in range(0, positions.shape[0], _CHECK_BLOCK):
-        block = np.asarray(positions[s : s + _CHECK_BLOCK], np.float32)
-        # On the float32 bits without the sign, order is magnitude order, +inf is
-        # 0x7f800000 and every NaN is above it: one integer pass finds both kinds of
-        # bad triple (largest beyond the limit while the smallest is not a NaN).
-        m = block.view(np.uint32) & np.uint32(0x7FFFFFFF)
-        x, y, z = m[..., 0], m[..., 1], m[..., 2]
-        hi = np.maximum(np.maximum(x, y), z)
-        if hi.max(initial=0) <= _LIMIT_BITS:
-            continue
-        lo = np.minimum(np.minimum(x, y), z)
-        bad_triple = (hi > _LIMIT_BITS) & (lo <= _INF_BITS)
-        if not bad_triple.any():
-            continue
-        f, c = (int(v[0]) for v in np.nonzero(bad_triple))
-        v = block[f, c]
-        nan = np.isnan(v)
-        with np.errstate(invalid="ignore"):
-            bad = (nan & ~nan.all()) | (~nan & ~(np.abs(v) <= MAX_ABS_MM))
-        return s + f, c, int(np.argmax(bad))
-    return None
+    return _first_implausible(_array_blocks(positions), positions.shape, orientation=False)
+
+
+def first_implausible_sample(values: np.ndarray) -> tuple[int, int, int] | None:
+    """``(frame, channel, value)`` of the first implausible value of ``.pos`` samples, or None.
+
+    ``values`` is ``(n, ch, k >= 6)`` float32 in a ``.pos`` sample's order: x, y, z
+    (mm), the angles phi and theta (degrees), the fit residual rms; further
+    columns (extra) are not checked. The first implausible position in file order
+    (:func:`first_implausible`) wins; without one, the first implausible angle
+    (NaN or within ±``MAX_ABS_DEG``) or rms (NaN or within ±``MAX_ABS_RMS``).
+    """
+    return _first_implausible(_array_blocks(values), values.shape, orientation=True)
+
+
+def first_implausible_in_file(
+    path: PathLike, at: int, shape: tuple[int, int, int]
+) -> tuple[int, int, int] | None:
+    """:func:`first_implausible_sample` of the ``shape`` little-endian float32 samples
+    stored in ``path`` from byte ``at``, read through a buffer of one block.
+
+    Reading costs what the kernel's copy costs, about ``numpy.fromfile`` without its
+    new array, and leaves the file's pages out of the process's memory (a memory
+    map of them would count them in its resident set).
+    """
+    return _first_implausible(_file_blocks(path, at, shape), shape, orientation=True)
+
+
+def _block_frames(shape: tuple[int, ...]) -> int:
+    n, ch, k = shape
+    return min(n, max(1, _CHECK_VALUES // max(1, ch * k)))
+
+
+def _array_blocks(values: np.ndarray) -> Iterator[np.ndarray]:
+    values = np.asarray(values)  # a plain view: a memmap's slices cost more
+    step = _block_frames(values.shape)
+    for s in range(0, len(values), step):
+        yield np.ascontiguousarray(values[s : s + step], np.float32)
+
+
+def _file_blocks(path: PathLike, at: int, shape: tuple[int, int, int]) -> Iterator[np.ndarray]:
+    n = shape[0]
+    step = _block_frames(shape)
+    buf = np.empty((step, *shape[1:]), "<f4")
+    try:
+        with open(path, "rb", buffering=0) as f:
+            f.seek(at)
+            for s in range(0, n, step):
+                block = buf[: min(step, n - s)]
+                got, want = 0, block.nbytes
+                raw = block.data.cast("B")
+                while got < want:
+                    more = f.readinto(raw[got:])
+                    if not more:
+                        raise FormatError("shorter than when it was opened", path, at + got)
+                    got += more
+                yield block
+    except OSError as e:
+        raise FormatError(f"cannot read: {e.strerror}", path) from None
+
+
+def _first_implausible(
+    blocks: Iterator[np.ndarray], shape: tuple[int, ...], orientation: bool
+) -> tuple[int, int, int] | None:
+    """The first implausible value of the ``shape`` samples that ``blocks`` hold, one
+    C-contiguous float32 block of :func:`_block_frames` frames after another."""
+    n, ch, k = shape
+    if n * ch * k == 0:
+        return None
+    screen = min(MAX_ABS_MM, MAX_ABS_DEG, MAX_ABS_RMS) if orientation else MAX_ABS_MM
+    size = _block_frames(shape) * ch * k
+    # x, y and y, z of each sample: the neighbours whose NaN must agree
+    xy_yz = (np.arange(size - 1) % k < 2).view(np.uint8)
+    scratch = np.empty(size, np.uint8), np.empty(size - 1, np.uint8), xy_yz
+    later = None  # the first implausible angle or rms: reported if no position is
+    s = 0
+    for block in blocks:
+        if not _plausible_at_a_glance(block, screen, scratch):
+            pos, orient = _first_in_block(block, orientation)
+            if pos is not None:
+                return s + pos[0], pos[1], pos[2]
+            if later is None and orient is not None:
+                later = s + orient[0], orient[1], orient[2]
+        s += len(block)
+    return later
+
+
+def _plausible_at_a_glance(
+    block: np.ndarray, screen: float, scratch: tuple[np.ndarray, np.ndarray, np.ndarray]
+) -> bool:
+    """True if every value of ``block`` (C-contiguous ``(b, ch, k)`` float32) is NaN
+    or within ±``screen``, and each position is all NaN or none.
+
+    False means "look closer" (:func:`_first_in_block`), not "implausible": an
+    unchecked column (extra) or an rms beyond ``screen`` fails it too. Two
+    reductions, a NaN mask and two byte passes over the block, which stays in
+    cache; no per-NaN work, so dropouts cost nothing extra.
+    """
+    flat = block.reshape(-1)
+    # NaN compares False: an all-NaN block is looked at closer
+    if not (np.fmin.reduce(flat) >= -screen and np.fmax.reduce(flat) <= screen):
+        return False
+    n = flat.size
+    nan, differ, xy_yz = scratch[0][:n], scratch[1][: n - 1], scratch[2][: n - 1]
+    np.isnan(flat, out=nan.view(bool))
+    # a value's NaN-ness against its next one's, kept where that pair is x, y or y, z
+    np.bitwise_xor(nan[:-1], nan[1:], out=differ)
+    np.bitwise_and(differ, xy_yz, out=differ)
+    return not differ.any()
+
+
+def _first_in_block(
+    block: np.ndarray, orientation: bool
+) -> tuple[tuple[int, int, int] | None, tuple[int, int, int] | None]:
+    """The plain rule on one block: ``(frame, channel, value)`` of its first implausible
+    position and (with ``orientation``) of its first implausible angle or rms."""
+    p = block[..., :3]
+    nan = np.isnan(p)
+    with np.errstate(invalid="ignore"):
+        bad = (nan & ~nan.all(axis=2, keepdims=True)) | (~nan & ~(np.abs(p) <= MAX_ABS_MM))
+        # NaN compares False: an angle or rms may be NaN
+        wrong = np.abs(block[..., 3:6]) > _ORIENTATION_LIMITS if orientation else None
+    return _first(bad, 0), None if wrong is None else _first(wrong, 3)
+
+
+def _first(mask: np.ndarray, column: int) -> tuple[int, int, int] | None:
+    if not mask.any():
+        return None
+    f, c, k = np.unravel_index(int(np.argmax(mask)), mask.shape)
+    return int(f), int(c), column + int(k)
 
 
 class ImplausibleDataError(FormatError):
@@ -288,7 +399,7 @@ def check_positions(
     """Refuse implausible positions (:func:`first_implausible`) with a ``FormatError``
     naming ``path`` and ``offset_of(frame, channel, axis)``; with ``lenient``, warn once
     and keep them."""
-    _refuse(_positions_error(positions, path, offset_of), lenient)
+    _refuse(_implausible(positions, first_implausible(positions), path, offset_of), lenient)
 
 
 def check_samples(
@@ -296,12 +407,19 @@ def check_samples(
     path: PathLike,
     lenient: bool,
     offset_of: Callable[[int, int, int], int | None],
+    at: int | None = None,
 ) -> None:
-    """:func:`check_positions` of ``values[..., :3]``, then the angles and rms of
-    ``.pos``-ordered samples (:func:`first_implausible_orientation`): one error, or
-    with ``lenient`` one warning, for the first thing wrong."""
-    _refuse(_positions_error(values[:, :, :3], path, offset_of)
-            or _orientation_error(values, path, offset_of), lenient)
+    """:func:`check_positions` of ``.pos``-ordered samples, their angles and rms too
+    (:func:`first_implausible_sample`, one pass): one error, or with ``lenient`` one
+    warning, for the first thing wrong. ``at``: ``values`` are the little-endian
+    float32 stored in ``path`` from that byte (a memory map), read rather than
+    touched (:func:`first_implausible_in_file`)."""
+    where = (
+        first_implausible_sample(values)
+        if at is None
+        else first_implausible_in_file(path, at, values.shape)
+    )
+    _refuse(_implausible(values, where, path, offset_of), lenient)
 
 
 def _refuse(err: FormatError | None, lenient: bool) -> None:
@@ -312,58 +430,32 @@ def _refuse(err: FormatError | None, lenient: bool) -> None:
     warnings.warn(f"{err}; kept as read (lenient)", stacklevel=4)
 
 
-def _positions_error(
-    positions: np.ndarray, path: PathLike, offset_of: Callable[[int, int, int], int | None]
+def _implausible(
+    values: np.ndarray,
+    where: tuple[int, int, int] | None,
+    path: PathLike,
+    offset_of: Callable[[int, int, int], int | None],
 ) -> ImplausibleDataError | None:
-    where = first_implausible(positions)
-    if where is None:
-        return None
-    f, c, a = where
-    v = float(positions[f, c, a])
-    why = "a partly NaN position" if math.isnan(v) else f"{v:.6g} mm"
-    return ImplausibleDataError(
-        f"sample {f}, channel {c + 1}, {'xyz'[a]}: {why} is no articulograph's value "
-        f"(|x|, |y|, |z| <= {MAX_ABS_MM:g} mm, or all three NaN for an untracked sensor); "
-        "not a positions file, or corrupt",
-        path,
-        offset_of(f, c, a),
-    )
-
-
-def first_implausible_orientation(values: np.ndarray) -> tuple[int, int, int] | None:
-    """``(frame, channel, value)`` of the first implausible angle or rms, or None.
-
-    ``values`` is ``(n, ch, k >= 6)`` float32 in a ``.pos`` sample's order: the
-    angles phi and theta (degrees) in columns 3 and 4, the fit residual in 5.
-    Plausible: an angle NaN or within ±``MAX_ABS_DEG``; an rms NaN or within
-    ±``MAX_ABS_RMS``. One integer pass over the float32 bits without the sign (a
-    NaN's are above +inf's), in blocks, like :func:`first_implausible`.
-    """
-    limit = np.array([_DEG_BITS, _DEG_BITS, _RMS_BITS], np.uint32)
-    for s in range(0, values.shape[0], _CHECK_BLOCK):
-        block = np.asarray(values[s : s + _CHECK_BLOCK, :, 3:6], np.float32)
-        m = block.view(np.uint32) & np.uint32(0x7FFFFFFF)
-        if m.max(initial=0) <= _DEG_BITS:  # the common block: all within, no NaN
-            continue
-        bad = (m > limit) & (m <= _INF_BITS)  # finite beyond the limit, or infinite
-        if not bad.any():
-            continue
-        f, c, k = (int(v[0]) for v in np.nonzero(bad))
-        return s + f, c, 3 + k
-    return None
-
-
-def _orientation_error(
-    values: np.ndarray, path: PathLike, offset_of: Callable[[int, int, int], int | None]
-) -> ImplausibleDataError | None:
-    where = first_implausible_orientation(values)
+    """The error for the implausible ``values[where]`` (a position, angle or rms)."""
     if where is None:
         return None
     f, c, k = where
     v = float(values[f, c, k])
-    what = (f"rms {v:.6g} is no articulograph's value (|rms| <= {MAX_ABS_RMS:g}, "
-            "or NaN)") if k == 5 else (
-            f"angle {'phi' if k == 3 else 'theta'} {v:.6g}° is no articulograph's value "
-            f"(|angle| <= {MAX_ABS_DEG:g}°, or NaN)")
-    return ImplausibleDataError(f"sample {f}, channel {c + 1}: {what}; not a positions file, "
-                                "or corrupt", path, offset_of(f, c, k))
+    if k < 3:
+        why = "a partly NaN position" if math.isnan(v) else f"{v:.6g} mm"
+        what = (
+            f", {'xyz'[k]}: {why} is no articulograph's value (|x|, |y|, |z| <= "
+            f"{MAX_ABS_MM:g} mm, or all three NaN for an untracked sensor)"
+        )
+    elif k == 5:
+        what = f": rms {v:.6g} is no articulograph's value (|rms| <= {MAX_ABS_RMS:g}, or NaN)"
+    else:
+        what = (
+            f": angle {'phi' if k == 3 else 'theta'} {v:.6g}° is no articulograph's "
+            f"value (|angle| <= {MAX_ABS_DEG:g}°, or NaN)"
+        )
+    return ImplausibleDataError(
+        f"sample {f}, channel {c + 1}{what}; not a positions file, or corrupt",
+        path,
+        offset_of(f, c, k),
+    )

@@ -510,14 +510,19 @@ def read_pos(path: PathLike, *, lenient: bool = False, layout: LayoutSpec = None
     FormatError
         A malformed file, naming the file and the byte offset: a bad header, a
         partial sample, a description (``ChannelNames`` …) that does not fit the
-        file, or a position no articulograph produces (|x|, |y|, |z| > 1000 mm,
-        or NaN in only some of x, y, z; ``docs/formats.md``).
+        file, or a value no articulograph produces (|x|, |y|, |z| > 2000 mm,
+        NaN in only some of x, y, z, an angle beyond ±2000° or an rms beyond
+        ±1e5; ``docs/formats.md``). The check reads every sample once, through
+        a buffer of one block, not through the memory map: the file's pages
+        join the process's memory only when its samples are used.
     """
     p = Path(path)
     head, size = probe(p)
     header, described, info = read_pos_header(p, head, size)
     data = map_samples(p, header, size, POS_VALUES, lenient)
-    check_samples(data, p, lenient, lambda f, c, a: value_offset(header, f, c, a))
+    check_samples(
+        data, p, lenient, lambda f, c, a: value_offset(header, f, c, a), header.header_size
+    )
     lay = described if layout is None else resolve_layout(layout, header.n_channels, p)
     tool = info.provenance.tool or header.fields.get("Generator") or f"AG50x .pos {header.version}"
     return PosFile(p, header, data, lay, info.with_source(str(p), tool))
