@@ -199,8 +199,8 @@ def _fill_holes(
         _bridge(x, chan[a:b], short[a:b], near[a:b], valid[a:b], filled, context)
 
 
-#: Holes solved together by :func:`_bridge` (about 2 MB of temporaries).
-_HOLE_BATCH = 512
+#: Holes solved together by :func:`_bridge` (about 1 MB of temporaries).
+_HOLE_BATCH = 256
 
 
 def _bridge(
@@ -343,15 +343,14 @@ class _BlockFilter:
             cols = G * ng * m
             if buf.shape != (L + d, cols):
                 buf = np.empty((L + d, cols), np.float32)
-                y = np.empty((L, cols), np.float32)
-                tmp = np.empty((b - a, m), np.float32)
+                tmp = np.empty((L, cols), np.float32)  # the chunk in, then the output
                 inner2 = self.chunk_inner[:, :ng, :, :ng].reshape(d * ng, d * ng)
                 start2 = self.chunk_start[:, :ng].reshape(d * ng, d)
             # Columns ordered (block in group, group, channel): a group's blocks are
             # adjacent rows of the state matrices, and the copy moves whole rows of m.
-            # The chunk is copied in (and out) whole first: the reordering then runs
-            # in cache, about twice as fast as reordering straight from the trial.
-            np.copyto(tmp, x[a:b])
+            # The chunk is copied in whole first: the reordering then runs in cache,
+            # about twice as fast as reordering straight from the trial.
+            np.copyto(tmp.reshape(b - a, m), x[a:b])
             src = tmp.reshape(ng, G, L, m).transpose(2, 1, 0, 3)
             np.subtract(src, off32, out=buf[:L].reshape(L, G, ng, m))
             u = (self.inject @ buf[:L]).astype(np.float64).reshape(d * G, ng * m)
@@ -361,9 +360,12 @@ class _BlockFilter:
             s = (self.group_step @ starts.reshape(d, ng, m)[:, -1]) + ends.reshape(d, ng, m)[:, -1]
             within += self.group_start @ starts.reshape(d, ng * m)
             buf[L:] = within.reshape(d, cols)
-            np.matmul(self.out_map, buf, out=y)
-            np.add(y.reshape(L, G, ng, m), off32, out=src)
-            np.copyto(x[a:b], tmp)
+            np.matmul(self.out_map, buf, out=tmp)
+            np.add(
+                tmp.reshape(L, G, ng, m),
+                off32,
+                out=x[a:b].reshape(ng, G, L, m).transpose(2, 1, 0, 3),
+            )
             a = b
         if a < n:  # fewer than L·G samples left: sosfilt itself
             y, zf = sosfilt(
