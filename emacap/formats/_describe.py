@@ -55,10 +55,11 @@ MAX_ABS_DEG = 2000.0
 #: device's is >= 0 and mostly below 100; small negative values are let through
 #: (test generators and converters write them), not a float32 of garbage (±1e30, inf).
 MAX_ABS_RMS = 100_000.0
-#: Values per plausibility block (512 KiB of float32): the block and its NaN mask
-#: stay in a core's 1 MiB L2 cache while they are looked at, and a memory map is
-#: never loaded whole.
-_CHECK_VALUES = 1 << 17
+#: Values per plausibility block (2 MiB of float32, about 4700 frames of 16 sensors):
+#: the block and its byte masks stay in cache (L3; measured as fast as 512 KiB
+#: blocks in L2, with a quarter of the per-block calls), and a file is never
+#: loaded whole.
+_CHECK_VALUES = 1 << 19
 _ORIENTATION_LIMITS = np.array([MAX_ABS_DEG, MAX_ABS_DEG, MAX_ABS_RMS], np.float32)
 
 # --- the description in header keys ----------------------------------------------
@@ -325,13 +326,13 @@ def _first_implausible(
         return None
     screen = min(MAX_ABS_MM, MAX_ABS_DEG, MAX_ABS_RMS) if orientation else MAX_ABS_MM
     size = _block_frames(shape) * ch * k
-    # x, y and y, z of each sample: the neighbours whose NaN must agree
-    xy_yz = (np.arange(size - 1) % k < 2).view(np.uint8)
-    scratch = np.empty(size, np.uint8), np.empty(size - 1, np.uint8), xy_yz
+    glance = _Glance(size, k, screen)
     later = None  # the first implausible angle or rms: reported if no position is
     s = 0
     for block in blocks:
-        if not _plausible_at_a_glance(block, screen, scratch):
+        if block.size != glance.size:  # the last, shorter block
+            glance = _Glance(block.size, k, screen)
+        if not glance.plausible(block.reshape(-1)):
             pos, orient = _first_in_block(block, orientation)
             if pos is not None:
                 return s + pos[0], pos[1], pos[2]
@@ -341,28 +342,38 @@ def _first_implausible(
     return later
 
 
-def _plausible_at_a_glance(
-    block: np.ndarray, screen: float, scratch: tuple[np.ndarray, np.ndarray, np.ndarray]
-) -> bool:
-    """True if every value of ``block`` (C-contiguous ``(b, ch, k)`` float32) is NaN
-    or within ±``screen``, and each position is all NaN or none.
+class _Glance:
+    """A look at a block of ``size`` values (``k`` per sensor sample) at a glance; its
+    buffers and their views are made once, since a scan looks at hundreds of blocks."""
 
-    False means "look closer" (:func:`_first_in_block`), not "implausible": an
-    unchecked column (extra) or an rms beyond ``screen`` fails it too. Two
-    reductions, a NaN mask and two byte passes over the block, which stays in
-    cache; no per-NaN work, so dropouts cost nothing extra.
-    """
-    flat = block.reshape(-1)
-    # NaN compares False: an all-NaN block is looked at closer
-    if not (np.fmin.reduce(flat) >= -screen and np.fmax.reduce(flat) <= screen):
-        return False
-    n = flat.size
-    nan, differ, xy_yz = scratch[0][:n], scratch[1][: n - 1], scratch[2][: n - 1]
-    np.isnan(flat, out=nan.view(bool))
-    # a value's NaN-ness against its next one's, kept where that pair is x, y or y, z
-    np.bitwise_xor(nan[:-1], nan[1:], out=differ)
-    np.bitwise_and(differ, xy_yz, out=differ)
-    return not differ.any()
+    def __init__(self, size: int, k: int, screen: float) -> None:
+        self.size = size
+        self.screen = screen
+        self.nan = np.empty(size, bool)
+        byte = self.nan.view(np.uint8)
+        self.left, self.right = byte[:-1], byte[1:]
+        self.differ = np.empty(size - 1, np.uint8)
+        self.differ_any = self.differ.view(bool)  # 0 or 1: bool's any is the fast one
+        # x, y and y, z of each sample: the neighbours whose NaN must agree
+        self.xy_yz = (np.arange(size - 1) % k < 2).view(np.uint8)
+
+    def plausible(self, flat: np.ndarray) -> bool:
+        """True if every value of ``flat`` (C-contiguous float32, whole samples) is
+        NaN or within ±``screen``, and each position is all NaN or none.
+
+        False means "look closer" (:func:`_first_in_block`), not "implausible": an
+        unchecked column (extra) or an rms beyond ``screen`` fails it too. Two
+        reductions, a NaN mask and three byte passes over the block, which stays in
+        cache; no per-NaN work, so dropouts cost nothing extra.
+        """
+        # NaN compares False: an all-NaN block is looked at closer
+        if not (np.fmin.reduce(flat) >= -self.screen and np.fmax.reduce(flat) <= self.screen):
+            return False
+        np.isnan(flat, out=self.nan)
+        # a value's NaN-ness against its next one's, kept where that pair is x, y or y, z
+        np.bitwise_xor(self.left, self.right, out=self.differ)
+        np.bitwise_and(self.differ, self.xy_yz, out=self.differ)
+        return not self.differ_any.any()
 
 
 def _first_in_block(
