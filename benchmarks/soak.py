@@ -17,6 +17,7 @@ import time
 from pathlib import Path
 
 from emacap.simulators.soak import SoakPlan, run_soak
+from emacap.simulators.soak.run import analyze_saved
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -25,7 +26,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--speed", type=float, default=10.0, help="device time / wall time")
     p.add_argument("--trial-s", type=float, default=5.0, help="device seconds per trial")
     p.add_argument("--out", default=None, help="folder for the session and report")
+    p.add_argument("--analyze", metavar="DIR", help="report a finished run's folder again")
     a = p.parse_args(argv)
+    if a.analyze:
+        report = analyze_saved(a.analyze)
+        print(report.summary())
+        return 1 if report.problems else 0
     session_s = a.minutes * 60
     trials = max(8, int(session_s / a.trial_s))  # more than fit: the session's length ends it
     plan = SoakPlan(

@@ -249,7 +249,11 @@ def _check_trial(ctx: _Context, session_dir: Path, t: dict[str, Any],
         return None
     if t["status"] == "recording":
         problems.append(f"trial {t['id']}: left recording")
-    data = read_trial_file(h5, salvage=True)
+    try:
+        data = read_trial_file(h5, salvage=True)
+    except Exception as e:  # noqa: BLE001 - a trial the session cannot read is a finding
+        problems.append(f"trial {t['id']} ({t['status']}): cannot be read: {type(e).__name__}: {e}")
+        return None
     fb = data.frames
     valid = ~np.isnan(fb.positions).all(axis=(1, 2))
     idx = np.full(len(fb), -1)
@@ -500,6 +504,8 @@ def _process_problems(run: RunRecord, manifest: dict[str, Any]) -> list[str]:
     cut = trials.get(kill["trial"])
     if cut is None or cut["status"] not in ("recovered", "interrupted"):
         out.append(f"SIGKILL: trial {kill['trial']} is {cut and cut['status']}, not recovered")
+    elif cut.get("error"):
+        out.append(f"SIGKILL: the cut trial {kill['trial']} was not recovered: {cut['error']}")
     again = [t for t in manifest["trials"] if t["id"] > kill["trial"] and
              (t.get("prompt") or {}).get("prompt_id") == kill.get("prompt")]  # fmt: skip
     if not again:

@@ -14,14 +14,14 @@ import resource
 import subprocess
 import sys
 import time
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
 from ..config import SimConfig
 from .plan import SoakDevice, SoakPlan, SoakSource
 
-__all__ = ["RunRecord", "run_soak"]
+__all__ = ["RunRecord", "analyze_saved", "run_soak"]
 
 
 @dataclass
@@ -197,7 +197,8 @@ class _Run:
 
     def kill_in_trial(self, rec: subprocess.Popen[str]) -> None:
         """SIGKILL the recorder inside a trial: once the trial is begun and its file has
-        grown, before it ends (else the next trial)."""
+        grown twice after it was made (two flushes: frames are on the disk), before it
+        ends (else the next trial)."""
         first = self.plan.kill_trial
         while True:
             begin = self.open_trial(rec, first)
@@ -205,14 +206,16 @@ class _Run:
                 self.record.kill = {"error": "the recorder ended before a trial to kill it in"}
                 return
             h5 = self.session / "trials" / f"{begin['trial']:04d}.h5"
-            deadline = begin["t_ns"] / 1e9 + 0.7 * self.plan.trial_wall_s()
-            size0 = _size(h5)
-            while _size(h5) <= size0 and time.monotonic() < deadline:
-                if not self._wait(rec, time.monotonic() + 0.01):
+            deadline = begin["t_ns"] / 1e9 + 0.8 * self.plan.trial_wall_s()
+            sizes: list[int] = []
+            while len(sizes) < 3 and time.monotonic() < deadline:
+                size = _size(h5)
+                if size > 0 and (not sizes or size != sizes[-1]):
+                    sizes.append(size)
+                if not self._wait(rec, time.monotonic() + 0.005):
                     break
             self.at_fraction(rec, begin, 0.4)
-            grown = _size(h5) > size0
-            if grown and self.still_open(begin) and rec.poll() is None:
+            if len(sizes) >= 3 and self.still_open(begin) and rec.poll() is None:
                 seq = self.now_seq()
                 rec.kill()
                 rec.wait(30)
@@ -304,9 +307,26 @@ def run_soak(plan: SoakPlan, out: str | os.PathLike[str]) -> Any:
                 p.wait()
         run.stop()
     run.record.wall_s, run.record.cpu_s = time.monotonic() - started, _cpu_s() - cpu0
+    saved = {"plan": asdict(plan), "config": run.cfg.to_dict(), "record": asdict(run.record),
+             "given": run.source.given}  # fmt: skip
+    (out / "run.json").write_text(json.dumps(saved), "utf-8")
     return analyze(
         plan, run.cfg, run.session, run.record, run.events(), run.memlog, run.source.given
     )
+
+
+def analyze_saved(out: str | os.PathLike[str]) -> Any:
+    """The report of the run in the folder ``out`` again, from its ``run.json``."""
+    from .report import analyze
+
+    out = Path(out)
+    saved = json.loads((out / "run.json").read_text("utf-8"))
+    record = RunRecord(**saved["record"])
+    record.served = [(a, b) for a, b in record.served]
+    record.marks = [(n, a, b) for n, a, b in record.marks]
+    return analyze(SoakPlan(**saved["plan"]), SimConfig.from_dict(saved["config"]),
+                   out / "session", record, read_trial_log(out / "trials.jsonl"),
+                   out / "recorder-memory.txt", saved["given"])  # fmt: skip
 
 
 def read_trial_log(path: Path) -> list[dict[str, Any]]:
