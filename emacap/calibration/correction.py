@@ -109,25 +109,35 @@ class CorrectionPlan:
             for a in range(0, n, max(1, int(frames))):
                 yield self._block(a, min(n, a + max(1, int(frames))))
 
-    def _block(self, a: int, b: int) -> FrameBlock:
+    def _span(self, a: int, b: int) -> tuple[int, int]:
+        """Frames ``[a0, b0)`` filtered for the block ``[a, b)``: the overlap either side."""
         n = len(self.recording.frames)
-        a0, b0 = max(0, a - self.overlap), min(n, b + self.overlap)
+        return max(0, a - self.overlap), min(n, b + self.overlap)
+
+    def _block(
+        self, a: int, b: int, pos: np.ndarray | None = None, ang: np.ndarray | None = None
+    ) -> FrameBlock:
+        """Frames ``[a, b)`` corrected. ``pos`` (b0 - a0, ch, 3) float32 receives the
+        mapped and filtered span (:meth:`_span`), ``ang`` (b - a, ch, 2) the angles;
+        new arrays if not given."""
+        a0, b0 = self._span(a, b)
         fr = self.recording.frames
         ch = fr.n_channels
         sel = self.sel
-        pos = (np.empty((b0 - a0, ch, 3), np.float32) if sel is None
-               else np.full((b0 - a0, ch, 3), np.nan, np.float32))  # fmt: skip
+        if pos is None:
+            pos = np.empty((b0 - a0, ch, 3), np.float32)
         part = pos if sel is None else np.empty((b0 - a0, len(sel), 3), np.float32)
         transform_positions(fr.positions[a0:b0], self.rotation[a0:b0], self.translation[a0:b0],
                             sel, part)  # fmt: skip
         if sel is not None:
+            pos[:] = np.nan
             pos[:, sel] = part
         bad = self.invalid[a0:b0]
         pos[bad] = np.nan
         self._lowpass(pos, a0)
         keep = pos[a - a0 : b - a0]
         out = moved_frames(fr[a:b], self.rotation[a:b], self.translation[a:b],
-                           self.invalid[a:b], sel, self.rotate, keep)  # fmt: skip
+                           self.invalid[a:b], sel, self.rotate, keep, ang)  # fmt: skip
         out.flags[self.interpolated[a:b]] |= np.uint16(FrameFlag.INTERPOLATED)
         return out
 
@@ -151,14 +161,17 @@ class CorrectionPlan:
         pos = np.empty((n, ch, 3), np.float32)
         ang = np.empty((n, ch, 2), np.float32) if self.rotate or self.invalid.any() else None
         flags = np.empty(n, np.uint16)
-        a = 0
-        for blk in self.blocks(frames):
-            b = a + len(blk)
-            pos[a:b] = blk.positions
-            if ang is not None:
-                ang[a:b] = blk.angles
-            flags[a:b] = blk.flags
-            a = b
+        step = max(1, int(frames))
+        with one_blas_thread():
+            for a in range(0, n, step):
+                # Each block is filtered in place in the output; its left overlap
+                # holds the previous block's final frames, so they are put back.
+                b = min(n, a + step)
+                a0, b0 = self._span(a, b)
+                done = pos[a0:a].copy()
+                blk = self._block(a, b, pos[a0:b0], None if ang is None else ang[a:b])
+                pos[a0:a] = done
+                flags[a:b] = blk.flags
         out = FrameBlock(fr.seq, fr.device_time_ns, fr.host_time_ns, pos,
                          fr.angles if ang is None else ang, fr.rms, flags, fr.extra)  # fmt: skip
         return dataclasses.replace(self.recording, frames=out, metadata=self.metadata,

@@ -152,6 +152,10 @@ def correct_recording(
     :attr:`FrameFlag.HEAD_INVALID`; frames with filled-in samples get
     :attr:`FrameFlag.INTERPOLATED`.
 
+    The whole result is held in memory (positions and angles: 0.71 × a ``.pos``
+    of the trial); :func:`~.correction.plan_correction` yields the same a block
+    at a time, and its ``write_pos`` streams it into a file.
+
     Parameters
     ----------
     recording : Recording

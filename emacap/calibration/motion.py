@@ -125,12 +125,15 @@ def moved_frames(
     sel: list[int] | None,
     rotate: bool,
     positions: np.ndarray | None = None,
+    angles_out: np.ndarray | None = None,
 ) -> FrameBlock:
     """``frames`` mapped through per-frame motions into the output frame.
 
     ``positions`` (m, ch, 3) float32, mm, output frame: already mapped (and
     filtered) by the caller; default: mapped here. With ``rotate`` the coil angles
-    are rotated too (only ``sel``'s, the others NaN), else kept. Frames
+    are rotated too (only ``sel``'s, the others NaN), else kept; into
+    ``angles_out`` (m, ch, 2) float32 if given (a view of the caller's output),
+    else into a new array (or, unrotated, a view of the input). Frames
     ``invalid`` (m,) bool get NaN positions and angles and
     :attr:`FrameFlag.HEAD_INVALID`; channels outside ``sel`` (0-based, None: all)
     have NaN positions. The input is never written (it may be a memory map).
@@ -144,13 +147,16 @@ def moved_frames(
         transform_positions(frames.positions, rot, trans, sel, part)
         if sel is not None:
             pos[:, sel] = part
+    ang = np.empty((m, ch, 2), np.float32) if angles_out is None else angles_out
     if not rotate:
-        ang = frames.angles
+        if angles_out is None:
+            ang = frames.angles
+        else:
+            ang[:] = frames.angles
     elif sel is None:
-        ang = np.empty((m, ch, 2), np.float32)
         rotate_angles(frames.angles, rot, ang)
     else:
-        ang = np.full((m, ch, 2), np.nan, np.float32)
+        ang[:] = np.nan
         turned = np.empty((m, len(sel), 2), np.float32)
         rotate_angles(frames.angles[:, sel], rot, turned)
         ang[:, sel] = turned
