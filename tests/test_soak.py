@@ -1,7 +1,8 @@
 """The soak test's short form (emacap.simulators.soak; benchmarks/soak.py is the long one):
 a protocol recorded over TCP from the simulator with every fault, a second recorder, a
-SIGKILL inside a trial and a resume. Bounded: about 40 s of wall time at 3x real time;
-every fault waits on the recorder's trial log or a deadline within a trial."""
+SIGKILL inside a trial, a resume and a device restart. Bounded: 35-65 s of wall time at
+3x real time (a load of 10 on 2 cores); every fault waits on the recorder's trial log or
+a deadline within a trial, never a fixed time."""
 
 from __future__ import annotations
 
@@ -13,7 +14,7 @@ def _about(report, word: str) -> list[str]:
 
 
 def test_a_short_soak_with_every_fault(tmp_path):
-    plan = SoakPlan(trials=5, trial_s=4.0, speed=3.0, dropped_frame_rate=2e-4)
+    plan = SoakPlan(trials=5, trial_s=4.0, speed=3.0)
     report = run_soak(plan, tmp_path)
     print(report.summary())
     s = report.summary()

@@ -138,8 +138,10 @@ def record_main(argv: list[str]) -> int:
         "postroll-s",
     ):
         p.add_argument(f"--{name}", required=True)
+    p.add_argument("--no-warm-up", action="store_true", help="(a recorder to be refused)")
     a = p.parse_args(argv)
-    _warm_up()
+    if not a.no_warm_up:
+        _warm_up()
     log = open(a.trial_log, "a", buffering=1)  # noqa: SIM115 - lives as long as the process
     log.write(json.dumps({"event": "ready", "pid": os.getpid(), "trial": None}) + "\n")
     if not _wait_for(Path(a.go), 600.0):

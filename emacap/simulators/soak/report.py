@@ -495,6 +495,8 @@ def _process_problems(run: RunRecord, manifest: dict[str, Any]) -> list[str]:
     for r in run.recorders:
         if r["returncode"] not in (0, -9):
             out.append(f"recorder {r['pid']}: exit {r['returncode']}: {r['stderr']}")
+    if not any(name == "restart" for name, _, _ in run.marks):
+        out.append("restart: the device was not restarted (the recorder ended first)")
     kill = run.kill
     if "trial" not in kill:
         out.append(f"SIGKILL: {kill.get('error', 'not done')}")

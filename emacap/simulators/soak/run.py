@@ -97,15 +97,17 @@ class _Run:
         """When simulator frame ``seq`` is due, monotonic s."""
         return (self.t0 + seq * 1e9 / self.rate / self.plan.speed) / 1e9
 
-    def recorder(self, go: Path) -> subprocess.Popen[str]:
-        """A recorder process: it starts, then claims the session once ``go`` exists."""
+    def recorder(self, go: Path, warm_up: bool = True) -> subprocess.Popen[str]:
+        """A recorder process: it starts, then claims the session once ``go`` exists
+        (``warm_up``: after loading what a first trial loads)."""
         p = self.plan
         n = len(self.started)
         args = ["--go", str(go), "--out", str(self.session), "--protocol", str(self.prompts),
                 "--speed", str(p.speed), "--trial-s", str(p.trial_s),
                 "--overflow", str(round(p.overflow_every_s * SimConfig().audio_rate_hz)),
                 "--memory-log", str(self.memlog), "--trial-log", str(self.trial_log),
-                "--max-gap-s", str(p.max_gap_s), "--postroll-s", str(p.postroll_s)]  # fmt: skip
+                "--max-gap-s", str(p.max_gap_s), "--postroll-s", str(p.postroll_s),
+                *([] if warm_up else ["--no-warm-up"])]  # fmt: skip
         # output to files: a pipe nobody reads while it runs would fill and stop it
         with (
             open(self.out / f"recorder-{n}.out", "w") as o,
@@ -288,7 +290,7 @@ def run_soak(plan: SoakPlan, out: str | os.PathLike[str]) -> Any:
     for go in gos:
         go.unlink(missing_ok=True)
     # all three start now, so none is late for its moment: each waits for its go file
-    rec, two, resume = (run.recorder(go) for go in gos)
+    rec, two, resume = run.recorder(gos[0]), run.recorder(gos[1], False), run.recorder(gos[2])
     try:
         run.wait_ready(rec)
         run.start_device()
