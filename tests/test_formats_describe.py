@@ -416,21 +416,29 @@ _partly = st.sampled_from([(0,), (1,), (2,), (0, 1), (0, 2), (1, 2)])
 
 
 @settings(max_examples=400, deadline=None)
-@given(data=st.data(), n=st.integers(1, 30), ch=st.integers(1, 4), block=st.integers(1, 60))
+@given(
+    data=st.data(),
+    n=st.integers(1, 30),
+    ch=st.integers(1, 4),
+    block=st.integers(1, 60),
+    seed=st.integers(0, 2**32 - 1),
+)
 def test_first_implausible_sample_agrees_with_the_plain_rule(
-    tmp_path_factory: pytest.TempPathFactory, data: st.DataObject, n: int, ch: int, block: int
+    tmp_path_factory: pytest.TempPathFactory,
+    data: st.DataObject,
+    n: int,
+    ch: int,
+    block: int,
+    seed: int,
 ) -> None:
-    """Issue 18: the one-pass check of a ``.pos``'s samples (reductions over blocks, the
-    NaN located a word at a time) finds what the plain rule finds: same frame, channel
-    and value, over blocks of any size, with whole and partly NaN positions, infinities
-    and values just beyond each limit in any column, extra unchecked."""
+    """Issue 18: the one-pass check of a ``.pos``'s samples (two reductions and a NaN
+    mask per block) finds what the plain rule finds: same frame, channel and value,
+    over blocks of any size, in an array and in a file, with whole and partly NaN
+    positions, infinities and values just beyond each limit in any column, extra
+    unchecked."""
     from emacap.formats import _describe
 
-    size = n * ch * 7
-    values = np.array(
-        data.draw(st.lists(st.floats(-1999, 1999, width=32), min_size=size, max_size=size)),
-        np.float32,
-    ).reshape(n, ch, 7)
+    values = np.random.default_rng(seed).uniform(-1999, 1999, (n, ch, 7)).astype(np.float32)
     cells = values.reshape(-1, 7)
     for i in data.draw(st.lists(st.integers(0, n * ch - 1), max_size=6)):
         cells[i, :3] = np.nan  # an untracked sensor: plausible
@@ -445,7 +453,7 @@ def test_first_implausible_sample_agrees_with_the_plain_rule(
     try:
         _describe._CHECK_VALUES = block
         assert _describe.first_implausible_sample(values) == expected
-        stored = tmp_path_factory.mktemp("samples") / "s.bin"
+        stored = tmp_path_factory.getbasetemp() / "samples.bin"
         stored.write_bytes(b"header" + values.astype("<f4").tobytes())
         assert _describe.first_implausible_in_file(stored, 6, values.shape) == expected
         pos = _plain_first_implausible_sample(
