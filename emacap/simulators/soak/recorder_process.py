@@ -90,18 +90,7 @@ class _LoggedRecorder(Recorder):
         self._id: int | None = None
 
     def _note(self, event: str, **kw: Any) -> None:
-        self._log.write(
-            json.dumps(
-                {
-                    "event": event,
-                    "trial": self._id,
-                    "pid": os.getpid(),
-                    "t_ns": time.monotonic_ns(),
-                    **kw,
-                }
-            )
-            + "\n"
-        )
+        _event(self._log, event, trial=self._id, **kw)
 
     def begin(self, sink: TrialSink, *, frames: int | None = None) -> None:
         record = getattr(sink, "record", None)
@@ -115,42 +104,39 @@ class _LoggedRecorder(Recorder):
         return super().end(postroll=postroll, timeout=timeout)
 
 
-def record_main(argv: list[str]) -> int:
-    """The recorder process (``python -m emacap.simulators.soak record``); its exit code."""
-    from ...acquisition import AudioSettings, Protocol
-    from ...acquisition.monitor import QaMonitor
-    from ...acquisition.recorder import record_trial
-    from ...acquisition.session import claim_session
-    from ...devices import open_device
-    from ...errors import EmaError
+def _event(log: IO[str], event: str, **kw: Any) -> None:
+    """One line of the trial log, stamped with this process and the monotonic clock."""
+    log.write(json.dumps({"event": event, "pid": os.getpid(), "t_ns": time.monotonic_ns(),
+                          "trial": None, **kw}) + "\n")  # fmt: skip
 
+
+def _arguments(argv: list[str]) -> argparse.Namespace:
     p = argparse.ArgumentParser(prog="soak-recorder")
-    for name in (
-        "go",
-        "out",
-        "protocol",
-        "speed",
-        "trial-s",
-        "overflow",
-        "memory-log",
-        "trial-log",
-        "max-gap-s",
-        "postroll-s",
-    ):
+    for name in ("go", "out", "protocol", "speed", "trial-s", "overflow", "memory-log",
+                 "trial-log", "max-gap-s", "postroll-s"):  # fmt: skip
         p.add_argument(f"--{name}", required=True)
     p.add_argument("--no-warm-up", action="store_true", help="(a recorder to be refused)")
-    a = p.parse_args(argv)
+    return p.parse_args(argv)
+
+
+def record_main(argv: list[str]) -> int:
+    """The recorder process (``python -m emacap.simulators.soak record``); its exit code."""
+    from ...errors import EmaError
+
+    a = _arguments(argv)
+    # loaded before "ready": what a claim needs (a second recorder is refused at once),
+    # and with the warm-up what a first trial needs
+    from ... import devices  # noqa: F401
+    from ...acquisition import monitor, session  # noqa: F401
+
     if not a.no_warm_up:
         _warm_up()
     log = open(a.trial_log, "a", buffering=1)  # noqa: SIM115 - lives as long as the process
-    log.write(json.dumps({"event": "ready", "pid": os.getpid(), "trial": None}) + "\n")
+    _event(log, "ready")
     if not _wait_for(Path(a.go), 600.0):
         print(f"soak-recorder: {a.go} did not appear within 600 s", file=sys.stderr)
         return 1
     go = json.loads(Path(a.go).read_text("utf-8"))
-    cfg = SimConfig.from_dict(go["config"])
-    protocol = Protocol.from_file(a.protocol)
-    speed = float(a.speed)
     mem = open(a.memory_log, "a", buffering=1)  # noqa: SIM115 - as long as the process
     stop = threading.Event()
 
@@ -160,64 +146,7 @@ def record_main(argv: list[str]) -> int:
 
     threading.Thread(target=sample_memory, daemon=True).start()
     try:
-        with (
-            claim_session(a.out, subject="SOAK", protocol=protocol) as claim,
-            open_device(go["url"], timeout=10) as dev,
-        ):
-            layout = dev.info.layout()
-            audio = PacedAudio(cfg, int(go["t0_ns"]), speed, int(a.overflow))
-            settings = AudioSettings(audio.rate_hz, 2, 1, "soak")
-            session = (
-                claim.open()
-                if claim.exists
-                else claim.create(
-                    layout=layout,
-                    rate_hz=dev.info.rate_hz,
-                    audio=settings,
-                    device={"url": go["url"], "model": dev.info.model, "serial": dev.info.serial},
-                )
-            )
-            with session:
-                monitor = QaMonitor(layout, dev.info.rate_hz, sync_channel=1)
-                with _LoggedRecorder(
-                    dev,
-                    audio,
-                    taps=[monitor],
-                    frame_timeout_s=10.0,
-                    log=log,
-                    max_gap_s=float(a.max_gap_s),
-                    postroll_s=float(a.postroll_s),
-                ) as rec:
-                    log.write(
-                        json.dumps(
-                            {
-                                "event": "armed",
-                                "pid": os.getpid(),
-                                "trial": None,
-                                "t_ns": time.monotonic_ns(),
-                            }
-                        )
-                        + "\n"
-                    )
-                    if go.get("start_at_ns"):
-                        _wait_for_time(go["start_at_ns"] / 1e9)
-                    for planned in session.todo(protocol.plan()):
-                        if go.get("stop_at_ns") and time.monotonic_ns() >= go["stop_at_ns"]:
-                            break  # the session's planned length is reached
-                        r = record_trial(session, rec, planned, seconds=float(a.trial_s) / speed)
-                        log.write(
-                            json.dumps(
-                                {
-                                    "event": "stopped",
-                                    "trial": r.id,
-                                    "pid": os.getpid(),
-                                    "status": r.status,
-                                }
-                            )
-                            + "\n"
-                        )
-                        if rec.failure is not None or rec.ended:
-                            return 1
+        return _record(a, go, log)
     except EmaError as e:
         print(f"soak-recorder: {e}", file=sys.stderr)
         return 1
@@ -226,6 +155,43 @@ def record_main(argv: list[str]) -> int:
         return 3
     finally:
         stop.set()
+
+
+def _record(a: argparse.Namespace, go: dict[str, Any], log: IO[str]) -> int:
+    """Claim the session, open the device, record the trials still to do (as ``record
+    --auto``): 0, or 1 if the device failed or ended."""
+    from ...acquisition import AudioSettings, Protocol
+    from ...acquisition.monitor import QaMonitor
+    from ...acquisition.recorder import record_trial
+    from ...acquisition.session import claim_session
+    from ...devices import open_device
+
+    protocol, speed = Protocol.from_file(a.protocol), float(a.speed)
+    with (
+        claim_session(a.out, subject="SOAK", protocol=protocol) as claim,
+        open_device(go["url"], timeout=10) as dev,
+    ):
+        layout = dev.info.layout()
+        audio = PacedAudio(SimConfig.from_dict(go["config"]), int(go["t0_ns"]), speed,
+                           int(a.overflow))  # fmt: skip
+        device = {"url": go["url"], "model": dev.info.model, "serial": dev.info.serial}
+        session = claim.open() if claim.exists else claim.create(
+            layout=layout, rate_hz=dev.info.rate_hz, device=device,
+            audio=AudioSettings(audio.rate_hz, 2, 1, "soak"))  # fmt: skip
+        monitor = QaMonitor(layout, dev.info.rate_hz, sync_channel=1)
+        with session, _LoggedRecorder(dev, audio, taps=[monitor], frame_timeout_s=10.0, log=log,
+                                      max_gap_s=float(a.max_gap_s),
+                                      postroll_s=float(a.postroll_s)) as rec:  # fmt: skip
+            _event(log, "armed")
+            if go.get("start_at_ns"):
+                _wait_for_time(go["start_at_ns"] / 1e9)
+            for planned in session.todo(protocol.plan()):
+                if go.get("stop_at_ns") and time.monotonic_ns() >= go["stop_at_ns"]:
+                    break  # the session's planned length is reached
+                r = record_trial(session, rec, planned, seconds=float(a.trial_s) / speed)
+                _event(log, "stopped", trial=r.id, status=r.status)
+                if rec.failure is not None or rec.ended:
+                    return 1
     return 0
 
 
