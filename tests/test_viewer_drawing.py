@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from PySide6 import QtGui, QtWidgets
+from PySide6 import QtCore, QtGui, QtWidgets
 
 from emacap.model import SensorLayout
 from emacap.viewer.qtapp import application
@@ -121,7 +121,7 @@ def test_labels_of_coinciding_sensors_do_not_overlap(qtbot):
     panel.mid.fit(pos)
     panel.coronal.fit(pos)
     panel.show_frames(np.zeros(1), pos, rec.rate_hz)
-    QtWidgets.QApplication.processEvents()
+    qtbot.wait(50)  # the paint, and the placing the new transform asks for after it
     for view in (panel.mid, panel.coronal):
         shown = [lab for lab in view.labels if lab.isVisible()]
         names = {lab.toPlainText() for lab in shown}
@@ -181,7 +181,7 @@ def test_a_short_palate_trace_is_warned_of_on_the_view(qtbot):
     short = np.column_stack([x, 10 - 0.01 * x**2])  # 13 mm: the simulator's stub
     panel.mid.set_palate(short)
     assert panel.mid.notice.isVisible()
-    assert "13 mm" in panel.mid.notice.toPlainText() and "30 mm" in panel.mid.notice.toPlainText()
+    assert "13 mm" in panel.mid.notice.text() and "30 mm" in panel.mid.notice.text()
     qtbot.wait(20)
     image = panel.mid.grab().toImage()
     red = _pixels_like(image, "#c0392b", tol=90)
@@ -202,6 +202,23 @@ def test_the_head_views_name_their_frame(qtbot):
     assert "anterior" not in panel.mid.getAxis("bottom").labelString()
     assert "up" not in panel.mid.getAxis("left").labelString()
     panel.set_held("head pose held from 1.20 s: LMA not tracked")
-    assert panel.mid.notice.isVisible() and "LMA" in panel.coronal.notice.toPlainText()
+    assert panel.mid.notice.isVisible() and "LMA" in panel.coronal.notice.text()
     panel.set_held(None)
     assert not panel.coronal.notice.isVisible()
+
+
+def test_traces_and_waveform_share_one_time_axis(qtbot):
+    layout = SensorLayout.builtin("medina2022")
+    panel = _panel(qtbot, (1200, 760))
+    panel.set_sensors(SensorGroups.of(layout), [(layout.index("TT"), 2)])
+    times = np.arange(1250) / 250.0
+    panel.show_frames(times, np.zeros((1250, layout.n_channels, 3), np.float32), 250.0)
+    panel.audio.show_audio(np.zeros(5 * 48000, np.float32), 48000.0, float(times[-1]), 5.0)
+    QtWidgets.QApplication.processEvents()
+
+    def x_in_panel(plot, t):
+        scene = plot.getViewBox().mapViewToScene(QtCore.QPointF(t, 0.0))
+        return plot.mapTo(panel, plot.mapFromScene(scene)).x()
+
+    for t in (0.5, 2.5, 4.5):
+        assert abs(x_in_panel(panel.series, t) - x_in_panel(panel.audio.plot, t)) <= 1, t

@@ -183,8 +183,8 @@ def test_a_lost_reference_leaves_the_head_drawn_with_the_last_good_pose(qtbot):
     drawn = {int(s.data()) for s in mid.dots.points()}
     assert drawn == set(mid.channels) - {lma}  # every sensor but the lost one: never a blank head
     assert v is not None and v.held == "head pose held (last good pose): LMA not tracked"
-    assert mid.notice.isVisible() and "LMA not tracked" in mid.notice.toPlainText()
-    assert "LMA not tracked" in win.panel.coronal.notice.toPlainText()
+    assert mid.notice.isVisible() and "LMA not tracked" in mid.notice.text()
+    assert "LMA not tracked" in win.panel.coronal.notice.text()
 
 
 def test_a_lost_sensor_is_marked_where_it_was_last_seen_and_warnings_are_listed(qtbot):
@@ -209,6 +209,25 @@ def test_a_lost_sensor_is_marked_where_it_was_last_seen_and_warnings_are_listed(
     np.testing.assert_allclose(np.column_stack([xs, ys]), [last[[0, 2]]], atol=1e-4)
     label = win.panel.mid.labels[win.panel.mid.channels.index(tt)]
     assert label.isVisible() and label.toPlainText() == "TT"
-    assert "lost: TT" in win.panel.mid.notice.toPlainText()
+    assert "lost: TT" in win.panel.mid.notice.text()
     assert any(w.sensor == "TT" for w in monitor.warnings())
     assert "TT" in win.history.text() and " s " in win.history.text()
+
+
+def test_live_audio_lies_on_the_frames_time_axis_by_the_host_clock():
+    tap = ViewerTap(4, 250.0, audio_rate_hz=48000.0, window_s=5.0)
+    t0 = 10_000_000_000
+    seq = np.arange(1000)
+    block = _block(seq)
+    block.host_time_ns[:] = t0 + seq * 4_000_000  # received as sampled, 4 ms apart
+    tap.put_frames(block)
+    # the sound card's own count starts late (its clock is not the device's) and its
+    # newest block came in 200 ms before the newest frame
+    for k in range(10):
+        tap.put_audio(AudioBlock(k * 4800, np.zeros((4800, 1), np.float32), 48000.0,
+                                 host_time_ns=t0 + 999 * 4_000_000 - 200_000_000 - (9 - k) * 100_000_000))  # fmt: skip
+    _settle(tap, 1000, 48000)
+    v = tap.view()
+    tap.close()
+    assert abs(v.audio_end_s - 1.0) < 1e-9  # the audio's own clock: 1 s of samples
+    assert abs(v.audio_at_s - (v.times[-1] - 0.2)) < 1e-9  # on the frames' axis: 0.2 s before the newest

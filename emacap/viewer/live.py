@@ -50,7 +50,12 @@ class LiveData:
     ``newest_host_ns`` the reception time of the newest frame;
     ``pulse_age_s`` how long since the last sync pulse (None: none yet);
     ``held`` says why the newest frame's head pose is the last good one
-    (:func:`~emacap.viewer.headframe.hold_pose`; None: it is its own).
+    (:func:`~emacap.viewer.headframe.hold_pose`; None: it is its own);
+    ``audio_at_s`` where the envelope's end lies on the frames' time axis (``times``):
+    the newest frame's time plus how much later (host clock, ``time.monotonic_ns``)
+    the newest audio block arrived than the newest frame, so that one time is one
+    place in the traces and the waveform although device and sound card have
+    clocks of their own.
     """
 
     frames: int
@@ -67,6 +72,7 @@ class LiveData:
     newest_host_ns: int
     pulse_age_s: float | None
     held: str | None = None
+    audio_at_s: float = 0.0
 
 
 class ViewerTap(Tap):
@@ -121,6 +127,7 @@ class ViewerTap(Tap):
         self._missing = 0
         self._newest_ns = 0
         self._audio_samples = 0
+        self._audio_host_ns = 0  # arrival of the newest audio block
         self._sync_high = False
         self._last_pulse: int | None = None  # audio sample of the latest pulse's rise
         self.refs = list(ref_channels) if len(ref_channels) >= 3 else []
@@ -239,6 +246,8 @@ class ViewerTap(Tap):
             self._newest_ns = int(block.host_time_ns[-1])
 
     def on_audio(self, block: AudioBlock) -> None:
+        # a block a source did not stamp is stamped on its way through the tap
+        host_ns = block.host_time_ns or time.monotonic_ns()
         s = block.samples.reshape(len(block.samples), -1)
         speech = s[:, min(self.speech_channel, s.shape[1] - 1)]
         with self._lock:
@@ -255,6 +264,7 @@ class ViewerTap(Tap):
                     self._last_pulse = self._audio_samples + int(rises[-1])
                 self._sync_high = bool(high[-1])
             self._audio_samples += len(s)
+            self._audio_host_ns = host_ns
 
     def view(self) -> LiveData:
         """A copy of what the tap holds now (any thread)."""
@@ -265,14 +275,19 @@ class ViewerTap(Tap):
             seq0 = self._seq0 or 0
             frames, missing, newest = self._frames, self._missing, self._newest_ns
             samples, pulse, held = self._audio_samples, self._last_pulse, self._held_note
+            audio_ns = self._audio_host_ns
         end_s = samples / self.audio_rate_hz
+        times = (seq - seq0) / self.rate_hz
+        at_s = end_s
+        if len(times) and newest and audio_ns:
+            at_s = float(times[-1]) + (audio_ns - newest) / 1e9
         recent = max(1, int(0.05 * self.audio_rate_hz / self.decimate))
         peak = level_dbfs(np.concatenate([lo[-recent:], hi[-recent:]]))
         whole = level_dbfs(np.concatenate([lo, hi])) if lo.size else float("-inf")
         return LiveData(
-            frames, (seq - seq0) / self.rate_hz, pos, lo, hi, self.decimate / self.audio_rate_hz,
+            frames, times, pos, lo, hi, self.decimate / self.audio_rate_hz,
             end_s, peak, whole >= CLIP_DBFS, missing, self.dropped.frames, newest,
-            None if pulse is None else (samples - pulse) / self.audio_rate_hz, held,
+            None if pulse is None else (samples - pulse) / self.audio_rate_hz, held, at_s,
         )  # fmt: skip
 
 
@@ -353,8 +368,9 @@ class LiveWindow(QtWidgets.QMainWindow):
             self.panel.set_frame(self._frame_shown, self.tap.frame_anatomical)
         self.panel.set_held(v.held)
         self.panel.show_frames(v.times, v.positions, self.tap.rate_hz)
-        self.panel.audio.show_envelope(v.audio_lo, v.audio_hi, v.audio_column_s, v.audio_end_s,
-                                       self.panel.series.window_s, v.peak_dbfs, v.clipping)  # fmt: skip
+        self.panel.audio.show_envelope(v.audio_lo, v.audio_hi, v.audio_column_s, v.audio_at_s,
+                                       self.panel.series.window_s, v.peak_dbfs, v.clipping,
+                                       float(v.times[-1]))  # fmt: skip
         now = time.monotonic()
         if self.monitor is not None and now - self._last_status > 0.5:
             self._last_status = now

@@ -46,6 +46,10 @@ PANEL_BRUSH = (255, 255, 255, 225)
 LEVEL_COLORS = {"ok": "#c8f0c8", "warn": "#ffe08a", "fail": "#ff9c9c"}
 #: Labels move with their dots until one has moved this far (px); then they are placed anew.
 LABEL_SLACK_PX = 2.0
+#: The traces' and the waveform's left axes (px): equal, so that one time is one x on both.
+TIME_AXIS_PX = 56
+#: The level meter's column right of the waveform (px); the traces keep the same margin.
+METER_COLUMN_PX = 84
 #: Audio waveforms are drawn from at most this many min/max columns.
 AUDIO_COLUMNS = 1500
 
@@ -100,17 +104,25 @@ class _PlaneView(pg.PlotWidget):
         self.references: frozenset[int] = frozenset()
         self.groups: SensorGroups | None = None
         self._label_at = np.zeros((0, 2))  # the labelled points, data mm (NaN: hidden)
-        #: What the picture lacks or holds back, in words, at the view's top left.
-        fill = pg.mkBrush(PANEL_BRUSH)
-        self.notice = pg.TextItem("", color=WARNING_COLOR, fill=fill, anchor=(0, 0))
-        self.notice.setParentItem(self.getViewBox())  # in the box's pixels, not the data's
-        self.notice.setPos(4, 4)
+        #: What the picture lacks or holds back, in words, at the plot's top left: a
+        #: label over the view (a widget, not a scene item: nothing to paint in the scene).
+        self.notice = QtWidgets.QLabel(self)
+        self.notice.setTextFormat(QtCore.Qt.TextFormat.PlainText)
+        r, g, b, a = PANEL_BRUSH
+        self.notice.setStyleSheet(f"QLabel {{ color: {WARNING_COLOR}; background: rgba({r}, {g}, {b}, {a});"
+                                  " padding: 2px }")  # fmt: skip
         self.notice.hide()
         self._notes: dict[str, str] = {}
         self._label_px: np.ndarray | None = None  # where the labels were placed for, scene px
         self._label_offset = np.zeros((0, 2))  # their corners from their dots then, px
-        self.getViewBox().sigTransformChanged.connect(self._forget_labels)
-        self.getViewBox().sigResized.connect(self._forget_labels)
+        # Placed anew after the paint that changed the transform (sigTransformChanged
+        # comes from inside paintEvent's preparation): never items moved mid-paint.
+        self._replace = QtCore.QTimer(self)
+        self._replace.setSingleShot(True)
+        self._replace.setInterval(0)
+        self._replace.timeout.connect(self._forget_labels)
+        self.getViewBox().sigTransformChanged.connect(self._replace.start)
+        self.getViewBox().sigResized.connect(self._replace.start)
 
     def set_groups(self, groups: SensorGroups, channels: Sequence[int]) -> None:
         """Which channels to draw (0-based) and their labels."""
@@ -135,6 +147,7 @@ class _PlaneView(pg.PlotWidget):
         else:
             self._notes.pop(key, None)
         self.notice.setText("\n".join(self._notes.values()))
+        self.notice.adjustSize()
         self.notice.setVisible(bool(self._notes))
 
     def set_frame(self, name: str, anatomical: bool) -> None:
@@ -223,9 +236,12 @@ class _PlaneView(pg.PlotWidget):
                 label.setPos(float(p[0]), float(p[1]))
 
     def _forget_labels(self) -> None:
-        """The range or size changed: place the labels anew."""
+        """The range or size changed: place the labels anew, and the notice at the
+        plot's top left."""
         self._label_px = None
         self._place_labels()
+        corner = self.mapFromScene(self.getViewBox().sceneBoundingRect().topLeft())
+        self.notice.move(corner.x() + 4, corner.y() + 4)
 
 
 def _mapped(transform: QtGui.QTransform, xy: np.ndarray) -> np.ndarray:
@@ -284,6 +300,7 @@ class TimeSeriesView(pg.PlotWidget):
         self.window_s = window_s
         fixed_units(self, "bottom", "time", "s")
         fixed_units(self, "left", "position", "mm")
+        self.getAxis("left").setWidth(TIME_AXIS_PX)
         self.addLegend(offset=(5, 5), labelTextSize="8pt", brush=pg.mkBrush(PANEL_BRUSH),
                        pen=pg.mkPen("#b0b0b0"))  # fmt: skip
         self.showGrid(x=True, y=True, alpha=0.2)
@@ -319,6 +336,7 @@ class AudioView(QtWidgets.QWidget):
         super().__init__()
         self.plot = pg.PlotWidget()
         fixed_units(self.plot, "bottom", "time", "s")
+        self.plot.getAxis("left").setWidth(TIME_AXIS_PX)
         self.plot.setYRange(-1.0, 1.0, padding=0.02)
         self.plot.setMouseEnabled(y=False)
         self.wave = pg.PlotDataItem(pen=pg.mkPen("#333333", width=1))
@@ -334,14 +352,17 @@ class AudioView(QtWidgets.QWidget):
         self.clip = QtWidgets.QLabel("")
         self.clip.setStyleSheet("QLabel { color: white; background: #c0392b; font-weight: bold; padding: 2px }")
         self.clip.hide()
-        side = QtWidgets.QVBoxLayout()
+        column = QtWidgets.QWidget()
+        column.setFixedWidth(METER_COLUMN_PX)
+        side = QtWidgets.QVBoxLayout(column)
+        side.setContentsMargins(0, 0, 0, 0)
         side.addWidget(self.meter, 1, QtCore.Qt.AlignmentFlag.AlignHCenter)
         side.addWidget(self.level)
         side.addWidget(self.clip)
         lay = QtWidgets.QHBoxLayout(self)
         lay.setContentsMargins(0, 0, 0, 0)
         lay.addWidget(self.plot, 1)
-        lay.addLayout(side)
+        lay.addWidget(column)
         self.peak_dbfs = float("-inf")
 
     def show_audio(self, samples: np.ndarray, rate_hz: float, end_s: float, window_s: float) -> None:
@@ -356,9 +377,11 @@ class AudioView(QtWidgets.QWidget):
                            bool(n) and level_dbfs(samples) >= CLIP_DBFS)  # fmt: skip
 
     def show_envelope(self, lo: np.ndarray, hi: np.ndarray, column_s: float, end_s: float,
-                      window_s: float, peak_dbfs: float, clipping: bool) -> None:  # fmt: skip
+                      window_s: float, peak_dbfs: float, clipping: bool,
+                      view_end_s: float | None = None) -> None:  # fmt: skip
         """A min/max envelope (columns ``column_s`` wide, the last ending at ``end_s``),
-        the meter's level (dBFS) and whether to warn of clipping."""
+        the meter's level (dBFS) and whether to warn of clipping; the view shows the
+        ``window_s`` up to ``view_end_s`` (default ``end_s``), the traces' window."""
         if len(lo):
             step = max(1, len(lo) // AUDIO_COLUMNS)
             if step > 1:  # a live window holds more columns than the screen has pixels
@@ -371,7 +394,8 @@ class AudioView(QtWidgets.QWidget):
             self.wave.setData(np.repeat(t, 2), np.column_stack([lo, hi]).ravel())
         else:
             self.wave.setData([], [])
-        self.plot.setXRange(end_s - window_s, end_s, padding=0)
+        view_end = end_s if view_end_s is None else view_end_s
+        self.plot.setXRange(view_end - window_s, view_end, padding=0)
         self.peak_dbfs = peak_dbfs
         shown = peak_dbfs if np.isfinite(peak_dbfs) else -60.0
         self.meter.setValue(int(np.clip(shown, -60, 0)))
@@ -427,7 +451,16 @@ class ArticulationPanel(QtWidgets.QWidget):
         grid.addWidget(self.mid, 0, 0, 2, 1)
         grid.addWidget(self.coronal, 0, 1)
         grid.addWidget(self.status, 1, 1)
-        grid.addWidget(self.series, 2, 0, 1, 2)
+        # the traces keep the meter's column free beside them: their time axis and the
+        # waveform's are then one (the same x for the same time, to the pixel)
+        traces = QtWidgets.QWidget()
+        row = QtWidgets.QHBoxLayout(traces)
+        row.setContentsMargins(0, 0, 0, 0)
+        row.addWidget(self.series, 1)
+        margin = QtWidgets.QWidget()
+        margin.setFixedWidth(METER_COLUMN_PX)
+        row.addWidget(margin)
+        grid.addWidget(traces, 2, 0, 1, 2)
         grid.addWidget(self.audio, 3, 0, 1, 2)
         grid.setColumnStretch(0, 3)
         grid.setColumnStretch(1, 2)
