@@ -6,6 +6,13 @@ output device. The window shows each trial's prompt, status, sync and QA
 summary, the frame it is drawn in, and why a session is read-only. A session's
 trials are all drawn in the frame of its calibration trials, with the palate
 traced in its palate trial (:mod:`.session_calibration`).
+
+Under the panel's waveform: the window's spectrogram in dBFS
+(:mod:`.spectrogram`), the recording's word and phone labels
+(:mod:`.annotations`), one sensor's tangential speed, and the whole trial in a
+strip with the traces' window on it, to click and drag (:mod:`.tracks`). Each
+is computed for the visible window only, and says in words what it lacks (no
+audio, no labels, no tongue tip, one frame).
 """
 
 from __future__ import annotations
@@ -17,15 +24,18 @@ import numpy as np
 from PySide6 import QtCore, QtGui, QtWidgets
 
 from ..errors import EmaError
-from ..model import Recording
+from ..model import Recording, SensorLayout
+from .annotations import LabelTrack
 from .headframe import ViewFrame
 from .qtapp import KeyBindings
 from .scene import SensorGroups, speech_channel, status_from_qa
 from .session_calibration import view_calibration
 from .sources import Source, Trial, for_viewing
+from .spectrogram import SpectrogramView
+from .tracks import ZOOM_S, OverviewStrip, SpeedView, audio_overview, trace_overview
 from .widgets import ArticulationPanel
 
-__all__ = ["ReplayWindow", "default_series", "parse_series", "output_device"]
+__all__ = ["ReplayWindow", "default_series", "parse_series", "output_device", "speed_sensor"]
 
 #: Time series drawn when the user names none: the tongue and lip heights.
 DEFAULT_SERIES = ("TT:z", "TB:z", "TD:z", "UL:z", "LL:z")
@@ -62,6 +72,23 @@ def parse_series(text: str, groups: SensorGroups, layout: Any) -> list[tuple[int
     return out
 
 
+def speed_sensor(layout: SensorLayout, groups: SensorGroups, series: list[tuple[int, int]],
+                 name: str | None = None) -> tuple[int | None, str | None]:  # fmt: skip
+    """The channel whose speed is drawn: ``name`` when given and in the layout, else the
+    tongue tip (TT or an alias), else the first series' sensor, else the first drawn;
+    and what is missing, in words (None when nothing is)."""
+    names = [groups.labels[c] for c in groups.drawn]
+    if name is not None and name in names:
+        return groups.drawn[names.index(name)], None
+    tip = next((i for i, c in enumerate(layout.channels) if c.canonical == "TT"), None)
+    if tip is not None:
+        return tip, None
+    others = [c for c, _ in series] + [c for c in groups.drawn if c not in groups.references]
+    if not others:
+        return None, "no sensor to take the speed of"
+    return others[0], f"no tongue tip (TT) in this layout: the speed of {groups.labels[others[0]]}"
+
+
 def audio_positions(rec: Recording) -> np.ndarray:
     """(n_frames,) float64: the audio sample position of each frame.
 
@@ -92,12 +119,22 @@ class ReplayWindow(QtWidgets.QMainWindow):
     """A trial list, the articulation panel and a time slider over one :class:`Source`."""
 
     def __init__(self, source: Source, *, calibration: Any = None, palate: np.ndarray | None = None,
-                 series: str | None = None) -> None:  # fmt: skip
+                 series: str | None = None, speed: str | None = None) -> None:  # fmt: skip
         super().__init__()
         self.source = source
         self.series_text = series
+        self.speed_name = speed  #: the sensor whose speed is drawn (None: the tongue tip)
         self.setWindowTitle(f"emacap view: {source.path.name}")
         self.panel = ArticulationPanel()
+        self.spectrogram = SpectrogramView()
+        self.labels = LabelTrack()
+        self.speed = SpeedView()
+        self.overview = OverviewStrip()
+        self.overview.seek.connect(self.set_time)
+        self.overview.zoomed.connect(self.zoom)
+        self.speed_choice = QtWidgets.QComboBox()
+        self.speed_choice.setToolTip("the sensor whose tangential speed is drawn")
+        self.speed_choice.currentTextChanged.connect(self._speed_chosen)
         #: A session's calibration and palate (None for a file): every trial in one frame.
         self.session_calibration = view_calibration(source.path, calibration) if source.session else None
         if self.session_calibration is not None:
@@ -144,7 +181,18 @@ class ReplayWindow(QtWidgets.QMainWindow):
         cl.setContentsMargins(0, 0, 0, 0)
         cl.addWidget(self.prompt)
         cl.addWidget(self.panel, 1)
+        rows = QtWidgets.QVBoxLayout()
+        rows.setContentsMargins(2, 0, 2, 0)  # the panel's margins: one time, one x
+        # their heights at most (px), and at least: a small window keeps the panel's minimum
+        for widget, (least, most) in ((self.spectrogram, (44, 96)), (self.labels, (30, 42)),
+                                      (self.speed, (40, 80)), (self.overview, (36, 50))):  # fmt: skip
+            widget.setMinimumHeight(least)
+            widget.setMaximumHeight(most)
+            rows.addWidget(widget)
+        cl.addLayout(rows)
         bar = QtWidgets.QHBoxLayout()
+        bar.addWidget(QtWidgets.QLabel("speed of"))
+        bar.addWidget(self.speed_choice)
         bar.addWidget(self.play_button)
         bar.addWidget(self.slider, 1)
         bar.addWidget(self.clock)
@@ -182,7 +230,7 @@ class ReplayWindow(QtWidgets.QMainWindow):
             (key.Key_End, none): lambda: self.set_index(len(self.times) - 1),
             (key.Key_Space, none): self.toggle_play,
         })  # fmt: skip
-        self.keys.attach(self.trial_list, self.slider, self.play_button)
+        self.keys.attach(self.trial_list, self.slider, self.play_button, self.speed_choice)
         if source.trials:
             self.trial_list.setCurrentRow(0)
 
@@ -231,6 +279,7 @@ class ReplayWindow(QtWidgets.QMainWindow):
         else:
             self.audio_at = np.zeros(0)
         self.panel.audio.plot.setTitle(None if self.speech.size else "no audio in this trial")
+        self._show_extras(rec, groups, series)
         self.panel.status.set_rows(status_from_qa(report))
         self.prompt.setText(trial.prompt or rec.info.text or "")
         ch = rec.info.sync_channel
@@ -246,6 +295,60 @@ class ReplayWindow(QtWidgets.QMainWindow):
         self.slider.setRange(0, max(0, rec.frames.n_frames - 1))
         self.slider.blockSignals(False)
         self.set_index(0)
+
+    def _show_extras(self, rec: Recording, groups: SensorGroups, series: list[tuple[int, int]]) -> None:
+        """The spectrogram, labels, speed and overview of a trial just opened."""
+        self.spectrogram.set_audio(self.speech if self.speech.size else None, rec.audio_rate_hz,
+                                   "no audio in this trial: no spectrogram")  # fmt: skip
+        self.labels.set_labels(rec.info)
+        names = [groups.labels[c] for c in groups.drawn]
+        if names != [self.speed_choice.itemText(i) for i in range(self.speed_choice.count())]:
+            self.speed_choice.blockSignals(True)
+            self.speed_choice.clear()
+            self.speed_choice.addItems(names)
+            self.speed_choice.blockSignals(False)
+        self._set_speed(rec, groups, series)
+        n = len(self.times)
+        if self.speech.size:
+            at = self.audio_at
+            per_s = (at[-1] - at[0]) / (self.times[-1] - self.times[0]) if n > 1 else rec.audio_rate_hz
+            t, y = audio_overview(self.speech, float(at[0]), float(per_s or 1.0))
+            what, lacks = "audio envelope", None
+        elif series:
+            ch, ax = series[0]
+            t, y = trace_overview(self.times, rec.frames.positions[:, ch, ax])
+            what = f"{groups.labels[ch]} {'xyz'[ax]}"
+            lacks = f"no audio: {what} shown"
+        else:
+            t = y = np.zeros(0)
+            what, lacks = "trial", "no audio and no sensor to show"
+        self.overview.set_trace(t, y, n / rec.rate_hz, what)
+        self.overview.say(lacks)
+
+    def _set_speed(self, rec: Recording, groups: SensorGroups, series: list[tuple[int, int]]) -> None:
+        """Draw the speed of :attr:`speed_name` (else the tongue tip, :func:`speed_sensor`)."""
+        channel, why = speed_sensor(rec.layout, groups, series, self.speed_name)
+        if rec.frames.n_frames < 2:
+            why = "one frame in this trial: no speed (it takes two)"
+        name = "" if channel is None else groups.labels[channel]
+        self.speed_choice.blockSignals(True)
+        self.speed_choice.setCurrentText(name)
+        self.speed_choice.blockSignals(False)
+        self.speed.set_sensor(channel, name, why)
+
+    def _speed_chosen(self, name: str) -> None:
+        """The operator chose whose speed to draw: that sensor's, in this and later trials."""
+        if self.rec is None or not name or self._sensors is None:
+            return
+        self.speed_name = name
+        self._set_speed(self.rec, *self._sensors)
+        self.set_index(self.index)
+
+    def zoom(self, start_s: float, end_s: float) -> None:
+        """Show the window ``start_s`` to ``end_s`` (s): its width (within
+        :data:`~.tracks.ZOOM_S`) the traces' window, its end the cursor."""
+        self.panel.series.window_s = float(np.clip(end_s - start_s, *ZOOM_S))
+        self.set_time(end_s)
 
     def step_trial(self, delta: int) -> None:
         row = self.trial_list.currentRow() + delta
@@ -266,18 +369,23 @@ class ReplayWindow(QtWidgets.QMainWindow):
         if held != self._held:  # the note is laid out again only when it changes
             self.panel.set_held(held)
             self._held = held
-        now = float(self.times[self.index])
+        now, window_s = float(self.times[self.index]), self.panel.series.window_s
+        view = (now - window_s, now)
         if self.speech.size and self.rec.audio_rate_hz:
             arate = self.rec.audio_rate_hz
             # the audio heard at this frame, through the trial's sync model, drawn on the
             # frames' time axis
             at = float(self.audio_at[self.index])
             end = int(np.clip(round(at) + 1, 0, len(self.speech)))
-            start = max(0, end - int(round(self.panel.series.window_s * arate)))
+            start = max(0, end - int(round(window_s * arate)))
             end_s = now + (end - at) / arate
-            self.panel.audio.show_audio(self.speech[start:end], arate, end_s, self.panel.series.window_s)
+            self.panel.audio.show_audio(self.speech[start:end], arate, end_s, window_s)
+            self.spectrogram.show_window(start, end, at, now, arate, view)
         else:  # no waveform (never the last trial's), on the traces' time axis
-            self.panel.audio.show_audio(self.speech, 1.0, now, self.panel.series.window_s)
+            self.panel.audio.show_audio(self.speech, 1.0, now, window_s)
+        self.labels.show_window(view)
+        self.speed.show_window(pos, rate, lo, self.index + 1, view, now)
+        self.overview.show_window(view, now)
         self.clock.setText(f"{now:.3f} s")
         if self.slider.value() != self.index:
             self.slider.blockSignals(True)
