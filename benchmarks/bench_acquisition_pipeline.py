@@ -29,6 +29,9 @@ floor is ``store`` minus ``device``. All three run once quiet and once beside
 a busy loop (``python3 -c 'while 1: pass'``) on the other core.
 ``--before DIR`` runs the same three from another checkout's ``emacap``
 (e.g. ``git archive`` of an older commit) in the same rounds, interleaved.
+``--batch-s S`` gives the recorder (and the null consumer) another
+``batch_s`` than ``record``'s 20 ms: how often the reader reads a slow device
+and the writer writes.
 
 ``--sweep`` adds the highest-rate check: ``replay://`` of a pre-rendered trial
 with its audio at K times real time (K = 25 … 800) through the recorder into
@@ -36,7 +39,7 @@ a session trial, beside one thread that reads and writes the same trial itself;
 the highest K with nothing dropped is the sustained multiple of real time
 (goal ≥ 100×).
 
-Run: ``.venv/bin/python -m benchmarks bench_acquisition_pipeline [--seconds S]
+Run: ``.venv/bin/python -m benchmarks bench_acquisition_pipeline [--seconds S] [--batch-s S]
 [--repeat N] [--before DIR] [--sweep]``.
 """
 
@@ -82,16 +85,17 @@ def _thread_cpu() -> dict[str, float]:
     return out
 
 
-def _null_consumer(dev: Any, audio: Any, stop: threading.Event) -> list[threading.Thread]:
+def _null_consumer(dev: Any, audio: Any, stop: threading.Event,
+                   batch_s: float) -> list[threading.Thread]:
     """Read ``dev`` and ``audio`` as the recorder's reader and audio threads do; keep nothing."""
-    batch = BATCH_S * dev.info.rate_hz
+    batch = batch_s * dev.info.rate_hz
 
     def frames() -> None:
         while not stop.is_set():
             t = time.monotonic()
             block = dev.read(timeout=POLL_S)
             if block is not None and len(block) < batch:
-                stop.wait(BATCH_S - (time.monotonic() - t))
+                stop.wait(batch_s - (time.monotonic() - t))
 
     def sound() -> None:
         audio.start()
@@ -140,7 +144,7 @@ def _window(dev: Any, seconds: float, wait: Any, meters: dict[str, list[float]])
             "threads": {k: v - th0.get(k, 0.0) for k, v in th.items()}}
 
 
-def _worker(mode: str, seconds: float) -> dict[str, Any]:
+def _worker(mode: str, seconds: float, batch_s: float = BATCH_S) -> dict[str, Any]:
     """One real-time run of ``mode`` (see the module docstring) on ``sim://``."""
     from emacap.acquisition import AudioSettings, Session
     from emacap.acquisition.device_audio import device_audio
@@ -156,7 +160,7 @@ def _worker(mode: str, seconds: float) -> dict[str, Any]:
         _meter(audio, meters["audio"])
         if mode == "device":
             stop = threading.Event()
-            threads = _null_consumer(dev, audio, stop)
+            threads = _null_consumer(dev, audio, stop, batch_s)
             time.sleep(WARMUP_S)
             out = _window(dev, seconds, time.sleep, meters)
             stop.set()
@@ -167,7 +171,8 @@ def _worker(mode: str, seconds: float) -> dict[str, Any]:
         session = Session.create(Path(tmp) / "s", subject="bench", rate_hz=rate, layout=layout,
                                  audio=settings)  # fmt: skip
         monitor = QaMonitor(layout, rate, sync_channel=1) if mode == "record" else None
-        with session, Recorder(dev, audio, taps=[monitor] if monitor else []) as rec:
+        taps = [monitor] if monitor else []
+        with session, Recorder(dev, audio, taps=taps, batch_s=batch_s) as rec:
             time.sleep(WARMUP_S)  # as between two prompts
             trial = session.start_trial("bench")
             meters["storage"] = [0.0]  # the writer thread's calls of the trial
@@ -233,9 +238,10 @@ def _realtime(args: argparse.Namespace) -> int:
     for tag, tree in trees.items():
         for mode in MODES:
             cmds[mode + tag] = [sys.executable, str(Path(__file__).resolve()), "--worker", mode,
-                                "--seconds", str(args.seconds),
+                                "--seconds", str(args.seconds), "--batch-s", str(args.batch_s),
                                 *(["--tree", tree] if tree else [])]  # fmt: skip
-    print(f"sim:// 16 ch x 250 Hz + 48 kHz stereo, {args.seconds:g} s of device time per run, "
+    print(f"sim:// 16 ch x 250 Hz + 48 kHz stereo, Recorder(batch_s={args.batch_s:g}), "
+          f"{args.seconds:g} s of device time per run, "
           f"{args.repeat} run(s) each, interleaved, each in its own process, unpinned")
     status = 0
     for label, runs in rounds(cmds, args.repeat):
@@ -356,13 +362,15 @@ def main(argv: list[str]) -> int:
     ap.add_argument("--sweep", action="store_true", help="also the highest-rate sweep (replay://)")
     ap.add_argument("--sweep-seconds", type=float, default=240.0,
                     help="data of the highest-rate runs (default 240)")
+    ap.add_argument("--batch-s", type=float, default=BATCH_S,
+                    help=f"the recorder's batch_s (default {BATCH_S:g}, as record runs it)")
     ap.add_argument("--worker", choices=MODES, help=argparse.SUPPRESS)
     ap.add_argument("--tree", help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
     if args.worker:
         if args.tree:
             sys.path.insert(0, args.tree)
-        print(json.dumps(_worker(args.worker, args.seconds)))
+        print(json.dumps(_worker(args.worker, args.seconds, args.batch_s)))
         return 0
     status = _realtime(args)
     if args.sweep:
