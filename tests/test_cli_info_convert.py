@@ -394,7 +394,9 @@ def test_lenient_at_the_command_line_reads_what_is_refused(
         assert code == 0 and "warning:" in err and "kept as read" in err
 
 
-def test_convert_tsv_keeps_the_measid_gap(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+def test_convert_tsv_keeps_the_measid_gap(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     """Issue 8: convert of Example3.tsv wrote contiguous frames, every frame after
     MeasId 105 -> 107 10 ms early."""
     tsv = DATA / "ndi_wave" / "Example3.tsv"
@@ -431,3 +433,27 @@ def test_a_layout_that_does_not_fit_names_the_option_and_the_file(
         code, _, err = _run(capsys, "info", "--layout", "medina2022", str(tmp_path / name))
         assert code == 2 and err.count("\n") == 1
         assert f"error: --layout: 'medina2022' has 16 channels, {tmp_path / name} has 2" in err
+
+
+@pytest.mark.parametrize("suffix,args", [(".mat", ()), (".est", ("--est-binary",))])
+def test_convert_to_mat_and_est_holds_no_copy_of_the_file(
+    tmp_path: Path, suffix: str, args: tuple[str, ...]
+) -> None:
+    """Peak RSS of the CLI child: the mapped input and a block, no copy of the samples.
+
+    Before, ``recording_to_track`` copied the samples once (2 x the file) and
+    savemat held the whole struct and its compressed bytes (about 4 x).
+    Binary EST shares the ascii writer's block loop and is fast.
+    """
+    from test_memory_bounds import _peak_mb, _trial
+
+    def run(path: Path) -> float:
+        return _peak_mb("convert", str(path), str(path.with_suffix(suffix)), *args)
+
+    baseline = run(_trial(tmp_path / "short.pos", 1.0, 250.0))
+    big = _trial(tmp_path / "long.pos", 1200.0, 250.0)  # 20 minutes, 134 MB
+    peak = run(big)
+    file_mb = big.stat().st_size / 2**20
+    assert peak <= baseline + 1.25 * file_mb + 24, (
+        f"convert to {suffix}: peak {peak:.0f} MB on a {file_mb:.0f} MB file, baseline {baseline:.0f} MB"
+    )

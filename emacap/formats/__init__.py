@@ -23,7 +23,7 @@ from ..sensors import mark_silent_unused
 from ._describe import DESCRIPTION_KEYS, ImplausibleDataError
 from .amp import AmpFile, read_amp, write_amp
 from .est import MAGIC as EST_MAGIC
-from .est import EstTrack, is_est, read_est, read_est_recording, recording_to_track, write_est
+from .est import EstTrack, is_est, read_est, read_est_recording, write_est, write_est_recording
 from .mview import read_mview, write_mview
 from .pos import (
     KEY_CHANNELS,
@@ -300,7 +300,7 @@ def write_recording(
         write_mview(p, recording)
         return [p]
     if kind == "est":
-        write_est(p, recording_to_track(recording), binary=est_binary, wrap=wrap)
+        write_est_recording(p, recording, binary=est_binary, wrap=wrap)
         warn_dropped(str(p), ["audio"] if recording.audio is not None else [])
         return [p]
     if kind == "textgrid":

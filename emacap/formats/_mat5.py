@@ -1,4 +1,4 @@
-"""A structural check of MATLAB v5 files before scipy reads them.
+"""MATLAB v5 files: a structural check before scipy reads them, and a streamed writer.
 
 ``scipy.io.loadmat`` is not hardened against corrupt input: a data element
 whose type code is out of range, or a matrix where numbers are expected,
@@ -11,20 +11,34 @@ with the byte offset instead. It reads no values; scipy does that afterwards.
 
 Offsets inside a compressed element are reported at the compressed element's
 own tag, since inflated bytes have no position in the file.
+
+The writer (:func:`write_mat5`) lays out the same elements as
+``scipy.io.savemat(..., do_compression=False)`` does for char, double, single
+and struct values, byte for byte but the header's date, without holding the
+big arrays: every element's size is known before its data, so a
+:class:`Single` is written from its columns (views of a memory-mapped file,
+say) a block at a time. Nothing is compressed: a compressed element's size is
+only known once it is whole.
 """
 
 from __future__ import annotations
 
+import os
 import struct
+import time
 import zlib
-from collections.abc import Iterator
+from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import IO
 
-from ..errors import FormatError
+import numpy as np
+
+from ..errors import FormatError, UsageError
 
 HEADER_LEN = 128
 MI_INT8, MI_INT32, MI_UINT32, MI_MATRIX, MI_COMPRESSED = 1, 5, 6, 14, 15
+MI_SINGLE, MI_DOUBLE, MI_UTF8 = 7, 9, 16
 #: miINT8 … miUINT64 and the UTF codes: what may hold numbers or characters.
 NUMERIC_TYPES = frozenset({1, 2, 3, 4, 5, 6, 7, 9, 12, 13, 16, 17, 18})
 CELL, STRUCT, OBJECT, CHAR, SPARSE = 1, 2, 3, 4, 5
@@ -153,3 +167,175 @@ def check_mat5(path: Path, blob: bytes) -> None:
     if order is None:
         raise FormatError(f"not a MATLAB v5 file (endian marker {marker!r})", path, 126)
     _Walker(path, order).stream(_Buf(blob, 0).sub(HEADER_LEN, len(blob)))
+
+
+# --- writing ---------------------------------------------------------------------
+
+MX_DOUBLE, MX_SINGLE = 6, 7
+MAX_ELEMENT = (1 << 32) - 1  # an element's byte count is a uint32
+#: Values of a :class:`Single` column converted and written per write call.
+BLOCK = 1 << 16
+
+
+def _element_len(nbytes: int) -> int:
+    """Bytes a data element of ``nbytes`` takes: 4 or fewer share the tag's 8 bytes."""
+    return 8 if nbytes <= 4 else 8 + nbytes + -nbytes % 8
+
+
+def _element(mdtype: int, data: bytes) -> bytes:
+    if len(data) <= 4:
+        return struct.pack("<I", len(data) << 16 | mdtype) + data.ljust(4, b"\0")
+    return struct.pack("<II", mdtype, len(data)) + data + b"\0" * (-len(data) % 8)
+
+
+class MatValue:
+    """A value of a MATLAB v5 file: a matrix of class ``mx_class`` and ``dims``."""
+
+    mx_class: int
+    dims: tuple[int, ...]
+
+    def data_len(self) -> int:
+        """Bytes of what follows the matrix's name."""
+        raise NotImplementedError
+
+    def write_data(self, out: IO[bytes]) -> None:
+        raise NotImplementedError
+
+    def _head(self, name: bytes) -> bytes:
+        return (
+            _element(MI_UINT32, struct.pack("<II", self.mx_class, 0))
+            + _element(MI_INT32, struct.pack(f"<{len(self.dims)}i", *self.dims))
+            + _element(MI_INT8, name)
+        )
+
+    def payload_len(self, name: bytes = b"") -> int:
+        """Bytes of the matrix element after its own 8-byte tag."""
+        return len(self._head(name)) + self.data_len()
+
+    def write(self, out: IO[bytes], name: bytes = b"") -> None:
+        """The whole miMATRIX element: tag, flags, dims, name, data."""
+        out.write(struct.pack("<II", MI_MATRIX, self.payload_len(name)) + self._head(name))
+        self.write_data(out)
+
+
+class Text(MatValue):
+    """A char row ``(1, len(text))`` stored as UTF-8 (``""``: a ``(0, 0)`` char)."""
+
+    mx_class = 4
+
+    def __init__(self, text: str) -> None:
+        self.encoded = text.encode("utf-8")
+        self.dims = (1, len(text)) if text else (0, 0)
+
+    def data_len(self) -> int:
+        return _element_len(len(self.encoded))
+
+    def write_data(self, out: IO[bytes]) -> None:
+        out.write(_element(MI_UTF8, self.encoded))
+
+
+class Double(MatValue):
+    """A small 2-D double matrix, held whole (a rate, a [start end] pair, ``zeros((1, 0))``)."""
+
+    mx_class = MX_DOUBLE
+
+    def __init__(self, value: float | np.ndarray) -> None:
+        a = np.asarray(value, "<f8")
+        self.values = a.reshape(1, 1) if a.ndim == 0 else a
+        self.dims = self.values.shape
+
+    def data_len(self) -> int:
+        return _element_len(self.values.nbytes)
+
+    def write_data(self, out: IO[bytes]) -> None:
+        out.write(_element(MI_DOUBLE, self.values.tobytes(order="F")))
+
+
+class Single(MatValue):
+    """A ``(rows, len(columns))`` single matrix written a column at a time.
+
+    Each column is an array-like of ``rows`` values (a strided view of a mapped
+    file is fine): :data:`BLOCK` of them are converted to little-endian float32
+    per write, so the matrix is never whole in memory.
+    """
+
+    mx_class = MX_SINGLE
+
+    def __init__(self, rows: int, columns: Sequence[np.ndarray]) -> None:
+        for c in columns:
+            if len(c) != rows:
+                raise UsageError(f"columns: one has {len(c)} values, the matrix {rows} rows")
+        self.columns = columns
+        self.dims = (rows, len(columns))
+        self.nbytes = 4 * rows * len(columns)
+
+    def data_len(self) -> int:
+        return _element_len(self.nbytes)
+
+    def _blocks(self) -> Iterator[bytes]:
+        for c in self.columns:
+            for a in range(0, self.dims[0], BLOCK):
+                yield np.asarray(c[a : a + BLOCK], "<f4").tobytes()
+
+    def write_data(self, out: IO[bytes]) -> None:
+        if self.nbytes <= 4:  # a (1, 1) single lives in its tag
+            out.write(_element(MI_SINGLE, b"".join(self._blocks())))
+            return
+        out.write(struct.pack("<II", MI_SINGLE, self.nbytes))
+        for b in self._blocks():
+            out.write(b)
+        out.write(b"\0" * (-self.nbytes % 8))
+
+
+class Struct(MatValue):
+    """A ``(1, n)`` struct array: ``fields`` and, per element, a value for each."""
+
+    mx_class = 2
+
+    def __init__(self, fields: Sequence[str], elements: Sequence[Mapping[str, MatValue]]) -> None:
+        self.fields = tuple(fields)
+        self.elements = elements
+        self.dims = (1, len(elements))
+        self.name_len = max(len(f) for f in self.fields) + 1
+        if self.name_len > 32:
+            raise UsageError("fields: MATLAB v5 field names have at most 31 characters")
+
+    def _names(self) -> bytes:
+        field_len = struct.pack("<i", self.name_len)
+        names = b"".join(f.encode("ascii").ljust(self.name_len, b"\0") for f in self.fields)
+        return _element(MI_INT32, field_len) + _element(MI_INT8, names)
+
+    def _items(self) -> Iterator[MatValue]:
+        for e in self.elements:
+            for f in self.fields:
+                yield e[f]
+
+    def data_len(self) -> int:
+        return len(self._names()) + sum(8 + v.payload_len() for v in self._items())
+
+    def write_data(self, out: IO[bytes]) -> None:
+        out.write(self._names())
+        for v in self._items():
+            v.write(out)
+
+
+def write_mat5(out: IO[bytes], variables: Mapping[str, MatValue], path: Path) -> None:
+    """Write a MATLAB v5 file (little-endian, uncompressed) of ``variables`` to ``out``.
+
+    Raises
+    ------
+    UsageError
+        A variable is 4 GiB or more, which a v5 element cannot hold (``path``
+        named in the message).
+    """
+    sizes = {name: v.payload_len(name.encode("latin-1")) for name, v in variables.items()}
+    for name, size in sizes.items():
+        if size > MAX_ELEMENT:
+            raise UsageError(
+                f"{path}: variable {name} is {size / 2**30:.1f} GiB; a MATLAB v5 file "
+                "holds at most 4 GiB per variable (write .pos or EST instead)"
+            )
+    text = f"MATLAB 5.0 MAT-file Platform: {os.name}, Created on: {time.asctime()}"
+    out.write(text.encode("ascii").ljust(116, b"\0") + bytes(8) + struct.pack("<H", 0x0100) + b"IM")
+    for name, v in variables.items():
+        v.write(out, name.encode("latin-1"))

@@ -33,6 +33,7 @@ names are in the channel names. A track holds everything of the description.
 
 from __future__ import annotations
 
+import functools
 import os
 import re
 from collections.abc import Callable, Iterable
@@ -60,6 +61,7 @@ __all__ = [
     "EstTrack",
     "read_est",
     "write_est",
+    "write_est_recording",
     "track_to_recording",
     "recording_to_track",
     "read_est_recording",
@@ -232,6 +234,9 @@ def _ascii_rows(times: np.ndarray, flags: np.ndarray, values: np.ndarray) -> str
     return "".join(row % tuple(r) for r in table.tolist())
 
 
+_Rows = Callable[[int, int], tuple[np.ndarray, np.ndarray, np.ndarray]]
+
+
 def write_est(
     path: PathLike,
     track: EstTrack,
@@ -248,37 +253,72 @@ def write_est(
     :data:`ASCII_BLOCK`-frame blocks of an ascii track (a progress bar: an hour
     of 16 sensors is ~1.2 GB of text).
     """
+    rows = functools.partial(_slice_rows, track)
+    _write_rows(path, track.n_frames, track.channel_names, track.fields, rows,
+                binary=binary, byte_order=byte_order, wrap=wrap)  # fmt: skip
+
+
+def _slice_rows(track: EstTrack, start: int, end: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    return track.times[start:end], track.breaks[start:end], track.values[start:end]
+
+
+def write_est_recording(
+    path: PathLike,
+    rec: Recording,
+    *,
+    binary: bool = False,
+    byte_order: str = "01",
+    wrap: Callable[[Iterable[int], int], Iterable[int]] | None = None,
+) -> None:
+    """Write ``rec`` as the track :func:`recording_to_track` makes, the same bytes as
+    :func:`write_est` of it, but :data:`ASCII_BLOCK` frames at a time from
+    ``rec.frames``: a memory-mapped recording is never copied whole."""
+    names, fields, offset = _track_header(rec)
+    rows = functools.partial(_track_rows, rec, offset)
+    _write_rows(path, len(rec.frames), names, fields, rows,
+                binary=binary, byte_order=byte_order, wrap=wrap)  # fmt: skip
+
+
+def _write_rows(
+    path: PathLike,
+    n: int,
+    channel_names: list[str],
+    fields: dict[str, str],
+    rows: _Rows,
+    *,
+    binary: bool,
+    byte_order: str,
+    wrap: Callable[[Iterable[int], int], Iterable[int]] | None,
+) -> None:
+    """The header, then ``rows(start, end)`` (times s, breaks, values) block by block."""
     if byte_order not in ("01", "10"):
         raise UsageError(f"byte_order: {byte_order!r}, expected '01' or '10'")
-    n, c = track.values.shape
     own = {
         "DataType": "binary" if binary else "ascii",
         **({"ByteOrder": byte_order} if binary else {}),
         "NumFrames": str(n),
-        "NumChannels": str(c),
+        "NumChannels": str(len(channel_names)),
         "NumAuxChannels": "0",
-        "EqualSpace": track.fields.get("EqualSpace", "1"),
+        "EqualSpace": fields.get("EqualSpace", "1"),
         "BreaksPresent": "true",
     }
-    kept = {k: v for k, v in track.fields.items() if k not in own and k != "ByteOrder"}
+    kept = {k: v for k, v in fields.items() if k not in own and k != "ByteOrder"}
     lines = ["EST_File Track", *(f"{k} {v}" for k, v in own.items())]
-    lines += [f"Channel_{i} {name}" for i, name in enumerate(track.channel_names)]
+    lines += [f"Channel_{i} {name}" for i, name in enumerate(channel_names)]
     lines += [f"{k} {v}".rstrip() for k, v in kept.items()]
-    flags = np.where(track.breaks, 0.0, 1.0)
+    starts: Iterable[int] = range(0, n, ASCII_BLOCK)
+    if wrap is not None and not binary:
+        starts = wrap(starts, -(-n // ASCII_BLOCK))
     with atomic_output(path) as f:
         f.write(("\n".join(lines) + "\n").encode("latin-1") + HEADER_END)
-        if binary:  # a block of rows at a time: no whole-file table
-            for i in range(0, n, ASCII_BLOCK):
-                end = i + ASCII_BLOCK
-                table = np.column_stack([track.times[i:end], flags[i:end], track.values[i:end]])
+        for i in starts:
+            times, breaks, values = rows(i, i + ASCII_BLOCK)
+            flags = np.where(breaks, 0.0, 1.0)
+            if binary:
+                table = np.column_stack([times, flags, values])
                 f.write(table.astype("<f4" if byte_order == "01" else ">f4").tobytes())
-        else:
-            starts: Iterable[int] = range(0, n, ASCII_BLOCK)
-            if wrap is not None:
-                starts = wrap(starts, -(-n // ASCII_BLOCK))
-            for i in starts:
-                end = i + ASCII_BLOCK
-                f.write(_ascii_rows(track.times[i:end], flags[i:end], track.values[i:end]).encode())
+            else:
+                f.write(_ascii_rows(times, flags, values).encode())
 
 
 def _sensor_groups(track: EstTrack, source: str | None) -> tuple[list[str], np.ndarray]:
@@ -377,13 +417,19 @@ def _held_positions(data: np.ndarray, where: np.ndarray) -> np.ndarray:
 def recording_to_track(rec: Recording) -> EstTrack:
     """An EST track of ``<name>_X … <name>_Extra`` channels for each sensor.
 
-    Frames where no sensor is tracked are written as breaks.
+    Frames where no sensor is tracked are written as breaks. The track holds a
+    copy of every sample; :func:`write_est_recording` writes the same file
+    without one.
     """
-    data = rec.frames.to_pos_array()
-    n, ch, _ = data.shape
+    names, fields, offset = _track_header(rec)
+    times, breaks, values = _track_rows(rec, offset, 0, len(rec.frames))
+    return EstTrack(times, values, breaks, names, fields)
+
+
+def _track_header(rec: Recording) -> tuple[list[str], dict[str, str], float]:
+    """The channel names, header fields and first frame time (s) of ``rec``'s track."""
     offset = float(rec.metadata.get("est_time_offset_s", 1.0 / rec.rate_hz))
     names = [f"{c.name}_{s}" for c in rec.layout.channels for s in WRITE_SUFFIXES]
-    breaks = np.asarray(~rec.frames.valid().any(axis=1)) if ch else np.ones(n, bool)
     own = dict(rec.metadata.get("est_header", {}))
     described = description_fields(rec.layout, rec.info, ascii=True)
     keep = {
@@ -391,8 +437,19 @@ def recording_to_track(rec: Recording) -> EstTrack:
         **{k: v for k, v in own.items() if k not in DESCRIPTION_KEYS},
         **{k: v for k, v in described.items() if k != KEY_NAMES},  # names: in the channels
     }
-    values = data.reshape(n, ch * len(POS_FIELDS))  # not (n, -1): a header-only file has n = 0
-    return EstTrack(offset + np.arange(n) / rec.rate_hz, values, breaks, names, keep)
+    return names, keep, offset
+
+
+def _track_rows(
+    rec: Recording, offset: float, start: int, end: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Frames ``start:end`` of ``rec`` as track rows: times (s), breaks, ``(m, ch * 7)`` values."""
+    block = rec.frames[start:end]
+    m, ch = len(block), block.n_channels
+    breaks = np.asarray(~block.valid().any(axis=1)) if ch else np.ones(m, bool)
+    times = offset + np.arange(start, start + m) / rec.rate_hz
+    # not (m, -1): a header-only file has m = 0
+    return times, breaks, block.to_pos_array().reshape(m, ch * len(POS_FIELDS))
 
 
 def read_est_recording(

@@ -56,7 +56,7 @@ from ._describe import (
     parse_description,
     warn_lost,
 )
-from ._mat5 import check_mat5
+from ._mat5 import Double, MatValue, Single, Struct, Text, check_mat5, write_mat5
 
 __all__ = ["read_mview", "write_mview", "MVIEW_FIELDS"]
 
@@ -194,17 +194,20 @@ def read_mview(path: PathLike, *, lenient: bool = False) -> Recording:
     meta: dict[str, Any] = {"format": "mview", "mview_name": var}
     labels: dict[str, Any] = {}
     fields = elems.dtype.names or ()
+    carrier = True
     try:
         for e in elems:
             name = _text(e["NAME"])
             sig = np.asarray(e["SIGNAL"], dtype=np.float32)
-            if not labels or name.upper() == _AUDIO:
-                # The AUDIO element carries the labels; a file without audio, on its first element.
+            if carrier or name.upper() == _AUDIO:
+                # The AUDIO element carries the labels; a file without audio, its first element.
                 labels = {k: e[k] for k in ("SENTENCE", "WORDS", "PHONES") if k in fields}
-            if name.upper() == _AUDIO:
-                audio = sig.reshape(sig.shape[0], -1)
-                audio_rate = _number(e["SRATE"])
                 meta["mview_source"] = _text(e["SOURCE"]) if "SOURCE" in fields else ""
+                carrier = False
+            if name.upper() == _AUDIO:
+                # an empty AUDIO has no channel count to reshape by
+                audio = sig.reshape(sig.shape[0], -1) if sig.size else np.zeros((0, 1), np.float32)
+                audio_rate = _number(e["SRATE"])
                 if "LABELS" in fields:
                     meta["labels"] = _labels(e["LABELS"])
                 continue
@@ -268,23 +271,22 @@ def _description(
     return _layout(names, path.stem), RecordingInfo(frame=CoordinateFrame.HEAD)
 
 
-def _segment_array(segs: tuple[Interval, ...]) -> np.ndarray:
-    out = np.empty((1, len(segs)), dtype=[("LABEL", "O"), ("OFFS", "O")])
-    for i, s in enumerate(segs):
-        out[0, i] = (s.label, np.array([[s.start_s, s.end_s]], np.float64))
-    return out
+def _segments_value(segs: tuple[Interval, ...]) -> Struct:
+    """WORDS or PHONES: ``LABEL`` and ``OFFS`` ``[start end]`` s per interval."""
+    return Struct(("LABEL", "OFFS"), [
+        {"LABEL": Text(s.label), "OFFS": Double(np.array([[s.start_s, s.end_s]]))} for s in segs
+    ])  # fmt: skip
 
 
-def _label_array(labels: list[dict[str, Any]]) -> np.ndarray:
-    dt = [("NAME", "O"), ("OFFSET", "O"), ("VALUE", "O"), ("HOOK", "O")]
-    out = np.empty((1, len(labels)), dtype=dt)
-    for i, lab in enumerate(labels):
-        vals = [
-            np.zeros((0, 0)) if lab.get(k) is None else float(lab[k])
-            for k in ("offset_ms", "value_ms")
-        ]
-        out[0, i] = (str(lab["name"]), *vals, np.zeros((0, 0)))
-    return out
+def _labels_value(labels: list[dict[str, Any]]) -> Struct:
+    """LABELS: ``NAME``, ``OFFSET`` and ``VALUE`` ms (empty when unknown), ``HOOK`` empty."""
+    none = Double(np.zeros((0, 0)))
+    return Struct(("NAME", "OFFSET", "VALUE", "HOOK"), [
+        {"NAME": Text(str(lab["name"])), "HOOK": none,
+         **{k.upper(): none if lab.get(f"{k}_ms") is None else Double(float(lab[f"{k}_ms"]))
+            for k in ("offset", "value")}}
+        for lab in labels
+    ])  # fmt: skip
 
 
 def _var_name(path: Path, recording: Recording) -> str:
@@ -294,60 +296,66 @@ def _var_name(path: Path, recording: Recording) -> str:
     return "data"
 
 
+def _source_name(path: Path, recording: Recording) -> str:
+    """What SOURCE holds: the mview source read, else the source file's name (never
+    empty: a widely used Haskins reader indexes it), else this file's own name."""
+    read = str(recording.metadata.get("mview_source") or "")
+    return read or (Path(recording.source).name if recording.source else "") or path.name
+
+
 def write_mview(path: PathLike, recording: Recording) -> None:
     """Write a :class:`Recording` as a Haskins mview ``.mat`` file (atomically).
 
-    Each channel becomes an element ``NAME`` = layout name, ``SRATE`` = rate,
-    ``SIGNAL`` = ``(n, 6)`` float32 x, y, z, phi, theta, extra; audio channel 0
-    (if any) becomes the leading AUDIO element carrying SENTENCE, WORDS and
-    PHONES from ``recording.info`` and LABELS from the metadata (without audio,
-    the first sensor element carries them). The variable is named after the file
-    (or ``data`` if the stem is not a MATLAB identifier); ``emacap_info`` beside
-    it holds the rest of the description (module docstring).
-    """
-    import scipy.io
+    Each channel becomes an element ``NAME`` = layout name, ``SRATE`` = rate (Hz),
+    ``SIGNAL`` = ``(n, 6)`` float32 x, y, z (mm), phi, theta, extra (degrees);
+    audio channel 0 (if any) becomes the leading AUDIO element carrying SENTENCE,
+    WORDS and PHONES from ``recording.info`` and LABELS from the metadata (without
+    audio, the first sensor element carries SENTENCE, WORDS and PHONES). Every
+    element's ``SOURCE`` is the source's name (:func:`_source_name`). The
+    variable is named after the file (or ``data`` if the stem is not a MATLAB
+    identifier); ``emacap_info`` beside it holds the rest of the description
+    (module docstring).
 
+    The file is MATLAB v5, uncompressed, written a block at a time from the
+    recording's arrays (:func:`~emacap.formats._mat5.write_mat5`): a memory-mapped
+    source is never copied whole.
+    """
     p = Path(path)
     fb = recording.frames
-    meta = recording.metadata
     info = recording.info
-    empty = np.zeros((1, 0))
-    described = (info.text or "", _segment_array(info.words), _segment_array(info.phones))
-    elems: list[tuple[Any, ...]] = []
+    empty = Double(np.zeros((1, 0)))
+    source = Text(_source_name(p, recording))
+    described = {"SENTENCE": Text(info.text or ""), "WORDS": _segments_value(info.words),
+                 "PHONES": _segments_value(info.phones)}  # fmt: skip
+    elems: list[dict[str, MatValue]] = []
+    n_audio = 0
     if recording.audio is not None:
         if not recording.audio_rate_hz:
             raise UsageError("recording has audio but no audio_rate_hz")
-        elems.append(
-            (
-                _AUDIO,
-                float(recording.audio_rate_hz),
-                np.asarray(recording.audio, np.float32)[:, :1],
-                str(meta.get("mview_source", "")),
-                *described,
-                _label_array(list(meta.get("labels", []))),
-            )
-        )
+        audio = np.asarray(recording.audio)
+        audio = audio[:, None] if audio.ndim == 1 else audio
+        n_audio = audio.shape[1]
+        elems.append({"NAME": Text(_AUDIO), "SRATE": Double(float(recording.audio_rate_hz)),
+                      "SIGNAL": Single(len(audio), [audio[:, 0]]), "SOURCE": source, **described,
+                      "LABELS": _labels_value(list(recording.metadata.get("labels", [])))})  # fmt: skip
     for i, ch in enumerate(recording.layout.channels):
-        sig = np.concatenate(
-            [fb.positions[:, i], fb.angles[:, i], fb.extra[:, i, None]], axis=1
-        ).astype(np.float32)
-        labels = described if not elems else (empty, empty, empty)
-        elems.append((ch.name, float(recording.rate_hz), sig, empty, *labels, empty))
-    arr = np.empty((1, len(elems)), dtype=[(f, "O") for f in MVIEW_FIELDS])
-    for i, e in enumerate(elems):
-        arr[0, i] = e
+        columns = [fb.positions[:, i, 0], fb.positions[:, i, 1], fb.positions[:, i, 2],
+                   fb.angles[:, i, 0], fb.angles[:, i, 1], fb.extra[:, i]]  # fmt: skip
+        labels = described if not elems else dict.fromkeys(described, empty)
+        elems.append({"NAME": Text(ch.name), "SRATE": Double(float(recording.rate_hz)),
+                      "SIGNAL": Single(len(fb), columns), "SOURCE": source, **labels,
+                      "LABELS": empty})  # fmt: skip
     labels_text = [info.text or "", *(i.label for i in (*info.words, *info.phones))]
-    n_audio = 0 if recording.audio is None else np.asarray(recording.audio).reshape(
-        len(recording.audio), -1).shape[1]  # fmt: skip
     also = [
         # numpy strips trailing NULs of char arrays
         "NUL characters in the text or labels" if any("\x00" in t for t in labels_text) else "",
         "rms (the fit residual: mview has no column for it)" if np.isfinite(fb.rms).any() else "",
-        f"audio channels 2-{n_audio} (mview's AUDIO is mono: channel 1 kept)" if n_audio > 1 else "",
+        f"audio channels 2-{n_audio} (mview's AUDIO is mono: channel 1 kept)"
+        if n_audio > 1
+        else "",
     ]
     warn_lost(p, recording.layout, info, ITEMS, [a for a in also if a])
     info_json = description_fields(recording.layout, info, ascii=True)[KEY_INFO]
+    variables = {_var_name(p, recording): Struct(MVIEW_FIELDS, elems), INFO_VAR: Text(info_json)}
     with atomic_output(p) as f:
-        scipy.io.savemat(
-            f, {_var_name(p, recording): arr, INFO_VAR: info_json}, do_compression=True
-        )
+        write_mat5(f, variables, p)
