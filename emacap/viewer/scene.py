@@ -153,7 +153,12 @@ def trail(positions: np.ndarray, index: int, length: int) -> np.ndarray:
     return positions[lo : index + 1]
 
 
-def place_labels(anchors: np.ndarray, sizes: np.ndarray, marker_px: float = 11.0) -> np.ndarray:
+def place_labels(
+    anchors: np.ndarray,
+    sizes: np.ndarray,
+    marker_px: float = 11.0,
+    bounds: tuple[float, float, float, float] | None = None,
+) -> np.ndarray:
     """Where to put each label so that no two overlap, nor a label and a marker.
 
     ``anchors`` (n, 2): the labelled points, pixels (x right, y down; NaN: not
@@ -164,6 +169,8 @@ def place_labels(anchors: np.ndarray, sizes: np.ndarray, marker_px: float = 11.0
     right below, left above, left below, then the same four stacked one label
     height further out, up to 6 times; where none is free, the one overlapping
     least. Labels of coinciding points (LMA and RMA seen from the side) stack.
+    ``bounds`` (x0, y0, x1, y1 px): the view; a label's part outside it counts as
+    overlap (it would be cut off).
     """
     pts = np.asarray(anchors, np.float64).reshape(-1, 2)
     wh = np.asarray(sizes, np.float64).reshape(-1, 2)
@@ -188,6 +195,12 @@ def place_labels(anchors: np.ndarray, sizes: np.ndarray, marker_px: float = 11.0
         ow = np.minimum(boxes[:, None, 2], t[:, 2]) - np.maximum(boxes[:, None, 0], t[:, 0])
         oh = np.minimum(boxes[:, None, 3], t[:, 3]) - np.maximum(boxes[:, None, 1], t[:, 1])
         overlap = (np.maximum(ow, 0) * np.maximum(oh, 0)).sum(axis=1)
+        if bounds is not None:
+            bx0, by0, bx1, by1 = bounds
+            iw = np.minimum(boxes[:, 2], bx1) - np.maximum(boxes[:, 0], bx0)
+            ih = np.minimum(boxes[:, 3], by1) - np.maximum(boxes[:, 1], by0)
+            inside = np.maximum(iw, 0) * np.maximum(ih, 0)
+            overlap = overlap + (boxes[:, 2] - boxes[:, 0]) * (boxes[:, 3] - boxes[:, 1]) - inside
         best = boxes[int(np.argmax(overlap == 0.0)) if (overlap == 0.0).any() else int(np.argmin(overlap))]
         taken[m] = best
         m += 1

@@ -115,14 +115,10 @@ class _PlaneView(pg.PlotWidget):
         self._notes: dict[str, str] = {}
         self._label_px: np.ndarray | None = None  # where the labels were placed for, scene px
         self._label_offset = np.zeros((0, 2))  # their corners from their dots then, px
-        # Placed anew after the paint that changed the transform (sigTransformChanged
-        # comes from inside paintEvent's preparation): never items moved mid-paint.
-        self._replace = QtCore.QTimer(self)
-        self._replace.setSingleShot(True)
-        self._replace.setInterval(0)
-        self._replace.timeout.connect(self._forget_labels)
-        self.getViewBox().sigTransformChanged.connect(self._replace.start)
-        self.getViewBox().sigResized.connect(self._replace.start)
+        # sigTransformChanged comes with the new transform, in the paint's preparation
+        # (sigRangeChanged comes before it): the labels are placed for what is drawn
+        self.getViewBox().sigTransformChanged.connect(self._forget_labels)
+        self.getViewBox().sigResized.connect(self._forget_labels)
 
     def set_groups(self, groups: SensorGroups, channels: Sequence[int]) -> None:
         """Which channels to draw (0-based) and their labels."""
@@ -227,7 +223,8 @@ class _PlaneView(pg.PlotWidget):
         else:
             sizes = np.array([[lab.textItem.boundingRect().width(), lab.textItem.boundingRect().height()]
                               for lab in self.labels])  # fmt: skip
-            corners = place_labels(at, sizes)
+            box = vb.sceneBoundingRect()
+            corners = place_labels(at, sizes, bounds=(box.left(), box.top(), box.right(), box.bottom()))
             self._label_px, self._label_offset = at, corners - at
         where = _mapped(view_to_scene.inverted()[0], corners)
         for label, p, k in zip(self.labels, where, list(map(bool, shown)), strict=True):
