@@ -49,7 +49,7 @@ def _results_of_every_method() -> list[SyncResult]:
     one = make_trial(3.0, offset_s=0.3, audio_s=1.6)
     one.audio[: int(0.75 * AUDIO_RATE), 1] = 0.0
     jump = make_trial(10.0)
-    jump.frames.flags[1200] |= FrameFlag.GAP_BEFORE
+    jump.frames.flags[1200] |= FrameFlag.CLOCK_JUMP
     return [
         run(live),
         run(live, live=True, sync_channel=None),
@@ -717,3 +717,44 @@ def test_synchronize_says_how_much_of_the_ema_the_audio_covers():
     full = synchronize(make_trial(5.0).frames, make_trial(5.0).audio, frame_rate_hz=RATE)
     assert full.quality.audio_coverage == pytest.approx(1.0, abs=0.01)
     assert not [f for f in full.quality.flags if "coverage" in f]
+
+
+def _lose_frames(tr: Trial, lo: int, hi: int) -> FrameBlock:
+    """``tr``'s frames without seq ``lo..hi-1``, the next flagged GAP_BEFORE."""
+    import dataclasses
+
+    keep = np.flatnonzero((tr.frames.seq < lo) | (tr.frames.seq >= hi))
+    fields = ("seq", "positions", "angles", "rms", "extra", "flags", "device_time_ns", "host_time_ns")
+    out = dataclasses.replace(tr.frames, **{k: getattr(tr.frames, k)[keep].copy() for k in fields
+                                            if getattr(tr.frames, k) is not None})  # fmt: skip
+    out.flags[np.searchsorted(out.seq, hi)] |= np.uint16(FrameFlag.GAP_BEFORE)
+    return out
+
+
+@pytest.mark.parametrize("live", [False, True])
+def test_lost_frames_do_not_break_the_pulse_line(live):
+    # a dropped frame near a 3 s trial's end used to split off a segment with one
+    # pulse or none: pulse+host-time or host-time, for a clock that never broke
+    from emacap.gaps import GapFiller
+
+    tr = make_trial(3.0, host_jitter_s=0.001 if live else None)
+    for frames in (_lose_frames(tr, 640, 641), GapFiller()(_lose_frames(tr, 640, 650))):
+        r = synchronize(frames, tr.blocks if live else tr.audio, frame_rate_hz=RATE)
+        assert [s.method for s in r.model.segments] == ["pulses"], r.quality.notes
+        err = r.model.position(frames.seq) - np.interp(frames.seq, tr.frames.seq, tr.truth)
+        assert np.abs(err).max() < 0.5 and r.quality.ok, r.quality.notes
+
+
+def test_a_clock_step_at_a_gap_is_split_at_the_gap_exactly():
+    # the device restarted during an outage and no backend flagged it: the pulses step,
+    # and the frames lost between the two pulses say where
+    tr = make_trial(12.0)
+    gap_lo, gap_hi, shift = 1500, 1560, 100  # seq 1500..1559 lost; the clock stepped there
+    frames = _lose_frames(tr, gap_lo, gap_hi)
+    at = int(round(tr.truth[gap_lo + 10]))
+    audio = np.concatenate([tr.audio[:at], np.zeros((shift, 2), tr.audio.dtype), tr.audio[at:]])
+    truth = np.interp(frames.seq, tr.frames.seq, tr.truth) + np.where(frames.seq >= gap_hi, shift, 0)
+    r = synchronize(frames, audio, frame_rate_hz=RATE)
+    assert [s.seq_start for s in r.model.segments] == [0, gap_hi], r.quality.notes
+    assert np.abs(r.model.position(frames.seq) - truth).max() < 0.5
+    assert any(f"lost before seq {gap_hi}" in n for n in r.quality.notes), r.quality.notes

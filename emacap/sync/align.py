@@ -1,7 +1,8 @@
 """``synchronize``: fit a clock model from pulses, falling back on host time.
 
-Per clock segment (split where frames are flagged ``CLOCK_JUMP`` or
-``GAP_BEFORE``, and where the audio overflowed):
+Per clock segment (split where frames are flagged ``CLOCK_JUMP``, where the
+pulses step off their line (at the gap between them, if frames were lost there),
+and where the audio overflowed):
 
 1. a coarse line from host time if both streams carry host stamps, otherwise
    the assumption that audio sample 0 and the first frame coincide (within
@@ -44,7 +45,11 @@ __all__ = [
 ]
 
 #: Frame flags that start a new clock segment by default.
-DEFAULT_SPLIT = FrameFlag.CLOCK_JUMP | FrameFlag.GAP_BEFORE
+#: A gap (frames lost in transport) does not break the device's clock: seq counts
+#: on over it, and one line of pulses maps both sides. Where the clock did break
+#: during a gap (a restart the backend did not flag), the pulses step there, and the
+#: model splits at that gap (``Synchronizer._split_at_step``).
+DEFAULT_SPLIT = FrameFlag.CLOCK_JUMP
 
 
 def _concat_blocks(blocks: Sequence[AudioBlock]) -> np.ndarray:

@@ -99,6 +99,7 @@ class Synchronizer:
         self.seg_hosts: list[tuple[HostTimeFit | None, HostTimeFit | None]] = []
         self.host_note_of: dict[int, int] = {}  # host-time segment index -> its note's
         self.steps: dict[int, Step] = {}  # seq where the model splits at a step in the pulses
+        self.gap_steps: dict[int, Step] = {}  # ... at the one gap between the two pulses
         self.matched: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
         self.n_edges_in_span = 0
 
@@ -111,8 +112,9 @@ class Synchronizer:
         self._fit_ranges()
         self._anchor_leading_host_segments()
         place_overflow_cuts(
-            self.segs, self.quals, self.seg_hosts, self.ema_starts | set(self.steps)
-        )
+            self.segs, self.quals, self.seg_hosts,
+            self.ema_starts | set(self.steps) | set(self.gap_steps),
+        )  # fmt: skip
         self.notes += untangle(self.segs, self.quals, self.audio_rate_hz)
         return self._result()
 
@@ -138,7 +140,8 @@ class Synchronizer:
             return
         planned: list[_Range] = []
         for lo, hi in self.ranges:
-            sel = (self.seq >= lo) & (self.seq < hi)
+            # gap-filled frames carry host time 0 (unknown): only stamped frames count
+            sel = (self.seq >= lo) & (self.seq < hi) & (frame_stamps.host_ns != 0)
             sub = HostStamps(
                 frame_stamps.counter[sel], frame_stamps.host_ns[sel], np.zeros(0, np.int64)
             )
@@ -313,6 +316,12 @@ class Synchronizer:
                 f"{st.before} and {st.after} (a clock jump, or audio lost there): split at seq "
                 f"{cut}; the frames in between may be off by that much"
             )
+        for cut, st in self.gap_steps.items():
+            self.notes.append(
+                f"the pulses step by {st.size / self.audio_rate_hz * 1e3:+.3f} ms between seq "
+                f"{st.before} and {st.after}, where frames were lost before seq {cut}: "
+                "the clock broke at that gap, split there"
+            )
         quality.flags = qa_flags(
             quals,
             pulse_count_mismatch=mismatch,
@@ -341,6 +350,14 @@ class Synchronizer:
             window=self.audio_windows.get((lo, hi), _ANYWHERE),
         )
 
+    def _gaps_between(self, before: int, after: int) -> list[int]:
+        """Seqs in ``(before, after]`` of frames flagged ``GAP_BEFORE``."""
+        flags = self.frames.flags
+        if flags is None:
+            return []
+        at = (self.seq > before) & (self.seq <= after) & ((flags & FrameFlag.GAP_BEFORE) != 0)
+        return [int(q) for q in self.seq[at]]
+
     def _split_at_step(self, lo: int, hi: int, m: PulseMatch) -> int | None:
         """Where the pulses of ``lo..hi`` step off their line, if they do: the seq
         that now starts a range of its own."""
@@ -348,10 +365,17 @@ class Synchronizer:
         step = find_step(m.seq, self.edges.positions[m.edge_index])
         if step is None:
             return None
-        # no flag marked it (a .pos file has none): split where the pulses step;
-        # the frames between the two pulses may be on either side
-        cut = (step.before + step.after + 1) // 2
-        self.steps[cut] = step
+        gaps = self._gaps_between(step.before, step.after)
+        if len(gaps) == 1:
+            # frames were lost between the two pulses, and only there: the clock broke
+            # at that gap (a device restarted during an outage), so the cut is exact
+            cut = gaps[0]
+            self.gap_steps[cut] = step
+        else:
+            # no flag marked it (a .pos file has none): split where the pulses step;
+            # the frames between the two pulses may be on either side
+            cut = (step.before + step.after + 1) // 2
+            self.steps[cut] = step
         window = self.audio_windows.get((lo, hi), _ANYWHERE)
         self.audio_windows[(lo, cut)] = self.audio_windows[(cut, hi)] = window
         return cut
