@@ -10,7 +10,7 @@ STAMP   := $(VENV)/.installed
 LOCK    := requirements.lock
 PIP_PIN := pip==26.3.1
 UV_PIN  := uv==0.13.15
-SYSPKGS := libportaudio2 libsndfile1 jackd2 libegl1 libgl1 libxkbcommon0 libfontconfig1 libdbus-1-3 libglib2.0-0 xvfb xauth xdotool libxcb-icccm4 libxcb-keysyms1 libxcb-cursor0 libxcb-image0 libxcb-render-util0 libxcb-shape0 libxcb-xinerama0 libxcb-randr0 libxcb-xfixes0 libxkbcommon-x11-0
+SYSPKGS := libportaudio2 libsndfile1 libusb-1.0-0 jackd2 libegl1 libgl1 libxkbcommon0 libfontconfig1 libdbus-1-3 libglib2.0-0 xvfb xauth xdotool libxcb-icccm4 libxcb-keysyms1 libxcb-cursor0 libxcb-image0 libxcb-render-util0 libxcb-shape0 libxcb-xinerama0 libxcb-randr0 libxcb-xfixes0 libxkbcommon-x11-0
 
 .PHONY: demo test sysdeps venv lint bench lock clean bids-validator
 

@@ -3,6 +3,9 @@
 from __future__ import annotations
 
 import json
+import signal
+import subprocess
+import sys
 from importlib import resources
 
 import jsonschema
@@ -166,6 +169,52 @@ def test_serve_runs_the_servers_module(capsys) -> None:
     assert "serving EMA1 (16 channels, 250 Hz)" in capsys.readouterr().out
 
 
+def _serve(*extra: str) -> subprocess.Popen:
+    proc = subprocess.Popen([sys.executable, "-m", "emacap", "simulate", "--serve",
+                             "tcp://127.0.0.1:0", *extra], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)  # fmt: skip
+    return proc
+
+
+def test_serve_stops_by_itself_after_its_default_seconds() -> None:
+    """The help says 10 s: serving without --seconds ends by itself (it ran forever)."""
+    proc = _serve()
+    try:
+        assert "serving EMA1" in proc.stdout.readline()
+        _, err = proc.communicate(timeout=120)  # 10 s of serving, on a loaded machine
+    finally:
+        proc.kill()
+    assert proc.returncode == 0 and "served" in err and "Traceback" not in err
+
+
+def test_serve_seconds_0_serves_until_stopped() -> None:
+    from emacap.devices import open_device
+
+    proc = _serve("--seconds", "0", "--seed", "2")
+    try:
+        line = proc.stdout.readline()
+        assert "serving EMA1" in line, line
+        url = line.split(" on ")[-1].strip()
+        got = 0
+        with open_device(url) as dev:  # 3 s of frames, in real time
+            while got < 750:
+                block = dev.read(timeout=30)
+                assert block is not None, "no frames"
+                got += len(block)
+        assert proc.poll() is None  # still serving
+        proc.send_signal(signal.SIGTERM)
+        _, err = proc.communicate(timeout=30)
+    finally:
+        proc.kill()
+    assert proc.returncode == 0 and "over 1 connection(s)" in err, err
+
+
+def test_serve_seconds_must_be_a_duration(capsys) -> None:
+    assert main(["simulate", "--serve", "tcp://127.0.0.1:0", "--seconds", "-1"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "--seconds: -1 is not a duration (0: serve until" in err
+
+
 @pytest.mark.parametrize("seconds", ["1e9", "3600.5"])
 def test_a_trial_longer_than_the_limit_is_refused(tmp_path, capsys, seconds) -> None:
     from emacap.cli.simulate import MAX_SECONDS
@@ -283,6 +332,7 @@ def test_an_empty_or_unrelated_folder_is_fine(tmp_path, capsys) -> None:
 
 def test_a_simulated_trial_says_what_it_is(tmp_path, capsys) -> None:
     from emacap.simulators import SimConfig
+    from emacap.simulators.engine import simulated_layout
 
     assert main(["simulate", "--out", str(tmp_path), "--seconds", "0.2", "--seed", "5",
                  "--biteplate"]) == 0
@@ -292,5 +342,9 @@ def test_a_simulated_trial_says_what_it_is(tmp_path, capsys) -> None:
     assert [s.name for s in rec.info.provenance.steps] == ["simulate", "record"]
     assert rec.info.text  # its prompt
     config = SimConfig.from_dict(rec.info.provenance.steps[0].params)
-    assert config.seed == 5 and config.biteplate and config.layout.names == rec.layout.names
-    assert [c.role for c in rec.layout.channels] == [c.role for c in config.layout.channels]
+    assert config.seed == 5 and config.biteplate and config.task == "speech"
+    # the layout as worn: the spare channels carry the biteplate's sensors, by name and role
+    worn = simulated_layout(config)
+    assert rec.layout.names == worn.names and rec.layout.names[13:] == ["BPF", "BPL", "BPR"]
+    assert [c.role for c in rec.layout.channels] == [c.role for c in worn.channels]
+    assert {c.role.value for c in rec.layout.channels[13:]} == {"biteplate"}

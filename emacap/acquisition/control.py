@@ -12,6 +12,7 @@ import time
 from collections.abc import Callable
 from typing import Any
 
+from ..devices.sim import cue_subject
 from ..errors import UsageError
 from .plan import PromptPlan, PromptState
 from .protocol import PlannedTrial
@@ -128,6 +129,7 @@ class TrialControl:
             return
         self.active = self.session.start_trial(planned, retake_of=self.retake_of)
         self.plan.take(self.active.record)
+        cue_subject(self.recorder.device, planned.kind.value)  # a simulated subject obeys
         self.recorder.begin(self.active)
         self.on_change(f"trial {self.active.record.id}: recording")
 

@@ -308,12 +308,14 @@ def _session(args: argparse.Namespace, claim: Any, dev: Any, layout: Any, audio:
 
 def _auto(session: Any, rec: Any, todo: list[Any], calibrate: bool, seconds: float | None) -> int:
     from ..acquisition.recorder import auto_seconds, record_trial
+    from ..devices.sim import cue_subject
 
     failed = 0
     for planned in todo:
         if planned.kind.is_calibration and not calibrate:
             continue
         _await_device(rec)
+        cue_subject(rec.device, planned.kind.value)  # a simulated subject does what it asks
         r = record_trial(session, rec, planned, seconds=seconds or auto_seconds(planned.text))
         failed += r.status == "interrupted"
         print(trial_summary(r), flush=True)

@@ -17,10 +17,11 @@ trial ``NNNN`` (from 0001):
 * ``trials/NNNN.truth.npz``: the ground truth (:class:`emacap.simulators.GroundTruth`),
   beside the trial's files and not in the manifest (a recorded session has none).
 
-Trial ``i`` (0-based) uses seed ``SEED + i``. ``--biteplate`` puts biteplate
-sensors on the unused channels of every trial, which still speak: so they stay
-speech trials (a calibration trial of the session model is a biteplate held
-still), and trial 0001 serves as the biteplate recording.
+Trial ``i`` (0-based) uses seed ``SEED + i``. ``--biteplate`` puts the biteplate
+sensors ``BPF``, ``BPL``, ``BPR`` on the layout's unused channels (Ch14-16 of
+``medina2022``) and adds, after the speech trials, the session's calibration
+trials in ``calibration/``: a biteplate trial, a palate trace and a rest trial
+(:func:`emacap.simulators.session_writer.write_session`, which does the work).
 
 Frames and audio are fed to the session in chunks of
 :data:`~emacap.simulators.engine.PROGRESS_CHUNK_S` seconds and flushed to the
@@ -42,8 +43,19 @@ import math
 from pathlib import Path
 from typing import Any
 
-from .. import __version__
 from ..errors import UsageError
+
+__all__ = ["build_config", "register", "run"]
+
+
+def __getattr__(name: str) -> Any:
+    """``write_session`` and ``PROMPTS``, now in :mod:`emacap.simulators.session_writer`,
+    still importable from here (loaded on first use: the CLI starts without numpy)."""
+    if name in ("write_session", "PROMPTS"):
+        from ..simulators import session_writer
+
+        return getattr(session_writer, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 NAME = "simulate"
 DEFAULT_SECONDS = 10.0
@@ -75,7 +87,8 @@ def register(subparsers: Any) -> None:
         metavar="S",
         help=f"seconds per trial (default {DEFAULT_SECONDS:g}, at most {MAX_SECONDS:g}: a "
         "trial is held in memory when it stops); "
-        f"with --serve: serve this long (at most {MAX_SERVE_SECONDS:g} s, 24 h)",
+        f"with --serve: serve this long (default {DEFAULT_SECONDS:g}, at most "
+        f"{MAX_SERVE_SECONDS:g} s, 24 h; 0: until Ctrl-C or SIGTERM)",
     )
     out.add_argument("--subject", default="sim", metavar="ID",
                      help="the session's subject id (default sim)")
@@ -217,9 +230,10 @@ def run(args: argparse.Namespace) -> int:
         config = build_config(args)
     except UsageError as e:
         raise _option_error(e) from None
-    if args.seconds is not None and not (math.isfinite(args.seconds) and args.seconds > 0):
-        raise UsageError(f"--seconds: {args.seconds:g} is not a positive duration")
     if args.serve:
+        if args.seconds is not None and not (math.isfinite(args.seconds) and args.seconds >= 0):
+            raise UsageError(f"--seconds: {args.seconds:g} is not a duration (0: serve until "
+                             "Ctrl-C or SIGTERM)")
         if args.seconds is not None and args.seconds > MAX_SERVE_SECONDS:
             raise UsageError(f"--seconds: {args.seconds:g} s is more than --serve may run "
                              f"({MAX_SERVE_SECONDS:g} s, 24 h)")
@@ -238,16 +252,23 @@ def run(args: argparse.Namespace) -> int:
     if seconds > MAX_SECONDS:
         raise UsageError(f"--seconds: {seconds:g} s is more than the {MAX_SECONDS:g} s a trial may "
                          f"last (it is held in memory when it stops); use more --trials")
+    from ..simulators.session_writer import session_seconds, write_session
+    from .common import progress_amount
+
     _warn_events_after_end(config, seconds)
-    manifest = write_session(Path(args.out), config, args.trials, seconds, force=args.force,
-                             subject=args.subject)
+    total = session_seconds(config, args.trials, seconds)
+    with progress_amount(total, desc="simulating", unit="s") as advance:
+        manifest = write_session(Path(args.out), config, args.trials, seconds,
+                                 force=args.force, subject=args.subject, on_progress=advance)
     if args.json:
         from .common import print_json
 
         print_json(manifest)
     else:
-        n = manifest["trials"]
-        print(f"wrote {len(n)} trial(s) of {seconds:g} s to {args.out}")
+        kinds = [t["kind"] for t in manifest["trials"]]
+        cal = [k for k in kinds if k != "speech"]
+        also = f", and calibration trials ({', '.join(cal)})" if cal else ""
+        print(f"wrote {kinds.count('speech')} trial(s) of {seconds:g} s{also} to {args.out}")
     return 0
 
 
@@ -272,127 +293,7 @@ def _serve(args: argparse.Namespace, config: Any) -> int:
 
     # A server may run for hours: ground truth would grow without bound.
     live = dataclasses.replace(config, keep_truth=False)
-    return int(servers.serve(args.serve, EmaSimulator(live), args))
-
-
-#: What makes a folder a session already: a manifest, a journal, the old flat
-#: layout's ``layout.toml``, trial files flat or in the session's subfolders.
-_SESSION_FILES = ("session.json", "journal.jsonl", "layout.toml")
-_TRIAL_SUFFIXES = (".h5", ".pos", ".wav", ".truth.npz")
-_TRIAL_FOLDERS = ("trials", "calibration")
-#: The prompts simulated trials are given, in turn (the simulator's speech is no
-#: particular sentence; a prompt makes the trial look like a recorded one to export).
-PROMPTS = (
-    "The quick brown fox jumps over the lazy dog.",
-    "She sells sea shells by the sea shore.",
-    "Peter Piper picked a peck of pickled peppers.",
-    "A big black bug bit a big black bear.",
-    "Thin sticks, thick bricks.",
-    "Red lorry, yellow lorry.",
-)
-
-
-def write_session(
-    out: Path, config: Any, trials: int, seconds: float, *, force: bool = False,
-    subject: str = "sim",
-) -> dict[str, Any]:
-    """Simulate ``trials`` trials into the session ``out``; returns its manifest.
-
-    The session is an :class:`emacap.acquisition.session.Session`, written as
-    ``emacap record`` writes one (``docs/session-format.md``): ``session.json``,
-    ``journal.jsonl``, ``trials/NNNN.h5`` with its ``.pos``/``.wav`` copies;
-    beside them ``trials/NNNN.truth.npz``, the ground truth. Trial ``i``
-    (0-based) uses ``config`` with seed ``config.seed + i`` and prompt
-    ``PROMPTS[i % len(PROMPTS)]``; its frames and audio go through
-    :meth:`Session.start_trial` chunk by chunk. A folder that already holds a
-    session is refused unless ``force``; then the old session's files are removed
-    first (other files stay).
-    """
-    from ..acquisition.lock import SessionLock
-    from ..acquisition.protocol import Prompt, Protocol
-    from ..acquisition.session import AudioSettings, Session
-    from ..errors import SessionError
-    from ..simulators.engine import trial_info
-    from .common import progress_amount
-
-    if out.exists() and not out.is_dir():
-        raise UsageError(f"--out: {out} is a file, not a session folder")
-    found = _session_files(out)
-    if found and not force:
-        raise UsageError(f"--out: {out} already holds a session ({found[0]}; use --force "
-                         f"to replace it)")
-    protocol = Protocol(tuple(Prompt(f"{i + 1:04d}", PROMPTS[i % len(PROMPTS)])
-                              for i in range(trials)), source="emacap simulate")  # fmt: skip
-    sim_dict = {k: v for k, v in config.to_dict().items() if k != "layout"}
-    try:
-        if found:
-            lock = SessionLock(out)  # a session a recorder holds is not removed under it
-            try:
-                _remove_session(out)
-            finally:
-                lock.release()
-        session = Session.create(
-            out, subject=subject, layout=config.layout, rate_hz=config.rate_hz,
-            audio=AudioSettings(config.audio_rate_hz, 2, 1, "simulator"),
-            device={"url": f"sim://?seed={config.seed}", "simulator": sim_dict},
-            protocol=protocol, notes=f"simulated by emacap {__version__}",
-        )  # fmt: skip
-    except SessionError as e:
-        raise UsageError(f"--out: {e}") from None
-    with session, progress_amount(trials * seconds, desc="simulating", unit="s") as advance:
-        for i, planned in enumerate(protocol.plan()):
-            cfg = config.replace(seed=config.seed + i)
-            trial = session.start_trial(planned, info=trial_info(cfg), flush_interval_s=1e-9)
-            _stream_trial(trial, cfg, seconds, advance)
-        return session.to_dict()
-
-
-def _session_files(out: Path) -> list[str]:
-    """The names in ``out`` that belong to a session (sorted), if it exists."""
-    if not out.is_dir():
-        return []
-    found = [p.name for p in out.iterdir()
-             if p.name in _SESSION_FILES or p.name.endswith(_TRIAL_SUFFIXES)]
-    for sub in _TRIAL_FOLDERS:
-        if (out / sub).is_dir():
-            found += [f"{sub}/{p.name}" for p in (out / sub).iterdir()
-                      if p.name.endswith(_TRIAL_SUFFIXES)]
-    return sorted(found)
-
-
-def _remove_session(out: Path) -> None:
-    """Remove what a session (recorded, simulated, or the old flat layout) wrote to ``out``.
-
-    Only trial files (``NNNN`` + a suffix the recorder or simulator writes): a
-    TextGrid someone annotated, or any other file, stays.
-    """
-    import re
-
-    trial = re.compile(r"\d+(" + "|".join(re.escape(s) for s in _TRIAL_SUFFIXES) + ")")
-    for name in _SESSION_FILES:
-        (out / name).unlink(missing_ok=True)
-    for folder in (out, *(out / sub for sub in _TRIAL_FOLDERS)):
-        if folder.is_dir():
-            for p in folder.iterdir():
-                if trial.fullmatch(p.name):
-                    p.unlink()
-
-
-def _stream_trial(trial: Any, cfg: Any, seconds: float, advance: Any) -> None:
-    """Feed one simulated trial to ``trial`` (an ActiveTrial) chunk by chunk, then stop
-    it; its ground truth goes beside its files as ``NNNN.truth.npz``."""
-    from ..model import AudioBlock
-    from ..simulators import EmaSimulator
-    from ..simulators.engine import PROGRESS_CHUNK_S
-
-    sim = EmaSimulator(cfg)
-    first_sample = 0
-    for frames, audio, chunk_s in sim.trial_chunks(seconds, PROGRESS_CHUNK_S):
-        trial.write_frames(frames)
-        # the simulated ADC clock: its time is its sample count (as EmaSimulator.next_audio)
-        trial.write_audio(AudioBlock(first_sample, audio, cfg.audio_rate_hz,
-                                     adc_time=first_sample / cfg.audio_rate_hz))  # fmt: skip
-        first_sample += len(audio)
-        advance(chunk_s)
-    record = trial.stop()
-    sim.truth.save(trial.session.directory / record.folder / f"{record.name}.truth.npz")
+    seconds = DEFAULT_SECONDS if args.seconds is None else args.seconds
+    # servers.serve runs until stopped when given no seconds: that is --seconds 0
+    timed = argparse.Namespace(**{**vars(args), "seconds": seconds or None})
+    return int(servers.serve(args.serve, EmaSimulator(live), timed))

@@ -13,7 +13,16 @@ Options (URL query or keyword):
 ``block``
     frames per block when ``realtime=0`` (default 25);
 ``frames``
-    stop after this many frames (default: never), making the source finite.
+    stop after this many frames (default: never), making the source finite;
+``biteplate``
+    1: the simulated subject has a bite plate with three sensors (``BPF``,
+    ``BPL``, ``BPR``, role ``biteplate``) on the layout's first unused channels
+    (``medina2022``: Ch14-16); default 0.
+
+Any other option is refused, naming it. What the simulated subject does follows
+the trials: :meth:`SimDevice.cue` (called by the session's trial control as each
+trial starts, :func:`cue_subject`) makes it hold the bite plate, trace the palate
+with the tongue tip, rest, or speak (:data:`emacap.simulators.tasks.TASKS`).
 
 A ``simulator`` keyword passes a ready :class:`~emacap.simulators.EmaSimulator`
 (with its own faults, or keeping ground truth) instead of building one from the
@@ -29,13 +38,13 @@ from ..errors import UsageError
 from ..model import FrameBlock
 from .base import Device, DeviceInfo
 
-__all__ = ["SimDevice"]
+__all__ = ["SimDevice", "cue_subject"]
 
 
 class SimDevice(Device):
     """:class:`~emacap.simulators.EmaSimulator` frames, paced in real time by default."""
 
-    URL_OPTIONS = ("seed", "rate", "layout", "realtime", "block", "frames")
+    URL_OPTIONS = ("seed", "rate", "layout", "realtime", "block", "frames", "biteplate")
 
     def __init__(self, url: str = "sim://", **options: Any) -> None:
         super().__init__(url, **options)
@@ -44,6 +53,7 @@ class SimDevice(Device):
         self.layout_name = str(self._option("layout", "medina2022", str))
         self.realtime = bool(self._option("realtime", True, bool))
         self.block = int(self._option("block", 25, int))
+        self.biteplate = bool(self._option("biteplate", False, bool))
         limit = self._option("frames", None, int)
         self.limit: int | None = None if limit is None else int(limit)
         if self.block < 1 or (self.limit is not None and self.limit < 0):
@@ -61,7 +71,8 @@ class SimDevice(Device):
             # No ground truth: a live source may run for hours (truth grows ~50 kB/s).
             try:
                 config = SimConfig(seed=self.seed, rate_hz=self.rate_hz,
-                                   layout=SensorLayout.load(self.layout_name), keep_truth=False)
+                                   layout=SensorLayout.load(self.layout_name),
+                                   biteplate=self.biteplate, keep_truth=False)
             except UsageError as e:  # name the URL whose option (rate=, layout=) is wrong
                 raise UsageError(f"{self.url}: {e}") from None
             self.simulator = EmaSimulator(config)
@@ -75,6 +86,14 @@ class SimDevice(Device):
 
     def _close(self) -> None:
         pass
+
+    def cue(self, kind: str) -> None:
+        """Tell the simulated subject what the trial starting now asks of them:
+        ``speech``, ``biteplate``, ``palate`` or ``rest`` (a trial kind), from the
+        next frame on (:meth:`~emacap.simulators.EmaSimulator.set_task`)."""
+        if not self.is_open:
+            raise UsageError(f"{self.url}: cue before the device is open")
+        self.simulator.set_task(str(kind))
 
     @property
     def frames_made(self) -> int:
@@ -106,3 +125,11 @@ class SimDevice(Device):
             return 0
         time.sleep(max(0.0, wait))
         return max(1, int((time.monotonic() - self._t0) * self.rate_hz) - self._made)
+
+
+def cue_subject(device: Device, kind: str) -> None:
+    """Cue ``device``'s subject for a trial of ``kind`` (a trial kind's value): a
+    ``sim://`` simulator then does what that trial asks; a real subject is told by
+    the operator, so any other device is left alone."""
+    if isinstance(device, SimDevice) and device.is_open:
+        device.cue(kind)

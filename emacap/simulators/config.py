@@ -15,6 +15,7 @@ from typing import Any
 from ..errors import UsageError
 from ..model import ChannelRole, SensorLayout
 from .articulation import check_layout_names
+from .tasks import TASKS
 
 __all__ = ["SimConfig", "FaultConfig", "LooseSensor", "ClockJump", "MIN_RATE_HZ", "MAX_RATE_HZ"]
 
@@ -182,7 +183,14 @@ class SimConfig:
         articulation still talks: about 10x faster audio for sync work.
     biteplate:
         Put biteplate sensors (front, left, right; in the occlusal plane z = 0 of
-        the head frame, moving with the head) on the first three unused channels.
+        the head frame, moving with the head) on the first three unused channels
+        (named ``BPF``, ``BPL``, ``BPR`` in :attr:`EmaSimulator.layout`).
+    task:
+        What the subject does (:data:`emacap.simulators.tasks.TASKS`): ``speech``
+        (talk, or the rest posture when ``speech`` is False), ``biteplate`` (hold
+        the bite plate, still), ``palate`` (trace the palate with the tongue tip,
+        front to back) or ``rest`` (still, mouth closed); the calibration tasks are
+        silent.
     keep_truth:
         Keep ground truth for every frame (memory grows ~50 kB/s at 250 Hz, 16 ch).
     faults:
@@ -206,6 +214,7 @@ class SimConfig:
     speech: bool = True
     audio_speech: bool = True
     biteplate: bool = False
+    task: str = "speech"
     keep_truth: bool = True
     faults: FaultConfig = field(default_factory=FaultConfig)
 
@@ -228,6 +237,7 @@ class SimConfig:
         _finite(self.pulse_width_s, "pulse_width_s", 10.0 / self.audio_rate_hz, 1.0)
         _finite(self.pulse_amplitude, "pulse_amplitude", 0.0, 1.0)
         _finite(self.sync_noise, "sync_noise", 0.0, 1.0)
+        _check(self.task in TASKS, "task", f"{self.task!r} is not one of {', '.join(TASKS)}")
         _check(isinstance(self.layout, SensorLayout), "layout", "must be a SensorLayout")
         worn = [c.name for c in self.layout if c.role is not ChannelRole.UNUSED]
         check_layout_names(worn, "layout")

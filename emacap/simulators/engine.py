@@ -10,9 +10,11 @@ once or ten times 100), and pulling frames never changes the audio.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import os
+import threading
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from typing import Any
@@ -22,6 +24,7 @@ import numpy as np
 from ..errors import FormatError, UsageError
 from ..model import AudioBlock, ChannelRole, FrameBlock, FrameFlag, Recording, SensorLayout
 from ..recording_info import RecordingInfo, tool_name
+from ..sensors import SENSORS, Channel
 from .articulation import (
     RIGID,
     biteplate_sensors,
@@ -35,9 +38,10 @@ from .config import SimConfig
 from .faults import FaultEvent, dropout_mask, loose_offset
 from .head import rest_pose, rotation_matrices
 from .motion import HEAD, MotionStream
+from .tasks import TASKS
 
-__all__ = ["EmaSimulator", "GroundTruth", "simulate_trial", "trial_info", "FRAME_BLOCK",
-           "PROGRESS_CHUNK_S"]
+__all__ = ["EmaSimulator", "GroundTruth", "simulate_trial", "simulated_layout", "trial_info",
+           "FRAME_BLOCK", "PROGRESS_CHUNK_S"]
 
 FRAME_BLOCK = 1024  # frames rendered per internal block
 _ANGLE_NOISE_DEG = 0.2
@@ -158,18 +162,33 @@ class GroundTruth:
         }
 
 
-class _Channels:
-    """Which model sensor each layout channel is, and which are worn."""
+def simulated_layout(config: SimConfig) -> SensorLayout:
+    """``config.layout`` as the simulator wears it: with ``biteplate``, its first
+    unused channels are the biteplate's ``BPF``, ``BPL``, ``BPR`` (front, left,
+    right; role ``biteplate``, :mod:`emacap.sensors`), those it does not have yet."""
+    layout = config.layout
+    if not config.biteplate:
+        return layout
+    have = {c.canonical for c in layout}
+    spare = iter(n for n in biteplate_sensors() if n not in have)
+    chans = list(layout.channels)
+    for i, ch in enumerate(chans):
+        if ch.role is ChannelRole.UNUSED:
+            name = next(spare, None)
+            if name is None:
+                break
+            chans[i] = Channel(name, ChannelRole.BITEPLATE, SENSORS[name].description)
+    return dataclasses.replace(layout, channels=tuple(chans))
 
-    def __init__(self, config: SimConfig) -> None:
-        layout = config.layout
-        spare = iter(biteplate_sensors()) if config.biteplate else iter(())
-        self.model: list[str | None] = []
-        for ch in layout:
-            if ch.role is ChannelRole.UNUSED:
-                self.model.append(next(spare, None))
-            else:
-                self.model.append(check_layout_names([ch.name], "layout")[0])
+
+class _Channels:
+    """Which model sensor each channel of the simulated layout is, and which are worn."""
+
+    def __init__(self, layout: SensorLayout) -> None:
+        self.model: list[str | None] = [
+            None if ch.role is ChannelRole.UNUSED else check_layout_names([ch.name], "layout")[0]
+            for ch in layout
+        ]
         self.worn = np.array([m is not None for m in self.model])
         self.names = tuple(m for m in self.model if m is not None)
 
@@ -186,7 +205,8 @@ class EmaSimulator:
     ----------
     config : SimConfig
     layout : SensorLayout
-        ``config.layout``.
+        The layout as worn (:func:`simulated_layout`: ``config.layout``, with the
+        biteplate sensors named).
     rate_hz, audio_rate_hz : float
         Frame and audio rates, Hz.
     clock : DeviceClock
@@ -205,12 +225,13 @@ class EmaSimulator:
     def __init__(self, config: SimConfig | None = None) -> None:
         self.config = config if config is not None else SimConfig()
         cfg = self.config
-        self.layout: SensorLayout = cfg.layout
+        self.layout: SensorLayout = simulated_layout(cfg)
         self.rate_hz = float(cfg.rate_hz)
         self.audio_rate_hz = float(cfg.audio_rate_hz)
         self.clock = DeviceClock(cfg)
-        self._channels = _Channels(cfg)
-        self._motion = MotionStream(cfg)
+        self._channels = _Channels(self.layout)
+        # a task switch renders again what is not delivered yet: up to a block of frames
+        self._motion = MotionStream(cfg, history_s=FRAME_BLOCK / self.rate_hz + 2.0)
         self._audio: AudioGenerator | None = None
         self.rest_rotation, self.rest_translation = rest_pose(np.random.default_rng([cfg.seed, 2]))
         ch = cfg.layout.n_channels
@@ -219,18 +240,27 @@ class EmaSimulator:
         self._dropout_carry = np.zeros(ch, np.int64)
         self._loose = self._loose_setup(base_rng)
         self._block = 0
+        self._next_k = 0  # the seq after the last frame delivered
+        self._switches: list[tuple[str, float]] = []  # (task, audio time s) of set_task
+        self._carry_at: dict[int, np.ndarray] = {}  # dropout state at a block's start
         self._pending: list[FrameBlock] = []
         self._n_pending = 0
         self._truth_parts: dict[str, list[np.ndarray]] = {k: [] for k in _TRUTH_ARRAYS}
         self._delivered = 0
         self._events: list[FaultEvent] = []
         self._truth_cache: GroundTruth | None = None
+        # a live device reads frames, its audio and its cues from three threads
+        self._lock = threading.RLock()
 
     # --- public ----------------------------------------------------------
     def next_frames(self, n: int) -> FrameBlock:
         """The next ``n`` delivered frames (dropped frames are skipped, so seq may jump)."""
         if n < 0:
             raise UsageError(f"next_frames: n = {n} is negative")
+        with self._lock:
+            return self._next_frames(n)
+
+    def _next_frames(self, n: int) -> FrameBlock:
         while self._n_pending < n:
             self._render_block()
         out: list[FrameBlock] = []
@@ -247,14 +277,53 @@ class EmaSimulator:
         self._n_pending -= n
         self._delivered += n
         self._truth_cache = None
+        if out:
+            self._next_k = int(out[-1].seq[-1]) + 1
         return FrameBlock.concat(out) if out else FrameBlock.empty(self.layout.n_channels)
+
+    def set_task(self, task: str) -> None:
+        """The subject does ``task`` (:data:`~emacap.simulators.tasks.TASKS`) from the
+        next frame on, as told at a trial's start (``sim://``, :meth:`SimDevice.cue`).
+
+        Frames rendered but not delivered yet are rendered again; the audio follows
+        from the same instant, but what is already synthesized (up to about a second
+        of speech ahead of the samples taken) plays out.
+        """
+        if task not in TASKS:
+            raise UsageError(f"task: {task!r} is not one of {', '.join(TASKS)}")
+        with self._lock:
+            self._set_task(task)
+
+    def _set_task(self, task: str) -> None:
+        k = self._next_k
+        t_from = float(self.clock.audio_time(np.array([k]))[0])
+        self._motion.set_task(task, t_from)
+        if self._audio is not None and self._audio.speech is not None:
+            self._audio.speech.motion.set_task(task, t_from)
+        self._switches.append((task, t_from))
+        self._pending, self._n_pending = [], 0
+        for key, parts in self._truth_parts.items():
+            whole = np.concatenate(parts) if parts else _empty_truth(key, self.layout.n_channels)
+            self._truth_parts[key] = [whole[: self._delivered]]
+        self._events = [e for e in self._events if e.seq < k]
+        self._block = k // FRAME_BLOCK
+        self._dropout_carry = self._carry_at.get(self._block, self._dropout_carry)
+        self._truth_cache = None
+        self._render_block(first_k=k)
 
     def next_audio(self, n: int) -> AudioBlock:
         """The next ``n`` audio samples, (n, 2) float32: 0 speech, 1 sync pulses."""
         if n < 0:
             raise UsageError(f"next_audio: n = {n} is negative")
+        with self._lock:
+            return self._next_audio(n)
+
+    def _next_audio(self, n: int) -> AudioBlock:
         if self._audio is None:
             self._audio = AudioGenerator(self.config, self.clock)
+            if self._audio.speech is not None:
+                for task, t_from in self._switches:
+                    self._audio.speech.motion.set_task(task, t_from)
         first = self._audio.position
         samples = self._audio.take(n)
         return AudioBlock(
@@ -330,15 +399,20 @@ class EmaSimulator:
             d = rng.normal(size=3)
         return ch, start, loose.shift_mm, d / np.linalg.norm(d)
 
-    def _render_block(self) -> None:
+    def _render_block(self, first_k: int = 0) -> None:
+        """Render frame block ``self._block`` (its frames from seq ``first_k`` on)."""
         cfg = self.config
         b = self._block
         self._block += 1
+        self._carry_at = {c: v for c, v in self._carry_at.items() if c >= b - 2}
+        self._carry_at[b] = self._dropout_carry.copy()
         ch_all = self.layout.n_channels
         k = np.arange(b * FRAME_BLOCK, (b + 1) * FRAME_BLOCK, dtype=np.int64)
         n = len(k)
         t_audio = self.clock.audio_time(k)
-        motion = self._motion.sample(t_audio)
+        # frames before first_k were delivered already and are not rendered again
+        motion = self._motion.sample(np.maximum(t_audio, t_audio[first_k - k[0]]) if first_k
+                                     else t_audio)  # fmt: skip
         chans = self._channels
         geo = sensor_geometry(motion, list(chans.names))
 
@@ -404,9 +478,11 @@ class EmaSimulator:
                     )
         if f.dropped_frame_rate > 0:
             keep = frng.random(n) >= f.dropped_frame_rate
-            for lost in k[~keep].tolist():
+            for lost in k[~keep & (k >= first_k)].tolist():
                 events.append(FaultEvent("dropped_frame", lost, lost / self.rate_hz))
 
+        keep &= k >= first_k
+        events = [e for e in events if e.seq >= first_k]
         flags = np.where(k % cfg.period_frames == 0, int(FrameFlag.SYNC), 0).astype(np.uint16)
         block = FrameBlock(
             seq=k[keep],
@@ -486,7 +562,7 @@ def simulate_trial(
         if on_progress is not None:
             on_progress(chunk_s)
     rec = Recording(
-        layout=config.layout,
+        layout=sim.layout,
         frames=FrameBlock.concat(blocks),
         rate_hz=float(config.rate_hz),
         audio=sounds[0] if len(sounds) == 1 else np.concatenate(sounds),

@@ -24,6 +24,7 @@ from scipy.signal import lfilter, lfilter_zi
 from .articulation import REST, TIME_CONSTANTS_S, P, PhoneSequencer
 from .config import SimConfig
 from .head import HeadMotion
+from .tasks import task_sequencer
 
 __all__ = ["MotionStream", "CONTROL_RATE_HZ", "N_MOTION", "HEAD"]
 
@@ -41,14 +42,22 @@ class MotionStream:
     Parameters
     ----------
     config:
-        The simulation; uses ``seed``, ``speech``, ``clock_offset_s`` and the head options.
+        The simulation; uses ``seed``, ``speech``, ``task``, ``clock_offset_s`` and the
+        head options.
+    history_s:
+        How far behind the latest time asked for the grid is kept, s: a task switch
+        (:meth:`set_task`) can change the motion from no earlier than that.
     """
 
-    def __init__(self, config: SimConfig) -> None:
+    def __init__(self, config: SimConfig, history_s: float = _HISTORY_S) -> None:
         self.config = config
+        self.history_s = float(history_s)
         # Frames sampled before audio time 0 (negative offset) still need articulation.
         self.t_origin = min(0.0, config.clock_offset_s) - 0.01
-        self._seq = PhoneSequencer(np.random.default_rng([config.seed, 1]), config.speech)
+        self._seq = task_sequencer(config.task, np.random.default_rng([config.seed, 1]),
+                                   config.speech)
+        self._f0_base = PhoneSequencer(np.random.default_rng([config.seed, 1])).f0_base
+        self._switches = 0
         self._head = HeadMotion(
             config.seed,
             CONTROL_RATE_HZ,
@@ -58,7 +67,7 @@ class MotionStream:
             config.head_motion,
         )
         state = REST.copy()
-        state[P.F0] = self._seq.f0_base
+        state[P.F0] = self._f0_base
         # Parameters with equal time constants are filtered together; each group
         # starts in the steady state of the rest posture.
         self._groups: list[tuple[np.ndarray, list[float], list[float], np.ndarray]] = []
@@ -73,18 +82,47 @@ class MotionStream:
         self._seg_targets = np.zeros((0, P.N))
         self._seg_origin = self.t_origin
         self._chunks: dict[int, np.ndarray] = {}
+        # each kept chunk's targets and its filters' state at its start: what a task
+        # switch needs to render it again
+        self._chunk_targets: dict[int, np.ndarray] = {}
+        self._chunk_zi: dict[int, list[np.ndarray]] = {}
         self._next_chunk = 0
 
     @property
     def f0_base(self) -> float:
         """The speaker's base F0, Hz."""
-        return self._seq.f0_base
+        return self._f0_base
+
+    def set_task(self, task: str, t_from: float) -> None:
+        """The subject does ``task`` (:data:`~emacap.simulators.tasks.TASKS`) from audio
+        time ``t_from`` (s) on; what was rendered from then on is rendered again.
+
+        The motion before ``t_from`` stays as it was, and the result depends only on
+        the switches made (their times and tasks, in order), not on how far the
+        stream had rendered: two streams given the same switches stay equal.
+        """
+        self._extend(t_from)  # the queue must reach t_from to be cut there
+        cut = int(np.searchsorted(self._seg_end, t_from, side="right"))
+        self._seg_end = np.concatenate([self._seg_end[:cut], [t_from]])
+        self._seg_targets = self._seg_targets[: cut + 1]
+        self._switches += 1
+        rng = np.random.default_rng([self.config.seed, 1, self._switches])
+        self._seq = task_sequencer(task, rng, self.config.speech, self._f0_base)
+        for c in sorted(self._chunks):
+            t = self._grid(c)
+            if t[-1] < t_from:
+                continue
+            targets = self._chunk_targets[c]
+            later = t >= t_from
+            targets[later] = self._targets(t[later])
+            self._chunks[c][:, : P.N] = self._filter(c, targets)
 
     def sample(self, t: np.ndarray, columns: slice | None = None) -> np.ndarray:
         """Motion at audio times ``t`` (s), shape (n, N_MOTION) (or the given columns).
 
         Times before the stream's origin get the first grid value; times more
-        than 2 s before the latest time asked for so far are no longer available.
+        than ``history_s`` before the latest time asked for so far are no longer
+        available.
         """
         t = np.asarray(t, dtype=np.float64)
         if t.size == 0:
@@ -94,7 +132,7 @@ class MotionStream:
         while self._next_chunk * _CHUNK <= last:
             self._render_next()
         first_chunk = int(pos.min()) // _CHUNK
-        keep_from = int((pos.max() - _HISTORY_S * CONTROL_RATE_HZ) // _CHUNK)
+        keep_from = int((pos.max() - self.history_s * CONTROL_RATE_HZ) // _CHUNK)
         missing = [c for c in range(first_chunk, last // _CHUNK + 1) if c not in self._chunks]
         if missing:
             raise RuntimeError(f"motion grid chunk {missing[0]} was already dropped")
@@ -108,28 +146,46 @@ class MotionStream:
         frac = (pos - lo - i)[:, None]
         out = grid[i] * (1.0 - frac) + grid[i + 1] * frac
         for c in [c for c in self._chunks if c < min(keep_from, first_chunk)]:
-            del self._chunks[c]
+            del self._chunks[c], self._chunk_targets[c], self._chunk_zi[c]
         return out
+
+    def _grid(self, c: int) -> np.ndarray:
+        """Audio times (s) of chunk ``c``'s grid points."""
+        return self.t_origin + (c * _CHUNK + np.arange(_CHUNK)) / CONTROL_RATE_HZ
 
     def _render_next(self) -> None:
         c = self._next_chunk
-        t = self.t_origin + (c * _CHUNK + np.arange(_CHUNK)) / CONTROL_RATE_HZ
-        targets = self._targets(t)
+        self._chunk_zi[c] = [zi for _, _, _, zi in self._groups]
+        targets = self._targets(self._grid(c))
         out = np.empty((_CHUNK, N_MOTION))
-        for g, (cols, b, den, zi) in enumerate(self._groups):
-            out[:, cols], zi = lfilter(b, den, targets[:, cols], axis=0, zi=zi)
-            self._groups[g] = (cols, b, den, zi)
+        out[:, : P.N] = self._filter(c, targets)
         out[:, HEAD] = self._head.render(c, _CHUNK)
         self._chunks[c] = out
+        self._chunk_targets[c] = targets
         self._next_chunk += 1
 
-    def _targets(self, t: np.ndarray) -> np.ndarray:
-        """Piecewise-constant targets (n, P.N) at times ``t`` (increasing)."""
-        while len(self._seg_end) == 0 or self._seg_end[-1] <= t[-1]:
+    def _filter(self, c: int, targets: np.ndarray) -> np.ndarray:
+        """The dynamics over chunk ``c`` (targets (n, P.N)) from its start state; the
+        state at its end becomes chunk ``c + 1``'s (and the stream's, for the last)."""
+        out = np.empty((len(targets), P.N))
+        for g, (cols, b, den, _) in enumerate(self._groups):
+            out[:, cols], zi = lfilter(b, den, targets[:, cols], axis=0, zi=self._chunk_zi[c][g])
+            if c + 1 in self._chunk_zi:
+                self._chunk_zi[c + 1][g] = zi
+            self._groups[g] = (cols, b, den, zi)
+        return out
+
+    def _extend(self, t_last: float) -> None:
+        """Queue target segments until they reach past ``t_last`` (s)."""
+        while len(self._seg_end) == 0 or self._seg_end[-1] <= t_last:
             durations, targets = self._seq.next_utterance()
             start = self._seg_end[-1] if len(self._seg_end) else self._seg_origin
             self._seg_end = np.concatenate([self._seg_end, start + np.cumsum(durations)])
             self._seg_targets = np.concatenate([self._seg_targets, targets])
+
+    def _targets(self, t: np.ndarray) -> np.ndarray:
+        """Piecewise-constant targets (n, P.N) at times ``t`` (increasing)."""
+        self._extend(t[-1])
         done = int(np.searchsorted(self._seg_end, t[0], side="right"))
         self._seg_end = self._seg_end[done:]
         self._seg_targets = self._seg_targets[done:]
