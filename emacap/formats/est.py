@@ -251,7 +251,7 @@ def write_est(
     Header lines in ``track.fields`` other than the ones this writer sets are
     kept, in order. ``wrap(starts, n_blocks)``, if given, wraps the loop over
     :data:`ASCII_BLOCK`-frame blocks of an ascii track (a progress bar: an hour
-    of 16 sensors is ~1.2 GB of text).
+    of 16 sensors is ~1 GB of text).
     """
     rows = functools.partial(_slice_rows, track)
     _write_rows(path, track.n_frames, track.channel_names, track.fields, rows,
