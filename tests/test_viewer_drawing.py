@@ -181,7 +181,7 @@ def test_a_short_palate_trace_is_warned_of_on_the_view(qtbot):
     short = np.column_stack([x, 10 - 0.01 * x**2])  # 13 mm: the simulator's stub
     panel.mid.set_palate(short)
     assert panel.mid.notice.isVisible()
-    assert "13 mm" in panel.mid.notice.text() and "30 mm" in panel.mid.notice.text()
+    assert "13 mm" in panel.mid.notice.toPlainText() and "30 mm" in panel.mid.notice.toPlainText()
     qtbot.wait(20)
     image = panel.mid.grab().toImage()
     red = _pixels_like(image, "#c0392b", tol=90)
@@ -202,7 +202,7 @@ def test_the_head_views_name_their_frame(qtbot):
     assert "anterior" not in panel.mid.getAxis("bottom").labelString()
     assert "up" not in panel.mid.getAxis("left").labelString()
     panel.set_held("head pose held from 1.20 s: LMA not tracked")
-    assert panel.mid.notice.isVisible() and "LMA" in panel.coronal.notice.text()
+    assert panel.mid.notice.isVisible() and "LMA" in panel.coronal.notice.toPlainText()
     panel.set_held(None)
     assert not panel.coronal.notice.isVisible()
 

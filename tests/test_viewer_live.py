@@ -183,8 +183,8 @@ def test_a_lost_reference_leaves_the_head_drawn_with_the_last_good_pose(qtbot):
     drawn = {int(s.data()) for s in mid.dots.points()}
     assert drawn == set(mid.channels) - {lma}  # every sensor but the lost one: never a blank head
     assert v is not None and v.held == "head pose held (last good pose): LMA not tracked"
-    assert mid.notice.isVisible() and "LMA not tracked" in mid.notice.text()
-    assert "LMA not tracked" in win.panel.coronal.notice.text()
+    assert mid.notice.isVisible() and "LMA not tracked" in mid.notice.toPlainText()
+    assert "LMA not tracked" in win.panel.coronal.notice.toPlainText()
 
 
 def test_a_lost_sensor_is_marked_where_it_was_last_seen_and_warnings_are_listed(qtbot):
@@ -209,7 +209,7 @@ def test_a_lost_sensor_is_marked_where_it_was_last_seen_and_warnings_are_listed(
     np.testing.assert_allclose(np.column_stack([xs, ys]), [last[[0, 2]]], atol=1e-4)
     label = win.panel.mid.labels[win.panel.mid.channels.index(tt)]
     assert label.isVisible() and label.toPlainText() == "TT"
-    assert "lost: TT" in win.panel.mid.notice.text()
+    assert "lost: TT" in win.panel.mid.notice.toPlainText()
     assert any(w.sensor == "TT" for w in monitor.warnings())
     assert "TT" in win.history.text() and " s " in win.history.text()
 

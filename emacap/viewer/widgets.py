@@ -104,13 +104,11 @@ class _PlaneView(pg.PlotWidget):
         self.references: frozenset[int] = frozenset()
         self.groups: SensorGroups | None = None
         self._label_at = np.zeros((0, 2))  # the labelled points, data mm (NaN: hidden)
-        #: What the picture lacks or holds back, in words, at the plot's top left: a
-        #: label over the view (a widget, not a scene item: nothing to paint in the scene).
-        self.notice = QtWidgets.QLabel(self)
-        self.notice.setTextFormat(QtCore.Qt.TextFormat.PlainText)
-        r, g, b, a = PANEL_BRUSH
-        self.notice.setStyleSheet(f"QLabel {{ color: {WARNING_COLOR}; background: rgba({r}, {g}, {b}, {a});"
-                                  " padding: 2px }")  # fmt: skip
+        #: What the picture lacks or holds back, in words, at the view's top left.
+        fill = pg.mkBrush(PANEL_BRUSH)
+        self.notice = pg.TextItem("", color=WARNING_COLOR, fill=fill, anchor=(0, 0))
+        self.notice.setParentItem(self.getViewBox())  # in the box's pixels, not the data's
+        self.notice.setPos(4, 4)
         self.notice.hide()
         self._notes: dict[str, str] = {}
         self._label_px: np.ndarray | None = None  # where the labels were placed for, scene px
@@ -143,7 +141,6 @@ class _PlaneView(pg.PlotWidget):
         else:
             self._notes.pop(key, None)
         self.notice.setText("\n".join(self._notes.values()))
-        self.notice.adjustSize()
         self.notice.setVisible(bool(self._notes))
 
     def set_frame(self, name: str, anatomical: bool) -> None:
@@ -233,12 +230,9 @@ class _PlaneView(pg.PlotWidget):
                 label.setPos(float(p[0]), float(p[1]))
 
     def _forget_labels(self) -> None:
-        """The range or size changed: place the labels anew, and the notice at the
-        plot's top left."""
+        """The range or size changed: place the labels anew."""
         self._label_px = None
         self._place_labels()
-        corner = self.mapFromScene(self.getViewBox().sceneBoundingRect().topLeft())
-        self.notice.move(corner.x() + 4, corner.y() + 4)
 
 
 def _mapped(transform: QtGui.QTransform, xy: np.ndarray) -> np.ndarray:
