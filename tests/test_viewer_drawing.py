@@ -222,3 +222,23 @@ def test_traces_and_waveform_share_one_time_axis(qtbot):
 
     for t in (0.5, 2.5, 4.5):
         assert abs(x_in_panel(panel.series, t) - x_in_panel(panel.audio.plot, t)) <= 1, t
+
+
+def test_an_ag501_files_axes_read_mm(qtbot, data_dir):
+    from emacap.formats import read_recording
+    from emacap.viewer.replay import ReplayWindow
+    from emacap.viewer.sources import open_source
+
+    application(offscreen=True)
+    win = ReplayWindow(open_source(data_dir / "ag50x" / "artk_ag501.pos", reader=read_recording))
+    qtbot.addWidget(win)
+    win.resize(1200, 760)
+    win.show()
+    qtbot.waitExposed(win)
+    assert win.error is None, win.error
+    win.set_time(0.5)
+    QtWidgets.QApplication.processEvents()
+    for plot, side in ((win.panel.mid, "bottom"), (win.panel.mid, "left"), (win.panel.coronal, "bottom"),
+                       (win.panel.series, "left")):  # fmt: skip
+        text = plot.getAxis(side).labelString()
+        assert "(mm)" in text and "kmm" not in text, text
