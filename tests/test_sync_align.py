@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 
 import numpy as np
@@ -758,3 +759,29 @@ def test_a_clock_step_at_a_gap_is_split_at_the_gap_exactly():
     assert [s.seq_start for s in r.model.segments] == [0, gap_hi], r.quality.notes
     assert np.abs(r.model.position(frames.seq) - truth).max() < 0.5
     assert any(f"lost before seq {gap_hi}" in n for n in r.quality.notes), r.quality.notes
+
+
+def test_after_a_restart_numbered_on_the_pulses_follow_the_frames_flagged_sync():
+    # a device that restarts mid-trial starts its counter again; the host numbers on
+    # (seq keeps rising, CLOCK_JUMP), so its pulse frames are no longer multiples of P:
+    # the frames flagged SYNC say which they are (found by the soak: no trial after a
+    # restart was synchronized by pulses)
+    tr = make_trial(12.0, sync_flags=True, host_jitter_s=0.001)  # live: host stamps
+    k, m, shift = 1630, 300, -113  # restarting for 1.2 s; then numbered on, 113 short
+    frames = _lose_frames(tr, k, k + m)
+    after = frames.seq >= k + m
+    frames.seq[after] += shift
+    frames.flags[np.argmax(after)] |= np.uint16(FrameFlag.CLOCK_JUMP)
+    blocks = [dataclasses.replace(b, samples=b.samples.copy()) for b in tr.blocks]
+    quiet = (int(tr.truth[k]), int(tr.truth[k + m]))  # no pulses while it restarts
+    at = 0
+    for b in blocks:
+        lo, hi = max(quiet[0] - at, 0), min(quiet[1] - at, len(b.samples))
+        if lo < hi:
+            b.samples[lo:hi, 1] = 0.0
+        at += len(b.samples)
+    r = synchronize(frames, blocks, frame_rate_hz=RATE)
+    assert [s.method for s in r.model.segments] == ["pulses", "pulses"], r.quality.notes
+    truth = np.interp(np.where(after, frames.seq - shift, frames.seq), tr.frames.seq, tr.truth)
+    assert np.abs(r.model.position(frames.seq) - truth).max() < 0.5
+    assert r.quality.ok, (r.quality.flags, r.quality.notes)

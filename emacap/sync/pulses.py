@@ -328,13 +328,14 @@ class PulseMatch:
 
 
 def _assign(
-    positions: np.ndarray, line: ClockSegment, period: int, tol: float
+    positions: np.ndarray, line: ClockSegment, period: int, tol: float, phase: int = 0
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Nearest pulse seq of each edge by ``line``; keep those within ``tol`` periods."""
-    q = line.seq_at(positions) / period
+    """Nearest pulse seq (``≡ phase`` mod ``period``) of each edge by ``line``; keep
+    those within ``tol`` periods."""
+    q = (line.seq_at(positions) - phase) / period
     k = np.round(q)
     ok = np.abs(q - k) <= tol
-    return np.flatnonzero(ok), (k[ok] * period).astype(np.int64)
+    return np.flatnonzero(ok), (k[ok] * period + phase).astype(np.int64)
 
 
 def match_edges(
@@ -346,6 +347,7 @@ def match_edges(
     pulse_seqs: np.ndarray | None = None,
     audio_len: int | None = None,
     window: tuple[float, float] = (-np.inf, np.inf),
+    phase: int = 0,
 ) -> PulseMatch:
     """Pair edges with the pulse frames of one clock segment and fit a line.
 
@@ -362,7 +364,7 @@ def match_edges(
     coarse : ClockSegment
         Approximate seq → audio position line for this segment.
     period : int
-        Pulse period ``P`` in frames: pulses are at ``seq % P == 0``.
+        Pulse period ``P`` in frames: pulses are at ``seq % P == phase``.
     seq_range : (int, int)
         ``[seq_start, seq_end)`` of the segment.
     pulse_seqs : (p,) int64, optional
@@ -378,6 +380,10 @@ def match_edges(
         edges outside belong to another segment, and pulses there are not
         expected. Within ``edges.margin`` of a bound the audio jumps: no edge
         there is believed or expected either.
+    phase : int
+        ``seq % period`` of the pulse frames: 0, but after a device restart that
+        the host numbered on (seq keeps rising, the device's counter started
+        again) the frames flagged SYNC say which.
 
     Returns
     -------
@@ -402,7 +408,7 @@ def match_edges(
     idx = np.zeros(0, np.int64)
     seqs = np.zeros(0, np.int64)
     while True:
-        idx, seqs = _assign(pos[:n_take], line, period, tol=0.35 if line is coarse else 0.25)
+        idx, seqs = _assign(pos[:n_take], line, period, 0.35 if line is coarse else 0.25, phase)
         if len(np.unique(seqs)) >= 2:
             f = huber_line(seqs.astype(np.float64), pos[idx], min_scale=1e-3)
             line = ClockSegment(lo, hi, float(f(lo)), float(f.slope), "pulses")
@@ -411,8 +417,8 @@ def match_edges(
         n_take = min(2 * n_take, pos.size)
     # final assignment over all edges with the refined line
     # (still the coarse line if fewer than two pulses: keep its wider tolerance)
-    idx, seqs = _assign(pos, line, period, tol=0.35 if line is coarse else 0.25)
-    known = np.arange(-(-lo // period) * period, hi, period, dtype=np.int64)
+    idx, seqs = _assign(pos, line, period, 0.35 if line is coarse else 0.25, phase)
+    known = np.arange(-(-(lo - phase) // period) * period + phase, hi, period, dtype=np.int64)
     if pulse_seqs is not None:
         known = np.intersect1d(known, np.asarray(pulse_seqs, np.int64))
     in_range = np.isin(seqs, known)

@@ -278,15 +278,15 @@ class Synchronizer:
 
     def _result(self) -> SyncResult:
         """The model, its quality and flags, and the matched edges."""
-        quals, edges, seq, period = self.quals, self.edges, self.seq, self.period
+        quals, edges, seq = self.quals, self.edges, self.seq
         model = ClockModel(tuple(self.segs), self.frame_rate_hz, self.audio_rate_hz)
         expected = sum(q.pulses_expected for q in quals)
         mismatch = edges is not None and len(edges) > 0 and self.n_edges_in_span != expected
         if self.flagged.size:
-            lo_all, hi_all = int(seq[0]), int(seq[-1]) + 1
-            n_mult = len(range(-(-lo_all // period) * period, hi_all, period))
-            seen = np.isin(np.arange(-(-lo_all // period) * period, hi_all, period), seq).sum()
-            if self.flagged.size != seen or np.any(self.flagged % period):
+            pulse_frames = np.concatenate([self._pulse_seqs(q.seq_start, q.seq_end) for q in quals])
+            n_mult = pulse_frames.size
+            seen = np.isin(pulse_frames, seq).sum()
+            if self.flagged.size != seen or not np.isin(self.flagged, pulse_frames).all():
                 mismatch = True
                 self.notes.append(
                     f"{self.flagged.size} frames flagged SYNC; {seen} of {n_mult} pulse frames "
@@ -348,7 +348,24 @@ class Synchronizer:
             pulse_seqs=self.flagged if self.flagged.size else None,
             audio_len=len(self.samples),
             window=self.audio_windows.get((lo, hi), _ANYWHERE),
+            phase=self._phase(lo, hi),
         )
+
+    def _pulse_seqs(self, lo: int, hi: int) -> np.ndarray:
+        """The seqs in ``lo..hi`` that carry a pulse by the convention (and the phase)."""
+        phase = self._phase(lo, hi)
+        first = -(-(lo - phase) // self.period) * self.period + phase
+        return np.arange(first, hi, self.period, dtype=np.int64)
+
+    def _phase(self, lo: int, hi: int) -> int:
+        """``seq % period`` of the pulse frames in ``lo..hi``: that of most frames
+        flagged SYNC there (a restarted device's counter, numbered on by the host,
+        puts its pulses off the multiples of the period), else 0."""
+        inside = self.flagged[(self.flagged >= lo) & (self.flagged < hi)]
+        if not inside.size:
+            return 0
+        residues, counts = np.unique(inside % self.period, return_counts=True)
+        return int(residues[np.argmax(counts)])
 
     def _gaps_between(self, before: int, after: int) -> list[int]:
         """Seqs in ``(before, after]`` of frames flagged ``GAP_BEFORE``."""
