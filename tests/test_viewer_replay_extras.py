@@ -279,3 +279,18 @@ def test_a_one_frame_trial_draws_its_frame_and_says_what_it_cannot(qtbot):
     qtbot.keyClick(win, QtCore.Qt.Key.Key_Right)
     qtbot.keyClick(win, QtCore.Qt.Key.Key_End)
     assert win.index == 0 and win.error is None
+
+
+def test_a_tier_finds_the_labels_of_a_window_as_a_scan_of_them_all_would():
+    from emacap.viewer.annotations import Tier
+
+    rng = np.random.default_rng(2)
+    starts = rng.uniform(0, 100, 300)
+    spans = rng.exponential(0.5, 300)  # some overlap, some nested
+    tier = Tier.of("words", [Interval(float(a), float(a + d), str(i))
+                             for i, (a, d) in enumerate(zip(starts, spans, strict=True))])  # fmt: skip
+    for t0 in rng.uniform(-5, 105, 200):
+        t1 = t0 + rng.uniform(0, 10)
+        got = {tier.text[i] for i in tier.visible(t0, t1)}
+        assert got == {str(i) for i in range(300) if starts[i] + spans[i] > t0 and starts[i] < t1}
+    assert len(Tier.of("phones", []).visible(0, 1)) == 0

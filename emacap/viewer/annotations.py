@@ -32,27 +32,29 @@ BOUNDARY_COLOR = "#8a8a8a"
 
 @dataclass(frozen=True)
 class Tier:
-    """One row of labels: ``start``/``end`` (n,) s sorted by start, and their texts."""
+    """One row of labels: ``start``/``end`` (n,) s sorted by start, and their texts;
+    ``reach`` (n,) s the latest end so far (ends are not sorted where labels overlap)."""
 
     name: str
     start: np.ndarray
     end: np.ndarray
     text: tuple[str, ...]
+    reach: np.ndarray
 
     @classmethod
     def of(cls, name: str, intervals: Sequence[Interval]) -> Tier:
         order = sorted(range(len(intervals)), key=lambda i: intervals[i].start_s)
         start = np.array([intervals[i].start_s for i in order], np.float64)
         end = np.array([intervals[i].end_s for i in order], np.float64)
-        return cls(name, start, end, tuple(intervals[i].label for i in order))
+        reach = np.maximum.accumulate(end) if len(end) else end
+        return cls(name, start, end, tuple(intervals[i].label for i in order), reach)
 
     def visible(self, t0: float, t1: float) -> np.ndarray:
         """Indices of the intervals that overlap ``t0`` to ``t1`` s."""
         if not len(self.start):
             return np.zeros(0, np.int64)
-        # ends are not sorted where labels overlap: their running maximum is
-        reach = np.maximum.accumulate(self.end)
-        i0, i1 = int(np.searchsorted(reach, t0, "right")), int(np.searchsorted(self.start, t1, "left"))
+        i0 = int(np.searchsorted(self.reach, t0, "right"))
+        i1 = int(np.searchsorted(self.start, t1, "left"))
         idx = np.arange(i0, max(i0, i1))
         return idx[self.end[idx] > t0]
 

@@ -14,12 +14,12 @@ from __future__ import annotations
 
 import numpy as np
 import pyqtgraph as pg
-from PySide6 import QtCore, QtGui
+from PySide6 import QtCore, QtGui, QtWidgets
 
 from ..kinematics import span_frames, speed
 from .decimate import decimate_line, envelope
 from .rows import TimeRow
-from .widgets import fixed_units
+from .widgets import PANEL_BRUSH, fixed_units
 
 __all__ = ["SpeedView", "OverviewStrip", "SPEED_SPAN_S", "OVERVIEW_COLUMNS", "window_speed",
            "audio_overview", "trace_overview"]
@@ -59,7 +59,7 @@ class SpeedView(TimeRow):
         self.plot.showGrid(x=True, y=True, alpha=0.2)
         self.curve = pg.PlotDataItem(pen=pg.mkPen(SPEED_COLOR, width=1.5), connect="finite")
         self.plot.addItem(self.curve)
-        self.label = pg.TextItem("", color=SPEED_COLOR, anchor=(1, 0))
+        self.label = pg.TextItem("", color=SPEED_COLOR, anchor=(1, 0), fill=pg.mkBrush(PANEL_BRUSH))
         self.label.setParentItem(self.plot.getViewBox())
         self.now_line = pg.InfiniteLine(angle=90, pen=pg.mkPen("#888888", style=QtCore.Qt.PenStyle.DashLine))
         self.plot.addItem(self.now_line)
@@ -108,7 +108,10 @@ class OverviewStrip(TimeRow):
         super().__init__()
         self.plot.getAxis("left").setTicks([[]])
         fixed_units(self.plot, "bottom", "trial", "s")
-        self.trace = pg.PlotDataItem(pen=pg.mkPen("#555555", width=1))
+        self.trace = pg.PlotCurveItem(pen=pg.mkPen("#555555", width=1))
+        # the strip's range is the trial's: the trace is drawn once into a pixmap, not at
+        # every step that moves the region and the cursor over it
+        self.trace.setCacheMode(QtWidgets.QGraphicsItem.CacheMode.DeviceCoordinateCache)
         self.plot.addItem(self.trace)
         self.region = pg.LinearRegionItem(brush=pg.mkBrush(80, 130, 220, 60))
         self.region.setZValue(10)
