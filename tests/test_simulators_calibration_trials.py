@@ -16,7 +16,7 @@ from emacap.calibration.headcorr import head_correct
 from emacap.calibration.palate import trace_palate
 from emacap.cli.main import main
 from emacap.export import export_corpus
-from emacap.simulators import EmaSimulator, GroundTruth, SimConfig
+from emacap.simulators import EmaSimulator, FaultConfig, GroundTruth, SimConfig
 from emacap.simulators.articulation import palate_height, rest_position
 from emacap.simulators.session_writer import write_session
 
@@ -24,8 +24,9 @@ from emacap.simulators.session_writer import write_session
 #: frame: the upper-incisor sensor dropped onto the biteplane (z = 0); the head frame's
 #: own origin is the incisal edge, 2 mm in front of it. The axes are the same.
 ORIGIN = rest_position("UI") * [1.0, 1.0, 0.0]
-#: The calibration's error on noise-free positions, mm (measured: 0.0095 mm at most)
-FRAME_TOLERANCE_MM = 0.05
+#: The calibration's error on noise-free positions, mm: a frame made from 1500 frames
+#: with σ 0.15 mm noise, seen at sensors up to 110 mm away (measured: 0.040 mm at most)
+FRAME_TOLERANCE_MM = 0.1
 
 
 @pytest.fixture(scope="module")
@@ -119,7 +120,7 @@ def test_the_export_corrects_with_that_calibration(session, tmp_path) -> None:
         # 250 Hz, 50 frames/s: frame k is EMA sample 5k (docs/corpus-format.md)
         expect = truth.positions_head[::5][: len(ema)][:, cols] - ORIGIN
         err = np.linalg.norm(ema - expect, axis=2)
-        # measured: median 0.10 mm, p99 0.27 mm (sensor noise, the 20 Hz low-pass)
+        # measured: median 0.10 mm, p99 0.29 mm (sensor noise, the 20 Hz low-pass)
         assert np.median(err) < 0.2 and np.percentile(err, 99) < 0.6, (e["id"], err.max())
 
 
@@ -156,6 +157,25 @@ def test_a_task_switch_is_the_same_however_the_frames_are_pulled() -> None:
     # the audio's own motion stream switched at the same instant: silence follows
     audio = a.next_audio(48000 * 8).samples[:, 0]
     assert np.abs(audio[48000 * 4 :]).max() < 1e-6 and np.abs(audio[: 48000 * 2]).max() > 0.05
+
+
+def test_a_task_switch_keeps_the_faults_of_the_frames_it_renders_again() -> None:
+    faults = FaultConfig(dropout_rate=0.002, dropped_frame_rate=0.002)
+    cfg = SimConfig(seed=6, faults=faults)
+    runs = []
+    for pieces in ((700, 1300), (350, 350, 650, 650)):
+        sim = EmaSimulator(cfg)
+        got = [sim.next_frames(n) for n in pieces[: len(pieces) // 2]]
+        sim.set_task("rest")
+        got += [sim.next_frames(n) for n in pieces[len(pieces) // 2 :]]
+        runs.append((np.concatenate([g.positions for g in got]),
+                     np.concatenate([g.seq for g in got]), sim.truth.events))  # fmt: skip
+    (pos_a, seq_a, ev_a), (pos_b, seq_b, ev_b) = runs
+    np.testing.assert_array_equal(pos_a, pos_b)
+    np.testing.assert_array_equal(seq_a, seq_b)
+    assert len(np.unique(seq_a)) == len(seq_a) == 2000 and np.all(np.diff(seq_a) > 0)
+    assert [(e.kind, e.seq, e.channel) for e in ev_a] == [(e.kind, e.seq, e.channel) for e in ev_b]
+    assert {e.kind for e in ev_a} == {"dropout", "dropped_frame"}
 
 
 def test_record_calibrate_on_sim_biteplate_records_the_method(tmp_path, capsys) -> None:

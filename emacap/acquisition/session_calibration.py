@@ -4,9 +4,11 @@ and the export correct every trial of the session with (``docs/session-format.md
 The calibration record the manifest names (``"calibration": "PATH"``, relative to
 the session), else one made from the last good biteplate trial (else the rest
 trial, else the palate trial): the reference sensors' pose over it and, when
-exactly three unused channels of the layout are tracked in it (the biteplate's
-front, left and right, in layout order, as ``medina2022``'s spare channels
-Ch14-16 are described), its occlusal frame.
+its biteplate sensors are tracked in it (:func:`biteplate_channels`: the
+layout's ``BPF``, ``BPL``, ``BPR``, as ``emacap simulate --biteplate`` and
+``sim://?biteplate=1`` name them; else exactly three tracked unused channels, in
+layout order, as ``medina2022``'s spare channels Ch14-16 are described), its
+occlusal frame.
 """
 
 from __future__ import annotations

@@ -454,33 +454,7 @@ class EmaSimulator:
         rms = self._rms_base[None] * (1.0 + 0.15 * np.abs(rng.standard_normal((n, ch_all))))
         rms[:, ~chans.worn] = 0.0
 
-        keep = np.ones(n, bool)
-        frng = np.random.default_rng([cfg.seed, 11, b])
-        f = cfg.faults
-        if f.dropout_rate > 0:
-            mask, self._dropout_carry, starts = dropout_mask(
-                frng, n, ch_all, f.dropout_rate, f.dropout_mean_frames, self._dropout_carry
-            )
-            mask &= chans.worn[None, :]
-            if f.dropout_mode == "nan":
-                device[mask] = np.nan
-                angles[mask] = np.nan
-            else:
-                bad = int(mask.sum())
-                device[mask] += frng.normal(0.0, _BAD_POS_MM, (bad, 3))
-                rms[mask] = frng.uniform(*_BAD_RMS, bad)
-            for i, c, length in starts:
-                if chans.worn[c]:
-                    name = self.layout.channels[c].name
-                    details = {"frames": length, "mode": f.dropout_mode}
-                    events.append(
-                        FaultEvent("dropout", int(k[i]), float(k[i]) / self.rate_hz, name, details)
-                    )
-        if f.dropped_frame_rate > 0:
-            keep = frng.random(n) >= f.dropped_frame_rate
-            for lost in k[~keep & (k >= first_k)].tolist():
-                events.append(FaultEvent("dropped_frame", lost, lost / self.rate_hz))
-
+        keep = self._tracking_faults(b, k, device, angles, rms, events)
         keep &= k >= first_k
         events = [e for e in events if e.seq >= first_k]
         flags = np.where(k % cfg.period_frames == 0, int(FrameFlag.SYNC), 0).astype(np.uint16)
@@ -505,6 +479,40 @@ class EmaSimulator:
             parts["positions_head"].append(head[keep].astype(np.float32))
             parts["audio_position"].append(t_audio[keep] * cfg.audio_rate_hz)
 
+
+    def _tracking_faults(self, b: int, k: np.ndarray, device: np.ndarray, angles: np.ndarray,
+                         rms: np.ndarray, events: list[FaultEvent]) -> np.ndarray:
+        """Dropouts (in place, into ``device``, ``angles``, ``rms`` of block ``b``, seqs
+        ``k``) and lost frames; their events appended to ``events``; the frames kept."""
+        n, ch_all = rms.shape
+        chans = self._channels
+        keep = np.ones(n, bool)
+        frng = np.random.default_rng([self.config.seed, 11, b])
+        f = self.config.faults
+        if f.dropout_rate > 0:
+            mask, self._dropout_carry, starts = dropout_mask(
+                frng, n, ch_all, f.dropout_rate, f.dropout_mean_frames, self._dropout_carry
+            )
+            mask &= chans.worn[None, :]
+            if f.dropout_mode == "nan":
+                device[mask] = np.nan
+                angles[mask] = np.nan
+            else:
+                bad = int(mask.sum())
+                device[mask] += frng.normal(0.0, _BAD_POS_MM, (bad, 3))
+                rms[mask] = frng.uniform(*_BAD_RMS, bad)
+            for i, c, length in starts:
+                if chans.worn[c]:
+                    name = self.layout.channels[c].name
+                    details = {"frames": length, "mode": f.dropout_mode}
+                    events.append(
+                        FaultEvent("dropout", int(k[i]), float(k[i]) / self.rate_hz, name, details)
+                    )
+        if f.dropped_frame_rate > 0:
+            keep = np.asarray(frng.random(n) >= f.dropped_frame_rate)
+            for lost in k[~keep].tolist():
+                events.append(FaultEvent("dropped_frame", lost, lost / self.rate_hz))
+        return keep
 
 _TRUTH_ARRAYS = ("seq", "head_rotation", "head_translation", "positions_head", "audio_position")
 
