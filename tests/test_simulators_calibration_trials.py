@@ -104,6 +104,15 @@ def test_the_palate_trace_covers_the_palate_under_its_surface(session) -> None:
     below = palate_height(x) - z
     assert below.min() > 0.0 and below.max() < 3.5, below
     assert abs(np.median(below) - 2.5) < 0.5, below
+    # the viewer draws the session in that calibration, with that palate
+    from emacap.viewer.session_calibration import view_calibration
+
+    view = view_calibration(session)
+    assert view.notes == ("calibration: trial 0003 (biteplate), occlusal frame from channels "
+                          "BPF, BPL, BPR", "palate: trial 0004 traced by TT")  # fmt: skip
+    vx, vz = (view.palate + ORIGIN[[0, 2]]).T
+    assert np.hypot(np.diff(vx), np.diff(vz)).sum() >= 30.0
+    assert np.all(palate_height(vx) - vz > 0.0)
 
 
 def test_the_export_corrects_with_that_calibration(session, tmp_path) -> None:
