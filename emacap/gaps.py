@@ -45,6 +45,9 @@ class GapFiller:
         self.next_seq = expected_seq
         self.max_fill = int(max_fill)
         self.filled = 0
+        #: the last frame's (seq, device time): a hole between two blocks is
+        #: interpolated between it and the next block's first frame
+        self._last: tuple[int, int] | None = None
 
     def __call__(self, block: FrameBlock) -> FrameBlock:
         """``block`` with a NaN frame at every ``seq`` missing before or inside it."""
@@ -57,6 +60,7 @@ class GapFiller:
         prev[1:] = seq[:-1]
         missing = np.where(seq > prev + 1, seq - prev - 1, 0)
         self.next_seq = int(seq[-1]) + 1
+        last, self._last = self._last, (int(seq[-1]), int(block.device_time_ns[-1]))
         total = int(missing.sum())
         if total == 0:
             return block
@@ -67,10 +71,11 @@ class GapFiller:
                 f"more than max_fill={self.max_fill}"
             )
         self.filled += total
-        return _expand(block, prev, missing, total)
+        return _expand(block, prev, missing, total, last)
 
 
-def _expand(block: FrameBlock, prev: np.ndarray, missing: np.ndarray, total: int) -> FrameBlock:
+def _expand(block: FrameBlock, prev: np.ndarray, missing: np.ndarray, total: int,
+            last: tuple[int, int] | None = None) -> FrameBlock:  # fmt: skip
     n, ch = len(block), block.n_channels
     m = n + total
     # Delivered frame i lands after the holes before it.
@@ -86,10 +91,12 @@ def _expand(block: FrameBlock, prev: np.ndarray, missing: np.ndarray, total: int
         out_seq[at[i] - k : at[i]] = np.arange(prev[i] + 1, prev[i] + 1 + k)
     dev = np.empty(m, np.int64)
     dev[at] = block.device_time_ns
-    if n >= 2 and np.all(np.diff(block.seq) > 0):
-        dev[hole] = np.round(
-            np.interp(out_seq[hole], block.seq, block.device_time_ns.astype(np.float64))
-        ).astype(np.int64)
+    known_seq, known_dev = block.seq, block.device_time_ns.astype(np.float64)
+    if last is not None and last[0] < int(block.seq[0]):
+        known_seq = np.concatenate([[last[0]], known_seq])
+        known_dev = np.concatenate([[float(last[1])], known_dev])
+    if len(known_seq) >= 2 and np.all(np.diff(known_seq) > 0):
+        dev[hole] = np.round(np.interp(out_seq[hole], known_seq, known_dev)).astype(np.int64)
     else:
         dev[hole] = 0
     host = np.zeros(m, np.int64)

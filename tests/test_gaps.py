@@ -40,6 +40,11 @@ def test_holes_between_blocks_and_before_the_first_expected_frame() -> None:
     b = g(_block([6]))
     assert a.seq.tolist() == [0, 1, 2, 3] and b.seq.tolist() == [4, 5, 6]
     assert g.filled == 4
+    # a hole between blocks advances in device time too (it stood still at the next
+    # block's first frame, and the sync took each filled frame for a clock jump)
+    assert b.device_time_ns.tolist() == [k * 4_000_000 for k in (4, 5, 6)]
+    c = g(_block([9, 10]))
+    assert c.device_time_ns.tolist() == [k * 4_000_000 for k in range(7, 11)]
 
 
 def test_a_restart_is_kept_and_a_huge_jump_is_refused() -> None:

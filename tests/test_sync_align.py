@@ -785,3 +785,17 @@ def test_after_a_restart_numbered_on_the_pulses_follow_the_frames_flagged_sync()
     truth = np.interp(np.where(after, frames.seq - shift, frames.seq), tr.frames.seq, tr.truth)
     assert np.abs(r.model.position(frames.seq) - truth).max() < 0.5
     assert r.quality.ok, (r.quality.flags, r.quality.notes)
+
+
+def test_filled_frames_whose_device_time_stands_still_are_no_clock_jumps():
+    # a recorder's trial held an outage's NaN rows with the device time of the frame
+    # after them: each row was taken for a clock jump, a segment of its own, and the
+    # trial got no sync at all (found by the soak)
+    from emacap.gaps import GapFiller
+
+    tr = make_trial(6.0, host_jitter_s=0.001)
+    filled = GapFiller()(_lose_frames(tr, 700, 800))
+    rows = (filled.seq >= 700) & (filled.seq < 800)
+    filled.device_time_ns[rows] = filled.device_time_ns[np.argmax(filled.seq >= 800)]
+    r = synchronize(filled, tr.blocks, frame_rate_hz=RATE)
+    assert [s.method for s in r.model.segments] == ["pulses"], r.quality.notes[:3]

@@ -123,8 +123,13 @@ class Synchronizer:
         """Ranges between the frames that start a clock segment (flags, device-time jumps)."""
         starts = split_points(self.seq, self.frames.flags, self.split_flags)
         if self.split_flags & FrameFlag.CLOCK_JUMP:
-            jumps = device_time_jumps(self.seq, self.frames.device_time_ns, self.frame_rate_hz)
-            starts = sorted({*starts, *jumps})
+            # judged between received frames: a filled frame's device time is a guess
+            host = self.frames.host_time_ns
+            got = np.flatnonzero(host != 0) if np.any(host != 0) else np.arange(len(self.seq))
+            jumps = device_time_jumps(
+                self.seq[got], self.frames.device_time_ns[got], self.frame_rate_hz
+            )
+            starts = sorted({*starts, *(int(got[j]) for j in jumps)})
         self.ranges = segment_ranges(self.seq, starts)
         self.ema_starts = {lo for lo, _ in self.ranges}
 
