@@ -145,3 +145,22 @@ def test_recover_kills_a_reader_that_does_not_return_and_releases_the_session(
     assert got.error and "did not finish reading it within 1 s" in got.error
     with Session.open(d) as again:  # the lock was released
         assert again.trials[1].status == "interrupted"
+
+
+def test_a_trial_killed_before_its_first_frames_reached_the_disk_is_interrupted(tmp_path):
+    # the soak's hour: the recovery of such a trial failed inside HDF5's salvage
+    # ("ValueError: cannot reshape array of size 0") and said nothing useful
+    d = tmp_path / "s"
+    cfg = SimConfig()
+    write_session(d, cfg, 1, 0.5)
+    s = Session.open(d)
+    s.start_trial("cut before any frame", info=trial_info(cfg), flush_interval_s=1e-9)
+    s.journal.close()
+    s._lock.release()
+    r = _recover(d)
+    assert r.returncode == 1 and "Traceback" not in r.stderr + r.stdout, r
+    out = (r.stdout + r.stderr).strip().splitlines()
+    assert any("trial 0002: nothing recovered" in line and "no frame of it reached the disk"
+               in line for line in out), out  # fmt: skip
+    trials = json.loads((d / "session.json").read_text())["trials"]
+    assert trials[1]["status"] == "interrupted" and trials[0]["status"] == "ok"

@@ -191,6 +191,8 @@ def recover_session(
                     raise FormatError("not a readable HDF5 trial file (missing: it is not there)", h5)
                 tmp.unlink(missing_ok=True)
                 got = _salvage_in_child(h5, tmp, timeout_s or default_timeout_s(h5))
+                if not got["frames"]:  # killed before its first frames were flushed
+                    raise FormatError("no frame of it reached the disk", h5)
                 dropped = {k: int(v) for k, v in got["dropped"].items()}
                 if dropped or got["shortfall"]:
                     keep = h5.with_name(h5.name + DAMAGED_SUFFIX)

@@ -787,7 +787,7 @@ def _plausible_frames(arrays: dict[str, np.ndarray]) -> tuple[dict[str, np.ndarr
     pos = arrays["positions"]
     n = len(arrays["seq"])
     zero = ((arrays["host_time_ns"] == 0) & (arrays["device_time_ns"] == 0)
-            & (pos.reshape(n, -1) == 0).all(axis=1))  # fmt: skip
+            & (pos == 0).all(axis=tuple(range(1, pos.ndim))))  # fmt: skip
     with np.errstate(invalid="ignore"):
         nan = np.isnan(pos)
         triple_ok = (np.abs(pos) <= MAX_ABS_MM).all(axis=2) | nan.all(axis=2)
