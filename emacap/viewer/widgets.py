@@ -140,7 +140,9 @@ class _PlaneView(pg.PlotWidget):
             self._notes[key] = text
         else:
             self._notes.pop(key, None)
-        self.notice.setText("\n".join(self._notes.values()))
+        joined = "\n".join(self._notes.values())
+        if joined != self.notice.toPlainText():  # a redraw at 60 fps mostly changes nothing here
+            self.notice.setText(joined)
         self.notice.setVisible(bool(self._notes))
 
     def set_frame(self, name: str, anatomical: bool) -> None:
