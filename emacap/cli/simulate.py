@@ -116,7 +116,9 @@ def register(subparsers: Any) -> None:
     sim.add_argument("--head-max-mm", type=float, default=10.0, metavar="X", help="nod bound, mm")
     sim.add_argument("--no-speech", action="store_true", help="rest posture, silent audio")
     sim.add_argument(
-        "--biteplate", action="store_true", help="biteplate sensors on the unused channels"
+        "--biteplate", action="store_true",
+        help="biteplate sensors BPF, BPL, BPR on the unused channels, and the session's "
+        "calibration trials after the speech trials (calibration/: biteplate, palate, rest)",
     )
 
     clk = p.add_argument_group("clock and sync")
