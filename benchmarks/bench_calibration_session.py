@@ -173,16 +173,39 @@ def main(argv: list[str]) -> int:
     ap.add_argument("--frames", type=int, default=225_000)
     ap.add_argument("--repeat", type=int, default=3, help="best of R runs (default 3)")
     ap.add_argument("--child", nargs=2, metavar=("CASE", "PATH"), help=argparse.SUPPRESS)
+    ap.add_argument("--pos", type=Path, help="instead: peak RSS of the API on this 16-channel "
+                    ".pos (references in channels 11-13, e.g. bench_memory's hour)")  # fmt: skip
     args = ap.parse_args(argv)
     if args.child:
         _child(args.child[0], args.child[1], args.repeat)
         return 0
+    if args.pos:
+        return _memory(args.pos)
     n = args.frames
     ok = True
     for label in ("quiet", "busy"):
         with busy_core() if label == "busy" else contextlib.nullcontext():
             ok &= _round(label, n, args.repeat)
     return 0 if ok else 1
+
+
+def _memory(path: Path) -> int:
+    """Peak RSS of the API on ``path``: streamed to a .pos, and the whole result in
+    memory (``correct_recording``), against the numpy-copy baseline; 0 if the
+    streamed case meets its goal."""
+    size = path.stat().st_size
+    goal = GOAL_RSS[0] * size + GOAL_RSS[1]
+    print(f"{path} ({size / 1e6:.0f} MB); goal for the streamed API: peak RSS <= "
+          f"{goal / 1e6:.0f} MB")  # fmt: skip
+    status = 0
+    for case, label in (("copy", "read + numpy copy"), (STREAMED, STREAMED),
+                        (CASES[1], "correct_recording (in memory)")):  # fmt: skip
+        r = _run(case, path, 1)
+        print(f"  {label:<30} peak RSS {r['rss'] / 1e6:5.0f} MB {r['rss'] / size:5.2f} x file  "
+              f"wall {r['wall']:6.2f} s  cpu {r['cpu']:6.2f} s")  # fmt: skip
+        if case == STREAMED and r["rss"] > goal:
+            status = 1
+    return status
 
 
 def _round(label: str, n: int, repeat: int) -> bool:

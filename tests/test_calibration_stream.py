@@ -129,3 +129,23 @@ def test_the_limit_is_shared_between_threads(two_blas_threads) -> None:
     assert seen["both inside"] == seen["after first left"] == 1, seen
     assert seen["later, another thread"] == 1, seen
     assert seen["both left"] >= 2 and _blas_threads() >= 2, seen
+
+
+def test_a_forked_child_limits_on_its_own(two_blas_threads) -> None:
+    """The control thread does not survive a fork: a child forked after (or while)
+    the parent used the limit must still get it, not wait forever for that thread."""
+    import multiprocessing
+
+    with one_blas_thread():
+        pass  # the control thread exists now
+    ctx = multiprocessing.get_context("fork")
+    with ctx.Pool(1) as pool:
+        after = pool.apply_async(_threads_in_the_limit).get(timeout=60)
+    with one_blas_thread(), ctx.Pool(1) as pool:  # forked inside the limit
+        inside = pool.apply_async(_threads_in_the_limit).get(timeout=60)
+    assert after == inside == 1
+
+
+def _threads_in_the_limit() -> int:
+    with one_blas_thread():
+        return _blas_threads()

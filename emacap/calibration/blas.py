@@ -18,6 +18,7 @@ application itself holds through threadpoolctl takes precedence.
 
 from __future__ import annotations
 
+import os
 import threading
 from collections.abc import Callable, Iterator
 from concurrent.futures import ThreadPoolExecutor
@@ -53,6 +54,20 @@ def _limit() -> None:
 
 def _restore() -> None:
     _state.pop("limiter").__exit__(None, None, None)
+
+
+def _after_fork() -> None:
+    """A forked child has none of its parent's threads: the control thread is gone
+    (work sent to it would wait forever) and the lock may be held. Start afresh;
+    the child's BLAS keeps whatever count it was forked with until it limits anew."""
+    global _lock, _depth
+    _lock = threading.Lock()
+    _depth = 0
+    _state.pop("pool", None)
+    _state.pop("limiter", None)
+
+
+os.register_at_fork(after_in_child=_after_fork)
 
 
 @contextmanager
