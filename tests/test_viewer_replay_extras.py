@@ -21,7 +21,7 @@ from emacap.simulators import SimConfig, simulate_trial
 from emacap.viewer.qtapp import application
 from emacap.viewer.replay import ReplayWindow, audio_positions
 from emacap.viewer.sources import Source, Trial, open_source
-from emacap.viewer.spectrogram import MAX_COLUMNS, SpectrogramView
+from emacap.viewer.spectrogram import MAX_COLUMNS, SpectrogramColumns, SpectrogramView
 from emacap.viewer.tracks import SPEED_SPAN_S
 
 MVIEW = Path(__file__).parent / "data" / "mview" / "F01_B01_S01_R01_N.mat"
@@ -64,8 +64,10 @@ def test_a_1khz_tone_peaks_in_the_1khz_row_at_its_level_in_dbfs(qtbot):
     view.set_audio(x, AUDIO)
     start, end = 1 * AUDIO, 6 * AUDIO
     view.show_window(start, end, end, 6.0, AUDIO, (1.0, 6.0))
-    levels, freqs = view.levels, view.columns.freqs
+    levels, _, _ = view.columns.window(start, end)  # the window's own columns
+    freqs = view.columns.freqs
     assert levels.shape[1] == len(freqs) and freqs[-1] <= 8000 and 0 < len(levels) <= MAX_COLUMNS
+    assert view.levels.shape[1] == len(freqs)  # the image: the window and a page beyond it
     inside = levels[5:-5]
     peak_rows = np.argmax(inside, axis=1)
     assert set(freqs[peak_rows]) == {1000.0}
@@ -86,26 +88,30 @@ def test_a_1khz_tone_peaks_in_the_1khz_row_at_its_level_in_dbfs(qtbot):
     assert grey(3.0, 1.0) < 80 and grey(3.0, 5.0) > 200
 
 
-def test_a_step_computes_only_the_new_columns(qtbot):
+def test_a_step_computes_only_the_new_columns_and_moves_the_view_over_the_image(qtbot):
     application(offscreen=True)
-    view = SpectrogramView()
-    qtbot.addWidget(view)
     rng = np.random.default_rng(1)
     x = (0.1 * rng.standard_normal(10 * AUDIO)).astype(np.float32)
-    view.set_audio(x, AUDIO)
+    cols = SpectrogramColumns(x, AUDIO)
     end = 7 * AUDIO
-    view.show_window(end - 5 * AUDIO, end, end, 7.0, AUDIO, (2.0, 7.0))
-    before, hop = view.levels.copy(), view.columns.window(end - 5 * AUDIO, end)[2]
-    view.show_window(end - 5 * AUDIO + hop, end + hop, end + hop, 7.0 + hop / AUDIO, AUDIO, (2.0, 7.0))
-    after = view.levels
+    before, _, hop = cols.window(end - 5 * AUDIO, end)
+    before = before.copy()
+    after, _, _ = cols.window(end - 5 * AUDIO + hop, end + hop)
     assert len(after) == len(before)
     np.testing.assert_array_equal(after[:-1], before[1:])  # kept, not computed again
     # and each column is its own stretch's power: the same as computed alone
-    alone = SpectrogramView()
-    qtbot.addWidget(alone)
-    alone.set_audio(x, AUDIO)
-    alone.show_window(end - 5 * AUDIO + hop, end + hop, end + hop, 7.0, AUDIO, (2.0, 7.0))
-    np.testing.assert_allclose(alone.levels, after, atol=1e-4)
+    alone, _, _ = SpectrogramColumns(x, AUDIO).window(end - 5 * AUDIO + hop, end + hop)
+    np.testing.assert_allclose(alone, after, atol=1e-4)
+    # the view: a step within the page drawn moves the view only, the image stays
+    view = SpectrogramView()
+    qtbot.addWidget(view)
+    view.set_audio(x, AUDIO)
+    view.show_window(end - 5 * AUDIO, end, end, 7.0, AUDIO, (2.0, 7.0))
+    image = view.image.image
+    view.show_window(end - 5 * AUDIO + hop, end + hop, end + hop, 7.0 + hop / AUDIO, AUDIO,
+                     (2.0 + hop / AUDIO, 7.0 + hop / AUDIO))  # fmt: skip
+    assert view.image.image is image
+    assert view.plot.getViewBox().viewRange()[0] == pytest.approx([2.0 + hop / AUDIO, 7.0 + hop / AUDIO])
 
 
 def test_the_spectrogram_lies_on_the_trials_audio_axis_through_its_sync_model(qtbot):

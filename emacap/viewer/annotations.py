@@ -71,7 +71,7 @@ class LabelTrack(TimeRow):
         super().__init__()
         self.plot.hideAxis("bottom")
         self.plot.getAxis("left").setTicks([[]])
-        self.boundaries = pg.PlotDataItem(pen=pg.mkPen(BOUNDARY_COLOR, width=1), connect="pairs")
+        self.boundaries = pg.PlotDataItem(pen=pg.mkPen(BOUNDARY_COLOR, width=1), connect="pairs", antialias=False)
         self.plot.addItem(self.boundaries)
         self.tiers: list[Tier] = []
         self.texts: list[pg.TextItem] = []  #: the labels drawn now (a pool, reused)

@@ -4,7 +4,9 @@ Columns stand on a fixed grid of the trial's audio samples (column ``j`` starts 
 sample ``j * hop``), so a step of the cursor computes only the columns that came
 into view and the picture does not shimmer as it moves; a column is computed
 when it is first shown and kept while it stays in the window (memory bounded by
-the window, never the whole trial). The levels are dB re full scale: a
+the window, never the whole trial). The image is drawn a page beyond the
+window (:data:`PAGE_COLUMNS` at least), so a step only moves the view over it.
+The levels are dB re full scale: a
 full-scale sine's peak bin is 0 dBFS, so one colour means one level in every
 trial and window.
 """
@@ -32,8 +34,10 @@ MAX_COLUMNS = 1500
 SUBFRAMES = 8
 #: The colour scale (dBFS): quieter is white, louder darker.
 DB_RANGE = (-90.0, 0.0)
-#: Windows transformed at once (bounded scratch memory: 4096 x 384 float32 = 6 MB).
-BATCH_WINDOWS = 4096
+#: Windows transformed at once (bounded scratch: 1024 x 384 float32 samples, 1.5 MB).
+BATCH_WINDOWS = 1024
+#: Columns drawn beyond the window at least, so that a step only moves the view.
+PAGE_COLUMNS = 256
 #: The floor of the levels (dBFS), for digital silence.
 FLOOR_DB = -150.0
 
@@ -68,8 +72,9 @@ class SpectrogramColumns:
         samples: at most :data:`MAX_COLUMNS` columns."""
         return self.step * max(1, -(-int(span) // (self.step * MAX_COLUMNS)))
 
-    def window(self, start: int, end: int) -> tuple[np.ndarray, float, int]:
-        """The columns covering audio samples ``start`` to ``end``.
+    def window(self, start: int, end: int, span: int | None = None) -> tuple[np.ndarray, float, int]:
+        """The columns covering audio samples ``start`` to ``end``, at the hop of a
+        window of ``span`` samples (default ``end - start``).
 
         Returns
         -------
@@ -83,7 +88,7 @@ class SpectrogramColumns:
         hop : int
             Samples per column.
         """
-        hop = self.hop(end - start)
+        hop = self.hop(end - start if span is None else span)
         a, b = start // hop, max(start // hop + 1, -(-end // hop))
         if hop != self._per * self.step:  # another zoom: another grid
             self._per, self._first = hop // self.step, a
@@ -158,7 +163,7 @@ class SpectrogramView(TimeRow):
         self.plot.addItem(self.image)
         self.columns: SpectrogramColumns | None = None
         self.levels = np.zeros((0, 0), np.float32)  #: the drawn (k, f) dBFS
-        self._shown: tuple[int, int, int] | None = None  # what the image holds
+        self._shown: tuple[int, int, int] | None = None  # the image's samples and hop
 
     def set_audio(self, samples: np.ndarray | None, rate_hz: float | None, why: str = "") -> None:
         """The trial's speech channel (or None: then ``why`` is shown, in words)."""
@@ -181,12 +186,18 @@ class SpectrogramView(TimeRow):
         waveform), the plot showing ``view`` (s)."""
         if self.columns is None:
             return
-        levels, first, hop = self.columns.window(max(0, start), max(start + 1, end))
-        t0 = at_s + (first - at_sample) / rate_hz
-        key = (round(t0 * 1e6), len(levels), hop)
-        if key != self._shown:  # a step within one column changes nothing here
-            self._shown = key
+        start, end = max(0, start), max(start + 1, end)
+        hop = self.columns.hop(end - start)
+        page = self._shown
+        if page is None or hop != page[2] or start < page[0] or end > page[1]:
+            # drawn a page ahead (the window again, or 256 columns): a step moves the
+            # view over the image, and the image is made again once a window
+            slack = max(end - start, PAGE_COLUMNS * hop)
+            page = (max(0, start - slack // 4), end + slack, hop)
+            self._shown = page
+            levels, first, hop = self.columns.window(page[0], page[1], end - start)
             self.levels = levels
+            t0 = at_s + (first - at_sample) / rate_hz
             top = float(self.columns.freqs[-1]) / 1000
             f_step = top / max(1, len(self.columns.freqs) - 1)
             self.image.setImage(np.nan_to_num(levels, nan=DB_RANGE[0]), autoLevels=False)

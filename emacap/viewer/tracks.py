@@ -57,7 +57,7 @@ class SpeedView(TimeRow):
         small.setPointSize(8)
         self.plot.getAxis("left").label.setFont(small)
         self.plot.showGrid(x=True, y=True, alpha=0.2)
-        self.curve = pg.PlotDataItem(pen=pg.mkPen(SPEED_COLOR, width=1.5), connect="finite")
+        self.curve = pg.PlotDataItem(pen=pg.mkPen(SPEED_COLOR, width=1), connect="finite", antialias=False)
         self.plot.addItem(self.curve)
         self.label = pg.TextItem("", color=SPEED_COLOR, anchor=(1, 0), fill=pg.mkBrush(PANEL_BRUSH))
         self.label.setParentItem(self.plot.getViewBox())
