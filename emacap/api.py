@@ -8,17 +8,47 @@ reference sensors at rest). Everything here takes and returns whole recordings.
 
 from __future__ import annotations
 
+import dataclasses
+import os
 from collections.abc import Sequence
+from pathlib import Path
 from typing import Any
 
 from .calibration.session import SessionCalibration, calibrate_session
 from .devices.registry import open_device
 from .errors import UsageError
-from .formats import read_recording, write_recording
+from .formats import LayoutSpec, detect_format, write_recording
+from .formats import read_recording as _read_file
 from .model import Recording
 from .sync.align import synchronize_recording as synchronize
 
 __all__ = ["head_correct", "open_device", "read_recording", "synchronize", "write_recording"]
+
+
+def read_recording(
+    path: str | os.PathLike[str], *, layout: LayoutSpec = None, lenient: bool = False
+) -> Recording:
+    """Read any positions file as a :class:`~emacap.model.Recording`: every format
+    :func:`emacap.formats.read_recording` reads, and a trial file of a session emacap
+    recorded (``trials/NNNN.h5``, :func:`emacap.acquisition.read_trial_file`), with
+    its sync and calibration records; ``layout`` and ``lenient`` as there (an
+    ``.h5`` trial is read as it was stored: ``lenient`` does not apply).
+    """
+    if Path(path).is_file() and detect_format(path) == "h5":
+        from .acquisition.storage import read_trial_file
+        from .formats import resolve_layout
+        from .sensors import mark_silent_unused
+
+        data = read_trial_file(path)
+        rec = data.to_recording()
+        if rec.info.sync is None and data.attrs.get("sync"):
+            # the sync record finalizing stored beside the frames is the trial's own
+            rec.info = dataclasses.replace(rec.info, sync=data.attrs["sync"])
+        if layout is not None:
+            rec.layout = resolve_layout(layout, rec.layout.n_channels, Path(path))
+        rec.layout = mark_silent_unused(rec.layout, rec.frames.positions, rec.frames.rms)
+        return rec
+    return _read_file(path, layout=layout, lenient=lenient)
 
 
 def head_correct(

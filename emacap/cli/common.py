@@ -246,8 +246,9 @@ def read_input(path: Any, args: Any, reader: Callable[..., Any] | None = None) -
     """:func:`~emacap.formats.read_recording` (or ``reader``, called the same way) with
     ``--layout`` and ``--lenient``; an error names the options, and a refused
     implausible file says that ``--lenient`` reads it."""
+    from ..api import read_recording
     from ..errors import FormatError
-    from ..formats import ImplausibleDataError, read_recording
+    from ..formats import ImplausibleDataError
 
     layout = layout_option(args.layout)
     with option_names(RECORDING_OPTIONS):

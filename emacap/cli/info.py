@@ -270,7 +270,7 @@ def _report(path: Path, kind: str, args: argparse.Namespace) -> dict[str, Any]:
             header_size=meta["pos_header_size"],
         )
         return _recording_report(rec, base)
-    if kind in ("mview", "wave_tsv", "bids", "xdf"):
+    if kind in ("mview", "wave_tsv", "bids", "xdf", "h5"):
         return _recording_report(read_input(path, args), base)
     if kind == "textgrid":
         from ..formats.textgrid import read_textgrid

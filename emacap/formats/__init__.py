@@ -89,9 +89,13 @@ KNOWN_FORMATS = (
     ".pos (AG500/AG501 positions)", ".amp (AG501 amplitudes)", ".wav (audio)",
     ".mat (Haskins mview)", ".est/.txt (Edinburgh Speech Tools track)",
     ".tsv (NDI Wave export)", "*_motion.tsv (BIDS motion)", ".TextGrid (Praat labels)",
-    ".xdf (LabRecorder)",
+    ".xdf (LabRecorder)", ".h5 (a trial of a session emacap recorded)",
     "a session folder",
 )  # fmt: skip
+
+
+#: The HDF5 signature: a trial file of a session emacap recorded (``trials/NNNN.h5``).
+HDF5_MAGIC = b"\x89HDF\r\n\x1a\n"
 
 
 def detect_format(path: PathLike) -> str:
@@ -124,6 +128,8 @@ def detect_format(path: PathLike) -> str:
         return "wav"
     if head.startswith(XDF_MAGIC):
         return "xdf"
+    if head.startswith(HDF5_MAGIC):
+        return "h5"
     if is_textgrid(head):
         return "textgrid"
     suffix = p.suffix.lower()
@@ -187,6 +193,10 @@ def read_recording(
     kind = detect_format(p)
     if kind == "pos":
         return read_trial(p, layout=layout, lenient=lenient)
+    if kind == "h5":
+        # its reader is the session layer's (emacap.acquisition), above this one
+        raise FormatError("a session's trial file (HDF5): emacap.read_recording reads it "
+                          "(or emacap.acquisition.read_trial_file)", p)  # fmt: skip
     if kind in ("est", "mview", "wave_tsv", "bids", "xdf"):
         rec = (read_est_recording(p, layout, lenient=lenient) if kind == "est" else
                read_mview(p, lenient=lenient) if kind == "mview" else
