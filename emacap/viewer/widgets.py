@@ -50,6 +50,11 @@ LABEL_SLACK_PX = 2.0
 TIME_AXIS_PX = 56
 #: The level meter's column right of the waveform (px); the traces keep the same margin.
 METER_COLUMN_PX = 84
+#: Traces and waveforms are drawn without antialiasing and 1 px wide: antialiased, and
+#: 1.5 px wide (Qt's slow wide-line path), a live frame cost 92 -> 52 -> 33 ms of CPU
+#: (bench_viewer's live frames, docs/viewer.md).
+TRACE_ANTIALIAS = False
+TRACE_WIDTH_PX = 1
 #: Audio waveforms are drawn from at most this many min/max columns.
 AUDIO_COLUMNS = 1500
 
@@ -309,8 +314,8 @@ class TimeSeriesView(pg.PlotWidget):
         self.plotItem.legend.clear()
         self.series = list(series)
         self.curves = [
-            self.plot(pen=pg.mkPen(pg.intColor(i, hues=max(len(series), 1)), width=1.5),
-                      name=f"{labels[ch]} {'xyz'[ax]}", connect="finite")
+            self.plot(pen=pg.mkPen(pg.intColor(i, hues=max(len(series), 1)), width=TRACE_WIDTH_PX),
+                      name=f"{labels[ch]} {'xyz'[ax]}", connect="finite", antialias=TRACE_ANTIALIAS)
             for i, (ch, ax) in enumerate(self.series)
         ]  # fmt: skip
 
@@ -332,7 +337,7 @@ class AudioView(QtWidgets.QWidget):
         self.plot.getAxis("left").setWidth(TIME_AXIS_PX)
         self.plot.setYRange(-1.0, 1.0, padding=0.02)
         self.plot.setMouseEnabled(y=False)
-        self.wave = pg.PlotDataItem(pen=pg.mkPen("#333333", width=1))
+        self.wave = pg.PlotDataItem(pen=pg.mkPen("#333333", width=1), antialias=TRACE_ANTIALIAS)
         self.plot.addItem(self.wave)
         self.meter = QtWidgets.QProgressBar()
         self.meter.setOrientation(QtCore.Qt.Orientation.Vertical)
@@ -407,21 +412,34 @@ class StatusTable(QtWidgets.QTableWidget):
         self.setHorizontalHeaderLabels(list(self.HEADERS))
         self.verticalHeader().hide()
         self.setEditTriggers(QtWidgets.QAbstractItemView.EditTrigger.NoEditTriggers)
-        self.horizontalHeader().setSectionResizeMode(QtWidgets.QHeaderView.ResizeMode.ResizeToContents)
+        # sized to the contents once per change of rows, not at every cell's change
+        # (ResizeToContents measured every cell at each of them: 1.3 ms a cell live)
+        self.horizontalHeader().setSectionResizeMode(QtWidgets.QHeaderView.ResizeMode.Interactive)
         self.setFont(QtGui.QFont(self.font().family(), 8))
         self.verticalHeader().setDefaultSectionSize(18)
         self.rows: list[StatusRow] = []
 
     def set_rows(self, rows: Sequence[StatusRow]) -> None:
+        """Show ``rows``; only the cells whose text or level changed are touched."""
+        old = self.rows
         self.rows = list(rows)
+        resize = len(rows) != len(old) or any(r.name != o.name for r, o in zip(rows, old, strict=False))
         self.setRowCount(len(rows))
         for i, r in enumerate(rows):
             cells = (r.name, r.role, _num(r.rms, 1), _num(r.dropout_pct, 1), r.note or r.level)
             colour = QtGui.QColor(LEVEL_COLORS.get(r.level, "#ffffff"))
             for j, text in enumerate(cells):
-                item = QtWidgets.QTableWidgetItem(text)
-                item.setBackground(colour)
-                self.setItem(i, j, item)
+                item = self.item(i, j)
+                if item is None:
+                    item = QtWidgets.QTableWidgetItem(text)
+                    self.setItem(i, j, item)
+                elif item.text() != text:
+                    item.setText(text)
+                    resize |= j == 4  # a longer note
+                if item.background().color() != colour:
+                    item.setBackground(colour)
+        if resize:
+            self.resizeColumnsToContents()
 
 
 def _num(v: float, digits: int) -> str:
