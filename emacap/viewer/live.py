@@ -37,6 +37,9 @@ __all__ = ["LiveData", "ViewerTap", "LiveWindow", "DeviceFeed", "viewer_tap"]
 PULSE_LEVEL = 0.5
 #: The live window lists the monitor's last this many warnings (started and cleared).
 HISTORY = 6
+#: The status table, the warning banners and the counters line are redrawn this often (s):
+#: 5 Hz reads as live, and a table's relayout at every 60 fps frame cost the paint.
+TEXT_PERIOD_S = 0.2
 
 
 @dataclass(frozen=True)
@@ -306,8 +309,8 @@ class LiveWindow(QtWidgets.QMainWindow):
     """The articulation panel over a :class:`ViewerTap`, redrawn up to ``fps`` times a second.
 
     ``monitor`` (a :class:`~emacap.acquisition.monitor.QaMonitor` fed the same
-    blocks) fills the status table twice a second and its active warnings show
-    in red. ``latencies_ms`` holds the device→screen latency of the last 1000
+    blocks) fills the status table five times a second (:data:`TEXT_PERIOD_S`) and its
+    active warnings show in red. ``latencies_ms`` holds the device→screen latency of the last 1000
     redraws, ``redraw_ms`` their draw time.
     """
 
@@ -372,8 +375,20 @@ class LiveWindow(QtWidgets.QMainWindow):
                                        self.panel.series.window_s, v.peak_dbfs, v.clipping,
                                        float(v.times[-1]))  # fmt: skip
         now = time.monotonic()
-        if self.monitor is not None and now - self._last_status > 0.5:
+        self._draws.append(now)
+        if now - self._last_status >= TEXT_PERIOD_S:
             self._last_status = now
+            self._show_text(v)
+        self.panel.repaint()
+        done_ns = time.monotonic_ns()
+        self.redraw_ms.append((time.perf_counter() - t0) * 1e3)
+        self.latencies_ms.append((done_ns - v.newest_host_ns) / 1e6)
+        return v
+
+    def _show_text(self, v: LiveData) -> None:
+        """The status table, the banners and the counters line: text an operator reads,
+        not motion, so at :data:`TEXT_PERIOD_S` rather than every frame."""
+        if self.monitor is not None:
             snap = self.monitor.snapshot()
             self.panel.status.set_rows(status_from_snapshot(snap))
             active = [w.message for w in snap.active]
@@ -382,17 +397,11 @@ class LiveWindow(QtWidgets.QMainWindow):
             recent = self.monitor.warnings()[-HISTORY:][::-1]
             self.history.setText("  ·  ".join(f"{w.time_s:.1f} s {'cleared: ' if w.cleared else ''}{w.message}"
                                                for w in recent))  # fmt: skip
-        self._draws.append(now)
         fps = (len(self._draws) - 1) / (self._draws[-1] - self._draws[0]) if len(self._draws) > 1 else 0.0
         sync = ("no sync pulse yet" if v.pulse_age_s is None else
                 f"sync pulse {v.pulse_age_s:.1f} s ago" + (" (LOST)" if v.pulse_age_s > 2.0 else ""))  # fmt: skip
         self.stats.setText(f"{v.frames} frames  {fps:.0f} fps  missing {v.missing} frames  "
                            f"viewer dropped {v.dropped} frames  {sync}  |  {self.tap.frame_note}")  # fmt: skip
-        self.panel.repaint()
-        done_ns = time.monotonic_ns()
-        self.redraw_ms.append((time.perf_counter() - t0) * 1e3)
-        self.latencies_ms.append((done_ns - v.newest_host_ns) / 1e6)
-        return v
 
     def show_calibration(self, view: Any) -> None:
         """Draw in a session's calibration frame, with its palate
