@@ -85,7 +85,7 @@ def two_blas_threads() -> None:
 
 
 def test_blocks_run_on_one_blas_thread_and_restore_it(two_blas_threads) -> None:
-    rec, pose = _trial_with_gaps(10.0)
+    rec, pose = _trial_with_gaps(20.0)  # 5000 frames: long enough for the block filter
     plan = plan_correction(rec, REFS, pose)
     seen = [_blas_threads() for _ in plan.blocks(600)]
     assert seen and set(seen) == {1}

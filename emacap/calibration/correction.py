@@ -25,6 +25,8 @@ import dataclasses
 import math
 import os
 from collections.abc import Iterator, Sequence
+from contextlib import AbstractContextManager, nullcontext
+from functools import lru_cache
 from pathlib import Path
 from typing import Any
 
@@ -34,7 +36,7 @@ from ..errors import CalibrationError
 from ..model import FrameBlock, FrameFlag, Recording
 from ..recording_info import CoordinateFrame, RecordingInfo
 from .blas import one_blas_thread
-from .filters import FilterSettings, _design, lowpass_inplace, short_holes, tracked
+from .filters import _BLOCK_MIN, FilterSettings, _design, lowpass_inplace, short_holes, tracked
 from .motion import check_refs, fit_motion, moved_frames, selection, transform_positions
 from .occlusal import OcclusalFrame
 from .pose import ReferencePose, channel_names
@@ -102,10 +104,14 @@ class CorrectionPlan:
         """The calibration record (``info.calibration``)."""
         return dict(self.info.calibration or {})
 
+    def _blas_limit(self) -> AbstractContextManager[None]:
+        """One BLAS thread, for a trial long enough for the block filter to use BLAS."""
+        return one_blas_thread() if len(self.recording.frames) >= _BLOCK_MIN else nullcontext()
+
     def blocks(self, frames: int = BLOCK_FRAMES) -> Iterator[FrameBlock]:
         """The corrected trial, ``frames`` frames a block (the last may be shorter)."""
         n = len(self.recording.frames)
-        with one_blas_thread():
+        with self._blas_limit():
             for a in range(0, n, max(1, int(frames))):
                 yield self._block(a, min(n, a + max(1, int(frames))))
 
@@ -162,7 +168,7 @@ class CorrectionPlan:
         ang = np.empty((n, ch, 2), np.float32) if self.rotate or self.invalid.any() else None
         flags = np.empty(n, np.uint16)
         step = max(1, int(frames))
-        with one_blas_thread():
+        with self._blas_limit():
             for a in range(0, n, step):
                 # Each block is filtered in place in the output; its left overlap
                 # holds the previous block's final frames, so they are put back.
@@ -220,6 +226,7 @@ def _filter_groups(
     return [(chans, cut) for chans, cut in groups if chans and cut is not None]
 
 
+@lru_cache(maxsize=32)
 def _overlap(rate_hz: float, fs: FilterSettings) -> int:
     """Frames of context a block needs on either side: the slowest filter's response
     decayed to :data:`_DECAY`, plus the gap fill's reach (a filled hole near a cut

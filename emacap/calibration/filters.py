@@ -19,6 +19,7 @@ dropouts side by side (:func:`_filtfilt_short`): 2.4 times faster than
 from __future__ import annotations
 
 from collections.abc import Sequence
+from contextlib import nullcontext
 from dataclasses import asdict, dataclass
 from functools import lru_cache
 from typing import Any
@@ -509,7 +510,8 @@ def lowpass_inplace(
         return interp
     lo, hi = chans[0], chans[-1] + 1  # only the span of the channels asked for is checked
     valid = tracked(pos[:, lo:hi]) if finite is None else np.array(finite[:, lo:hi], bool)
-    with one_blas_thread():
+    # Shorter trials go through sosfilt alone (_filtfilt_short): no BLAS to limit.
+    with one_blas_thread() if n >= _BLOCK_MIN else nullcontext():
         _lowpass_channels(pos, chans, valid, interp, rate_hz, cutoff_hz, order, max_gap_s)
     return interp
 
