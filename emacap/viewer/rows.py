@@ -27,6 +27,8 @@ class TimeRow(QtWidgets.QWidget):
         self.plot.getAxis("left").setWidth(TIME_AXIS_PX)
         self.plot.setMouseEnabled(x=False, y=False)
         self.plot.hideButtons()
+        # one-pixel lines and an image: antialiasing would only make a step dearer
+        self.plot.setAntialiasing(False)
         self.notice = pg.TextItem("", color=WARNING_COLOR, fill=pg.mkBrush(PANEL_BRUSH), anchor=(0, 0))
         self.notice.setParentItem(self.plot.getViewBox())  # in the box's pixels, not the data's
         self.notice.setPos(4, 2)

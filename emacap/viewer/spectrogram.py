@@ -34,8 +34,9 @@ MAX_COLUMNS = 1500
 SUBFRAMES = 8
 #: The colour scale (dBFS): quieter is white, louder darker.
 DB_RANGE = (-90.0, 0.0)
-#: Windows transformed at once (bounded scratch: 1024 x 384 float32 samples, 1.5 MB).
-BATCH_WINDOWS = 1024
+#: Windows transformed at once: the scratch (the gather index, the samples, the float64
+#: transform) stays near 3 MB.
+BATCH_WINDOWS = 256
 #: Columns drawn beyond the window at least, so that a step only moves the view.
 PAGE_COLUMNS = 256
 #: The floor of the levels (dBFS), for digital silence.

@@ -51,12 +51,14 @@ class SpeedView(TimeRow):
 
     def __init__(self) -> None:
         super().__init__()
-        fixed_units(self.plot, "bottom", "time", "s")
+        # no time axis nor time grid of its own: the waveform's above is this one's, and
+        # ticks made anew at every step would cost a step more than the speed itself
+        self.plot.hideAxis("bottom")
         fixed_units(self.plot, "left", "", "mm/s")  # the caption names it: a low row
         small = QtGui.QFont()
         small.setPointSize(8)
         self.plot.getAxis("left").label.setFont(small)
-        self.plot.showGrid(x=True, y=True, alpha=0.2)
+        self.plot.showGrid(x=False, y=True, alpha=0.2)
         self.curve = pg.PlotDataItem(pen=pg.mkPen(SPEED_COLOR, width=1), connect="finite", antialias=False)
         self.plot.addItem(self.curve)
         self.label = pg.TextItem("", color=SPEED_COLOR, anchor=(1, 0), fill=pg.mkBrush(PANEL_BRUSH))
