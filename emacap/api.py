@@ -12,15 +12,17 @@ import dataclasses
 import os
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-from .calibration.session import SessionCalibration, calibrate_session
 from .devices.registry import open_device
 from .errors import UsageError
 from .formats import LayoutSpec, detect_format, write_recording
 from .formats import read_recording as _read_file
 from .model import Recording
 from .sync.align import synchronize_recording as synchronize
+
+if TYPE_CHECKING:  # the calibration pulls in scipy: not for reading a file or sync check
+    from .calibration.session import SessionCalibration
 
 __all__ = ["head_correct", "open_device", "read_recording", "synchronize", "write_recording"]
 
@@ -97,5 +99,7 @@ def head_correct(
             f"(layout {recording.layout.name!r} marks {len(recording.layout.references)})"
         )
     # the trial is its own calibration recording: a session calibration without biteplate
+    from .calibration.session import calibrate_session
+
     own = calibrate_session(recording, refs, start_s=start_s, duration_s=duration_s)
     return own.correct(recording, **options)

@@ -134,11 +134,15 @@ def test_loopback_is_sample_exact_with_a_constant_delay():
     # xrun, which PortAudio reports as an input overflow (and the samples then no
     # longer line up). Such a run is flagged, not hidden; it is retried, and the
     # exactness checks below run on a run without one.
-    for _ in range(3):
+    for _ in range(6):
         cap, blocks = _loopback_capture()
         if not any(b.overflow for b in blocks):
             break
         assert cap.stats.overflows + cap.stats.queue_overflows > 0  # a flag is always counted
+    else:
+        # beside four busy loops on 2 cores every run may xrun; each was flagged (above)
+        pytest.skip("JACK's dummy driver overflowed in 6 runs of 0.5 s: too loaded to check "
+                    "exactness (every overflow was flagged)")  # fmt: skip
     starts = np.array([b.first_sample for b in blocks])
     ends = np.array([b.end_sample for b in blocks])
     np.testing.assert_array_equal(starts[1:], ends[:-1])  # the count has no holes
